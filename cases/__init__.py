@@ -1,0 +1,1 @@
+"""Scenes: validation and tutorial cases (importable as ``skinsim.cases``)."""

@@ -1,0 +1,1 @@
+"""scikit-fem weak forms of skinsim (importable as ``skinsim.forms``)."""
