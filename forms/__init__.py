@@ -1,1 +1,25 @@
-"""scikit-fem weak forms of skinsim (importable as ``skinsim.forms``)."""
+"""scikit-fem weak forms of skinsim (importable as ``skinsim.forms``; never as bare ``forms``).
+
+Thin forms fed precomputed material fields (DESIGN.md §3), for flesh tets and skin membranes alike,
+on bases from :mod:`skinsim.mapping` (the unknown is the current position, ``grad(x) = F``):
+
+- :mod:`.elasticity`: ``internal_force`` (``∂E/∂x``, field ``P``), ``tangent_stiffness``
+  (``∂²E/∂x²``, field ``A``) and the array-taking wrappers ``assemble_force``/``assemble_tangent``;
+- :mod:`.mass`: ``mass(density)`` (consistent), ``lumped_mass(basis, density)``;
+- :mod:`.damping`: ``rayleigh_damping(M, K, alpha, beta)``, ``rayleigh(alpha, beta, density)``;
+- :mod:`.tracking`: nodal tracking energies with gradients and block-diagonal Hessians.
+"""
+
+from .damping import rayleigh, rayleigh_damping
+from .elasticity import (assemble_force, assemble_tangent, internal_force, quadrature_field,
+                         tangent_stiffness)
+from .mass import lumped_mass, mass
+from .tracking import (normal_blocks, tangential_blocks, tracking_energy, tracking_gradient,
+                       tracking_hessian)
+
+__all__ = [
+    "internal_force", "tangent_stiffness", "assemble_force", "assemble_tangent",
+    "quadrature_field", "mass", "lumped_mass", "rayleigh_damping", "rayleigh",
+    "normal_blocks", "tangential_blocks", "tracking_energy", "tracking_gradient",
+    "tracking_hessian",
+]
