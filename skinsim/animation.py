@@ -17,14 +17,15 @@ Sources of motion:
 
 Interpolation is C¹ everywhere, so ``v_anim`` is continuous and the integrators never see a velocity
 jump at a key. Translations and cached positions use cubic Hermite splines with Catmull-Rom tangents
-(non-uniform: ``m_k = (p_{k+1} − p_{k−1}) / (t_{k+1} − t_{k−1})``) and zero tangents at the first and
-last key ("clamped"), so the motion eases into the hold before the first and after the last key.
-Rotations use the same construction on SO(3): on a segment ``R(t) = R_k exp(φ(t))`` with ``φ`` a cubic
-Hermite curve in the rotation vector, ``φ(t_k) = 0``, ``φ(t_{k+1}) = log(R_kᵀ R_{k+1})`` (the shortest
-rotation, angle ≤ π: the quaternion sign is chosen for the shortest path), and end slopes chosen so
-that the body angular velocity at each key equals the Catmull-Rom average of the two adjacent geodesic
-rates. ``R(t)`` is orthonormal with det +1 by construction (an exponential of a skew matrix), and
-velocities are analytic: ``Ṙ = R hat(J_r(φ) φ̇)``, with ``J_r`` the right Jacobian of SO(3).
+(non-uniform: ``m_k = (p_{k+1} − p_{k−1}) / (t_{k+1} − t_{k−1})``) and zero tangents at the first
+and last key ("clamped"), so the motion eases into the hold before the first and after the last key.
+Rotations use the same construction on SO(3): on a segment ``R(t) = R_k exp(φ(t))`` with ``φ`` a
+cubic Hermite curve in the rotation vector, ``φ(t_k) = 0``, ``φ(t_{k+1}) = log(R_kᵀ R_{k+1})`` (the
+shortest rotation, angle ≤ π: the quaternion sign is chosen for the shortest path), and end slopes
+chosen so that the body angular velocity at each key equals the Catmull-Rom average of the two
+adjacent geodesic rates. ``R(t)`` is orthonormal with det +1 by construction (an exponential of a
+skew matrix), and velocities are analytic: ``Ṙ = R hat(J_r(φ) φ̇)``, ``J_r`` the right Jacobian of
+SO(3).
 
 Bad input raises :class:`AnimationError` (a ``ValueError``) naming the bone, node, file, frame or
 parameter at fault.
@@ -78,7 +79,7 @@ def _hat(v):
 
 
 def _angle_coefficients(phi):
-    """``θ = |φ|`` and the series-safe coefficients ``sin θ/θ``, ``(1 − cos θ)/θ²``, ``(θ − sin θ)/θ³``."""
+    """``θ = |φ|`` and the series-safe ``sin θ/θ``, ``(1 − cos θ)/θ²`` and ``(θ − sin θ)/θ³``."""
     theta = np.linalg.norm(phi, axis=-1)
     small = theta < 1e-2
     t = np.where(small, 1.0, theta)
@@ -109,9 +110,8 @@ def _right_jacobian_inv(phi):
     small = theta < 1e-2
     t = np.where(small, 1.0, theta)
     # (1 + cos θ) / (2 θ sin θ) = cot(θ/2) / (2 θ): finite at θ = π.
-    d = np.where(
-        small, 1.0 / 12.0 + theta**2 / 720.0 + theta**4 / 30240.0, 1.0 / t**2 - 0.5 / (t * np.tan(0.5 * t))
-    )
+    series = 1.0 / 12.0 + theta**2 / 720.0 + theta**4 / 30240.0
+    d = np.where(small, series, 1.0 / t**2 - 0.5 / (t * np.tan(0.5 * t)))
     K = _hat(phi)
     return np.eye(3) + 0.5 * K + d[..., None, None] * (K @ K)
 
@@ -130,17 +130,19 @@ def _quat_to_matrix(q):
 
 
 def _matrix_to_quat(R):
-    """Rotation matrices (..., 3, 3) -> unit quaternions ``(w, x, y, z)`` with ``w ≥ 0`` (Shepperd)."""
+    """Rotation matrices (..., 3, 3) -> unit quaternions ``(w, x, y, z)``, ``w ≥ 0`` (Shepperd)."""
     R = np.asarray(R, dtype=float)
     m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
     tr = m00 + m11 + m22
-    # Four candidate formulas; each is well conditioned where its pivot is the largest.
+    a, b, c = R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]
+    d, e, f = R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0], R[..., 1, 2] + R[..., 2, 1]
+    # Four candidate (unnormalized) quaternions; each is well conditioned where its pivot is largest.
     cands = np.stack(
         [
-            np.stack([1 + tr, R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1),
-            np.stack([R[..., 2, 1] - R[..., 1, 2], 1 + m00 - m11 - m22, R[..., 0, 1] + R[..., 1, 0], R[..., 0, 2] + R[..., 2, 0]], -1),
-            np.stack([R[..., 0, 2] - R[..., 2, 0], R[..., 0, 1] + R[..., 1, 0], 1 - m00 + m11 - m22, R[..., 1, 2] + R[..., 2, 1]], -1),
-            np.stack([R[..., 1, 0] - R[..., 0, 1], R[..., 0, 2] + R[..., 2, 0], R[..., 1, 2] + R[..., 2, 1], 1 - m00 - m11 + m22], -1),
+            np.stack([1 + tr, a, b, c], -1),
+            np.stack([a, 1 + m00 - m11 - m22, d, e], -1),
+            np.stack([b, d, 1 - m00 + m11 - m22, f], -1),
+            np.stack([c, e, f, 1 - m00 - m11 + m22], -1),
         ],
         -2,
     )
@@ -156,7 +158,8 @@ def _log_so3(R):
     w, v = q[..., 0], q[..., 1:]
     n = np.linalg.norm(v, axis=-1)
     small = n < 1e-12
-    scale = np.where(small, 2.0 / np.maximum(w, 1e-300), 2.0 * np.arctan2(n, w) / np.where(small, 1.0, n))
+    # w ≥ 0, so the angle 2 atan2(n, w) is in [0, π]; for n → 0 the scale tends to 2 / w.
+    scale = np.where(small, 2.0 / np.maximum(w, 0.5), 2.0 * np.arctan2(n, w) / np.where(small, 1.0, n))
     return scale[..., None] * v
 
 
@@ -231,7 +234,9 @@ def _check_times(name, times):
         raise AnimationError(f"{name}: times contain NaN or inf")
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
-        raise AnimationError(f"{name}: times must be strictly increasing; not at key(s) {(bad + 1).tolist()}")
+        raise AnimationError(
+            f"{name}: times must be strictly increasing; not at key(s) {(bad + 1).tolist()}"
+        )
     return t
 
 
@@ -329,7 +334,7 @@ class Bone:
         name: the bone's name (str), used in error messages and :attr:`Rig.bone_names`.
         times: key times, (K,) float64, s, strictly increasing; ``K ≥ 1``.
         rotations: key rotations relative to the parent frame, (K, 3, 3) float64 (proper rotations).
-            Given as matrices (K, 3, 3) or unit quaternions (K, 4) ``(w, x, y, z)``; ``None`` = identity.
+            Given as matrices (K, 3, 3) or unit quaternions (K, 4) ``(w, x, y, z)``; ``None``: identity.
         translations: key translations relative to the parent frame, (K, 3) float64, m; ``None`` = 0.
         parent: index (int) or name (str) of the parent bone in the rig, which must come earlier in
             the rig's list; ``None`` for a root. The world transform is ``parent_world ∘ local``.
@@ -362,17 +367,21 @@ class Bone:
         else:
             P = np.asarray(self.translations, dtype=float)
             if P.shape != (K, 3):
-                raise AnimationError(f"bone {name!r}: translations must have shape ({K}, 3), got {P.shape}")
+                raise AnimationError(
+                    f"bone {name!r}: translations must have shape ({K}, 3), got {P.shape}"
+                )
             if not np.all(np.isfinite(P)):
                 raise AnimationError(f"bone {name!r}: translation keys contain NaN or inf")
         bind_R = bind_p = None
         if self.bind_rotation is not None or self.bind_translation is not None:
-            bind_R = np.eye(3) if self.bind_rotation is None else _as_rotation_keys(
-                f"{name} (bind)", np.asarray(self.bind_rotation, dtype=float)[None], 1
-            )[0]
-            bind_p = np.zeros(3) if self.bind_translation is None else np.asarray(self.bind_translation, dtype=float)
-            if bind_p.shape != (3,) or not np.all(np.isfinite(bind_p)):
-                raise AnimationError(f"bone {name!r}: bind_translation must be 3 finite numbers (m)")
+            bind_R, bind_p = np.eye(3), np.zeros(3)
+            if self.bind_rotation is not None:
+                given = np.asarray(self.bind_rotation, dtype=float)[None]
+                bind_R = _as_rotation_keys(f"{name} (bind)", given, 1)[0]
+            if self.bind_translation is not None:
+                bind_p = np.asarray(self.bind_translation, dtype=float)
+                if bind_p.shape != (3,) or not np.all(np.isfinite(bind_p)):
+                    raise AnimationError(f"bone {name!r}: bind_translation must be 3 finite numbers")
             bind_R, bind_p = _readonly(bind_R), _readonly(bind_p)
         if K >= 2:
             dt = np.diff(times)
@@ -384,12 +393,19 @@ class Bone:
             rot_b = dt[:, None] * np.einsum("kij,kj->ki", _right_jacobian_inv(theta), omega[1:])
         else:
             theta = rot_a = rot_b = np.zeros((0, 3))
-        for attr, value in [
-            ("name", name), ("times", _readonly(times)), ("rotations", _readonly(R)),
-            ("translations", _readonly(P)), ("bind_rotation", bind_R), ("bind_translation", bind_p),
-            ("_theta", theta), ("_rot_a", rot_a), ("_rot_b", rot_b),
-            ("_trans_m", _catmull_rom_tangents(times, P)),
-        ]:  # fmt: skip
+        validated = {
+            "name": name,
+            "times": _readonly(times),
+            "rotations": _readonly(R),
+            "translations": _readonly(P),
+            "bind_rotation": bind_R,
+            "bind_translation": bind_p,
+            "_theta": theta,  # segment rotation vectors log(R_kᵀ R_{k+1}), (K-1, 3), rad
+            "_rot_a": rot_a,  # dφ/ds at the segment starts, (K-1, 3), rad
+            "_rot_b": rot_b,  # dφ/ds at the segment ends, (K-1, 3), rad
+            "_trans_m": _catmull_rom_tangents(times, P),  # (K, 3), m/s
+        }
+        for attr, value in validated.items():  # the dataclass is frozen
             object.__setattr__(self, attr, value)
 
     def evaluate(self, t: float):
@@ -474,7 +490,8 @@ class Rig(Animation):
             bad = np.flatnonzero(~(W[b] >= 0))  # also catches NaN
             if bad.size:
                 raise AnimationError(
-                    f"Rig: negative or NaN weight of bone {self.bone_names[b]!r} at node(s) {_list(bad)}"
+                    f"Rig: negative or NaN weight of bone {self.bone_names[b]!r} "
+                    f"at node(s) {_list(bad)}"
                 )
         sums = W.sum(axis=0)
         bad = np.flatnonzero(np.abs(sums - 1.0) > _WEIGHT_SUM_TOL)
@@ -487,9 +504,10 @@ class Rig(Animation):
         self.weights = _readonly(W)
 
         self.bind_time = float(min(b.times[0] for b in self.bones) if bind_time is None else bind_time)
-        R_at, p_at, _, _ = self.world_transforms(self.bind_time)
-        bind_R = np.array([b.bind_rotation if b.bind_rotation is not None else R_at[i] for i, b in enumerate(self.bones)])
-        bind_p = np.array([b.bind_translation if b.bind_rotation is not None or b.bind_translation is not None else p_at[i] for i, b in enumerate(self.bones)])  # fmt: skip
+        bind_R, bind_p, _, _ = self.world_transforms(self.bind_time)
+        for i, bone in enumerate(self.bones):
+            if bone.bind_rotation is not None:  # Bone sets both or neither
+                bind_R[i], bind_p[i] = bone.bind_rotation, bone.bind_translation
         self.bind_rotations = _readonly(bind_R)
         self.bind_translations = _readonly(bind_p)
 
@@ -567,22 +585,23 @@ def smooth_weights_along_axis(points, joints, axis, blend_width: float) -> np.nd
     Returns:
         weights (J + 1, N) float64.
     """
-    X = _check_positions("smooth_weights_along_axis: points", points)
+    where = "smooth_weights_along_axis"
+    X = _check_positions(f"{where}: points", points)
     if isinstance(axis, (int, np.integer)):
         if axis not in (0, 1, 2):
-            raise AnimationError(f"smooth_weights_along_axis: axis must be 0, 1, 2 or a vector, got {axis}")
+            raise AnimationError(f"{where}: axis must be 0, 1, 2 or a vector, got {axis}")
         direction = np.eye(3)[axis]
     else:
         direction = np.asarray(axis, dtype=float)
         norm = np.linalg.norm(direction) if direction.shape == (3,) else 0.0
         if not np.isfinite(norm) or norm == 0:
-            raise AnimationError(f"smooth_weights_along_axis: axis must be a non-zero 3-vector, got {axis}")
+            raise AnimationError(f"{where}: axis must be a non-zero 3-vector, got {axis}")
         direction = direction / norm
     joints = np.atleast_1d(np.asarray(joints, dtype=float))
     if joints.ndim != 1 or not np.all(np.isfinite(joints)) or np.any(np.diff(joints) <= 0):
-        raise AnimationError(f"smooth_weights_along_axis: joints must be finite and strictly increasing, got {joints}")
+        raise AnimationError(f"{where}: joints must be finite and strictly increasing, got {joints}")
     if not (math.isfinite(blend_width) and blend_width >= 0):
-        raise AnimationError(f"smooth_weights_along_axis: blend_width must be finite and ≥ 0 (m), got {blend_width}")
+        raise AnimationError(f"{where}: blend_width must be finite and ≥ 0 (m), got {blend_width}")
     u = direction @ X
     d = u[None, :] - joints[:, None]  # (J, N)
     if blend_width > 0:
@@ -630,10 +649,17 @@ class MeshSequence(Animation):
         for f in range(frames.shape[0]):
             bad = np.flatnonzero(~np.all(np.isfinite(frames[f]), axis=0))
             if bad.size:
-                raise AnimationError(f"MeshSequence: frame {f} has NaN or inf coordinates at node(s) {_list(bad)}")
-        X = frames[0] if rest_positions is None else _check_positions("MeshSequence: rest_positions", rest_positions)
+                raise AnimationError(
+                    f"MeshSequence: frame {f} has NaN or inf coordinates at node(s) {_list(bad)}"
+                )
+        if rest_positions is None:
+            X = frames[0]
+        else:
+            X = _check_positions("MeshSequence: rest_positions", rest_positions)
         if X.shape != frames.shape[1:]:
-            raise AnimationError(f"MeshSequence: rest_positions has shape {X.shape}, frames have {frames.shape[1:]}")
+            raise AnimationError(
+                f"MeshSequence: rest_positions has shape {X.shape}, frames have {frames.shape[1:]}"
+            )
         self.frames = _readonly(frames)
         self.times = _readonly(times)
         self._X = _readonly(X)
@@ -653,7 +679,8 @@ class MeshSequence(Animation):
         k, s, dt = _segment(times, t)
         h, dh = _hermite(s)
         c00, c10, c01, c11 = [d / dt for d in dh] if derivative else h
-        return c00 * P[k] + c10 * dt * self._tangent(k) + c01 * P[k + 1] + c11 * dt * self._tangent(k + 1)
+        m0, m1 = self._tangent(k), self._tangent(k + 1)
+        return c00 * P[k] + c10 * dt * m0 + c01 * P[k + 1] + c11 * dt * m1
 
     def positions(self, t):
         return self._evaluate(t, derivative=False)
@@ -697,7 +724,9 @@ class MeshSequence(Animation):
 
         fps = float(fps)
         if not (math.isfinite(fps) and fps > 0):
-            raise AnimationError(f"MeshSequence.from_files: fps must be finite and > 0 (1/s), got {fps}")
+            raise AnimationError(
+                f"MeshSequence.from_files: fps must be finite and > 0 (1/s), got {fps}"
+            )
         start_time = _check_time(start_time)
         paths = [os.fspath(p) for p in paths]
         if not paths:
@@ -715,7 +744,9 @@ class MeshSequence(Animation):
                 raise AnimationError(f"{what}: {path!r} points must be 3-D, got shape {pts.shape}")
             bad = np.flatnonzero(~np.all(np.isfinite(pts), axis=1))
             if bad.size:
-                raise AnimationError(f"{what}: {path!r} has NaN or inf coordinates at node(s) {_list(bad)}")
+                raise AnimationError(
+                    f"{what}: {path!r} has NaN or inf coordinates at node(s) {_list(bad)}"
+                )
             cells = {k: np.asarray(v) for k, v in mesh.cells_dict.items() if k in cell_types}
             return pts, cells
 
@@ -734,20 +765,28 @@ class MeshSequence(Animation):
 
         frames = np.empty((len(paths), 3, ref_pts.shape[0]))
         for i, path in enumerate(paths):
-            pts, cells = (ref_pts, ref_cells) if (i == 0 and rest_mesh is None) else read(path, f"frame {i}")
+            if i == 0 and rest_mesh is None:
+                pts, cells = ref_pts, ref_cells
+            else:
+                pts, cells = read(path, f"frame {i}")
             if pts.shape[0] != ref_pts.shape[0]:
                 raise AnimationError(
                     f"frame {i}: {path!r} has {pts.shape[0]} nodes, {ref_name} has {ref_pts.shape[0]}"
                 )
             for kind, ref in ref_cells.items():
                 if kind not in cells or not np.array_equal(cells[kind], ref):
-                    raise AnimationError(f"frame {i}: {path!r} has a {kind!r} connectivity different from {ref_name}")
+                    raise AnimationError(
+                        f"frame {i}: {path!r} has a {kind!r} connectivity different from {ref_name}"
+                    )
             frames[i] = pts.T
         times = start_time + np.arange(len(paths)) / fps
-        return cls(frames, times, rest_positions=ref_pts.T, cells={k: v.T for k, v in ref_cells.items()})
+        cells = {k: v.T for k, v in ref_cells.items()}
+        return cls(frames, times, rest_positions=ref_pts.T, cells=cells)
 
     @classmethod
-    def from_usd(cls, path: str | os.PathLike, prim_path: str, rest_time: float | None = None) -> MeshSequence:
+    def from_usd(
+        cls, path: str | os.PathLike, prim_path: str, rest_time: float | None = None
+    ) -> MeshSequence:
         """Read the time-sampled ``points`` of a ``UsdGeom.Mesh`` or ``UsdGeom.TetMesh`` prim.
 
         Times (s) are the time codes divided by the stage's time codes per second. The rest pose is the
@@ -780,7 +819,10 @@ class MeshSequence(Animation):
             geom, kind = UsdGeom.Mesh(prim), "triangle"
             topo_attr = geom.GetFaceVertexIndicesAttr()
         else:
-            raise AnimationError(f"MeshSequence.from_usd: {path!r} prim {prim_path!r} is a {prim.GetTypeName()!r}, not a Mesh or TetMesh")
+            raise AnimationError(
+                f"MeshSequence.from_usd: {path!r} prim {prim_path!r} is a "
+                f"{prim.GetTypeName()!r}, not a Mesh or TetMesh"
+            )
         points_attr = geom.GetPointsAttr()
         codes = list(points_attr.GetTimeSamples())
         default = points_attr.Get(Usd.TimeCode.Default())
@@ -790,10 +832,12 @@ class MeshSequence(Animation):
 
         def points_at(code, what):
             value = points_attr.Get(Usd.TimeCode.Default() if code is None else code)
-            pts = np.asarray(value, dtype=float).reshape(-1, 3) if value is not None else np.zeros((0, 3))
+            pts = np.zeros((0, 3)) if value is None else np.asarray(value, dtype=float).reshape(-1, 3)
             bad = np.flatnonzero(~np.all(np.isfinite(pts), axis=1))
             if bad.size:
-                raise AnimationError(f"{path!r} {prim_path}: {what} has NaN or inf points at node(s) {_list(bad)}")
+                raise AnimationError(
+                    f"{path!r} {prim_path}: {what} has NaN or inf points at node(s) {_list(bad)}"
+                )
             return pts
 
         def topology_at(code):
@@ -812,10 +856,15 @@ class MeshSequence(Animation):
             what = "the default value" if code is None else f"time sample {code:g} (frame {i})"
             pts = points_at(code, what)
             if pts.shape[0] != rest.shape[0]:
-                raise AnimationError(f"{path!r} {prim_path}: {what} has {pts.shape[0]} points, the rest pose has {rest.shape[0]}")
+                raise AnimationError(
+                    f"{path!r} {prim_path}: {what} has {pts.shape[0]} points, "
+                    f"the rest pose has {rest.shape[0]}"
+                )
             topo = topology_at(code)
-            if (topo is None) != (ref_topo is None) or (topo is not None and not np.array_equal(topo, ref_topo)):
-                raise AnimationError(f"{path!r} {prim_path}: {what} has a topology different from the first sample")
+            if (topo is None) != (ref_topo is None) or not np.array_equal(topo, ref_topo):
+                raise AnimationError(
+                    f"{path!r} {prim_path}: {what} has a topology different from the first sample"
+                )
             frames[i] = pts.T
         times = np.array([0.0 if c is None else c / per_second for c in codes_or_default])
         cells = {}
@@ -860,7 +909,9 @@ class Procedural(Animation):
     def _call(self, f, t):
         x = np.array(f(t), dtype=float)
         if x.shape != self._X.shape:
-            raise AnimationError(f"Procedural: callable returned shape {x.shape} at t={t}, expected {self._X.shape}")
+            raise AnimationError(
+                f"Procedural: callable returned shape {x.shape} at t={t}, expected {self._X.shape}"
+            )
         return x
 
     def positions(self, t):
@@ -883,7 +934,7 @@ class Procedural(Animation):
 
 
 class TimeScaled(Animation):
-    """``animation`` played ``speed`` times faster: ``x(t) = x_a(speed t)``, ``v(t) = speed v_a(speed t)``.
+    """``animation`` played ``speed``× faster: ``x(t) = x_a(speed t)``, ``v(t) = speed v_a(speed t)``.
 
     Attributes:
         animation: the wrapped :class:`Animation`.

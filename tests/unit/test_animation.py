@@ -78,7 +78,8 @@ def assert_velocities_match_fd(anim, times, rtol=1e-6):
 
 def test_every_animation_is_an_animation():
     X = limb_points()
-    for anim in [Static(X), three_bone_rig(), MeshSequence([X, X + 1], [0, 1]), Procedural(lambda t: X)]:
+    sequence = MeshSequence([X, X + 1], [0, 1])
+    for anim in [Static(X), three_bone_rig(), sequence, Procedural(lambda t: X)]:
         assert isinstance(anim, Animation)
         assert anim.n_points == X.shape[1]
         assert anim.rest_positions.shape == (3, X.shape[1])
@@ -122,8 +123,8 @@ def test_rig_hits_keyframes_exactly():
     translations = np.array([[0, 0, 0], [0.1, 0.2, 0.3], [-0.4, 0, 0.2], [1, 1, 1.0]])
     bind_R, bind_p = axis_angle([0, 1, 0], 0.3), np.array([0.2, 0.0, -0.1])
     X = limb_points()
-    rig = Rig([Bone("b", times, rotations, translations, bind_rotation=bind_R, bind_translation=bind_p)],
-              np.ones((1, X.shape[1])), X)  # fmt: skip
+    bone = Bone("b", times, rotations, translations, bind_rotation=bind_R, bind_translation=bind_p)
+    rig = Rig([bone], np.ones((1, X.shape[1])), X)
     for k, t in enumerate(times):
         expected = rotations[k] @ bind_R.T @ (X - bind_p[:, None]) + translations[k][:, None]
         np.testing.assert_allclose(rig.positions(t), expected, rtol=0, atol=1e-14)
@@ -149,7 +150,8 @@ def test_interpolated_rotations_are_proper():
     rig = three_bone_rig()
     for t in np.linspace(-0.1, 1.3, 141):
         R = rig.world_transforms(t)[0]
-        np.testing.assert_allclose(np.swapaxes(R, -1, -2) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-13)
+        RtR = np.swapaxes(R, -1, -2) @ R
+        np.testing.assert_allclose(RtR, np.broadcast_to(np.eye(3), R.shape), atol=1e-13)
         np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-13)
 
 
@@ -223,11 +225,14 @@ def test_weight_sum_error_names_the_nodes():
     Rig(bones, W, X)
 
 
+REFLECTION = np.diag([1.0, 1.0, -1.0])
+
+
 @pytest.mark.parametrize(
     "kwargs, needle",
     [
         (dict(times=[0.0, 0.0]), "strictly increasing"),
-        (dict(times=[0.0, 1.0], rotations=np.array([np.eye(3), np.diag([1.0, 1.0, -1.0])])), r"key\(s\) \[1\]"),
+        (dict(times=[0.0, 1.0], rotations=np.array([np.eye(3), REFLECTION])), r"key\(s\) \[1\]"),
         (dict(times=[0.0, 1.0], rotations=np.array([np.eye(3), 2 * np.eye(3)])), r"key\(s\) \[1\]"),
         (dict(times=[0.0, 1.0], rotations=np.zeros((2, 4))), "zero quaternion"),
         (dict(times=[0.0, 1.0], translations=np.zeros((3, 3))), "translations"),
@@ -307,7 +312,8 @@ def test_from_files_reads_frames_at_index_over_fps(tmp_path):
         np.testing.assert_allclose(seq.positions(seq.times[f]), meshio.read(p).points.T)
     np.testing.assert_array_equal(seq.cells["tetra"], cells[0][1].T)
     rest = meshio.Mesh(np.zeros((8, 3)), cells)
-    np.testing.assert_array_equal(MeshSequence.from_files(paths, 24, rest_mesh=rest).rest_positions, 0.0)
+    from_rest = MeshSequence.from_files(paths, 24, rest_mesh=rest)
+    np.testing.assert_array_equal(from_rest.rest_positions, 0.0)
 
 
 def break_frame(path, how):
@@ -317,7 +323,8 @@ def break_frame(path, how):
     elif how == "node count":
         meshio.write(path, meshio.Mesh(np.vstack([mesh.points, [[0, 0, 0]]]), mesh.cells))
     elif how == "connectivity":
-        meshio.write(path, meshio.Mesh(mesh.points, [("tetra", np.array([[0, 1, 2, 3], [4, 5, 7, 6]]))]))
+        swapped = np.array([[0, 1, 2, 3], [4, 5, 7, 6]])
+        meshio.write(path, meshio.Mesh(mesh.points, [("tetra", swapped)]))
     elif how == "nan":
         points = mesh.points.copy()
         points[5, 1] = np.nan
@@ -399,3 +406,39 @@ def test_procedural_velocity_matches_analytic():
     for t in [0.0, 0.4, 1.7]:
         np.testing.assert_allclose(anim.velocities(t), X * 0.1 * omega * math.cos(omega * t), atol=1e-9)
     np.testing.assert_array_equal(anim.rest_positions, X)
+
+
+def test_from_usd_reads_a_tet_mesh_and_its_connectivity(tmp_path):
+    pytest.importorskip("pxr", reason="usd-core not installed")
+    from pxr import Usd, UsdGeom, Vt
+
+    path = str(tmp_path / "flesh.usdc")
+    stage = Usd.Stage.CreateNew(path)
+    tets = UsdGeom.TetMesh.Define(stage, "/flesh")
+    tets.GetTetVertexIndicesAttr().Set(Vt.Vec4iArray.FromNumpy(np.array([[0, 1, 2, 3]], np.int32)))
+    rest = np.eye(4, 3).astype(np.float32)
+    tets.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(rest))  # the default value is the rest pose
+    for code in (1, 2):
+        tets.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(rest + code), Usd.TimeCode(code))
+    stage.Save()
+    seq = MeshSequence.from_usd(path, "/flesh")
+    np.testing.assert_array_equal(seq.rest_positions, rest.T)
+    np.testing.assert_array_equal(seq.frames, [rest.T + 1, rest.T + 2])
+    np.testing.assert_array_equal(seq.cells["tetra"], [[0], [1], [2], [3]])
+
+
+def test_from_usd_without_usd_core_says_how_to_install(monkeypatch, tmp_path):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pxr", None)
+    with pytest.raises(ImportError, match="pip install usd-core"):
+        MeshSequence.from_usd(tmp_path / "x.usdc", "/m")
+
+
+def test_skinning_a_node_does_not_depend_on_the_others():
+    rig = three_bone_rig()
+    X = np.tile(rig.rest_positions, 1000)  # 60k nodes, one vectorized evaluation
+    big = Rig(rig.bones, np.tile(rig.weights, 1000), X)
+    x, v = big.positions(0.7), big.velocities(0.7)
+    np.testing.assert_allclose(x[:, : rig.n_points], rig.positions(0.7), atol=1e-14)
+    np.testing.assert_allclose(v[:, : rig.n_points], rig.velocities(0.7), atol=1e-13)
