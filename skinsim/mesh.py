@@ -29,13 +29,14 @@ from __future__ import annotations
 
 import logging
 import os
-import tempfile
+import secrets
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Optional, Sequence, Union
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 import skfem
@@ -412,7 +413,7 @@ def weld_vertices(surface: Surface, tolerance: Optional[float] = None) -> Surfac
     pairs = cKDTree(points.T).query_pairs(r=tolerance, output_type="ndarray")
     n = surface.n_points
     graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    _, label = sp.csgraph.connected_components(graph, directed=False)
+    _, label = connected_components(graph, directed=False)
     # representative of each cluster: its lowest vertex id
     representative = np.full(label.max() + 1, n, dtype=np.intp)
     np.minimum.at(representative, label, np.arange(n))
@@ -546,15 +547,18 @@ def _atomic_write(path: PathLike, write: Callable[[Path], None]) -> None:
     path = Path(path)
     suffixes = "".join(path.suffixes)
     base = path.name[: len(path.name) - len(suffixes)] if suffixes else path.name
-    fd, tmp = tempfile.mkstemp(prefix=f".{base}.tmp", suffix=suffixes,
-                               dir=path.parent if str(path.parent) else ".")
-    os.close(fd)
-    tmp = Path(tmp)
+    for _ in range(100):
+        tmp = path.parent / f".{base}.tmp{secrets.token_hex(4)}{suffixes}"
+        try:
+            # os.open applies the process umask (mkstemp would make it 0600)
+            os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
+            break
+        except FileExistsError:
+            continue
+    else:
+        raise FileExistsError(f"no free temporary name beside {path}")
     try:
         write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual permissions
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -647,7 +651,7 @@ def _axis_rows(axis: str) -> list:
 
 def capsule_tets(radius: float = 0.5, length: float = 1.0, axis: str = "z", refine: int = 2,
                  center: Sequence[float] = (0.0, 0.0, 0.0)) -> skfem.MeshTet1:
-    """A capsule: a cylinder of ``radius`` and ``length`` (m) along ``axis`` with hemispherical caps.
+    """A capsule: a cylinder of ``radius`` and ``length`` (m) along ``axis``, hemispherical caps.
 
     Total extent along the axis is ``length + 2·radius``; analytic volume
     ``π r² length + 4/3 π r³``.
@@ -724,10 +728,8 @@ def capsule_tets(radius: float = 0.5, length: float = 1.0, axis: str = "z", refi
 # procedural surfaces
 
 
-def _finish_surface(points: np.ndarray, triangles: np.ndarray, source: str,
-                    require_manifold: bool = True) -> Surface:
-    surface = Surface(points, triangles)
-    return surface.validate(source=source, require_manifold=require_manifold)
+def _finish_surface(points: np.ndarray, triangles: np.ndarray, source: str) -> Surface:
+    return Surface(points, triangles).validate(source=source)
 
 
 def triangle_strip(length: float = 1.0, width: float = 0.1, nx: int = 10, ny: int = 1,
