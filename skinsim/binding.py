@@ -1,0 +1,630 @@
+"""Binding of skin vertices to a target surface: closest points, local rebinding, normals.
+
+The skin tracks a target triangle surface (DESIGN.md 2.5). Each skin vertex is *bound* to a point on the
+target, stored as a triangle id and barycentric coordinates (:class:`Binding`), so the bound point and its
+velocity follow the target as it deforms.
+
+- :func:`bind_global` makes the first binding: the exact closest point over the whole target (a KD-tree of
+  triangle centroids proposes candidates; a distance bound certifies that none was missed).
+- :func:`rebind_local` updates a binding every step, searching only the triangles within the k-ring of the
+  currently bound triangle (a precomputed CSR neighbourhood), so a binding never jumps across a fold even
+  where the globally closest point lies across it.
+- :func:`phong_normals` gives the normal at a binding: area-weighted vertex normals interpolated with the
+  barycentric coordinates and renormalized (smooth across edges, unlike face normals).
+
+Correspondence (home point): each skin vertex also keeps a fixed *home point* ``a`` on the target, its
+binding in the rest pose. It is just a second :class:`Binding`, made once with
+``home = bind_global(skin_rest_points, target_rest_points, target_triangles)`` and never rebound; every step
+``home.points(target_points, target_triangles)`` carries it along with the deformed target and
+``home.velocities(target_velocities, target_triangles)`` gives its velocity ``v_a``.
+
+Arrays follow scikit-fem's layout: points ``(3, N)``, triangles ``(3, T)`` int. Everything that runs per time
+step is vectorized over vertices (no Python loop per vertex or triangle). This module touches no mesh
+object: neighbourhoods come in as plain CSR arrays (``skinsim.mesh.k_ring_triangles`` builds them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = [
+    "BindingError",
+    "Binding",
+    "closest_point_on_triangles",
+    "bind_global",
+    "rebind_local",
+    "vertex_normals",
+    "phong_normals",
+]
+
+# A triangle whose squared doubled area |ab x ac|^2 is below this fraction of (longest edge)^4 is
+# treated as degenerate: its face-region formula divides by ~0, so the closest point is also taken over
+# its three edges (exact for a segment-like triangle; the face result is kept where it is valid and
+# closer).
+_DEGENERATE_AREA2 = 1e-8
+
+
+class BindingError(ValueError):
+    """A skin vertex could not be bound (no target triangle within ``max_distance``)."""
+
+    def __init__(self, message, vertices=None):
+        super().__init__(message)
+        #: ids of the vertices that could not be bound, ``(m,)`` int
+        self.vertices = np.asarray([] if vertices is None else vertices, dtype=np.int64)
+
+
+def _dot(u, w):
+    return u[0] * w[0] + u[1] * w[1] + u[2] * w[2]
+
+
+def _closest_on_segments(q, a, b):
+    """Closest point of ``q`` on segment ``ab`` (all (3, n)); robust for a zero-length segment."""
+    ab = b - a
+    ab2 = _dot(ab, ab)
+    t = _dot(q - a, ab) / np.where(ab2 > 0.0, ab2, 1.0)
+    t = np.clip(t, 0.0, 1.0)
+    r = q - (a + t * ab)
+    return t, _dot(r, r)
+
+
+def _triangle_frames(a, b, c):
+    """Per-triangle quantities of the closest-point test: edges, their Gram entries, degeneracy."""
+    ab = b - a
+    ac = c - a
+    abab = _dot(ab, ab)
+    abac = _dot(ab, ac)
+    acac = _dot(ac, ac)
+    bc2 = abab - 2.0 * abac + acac
+    area2 = abab * acac - abac * abac                           # |ab x ac|^2
+    longest2 = np.maximum(np.maximum(abab, acac), bc2)
+    degenerate = ~(area2 > _DEGENERATE_AREA2 * longest2 * longest2)
+    return ab, ac, abab, abac, acac, degenerate
+
+
+def _closest_core(ap, ab, ac, abab, abac, acac, degenerate):
+    """Barycentrics ``(v, w)`` (weights of b and c) and squared distance of ``a + ap`` to each triangle.
+
+    ``ap = q - a``. Ericson's region tests with masks; the six dot products of the reference algorithm
+    reduce to two per query (``d1 = ab.ap``, ``d2 = ac.ap``) plus the triangle's Gram entries.
+    """
+    d1 = _dot(ab, ap)
+    d2 = _dot(ac, ap)
+    d3 = d1 - abab          # ab.(q - b)
+    d4 = d2 - abac          # ac.(q - b)
+    d5 = d1 - abac          # ab.(q - c)
+    d6 = d2 - acac          # ac.(q - c)
+    vc = d1 * d4 - d3 * d2
+    vb = d5 * d2 - d1 * d6
+    va = d3 * d6 - d5 * d4
+
+    # Region masks in Ericson's order; each later region applies only where no earlier one did.
+    in_a = (d1 <= 0.0) & (d2 <= 0.0)
+    in_b = (d3 >= 0.0) & (d4 <= d3)
+    in_ab = (vc <= 0.0) & (d1 >= 0.0) & (d3 <= 0.0)
+    in_c = (d6 >= 0.0) & (d5 <= d6)
+    in_ac = (vb <= 0.0) & (d2 >= 0.0) & (d6 <= 0.0)
+    in_bc = (va <= 0.0) & ((d4 - d3) >= 0.0) & ((d5 - d6) >= 0.0)
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = va + vb + vc
+        v = vb / denom
+        w = vc / denom
+        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        t_ac = d2 / (d2 - d6)
+        t_ab = d1 / (d1 - d3)
+    # a zero denominator in an edge region means a zero-length edge: any point of it will do
+    t_bc = np.where(np.isfinite(t_bc), t_bc, 0.0)
+    t_ac = np.where(np.isfinite(t_ac), t_ac, 0.0)
+    t_ab = np.where(np.isfinite(t_ab), t_ab, 0.0)
+    # Assign from the last region to the first so that the first matching region wins.
+    v = np.where(in_bc, 1.0 - t_bc, v)
+    w = np.where(in_bc, t_bc, w)
+    v = np.where(in_ac, 0.0, v)
+    w = np.where(in_ac, t_ac, w)
+    v = np.where(in_c, 0.0, v)
+    w = np.where(in_c, 1.0, w)
+    v = np.where(in_ab, t_ab, v)
+    w = np.where(in_ab, 0.0, w)
+    v = np.where(in_b, 1.0, v)
+    w = np.where(in_b, 0.0, w)
+    v = np.where(in_a, 0.0, v)
+    w = np.where(in_a, 0.0, w)
+    r = ap - v * ab - w * ac
+    dist2 = _dot(r, r)
+
+    # Degenerate triangles: the face formula divided by ~0; take the best of the three edges unless the
+    # face result is valid and closer.
+    bad = degenerate | ~np.isfinite(dist2)
+    if np.any(bad):
+        idx = np.flatnonzero(bad)
+        api, abi, aci = ap[:, idx], ab[:, idx], ac[:, idx]
+        zero = np.zeros_like(api)
+        t, best_d2 = _closest_on_segments(api, zero, abi)       # edge ab
+        best_v, best_w = t, np.zeros_like(t)
+        t, d2s = _closest_on_segments(api, zero, aci)           # edge ac
+        better = d2s < best_d2
+        best_v, best_w, best_d2 = (np.where(better, 0.0, best_v), np.where(better, t, best_w),
+                                   np.where(better, d2s, best_d2))
+        t, d2s = _closest_on_segments(api, abi, aci)            # edge bc
+        better = d2s < best_d2
+        best_v, best_w, best_d2 = (np.where(better, 1.0 - t, best_v), np.where(better, t, best_w),
+                                   np.where(better, d2s, best_d2))
+        vi, wi, di = v[idx], w[idx], dist2[idx]
+        face_ok = (np.isfinite(di) & (vi >= -1e-12) & (wi >= -1e-12) & (vi + wi <= 1.0 + 1e-12)
+                   & (di < best_d2))
+        take = idx[~face_ok]
+        v[take] = best_v[~face_ok]
+        w[take] = best_w[~face_ok]
+        dist2[take] = best_d2[~face_ok]
+    return v, w, dist2
+
+
+def closest_point_on_triangles(q, a, b, c):
+    """Exact closest point of each query point on its triangle.
+
+    Ericson's region tests (Real-Time Collision Detection, 5.1.5), vectorized with masks: the Voronoi
+    regions of the vertices, then of the edges, then the face. Degenerate triangles (needles, slivers,
+    zero area, coincident corners) are also checked against their three edges, so the result stays exact
+    where the face formula would divide by ~0.
+
+    Parameters
+    ----------
+    q, a, b, c : (3, n) float
+        Query points and the three corners of the triangle each is tested against (m).
+
+    Returns
+    -------
+    cp : (3, n) float
+        Closest points (m), ``cp = bary[0] a + bary[1] b + bary[2] c``.
+    bary : (3, n) float
+        Barycentric coordinates, each in [0, 1], summing to 1.
+    dist2 : (n,) float
+        Squared distance ``|q - cp|^2`` (m^2).
+    """
+    q = np.asarray(q, dtype=float)
+    a = np.asarray(a, dtype=float)
+    ab, ac, abab, abac, acac, degenerate = _triangle_frames(a, np.asarray(b, dtype=float),
+                                                          np.asarray(c, dtype=float))
+    v, w, dist2 = _closest_core(q - a, ab, ac, abab, abac, acac, degenerate)
+    bary = np.stack([1.0 - v - w, v, w])
+    cp = a + v * ab + w * ac
+    return cp, bary, dist2
+
+
+@dataclass
+class Binding:
+    """Points bound to a triangle surface: a triangle id and barycentric coordinates per point.
+
+    A binding is independent of where the surface is: evaluate it on any positions of the same triangle
+    mesh (the rest pose, the deformed target) with :meth:`points` and :meth:`velocities`.
+    """
+
+    #: bound triangle of each point, ``(n,)`` int; ``-1`` marks a point that could not be bound
+    #: (only produced by ``bind_global(..., on_missing='return')``, with NaN barycentrics)
+    triangle: np.ndarray
+    #: barycentric coordinates in the bound triangle, ``(3, n)`` float, dimensionless, summing to 1
+    bary: np.ndarray
+
+    def __post_init__(self):
+        self.triangle = np.asarray(self.triangle, dtype=np.int64)
+        self.bary = np.asarray(self.bary, dtype=float)
+        if self.triangle.ndim != 1 or self.bary.shape != (3, self.triangle.shape[0]):
+            raise ValueError(
+                f"Binding: triangle must be (n,) and bary (3, n); got {self.triangle.shape} and "
+                f"{self.bary.shape}")
+
+    def __len__(self):
+        return self.triangle.shape[0]
+
+    def copy(self):
+        return Binding(self.triangle.copy(), self.bary.copy())
+
+    def _interpolate(self, values, triangles):
+        corners = np.asarray(triangles)[:, self.triangle]          # (3 corners, n)
+        values = np.asarray(values)
+        return (values[:, corners[0]] * self.bary[0] + values[:, corners[1]] * self.bary[1]
+                + values[:, corners[2]] * self.bary[2])
+
+    def points(self, surface_points, triangles):
+        """Bound points on the surface, ``(3, n)`` (m), from its ``(3, N)`` points and ``(3, T)`` triangles."""
+        return self._interpolate(surface_points, triangles)
+
+    def velocities(self, surface_velocities, triangles):
+        """Velocities of the bound material points, ``(3, n)`` (m/s), the same interpolation.
+
+        This is the velocity of the surface point the binding holds (fixed triangle and barycentrics), not
+        including any sliding of the binding itself, which is what a kinematic target velocity needs.
+        """
+        return self._interpolate(surface_velocities, triangles)
+
+
+def _corners(surf_points, triangles, tri):
+    t = triangles[:, tri]
+    return surf_points[:, t[0]], surf_points[:, t[1]], surf_points[:, t[2]]
+
+
+def bind_global(q, surf_points, triangles, max_distance=None, candidates=8, on_missing="raise"):
+    """Bind each query point to its exact closest point on the whole surface.
+
+    Candidates come from a KD-tree over triangle centroids. The ``candidates`` nearest centroids are
+    tested exactly, which bounds the distance ``d_best`` from above. Every triangle lies within
+    ``R = max_t max_corner |corner - centroid_t|`` of its centroid, so only a triangle whose centroid is
+    within ``d_best + R`` can be closer; every such triangle not yet tested is tested too. The result is
+    therefore the true closest point (ties between triangles that share the closest point are broken
+    arbitrarily). The cost grows with the number of centroids in that ball: points far from a finely
+    tessellated surface, or a surface with a few huge triangles (large ``R``), cost more.
+
+    Parameters
+    ----------
+    q : (3, n) float
+        Points to bind (m).
+    surf_points : (3, N) float, triangles : (3, T) int
+        The target surface.
+    max_distance : float, optional
+        A point with no triangle within this distance (m) is not bound: it is reported.
+    candidates : int
+        Initial number of centroid candidates per point (only a speed knob: the result is exact).
+    on_missing : {'raise', 'return'}
+        ``'raise'``: raise :class:`BindingError` naming the unbound vertex ids. ``'return'``: return
+        ``(binding, missing_ids)``, with ``triangle = -1`` and NaN barycentrics for those vertices.
+
+    Returns
+    -------
+    Binding, or ``(Binding, missing (m,) int)`` with ``on_missing='return'``.
+    """
+    if on_missing not in ("raise", "return"):
+        raise ValueError(f"bind_global: on_missing must be 'raise' or 'return', got {on_missing!r}")
+    q = np.asarray(q, dtype=float)
+    surf_points = np.asarray(surf_points, dtype=float)
+    triangles = np.asarray(triangles)
+    if q.ndim != 2 or q.shape[0] != 3:
+        raise ValueError(f"bind_global: q must be (3, n), got {q.shape}")
+    if triangles.ndim != 2 or triangles.shape[0] != 3 or triangles.shape[1] == 0:
+        raise ValueError(f"bind_global: triangles must be (3, T) with T > 0, got {triangles.shape}")
+    n = q.shape[1]
+    T = triangles.shape[1]
+    corners = surf_points[:, triangles]                          # (3, 3 corners, T)
+    centroids = corners.mean(axis=1)
+    radius = np.sqrt(np.max(np.sum((corners - centroids[:, None, :]) ** 2, axis=0)))
+    tree = cKDTree(centroids.T)
+
+    best_tri = np.zeros(n, dtype=np.int64)
+    best_bary = np.zeros((3, n))
+    best_d2 = np.full(n, np.inf)
+
+    def test(rows, tri):
+        """Exact distances of pairs (rows, tri); keep the best per row (rows sorted, tri valid)."""
+        if rows.size == 0:
+            return
+        a, b, c = _corners(surf_points, triangles, tri)
+        _, bary, d2 = closest_point_on_triangles(q[:, rows], a, b, c)
+        starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
+        seg_min = np.minimum.reduceat(d2, starts)
+        owner = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, rows.size]))
+        hit = np.flatnonzero(d2 <= seg_min[owner])
+        first = hit[np.r_[True, owner[hit[1:]] != owner[hit[:-1]]]]
+        r = rows[first]
+        better = d2[first] < best_d2[r]
+        r, first = r[better], first[better]
+        best_d2[r] = d2[first]
+        best_tri[r] = tri[first]
+        best_bary[:, r] = bary[:, first]
+
+    # Phase 1: the k nearest centroids give an upper bound on each distance.
+    k = max(1, min(int(candidates), T))
+    cd, ci = tree.query(q.T, k=k)
+    cd = cd.reshape(n, k)
+    ci = ci.reshape(n, k)
+    test(np.repeat(np.arange(n), k), ci.ravel())
+    # Phase 2: a triangle can only beat d_best if its centroid is within d_best + R; test every such
+    # triangle not tested yet. Rows whose k-th centroid is already beyond that bound are certified.
+    reach = np.sqrt(best_d2) + radius
+    if max_distance is not None:
+        # beyond max_distance only "is anything within max_distance?" matters
+        reach = np.minimum(reach, float(max_distance) + radius)
+    todo = np.flatnonzero(cd[:, -1] < reach) if k < T else np.empty(0, dtype=np.int64)
+    if todo.size:
+        counts = tree.query_ball_point(q[:, todo].T, reach[todo], return_length=True)
+        # group rows by a power-of-two k >= their ball count: one padded k-NN query per group
+        bucket = np.ceil(np.log2(np.maximum(counts, 1))).astype(np.int64)
+        for e in np.unique(bucket):
+            rows = todo[bucket == e]
+            kk = int(min(2 ** e, T))
+            if kk <= k:
+                continue        # these balls hold no more centroids than phase 1 tested
+            dj, cj = tree.query(q[:, rows].T, k=kk)
+            dj = dj.reshape(rows.size, kk)[:, k:]       # the first k were tested in phase 1
+            cj = cj.reshape(rows.size, kk)[:, k:]
+            valid = dj <= reach[rows, None]
+            test(np.repeat(rows, valid.sum(axis=1)), cj[valid])
+
+    missing = np.empty(0, dtype=np.int64)
+    if max_distance is not None:
+        missing = np.flatnonzero(best_d2 > float(max_distance) ** 2)
+    if missing.size:
+        if on_missing == "raise":
+            shown = ", ".join(str(i) for i in missing[:20]) + (" ..." if missing.size > 20 else "")
+            raise BindingError(
+                f"bind_global: {missing.size} vertices have no target triangle within max_distance="
+                f"{max_distance}: vertex ids {shown}", missing)
+        best_tri[missing] = -1
+        best_bary[:, missing] = np.nan
+    binding = Binding(best_tri, best_bary)
+    if on_missing == "return":
+        return binding, missing
+    return binding
+
+
+def rebind_local(q, surf_points, triangles, binding, neighborhoods):
+    """Rebind each point to its closest point among the triangles near its current triangle.
+
+    Only the triangles in the precomputed neighbourhood of the currently bound triangle are searched
+    (``neighborhoods[t]`` = the triangles within k vertex-rings of ``t``, itself included), so the
+    binding moves continuously over the surface and never jumps across a fold to a sheet that is close in
+    space but far along the surface. The current triangle is the incumbent and keeps the binding on a tie
+    (no flicker between triangles sharing the closest point).
+
+    Vectorized over points: one flat array of (point, ring triangle) pairs; a bounding-sphere cull
+    (``|q - centroid_t| - radius_t`` against the incumbent's exact distance) drops the triangles that
+    cannot win, the survivors get the exact test, and a segmented minimum picks the winner. The result is
+    the exact closest point over the ring.
+
+    Parameters
+    ----------
+    q : (3, n) float
+        Current positions of the bound points (m).
+    surf_points : (3, N) float, triangles : (3, T) int
+        The target surface now.
+    binding : Binding
+        Current binding (every ``triangle >= 0``).
+    neighborhoods : (indptr (T + 1,), indices) int
+        CSR neighbourhood of each triangle (``skinsim.mesh.k_ring_triangles``); each row non-empty.
+
+    Returns
+    -------
+    Binding
+        A new binding (the input is not modified).
+    """
+    indptr, indices = neighborhoods
+    indptr = np.asarray(indptr)
+    indices = np.asarray(indices)
+    q = np.asarray(q, dtype=float)
+    tri = binding.triangle
+    if np.any(tri < 0):
+        raise BindingError("rebind_local: the binding has unbound vertices (triangle -1)",
+                           np.flatnonzero(tri < 0))
+    start = indptr[tri]
+    sizes = indptr[tri + 1] - start
+    n = tri.shape[0]
+    surf_points = np.asarray(surf_points, dtype=float)
+    triangles = np.asarray(triangles)
+    # the per-triangle part of the test once per triangle, then gathered per pair
+    a0, b0, c0 = (surf_points[:, triangles[0]], surf_points[:, triangles[1]],
+                  surf_points[:, triangles[2]])
+    ab, ac, abab, abac, acac, degenerate = _triangle_frames(a0, b0, c0)
+    centroid = (a0 + b0 + c0) / 3.0
+    radius = np.sqrt(np.maximum(np.maximum(_dot(a0 - centroid, a0 - centroid),
+                                           _dot(b0 - centroid, b0 - centroid)),
+                                _dot(c0 - centroid, c0 - centroid)))
+
+    # The current triangle is the incumbent; its exact distance bounds the search from above.
+    v, w, d2 = _closest_core(q - a0[:, tri], ab[:, tri], ac[:, tri], abab[tri], abac[tri],
+                             acac[tri], degenerate[tri])
+    best_tri = tri.copy()
+    best_v, best_w, best_d2 = v, w, d2
+    upper = np.sqrt(d2) * (1.0 + 1e-9) + 1e-300
+
+    # All (point, ring triangle) pairs, flat: pair j belongs to point rows[j]. (np.take is several
+    # times faster than fancy indexing along the second axis.)
+    seg_start = np.cumsum(sizes) - sizes
+    rows = np.repeat(np.arange(n), sizes)
+    cand = np.take(indices, np.arange(rows.size) + np.repeat(start - seg_start, sizes))
+    # Cheap cull: a triangle lies within radius_t of its centroid, so it cannot beat the incumbent if
+    # |q - centroid_t| - radius_t > upper. Only the survivors get the exact test.
+    dq = np.repeat(q, sizes, axis=1) - np.take(centroid, cand, axis=1)
+    reach = np.repeat(upper, sizes) + np.take(radius, cand)
+    keep = np.flatnonzero(_dot(dq, dq) <= reach * reach)
+    rows, cand = np.take(rows, keep), np.take(cand, keep)
+    if rows.size:
+        v, w, d2 = _closest_core(np.take(q, rows, axis=1) - np.take(a0, cand, axis=1),
+                                 np.take(ab, cand, axis=1), np.take(ac, cand, axis=1),
+                                 np.take(abab, cand), np.take(abac, cand), np.take(acac, cand),
+                                 np.take(degenerate, cand))
+        starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
+        seg_min = np.minimum.reduceat(d2, starts)
+        owner = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, rows.size]))
+        hit = np.flatnonzero(d2 <= seg_min[owner])
+        first = hit[np.r_[True, owner[hit[1:]] != owner[hit[:-1]]]]
+        r = rows[first]
+        better = d2[first] < best_d2[r]
+        r, first = r[better], first[better]
+        best_d2[r] = d2[first]
+        best_tri[r] = tri[first]
+        best_bary[:, r] = bary[:, first]
+
+    # Phase 1: the k nearest centroids give an upper bound on each distance.
+    k = max(1, min(int(candidates), T))
+    cd, ci = tree.query(q.T, k=k)
+    cd = cd.reshape(n, k)
+    ci = ci.reshape(n, k)
+    test(np.repeat(np.arange(n), k), ci.ravel())
+    # Phase 2: a triangle can only beat d_best if its centroid is within d_best + R; test every such
+    # triangle not tested yet. Rows whose k-th centroid is already beyond that bound are certified.
+    reach = np.sqrt(best_d2) + radius
+    if max_distance is not None:
+        # beyond max_distance only "is anything within max_distance?" matters
+        reach = np.minimum(reach, float(max_distance) + radius)
+    todo = np.flatnonzero(cd[:, -1] < reach) if k < T else np.empty(0, dtype=np.int64)
+    if todo.size:
+        counts = tree.query_ball_point(q[:, todo].T, reach[todo], return_length=True)
+        # group rows by a power-of-two k >= their ball count: one padded k-NN query per group
+        bucket = np.ceil(np.log2(np.maximum(counts, 1))).astype(np.int64)
+        for e in np.unique(bucket):
+            rows = todo[bucket == e]
+            kk = int(min(2 ** e, T))
+            if kk <= k:
+                continue        # these balls hold no more centroids than phase 1 tested
+            dj, cj = tree.query(q[:, rows].T, k=kk)
+            dj = dj.reshape(rows.size, kk)[:, k:]       # the first k were tested in phase 1
+            cj = cj.reshape(rows.size, kk)[:, k:]
+            valid = dj <= reach[rows, None]
+            test(np.repeat(rows, valid.sum(axis=1)), cj[valid])
+
+    missing = np.empty(0, dtype=np.int64)
+    if max_distance is not None:
+        missing = np.flatnonzero(best_d2 > float(max_distance) ** 2)
+    if missing.size:
+        if on_missing == "raise":
+            shown = ", ".join(str(i) for i in missing[:20]) + (" ..." if missing.size > 20 else "")
+            raise BindingError(
+                f"bind_global: {missing.size} vertices have no target triangle within max_distance="
+                f"{max_distance}: vertex ids {shown}", missing)
+        best_tri[missing] = -1
+        best_bary[:, missing] = np.nan
+    binding = Binding(best_tri, best_bary)
+    if on_missing == "return":
+        return binding, missing
+    return binding
+
+
+def rebind_local(q, surf_points, triangles, binding, neighborhoods):
+    """Rebind each point to its closest point among the triangles near its current triangle.
+
+    Only the triangles in the precomputed neighbourhood of the currently bound triangle are searched
+    (``neighborhoods[t]`` = the triangles within k vertex-rings of ``t``, itself included), so the
+    binding moves continuously over the surface and never jumps across a fold to a sheet that is close in
+    space but far along the surface. The current triangle is the incumbent and keeps the binding on a tie
+    (no flicker between triangles sharing the closest point).
+
+    Vectorized over points: one flat array of (point, ring triangle) pairs; a bounding-sphere cull
+    (``|q - centroid_t| - radius_t`` against the incumbent's exact distance) drops the triangles that
+    cannot win, the survivors get the exact test, and a segmented minimum picks the winner. The result is
+    the exact closest point over the ring.
+
+    Parameters
+    ----------
+    q : (3, n) float
+        Current positions of the bound points (m).
+    surf_points : (3, N) float, triangles : (3, T) int
+        The target surface now.
+    binding : Binding
+        Current binding (every ``triangle >= 0``).
+    neighborhoods : (indptr (T + 1,), indices) int
+        CSR neighbourhood of each triangle (``skinsim.mesh.k_ring_triangles``); each row non-empty.
+
+    Returns
+    -------
+    Binding
+        A new binding (the input is not modified).
+    """
+    indptr, indices = neighborhoods
+    indptr = np.asarray(indptr)
+    indices = np.asarray(indices)
+    q = np.asarray(q, dtype=float)
+    tri = binding.triangle
+    if np.any(tri < 0):
+        raise BindingError("rebind_local: the binding has unbound vertices (triangle -1)",
+                           np.flatnonzero(tri < 0))
+    start = indptr[tri]
+    sizes = indptr[tri + 1] - start
+    n = tri.shape[0]
+    surf_points = np.asarray(surf_points, dtype=float)
+    triangles = np.asarray(triangles)
+    # the per-triangle part of the test once per triangle, then gathered per pair
+    a0, b0, c0 = (surf_points[:, triangles[0]], surf_points[:, triangles[1]],
+                  surf_points[:, triangles[2]])
+    ab, ac, abab, abac, acac, degenerate = _triangle_frames(a0, b0, c0)
+    centroid = (a0 + b0 + c0) / 3.0
+    radius = np.sqrt(np.maximum(np.maximum(_dot(a0 - centroid, a0 - centroid),
+                                           _dot(b0 - centroid, b0 - centroid)),
+                                _dot(c0 - centroid, c0 - centroid)))
+
+    # The current triangle is the incumbent; its exact distance bounds the search from above.
+    v, w, d2 = _closest_core(q - a0[:, tri], ab[:, tri], ac[:, tri], abab[tri], abac[tri],
+                             acac[tri], degenerate[tri])
+    best_tri = tri.copy()
+    best_v, best_w, best_d2 = v, w, d2
+    upper = np.sqrt(d2) * (1.0 + 1e-9) + 1e-300
+
+    # All (point, ring triangle) pairs, flat: pair j belongs to point rows[j].
+    seg_start = np.cumsum(sizes) - sizes
+    rows = np.repeat(np.arange(n), sizes)
+    cand = indices[np.arange(rows.size) + np.repeat(start - seg_start, sizes)]
+    # Cheap cull: a triangle lies within radius_t of its centroid, so it cannot beat the incumbent if
+    # |q - centroid_t| - radius_t > upper. Only the survivors get the exact test.
+    dq = q[:, rows] - centroid[:, cand]
+    keep = np.flatnonzero(_dot(dq, dq) <= (upper[rows] + radius[cand]) ** 2)
+    rows, cand = rows[keep], cand[keep]
+    if rows.size:
+        v, w, d2 = _closest_core(q[:, rows] - a0[:, cand], ab[:, cand], ac[:, cand], abab[cand],
+                                 abac[cand], acac[cand], degenerate[cand])
+        starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
+        seg_min = np.minimum.reduceat(d2, starts)
+        hit = np.flatnonzero(d2 <= np.repeat(seg_min, np.diff(np.r_[starts, rows.size])))
+        # the first minimising pair of each point (hit is sorted by point)
+        first = hit[np.r_[True, rows[hit[1:]] != rows[hit[:-1]]]]
+        r = rows[first]
+        # strictly better only: on a tie the binding stays where it is
+        better = d2[first] < best_d2[r]
+        r, first = r[better], first[better]
+        best_tri[r] = cand[first]
+        best_v[r] = v[first]
+        best_w[r] = w[first]
+    return Binding(best_tri, np.stack([1.0 - best_v - best_w, best_v, best_w]))
+
+
+def vertex_normals(surf_points, triangles):
+    """Area-weighted unit vertex normals, ``(3, N)``: sum of incident face cross products, normalized.
+
+    A vertex with no incident triangle of nonzero area gets a zero normal.
+    """
+    surf_points = np.asarray(surf_points, dtype=float)
+    triangles = np.asarray(triangles)
+    a, b, c = surf_points[:, triangles[0]], surf_points[:, triangles[1]], surf_points[:, triangles[2]]
+    face = np.cross(b - a, c - a, axis=0)                      # |face| = 2 area
+    N = surf_points.shape[1]
+    normals = np.empty((3, N))
+    idx = triangles.ravel()
+    for i in range(3):
+        normals[i] = np.bincount(idx, weights=np.tile(face[i], 3), minlength=N)
+    norm = np.sqrt(_dot(normals, normals))
+    return normals / np.where(norm > 0.0, norm, 1.0)
+
+
+_vertex_normals = vertex_normals
+
+
+def phong_normals(surf_points, triangles, binding, vertex_normals=None):
+    """Unit normals at the bound points, interpolated from vertex normals (Phong) and renormalized.
+
+    Parameters
+    ----------
+    surf_points : (3, N) float, triangles : (3, T) int
+        The target surface.
+    binding : Binding
+    vertex_normals : (3, N) float, optional
+        Precomputed unit vertex normals (e.g. shared by several bindings in one step); by default the
+        area-weighted normals of :func:`vertex_normals`.
+
+    Returns
+    -------
+    (3, n) float
+        Unit normals. Where the interpolated normal vanishes (opposite vertex normals, a degenerate
+        patch), the bound triangle's face normal is used; where that vanishes too, the normal is zero.
+    """
+    if vertex_normals is None:
+        vertex_normals = _vertex_normals(surf_points, triangles)
+    nrm = binding._interpolate(vertex_normals, triangles)
+    length = np.sqrt(_dot(nrm, nrm))
+    weak = length <= 1e-12
+    if np.any(weak):
+        idx = np.flatnonzero(weak)
+        a, b, c = _corners(np.asarray(surf_points, dtype=float), np.asarray(triangles),
+                           binding.triangle[idx])
+        face = np.cross(b - a, c - a, axis=0)
+        nrm[:, idx] = face
+        length[idx] = np.sqrt(_dot(face, face))
+    return nrm / np.where(length > 0.0, length, 1.0)

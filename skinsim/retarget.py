@@ -1,0 +1,296 @@
+"""Rest-state retargeting: the rest shapes of flesh tets and skin triangles follow the animation.
+
+DESIGN.md 2.4 (flesh) and 2.5 (skin), step 3 of the hybrid integrator. The elastic forces then measure
+only the deviation from the animated shape, so secondary motion is a free oscillation about a moving rest
+state instead of being bled off by goal springs.
+
+Flesh (:func:`retarget_tets`): with the animated edge matrix ``Ds_anim`` and the original rest ``Dm0``,
+``F_a = Ds_anim Dm0^-1 = R_a S_a`` (polar); the target rest is the animated shape with its rotation removed,
+``Dm* = S_a Dm0``, and the rest is blended toward it, ``Dm <- Dm + alpha (Dm* - Dm)`` with
+``alpha = 1 - exp(-dt / tau)`` (:func:`alpha_from_tau`). Starting from ``Dm = Dm0`` every rest stays of the
+form ``S Dm0`` with ``S`` symmetric positive definite (a convex combination of such), hence rotation-free
+with ``det Dm > 0``. Where the animated shape is inverted (``det F_a < 0``) the polar stretch is
+indefinite and ``S_a Dm0`` would be an inverted rest; the target stretch is then the positive square root
+of the animated *metric*, ``sqrt(F_a^T F_a)`` (the stretch of the animated shape's mirror image: same edge
+lengths and angles), which equals ``S_a`` wherever the animation is not inverted. Principal stretches of
+the target are floored at ``min_stretch`` so that a flat or collapsed animated tet still gives an
+invertible rest.
+
+Energy guard (:func:`limit_retarget_energy`): a retarget step must not inject elastic energy beyond what
+the caller budgets for it (the work the animation does; zero when the animation is held still). Per
+element, a step that would add more is scaled back by bisection on the blend factor.
+
+Skin (:func:`target_metric`, :func:`retarget_metric`, :func:`dm_from_metric`): a triangle's rest is kept as
+its metric ``G = Dm^T Dm`` (2x2), blended toward the metric of the triangle that its three bound points form
+on the target, and ``Dm`` is rebuilt rotation-free as the upper-triangular Cholesky factor of ``G``.
+
+Layout: matrix indices lead, elements trail: ``Dm`` is ``(3, 3, E)`` for tets and ``(2, 2, T)`` for
+triangles (DESIGN.md / docs/architecture.md). Everything is vectorized over elements. Lengths in m.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "alpha_from_tau",
+    "retarget_tets",
+    "limit_retarget_energy",
+    "metric",
+    "target_metric",
+    "retarget_metric",
+    "dm_from_metric",
+]
+
+
+def _lead(A):
+    """(d, d, ...) -> (..., d, d) for numpy's batched linear algebra."""
+    return np.moveaxis(np.moveaxis(A, 0, -1), 0, -1)
+
+
+def _trail(A):
+    """(..., d, d) -> (d, d, ...)."""
+    return np.moveaxis(np.moveaxis(A, -1, 0), -1, 0)
+
+
+def _alpha(alpha, count, name="alpha"):
+    alpha = np.asarray(alpha, dtype=float)
+    if alpha.ndim not in (0, 1) or (alpha.ndim == 1 and alpha.shape[0] != count):
+        raise ValueError(f"{name} must be a scalar or per element ({count},), got shape {alpha.shape}")
+    if np.any(~np.isfinite(alpha) | (alpha < 0.0) | (alpha > 1.0)):
+        raise ValueError(f"{name} must lie in [0, 1]")
+    return alpha
+
+
+def alpha_from_tau(dt, tau):
+    """Blend factor of one retarget step: ``alpha = 1 - exp(-dt / tau)``.
+
+    ``tau = 0`` retargets at once (``alpha = 1``); ``tau = inf`` never (``alpha = 0``).
+
+    Parameters
+    ----------
+    dt : float
+        Step (s), > 0.
+    tau : scalar or array float
+        Time constant(s) (s), in [0, inf]; per-element arrays give per-element factors.
+    """
+    tau = np.asarray(tau, dtype=float)
+    if not (np.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"alpha_from_tau: dt must be positive and finite, got {dt}")
+    if np.any(np.isnan(tau) | (tau < 0.0)):
+        raise ValueError("alpha_from_tau: tau must be in [0, inf] (s)")
+    with np.errstate(divide="ignore"):
+        alpha = -np.expm1(-dt / tau)
+    return alpha[()] if alpha.ndim == 0 else alpha
+
+
+def _stretch_target(F, min_stretch):
+    """Positive stretch ``sqrt(F^T F)`` of each ``(..., 3, 3)`` F, principal values floored."""
+    _, sigma, Vt = np.linalg.svd(F)
+    sigma = np.maximum(sigma, min_stretch)
+    return np.einsum("...ki,...k,...kj->...ij", Vt, sigma, Vt)
+
+
+def retarget_tets(Dm, Dm0, Ds_anim, alpha, min_stretch=1e-3):
+    """One retarget step of tet rest matrices toward the rotation-free animated shape.
+
+    ``F_a = Ds_anim Dm0^-1``, target stretch ``S* = sqrt(F_a^T F_a)`` (the polar stretch ``S_a`` when
+    ``det F_a > 0``), ``Dm* = S* Dm0``, and ``Dm <- Dm + alpha (Dm* - Dm)``.
+
+    Parameters
+    ----------
+    Dm : (3, 3, E) float
+        Current rest edge matrices (m).
+    Dm0 : (3, 3, E) float
+        Original rest edge matrices (m), ``det > 0``.
+    Ds_anim : (3, 3, E) float
+        Edge matrices of the animated shape now (m).
+    alpha : scalar or (E,) float in [0, 1]
+        Blend factor (:func:`alpha_from_tau`).
+    min_stretch : float
+        Floor of the target's principal stretches (dimensionless): a collapsed animated tet gives a rest
+        that thin, not a singular one.
+
+    Returns
+    -------
+    (3, 3, E) float
+        The new rest matrices. If ``Dm Dm0^-1`` is symmetric positive definite (true of every rest this
+        function makes from ``Dm0``), so is the result's. For any other ``Dm`` whose plain blend would
+        reach ``det <= 0`` (e.g. a rest carrying a large rotation), the blend is done on the positive
+        stretches instead, so ``det Dm > 0`` always holds.
+    """
+    Dm = np.asarray(Dm, dtype=float)
+    Dm0 = np.asarray(Dm0, dtype=float)
+    Ds_anim = np.asarray(Ds_anim, dtype=float)
+    if Dm.shape[:2] != (3, 3) or Dm0.shape != Dm.shape or Ds_anim.shape != Dm.shape:
+        raise ValueError(f"retarget_tets: Dm, Dm0, Ds_anim must all be (3, 3, E); got {Dm.shape}, "
+                         f"{Dm0.shape}, {Ds_anim.shape}")
+    E = Dm.shape[2]
+    alpha = _alpha(alpha, E)
+    if not min_stretch > 0.0:
+        raise ValueError(f"retarget_tets: min_stretch must be > 0, got {min_stretch}")
+    Dm0_l = _lead(Dm0)
+    Dm0_inv = np.linalg.inv(Dm0_l)
+    F_a = _lead(Ds_anim) @ Dm0_inv
+    target = _trail(_stretch_target(F_a, min_stretch) @ Dm0_l)
+    new = Dm + alpha * (target - Dm)
+    det_new = np.linalg.det(_lead(new))
+    bad = ~(det_new > 0.0)
+    if np.any(bad):
+        # Blend the positive stretches (SPD + SPD stays SPD) where the plain blend would invert.
+        idx = np.flatnonzero(bad)
+        S_now = _stretch_target(_lead(Dm[:, :, idx]) @ Dm0_inv[idx], min_stretch)
+        S_tgt = _lead(target[:, :, idx]) @ Dm0_inv[idx]
+        a = alpha if alpha.ndim == 0 else alpha[idx, None, None]
+        new[:, :, idx] = _trail((S_now + a * (S_tgt - S_now)) @ Dm0_l[idx])
+    return new
+
+
+def limit_retarget_energy(energy_fn, Dm_old, Dm_new, budget, iterations=12, energy_old=None):
+    """Scale back, per element, retarget steps that would add more elastic energy than budgeted.
+
+    The step of element ``e`` is ``Dm_old + beta_e (Dm_new - Dm_old)``; ``beta_e = 1`` where
+    ``E_e(Dm_new) - E_e(Dm_old) <= budget_e``, otherwise the largest ``beta`` found by ``iterations``
+    bisection steps on ``[0, 1]`` with an energy increase within budget (``beta = 0``, no step, always
+    qualifies). Cheap: two energy evaluations for all elements (one if ``energy_old`` is given), then
+    ``iterations`` evaluations on the offending elements only.
+
+    Parameters
+    ----------
+    energy_fn : callable ``(Dm (d, d, m), elements (m,) int) -> (m,) float``
+        Elastic energy (J) of the listed elements with the given rest matrices, at the current positions,
+        e.g. ``lambda Dm, e: V0(Dm) * material.energy(Ds[:, :, e] @ inv(Dm))``. Non-finite energies
+        count as over budget.
+    Dm_old, Dm_new : (d, d, E) float
+        Rest matrices before and after the retarget step (m).
+    budget : scalar or (E,) float, >= 0
+        Energy each element's step may add (J): the work the animation does on it; ``0`` makes the
+        retargeting energy non-increasing.
+    iterations : int
+        Bisection steps (the step is resolved to ``2**-iterations``).
+    energy_old : (E,) float, optional
+        ``energy_fn(Dm_old, all elements)`` if already known.
+
+    Returns
+    -------
+    Dm : (d, d, E) float
+        The limited rest matrices.
+    beta : (E,) float
+        The fraction of each element's step that was kept, in [0, 1].
+    """
+    Dm_old = np.asarray(Dm_old, dtype=float)
+    Dm_new = np.asarray(Dm_new, dtype=float)
+    if Dm_old.shape != Dm_new.shape or Dm_old.ndim != 3:
+        raise ValueError(f"limit_retarget_energy: Dm_old and Dm_new must be (d, d, E) of equal shape, "
+                         f"got {Dm_old.shape} and {Dm_new.shape}")
+    E = Dm_old.shape[2]
+    budget = np.broadcast_to(np.asarray(budget, dtype=float), (E,))
+    if np.any(~(budget >= 0.0)):
+        raise ValueError("limit_retarget_energy: budget must be >= 0 (J)")
+    every = np.arange(E)
+    e_old = energy_fn(Dm_old, every) if energy_old is None else np.asarray(energy_old, dtype=float)
+    e_new = energy_fn(Dm_new, every)
+    beta = np.ones(E)
+    over = np.flatnonzero(~(e_new - e_old <= budget))
+    if over.size == 0:
+        return Dm_new.copy(), beta
+    step = Dm_new[:, :, over] - Dm_old[:, :, over]
+    lo = np.zeros(over.size)
+    hi = np.ones(over.size)
+    for _ in range(int(iterations)):
+        mid = 0.5 * (lo + hi)
+        e_mid = energy_fn(Dm_old[:, :, over] + mid * step, over)
+        ok = e_mid - e_old[over] <= budget[over]
+        lo = np.where(ok, mid, lo)
+        hi = np.where(ok, hi, mid)
+    beta[over] = lo
+    Dm = Dm_new.copy()
+    Dm[:, :, over] = Dm_old[:, :, over] + lo * step
+    return Dm, beta
+
+
+def metric(Dm):
+    """Metric ``G = Dm^T Dm`` of edge matrices ``(k, d, ...)`` -> ``(d, d, ...)`` (m^2)."""
+    Dm = np.asarray(Dm, dtype=float)
+    return np.einsum("ki...,kj...->ij...", Dm, Dm)
+
+
+def target_metric(corner_points):
+    """Metric of the triangles formed by bound points on the target.
+
+    Parameters
+    ----------
+    corner_points : (3, 3, T) float
+        ``[coordinate, corner, triangle]``: the target points bound to each skin triangle's three
+        vertices (m), e.g. ``bound_points[:, skin_triangles]`` for bound points ``(3, n_skin)``.
+
+    Returns
+    -------
+    (2, 2, T) float
+        ``G* = E^T E`` with ``E = [p1 - p0, p2 - p0]`` (m^2).
+    """
+    corner_points = np.asarray(corner_points, dtype=float)
+    if corner_points.ndim != 3 or corner_points.shape[:2] != (3, 3):
+        raise ValueError(f"target_metric: corner_points must be (3, 3, T), got {corner_points.shape}")
+    edges = corner_points[:, 1:, :] - corner_points[:, :1, :]   # (3, 2, T)
+    return metric(edges)
+
+
+def retarget_metric(G, G_target, alpha):
+    """One retarget step of skin metrics: ``G <- G + alpha (G* - G)`` (a convex blend: stays SPD).
+
+    Parameters
+    ----------
+    G, G_target : (2, 2, T) float
+        Current and target metrics (m^2).
+    alpha : scalar or (T,) float in [0, 1]
+    """
+    G = np.asarray(G, dtype=float)
+    G_target = np.asarray(G_target, dtype=float)
+    if G.shape != G_target.shape or G.shape[:2] != (2, 2):
+        raise ValueError(f"retarget_metric: G and G_target must be (2, 2, T), got {G.shape}, "
+                         f"{G_target.shape}")
+    alpha = _alpha(alpha, G.shape[2])
+    return G + alpha * (G_target - G)
+
+
+def dm_from_metric(G, floor=1e-4):
+    """Rotation-free rest matrix from a metric: the upper-triangular Cholesky factor, closed form.
+
+    ``Dm = [[sqrt(G11), G12 / sqrt(G11)], [0, sqrt(G22 - G12^2 / G11)]]``, so ``Dm^T Dm = G``: the first
+    rest edge lies along the local x axis.
+
+    Parameters
+    ----------
+    G : (2, 2, T) float
+        Metrics (m^2), symmetric (the mean of the off-diagonal entries is used).
+    floor : float
+        Near-degenerate metrics are clamped: each pivot (the length of edge 1, and the height of the
+        triangle over edge 1) is at least ``floor`` times the triangle's rms edge length
+        ``sqrt(tr G / 2)``. Where no clamp is active the factor is exact.
+
+    Returns
+    -------
+    (2, 2, T) float
+        Upper-triangular ``Dm`` with a positive diagonal (m).
+    """
+    G = np.asarray(G, dtype=float)
+    if G.ndim != 3 or G.shape[:2] != (2, 2):
+        raise ValueError(f"dm_from_metric: G must be (2, 2, T), got {G.shape}")
+    g11, g22 = G[0, 0], G[1, 1]
+    g12 = 0.5 * (G[0, 1] + G[1, 0])
+    scale2 = 0.5 * (g11 + g22)
+    bad = ~(np.isfinite(scale2) & (scale2 > 0.0))
+    if np.any(bad):
+        raise ValueError(f"dm_from_metric: metrics of triangles {np.flatnonzero(bad)[:20].tolist()} are "
+                         "zero or not finite")
+    min2 = floor * floor * scale2
+    g11 = np.maximum(g11, min2)
+    d11 = np.sqrt(g11)
+    d12 = g12 / d11
+    d22 = np.sqrt(np.maximum(g22 - d12 * d12, min2))
+    Dm = np.zeros_like(G)
+    Dm[0, 0] = d11
+    Dm[0, 1] = d12
+    Dm[1, 1] = d22
+    return Dm
