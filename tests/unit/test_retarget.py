@@ -1,0 +1,260 @@
+"""Rest-state retargeting: rotation-free targets, time constants, det > 0, metrics, the energy guard."""
+
+import numpy as np
+import pytest
+from scipy.linalg import polar
+
+from skinsim.retarget import (
+    alpha_from_tau,
+    dm_from_metric,
+    limit_retarget_energy,
+    metric,
+    retarget_metric,
+    retarget_tets,
+    target_metric,
+)
+
+
+def lead(A):
+    return np.moveaxis(A, -1, 0)
+
+
+def trail(A):
+    return np.moveaxis(A, 0, -1)
+
+
+def random_rotations(rng, count):
+    Q, R = np.linalg.qr(rng.normal(size=(count, 3, 3)))
+    Q = Q * np.sign(np.diagonal(R, axis1=1, axis2=2))[:, None, :]
+    Q[np.linalg.det(Q) < 0, :, 0] *= -1
+    return Q
+
+
+def deformation(rng, count):
+    """F = R S: a random rotation R and an SPD stretch S with principal stretches in [0.5, 2]."""
+    V = random_rotations(rng, count)
+    S = V @ (rng.uniform(0.5, 2.0, (count, 3))[:, :, None] * np.swapaxes(V, 1, 2))
+    return random_rotations(rng, count), S
+
+
+def tets(count, seed=0):
+    """Rest matrices Dm0 and an animated shape Ds = R S Dm0."""
+    rng = np.random.default_rng(seed)
+    Dm0 = trail(np.eye(3) + 0.2 * rng.normal(size=(count, 3, 3)))
+    R, S = deformation(rng, count)
+    return Dm0, trail(R @ S @ lead(Dm0)), R, S
+
+
+def test_alpha_from_tau_limits_and_arrays():
+    assert alpha_from_tau(0.01, 0.0) == 1.0
+    assert alpha_from_tau(0.01, np.inf) == 0.0
+    assert alpha_from_tau(0.01, 0.1) == pytest.approx(1 - np.exp(-0.1), rel=1e-15)
+    np.testing.assert_allclose(alpha_from_tau(0.5, np.array([0.0, 1.0, np.inf])), [1.0, 1 - np.exp(-0.5), 0.0])
+    with pytest.raises(ValueError, match="tau"):
+        alpha_from_tau(0.01, -1.0)
+
+
+def test_tau_zero_reproduces_the_rotation_free_animated_shape():
+    Dm0, Ds, R, _ = tets(50)
+    Dm = retarget_tets(Dm0, Dm0, Ds, alpha_from_tau(0.01, 0.0))
+    F = lead(Ds) @ np.linalg.inv(lead(Dm))            # the animated shape against the new rest ...
+    np.testing.assert_allclose(F, R, atol=1e-10)      # ... is a pure rotation: the polar R_a
+    R_ref = np.array([polar(f)[0] for f in lead(Ds) @ np.linalg.inv(lead(Dm0))])
+    np.testing.assert_allclose(F, R_ref, atol=1e-10)
+
+
+def test_tau_infinite_changes_nothing():
+    Dm0, Ds, _, _ = tets(20, seed=1)
+    Dm = retarget_tets(Dm0, Dm0, Ds, 1.0)
+    Dm_mid = Dm0 + 0.4 * (Dm - Dm0)
+    np.testing.assert_array_equal(retarget_tets(Dm_mid, Dm0, Ds, alpha_from_tau(0.01, np.inf)), Dm_mid)
+
+
+def test_retargeted_rest_is_rotation_free_with_positive_determinant():
+    rng = np.random.default_rng(2)
+    Dm0, _, _, _ = tets(40, seed=2)
+    Dm = Dm0.copy()
+    alpha = rng.uniform(0.05, 0.9, 40)                # per-element time constants
+    for _ in range(10):                               # a changing animation
+        R, S = deformation(rng, 40)
+        Dm = retarget_tets(Dm, Dm0, trail(R @ S @ lead(Dm0)), alpha)
+        S = lead(Dm) @ np.linalg.inv(lead(Dm0))
+        np.testing.assert_allclose(S, np.swapaxes(S, 1, 2), atol=1e-12)   # Dm Dm0^-1 symmetric
+        assert np.all(np.linalg.eigvalsh(0.5 * (S + np.swapaxes(S, 1, 2))) > 0)   # ... and SPD
+        assert np.all(np.linalg.det(lead(Dm)) > 0)
+
+
+def test_repeated_retarget_converges_geometrically_to_the_target():
+    Dm0, Ds, _, S = tets(10, seed=3)
+    target = trail(S @ lead(Dm0))
+    Dm, alpha = Dm0.copy(), 0.3
+    for k in range(1, 30):
+        Dm = retarget_tets(Dm, Dm0, Ds, alpha)
+        np.testing.assert_allclose(Dm - target, (1 - alpha) ** k * (Dm0 - target), atol=1e-12)
+
+
+def test_inverted_animation_keeps_det_positive_and_the_animated_metric():
+    Dm0, Ds, _, _ = tets(30, seed=4)
+    mirror = np.diag([1.0, 1.0, -1.0])
+    Ds_inverted = trail(mirror @ lead(Ds))            # det F_a < 0: S_a indefinite
+    for alpha in (0.3, 1.0):
+        Dm = retarget_tets(Dm0, Dm0, Ds_inverted, alpha)
+        assert np.all(np.linalg.det(lead(Dm)) > 0)
+    # at alpha = 1 the rest has the animated shape's metric (edge lengths and angles)
+    np.testing.assert_allclose(metric(Dm), metric(Ds_inverted), rtol=1e-10, atol=1e-12)
+
+
+def test_collapsed_animation_gives_a_floored_invertible_rest():
+    Dm0, Ds, _, _ = tets(5, seed=5)
+    Ds_flat = Ds.copy()
+    Ds_flat[2] = 0.0                                 # every animated tet flattened into z = 0
+    Dm = retarget_tets(Dm0, Dm0, Ds_flat, 1.0, min_stretch=1e-3)
+    S = lead(Dm) @ np.linalg.inv(lead(Dm0))
+    assert np.all(np.linalg.eigvalsh(S) >= 1e-3 * (1 - 1e-9))
+    assert np.all(np.linalg.det(lead(Dm)) > 0)
+
+
+def test_blend_from_a_rotated_rest_never_inverts():
+    # a rest that carries a 179 degree rotation: the plain blend toward S* Dm0 would cross det = 0
+    Dm0, Ds, _, _ = tets(8, seed=6)
+    c, s = np.cos(np.radians(179)), np.sin(np.radians(179))
+    Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    Dm_rotated = trail(Rz @ lead(Dm0))
+    target = retarget_tets(Dm0, Dm0, Ds, 1.0)
+    plain_inverts = False
+    for alpha in np.linspace(0.0, 1.0, 11):
+        plain = Dm_rotated + alpha * (target - Dm_rotated)
+        plain_inverts |= bool(np.any(np.linalg.det(lead(plain)) <= 0))
+        Dm = retarget_tets(Dm_rotated, Dm0, Ds, alpha)
+        assert np.all(np.linalg.det(lead(Dm)) > 0)
+    assert plain_inverts                               # the case the fallback is for did occur
+
+
+# ------------------------------------------------------------------------------------------ skin
+
+
+def random_metrics(count, seed=7):
+    rng = np.random.default_rng(seed)
+    edges = rng.normal(size=(3, 2, count))             # two edge vectors in 3D
+    return metric(edges), edges
+
+
+def test_dm_from_metric_reproduces_the_metric_and_is_upper_triangular():
+    G, _ = random_metrics(100)
+    Dm = dm_from_metric(G)
+    np.testing.assert_allclose(metric(Dm), G, rtol=1e-12, atol=1e-14)
+    np.testing.assert_array_equal(Dm[1, 0], 0.0)
+    assert np.all(Dm[0, 0] > 0) and np.all(Dm[1, 1] > 0)
+
+
+def test_dm_from_metric_is_rotation_free():
+    _, edges = random_metrics(20, seed=8)
+    R = random_rotations(np.random.default_rng(8), 20)
+    rotated = trail(R @ lead(edges))
+    np.testing.assert_allclose(dm_from_metric(metric(rotated)), dm_from_metric(metric(edges)), atol=1e-12)
+
+
+def test_dm_from_metric_clamps_degenerate_metrics_to_the_floor():
+    e1 = np.array([1.0, 2.0, 0.5])
+    edges = np.stack([np.stack([e1, 3 * e1], axis=1),              # collinear edges: zero area
+                      np.stack([0 * e1, e1], axis=1)], axis=-1)    # a zero-length first edge
+    G = metric(edges)
+    floor = 1e-4
+    Dm = dm_from_metric(G, floor=floor)
+    scale = np.sqrt(0.5 * (G[0, 0] + G[1, 1]))
+    assert np.all(np.isfinite(Dm))
+    np.testing.assert_allclose(np.minimum(Dm[0, 0], Dm[1, 1]), floor * scale, rtol=1e-6)
+    assert np.all(np.linalg.det(lead(Dm)) > 0)
+    with pytest.raises(ValueError, match="triangles"):
+        dm_from_metric(np.zeros((2, 2, 3)))
+
+
+def test_target_metric_is_the_metric_of_the_bound_triangle():
+    rng = np.random.default_rng(9)
+    corners = rng.normal(size=(3, 3, 25))                          # [xyz, corner, triangle]
+    G = target_metric(corners)
+    e1, e2 = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+    np.testing.assert_allclose(G[0, 0], np.sum(e1 * e1, axis=0))
+    np.testing.assert_allclose(G[0, 1], np.sum(e1 * e2, axis=0))
+    np.testing.assert_allclose(G[1, 1], np.sum(e2 * e2, axis=0))
+    # a rigid motion of the target does not change it
+    R = random_rotations(rng, 1)[0]
+    moved = np.einsum("ij,jkt->ikt", R, corners) + rng.normal(size=(3, 1, 1))
+    np.testing.assert_allclose(target_metric(moved), G, rtol=1e-12, atol=1e-12)
+
+
+def test_metric_retarget_converges_to_the_target_metric():
+    G, _ = random_metrics(30, seed=10)
+    G_target, _ = random_metrics(30, seed=11)
+    alpha = alpha_from_tau(0.01, 0.05)
+    errors = []
+    for _ in range(200):
+        G = retarget_metric(G, G_target, alpha)
+        assert np.all(np.linalg.eigvalsh(lead(G)) > 0)             # stays SPD
+        errors.append(np.max(np.abs(G - G_target)))
+    assert errors[-1] < 1e-12
+    np.testing.assert_allclose(errors[1] / errors[0], 1 - alpha, rtol=1e-10)
+    # tau = 0 is the target at once; the rebuilt Dm has the target metric
+    G0 = retarget_metric(random_metrics(30, seed=12)[0], G_target, 1.0)
+    np.testing.assert_allclose(metric(dm_from_metric(G0)), G_target, rtol=1e-12, atol=1e-14)
+
+
+# ------------------------------------------------------------------------------------ energy guard
+
+
+def corotated_energy(Ds, mu=1.0):
+    """energy_fn for the guard: V0(Dm) mu sum (sigma - 1)^2 of F = Ds Dm^-1 (an isotropic energy)."""
+    calls = []
+
+    def energy(Dm, elements):
+        calls.append(len(elements))
+        F = lead(Ds[:, :, elements]) @ np.linalg.inv(lead(Dm))
+        sigma = np.linalg.svd(F, compute_uv=False)
+        return np.abs(np.linalg.det(lead(Dm))) / 6 * mu * np.sum((sigma - 1) ** 2, axis=1)
+
+    return energy, calls
+
+
+def test_energy_guard_scales_steps_that_would_add_energy():
+    count = 60
+    Dm0, Ds_anim, _, _ = tets(count, seed=13)
+    rng = np.random.default_rng(13)
+    # the simulated shape lags the animation: some retarget steps raise the elastic energy
+    Ds_now = trail(lead(Ds_anim) @ (np.eye(3) + 0.3 * rng.normal(size=(count, 3, 3))))
+    energy, calls = corotated_energy(Ds_now)
+    Dm_old = Dm0
+    Dm_new = retarget_tets(Dm_old, Dm0, Ds_anim, 0.5)
+    every = np.arange(count)
+    gain = energy(Dm_new, every) - energy(Dm_old, every)
+    assert np.any(gain > 0) and np.any(gain < 0)
+    calls.clear()
+    iterations = 14
+    Dm, beta = limit_retarget_energy(energy, Dm_old, Dm_new, budget=0.0, iterations=iterations)
+    limited = energy(Dm, every) - energy(Dm_old, every)
+    assert np.all(limited <= 1e-15)                                   # no energy injected
+    np.testing.assert_array_equal(beta[gain <= 0], 1.0)               # harmless steps untouched
+    np.testing.assert_array_equal(Dm[:, :, gain <= 0], Dm_new[:, :, gain <= 0])
+    over = np.flatnonzero(gain > 0)
+    assert np.all(beta[over] < 1)
+    np.testing.assert_allclose(Dm[:, :, over], Dm_old[:, :, over] + beta[over] * (Dm_new - Dm_old)[:, :, over])
+    # bisection is tight: a step 2^-iterations longer would exceed the budget
+    longer = Dm_old[:, :, over] + (beta[over] + 2.0 ** -iterations) * (Dm_new - Dm_old)[:, :, over]
+    assert np.all(energy(longer, over) - energy(Dm_old[:, :, over], over) > 0)
+    # cheap: two passes over all elements, then the offenders only
+    assert calls[:2] == [count, count] and all(c == over.size for c in calls[2:2 + iterations])
+
+
+def test_energy_guard_allows_steps_within_budget():
+    count = 20
+    Dm0, Ds_anim, _, _ = tets(count, seed=14)
+    rng = np.random.default_rng(14)
+    Ds_now = trail(lead(Ds_anim) @ (np.eye(3) + 0.3 * rng.normal(size=(count, 3, 3))))
+    energy, _ = corotated_energy(Ds_now)
+    Dm_new = retarget_tets(Dm0, Dm0, Ds_anim, 1.0)
+    every = np.arange(count)
+    gain = energy(Dm_new, every) - energy(Dm0, every)
+    Dm, beta = limit_retarget_energy(energy, Dm0, Dm_new, budget=np.maximum(gain, 0.0) * 1.01)
+    np.testing.assert_array_equal(beta, 1.0)
+    np.testing.assert_array_equal(Dm, Dm_new)
+    _, beta_half = limit_retarget_energy(energy, Dm0, Dm_new, budget=np.maximum(gain, 0.0) * 0.5)
+    assert np.all(beta_half[gain > 0] < 1) and np.all(beta_half[gain > 0] > 0)
