@@ -45,6 +45,8 @@ __all__ = [
 # its three edges (exact for a segment-like triangle; the face result is kept where it is valid and
 # closer).
 _DEGENERATE_AREA2 = 1e-8
+# Points per block in rebind_local.
+_REBIND_BLOCK = 8192
 
 
 class BindingError(ValueError):
@@ -229,7 +231,7 @@ class Binding:
                 + values[:, corners[2]] * self.bary[2])
 
     def points(self, surface_points, triangles):
-        """Bound points on the surface, ``(3, n)`` (m), from its ``(3, N)`` points and ``(3, T)`` triangles."""
+        """Bound points ``(3, n)`` (m) on the surface given by ``(3, N)`` points and ``(3, T)`` triangles."""
         return self._interpolate(surface_points, triangles)
 
     def velocities(self, surface_velocities, triangles):
@@ -367,10 +369,11 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods):
     space but far along the surface. The current triangle is the incumbent and keeps the binding on a tie
     (no flicker between triangles sharing the closest point).
 
-    Vectorized over points: one flat array of (point, ring triangle) pairs; a bounding-sphere cull
-    (``|q - centroid_t| - radius_t`` against the incumbent's exact distance) drops the triangles that
-    cannot win, the survivors get the exact test, and a segmented minimum picks the winner. The result is
-    the exact closest point over the ring.
+    Vectorized over points (in blocks of points, to stay in cache): one flat array of (point, ring
+    triangle) pairs; a bounding-sphere cull (``|q - centroid_t| - radius_t`` against the smaller of the
+    incumbent's exact distance and the nearest ring centroid's distance) drops the triangles that cannot
+    win, the survivors get the exact test, and a segmented minimum picks the winner. The result is the
+    exact closest point over the ring.
 
     Parameters
     ----------
@@ -398,7 +401,12 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods):
                            np.flatnonzero(tri < 0))
     start = indptr[tri]
     sizes = indptr[tri + 1] - start
+    if np.any(sizes <= 0):
+        raise ValueError("rebind_local: a neighbourhood must contain its own triangle; empty for "
+                         f"triangles {np.unique(tri[sizes <= 0])[:20].tolist()}")
     n = tri.shape[0]
+    if n == 0:
+        return binding.copy()
     surf_points = np.asarray(surf_points, dtype=float)
     triangles = np.asarray(triangles)
     # the per-triangle part of the test once per triangle, then gathered per pair
@@ -410,170 +418,63 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods):
                                            _dot(b0 - centroid, b0 - centroid)),
                                 _dot(c0 - centroid, c0 - centroid)))
 
-    # The current triangle is the incumbent; its exact distance bounds the search from above.
-    v, w, d2 = _closest_core(q - a0[:, tri], ab[:, tri], ac[:, tri], abab[tri], abac[tri],
-                             acac[tri], degenerate[tri])
-    best_tri = tri.copy()
-    best_v, best_w, best_d2 = v, w, d2
-    upper = np.sqrt(d2) * (1.0 + 1e-9) + 1e-300
-
-    # All (point, ring triangle) pairs, flat: pair j belongs to point rows[j]. (np.take is several
-    # times faster than fancy indexing along the second axis.)
-    seg_start = np.cumsum(sizes) - sizes
-    rows = np.repeat(np.arange(n), sizes)
-    cand = np.take(indices, np.arange(rows.size) + np.repeat(start - seg_start, sizes))
-    # Cheap cull: a triangle lies within radius_t of its centroid, so it cannot beat the incumbent if
-    # |q - centroid_t| - radius_t > upper. Only the survivors get the exact test.
-    dq = np.repeat(q, sizes, axis=1) - np.take(centroid, cand, axis=1)
-    reach = np.repeat(upper, sizes) + np.take(radius, cand)
-    keep = np.flatnonzero(_dot(dq, dq) <= reach * reach)
-    rows, cand = np.take(rows, keep), np.take(cand, keep)
-    if rows.size:
-        v, w, d2 = _closest_core(np.take(q, rows, axis=1) - np.take(a0, cand, axis=1),
-                                 np.take(ab, cand, axis=1), np.take(ac, cand, axis=1),
-                                 np.take(abab, cand), np.take(abac, cand), np.take(acac, cand),
-                                 np.take(degenerate, cand))
-        starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
-        seg_min = np.minimum.reduceat(d2, starts)
-        owner = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, rows.size]))
-        hit = np.flatnonzero(d2 <= seg_min[owner])
-        first = hit[np.r_[True, owner[hit[1:]] != owner[hit[:-1]]]]
-        r = rows[first]
-        better = d2[first] < best_d2[r]
-        r, first = r[better], first[better]
-        best_d2[r] = d2[first]
-        best_tri[r] = tri[first]
-        best_bary[:, r] = bary[:, first]
-
-    # Phase 1: the k nearest centroids give an upper bound on each distance.
-    k = max(1, min(int(candidates), T))
-    cd, ci = tree.query(q.T, k=k)
-    cd = cd.reshape(n, k)
-    ci = ci.reshape(n, k)
-    test(np.repeat(np.arange(n), k), ci.ravel())
-    # Phase 2: a triangle can only beat d_best if its centroid is within d_best + R; test every such
-    # triangle not tested yet. Rows whose k-th centroid is already beyond that bound are certified.
-    reach = np.sqrt(best_d2) + radius
-    if max_distance is not None:
-        # beyond max_distance only "is anything within max_distance?" matters
-        reach = np.minimum(reach, float(max_distance) + radius)
-    todo = np.flatnonzero(cd[:, -1] < reach) if k < T else np.empty(0, dtype=np.int64)
-    if todo.size:
-        counts = tree.query_ball_point(q[:, todo].T, reach[todo], return_length=True)
-        # group rows by a power-of-two k >= their ball count: one padded k-NN query per group
-        bucket = np.ceil(np.log2(np.maximum(counts, 1))).astype(np.int64)
-        for e in np.unique(bucket):
-            rows = todo[bucket == e]
-            kk = int(min(2 ** e, T))
-            if kk <= k:
-                continue        # these balls hold no more centroids than phase 1 tested
-            dj, cj = tree.query(q[:, rows].T, k=kk)
-            dj = dj.reshape(rows.size, kk)[:, k:]       # the first k were tested in phase 1
-            cj = cj.reshape(rows.size, kk)[:, k:]
-            valid = dj <= reach[rows, None]
-            test(np.repeat(rows, valid.sum(axis=1)), cj[valid])
-
-    missing = np.empty(0, dtype=np.int64)
-    if max_distance is not None:
-        missing = np.flatnonzero(best_d2 > float(max_distance) ** 2)
-    if missing.size:
-        if on_missing == "raise":
-            shown = ", ".join(str(i) for i in missing[:20]) + (" ..." if missing.size > 20 else "")
-            raise BindingError(
-                f"bind_global: {missing.size} vertices have no target triangle within max_distance="
-                f"{max_distance}: vertex ids {shown}", missing)
-        best_tri[missing] = -1
-        best_bary[:, missing] = np.nan
-    binding = Binding(best_tri, best_bary)
-    if on_missing == "return":
-        return binding, missing
-    return binding
+    frames = (a0, ab, ac, abab, abac, acac, degenerate, centroid, radius)
+    best_tri = np.empty(n, dtype=np.int64)
+    bary = np.empty((3, n))
+    # Blocks of points keep the flat pair arrays in cache (the work is the same for any block size).
+    for lo in range(0, n, _REBIND_BLOCK):
+        hi = min(n, lo + _REBIND_BLOCK)
+        best_tri[lo:hi], v, w = _rebind_block(q[:, lo:hi], tri[lo:hi], start[lo:hi], sizes[lo:hi],
+                                              indices, frames)
+        bary[0, lo:hi] = 1.0 - v - w
+        bary[1, lo:hi] = v
+        bary[2, lo:hi] = w
+    return Binding(best_tri, bary)
 
 
-def rebind_local(q, surf_points, triangles, binding, neighborhoods):
-    """Rebind each point to its closest point among the triangles near its current triangle.
-
-    Only the triangles in the precomputed neighbourhood of the currently bound triangle are searched
-    (``neighborhoods[t]`` = the triangles within k vertex-rings of ``t``, itself included), so the
-    binding moves continuously over the surface and never jumps across a fold to a sheet that is close in
-    space but far along the surface. The current triangle is the incumbent and keeps the binding on a tie
-    (no flicker between triangles sharing the closest point).
-
-    Vectorized over points: one flat array of (point, ring triangle) pairs; a bounding-sphere cull
-    (``|q - centroid_t| - radius_t`` against the incumbent's exact distance) drops the triangles that
-    cannot win, the survivors get the exact test, and a segmented minimum picks the winner. The result is
-    the exact closest point over the ring.
-
-    Parameters
-    ----------
-    q : (3, n) float
-        Current positions of the bound points (m).
-    surf_points : (3, N) float, triangles : (3, T) int
-        The target surface now.
-    binding : Binding
-        Current binding (every ``triangle >= 0``).
-    neighborhoods : (indptr (T + 1,), indices) int
-        CSR neighbourhood of each triangle (``skinsim.mesh.k_ring_triangles``); each row non-empty.
-
-    Returns
-    -------
-    Binding
-        A new binding (the input is not modified).
-    """
-    indptr, indices = neighborhoods
-    indptr = np.asarray(indptr)
-    indices = np.asarray(indices)
-    q = np.asarray(q, dtype=float)
-    tri = binding.triangle
-    if np.any(tri < 0):
-        raise BindingError("rebind_local: the binding has unbound vertices (triangle -1)",
-                           np.flatnonzero(tri < 0))
-    start = indptr[tri]
-    sizes = indptr[tri + 1] - start
+def _rebind_block(q, tri, start, sizes, indices, frames):
+    """rebind_local for one block of points: (triangle, v, w) of the best pair of each point."""
+    a0, ab, ac, abab, abac, acac, degenerate, centroid, radius = frames
     n = tri.shape[0]
-    surf_points = np.asarray(surf_points, dtype=float)
-    triangles = np.asarray(triangles)
-    # the per-triangle part of the test once per triangle, then gathered per pair
-    a0, b0, c0 = (surf_points[:, triangles[0]], surf_points[:, triangles[1]],
-                  surf_points[:, triangles[2]])
-    ab, ac, abab, abac, acac, degenerate = _triangle_frames(a0, b0, c0)
-    centroid = (a0 + b0 + c0) / 3.0
-    radius = np.sqrt(np.maximum(np.maximum(_dot(a0 - centroid, a0 - centroid),
-                                           _dot(b0 - centroid, b0 - centroid)),
-                                _dot(c0 - centroid, c0 - centroid)))
 
-    # The current triangle is the incumbent; its exact distance bounds the search from above.
-    v, w, d2 = _closest_core(q - a0[:, tri], ab[:, tri], ac[:, tri], abab[tri], abac[tri],
-                             acac[tri], degenerate[tri])
+    def take(values, index):      # np.take is several times faster than fancy indexing on axis 1
+        return np.take(values, index, axis=-1)
+
+    # The current triangle is the incumbent: exact distance first.
+    v, w, d2 = _closest_core(q - take(a0, tri), take(ab, tri), take(ac, tri), take(abab, tri),
+                             take(abac, tri), take(acac, tri), take(degenerate, tri))
     best_tri = tri.copy()
-    best_v, best_w, best_d2 = v, w, d2
-    upper = np.sqrt(d2) * (1.0 + 1e-9) + 1e-300
 
     # All (point, ring triangle) pairs, flat: pair j belongs to point rows[j].
     seg_start = np.cumsum(sizes) - sizes
+    total = int(seg_start[-1] + sizes[-1])
     rows = np.repeat(np.arange(n), sizes)
-    cand = indices[np.arange(rows.size) + np.repeat(start - seg_start, sizes)]
-    # Cheap cull: a triangle lies within radius_t of its centroid, so it cannot beat the incumbent if
-    # |q - centroid_t| - radius_t > upper. Only the survivors get the exact test.
-    dq = q[:, rows] - centroid[:, cand]
-    keep = np.flatnonzero(_dot(dq, dq) <= (upper[rows] + radius[cand]) ** 2)
-    rows, cand = rows[keep], cand[keep]
-    if rows.size:
-        v, w, d2 = _closest_core(q[:, rows] - a0[:, cand], ab[:, cand], ac[:, cand], abab[cand],
-                                 abac[cand], acac[cand], degenerate[cand])
-        starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
-        seg_min = np.minimum.reduceat(d2, starts)
-        hit = np.flatnonzero(d2 <= np.repeat(seg_min, np.diff(np.r_[starts, rows.size])))
-        # the first minimising pair of each point (hit is sorted by point)
-        first = hit[np.r_[True, rows[hit[1:]] != rows[hit[:-1]]]]
-        r = rows[first]
-        # strictly better only: on a tie the binding stays where it is
-        better = d2[first] < best_d2[r]
-        r, first = r[better], first[better]
-        best_tri[r] = cand[first]
-        best_v[r] = v[first]
-        best_w[r] = w[first]
-    return Binding(best_tri, np.stack([1.0 - best_v - best_w, best_v, best_w]))
+    cand = take(indices, np.arange(total) + np.repeat(start - seg_start, sizes))
+    # Cull: a triangle lies within radius_t of its centroid, so it cannot beat a distance bound d if
+    # |q - centroid_t| - radius_t > d. Bounds: the incumbent's distance, and the nearest centroid of the
+    # ring (a centroid is a point of its triangle). Only the survivors get the exact test.
+    dq = np.repeat(q, sizes, axis=1) - take(centroid, cand)
+    dc2 = _dot(dq, dq)
+    upper = np.sqrt(np.minimum(d2, np.minimum.reduceat(dc2, seg_start))) * (1.0 + 1e-9) + 1e-300
+    reach = np.repeat(upper, sizes) + take(radius, cand)
+    keep = np.flatnonzero(dc2 <= reach * reach)
+    rows, cand = take(rows, keep), take(cand, keep)
+
+    cv, cw, cd2 = _closest_core(take(q, rows) - take(a0, cand), take(ab, cand), take(ac, cand),
+                                take(abab, cand), take(abac, cand), take(acac, cand),
+                                take(degenerate, cand))
+    starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
+    seg_min = np.minimum.reduceat(cd2, starts)
+    hit = np.flatnonzero(cd2 <= np.repeat(seg_min, np.diff(np.r_[starts, rows.size])))
+    first = hit[np.r_[True, rows[hit[1:]] != rows[hit[:-1]]]]    # first minimiser of each point
+    r = rows[first]
+    # strictly better only: on a tie the binding stays where it is
+    better = cd2[first] < d2[r]
+    r, first = r[better], first[better]
+    best_tri[r] = cand[first]
+    v[r] = cv[first]
+    w[r] = cw[first]
+    return best_tri, v, w
 
 
 def vertex_normals(surf_points, triangles):

@@ -57,7 +57,8 @@ def _coefficient(value, n, name, allow_inf=False):
         bad = bad | np.isinf(value)
     if np.any(bad):
         allowed = "[0, inf]" if allow_inf else "[0, inf)"
-        raise ValueError(f"{name} must be in {allowed}; bad values at {np.flatnonzero(np.atleast_1d(bad))[:20]}")
+        where = np.flatnonzero(np.atleast_1d(bad))[:20].tolist()
+        raise ValueError(f"{name} must be in {allowed}; bad values at vertices {where}")
     return value
 
 

@@ -49,7 +49,8 @@ def test_alpha_from_tau_limits_and_arrays():
     assert alpha_from_tau(0.01, 0.0) == 1.0
     assert alpha_from_tau(0.01, np.inf) == 0.0
     assert alpha_from_tau(0.01, 0.1) == pytest.approx(1 - np.exp(-0.1), rel=1e-15)
-    np.testing.assert_allclose(alpha_from_tau(0.5, np.array([0.0, 1.0, np.inf])), [1.0, 1 - np.exp(-0.5), 0.0])
+    np.testing.assert_allclose(alpha_from_tau(0.5, np.array([0.0, 1.0, np.inf])),
+                               [1.0, 1 - np.exp(-0.5), 0.0])
     with pytest.raises(ValueError, match="tau"):
         alpha_from_tau(0.01, -1.0)
 
@@ -236,9 +237,10 @@ def test_energy_guard_scales_steps_that_would_add_energy():
     np.testing.assert_array_equal(Dm[:, :, gain <= 0], Dm_new[:, :, gain <= 0])
     over = np.flatnonzero(gain > 0)
     assert np.all(beta[over] < 1)
-    np.testing.assert_allclose(Dm[:, :, over], Dm_old[:, :, over] + beta[over] * (Dm_new - Dm_old)[:, :, over])
+    step = (Dm_new - Dm_old)[:, :, over]
+    np.testing.assert_allclose(Dm[:, :, over], Dm_old[:, :, over] + beta[over] * step)
     # bisection is tight: a step 2^-iterations longer would exceed the budget
-    longer = Dm_old[:, :, over] + (beta[over] + 2.0 ** -iterations) * (Dm_new - Dm_old)[:, :, over]
+    longer = Dm_old[:, :, over] + (beta[over] + 2.0 ** -iterations) * step
     assert np.all(energy(longer, over) - energy(Dm_old[:, :, over], over) > 0)
     # cheap: two passes over all elements, then the offenders only
     assert calls[:2] == [count, count] and all(c == over.size for c in calls[2:2 + iterations])

@@ -127,6 +127,15 @@ def test_infinite_normal_stiffness_is_exact_projection():
     assert np.all(np.isfinite(v_new))
 
 
+def test_infinite_tangential_stiffness_snaps_to_the_home_point_in_the_tangent_plane():
+    s = scene(seed=16)
+    dt = 0.02
+    v_new = tangential_pass(s["x"], s["v"], s["mass"], s["p"], s["v_p"], s["n"], np.inf, 1.0, dt)
+    r = s["x"] + dt * v_new - s["p"]
+    np.testing.assert_allclose(r - np.sum(s["n"] * r, axis=0) * s["n"], 0.0, atol=1e-13)
+    np.testing.assert_allclose(np.sum(s["n"] * v_new, axis=0), np.sum(s["n"] * s["v"], axis=0), atol=1e-13)
+
+
 def test_normal_pass_is_unconditionally_stable():
     # k dt^2 / m = 1e8: explicit integration would explode at once; backward Euler never grows the offset
     s = scene(seed=8)
@@ -204,7 +213,8 @@ def test_tracking_energy_gradient_matches_finite_differences(energy):
     for i in range(3):
         e = np.zeros_like(x)
         e[i] = h
-        fd[i] = (energy(x + e, s["p"], s["n"], s["k"])[0] - energy(x - e, s["p"], s["n"], s["k"])[0]) / (2 * h)
+        value = lambda y: energy(y, s["p"], s["n"], s["k"])[0]            # noqa: E731
+        fd[i] = (value(x + e) - value(x - e)) / (2 * h)
     np.testing.assert_allclose(gradient, fd, rtol=1e-7, atol=1e-6)
 
 
@@ -217,7 +227,8 @@ def test_tracking_energy_hessian_matches_finite_differences(energy):
     for j in range(3):
         e = np.zeros_like(x)
         e[j] = h
-        fd[:, j] = (energy(x + e, s["p"], s["n"], s["k"])[1] - energy(x - e, s["p"], s["n"], s["k"])[1]) / (2 * h)
+        grad = lambda y: energy(y, s["p"], s["n"], s["k"])[1]             # noqa: E731
+        fd[:, j] = (grad(x + e) - grad(x - e)) / (2 * h)
     np.testing.assert_allclose(hessian, fd, rtol=1e-7, atol=1e-6)
     np.testing.assert_allclose(hessian, np.swapaxes(hessian, 0, 1), atol=1e-12)
     assert np.all(np.linalg.eigvalsh(np.moveaxis(hessian, -1, 0)) >= -1e-9)
