@@ -45,8 +45,9 @@ __all__ = [
 # its three edges (exact for a segment-like triangle; the face result is kept where it is valid and
 # closer).
 _DEGENERATE_AREA2 = 1e-8
-# Points per block in rebind_local.
+# Points per block in rebind_local; (point, candidate) pairs per batch in bind_global's wide search.
 _REBIND_BLOCK = 8192
+_PAIRS_PER_BATCH = 1 << 21
 
 
 class BindingError(ValueError):
@@ -333,15 +334,18 @@ def bind_global(q, surf_points, triangles, max_distance=None, candidates=8, on_m
         # group rows by a power-of-two k >= their ball count: one padded k-NN query per group
         bucket = np.ceil(np.log2(np.maximum(counts, 1))).astype(np.int64)
         for e in np.unique(bucket):
-            rows = todo[bucket == e]
             kk = int(min(2 ** e, T))
             if kk <= k:
                 continue        # these balls hold no more centroids than phase 1 tested
-            dj, cj = tree.query(q[:, rows].T, k=kk)
-            dj = dj.reshape(rows.size, kk)[:, k:]       # the first k were tested in phase 1
-            cj = cj.reshape(rows.size, kk)[:, k:]
-            valid = dj <= reach[rows, None]
-            test(np.repeat(rows, valid.sum(axis=1)), cj[valid])
+            group = todo[bucket == e]
+            per_batch = max(1, _PAIRS_PER_BATCH // kk)    # bounds the memory of far-away points
+            for lo in range(0, group.size, per_batch):
+                rows = group[lo:lo + per_batch]
+                dj, cj = tree.query(q[:, rows].T, k=kk)
+                dj = dj.reshape(rows.size, kk)[:, k:]       # the first k were tested in phase 1
+                cj = cj.reshape(rows.size, kk)[:, k:]
+                valid = dj <= reach[rows, None]
+                test(np.repeat(rows, valid.sum(axis=1)), cj[valid])
 
     missing = np.empty(0, dtype=np.int64)
     if max_distance is not None:

@@ -26,6 +26,9 @@ on the target, and ``Dm`` is rebuilt rotation-free as the upper-triangular Chole
 
 Layout: matrix indices lead, elements trail: ``Dm`` is ``(3, 3, E)`` for tets and ``(2, 2, T)`` for
 triangles (DESIGN.md / docs/architecture.md). Everything is vectorized over elements. Lengths in m.
+Functions of arrays only: this module touches no model, state, mesh or mapping (the models call it and
+hand the new rest matrices to the rest mapping). The polar stretch is taken from numpy's SVD directly:
+only its positive factor ``V |Sigma| V^T`` is needed, which needs no sign fix.
 """
 
 from __future__ import annotations

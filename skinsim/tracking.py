@@ -29,6 +29,7 @@ For the fully implicit mode (the whole model as one minimization, DESIGN.md 2.6)
 per-vertex Hessian blocks of the two tracking potentials, with ``n``, ``p``, ``a`` frozen within the step.
 
 Units: positions m, velocities m/s, masses kg, stiffness N/m, damping N s/m, time s. Layout ``(3, n)``.
+Functions of arrays only: this module touches no model, state or mesh (the integrators call it).
 """
 
 from __future__ import annotations
