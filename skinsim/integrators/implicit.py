@@ -1,0 +1,183 @@
+"""The fully implicit integrator (the reference), DESIGN.md 2.6.
+
+Backward Euler as a minimization: with ``x̃ = x + dt v`` the next positions minimize
+
+    Φ(y) = ½ ‖y − x̃‖²_M / dt² + E(y) + ½ (y − x − dt v_ref)ᵀ (α M + β K₀) (y − x − dt v_ref) / dt
+           [+ skin: ½ Σ k_n m (n·(y − p⁺))² + ½ Σ k_t m |T(y − a⁺)|² and their damping]
+
+(kinematic flesh nodes fixed to the animation), by projected Newton with a backtracking (Armijo) line
+search; each Newton system ``H d = −∇Φ`` with ``H = M/dt² + K_proj(y) + …`` is solved with Jacobi-CG,
+smoothed-aggregation AMG (pyamg, rigid-body modes) or a sparse direct solve. It is stable at any step
+but damps the ballistic motion: that difference is what the stability study shows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ..model import FleshModel, SkinModel
+from ..state import Control, State
+from ._common import finish, reference_velocity
+
+
+@dataclass
+class NewtonSettings:
+    """Projected Newton controls: gradient tolerance relative to the inertial scale, iteration caps."""
+
+    tol: float = 1e-6
+    max_iterations: int = 30
+    linear_solver: str = "cg"  # 'cg' | 'amg' | 'direct'
+    cg_rtol: float = 1e-6
+    cg_maxiter: int = 500
+
+
+SETTINGS = NewtonSettings()
+
+
+def _tracking_terms(model: SkinModel, state_in: State, control: Control, dt: float):
+    """Per-vertex 3×3 blocks and offsets of the skin's tracking potentials (n, p, a frozen in the step)."""
+    p, vp, n, a, va = model.tracking_targets(state_in.binding, control)
+    m = model.mass
+    nn = np.einsum("in,jn->ijn", n, n)
+    T = np.eye(3)[:, :, None] - nn
+    # stiffness blocks (N/m) and damping blocks (N s/m) toward p⁺ (normal) and a⁺ (tangential)
+    Kn = model.k_n * m * nn
+    Kt = model.k_t * m * T
+    Cn = model.c_n * m * nn
+    Ct = model.c_t * m * T
+    return p, vp, a, va, Kn, Kt, Cn, Ct
+
+
+def _rigid_modes(x: np.ndarray, asm) -> np.ndarray:
+    """Six rigid-body modes (3 translations, 3 rotations) in the assembler's dof order, for AMG."""
+    c = x - x.mean(axis=1, keepdims=True)
+    modes = []
+    for i in range(3):
+        t = np.zeros_like(x)
+        t[i] = 1.0
+        modes.append(asm.to_dofs(t))
+    for axis in np.eye(3):
+        modes.append(asm.to_dofs(np.cross(axis[:, None], c, axis=0)))
+    return np.stack(modes, axis=1)
+
+
+def _solve(H: sp.csr_matrix, rhs: np.ndarray, settings: NewtonSettings, modes=None) -> np.ndarray:
+    if settings.linear_solver == "direct":
+        return spla.spsolve(H.tocsc(), rhs)
+    if settings.linear_solver == "amg":
+        import pyamg
+
+        ml = pyamg.smoothed_aggregation_solver(H, B=modes, coarse_solver="splu")
+        return ml.solve(rhs, tol=settings.cg_rtol, accel="cg", maxiter=settings.cg_maxiter)
+    if settings.linear_solver != "cg":
+        raise ValueError(f"linear_solver: expected 'cg', 'amg' or 'direct', got {settings.linear_solver!r}")
+    diag = H.diagonal()
+    precond = spla.LinearOperator(H.shape, matvec=lambda r: r / diag)
+    d, _ = spla.cg(H, rhs, rtol=settings.cg_rtol, atol=0.0, maxiter=settings.cg_maxiter, M=precond)
+    return d
+
+
+def step(model, state_in: State, state_out: State, control: Control, dt: float, damping_matrix=None,
+         settings: NewtonSettings | None = None) -> dict:
+    """Advance ``state_in`` by ``dt`` into ``state_out`` by backward Euler; returns Newton statistics."""
+    settings = settings or SETTINGS
+    asm = model.assembler
+    x, v = state_in.x, state_in.v
+    v_ref = reference_velocity(model, state_in, control)
+    m3 = np.broadcast_to(model.mass, x.shape)
+    x_tilde = x + dt * v
+    x_damp = x + dt * v_ref  # the damping potential is centred on moving with the reference velocity
+    alpha = model.damping_alpha
+
+    y = x_tilde.copy()
+    if isinstance(model, FleshModel):
+        fixed = model.kinematic
+        y[:, fixed] = control.x_anim[:, fixed]
+        track = None
+    else:
+        fixed = np.zeros(model.n_points, bool)
+        track = _tracking_terms(model, state_in, control, dt)
+    free_dofs = asm.to_dofs(np.broadcast_to(~fixed, x.shape).astype(float)) > 0.5
+
+    def nodal_terms(y):
+        """Value, gradient (3, N) and 3×3 blocks of the inertia, α-damping and tracking terms."""
+        dy = y - x_tilde
+        dd = y - x_damp
+        value = 0.5 * np.sum(m3 * dy * dy) / dt ** 2 + 0.5 * alpha * np.sum(m3 * dd * dd) / dt
+        grad = m3 * dy / dt ** 2 + alpha * m3 * dd / dt
+        scale = model.mass * (1.0 / dt ** 2 + alpha / dt)
+        blocks = scale[None, None, :] * np.eye(3)[:, :, None]
+        if track is not None:
+            p, vp, a, va, Kn, Kt, Cn, Ct = track
+            for K, C, target, vt in ((Kn, Cn, p, vp), (Kt, Ct, a, va)):
+                e = y - target
+                ed = y - (x + dt * vt)
+                Ke = np.einsum("ijn,jn->in", K, e)
+                Ce = np.einsum("ijn,jn->in", C, ed)
+                value += 0.5 * np.sum(e * Ke) + 0.5 * np.sum(ed * Ce) / dt
+                grad = grad + Ke + Ce / dt
+                blocks = blocks + K + C / dt
+        return value, grad, blocks
+
+    def block_matrix(blocks):
+        """Per-node 3×3 blocks (3, 3, N) → a block-diagonal CSR matrix in the dof order 3 n + c."""
+        n = blocks.shape[2]
+        dof = 3 * np.arange(n)[None, :] + np.arange(3)[:, None]  # dof of (component i, node a)
+        rows = np.broadcast_to(dof[:, None, :], (3, 3, n)).ravel()
+        cols = np.broadcast_to(dof[None, :, :], (3, 3, n)).ravel()
+        return sp.csr_matrix((blocks.ravel(), (rows, cols)), shape=(3 * n, 3 * n))
+
+    def objective(y):
+        value, grad, blocks = nodal_terms(y)
+        asm.set_rest(state_in.rest)
+        value += float(asm.energy(y))
+        grad = grad - asm.force(y)[0]
+        if damping_matrix is not None:
+            dd = asm.to_dofs(y - x_damp)
+            Dd = damping_matrix @ dd
+            value += 0.5 * float(dd @ Dd) / dt
+            grad = grad + asm.from_dofs(Dd) / dt
+        return value, grad, blocks
+
+    value, grad, blocks = objective(y)
+    g_scale = np.sqrt(np.sum(model.mass)) * 1.0  # normalizes the gradient to an acceleration-like scale
+    modes = _rigid_modes(x, asm)[free_dofs] if settings.linear_solver == "amg" else None
+    iterations, line_search_halvings = 0, 0
+    g0 = None
+    for iterations in range(1, settings.max_iterations + 1):
+        g = asm.to_dofs(grad)[free_dofs]
+        gnorm = float(np.linalg.norm(g))
+        if g0 is None:
+            g0 = max(gnorm, 1e-300)
+        if gnorm <= settings.tol * max(g0, g_scale * 1e-3) or gnorm == 0.0:
+            break
+        H = asm.tangent(y, project=True) + block_matrix(blocks)
+        if damping_matrix is not None:
+            H = H + damping_matrix / dt
+        H = H.tocsr()[free_dofs][:, free_dofs]
+        d_free = _solve(H, -g, settings, modes)
+        d = np.zeros(free_dofs.size)
+        d[free_dofs] = d_free
+        d = asm.from_dofs(d)
+        slope = float(g @ d_free)
+        if slope >= 0:  # not a descent direction (inexact CG): fall back to steepest descent
+            d = -asm.from_dofs(np.where(free_dofs, asm.to_dofs(grad), 0.0))
+            slope = -gnorm ** 2
+        s = 1.0
+        while True:
+            y_try = y + s * d
+            value_try, grad_try, blocks_try = objective(y_try)
+            if np.isfinite(value_try) and value_try <= value + 1e-4 * s * slope:
+                break
+            s *= 0.5
+            line_search_halvings += 1
+            if s < 1e-10:
+                break
+        y, value, grad, blocks = y_try, value_try, grad_try, blocks_try
+    v_new = (y - x) / dt
+    finish(model, state_in, state_out, control, dt, y, v_new)
+    return {"newton_iterations": iterations, "line_search_halvings": line_search_halvings}

@@ -1,0 +1,494 @@
+"""Models: what is fixed for a run (meshes, materials, masses, attachments, maps), per layer.
+
+``FleshModel`` is the tetrahedral flesh that tracks an animation by rest-state retargeting (DESIGN.md
+2.4); ``SkinModel`` is the triangle membrane bound to a target surface (DESIGN.md 2.5). A model owns the
+physics of its layer (elastic forces through the fused assembler, the tracking passes, retargeting, the
+stable step); the integrators in ``skinsim.integrators`` only order these pieces in time. A model builds
+its initial ``State`` and, at any time, the ``Control`` the animation prescribes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import retarget as _retarget
+from . import tracking as _tracking
+from .animation import Animation
+from .assembly import FusedAssembler
+from .binding import Binding, bind_global, phong_normals, rebind_local, vertex_normals
+from .materials import Material
+from .mesh import Surface, k_ring_triangles
+from .state import Control, State
+
+
+class ModelError(ValueError):
+    """A model was given inconsistent input; the message names the parameter."""
+
+
+def _per_item(value, n: int, name: str, positive: bool = False, allow_inf: bool = False) -> np.ndarray:
+    """A scalar or an (n,) array → an (n,) float array, validated."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ModelError(f"{name}: expected a scalar or an array of shape ({n},), got shape {arr.shape}")
+    bad = np.isnan(arr) | (arr < 0) | (~np.isfinite(arr) if not allow_inf else np.zeros(n, bool))
+    if positive:
+        bad |= arr == 0
+    if bad.any():
+        ids = np.flatnonzero(bad)[:10].tolist()
+        rule = "> 0" if positive else ">= 0"
+        raise ModelError(f"{name}: values must be finite and {rule}; bad at items {ids} ({bad.sum()} in all)")
+    return arr
+
+
+def _material_index(materials, element_material, n_elements: int, dim: int, name: str):
+    if isinstance(materials, Material):
+        materials = (materials,)
+    materials = tuple(materials)
+    for i, mat in enumerate(materials):
+        if not isinstance(mat, Material):
+            raise ModelError(f"{name}[{i}]: expected a skinsim material, got {type(mat).__name__}")
+        if mat.dim != dim:
+            raise ModelError(f"{name}[{i}]: {type(mat).__name__} has dim {mat.dim}, this layer needs dim {dim}")
+    if element_material is None:
+        element_material = np.zeros(n_elements, dtype=np.intp)
+    element_material = np.asarray(element_material, dtype=np.intp)
+    if element_material.shape != (n_elements,):
+        raise ModelError(f"element_material: expected shape ({n_elements},), got {element_material.shape}")
+    bad = (element_material < 0) | (element_material >= len(materials))
+    if bad.any():
+        raise ModelError(
+            f"element_material: indices must be in [0, {len(materials)}); bad at elements "
+            f"{np.flatnonzero(bad)[:10].tolist()}"
+        )
+    return materials, element_material
+
+
+def _strain_rate(F: np.ndarray, Fdot: np.ndarray) -> np.ndarray:
+    """Frobenius norm of the Green-strain rate sym(Fᵀ Ḟ) per element: zero for rigid motion."""
+    E_dot = np.einsum("kie,kje->ije", F, Fdot)
+    E_dot = 0.5 * (E_dot + E_dot.transpose(1, 0, 2))
+    return np.sqrt(np.einsum("ije,ije->e", E_dot, E_dot))
+
+
+class _Layer:
+    """What flesh and skin share: elastic forces, damping, the adaptive step."""
+
+    assembler: FusedAssembler
+    mass: np.ndarray
+    free: np.ndarray
+    element_density: np.ndarray
+    element_size: np.ndarray
+    damping_alpha: float
+    damping_beta: float
+    cfl: float
+    max_strain_step: float
+
+    # -- elastic part ---------------------------------------------------------------------------
+    def elastic_force(self, x: np.ndarray, rest: np.ndarray) -> np.ndarray:
+        """Elastic force −∂E/∂x at positions x (3, N) with rest matrices ``rest``: (3, N), N."""
+        self.assembler.set_rest(rest)
+        return self.assembler.force(x)[0]
+
+    def elastic_energy(self, x: np.ndarray, rest: np.ndarray) -> float:
+        """Elastic energy about the given rest state, J."""
+        self.assembler.set_rest(rest)
+        return float(self.assembler.energy(x))
+
+    def tangent(self, x: np.ndarray, rest: np.ndarray, project: bool = True) -> sp.csr_matrix:
+        """Stiffness ∂²E/∂x² (projected PSD by default), in the assembler's dof order."""
+        self.assembler.set_rest(rest)
+        return self.assembler.tangent(x, project=project)
+
+    def stable_dt(self, x: np.ndarray, v: np.ndarray, rest: np.ndarray) -> tuple[float, dict]:
+        """The largest stable material substep from the CURRENT stiffness (DESIGN.md 2.6).
+
+        ``dt = min(cfl · h_e / c_e, ε_max / |ε̇_e|)`` over elements, with ``c_e = sqrt(M_e / ρ_e)`` the
+        tangent P-wave speed of the element's current phase (so an element in its stiff phase drives the
+        step down) and ``ε̇`` the Green-strain rate (zero for rigid motion). Returns ``(dt, info)``.
+        """
+        self.assembler.set_rest(rest)
+        modulus = self.assembler.wave_moduli(x)
+        speed = np.sqrt(np.maximum(modulus, 0.0) / self.element_density)
+        with np.errstate(divide="ignore"):
+            dt_cfl = np.where(speed > 0, self.cfl * self.element_size / np.maximum(speed, 1e-300), np.inf)
+        F = self.assembler.deformation_gradient(x)
+        Fdot = self.assembler.deformation_gradient(v)  # F is linear in the nodal values
+        rate = _strain_rate(F, Fdot)
+        with np.errstate(divide="ignore"):
+            dt_rate = np.where(rate > 0, self.max_strain_step / np.maximum(rate, 1e-300), np.inf)
+        i_cfl = int(np.argmin(dt_cfl))
+        dt = float(min(dt_cfl[i_cfl], dt_rate.min()))
+        info = {"dt_cfl": float(dt_cfl[i_cfl]), "dt_strain_rate": float(dt_rate.min()), "limiting_element": i_cfl,
+                "max_wave_speed": float(speed.max())}
+        return dt, info
+
+    def damping_matrix(self, x: np.ndarray, rest: np.ndarray) -> sp.csr_matrix | None:
+        """The stiffness-proportional part β K of the Rayleigh damping (None when β = 0)."""
+        if self.damping_beta == 0:
+            return None
+        return self.damping_beta * self.tangent(x, rest, project=True)
+
+    def implicit_damping(self, v_star: np.ndarray, v_ref: np.ndarray, dt: float, D_beta=None,
+                         warm: np.ndarray | None = None) -> np.ndarray:
+        """Solve ``(M + dt D)(v⁺ − v_ref) = M (v* − v_ref)`` with ``D = α M + β K`` on the free nodes.
+
+        Damping acts on the velocity relative to the animation (``v_ref``), so the gross animated motion
+        is not damped. With β = 0 this is closed form per node; otherwise warm-started Jacobi-CG.
+        """
+        rel = v_star - v_ref
+        if D_beta is None:
+            return v_ref + rel / (1.0 + dt * self.damping_alpha)
+        from scipy.sparse.linalg import cg
+
+        asm = self.assembler
+        m = asm.to_dofs(np.broadcast_to(self.mass, (3, self.mass.size)))
+        free = asm.to_dofs(np.broadcast_to(self.free, (3, self.free.size)).astype(float)) > 0.5
+        A = dt * D_beta
+        A = (A[free][:, free] + sp.diags((1.0 + dt * self.damping_alpha) * m[free])).tocsr()
+        b = m[free] * asm.to_dofs(rel)[free]
+        x0 = None
+        if warm is not None:
+            x0 = asm.to_dofs(warm - v_ref)[free]
+        diag = A.diagonal()
+        precond = sp.linalg.LinearOperator(A.shape, matvec=lambda r: r / diag)
+        y, _ = cg(A, b, x0=x0, rtol=1e-8, atol=0.0, maxiter=200, M=precond)
+        out = asm.to_dofs(rel)
+        out[:] = 0.0
+        out[free] = y
+        return v_ref + asm.from_dofs(out)
+
+    def kinetic_energy(self, v: np.ndarray) -> float:
+        """½ Σ m |v|², J."""
+        return 0.5 * float(np.sum(self.mass * np.einsum("in,in->n", v, v)))
+
+
+@dataclass(eq=False)
+class FleshModel(_Layer):
+    """The flesh: a tet mesh that tracks an animation by retargeting its rest state.
+
+    Parameters (all SI)
+    -------------------
+    points : (3, N) m
+        Rest (bind-pose) node positions.
+    tets : (4, E)
+        Tet connectivity, positively oriented.
+    materials : Material or sequence of Material
+        Volumetric materials; ``element_material`` (E,) picks one per tet (a material per region).
+    animation : Animation
+        The animated target of every flesh node (a rig or a cached sequence).
+    kinematic : (N,) bool
+        Nodes that follow the animation exactly (inside bones, or marked by a map).
+    tau : float or (E,) s
+        Retargeting time constant per tet: 0 retargets at once, ``inf`` never (a fixed rest state).
+    damping_alpha : 1/s
+        Mass-proportional damping of the velocity relative to the animation.
+    damping_beta : s
+        Stiffness-proportional damping (needs a CG solve per substep).
+    goal_stiffness : N/m per kg (1/s²)
+        Optional goal springs toward the animated positions (the baseline the method improves on);
+        applied implicitly per node. 0 (default) disables them.
+    cfl, max_strain_step
+        The adaptive step: Courant number and the largest strain increment per substep.
+    active : (E,) bool or None
+        Activity mask; inactive tets and the nodes only they touch follow the animation at no cost.
+    """
+
+    points: np.ndarray
+    tets: np.ndarray
+    materials: Sequence[Material] | Material
+    animation: Animation
+    kinematic: np.ndarray | None = None
+    element_material: np.ndarray | None = None
+    tau: float | np.ndarray = 0.05
+    damping_alpha: float = 0.0
+    damping_beta: float = 0.0
+    goal_stiffness: float | np.ndarray = 0.0
+    cfl: float = 0.5
+    max_strain_step: float = 0.02
+    active: np.ndarray | None = None
+    backend: str = "auto"
+
+    def __post_init__(self):
+        self.points = np.ascontiguousarray(self.points, dtype=np.float64)
+        self.tets = np.ascontiguousarray(self.tets, dtype=np.intp)
+        N, E = self.points.shape[1], self.tets.shape[1]
+        if self.animation.n_points != N:
+            raise ModelError(f"animation: animates {self.animation.n_points} nodes, the flesh mesh has {N}")
+        self.materials, self.element_material = _material_index(
+            self.materials, self.element_material, E, 3, "materials")
+        kin = np.zeros(N, bool) if self.kinematic is None else np.asarray(self.kinematic, bool)
+        if kin.shape != (N,):
+            raise ModelError(f"kinematic: expected a boolean array of shape ({N},), got {kin.shape}")
+        self.tau = _per_item(self.tau, E, "tau", allow_inf=True)
+        self.goal_stiffness = _per_item(self.goal_stiffness, N, "goal_stiffness")
+        for name in ("damping_alpha", "damping_beta"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ModelError(f"{name}: must be finite and >= 0, got {getattr(self, name)}")
+        if not 0 < self.cfl <= 1:
+            raise ModelError(f"cfl: must be in (0, 1], got {self.cfl}")
+        if not self.max_strain_step > 0:
+            raise ModelError(f"max_strain_step: must be > 0, got {self.max_strain_step}")
+
+        active = np.ones(E, bool) if self.active is None else np.asarray(self.active, bool)
+        if active.shape != (E,):
+            raise ModelError(f"active: expected a boolean array of shape ({E},), got {active.shape}")
+        self.active = active
+        node_active = np.zeros(N, bool)
+        node_active[self.tets[:, active].ravel()] = True
+        self.kinematic = kin | ~node_active
+        self.free = ~self.kinematic
+        self.kinematic_nodes = np.flatnonzero(self.kinematic)
+        self.n_active_elements = int(active.sum())
+
+        from .mapping import rest_matrices_tet
+
+        self.rest0 = rest_matrices_tet(self.points, self.tets)
+        from skfem import MeshTet1
+
+        from .mapping import tet_basis
+
+        # sort_t=False: the rest matrices refer to the given node order of every tet.
+        mesh = MeshTet1(self.points, self.tets[:, active], sort_t=False, validate=False)
+        self.assembler = FusedAssembler(tet_basis(mesh, self.rest0[:, :, active], intorder=1), self.materials,
+                                        self.element_material[active], Dm=self.rest0[:, :, active],
+                                        backend=self.backend)
+        self.element_density = np.array([m.density for m in self.materials])[self.element_material[active]]
+        volumes = np.abs(np.linalg.det(np.moveaxis(self.rest0[:, :, active], -1, 0))) / 6.0
+        self.mass = np.bincount(self.tets[:, active].ravel(), weights=np.repeat(
+            (self.element_density * volumes / 4.0)[None, :], 4, axis=0).ravel(), minlength=N)
+        self.mass = np.where(self.mass > 0, self.mass, 1.0)  # inactive nodes: kinematic, mass unused
+        self.element_size = self.assembler.min_heights()
+
+    # -- sizes -----------------------------------------------------------------------------------
+    @property
+    def n_points(self) -> int:
+        return self.points.shape[1]
+
+    @property
+    def n_elements(self) -> int:
+        return self.tets.shape[1]
+
+    # -- the animation ---------------------------------------------------------------------------
+    def control(self, t: float) -> Control:
+        """The animated positions and velocities of every flesh node at ``t``."""
+        return Control(t=float(t), x_anim=self.animation.positions(t), v_anim=self.animation.velocities(t))
+
+    def initial_state(self, t0: float = 0.0) -> State:
+        """The sim starts on the animation, at rest relative to it, with its rest retargeted at once."""
+        c = self.control(t0)
+        rest = self.retarget(self.rest0[:, :, self.active].copy(), c, dt=None)
+        return State(t=float(t0), x=c.x_anim.copy(), v=c.v_anim.copy(), rest=rest)
+
+    # -- pieces of a substep ---------------------------------------------------------------------
+    def retarget(self, rest: np.ndarray, control: Control, dt: float) -> np.ndarray:
+        """Blend each active tet's rest toward the rotation-free animated shape (DESIGN.md 2.4)."""
+        from .mapping import rest_matrices_tet
+
+        tets = self.tets[:, self.active]
+        Ds_anim = rest_matrices_tet(control.x_anim, tets)
+        alpha = 1.0 if dt is None else _retarget.alpha_from_tau(dt, self.tau[self.active])
+        return _retarget.retarget_tets(rest, self.rest0[:, :, self.active], Ds_anim, alpha)
+
+    def apply_attachments(self, x: np.ndarray, v: np.ndarray, control: Control) -> None:
+        """Kinematic nodes take the animated position and velocity exactly (in place)."""
+        nodes = self.kinematic_nodes
+        _tracking.apply_attachments(x, v, nodes, control.x_anim[:, nodes], control.v_anim[:, nodes])
+
+    def goal_pass(self, x: np.ndarray, v: np.ndarray, control: Control, dt: float) -> np.ndarray:
+        """Implicit per-node goal springs toward the animation (only when ``goal_stiffness`` > 0)."""
+        k = self.goal_stiffness * self.mass
+        if not np.any(k > 0):
+            return v
+        num = self.mass * v - dt * k * (x - control.x_anim)
+        return num / (self.mass + dt * dt * k)
+
+    def ballistic_energy(self, state: State, control: Control) -> float:
+        """Kinetic energy of the motion relative to the animation plus elastic energy about the rest, J."""
+        rel = state.v - control.v_anim
+        return self.kinetic_energy(rel) + self.elastic_energy(state.x, state.rest)
+
+    def measures(self, state: State) -> dict:
+        """Stretch and inversion measures of a state, for the run report."""
+        self.assembler.set_rest(state.rest)
+        F = self.assembler.deformation_gradient(state.x)
+        S = np.linalg.svd(np.moveaxis(F, -1, 0), compute_uv=False)
+        J = np.linalg.det(np.moveaxis(F, -1, 0))
+        self.assembler.set_rest(self.rest0[:, :, self.active])
+        F0 = self.assembler.deformation_gradient(state.x)
+        S0 = np.linalg.svd(np.moveaxis(F0, -1, 0), compute_uv=False)
+        return {
+            "max_stretch": float(S.max()), "min_stretch": float(S.min()),
+            "max_stretch_from_bind": float(S0.max()),
+            "min_J": float(J.min()), "inverted_elements": int((J <= 0).sum()),
+            "nan": bool(not np.isfinite(state.x).all() or not np.isfinite(state.v).all()),
+        }
+
+
+@dataclass(eq=False)
+class SkinModel(_Layer):
+    """The skin: a triangle membrane bound to a target surface by two implicit tracking forces.
+
+    Parameters (all SI)
+    -------------------
+    points : (3, N) m
+        Rest skin vertex positions (on or near the target at rest).
+    triangles : (3, T)
+    materials : membrane Material or sequence; ``element_material`` (T,) picks one per triangle.
+    target_triangles : (3, M)
+        Triangles of the target surface (the flesh boundary, or an animated surface).
+    target_rest : (3, M_points) m
+        The target's rest positions (for the first, global binding and the home points).
+    normal_stiffness, tangential_stiffness : 1/s² (per unit mass) or (N,)
+        ``k_n`` (stiff) and ``k_t`` (soft, the sliding response), scaled by each vertex's mass.
+    normal_damping, tangential_damping : 1/s (per unit mass) or (N,)
+    tau : s
+        Time constant of the rest-metric retargeting toward the target's pattern.
+    rings : int
+        k of the k-ring local rebinding (fold safety).
+    """
+
+    points: np.ndarray
+    triangles: np.ndarray
+    materials: Sequence[Material] | Material
+    target_triangles: np.ndarray
+    target_rest: np.ndarray
+    element_material: np.ndarray | None = None
+    normal_stiffness: float | np.ndarray = 1.0e5
+    tangential_stiffness: float | np.ndarray = 50.0
+    normal_damping: float | np.ndarray = 50.0
+    tangential_damping: float | np.ndarray = 5.0
+    tau: float = 0.2
+    rings: int = 2
+    damping_alpha: float = 0.0
+    damping_beta: float = 0.0
+    cfl: float = 0.5
+    max_strain_step: float = 0.02
+    max_binding_distance: float | None = None
+    backend: str = "auto"
+
+    def __post_init__(self):
+        self.points = np.ascontiguousarray(self.points, dtype=np.float64)
+        self.triangles = np.ascontiguousarray(self.triangles, dtype=np.intp)
+        self.target_triangles = np.ascontiguousarray(self.target_triangles, dtype=np.intp)
+        self.target_rest = np.ascontiguousarray(self.target_rest, dtype=np.float64)
+        N, T = self.points.shape[1], self.triangles.shape[1]
+        self.materials, self.element_material = _material_index(
+            self.materials, self.element_material, T, 2, "materials")
+        self.k_n = _per_item(self.normal_stiffness, N, "normal_stiffness", allow_inf=True)
+        self.k_t = _per_item(self.tangential_stiffness, N, "tangential_stiffness")
+        self.c_n = _per_item(self.normal_damping, N, "normal_damping")
+        self.c_t = _per_item(self.tangential_damping, N, "tangential_damping")
+        if not self.tau >= 0:
+            raise ModelError(f"tau: must be >= 0 (s), got {self.tau}")
+        if int(self.rings) != self.rings or self.rings < 1:
+            raise ModelError(f"rings: must be an integer >= 1, got {self.rings}")
+
+        from .mapping import rest_matrices_tri
+
+        self.rest0, _ = rest_matrices_tri(self.points, self.triangles)
+        from .mapping import surface_basis
+
+        self.assembler = FusedAssembler(surface_basis(self.points, self.triangles, self.rest0, intorder=1),
+                                        self.materials, self.element_material, Dm=self.rest0, backend=self.backend)
+        areal = np.array([m.areal_density for m in self.materials])[self.element_material]
+        self.element_density = areal
+        areas = 0.5 * np.abs(self.rest0[0, 0] * self.rest0[1, 1] - self.rest0[0, 1] * self.rest0[1, 0])
+        self.mass = np.bincount(self.triangles.ravel(), weights=np.repeat(
+            (areal * areas / 3.0)[None, :], 3, axis=0).ravel(), minlength=N)
+        if (self.mass <= 0).any():
+            raise ModelError(f"points: vertices {np.flatnonzero(self.mass <= 0)[:10].tolist()} belong to no triangle")
+        self.free = np.ones(N, bool)
+        self.element_size = self.assembler.min_heights()
+        self.neighborhoods = k_ring_triangles(self.target_triangles, int(self.rings), self.target_rest.shape[1])
+        # The home (corresponding) point of each vertex: its binding in the rest pose, fixed for the run.
+        self.home = bind_global(self.points, self.target_rest, self.target_triangles,
+                                max_distance=self.max_binding_distance)
+
+    @property
+    def n_points(self) -> int:
+        return self.points.shape[1]
+
+    @property
+    def n_elements(self) -> int:
+        return self.triangles.shape[1]
+
+    def initial_state(self, target_points: np.ndarray, t0: float = 0.0) -> State:
+        """The skin starts at its rest positions, bound globally to the target's closest points."""
+        binding = bind_global(self.points, target_points, self.target_triangles,
+                              max_distance=self.max_binding_distance)
+        return State(t=float(t0), x=self.points.copy(), v=np.zeros_like(self.points), rest=self.rest0.copy(),
+                     binding=binding)
+
+    # -- tracking ----------------------------------------------------------------------------------
+    def tracking_targets(self, binding: Binding, control: Control):
+        """Binding point p, its velocity, the Phong normal there, home point a and its velocity."""
+        P, V, tris = control.target_points, control.target_velocities, self.target_triangles
+        vn = vertex_normals(P, tris)
+        p = binding.points(P, tris)
+        vp = binding.velocities(V, tris)
+        n = phong_normals(P, tris, binding, vertex_normals=vn)
+        a = self.home.points(P, tris)
+        va = self.home.velocities(V, tris)
+        return p, vp, n, a, va
+
+    def tracking_passes(self, x, v, binding: Binding, control: Control, dt: float) -> np.ndarray:
+        """The implicit normal pass, then the implicit tangential pass (DESIGN.md 2.5): no linear system."""
+        p, vp, n, a, va = self.tracking_targets(binding, control)
+        m = self.mass
+        v = _tracking.normal_pass(x, v, m, p, vp, n, self.k_n * m, self.c_n * m, dt)
+        v = _tracking.tangential_pass(x, v, m, a, va, n, self.k_t * m, self.c_t * m, dt)
+        return v
+
+    def tracking_forces(self, x, v, binding: Binding, control: Control) -> np.ndarray:
+        """The two tracking forces evaluated explicitly (the explicit integrator, for comparison)."""
+        p, vp, n, a, va = self.tracking_targets(binding, control)
+        m = self.mass
+        dn = np.einsum("in,in->n", n, x - p)
+        dvn = np.einsum("in,in->n", n, v - vp)
+        f = -(self.k_n * m * dn + self.c_n * m * dvn) * n
+        da, dva = x - a, v - va
+        Ta = da - np.einsum("in,in->n", n, da) * n
+        Tva = dva - np.einsum("in,in->n", n, dva) * n
+        return f - self.k_t * m * Ta - self.c_t * m * Tva
+
+    def rebind(self, x, binding: Binding, control: Control) -> Binding:
+        """Closest point among the triangles within k rings of the current binding (fold-safe)."""
+        return rebind_local(x, control.target_points, self.target_triangles, binding, self.neighborhoods)
+
+    def retarget(self, rest: np.ndarray, control: Control, dt: float) -> np.ndarray:
+        """Blend each triangle's rest metric toward the metric of its vertices' home points on the target.
+
+        The home points (each vertex's correspondence on the target) carry the animated pattern; the
+        rest is rebuilt from the blended metric by Cholesky, rotation-free (DESIGN.md 2.5).
+        """
+        a = self.home.points(control.target_points, self.target_triangles)
+        G = _retarget.metric(rest)
+        G_target = _retarget.target_metric(a[:, self.triangles])
+        alpha = _retarget.alpha_from_tau(dt, self.tau)
+        return _retarget.dm_from_metric(_retarget.retarget_metric(G, G_target, alpha))
+
+    def measures(self, state: State, control: Control | None = None) -> dict:
+        self.assembler.set_rest(state.rest)
+        F = self.assembler.deformation_gradient(state.x)
+        S = np.linalg.svd(np.moveaxis(F, -1, 0), compute_uv=False)
+        self.assembler.set_rest(self.rest0)
+        F0 = self.assembler.deformation_gradient(state.x)
+        S0 = np.linalg.svd(np.moveaxis(F0, -1, 0), compute_uv=False)
+        out = {"max_stretch": float(S.max()), "min_stretch": float(S.min()),
+               "max_stretch_from_bind": float(S0.max()), "min_stretch_from_bind": float(S0.min()),
+               "nan": bool(not np.isfinite(state.x).all() or not np.isfinite(state.v).all())}
+        if control is not None and state.binding is not None:
+            p, _, n, a, _ = self.tracking_targets(state.binding, control)
+            off = np.einsum("in,in->n", n, state.x - p)
+            slide = state.x - a
+            slide -= np.einsum("in,in->n", n, slide) * n
+            out["normal_offset_max"] = float(np.abs(off).max())
+            out["normal_offset_rms"] = float(np.sqrt(np.mean(off ** 2)))
+            out["sliding_max"] = float(np.sqrt(np.einsum("in,in->n", slide, slide)).max())
+        return out

@@ -1,0 +1,260 @@
+"""The frame loop: adaptive substeps, flesh then skin, and the run report.
+
+``simulate(scene)`` is a generator of ``Frame`` results, one per animation frame. Within a frame each
+layer takes as many substeps as its integrator needs: the hybrid and explicit integrators size each
+substep from the current stiffness (``model.stable_dt``), the implicit one takes the largest step allowed
+(``dt_max``, a whole frame by default). The flesh advances first; the skin then advances over the same
+frame on the flesh's simulated surface (interpolated linearly in time), or on an animated surface in
+skin-only scenes. A NaN, an unbounded energy or a runaway substep count stops the run with a
+``SimulationError`` that names the frame, substep and worst elements; frames already yielded are whole.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Iterator
+
+import numpy as np
+
+from .animation import Animation
+from .integrators import explicit, hybrid, implicit
+from .model import FleshModel, SkinModel
+from .state import Control, State
+
+INTEGRATORS = {"hybrid": hybrid, "implicit": implicit, "explicit": explicit}
+
+
+class SimulationError(RuntimeError):
+    """The simulation blew up or could not proceed; the message names the frame and substep."""
+
+
+@dataclass(eq=False)
+class Scene:
+    """A scene: what a case builds and the frame loop runs.
+
+    Attributes
+    ----------
+    name : str
+    fps : float, frames per second (1/s)
+    frames : int, frames to simulate
+    flesh : FleshModel or None
+    skin : SkinModel or None
+    skin_target : Animation or None
+        Skin-only scenes: the animated positions of the target surface's vertices (triangles in
+        ``skin.target_triangles``). With a flesh, the target is the flesh's simulated boundary surface.
+    skin_target_nodes : (M,) int or None
+        With a flesh: the flesh node of each target-surface vertex (``boundary_surface(...).node_map``).
+    integrator : 'hybrid' | 'implicit' | 'explicit'
+    dt_max : float or None, s — cap on a substep (the implicit step size); default one frame
+    params : the case's Params (for the report)
+    meta : dict, anything a case wants to pass to its check() or renderer (camera, fields)
+    """
+
+    name: str
+    fps: float = 24.0
+    frames: int = 24
+    flesh: FleshModel | None = None
+    skin: SkinModel | None = None
+    skin_target: Animation | None = None
+    skin_target_nodes: np.ndarray | None = None
+    integrator: str = "hybrid"
+    dt_max: float | None = None
+    params: Any = None
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.flesh is None and self.skin is None:
+            raise ValueError(f"scene {self.name!r}: needs a flesh, a skin or both")
+        if self.skin is not None and self.flesh is None and self.skin_target is None:
+            raise ValueError(f"scene {self.name!r}: a skin-only scene needs skin_target (an Animation)")
+        if self.skin is not None and self.flesh is not None and self.skin_target_nodes is None:
+            raise ValueError(f"scene {self.name!r}: flesh then skin needs skin_target_nodes")
+        if not (self.fps > 0 and math.isfinite(self.fps)):
+            raise ValueError(f"fps: must be finite and > 0, got {self.fps}")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"integrator: expected one of {sorted(INTEGRATORS)}, got {self.integrator!r}")
+
+
+@dataclass
+class Frame:
+    """One simulated frame: the states at its end and its statistics."""
+
+    index: int
+    t: float
+    flesh: State | None
+    skin: State | None
+    flesh_control: Control | None
+    skin_control: Control | None
+    stats: dict
+
+
+@dataclass
+class _LayerRun:
+    """The two states of one layer (swapped every substep) and the damping matrix of the frame."""
+
+    model: Any
+    current: State
+    spare: State
+    substeps: int = 0
+
+    def swap(self):
+        self.current, self.spare = self.spare, self.current
+
+
+def _substeps(integrator: str, layer: _LayerRun, t_end: float, dt_max: float, control_at, frame: int,
+              stats: dict, timers: dict) -> None:
+    """Advance one layer to ``t_end`` in adaptive substeps."""
+    model = layer.model
+    module = INTEGRATORS[integrator]
+    t0 = time.perf_counter()
+    D = model.damping_matrix(layer.current.x, layer.current.rest) if integrator != "explicit" or model.damping_beta else None
+    timers["damping"] = timers.get("damping", 0.0) + time.perf_counter() - t0
+    dts = []
+    newton = []
+    substep = 0
+    max_substeps = 200000
+    while t_end - layer.current.t > 1e-12 * max(1.0, t_end):
+        s = layer.current
+        remaining = t_end - s.t
+        if integrator == "implicit":
+            dt = min(dt_max, remaining)
+        else:
+            t1 = time.perf_counter()
+            dt_stable, _ = model.stable_dt(s.x, s.v, s.rest)
+            timers["step_size"] = timers.get("step_size", 0.0) + time.perf_counter() - t1
+            dt = min(dt_stable, dt_max, remaining)
+            if not dt > 0 or not math.isfinite(dt):
+                raise SimulationError(f"frame {frame}, substep {substep}: no stable step (dt = {dt})")
+        # Split what remains of the frame evenly rather than ending on a sliver.
+        n = math.ceil(remaining / dt - 1e-9)
+        dt = remaining / n
+        control = control_at(s.t + dt)
+        t1 = time.perf_counter()
+        info = module.step(model, s, layer.spare, control, dt, damping_matrix=D)
+        timers["integrate"] = timers.get("integrate", 0.0) + time.perf_counter() - t1
+        if isinstance(info, dict) and "newton_iterations" in info:
+            newton.append(info["newton_iterations"])
+        layer.swap()
+        substep += 1
+        dts.append(dt)
+        new = layer.current
+        if not (np.isfinite(new.x).all() and np.isfinite(new.v).all()):
+            bad = np.flatnonzero(~np.isfinite(new.x).all(axis=0) | ~np.isfinite(new.v).all(axis=0))
+            raise SimulationError(
+                f"frame {frame}, substep {substep}: NaN or infinite positions at {type(model).__name__} nodes "
+                f"{bad[:10].tolist()} ({bad.size} in all)")
+        if substep >= max_substeps:
+            raise SimulationError(f"frame {frame}: more than {max_substeps} substeps (dt = {dt:.3g} s)")
+    layer.substeps += substep
+    stats["substeps"] = substep
+    stats["dt_min"] = float(min(dts)) if dts else 0.0
+    stats["dt_max"] = float(max(dts)) if dts else 0.0
+    if newton:
+        stats["newton_iterations"] = int(sum(newton))
+
+
+def _blowup_check(model, state: State, control: Control, frame: int, energy: float, bound: float) -> None:
+    if not math.isfinite(energy) or energy > bound:
+        model.assembler.set_rest(state.rest)
+        F = model.assembler.deformation_gradient(state.x)
+        S = np.linalg.svd(np.moveaxis(F, -1, 0), compute_uv=False)
+        worst = np.argsort(-np.abs(S - 1).max(axis=1))[:10]
+        raise SimulationError(
+            f"frame {frame}: unbounded energy in the {type(model).__name__} ({energy:.3g} J > {bound:.3g} J); "
+            f"worst elements {worst.tolist()} (max stretch {S.max():.3g})")
+
+
+def simulate(scene: Scene, integrator: str | None = None, frames: int | None = None,
+             dt_max: float | None = None, start: dict | None = None, start_frame: int = 0) -> Iterator[Frame]:
+    """Run ``scene`` frame by frame; yields a :class:`Frame` at the end of every frame.
+
+    ``start`` ({'flesh': State, 'skin': State}) and ``start_frame`` resume from a checkpoint.
+    """
+    integrator = integrator or scene.integrator
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator: expected one of {sorted(INTEGRATORS)}, got {integrator!r}")
+    frames = scene.frames if frames is None else int(frames)
+    frame_dt = 1.0 / scene.fps
+    dt_max = frame_dt if (dt_max or scene.dt_max) is None else float(dt_max or scene.dt_max)
+    t0 = start_frame * frame_dt
+    start = start or {}
+
+    flesh = skin = None
+    if scene.flesh is not None:
+        s = start.get("flesh") or scene.flesh.initial_state(t0)
+        flesh = _LayerRun(scene.flesh, s, s.copy())
+
+    def skin_target_at(t, p0=None, p1=None, ta=None, tb=None):
+        if scene.flesh is None:
+            return scene.skin_target.positions(t), scene.skin_target.velocities(t)
+        w = (t - ta) / (tb - ta)
+        return (1 - w) * p0 + w * p1, (p1 - p0) / (tb - ta)
+
+    if scene.skin is not None:
+        if "skin" in start:
+            s = start["skin"]
+        else:
+            if scene.flesh is not None:
+                P = flesh.current.x[:, scene.skin_target_nodes]
+            else:
+                P = scene.skin_target.positions(t0)
+            s = scene.skin.initial_state(P, t0)
+        skin = _LayerRun(scene.skin, s, s.copy())
+
+    energy_bound = {}
+    for k in range(start_frame, start_frame + frames):
+        t_end = (k + 1) * frame_dt
+        stats: dict = {"frame": k, "t": t_end}
+        timers: dict = {}
+        flesh_control = skin_control = None
+        if flesh is not None:
+            fstats: dict = {}
+            t_a = flesh.current.t
+            p_start = flesh.current.x[:, scene.skin_target_nodes].copy() if skin is not None else None
+            _substeps(integrator, flesh, t_end, dt_max, scene.flesh.control, k, fstats, timers)
+            flesh_control = scene.flesh.control(t_end)
+            s = flesh.current
+            t1 = time.perf_counter()
+            fstats.update(scene.flesh.measures(s))
+            ke = scene.flesh.kinetic_energy(s.v)
+            ee = scene.flesh.elastic_energy(s.x, s.rest)
+            be = scene.flesh.kinetic_energy(s.v - flesh_control.v_anim) + ee
+            fstats.update(kinetic_energy=ke, elastic_energy=ee, ballistic_energy=be,
+                          active_elements=scene.flesh.n_active_elements)
+            timers["measure"] = timers.get("measure", 0.0) + time.perf_counter() - t1
+            if "flesh" not in energy_bound:
+                energy_bound["flesh"] = 1e6 * max(1.0, ke + ee, scene.flesh.kinetic_energy(flesh_control.v_anim))
+            _blowup_check(scene.flesh, s, flesh_control, k, ke + ee, energy_bound["flesh"])
+            stats["flesh"] = fstats
+        if skin is not None:
+            kstats: dict = {}
+            if scene.flesh is not None:
+                p_end = flesh.current.x[:, scene.skin_target_nodes].copy()
+
+                def target(t, p0=p_start, p1=p_end, ta=t_a, tb=t_end):
+                    return skin_target_at(t, p0, p1, ta, tb)
+            else:
+                target = skin_target_at
+
+            def skin_control_at(t, target=target):
+                P, V = target(t)
+                return Control(t=float(t), x_anim=P, v_anim=V, target_points=P, target_velocities=V)
+
+            t_skin = time.perf_counter()
+            _substeps(integrator, skin, t_end, dt_max, skin_control_at, k, kstats, timers)
+            skin_control = skin_control_at(t_end)
+            kstats.update(scene.skin.measures(skin.current, skin_control))
+            ke = scene.skin.kinetic_energy(skin.current.v)
+            ee = scene.skin.elastic_energy(skin.current.x, skin.current.rest)
+            kstats.update(kinetic_energy=ke, elastic_energy=ee)
+            timers["skin"] = time.perf_counter() - t_skin
+            if "skin" not in energy_bound:
+                energy_bound["skin"] = 1e6 * max(1.0, ke + ee)
+            _blowup_check(scene.skin, skin.current, skin_control, k, ke + ee, energy_bound["skin"])
+            stats["skin"] = kstats
+        stats["seconds"] = timers
+        yield Frame(index=k, t=t_end, flesh=None if flesh is None else flesh.current,
+                    skin=None if skin is None else skin.current, flesh_control=flesh_control,
+                    skin_control=skin_control, stats=stats)
