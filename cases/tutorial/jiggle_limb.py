@@ -31,6 +31,7 @@ Symbols
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -52,11 +53,11 @@ MATERIALS = {
 class Params:
     frames: int = 36
     fps: float = 24.0
-    resolution: str = "default"  # coarse | default | fine
+    resolution: Literal["coarse", "default", "fine"] = "default"
     radius: float = 0.06
     length: float = 0.5
     bone_radius: float = 0.02
-    material: str = "biphasic"
+    material: Literal["biphasic", "corotated", "snh", "biphasic_snh"] = "biphasic"
     youngs_modulus: float = 3.0e4
     poisson_ratio: float = 0.4
     density: float = 1000.0
@@ -69,7 +70,7 @@ class Params:
     flex: float = 1.2
     motion_time: float = 0.35
     speed: float = 1.0
-    integrator: str = "hybrid"
+    integrator: Literal["hybrid", "implicit", "explicit"] = "hybrid"
 
 
 REFINE = {"coarse": 1, "default": 2, "fine": 3}
@@ -118,13 +119,27 @@ def build(params: Params = Params()) -> Scene:
                  params=p, meta={"view": "front"})
 
 
-def check(frames) -> dict:
-    """Physical invariants: no NaN, no inverted tet, the bones follow the animation, visible jiggle."""
-    last = frames[-1]
+def check(scene, frames) -> dict:
+    """Physical invariants: no NaN, no inverted tet, the bone cores follow the animation exactly.
+
+    ``frames`` are the run's frames in order (a frame rebuilt without its states, after a resume
+    from a USD cache, is checked on its statistics only).
+    """
     stats = [f.stats["flesh"] for f in frames]
     assert not any(s["nan"] for s in stats), "NaN in the flesh"
     assert min(s["min_J"] for s in stats) > 0, "an element inverted"
-    scene_flesh = last.flesh
-    c = last.flesh_control
+    nodes = scene.flesh.kinematic_nodes
+    assert nodes.size, "no kinematic nodes: the bones carry nothing"
+    error = 0.0
+    for f in frames:
+        if f.flesh is None:
+            continue
+        x_anim = f.flesh_control.x_anim if f.flesh_control is not None \
+            else scene.flesh.animation.positions(f.t)
+        error = max(error, float(np.abs(f.flesh.x[:, nodes] - x_anim[:, nodes]).max()))
+    # "exactly": the attachment sets x = x_anim; allow only round-off of the substep times.
+    tolerance = 1e-12 * scene.params.length
+    assert error <= tolerance, \
+        f"kinematic nodes are {error:.3g} m off the animation (> {tolerance:.3g} m)"
     return {"max_ballistic_energy": max(s["ballistic_energy"] for s in stats),
-            "attachment_error": float(np.abs(scene_flesh.x - c.x_anim)[:, :0].max(initial=0.0))}
+            "attachment_error": error}
