@@ -1,0 +1,261 @@
+"""The ``skinsim`` command (also ``python -m skinsim``): the user's entry point (DESIGN.md §5).
+
+::
+
+    skinsim cases                                   list the cases with one line each
+    skinsim run CASE [--frames N] [--out DIR] [--set key=value ...]
+                     [--integrator hybrid|implicit|explicit] [--format vtu|usd] [--no-render]
+                     [--resume] [--checkpoint-every K]
+    skinsim demo [--out DIR]                        the flagship scene with its defaults
+    skinsim validate [NAME ...] [--out DIR]         analytic validation; exit 1 on failure
+    skinsim render RUN_DIR [--frame N ...] [--gif]  snapshots of a finished (or stopped) run
+
+Exit status: 0 done, 1 a simulation, check or validation failed (or rendering is unavailable),
+2 a usage error (unknown case or parameter, bad value, nothing to resume), 130 interrupted
+(SIGINT or SIGTERM; the run's report says where it stopped and ``--resume`` continues it).
+Errors print one line; ``SKINSIM_DEBUG=1`` shows the traceback instead.
+
+This module only parses arguments and reports; the work is in :mod:`skinsim.runner` and
+:mod:`skinsim.validation`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+from typing import Optional, Sequence
+
+from . import __version__
+
+__all__ = ["main", "build_parser"]
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+DEMO_CASE = "flagship"
+
+
+class _Usage(Exception):
+    """Raised inside a command for a usage error found after parsing."""
+
+
+def _debug() -> bool:
+    return os.environ.get("SKINSIM_DEBUG", "").strip().lower() in ("1", "true", "yes", "on")
+
+
+def _error(message: str) -> None:
+    text = " ".join(str(message).split()) or "unknown error"
+    print(f"skinsim: error: {text}", file=sys.stderr, flush=True)
+
+
+# --------------------------------------------------------------------------------------------
+# commands
+
+
+def _cmd_cases(args) -> int:
+    from skinsim.cases import list_cases
+
+    rows = list_cases()
+    width = max(len(name) for name, _, _ in rows)
+    for name, summary, kind in rows:
+        print(f"{name:<{width}}  {kind:<10}  {summary}")
+    return EXIT_OK
+
+
+def _cmd_validate(args) -> int:
+    from .validation import main as validate
+
+    return int(validate(args.rest))
+
+
+def _run(case: str, args, overrides: dict) -> int:
+    from .runner import run_case
+
+    result = run_case(case, overrides, out_dir=args.out, frames=args.frames,
+                      integrator=args.integrator, fmt=args.format, render=not args.no_render,
+                      resume=args.resume, checkpoint_every=args.checkpoint_every,
+                      command=["skinsim"] + list(args.argv))
+    report, report_path = result.report, result.out_dir / "report.json"
+    if result.status == "complete":
+        print(f"{case}: {report['frames_completed']} frames in {result.out_dir} "
+              f"({report['seconds'].get('total', 0.0):.1f} s); report {report_path}")
+        return EXIT_OK
+    _error(f"{case}: run {result.status}: {result.message} (report: {report_path})")
+    return EXIT_FAILED
+
+
+def _cmd_run(args) -> int:
+    from .runner import parse_set
+
+    return _run(args.case, args, parse_set(args.set))
+
+
+def _cmd_demo(args) -> int:
+    from skinsim.cases import CASES
+
+    if DEMO_CASE not in CASES:
+        _error(f"the demo runs the {DEMO_CASE!r} case, which is not registered yet "
+               f"(scene cases: {', '.join(CASES) or 'none'}); try 'skinsim run jiggle_limb'")
+        return EXIT_FAILED
+    args.frames, args.integrator, args.format, args.no_render = None, None, "vtu", False
+    args.resume, args.checkpoint_every = False, 1
+    return _run(DEMO_CASE, args, {})
+
+
+def _cmd_render(args) -> int:
+    from .render import probe_rendering
+    from .runner import render_run
+
+    ok, message = probe_rendering()
+    if not ok:
+        _error(message)
+        return EXIT_FAILED
+    paths = render_run(args.run_dir, frames=args.frame, gif=args.gif)
+    for path in paths:
+        print(path)
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------------------------
+# the parser
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    pass
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _frame_index(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a frame index, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a frame index >= 0, got {value}")
+    return value
+
+
+def _add_out(parser, default_help: str) -> None:
+    parser.add_argument("--out", metavar="DIR", default=None, help=default_help)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="skinsim", formatter_class=_Formatter,
+        description="Art-directable flesh and sliding skin with biphasic materials, on scikit-fem.",
+        epilog="exit status: 0 done, 1 failed, 2 usage error, 130 interrupted. "
+               "SKINSIM_DEBUG=1 shows tracebacks.")
+    parser.add_argument("--version", action="version", version=f"skinsim {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("cases", help="list the cases with one line each",
+                       description="List the scene and validation cases, one line each: name, "
+                                   "kind (scene | validation), summary.")
+    p.set_defaults(func=_cmd_cases)
+
+    p = sub.add_parser("run", help="simulate a case into a run directory",
+                       formatter_class=_Formatter,
+                       description="Simulate a scene case. The run directory gets the frames "
+                                   "(flesh.pvd/skin.pvd + .vtu, or frames.usdc), report.json "
+                                   "(written after every frame), checkpoint.npz and snapshots.",
+                       epilog="examples:\n"
+                              "  skinsim run jiggle_limb --set resolution=coarse --frames 12\n"
+                              "  skinsim run jiggle_limb --out runs/j --resume")
+    p.add_argument("case", metavar="CASE", help="case name (see 'skinsim cases')")
+    p.add_argument("--frames", type=_positive_int, metavar="N",
+                   help="frames to reach (default: the case's)")
+    _add_out(p, "run directory (default: runs/CASE)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field of the case's Params (repeatable); "
+                        "values are type-checked")
+    p.add_argument("--integrator", choices=("hybrid", "implicit", "explicit"),
+                   help="time integrator (default: the case's; hybrid is the method)")
+    p.add_argument("--format", choices=("vtu", "usd"), default="vtu",
+                   help="frame cache: VTU series per layer (default) or one USD stage")
+    p.add_argument("--no-render", action="store_true", help="no snapshots")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its checkpoint (same parameters)")
+    p.add_argument("--checkpoint-every", type=_positive_int, default=1, metavar="K",
+                   help="checkpoint every K frames (default 1)")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("demo", help=f"run the {DEMO_CASE} scene with its defaults",
+                       description=f"Run the {DEMO_CASE} scene with its defaults "
+                                   f"(= skinsim run {DEMO_CASE}); needs no input files.")
+    _add_out(p, f"run directory (default: runs/{DEMO_CASE})")
+    p.set_defaults(func=_cmd_demo)
+
+    # The validation runner has its own parser (its --help is this command's help).
+    p = sub.add_parser("validate", help="analytic validation: table, JSON, charts",
+                       add_help=False, prefix_chars="\0")
+    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.set_defaults(func=_cmd_validate)
+
+    p = sub.add_parser("render", help="snapshots of a run",
+                       description="Draw snapshots of a run from its frames on disk: "
+                                   "RUN_DIR/snapshots/frame.NNNN.png (default: the first, "
+                                   "middle and last frame) and, with --gif, animation.gif.")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a run directory")
+    p.add_argument("--frame", type=_frame_index, action="append", metavar="N",
+                   help="frame to draw (repeatable; default: first, middle, last)")
+    p.add_argument("--gif", action="store_true", help="also an animation of every frame")
+    p.set_defaults(func=_cmd_render)
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:  # argparse: --help (0) or a usage error (2)
+        return int(exit_.code or 0)
+    args.argv = argv
+
+    from .runner import UsageError
+
+    previous = None
+    try:
+        previous = signal.signal(signal.SIGTERM, _terminate)
+    except ValueError:  # not the main thread
+        pass
+    try:
+        return int(args.func(args) or 0)
+    except SystemExit as exit_:  # a delegated parser (validate) exits
+        return int(exit_.code or 0) if not isinstance(exit_.code, str) else EXIT_USAGE
+    except KeyboardInterrupt:
+        _error("interrupted" + (f"; continue with: skinsim run {args.case} --out "
+                                f"{args.out or 'runs/' + args.case} --resume"
+                                if args.command == "run" else ""))
+        return EXIT_INTERRUPTED
+    except UsageError as err:
+        if _debug():
+            raise
+        _error(err)
+        return EXIT_USAGE
+    except Exception as err:
+        if _debug():
+            raise
+        _error(f"{type(err).__name__}: {err}")
+        return EXIT_FAILED
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _terminate(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
