@@ -1,0 +1,423 @@
+"""The runner: a run directory holds every promised file and field; a killed run leaves only whole
+files and a report that says where it stopped; a resumed run's frames equal an uninterrupted run's
+(to 1e-12); the USD cache holds the same points as the VTU series; parameter overrides are typed.
+
+Scenes: the jiggling limb (flesh only) at its coarse resolution, and a two-layer scene made here
+from it at 240 fps (the limb with a skin membrane on its boundary), so the skin paths run too.
+"""
+
+import dataclasses
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Literal, Optional
+
+import numpy as np
+import pytest
+
+from skinsim import cli, runner
+from skinsim.io import read_frame, read_series
+from skinsim.state import load_checkpoint
+
+FAST = {"resolution": "coarse"}
+FPS = 24.0
+FRAMES = 3
+TEMP = re.compile(r"^\..*\.tmp[0-9a-f]{8}.*$|^\.ckpt\..*\.npz$")
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """An uninterrupted run of the limb: FRAMES frames, VTU, no pictures."""
+    out = tmp_path_factory.mktemp("reference") / "run"
+    result = runner.run_case("jiggle_limb", FAST, out, frames=FRAMES, render=False, progress=None)
+    assert result.status == "complete", result.message
+    return out
+
+
+def two_layer_scene(frames=3):
+    """The limb's flesh with a skin membrane on its boundary surface (flesh then skin)."""
+    import skfem
+
+    from skinsim import materials
+    from skinsim.cases.tutorial import jiggle_limb
+    from skinsim.mesh import boundary_surface
+    from skinsim.model import SkinModel
+    from skinsim.simulate import Scene
+
+    params = jiggle_limb.Params(resolution="coarse", fps=240.0)
+    flesh = jiggle_limb.build(params).flesh
+    surface = boundary_surface(skfem.MeshTet1(flesh.points, flesh.tets))
+    skin = SkinModel(points=surface.points, triangles=surface.triangles,
+                     materials=materials.MembraneBiphasic(youngs_modulus=1e5, poisson_ratio=0.3,
+                                                          thickness=1e-3),
+                     target_triangles=surface.triangles, target_rest=surface.points)
+    return Scene(name="two_layer", fps=params.fps, frames=frames, flesh=flesh, skin=skin,
+                 skin_target_nodes=surface.node_map, params=params, meta={"view": "iso"})
+
+
+@pytest.fixture(scope="module")
+def two_layer(tmp_path_factory):
+    out = tmp_path_factory.mktemp("two_layer") / "run"
+    result = runner.run_scene(two_layer_scene(), out, render=False, progress=None)
+    assert result.status == "complete", result.message
+    return out
+
+
+def assert_same_frames(a: Path, b: Path, layer: str, frames: int) -> None:
+    """Positions and every field of frames 0..frames-1 equal to 1e-12 (relative to each field's
+    size): bit for bit but for the round-off of the assembler's warm-started SVD, which is not
+    part of the saved state."""
+    for k in range(frames):
+        xa, pa, ca = read_frame(a / f"{layer}.{k:04d}.vtu")
+        xb, pb, cb = read_frame(b / f"{layer}.{k:04d}.vtu")
+        assert sorted(pa) == sorted(pb) and sorted(ca) == sorted(cb)
+        for name, u, w in [("positions", xa, xb), *((n, pa[n], pb[n]) for n in pa),
+                           *((n, ca[n], cb[n]) for n in ca)]:
+            scale = max(1.0, float(np.abs(u).max()))
+            np.testing.assert_allclose(w, u, rtol=0, atol=1e-12 * scale,
+                                       err_msg=f"{layer} frame {k} {name}")
+
+
+def temp_files(directory: Path) -> list[str]:
+    return [p.name for p in directory.rglob("*") if p.is_file() and TEMP.match(p.name)]
+
+
+# --------------------------------------------------------------------------------------------
+# the run directory
+
+
+def test_run_directory_holds_frames_report_and_checkpoint(reference):
+    from skinsim.cases.tutorial import jiggle_limb
+
+    names = sorted(p.name for p in reference.iterdir())
+    assert names == ["checkpoint.npz", *[f"flesh.{k:04d}.vtu" for k in range(FRAMES)],
+                     "flesh.pvd", "report.json"]
+    series = read_series(reference / "flesh.pvd")
+    assert [p.name for _, p in series] == [f"flesh.{k:04d}.vtu" for k in range(FRAMES)]
+    fps = FPS
+    np.testing.assert_allclose([t for t, _ in series], (np.arange(FRAMES) + 1) / fps, rtol=1e-12)
+
+    report = json.loads((reference / "report.json").read_text())
+    assert set(runner.report_schema()) <= set(report)
+    assert report["case"] == "jiggle_limb" and report["status"] == "complete"
+    assert report["message"] is None and report["stopped_at_frame"] is None
+    assert report["frames_completed"] == FRAMES and report["last_frame"] == FRAMES - 1
+    assert report["parameters"]["resolution"] == "coarse" and report["parameters"]["fps"] == fps
+    assert set(report["parameters"]) == {f.name for f in dataclasses.fields(jiggle_limb.Params)}
+    assert report["integrator"] == "hybrid" and report["format"] == "vtu"
+    assert report["layers"] == ["flesh"]
+    assert len(report["frames"]) == len(report["energies"]) == FRAMES
+    assert report["substeps"]["flesh"] == sum(f["flesh"]["substeps"] for f in report["frames"])
+    assert 0 < report["dt"]["flesh"]["min"] <= report["dt"]["flesh"]["max"] <= 1 / fps
+    assert report["max_stretch"]["flesh"] > 1 and report["min_J"]["flesh"] > 0
+    assert report["inverted_elements"]["flesh"] == 0 and report["nan"] is False
+    assert report["tracking_error"]["flesh"]["attachment_max"] <= 1e-12
+    assert report["active_elements"]["flesh"] > 0
+    assert {"kinetic", "elastic", "ballistic"} <= set(report["energies"][-1]["flesh"])
+    for stage in ("build", "simulate", "write", "checkpoint", "report", "total"):
+        assert report["seconds"][stage] >= 0
+    assert report["check"]["passed"] is True
+    assert report["checkpoint"] == {"file": "checkpoint.npz", "frame": FRAMES - 1}
+
+    states = load_checkpoint(reference / "checkpoint.npz")
+    assert list(states) == ["flesh"]
+    x_last, _, _ = read_frame(reference / f"flesh.{FRAMES - 1:04d}.vtu")
+    np.testing.assert_array_equal(states["flesh"].x, x_last)
+    assert states["flesh"].t == pytest.approx(FRAMES / fps, rel=1e-12)
+
+
+def test_frame_fields_have_their_shapes_and_meaning(reference):
+    from skinsim.cases.tutorial import jiggle_limb
+
+    scene = jiggle_limb.build(runner.apply_overrides(jiggle_limb.Params, FAST))
+    N, E = scene.flesh.n_points, scene.flesh.n_elements
+    x, point, cell = read_frame(reference / f"flesh.{FRAMES - 1:04d}.vtu")
+    assert point["velocity"].shape == point["displacement"].shape == (3, N)
+    assert cell["principal_stretches"].shape == (3, E)
+    for name in ("J", "stretch_excess", "active"):
+        assert cell[name].shape == (E,)
+    t = FRAMES / FPS
+    x_anim = scene.flesh.animation.positions(t)
+    np.testing.assert_allclose(point["displacement"], x - x_anim, atol=1e-15)
+    assert np.abs(point["displacement"][:, scene.flesh.kinematic_nodes]).max() <= 1e-12
+    S = cell["principal_stretches"]
+    np.testing.assert_allclose(cell["J"], np.prod(S, axis=0), rtol=1e-12)
+    eps = scene.flesh.materials[0].stretch_threshold
+    np.testing.assert_allclose(cell["stretch_excess"],
+                               np.maximum(np.abs(S - 1) - eps, 0).max(axis=0), atol=1e-15)
+    assert np.abs(S - 1).max() > 1e-3  # the limb moves
+
+
+def test_skin_layer_has_its_own_series_and_fields(two_layer):
+    names = {p.name for p in two_layer.iterdir()}
+    assert {"flesh.pvd", "skin.pvd", "skin.0000.vtu", "skin.0002.vtu", "flesh.0002.vtu"} <= names
+    x, point, cell = read_frame(two_layer / "skin.0002.vtu")
+    n, T = x.shape[1], cell["J"].shape[0]
+    assert point["tracking_offset"].shape == (3, n)
+    assert point["normal_offset"].shape == point["sliding_distance"].shape == (n,)
+    assert cell["principal_stretches"].shape == (2, T)
+    assert (point["sliding_distance"] >= 0).all()
+    report = json.loads((two_layer / "report.json").read_text())
+    assert report["layers"] == ["flesh", "skin"]
+    errors = report["tracking_error"]["skin"]
+    assert errors["normal_offset_max"] == pytest.approx(
+        max(f["skin"]["normal_offset_max"] for f in report["frames"]))
+    assert errors["normal_offset_max"] >= np.abs(point["normal_offset"]).max() - 1e-15
+    assert set(load_checkpoint(two_layer / "checkpoint.npz")) == {"flesh", "skin"}
+
+
+@pytest.mark.render
+def test_two_layer_snapshots_are_drawn_clipped(two_layer):
+    from skinsim.render import probe_rendering
+
+    ok, message = probe_rendering()
+    if not ok:
+        pytest.skip(message)
+    import imageio.v3 as iio
+
+    paths = runner.render_run(two_layer, frames=[2], size=(320, 240))
+    image = iio.imread(paths[0])
+    assert image.shape[:2] == (240, 320)
+    assert np.mean(np.any(image[..., :3] != 255, axis=-1)) > 0.02
+
+
+# --------------------------------------------------------------------------------------------
+# interruption and resume
+
+
+def test_sigkill_leaves_whole_files_and_resume_equals_an_uninterrupted_run(reference, tmp_path):
+    out = tmp_path / "killed"
+    argv = [sys.executable, "-m", "skinsim", "run", "jiggle_limb", "--frames", str(FRAMES),
+            "--out", str(out), "--no-render"]
+    for key, value in FAST.items():
+        argv += ["--set", f"{key}={value}"]
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 300
+    while not (out / "flesh.0000.vtu").exists():
+        assert proc.poll() is None, proc.stderr.read().decode()
+        assert time.monotonic() < deadline, "no frame within 300 s"
+        time.sleep(0.002)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    proc.stderr.close()
+    if proc.returncode == 0:  # a machine so fast (or this test so slow) that it missed
+        pytest.skip("the run finished before the kill landed")
+    assert proc.returncode == -signal.SIGKILL
+
+    # only whole files: everything but a temporary of the write in flight reads back
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "interrupted"
+    # the kill can land before the first frame's report: then it says so, and frame 0 is redone
+    last = report["last_frame"]
+    done = 0 if last is None else last + 1
+    assert done < FRAMES
+    assert report["frames_completed"] == done and report["stopped_at_frame"] == done
+    assert (f"after frame {last}" if last is not None else "before frame 0") in report["message"]
+    for path in out.iterdir():
+        if TEMP.match(path.name):
+            continue
+        assert re.fullmatch(r"flesh\.\d{4}\.vtu|flesh\.pvd|report\.json|checkpoint\.npz",
+                            path.name), path.name
+        if path.suffix == ".vtu":
+            read_frame(path)
+    for _, path in read_series(out / "flesh.pvd"):
+        assert path.exists()
+    if (out / "checkpoint.npz").exists():  # at least as far as the report
+        checkpoint = load_checkpoint(out / "checkpoint.npz")["flesh"]
+        assert round(checkpoint.t * FPS) >= done
+
+    status = cli.main(["run", "jiggle_limb", "--out", str(out), "--resume", "--no-render"])
+    assert status == 0
+    assert temp_files(out) == []
+    assert_same_frames(reference, out, "flesh", FRAMES)
+    assert [p.name for _, p in read_series(out / "flesh.pvd")] == \
+        [f"flesh.{k:04d}.vtu" for k in range(FRAMES)]
+    resumed = json.loads((out / "report.json").read_text())
+    assert resumed["status"] == "complete" and resumed["frames_completed"] == FRAMES
+    assert [f["frame"] for f in resumed["frames"]] == list(range(FRAMES))
+    assert len(resumed["resumed"]) == 1 and resumed["resumed"][0]["from_frame"] >= done
+    assert resumed["check"]["passed"] is True
+    original = json.loads((reference / "report.json").read_text())
+    for a, b in zip(original["frames"], resumed["frames"]):
+        assert a["flesh"]["substeps"] == b["flesh"]["substeps"]
+        assert a["flesh"]["ballistic_energy"] == pytest.approx(b["flesh"]["ballistic_energy"],
+                                                               rel=1e-12)
+
+
+class _Stop:
+    """A progress callback that interrupts the run after frame ``after`` (as Ctrl-C would)."""
+
+    def __init__(self, after: int):
+        self.after = after
+
+    def __call__(self, frame, total, wall):
+        if frame.index == self.after:
+            raise KeyboardInterrupt
+
+
+def test_interrupted_two_layer_run_resumes_to_the_same_frames(two_layer, tmp_path):
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        runner.run_scene(two_layer_scene(), out, render=False, progress=_Stop(0))
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "interrupted" and report["last_frame"] == 0
+    assert report["stopped_at_frame"] == 1 and "interrupted" in report["message"]
+    result = runner.run_scene(two_layer_scene(), out, render=False, resume=True, progress=None)
+    assert result.status == "complete"
+    for layer in ("flesh", "skin"):
+        assert_same_frames(two_layer, out, layer, 3)
+    a = load_checkpoint(two_layer / "checkpoint.npz")["skin"]
+    b = load_checkpoint(out / "checkpoint.npz")["skin"]
+    np.testing.assert_array_equal(a.binding.triangle, b.binding.triangle)
+    np.testing.assert_allclose(a.binding.bary, b.binding.bary, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.rest, b.rest, rtol=0, atol=1e-12 * np.abs(a.rest).max())
+
+
+def test_resume_refuses_other_parameters(reference, tmp_path):
+    with pytest.raises(runner.UsageError, match="youngs_modulus"):
+        runner.run_case("jiggle_limb", {"youngs_modulus": "1e4"}, reference, resume=True,
+                        render=False, progress=None)
+    with pytest.raises(runner.UsageError, match="format"):
+        runner.run_case("jiggle_limb", {}, reference, resume=True, fmt="usd", render=False,
+                        progress=None)
+
+
+def test_resume_of_a_complete_run_extends_it(reference, tmp_path):
+    import shutil
+
+    out = tmp_path / "extended"
+    shutil.copytree(reference, out)
+    result = runner.run_case("jiggle_limb", {}, out, frames=FRAMES + 1, resume=True,
+                             render=False, progress=None)
+    assert result.status == "complete"
+    assert result.report["frames_completed"] == FRAMES + 1
+    assert (out / f"flesh.{FRAMES:04d}.vtu").exists()
+    assert len(result.frames) == FRAMES + 1  # the check saw the whole run
+
+
+def test_a_failing_check_fails_the_run(tmp_path):
+    from skinsim.cases.tutorial import jiggle_limb
+
+    scene = jiggle_limb.build(runner.apply_overrides(jiggle_limb.Params, FAST))
+
+    def check(scene, frames):
+        assert len(frames) == 2 and frames[-1].flesh.rest is not None
+        assert False, "the limb fell off"
+
+    result = runner.run_scene(scene, tmp_path, frames=2, render=False, progress=None,
+                              check=check)
+    assert result.status == "failed" and "the limb fell off" in result.message
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["status"] == "failed"
+    assert report["check"]["passed"] is False
+    assert report["check"]["message"].startswith("the limb fell off")
+
+
+# --------------------------------------------------------------------------------------------
+# USD
+
+
+def test_usd_stage_points_equal_the_vtu_run(reference, tmp_path):
+    pytest.importorskip("pxr")
+    from skinsim.io import read_usd_points, read_usd_primvars
+
+    out = tmp_path / "usd"
+    result = runner.run_case("jiggle_limb", FAST, out, frames=FRAMES, fmt="usd", render=False,
+                             progress=None)
+    assert result.status == "complete"
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["checkpoint.npz", "frames.usdc", "report.json"]
+    points = read_usd_points(out / "frames.usdc", "/skinsim/flesh")
+    primvars = read_usd_primvars(out / "frames.usdc", "/skinsim/flesh")
+    assert sorted(points) == [float(k + 1) for k in range(FRAMES)]  # time code = t · fps
+    for k in range(FRAMES):
+        x, point, cell = read_frame(reference / f"flesh.{k:04d}.vtu")
+        np.testing.assert_array_equal(points[k + 1.0], x.astype(np.float32))
+        np.testing.assert_array_equal(primvars["velocity"][k + 1.0],
+                                      point["velocity"].astype(np.float32))
+        np.testing.assert_array_equal(primvars["stretch_excess"][k + 1.0],
+                                      cell["stretch_excess"].astype(np.float32))
+    report = json.loads((out / "report.json").read_text())
+    assert report["format"] == "usd" and report["outputs"]["usd"] == "frames.usdc"
+
+
+def test_interrupted_usd_run_resumes_to_the_same_stage(two_layer, tmp_path):
+    pytest.importorskip("pxr")
+    from skinsim.io import read_usd_points
+
+    out = tmp_path / "usd"
+    with pytest.raises(KeyboardInterrupt):
+        runner.run_scene(two_layer_scene(), out, fmt="usd", render=False, progress=_Stop(1))
+    assert sorted(read_usd_points(out / "frames.usdc", "/skinsim/skin")) == [1.0, 2.0]
+    runner.run_scene(two_layer_scene(), out, fmt="usd", render=False, resume=True,
+                     progress=None)
+    for layer in ("flesh", "skin"):
+        points = read_usd_points(out / "frames.usdc", f"/skinsim/{layer}")
+        assert sorted(points) == [1.0, 2.0, 3.0]
+        for k in range(3):
+            x, _, _ = read_frame(two_layer / f"{layer}.{k:04d}.vtu")
+            x32 = x.astype(np.float32)  # a round-off apart may round to a neighbouring float32
+            np.testing.assert_allclose(points[k + 1.0], x32, rtol=0,
+                                       atol=float(np.spacing(np.abs(x32).max())))
+
+
+# --------------------------------------------------------------------------------------------
+# parameters and progress
+
+
+@dataclasses.dataclass(frozen=True)
+class _Params:
+    count: int = 3
+    scale: float = 1.0
+    flag: bool = False
+    name: str = "a"
+    mode: Literal["fast", "slow"] = "fast"
+    limit: Optional[float] = None
+    size: tuple[float, float] = (1.0, 2.0)
+
+
+@pytest.mark.parametrize("key, text, value", [
+    ("count", "12", 12), ("scale", "3e4", 3.0e4), ("scale", "inf", float("inf")),
+    ("flag", "yes", True), ("flag", "False", False), ("name", "x=y", "x=y"),
+    ("mode", "slow", "slow"), ("limit", "none", None), ("limit", "0.5", 0.5),
+    ("size", "3, 4", (3.0, 4.0)),
+])
+def test_overrides_are_parsed_by_the_annotation(key, text, value):
+    params = runner.apply_overrides(_Params, runner.parse_set([f"{key}={text}"]))
+    assert getattr(params, key) == value
+    assert type(getattr(params, key)) is type(value)
+
+
+@pytest.mark.parametrize("key, text, expected", [
+    ("count", "1.5", "an integer"), ("scale", "big", "a number"), ("flag", "maybe", "boolean"),
+    ("mode", "medium", "one of 'fast', 'slow'"), ("size", "1,2,3", "comma-separated"),
+])
+def test_bad_override_names_key_value_and_type(key, text, expected):
+    with pytest.raises(runner.UsageError) as err:
+        runner.apply_overrides(_Params, {key: text}, case="demo")
+    message = str(err.value)
+    assert f"{key!r}" in message and repr(text) in message and expected in message
+
+
+def test_unknown_override_lists_the_valid_keys():
+    with pytest.raises(runner.UsageError, match=r"'cont' \(did you mean 'count'\?\); valid keys: "
+                                                r"count, scale, flag"):
+        runner.apply_overrides(_Params, {"cont": "1"})
+
+
+def test_progress_is_a_bar_on_a_terminal_and_lines_otherwise():
+    import io
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    bar = runner._Progress("auto", 0, 48, stream=Terminal())
+    assert bar.mode == "bar" and bar.bar is not None
+    bar.close()
+    lines = runner._Progress("auto", 0, 48, stream=io.StringIO())
+    assert lines.mode == "lines" and lines.every == 4
