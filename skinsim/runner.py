@@ -37,6 +37,10 @@ skin cell data                    ``principal_stretches`` (2, T); ``J`` (T,) (ar
                                   ``stretch_excess`` (T,)
 =====================  ========  =================================================================
 
+Snapshots are framed by ``scene.meta``: ``camera`` = (position, focal point, up) in m, or
+``view`` ('front', 'side', 'top', 'iso'), ``up`` ('z' or 'y') and ``zoom`` for
+:func:`skinsim.render.camera_for` of the first frame (recorded in the report, so ``skinsim render`` frames a run the same way).
+
 This module touches only the run directory it is given (and stderr for progress and notices).
 """
 

@@ -116,7 +116,7 @@ def build(params: Params = Params()) -> Scene:
     flesh = FleshModel(points=X, tets=mesh.t, materials=material, animation=animation, kinematic=kinematic,
                        tau=p.tau, damping_alpha=p.damping_alpha, damping_beta=p.damping_beta)
     return Scene(name="jiggle_limb", fps=p.fps, frames=p.frames, flesh=flesh, integrator=p.integrator,
-                 params=p, meta={"view": "front"})
+                 params=p, meta={"view": "top", "zoom": 0.65})  # the swing is about z
 
 
 def check(scene, frames) -> dict:
