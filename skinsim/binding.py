@@ -25,10 +25,16 @@ object: neighbourhoods come in as plain CSR arrays (``skinsim.mesh.k_ring_triang
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
+
+try:  # the approved accelerator (a compiled rebind_local); everything works without it
+    from numba import njit
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    njit = None
 
 __all__ = [
     "BindingError",
@@ -226,10 +232,13 @@ class Binding:
         return Binding(self.triangle.copy(), self.bary.copy())
 
     def _interpolate(self, values, triangles):
-        corners = np.asarray(triangles)[:, self.triangle]          # (3 corners, n)
+        # np.take along the last axis is several times faster than fancy indexing on axis 1
+        corners = np.take(np.asarray(triangles), self.triangle, axis=1)   # (3 corners, n)
         values = np.asarray(values)
-        return (values[:, corners[0]] * self.bary[0] + values[:, corners[1]] * self.bary[1]
-                + values[:, corners[2]] * self.bary[2])
+        out = np.take(values, corners[0], axis=-1) * self.bary[0]
+        out += np.take(values, corners[1], axis=-1) * self.bary[1]
+        out += np.take(values, corners[2], axis=-1) * self.bary[2]
+        return out
 
     def points(self, surface_points, triangles):
         """Bound points ``(3, n)`` (m) on the surface given by ``(3, N)`` points and ``(3, T)`` triangles."""
@@ -364,7 +373,7 @@ def bind_global(q, surf_points, triangles, max_distance=None, candidates=8, on_m
     return binding
 
 
-def rebind_local(q, surf_points, triangles, binding, neighborhoods):
+def rebind_local(q, surf_points, triangles, binding, neighborhoods, keep_within=None, backend="auto"):
     """Rebind each point to its closest point among the triangles near its current triangle.
 
     Only the triangles in the precomputed neighbourhood of the currently bound triangle are searched
@@ -377,7 +386,14 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods):
     triangle) pairs; a bounding-sphere cull (``|q - centroid_t| - radius_t`` against the smaller of the
     incumbent's exact distance and the nearest ring centroid's distance) drops the triangles that cannot
     win, the survivors get the exact test, and a segmented minimum picks the winner. The result is the
-    exact closest point over the ring.
+    exact closest point over the ring. With numba installed a compiled per-point loop does the same
+    (same cull, same region tests, same tie rule) without the flat pair arrays; ``backend='numpy'``
+    forces the vectorized path (tests hold the two equal).
+
+    Lazy rebinding (``keep_within``): a point whose offset from its bound point, projected on the plane
+    of the bound triangle, is at most ``keep_within[t]`` of its bound triangle ``t`` keeps its binding
+    unsearched: the closest point of that plane is still within that distance of the binding. Points
+    sliding slowly over the target are then searched only every few steps.
 
     Parameters
     ----------
@@ -389,12 +405,19 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods):
         Current binding (every ``triangle >= 0``).
     neighborhoods : (indptr (T + 1,), indices) int
         CSR neighbourhood of each triangle (``skinsim.mesh.k_ring_triangles``); each row non-empty.
+    keep_within : (T,) float, optional
+        Per target triangle, the in-plane offset (m) below which a point bound to it is not searched
+        again; ``None`` searches every point.
+    backend : {'auto', 'numpy'}
+        ``'auto'``: the compiled loop when numba is available.
 
     Returns
     -------
     Binding
         A new binding (the input is not modified).
     """
+    if backend not in ("auto", "numpy"):
+        raise ValueError(f"rebind_local: backend must be 'auto' or 'numpy', got {backend!r}")
     indptr, indices = neighborhoods
     indptr = np.asarray(indptr)
     indices = np.asarray(indices)
@@ -422,17 +445,52 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods):
                                            _dot(b0 - centroid, b0 - centroid)),
                                 _dot(c0 - centroid, c0 - centroid)))
 
+    if keep_within is not None:
+        keep_within = np.ascontiguousarray(keep_within, dtype=float)
+        if keep_within.shape != (triangles.shape[1],):
+            raise ValueError(f"rebind_local: keep_within must be ({triangles.shape[1]},), got "
+                             f"{keep_within.shape}")
+    if _rebind_jit is not None and backend != "numpy":
+        packed = np.empty((triangles.shape[1], _PACK_WIDTH))
+        packed[:, _PACK_CENTROID:_PACK_CENTROID + 3] = centroid.T
+        packed[:, _PACK_RADIUS] = radius
+        packed[:, _PACK_A:_PACK_A + 3] = a0.T
+        packed[:, _PACK_AB:_PACK_AB + 3] = ab.T
+        packed[:, _PACK_AC:_PACK_AC + 3] = ac.T
+        packed[:, _PACK_GRAM] = abab
+        packed[:, _PACK_GRAM + 1] = abac
+        packed[:, _PACK_GRAM + 2] = acac
+        packed[:, _PACK_DEGENERATE] = degenerate
+        best_tri = np.empty(n, dtype=np.int64)
+        bary = np.empty((3, n))
+        _rebind_jit(np.ascontiguousarray(q), np.ascontiguousarray(tri, dtype=np.int64),
+                    np.ascontiguousarray(indptr, dtype=np.int64), np.ascontiguousarray(indices, dtype=np.int64),
+                    packed, np.ascontiguousarray(binding.bary),
+                    np.empty(0) if keep_within is None else keep_within, best_tri, bary)
+        return Binding(best_tri, bary)
     frames = (a0, ab, ac, abab, abac, acac, degenerate, centroid, radius)
-    best_tri = np.empty(n, dtype=np.int64)
-    bary = np.empty((3, n))
+    best_tri = tri.astype(np.int64, copy=True)
+    bary = np.array(binding.bary, dtype=float, copy=True)
+    search = np.arange(n)
+    if keep_within is not None:
+        # in-plane offset of each point from its bound point (the same formula as the compiled loop)
+        v0, w0 = bary[1], bary[2]
+        r = q - np.take(a0, tri, axis=1) - v0 * np.take(ab, tri, axis=1) - w0 * np.take(ac, tri, axis=1)
+        normal = np.cross(np.take(ab, tri, axis=1), np.take(ac, tri, axis=1), axis=0)
+        n2 = _dot(normal, normal)
+        along = _dot(normal, r)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tangential2 = _dot(r, r) - np.where(n2 > 0.0, along * along / n2, 0.0)
+        limit = np.take(keep_within, tri)
+        search = np.flatnonzero(~(tangential2 <= limit * limit))
     # Blocks of points keep the flat pair arrays in cache (the work is the same for any block size).
-    for lo in range(0, n, _REBIND_BLOCK):
-        hi = min(n, lo + _REBIND_BLOCK)
-        best_tri[lo:hi], v, w = _rebind_block(q[:, lo:hi], tri[lo:hi], start[lo:hi], sizes[lo:hi],
-                                              indices, frames)
-        bary[0, lo:hi] = 1.0 - v - w
-        bary[1, lo:hi] = v
-        bary[2, lo:hi] = w
+    for lo in range(0, search.size, _REBIND_BLOCK):
+        rows = search[lo:lo + _REBIND_BLOCK]
+        best_tri[rows], v, w = _rebind_block(np.take(q, rows, axis=1), tri[rows], start[rows], sizes[rows],
+                                             indices, frames)
+        bary[0, rows] = 1.0 - v - w
+        bary[1, rows] = v
+        bary[2, rows] = w
     return Binding(best_tri, bary)
 
 
@@ -479,6 +537,133 @@ def _rebind_block(q, tri, start, sizes, indices, frames):
     v[r] = cv[first]
     w[r] = cw[first]
     return best_tri, v, w
+
+
+# Packed per-triangle rows of the compiled rebind loop: the cull needs the first four (one cache line).
+_PACK_CENTROID, _PACK_RADIUS, _PACK_A, _PACK_AB, _PACK_AC, _PACK_GRAM, _PACK_DEGENERATE = 0, 3, 4, 7, 10, 13, 16
+_PACK_WIDTH = 17
+
+if njit is not None:
+    _jit = njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
+    _jit_inline = njit(cache=True, fastmath=False, error_model="numpy", nogil=True, inline="always")
+
+    @_jit_inline
+    def _segment_jit(q0, q1, q2, a0, a1, a2, b0, b1, b2):
+        e0, e1, e2 = b0 - a0, b1 - a1, b2 - a2
+        ab2 = e0 * e0 + e1 * e1 + e2 * e2
+        t = ((q0 - a0) * e0 + (q1 - a1) * e1 + (q2 - a2) * e2) / (ab2 if ab2 > 0.0 else 1.0)
+        t = min(max(t, 0.0), 1.0)
+        r0, r1, r2 = q0 - (a0 + t * e0), q1 - (a1 + t * e1), q2 - (a2 + t * e2)
+        return t, r0 * r0 + r1 * r1 + r2 * r2
+
+    @_jit_inline
+    def _closest_jit(q0, q1, q2, packed, s):
+        """(v, w, dist2) of the point q on packed triangle ``s``; :func:`_closest_core` per point."""
+        p0, p1, p2 = q0 - packed[s, 4], q1 - packed[s, 5], q2 - packed[s, 6]
+        b0, b1, b2 = packed[s, 7], packed[s, 8], packed[s, 9]
+        c0, c1, c2 = packed[s, 10], packed[s, 11], packed[s, 12]
+        abab, abac, acac = packed[s, 13], packed[s, 14], packed[s, 15]
+        d1 = b0 * p0 + b1 * p1 + b2 * p2
+        d2 = c0 * p0 + c1 * p1 + c2 * p2
+        d3 = d1 - abab
+        d4 = d2 - abac
+        d5 = d1 - abac
+        d6 = d2 - acac
+        vc = d1 * d4 - d3 * d2
+        vb = d5 * d2 - d1 * d6
+        va = d3 * d6 - d5 * d4
+        if d1 <= 0.0 and d2 <= 0.0:
+            v, w = 0.0, 0.0
+        elif d3 >= 0.0 and d4 <= d3:
+            v, w = 1.0, 0.0
+        elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+            t = d1 / (d1 - d3)
+            v, w = (t if math.isfinite(t) else 0.0), 0.0
+        elif d6 >= 0.0 and d5 <= d6:
+            v, w = 0.0, 1.0
+        elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+            t = d2 / (d2 - d6)
+            v, w = 0.0, (t if math.isfinite(t) else 0.0)
+        elif va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+            t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+            t = t if math.isfinite(t) else 0.0
+            v, w = 1.0 - t, t
+        else:
+            denom = va + vb + vc
+            v, w = vb / denom, vc / denom
+        r0 = p0 - v * b0 - w * c0
+        r1 = p1 - v * b1 - w * c1
+        r2 = p2 - v * b2 - w * c2
+        dist2 = r0 * r0 + r1 * r1 + r2 * r2
+        if packed[s, 16] != 0.0 or not math.isfinite(dist2):
+            # best of the three edges unless the face result is valid and closer (as _closest_core)
+            t, best = _segment_jit(p0, p1, p2, 0.0, 0.0, 0.0, b0, b1, b2)
+            bv, bw = t, 0.0
+            t, e = _segment_jit(p0, p1, p2, 0.0, 0.0, 0.0, c0, c1, c2)
+            if e < best:
+                bv, bw, best = 0.0, t, e
+            t, e = _segment_jit(p0, p1, p2, b0, b1, b2, c0, c1, c2)
+            if e < best:
+                bv, bw, best = 1.0 - t, t, e
+            face_ok = (math.isfinite(dist2) and v >= -1e-12 and w >= -1e-12 and v + w <= 1.0 + 1e-12
+                       and dist2 < best)
+            if not face_ok:
+                v, w, dist2 = bv, bw, best
+        return v, w, dist2
+
+    @_jit
+    def _rebind_jit(q, tri, indptr, indices, packed, bary, keep, out_tri, out_bary):
+        """The compiled rebind_local: per point the incumbent, then the culled ring, exact tests.
+
+        Same region tests and rounding as :func:`_closest_core`, same tie rule as :func:`_rebind_block`
+        (a ring triangle replaces the best so far only if strictly closer, in ring order: the first
+        minimiser wins and the incumbent keeps the binding on a tie). The cull bound is the best exact
+        distance so far, so a culled triangle cannot be strictly closer. With a non-empty ``keep``
+        (per triangle), a point whose in-plane offset from its bound point is at most ``keep[t]`` keeps
+        its binding unsearched.
+        """
+        lazy = keep.shape[0] > 0
+        for i in range(q.shape[1]):
+            q0, q1, q2 = q[0, i], q[1, i], q[2, i]
+            t = tri[i]
+            if lazy:
+                v0, w0 = bary[1, i], bary[2, i]
+                r0 = q0 - packed[t, 4] - v0 * packed[t, 7] - w0 * packed[t, 10]
+                r1 = q1 - packed[t, 5] - v0 * packed[t, 8] - w0 * packed[t, 11]
+                r2 = q2 - packed[t, 6] - v0 * packed[t, 9] - w0 * packed[t, 12]
+                b0, b1, b2 = packed[t, 7], packed[t, 8], packed[t, 9]
+                c0, c1, c2 = packed[t, 10], packed[t, 11], packed[t, 12]
+                m0, m1, m2 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
+                n2 = m0 * m0 + m1 * m1 + m2 * m2
+                along = m0 * r0 + m1 * r1 + m2 * r2
+                tangential2 = r0 * r0 + r1 * r1 + r2 * r2 - (along * along / n2 if n2 > 0.0 else 0.0)
+                if tangential2 <= keep[t] * keep[t]:
+                    out_tri[i] = t
+                    out_bary[0, i] = bary[0, i]
+                    out_bary[1, i] = v0
+                    out_bary[2, i] = w0
+                    continue
+            v, w, best = _closest_jit(q0, q1, q2, packed, t)
+            best_t = t
+            bound = math.sqrt(best) * (1.0 + 1e-9) + 1e-300
+            for j in range(indptr[t], indptr[t + 1]):
+                s = indices[j]
+                if s == t:
+                    continue
+                e0, e1, e2 = q0 - packed[s, 0], q1 - packed[s, 1], q2 - packed[s, 2]
+                reach = bound + packed[s, 3]
+                if e0 * e0 + e1 * e1 + e2 * e2 > reach * reach:
+                    continue
+                sv, sw, d = _closest_jit(q0, q1, q2, packed, s)
+                if d < best:
+                    v, w, best, best_t = sv, sw, d, s
+                    bound = math.sqrt(best) * (1.0 + 1e-9) + 1e-300
+            out_tri[i] = best_t
+            out_bary[0, i] = 1.0 - v - w
+            out_bary[1, i] = v
+            out_bary[2, i] = w
+else:  # pragma: no cover
+    _rebind_jit = None
 
 
 def vertex_normals(surf_points, triangles):

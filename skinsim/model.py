@@ -19,9 +19,9 @@ from . import retarget as _retarget
 from . import tracking as _tracking
 from .animation import Animation
 from .assembly import FusedAssembler
-from .binding import Binding, bind_global, phong_normals, rebind_local, vertex_normals
+from .binding import Binding, BindingError, bind_global, phong_normals, rebind_local, vertex_normals
 from .materials import Material
-from .mesh import Surface, k_ring_triangles
+from .mesh import MeshError, Surface, k_ring_triangles, validate_surface
 from .state import Control, State
 
 
@@ -351,6 +351,20 @@ class SkinModel(_Layer):
         Time constant of the rest-metric retargeting toward the target's pattern.
     rings : int
         k of the k-ring local rebinding (fold safety).
+    max_binding_distance : m or None
+        Reach of the binding: a skin vertex with no target triangle this close (in the rest pose, or on
+        the target at the start of a run) is reported (:class:`~skinsim.binding.BindingError` naming the
+        vertices), not silently bound. ``None``: 10% of the target's rest bounding-box diagonal; ``inf``
+        binds any vertex however far.
+    rebind_tolerance : 1
+        Lazy rebinding: a vertex is searched again (k-ring) only when its offset from its bound point,
+        measured in the plane of the bound triangle, exceeds this fraction of that triangle's rest size
+        ``sqrt(2 A)``; otherwise its binding (a material point of the target) is kept. ``0`` rebinds every
+        vertex every substep. The binding then stays within ``rebind_tolerance · sqrt(2 A)`` of the
+        closest point of its triangle's plane (docs/skin.md).
+
+    Bad input raises :class:`~skinsim.mesh.MeshError` (skin mesh: zero-area, duplicate or non-manifold
+    triangles, unreferenced or coincident vertices, named by id) or :class:`ModelError`.
     """
 
     points: np.ndarray
@@ -370,6 +384,7 @@ class SkinModel(_Layer):
     cfl: float = 0.5
     max_strain_step: float = 0.02
     max_binding_distance: float | None = None
+    rebind_tolerance: float = 0.05
     backend: str = "auto"
 
     def __post_init__(self):
@@ -377,6 +392,7 @@ class SkinModel(_Layer):
         self.triangles = np.ascontiguousarray(self.triangles, dtype=np.intp)
         self.target_triangles = np.ascontiguousarray(self.target_triangles, dtype=np.intp)
         self.target_rest = np.ascontiguousarray(self.target_rest, dtype=np.float64)
+        self._validate_meshes()
         N, T = self.points.shape[1], self.triangles.shape[1]
         self.materials, self.element_material = _material_index(
             self.materials, self.element_material, T, 2, "materials")
@@ -388,6 +404,13 @@ class SkinModel(_Layer):
             raise ModelError(f"tau: must be >= 0 (s), got {self.tau}")
         if int(self.rings) != self.rings or self.rings < 1:
             raise ModelError(f"rings: must be an integer >= 1, got {self.rings}")
+        if not (np.isfinite(self.rebind_tolerance) and self.rebind_tolerance >= 0):
+            raise ModelError(f"rebind_tolerance: must be finite and >= 0, got {self.rebind_tolerance}")
+        if self.max_binding_distance is None:
+            self.max_binding_distance = 0.1 * float(np.linalg.norm(np.ptp(self.target_rest, axis=1)))
+        if not self.max_binding_distance > 0:
+            raise ModelError(f"max_binding_distance: must be > 0 (m), got {self.max_binding_distance}")
+        self.max_binding_distance = float(self.max_binding_distance)
 
         from .mapping import rest_matrices_tri
 
@@ -406,9 +429,52 @@ class SkinModel(_Layer):
         self.free = np.ones(N, bool)
         self.element_size = self.assembler.min_heights()
         self.neighborhoods = k_ring_triangles(self.target_triangles, int(self.rings), self.target_rest.shape[1])
+        a, b, c = (self.target_rest[:, self.target_triangles[i]] for i in range(3))
+        #: rest size ``sqrt(2 A)`` of each target triangle (M,), m: the scale of the lazy rebinding test
+        self.target_size = np.sqrt(np.linalg.norm(np.cross(b - a, c - a, axis=0), axis=0))
         # The home (corresponding) point of each vertex: its binding in the rest pose, fixed for the run.
-        self.home = bind_global(self.points, self.target_rest, self.target_triangles,
-                                max_distance=self.max_binding_distance)
+        self.home = self._bind(self.target_rest, "on the target's rest surface")
+
+    def _validate_meshes(self) -> None:
+        """Reject a skin mesh the membrane cannot use, and a target that would fail later (ids named)."""
+        try:
+            validate_surface(self.points, self.triangles, source="skin")
+        except MeshError as error:
+            ids = error.ids
+            if ids is not None and "vertex ids" in str(error):
+                users = np.flatnonzero(np.isin(self.triangles, ids).any(axis=0))
+                if users.size:  # coincident vertices: name the triangles that use them too
+                    shown = ", ".join(str(int(t)) for t in users[:10])
+                    more = f", ... ({users.size - 10} more)" if users.size > 10 else ""
+                    raise MeshError(f"{error}; they are used by skin triangles [{shown}{more}]",
+                                    source="skin", ids=ids) from error
+            raise
+        P, tris = self.target_rest, self.target_triangles
+        if P.ndim != 2 or P.shape[0] != 3 or P.shape[1] == 0:
+            raise ModelError(f"target_rest: expected shape (3, M_points), got {P.shape}")
+        if tris.ndim != 2 or tris.shape[0] != 3 or tris.shape[1] == 0:
+            raise ModelError(f"target_triangles: expected shape (3, M) with M > 0, got {tris.shape}")
+        bad = np.flatnonzero(~np.isfinite(P).all(axis=0))
+        if bad.size:
+            raise ModelError(f"target_rest: non-finite coordinates at target vertices {bad[:10].tolist()}")
+        bad = np.flatnonzero(((tris < 0) | (tris >= P.shape[1])).any(axis=0))
+        if bad.size:
+            raise ModelError(f"target_triangles: vertex ids out of range [0, {P.shape[1]}) in target "
+                             f"triangles {bad[:10].tolist()}")
+
+    def _bind(self, target_points: np.ndarray, where: str) -> Binding:
+        """Global binding of the rest skin vertices, every vertex within ``max_binding_distance``."""
+        reach = self.max_binding_distance
+        try:
+            return bind_global(self.points, target_points, self.target_triangles,
+                               max_distance=None if np.isinf(reach) else reach)
+        except BindingError as error:
+            ids = error.vertices
+            shown = ", ".join(str(int(i)) for i in ids[:20]) + (" ..." if ids.size > 20 else "")
+            raise BindingError(
+                f"SkinModel: {ids.size} skin vertices have no target triangle within max_binding_distance = "
+                f"{reach:.4g} m {where}: vertex ids [{shown}]; move the skin onto the target or raise "
+                "max_binding_distance", ids) from error
 
     @property
     def n_points(self) -> int:
@@ -420,8 +486,7 @@ class SkinModel(_Layer):
 
     def initial_state(self, target_points: np.ndarray, t0: float = 0.0) -> State:
         """The skin starts at its rest positions, bound globally to the target's closest points."""
-        binding = bind_global(self.points, target_points, self.target_triangles,
-                              max_distance=self.max_binding_distance)
+        binding = self._bind(np.asarray(target_points, dtype=np.float64), f"on the target at t = {t0:g} s")
         return State(t=float(t0), x=self.points.copy(), v=np.zeros_like(self.points), rest=self.rest0.copy(),
                      binding=binding)
 
@@ -458,8 +523,15 @@ class SkinModel(_Layer):
         return f - self.k_t * m * Ta - self.c_t * m * Tva
 
     def rebind(self, x, binding: Binding, control: Control) -> Binding:
-        """Closest point among the triangles within k rings of the current binding (fold-safe)."""
-        return rebind_local(x, control.target_points, self.target_triangles, binding, self.neighborhoods)
+        """Closest point among the triangles within k rings of the current binding (fold-safe).
+
+        Lazy (``rebind_tolerance`` > 0): a vertex whose offset from its bound point, in the plane of the
+        bound triangle, is within ``rebind_tolerance · sqrt(2 A_rest)`` of that triangle keeps its
+        binding (a material point of the target) unsearched. Returns a new :class:`Binding`.
+        """
+        keep = self.rebind_tolerance * self.target_size if self.rebind_tolerance > 0 else None
+        return rebind_local(x, control.target_points, self.target_triangles, binding, self.neighborhoods,
+                            keep_within=keep)
 
     def retarget(self, rest: np.ndarray, control: Control, dt: float) -> np.ndarray:
         """Blend each triangle's rest metric toward the metric of its vertices' home points on the target.
@@ -467,13 +539,22 @@ class SkinModel(_Layer):
         The home points (each vertex's correspondence on the target) carry the animated pattern; the
         rest is rebuilt from the blended metric by Cholesky, rotation-free (DESIGN.md 2.5).
         """
+        alpha = _retarget.alpha_from_tau(dt, self.tau)
+        if alpha == 0.0:  # tau = inf: a fixed rest state
+            return rest.copy()
         a = self.home.points(control.target_points, self.target_triangles)
         G = _retarget.metric(rest)
-        G_target = _retarget.target_metric(a[:, self.triangles])
-        alpha = _retarget.alpha_from_tau(dt, self.tau)
+        G_target = _retarget.target_metric(np.take(a, self.triangles, axis=1))
         return _retarget.dm_from_metric(_retarget.retarget_metric(G, G_target, alpha))
 
     def measures(self, state: State, control: Control | None = None) -> dict:
+        """Stretch (vs the current rest and vs the bind pose), tracking errors and inversions, for the report.
+
+        With a ``control``: ``normal_offset_max``/``_rms`` (m, ``|n·(x − p)|``), ``sliding_max`` (m,
+        ``|T (x − a)|``), ``inverted_elements`` (skin triangles whose normal points against the target's
+        Phong normal at their vertices' bindings) and ``min_J`` (area ratio vs the rest, negative where
+        inverted).
+        """
         self.assembler.set_rest(state.rest)
         F = self.assembler.deformation_gradient(state.x)
         S = np.linalg.svd(np.moveaxis(F, -1, 0), compute_uv=False)
@@ -491,4 +572,10 @@ class SkinModel(_Layer):
             out["normal_offset_max"] = float(np.abs(off).max())
             out["normal_offset_rms"] = float(np.sqrt(np.mean(off ** 2)))
             out["sliding_max"] = float(np.sqrt(np.einsum("in,in->n", slide, slide)).max())
+            x0, x1, x2 = (state.x[:, self.triangles[i]] for i in range(3))
+            skin_normal = np.cross(x1 - x0, x2 - x0, axis=0)
+            target_normal = n[:, self.triangles[0]] + n[:, self.triangles[1]] + n[:, self.triangles[2]]
+            orientation = np.sign(np.einsum("in,in->n", skin_normal, target_normal))
+            out["inverted_elements"] = int((orientation <= 0).sum())
+            out["min_J"] = float((S[:, 0] * S[:, 1] * np.where(orientation > 0, 1.0, -1.0)).min())
         return out
