@@ -226,6 +226,7 @@ class FleshModel(_Layer):
         if kin.shape != (N,):
             raise ModelError(f"kinematic: expected a boolean array of shape ({N},), got {kin.shape}")
         self.tau = _per_item(self.tau, E, "tau", allow_inf=True)
+        self._never_retarget = bool(np.isinf(self.tau).all())
         self.goal_stiffness = _per_item(self.goal_stiffness, N, "goal_stiffness")
         for name in ("damping_alpha", "damping_beta"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
@@ -290,6 +291,8 @@ class FleshModel(_Layer):
         """Blend each active tet's rest toward the rotation-free animated shape (DESIGN.md 2.4)."""
         from .mapping import rest_matrices_tet
 
+        if dt is not None and self._never_retarget:
+            return rest
         tets = self.tets[:, self.active]
         Ds_anim = rest_matrices_tet(control.x_anim, tets)
         alpha = 1.0 if dt is None else _retarget.alpha_from_tau(dt, self.tau[self.active])
@@ -361,7 +364,8 @@ class SkinModel(_Layer):
         measured in the plane of the bound triangle, exceeds this fraction of that triangle's rest size
         ``sqrt(2 A)``; otherwise its binding (a material point of the target) is kept. ``0`` rebinds every
         vertex every substep. The binding then stays within ``rebind_tolerance · sqrt(2 A)`` of the
-        closest point of its triangle's plane (docs/skin.md).
+        closest point of its triangle's plane, which moves the skin off the target by at most that times
+        ``sin θ``, θ the tilt between the target's Phong and face normals (docs/skin.md).
 
     Bad input raises :class:`~skinsim.mesh.MeshError` (skin mesh: zero-area, duplicate or non-manifold
     triangles, unreferenced or coincident vertices, named by id) or :class:`ModelError`.
@@ -384,7 +388,7 @@ class SkinModel(_Layer):
     cfl: float = 0.5
     max_strain_step: float = 0.02
     max_binding_distance: float | None = None
-    rebind_tolerance: float = 0.05
+    rebind_tolerance: float = 0.01
     backend: str = "auto"
 
     def __post_init__(self):

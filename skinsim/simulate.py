@@ -255,6 +255,7 @@ def simulate(scene: Scene, integrator: str | None = None, frames: int | None = N
             _blowup_check(scene.skin, skin.current, skin_control, k, ke + ee, energy_bound["skin"])
             stats["skin"] = kstats
         stats["seconds"] = timers
-        yield Frame(index=k, t=t_end, flesh=None if flesh is None else flesh.current,
-                    skin=None if skin is None else skin.current, flesh_control=flesh_control,
+        # Copies: the two states of a layer are reused by the next substeps.
+        yield Frame(index=k, t=t_end, flesh=None if flesh is None else flesh.current.copy(),
+                    skin=None if skin is None else skin.current.copy(), flesh_control=flesh_control,
                     skin_control=skin_control, stats=stats)
