@@ -224,8 +224,9 @@ def test_sigkill_leaves_whole_files_and_resume_equals_an_uninterrupted_run(refer
                             path.name), path.name
         if path.suffix == ".vtu":
             read_frame(path)
-    for _, path in read_series(out / "flesh.pvd"):
-        assert path.exists()
+    if (out / "flesh.pvd").exists():  # (the kill may land before the first index is written)
+        for _, path in read_series(out / "flesh.pvd"):
+            assert path.exists()
     if (out / "checkpoint.npz").exists():  # at least as far as the report
         checkpoint = load_checkpoint(out / "checkpoint.npz")["flesh"]
         assert round(checkpoint.t * FPS) >= done
