@@ -536,11 +536,15 @@ class Rig(Animation):
         Returns ``(A, c, dA, dc)``: (n_bones, 3, 3), (n_bones, 3) m, (n_bones, 3, 3) 1/s,
         (n_bones, 3) m/s, with a bound point moving as ``x = A X + c``.
         """
+        cached = getattr(self, "_skinning_cache", None)
+        if cached is not None and cached[0] == t:  # positions(t) then velocities(t): evaluate the bones once
+            return cached[1]
         R, p, dR, dp = self.world_transforms(t)
         BT = np.swapaxes(self.bind_rotations, -1, -2)
         A, dA = R @ BT, dR @ BT
         c = p - np.einsum("bij,bj->bi", A, self.bind_translations)
         dc = dp - np.einsum("bij,bj->bi", dA, self.bind_translations)
+        self._skinning_cache = (t, (A, c, dA, dc))
         return A, c, dA, dc
 
     def _blend(self, A, c):

@@ -250,6 +250,9 @@ class FleshModel(_Layer):
         from .mapping import rest_matrices_tet
 
         self.rest0 = rest_matrices_tet(self.points, self.tets)
+        self._tets_active = np.ascontiguousarray(self.tets[:, active])
+        self._rest0_active = np.ascontiguousarray(self.rest0[:, :, active])
+        self._rest0_active_inv = np.ascontiguousarray(np.moveaxis(np.linalg.inv(np.moveaxis(self._rest0_active, -1, 0)), 0, -1))
         from skfem import MeshTet1
 
         from .mapping import tet_basis
@@ -289,14 +292,11 @@ class FleshModel(_Layer):
     # -- pieces of a substep ---------------------------------------------------------------------
     def retarget(self, rest: np.ndarray, control: Control, dt: float) -> np.ndarray:
         """Blend each active tet's rest toward the rotation-free animated shape (DESIGN.md 2.4)."""
-        from .mapping import rest_matrices_tet
-
         if dt is not None and self._never_retarget:
             return rest
-        tets = self.tets[:, self.active]
-        Ds_anim = rest_matrices_tet(control.x_anim, tets)
         alpha = 1.0 if dt is None else _retarget.alpha_from_tau(dt, self.tau[self.active])
-        return _retarget.retarget_tets(rest, self.rest0[:, :, self.active], Ds_anim, alpha)
+        return _retarget.retarget_tets_from_positions(rest, self._rest0_active, self._rest0_active_inv,
+                                                      control.x_anim, self._tets_active, alpha)
 
     def apply_attachments(self, x: np.ndarray, v: np.ndarray, control: Control) -> None:
         """Kinematic nodes take the animated position and velocity exactly (in place)."""
@@ -331,6 +331,14 @@ class FleshModel(_Layer):
             "min_J": float(J.min()), "inverted_elements": int((J <= 0).sum()),
             "nan": bool(not np.isfinite(state.x).all() or not np.isfinite(state.v).all()),
         }
+
+
+def _at_corners(values: np.ndarray, corners: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """Barycentric interpolation of a per-vertex field (k, M) at bound points with corner ids (3, n)."""
+    out = np.take(values, corners[0], axis=1) * bary[0]
+    out += np.take(values, corners[1], axis=1) * bary[1]
+    out += np.take(values, corners[2], axis=1) * bary[2]
+    return out
 
 
 @dataclass(eq=False)
@@ -438,6 +446,7 @@ class SkinModel(_Layer):
         self.target_size = np.sqrt(np.linalg.norm(np.cross(b - a, c - a, axis=0), axis=0))
         # The home (corresponding) point of each vertex: its binding in the rest pose, fixed for the run.
         self.home = self._bind(self.target_rest, "on the target's rest surface")
+        self._home_corners = np.take(self.target_triangles, self.home.triangle, axis=1)
 
     def _validate_meshes(self) -> None:
         """Reject a skin mesh the membrane cannot use, and a target that would fail later (ids named)."""
@@ -496,15 +505,19 @@ class SkinModel(_Layer):
 
     # -- tracking ----------------------------------------------------------------------------------
     def tracking_targets(self, binding: Binding, control: Control):
-        """Binding point p, its velocity, the Phong normal there, home point a and its velocity."""
+        """Binding point p, its velocity, the Phong normal there, home point a and its velocity (3, N) each."""
         P, V, tris = control.target_points, control.target_velocities, self.target_triangles
         vn = vertex_normals(P, tris)
-        p = binding.points(P, tris)
-        vp = binding.velocities(V, tris)
+        # positions and velocities interpolated together: one gather per corner for both
+        both = np.concatenate([P, V])
+        p, vp = np.split(_at_corners(both, np.take(tris, binding.triangle, axis=1), binding.bary), 2)
         n = phong_normals(P, tris, binding, vertex_normals=vn)
-        a = self.home.points(P, tris)
-        va = self.home.velocities(V, tris)
+        a, va = np.split(_at_corners(both, self._home_corners, self.home.bary), 2)
         return p, vp, n, a, va
+
+    def home_points(self, target_points: np.ndarray) -> np.ndarray:
+        """The home point of every vertex on the target at ``target_points`` (3, N), m."""
+        return _at_corners(target_points, self._home_corners, self.home.bary)
 
     def tracking_passes(self, x, v, binding: Binding, control: Control, dt: float) -> np.ndarray:
         """The implicit normal pass, then the implicit tangential pass (DESIGN.md 2.5): no linear system."""
@@ -546,7 +559,7 @@ class SkinModel(_Layer):
         alpha = _retarget.alpha_from_tau(dt, self.tau)
         if alpha == 0.0:  # tau = inf: a fixed rest state
             return rest.copy()
-        a = self.home.points(control.target_points, self.target_triangles)
+        a = self.home_points(control.target_points)
         G = _retarget.metric(rest)
         G_target = _retarget.target_metric(np.take(a, self.triangles, axis=1))
         return _retarget.dm_from_metric(_retarget.retarget_metric(G, G_target, alpha))

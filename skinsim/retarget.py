@@ -33,6 +33,8 @@ only its positive factor ``V |Sigma| V^T`` is needed, which needs no sign fix.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -297,3 +299,87 @@ def dm_from_metric(G, floor=1e-4):
     Dm[0, 1] = d12
     Dm[1, 1] = d22
     return Dm
+
+
+# -- compiled path for the time loop -------------------------------------------------------------
+
+try:  # numba is the approved accelerator; without it the numpy path above is used
+    from numba import njit
+
+    from ._kernels import _jacobi3
+except ImportError:  # pragma: no cover - exercised only where numba is absent
+    njit = None
+
+
+if njit is not None:
+    @njit(cache=True, fastmath=False)
+    def _retarget_kernel(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad):
+        E = Dm.shape[2]
+        floor2 = min_stretch * min_stretch
+        C = np.empty((3, 3))
+        V = np.empty((3, 3))
+        Fa = np.empty((3, 3))
+        s = np.empty(3)
+        for e in range(E):
+            a = alpha[e] if alpha.shape[0] > 1 else alpha[0]
+            n0 = tets[0, e]
+            for i in range(3):
+                for j in range(3):
+                    acc = 0.0
+                    for k in range(3):
+                        acc += (x[i, tets[k + 1, e]] - x[i, n0]) * Dm0_inv[k, j, e]
+                    Fa[i, j] = acc
+            for i in range(3):
+                for j in range(3):
+                    V[i, j] = 1.0 if i == j else 0.0
+                    acc = 0.0
+                    for k in range(3):
+                        acc += Fa[k, i] * Fa[k, j]
+                    C[i, j] = acc
+            _jacobi3(C, V)
+            for k in range(3):
+                s[k] = math.sqrt(max(C[k, k], floor2))
+            # target rest Dm* = S Dm0 with S = V diag(s) Vᵀ; blend toward it
+            for i in range(3):
+                for j in range(3):
+                    acc = 0.0
+                    for m in range(3):
+                        Sim = 0.0
+                        for k in range(3):
+                            Sim += V[i, k] * s[k] * V[m, k]
+                        acc += Sim * Dm0[m, j, e]
+                    out[i, j, e] = Dm[i, j, e] + a * (acc - Dm[i, j, e])
+            det = (out[0, 0, e] * (out[1, 1, e] * out[2, 2, e] - out[1, 2, e] * out[2, 1, e])
+                   - out[0, 1, e] * (out[1, 0, e] * out[2, 2, e] - out[1, 2, e] * out[2, 0, e])
+                   + out[0, 2, e] * (out[1, 0, e] * out[2, 1, e] - out[1, 1, e] * out[2, 0, e]))
+            bad[e] = not det > 0.0
+
+
+def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stretch=1e-3):
+    """:func:`retarget_tets` with the animated edge matrices taken from node positions, compiled.
+
+    The time loop's path: one fused pass per tet (animated edges, ``F_a``, its positive stretch, the
+    blend) with no temporaries. ``Dm0_inv`` (3, 3, E) is ``Dm0⁻¹``, computed once per model;
+    ``x_anim`` (3, N) the animated node positions, m; ``tets`` (4, E). Elements whose plain blend would
+    invert (a rest not made by this function) fall back to :func:`retarget_tets`. Without numba it is
+    :func:`retarget_tets` on the edge matrices of ``x_anim``.
+    """
+    E = Dm.shape[2]
+    alpha = np.atleast_1d(_alpha(alpha, E)).astype(float)
+    if njit is None:
+        from .mapping import rest_matrices_tet
+
+        return retarget_tets(Dm, Dm0, rest_matrices_tet(x_anim, tets), alpha if alpha.size > 1 else alpha[0],
+                             min_stretch)
+    out = np.empty_like(Dm)
+    bad = np.zeros(E, dtype=np.bool_)
+    _retarget_kernel(np.ascontiguousarray(Dm), Dm0, Dm0_inv, np.ascontiguousarray(x_anim), tets, alpha,
+                     float(min_stretch), out, bad)
+    if bad.any():
+        from .mapping import rest_matrices_tet
+
+        idx = np.flatnonzero(bad)
+        a = alpha if alpha.size == 1 else alpha[idx]
+        out[:, :, idx] = retarget_tets(Dm[:, :, idx], Dm0[:, :, idx], rest_matrices_tet(x_anim, tets[:, idx]),
+                                       a[0] if a.size == 1 else a, min_stretch)
+    return out

@@ -260,3 +260,22 @@ def test_energy_guard_allows_steps_within_budget():
     np.testing.assert_array_equal(Dm, Dm_new)
     _, beta_half = limit_retarget_energy(energy, Dm0, Dm_new, budget=np.maximum(gain, 0.0) * 0.5)
     assert np.all(beta_half[gain > 0] < 1) and np.all(beta_half[gain > 0] > 0)
+
+
+def test_compiled_retarget_from_positions_equals_the_numpy_retarget():
+    from skinsim.mapping import rest_matrices_tet
+    from skinsim.mesh import box_tets
+    from skinsim.retarget import retarget_tets, retarget_tets_from_positions
+
+    mesh = box_tets(size=(1.0, 0.5, 0.5), divisions=(4, 2, 2))
+    rng = np.random.default_rng(3)
+    X, t = mesh.p, mesh.t
+    Dm0 = rest_matrices_tet(X, t)
+    Dm0_inv = np.ascontiguousarray(np.moveaxis(np.linalg.inv(np.moveaxis(Dm0, -1, 0)), 0, -1))
+    x_anim = X + 0.08 * rng.standard_normal(X.shape)
+    x_anim[2, :5] *= -1.0  # a few animated tets inverted or collapsed
+    Dm = rest_matrices_tet(X + 0.02 * rng.standard_normal(X.shape), t)
+    for alpha in (1.0, 0.3, rng.uniform(0, 1, t.shape[1])):
+        expected = retarget_tets(Dm, Dm0, rest_matrices_tet(x_anim, t), alpha)
+        got = retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, t, alpha)
+        assert np.allclose(got, expected, rtol=1e-10, atol=1e-12 * np.abs(Dm0).max())
