@@ -1,0 +1,261 @@
+"""Speed of the fused P1 assembler against scikit-fem's own assembly (run on demand, not a test).
+
+For tet boxes of ~10k, ~50k and ~200k elements (``MeshTet.init_tensor``), the median of ``--repeats``
+timings of:
+
+- the **force pass** (``Biphasic``, with its invertible SVD): the fused assembler with the compiled
+  kernels (cold SVD, and warm-started as in a time loop where x changes a little per call; on
+  ``--threads`` threads and on one), with the numpy backend, and scikit-fem's ``LinearForm``
+  ``internal_force``; the scikit-fem time counts its material evaluation (``F`` from the basis,
+  ``P = material.stress(F)``), reported apart as well;
+- the **projected tangent**: the fused assembler (both backends) against scikit-fem's
+  ``BilinearForm`` ``tangent_stiffness`` with ``A = material.tangent(F)`` (material time counted).
+
+scikit-fem runs with ``intorder=1`` (F is constant on a P1 tet: one point gives the same vector and
+matrix as the default four, at a quarter of its work), its best case. The fused results are checked
+against it at every size. Writes ``assembly_bench.json`` and ``assembly_bench.png`` to ``--out``.
+
+    python benchmarks/assembly_bench.py [--out benchmarks/out] [--repeats 5] [--sizes 12 20 32]
+
+The machine's load average is recorded: on a shared machine, other processes inflate the times and
+take away the second core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+# Before numba is imported by skinsim: the thread count of the kernels can be set from the CLI.
+_parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+_parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "out")
+_parser.add_argument("--repeats", type=int, default=5)
+_parser.add_argument("--sizes", type=int, nargs="+", default=[12, 20, 32],
+                     help="cubes per side; 6 tets per cube (12, 20, 32 → 10k, 48k, 197k tets)")
+_parser.add_argument("--threads", type=int, default=None, help="kernel threads (default: cores)")
+_parser.add_argument("--reference-repeats", type=int, default=None,
+                     help="repeats of the scikit-fem timings (default: --repeats)")
+
+
+def _median_time(fn, repeats, setup=None):
+    times = []
+    for _ in range(repeats):
+        if setup is not None:
+            setup()
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), times
+
+
+def run(args):
+    import scipy.sparse as sp
+    from skfem import MeshTet, asm
+
+    import skinsim
+    from skinsim.assembly import FusedAssembler
+    from skinsim.forms import internal_force, tangent_stiffness
+    from skinsim.mapping import deformation_gradient, tet_basis, to_dofs
+    from skinsim.materials import Biphasic
+
+    material = Biphasic(youngs_modulus=2e4, poisson_ratio=0.45, stiffening=10.0,
+                        stretch_threshold=0.05, volume_threshold=0.05, transition_width=0.05)
+    repeats = max(5, args.repeats)
+    ref_repeats = max(1, args.reference_repeats or repeats)
+    rows = []
+    for n in args.sizes:
+        mesh = MeshTet.init_tensor(*[np.linspace(0.0, 1.0, n + 1)] * 3)
+        basis = tet_basis(mesh, intorder=1)
+        E, N = mesh.t.shape[1], mesh.p.shape[1]
+        rng = np.random.default_rng(0)
+        # a deformed state: a rotation, a stretch into the stiff phase, and 3 % jitter of the mesh
+        # spacing (some elements compressed, a few near inversion)
+        c, s = np.cos(0.3), np.sin(0.3)
+        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        x = R @ (np.diag([1.1, 0.95, 1.0]) @ mesh.p) + 0.03 / n * rng.standard_normal(mesh.p.shape)
+        x = np.ascontiguousarray(x)
+        row = {"cubes_per_side": n, "elements": E, "nodes": N, "dofs": 3 * N}
+        print(f"--- {E} tets, {N} nodes", flush=True)
+
+        t0 = time.perf_counter()
+        fused = FusedAssembler(basis, material, backend="numba", nthreads=args.threads,
+                               warm_start=False)
+        row["fused_build_s"] = time.perf_counter() - t0
+        fused_1 = FusedAssembler(basis, material, backend="numba", nthreads=1, warm_start=False)
+        fused_warm = FusedAssembler(basis, material, backend="numba", nthreads=args.threads,
+                                    warm_start=True)
+        fused_np = FusedAssembler(basis, material, backend="numpy")
+        row["threads"] = fused.nthreads
+
+        # ---- force pass
+        def skfem_material():
+            return material.stress(deformation_gradient(basis, x))
+
+        P = skfem_material()
+        f_ref = -asm(internal_force, basis, P=P)
+        for a in (fused, fused_1, fused_np):
+            f = a.force(x)[0]  # also compiles / warms up
+            assert np.abs(to_dofs(f, basis) - f_ref).max() <= 1e-11 * np.abs(f_ref).max()
+        row["force_fused_numba_s"], _ = _median_time(lambda: fused.force(x), repeats)
+        row["force_fused_numba_1thread_s"], _ = _median_time(lambda: fused_1.force(x), repeats)
+        # time loop: each call sees a slightly different x (1e-4 of the spacing), the SVD starts
+        # from the previous V
+        states = [x + 1e-4 / n * rng.standard_normal(x.shape) for _ in range(repeats + 1)]
+        fused_warm.force(states[-1])
+        it = iter(states)
+        row["force_fused_numba_warm_s"], _ = _median_time(lambda: fused_warm.force(next(it)),
+                                                          repeats)
+        row["force_fused_numpy_s"], _ = _median_time(lambda: fused_np.force(x), repeats)
+        row["force_skfem_material_s"], _ = _median_time(skfem_material, ref_repeats)
+        row["force_skfem_asm_s"], _ = _median_time(lambda: asm(internal_force, basis, P=P),
+                                                   ref_repeats)
+        row["force_skfem_s"] = row["force_skfem_material_s"] + row["force_skfem_asm_s"]
+        print(f"force:   fused numba {row['force_fused_numba_s'] * 1e3:8.2f} ms "
+              f"(1 thread {row['force_fused_numba_1thread_s'] * 1e3:.2f}, warm "
+              f"{row['force_fused_numba_warm_s'] * 1e3:.2f}), numpy "
+              f"{row['force_fused_numpy_s'] * 1e3:8.2f} ms, skfem {row['force_skfem_s'] * 1e3:8.2f}"
+              f" ms (material {row['force_skfem_material_s'] * 1e3:.2f})", flush=True)
+
+        # ---- projected tangent
+        def skfem_tangent_material():
+            return material.tangent(deformation_gradient(basis, x), project=True)
+
+        A = skfem_tangent_material()
+        K_ref = asm(tangent_stiffness, basis, A=A)
+        del A
+        for a in (fused, fused_1, fused_np):
+            K = a.tangent(x)
+            assert abs(K - K_ref).max() <= 1e-11 * abs(K_ref).max()
+            assert isinstance(K, sp.csr_matrix)
+        del K
+        row["tangent_fused_numba_s"], _ = _median_time(lambda: fused.tangent(x), repeats)
+        row["tangent_fused_numba_1thread_s"], _ = _median_time(lambda: fused_1.tangent(x), repeats)
+        row["tangent_fused_numpy_s"], _ = _median_time(lambda: fused_np.tangent(x), repeats)
+        row["tangent_skfem_material_s"], _ = _median_time(skfem_tangent_material, ref_repeats)
+        A = skfem_tangent_material()
+        row["tangent_skfem_asm_s"], _ = _median_time(lambda: asm(tangent_stiffness, basis, A=A),
+                                                     ref_repeats)
+        del A, K_ref
+        row["tangent_skfem_s"] = row["tangent_skfem_material_s"] + row["tangent_skfem_asm_s"]
+        print(f"tangent: fused numba {row['tangent_fused_numba_s'] * 1e3:8.1f} ms "
+              f"(1 thread {row['tangent_fused_numba_1thread_s'] * 1e3:.1f}), numpy "
+              f"{row['tangent_fused_numpy_s'] * 1e3:8.1f} ms, skfem "
+              f"{row['tangent_skfem_s'] * 1e3:8.1f} ms (material "
+              f"{row['tangent_skfem_material_s'] * 1e3:.1f})", flush=True)
+        row["force_speedup_vs_skfem"] = row["force_skfem_s"] / row["force_fused_numba_s"]
+        row["tangent_speedup_vs_skfem"] = row["tangent_skfem_s"] / row["tangent_fused_numba_s"]
+        rows.append(row)
+
+    import numba
+    import scipy
+    import skfem
+    result = {
+        "benchmark": "fused P1 assembler vs scikit-fem forms (Biphasic)",
+        "material": repr(material),
+        "repeats": repeats,
+        "reference_repeats": ref_repeats,
+        "sizes": rows,
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+            "cpus": os.cpu_count(),
+            "load_average_end": os.getloadavg(),
+            "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"),
+        },
+        "versions": {"python": sys.version.split()[0], "numpy": np.__version__,
+                     "scipy": scipy.__version__, "scikit-fem": skfem.__version__,
+                     "numba": numba.__version__, "skinsim": getattr(skinsim, "__version__", None)},
+    }
+    result["machine"]["load_average_start"] = args.load_start
+    result["scaling"] = _scaling(rows)
+    result["targets_at_50k"] = _targets(rows)
+    return result
+
+
+def _scaling(rows):
+    """Cost per element at the largest size over that at the smallest (1 = linear)."""
+    if len(rows) < 2:
+        return {}
+    lo, hi = rows[0], rows[-1]
+    out = {}
+    for key in ("force_fused_numba_s", "force_fused_numba_1thread_s", "tangent_fused_numba_s",
+                "tangent_fused_numba_1thread_s", "force_skfem_s", "tangent_skfem_s"):
+        out[key] = (hi[key] / hi["elements"]) / (lo[key] / lo["elements"])
+    return out
+
+
+def _targets(rows):
+    row = min(rows, key=lambda r: abs(r["elements"] - 50_000))
+    return {
+        "elements": row["elements"],
+        "force_le_5ms": row["force_fused_numba_s"] <= 5e-3,
+        "force_ge_25x_skfem": row["force_speedup_vs_skfem"] >= 25.0,
+        "tangent_le_0.2s": row["tangent_fused_numba_s"] <= 0.2,
+        "tangent_ge_10x_skfem": row["tangent_speedup_vs_skfem"] >= 10.0,
+    }
+
+
+def chart(result, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = result["sizes"]
+    E = [r["elements"] for r in rows]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    series = {
+        "force": [("force_fused_numba_s", f"fused numba ({rows[0]['threads']} threads)", "C0", "-"),
+                  ("force_fused_numba_1thread_s", "fused numba (1 thread)", "C0", ":"),
+                  ("force_fused_numba_warm_s", "fused numba, warm-started SVD", "C0", "--"),
+                  ("force_fused_numpy_s", "fused numpy", "C1", "-"),
+                  ("force_skfem_s", "skfem LinearForm (+ material)", "C3", "-"),
+                  ("force_skfem_asm_s", "skfem LinearForm (asm only)", "C3", ":")],
+        "tangent": [("tangent_fused_numba_s", f"fused numba ({rows[0]['threads']} threads)", "C0",
+                     "-"),
+                    ("tangent_fused_numba_1thread_s", "fused numba (1 thread)", "C0", ":"),
+                    ("tangent_fused_numpy_s", "fused numpy", "C1", "-"),
+                    ("tangent_skfem_s", "skfem BilinearForm (+ material)", "C3", "-"),
+                    ("tangent_skfem_asm_s", "skfem BilinearForm (asm only)", "C3", ":")],
+    }
+    titles = {"force": "force pass (Biphasic, with SVD)", "tangent": "projected tangent"}
+    for ax, (kind, lines) in zip(axes, series.items()):
+        for key, label, color, style in lines:
+            ax.loglog(E, [r[key] for r in rows], style, color=color, marker="o", label=label)
+        ax.set_xlabel("tets")
+        ax.set_ylabel("median wall time (s)")
+        ax.set_title(titles[kind])
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    load = result["machine"]
+    fig.suptitle(f"skinsim fused P1 assembler vs scikit-fem — {load['cpus']} cores, load average "
+                 f"{load['load_average_start'][0]:.1f} → {load['load_average_end'][0]:.1f}",
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None):
+    args = _parser.parse_args(argv)
+    args.load_start = os.getloadavg()
+    if args.threads is not None:
+        os.environ.setdefault("NUMBA_NUM_THREADS", str(args.threads))
+    result = run(args)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "assembly_bench.json").write_text(json.dumps(result, indent=2) + "\n")
+    chart(result, args.out / "assembly_bench.png")
+    print(json.dumps({"scaling": result["scaling"], "targets_at_50k": result["targets_at_50k"]},
+                     indent=2))
+    print(f"wrote {args.out / 'assembly_bench.json'} and {args.out / 'assembly_bench.png'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1346 @@
+"""Compiled per-element kernels of the fused P1 assembler (numba, nopython). Private to
+:mod:`skinsim.assembly`; importing this module needs numba.
+
+The physics is that of :mod:`skinsim.materials` (DESIGN.md §2.1–2.3) written per element, so that the
+time loop never builds per-quadrature-point arrays: the tests hold both equal to round-off.
+
+How the work is laid out, and why:
+
+- Elements are processed in **chunks** of ``CHUNK`` lanes. Per chunk, ``F`` is gathered into a small
+  structure-of-arrays buffer; the SVD and the material run as straight-line lane loops (no calls, no
+  branches that LLVM cannot turn into selects) so they compile to AVX2 code over four elements at a
+  time: the SVD's square roots and divisions are what a force pass costs.
+- Invertible 3×3 SVD (Irving, Teran, Fedkiw 2004): a fixed four sweeps of exact cyclic Jacobi on
+  ``FᵀF`` give ``V`` (a rotation); Givens QR of ``F V`` gives ``U`` (a rotation) and the **signed**
+  stretches, the last negative when ``det F < 0`` (McAdams et al. 2011, run in double). Stretches from
+  the QR keep the absolute accuracy ``eps σmax`` (no square root of an eigenvalue of ``FᵀF``). A lane
+  whose off-diagonal is not yet at round-off after four sweeps is redone by the iterative ``svd3``.
+- 3×2 membranes: one exact Jacobi rotation of the 2×2 ``FᵀF``; stretches are the column norms of
+  ``F V``; ``U``'s third column is the deformed unit normal.
+- Parallelism: every kernel is serial and ``nogil``; :mod:`skinsim.assembly` runs them on Python
+  threads over disjoint work. Forces: a slab of elements per thread, each with its own nodal
+  accumulator (summed afterwards). Matrices: groups of elements that share no node
+  (``skinsim.assembly.tangent_schedule``) write element blocks straight into ``csr.data`` through
+  the slot map (no per-element buffer, no COO). numba's ``parallel=True`` would do the same with
+  prange, but its parfor lowering costs seconds of compile per kernel and its OpenMP barrier
+  waits a scheduler time slice whenever another process holds a core.
+- The element stiffness is a sum of rank-one terms ``V0 Σ λk qk qkᵀ`` over the modes of ``∂P/∂F``
+  (diagonal block, the pair modes, the membrane normal modes), ``qk = vec(Qk G)``: PSD by construction
+  once the ``λk`` are clamped.
+
+fastmath is off and the error model is numpy's (IEEE division, no Python zero-division checks, which
+would stop vectorization).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# --------------------------------------------------------------------------------------------
+# material parameter rows (built by skinsim.assembly.material_parameters)
+# --------------------------------------------------------------------------------------------
+# FAMILY: 0 fixed co-rotated soft phase, 1 stable Neo-Hookean soft phase.
+# LAMG, ALPHA: the volumetric soft phase g(J) = LAMG/2 ((J - ALPHA)^2 - (1 - ALPHA)^2)
+# (co-rotated: lam and 1; SNH: lam' = lam + mu and 1 + mu/lam').
+FAMILY, MU, LAM, MUB, KAPPAB, EPSC, JC, W, LAMG, ALPHA = range(10)
+NPARAM = 10
+
+CHUNK = 64
+# Jacobi is converged when the off-diagonal of FᵀF is at round-off: sum of squares ≤ TOL · diagonal.
+JACOBI_TOL = 1e-30
+MAX_SWEEPS = 8
+# Same constants as skinsim.materials (_DIFFERENCE_TOL, _DENOMINATOR_MIN).
+DIFFERENCE_TOL = 1e-6
+DENOMINATOR_MIN = 1e-8
+
+_opts = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_inline = dict(inline="always", **_opts)
+
+# buffer rows of a 3D chunk: F, U, S, V, P (row-major), energy density, wave modulus, flag, the
+# nodal positions X[a, i] (later the element forces), the rest gradients G[J, a], V0
+_F3, _U3, _S3, _V3, _P3, _E3, _WM3, _FLAG3, _X3, _G3, _VOL3 = 0, 9, 18, 21, 30, 39, 40, 41, 42, 54, 66
+_C3 = _P3  # Jacobi state of the SVD (6 rows), free until the stress is computed
+_ROWS3 = 67
+# buffer rows of a membrane chunk (X[a, i] 9 rows, G[J, a] 6 rows)
+_F2, _U2, _S2, _V2, _P2, _E2, _WM2, _X2, _G2, _VOL2 = 0, 6, 15, 17, 21, 27, 28, 29, 38, 44
+_ROWS2 = 45
+
+
+# --------------------------------------------------------------------------------------------
+# scalar building blocks (inlined)
+# --------------------------------------------------------------------------------------------
+
+@njit(**_inline)
+def _sweep(s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22):
+    """One cyclic Jacobi sweep, pairs (0,1), (0,2), (1,2), of the symmetric 3×3 S; V ← V R.
+
+    Each rotation is exact and branch-free (selects), zeroing its pivot: with d = S_qq − S_pp,
+    h = 2 S_pq, r = √(d² + h²): t = sign(d) h / (|d| + r) (the tangent of the smaller angle),
+    c = √((|d| + r) / (2r)) (= 1/√(1+t²)), s = t c: two square roots and two divisions, which are
+    what an SVD costs (measured: a sweep is ~1.1 ms per 50k tets on this Zen core, at the
+    throughput of its square-root unit). Written out (no nested helper) because numba's inliner is where a kernel's
+    compile time goes.
+    """
+    # (p, q) = (0, 1)
+    d = s11 - s00
+    h = 2.0 * s01
+    r = math.sqrt(d * d + h * h)
+    den = abs(d) + r
+    nz = r > 0.0
+    t = ((h if d >= 0.0 else -h) / den) if nz else 0.0
+    c = math.sqrt(den / (2.0 * r)) if nz else 1.0
+    s = t * c
+    ts = t * s01
+    s00, s11, s01 = s00 - ts, s11 + ts, 0.0
+    s02, s12 = c * s02 - s * s12, s * s02 + c * s12
+    v00, v01 = c * v00 - s * v01, s * v00 + c * v01
+    v10, v11 = c * v10 - s * v11, s * v10 + c * v11
+    v20, v21 = c * v20 - s * v21, s * v20 + c * v21
+    # (p, q) = (0, 2)
+    d = s22 - s00
+    h = 2.0 * s02
+    r = math.sqrt(d * d + h * h)
+    den = abs(d) + r
+    nz = r > 0.0
+    t = ((h if d >= 0.0 else -h) / den) if nz else 0.0
+    c = math.sqrt(den / (2.0 * r)) if nz else 1.0
+    s = t * c
+    ts = t * s02
+    s00, s22, s02 = s00 - ts, s22 + ts, 0.0
+    s01, s12 = c * s01 - s * s12, s * s01 + c * s12
+    v00, v02 = c * v00 - s * v02, s * v00 + c * v02
+    v10, v12 = c * v10 - s * v12, s * v10 + c * v12
+    v20, v22 = c * v20 - s * v22, s * v20 + c * v22
+    # (p, q) = (1, 2)
+    d = s22 - s11
+    h = 2.0 * s12
+    r = math.sqrt(d * d + h * h)
+    den = abs(d) + r
+    nz = r > 0.0
+    t = ((h if d >= 0.0 else -h) / den) if nz else 0.0
+    c = math.sqrt(den / (2.0 * r)) if nz else 1.0
+    s = t * c
+    ts = t * s12
+    s11, s22, s12 = s11 - ts, s22 + ts, 0.0
+    s01, s02 = c * s01 - s * s02, s * s01 + c * s02
+    v01, v02 = c * v01 - s * v02, s * v01 + c * v02
+    v11, v12 = c * v11 - s * v12, s * v11 + c * v12
+    v21, v22 = c * v21 - s * v22, s * v21 + c * v22
+    return s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22
+
+
+@njit(**_inline)
+def _givens(a, b):
+    r = math.sqrt(a * a + b * b)
+    pos = r > 0.0
+    ri = 1.0 / (r if pos else 1.0)
+    return (a * ri if pos else 1.0), (b * ri if pos else 0.0)
+
+
+@njit(**_inline)
+def _svd3_finish(f00, f01, f02, f10, f11, f12, f20, f21, f22, l0, l1, l2,
+                 v00, v01, v02, v10, v11, v12, v20, v21, v22):
+    """Sort the eigenpairs of FᵀF (keeping det V = 1), then U and the signed S from F V."""
+    # swap(a, b): V[:, a] ← −V[:, b], V[:, b] ← V[:, a]
+    sw = l0 < l1
+    n00 = -v01 if sw else v00
+    n10 = -v11 if sw else v10
+    n20 = -v21 if sw else v20
+    v01 = v00 if sw else v01
+    v11 = v10 if sw else v11
+    v21 = v20 if sw else v21
+    v00, v10, v20 = n00, n10, n20
+    l0, l1 = (l1, l0) if sw else (l0, l1)
+    sw = l0 < l2
+    n00 = -v02 if sw else v00
+    n10 = -v12 if sw else v10
+    n20 = -v22 if sw else v20
+    v02 = v00 if sw else v02
+    v12 = v10 if sw else v12
+    v22 = v20 if sw else v22
+    v00, v10, v20 = n00, n10, n20
+    l0, l2 = (l2, l0) if sw else (l0, l2)
+    sw = l1 < l2
+    n01 = -v02 if sw else v01
+    n11 = -v12 if sw else v11
+    n21 = -v22 if sw else v21
+    v02 = v01 if sw else v02
+    v12 = v11 if sw else v12
+    v22 = v21 if sw else v22
+    v01, v11, v21 = n01, n11, n21
+    # B = F V
+    b00 = f00 * v00 + f01 * v10 + f02 * v20
+    b01 = f00 * v01 + f01 * v11 + f02 * v21
+    b02 = f00 * v02 + f01 * v12 + f02 * v22
+    b10 = f10 * v00 + f11 * v10 + f12 * v20
+    b11 = f10 * v01 + f11 * v11 + f12 * v21
+    b12 = f10 * v02 + f11 * v12 + f12 * v22
+    b20 = f20 * v00 + f21 * v10 + f22 * v20
+    b21 = f20 * v01 + f21 * v11 + f22 * v21
+    b22 = f20 * v02 + f21 * v12 + f22 * v22
+    # U from Gram–Schmidt on the columns of B (orthogonal up to round-off): u0 = b0/|b0|,
+    # u1 = the part of b1 normal to u0, normalized, u2 = u0 × u1; then σ = (|b0|, |b1'|, u2·b2),
+    # the last signed like det F. A rank-deficient F (|b0| or |b1'| zero) returns ok = False:
+    # the caller redoes it with svd3, whose Givens QR completes U.
+    q0 = math.sqrt(b00 * b00 + b10 * b10 + b20 * b20)
+    r0 = 1.0 / (q0 if q0 > 0.0 else 1.0)
+    u00 = b00 * r0
+    u10 = b10 * r0
+    u20 = b20 * r0
+    g = u00 * b01 + u10 * b11 + u20 * b21
+    w0 = b01 - g * u00
+    w1 = b11 - g * u10
+    w2 = b21 - g * u20
+    q1 = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    ok = q0 > 0.0 and q1 > 1e-300 * q0
+    r1 = 1.0 / (q1 if ok else 1.0)
+    u01 = w0 * r1
+    u11 = w1 * r1
+    u21 = w2 * r1
+    u02 = u10 * u21 - u20 * u11
+    u12 = u20 * u01 - u00 * u21
+    u22 = u00 * u11 - u10 * u01
+    q2 = u02 * b02 + u12 * b12 + u22 * b22
+    return (u00, u01, u02, u10, u11, u12, u20, u21, u22, q0, q1, q2,
+            v00, v01, v02, v10, v11, v12, v20, v21, v22, ok)
+
+
+@njit(**_inline)
+def _gram3(f00, f01, f02, f10, f11, f12, f20, f21, f22):
+    s00 = f00 * f00 + f10 * f10 + f20 * f20
+    s11 = f01 * f01 + f11 * f11 + f21 * f21
+    s22 = f02 * f02 + f12 * f12 + f22 * f22
+    s01 = f00 * f01 + f10 * f11 + f20 * f21
+    s02 = f00 * f02 + f10 * f12 + f20 * f22
+    s12 = f01 * f02 + f11 * f12 + f21 * f22
+    return s00, s11, s22, s01, s02, s12
+
+
+@njit(**_opts)
+def _jacobi3(C, V):
+    """Eigen-decompose the symmetric 3×3 C in place (C → diagonal), V ← V·rotations.
+
+    Cyclic Jacobi iterated to round-off; the array form of ``_sweep`` for the rare paths (lanes
+    that four sweeps leave unconverged, indefinite Hessians), kept small to compile fast.
+    """
+    for _ in range(40):
+        off = C[0, 1] * C[0, 1] + C[0, 2] * C[0, 2] + C[1, 2] * C[1, 2]
+        if off <= JACOBI_TOL * (C[0, 0] * C[0, 0] + C[1, 1] * C[1, 1] + C[2, 2] * C[2, 2]):
+            return
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            apq = C[p, q]
+            if apq == 0.0:
+                continue
+            theta = (C[q, q] - C[p, p]) / (2.0 * apq)
+            t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
+            if theta < 0.0:
+                t = -t
+            c = 1.0 / math.sqrt(t * t + 1.0)
+            s = t * c
+            for k in range(3):
+                ckp = C[k, p]
+                ckq = C[k, q]
+                C[k, p] = c * ckp - s * ckq
+                C[k, q] = s * ckp + c * ckq
+            for k in range(3):
+                cpk = C[p, k]
+                cqk = C[q, k]
+                C[p, k] = c * cpk - s * cqk
+                C[q, k] = s * cpk + c * cqk
+            C[p, q] = 0.0
+            C[q, p] = 0.0
+            for k in range(3):
+                vkp = V[k, p]
+                vkq = V[k, q]
+                V[k, p] = c * vkp - s * vkq
+                V[k, q] = s * vkp + c * vkq
+
+
+@njit(**_opts)
+def svd3(F, U, S, V, C):
+    """Invertible SVD ``F = U diag(S) Vᵀ`` of one 3×3 F, iterated to convergence (C: 3×3 scratch).
+
+    The same algorithm as the lane code, in array form: the fallback for lanes that four sweeps
+    leave unconverged, and the scalar reference.
+    """
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += F[k, i] * F[k, j]
+            C[i, j] = acc
+            V[i, j] = 1.0 if i == j else 0.0
+    _jacobi3(C, V)
+    lam = np.empty(3)
+    for a in range(3):
+        lam[a] = C[a, a]
+    # sort decreasing; a swap negates one column to keep det V = +1
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        if lam[a] < lam[b]:
+            lam[a], lam[b] = lam[b], lam[a]
+            for k in range(3):
+                tmp = V[k, a]
+                V[k, a] = -V[k, b]
+                V[k, b] = tmp
+    # B = F V, Givens QR: B = U R, R diagonal up to round-off, R[2, 2] signed
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += F[i, k] * V[k, j]
+            C[i, j] = acc
+            U[i, j] = 1.0 if i == j else 0.0
+    for p, q in ((0, 1), (0, 2), (1, 2)):
+        c, s = _givens(C[p, p], C[q, p])
+        for k in range(3):
+            bp = C[p, k]
+            bq = C[q, k]
+            C[p, k] = c * bp + s * bq
+            C[q, k] = -s * bp + c * bq
+        for k in range(3):
+            up = U[k, p]
+            uq = U[k, q]
+            U[k, p] = c * up + s * uq
+            U[k, q] = -s * up + c * uq
+    for a in range(3):
+        S[a] = C[a, a]
+
+
+@njit(**_inline)
+def _svd32(f00, f01, f10, f11, f20, f21):
+    """Thin SVD of a 3×2 F: U (3×3 rotation, third column the unit normal), S ≥ 0, V 2×2 rotation."""
+    c00 = f00 * f00 + f10 * f10 + f20 * f20
+    c11 = f01 * f01 + f11 * f11 + f21 * f21
+    c01 = f00 * f01 + f10 * f11 + f20 * f21
+    nz = c01 != 0.0
+    theta = (c11 - c00) / (2.0 * c01 if nz else 1.0)
+    t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
+    t = (-t if theta < 0.0 else t) if nz else 0.0
+    c = 1.0 / math.sqrt(t * t + 1.0)
+    s = t * c
+    l0 = c00 - t * c01
+    l1 = c11 + t * c01
+    big = l0 >= l1
+    v00 = c if big else s
+    v10 = -s if big else c
+    v01 = s if big else -c
+    v11 = c if big else s
+    b00 = f00 * v00 + f01 * v10
+    b10 = f10 * v00 + f11 * v10
+    b20 = f20 * v00 + f21 * v10
+    b01 = f00 * v01 + f01 * v11
+    b11 = f10 * v01 + f11 * v11
+    b21 = f20 * v01 + f21 * v11
+    s0 = math.sqrt(b00 * b00 + b10 * b10 + b20 * b20)
+    p0 = s0 > 0.0
+    r0 = 1.0 / (s0 if p0 else 1.0)
+    u00 = b00 * r0 if p0 else 1.0
+    u10 = b10 * r0
+    u20 = b20 * r0
+    # second column: Gram–Schmidt against the first (orthogonal up to round-off)
+    g = u00 * b01 + u10 * b11 + u20 * b21
+    w0 = b01 - g * u00
+    w1 = b11 - g * u10
+    w2 = b21 - g * u20
+    s1 = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    # rank-deficient: complete with the unit vector orthogonal to u0 in the plane of u0 and the
+    # least aligned axis
+    ax = abs(u00)
+    ay = abs(u10)
+    az = abs(u20)
+    ex = 1.0 if (ax <= ay and ax <= az) else 0.0
+    ey = 1.0 if (ex == 0.0 and ay <= az) else 0.0
+    ez = 1.0 - ex - ey
+    d = ex * u00 + ey * u10 + ez * u20
+    z0 = ex - d * u00
+    z1 = ey - d * u10
+    z2 = ez - d * u20
+    zn = math.sqrt(z0 * z0 + z1 * z1 + z2 * z2)
+    ok = s1 > 1e-300
+    q = 1.0 / (s1 if ok else zn)
+    u01 = (w0 if ok else z0) * q
+    u11 = (w1 if ok else z1) * q
+    u21 = (w2 if ok else z2) * q
+    s1 = s1 if ok else 0.0
+    u02 = u10 * u21 - u20 * u11
+    u12 = u20 * u01 - u00 * u21
+    u22 = u00 * u11 - u10 * u01
+    return (u00, u01, u02, u10, u11, u12, u20, u21, u22, s0, s1, v00, v01, v10, v11)
+
+
+# --------------------------------------------------------------------------------------------
+# material (separable Ψ = Σ f(σi) + g(J); same formulas and fallbacks as skinsim.materials)
+# --------------------------------------------------------------------------------------------
+
+@njit(**_opts)
+def _sign(x):
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+
+@njit(**_opts)
+def _hinge(d, w):
+    """h, h', h'' of the C² hinge of width w (skinsim.materials.hinge)."""
+    d = d if d > 0.0 else 0.0
+    band = d <= w
+    h = d * d * d / (3.0 * w) if band else d * d - w * d + w * w / 3.0
+    h1 = d * d / w if band else 2.0 * d - w
+    h2 = 2.0 * d / w if band else 2.0
+    return h, h1, h2
+
+
+@njit(**_opts)
+def _safe(x):
+    return (-DENOMINATOR_MIN if x < 0.0 else DENOMINATOR_MIN) if abs(x) < DENOMINATOR_MIN else x
+
+
+@njit(**_opts)
+def _stiff1(s, mub, epsc, w):
+    """Stiff part of f'(σ) and f''(σ)."""
+    h, h1, h2 = _hinge(abs(s - 1.0) - epsc, w)
+    return mub * h1 * _sign(s - 1.0), mub * h2
+
+
+@njit(**_opts)
+def _f012(s, fam, mu, mub, epsc, w):
+    """f, f', f'' of one stretch."""
+    snh = fam != 0.0
+    h, h1, h2 = _hinge(abs(s - 1.0) - epsc, w)
+    f = (0.5 * mu * (s * s - 1.0) if snh else mu * (s - 1.0) * (s - 1.0)) + mub * h
+    f1 = (mu * s if snh else 2.0 * mu * (s - 1.0)) + mub * h1 * _sign(s - 1.0)
+    f2 = (mu if snh else 2.0 * mu) + mub * h2
+    return f, f1, f2
+
+
+@njit(**_opts)
+def _g012(J, lamg, alpha, kappab, jc, w):
+    """g, g', g'' of the volume ratio."""
+    h, h1, h2 = _hinge(abs(J - 1.0) - jc, w)
+    g = 0.5 * lamg * ((J - alpha) * (J - alpha) - (1.0 - alpha) * (1.0 - alpha)) + kappab * h
+    g1 = lamg * (J - alpha) + kappab * h1 * _sign(J - 1.0)
+    g2 = lamg + kappab * h2
+    return g, g1, g2
+
+
+@njit(**_inline)
+def _pair(a, b, sk, fam, mu, mub, epsc, w, g1):
+    """Pair moduli (symmetric, rotational) = ((ψa − ψb)/(σa − σb), (ψa + ψb)/(σa + σb))."""
+    snh = fam != 0.0
+    sa1, sa2 = _stiff1(a, mub, epsc, w)
+    sb1, sb2 = _stiff1(b, mub, epsc, w)
+    gap = a - b
+    close = abs(gap) <= DIFFERENCE_TOL * (1.0 + abs(a) + abs(b))
+    m1, m2 = _stiff1(0.5 * (a + b), mub, epsc, w)
+    quotient = (sa1 - sb1) / (1.0 if close else gap)
+    diff = (mu if snh else 2.0 * mu) + (m2 if close else quotient)
+    den = _safe(a + b)
+    total = (mu if snh else 2.0 * mu - 4.0 * mu / den) + (sa1 + sb1) / den
+    return diff - g1 * sk, total + g1 * sk
+
+
+@njit(**_opts)
+def _params(p):
+    return p[FAMILY], p[MU], p[MUB], p[KAPPAB], p[EPSC], p[JC], p[W], p[LAMG], p[ALPHA]
+
+
+# --------------------------------------------------------------------------------------------
+# chunk stages. A chunk buffer is flat, row r of lane l at [r * CHUNK + l]: with a compile-time row
+# stride LLVM proves the rows disjoint and vectorizes the lane loops (a 2D buffer's runtime stride
+# needs a run-time alias check per pair of rows, and the vectorizer gives up).
+# --------------------------------------------------------------------------------------------
+
+@njit(**_opts)
+def _load3(buf, x, t, G, V0, Vw, warm, elems, lo, n):
+    """Per lane: nodal positions (rows _X3), rest gradients (_G3), V0 (_VOL3) and, if warm, the
+    starting V of the SVD (rows _V3). The only indirect loads of the force pass."""
+    for l in range(n):
+        e = elems[lo + l]
+        for a in range(4):
+            node = t[a, e]
+            for i in range(3):
+                buf[(_X3 + 3 * a + i) * CHUNK + l] = x[i, node]
+            for J in range(3):
+                buf[(_G3 + 4 * J + a) * CHUNK + l] = G[J, a, e]
+        buf[_VOL3 * CHUNK + l] = V0[e]
+        if warm:
+            for k in range(9):
+                buf[(_V3 + k) * CHUNK + l] = Vw[k, e]
+
+
+@njit(**_opts)
+def _F_lanes3(buf, n):
+    """F = Σ_a x_a ⊗ G_a (rows _F3), written out so that it vectorizes."""
+    for l in range(n):
+        x00 = buf[(_X3 + 0) * CHUNK + l]
+        x01 = buf[(_X3 + 1) * CHUNK + l]
+        x02 = buf[(_X3 + 2) * CHUNK + l]
+        x10 = buf[(_X3 + 3) * CHUNK + l]
+        x11 = buf[(_X3 + 4) * CHUNK + l]
+        x12 = buf[(_X3 + 5) * CHUNK + l]
+        x20 = buf[(_X3 + 6) * CHUNK + l]
+        x21 = buf[(_X3 + 7) * CHUNK + l]
+        x22 = buf[(_X3 + 8) * CHUNK + l]
+        x30 = buf[(_X3 + 9) * CHUNK + l]
+        x31 = buf[(_X3 + 10) * CHUNK + l]
+        x32 = buf[(_X3 + 11) * CHUNK + l]
+        g00 = buf[(_G3 + 0) * CHUNK + l]
+        g01 = buf[(_G3 + 1) * CHUNK + l]
+        g02 = buf[(_G3 + 2) * CHUNK + l]
+        g03 = buf[(_G3 + 3) * CHUNK + l]
+        g10 = buf[(_G3 + 4) * CHUNK + l]
+        g11 = buf[(_G3 + 5) * CHUNK + l]
+        g12 = buf[(_G3 + 6) * CHUNK + l]
+        g13 = buf[(_G3 + 7) * CHUNK + l]
+        g20 = buf[(_G3 + 8) * CHUNK + l]
+        g21 = buf[(_G3 + 9) * CHUNK + l]
+        g22 = buf[(_G3 + 10) * CHUNK + l]
+        g23 = buf[(_G3 + 11) * CHUNK + l]
+        buf[(_F3 + 0) * CHUNK + l] = x00 * g00 + x10 * g01 + x20 * g02 + x30 * g03
+        buf[(_F3 + 1) * CHUNK + l] = x00 * g10 + x10 * g11 + x20 * g12 + x30 * g13
+        buf[(_F3 + 2) * CHUNK + l] = x00 * g20 + x10 * g21 + x20 * g22 + x30 * g23
+        buf[(_F3 + 3) * CHUNK + l] = x01 * g00 + x11 * g01 + x21 * g02 + x31 * g03
+        buf[(_F3 + 4) * CHUNK + l] = x01 * g10 + x11 * g11 + x21 * g12 + x31 * g13
+        buf[(_F3 + 5) * CHUNK + l] = x01 * g20 + x11 * g21 + x21 * g22 + x31 * g23
+        buf[(_F3 + 6) * CHUNK + l] = x02 * g00 + x12 * g01 + x22 * g02 + x32 * g03
+        buf[(_F3 + 7) * CHUNK + l] = x02 * g10 + x12 * g11 + x22 * g12 + x32 * g13
+        buf[(_F3 + 8) * CHUNK + l] = x02 * g20 + x12 * g21 + x22 * g22 + x32 * g23
+
+
+@njit(**_opts)
+def _fe_lanes3(buf, n):
+    """Element forces f_a = −V0 P G_a into the position rows _X3 (no longer needed)."""
+    for l in range(n):
+        v = -buf[_VOL3 * CHUNK + l]
+        p00 = buf[(_P3 + 0) * CHUNK + l]
+        p01 = buf[(_P3 + 1) * CHUNK + l]
+        p02 = buf[(_P3 + 2) * CHUNK + l]
+        p10 = buf[(_P3 + 3) * CHUNK + l]
+        p11 = buf[(_P3 + 4) * CHUNK + l]
+        p12 = buf[(_P3 + 5) * CHUNK + l]
+        p20 = buf[(_P3 + 6) * CHUNK + l]
+        p21 = buf[(_P3 + 7) * CHUNK + l]
+        p22 = buf[(_P3 + 8) * CHUNK + l]
+        g00 = buf[(_G3 + 0) * CHUNK + l]
+        g01 = buf[(_G3 + 1) * CHUNK + l]
+        g02 = buf[(_G3 + 2) * CHUNK + l]
+        g03 = buf[(_G3 + 3) * CHUNK + l]
+        g10 = buf[(_G3 + 4) * CHUNK + l]
+        g11 = buf[(_G3 + 5) * CHUNK + l]
+        g12 = buf[(_G3 + 6) * CHUNK + l]
+        g13 = buf[(_G3 + 7) * CHUNK + l]
+        g20 = buf[(_G3 + 8) * CHUNK + l]
+        g21 = buf[(_G3 + 9) * CHUNK + l]
+        g22 = buf[(_G3 + 10) * CHUNK + l]
+        g23 = buf[(_G3 + 11) * CHUNK + l]
+        buf[(_X3 + 0) * CHUNK + l] = v * (p00 * g00 + p01 * g10 + p02 * g20)
+        buf[(_X3 + 1) * CHUNK + l] = v * (p10 * g00 + p11 * g10 + p12 * g20)
+        buf[(_X3 + 2) * CHUNK + l] = v * (p20 * g00 + p21 * g10 + p22 * g20)
+        buf[(_X3 + 3) * CHUNK + l] = v * (p00 * g01 + p01 * g11 + p02 * g21)
+        buf[(_X3 + 4) * CHUNK + l] = v * (p10 * g01 + p11 * g11 + p12 * g21)
+        buf[(_X3 + 5) * CHUNK + l] = v * (p20 * g01 + p21 * g11 + p22 * g21)
+        buf[(_X3 + 6) * CHUNK + l] = v * (p00 * g02 + p01 * g12 + p02 * g22)
+        buf[(_X3 + 7) * CHUNK + l] = v * (p10 * g02 + p11 * g12 + p12 * g22)
+        buf[(_X3 + 8) * CHUNK + l] = v * (p20 * g02 + p21 * g12 + p22 * g22)
+        buf[(_X3 + 9) * CHUNK + l] = v * (p00 * g03 + p01 * g13 + p02 * g23)
+        buf[(_X3 + 10) * CHUNK + l] = v * (p10 * g03 + p11 * g13 + p12 * g23)
+        buf[(_X3 + 11) * CHUNK + l] = v * (p20 * g03 + p21 * g13 + p22 * g23)
+
+
+@njit(**_opts)
+def _scatter3(buf, f, t, elems, lo, n):
+    """Add the element forces (rows _X3) into the nodal forces f (3, N)."""
+    for l in range(n):
+        e = elems[lo + l]
+        for a in range(4):
+            node = t[a, e]
+            for i in range(3):
+                f[i, node] += buf[(_X3 + 3 * a + i) * CHUNK + l]
+
+
+@njit(**_opts)
+def _store_V3(buf, Vw, elems, lo, n):
+    """Keep each lane's V as the next warm start (identity where it is not finite)."""
+    for l in range(n):
+        e = elems[lo + l]
+        total = 0.0
+        for k in range(9):
+            total += buf[(_V3 + k) * CHUNK + l]
+        if abs(total) <= 9.0:  # False for NaN and inf
+            for k in range(9):
+                Vw[k, e] = buf[(_V3 + k) * CHUNK + l]
+        else:
+            for k in range(9):
+                Vw[k, e] = 1.0 if k % 4 == 0 else 0.0
+
+
+@njit(**_opts)
+def _jacobi_start3(buf, n, warm):
+    """Jacobi state C = (F V)ᵀ (F V) (rows _C3) for the warm-start V in rows _V3, or C = FᵀF and
+    V = I (written to rows _V3) when not warm."""
+    if not warm:
+        for l in range(n):
+            s00, s11, s22, s01, s02, s12 = _gram3(
+                buf[0 * CHUNK + l], buf[1 * CHUNK + l], buf[2 * CHUNK + l], buf[3 * CHUNK + l],
+                buf[4 * CHUNK + l], buf[5 * CHUNK + l], buf[6 * CHUNK + l], buf[7 * CHUNK + l],
+                buf[8 * CHUNK + l])
+            buf[(_C3 + 0) * CHUNK + l] = s00
+            buf[(_C3 + 1) * CHUNK + l] = s11
+            buf[(_C3 + 2) * CHUNK + l] = s22
+            buf[(_C3 + 3) * CHUNK + l] = s01
+            buf[(_C3 + 4) * CHUNK + l] = s02
+            buf[(_C3 + 5) * CHUNK + l] = s12
+            buf[(_V3 + 0) * CHUNK + l] = 1.0
+            buf[(_V3 + 1) * CHUNK + l] = 0.0
+            buf[(_V3 + 2) * CHUNK + l] = 0.0
+            buf[(_V3 + 3) * CHUNK + l] = 0.0
+            buf[(_V3 + 4) * CHUNK + l] = 1.0
+            buf[(_V3 + 5) * CHUNK + l] = 0.0
+            buf[(_V3 + 6) * CHUNK + l] = 0.0
+            buf[(_V3 + 7) * CHUNK + l] = 0.0
+            buf[(_V3 + 8) * CHUNK + l] = 1.0
+        return
+    for l in range(n):
+        f00 = buf[0 * CHUNK + l]
+        f01 = buf[1 * CHUNK + l]
+        f02 = buf[2 * CHUNK + l]
+        f10 = buf[3 * CHUNK + l]
+        f11 = buf[4 * CHUNK + l]
+        f12 = buf[5 * CHUNK + l]
+        f20 = buf[6 * CHUNK + l]
+        f21 = buf[7 * CHUNK + l]
+        f22 = buf[8 * CHUNK + l]
+        v00 = buf[(_V3 + 0) * CHUNK + l]
+        v01 = buf[(_V3 + 1) * CHUNK + l]
+        v02 = buf[(_V3 + 2) * CHUNK + l]
+        v10 = buf[(_V3 + 3) * CHUNK + l]
+        v11 = buf[(_V3 + 4) * CHUNK + l]
+        v12 = buf[(_V3 + 5) * CHUNK + l]
+        v20 = buf[(_V3 + 6) * CHUNK + l]
+        v21 = buf[(_V3 + 7) * CHUNK + l]
+        v22 = buf[(_V3 + 8) * CHUNK + l]
+        b00 = f00 * v00 + f01 * v10 + f02 * v20
+        b01 = f00 * v01 + f01 * v11 + f02 * v21
+        b02 = f00 * v02 + f01 * v12 + f02 * v22
+        b10 = f10 * v00 + f11 * v10 + f12 * v20
+        b11 = f10 * v01 + f11 * v11 + f12 * v21
+        b12 = f10 * v02 + f11 * v12 + f12 * v22
+        b20 = f20 * v00 + f21 * v10 + f22 * v20
+        b21 = f20 * v01 + f21 * v11 + f22 * v21
+        b22 = f20 * v02 + f21 * v12 + f22 * v22
+        s00, s11, s22, s01, s02, s12 = _gram3(b00, b01, b02, b10, b11, b12, b20, b21, b22)
+        buf[(_C3 + 0) * CHUNK + l] = s00
+        buf[(_C3 + 1) * CHUNK + l] = s11
+        buf[(_C3 + 2) * CHUNK + l] = s22
+        buf[(_C3 + 3) * CHUNK + l] = s01
+        buf[(_C3 + 4) * CHUNK + l] = s02
+        buf[(_C3 + 5) * CHUNK + l] = s12
+
+
+@njit(**_opts)
+def _jacobi_unconverged3(buf, n):
+    """Number of lanes whose off-diagonal is not yet at round-off."""
+    count = 0
+    for l in range(n):
+        s00 = buf[(_C3 + 0) * CHUNK + l]
+        s11 = buf[(_C3 + 1) * CHUNK + l]
+        s22 = buf[(_C3 + 2) * CHUNK + l]
+        s01 = buf[(_C3 + 3) * CHUNK + l]
+        s02 = buf[(_C3 + 4) * CHUNK + l]
+        s12 = buf[(_C3 + 5) * CHUNK + l]
+        off = s01 * s01 + s02 * s02 + s12 * s12
+        count += 0 if off <= JACOBI_TOL * (s00 * s00 + s11 * s11 + s22 * s22) else 1
+    return count
+
+
+@njit(**_opts)
+def _jacobi_sweep3(buf, n):
+    """One Jacobi sweep on every lane's state (rows _C3, _V3)."""
+    for l in range(n):
+        s00 = buf[(_C3 + 0) * CHUNK + l]
+        s11 = buf[(_C3 + 1) * CHUNK + l]
+        s22 = buf[(_C3 + 2) * CHUNK + l]
+        s01 = buf[(_C3 + 3) * CHUNK + l]
+        s02 = buf[(_C3 + 4) * CHUNK + l]
+        s12 = buf[(_C3 + 5) * CHUNK + l]
+        v00 = buf[(_V3 + 0) * CHUNK + l]
+        v01 = buf[(_V3 + 1) * CHUNK + l]
+        v02 = buf[(_V3 + 2) * CHUNK + l]
+        v10 = buf[(_V3 + 3) * CHUNK + l]
+        v11 = buf[(_V3 + 4) * CHUNK + l]
+        v12 = buf[(_V3 + 5) * CHUNK + l]
+        v20 = buf[(_V3 + 6) * CHUNK + l]
+        v21 = buf[(_V3 + 7) * CHUNK + l]
+        v22 = buf[(_V3 + 8) * CHUNK + l]
+        s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22 = _sweep(
+            s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22)
+        buf[(_C3 + 0) * CHUNK + l] = s00
+        buf[(_C3 + 1) * CHUNK + l] = s11
+        buf[(_C3 + 2) * CHUNK + l] = s22
+        buf[(_C3 + 3) * CHUNK + l] = s01
+        buf[(_C3 + 4) * CHUNK + l] = s02
+        buf[(_C3 + 5) * CHUNK + l] = s12
+        buf[(_V3 + 0) * CHUNK + l] = v00
+        buf[(_V3 + 1) * CHUNK + l] = v01
+        buf[(_V3 + 2) * CHUNK + l] = v02
+        buf[(_V3 + 3) * CHUNK + l] = v10
+        buf[(_V3 + 4) * CHUNK + l] = v11
+        buf[(_V3 + 5) * CHUNK + l] = v12
+        buf[(_V3 + 6) * CHUNK + l] = v20
+        buf[(_V3 + 7) * CHUNK + l] = v21
+        buf[(_V3 + 8) * CHUNK + l] = v22
+
+
+@njit(**_opts)
+def _svd_finish3(buf, n):
+    """Sort and orthonormalize: U, S, V (rows _U3, _S3, _V3); flag the lanes that Jacobi left
+    unconverged or whose F is rank deficient, for svd3."""
+    for l in range(n):
+        f00 = buf[0 * CHUNK + l]
+        f01 = buf[1 * CHUNK + l]
+        f02 = buf[2 * CHUNK + l]
+        f10 = buf[3 * CHUNK + l]
+        f11 = buf[4 * CHUNK + l]
+        f12 = buf[5 * CHUNK + l]
+        f20 = buf[6 * CHUNK + l]
+        f21 = buf[7 * CHUNK + l]
+        f22 = buf[8 * CHUNK + l]
+        s00 = buf[(_C3 + 0) * CHUNK + l]
+        s11 = buf[(_C3 + 1) * CHUNK + l]
+        s22 = buf[(_C3 + 2) * CHUNK + l]
+        s01 = buf[(_C3 + 3) * CHUNK + l]
+        s02 = buf[(_C3 + 4) * CHUNK + l]
+        s12 = buf[(_C3 + 5) * CHUNK + l]
+        v00 = buf[(_V3 + 0) * CHUNK + l]
+        v01 = buf[(_V3 + 1) * CHUNK + l]
+        v02 = buf[(_V3 + 2) * CHUNK + l]
+        v10 = buf[(_V3 + 3) * CHUNK + l]
+        v11 = buf[(_V3 + 4) * CHUNK + l]
+        v12 = buf[(_V3 + 5) * CHUNK + l]
+        v20 = buf[(_V3 + 6) * CHUNK + l]
+        v21 = buf[(_V3 + 7) * CHUNK + l]
+        v22 = buf[(_V3 + 8) * CHUNK + l]
+        off = s01 * s01 + s02 * s02 + s12 * s12
+        converged = off <= JACOBI_TOL * (s00 * s00 + s11 * s11 + s22 * s22)
+        (u00, u01, u02, u10, u11, u12, u20, u21, u22, q0, q1, q2,
+         v00, v01, v02, v10, v11, v12, v20, v21, v22, ok) = _svd3_finish(
+            f00, f01, f02, f10, f11, f12, f20, f21, f22, s00, s11, s22,
+            v00, v01, v02, v10, v11, v12, v20, v21, v22)
+        buf[_FLAG3 * CHUNK + l] = 0.0 if (converged and ok) else 1.0
+        buf[(_U3 + 0) * CHUNK + l] = u00
+        buf[(_U3 + 1) * CHUNK + l] = u01
+        buf[(_U3 + 2) * CHUNK + l] = u02
+        buf[(_U3 + 3) * CHUNK + l] = u10
+        buf[(_U3 + 4) * CHUNK + l] = u11
+        buf[(_U3 + 5) * CHUNK + l] = u12
+        buf[(_U3 + 6) * CHUNK + l] = u20
+        buf[(_U3 + 7) * CHUNK + l] = u21
+        buf[(_U3 + 8) * CHUNK + l] = u22
+        buf[(_S3 + 0) * CHUNK + l] = q0
+        buf[(_S3 + 1) * CHUNK + l] = q1
+        buf[(_S3 + 2) * CHUNK + l] = q2
+        buf[(_V3 + 0) * CHUNK + l] = v00
+        buf[(_V3 + 1) * CHUNK + l] = v01
+        buf[(_V3 + 2) * CHUNK + l] = v02
+        buf[(_V3 + 3) * CHUNK + l] = v10
+        buf[(_V3 + 4) * CHUNK + l] = v11
+        buf[(_V3 + 5) * CHUNK + l] = v12
+        buf[(_V3 + 6) * CHUNK + l] = v20
+        buf[(_V3 + 7) * CHUNK + l] = v21
+        buf[(_V3 + 8) * CHUNK + l] = v22
+
+
+@njit(**_opts)
+def _svd_fallback3(buf, n):
+    """Redo with the iterative svd3 the lanes that _svd_finish3 flagged (rare: near-degenerate
+    clusters that need more sweeps, rank-deficient or non-finite F)."""
+    F = np.empty((3, 3))
+    U = np.empty((3, 3))
+    S = np.empty(3)
+    V = np.empty((3, 3))
+    C = np.empty((3, 3))
+    for l in range(n):
+        if buf[_FLAG3 * CHUNK + l] != 0.0:
+            for k in range(9):
+                F[k // 3, k % 3] = buf[k * CHUNK + l]
+            svd3(F, U, S, V, C)
+            for k in range(9):
+                buf[(_U3 + k) * CHUNK + l] = U[k // 3, k % 3]
+                buf[(_V3 + k) * CHUNK + l] = V[k // 3, k % 3]
+            for k in range(3):
+                buf[(_S3 + k) * CHUNK + l] = S[k]
+
+
+@njit(**_opts)
+def _stress_lanes3(buf, p, n):
+    """ψ → P (rows _P3) and the energy density (row _E3) of each lane."""
+    fam, mu, mub, kappab, epsc, jc, w, lamg, alpha = _params(p)
+    for l in range(n):
+        s0 = buf[(_S3 + 0) * CHUNK + l]
+        s1 = buf[(_S3 + 1) * CHUNK + l]
+        s2 = buf[(_S3 + 2) * CHUNK + l]
+        c0 = s1 * s2
+        c1 = s0 * s2
+        c2 = s0 * s1
+        J = s0 * c0
+        fa, fa1, fa2 = _f012(s0, fam, mu, mub, epsc, w)
+        fb, fb1, fb2 = _f012(s1, fam, mu, mub, epsc, w)
+        fc, fc1, fc2 = _f012(s2, fam, mu, mub, epsc, w)
+        g, g1, g2 = _g012(J, lamg, alpha, kappab, jc, w)
+        p0 = fa1 + g1 * c0
+        p1 = fb1 + g1 * c1
+        p2 = fc1 + g1 * c2
+        buf[_E3 * CHUNK + l] = fa + fb + fc + g
+        # P = U diag(ψ) Vᵀ, written out (an inner loop would stop the lane loop vectorizing)
+        v00 = buf[(_V3 + 0) * CHUNK + l]
+        v01 = buf[(_V3 + 1) * CHUNK + l]
+        v02 = buf[(_V3 + 2) * CHUNK + l]
+        v10 = buf[(_V3 + 3) * CHUNK + l]
+        v11 = buf[(_V3 + 4) * CHUNK + l]
+        v12 = buf[(_V3 + 5) * CHUNK + l]
+        v20 = buf[(_V3 + 6) * CHUNK + l]
+        v21 = buf[(_V3 + 7) * CHUNK + l]
+        v22 = buf[(_V3 + 8) * CHUNK + l]
+        a0 = buf[(_U3 + 0) * CHUNK + l] * p0
+        a1 = buf[(_U3 + 1) * CHUNK + l] * p1
+        a2 = buf[(_U3 + 2) * CHUNK + l] * p2
+        buf[(_P3 + 0) * CHUNK + l] = a0 * v00 + a1 * v01 + a2 * v02
+        buf[(_P3 + 1) * CHUNK + l] = a0 * v10 + a1 * v11 + a2 * v12
+        buf[(_P3 + 2) * CHUNK + l] = a0 * v20 + a1 * v21 + a2 * v22
+        a0 = buf[(_U3 + 3) * CHUNK + l] * p0
+        a1 = buf[(_U3 + 4) * CHUNK + l] * p1
+        a2 = buf[(_U3 + 5) * CHUNK + l] * p2
+        buf[(_P3 + 3) * CHUNK + l] = a0 * v00 + a1 * v01 + a2 * v02
+        buf[(_P3 + 4) * CHUNK + l] = a0 * v10 + a1 * v11 + a2 * v12
+        buf[(_P3 + 5) * CHUNK + l] = a0 * v20 + a1 * v21 + a2 * v22
+        a0 = buf[(_U3 + 6) * CHUNK + l] * p0
+        a1 = buf[(_U3 + 7) * CHUNK + l] * p1
+        a2 = buf[(_U3 + 8) * CHUNK + l] * p2
+        buf[(_P3 + 6) * CHUNK + l] = a0 * v00 + a1 * v01 + a2 * v02
+        buf[(_P3 + 7) * CHUNK + l] = a0 * v10 + a1 * v11 + a2 * v12
+        buf[(_P3 + 8) * CHUNK + l] = a0 * v20 + a1 * v21 + a2 * v22
+
+
+@njit(**_opts)
+def _wave_lanes3(buf, p, n):
+    """Current P-wave modulus (skinsim.materials.Material.wave_modulus), row _WM3."""
+    fam, mu, mub, kappab, epsc, jc, w, lamg, alpha = _params(p)
+    for l in range(n):
+        s0 = buf[(_S3 + 0) * CHUNK + l]
+        s1 = buf[(_S3 + 1) * CHUNK + l]
+        s2 = buf[(_S3 + 2) * CHUNK + l]
+        c0 = s1 * s2
+        c1 = s0 * s2
+        c2 = s0 * s1
+        J = s0 * c0
+        fa, fa1, fa2 = _f012(s0, fam, mu, mub, epsc, w)
+        fb, fb1, fb2 = _f012(s1, fam, mu, mub, epsc, w)
+        fc, fc1, fc2 = _f012(s2, fam, mu, mub, epsc, w)
+        g, g1, g2 = _g012(J, lamg, alpha, kappab, jc, w)
+        m = max(g2 * c0 * c0 + fa2, max(g2 * c1 * c1 + fb2, g2 * c2 * c2 + fc2))
+        ps, pr = _pair(s0, s1, s2, fam, mu, mub, epsc, w, g1)
+        m = max(m, 0.5 * (max(ps, 0.0) + max(pr, 0.0)))
+        ps, pr = _pair(s0, s2, s1, fam, mu, mub, epsc, w, g1)
+        m = max(m, 0.5 * (max(ps, 0.0) + max(pr, 0.0)))
+        ps, pr = _pair(s1, s2, s0, fam, mu, mub, epsc, w, g1)
+        m = max(m, 0.5 * (max(ps, 0.0) + max(pr, 0.0)))
+        buf[_WM3 * CHUNK + l] = max(m, 0.0)
+
+
+@njit(**_opts)
+def _load2(buf, x, t, G, V0, elems, lo, n):
+    """Per lane: nodal positions (rows _X2), rest gradients (_G2) and V0 (_VOL2)."""
+    for l in range(n):
+        e = elems[lo + l]
+        for a in range(3):
+            node = t[a, e]
+            for i in range(3):
+                buf[(_X2 + 3 * a + i) * CHUNK + l] = x[i, node]
+            for J in range(2):
+                buf[(_G2 + 3 * J + a) * CHUNK + l] = G[J, a, e]
+        buf[_VOL2 * CHUNK + l] = V0[e]
+
+
+@njit(**_opts)
+def _F_lanes2(buf, n):
+    for l in range(n):
+        x00 = buf[(_X2 + 0) * CHUNK + l]
+        x01 = buf[(_X2 + 1) * CHUNK + l]
+        x02 = buf[(_X2 + 2) * CHUNK + l]
+        x10 = buf[(_X2 + 3) * CHUNK + l]
+        x11 = buf[(_X2 + 4) * CHUNK + l]
+        x12 = buf[(_X2 + 5) * CHUNK + l]
+        x20 = buf[(_X2 + 6) * CHUNK + l]
+        x21 = buf[(_X2 + 7) * CHUNK + l]
+        x22 = buf[(_X2 + 8) * CHUNK + l]
+        g00 = buf[(_G2 + 0) * CHUNK + l]
+        g01 = buf[(_G2 + 1) * CHUNK + l]
+        g02 = buf[(_G2 + 2) * CHUNK + l]
+        g10 = buf[(_G2 + 3) * CHUNK + l]
+        g11 = buf[(_G2 + 4) * CHUNK + l]
+        g12 = buf[(_G2 + 5) * CHUNK + l]
+        buf[(_F2 + 0) * CHUNK + l] = x00 * g00 + x10 * g01 + x20 * g02
+        buf[(_F2 + 1) * CHUNK + l] = x00 * g10 + x10 * g11 + x20 * g12
+        buf[(_F2 + 2) * CHUNK + l] = x01 * g00 + x11 * g01 + x21 * g02
+        buf[(_F2 + 3) * CHUNK + l] = x01 * g10 + x11 * g11 + x21 * g12
+        buf[(_F2 + 4) * CHUNK + l] = x02 * g00 + x12 * g01 + x22 * g02
+        buf[(_F2 + 5) * CHUNK + l] = x02 * g10 + x12 * g11 + x22 * g12
+
+
+@njit(**_opts)
+def _fe_lanes2(buf, n):
+    for l in range(n):
+        v = -buf[_VOL2 * CHUNK + l]
+        p00 = buf[(_P2 + 0) * CHUNK + l]
+        p01 = buf[(_P2 + 1) * CHUNK + l]
+        p10 = buf[(_P2 + 2) * CHUNK + l]
+        p11 = buf[(_P2 + 3) * CHUNK + l]
+        p20 = buf[(_P2 + 4) * CHUNK + l]
+        p21 = buf[(_P2 + 5) * CHUNK + l]
+        g00 = buf[(_G2 + 0) * CHUNK + l]
+        g01 = buf[(_G2 + 1) * CHUNK + l]
+        g02 = buf[(_G2 + 2) * CHUNK + l]
+        g10 = buf[(_G2 + 3) * CHUNK + l]
+        g11 = buf[(_G2 + 4) * CHUNK + l]
+        g12 = buf[(_G2 + 5) * CHUNK + l]
+        buf[(_X2 + 0) * CHUNK + l] = v * (p00 * g00 + p01 * g10)
+        buf[(_X2 + 1) * CHUNK + l] = v * (p10 * g00 + p11 * g10)
+        buf[(_X2 + 2) * CHUNK + l] = v * (p20 * g00 + p21 * g10)
+        buf[(_X2 + 3) * CHUNK + l] = v * (p00 * g01 + p01 * g11)
+        buf[(_X2 + 4) * CHUNK + l] = v * (p10 * g01 + p11 * g11)
+        buf[(_X2 + 5) * CHUNK + l] = v * (p20 * g01 + p21 * g11)
+        buf[(_X2 + 6) * CHUNK + l] = v * (p00 * g02 + p01 * g12)
+        buf[(_X2 + 7) * CHUNK + l] = v * (p10 * g02 + p11 * g12)
+        buf[(_X2 + 8) * CHUNK + l] = v * (p20 * g02 + p21 * g12)
+
+
+@njit(**_opts)
+def _scatter2(buf, f, t, elems, lo, n):
+    for l in range(n):
+        e = elems[lo + l]
+        for a in range(3):
+            node = t[a, e]
+            for i in range(3):
+                f[i, node] += buf[(_X2 + 3 * a + i) * CHUNK + l]
+
+
+@njit(**_opts)
+def _svd_lanes2(buf, n):
+    for l in range(n):
+        (u00, u01, u02, u10, u11, u12, u20, u21, u22, s0, s1, v00, v01, v10, v11) = _svd32(
+            buf[0 * CHUNK + l], buf[1 * CHUNK + l], buf[2 * CHUNK + l], buf[3 * CHUNK + l],
+            buf[4 * CHUNK + l], buf[5 * CHUNK + l])
+        buf[(_U2 + 0) * CHUNK + l] = u00
+        buf[(_U2 + 1) * CHUNK + l] = u01
+        buf[(_U2 + 2) * CHUNK + l] = u02
+        buf[(_U2 + 3) * CHUNK + l] = u10
+        buf[(_U2 + 4) * CHUNK + l] = u11
+        buf[(_U2 + 5) * CHUNK + l] = u12
+        buf[(_U2 + 6) * CHUNK + l] = u20
+        buf[(_U2 + 7) * CHUNK + l] = u21
+        buf[(_U2 + 8) * CHUNK + l] = u22
+        buf[(_S2 + 0) * CHUNK + l] = s0
+        buf[(_S2 + 1) * CHUNK + l] = s1
+        buf[(_V2 + 0) * CHUNK + l] = v00
+        buf[(_V2 + 1) * CHUNK + l] = v01
+        buf[(_V2 + 2) * CHUNK + l] = v10
+        buf[(_V2 + 3) * CHUNK + l] = v11
+
+
+@njit(**_opts)
+def _stress_lanes2(buf, p, n):
+    fam, mu, mub, kappab, epsc, jc, w, lamg, alpha = _params(p)
+    for l in range(n):
+        s0 = buf[(_S2 + 0) * CHUNK + l]
+        s1 = buf[(_S2 + 1) * CHUNK + l]
+        J = s0 * s1
+        fa, fa1, fa2 = _f012(s0, fam, mu, mub, epsc, w)
+        fb, fb1, fb2 = _f012(s1, fam, mu, mub, epsc, w)
+        g, g1, g2 = _g012(J, lamg, alpha, kappab, jc, w)
+        p0 = fa1 + g1 * s1
+        p1 = fb1 + g1 * s0
+        buf[_E2 * CHUNK + l] = fa + fb + g
+        v00 = buf[(_V2 + 0) * CHUNK + l]
+        v01 = buf[(_V2 + 1) * CHUNK + l]
+        v10 = buf[(_V2 + 2) * CHUNK + l]
+        v11 = buf[(_V2 + 3) * CHUNK + l]
+        a0 = buf[(_U2 + 0) * CHUNK + l] * p0
+        a1 = buf[(_U2 + 1) * CHUNK + l] * p1
+        buf[(_P2 + 0) * CHUNK + l] = a0 * v00 + a1 * v01
+        buf[(_P2 + 1) * CHUNK + l] = a0 * v10 + a1 * v11
+        a0 = buf[(_U2 + 3) * CHUNK + l] * p0
+        a1 = buf[(_U2 + 4) * CHUNK + l] * p1
+        buf[(_P2 + 2) * CHUNK + l] = a0 * v00 + a1 * v01
+        buf[(_P2 + 3) * CHUNK + l] = a0 * v10 + a1 * v11
+        a0 = buf[(_U2 + 6) * CHUNK + l] * p0
+        a1 = buf[(_U2 + 7) * CHUNK + l] * p1
+        buf[(_P2 + 4) * CHUNK + l] = a0 * v00 + a1 * v01
+        buf[(_P2 + 5) * CHUNK + l] = a0 * v10 + a1 * v11
+
+
+@njit(**_opts)
+def _wave_lanes2(buf, p, n):
+    fam, mu, mub, kappab, epsc, jc, w, lamg, alpha = _params(p)
+    for l in range(n):
+        s0 = buf[(_S2 + 0) * CHUNK + l]
+        s1 = buf[(_S2 + 1) * CHUNK + l]
+        J = s0 * s1
+        fa, fa1, fa2 = _f012(s0, fam, mu, mub, epsc, w)
+        fb, fb1, fb2 = _f012(s1, fam, mu, mub, epsc, w)
+        g, g1, g2 = _g012(J, lamg, alpha, kappab, jc, w)
+        m = max(g2 * s1 * s1 + fa2, g2 * s0 * s0 + fb2)
+        ps, pr = _pair(s0, s1, 1.0, fam, mu, mub, epsc, w, g1)
+        m = max(m, 0.5 * (max(ps, 0.0) + max(pr, 0.0)))
+        m = max(m, max((fa1 + g1 * s1) / _safe(s0), (fb1 + g1 * s0) / _safe(s1)))
+        buf[_WM2 * CHUNK + l] = max(m, 0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# element stiffness (scalar; modes of ∂P/∂F)
+# --------------------------------------------------------------------------------------------
+
+@njit(**_opts)
+def _rank1(K, lam, q, nd):
+    """K += lam q qᵀ on the upper triangle."""
+    if lam != 0.0:
+        for r in range(nd):
+            a = lam * q[r]
+            for s in range(r, nd):
+                K[r, s] += a * q[s]
+
+
+@njit(**_opts)
+def _project_sym(H, Hp, d):
+    """Hp = H with negative eigenvalues clamped (Sylvester test first, as skinsim.materials)."""
+    if d == 3:
+        minor2 = H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]
+        det = (H[0, 0] * (H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1])
+               - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
+               + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0]))
+        definite = H[0, 0] > 0.0 and minor2 > 0.0 and det > 0.0
+    else:
+        definite = H[0, 0] > 0.0 and H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0] > 0.0
+    for a in range(d):
+        for b in range(d):
+            Hp[a, b] = H[a, b]
+    if definite:
+        return
+    if d == 3:
+        C = np.empty((3, 3))
+        Q = np.zeros((3, 3))
+        for a in range(3):
+            Q[a, a] = 1.0
+            for b in range(3):
+                C[a, b] = H[a, b]
+        _jacobi3(C, Q)
+        l0, l1, l2 = max(C[0, 0], 0.0), max(C[1, 1], 0.0), max(C[2, 2], 0.0)
+        for a in range(3):
+            for b in range(3):
+                Hp[a, b] = Q[a, 0] * l0 * Q[b, 0] + Q[a, 1] * l1 * Q[b, 1] + Q[a, 2] * l2 * Q[b, 2]
+    else:
+        h00, h11, h01 = H[0, 0], H[1, 1], H[0, 1]
+        nz = h01 != 0.0
+        theta = (h11 - h00) / (2.0 * h01 if nz else 1.0)
+        t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
+        t = (-t if theta < 0.0 else t) if nz else 0.0
+        cs = 1.0 / math.sqrt(t * t + 1.0)
+        sn = t * cs
+        l0 = max(h00 - t * h01, 0.0)
+        l1 = max(h11 + t * h01, 0.0)
+        # eigenvectors (cs, -sn) and (sn, cs)
+        Hp[0, 0] = cs * cs * l0 + sn * sn * l1
+        Hp[1, 1] = sn * sn * l0 + cs * cs * l1
+        Hp[0, 1] = -cs * sn * l0 + sn * cs * l1
+        Hp[1, 0] = Hp[0, 1]
+
+
+@njit(**_opts)
+def _element_stiffness(buf, l, d, nn, params, m, G, e, v0, project, K, W, Dq, Y, q, H, Hp):
+    """K (3nn × 3nn, local order (node, component)) = V0 Σ λk qk qkᵀ, from the SVD in lane l."""
+    nd = 3 * nn
+    fam, mu, mub, kappab, epsc, jc, w, lamg, alpha = _params(params[m])
+    uo = _U3 if d == 3 else _U2
+    so = _S3 if d == 3 else _S2
+    vo = _V3 if d == 3 else _V2
+    s0 = buf[so * CHUNK + l]
+    s1 = buf[(so + 1) * CHUNK + l]
+    s2 = buf[(so + 2) * CHUNK + l] if d == 3 else 0.0
+    S = (s0, s1, s2)
+    if d == 3:
+        c0, c1, c2 = s1 * s2, s0 * s2, s0 * s1
+        J = s0 * c0
+    else:
+        c0, c1, c2 = s1, s0, 0.0
+        J = s0 * s1
+    cc = (c0, c1, c2)
+    g, g1, g2 = _g012(J, lamg, alpha, kappab, jc, w)
+    # Hessian in the stretches: δab f''(σa) + g'' ca cb + (a ≠ b) g' σk
+    for a in range(d):
+        fa, fa1, fa2 = _f012(S[a], fam, mu, mub, epsc, w)
+        for b in range(d):
+            H[a, b] = g2 * cc[a] * cc[b]
+        H[a, a] += fa2
+    if d == 3:
+        H[0, 1] += g1 * s2
+        H[1, 0] += g1 * s2
+        H[0, 2] += g1 * s1
+        H[2, 0] += g1 * s1
+        H[1, 2] += g1 * s0
+        H[2, 1] += g1 * s0
+    else:
+        H[0, 1] += g1
+        H[1, 0] += g1
+    if project:
+        _project_sym(H, Hp, d)
+    else:
+        for a in range(d):
+            for b in range(d):
+                Hp[a, b] = H[a, b]
+    # W[a, node] = V[:, a] · G[:, node]
+    for a in range(d):
+        for n in range(nn):
+            acc = 0.0
+            for J_ in range(d):
+                acc += buf[(vo + d * J_ + a) * CHUNK + l] * G[J_, n, e]
+            W[a, n] = acc
+    for r in range(nd):
+        for s in range(nd):
+            K[r, s] = 0.0
+    # diagonal modes Dq[a] = vec(u_a ⊗ W[a]): K += Σ_ab Hp_ab Dq_a Dq_bᵀ
+    for a in range(d):
+        for n in range(nn):
+            for i in range(3):
+                Dq[a, 3 * n + i] = buf[(uo + 3 * i + a) * CHUNK + l] * W[a, n]
+    for a in range(d):
+        for r in range(nd):
+            acc = 0.0
+            for b in range(d):
+                acc += Hp[a, b] * Dq[b, r]
+            Y[r] = acc
+        # upper triangle only: Σ_a Dq_a Y_aᵀ is symmetric (Hp is)
+        for r in range(nd):
+            x = Dq[a, r]
+            if x != 0.0:
+                for s in range(r, nd):
+                    K[r, s] += x * Y[s]
+    # pair modes (u_i ⊗ W_j ± u_j ⊗ W_i)/√2 with the symmetric / rotational moduli
+    root_half = math.sqrt(0.5)
+    npairs = 3 if d == 3 else 1
+    for p in range(npairs):
+        if d == 3:
+            i = 0 if p < 2 else 1
+            j = 1 if p == 0 else 2
+            sk = S[2 - p]
+        else:
+            i, j, sk = 0, 1, 1.0
+        ps, pr = _pair(S[i], S[j], sk, fam, mu, mub, epsc, w, g1)
+        if project:
+            ps = max(ps, 0.0)
+            pr = max(pr, 0.0)
+        for n in range(nn):
+            for k in range(3):
+                a_ = buf[(uo + 3 * k + i) * CHUNK + l] * W[j, n]
+                b_ = buf[(uo + 3 * k + j) * CHUNK + l] * W[i, n]
+                q[3 * n + k] = (a_ + b_) * root_half
+                Y[3 * n + k] = (a_ - b_) * root_half
+        _rank1(K, ps, q, nd)
+        _rank1(K, pr, Y, nd)
+    if d == 2:
+        # out-of-plane modes n ⊗ V_j with modulus ψj / σj (n = U[:, 2])
+        for jj in range(2):
+            fa, fa1, fa2 = _f012(S[jj], fam, mu, mub, epsc, w)
+            lam_n = (fa1 + g1 * cc[jj]) / _safe(S[jj])
+            if project:
+                lam_n = max(lam_n, 0.0)
+            for n in range(nn):
+                for k in range(3):
+                    q[3 * n + k] = buf[(uo + 3 * k + 2) * CHUNK + l] * W[jj, n]
+            _rank1(K, lam_n, q, nd)
+    for r in range(nd):
+        for s in range(r, nd):
+            K[r, s] *= v0
+            K[s, r] = K[r, s]
+
+
+# --------------------------------------------------------------------------------------------
+# passes
+# --------------------------------------------------------------------------------------------
+
+@njit(**_opts)
+def element_pass(x, t, G, V0, mat, params, Vw, warm, elems, lo_g, hi_g, want_force, want_wave,
+                 f, S_out, wave_out, want_tangent, project, block_slot, row_stride, data):
+    """Everything the assembler computes per element, for the elements ``elems[lo_g:hi_g]``.
+
+    Per chunk of CHUNK lanes: load, F, SVD (from the warm-start V in ``Vw`` (9, E) when ``warm``,
+    which is then updated; pass a (9, 0) array otherwise), then
+
+    - ``want_force``: the elastic forces added into ``f`` (3, N), the principal stretches into
+      ``S_out[:, e]`` (d, E); returns the elastic energy of the elements (J);
+    - ``want_wave``: the wave moduli into ``wave_out[e]`` (E,);
+    - ``want_tangent``: the element stiffness blocks (projected if ``project``) added into csr
+      ``data``; ``block_slot[a, b, e]`` is the data slot of entry (component 0, component 0) of the
+      node block (t[a, e], t[b, e]), entry (c, k) is at ``+ row_stride[t[a, e]] c + k``.
+
+    Serial and nogil: calls over disjoint elements whose writes cannot collide (separate ``f``, or
+    groups that share no node) may run concurrently. One flat function on purpose: numba re-runs
+    LLVM on every caller a kernel is inlined into, so each intermediate layer costs compile time.
+    """
+    nn = t.shape[0]
+    d = G.shape[0]
+    nd = 3 * nn
+    buf = np.empty((_ROWS3 if d == 3 else _ROWS2) * CHUNK)
+    eo = _E3 if d == 3 else _E2
+    so = _S3 if d == 3 else _S2
+    wo = _WM3 if d == 3 else _WM2
+    K = np.empty((nd, nd))
+    W = np.empty((3, nn))
+    Dq = np.empty((3, nd))
+    Y = np.empty(nd)
+    q = np.empty(nd)
+    H = np.empty((3, 3))
+    Hp = np.empty((3, 3))
+    energy = 0.0
+    for lo in range(lo_g, hi_g, CHUNK):
+        n = min(CHUNK, hi_g - lo)
+        # F and its invertible SVD
+        if d == 3:
+            _load3(buf, x, t, G, V0, Vw, warm, elems, lo, n)
+            _F_lanes3(buf, n)
+            _jacobi_start3(buf, n, warm)
+            for _ in range(MAX_SWEEPS):
+                if _jacobi_unconverged3(buf, n) == 0:
+                    break
+                _jacobi_sweep3(buf, n)
+            _svd_finish3(buf, n)
+            _svd_fallback3(buf, n)
+            if warm:
+                _store_V3(buf, Vw, elems, lo, n)
+        else:
+            _load2(buf, x, t, G, V0, elems, lo, n)
+            _F_lanes2(buf, n)
+            _svd_lanes2(buf, n)
+        # stress and wave moduli, run by run of lanes with one material (its parameters are then
+        # loop invariants, and the lane loops vectorize)
+        if want_force or want_wave:
+            l0 = 0
+            while l0 < n:
+                m = mat[elems[lo + l0]]
+                l1 = l0 + 1
+                while l1 < n and mat[elems[lo + l1]] == m:
+                    l1 += 1
+                p = params[m]
+                if d == 3:
+                    if want_force:
+                        _stress_lanes3(buf[l0:], p, l1 - l0)
+                    if want_wave:
+                        _wave_lanes3(buf[l0:], p, l1 - l0)
+                else:
+                    if want_force:
+                        _stress_lanes2(buf[l0:], p, l1 - l0)
+                    if want_wave:
+                        _wave_lanes2(buf[l0:], p, l1 - l0)
+                l0 = l1
+        if want_force:
+            if d == 3:
+                _fe_lanes3(buf, n)
+                _scatter3(buf, f, t, elems, lo, n)
+            else:
+                _fe_lanes2(buf, n)
+                _scatter2(buf, f, t, elems, lo, n)
+            for l in range(n):
+                e = elems[lo + l]
+                energy += V0[e] * buf[eo * CHUNK + l]
+                for a in range(d):
+                    S_out[a, e] = buf[(so + a) * CHUNK + l]
+        if want_wave:
+            for l in range(n):
+                wave_out[elems[lo + l]] = buf[wo * CHUNK + l]
+        if want_tangent:
+            for l in range(n):
+                e = elems[lo + l]
+                _element_stiffness(buf, l, d, nn, params, mat[e], G, e, V0[e], project, K, W, Dq,
+                                   Y, q, H, Hp)
+                for a in range(nn):
+                    rs = row_stride[t[a, e]]
+                    for b in range(nn):
+                        s0 = block_slot[a, b, e]
+                        for ci in range(3):
+                            base = s0 + rs * ci
+                            for k in range(3):
+                                data[base + k] += K[3 * a + ci, 3 * b + k]
+    return energy
+
+
+@njit(**_opts)
+def deformation_gradient_pass(x, t, G, out):
+    """F (3, d, E) = Σ_a x[:, t[a]] ⊗ G[:, a]."""
+    nn, E = t.shape
+    d = G.shape[0]
+    for e in range(E):
+        for i in range(3):
+            for J in range(d):
+                acc = 0.0
+                for a in range(nn):
+                    acc += x[i, t[a, e]] * G[J, a, e]
+                out[i, J, e] = acc
+
+
+@njit(**_opts)
+def rest_pass(Dm, dphi, G, V0, hmin):
+    """G = Dm⁻ᵀ ∇̂φ (d, nn, E), V0 = |det Dm| / d!, hmin = 1 / max_a |G_a|; returns #singular."""
+    d = Dm.shape[0]
+    E = Dm.shape[2]
+    nn = dphi.shape[1]
+    bad = 0
+    for e in range(E):
+        if d == 3:
+            a, b, c = Dm[0, 0, e], Dm[0, 1, e], Dm[0, 2, e]
+            p, q, r = Dm[1, 0, e], Dm[1, 1, e], Dm[1, 2, e]
+            u, v, w = Dm[2, 0, e], Dm[2, 1, e], Dm[2, 2, e]
+            # cofactors: inv(Dm)ᵀ = C / det
+            C00 = q * w - r * v
+            C01 = r * u - p * w
+            C02 = p * v - q * u
+            C10 = c * v - b * w
+            C11 = a * w - c * u
+            C12 = b * u - a * v
+            C20 = b * r - c * q
+            C21 = c * p - a * r
+            C22 = a * q - b * p
+            det = a * C00 + b * C01 + c * C02
+            scale = (math.sqrt(a * a + p * p + u * u) * math.sqrt(b * b + q * q + v * v)
+                     * math.sqrt(c * c + r * r + w * w))
+            if not abs(det) > 1e-14 * scale:
+                bad += 1
+            inv = 1.0 / det
+            V0[e] = abs(det) / 6.0
+            h = 0.0
+            for n in range(nn):
+                g0 = (C00 * dphi[0, n] + C01 * dphi[1, n] + C02 * dphi[2, n]) * inv
+                g1 = (C10 * dphi[0, n] + C11 * dphi[1, n] + C12 * dphi[2, n]) * inv
+                g2 = (C20 * dphi[0, n] + C21 * dphi[1, n] + C22 * dphi[2, n]) * inv
+                G[0, n, e] = g0
+                G[1, n, e] = g1
+                G[2, n, e] = g2
+                h = max(h, g0 * g0 + g1 * g1 + g2 * g2)
+            hmin[e] = 1.0 / math.sqrt(h)
+        else:
+            a, b = Dm[0, 0, e], Dm[0, 1, e]
+            p, q = Dm[1, 0, e], Dm[1, 1, e]
+            det = a * q - b * p
+            scale = math.sqrt(a * a + p * p) * math.sqrt(b * b + q * q)
+            if not abs(det) > 1e-14 * scale:
+                bad += 1
+            inv = 1.0 / det
+            V0[e] = abs(det) / 2.0
+            h = 0.0
+            # inv(Dm)ᵀ = [[q, -p], [-b, a]] / det
+            for n in range(nn):
+                g0 = (q * dphi[0, n] - p * dphi[1, n]) * inv
+                g1 = (-b * dphi[0, n] + a * dphi[1, n]) * inv
+                G[0, n, e] = g0
+                G[1, n, e] = g1
+                h = max(h, g0 * g0 + g1 * g1)
+            hmin[e] = 1.0 / math.sqrt(h)
+    return bad

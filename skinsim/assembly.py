@@ -1,0 +1,626 @@
+"""The fused P1 assembler: elastic energy, force and (projected) tangent of flesh tets and skin
+membranes at time-loop speed (DESIGN.md §3).
+
+The scikit-fem forms of :mod:`skinsim.forms` are the declared physics and the reference;
+:class:`FusedAssembler` computes the same quantities for P1 elements without per-quadrature-point
+arrays: it reads the skfem basis once (reference shape gradients from the skfem element, the dofs,
+the rest matrices ``Dm``), precomputes per-element rest gradients ``G = Dm⁻ᵀ ∇̂φ`` and rest measures,
+a fixed CSR sparsity pattern and the map from element blocks to CSR data slots, and then assembles by
+writing element blocks straight into ``csr.data``. Tests hold it equal to ``skfem.asm`` of
+``internal_force`` / ``tangent_stiffness`` fed with :mod:`skinsim.materials` to ~1e-12.
+
+Two backends compute the same numbers:
+
+- ``'numba'``: compiled per-element kernels (:mod:`skinsim._kernels`): SVD, material, element
+  stiffness and scatter fused per element, parallel over elements.
+- ``'numpy'``: the vectorized :mod:`skinsim.materials` (one batched SVD per material group) and an
+  ``np.bincount`` scatter through the same slot map; used when numba is not installed or for a
+  material the kernels do not know.
+
+Dof ordering (scikit-fem's ``ElementVector``, checked at construction): dof ``3 n + c`` is component
+``c`` of node ``n``. Nodal arrays are ``(3, N)``; :meth:`FusedAssembler.to_dofs` /
+:meth:`FusedAssembler.from_dofs` convert. Signs (as :mod:`skinsim.forms.elasticity`): the force is
+the elastic force ``f = −∂E/∂x``, the tangent is the stiffness ``K = ∂²E/∂x² = −∂f/∂x``.
+
+This module touches only the basis it is given and the materials; it owns no state of a run.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from numpy import ndarray
+from skfem import ElementTetP1, ElementTriP1, ElementVector
+
+from skinsim import materials as _materials
+from skinsim.diagonalize import svd_invertible
+
+try:  # the approved accelerator; everything works without it (backend='numpy')
+    import numba
+
+    from skinsim import _kernels
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    numba = _kernels = None
+
+__all__ = ["FusedAssembler", "ElementFields", "material_parameters", "tangent_schedule", "BACKENDS",
+           "numba_available"]
+
+BACKENDS = ("auto", "numba", "numpy")
+
+
+# Below this many elements per thread a pass runs on the calling thread only (a thread handoff
+# costs tens of microseconds).
+_MIN_ELEMENTS_PER_THREAD = 2048
+
+_pool_lock = threading.Lock()
+_pool: ThreadPoolExecutor | None = None
+_pool_size = 0
+
+
+def _default_threads() -> int:
+    if numba is not None:
+        return int(numba.config.NUMBA_NUM_THREADS)
+    return os.cpu_count() or 1
+
+
+def _run(tasks):
+    """Run callables concurrently (the kernels release the GIL); the first on this thread."""
+    global _pool, _pool_size
+    if len(tasks) == 1:
+        return [tasks[0]()]
+    with _pool_lock:
+        if _pool is None or _pool_size < len(tasks) - 1:
+            if _pool is not None:
+                _pool.shutdown(wait=False)
+            _pool_size = len(tasks) - 1
+            _pool = ThreadPoolExecutor(max_workers=_pool_size, thread_name_prefix="skinsim-asm")
+        pool = _pool
+    futures = [pool.submit(task) for task in tasks[1:]]
+    first = tasks[0]()
+    return [first] + [f.result() for f in futures]
+
+
+def numba_available() -> bool:
+    """Whether the compiled kernels can be used (numba importable)."""
+    return _kernels is not None
+
+
+@dataclass(frozen=True)
+class ElementFields:
+    """Per-element by-products of a force pass (element order of the mesh).
+
+    Attributes
+    ----------
+    stretches : ndarray (dim, E)
+        Principal stretches (dimensionless), decreasing in magnitude; for tets the last is negative
+        where the element is inverted; for membranes both are ≥ 0.
+    energy : float
+        Total elastic energy ``Σ V0 Ψ`` (J).
+    wave_moduli : ndarray (E,) or None
+        Current P-wave modulus per element (Pa; N/m for membranes), when asked for.
+    """
+
+    stretches: ndarray
+    energy: float
+    wave_moduli: ndarray | None = None
+
+
+def material_parameters(material) -> ndarray:
+    """The parameter row of a material for the compiled kernels, ``(NPARAM,)`` float64.
+
+    Layout (``skinsim._kernels``): family (0 fixed co-rotated soft phase, 1 stable Neo-Hookean), μ,
+    λ, μb, κb, εc, jc, w, and the volumetric soft phase ``λg, α`` of
+    ``g(J) = λg/2 ((J − α)² − (1 − α)²)`` (co-rotated: λ and 1; SNH: λ' = λ + μ and 1 + μ/λ').
+    Moduli in Pa (N/m for membranes). Raises ``ValueError`` for a material outside these families.
+    """
+    if isinstance(material, _materials._StableNeoHookeanPhase):
+        family, lamg, alpha = 1.0, material._lam_snh, material._alpha
+    elif isinstance(material, _materials._CorotatedPhase):
+        family, lamg, alpha = 0.0, material.lam, 1.0
+    else:
+        raise ValueError(f"the compiled kernels do not know {type(material).__name__}; use "
+                         "backend='numpy'")
+    if isinstance(material, _materials._StiffPhase):
+        stiff = (material.mu_b, material.kappa_b, material.stretch_threshold,
+                 material.volume_threshold, material.transition_width)
+    else:
+        stiff = (0.0, 0.0, 0.0, 0.0, 1.0)
+    row = np.empty(_kernels.NPARAM if _kernels is not None else 10)
+    row[:] = (family, material.mu, material.lam) + tuple(stiff) + (lamg, alpha)
+    return row
+
+
+def _slab_phases(elems: ndarray, t: ndarray, nnodes: int, T: int):
+    """Split ``elems`` (in order) into 2T slabs; two phases (even, odd slabs) of node-disjoint groups.
+
+    Returns ``(groups, deferred)``: per phase the T groups of its slabs without the elements that
+    touch a node another slab of the same phase also touches, and those deferred elements.
+    """
+    B = 2 * T
+    bounds = (np.arange(B + 1) * elems.size) // B
+    block = np.repeat(np.arange(B), np.diff(bounds))
+    deferred = np.zeros(elems.size, bool)
+    for phase in range(2):
+        mine = np.flatnonzero(block % 2 == phase)
+        nodes = t[:, elems[mine]]
+        blocks = np.broadcast_to(block[mine], nodes.shape).ravel()
+        lo = np.full(nnodes, B, np.int64)
+        hi = np.full(nnodes, -1, np.int64)
+        np.minimum.at(lo, nodes.ravel(), blocks)
+        np.maximum.at(hi, nodes.ravel(), blocks)
+        deferred[mine] = (lo != hi)[nodes].any(axis=0)
+    groups = [[elems[bounds[b]:bounds[b + 1]][~deferred[bounds[b]:bounds[b + 1]]]
+               for b in range(phase, B, 2)] for phase in range(2)]
+    return groups, elems[deferred]
+
+
+def tangent_schedule(t: ndarray, nnodes: int, nthreads: int, key: ndarray | None = None,
+                     levels: int = 4):
+    """A race-free parallel schedule for scattering element blocks: ``(phase_ptr, group_ptr, order)``.
+
+    Phases run one after the other; the groups of a phase (``order[group_ptr[g]:group_ptr[g+1]]``
+    for ``g`` in ``phase_ptr[p]:phase_ptr[p+1]``) share no node, so one thread per group writes its
+    element blocks without atomics. The elements, sorted by ``key`` (E,) (default: mesh order; the
+    assembler passes the rest centroids' coordinate along the longest axis), are cut into
+    ``2 nthreads`` slabs: even slabs form one phase, odd slabs the next, so for slabs thicker than an
+    element everything runs in two parallel regions. Elements touching a node that two slabs of
+    their phase share are scheduled the same way again (``levels`` times), and what is left runs as
+    one serial group.
+    """
+    nn, E = t.shape
+    T = max(1, int(nthreads))
+    phases = []
+    rest = np.arange(E) if key is None else np.argsort(key, kind="stable")
+    for _ in range(levels):
+        if rest.size < 2 * T:
+            break
+        groups, rest = _slab_phases(rest, t, nnodes, T)
+        phases.extend(groups)
+    if rest.size:
+        phases.append([rest])
+    phase_ptr = np.zeros(len(phases) + 1, np.int64)
+    np.cumsum([len(p) for p in phases], out=phase_ptr[1:])
+    flat = [g for p in phases for g in p]
+    group_ptr = np.zeros(len(flat) + 1, np.int64)
+    np.cumsum([g.size for g in flat], out=group_ptr[1:])
+    order = np.concatenate(flat) if flat else np.zeros(0, np.int64)
+    return phase_ptr, group_ptr, np.ascontiguousarray(order, dtype=np.int64)
+
+
+def _check_reference_element(basis):
+    elem = basis.elem
+    if not isinstance(elem, ElementVector) or not isinstance(elem.elem, (ElementTetP1, ElementTriP1)):
+        raise ValueError("FusedAssembler needs a vector P1 basis (ElementVector(ElementTetP1()) or "
+                         f"ElementVector(ElementTriP1(), dim=3)), got {type(elem).__name__}"
+                         f"({type(getattr(elem, 'elem', None)).__name__})")
+    if elem.dim != 3:
+        raise ValueError(f"FusedAssembler needs 3 components per node, got {elem.dim}")
+    return elem.elem
+
+
+class FusedAssembler:
+    """Elastic energy, force and tangent of P1 tets or 3D membrane triangles, fused per element.
+
+    Built once per topology; the rest state (``Dm``) and the materials can be changed cheaply.
+
+    Parameters
+    ----------
+    basis
+        The skfem basis of the position field: ``ElementVector(ElementTetP1())`` on a ``MeshTet1``
+        or ``ElementVector(ElementTriP1(), dim=3)`` on a surface mesh (see :mod:`skinsim.mapping`).
+        Read once: the mesh connectivity, the dofs, the reference shape gradients (from the skfem
+        element) and, when ``Dm`` is not given, the rest matrices of its mapping.
+    materials
+        One material or a sequence of them (:mod:`skinsim.materials`), all of the basis' dimension
+        (3D models for tets, membrane models for triangles).
+    material_index
+        (E,) int, the material of each element (an index into ``materials``); default all 0.
+    Dm
+        (d, d, E) rest matrices, m; default ``basis.mapping.Dm`` (a
+        :class:`~skinsim.mapping.MappingRest`) or the rest matrices of ``basis.mesh.p``.
+    backend
+        ``'numba'`` (compiled kernels), ``'numpy'`` (vectorized materials) or ``'auto'`` (numba when
+        it is installed and knows every material).
+    nthreads
+        Threads for the compiled kernels (default ``NUMBA_NUM_THREADS``, i.e. the cores).
+    warm_start
+        Start each tet's SVD (compiled kernels) from its ``V`` of the previous call: ``FᵀF`` does not
+        see rotations and changes little per step, so Jacobi converges in one or two sweeps instead
+        of four. The result is the same SVD to round-off either way.
+
+    Attributes
+    ----------
+    dim : int
+        3 (tets) or 2 (membranes): columns of ``F``.
+    t : ndarray (nn, E)
+        Element connectivity (nn = 4 tets, 3 triangles).
+    N : int
+        Number of dofs, ``3 × nnodes``.
+    G : ndarray (dim, nn, E)
+        Rest gradients of the shape functions, 1/m: ``G[:, a, e] = ∇_X φ_a``.
+    V0 : ndarray (E,)
+        Rest measures: volume (m³) of tets, area (m²) of triangles.
+    backend : str
+        The backend in use, ``'numba'`` or ``'numpy'``.
+    nthreads : int
+        Threads the compiled kernels run on (may be changed between calls).
+    warm_start : bool
+        Whether the compiled SVD starts from the previous call's ``V`` (may be changed).
+    """
+
+    def __init__(self, basis, materials, material_index=None, Dm=None, backend="auto",
+                 nthreads=None, warm_start=True):
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        elem = _check_reference_element(basis)
+        mesh = basis.mesh
+        self.dim = elem.dim
+        self.t = np.ascontiguousarray(mesh.t, dtype=np.int64)
+        self.nnodes = int(mesh.p.shape[1])
+        nn, E = self.t.shape
+        self.nelems = E
+        self.N = 3 * self.nnodes
+        self._requested_backend = backend
+        self.nthreads = _default_threads() if nthreads is None else max(1, int(nthreads))
+        self.warm_start = bool(warm_start)
+
+        # reference gradients ∇̂φ_a (d, nn): P1 gradients are constant, evaluate at the centroid
+        X = np.full((self.dim, 1), 1.0 / (self.dim + 1))
+        self._dphi = np.ascontiguousarray(
+            np.stack([elem.lbasis(X, a)[1][:, 0] for a in range(nn)], axis=1), dtype=np.float64)
+
+        self._check_dofs(basis)
+        # slabs of the parallel tangent are cut along the longest axis of the mesh
+        centroids = np.asarray(mesh.p, dtype=np.float64)[:, self.t].mean(axis=1)
+        extent = np.ptp(mesh.p, axis=1) if self.nelems else np.zeros(3)
+        self._slab_key = centroids[int(np.argmax(extent))] if self.nelems else np.zeros(0)
+        self._build_pattern()
+        self._emap = None  # flat slot map for the numpy backend, built on first use
+        self._schedule_cache = None
+        self._Vw = None
+        self._no_warm = np.zeros((9, 0))
+        self._no_data = np.zeros(0)
+        self._all_elements = np.arange(E, dtype=np.int64)
+
+        self.set_materials(materials, material_index)
+        if Dm is None:
+            Dm = getattr(basis.mapping, "Dm", None)
+        if Dm is None:
+            from skinsim.mapping import rest_matrices_tet, rest_matrices_tri
+            p = np.asarray(mesh.p, dtype=np.float64)
+            Dm = rest_matrices_tet(p, mesh.t) if self.dim == 3 else rest_matrices_tri(p, mesh.t)[0]
+        self.G = np.empty((self.dim, nn, E))
+        self.V0 = np.empty(E)
+        self._hmin = np.empty(E)
+        self.set_rest(Dm)
+
+    # ------------------------------------------------------------------ topology
+    def _check_dofs(self, basis):
+        nodal = np.asarray(basis.nodal_dofs)
+        interleaved = 3 * np.arange(self.nnodes)[None, :] + np.arange(3)[:, None]
+        if basis.N != self.N or nodal.shape != (3, self.nnodes) or not np.array_equal(
+                nodal, interleaved):
+            raise ValueError("FusedAssembler expects scikit-fem's interleaved vector dofs "
+                             "(dof 3 n + c is component c of node n) and no other dofs")
+        expected = np.transpose(nodal[:, self.t], (1, 0, 2)).reshape(-1, self.nelems)
+        if not np.array_equal(np.asarray(basis.element_dofs), expected):
+            raise ValueError("basis.element_dofs does not list (node, component) pairs in the "
+                             "order of mesh.t; FusedAssembler cannot map element blocks")
+
+    def _build_pattern(self):
+        """CSR pattern of the dof matrix and the slot of every element node block, once."""
+        t, N = self.t, self.nnodes
+        nn, E = t.shape
+        rows = np.broadcast_to(t[:, None, :], (nn, nn, E))
+        cols = np.broadcast_to(t[None, :, :], (nn, nn, E))
+        keys = (rows.astype(np.int64) * N + cols).ravel()
+        node_keys, q = np.unique(keys, return_inverse=True)
+        q = q.reshape(nn, nn, E)
+        node_rows = node_keys // N
+        node_cols = node_keys - node_rows * N
+        nptr = np.zeros(N + 1, np.int64)
+        np.cumsum(np.bincount(node_rows, minlength=N), out=nptr[1:])
+        deg = np.diff(nptr)
+        nnz = 9 * int(nptr[-1])
+        index_type = np.int32 if max(nnz, 3 * N) < np.iinfo(np.int32).max else np.int64
+        # dof row 3n + c holds columns 3m + k for the neighbours m of n (sorted), k = 0..2
+        indptr = np.empty(3 * N + 1, np.int64)
+        indptr[:-1] = (9 * nptr[:-1, None] + 3 * deg[:, None] * np.arange(3)[None, :]).ravel()
+        indptr[-1] = nnz
+        entry_rows = node_rows  # one per node pair
+        local = np.arange(node_keys.size) - nptr[entry_rows]
+        start = (9 * nptr[entry_rows])[:, None, None] + 3 * deg[entry_rows][:, None, None] * \
+            np.arange(3)[None, :, None] + 3 * local[:, None, None] + np.arange(3)[None, None, :]
+        indices = np.empty(nnz, index_type)
+        indices[start.ravel()] = np.broadcast_to(
+            (3 * node_cols)[:, None, None] + np.arange(3)[None, None, :], start.shape).ravel()
+        self.indptr = indptr.astype(index_type)
+        self.indices = indices
+        self.nnz = nnz
+        # slot of (component 0, component 0) of the block (t[a, e], t[b, e]); entry (c, k) is at
+        # + row_stride[t[a, e]] c + k
+        self._block_slot = np.ascontiguousarray(
+            (6 * nptr[rows] + 3 * q).astype(index_type))
+        self._row_stride = (3 * deg).astype(index_type)
+
+    def _flat_slots(self):
+        """(E, 3nn·3nn) slot of every element-matrix entry, local order (a, c, b, k)."""
+        if self._emap is None:
+            nn, E = self.t.shape
+            s0 = np.transpose(self._block_slot, (2, 0, 1)).astype(np.int64)  # (E, a, b)
+            rs = self._row_stride[self.t].T.astype(np.int64)  # (E, a)
+            c = np.arange(3)
+            emap = (s0[:, :, None, :, None] + rs[:, :, None, None, None] * c[None, None, :, None, None]
+                    + c[None, None, None, None, :])
+            self._emap = np.ascontiguousarray(emap.reshape(E, -1).astype(self.indices.dtype))
+        return self._emap
+
+    def _warm_start(self):
+        """(Vw, warm): each tet's last SVD V, the start of the next Jacobi iteration."""
+        if self.dim != 3 or not self.warm_start:
+            return self._no_warm, False
+        if self._Vw is None:
+            self._Vw = np.zeros((9, self.nelems))
+            self._Vw[[0, 4, 8]] = 1.0
+        return self._Vw, True
+
+    def _threads(self):
+        return max(1, min(self.nthreads, self.nelems // _MIN_ELEMENTS_PER_THREAD))
+
+    def _schedule(self):
+        """The race-free parallel schedule of the tangent kernel for the current thread count."""
+        T = self._threads()
+        if self._schedule_cache is None or self._schedule_cache[0] != T:
+            self._schedule_cache = (T, tangent_schedule(self.t, self.nnodes, T, self._slab_key))
+        return self._schedule_cache[1]
+
+    # ------------------------------------------------------------------ state setters
+    def set_materials(self, materials, material_index=None):
+        """Replace the materials (a material or a sequence) and the element → material index (E,)."""
+        if isinstance(materials, _materials.Material):
+            materials = [materials]
+        materials = list(materials)
+        if not materials:
+            raise ValueError("at least one material is needed")
+        for k, m in enumerate(materials):
+            if not isinstance(m, _materials.Material):
+                raise ValueError(f"materials[{k}] is a {type(m).__name__}, not a skinsim material")
+            if m.dim != self.dim:
+                raise ValueError(f"materials[{k}] ({type(m).__name__}) is for dim {m.dim}, the "
+                                 f"basis has dim {self.dim} (use membrane models for triangles)")
+        if material_index is None:
+            index = np.zeros(self.nelems, np.int64)
+        else:
+            index = np.asarray(material_index)
+            if index.shape != (self.nelems,) or not np.issubdtype(index.dtype, np.integer):
+                raise ValueError(f"material_index must be ({self.nelems},) integers, got shape "
+                                 f"{index.shape} and dtype {index.dtype}")
+            if index.size and (index.min() < 0 or index.max() >= len(materials)):
+                raise ValueError(f"material_index must be in 0..{len(materials) - 1}")
+            index = np.ascontiguousarray(index, dtype=np.int64)
+        known = _kernels is not None
+        if known:
+            try:
+                params = np.stack([material_parameters(m) for m in materials])
+            except ValueError:
+                known, params = False, None
+        if self._requested_backend == "numba" and not known:
+            raise ValueError("backend='numba' needs numba and materials of the co-rotated or stable "
+                             "Neo-Hookean families" + ("" if _kernels is not None else
+                                                       " (numba is not installed)"))
+        self.backend = "numba" if (self._requested_backend != "numpy" and known) else "numpy"
+        self.materials = tuple(materials)
+        self.material_index = index
+        self._params = params if known else None
+        self._groups = [np.flatnonzero(index == k) for k in range(len(materials))]
+
+    def set_rest(self, Dm: ndarray):
+        """A new rest state: recompute ``G``, ``V0`` (and the minimum heights) from ``Dm`` (d, d, E).
+
+        Raises ``ValueError`` naming the elements whose ``Dm`` is singular.
+        """
+        Dm = np.asarray(Dm, dtype=np.float64)
+        d = self.dim
+        if Dm.shape != (d, d, self.nelems):
+            raise ValueError(f"Dm must have shape {(d, d, self.nelems)}, got {Dm.shape}")
+        Dm = np.ascontiguousarray(Dm)
+        if self.backend == "numba":
+            bad = _kernels.rest_pass(Dm, self._dphi, self.G, self.V0, self._hmin)
+        else:
+            Dmb = np.moveaxis(Dm, -1, 0)
+            det = np.linalg.det(Dmb)
+            scale = np.prod(np.linalg.norm(Dmb, axis=1), axis=1)
+            bad = int(np.count_nonzero(~(np.abs(det) > 1e-14 * scale)))
+            if not bad:
+                inv = np.linalg.inv(Dmb)
+                self.G[...] = np.einsum("eKJ,Ka->Jae", inv, self._dphi)
+                self.V0[...] = np.abs(det) / math.factorial(d)
+                self._hmin[...] = 1.0 / np.sqrt(np.max(np.sum(self.G**2, axis=0), axis=0))
+        if bad:
+            Dmb = np.moveaxis(Dm, -1, 0)
+            det = np.linalg.det(Dmb)
+            scale = np.prod(np.linalg.norm(Dmb, axis=1), axis=1)
+            which = np.flatnonzero(~(np.abs(det) > 1e-14 * scale))
+            raise ValueError(f"singular rest matrices Dm at elements {which[:10].tolist()}"
+                             f"{' ...' if which.size > 10 else ''}")
+
+    # ------------------------------------------------------------------ conversions
+    def to_dofs(self, x: ndarray) -> ndarray:
+        """Nodal vectors (3, N) → a dof vector (3N,) (dof ``3 n + c``)."""
+        x = np.asarray(x)
+        if x.shape != (3, self.nnodes):
+            raise ValueError(f"expected nodal vectors of shape {(3, self.nnodes)}, got {x.shape}")
+        return np.ascontiguousarray(x.T).reshape(-1)
+
+    def from_dofs(self, u: ndarray) -> ndarray:
+        """A dof vector (3N,) → nodal vectors (3, N); the inverse of :meth:`to_dofs`."""
+        u = np.asarray(u)
+        if u.shape != (self.N,):
+            raise ValueError(f"expected a dof vector of shape ({self.N},), got {u.shape}")
+        return np.ascontiguousarray(u.reshape(self.nnodes, 3).T)
+
+    def _positions(self, x):
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        if x.shape != (3, self.nnodes):
+            raise ValueError(f"x must be (3, {self.nnodes}) positions, got shape {x.shape}")
+        return x
+
+    def _matrix(self, data):
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.N, self.N), copy=False)
+
+    # ------------------------------------------------------------------ kinematics
+    def deformation_gradient(self, x: ndarray) -> ndarray:
+        """``F = Ds Dm⁻¹`` per element, (3, dim, E), from positions x (3, N), m."""
+        x = self._positions(x)
+        if self.backend == "numba":
+            F = np.empty((3, self.dim, self.nelems))
+            _kernels.deformation_gradient_pass(x, self.t, self.G, F)
+            return F
+        return np.einsum("iae,Jae->iJe", x[:, self.t], self.G)
+
+    def min_heights(self) -> ndarray:
+        """Smallest rest height of each element (E,), m: ``1 / max_a |∇_X φ_a|`` (for the CFL step)."""
+        return self._hmin.copy()
+
+    # ------------------------------------------------------------------ numpy backend pieces
+    def _numpy_force(self, F):
+        """(fe (3, nn, E) element forces, stretches (d, E), energy) from the vectorized materials."""
+        d, E = self.dim, self.nelems
+        U, S, V = svd_invertible(F)
+        P = np.empty_like(F)
+        psi = np.empty(E)
+        for m, idx in zip(self.materials, self._groups):
+            if idx.size:
+                Sg = S[:, idx]
+                P[..., idx] = np.einsum("ian,an,Jan->iJn", U[..., idx], m.dpsi(Sg), V[..., idx])
+                psi[idx] = m.psi(Sg)
+        return P, S, float(np.dot(self.V0, psi))
+
+    def _scatter_force(self, P):
+        fe = -self.V0 * np.einsum("iJe,Jae->iae", P, self.G)
+        t = self.t.ravel()
+        return np.stack([np.bincount(t, weights=fe[i].ravel(), minlength=self.nnodes)
+                         for i in range(3)])
+
+    def _numpy_tangent(self, F, project, want_force):
+        P = np.empty_like(F) if want_force else None
+        data = np.zeros(self.nnz)
+        emap = self._flat_slots()
+        for m, idx in zip(self.materials, self._groups):
+            if not idx.size:
+                continue
+            Pg, A = m.stress_and_tangent(F[..., idx], project)
+            if want_force:
+                P[..., idx] = Pg
+            G = self.G[..., idx]
+            GA = np.einsum("Jae,iJkLe->eaikL", G, A, optimize=True)
+            Ke = np.einsum("eaikL,Lbe,e->eaibk", GA, G, self.V0[idx], optimize=True)
+            data += np.bincount(emap[idx].ravel(), weights=Ke.ravel(), minlength=self.nnz)
+        f = self._scatter_force(P) if want_force else None
+        return f, data
+
+    # ------------------------------------------------------------------ assembly
+    def force(self, x: ndarray, wave_moduli: bool = False) -> tuple[ndarray, ElementFields]:
+        """Elastic force ``f = −∂E/∂x`` (3, N), N, and the per-element by-products.
+
+        Parameters
+        ----------
+        x
+            (3, N) current positions, m.
+        wave_moduli
+            Also return the per-element wave moduli (as :meth:`wave_moduli`), from the same SVD.
+        """
+        x = self._positions(x)
+        if self.backend == "numba":
+            E, T = self.nelems, self._threads()
+            acc = np.zeros((T, 3, self.nnodes))
+            S = np.empty((self.dim, E))
+            wave = np.empty(E if wave_moduli else 0)
+            Vw, warm = self._warm_start()
+            elems = self._all_elements
+
+            def slab(k):
+                return lambda: _kernels.element_pass(
+                    x, self.t, self.G, self.V0, self.material_index, self._params, Vw, warm,
+                    elems, (E * k) // T, (E * (k + 1)) // T, True, bool(wave_moduli), acc[k], S,
+                    wave, False, False, self._block_slot, self._row_stride, self._no_data)
+
+            energies = _run([slab(k) for k in range(T)])
+            f = acc[0] if T == 1 else acc.sum(axis=0)
+            return f, ElementFields(S, float(sum(energies)), wave if wave_moduli else None)
+        F = self.deformation_gradient(x)
+        P, S, energy = self._numpy_force(F)
+        wave = self._numpy_wave(F) if wave_moduli else None
+        return self._scatter_force(P), ElementFields(S, energy, wave)
+
+    def energy(self, x: ndarray) -> float:
+        """Total elastic energy ``Σ V0 Ψ(F)``, J."""
+        x = self._positions(x)
+        if self.backend == "numba":
+            return self.force(x)[1].energy  # the SVD is the cost; one kernel for both
+        F = self.deformation_gradient(x)
+        psi = np.empty(self.nelems)
+        for m, idx in zip(self.materials, self._groups):
+            if idx.size:
+                psi[idx] = m.energy(F[..., idx])
+        return float(np.dot(self.V0, psi))
+
+    def tangent(self, x: ndarray, project: bool = True) -> sp.csr_matrix:
+        """Stiffness ``K = ∂²E/∂x²`` (3N, 3N) CSR, N/m.
+
+        ``project=True`` clamps every diagonal-space block to PSD (symmetric positive semidefinite
+        ``K``, for implicit solves); ``project=False`` is the exact Hessian. The returned matrices
+        share ``indices``/``indptr`` with each other (the fixed pattern): do not change their
+        structure in place.
+        """
+        return self._tangent(x, project, want_force=False)[1]
+
+    def force_and_tangent(self, x: ndarray, project: bool = True) -> tuple[ndarray, sp.csr_matrix]:
+        """``(f, K)`` as :meth:`force` and :meth:`tangent`, from one SVD per element."""
+        return self._tangent(x, project, want_force=True)
+
+    def _tangent(self, x, project, want_force):
+        x = self._positions(x)
+        if self.backend == "numba":
+            phase_ptr, group_ptr, order = self._schedule()
+            data = np.zeros(self.nnz)
+            f = np.zeros((3, self.nnodes) if want_force else (3, 0))
+            S = np.empty((self.dim, self.nelems) if want_force else (self.dim, 0))
+            Vw, warm = self._warm_start()
+
+            def group(g):
+                return lambda: _kernels.element_pass(
+                    x, self.t, self.G, self.V0, self.material_index, self._params, Vw, warm,
+                    order, group_ptr[g], group_ptr[g + 1], bool(want_force), False, f, S,
+                    self._no_data, True, bool(project), self._block_slot, self._row_stride, data)
+
+            for p in range(phase_ptr.size - 1):
+                _run([group(g) for g in range(phase_ptr[p], phase_ptr[p + 1])])
+            return (f if want_force else None), self._matrix(data)
+        f, data = self._numpy_tangent(self.deformation_gradient(x), project, want_force)
+        return f, self._matrix(data)
+
+    def _numpy_wave(self, F):
+        out = np.empty(self.nelems)
+        for m, idx in zip(self.materials, self._groups):
+            if idx.size:
+                out[idx] = m.wave_modulus(F[..., idx])
+        return out
+
+    def wave_moduli(self, x: ndarray) -> ndarray:
+        """Current P-wave modulus per element (E,), Pa (N/m for membranes), for the adaptive CFL step.
+
+        As :meth:`skinsim.materials.Material.wave_modulus`: the largest diagonal-space modulus of the
+        element's current phase; ``c = sqrt(modulus / density)`` with :meth:`min_heights` gives
+        ``dt ≤ C h / c``. ``force(x, wave_moduli=True)`` gives them with the force, from one SVD.
+        """
+        x = self._positions(x)
+        if self.backend == "numba":
+            return self.force(x, wave_moduli=True)[1].wave_moduli
+        return self._numpy_wave(self.deformation_gradient(x))

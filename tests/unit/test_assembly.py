@@ -1,0 +1,292 @@
+"""Properties of the fused P1 assembler (skinsim.assembly), tets and membranes, both backends.
+
+The fused assembler is a second formulation of the physics declared by the skfem forms: one test
+holds it equal to ``skfem.asm`` of ``internal_force`` / ``tangent_stiffness`` fed with
+:mod:`skinsim.materials` on the same rest mapping, on a distorted mesh with inverted tets. The
+others check it against itself: finite differences of the energy and the force, symmetry and
+definiteness of the projected tangent, a new rest state against a fresh assembler, and the
+vanishing of the total force and torque.
+"""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from skfem import MeshTet, MeshTri
+
+from skinsim import materials as M
+from skinsim.assembly import FusedAssembler, numba_available, tangent_schedule
+from skinsim.forms import assemble_force, assemble_tangent
+from skinsim.mapping import (basis_with_rest, deformation_gradient, rest_matrices_tet,
+                             surface_basis, tet_basis, to_dofs)
+
+BACKENDS = [pytest.param("numba", marks=pytest.mark.skipif(not numba_available(),
+                                                            reason="numba is not installed")),
+            "numpy"]
+
+# Thresholds low enough that the stiff phases are active at the strains of the distorted meshes.
+STIFF = dict(stiffening=5.0, stretch_threshold=0.05, volume_threshold=0.05, transition_width=0.1)
+TET_MATERIALS = {
+    "corotated": M.CorotatedLinear(youngs_modulus=2e4, poisson_ratio=0.35),
+    "biphasic": M.Biphasic(youngs_modulus=2e4, poisson_ratio=0.35, **STIFF),
+    "neo_hookean": M.StableNeoHookean(youngs_modulus=2e4, poisson_ratio=0.45),
+    "biphasic_neo_hookean": M.BiphasicStableNeoHookean(youngs_modulus=2e4, poisson_ratio=0.45,
+                                                      **STIFF),
+}
+MEMBRANE_MATERIALS = {
+    "membrane_corotated": M.MembraneCorotatedLinear(youngs_modulus=1e5, poisson_ratio=0.3,
+                                                    thickness=1e-3),
+    "membrane_biphasic": M.MembraneBiphasic(youngs_modulus=1e5, poisson_ratio=0.3,
+                                            thickness=1e-3, **STIFF),
+}
+
+
+def tet_scene(amplitude, seed=0, n=3):
+    """A tet box with random displacements of ``amplitude`` mesh spacings: (basis, x)."""
+    mesh = MeshTet.init_tensor(*[np.linspace(0.0, 1.0, n + 1)] * 3)
+    rng = np.random.default_rng(seed)
+    x = mesh.p + amplitude / n * rng.standard_normal(mesh.p.shape)
+    return tet_basis(mesh), x
+
+
+def sheet_scene(amplitude, seed=0, n=4):
+    """A bent triangle sheet in 3D with random 3D displacements: (basis, x)."""
+    m = MeshTri.init_tensor(*[np.linspace(0.0, 1.0, n + 1)] * 2)
+    points = np.vstack([m.p[0], m.p[1], 0.3 * np.sin(2.0 * m.p[0]) + 0.2 * m.p[1] ** 2])
+    rng = np.random.default_rng(seed)
+    x = points + amplitude / n * rng.standard_normal(points.shape)
+    return surface_basis(points, m.t), x
+
+
+def scene(kind, amplitude=0.35, seed=0):
+    return tet_scene(amplitude, seed) if kind == "tet" else sheet_scene(amplitude, seed)
+
+
+CASES = ([("tet", name, [m]) for name, m in TET_MATERIALS.items()]
+         + [("tet", "two_regions", [TET_MATERIALS["biphasic"], TET_MATERIALS["neo_hookean"]])]
+         + [("membrane", name, [m]) for name, m in MEMBRANE_MATERIALS.items()])
+
+
+def regions(basis, materials):
+    """Element → material index: the first half of the elements, then the rest."""
+    index = np.zeros(basis.nelems, dtype=np.int64)
+    index[basis.nelems // 2:] = len(materials) - 1
+    return index
+
+
+def reference(basis, materials, index, x, project):
+    """The skfem path: per-element P, A from skinsim.materials, assembled by skfem.asm."""
+    F = deformation_gradient(basis, x)
+    P = np.empty_like(F)
+    A = np.empty(F.shape[:2] + F.shape[:2] + F.shape[2:])
+    psi = np.empty(F.shape[2:])
+    for k, material in enumerate(materials):
+        idx = index == k
+        P[:, :, idx] = material.stress(F[:, :, idx])
+        A[:, :, :, :, idx] = material.tangent(F[:, :, idx], project=project)
+        psi[idx] = material.energy(F[:, :, idx])
+    energy = float(np.sum(basis.dx * psi))
+    return F, -assemble_force(basis, P), assemble_tangent(basis, A), energy
+
+
+def relative(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    return np.max(np.abs(a - b)) / np.max(np.abs(b))
+
+
+def sparse_relative(A, B):
+    return abs(A - B).max() / abs(B).max()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("kind, name, materials", CASES, ids=[c[1] for c in CASES])
+def test_fused_assembly_equals_skfem_forms(kind, name, materials, backend):
+    basis, x = scene(kind)
+    index = regions(basis, materials)
+    fused = FusedAssembler(basis, materials, index, backend=backend)
+    assert fused.backend == backend
+    if kind == "tet":
+        F = deformation_gradient(basis, x)
+        inverted = np.count_nonzero(np.linalg.det(np.moveaxis(F[..., 0], -1, 0)) < 0)
+        assert 0 < inverted < basis.nelems // 2  # a partly inverted mesh
+
+    for project in (True, False):
+        F, f_ref, K_ref, energy_ref = reference(basis, materials, index, x, project)
+        f, fields = fused.force(x, wave_moduli=True)
+        K = fused.tangent(x, project=project)
+        assert relative(fused.deformation_gradient(x), F[..., 0]) < 1e-13
+        assert relative(fused.to_dofs(f), f_ref) < 1e-12
+        assert sparse_relative(K, K_ref) < 1e-12
+        assert abs(fused.energy(x) - energy_ref) < 1e-12 * abs(energy_ref)
+        assert abs(fields.energy - energy_ref) < 1e-12 * abs(energy_ref)
+        f2, K2 = fused.force_and_tangent(x, project=project)
+        assert relative(f2, f) < 1e-13 and sparse_relative(K2, K) < 1e-13
+
+    wave = np.concatenate([m.wave_modulus(F[:, :, index == k, 0]) for k, m in enumerate(materials)])
+    order = np.argsort(np.concatenate([np.flatnonzero(index == k) for k in range(len(materials))]))
+    assert relative(fields.wave_moduli, wave[order]) < 1e-12
+    assert relative(fused.wave_moduli(x), wave[order]) < 1e-12
+    S = np.linalg.svd(np.moveaxis(F[..., 0], -1, 0), compute_uv=False).T
+    assert relative(np.abs(fields.stretches), S) < 1e-13
+    assert K.has_canonical_format and K.shape == (basis.N, basis.N)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("kind, material", [("tet", TET_MATERIALS["biphasic"]),
+                                            ("tet", TET_MATERIALS["biphasic_neo_hookean"]),
+                                            ("membrane", MEMBRANE_MATERIALS["membrane_biphasic"])])
+def test_force_is_minus_energy_gradient_and_tangent_is_minus_force_jacobian(kind, material,
+                                                                           backend):
+    basis, x = scene(kind, amplitude=0.2, seed=3)
+    fused = FusedAssembler(basis, material, backend=backend)
+    rng = np.random.default_rng(7)
+    f = fused.force(x)[0]
+    K = fused.tangent(x, project=False)
+    h = 1e-6
+    for _ in range(3):
+        d = rng.standard_normal(x.shape)
+        dE = (fused.energy(x + h * d) - fused.energy(x - h * d)) / (2 * h)
+        assert abs(dE + np.sum(f * d)) < 1e-6 * np.sum(np.abs(f * d))
+        df = (fused.force(x + h * d)[0] - fused.force(x - h * d)[0]) / (2 * h)
+        Kd = fused.from_dofs(K @ fused.to_dofs(d))
+        assert relative(-df, Kd) < 1e-6
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("kind", ["tet", "membrane"])
+def test_projected_tangent_is_symmetric_positive_semidefinite(kind, backend):
+    basis, x = scene(kind)
+    material = TET_MATERIALS["biphasic"] if kind == "tet" else MEMBRANE_MATERIALS["membrane_biphasic"]
+    fused = FusedAssembler(basis, material, backend=backend)
+    K = fused.tangent(x, project=True).toarray()
+    scale = np.abs(K).max()
+    assert np.abs(K - K.T).max() < 1e-14 * scale
+    assert np.linalg.eigvalsh(K).min() > -1e-12 * scale
+    # the unprojected tangent of this distorted state is indefinite: the projection did something
+    assert np.linalg.eigvalsh(fused.tangent(x, project=False).toarray()).min() < -1e-6 * scale
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("kind", ["tet", "membrane"])
+def test_set_rest_matches_a_fresh_assembler(kind, backend):
+    basis, x = scene(kind)
+    material = TET_MATERIALS["biphasic"] if kind == "tet" else MEMBRANE_MATERIALS["membrane_biphasic"]
+    fused = FusedAssembler(basis, material, backend=backend)
+    fused.force(x)  # leaves a warm start behind: the new rest state must not depend on it
+    rng = np.random.default_rng(11)
+    Dm0 = basis.mapping.Dm
+    d = Dm0.shape[0]
+    Dm = np.einsum("ijE,jkE->ikE", np.eye(d)[:, :, None] + 0.3 * rng.uniform(-1, 1, (d, d, Dm0.shape[2])),
+                   Dm0)
+    fused.set_rest(Dm)
+    fresh = FusedAssembler(basis_with_rest(basis, Dm), material, backend=backend)
+    for attribute in ("G", "V0"):
+        assert relative(getattr(fused, attribute), getattr(fresh, attribute)) < 1e-14
+    assert relative(fused.min_heights(), fresh.min_heights()) < 1e-14
+    assert relative(fused.force(x)[0], fresh.force(x)[0]) < 1e-12
+    assert sparse_relative(fused.tangent(x), fresh.tangent(x)) < 1e-12
+    assert abs(fused.energy(x) - fresh.energy(x)) < 1e-12 * abs(fresh.energy(x))
+    with pytest.raises(ValueError, match="singular rest matrices"):
+        Dm[:, 0, 5] = 0.0
+        fused.set_rest(Dm)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("kind", ["tet", "membrane"])
+def test_total_force_and_torque_vanish(kind, backend):
+    basis, x = scene(kind)
+    material = TET_MATERIALS["biphasic"] if kind == "tet" else MEMBRANE_MATERIALS["membrane_biphasic"]
+    f = FusedAssembler(basis, material, backend=backend).force(x)[0]
+    scale = np.sum(np.abs(f))
+    assert np.abs(f.sum(axis=1)).max() < 1e-13 * scale
+    torque = np.cross(x, f, axis=0).sum(axis=1)
+    assert np.abs(torque).max() < 1e-13 * scale * np.abs(x).max()
+
+
+def test_min_heights_and_rest_measures_are_those_of_the_rest_tets():
+    basis, _ = tet_scene(0.0)
+    fused = FusedAssembler(basis, TET_MATERIALS["corotated"])
+    p, t = basis.mesh.p, basis.mesh.t
+    assert relative(fused.V0, basis.dx.sum(axis=1)) < 1e-14
+    # height of vertex a above the opposite face: 3 V / area of that face
+    heights = []
+    for a in range(4):
+        face = [b for b in range(4) if b != a]
+        e1 = p[:, t[face[1]]] - p[:, t[face[0]]]
+        e2 = p[:, t[face[2]]] - p[:, t[face[0]]]
+        heights.append(6.0 * fused.V0 / np.linalg.norm(np.cross(e1, e2, axis=0), axis=0))
+    assert relative(fused.min_heights(), np.min(heights, axis=0)) < 1e-13
+    assert relative(rest_matrices_tet(p, t), basis.mapping.Dm) == 0.0
+
+
+def test_dof_ordering_is_the_skfem_one():
+    basis, x = tet_scene(0.3)
+    fused = FusedAssembler(basis, TET_MATERIALS["corotated"])
+    u = fused.to_dofs(x)
+    assert np.array_equal(u, to_dofs(x, basis))
+    assert np.array_equal(fused.from_dofs(u), x)
+    assert np.array_equal(basis.nodal_dofs, fused.to_dofs(np.arange(basis.N).reshape(-1, 3).T)
+                          .reshape(-1, 3).T)
+
+
+@pytest.mark.parametrize("nthreads", [2, 3])
+def test_tangent_schedule_groups_of_a_phase_share_no_node(nthreads):
+    basis, x = tet_scene(0.2, n=6)
+    t = basis.mesh.t
+    rng = np.random.default_rng(5)
+    for key in (None, rng.permutation(t.shape[1]).astype(float)):  # mesh order, scrambled order
+        phase_ptr, group_ptr, order = tangent_schedule(t, basis.mesh.p.shape[1], nthreads, key)
+        assert np.array_equal(np.sort(order), np.arange(t.shape[1]))
+        for p in range(phase_ptr.size - 1):
+            owner = np.full(basis.mesh.p.shape[1], -1)
+            for g in range(phase_ptr[p], phase_ptr[p + 1]):
+                nodes = np.unique(t[:, order[group_ptr[g]:group_ptr[g + 1]]])
+                assert np.all(owner[nodes] == -1)
+                owner[nodes] = g
+    if numba_available():
+        material = TET_MATERIALS["biphasic"]
+        serial = FusedAssembler(basis, material, backend="numba", nthreads=1)
+        threaded = FusedAssembler(basis, material, backend="numba", nthreads=nthreads)
+        import skinsim.assembly as assembly
+        minimum, assembly._MIN_ELEMENTS_PER_THREAD = assembly._MIN_ELEMENTS_PER_THREAD, 1
+        try:
+            assert sparse_relative(threaded.tangent(x), serial.tangent(x)) < 1e-14
+            assert relative(threaded.force(x)[0], serial.force(x)[0]) < 1e-14
+        finally:
+            assembly._MIN_ELEMENTS_PER_THREAD = minimum
+
+
+def test_numpy_path_runs_without_numba():
+    code = textwrap.dedent("""
+        import sys
+        sys.modules["numba"] = None  # import numba now raises ImportError
+        import numpy as np
+        from skfem import MeshTet
+        from skinsim.assembly import FusedAssembler, numba_available
+        from skinsim.mapping import tet_basis
+        from skinsim.materials import Biphasic
+        mesh = MeshTet.init_tensor(*[np.linspace(0, 1, 3)] * 3)
+        fused = FusedAssembler(tet_basis(mesh), Biphasic(youngs_modulus=1e4, poisson_ratio=0.3))
+        assert not numba_available() and fused.backend == "numpy"
+        f, fields = fused.force(mesh.p * 1.1)
+        K = fused.tangent(mesh.p * 1.1)
+        print("ok", float(np.abs(f).max()) > 0, K.shape)
+    """)
+    env = dict(os.environ)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("ok True")
+
+
+def test_unknown_backend_and_wrong_material_dimension_raise():
+    basis, _ = tet_scene(0.0)
+    with pytest.raises(ValueError, match="backend"):
+        FusedAssembler(basis, TET_MATERIALS["corotated"], backend="cuda")
+    with pytest.raises(ValueError, match="dim"):
+        FusedAssembler(basis, MEMBRANE_MATERIALS["membrane_corotated"])
+    with pytest.raises(ValueError, match="material_index"):
+        FusedAssembler(basis, [TET_MATERIALS["corotated"]], np.ones(basis.nelems, dtype=int))
