@@ -24,6 +24,7 @@ __all__ = ["CASES", "CaseError", "get_case", "list_cases"]
 #: Scene cases: name → module path. One line per case.
 CASES: dict[str, str] = {
     "jiggle_limb": "skinsim.cases.tutorial.jiggle_limb",
+    "skin_slide": "skinsim.cases.tutorial.skin_slide",
 }
 
 

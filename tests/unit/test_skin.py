@@ -366,3 +366,15 @@ def test_target_out_of_reach_at_the_start_of_a_run_is_reported():
     model, target = sphere_skin()
     with pytest.raises(BindingError, match="t = 0"):
         model.initial_state(target.points + 1.0)
+
+
+# ------------------------------------------------------------------------------ the tutorial case
+
+def test_skin_slide_tutorial_runs_and_passes_its_check():
+    from skinsim.cases.tutorial import skin_slide
+
+    params = skin_slide.Params(resolution="coarse", frames=12, speed=2.0)
+    scene = skin_slide.build(params)
+    result = skin_slide.check(scene, list(simulate(scene)))
+    assert result["sliding_max"] > 1e-3          # the skin does slide over the twisting target ...
+    assert result["normal_offset_relative"] < 0.02   # ... and keeps its profile

@@ -1,0 +1,285 @@
+"""Cost of one hybrid skin substep, by stage, at ~20k and ~100k skin triangles (run on demand).
+
+    python benchmarks/skin_step.py [--out benchmarks/out] [--sizes 20000 100000] [--repeats 7]
+                                   [--threads N] [--fold-figure docs/img/skin/fold_test.png]
+
+The scene is the ``skin_slide`` tutorial's forearm (a cylinder twisting and bulging under its skin),
+the target four times coarser than the skin. The skin is put in a sliding state without simulating up
+to it: at time ``t`` it sits on the smooth cylinder twisted by 70% of the target's twist (so it slides
+over the target at 30% of the twist rate), and its binding is carried there by lazy rebinding over the
+substeps before ``t`` (so the share of vertices a lazy rebind must search is the steady one). Then each
+stage of a substep is timed on that state, the median of ``--repeats`` runs in one process:
+
+- ``step size``: ``SkinModel.stable_dt`` (wave moduli and strain rate of every triangle);
+- ``membrane force``: ``elastic_force`` (rest matrices set, SVD, stress, scatter);
+- ``tracking passes``: binding points, Phong normals, home points, normal then tangential pass;
+- ``rebinding``: ``SkinModel.rebind`` as configured (lazy, ``rebind_tolerance``), and ``rebinding
+  (every vertex)`` with ``rebind_tolerance = 0`` for comparison;
+- ``retarget``: the rest-metric blend toward the home points' metric;
+- ``substep``: ``stable_dt`` + ``integrators.hybrid.step`` (everything above plus damping and glue).
+
+Writes ``skin_step.json`` and ``skin_step.png`` (a bar chart of the stages, ns per triangle) to
+``--out``. The targets: ≤ 200 ns per triangle per substep at 100k (≤ 20 ms) and rebinding ≤ 30% of the
+substep. ``--fold-figure`` also draws the fold test (local vs global binding across a thin U) for the
+docs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _forearm(size: int):
+    """Skin and target meshes of the forearm with ~``size`` skin triangles (skin 2× finer per direction)."""
+    from skinsim.cases.tutorial import skin_slide
+
+    n = int(round(np.sqrt(size / 2.0)))           # n × n quads, two triangles each
+    n -= n % 2
+    p = skin_slide.Params()
+    from skinsim.mesh import cylinder_surface
+
+    target = cylinder_surface(p.radius, p.length, n_around=n // 2, n_along=n // 2, axis="x")
+    skin = cylinder_surface(p.radius, p.length, n_around=n, n_along=n, axis="x")
+    return p, skin, target
+
+
+def _sliding_skin(p, skin_points, t):
+    """The skin on the smooth cylinder, twisted (70% of the target) and bulged like the target at ``t``."""
+    from dataclasses import replace
+
+    from skinsim.cases.tutorial.skin_slide import target_motion
+
+    lagging = target_motion(skin_points, replace(p, twist=0.7 * p.twist))
+    return lagging.positions(t), lagging.velocities(t)
+
+
+def _median_ms(fn, repeats: int) -> float:
+    fn()                                       # warm (compiled kernels, caches)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
+    from skinsim.cases.tutorial.skin_slide import material, target_motion
+    from skinsim.integrators import hybrid
+    from skinsim.model import SkinModel
+    from skinsim.state import Control, State
+
+    p, skin, target = _forearm(size)
+    t_build = time.perf_counter()
+    model = SkinModel(points=skin.points, triangles=skin.triangles, materials=material(p),
+                      target_triangles=target.triangles, target_rest=target.points,
+                      normal_stiffness=p.k_n, tangential_stiffness=p.k_t, normal_damping=p.c_n,
+                      tangential_damping=p.c_t, tau=p.tau, rings=p.rings, rebind_tolerance=p.rebind_tolerance)
+    build_s = time.perf_counter() - t_build
+    exact = SkinModel(points=skin.points, triangles=skin.triangles, materials=material(p),
+                      target_triangles=target.triangles, target_rest=target.points, rings=p.rings,
+                      rebind_tolerance=0.0)
+    motion = target_motion(target.points, p)
+
+    def control(t):
+        P, V = motion.positions(t), motion.velocities(t)
+        return Control(t=t, x_anim=P, v_anim=V, target_points=P, target_velocities=V)
+
+    t_star = 0.25 / p.speed                     # the fastest twist
+    x, v = _sliding_skin(p, skin.points, t_star)
+    dt, _ = model.stable_dt(x, v, model.rest0)
+    # carry the binding along the sliding motion up to t*, substep by substep (lazy, as in a run)
+    t0 = t_star - warmup_substeps * dt
+    binding = model.initial_state(motion.positions(t0), t0).binding
+    searched = []
+    for k in range(1, warmup_substeps + 1):
+        xk, _ = _sliding_skin(p, skin.points, t0 + k * dt)
+        new = model.rebind(xk, binding, control(t0 + k * dt))
+        searched.append(float(np.mean((new.triangle != binding.triangle) | np.any(new.bary != binding.bary, axis=0))))
+        binding = new
+    state = State(t=t_star, x=x, v=v, rest=model.rest0.copy(), binding=binding)
+    spare = state.copy()
+    c = control(t_star + dt)
+    x_next = x + dt * v
+
+    stages = {
+        "step size": lambda: model.stable_dt(state.x, state.v, state.rest),
+        "membrane force": lambda: model.elastic_force(state.x, state.rest),
+        "tracking passes": lambda: model.tracking_passes(state.x, state.v, state.binding, c, dt),
+        "rebinding": lambda: model.rebind(x_next, state.binding, c),
+        "retarget": lambda: model.retarget(state.rest, c, dt),
+    }
+    out = {name: _median_ms(fn, repeats) for name, fn in stages.items()}
+    out["rebinding (every vertex)"] = _median_ms(lambda: exact.rebind(x_next, state.binding, c), repeats)
+    out["substep"] = _median_ms(lambda: (model.stable_dt(state.x, state.v, state.rest),
+                                         hybrid.step(model, state, spare, c, dt)), repeats)
+    T = model.n_elements
+    return {
+        "skin_triangles": T, "skin_vertices": model.n_points, "target_triangles": int(target.triangles.shape[1]),
+        "dt": dt, "build_seconds": build_s, "median_ms": out,
+        "ns_per_triangle": {k: 1e6 * ms / T for k, ms in out.items()},
+        "rebinding_share_of_substep": out["rebinding"] / out["substep"],
+        "vertices_rebound_per_substep": float(np.mean(searched[warmup_substeps // 2:])),
+    }
+
+
+def bar_chart(results: list, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = ["step size", "membrane force", "tracking passes", "rebinding", "rebinding (every vertex)",
+             "retarget", "substep"]
+    fig, ax = plt.subplots(figsize=(8, 3.6), dpi=110)
+    width = 0.8 / len(results)
+    for i, r in enumerate(results):
+        values = [r["ns_per_triangle"][n] for n in names]
+        ax.bar(np.arange(len(names)) + (i - (len(results) - 1) / 2) * width, values, width,
+               label=f"{r['skin_triangles']:,} triangles")
+    ax.axhline(200.0, color="k", lw=0.8, ls="--")
+    ax.text(len(names) - 0.5, 203.0, "target: 200 ns per triangle per substep", ha="right", va="bottom", fontsize=8)
+    ax.set_xticks(np.arange(len(names)), [n.replace(" (", "\n(") for n in names], fontsize=8)
+    ax.set_ylabel("ns per skin triangle")
+    ax.set_title("hybrid skin substep, by stage (median)", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------- fold figure
+
+def u_fold(length=1.0, width=0.4, gap=0.02, h=0.04):
+    """A thin U target: lower sheet z = 0, upper sheet z = gap over x in [0, length], joined by a half
+    cylinder at x = 0 (the same surface as the fold test in tests/unit/test_skin.py)."""
+    r = gap / 2
+    arc = np.pi * r
+    total = 2 * length + arc
+    s = np.unique(np.concatenate([np.linspace(0, total, int(np.ceil(total / h)) + 1),
+                                  np.linspace(length, length + arc, 9)]))
+    y = np.linspace(0, width, int(np.ceil(width / h)) + 1)
+    S, Y = (a.ravel() for a in np.meshgrid(s, y, indexing="ij"))
+    lower, bend = S <= length, (S > length) & (S < length + arc)
+    theta = (S - length) / r
+    x = np.where(lower, length - S, np.where(bend, -r * np.sin(theta), S - length - arc))
+    z = np.where(lower, 0.0, np.where(bend, r - r * np.cos(theta), gap))
+    idx = np.arange(S.size).reshape(s.size, y.size)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    return np.stack([x, Y, z]), np.hstack([np.stack([a, b, c]), np.stack([a, c, d])])
+
+
+def fold_paths(gap=0.02, steps=15):
+    """A skin patch bound to the lower sheet is pushed up and along, rebinding each step through
+    ``SkinModel.rebind``. Returns the vertex path (of the patch's centre vertex), its local bindings and
+    the global closest points, each (3, steps + 1)."""
+    from skinsim.binding import bind_global
+    from skinsim.materials import MembraneBiphasic
+    from skinsim.mesh import triangle_strip
+    from skinsim.model import SkinModel
+    from skinsim.state import Control
+
+    P, tris = u_fold(gap=gap)
+    patch = triangle_strip(length=0.04, width=0.04, nx=2, ny=2, origin=(0.4, 0.18, 0.001))
+    model = SkinModel(points=patch.points, triangles=patch.triangles,
+                      materials=MembraneBiphasic(youngs_modulus=2e4, poisson_ratio=0.3, thickness=1e-3),
+                      target_triangles=tris, target_rest=P)
+    zero = np.zeros_like(P)
+    control = Control(t=0.0, x_anim=P, v_anim=zero, target_points=P, target_velocities=zero)
+    centre = 4                                          # the middle vertex of the 3 × 3 patch
+    x = patch.points.copy()
+    binding = model.initial_state(P).binding
+    path, local, nearest = [x[:, centre]], [binding.points(P, tris)[:, centre]], [
+        bind_global(x[:, [centre]], P, tris).points(P, tris)[:, 0]]
+    for _ in range(steps):
+        x = x + np.array([[0.01], [0.0], [0.001]])
+        binding = model.rebind(x, binding, control)
+        path.append(x[:, centre])
+        local.append(binding.points(P, tris)[:, centre])
+        nearest.append(bind_global(x[:, [centre]], P, tris).points(P, tris)[:, 0])
+    return (P, tris), np.array(path).T, np.array(local).T, np.array(nearest).T
+
+
+def fold_figure(path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    gap = 0.02
+    (P, _), xs, local, nearest = fold_paths(gap)
+    fig, ax = plt.subplots(figsize=(7.5, 2.8), dpi=110)
+    section = np.abs(P[1] - P[1].min()) < 1e-12
+    order = np.argsort(np.where(P[2, section] < gap / 2, -P[0, section], P[0, section] + 10))
+    ax.plot(P[0, section][order], 1e3 * P[2, section][order], color="0.35", lw=2.5, label="target (U section)")
+    ax.plot(xs[0], 1e3 * xs[2], "o-", color="k", ms=3, lw=0.8, label="skin vertex, pushed up and along")
+    ax.plot(local[0], 1e3 * local[2], "s", color="tab:blue", ms=4, label="local k-ring binding (SkinModel.rebind)")
+    ax.plot(nearest[0], 1e3 * nearest[2], "^", color="tab:red", ms=4, label="global closest point (bind_global)")
+    for k in range(xs.shape[1]):
+        ax.plot([xs[0, k], local[0, k]], 1e3 * np.array([xs[2, k], local[2, k]]), color="tab:blue", lw=0.5)
+        ax.plot([xs[0, k], nearest[0, k]], 1e3 * np.array([xs[2, k], nearest[2, k]]), color="tab:red", lw=0.5, ls=":")
+    ax.set_xlim(-0.03, 0.62)
+    ax.set_ylim(-3, 1e3 * gap + 14)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("z (mm)")
+    ax.set_title("Fold test: a vertex pushed toward the other sheet stays bound to its own", fontsize=10)
+    ax.legend(fontsize=7, loc="upper left", ncol=2, frameon=False)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------- entry point
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "out"))
+    parser.add_argument("--sizes", type=int, nargs="+", default=[20000, 100000])
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--threads", type=int, default=None, help="numba threads (default: numba's)")
+    parser.add_argument("--fold-figure", default=None, help="also write the fold-test figure here")
+    args = parser.parse_args(argv)
+    if args.repeats < 5:
+        parser.error("--repeats must be at least 5")
+    import numba
+
+    if args.threads:
+        numba.set_num_threads(args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.fold_figure:
+        fold_figure(Path(args.fold_figure))
+        print(f"wrote {args.fold_figure}")
+    results = []
+    for size in args.sizes:
+        r = bench_size(size, args.repeats)
+        results.append(r)
+        ms = r["median_ms"]
+        print(f"{r['skin_triangles']:>7} triangles: " + ", ".join(f"{k} {v:.2f} ms" for k, v in ms.items())
+              + f"; rebinding {100 * r['rebinding_share_of_substep']:.0f}% of the substep, "
+              f"{100 * r['vertices_rebound_per_substep']:.1f}% of vertices rebound per substep", flush=True)
+    report = {
+        "benchmark": "skin_step", "repeats": args.repeats, "numba_threads": numba.get_num_threads(),
+        "cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "python": sys.version.split()[0],
+        "machine": platform.machine(), "results": results,
+        "targets": {"ns_per_triangle_per_substep_at_100k": 200.0, "rebinding_share_max": 0.30},
+    }
+    with open(out / "skin_step.json", "w") as fh:
+        json.dump(report, fh, indent=2)
+    bar_chart(results, out / "skin_step.png")
+    print(f"wrote {out / 'skin_step.json'} and {out / 'skin_step.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
