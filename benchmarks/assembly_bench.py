@@ -1,7 +1,7 @@
 """Speed of the fused P1 assembler against scikit-fem's own assembly (run on demand, not a test).
 
-For tet boxes of ~10k, ~50k and ~200k elements (``MeshTet.init_tensor``), the median of ``--repeats``
-timings of:
+For tet boxes of ~10k, ~50k and ~200k elements (``MeshTet.init_tensor``), the median of
+``--repeats`` timings of:
 
 - the **force pass** (``Biphasic``, with its invertible SVD): the fused assembler with the compiled
   kernels (cold SVD, and warm-started as in a time loop where x changes a little per call; on

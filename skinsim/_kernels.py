@@ -1,23 +1,26 @@
 """Compiled per-element kernels of the fused P1 assembler (numba, nopython). Private to
 :mod:`skinsim.assembly`; importing this module needs numba.
 
-The physics is that of :mod:`skinsim.materials` (DESIGN.md §2.1–2.3) written per element, so that the
-time loop never builds per-quadrature-point arrays: the tests hold both equal to round-off.
+The physics is that of :mod:`skinsim.materials` (DESIGN.md §2.1–2.3) written per element, so that
+the time loop never builds per-quadrature-point arrays: the tests hold both equal to round-off.
 
 How the work is laid out, and why:
 
-- Elements are processed in **chunks** of ``CHUNK`` lanes. Per chunk, ``F`` is gathered into a small
-  structure-of-arrays buffer; the SVD and the material run as straight-line lane loops (no calls, no
-  branches that LLVM cannot turn into selects) so they compile to AVX2 code over four elements at a
-  time: the SVD's square roots and divisions are what a force pass costs.
-- Invertible 3×3 SVD (Irving, Teran, Fedkiw 2004): a fixed four sweeps of exact cyclic Jacobi on
-  ``FᵀF`` give ``V`` (a rotation); Givens QR of ``F V`` gives ``U`` (a rotation) and the **signed**
-  stretches, the last negative when ``det F < 0`` (McAdams et al. 2011, run in double). Stretches from
-  the QR keep the absolute accuracy ``eps σmax`` (no square root of an eigenvalue of ``FᵀF``). A lane
-  whose off-diagonal is not yet at round-off after four sweeps is redone by the iterative ``svd3``.
+- Elements are processed in **chunks** of ``CHUNK`` lanes. Per chunk the inputs are gathered into a
+  flat structure-of-arrays buffer; then the SVD, the material and the element forces run as
+  straight-line lane loops (no inner loops, no calls LLVM cannot inline, branches as selects) that
+  compile to AVX2 over four elements at a time. The SVD's square roots are what a force pass costs.
+- Invertible 3×3 SVD (Irving, Teran, Fedkiw 2004): exact cyclic Jacobi sweeps on ``(F V₀)ᵀ(F V₀)``
+  give ``V`` (a rotation), sweep after sweep until every lane of the chunk is at round-off (four
+  from ``V₀ = I`` for generic F; two or three from the previous step's ``V`` as warm start, since
+  ``FᵀF`` does not see rotations). The columns of ``F V``, sorted, orthonormalized (Gram–Schmidt,
+  ``u₂ = u₀ × u₁``) give ``U`` (a rotation) and the stretches, the last one ``u₂·(F v₂)`` signed
+  like ``det F``; stretches from ``F V`` keep the absolute accuracy ``eps σmax`` (no square root of
+  an eigenvalue of ``FᵀF``). Lanes still unconverged, or rank-deficient, are redone by the
+  iterative scalar ``svd3`` (Givens QR, which completes ``U``).
 - 3×2 membranes: one exact Jacobi rotation of the 2×2 ``FᵀF``; stretches are the column norms of
   ``F V``; ``U``'s third column is the deformed unit normal.
-- Parallelism: every kernel is serial and ``nogil``; :mod:`skinsim.assembly` runs them on Python
+- Parallelism: the kernels are serial and ``nogil``; :mod:`skinsim.assembly` runs them on Python
   threads over disjoint work. Forces: a slab of elements per thread, each with its own nodal
   accumulator (summed afterwards). Matrices: groups of elements that share no node
   (``skinsim.assembly.tangent_schedule``) write element blocks straight into ``csr.data`` through
@@ -25,8 +28,11 @@ How the work is laid out, and why:
   prange, but its parfor lowering costs seconds of compile per kernel and its OpenMP barrier
   waits a scheduler time slice whenever another process holds a core.
 - The element stiffness is a sum of rank-one terms ``V0 Σ λk qk qkᵀ`` over the modes of ``∂P/∂F``
-  (diagonal block, the pair modes, the membrane normal modes), ``qk = vec(Qk G)``: PSD by construction
-  once the ``λk`` are clamped.
+  (diagonal block, the pair modes, the membrane normal modes), ``qk = vec(Qk G)``: PSD by
+  construction once the ``λk`` are clamped.
+- Compile time (~25 s for everything, cached on disk by ``cache=True``) is spent mostly where numba
+  inlines: kernels are called from one flat ``element_pass``, and numba-level inlining is kept to
+  the SVD helpers that must be inlined for the lane loops to vectorize.
 
 fastmath is off and the error model is numpy's (IEEE division, no Python zero-division checks, which
 would stop vectorization).
@@ -56,12 +62,16 @@ MAX_SWEEPS = 8
 DIFFERENCE_TOL = 1e-6
 DENOMINATOR_MIN = 1e-8
 
-_opts = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+# Entry points (called from Python) and private kernels (called only from kernels: no CPython
+# wrapper to compile).
+_entry = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_opts = dict(no_cpython_wrapper=True, **_entry)
 _inline = dict(inline="always", **_opts)
 
 # buffer rows of a 3D chunk: F, U, S, V, P (row-major), energy density, wave modulus, flag, the
 # nodal positions X[a, i] (later the element forces), the rest gradients G[J, a], V0
-_F3, _U3, _S3, _V3, _P3, _E3, _WM3, _FLAG3, _X3, _G3, _VOL3 = 0, 9, 18, 21, 30, 39, 40, 41, 42, 54, 66
+_F3, _U3, _S3, _V3, _P3, _E3, _WM3, _FLAG3 = 0, 9, 18, 21, 30, 39, 40, 41
+_X3, _G3, _VOL3 = 42, 54, 66
 _C3 = _P3  # Jacobi state of the SVD (6 rows), free until the stress is computed
 _ROWS3 = 67
 # buffer rows of a membrane chunk (X[a, i] 9 rows, G[J, a] 6 rows)
@@ -79,9 +89,9 @@ def _sweep(s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21,
 
     Each rotation is exact and branch-free (selects), zeroing its pivot: with d = S_qq − S_pp,
     h = 2 S_pq, r = √(d² + h²): t = sign(d) h / (|d| + r) (the tangent of the smaller angle),
-    c = √((|d| + r) / (2r)) (= 1/√(1+t²)), s = t c: two square roots and two divisions, which are
-    what an SVD costs (measured: a sweep is ~1.1 ms per 50k tets on this Zen core, at the
-    throughput of its square-root unit). Written out (no nested helper) because numba's inliner is where a kernel's
+    c = √((|d| + r) / (2r)) (= 1/√(1+t²)), s = t c: two square roots and two divisions, which
+    are what an SVD costs (a sweep is ~1.1 ms per 50k tets on one Zen core, at the throughput of
+    its square-root unit). Written out (no nested helper): numba's inliner is where a kernel's
     compile time goes.
     """
     # (p, q) = (0, 1)
@@ -311,7 +321,8 @@ def svd3(F, U, S, V, C):
 
 @njit(**_inline)
 def _svd32(f00, f01, f10, f11, f20, f21):
-    """Thin SVD of a 3×2 F: U (3×3 rotation, third column the unit normal), S ≥ 0, V 2×2 rotation."""
+    """Thin SVD of a 3×2 F: U (3×3 rotation, third column the unit normal), S ≥ 0, V (2×2
+    rotation)."""
     c00 = f00 * f00 + f10 * f10 + f20 * f20
     c11 = f01 * f01 + f11 * f11 + f21 * f21
     c01 = f00 * f01 + f10 * f11 + f20 * f21
@@ -1002,11 +1013,11 @@ def _wave_lanes2(buf, p, n):
 
 @njit(**_opts)
 def _rank1(K, lam, q, nd):
-    """K += lam q qᵀ on the upper triangle."""
+    """K += lam q qᵀ (full square: the inner loop vectorizes; symmetrized at the end)."""
     if lam != 0.0:
         for r in range(nd):
             a = lam * q[r]
-            for s in range(r, nd):
+            for s in range(nd):
                 K[r, s] += a * q[s]
 
 
@@ -1118,12 +1129,10 @@ def _element_stiffness(buf, l, d, nn, params, m, G, e, v0, project, K, W, Dq, Y,
             for b in range(d):
                 acc += Hp[a, b] * Dq[b, r]
             Y[r] = acc
-        # upper triangle only: Σ_a Dq_a Y_aᵀ is symmetric (Hp is)
         for r in range(nd):
             x = Dq[a, r]
-            if x != 0.0:
-                for s in range(r, nd):
-                    K[r, s] += x * Y[s]
+            for s in range(nd):
+                K[r, s] += x * Y[s]
     # pair modes (u_i ⊗ W_j ± u_j ⊗ W_i)/√2 with the symmetric / rotational moduli
     root_half = math.sqrt(0.5)
     npairs = 3 if d == 3 else 1
@@ -1157,17 +1166,21 @@ def _element_stiffness(buf, l, d, nn, params, m, G, e, v0, project, K, W, Dq, Y,
                 for k in range(3):
                     q[3 * n + k] = buf[(uo + 3 * k + 2) * CHUNK + l] * W[jj, n]
             _rank1(K, lam_n, q, nd)
+    # exactly symmetric (the rank-one sums are, up to the order of round-off)
+    half = 0.5 * v0
     for r in range(nd):
-        for s in range(r, nd):
-            K[r, s] *= v0
-            K[s, r] = K[r, s]
+        K[r, r] *= v0
+        for s in range(r + 1, nd):
+            k = half * (K[r, s] + K[s, r])
+            K[r, s] = k
+            K[s, r] = k
 
 
 # --------------------------------------------------------------------------------------------
 # passes
 # --------------------------------------------------------------------------------------------
 
-@njit(**_opts)
+@njit(**_entry)
 def element_pass(x, t, G, V0, mat, params, Vw, warm, elems, lo_g, hi_g, want_force, want_wave,
                  f, S_out, wave_out, want_tangent, project, block_slot, row_stride, data):
     """Everything the assembler computes per element, for the elements ``elems[lo_g:hi_g]``.
@@ -1272,7 +1285,7 @@ def element_pass(x, t, G, V0, mat, params, Vw, warm, elems, lo_g, hi_g, want_for
     return energy
 
 
-@njit(**_opts)
+@njit(**_entry)
 def deformation_gradient_pass(x, t, G, out):
     """F (3, d, E) = Σ_a x[:, t[a]] ⊗ G[:, a]."""
     nn, E = t.shape
@@ -1286,7 +1299,7 @@ def deformation_gradient_pass(x, t, G, out):
                 out[i, J, e] = acc
 
 
-@njit(**_opts)
+@njit(**_entry)
 def rest_pass(Dm, dphi, G, V0, hmin):
     """G = Dm⁻ᵀ ∇̂φ (d, nn, E), V0 = |det Dm| / d!, hmin = 1 / max_a |G_a|; returns #singular."""
     d = Dm.shape[0]

@@ -3,11 +3,12 @@ membranes at time-loop speed (DESIGN.md §3).
 
 The scikit-fem forms of :mod:`skinsim.forms` are the declared physics and the reference;
 :class:`FusedAssembler` computes the same quantities for P1 elements without per-quadrature-point
-arrays: it reads the skfem basis once (reference shape gradients from the skfem element, the dofs,
-the rest matrices ``Dm``), precomputes per-element rest gradients ``G = Dm⁻ᵀ ∇̂φ`` and rest measures,
-a fixed CSR sparsity pattern and the map from element blocks to CSR data slots, and then assembles by
-writing element blocks straight into ``csr.data``. Tests hold it equal to ``skfem.asm`` of
-``internal_force`` / ``tangent_stiffness`` fed with :mod:`skinsim.materials` to ~1e-12.
+arrays: it reads the skfem basis once (reference shape gradients from the skfem element, the
+dofs, the rest matrices ``Dm``), precomputes per-element rest gradients ``G = Dm⁻ᵀ ∇̂φ`` and rest
+measures, a fixed CSR sparsity pattern and the map from element blocks to CSR data slots, and then
+assembles by writing element blocks straight into ``csr.data``. Tests hold it equal to
+``skfem.asm`` of ``internal_force`` / ``tangent_stiffness`` fed with :mod:`skinsim.materials` to
+~1e-12.
 
 Two backends compute the same numbers:
 
@@ -111,33 +112,46 @@ class ElementFields:
     wave_moduli: ndarray | None = None
 
 
+# The models the compiled kernels implement, by exact type (a subclass may change the physics):
+# family 0 = fixed co-rotated soft phase, 1 = stable Neo-Hookean soft phase.
+_KERNEL_FAMILIES = {
+    _materials.CorotatedLinear: 0.0,
+    _materials.Biphasic: 0.0,
+    _materials.StableNeoHookean: 1.0,
+    _materials.BiphasicStableNeoHookean: 1.0,
+    _materials.MembraneCorotatedLinear: 0.0,
+    _materials.MembraneBiphasic: 0.0,
+}
+
+
 def material_parameters(material) -> ndarray:
-    """The parameter row of a material for the compiled kernels, ``(NPARAM,)`` float64.
+    """The parameter row of a material for the compiled kernels, ``(10,)`` float64.
 
     Layout (``skinsim._kernels``): family (0 fixed co-rotated soft phase, 1 stable Neo-Hookean), μ,
     λ, μb, κb, εc, jc, w, and the volumetric soft phase ``λg, α`` of
     ``g(J) = λg/2 ((J − α)² − (1 − α)²)`` (co-rotated: λ and 1; SNH: λ' = λ + μ and 1 + μ/λ').
-    Moduli in Pa (N/m for membranes). Raises ``ValueError`` for a material outside these families.
+    Moduli in Pa (N/m for membranes), read from the material's own attributes. Raises
+    ``ValueError`` for a model the kernels do not implement (use ``backend='numpy'``).
     """
-    if isinstance(material, _materials._StableNeoHookeanPhase):
-        family, lamg, alpha = 1.0, material._lam_snh, material._alpha
-    elif isinstance(material, _materials._CorotatedPhase):
-        family, lamg, alpha = 0.0, material.lam, 1.0
-    else:
-        raise ValueError(f"the compiled kernels do not know {type(material).__name__}; use "
+    family = _KERNEL_FAMILIES.get(type(material))
+    if family is None:
+        raise ValueError(f"the compiled kernels do not implement {type(material).__name__}; use "
                          "backend='numpy'")
+    if family == 1.0:
+        lamg, alpha = material._lam_snh, material._alpha
+    else:
+        lamg, alpha = material.lam, 1.0
     if isinstance(material, _materials._StiffPhase):
         stiff = (material.mu_b, material.kappa_b, material.stretch_threshold,
                  material.volume_threshold, material.transition_width)
     else:
-        stiff = (0.0, 0.0, 0.0, 0.0, 1.0)
-    row = np.empty(_kernels.NPARAM if _kernels is not None else 10)
-    row[:] = (family, material.mu, material.lam) + tuple(stiff) + (lamg, alpha)
-    return row
+        stiff = (0.0, 0.0, 0.0, 0.0, 1.0)  # no stiff phase (any w > 0)
+    return np.array((family, material.mu, material.lam) + tuple(stiff) + (lamg, alpha),
+                    dtype=np.float64)
 
 
 def _slab_phases(elems: ndarray, t: ndarray, nnodes: int, T: int):
-    """Split ``elems`` (in order) into 2T slabs; two phases (even, odd slabs) of node-disjoint groups.
+    """Cut ``elems`` (in order) into 2T slabs: two phases (even, odd slabs) of node-disjoint groups.
 
     Returns ``(groups, deferred)``: per phase the T groups of its slabs without the elements that
     touch a node another slab of the same phase also touches, and those deferred elements.
@@ -162,14 +176,14 @@ def _slab_phases(elems: ndarray, t: ndarray, nnodes: int, T: int):
 
 def tangent_schedule(t: ndarray, nnodes: int, nthreads: int, key: ndarray | None = None,
                      levels: int = 4):
-    """A race-free parallel schedule for scattering element blocks: ``(phase_ptr, group_ptr, order)``.
+    """A race-free parallel schedule of element blocks: ``(phase_ptr, group_ptr, order)``.
 
     Phases run one after the other; the groups of a phase (``order[group_ptr[g]:group_ptr[g+1]]``
     for ``g`` in ``phase_ptr[p]:phase_ptr[p+1]``) share no node, so one thread per group writes its
     element blocks without atomics. The elements, sorted by ``key`` (E,) (default: mesh order; the
     assembler passes the rest centroids' coordinate along the longest axis), are cut into
-    ``2 nthreads`` slabs: even slabs form one phase, odd slabs the next, so for slabs thicker than an
-    element everything runs in two parallel regions. Elements touching a node that two slabs of
+    ``2 nthreads`` slabs: even slabs form one phase, odd slabs the next, so for slabs thicker than
+    an element everything runs in two parallel regions. Elements touching a node that two slabs of
     their phase share are scheduled the same way again (``levels`` times), and what is left runs as
     one serial group.
     """
@@ -195,7 +209,8 @@ def tangent_schedule(t: ndarray, nnodes: int, nthreads: int, key: ndarray | None
 
 def _check_reference_element(basis):
     elem = basis.elem
-    if not isinstance(elem, ElementVector) or not isinstance(elem.elem, (ElementTetP1, ElementTriP1)):
+    if not (isinstance(elem, ElementVector)
+            and isinstance(elem.elem, (ElementTetP1, ElementTriP1))):
         raise ValueError("FusedAssembler needs a vector P1 basis (ElementVector(ElementTetP1()) or "
                          f"ElementVector(ElementTriP1(), dim=3)), got {type(elem).__name__}"
                          f"({type(getattr(elem, 'elem', None)).__name__})")
@@ -230,9 +245,10 @@ class FusedAssembler:
     nthreads
         Threads for the compiled kernels (default ``NUMBA_NUM_THREADS``, i.e. the cores).
     warm_start
-        Start each tet's SVD (compiled kernels) from its ``V`` of the previous call: ``FᵀF`` does not
-        see rotations and changes little per step, so Jacobi converges in one or two sweeps instead
-        of four. The result is the same SVD to round-off either way.
+        Start each tet's SVD (compiled kernels) from its ``V`` of the previous call: ``FᵀF`` does
+        not see rotations and changes little per step, so Jacobi converges in two or three sweeps
+        instead of four. The result is the same SVD to round-off either way. It makes the
+        assembler stateful: do not call one instance from two threads at once.
 
     Attributes
     ----------
@@ -356,7 +372,8 @@ class FusedAssembler:
             s0 = np.transpose(self._block_slot, (2, 0, 1)).astype(np.int64)  # (E, a, b)
             rs = self._row_stride[self.t].T.astype(np.int64)  # (E, a)
             c = np.arange(3)
-            emap = (s0[:, :, None, :, None] + rs[:, :, None, None, None] * c[None, None, :, None, None]
+            emap = (s0[:, :, None, :, None]
+                    + rs[:, :, None, None, None] * c[None, None, :, None, None]
                     + c[None, None, None, None, :])
             self._emap = np.ascontiguousarray(emap.reshape(E, -1).astype(self.indices.dtype))
         return self._emap
@@ -382,7 +399,7 @@ class FusedAssembler:
 
     # ------------------------------------------------------------------ state setters
     def set_materials(self, materials, material_index=None):
-        """Replace the materials (a material or a sequence) and the element → material index (E,)."""
+        """Replace the materials (one or a sequence) and the element → material index (E,)."""
         if isinstance(materials, _materials.Material):
             materials = [materials]
         materials = list(materials)
@@ -411,9 +428,9 @@ class FusedAssembler:
             except ValueError:
                 known, params = False, None
         if self._requested_backend == "numba" and not known:
-            raise ValueError("backend='numba' needs numba and materials of the co-rotated or stable "
-                             "Neo-Hookean families" + ("" if _kernels is not None else
-                                                       " (numba is not installed)"))
+            raise ValueError("backend='numba' needs numba and models the kernels implement ("
+                             + ", ".join(c.__name__ for c in _KERNEL_FAMILIES) + ")"
+                             + ("" if _kernels is not None else "; numba is not installed"))
         self.backend = "numba" if (self._requested_backend != "numpy" and known) else "numpy"
         self.materials = tuple(materials)
         self.material_index = index
@@ -421,7 +438,7 @@ class FusedAssembler:
         self._groups = [np.flatnonzero(index == k) for k in range(len(materials))]
 
     def set_rest(self, Dm: ndarray):
-        """A new rest state: recompute ``G``, ``V0`` (and the minimum heights) from ``Dm`` (d, d, E).
+        """A new rest state: recompute ``G``, ``V0`` and the minimum heights from ``Dm`` (d, d, E).
 
         Raises ``ValueError`` naming the elements whose ``Dm`` is singular.
         """
@@ -485,12 +502,12 @@ class FusedAssembler:
         return np.einsum("iae,Jae->iJe", x[:, self.t], self.G)
 
     def min_heights(self) -> ndarray:
-        """Smallest rest height of each element (E,), m: ``1 / max_a |∇_X φ_a|`` (for the CFL step)."""
+        """Smallest rest height of each element (E,), m: ``1 / max_a |∇_X φ_a|`` (for the CFL)."""
         return self._hmin.copy()
 
     # ------------------------------------------------------------------ numpy backend pieces
     def _numpy_force(self, F):
-        """(fe (3, nn, E) element forces, stretches (d, E), energy) from the vectorized materials."""
+        """(P (3, d, E), stretches (d, E), energy) from the vectorized materials, one SVD."""
         d, E = self.dim, self.nelems
         U, S, V = svd_invertible(F)
         P = np.empty_like(F)
@@ -614,10 +631,10 @@ class FusedAssembler:
         return out
 
     def wave_moduli(self, x: ndarray) -> ndarray:
-        """Current P-wave modulus per element (E,), Pa (N/m for membranes), for the adaptive CFL step.
+        """Current P-wave modulus per element (E,), Pa (N/m for membranes), for the adaptive CFL.
 
-        As :meth:`skinsim.materials.Material.wave_modulus`: the largest diagonal-space modulus of the
-        element's current phase; ``c = sqrt(modulus / density)`` with :meth:`min_heights` gives
+        As :meth:`skinsim.materials.Material.wave_modulus`: the largest diagonal-space modulus of
+        the element's current phase; ``c = sqrt(modulus / density)`` with :meth:`min_heights` gives
         ``dt ≤ C h / c``. ``force(x, wave_moduli=True)`` gives them with the force, from one SVD.
         """
         x = self._positions(x)

@@ -61,6 +61,10 @@ def sheet_scene(amplitude, seed=0, n=4):
     return surface_basis(points, m.t), x
 
 
+def biphasic(kind):
+    return TET_MATERIALS["biphasic"] if kind == "tet" else MEMBRANE_MATERIALS["membrane_biphasic"]
+
+
 def scene(kind, amplitude=0.35, seed=0):
     return tet_scene(amplitude, seed) if kind == "tet" else sheet_scene(amplitude, seed)
 
@@ -159,7 +163,7 @@ def test_force_is_minus_energy_gradient_and_tangent_is_minus_force_jacobian(kind
 @pytest.mark.parametrize("kind", ["tet", "membrane"])
 def test_projected_tangent_is_symmetric_positive_semidefinite(kind, backend):
     basis, x = scene(kind)
-    material = TET_MATERIALS["biphasic"] if kind == "tet" else MEMBRANE_MATERIALS["membrane_biphasic"]
+    material = biphasic(kind)
     fused = FusedAssembler(basis, material, backend=backend)
     K = fused.tangent(x, project=True).toarray()
     scale = np.abs(K).max()
@@ -173,14 +177,14 @@ def test_projected_tangent_is_symmetric_positive_semidefinite(kind, backend):
 @pytest.mark.parametrize("kind", ["tet", "membrane"])
 def test_set_rest_matches_a_fresh_assembler(kind, backend):
     basis, x = scene(kind)
-    material = TET_MATERIALS["biphasic"] if kind == "tet" else MEMBRANE_MATERIALS["membrane_biphasic"]
+    material = biphasic(kind)
     fused = FusedAssembler(basis, material, backend=backend)
     fused.force(x)  # leaves a warm start behind: the new rest state must not depend on it
     rng = np.random.default_rng(11)
     Dm0 = basis.mapping.Dm
     d = Dm0.shape[0]
-    Dm = np.einsum("ijE,jkE->ikE", np.eye(d)[:, :, None] + 0.3 * rng.uniform(-1, 1, (d, d, Dm0.shape[2])),
-                   Dm0)
+    distortion = np.eye(d)[:, :, None] + 0.3 * rng.uniform(-1, 1, (d, d, Dm0.shape[2]))
+    Dm = np.einsum("ijE,jkE->ikE", distortion, Dm0)
     fused.set_rest(Dm)
     fresh = FusedAssembler(basis_with_rest(basis, Dm), material, backend=backend)
     for attribute in ("G", "V0"):
@@ -198,7 +202,7 @@ def test_set_rest_matches_a_fresh_assembler(kind, backend):
 @pytest.mark.parametrize("kind", ["tet", "membrane"])
 def test_total_force_and_torque_vanish(kind, backend):
     basis, x = scene(kind)
-    material = TET_MATERIALS["biphasic"] if kind == "tet" else MEMBRANE_MATERIALS["membrane_biphasic"]
+    material = biphasic(kind)
     f = FusedAssembler(basis, material, backend=backend).force(x)[0]
     scale = np.sum(np.abs(f))
     assert np.abs(f.sum(axis=1)).max() < 1e-13 * scale
