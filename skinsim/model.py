@@ -196,7 +196,9 @@ class FleshModel(_Layer):
     cfl, max_strain_step
         The adaptive step: Courant number and the largest strain increment per substep.
     active : (E,) bool or None
-        Activity mask; inactive tets and the nodes only they touch follow the animation at no cost.
+        Activity mask; inactive tets and their nodes follow the animation at no cost (only active tets
+        are assembled). A node an active tet shares with an inactive one is an attachment, so an
+        active region is held by the animated region around it.
     """
 
     points: np.ndarray
@@ -239,13 +241,20 @@ class FleshModel(_Layer):
         active = np.ones(E, bool) if self.active is None else np.asarray(self.active, bool)
         if active.shape != (E,):
             raise ModelError(f"active: expected a boolean array of shape ({E},), got {active.shape}")
+        if not active.any():
+            raise ModelError("active: no tet is active; leave a flesh with nothing to simulate out of the scene")
         self.active = active
-        node_active = np.zeros(N, bool)
-        node_active[self.tets[:, active].ravel()] = True
-        self.kinematic = kin | ~node_active
+        # Every node of an inactive tet follows the animation: where an active tet shares it, it holds
+        # the active region (retargeting fixes no position, so an unattached island would drift off).
+        node_free = np.zeros(N, bool)
+        node_free[self.tets[:, active].ravel()] = True
+        node_free[self.tets[:, ~active].ravel()] = False
+        self.kinematic = kin | ~node_free
         self.free = ~self.kinematic
         self.kinematic_nodes = np.flatnonzero(self.kinematic)
         self.n_active_elements = int(active.sum())
+        tau_active = self.tau[active]
+        self._partial_blend = (tau_active > 0) & np.isfinite(tau_active)
 
         from .mapping import rest_matrices_tet
 
@@ -290,13 +299,53 @@ class FleshModel(_Layer):
         return State(t=float(t0), x=c.x_anim.copy(), v=c.v_anim.copy(), rest=rest)
 
     # -- pieces of a substep ---------------------------------------------------------------------
-    def retarget(self, rest: np.ndarray, control: Control, dt: float) -> np.ndarray:
-        """Blend each active tet's rest toward the rotation-free animated shape (DESIGN.md 2.4)."""
+    def retarget(self, rest: np.ndarray, control: Control, dt: float, x: np.ndarray | None = None) -> np.ndarray:
+        """Blend each active tet's rest toward the rotation-free animated shape (DESIGN.md 2.4).
+
+        With ``x`` (the positions the new rest will act on) the step is energy-guarded where it is a
+        partial blend (0 < τ < ∞): a tet's elastic energy after the step may not exceed the larger of its
+        energy before the step and its energy about the fully retargeted rest ``Dm*`` (what the animation
+        itself asks for). A step that would overshoot both, which happens where the energy is not convex
+        along the blend (near inversion, across the stiff-phase knee), is scaled back per tet by
+        bisection (``retarget.limit_retarget_energy``), so retargeting never adds energy by itself. τ = 0
+        replaces the rest by ``Dm*`` and needs no guard.
+        """
         if dt is not None and self._never_retarget:
             return rest
         alpha = 1.0 if dt is None else _retarget.alpha_from_tau(dt, self.tau[self.active])
-        return _retarget.retarget_tets_from_positions(rest, self._rest0_active, self._rest0_active_inv,
-                                                      control.x_anim, self._tets_active, alpha)
+        new = _retarget.retarget_tets_from_positions(rest, self._rest0_active, self._rest0_active_inv,
+                                                     control.x_anim, self._tets_active, alpha)
+        if x is None or dt is None or not self._partial_blend.any():
+            return new
+        idx = np.flatnonzero(self._partial_blend)
+        target = _retarget.retarget_tets_from_positions(
+            rest[:, :, idx], self._rest0_active[:, :, idx], self._rest0_active_inv[:, :, idx], control.x_anim,
+            self._tets_active[:, idx], 1.0)
+        Ds = np.take(x, self._tets_active[1:, idx], axis=1) - np.take(x, self._tets_active[:1, idx], axis=1)
+
+        def energy(Dm, elements):
+            return self._element_energies(Ds[:, :, elements], Dm, idx[elements])
+
+        every = np.arange(idx.size)
+        e_old = energy(rest[:, :, idx], every)
+        budget = np.maximum(energy(target, every) - e_old, 0.0) + 1e-12 * max(float(np.abs(e_old).max()), 1e-300)
+        limited, _ = _retarget.limit_retarget_energy(energy, rest[:, :, idx], new[:, :, idx], budget,
+                                                     energy_old=e_old)
+        new[:, :, idx] = limited
+        return new
+
+    def _element_energies(self, Ds: np.ndarray, Dm: np.ndarray, elements: np.ndarray) -> np.ndarray:
+        """Elastic energy (J) of the listed active tets with edge matrices Ds and rest matrices Dm (3, 3, m)."""
+        Dmb = np.moveaxis(Dm, -1, 0)
+        F = np.moveaxis(np.moveaxis(Ds, -1, 0) @ np.linalg.inv(Dmb), 0, -1)
+        V0 = np.abs(np.linalg.det(Dmb)) / 6.0
+        psi = np.empty(elements.size)
+        which = self.element_material[self.active][elements]
+        for k, material in enumerate(self.materials):
+            sel = which == k
+            if sel.any():
+                psi[sel] = material.energy(F[:, :, sel])
+        return V0 * psi
 
     def apply_attachments(self, x: np.ndarray, v: np.ndarray, control: Control) -> None:
         """Kinematic nodes take the animated position and velocity exactly (in place)."""

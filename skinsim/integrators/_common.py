@@ -20,7 +20,8 @@ def finish(model, state_in: State, state_out: State, control: Control, dt: float
         binding = None
     else:
         binding = model.rebind(x_new, state_in.binding, control)
-    rest_new = model.retarget(state_in.rest, control, dt)
+    rest_new = model.retarget(state_in.rest, control, dt, x=x_new) if isinstance(model, FleshModel) \
+        else model.retarget(state_in.rest, control, dt)
     state_out.t = float(state_in.t + dt)
     state_out.x = x_new
     state_out.v = v_new

@@ -343,3 +343,63 @@ def test_ballistic_energy_survives_under_hybrid_but_not_implicit_or_goal_springs
     assert hyb >= 0.90
     assert imp < 0.05
     assert goal < 0.5
+
+
+def test_partial_retargeting_never_adds_energy_beyond_the_animated_target():
+    """0 < τ < ∞: every guarded retarget step leaves each tet's energy at most at the larger of its
+    energy before the step and its energy about the fully retargeted rest."""
+    model = wobbling_block(0.05, 0.03, tau=0.02)
+    scene = Scene(name="guard", fps=24, frames=6, flesh=model)
+    from skinsim.integrators import _common
+
+    checked = []
+    original = model.retarget
+
+    def spy(rest, control, dt, x=None):
+        new = original(rest, control, dt, x=x)
+        if x is not None and dt is not None:
+            idx = np.arange(model.n_active_elements)
+            target = original(rest, control, None)
+            Ds = np.take(x, model._tets_active[1:], axis=1) - np.take(x, model._tets_active[:1], axis=1)
+            e_old = model._element_energies(Ds, rest, idx)
+            e_new = model._element_energies(Ds, new, idx)
+            e_target = model._element_energies(Ds, target, idx)
+            checked.append(float(np.max(e_new - np.maximum(e_old, e_target))))
+        return new
+
+    model.retarget = spy
+    frames = list(simulate(scene))
+    assert frames and len(checked) > 10
+    assert max(checked) <= 1e-9 * max(1.0, frames[-1].stats["flesh"]["elastic_energy"])
+
+
+def test_retarget_guard_scales_back_a_step_that_would_overshoot():
+    """Wiring of the guard: with an element energy that has a bump between the old and the target rest
+    (as the real energy can near inversion), the unguarded blend lands on the bump and the guarded one is
+    scaled back below max(E_old, E_target)."""
+    model = wobbling_block(0.05, 0.03, tau=0.02)
+    s = model.initial_state(0.0)
+    control = model.control(0.04)
+    rng = np.random.default_rng(1)
+    stretch = np.eye(3)[:, :, None] + 0.1 * rng.uniform(-1, 1, (3, 3, s.rest.shape[2]))
+    old = np.einsum("ije,jke->ike", 0.5 * (stretch + stretch.transpose(1, 0, 2)), s.rest)  # a lagging rest
+    target = model.retarget(old, control, None)
+    plain = model.retarget(old, control, 0.01)  # unguarded (no x)
+    # a synthetic energy: zero at both ends of each tet's blend, a bump of height 1 at the plain step
+    span = np.einsum("ije,ije->e", target - old, target - old) + 1e-300
+
+    def bumpy(Ds, Dm, elements):
+        a = np.einsum("ije,ije->e", Dm - old[:, :, elements], target[:, :, elements] - old[:, :, elements]) / span[elements]
+        a_plain = np.einsum("ije,ije->e", plain[:, :, elements] - old[:, :, elements],
+                            target[:, :, elements] - old[:, :, elements]) / span[elements]
+        return np.exp(-((a - a_plain) / 0.05) ** 2) * a * (1 - a) * 4
+
+    model._element_energies = bumpy
+    guarded = model.retarget(old, control, 0.01, x=s.x)
+    idx = np.arange(model.n_active_elements)
+    moved = span > 1e-20
+    assert moved.sum() > 10
+    e_plain = bumpy(None, plain, idx)[moved]
+    e_guarded = bumpy(None, guarded, idx)[moved]
+    assert e_plain.max() > 0.1                      # the plain step sits on the bump
+    assert e_guarded.max() <= 1e-9                  # the guarded step stays below both ends (0)
