@@ -17,8 +17,10 @@ against it at every size. Writes ``assembly_bench.json`` and ``assembly_bench.pn
 
     python benchmarks/assembly_bench.py [--out benchmarks/out] [--repeats 5] [--sizes 12 20 32]
 
-The machine's load average is recorded: on a shared machine, other processes inflate the times and
-take away the second core.
+Every timing is recorded as the median wall time (``*_s``, the numbers the targets are about) and
+the median CPU time of the process (``*_s_cpu``; for the one-thread runs this is the cost on an idle
+core). The machine's load average is recorded too: on a shared machine other processes inflate the
+wall times and take away the second core.
 """
 
 from __future__ import annotations
@@ -45,15 +47,19 @@ _parser.add_argument("--reference-repeats", type=int, default=None,
                      help="repeats of the scikit-fem timings (default: --repeats)")
 
 
-def _median_time(fn, repeats, setup=None):
-    times = []
+def _median_time(fn, repeats):
+    """Median wall time and median CPU time of this process (all its threads), s."""
+    wall, cpu = [], []
     for _ in range(repeats):
-        if setup is not None:
-            setup()
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), times
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return statistics.median(wall), statistics.median(cpu)
+
+
+def _timed(row, key, fn, repeats):
+    row[key], row[key + "_cpu"] = _median_time(fn, repeats)
 
 
 def run(args):
@@ -104,20 +110,19 @@ def run(args):
         for a in (fused, fused_1, fused_np):
             f = a.force(x)[0]  # also compiles / warms up
             assert np.abs(to_dofs(f, basis) - f_ref).max() <= 1e-11 * np.abs(f_ref).max()
-        row["force_fused_numba_s"], _ = _median_time(lambda: fused.force(x), repeats)
-        row["force_fused_numba_1thread_s"], _ = _median_time(lambda: fused_1.force(x), repeats)
+        _timed(row, "force_fused_numba_s", lambda: fused.force(x), repeats)
+        _timed(row, "force_fused_numba_1thread_s", lambda: fused_1.force(x), repeats)
         # time loop: each call sees a slightly different x (1e-4 of the spacing), the SVD starts
         # from the previous V
         states = [x + 1e-4 / n * rng.standard_normal(x.shape) for _ in range(repeats + 1)]
         fused_warm.force(states[-1])
         it = iter(states)
-        row["force_fused_numba_warm_s"], _ = _median_time(lambda: fused_warm.force(next(it)),
-                                                          repeats)
-        row["force_fused_numpy_s"], _ = _median_time(lambda: fused_np.force(x), repeats)
-        row["force_skfem_material_s"], _ = _median_time(skfem_material, ref_repeats)
-        row["force_skfem_asm_s"], _ = _median_time(lambda: asm(internal_force, basis, P=P),
-                                                   ref_repeats)
+        _timed(row, "force_fused_numba_warm_s", lambda: fused_warm.force(next(it)), repeats)
+        _timed(row, "force_fused_numpy_s", lambda: fused_np.force(x), repeats)
+        _timed(row, "force_skfem_material_s", skfem_material, ref_repeats)
+        _timed(row, "force_skfem_asm_s", lambda: asm(internal_force, basis, P=P), ref_repeats)
         row["force_skfem_s"] = row["force_skfem_material_s"] + row["force_skfem_asm_s"]
+        row["force_skfem_s_cpu"] = row["force_skfem_material_s_cpu"] + row["force_skfem_asm_s_cpu"]
         print(f"force:   fused numba {row['force_fused_numba_s'] * 1e3:8.2f} ms "
               f"(1 thread {row['force_fused_numba_1thread_s'] * 1e3:.2f}, warm "
               f"{row['force_fused_numba_warm_s'] * 1e3:.2f}), numpy "
@@ -136,15 +141,16 @@ def run(args):
             assert abs(K - K_ref).max() <= 1e-11 * abs(K_ref).max()
             assert isinstance(K, sp.csr_matrix)
         del K
-        row["tangent_fused_numba_s"], _ = _median_time(lambda: fused.tangent(x), repeats)
-        row["tangent_fused_numba_1thread_s"], _ = _median_time(lambda: fused_1.tangent(x), repeats)
-        row["tangent_fused_numpy_s"], _ = _median_time(lambda: fused_np.tangent(x), repeats)
-        row["tangent_skfem_material_s"], _ = _median_time(skfem_tangent_material, ref_repeats)
+        _timed(row, "tangent_fused_numba_s", lambda: fused.tangent(x), repeats)
+        _timed(row, "tangent_fused_numba_1thread_s", lambda: fused_1.tangent(x), repeats)
+        _timed(row, "tangent_fused_numpy_s", lambda: fused_np.tangent(x), repeats)
+        _timed(row, "tangent_skfem_material_s", skfem_tangent_material, ref_repeats)
         A = skfem_tangent_material()
-        row["tangent_skfem_asm_s"], _ = _median_time(lambda: asm(tangent_stiffness, basis, A=A),
-                                                     ref_repeats)
+        _timed(row, "tangent_skfem_asm_s", lambda: asm(tangent_stiffness, basis, A=A), ref_repeats)
         del A, K_ref
         row["tangent_skfem_s"] = row["tangent_skfem_material_s"] + row["tangent_skfem_asm_s"]
+        row["tangent_skfem_s_cpu"] = (row["tangent_skfem_material_s_cpu"]
+                                      + row["tangent_skfem_asm_s_cpu"])
         print(f"tangent: fused numba {row['tangent_fused_numba_s'] * 1e3:8.1f} ms "
               f"(1 thread {row['tangent_fused_numba_1thread_s'] * 1e3:.1f}), numpy "
               f"{row['tangent_fused_numpy_s'] * 1e3:8.1f} ms, skfem "
@@ -152,6 +158,10 @@ def run(args):
               f"{row['tangent_skfem_material_s'] * 1e3:.1f})", flush=True)
         row["force_speedup_vs_skfem"] = row["force_skfem_s"] / row["force_fused_numba_s"]
         row["tangent_speedup_vs_skfem"] = row["tangent_skfem_s"] / row["tangent_fused_numba_s"]
+        row["force_speedup_vs_skfem_1thread_cpu"] = (row["force_skfem_s_cpu"]
+                                                     / row["force_fused_numba_1thread_s_cpu"])
+        row["tangent_speedup_vs_skfem_1thread_cpu"] = (row["tangent_skfem_s_cpu"]
+                                                       / row["tangent_fused_numba_1thread_s_cpu"])
         rows.append(row)
 
     import numba
@@ -187,7 +197,8 @@ def _scaling(rows):
     lo, hi = rows[0], rows[-1]
     out = {}
     for key in ("force_fused_numba_s", "force_fused_numba_1thread_s", "tangent_fused_numba_s",
-                "tangent_fused_numba_1thread_s", "force_skfem_s", "tangent_skfem_s"):
+                "tangent_fused_numba_1thread_s", "force_skfem_s", "tangent_skfem_s",
+                "force_fused_numba_1thread_s_cpu", "tangent_fused_numba_1thread_s_cpu"):
         out[key] = (hi[key] / hi["elements"]) / (lo[key] / lo["elements"])
     return out
 

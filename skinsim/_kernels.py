@@ -1300,17 +1300,19 @@ def deformation_gradient_pass(x, t, G, out):
 
 
 @njit(**_entry)
-def rest_pass(Dm, dphi, G, V0, hmin):
-    """G = Dm⁻ᵀ ∇̂φ (d, nn, E), V0 = |det Dm| / d!, hmin = 1 / max_a |G_a|; returns #singular."""
+def rest_pass(Dm, perm, dphi, G, V0, hmin):
+    """Element e of G = Dm⁻ᵀ ∇̂φ (d, nn, E), V0 = |det Dm| / d!, hmin = 1 / max_a |G_a| from
+    Dm[:, :, perm[e]]; returns the number of singular Dm."""
     d = Dm.shape[0]
     E = Dm.shape[2]
     nn = dphi.shape[1]
     bad = 0
     for e in range(E):
+        o = perm[e]
         if d == 3:
-            a, b, c = Dm[0, 0, e], Dm[0, 1, e], Dm[0, 2, e]
-            p, q, r = Dm[1, 0, e], Dm[1, 1, e], Dm[1, 2, e]
-            u, v, w = Dm[2, 0, e], Dm[2, 1, e], Dm[2, 2, e]
+            a, b, c = Dm[0, 0, o], Dm[0, 1, o], Dm[0, 2, o]
+            p, q, r = Dm[1, 0, o], Dm[1, 1, o], Dm[1, 2, o]
+            u, v, w = Dm[2, 0, o], Dm[2, 1, o], Dm[2, 2, o]
             # cofactors: inv(Dm)ᵀ = C / det
             C00 = q * w - r * v
             C01 = r * u - p * w
@@ -1339,8 +1341,8 @@ def rest_pass(Dm, dphi, G, V0, hmin):
                 h = max(h, g0 * g0 + g1 * g1 + g2 * g2)
             hmin[e] = 1.0 / math.sqrt(h)
         else:
-            a, b = Dm[0, 0, e], Dm[0, 1, e]
-            p, q = Dm[1, 0, e], Dm[1, 1, e]
+            a, b = Dm[0, 0, o], Dm[0, 1, o]
+            p, q = Dm[1, 0, o], Dm[1, 1, o]
             det = a * q - b * p
             scale = math.sqrt(a * a + p * p) * math.sqrt(b * b + q * q)
             if not abs(det) > 1e-14 * scale:

@@ -49,8 +49,8 @@ try:  # the approved accelerator; everything works without it (backend='numpy')
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     numba = _kernels = None
 
-__all__ = ["FusedAssembler", "ElementFields", "material_parameters", "tangent_schedule", "BACKENDS",
-           "numba_available"]
+__all__ = ["FusedAssembler", "ElementFields", "material_parameters", "tangent_schedule",
+           "morton_order", "BACKENDS", "numba_available"]
 
 BACKENDS = ("auto", "numba", "numpy")
 
@@ -175,7 +175,7 @@ def _slab_phases(elems: ndarray, t: ndarray, nnodes: int, T: int):
 
 
 def tangent_schedule(t: ndarray, nnodes: int, nthreads: int, key: ndarray | None = None,
-                     levels: int = 4):
+                     locality: ndarray | None = None, levels: int = 4):
     """A race-free parallel schedule of element blocks: ``(phase_ptr, group_ptr, order)``.
 
     Phases run one after the other; the groups of a phase (``order[group_ptr[g]:group_ptr[g+1]]``
@@ -185,7 +185,8 @@ def tangent_schedule(t: ndarray, nnodes: int, nthreads: int, key: ndarray | None
     ``2 nthreads`` slabs: even slabs form one phase, odd slabs the next, so for slabs thicker than
     an element everything runs in two parallel regions. Elements touching a node that two slabs of
     their phase share are scheduled the same way again (``levels`` times), and what is left runs as
-    one serial group.
+    one serial group. Within a group the elements follow ``locality`` (an ordering of all elements,
+    e.g. :func:`morton_order`) when given.
     """
     nn, E = t.shape
     T = max(1, int(nthreads))
@@ -201,10 +202,29 @@ def tangent_schedule(t: ndarray, nnodes: int, nthreads: int, key: ndarray | None
     phase_ptr = np.zeros(len(phases) + 1, np.int64)
     np.cumsum([len(p) for p in phases], out=phase_ptr[1:])
     flat = [g for p in phases for g in p]
+    if locality is not None:
+        rank = np.empty(E, np.int64)
+        rank[np.asarray(locality)] = np.arange(E)
+        flat = [g[np.argsort(rank[g], kind="stable")] for g in flat]
     group_ptr = np.zeros(len(flat) + 1, np.int64)
     np.cumsum([g.size for g in flat], out=group_ptr[1:])
     order = np.concatenate(flat) if flat else np.zeros(0, np.int64)
     return phase_ptr, group_ptr, np.ascontiguousarray(order, dtype=np.int64)
+
+
+def morton_order(points: ndarray, bits: int = 10) -> ndarray:
+    """Indices sorting points (d, n) along a Z-order (Morton) curve of ``2^bits`` cells per axis."""
+    points = np.asarray(points, dtype=np.float64)
+    if points.shape[1] == 0:
+        return np.zeros(0, np.int64)
+    lo = points.min(axis=1, keepdims=True)
+    span = np.maximum(np.ptp(points, axis=1, keepdims=True), np.finfo(float).tiny)
+    cells = np.minimum(((points - lo) / span * (1 << bits)).astype(np.int64), (1 << bits) - 1)
+    code = np.zeros(points.shape[1], np.int64)
+    for b in range(bits):
+        for axis in range(points.shape[0]):
+            code |= ((cells[axis] >> b) & 1) << (points.shape[0] * b + axis)
+    return np.argsort(code, kind="stable")
 
 
 def _check_reference_element(basis):
@@ -259,9 +279,11 @@ class FusedAssembler:
     N : int
         Number of dofs, ``3 × nnodes``.
     G : ndarray (dim, nn, E)
-        Rest gradients of the shape functions, 1/m: ``G[:, a, e] = ∇_X φ_a``.
+        Rest gradients of the shape functions, 1/m: ``G[:, a, e] = ∇_X φ_a`` (a copy).
     V0 : ndarray (E,)
-        Rest measures: volume (m³) of tets, area (m²) of triangles.
+        Rest measures: volume (m³) of tets, area (m²) of triangles (a copy).
+    indptr, indices : ndarray
+        The fixed CSR pattern of :meth:`tangent` (int32 where it fits).
     backend : str
         The backend in use, ``'numba'`` or ``'numpy'``.
     nthreads : int
@@ -290,19 +312,24 @@ class FusedAssembler:
         X = np.full((self.dim, 1), 1.0 / (self.dim + 1))
         self._dphi = np.ascontiguousarray(
             np.stack([elem.lbasis(X, a)[1][:, 0] for a in range(nn)], axis=1), dtype=np.float64)
-
         self._check_dofs(basis)
-        # slabs of the parallel tangent are cut along the longest axis of the mesh
+
+        # Internally the elements are renumbered along a space-filling curve of their rest
+        # centroids (element k is mesh element _perm[k]): element loops then stream the element
+        # arrays and find the nodal data in cache. Per-element inputs and outputs are mapped at the
+        # boundary; the slabs of the parallel tangent are cut along the longest axis of the mesh.
         centroids = np.asarray(mesh.p, dtype=np.float64)[:, self.t].mean(axis=1)
-        extent = np.ptp(mesh.p, axis=1) if self.nelems else np.zeros(3)
-        self._slab_key = centroids[int(np.argmax(extent))] if self.nelems else np.zeros(0)
+        self._perm = np.ascontiguousarray(morton_order(centroids), dtype=np.int64)
+        self._t = np.ascontiguousarray(self.t[:, self._perm])
+        extent = np.ptp(centroids, axis=1) if E else np.zeros(3)
+        self._slab_key = centroids[int(np.argmax(extent)), self._perm] if E else np.zeros(0)
+        self._elements = np.arange(E, dtype=np.int64)
         self._build_pattern()
         self._emap = None  # flat slot map for the numpy backend, built on first use
         self._schedule_cache = None
         self._Vw = None
         self._no_warm = np.zeros((9, 0))
         self._no_data = np.zeros(0)
-        self._all_elements = np.arange(E, dtype=np.int64)
 
         self.set_materials(materials, material_index)
         if Dm is None:
@@ -311,10 +338,27 @@ class FusedAssembler:
             from skinsim.mapping import rest_matrices_tet, rest_matrices_tri
             p = np.asarray(mesh.p, dtype=np.float64)
             Dm = rest_matrices_tet(p, mesh.t) if self.dim == 3 else rest_matrices_tri(p, mesh.t)[0]
-        self.G = np.empty((self.dim, nn, E))
-        self.V0 = np.empty(E)
+        self._G = np.empty((self.dim, nn, E))
+        self._V0 = np.empty(E)
         self._hmin = np.empty(E)
         self.set_rest(Dm)
+
+    # ------------------------------------------------------------------ element numbering
+    def _to_mesh_order(self, a):
+        """A per-element array (..., E) in the internal order → mesh order."""
+        out = np.empty_like(a)
+        out[..., self._perm] = a
+        return out
+
+    @property
+    def G(self) -> ndarray:
+        """(dim, nn, E), 1/m: rest gradients of the shape functions, ``G[:, a, e] = ∇_X φ_a``."""
+        return self._to_mesh_order(self._G)
+
+    @property
+    def V0(self) -> ndarray:
+        """(E,): rest volumes (m³, tets) or areas (m², triangles), ``|det Dm| / d!``."""
+        return self._to_mesh_order(self._V0)
 
     # ------------------------------------------------------------------ topology
     def _check_dofs(self, basis):
@@ -331,7 +375,7 @@ class FusedAssembler:
 
     def _build_pattern(self):
         """CSR pattern of the dof matrix and the slot of every element node block, once."""
-        t, N = self.t, self.nnodes
+        t, N = self._t, self.nnodes
         nn, E = t.shape
         rows = np.broadcast_to(t[:, None, :], (nn, nn, E))
         cols = np.broadcast_to(t[None, :, :], (nn, nn, E))
@@ -349,28 +393,30 @@ class FusedAssembler:
         indptr = np.empty(3 * N + 1, np.int64)
         indptr[:-1] = (9 * nptr[:-1, None] + 3 * deg[:, None] * np.arange(3)[None, :]).ravel()
         indptr[-1] = nnz
-        entry_rows = node_rows  # one per node pair
-        local = np.arange(node_keys.size) - nptr[entry_rows]
-        start = (9 * nptr[entry_rows])[:, None, None] + 3 * deg[entry_rows][:, None, None] * \
-            np.arange(3)[None, :, None] + 3 * local[:, None, None] + np.arange(3)[None, None, :]
+        local = np.arange(node_keys.size) - nptr[node_rows]
+        start = ((9 * nptr[node_rows])[:, None, None]
+                 + 3 * deg[node_rows][:, None, None] * np.arange(3)[None, :, None]
+                 + 3 * local[:, None, None] + np.arange(3)[None, None, :])
         indices = np.empty(nnz, index_type)
         indices[start.ravel()] = np.broadcast_to(
             (3 * node_cols)[:, None, None] + np.arange(3)[None, None, :], start.shape).ravel()
         self.indptr = indptr.astype(index_type)
+        """(3N + 1,) CSR row pointers of the fixed pattern (int32 where it fits)."""
         self.indices = indices
+        """(nnz,) CSR column indices of the fixed pattern, sorted within rows."""
         self.nnz = nnz
-        # slot of (component 0, component 0) of the block (t[a, e], t[b, e]); entry (c, k) is at
-        # + row_stride[t[a, e]] c + k
-        self._block_slot = np.ascontiguousarray(
-            (6 * nptr[rows] + 3 * q).astype(index_type))
+        """Stored entries of the tangent (9 per pair of nodes sharing an element)."""
+        # slot of (component 0, component 0) of the block (t[a, e], t[b, e]) of internal element e;
+        # entry (c, k) is at + row_stride[t[a, e]] c + k
+        self._block_slot = np.ascontiguousarray((6 * nptr[rows] + 3 * q).astype(index_type))
         self._row_stride = (3 * deg).astype(index_type)
 
     def _flat_slots(self):
         """(E, 3nn·3nn) slot of every element-matrix entry, local order (a, c, b, k)."""
         if self._emap is None:
-            nn, E = self.t.shape
+            nn, E = self._t.shape
             s0 = np.transpose(self._block_slot, (2, 0, 1)).astype(np.int64)  # (E, a, b)
-            rs = self._row_stride[self.t].T.astype(np.int64)  # (E, a)
+            rs = self._row_stride[self._t].T.astype(np.int64)  # (E, a)
             c = np.arange(3)
             emap = (s0[:, :, None, :, None]
                     + rs[:, :, None, None, None] * c[None, None, :, None, None]
@@ -394,7 +440,8 @@ class FusedAssembler:
         """The race-free parallel schedule of the tangent kernel for the current thread count."""
         T = self._threads()
         if self._schedule_cache is None or self._schedule_cache[0] != T:
-            self._schedule_cache = (T, tangent_schedule(self.t, self.nnodes, T, self._slab_key))
+            self._schedule_cache = (T, tangent_schedule(self._t, self.nnodes, T, self._slab_key,
+                                                        self._elements))
         return self._schedule_cache[1]
 
     # ------------------------------------------------------------------ state setters
@@ -422,20 +469,24 @@ class FusedAssembler:
                 raise ValueError(f"material_index must be in 0..{len(materials) - 1}")
             index = np.ascontiguousarray(index, dtype=np.int64)
         known = _kernels is not None
+        params = None
         if known:
             try:
                 params = np.stack([material_parameters(m) for m in materials])
             except ValueError:
-                known, params = False, None
+                known = False
         if self._requested_backend == "numba" and not known:
             raise ValueError("backend='numba' needs numba and models the kernels implement ("
                              + ", ".join(c.__name__ for c in _KERNEL_FAMILIES) + ")"
                              + ("" if _kernels is not None else "; numba is not installed"))
         self.backend = "numba" if (self._requested_backend != "numpy" and known) else "numpy"
         self.materials = tuple(materials)
+        """The materials, indexed by :attr:`material_index`."""
         self.material_index = index
-        self._params = params if known else None
-        self._groups = [np.flatnonzero(index == k) for k in range(len(materials))]
+        """(E,) int: the material of each element."""
+        self._mat = np.ascontiguousarray(index[self._perm])
+        self._params = params
+        self._groups = [np.flatnonzero(self._mat == k) for k in range(len(materials))]
 
     def set_rest(self, Dm: ndarray):
         """A new rest state: recompute ``G``, ``V0`` and the minimum heights from ``Dm`` (d, d, E).
@@ -446,19 +497,19 @@ class FusedAssembler:
         d = self.dim
         if Dm.shape != (d, d, self.nelems):
             raise ValueError(f"Dm must have shape {(d, d, self.nelems)}, got {Dm.shape}")
-        Dm = np.ascontiguousarray(Dm)
         if self.backend == "numba":
-            bad = _kernels.rest_pass(Dm, self._dphi, self.G, self.V0, self._hmin)
+            bad = _kernels.rest_pass(np.ascontiguousarray(Dm), self._perm, self._dphi, self._G,
+                                     self._V0, self._hmin)
         else:
-            Dmb = np.moveaxis(Dm, -1, 0)
+            Dmb = np.moveaxis(Dm[:, :, self._perm], -1, 0)
             det = np.linalg.det(Dmb)
             scale = np.prod(np.linalg.norm(Dmb, axis=1), axis=1)
             bad = int(np.count_nonzero(~(np.abs(det) > 1e-14 * scale)))
             if not bad:
                 inv = np.linalg.inv(Dmb)
-                self.G[...] = np.einsum("eKJ,Ka->Jae", inv, self._dphi)
-                self.V0[...] = np.abs(det) / math.factorial(d)
-                self._hmin[...] = 1.0 / np.sqrt(np.max(np.sum(self.G**2, axis=0), axis=0))
+                self._G[...] = np.einsum("eKJ,Ka->Jae", inv, self._dphi)
+                self._V0[...] = np.abs(det) / math.factorial(d)
+                self._hmin[...] = 1.0 / np.sqrt(np.max(np.sum(self._G**2, axis=0), axis=0))
         if bad:
             Dmb = np.moveaxis(Dm, -1, 0)
             det = np.linalg.det(Dmb)
@@ -492,36 +543,38 @@ class FusedAssembler:
         return sp.csr_matrix((data, self.indices, self.indptr), shape=(self.N, self.N), copy=False)
 
     # ------------------------------------------------------------------ kinematics
-    def deformation_gradient(self, x: ndarray) -> ndarray:
-        """``F = Ds Dm⁻¹`` per element, (3, dim, E), from positions x (3, N), m."""
-        x = self._positions(x)
+    def _deformation_gradient(self, x):
+        """F (3, dim, E) in the internal element order."""
         if self.backend == "numba":
             F = np.empty((3, self.dim, self.nelems))
-            _kernels.deformation_gradient_pass(x, self.t, self.G, F)
+            _kernels.deformation_gradient_pass(x, self._t, self._G, F)
             return F
-        return np.einsum("iae,Jae->iJe", x[:, self.t], self.G)
+        return np.einsum("iae,Jae->iJe", x[:, self._t], self._G)
+
+    def deformation_gradient(self, x: ndarray) -> ndarray:
+        """``F = Ds Dm⁻¹`` per element, (3, dim, E), from positions x (3, N), m."""
+        return self._to_mesh_order(self._deformation_gradient(self._positions(x)))
 
     def min_heights(self) -> ndarray:
         """Smallest rest height of each element (E,), m: ``1 / max_a |∇_X φ_a|`` (for the CFL)."""
-        return self._hmin.copy()
+        return self._to_mesh_order(self._hmin)
 
     # ------------------------------------------------------------------ numpy backend pieces
     def _numpy_force(self, F):
         """(P (3, d, E), stretches (d, E), energy) from the vectorized materials, one SVD."""
-        d, E = self.dim, self.nelems
         U, S, V = svd_invertible(F)
         P = np.empty_like(F)
-        psi = np.empty(E)
+        psi = np.empty(self.nelems)
         for m, idx in zip(self.materials, self._groups):
             if idx.size:
                 Sg = S[:, idx]
                 P[..., idx] = np.einsum("ian,an,Jan->iJn", U[..., idx], m.dpsi(Sg), V[..., idx])
                 psi[idx] = m.psi(Sg)
-        return P, S, float(np.dot(self.V0, psi))
+        return P, S, float(np.dot(self._V0, psi))
 
     def _scatter_force(self, P):
-        fe = -self.V0 * np.einsum("iJe,Jae->iae", P, self.G)
-        t = self.t.ravel()
+        fe = -self._V0 * np.einsum("iJe,Jae->iae", P, self._G)
+        t = self._t.ravel()
         return np.stack([np.bincount(t, weights=fe[i].ravel(), minlength=self.nnodes)
                          for i in range(3)])
 
@@ -535,12 +588,19 @@ class FusedAssembler:
             Pg, A = m.stress_and_tangent(F[..., idx], project)
             if want_force:
                 P[..., idx] = Pg
-            G = self.G[..., idx]
+            G = self._G[..., idx]
             GA = np.einsum("Jae,iJkLe->eaikL", G, A, optimize=True)
-            Ke = np.einsum("eaikL,Lbe,e->eaibk", GA, G, self.V0[idx], optimize=True)
+            Ke = np.einsum("eaikL,Lbe,e->eaibk", GA, G, self._V0[idx], optimize=True)
             data += np.bincount(emap[idx].ravel(), weights=Ke.ravel(), minlength=self.nnz)
         f = self._scatter_force(P) if want_force else None
         return f, data
+
+    def _numpy_wave(self, F):
+        out = np.empty(self.nelems)
+        for m, idx in zip(self.materials, self._groups):
+            if idx.size:
+                out[idx] = m.wave_modulus(F[..., idx])
+        return out
 
     # ------------------------------------------------------------------ assembly
     def force(self, x: ndarray, wave_moduli: bool = False) -> tuple[ndarray, ElementFields]:
@@ -560,33 +620,34 @@ class FusedAssembler:
             S = np.empty((self.dim, E))
             wave = np.empty(E if wave_moduli else 0)
             Vw, warm = self._warm_start()
-            elems = self._all_elements
 
             def slab(k):
                 return lambda: _kernels.element_pass(
-                    x, self.t, self.G, self.V0, self.material_index, self._params, Vw, warm,
-                    elems, (E * k) // T, (E * (k + 1)) // T, True, bool(wave_moduli), acc[k], S,
-                    wave, False, False, self._block_slot, self._row_stride, self._no_data)
+                    x, self._t, self._G, self._V0, self._mat, self._params, Vw, warm,
+                    self._elements, (E * k) // T, (E * (k + 1)) // T, True, bool(wave_moduli),
+                    acc[k], S, wave, False, False, self._block_slot, self._row_stride,
+                    self._no_data)
 
             energies = _run([slab(k) for k in range(T)])
             f = acc[0] if T == 1 else acc.sum(axis=0)
-            return f, ElementFields(S, float(sum(energies)), wave if wave_moduli else None)
-        F = self.deformation_gradient(x)
+            return f, ElementFields(self._to_mesh_order(S), float(sum(energies)),
+                                    self._to_mesh_order(wave) if wave_moduli else None)
+        F = self._deformation_gradient(x)
         P, S, energy = self._numpy_force(F)
-        wave = self._numpy_wave(F) if wave_moduli else None
-        return self._scatter_force(P), ElementFields(S, energy, wave)
+        wave = self._to_mesh_order(self._numpy_wave(F)) if wave_moduli else None
+        return self._scatter_force(P), ElementFields(self._to_mesh_order(S), energy, wave)
 
     def energy(self, x: ndarray) -> float:
         """Total elastic energy ``Σ V0 Ψ(F)``, J."""
         x = self._positions(x)
         if self.backend == "numba":
             return self.force(x)[1].energy  # the SVD is the cost; one kernel for both
-        F = self.deformation_gradient(x)
+        F = self._deformation_gradient(x)
         psi = np.empty(self.nelems)
         for m, idx in zip(self.materials, self._groups):
             if idx.size:
                 psi[idx] = m.energy(F[..., idx])
-        return float(np.dot(self.V0, psi))
+        return float(np.dot(self._V0, psi))
 
     def tangent(self, x: ndarray, project: bool = True) -> sp.csr_matrix:
         """Stiffness ``K = ∂²E/∂x²`` (3N, 3N) CSR, N/m.
@@ -613,22 +674,15 @@ class FusedAssembler:
 
             def group(g):
                 return lambda: _kernels.element_pass(
-                    x, self.t, self.G, self.V0, self.material_index, self._params, Vw, warm,
-                    order, group_ptr[g], group_ptr[g + 1], bool(want_force), False, f, S,
+                    x, self._t, self._G, self._V0, self._mat, self._params, Vw, warm, order,
+                    group_ptr[g], group_ptr[g + 1], bool(want_force), False, f, S,
                     self._no_data, True, bool(project), self._block_slot, self._row_stride, data)
 
             for p in range(phase_ptr.size - 1):
                 _run([group(g) for g in range(phase_ptr[p], phase_ptr[p + 1])])
             return (f if want_force else None), self._matrix(data)
-        f, data = self._numpy_tangent(self.deformation_gradient(x), project, want_force)
+        f, data = self._numpy_tangent(self._deformation_gradient(x), project, want_force)
         return f, self._matrix(data)
-
-    def _numpy_wave(self, F):
-        out = np.empty(self.nelems)
-        for m, idx in zip(self.materials, self._groups):
-            if idx.size:
-                out[idx] = m.wave_modulus(F[..., idx])
-        return out
 
     def wave_moduli(self, x: ndarray) -> ndarray:
         """Current P-wave modulus per element (E,), Pa (N/m for membranes), for the adaptive CFL.
@@ -640,4 +694,4 @@ class FusedAssembler:
         x = self._positions(x)
         if self.backend == "numba":
             return self.force(x, wave_moduli=True)[1].wave_moduli
-        return self._numpy_wave(self.deformation_gradient(x))
+        return self._to_mesh_order(self._numpy_wave(self._deformation_gradient(x)))

@@ -210,6 +210,34 @@ def test_total_force_and_torque_vanish(kind, backend):
     assert np.abs(torque).max() < 1e-13 * scale * np.abs(x).max()
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_degenerate_and_non_finite_states_give_finite_balanced_or_local_results(backend):
+    """Flattened (rank-2 F) and collapsed (F = 0) tets, and a NaN node: the SVD's rare paths.
+
+    Where det F = 0 the invertible SVD is not unique (the sign of u₃ for a flat tet, all of U for a
+    collapsed one) and P jumps there (the rotation of a flat tet is undefined), so only finiteness
+    and balance are properties; a NaN stays on the elements it touches.
+    """
+    basis, x = tet_scene(0.3)
+    material = TET_MATERIALS["biphasic"]
+    fused = FusedAssembler(basis, material, backend=backend)
+    flat = x.copy()
+    flat[2] = 0.5
+    for state in (flat, np.zeros_like(x)):
+        f = fused.force(state)[0]
+        K = fused.tangent(state)
+        assert np.isfinite(f).all() and np.isfinite(K.data).all()
+        assert np.abs(f.sum(axis=1)).max() < 1e-12 * np.abs(f).sum()
+    broken = x.copy()
+    broken[:, 7] = np.nan
+    f = fused.force(broken)[0]
+    touching = np.unique(basis.mesh.t[:, np.any(basis.mesh.t == 7, axis=0)])
+    assert np.isnan(f[:, touching]).all() and np.isfinite(np.delete(f, touching, axis=1)).all()
+    # the next state is computed as if nothing had happened (the warm start was reset)
+    fresh = FusedAssembler(basis, material, backend=backend)
+    assert relative(fused.force(x)[0], fresh.force(x)[0]) < 1e-13
+
+
 def test_min_heights_and_rest_measures_are_those_of_the_rest_tets():
     basis, _ = tet_scene(0.0)
     fused = FusedAssembler(basis, TET_MATERIALS["corotated"])
