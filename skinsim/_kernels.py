@@ -11,9 +11,9 @@ How the work is laid out, and why:
   straight-line lane loops (no inner loops, no calls LLVM cannot inline, branches as selects) that
   compile to AVX2 over four elements at a time. The SVD's square roots are what a force pass costs.
 - Invertible 3×3 SVD (Irving, Teran, Fedkiw 2004): exact cyclic Jacobi sweeps on ``(F V₀)ᵀ(F V₀)``
-  give ``V`` (a rotation), sweep after sweep until every lane of the chunk is at round-off (four
-  from ``V₀ = I`` for generic F; two or three from the previous step's ``V`` as warm start, since
-  ``FᵀF`` does not see rotations). The columns of ``F V``, sorted, orthonormalized (Gram–Schmidt,
+  give ``V`` (a rotation), sweep after sweep until every lane of the chunk is at round-off (three
+  or four from ``V₀ = I`` for generic F, two or three from the previous step's ``V`` as warm start
+  since ``FᵀF`` does not see rotations); once only a few lanes are left they are swept alone. The columns of ``F V``, sorted, orthonormalized (Gram–Schmidt,
   ``u₂ = u₀ × u₁``) give ``U`` (a rotation) and the stretches, the last one ``u₂·(F v₂)`` signed
   like ``det F``; stretches from ``F V`` keep the absolute accuracy ``eps σmax`` (no square root of
   an eigenvalue of ``FᵀF``). Lanes still unconverged, or rank-deficient, are redone by the
@@ -80,7 +80,7 @@ _ROWS2 = 45
 
 
 # --------------------------------------------------------------------------------------------
-# scalar building blocks (inlined)
+# SVD building blocks (the inlined scalar ones, and the iterative fallback)
 # --------------------------------------------------------------------------------------------
 
 @njit(**_inline)
@@ -471,7 +471,7 @@ def _load3(buf, x, t, G, V0, Vw, warm, elems, lo, n):
         for a in range(4):
             node = t[a, e]
             for i in range(3):
-                buf[(_X3 + 3 * a + i) * CHUNK + l] = x[i, node]
+                buf[(_X3 + 3 * a + i) * CHUNK + l] = x[node, i]
             for J in range(3):
                 buf[(_G3 + 4 * J + a) * CHUNK + l] = G[J, a, e]
         buf[_VOL3 * CHUNK + l] = V0[e]
@@ -561,13 +561,13 @@ def _fe_lanes3(buf, n):
 
 @njit(**_opts)
 def _scatter3(buf, f, t, elems, lo, n):
-    """Add the element forces (rows _X3) into the nodal forces f (3, N)."""
+    """Add the element forces (rows _X3) into the nodal forces f (N, 3)."""
     for l in range(n):
         e = elems[lo + l]
         for a in range(4):
             node = t[a, e]
             for i in range(3):
-                f[i, node] += buf[(_X3 + 3 * a + i) * CHUNK + l]
+                f[node, i] += buf[(_X3 + 3 * a + i) * CHUNK + l]
 
 
 @njit(**_opts)
@@ -701,6 +701,41 @@ def _jacobi_sweep3(buf, n):
         buf[(_V3 + 6) * CHUNK + l] = v20
         buf[(_V3 + 7) * CHUNK + l] = v21
         buf[(_V3 + 8) * CHUNK + l] = v22
+
+
+@njit(**_opts)
+def _jacobi_stragglers3(buf, side, idx, n):
+    """Finish the Jacobi iteration of the few lanes not yet converged, alone.
+
+    After three sweeps from V = I about 93 % of generic lanes are at round-off but hardly any chunk
+    is entirely; sweeping the whole chunk again would cost a full sweep for a handful of lanes.
+    Their state (rows _C3, _V3) is gathered into the same rows of ``side``, swept to convergence
+    there, and put back.
+    """
+    u = 0
+    for l in range(n):
+        s00 = buf[(_C3 + 0) * CHUNK + l]
+        s11 = buf[(_C3 + 1) * CHUNK + l]
+        s22 = buf[(_C3 + 2) * CHUNK + l]
+        s01 = buf[(_C3 + 3) * CHUNK + l]
+        s02 = buf[(_C3 + 4) * CHUNK + l]
+        s12 = buf[(_C3 + 5) * CHUNK + l]
+        off = s01 * s01 + s02 * s02 + s12 * s12
+        if not off <= JACOBI_TOL * (s00 * s00 + s11 * s11 + s22 * s22):
+            idx[u] = l
+            u += 1
+    for k in range(15):
+        row = (_C3 + k if k < 6 else _V3 + k - 6) * CHUNK
+        for j in range(u):
+            side[row + j] = buf[row + idx[j]]
+    for _ in range(MAX_SWEEPS):
+        if _jacobi_unconverged3(side, u) == 0:
+            break
+        _jacobi_sweep3(side, u)
+    for k in range(15):
+        row = (_C3 + k if k < 6 else _V3 + k - 6) * CHUNK
+        for j in range(u):
+            buf[row + idx[j]] = side[row + j]
 
 
 @njit(**_opts)
@@ -867,7 +902,7 @@ def _load2(buf, x, t, G, V0, elems, lo, n):
         for a in range(3):
             node = t[a, e]
             for i in range(3):
-                buf[(_X2 + 3 * a + i) * CHUNK + l] = x[i, node]
+                buf[(_X2 + 3 * a + i) * CHUNK + l] = x[node, i]
             for J in range(2):
                 buf[(_G2 + 3 * J + a) * CHUNK + l] = G[J, a, e]
         buf[_VOL2 * CHUNK + l] = V0[e]
@@ -933,7 +968,7 @@ def _scatter2(buf, f, t, elems, lo, n):
         for a in range(3):
             node = t[a, e]
             for i in range(3):
-                f[i, node] += buf[(_X2 + 3 * a + i) * CHUNK + l]
+                f[node, i] += buf[(_X2 + 3 * a + i) * CHUNK + l]
 
 
 @njit(**_opts)
@@ -1185,10 +1220,11 @@ def element_pass(x, t, G, V0, mat, params, Vw, warm, elems, lo_g, hi_g, want_for
                  f, S_out, wave_out, want_tangent, project, block_slot, row_stride, data):
     """Everything the assembler computes per element, for the elements ``elems[lo_g:hi_g]``.
 
-    Per chunk of CHUNK lanes: load, F, SVD (from the warm-start V in ``Vw`` (9, E) when ``warm``,
-    which is then updated; pass a (9, 0) array otherwise), then
+    Positions ``x`` and forces ``f`` are node-major here, (N, 3): an element then touches one
+    cache line per node. Per chunk of CHUNK lanes: load, F, SVD (from the warm-start V in ``Vw``
+    (9, E) when ``warm``, which is then updated; pass a (9, 0) array otherwise), then
 
-    - ``want_force``: the elastic forces added into ``f`` (3, N), the principal stretches into
+    - ``want_force``: the elastic forces added into ``f`` (N, 3), the principal stretches into
       ``S_out[:, e]`` (d, E); returns the elastic energy of the elements (J);
     - ``want_wave``: the wave moduli into ``wave_out[e]`` (E,);
     - ``want_tangent``: the element stiffness blocks (projected if ``project``) added into csr
@@ -1203,6 +1239,8 @@ def element_pass(x, t, G, V0, mat, params, Vw, warm, elems, lo_g, hi_g, want_for
     d = G.shape[0]
     nd = 3 * nn
     buf = np.empty((_ROWS3 if d == 3 else _ROWS2) * CHUNK)
+    side = np.empty(_ROWS3 * CHUNK if d == 3 else 0)
+    idx = np.empty(CHUNK, np.int64)
     eo = _E3 if d == 3 else _E2
     so = _S3 if d == 3 else _S2
     wo = _WM3 if d == 3 else _WM2
@@ -1222,7 +1260,11 @@ def element_pass(x, t, G, V0, mat, params, Vw, warm, elems, lo_g, hi_g, want_for
             _F_lanes3(buf, n)
             _jacobi_start3(buf, n, warm)
             for _ in range(MAX_SWEEPS):
-                if _jacobi_unconverged3(buf, n) == 0:
+                unconverged = _jacobi_unconverged3(buf, n)
+                if unconverged == 0:
+                    break
+                if 4 * unconverged <= n:
+                    _jacobi_stragglers3(buf, side, idx, n)
                     break
                 _jacobi_sweep3(buf, n)
             _svd_finish3(buf, n)

@@ -616,20 +616,21 @@ class FusedAssembler:
         x = self._positions(x)
         if self.backend == "numba":
             E, T = self.nelems, self._threads()
-            acc = np.zeros((T, 3, self.nnodes))
+            xn = np.ascontiguousarray(x.T)  # node-major for the kernel
+            acc = np.zeros((T, self.nnodes, 3))
             S = np.empty((self.dim, E))
             wave = np.empty(E if wave_moduli else 0)
             Vw, warm = self._warm_start()
 
             def slab(k):
                 return lambda: _kernels.element_pass(
-                    x, self._t, self._G, self._V0, self._mat, self._params, Vw, warm,
+                    xn, self._t, self._G, self._V0, self._mat, self._params, Vw, warm,
                     self._elements, (E * k) // T, (E * (k + 1)) // T, True, bool(wave_moduli),
                     acc[k], S, wave, False, False, self._block_slot, self._row_stride,
                     self._no_data)
 
             energies = _run([slab(k) for k in range(T)])
-            f = acc[0] if T == 1 else acc.sum(axis=0)
+            f = np.ascontiguousarray((acc[0] if T == 1 else acc.sum(axis=0)).T)
             return f, ElementFields(self._to_mesh_order(S), float(sum(energies)),
                                     self._to_mesh_order(wave) if wave_moduli else None)
         F = self._deformation_gradient(x)
@@ -668,19 +669,20 @@ class FusedAssembler:
         if self.backend == "numba":
             phase_ptr, group_ptr, order = self._schedule()
             data = np.zeros(self.nnz)
-            f = np.zeros((3, self.nnodes) if want_force else (3, 0))
+            xn = np.ascontiguousarray(x.T)  # node-major for the kernel
+            f = np.zeros((self.nnodes, 3) if want_force else (0, 3))
             S = np.empty((self.dim, self.nelems) if want_force else (self.dim, 0))
             Vw, warm = self._warm_start()
 
             def group(g):
                 return lambda: _kernels.element_pass(
-                    x, self._t, self._G, self._V0, self._mat, self._params, Vw, warm, order,
+                    xn, self._t, self._G, self._V0, self._mat, self._params, Vw, warm, order,
                     group_ptr[g], group_ptr[g + 1], bool(want_force), False, f, S,
                     self._no_data, True, bool(project), self._block_slot, self._row_stride, data)
 
             for p in range(phase_ptr.size - 1):
                 _run([group(g) for g in range(phase_ptr[p], phase_ptr[p + 1])])
-            return (f if want_force else None), self._matrix(data)
+            return (np.ascontiguousarray(f.T) if want_force else None), self._matrix(data)
         f, data = self._numpy_tangent(self._deformation_gradient(x), project, want_force)
         return f, self._matrix(data)
 
