@@ -92,6 +92,9 @@ class _Layer:
     # -- elastic part ---------------------------------------------------------------------------
     def elastic_force(self, x: np.ndarray, rest: np.ndarray) -> np.ndarray:
         """Elastic force −∂E/∂x at positions x (3, N) with rest matrices ``rest``: (3, N), N."""
+        cached = getattr(self, "_force_cache", None)
+        if cached is not None and cached[0] is x and cached[1] is rest:
+            return cached[2]  # computed with the wave moduli by stable_dt for this very substep
         self.assembler.set_rest(rest)
         return self.assembler.force(x)[0]
 
@@ -113,7 +116,10 @@ class _Layer:
         step down) and ``ε̇`` the Green-strain rate (zero for rigid motion). Returns ``(dt, info)``.
         """
         self.assembler.set_rest(rest)
-        modulus = self.assembler.wave_moduli(x)
+        # One pass gives the force too; the substep that follows reuses it (same x and rest objects).
+        f, fields = self.assembler.force(x, wave_moduli=True)
+        self._force_cache = (x, rest, f)
+        modulus = fields.wave_moduli
         speed = np.sqrt(np.maximum(modulus, 0.0) / self.element_density)
         with np.errstate(divide="ignore"):
             dt_cfl = np.where(speed > 0, self.cfl * self.element_size / np.maximum(speed, 1e-300), np.inf)
