@@ -573,17 +573,27 @@ def _scatter3(buf, f, t, elems, lo, n):
 @njit(**_opts)
 def _store_V3(buf, Vw, elems, lo, n):
     """Keep each lane's V as the next warm start (identity where it is not finite)."""
+    # a lane is kept if its V is finite: the flag row is free once the fallback has run
     for l in range(n):
-        e = elems[lo + l]
-        total = 0.0
-        for k in range(9):
-            total += buf[(_V3 + k) * CHUNK + l]
-        if abs(total) <= 9.0:  # False for NaN and inf
-            for k in range(9):
-                Vw[k, e] = buf[(_V3 + k) * CHUNK + l]
+        total = (buf[(_V3 + 0) * CHUNK + l] + buf[(_V3 + 1) * CHUNK + l]
+                 + buf[(_V3 + 2) * CHUNK + l] + buf[(_V3 + 3) * CHUNK + l]
+                 + buf[(_V3 + 4) * CHUNK + l] + buf[(_V3 + 5) * CHUNK + l]
+                 + buf[(_V3 + 6) * CHUNK + l] + buf[(_V3 + 7) * CHUNK + l]
+                 + buf[(_V3 + 8) * CHUNK + l])
+        buf[_FLAG3 * CHUNK + l] = 1.0 if abs(total) <= 9.0 else 0.0  # False for NaN and inf
+    contiguous = True
+    for l in range(n):
+        contiguous = contiguous and elems[lo + l] == lo + l
+    for k in range(9):
+        identity = 1.0 if k % 4 == 0 else 0.0
+        if contiguous:  # the force pass: a vectorizable copy into Vw[k, lo:lo + n]
+            for l in range(n):
+                Vw[k, lo + l] = buf[(_V3 + k) * CHUNK + l] if buf[_FLAG3 * CHUNK + l] != 0.0 \
+                    else identity
         else:
-            for k in range(9):
-                Vw[k, e] = 1.0 if k % 4 == 0 else 0.0
+            for l in range(n):
+                Vw[k, elems[lo + l]] = buf[(_V3 + k) * CHUNK + l] \
+                    if buf[_FLAG3 * CHUNK + l] != 0.0 else identity
 
 
 @njit(**_opts)
