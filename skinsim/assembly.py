@@ -19,8 +19,9 @@ Two backends compute the same numbers:
   material the kernels do not know.
 
 Dof ordering (scikit-fem's ``ElementVector``, checked at construction): dof ``3 n + c`` is component
-``c`` of node ``n``. Nodal arrays are ``(3, N)``; :meth:`FusedAssembler.to_dofs` /
-:meth:`FusedAssembler.from_dofs` convert. Signs (as :mod:`skinsim.forms.elasticity`): the force is
+``c`` of node ``n``, for every point of ``mesh.p`` (scikit-fem stops at the highest node an element
+uses; trailing unused points get empty rows here). Nodal arrays are ``(3, N)``;
+:meth:`FusedAssembler.to_dofs` / :meth:`FusedAssembler.from_dofs` convert. Signs (as :mod:`skinsim.forms.elasticity`): the force is
 the elastic force ``f = −∂E/∂x``, the tangent is the stiffness ``K = ∂²E/∂x² = −∂f/∂x``.
 
 This module touches only the basis it is given and the materials; it owns no state of a run.
@@ -362,10 +363,13 @@ class FusedAssembler:
 
     # ------------------------------------------------------------------ topology
     def _check_dofs(self, basis):
+        # scikit-fem numbers the vertices 0..max(t): trailing points of mesh.p that no element
+        # uses have no dofs there; here they keep theirs (empty rows), so x is always (3, N)
         nodal = np.asarray(basis.nodal_dofs)
-        interleaved = 3 * np.arange(self.nnodes)[None, :] + np.arange(3)[:, None]
-        if basis.N != self.N or nodal.shape != (3, self.nnodes) or not np.array_equal(
-                nodal, interleaved):
+        nv = nodal.shape[1] if nodal.ndim == 2 else -1
+        interleaved = 3 * np.arange(max(nv, 0))[None, :] + np.arange(3)[:, None]
+        if (nodal.shape[0] != 3 or not 0 <= nv <= self.nnodes or basis.N != 3 * nv
+                or not np.array_equal(nodal, interleaved)):
             raise ValueError("FusedAssembler expects scikit-fem's interleaved vector dofs "
                              "(dof 3 n + c is component c of node n) and no other dofs")
         expected = np.transpose(nodal[:, self.t], (1, 0, 2)).reshape(-1, self.nelems)

@@ -264,6 +264,27 @@ def test_dof_ordering_is_the_skfem_one():
                           .reshape(-1, 3).T)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_points_no_element_uses_get_empty_rows(backend):
+    """scikit-fem gives dofs only to nodes 0..max(t); trailing unused points keep theirs here."""
+    mesh = MeshTet.init_tensor(*[np.linspace(0.0, 1.0, 4)] * 3)
+    lower = np.flatnonzero(mesh.p[2, mesh.t].max(axis=0) <= 2.0 / 3.0 + 1e-12)  # drop the top layer
+    part = MeshTet(mesh.p, mesh.t[:, lower], sort_t=False, validate=False)
+    basis = tet_basis(part)
+    assert basis.N < mesh.p.size  # the top nodes have no skfem dofs
+    material = TET_MATERIALS["biphasic"]
+    x = mesh.p + 0.05 * np.random.default_rng(2).standard_normal(mesh.p.shape)
+    fused = FusedAssembler(basis, material, backend=backend)
+    f = fused.force(x)[0]
+    K = fused.tangent(x)
+    assert f.shape == x.shape and K.shape == (x.size, x.size)
+    unused = np.setdiff1d(np.arange(mesh.p.shape[1]), part.t)
+    assert np.all(f[:, unused] == 0.0)
+    assert np.all(np.diff(K.indptr)[(3 * unused[:, None] + np.arange(3)).ravel()] == 0)
+    F = deformation_gradient(basis, x[:, :basis.N // 3])
+    assert relative(fused.to_dofs(f)[:basis.N], -assemble_force(basis, material.stress(F))) < 1e-12
+
+
 @pytest.mark.parametrize("nthreads", [2, 3])
 def test_tangent_schedule_groups_of_a_phase_share_no_node(nthreads):
     basis, x = tet_scene(0.2, n=6)
