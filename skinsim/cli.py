@@ -9,6 +9,9 @@
     skinsim demo [--out DIR]                        the flagship scene with its defaults
     skinsim validate [NAME ...] [--out DIR]         analytic validation; exit 1 on failure
     skinsim render RUN_DIR [--frame N ...] [--gif]  snapshots of a finished (or stopped) run
+    skinsim sweep CASE --grid key=v1,v2 ... [--set key=value ...] [--integrator ...] [--frames N]
+                  [--scheduler ADDRESS] [--workers N] [--out DIR]   runs of a grid on Dask
+    skinsim bench [--quick] [--out DIR] [--only speed|stability]    speed-vs-accuracy, stability
 
 Exit status: 0 done, 1 a simulation, check or validation failed (or rendering is unavailable),
 2 a usage error (unknown case or parameter, bad value, nothing to resume), 130 interrupted
@@ -116,6 +119,38 @@ def _cmd_render(args) -> int:
     return EXIT_OK
 
 
+def _cmd_sweep(args) -> int:
+    from .runner import parse_set
+    from .sweep import format_rows, parse_grid, sweep
+
+    grid = parse_grid(args.grid)
+
+    def progress(row, done, total):
+        state = row["status"] + (" (skipped: finished before)" if row.get("skipped") else "")
+        print(f"[{done}/{total}] {row['run']}: {state}", flush=True)
+
+    result = sweep(args.case, grid, fixed=parse_set(args.set), integrator=args.integrator,
+                   frames=args.frames, out=args.out, scheduler=args.scheduler,
+                   workers=args.workers, max_substeps=args.max_substeps,
+                   skip_failed=args.skip_failed, warm=args.warm_up, progress=progress,
+                   command=["skinsim"] + list(args.argv))
+    print(format_rows(result.rows, list(grid)))
+    print(f"summary: {result.summary_json} {result.summary_csv} ({result.seconds:.1f} s)")
+    failed = [row["run"] for row in result.rows if row["status"] != "complete"]
+    if failed:
+        _error(f"{len(failed)} of {len(result.rows)} runs did not complete: {', '.join(failed)}")
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def _cmd_bench(args) -> int:
+    from .bench import run_bench
+
+    outcome = run_bench(quick=args.quick, out=args.out, only=args.only,
+                        scheduler=args.scheduler, workers=args.workers, docs=args.docs)
+    return EXIT_OK if outcome.ok else EXIT_FAILED
+
+
 # --------------------------------------------------------------------------------------------
 # the parser
 
@@ -209,6 +244,59 @@ def build_parser() -> argparse.ArgumentParser:
                    help="frame to draw (repeatable; default: first, middle, last)")
     p.add_argument("--gif", action="store_true", help="also an animation of every frame")
     p.set_defaults(func=_cmd_render)
+
+    p = sub.add_parser("sweep", help="runs of a parameter grid on Dask",
+                       formatter_class=_Formatter,
+                       description="Run the cartesian product of the --grid values of a case as "
+                                   "independent runs on Dask (a LocalCluster, or --scheduler), "
+                                   "each in DIR/run-<key=value,...>; finished runs are skipped on "
+                                   "a re-run. DIR/summary.json and summary.csv hold a row per run. "
+                                   "Grid keys: the case's Params fields and integrator, dt_max "
+                                   "(substep cap, s), frames, repeat. Needs skinsim[dask].",
+                       epilog="examples:\n"
+                              "  skinsim sweep jiggle_limb --grid integrator=hybrid,implicit "
+                              "--grid material=biphasic,corotated --set resolution=coarse\n"
+                              "  skinsim sweep skin_slide --grid dt_max=0.001,0.002 "
+                              "--scheduler tcp://head:8786")
+    p.add_argument("case", metavar="CASE",
+                   help="case name (see 'skinsim cases') or an import path package.module[:name]")
+    p.add_argument("--grid", action="append", default=[], required=True, metavar="KEY=V1,V2",
+                   help="a grid axis (repeatable); ';' separates values that contain commas")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field of the case's Params in every run (repeatable)")
+    p.add_argument("--integrator", choices=("hybrid", "implicit", "explicit"),
+                   help="time integrator of every run (default: the case's)")
+    p.add_argument("--frames", type=_positive_int, metavar="N", help="frames of every run")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="a running Dask scheduler (tcp://host:8786); default: a LocalCluster")
+    p.add_argument("--workers", type=_positive_int, metavar="N",
+                   help="LocalCluster worker processes (default: min(runs, CPUs))")
+    _add_out(p, "sweep directory (default: runs/sweep-CASE)")
+    p.add_argument("--max-substeps", type=_positive_int, metavar="N",
+                   help="stop a run whose adaptive step collapses (more than N substeps of a "
+                        "layer in one frame) as failed")
+    p.add_argument("--skip-failed", action="store_true",
+                   help="on a re-run, also skip runs that failed (a simulation failure is a result)")
+    p.add_argument("--warm-up", action="store_true",
+                   help="compile on every worker before the runs (for timing)")
+    p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("bench", help="speed-vs-accuracy and stability studies",
+                       description="Speed vs accuracy (wall time vs error against a reference or "
+                                   "a closed form, per integrator, step cap, resolution and "
+                                   "material) and the stability map (material x speed-up x "
+                                   "integrator x step cap), run through 'skinsim sweep': tables "
+                                   "(JSON, Markdown) and charts in DIR. --quick: a small version "
+                                   "in minutes (coarse tutorial cases). Needs skinsim[dask].")
+    p.add_argument("--quick", action="store_true", help="the small version (CI)")
+    _add_out(p, "output directory (default: runs/bench, runs/bench-quick with --quick)")
+    p.add_argument("--only", choices=("speed", "stability"), help="one study only")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler")
+    p.add_argument("--workers", type=_positive_int, metavar="N",
+                   help="LocalCluster worker processes (default: the CPU count)")
+    p.add_argument("--docs", metavar="DIR",
+                   help="also copy the charts to DIR (e.g. docs/img/bench)")
+    p.set_defaults(func=_cmd_bench)
     return parser
 
 
