@@ -25,6 +25,8 @@ __all__ = ["CASES", "CaseError", "get_case", "list_cases"]
 CASES: dict[str, str] = {
     "jiggle_limb": "skinsim.cases.tutorial.jiggle_limb",
     "skin_slide": "skinsim.cases.tutorial.skin_slide",
+    "flagship": "skinsim.cases.tutorial.flagship",
+    "from_files": "skinsim.cases.tutorial.from_files",
 }
 
 

@@ -1,0 +1,472 @@
+"""Flagship: a round character's belly and arm crouch, jump, land hard and twist; flesh jiggles, skin slides.
+
+What it shows
+    The whole method on one procedural character part, with the exaggerated, fast motion it was made
+    for (Kautzman, Chong, Coleman 2012). A torso (an egg-shaped body with a bulging belly, 0.8 m tall,
+    0.3 m in radius) hangs on a spine of three bones, pelvis → belly → chest, skinned smoothly along
+    the spine; an arm (a capsule 0.6 m long, a second, separate tet body in the same flesh model)
+    hangs on a bone parented to the chest. The body core (an ellipsoid standing in for the spine,
+    pelvis, rib cage and organs) and the arm bone are kinematic: they follow the animation exactly;
+    the soft flesh around them (about 0.18 m thick at the belly) is simulated. The animation is an
+    anticipation crouch, a jump, a **hard landing** (the fall stops from 2.2 m/s in 80 ms), a
+    recovery, then a **fast twist** of the chest against the pelvis, then a hold. The belly and the
+    arm keep moving after each sudden stop (follow-through, jiggle) and ring down during the hold;
+    the biphasic stiff phase keeps them from over-stretching. The skin is its own, finer triangle mesh
+    (each boundary triangle of the flesh split 1→4, or 1→16 at ``fine``; its vertices lie on the flesh
+    surface): it tracks the flesh's *simulated* surface with a stiff normal binding and slides over it
+    with a softer tangential one.
+
+    Everything is built in memory: ``skinsim demo`` runs this case with its defaults. ``start_time``
+    runs a window of the motion (the tests simulate the landing only).
+
+The maths
+    Rig (linear-blend skinning): ``x_anim(t) = Σ_b w_b (A_b(t) X + c_b(t))``, with the torso's weights
+    smoothstep blends across the two spine joints (:func:`~skinsim.animation.smooth_weights_along_axis`)
+    and the arm weighted wholly to its bone. Flesh (DESIGN.md 2.4): kinematic nodes ``x = x_anim``;
+    every tet's rest retargeted toward the rotation-free animated shape, ``F_a = Ds(x_anim) Dm0⁻¹ =
+    R_a S_a``, ``Dm ← Dm + α (S_a Dm0 − Dm)``, ``α = 1 − exp(−dt/τ)``; biphasic energy (DESIGN.md 2.2)
+
+        Ψ(σ) = μ Σ (σi − 1)² + λ/2 (J − 1)² + μb Σ h(|σi − 1| − εc) + κb h(|J − 1| − jc),
+
+    ``μb = stiffening μ``, ``κb = stiffening λ``; damping ``α_d`` of the velocity relative to the
+    animation. Skin (DESIGN.md 2.5): per vertex a normal force ``−k_n m (n·(x − p)) n − c_n m (n·(v −
+    v_p)) n`` toward its binding point ``p`` on the flesh surface and a tangential one ``−k_t m T (x −
+    a) − c_t m T (v − v_a)`` toward its home point ``a``, each integrated by closed-form backward
+    Euler; biphasic membrane; rest metrics relaxed toward the flesh surface's pattern with time
+    constant ``skin_tau``. A membrane has no bending stiffness: compressed on the normal spring it
+    wrinkles at the scale of its edge ``h`` once its stress per areal mass exceeds ``k_n h²``, i.e.
+    for ``k_n < E_skin ε / (ρ h²)`` (≈ 1.4e6 1/s² at 20% strain on the ``fine`` skin, whose normal
+    offsets grew to 30% of an edge at ``k_n`` = 1e6); hence the stiff default ``k_n`` = 1e7 (the
+    normal pass is implicit, so it costs nothing) with ``c_n`` near critical. Time (DESIGN.md 2.6):
+    hybrid substeps, ``dt ≤ cfl · h / c`` with ``c = sqrt((λ_t + 2μ_t)/ρ)`` of each element's current
+    phase (about 11 m/s in the soft phase at the defaults, so ~0.5 ms at rest with the default mesh;
+    the stiff phase and the strain-rate limit take it down to ~0.1–0.2 ms after the landing).
+
+    Motion (before ``speed``; C² quintic pieces, bone keys sampled at 120 Hz): pelvis height 0 →
+    −0.12 m (crouch, 0.2–0.6 s) → 0 at take-off (0.75 s, 2.2 m/s up, the acceleration easing to −g) →
+    the parabola ``v0 τ − g τ²/2`` (apex 0.25 m) → landing at 1.20 s at −2.2 m/s → squash to −0.12 m
+    with zero velocity 80 ms later (peak deceleration ~6 g) → back to 0 by 1.75 s. Belly lean (about
+    the belly joint): 0.25 rad forward in the crouch, −0.1 rad at take-off, 0.2 rad on landing. Arm
+    swing (about the shoulder): down 0.35 rad in the crouch, up 0.35 rad after take-off, down again
+    on landing, 0.5 rad at rest. Chest twist about the spine: −0.15 rad (anticipation, 1.75–1.95 s),
+    then +0.6 rad at 2.25 s. Hold to the end (2.75 s at the default 66 frames).
+
+Sizes
+    ==========  =========================  ===========================
+    resolution  flesh tets (active)        skin triangles (flesh surface)
+    ==========  =========================  ===========================
+    coarse      1056 (993)                 1280 (1→4 of 320)
+    default     8064 (6715)                4864 (1→4 of 1216)
+    fine        36736 (27526)              44032 (1→16 of 2752)
+    ==========  =========================  ===========================
+
+    Tets wholly inside a bone core are inactive (they follow it at no cost).
+
+Symbols
+    ==========================  ================================================================  ======
+    ``resolution``              coarse | default | fine (flesh refinement, skin subdivisions)
+    ``frames``, ``fps``         frames to simulate, frames per second                             1, 1/s
+    ``start_time``              time of the (played) motion at the scene's t = 0                  s
+    ``material``                biphasic | biphasic_snh | snh | corotated (flesh)
+    ``youngs_modulus``          flesh soft-phase Young's modulus ``E``                            Pa
+    ``poisson_ratio``           flesh soft-phase Poisson ratio ``ν``                              1
+    ``density``                 flesh (and skin) density ``ρ``                                    kg/m³
+    ``stiffening``              μb / μ and κb / λ of the stiff phase                              1
+    ``stretch_threshold``       ``εc``: principal strain where the stiff phase starts             1
+    ``volume_threshold``        ``jc``: volume strain where it starts                             1
+    ``transition_width``        ``w``: width of the phase transition                              1
+    ``tau``                     flesh rest-retargeting time constant                              s
+    ``damping``                 ``α_d``, damping of the flesh's motion relative to the animation  1/s
+    ``skin_youngs_modulus``     skin sheet Young's modulus                                        Pa
+    ``skin_poisson_ratio``      skin sheet Poisson ratio                                          1
+    ``skin_thickness``          skin sheet thickness                                              m
+    ``skin_stiffening``         skin μb / μ                                                       1
+    ``skin_stretch_threshold``  skin εc (and its area-strain threshold)                           1
+    ``k_n``, ``k_t``            normal / tangential tracking stiffness per unit mass              1/s²
+    ``c_n``, ``c_t``            normal / tangential tracking damping per unit mass                1/s
+    ``skin_tau``                skin rest-metric retargeting time constant                        s
+    ``speed``                   time scaling of the motion (2 = twice as fast)                    1
+    ``integrator``              hybrid | implicit | explicit
+    ==========================  ================================================================  ======
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from skinsim import materials as mat
+from skinsim.animation import Animation, Bone, Rig, smooth_weights_along_axis, time_scaled
+from skinsim.mesh import Surface, ball_tets, boundary_surface, capsule_tets, edges
+from skinsim.model import FleshModel, SkinModel
+from skinsim.simulate import Scene
+
+MATERIALS = {
+    "biphasic": mat.Biphasic,
+    "biphasic_snh": mat.BiphasicStableNeoHookean,
+    "snh": mat.StableNeoHookean,
+    "corotated": mat.CorotatedLinear,
+}
+
+#: resolution → (torso ball refinement, arm capsule refinement, skin subdivisions of the flesh surface)
+#: The arm is refined one level less than the torso so that both have about the same edge length
+#: (the CFL step is set by the smallest element of either).
+RESOLUTION = {"coarse": (2, 1, 1), "default": (3, 2, 1), "fine": (4, 2, 2)}
+
+# Geometry (m). z up, the character faces −y (the front view looks from −y).
+TORSO_RADII = (0.30, 0.27, 0.40)   # semi-axes of the egg before the belly profile
+TORSO_CENTER_Z = 0.40              # the torso stands on z = 0
+BELLY_BULGE = 0.15                 # relative widening of the lower belly
+BELLY_FORWARD = 0.04               # forward (−y) push of the lower belly
+SPINE_JOINTS = (0.30, 0.55)        # pelvis|belly and belly|chest joints, z
+SPINE_BLEND = 0.35                 # smoothstep width of the LBS blends across each joint
+PELVIS_ORIGIN = (0.0, 0.0, 0.15)
+#: The kinematic body core (spine, pelvis, rib cage and organs), an ellipsoid in the torso's unit-ball
+#: coordinates (centre, semi-axes), set back from the belly: the soft flesh outside it is about 0.18 m
+#: thick at the belly, 0.15 m at the sides, 0.12 m at the back.
+BODY_CORE = ((0.0, 0.1, 0.0), (0.5, 0.45, 0.8))
+ARM_RADIUS = 0.075
+ARM_LENGTH = 0.45                  # cylinder part; the arm is ARM_LENGTH + 2 ARM_RADIUS = 0.6 m long
+SHOULDER = (0.25, 0.0, 0.62)       # shoulder pivot; the arm's inner cap is buried in the torso
+ARM_BONE_RADIUS = 0.035
+ARM_BONE_END = ARM_LENGTH / 2 + 0.6 * ARM_RADIUS  # the bone reaches into the hand's cap (from the centre)
+
+# Motion (s, m, rad), before ``speed``.
+G = 9.81
+TAKEOFF_SPEED = 2.2
+TAKEOFF_TIME = 0.75
+FLIGHT_TIME = 2.0 * TAKEOFF_SPEED / G
+LANDING_TIME = TAKEOFF_TIME + FLIGHT_TIME      # 1.20 s
+STOP_TIME = 0.08                               # the hard landing: 2.2 m/s → 0 in 80 ms
+SQUASH = 0.12
+TWIST_START, TWIST_END, TWIST = 1.95, 2.25, 0.6
+KEY_RATE = 120.0                               # bone keys per second (sampled from the curves)
+
+
+@dataclass(frozen=True)
+class Params:
+    resolution: Literal["coarse", "default", "fine"] = "default"
+    frames: int = 66
+    fps: float = 24.0
+    start_time: float = 0.0
+    material: Literal["biphasic", "biphasic_snh", "snh", "corotated"] = "biphasic"
+    youngs_modulus: float = 6.0e4
+    poisson_ratio: float = 0.4
+    density: float = 1000.0
+    stiffening: float = 10.0
+    stretch_threshold: float = 0.15
+    volume_threshold: float = 0.15
+    transition_width: float = 0.05
+    tau: float = 0.0
+    damping: float = 2.0
+    skin_youngs_modulus: float = 4.0e4
+    skin_poisson_ratio: float = 0.3
+    skin_thickness: float = 2.0e-3
+    skin_stiffening: float = 5.0
+    skin_stretch_threshold: float = 0.15
+    k_n: float = 1.0e7
+    k_t: float = 3000.0
+    c_n: float = 6.0e3
+    c_t: float = 100.0
+    skin_tau: float = 0.3
+    speed: float = 1.0
+    integrator: Literal["hybrid", "implicit", "explicit"] = "hybrid"
+
+
+# --------------------------------------------------------------------------------------------------
+# geometry
+
+
+def torso_mesh(refine: int):
+    """The torso: a unit ball's tets mapped to an egg with a bulging, forward-pushed lower belly.
+
+    Returns the points (3, N) m, the tets (4, E) and the points' unit-ball coordinates (3, N).
+
+    The map ``(x, y, u) ↦ (a s(u) x, b s(u) y − f(u), z0 + c u)`` has a triangular Jacobian with
+    determinant ``a b c s(u)² > 0``, so every tet stays positively oriented.
+    """
+    ball = ball_tets(radius=1.0, refine=refine)
+    x, y, u = ball.p
+    a, b, c = TORSO_RADII
+    bump = np.exp(-(((u + 0.25) / 0.45) ** 2))
+    s = 1.0 + BELLY_BULGE * bump
+    points = np.vstack([a * s * x, b * s * y - BELLY_FORWARD * bump, TORSO_CENTER_Z + c * u])
+    return points, ball.t, ball.p
+
+
+def arm_mesh(refine: int):
+    """The arm: a capsule along +x whose inner cap is buried in the torso's shoulder."""
+    center = (SHOULDER[0] - 0.05 + ARM_RADIUS + ARM_LENGTH / 2, SHOULDER[1], SHOULDER[2])
+    arm = capsule_tets(radius=ARM_RADIUS, length=ARM_LENGTH, axis="x", refine=refine, center=center)
+    return arm.p, arm.t, center
+
+
+def subdivide(surface: Surface, levels: int) -> Surface:
+    """Split every triangle 1→4 at its edge midpoints, ``levels`` times (the midpoints stay flat,
+    so every skin vertex lies on the flesh surface it was made from)."""
+    points, triangles = surface.points, surface.triangles
+    for _ in range(int(levels)):
+        edge_list, t2e = edges(triangles)
+        mid = 0.5 * (points[:, edge_list[0]] + points[:, edge_list[1]])
+        m = points.shape[1] + t2e  # midpoint id of edge k (opposite vertex k)
+        a, b, c = triangles
+        triangles = np.hstack([np.vstack([a, m[2], m[1]]), np.vstack([b, m[0], m[2]]),
+                               np.vstack([c, m[1], m[0]]), np.vstack([m[0], m[1], m[2]])])
+        points = np.hstack([points, mid])
+    return Surface(points, triangles)
+
+
+def _in_ellipsoid(X, center, radii):
+    d = (X - np.asarray(center)[:, None]) / np.asarray(radii)[:, None]
+    return np.einsum("in,in->n", d, d) <= 1.0
+
+
+# --------------------------------------------------------------------------------------------------
+# motion
+
+
+def _hermite_curve(knots):
+    """A C² piecewise quintic through ``knots`` = [(t, value, slope, curvature), ...] (curvature = the
+    second derivative; 0 if left out), held constant outside. A quintic Hermite piece reproduces any
+    polynomial up to degree 5, so a piece with matching end data is an exact parabola."""
+    knots = [tuple(k) + (0.0,) * (4 - len(k)) for k in knots]
+    T, V, M, A = (np.array([k[i] for k in knots], float) for i in range(4))
+
+    def curve(t):
+        t = np.asarray(t, float)
+        k = np.clip(np.searchsorted(T, t, side="right") - 1, 0, len(T) - 2)
+        h = T[k + 1] - T[k]
+        s = np.clip((t - T[k]) / h, 0.0, 1.0)
+        s3, s4, s5 = s ** 3, s ** 4, s ** 5
+        return ((1 - 10 * s3 + 15 * s4 - 6 * s5) * V[k] + (s - 6 * s3 + 8 * s4 - 3 * s5) * h * M[k]
+                + (0.5 * s * s - 1.5 * s3 + 1.5 * s4 - 0.5 * s5) * h * h * A[k]
+                + (0.5 * s3 - s4 + 0.5 * s5) * h * h * A[k + 1]
+                + (-4 * s3 + 7 * s4 - 3 * s5) * h * M[k + 1] + (10 * s3 - 15 * s4 + 6 * s5) * V[k + 1])
+
+    return curve
+
+
+def motion_curves(end: float):
+    """The animation's channels as functions of time (s): pelvis height (m), belly lean, arm swing
+    and chest twist (rad). C² quintic pieces: the push-off eases into the flight (its
+    acceleration reaches −g at take-off), the flight is an exact parabola, and the landing stops the
+    fall within ``STOP_TIME``: the one abrupt event, by design."""
+    tl, ts = LANDING_TIME, LANDING_TIME + STOP_TIME
+    v0 = TAKEOFF_SPEED
+    end = max(end, TWIST_END + 0.1)
+    height = _hermite_curve([(0.0, 0.0), (0.2, 0.0), (0.6, -SQUASH), (TAKEOFF_TIME, 0.0, v0, -G),
+                             (tl, 0.0, -v0, -G), (ts, -SQUASH), (tl + 0.55, 0.0), (end, 0.0)])
+    lean = _hermite_curve([(0.0, 0.0), (0.2, 0.0), (0.6, 0.25), (TAKEOFF_TIME + 0.05, -0.1), (1.05, 0.0),
+                           (tl, 0.0), (tl + 0.15, 0.2), (tl + 0.6, 0.0), (end, 0.0)])
+    swing = _hermite_curve([(0.0, 0.0), (0.2, 0.0), (0.6, 0.35), (TAKEOFF_TIME + 0.15, -0.35),
+                            (1.1, -0.3), (tl + 0.12, 0.35), (tl + 0.6, 0.5), (end, 0.5)])
+    twist = _hermite_curve([(0.0, 0.0), (1.75, 0.0), (TWIST_START, -0.15), (TWIST_END, TWIST),
+                            (end, TWIST)])
+    return {"height": height, "lean": lean, "swing": swing, "twist": twist}
+
+
+def _rot(axis: int, angles):
+    c, s = np.cos(angles), np.sin(angles)
+    R = np.zeros(np.shape(angles) + (3, 3))
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    R[..., axis, axis] = 1.0
+    R[..., i, i], R[..., i, j], R[..., j, i], R[..., j, j] = c, -s, s, c
+    return R
+
+
+def rig(points: np.ndarray, n_torso: int, duration: float) -> Rig:
+    """Pelvis (root: height) → belly (lean about x) → chest (twist about z) → arm (swing about y).
+
+    Bone keys are the curves of :func:`motion_curves` sampled at ``KEY_RATE``; the rig's C¹
+    Catmull-Rom interpolation of these dense keys follows the curves closely.
+    """
+    curves = motion_curves(duration)
+    end = max(duration, TWIST_END + 0.1)
+    times = np.arange(0.0, end + 0.5 / KEY_RATE, 1.0 / KEY_RATE)
+    n = times.size
+    j1, j2 = SPINE_JOINTS
+    pelvis_origin = np.asarray(PELVIS_ORIGIN)
+    pelvis = Bone("pelvis", times, translations=pelvis_origin + np.stack(
+        [np.zeros(n), np.zeros(n), curves["height"](times)], axis=1))
+    belly = Bone("belly", times, rotations=_rot(0, curves["lean"](times)),
+                 translations=np.tile([0.0, 0.0, j1 - pelvis_origin[2]], (n, 1)), parent="pelvis")
+    chest = Bone("chest", times, rotations=_rot(2, curves["twist"](times)),
+                 translations=np.tile([0.0, 0.0, j2 - j1], (n, 1)), parent="belly")
+    arm = Bone("arm", times, rotations=_rot(1, curves["swing"](times)),
+               translations=np.tile([SHOULDER[0], SHOULDER[1], SHOULDER[2] - j2], (n, 1)), parent="chest")
+    N = points.shape[1]
+    weights = np.zeros((4, N))
+    weights[:3, :n_torso] = smooth_weights_along_axis(points[:, :n_torso], list(SPINE_JOINTS), 2,
+                                                      blend_width=SPINE_BLEND)
+    weights[3, n_torso:] = 1.0
+    return Rig([pelvis, belly, chest, arm], weights, points, bind_time=0.0)
+
+
+class _Shifted(Animation):
+    """``animation`` started at ``t0``: ``x(t) = x_a(t0 + t)`` (a window of a longer motion)."""
+
+    def __init__(self, animation: Animation, t0: float):
+        self.animation, self.t0 = animation, float(t0)
+
+    def positions(self, t):
+        return self.animation.positions(self.t0 + t)
+
+    def velocities(self, t):
+        return self.animation.velocities(self.t0 + t)
+
+    @property
+    def rest_positions(self):
+        return self.animation.rest_positions
+
+    @property
+    def duration(self):
+        return max(self.animation.duration - self.t0, 0.0)
+
+
+# --------------------------------------------------------------------------------------------------
+# the scene
+
+
+def flesh_material(p: Params):
+    if p.material not in MATERIALS:
+        raise ValueError(f"material: expected one of {sorted(MATERIALS)}, got {p.material!r}")
+    kw = dict(youngs_modulus=p.youngs_modulus, poisson_ratio=p.poisson_ratio, density=p.density)
+    if p.material in ("biphasic", "biphasic_snh"):
+        kw.update(stiffening=p.stiffening, stretch_threshold=p.stretch_threshold,
+                  volume_threshold=p.volume_threshold, transition_width=p.transition_width)
+    return MATERIALS[p.material](**kw)
+
+
+def skin_material(p: Params):
+    return mat.MembraneBiphasic(youngs_modulus=p.skin_youngs_modulus, poisson_ratio=p.skin_poisson_ratio,
+                                thickness=p.skin_thickness, density=p.density, stiffening=p.skin_stiffening,
+                                stretch_threshold=p.skin_stretch_threshold,
+                                volume_threshold=p.skin_stretch_threshold,
+                                transition_width=p.transition_width)
+
+
+def build(params: Params = Params()) -> Scene:
+    p = params
+    if p.resolution not in RESOLUTION:
+        raise ValueError(f"resolution: expected one of {sorted(RESOLUTION)}, got {p.resolution!r}")
+    if not (p.speed > 0 and math.isfinite(p.speed)):
+        raise ValueError(f"speed: must be finite and > 0, got {p.speed}")
+    if not (p.start_time >= 0 and math.isfinite(p.start_time)):
+        raise ValueError(f"start_time: must be finite and >= 0 (s), got {p.start_time}")
+    if int(p.frames) < 1:
+        raise ValueError(f"frames: must be >= 1, got {p.frames}")
+    torso_refine, arm_refine, skin_levels = RESOLUTION[p.resolution]
+
+    # Flesh: two disconnected tet bodies in one model (the arm's node ids follow the torso's).
+    torso_points, torso_tets, torso_unit = torso_mesh(torso_refine)
+    arm_points, arm_tets, arm_center = arm_mesh(arm_refine)
+    n_torso = torso_points.shape[1]
+    X = np.hstack([torso_points, arm_points])
+    tets = np.hstack([torso_tets, arm_tets + n_torso])
+    from skfem import MeshTet1
+
+    mesh = MeshTet1(X, tets, sort_t=False, validate=False)
+
+    # Kinematic: the torso's body core and the arm bone.
+    torso = np.arange(X.shape[1]) < n_torso
+    kinematic = np.zeros(X.shape[1], bool)
+    kinematic[:n_torso] = _in_ellipsoid(torso_unit, *BODY_CORE)
+    arm_bone = (np.hypot(X[1] - arm_center[1], X[2] - arm_center[2]) <= ARM_BONE_RADIUS + 1e-9) \
+        & (np.abs(X[0] - arm_center[0]) <= ARM_BONE_END + 1e-9)
+    kinematic |= ~torso & arm_bone
+
+    duration = p.speed * (p.start_time + p.frames / p.fps)  # rig time at the last frame
+    animation = rig(X, n_torso, duration)
+    if p.speed != 1.0:
+        animation = time_scaled(animation, p.speed)
+    if p.start_time > 0:
+        animation = _Shifted(animation, p.start_time)
+    # Tets wholly inside a bone core only follow it: inactive, they cost nothing (nor limit the step).
+    active = ~kinematic[tets].all(axis=0)
+    flesh = FleshModel(points=X, tets=tets, materials=flesh_material(p), animation=animation,
+                       kinematic=kinematic, tau=p.tau, damping_alpha=p.damping, active=active)
+
+    # Skin: the flesh's boundary surface, subdivided; bound (and at rest) in the pose the run starts in.
+    boundary = boundary_surface(mesh)
+    pose = animation.positions(0.0)[:, boundary.node_map]
+    target = Surface(pose, boundary.triangles)
+    skin_mesh = subdivide(target, skin_levels)
+    skin = SkinModel(points=skin_mesh.points, triangles=skin_mesh.triangles, materials=skin_material(p),
+                     target_triangles=boundary.triangles, target_rest=pose, normal_stiffness=p.k_n,
+                     tangential_stiffness=p.k_t, normal_damping=p.c_n, tangential_damping=p.c_t,
+                     tau=p.skin_tau)
+    edge_list, _ = edges(skin_mesh.triangles)
+    skin_edge = float(np.median(np.linalg.norm(
+        skin_mesh.points[:, edge_list[0]] - skin_mesh.points[:, edge_list[1]], axis=0)))
+    belly = torso & ~kinematic & (X[1] < -0.1) & (X[2] > 0.2) & (X[2] < 0.5)
+    meta = {"view": "front", "zoom": 0.9, "skin_edge": skin_edge, "belly_nodes": np.flatnonzero(belly),
+            "landing_time": (LANDING_TIME / p.speed) - p.start_time,
+            "stop_time": ((LANDING_TIME + STOP_TIME) / p.speed) - p.start_time}
+    return Scene(name="flagship", fps=p.fps, frames=int(p.frames), flesh=flesh, skin=skin,
+                 skin_target_nodes=boundary.node_map, integrator=p.integrator, params=p, meta=meta)
+
+
+def check(scene: Scene, frames) -> dict:
+    """Physical invariants of a run (raises ``AssertionError``):
+
+    - no NaN in flesh or skin, no inverted tet (``min J > 0``), no skin triangle flipped;
+    - bounded stretch: the flesh's principal stretches about its rest below 2, the skin's below its
+      stiff band plus 0.3 (``1 + εc + w + 0.3``);
+    - the skin on the flesh: normal offset at most 5% of the skin's median edge;
+    - if the frames reach past the landing's stop: visible secondary motion after it, the belly more
+      than 1 cm off the animation at some frame and the ballistic energy (kinetic energy relative to
+      the animation plus elastic energy about the rest) above 1% of the animation's largest kinetic
+      energy.
+
+    ``frames`` are the run's frames in order (a frame rebuilt without its states is checked on its
+    statistics only).
+    """
+    p = scene.params
+    flesh_stats = [f.stats["flesh"] for f in frames]
+    skin_stats = [f.stats["skin"] for f in frames]
+    assert not any(s["nan"] for s in flesh_stats), "NaN in the flesh"
+    assert not any(s["nan"] for s in skin_stats), "NaN in the skin"
+    min_J = min(s["min_J"] for s in flesh_stats)
+    assert min_J > 0, f"a flesh tet inverted (min J = {min_J:.3g})"
+    flipped = max(s["inverted_elements"] for s in skin_stats)
+    assert flipped == 0, f"{flipped} skin triangles flipped against the flesh surface"
+    stretch = max(s["max_stretch"] for s in flesh_stats)
+    stretch_limit = 2.0
+    assert stretch < stretch_limit, f"flesh max stretch {stretch:.3f} >= {stretch_limit}"
+    skin_stretch = max(s["max_stretch"] for s in skin_stats)
+    skin_limit = 1.0 + p.skin_stretch_threshold + p.transition_width + 0.3
+    assert skin_stretch < skin_limit, f"skin max stretch {skin_stretch:.3f} >= {skin_limit:.3f}"
+    edge = scene.meta["skin_edge"]
+    offset = max(s["normal_offset_max"] for s in skin_stats)
+    assert offset <= 0.05 * edge, \
+        f"skin off the flesh surface by {offset:.3g} m (> 5% of the skin edge {edge:.3g} m)"
+
+    out = {"min_J": min_J, "max_stretch": stretch, "skin_max_stretch": skin_stretch,
+           "normal_offset_max": offset, "normal_offset_relative": offset / edge,
+           "sliding_max": max(s["sliding_max"] for s in skin_stats),
+           "flesh_substeps": sum(s["substeps"] for s in flesh_stats),
+           "skin_substeps": sum(s["substeps"] for s in skin_stats)}
+    after = [i for i, f in enumerate(frames) if f.t > scene.meta["stop_time"]]
+    if after:  # the window includes the landing: secondary motion must show
+        belly = scene.meta["belly_nodes"]
+        deviation = 0.0
+        for f in (frames[i] for i in after):
+            if f.flesh is None:
+                continue
+            x_anim = f.flesh_control.x_anim if f.flesh_control is not None \
+                else scene.flesh.animation.positions(f.t)
+            d = np.linalg.norm(f.flesh.x[:, belly] - x_anim[:, belly], axis=0)
+            deviation = max(deviation, float(d.max(initial=0.0)))
+        anim_ke = max(scene.flesh.kinetic_energy(scene.flesh.animation.velocities(f.t)) for f in frames)
+        ballistic = max(flesh_stats[i]["ballistic_energy"] for i in after)
+        out.update(belly_deviation_after_landing=deviation, ballistic_energy_after_landing=ballistic,
+                   animation_kinetic_energy_max=anim_ke)
+        assert deviation > 1e-2, f"the belly follows the animation within {deviation * 1e3:.2f} mm after " \
+                                 f"the landing: no visible secondary motion"
+        assert ballistic > 1e-2 * anim_ke, \
+            f"ballistic energy after the landing {ballistic:.3g} J <= 1% of the animation's largest " \
+            f"kinetic energy {anim_ke:.3g} J"
+    return out
