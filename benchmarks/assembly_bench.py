@@ -34,7 +34,12 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
+# The baselines' batched 3×3 SVDs and sparse assembly gain nothing from BLAS threads, and OpenBLAS
+# threads spin after each call, taking the second core from the fused kernels' threads. Set before
+# numpy loads OpenBLAS; an explicit setting in the environment wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 # Before numba is imported by skinsim: the thread count of the kernels can be set from the CLI.
 _parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -179,6 +184,7 @@ def run(args):
             "cpus": os.cpu_count(),
             "load_average_end": os.getloadavg(),
             "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"),
+            "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS"),
         },
         "versions": {"python": sys.version.split()[0], "numpy": np.__version__,
                      "scipy": scipy.__version__, "scikit-fem": skfem.__version__,
@@ -225,6 +231,8 @@ def chart(result, path):
     series = {
         "force": [("force_fused_numba_s", f"fused numba ({rows[0]['threads']} threads)", "C0", "-"),
                   ("force_fused_numba_1thread_s", "fused numba (1 thread)", "C0", ":"),
+                  ("force_fused_numba_1thread_s_cpu", "fused numba (1 thread), CPU time", "0.5",
+                   "-."),
                   ("force_fused_numba_warm_s", "fused numba, warm-started SVD", "C0", "--"),
                   ("force_fused_numpy_s", "fused numpy", "C1", "-"),
                   ("force_skfem_s", "skfem LinearForm (+ material)", "C3", "-"),
@@ -232,6 +240,8 @@ def chart(result, path):
         "tangent": [("tangent_fused_numba_s", f"fused numba ({rows[0]['threads']} threads)", "C0",
                      "-"),
                     ("tangent_fused_numba_1thread_s", "fused numba (1 thread)", "C0", ":"),
+                    ("tangent_fused_numba_1thread_s_cpu", "fused numba (1 thread), CPU time",
+                     "0.5", "-."),
                     ("tangent_fused_numpy_s", "fused numpy", "C1", "-"),
                     ("tangent_skfem_s", "skfem BilinearForm (+ material)", "C3", "-"),
                     ("tangent_skfem_asm_s", "skfem BilinearForm (asm only)", "C3", ":")],
@@ -241,7 +251,7 @@ def chart(result, path):
         for key, label, color, style in lines:
             ax.loglog(E, [r[key] for r in rows], style, color=color, marker="o", label=label)
         ax.set_xlabel("tets")
-        ax.set_ylabel("median wall time (s)")
+        ax.set_ylabel("median time (s): wall, or CPU where marked")
         ax.set_title(titles[kind])
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
