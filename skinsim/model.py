@@ -276,7 +276,9 @@ class FleshModel(_Layer):
         mesh = MeshTet1(self.points, self.tets[:, active], sort_t=False, validate=False)
         self.assembler = FusedAssembler(tet_basis(mesh, self.rest0[:, :, active], intorder=1), self.materials,
                                         self.element_material[active], Dm=self.rest0[:, :, active],
-                                        backend=self.backend)
+                                        backend=self.backend, warm_start=False)
+        # warm_start=False: a warm-started SVD carries state outside the State (its last V), which would
+        # make a resumed run differ from an uninterrupted one at round-off; it gained only 3–8%.
         self.element_density = np.array([m.density for m in self.materials])[self.element_material[active]]
         volumes = np.abs(np.linalg.det(np.moveaxis(self.rest0[:, :, active], -1, 0))) / 6.0
         self.mass = np.bincount(self.tets[:, active].ravel(), weights=np.repeat(
@@ -485,7 +487,8 @@ class SkinModel(_Layer):
         from .mapping import surface_basis
 
         self.assembler = FusedAssembler(surface_basis(self.points, self.triangles, self.rest0, intorder=1),
-                                        self.materials, self.element_material, Dm=self.rest0, backend=self.backend)
+                                        self.materials, self.element_material, Dm=self.rest0, backend=self.backend,
+                                        warm_start=False)
         areal = np.array([m.areal_density for m in self.materials])[self.element_material]
         self.element_density = areal
         areas = 0.5 * np.abs(self.rest0[0, 0] * self.rest0[1, 1] - self.rest0[0, 1] * self.rest0[1, 0])

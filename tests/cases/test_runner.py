@@ -1,6 +1,6 @@
 """The runner: a run directory holds every promised file and field; a killed run leaves only whole
 files and a report that says where it stopped; a resumed run's frames equal an uninterrupted run's
-(to 1e-12); the USD cache holds the same points as the VTU series; parameter overrides are typed.
+(bit for bit); the USD cache holds the same points as the VTU series; parameter overrides are typed.
 
 Scenes: the jiggling limb (flesh only) at its coarse resolution, and a two-layer scene made here
 from it at 240 fps (the limb with a skin membrane on its boundary), so the skin paths run too.
@@ -68,18 +68,15 @@ def two_layer(tmp_path_factory):
 
 
 def assert_same_frames(a: Path, b: Path, layer: str, frames: int) -> None:
-    """Positions and every field of frames 0..frames-1 equal to 1e-12 (relative to each field's
-    size): bit for bit but for the round-off of the assembler's warm-started SVD, which is not
-    part of the saved state."""
+    """Positions and every field of frames 0..frames-1 equal bit for bit (everything a restart needs
+    is in the saved State; the models' assemblers carry no warm start)."""
     for k in range(frames):
         xa, pa, ca = read_frame(a / f"{layer}.{k:04d}.vtu")
         xb, pb, cb = read_frame(b / f"{layer}.{k:04d}.vtu")
         assert sorted(pa) == sorted(pb) and sorted(ca) == sorted(cb)
         for name, u, w in [("positions", xa, xb), *((n, pa[n], pb[n]) for n in pa),
                            *((n, ca[n], cb[n]) for n in ca)]:
-            scale = max(1.0, float(np.abs(u).max()))
-            np.testing.assert_allclose(w, u, rtol=0, atol=1e-12 * scale,
-                                       err_msg=f"{layer} frame {k} {name}")
+            np.testing.assert_array_equal(w, u, err_msg=f"{layer} frame {k} {name}")
 
 
 def temp_files(directory: Path) -> list[str]:
