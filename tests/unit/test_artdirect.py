@@ -448,8 +448,6 @@ def test_edit_run_writes_the_edited_series_of_a_run_directory(run, tmp_path):
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]   # no temporaries left
 
 
-@pytest.mark.xfail(raises=ValueError, strict=False, reason="FusedAssembler takes scikit-fem's vertex count max(t) + 1: active "
-                   "tets that leave out the highest-numbered nodes fail its dof check (assembly.py)")
 def test_an_activity_mask_may_leave_out_the_highest_numbered_nodes():
     base = limb_flesh()
     hand = base.points[0] > 0.2                                 # the last nodes of the capsule mesh
