@@ -53,6 +53,7 @@ from .io import _plain, atomic_write, write_json
 from .runner import REPORT, UsageError, apply_overrides, read_report
 
 __all__ = ["sweep", "SweepResult", "parse_grid", "grid_points", "run_point", "resolve_case",
+           "plan", "warm_up", "warm_workers",
            "summary_row", "write_summary", "read_summary", "start_client", "SWEEP_KEYS",
            "SWEEP_FILE", "SUMMARY_COLUMNS", "DASK_HINT"]
 
@@ -156,6 +157,14 @@ def resolve_case(name: str):
 def _case_summary(case) -> str:
     doc = (getattr(case, "__doc__", None) or "").strip()
     return doc.splitlines()[0].strip() if doc else ""
+
+
+def plan(case_name: str, points: Sequence[Mapping[str, Any]],
+         fixed: Optional[Mapping[str, Any]] = None, integrator: Optional[str] = None,
+         frames: Optional[int] = None, max_substeps: Optional[int] = None) -> list[tuple[dict, dict]]:
+    """``(point, spec)`` per point of a sweep of ``case_name`` (validated; see :func:`sweep`)."""
+    return _specs(case_name, resolve_case(case_name), points, fixed or {}, integrator, frames,
+                  max_substeps)
 
 
 def _specs(case_name: str, case, points: Sequence[Mapping[str, Any]],
@@ -311,6 +320,21 @@ def warm_up(specs: Sequence[Mapping[str, Any]], threads: int = 1) -> float:
         except Exception:  # a point that cannot run says so in its own run
             continue
     return time.perf_counter() - t0
+
+
+def warm_workers(client, specs: Sequence[Mapping[str, Any]], threads: int = 1) -> None:
+    """:func:`warm_up` on every worker of ``client`` with one spec per (case, integrator,
+    material) of ``specs``; returns when every worker is done."""
+    from dask.distributed import wait
+
+    first: dict = {}
+    for spec in specs:  # materials compile their own kernels; resolutions share them
+        material = spec["parameters"].get("material") if isinstance(spec["parameters"], dict) \
+            else None
+        first.setdefault((spec["case"], spec["integrator"], material), spec)
+    addresses = list(client.scheduler_info(n_workers=-1)["workers"])
+    wait([client.submit(warm_up, list(first.values()), threads, workers=[a],
+                        allow_other_workers=False, pure=False) for a in addresses])
 
 
 def run_point(task: Mapping[str, Any]) -> dict:
@@ -561,15 +585,10 @@ def sweep(case: str, grid: Optional[Mapping[str, Sequence[Any]]] = None,
         if own:
             client, cluster = start_client(scheduler, workers or min(len(tasks), os.cpu_count() or 1))
         try:
-            from dask.distributed import as_completed, wait
+            from dask.distributed import as_completed
 
             if warm:
-                first: dict = {}
-                for _, task in tasks:
-                    first.setdefault(task["spec"]["integrator"], task["spec"])
-                addresses = list(client.scheduler_info(n_workers=-1)["workers"])
-                wait([client.submit(warm_up, list(first.values()), threads, workers=[a],
-                                    allow_other_workers=False, pure=False) for a in addresses])
+                warm_workers(client, [task["spec"] for _, task in tasks], threads)
             futures = {}
             for i, task in tasks:
                 future = client.submit(run_point, task, pure=False, retries=2,

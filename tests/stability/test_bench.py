@@ -1,0 +1,182 @@
+"""Benchmarks: the known answers are right (the closed forms solve their equations, the plucked
+mode is a mode), the explicit tracking limit is where symplectic Euler leaves the unit circle, the
+stability outcomes and the equal-error speed-up follow their definitions; and ``skinsim bench
+--quick`` makes the charts and tables with every method, finds explicit tracking failing above its
+predicted step where the hybrid biphasic rig does not, and the single-phase flesh failing where the
+biphasic flesh holds (asserted from the study's own output)."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skinsim import bench
+from skinsim.simulate import simulate
+
+
+# ------------------------------------------------------------------------------ known answers
+
+
+def test_explicit_tracking_limit_is_where_symplectic_euler_leaves_the_unit_circle():
+    def radius(dt, k, c):
+        A = np.array([[1 - dt * dt * k, dt * (1 - dt * c)], [-dt * k, 1 - dt * c]])
+        return max(abs(np.linalg.eigvals(A)))
+
+    for k, c in ((1e6, 0.0), (1e6, 200.0), (1e6, 2e3), (30.0, 5.0)):
+        limit = bench.explicit_tracking_limit(k, c)
+        assert radius(0.99 * limit, k, c) <= 1 + 1e-9, (k, c)
+        assert radius(1.01 * limit, k, c) > 1 + 1e-6, (k, c)
+    assert bench.explicit_tracking_limit(1e6) == pytest.approx(2e-3)
+
+
+@pytest.mark.parametrize("k, c", [(1e6, 2e3), (30.0, 5.0), (4.0, 0.0)])
+def test_sliding_plane_offset_solves_the_forced_oscillator(k, c):
+    A, omega = 0.02, 2 * math.pi
+
+    def e(t):
+        return bench._forced_offset(A, omega, k, c, t)
+
+    h = 1e-4 / math.sqrt(max(k, 1.0)) * 10
+    assert e(0.0) == pytest.approx(0.0, abs=1e-15)
+    assert (e(h) - e(-h)) / (2 * h) == pytest.approx(-A * omega, rel=1e-5)
+    for t in (0.013, 0.2, 0.77):
+        d1 = (e(t + h) - e(t - h)) / (2 * h)
+        d2 = (e(t + h) - 2 * e(t) + e(t - h)) / h ** 2
+        scale = A * omega ** 2
+        assert d2 + c * d1 + k * e(t) == pytest.approx(scale * math.sin(omega * t), abs=1e-4 * scale)
+
+
+def test_plucked_limb_starts_on_a_vibration_mode_every_build_the_same():
+    scene = bench.PluckedLimb.build()
+    flesh, shape, omega = scene.flesh, scene.meta["shape"], scene.meta["omega"]
+    asm = flesh.assembler
+    K = flesh.tangent(flesh.points, flesh.rest0[:, :, flesh.active], project=False)
+    phi = asm.to_dofs(shape)
+    m = asm.to_dofs(np.broadcast_to(flesh.mass, shape.shape))
+    free = asm.to_dofs(np.broadcast_to(flesh.free, shape.shape).astype(float)) > 0.5
+    residual = (K @ phi - omega ** 2 * m * phi)[free]
+    assert np.linalg.norm(residual) <= 1e-8 * np.linalg.norm((K @ phi)[free])
+    assert omega > 1.0                                   # not the free spin about the bone line
+    assert np.abs(shape).max() == pytest.approx(scene.params.amplitude)
+    assert np.array_equal(bench.PluckedLimb.build().meta["shape"], shape)
+
+
+def test_known_answers_agree_with_a_fine_hybrid_run():
+    limb = bench.PluckedLimb.build(bench.PluckedLimb.Params(frames=2))
+    limb.dt_max = 2e-4
+    for frame in simulate(limb):
+        error = np.abs(frame.flesh.x - bench.PluckedLimb.exact(limb, frame.t)).max()
+        assert error < 0.01 * limb.params.amplitude, error
+    plane = bench.SlidingPlane.build(bench.SlidingPlane.Params(frames=2))
+    for frame in simulate(plane):
+        x_exact = bench.SlidingPlane.exact(plane, frame.t)
+        moved = np.abs(x_exact - plane.skin.points).max()
+        assert np.abs(frame.skin.x - x_exact).max() < 0.02 * moved
+
+
+# ------------------------------------------------------------------------------ definitions
+
+
+def row(**values):
+    base = {"status": "complete", "message": None, "nan": False, "max_stretch.flesh": 1.2,
+            "min_J.flesh": 0.8, "inverted.flesh": 0}
+    return {**base, **values}
+
+
+def test_outcomes_follow_their_definitions():
+    assert bench.outcome(row(), "flesh", 2.0) == ("stable", "")
+    assert bench.outcome(row(**{"max_stretch.flesh": 2.5}), "flesh", 2.0)[0] == "over-stretched"
+    assert bench.outcome(row(**{"min_J.flesh": -0.1}), "flesh", 2.0)[0] == "inverted"
+    assert bench.outcome(row(**{"inverted.flesh": 3}), "flesh", 2.0)[0] == "inverted"
+    assert bench.outcome(row(nan=True), "flesh", 2.0)[0] == "diverged"
+    collapsed = row(status="failed", message="frame 3: step collapsed: more than 10 substeps")
+    assert bench.outcome(collapsed, "flesh", 2.0)[0] == "diverged"
+    # a failed check is judged on the numbers; an inversion before a stop is an inversion
+    assert bench.outcome(row(status="failed", message="check failed: x"), "flesh", 2.0)[0] == \
+        "stable"
+    assert bench.outcome({**collapsed, "min_J.flesh": -1.0}, "flesh", 2.0)[0] == "inverted"
+    skin = {"status": "complete", "max_stretch.skin": 1.1, "min_J.skin": 0.9,
+            "inverted.skin": 0, "normal_offset_max.skin": 2e-3}
+    assert bench.outcome(skin, "skin", 1.25)[0] == "stable"
+    assert bench.outcome(skin, "skin", 1.25, offset_bound=1e-3)[0] == "off target"
+
+
+def test_speedup_is_read_along_the_implicit_ladder_at_the_hybrids_error():
+    def r(integrator, dt, error, seconds):
+        return {"study": "s", "integrator": integrator, "dt_max": dt, "reference": False,
+                "ran": True, "status": "complete", "position_rms_mm": error,
+                "seconds_median": seconds, "method": f"{integrator} {dt}"}
+
+    F = bench.FRAME
+    ladder = [r("implicit", F, 1.0, 1.0), r("implicit", F / 4, 0.1, 4.0),
+              r("implicit", F / 16, 0.01, 16.0)]
+    (inside,) = bench._speedups([r("hybrid", F, 0.1 ** 1.5, 2.0)] + ladder)
+    assert inside["bound"] == "=" and inside["implicit_seconds_at_equal_error"] == \
+        pytest.approx(8.0) and inside["speedup"] == pytest.approx(4.0)
+    (beyond,) = bench._speedups([r("hybrid", F, 1e-3, 2.0)] + ladder)
+    assert beyond["bound"] == ">=" and beyond["speedup"] == pytest.approx(8.0)
+
+
+# ------------------------------------------------------------------------------ the quick bench
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    from skinsim import cli
+
+    out = tmp_path_factory.mktemp("bench") / "quick"
+    assert cli.main(["bench", "--quick", "--out", str(out), "--workers", "2"]) == 0
+    return out
+
+
+@pytest.mark.slow
+def test_bench_quick_makes_the_charts_and_a_table_with_every_method(quick):
+    for name in ("speed/speed_accuracy.png", "stability/stability.png"):
+        data = (quick / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000, name
+    for name in ("speed/speed_accuracy.md", "stability/stability.md", "bench.json"):
+        assert (quick / name).stat().st_size > 0, name
+    table = json.loads((quick / "speed" / "speed_accuracy.json").read_text())
+    machine = json.loads((quick / "bench.json").read_text())["machine_start"]
+    assert machine["nproc"] >= 1 and machine["cpu_model"] and machine["ram_gib"] > 0
+    for study in bench.QUICK["speed"]:
+        rows = [r for r in table["rows"] if r["study"] == study.name and not r["reference"]]
+        assert {r["integrator"] for r in rows} == {"hybrid", "implicit", "explicit"}, study.name
+        for r in rows:
+            assert r["ran"] and r["seconds_median"] > 0 and r["position_rms_mm"] is not None, r
+        assert any(s["study"] == study.name for s in table["speedups"]), study.name
+    markdown = (quick / "speed" / "speed_accuracy.md").read_text()
+    for method in ("hybrid", "implicit", "explicit"):
+        assert f"| {method}, dt ≤" in markdown
+
+
+@pytest.mark.slow
+def test_stability_explicit_tracking_fails_above_its_step_where_the_hybrid_biphasic_rig_does_not(
+        quick):
+    study = json.loads((quick / "stability" / "stability.json").read_text())
+    skin = [c for c in study["cells"] if c["study"] == "skin_slide"]
+    limit = bench._SKIN_LIMIT
+    explicit = [c for c in skin if c["integrator"] == "explicit"]
+    above = [c for c in explicit if c["dt_max"] > 1.2 * limit]
+    below = [c for c in explicit if c["dt_max"] < 0.7 * limit]
+    assert above and below
+    assert all(c["outcome"] != "stable" for c in above), [(c["dt_over_limit"], c["outcome"])
+                                                          for c in above]
+    assert all(c["outcome"] == "stable" for c in below), [(c["dt_over_limit"], c["outcome"])
+                                                          for c in below]
+    for c in above:  # the hybrid biphasic skin at the same speed and step cap
+        twin = next(h for h in skin if h["integrator"] == "hybrid" and h["material"] == "biphasic"
+                    and h["speed"] == c["speed"] and h["dt_max"] == c["dt_max"])
+        assert twin["outcome"] == "stable", twin
+        assert c["outcome"] == "diverged" or twin["max_stretch"] < c["max_stretch"]
+    flesh = {(c["material"], c["speed"]): c for c in study["cells"]
+             if c["study"] == "jiggle_limb" and c["integrator"] == "hybrid"}
+    speeds = sorted({s for _, s in flesh})
+    assert any(flesh[("corotated", s)]["outcome"] != "stable" for s in speeds)
+    assert all(flesh[(m, s)]["outcome"] == "stable" for m in ("biphasic", "biphasic_snh")
+               for s in speeds), {k: v["outcome"] for k, v in flesh.items()}
+    first = {(f["material"], f["integrator"]): f["first_failing_speed"]
+             for f in study["first_failures"] if f["study"] == "jiggle_limb"}
+    assert first[("biphasic", "hybrid")] is None and first[("corotated", "hybrid")] is not None
