@@ -521,7 +521,8 @@ def _observed_nodes(scene, layer: str) -> np.ndarray:
 
     from .mesh import boundary_surface
 
-    mesh = skfem.MeshTet1(scene.flesh.points, scene.flesh.tets, validate=False)
+    mesh = skfem.MeshTet1(np.ascontiguousarray(scene.flesh.points),
+                         np.ascontiguousarray(scene.flesh.tets), validate=False)
     return np.asarray(boundary_surface(mesh).node_map)
 
 

@@ -251,7 +251,7 @@ def surface_mesh(points: ndarray, triangles: ndarray) -> MeshTri1:
     points = _as_points(points, "points")
     triangles = _as_connectivity(triangles, 3, points.shape[1], "triangles")
     # validate=False: scikit-fem's validation expects 2D points for a MeshTri1
-    return MeshTri1(points, triangles, sort_t=False, validate=False)
+    return MeshTri1(np.ascontiguousarray(points), np.ascontiguousarray(triangles), sort_t=False, validate=False)
 
 
 def tet_basis(mesh: MeshTet1, Dm: ndarray | None = None, intorder: int | None = None) -> CellBasis:

@@ -273,7 +273,8 @@ class FleshModel(_Layer):
         from .mapping import tet_basis
 
         # sort_t=False: the rest matrices refer to the given node order of every tet.
-        mesh = MeshTet1(self.points, self.tets[:, active], sort_t=False, validate=False)
+        mesh = MeshTet1(np.ascontiguousarray(self.points), np.ascontiguousarray(self.tets[:, active]),
+                        sort_t=False, validate=False)
         self.assembler = FusedAssembler(tet_basis(mesh, self.rest0[:, :, active], intorder=1), self.materials,
                                         self.element_material[active], Dm=self.rest0[:, :, active],
                                         backend=self.backend, warm_start=False)

@@ -112,7 +112,7 @@ def _substeps(integrator: str, layer: _LayerRun, t_end: float, dt_max: float, co
     D = model.damping_matrix(layer.current.x, layer.current.rest) if integrator != "explicit" or model.damping_beta else None
     timers["damping"] = timers.get("damping", 0.0) + time.perf_counter() - t0
     dts = []
-    newton = []
+    newton, unconverged = [], 0
     substep = 0
     max_substeps = 200000
     while t_end - layer.current.t > 1e-12 * max(1.0, t_end):
@@ -136,6 +136,7 @@ def _substeps(integrator: str, layer: _LayerRun, t_end: float, dt_max: float, co
         timers["integrate"] = timers.get("integrate", 0.0) + time.perf_counter() - t1
         if isinstance(info, dict) and "newton_iterations" in info:
             newton.append(info["newton_iterations"])
+            unconverged += not info.get("converged", True)
         layer.swap()
         substep += 1
         dts.append(dt)
@@ -153,6 +154,7 @@ def _substeps(integrator: str, layer: _LayerRun, t_end: float, dt_max: float, co
     stats["dt_max"] = float(max(dts)) if dts else 0.0
     if newton:
         stats["newton_iterations"] = int(sum(newton))
+        stats["newton_unconverged"] = int(unconverged)
 
 
 def _blowup_check(model, state: State, control: Control, frame: int, energy: float, bound: float) -> None:

@@ -368,7 +368,7 @@ def build(params: Params = Params()) -> Scene:
     tets = np.hstack([torso_tets, arm_tets + n_torso])
     from skfem import MeshTet1
 
-    mesh = MeshTet1(X, tets, sort_t=False, validate=False)
+    mesh = MeshTet1(np.ascontiguousarray(X), np.ascontiguousarray(tets), sort_t=False, validate=False)
 
     # Kinematic: the torso's body core and the arm bone.
     torso = np.arange(X.shape[1]) < n_torso

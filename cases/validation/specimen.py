@@ -247,7 +247,7 @@ def jittered_box(size=(1.0, 0.8, 0.6), divisions=(3, 3, 3), jitter=0.2, seed=0) 
     mesh = box_tets(size, divisions)
     spacing = [s / n for s, n in zip(size, divisions, strict=True)]
     p = _jitter(mesh.p, (0.0, 0.0, 0.0), size, spacing, jitter, seed)
-    return MeshTet1(p, mesh.t)
+    return MeshTet1(np.ascontiguousarray(p), np.ascontiguousarray(mesh.t))
 
 
 def jittered_strip(length=1.0, width=0.5, nx=4, ny=2, jitter=0.2, seed=0):

@@ -26,9 +26,19 @@ from ._common import finish, reference_velocity
 
 @dataclass
 class NewtonSettings:
-    """Projected Newton controls: gradient tolerance relative to the inertial scale, iteration caps."""
+    """Projected Newton controls.
+
+    A substep has converged when the gradient falls below ``tol`` relative to the larger of its
+    initial value and the inertial scale, or when the Newton step is below ``step_tol`` times the
+    mesh's size (its bounding-box diagonal), or when the decrease the step predicts is below what
+    the objective can resolve in floating point (``roundoff`` relative to its value): past those
+    points a line search compares numbers that differ in roundoff only, and further iterations
+    would move nothing.
+    """
 
     tol: float = 1e-6
+    step_tol: float = 1e-9
+    roundoff: float = 1e-12
     max_iterations: int = 30
     linear_solver: str = "cg"  # 'cg' | 'amg' | 'direct'
     cg_rtol: float = 1e-6
@@ -65,20 +75,28 @@ def _rigid_modes(x: np.ndarray, asm) -> np.ndarray:
     return np.stack(modes, axis=1)
 
 
-def _solve(H: sp.csr_matrix, rhs: np.ndarray, settings: NewtonSettings, modes=None) -> np.ndarray:
+def _solve(H: sp.csr_matrix, rhs: np.ndarray, settings: NewtonSettings, modes=None) -> tuple[np.ndarray, bool]:
+    """``(d, converged)``: ``H d = rhs`` by the chosen solver; ``converged`` is False when the
+    iterative solver stopped at its iteration cap above its tolerance (``d`` is then inexact but
+    still used: the line search guards the Newton step)."""
     if settings.linear_solver == "direct":
-        return spla.spsolve(H.tocsc(), rhs)
+        d = spla.spsolve(H.tocsc(), rhs)
+        return d, bool(np.isfinite(d).all())
     if settings.linear_solver == "amg":
         import pyamg
 
         ml = pyamg.smoothed_aggregation_solver(H, B=modes, coarse_solver="splu")
-        return ml.solve(rhs, tol=settings.cg_rtol, accel="cg", maxiter=settings.cg_maxiter)
+        residuals = []
+        d = ml.solve(rhs, tol=settings.cg_rtol, accel="cg", maxiter=settings.cg_maxiter,
+                     residuals=residuals)
+        r0 = max(float(np.linalg.norm(rhs)), 1e-300)
+        return d, bool(residuals and residuals[-1] <= settings.cg_rtol * r0 * (1 + 1e-6))
     if settings.linear_solver != "cg":
         raise ValueError(f"linear_solver: expected 'cg', 'amg' or 'direct', got {settings.linear_solver!r}")
     diag = H.diagonal()
     precond = spla.LinearOperator(H.shape, matvec=lambda r: r / diag)
-    d, _ = spla.cg(H, rhs, rtol=settings.cg_rtol, atol=0.0, maxiter=settings.cg_maxiter, M=precond)
-    return d
+    d, info = spla.cg(H, rhs, rtol=settings.cg_rtol, atol=0.0, maxiter=settings.cg_maxiter, M=precond)
+    return d, info == 0
 
 
 def step(model, state_in: State, state_out: State, control: Control, dt: float, damping_matrix=None,
@@ -145,28 +163,42 @@ def step(model, state_in: State, state_out: State, control: Control, dt: float, 
 
     value, grad, blocks = objective(y)
     g_scale = np.sqrt(np.sum(model.mass)) * 1.0  # normalizes the gradient to an acceleration-like scale
+    lo, hi = model.points.min(axis=1), model.points.max(axis=1)
+    step_tol = settings.step_tol * max(float(np.linalg.norm(hi - lo)), 1e-300)
     modes = _rigid_modes(x, asm)[free_dofs] if settings.linear_solver == "amg" else None
-    iterations, line_search_halvings = 0, 0
+    iterations = halvings = linear_failures = 0
+    converged = line_search_failed = False
     g0 = None
-    for iterations in range(1, settings.max_iterations + 1):
+    while True:
         g = asm.to_dofs(grad)[free_dofs]
         gnorm = float(np.linalg.norm(g))
         if g0 is None:
             g0 = max(gnorm, 1e-300)
         if gnorm <= settings.tol * max(g0, g_scale * 1e-3) or gnorm == 0.0:
+            converged = True
+            break
+        if iterations == settings.max_iterations:
             break
         H = asm.tangent(y, project=True) + block_matrix(blocks)
         if damping_matrix is not None:
             H = H + damping_matrix / dt
         H = H.tocsr()[free_dofs][:, free_dofs]
-        d_free = _solve(H, -g, settings, modes)
+        d_free, solved = _solve(H, -g, settings, modes)
+        linear_failures += not solved
         d = np.zeros(free_dofs.size)
         d[free_dofs] = d_free
         d = asm.from_dofs(d)
         slope = float(g @ d_free)
-        if slope >= 0:  # not a descent direction (inexact CG): fall back to steepest descent
+        if not slope < 0:  # not a descent direction (inexact CG): fall back to steepest descent
             d = -asm.from_dofs(np.where(free_dofs, asm.to_dofs(grad), 0.0))
             slope = -gnorm ** 2
+        iterations += 1
+        if float(np.abs(d).max()) <= step_tol or -slope <= settings.roundoff * max(abs(value), 1e-300):
+            # the step is below the mesh's resolution, or its predicted decrease below the
+            # objective's roundoff: take it and stop (a line search here would compare noise)
+            y = y + d
+            converged = True
+            break
         s = 1.0
         while True:
             y_try = y + s * d
@@ -174,10 +206,15 @@ def step(model, state_in: State, state_out: State, control: Control, dt: float, 
             if np.isfinite(value_try) and value_try <= value + 1e-4 * s * slope:
                 break
             s *= 0.5
-            line_search_halvings += 1
-            if s < 1e-10:
+            halvings += 1
+            if s < 1e-8:
                 break
+        if s < 1e-8:  # no decrease along d: keep the last iterate (never accept a rise)
+            line_search_failed = True
+            break
         y, value, grad, blocks = y_try, value_try, grad_try, blocks_try
     v_new = (y - x) / dt
     finish(model, state_in, state_out, control, dt, y, v_new)
-    return {"newton_iterations": iterations, "line_search_halvings": line_search_halvings}
+    return {"newton_iterations": iterations, "line_search_halvings": halvings,
+            "converged": converged, "line_search_failed": line_search_failed,
+            "linear_solver_failures": linear_failures}

@@ -96,6 +96,38 @@ def test_backward_euler_conserves_linear_momentum_and_angular_momentum_to_first_
     assert drifts[1] < 5e-3
 
 
+def test_backward_euler_newton_stops_at_roundoff_and_never_accepts_a_rise():
+    """Small free vibrations are linear: projected Newton converges in a few iterations per step.
+    Before the roundoff stop, Newton kept iterating on a gradient it could no longer reduce (the
+    line search compared energies that differ in their last digits): ~20 iterations a step, 40×
+    the time, and the last line-search try was accepted even when the objective rose."""
+    from skinsim.bench import PluckedLimb
+
+    scene = PluckedLimb.build(PluckedLimb.Params(resolution="coarse", material="biphasic_snh",
+                                                 frames=1, integrator="implicit"))
+    frame = next(iter(simulate(scene, dt_max=1.0 / 24 / 16)))
+    stats = frame.stats["flesh"]
+    assert stats["substeps"] == 16
+    assert stats["newton_unconverged"] == 0
+    assert stats["newton_iterations"] <= 3 * 16
+
+    # a direction along which no step down to the line search's floor decreases the objective
+    # (a descent direction 1e12 times too long) is refused: the iterate stays where it was
+    model = free_body(ALL_MATERIALS["biphasic"], tau=np.inf)
+    s = spinning_deformed_state(model)
+    out = s.copy()
+    dt = 4e-3
+    original = implicit._solve
+    try:
+        implicit._solve = lambda H, rhs, settings, modes=None: (1e12 * rhs / H.diagonal(), True)
+        info = implicit.step(model, s, out, model.control(s.t + dt), dt)
+    finally:
+        implicit._solve = original
+    assert info["line_search_failed"] and not info["converged"]
+    assert info["newton_iterations"] == 1
+    np.testing.assert_allclose(out.x, s.x + dt * s.v, rtol=0, atol=1e-15)
+
+
 def free_oscillation(model, integrator, periods, dt=None):
     """A bar stretched along its axis and released; returns (times, total energies, period)."""
     s = model.initial_state()
