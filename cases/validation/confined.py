@@ -49,47 +49,21 @@ import numpy as np
 
 from skinsim.validation import Result, evaluate
 
-from .specimen import (MaterialParams, block, perturb, solve_equilibrium, stretch_slope, sweep,
-                       threshold_markers, volume_slope)
+from .specimen import (StretchBlockParams, block_of, perturb, point_fields, run_sweep,
+                       sampled_markers, solve_equilibrium, stretch_slope, stretched_along_e1,
+                       volume_slope)
 
 __all__ = ["Params", "build", "exact", "run", "check"]
 
 
 @dataclass(frozen=True)
-class Params(MaterialParams):
-    """Confined uniaxial strain of a tet block (material: :class:`.specimen.MaterialParams`).
-
-    Attributes
-    ----------
-    stretch_min, stretch_max : float
-        Range of the imposed stretch ``s``.
-    points : int
-        Load steps.
-    size : tuple of float
-        Block edges ``(Lx, Ly, Lz)``, m.
-    divisions : tuple of int
-        Cubes per edge (six tets each).
-    jitter : float
-        Node jitter, fraction of the grid spacing.
-    seed : int
-        Seed of the jitter.
-    tolerance : float
-        Pass threshold on the maximum relative error.
-    """
-
-    stretch_min: float = 0.6
-    stretch_max: float = 1.5
-    points: int = 25
-    size: tuple = (1.0, 0.8, 0.6)
-    divisions: tuple = (3, 3, 3)
-    jitter: float = 0.2
-    seed: int = 0
-    tolerance: float = 1e-8
+class Params(StretchBlockParams):
+    """Confined uniaxial strain of a tet block (fields: :class:`.specimen.StretchBlockParams`)."""
 
 
 def build(params: Params):
     """The specimen: a jittered block with the material under test (:func:`.specimen.block`)."""
-    return block(params.model(), params.size, params.divisions, params.jitter, params.seed)
+    return block_of(params)
 
 
 def exact(params: Params, s) -> dict:
@@ -113,10 +87,7 @@ def _solve(specimen, s, previous):
     Lx, Ly, Lz = specimen.size
     fixed = specimen.fixed(("x0", 0), ("x1", 0), ("y0", 1), ("y1", 1), ("z0", 2), ("z1", 2))
     # predictor: the previous state stretched along e1 to the new load, then perturbed
-    x = specimen.X.copy() if previous is None else previous.x * np.array(
-        [[s / previous.x[0, specimen.faces["x1"]].mean() * Lx], [1.0], [1.0]])
-    x[0, specimen.faces["x0"]] = 0.0
-    x[0, specimen.faces["x1"]] = s * Lx
+    x = stretched_along_e1(specimen, s, previous)
     for axis, face in ((1, "y0"), (1, "y1"), (2, "z0"), (2, "z1")):
         x[axis, specimen.faces[face]] = specimen.X[axis, specimen.faces[face]]
     x = perturb(x, fixed, specimen, s)
@@ -126,35 +97,27 @@ def _solve(specimen, s, previous):
 
 def _readouts(specimen, solutions):
     Lx, Ly, Lz = specimen.size
-    nq = lambda a: a.reshape(a.shape[0], a.shape[1], -1)  # noqa: E731  (3, d, nelems·nqp)
     return {
         "P11": np.array([specimen.reaction(u, "x1", 0) / (Ly * Lz) for u in solutions]),
         "P22": np.array([specimen.reaction(u, "y1", 1) / (Lx * Lz) for u in solutions]),
         "P33": np.array([specimen.reaction(u, "z1", 2) / (Lx * Ly) for u in solutions]),
-        "F": np.stack([nq(u.F) for u in solutions]),
-        "P": np.stack([nq(u.P) for u in solutions]),
+        **point_fields(solutions),
     }
 
 
 def markers(params: Params):
     """Loads ``s`` where ``εc, εc + w`` (of ``s``) and ``jc, jc + w`` (of ``J = s``) are crossed."""
-    dense = np.linspace(params.stretch_min, params.stretch_max, 2001)
-    ex = exact(params, dense)
-    return tuple(threshold_markers(params, dense, ex["sigma"], ex["J"]))
+    return sampled_markers(params, exact, params.stretch_min, params.stretch_max)
 
 
 def run(params: Params = Params(), name: str = "confined_strain", title: str = "") -> Result:
     """Solve the stretch sweep through the forms, read the stresses back, and :func:`check` them."""
-    specimen = build(params)
-    loads = np.linspace(params.stretch_min, params.stretch_max, params.points)
-    solutions = sweep(loads, 1.0, lambda s, prev: _solve(specimen, s, prev))
-    result = Result(
-        name=name, title=title or f"confined uniaxial strain, {params.material}", params=params,
-        load_label="imposed stretch s = x1 / X1 = J", loads=loads,
-        fem=_readouts(specimen, solutions), plot=("P11", "P22"), stress_unit="Pa",
-        stress_scale=params.mu, markers=markers(params),
-        iterations=np.array([u.iterations for u in solutions]), tolerance=params.tolerance)
-    return check(result)
+    return run_sweep(
+        params, build(params), np.linspace(params.stretch_min, params.stretch_max, params.points),
+        1.0, _solve, _readouts, check, name=name,
+        title=title or f"confined uniaxial strain, {params.material}",
+        load_label="imposed stretch s = x1 / X1 = J", plot=("P11", "P22"), stress_unit="Pa",
+        markers=markers(params))
 
 
 def check(result: Result) -> Result:

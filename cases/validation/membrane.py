@@ -47,13 +47,15 @@ Importing this module runs nothing.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
 from skinsim.validation import Result, evaluate
 
-from .specimen import (MaterialParams, lateral_stretch, perturb, principal_stresses, rest_frames,
-                       solve_equilibrium, stretch_slope, strip, sweep, threshold_markers)
+from .specimen import (MaterialParams, lateral_stretch, perturb, point_fields, principal_stresses,
+                       rest_frames, run_sweep, sampled_markers, solve_equilibrium, stretch_slope,
+                       strip)
 
 __all__ = ["Params", "build", "exact", "run", "check"]
 
@@ -137,7 +139,7 @@ def exact(params: Params, s) -> dict:
     return out
 
 
-def _solve(specimen, s, loading, previous):
+def _solve(specimen, s, previous, loading):
     L, W = specimen.size
     constraints = [("all", 2), ("x0", 0), ("x1", 0), ("y0", 1)]
     if loading == "equibiaxial":
@@ -169,8 +171,7 @@ def _readouts(specimen, solutions, loading):
 
     out = {
         "P11": np.array([specimen.reaction(u, "x1", 0) / W for u in solutions]),
-        "F": np.stack([global_axes(u.F) for u in solutions]),
-        "P": np.stack([global_axes(u.P) for u in solutions]),
+        **point_fields(solutions, global_axes),
     }
     if loading == "uniaxial":
         out["t"] = np.array([u.x[1, specimen.faces["y1"]].mean() / W for u in solutions])
@@ -181,24 +182,19 @@ def _readouts(specimen, solutions, loading):
 
 def markers(params: Params):
     """Loads ``s`` where a stretch crosses ``εc, εc + w`` and the area ratio ``jc, jc + w``."""
-    dense = np.linspace(params.stretch_min, params.stretch_max, 2001)
-    ex = exact(params, dense)
-    return tuple(threshold_markers(params, dense, ex["sigma"], ex["J"]))
+    return sampled_markers(params, exact, params.stretch_min, params.stretch_max)
 
 
 def run(params: Params = Params(), name: str = "membrane", title: str = "") -> Result:
     """Solve the stretch sweep through the membrane forms, read the stress back, check it."""
-    specimen = build(params)
-    loads = np.linspace(params.stretch_min, params.stretch_max, params.points)
-    solutions = sweep(loads, 1.0, lambda s, prev: _solve(specimen, s, params.loading, prev))
-    result = Result(
-        name=name, title=title or f"membrane {params.loading} stretch, {params.material}",
-        params=params, load_label=f"imposed stretch s ({params.loading})", loads=loads,
-        fem=_readouts(specimen, solutions, params.loading),
-        plot=("P11",) if params.loading == "uniaxial" else ("P11", "P22"), stress_unit="N/m",
-        stress_scale=params.mu, markers=markers(params),
-        iterations=np.array([u.iterations for u in solutions]), tolerance=params.tolerance)
-    return check(result)
+    loading = params.loading
+    return run_sweep(
+        params, build(params), np.linspace(params.stretch_min, params.stretch_max, params.points),
+        1.0, partial(_solve, loading=loading), partial(_readouts, loading=loading), check,
+        name=name, title=title or f"membrane {loading} stretch, {params.material}",
+        load_label=f"imposed stretch s ({loading})",
+        plot=("P11",) if loading == "uniaxial" else ("P11", "P22"), stress_unit="N/m",
+        markers=markers(params))
 
 
 def check(result: Result) -> Result:

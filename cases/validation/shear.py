@@ -58,8 +58,8 @@ import numpy as np
 
 from skinsim.validation import Result, evaluate
 
-from .specimen import (MaterialParams, block, perturb, principal_stresses, solve_equilibrium,
-                       sweep, threshold_markers)
+from .specimen import (MaterialParams, block_of, perturb, point_fields, principal_stresses,
+                       run_sweep, sampled_markers, solve_equilibrium)
 
 __all__ = ["Params", "build", "exact", "run", "check"]
 
@@ -100,7 +100,7 @@ class Params(MaterialParams):
 
 def build(params: Params):
     """The specimen: a jittered block with the material under test (:func:`.specimen.block`)."""
-    return block(params.model(), params.size, params.divisions, params.jitter, params.seed)
+    return block_of(params)
 
 
 def shear_gradient(gamma):
@@ -148,35 +148,27 @@ def _solve(specimen, gamma, previous):
 def _readouts(specimen, solutions):
     volume = float(np.prod(specimen.size))
     d = specimen.basis.nodal_dofs
-    nq = lambda a: a.reshape(a.shape[0], a.shape[1], -1)  # noqa: E731  (3, d, nelems·nqp)
     # P̄_iJ = (1/V) Σ_a r_a,i X_a,J : the average stress from the nodal reactions
     mean = np.stack([np.einsum("in,Jn->iJ", u.gradient[d], specimen.X) / volume for u in solutions])
     return {
         "P11": mean[:, 0, 0], "P12": mean[:, 0, 1], "P21": mean[:, 1, 0], "P22": mean[:, 1, 1],
-        "F": np.stack([nq(u.F) for u in solutions]),
-        "P": np.stack([nq(u.P) for u in solutions]),
+        **point_fields(solutions),
     }
 
 
 def markers(params: Params):
     """Loads ``γ`` where ``σ1 − 1`` or ``1 − σ2`` crosses ``εc`` and ``εc + w``."""
-    dense = np.linspace(params.shear_min, params.shear_max, 2001)
-    ex = exact(params, dense)
-    return tuple(threshold_markers(params, dense, ex["sigma"], ex["J"]))
+    return sampled_markers(params, exact, params.shear_min, params.shear_max)
 
 
 def run(params: Params = Params(), name: str = "simple_shear", title: str = "") -> Result:
     """Solve the shear sweep through the forms, read the stresses back, and :func:`check` them."""
-    specimen = build(params)
-    loads = np.linspace(params.shear_min, params.shear_max, params.points)
-    solutions = sweep(loads, 0.0, lambda g, prev: _solve(specimen, g, prev))
-    result = Result(
-        name=name, title=title or f"simple shear, {params.material}", params=params,
-        load_label="amount of shear γ (x1 = X1 + γ X2)", loads=loads,
-        fem=_readouts(specimen, solutions), plot=("P12", "P11"), stress_unit="Pa",
-        stress_scale=params.mu, markers=markers(params),
-        iterations=np.array([u.iterations for u in solutions]), tolerance=params.tolerance)
-    return check(result)
+    return run_sweep(
+        params, build(params), np.linspace(params.shear_min, params.shear_max, params.points),
+        0.0, _solve, _readouts, check, name=name,
+        title=title or f"simple shear, {params.material}",
+        load_label="amount of shear γ (x1 = X1 + γ X2)", plot=("P12", "P11"), stress_unit="Pa",
+        markers=markers(params))
 
 
 def check(result: Result) -> Result:

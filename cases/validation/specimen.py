@@ -21,7 +21,12 @@ This module holds what they share:
 - :class:`Specimen`, :func:`block`, :func:`strip`: the jittered specimens and their faces;
 - :func:`solve_equilibrium`: Newton on the free dofs; :func:`sweep`: load stepping out from the rest
   state, in stretch and in compression;
-- :func:`threshold_markers`: where the loading crosses ``εc``, ``εc + w``, ``jc``, ``jc + w``.
+- :func:`threshold_markers`: where the loading crosses ``εc``, ``εc + w``, ``jc``, ``jc + w``;
+  :func:`sampled_markers`: the same on a dense sampling of a case's closed form;
+- the case scaffolding: :class:`StretchBlockParams` (the block under an imposed stretch),
+  :func:`block_of` (a case's block specimen), :func:`stretched_along_e1` (the load predictor of
+  the rollers on ``X1 = 0, Lx``), :func:`point_fields` (the quadrature-point readouts) and
+  :func:`run_sweep` (solve, read back and check a sweep).
 
 Symbols
 -------
@@ -47,6 +52,7 @@ import scipy.sparse.linalg as spla
 from skfem import MeshTet1
 
 from skinsim import materials
+from skinsim.validation import Result
 from skinsim.forms import assemble_force, assemble_tangent
 from skinsim.mapping import from_dofs, rest_matrices_tri, surface_basis, tet_basis, to_dofs
 from skinsim.mesh import box_tets, triangle_strip
@@ -55,7 +61,8 @@ __all__ = [
     "MaterialParams", "Specimen", "principal_stresses", "hinge_slope", "stretch_slope",
     "volume_slope", "lateral_stretch", "jittered_box",
     "jittered_strip", "block", "strip", "rest_frames", "solve_equilibrium", "Solution", "sweep",
-    "threshold_markers", "nodes_on", "face_resultant", "perturb",
+    "threshold_markers", "nodes_on", "face_resultant", "perturb", "StretchBlockParams", "block_of",
+    "stretched_along_e1", "per_point", "point_fields", "sampled_markers", "run_sweep",
 ]
 
 #: Models with a stiff phase (their ``Params`` thresholds are meaningful).
@@ -131,6 +138,39 @@ class MaterialParams:
         if self.material in MEMBRANES:
             kw["thickness"] = self.thickness
         return cls.from_lame(self.mu, self.lam, **kw)
+
+
+@dataclass(frozen=True)
+class StretchBlockParams(MaterialParams):
+    """A jittered tet block under an imposed stretch ``s`` along ``e1`` (uniaxial stress, confined
+    strain); material fields: :class:`MaterialParams`.
+
+    Attributes
+    ----------
+    stretch_min, stretch_max : float
+        Range of the imposed stretch ``s`` (compression below 1, stretch above).
+    points : int
+        Load steps.
+    size : tuple of float
+        Block edges ``(Lx, Ly, Lz)``, m.
+    divisions : tuple of int
+        Cubes per edge (six tets each).
+    jitter : float
+        Node jitter, as a fraction of the grid spacing.
+    seed : int
+        Seed of the jitter.
+    tolerance : float
+        Pass threshold on the maximum relative error.
+    """
+
+    stretch_min: float = 0.6
+    stretch_max: float = 1.5
+    points: int = 25
+    size: tuple = (1.0, 0.8, 0.6)
+    divisions: tuple = (3, 3, 3)
+    jitter: float = 0.2
+    seed: int = 0
+    tolerance: float = 1e-8
 
 
 # -------------------------------------------------------------------- closed forms
@@ -326,6 +366,12 @@ def block(material, size=(1.0, 0.8, 0.6), divisions=(3, 3, 3), jitter=0.2, seed=
                     spacing=min(s / n for s, n in zip(size, divisions, strict=True)))
 
 
+def block_of(params) -> Specimen:
+    """The :func:`block` of a block case's ``params`` (``size``, ``divisions``, ``jitter``,
+    ``seed``) with its material under test."""
+    return block(params.model(), params.size, params.divisions, params.jitter, params.seed)
+
+
 def strip(material, length=1.0, width=0.5, nx=4, ny=2, jitter=0.2, seed=0) -> Specimen:
     """A jittered flat triangle strip (:func:`jittered_strip`) with the membrane basis."""
     points, triangles = jittered_strip(length, width, nx, ny, jitter, seed)
@@ -463,6 +509,51 @@ def perturb(x, fixed, specimen, load, amplitude=0.02):
     return from_dofs(u, specimen.basis)
 
 
+def stretched_along_e1(specimen, s, previous):
+    """Load predictor of the rollers ``x1 = 0`` on ``X1 = 0`` and ``x1 = s Lx`` on ``X1 = Lx`` (m).
+
+    The previous solution (the rest state for the first step of a branch) stretched along ``e1``
+    to the new load ``s``, with ``x1`` set on both faces; the lateral constraints are the case's.
+    """
+    Lx = specimen.size[0]
+    x = specimen.X.copy() if previous is None else previous.x * np.array(
+        [[s / previous.x[0, specimen.faces["x1"]].mean() * Lx], [1.0], [1.0]])
+    x[0, specimen.faces["x0"]] = 0.0
+    x[0, specimen.faces["x1"]] = s * Lx
+    return x
+
+
+# -------------------------------------------------------------------- readouts and the run
+def per_point(a):
+    """``a`` (3, d, nelems, nqp) as (3, d, nelems·nqp): one column per quadrature point."""
+    return a.reshape(a.shape[0], a.shape[1], -1)
+
+
+def point_fields(solutions, transform=per_point):
+    """The readouts ``"F"`` and ``"P"``: ``transform`` of each solution's quadrature-point fields,
+    stacked over the loads (n, 3, d, points)."""
+    return {
+        "F": np.stack([transform(u.F) for u in solutions]),
+        "P": np.stack([transform(u.P) for u in solutions]),
+    }
+
+
+def run_sweep(params, specimen, loads, reference, solve, readouts, check, **labels) -> Result:
+    """Solve a case's sweep through the forms, read the stresses back and check them.
+
+    ``solve(specimen, load, previous)`` returns the :class:`Solution` at each of ``loads``, stepping
+    out from ``reference`` (:func:`sweep`); ``readouts(specimen, solutions)`` the FEM readouts. The
+    :class:`skinsim.validation.Result` (``labels``: ``name``, ``title``, ``load_label``, ``plot``,
+    ``stress_unit``, ``markers``; stress scale ``params.mu``, tolerance ``params.tolerance``, the
+    Newton iterations of every load) is returned through the case's ``check``.
+    """
+    solutions = sweep(loads, reference, lambda load, previous: solve(specimen, load, previous))
+    result = Result(params=params, loads=loads, fem=readouts(specimen, solutions),
+                    stress_scale=params.mu, iterations=np.array([u.iterations for u in solutions]),
+                    tolerance=params.tolerance, **labels)
+    return check(result)
+
+
 # -------------------------------------------------------------------- chart markers
 def _crossings(loads, values, level):
     """Loads where ``values(load) = level`` (linear interpolation on a dense sampling)."""
@@ -501,3 +592,11 @@ def threshold_markers(p: MaterialParams, loads, stretches, J):
         if not any(label == u and abs(x - y) < 1e-9 for u, y in unique):
             unique.append((label, x))
     return unique
+
+
+def sampled_markers(params: MaterialParams, exact, lo, hi, samples=2001):
+    """:func:`threshold_markers` of a case on ``samples`` loads from ``lo`` to ``hi``: its closed form
+    ``exact(params, loads)`` gives the principal stretches ``"sigma"`` and ``"J"``. A tuple."""
+    dense = np.linspace(lo, hi, samples)
+    ex = exact(params, dense)
+    return tuple(threshold_markers(params, dense, ex["sigma"], ex["J"]))

@@ -59,48 +59,21 @@ import numpy as np
 
 from skinsim.validation import Result, evaluate
 
-from .specimen import (STABLE_NEO_HOOKEAN, MaterialParams, block, lateral_stretch, perturb,
-                       principal_stresses, solve_equilibrium, stretch_slope, sweep,
-                       threshold_markers)
+from .specimen import (STABLE_NEO_HOOKEAN, StretchBlockParams, block_of, lateral_stretch,
+                       perturb, point_fields, principal_stresses, run_sweep, sampled_markers,
+                       solve_equilibrium, stretch_slope, stretched_along_e1)
 
 __all__ = ["Params", "build", "exact", "run", "check"]
 
 
 @dataclass(frozen=True)
-class Params(MaterialParams):
-    """Uniaxial stress of a jittered tet block (material fields: :class:`.specimen.MaterialParams`).
-
-    Attributes
-    ----------
-    stretch_min, stretch_max : float
-        Range of the imposed stretch ``s`` (compression below 1, stretch above).
-    points : int
-        Load steps.
-    size : tuple of float
-        Block edges ``(Lx, Ly, Lz)``, m.
-    divisions : tuple of int
-        Cubes per edge (six tets each).
-    jitter : float
-        Node jitter, as a fraction of the grid spacing.
-    seed : int
-        Seed of the jitter.
-    tolerance : float
-        Pass threshold on the maximum relative error.
-    """
-
-    stretch_min: float = 0.6
-    stretch_max: float = 1.5
-    points: int = 25
-    size: tuple = (1.0, 0.8, 0.6)
-    divisions: tuple = (3, 3, 3)
-    jitter: float = 0.2
-    seed: int = 0
-    tolerance: float = 1e-8
+class Params(StretchBlockParams):
+    """Uniaxial stress of a jittered tet block (fields: :class:`.specimen.StretchBlockParams`)."""
 
 
 def build(params: Params):
     """The specimen: a jittered block with the material under test (:func:`.specimen.block`)."""
-    return block(params.model(), params.size, params.divisions, params.jitter, params.seed)
+    return block_of(params)
 
 
 def exact(params: Params, s) -> dict:
@@ -131,10 +104,7 @@ def _solve(specimen, s, previous):
     fixed = specimen.fixed(("x0", 0), ("x1", 0), ("y0", 1), ("z0", 2))
     # predictor: the previous state stretched along e1 to the new load, randomly perturbed on the
     # free dofs (the lateral stretch and the homogeneity are left to Newton)
-    x = specimen.X.copy() if previous is None else previous.x * np.array(
-        [[s / previous.x[0, specimen.faces["x1"]].mean() * Lx], [1.0], [1.0]])
-    x[0, specimen.faces["x0"]] = 0.0
-    x[0, specimen.faces["x1"]] = s * Lx
+    x = stretched_along_e1(specimen, s, previous)
     x[1, specimen.faces["y0"]] = 0.0
     x[2, specimen.faces["z0"]] = 0.0
     x = perturb(x, fixed, specimen, s)
@@ -145,36 +115,28 @@ def _solve(specimen, s, previous):
 def _readouts(specimen, solutions):
     Lx, Ly, Lz = specimen.size
     area = Ly * Lz
-    nq = lambda a: a.reshape(a.shape[0], a.shape[1], -1)  # noqa: E731  (3, d, nelems·nqp)
     return {
         "P11": np.array([specimen.reaction(u, "x1", 0) / area for u in solutions]),
         "P11_x0": np.array([-specimen.reaction(u, "x0", 0) / area for u in solutions]),
         "t": np.array([0.5 * (u.x[1, specimen.faces["y1"]].mean() / Ly
                               + u.x[2, specimen.faces["z1"]].mean() / Lz) for u in solutions]),
-        "F": np.stack([nq(u.F) for u in solutions]),
-        "P": np.stack([nq(u.P) for u in solutions]),
+        **point_fields(solutions),
     }
 
 
 def markers(params: Params):
     """Loads ``s`` where ``εc, εc + w`` (by ``s`` or ``t``) and ``jc, jc + w`` are crossed."""
-    dense = np.linspace(params.stretch_min, params.stretch_max, 2001)
-    ex = exact(params, dense)
-    return tuple(threshold_markers(params, dense, ex["sigma"], ex["J"]))
+    return sampled_markers(params, exact, params.stretch_min, params.stretch_max)
 
 
 def run(params: Params = Params(), name: str = "uniaxial_stress", title: str = "") -> Result:
     """Solve the stretch sweep through the forms, read the stress back, and :func:`check` it."""
-    specimen = build(params)
-    loads = np.linspace(params.stretch_min, params.stretch_max, params.points)
-    solutions = sweep(loads, 1.0, lambda s, prev: _solve(specimen, s, prev))
-    result = Result(
-        name=name, title=title or f"uniaxial stress, {params.material}", params=params,
-        load_label="imposed stretch s = x1 / X1", loads=loads,
-        fem=_readouts(specimen, solutions), plot=("P11",), stress_unit="Pa",
-        stress_scale=params.mu, markers=markers(params),
-        iterations=np.array([u.iterations for u in solutions]), tolerance=params.tolerance)
-    return check(result)
+    return run_sweep(
+        params, build(params), np.linspace(params.stretch_min, params.stretch_max, params.points),
+        1.0, _solve, _readouts, check, name=name,
+        title=title or f"uniaxial stress, {params.material}",
+        load_label="imposed stretch s = x1 / X1", plot=("P11",), stress_unit="Pa",
+        markers=markers(params))
 
 
 def check(result: Result) -> Result:
