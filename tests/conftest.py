@@ -20,3 +20,15 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip_slow)
+
+
+@pytest.fixture(scope="module")
+def one_numba_thread():
+    """One numba thread for a module's tests (``pytest.mark.usefixtures("one_numba_thread")``):
+    on meshes of a few hundred elements it is fastest, and immune to a busy machine."""
+    import numba
+
+    previous = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(previous)

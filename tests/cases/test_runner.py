@@ -23,6 +23,8 @@ from skinsim import cli, runner
 from skinsim.io import read_frame, read_series
 from skinsim.state import load_checkpoint
 
+from helpers import limb_with_skin
+
 FAST = {"resolution": "coarse"}
 FPS = 24.0
 FRAMES = 3
@@ -40,23 +42,7 @@ def reference(tmp_path_factory):
 
 def two_layer_scene(frames=3):
     """The limb's flesh with a skin membrane on its boundary surface (flesh then skin)."""
-    import skfem
-
-    from skinsim import materials
-    from skinsim.cases.tutorial import jiggle_limb
-    from skinsim.mesh import boundary_surface
-    from skinsim.model import SkinModel
-    from skinsim.simulate import Scene
-
-    params = jiggle_limb.Params(resolution="coarse", fps=240.0)
-    flesh = jiggle_limb.build(params).flesh
-    surface = boundary_surface(skfem.MeshTet1(flesh.points, flesh.tets))
-    skin = SkinModel(points=surface.points, triangles=surface.triangles,
-                     materials=materials.MembraneBiphasic(youngs_modulus=1e5, poisson_ratio=0.3,
-                                                          thickness=1e-3),
-                     target_triangles=surface.triangles, target_rest=surface.points)
-    return Scene(name="two_layer", fps=params.fps, frames=frames, flesh=flesh, skin=skin,
-                 skin_target_nodes=surface.node_map, params=params, meta={"view": "iso"})
+    return limb_with_skin(fps=240.0, youngs_modulus=1e5, frames=frames, meta={"view": "iso"})
 
 
 @pytest.fixture(scope="module")

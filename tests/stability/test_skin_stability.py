@@ -1,7 +1,6 @@
 """Skin stability: the implicit tracking passes are stable where explicit tracking diverges, and the
 biphasic membrane stops the over-stretch a linear membrane shows on a fast-flexing elbow."""
 
-import numba
 import numpy as np
 import pytest
 
@@ -15,13 +14,8 @@ from skinsim.simulate import Scene, simulate
 from skinsim.state import Control
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_numba_thread():
-    """Small meshes: one thread is fastest, and immune to a busy machine."""
-    previous = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(previous)
+# small meshes: one numba thread is fastest, and immune to a busy machine (conftest.py)
+pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 
 # ------------------------------------------------------------------------------ explicit vs hybrid

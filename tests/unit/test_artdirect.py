@@ -12,16 +12,17 @@ import json
 import meshio
 import numpy as np
 import pytest
-import skfem
 
 from skinsim import artdirect as ad
 from skinsim import materials
 from skinsim.animation import Procedural
 from skinsim.cases.tutorial import jiggle_limb
-from skinsim.mesh import boundary_surface, sphere_surface
+from skinsim.mesh import sphere_surface
 from skinsim.model import FleshModel, SkinModel
 from skinsim.simulate import Frame, Scene, simulate
 from skinsim.state import State
+
+from helpers import limb_with_skin
 
 COARSE = jiggle_limb.Params(resolution="coarse")
 
@@ -37,16 +38,7 @@ def limb_flesh(**kw) -> FleshModel:
 
 def two_layer_scene(frames=3) -> Scene:
     """The limb's flesh with a loose skin on its boundary surface (k_t low, so it slides)."""
-    params = jiggle_limb.Params(resolution="coarse", fps=48.0)
-    flesh = jiggle_limb.build(params).flesh
-    surface = boundary_surface(skfem.MeshTet1(flesh.points, flesh.tets))
-    skin = SkinModel(points=surface.points, triangles=surface.triangles,
-                     materials=materials.MembraneBiphasic(youngs_modulus=1e4, poisson_ratio=0.3,
-                                                          thickness=1e-3),
-                     target_triangles=surface.triangles, target_rest=surface.points,
-                     tangential_stiffness=5.0)
-    return Scene(name="two_layer", fps=params.fps, frames=frames, flesh=flesh, skin=skin,
-                 skin_target_nodes=surface.node_map, params=params)
+    return limb_with_skin(fps=48.0, youngs_modulus=1e4, frames=frames, tangential_stiffness=5.0)
 
 
 @pytest.fixture(scope="module")

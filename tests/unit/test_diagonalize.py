@@ -8,13 +8,7 @@ from hypothesis.extra.numpy import arrays
 
 from skinsim.diagonalize import polar, svd_invertible
 
-
-def random_rotation(rng, d=3):
-    Q, R = np.linalg.qr(rng.standard_normal((d, d)))
-    Q = Q * np.sign(np.diag(R))
-    if np.linalg.det(Q) < 0:
-        Q[:, 0] *= -1
-    return Q
+from helpers import random_rotation
 
 
 def degenerate_gradients(d=3, k=3):

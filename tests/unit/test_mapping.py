@@ -9,36 +9,7 @@ from skinsim.mapping import (MappingRest, basis_with_rest, deformation_gradient,
                              rest_matrices_tet, rest_matrices_tri, surface_basis, surface_mesh,
                              tet_basis, to_dofs)
 
-
-def jittered_box(n=3, seed=0, amplitude=0.15):
-    """A tet box [0,1]³ with jittered interior nodes."""
-    m = MeshTet.init_tensor(*[np.linspace(0.0, 1.0, n + 1)] * 3)
-    rng = np.random.default_rng(seed)
-    p = m.p.copy()
-    interior = m.interior_nodes()
-    p[:, interior] += amplitude / n * rng.uniform(-1, 1, (3, interior.size))
-    return MeshTet(p, m.t)
-
-
-def curved_sheet(n=4, seed=0):
-    """A jittered triangle sheet bent into 3D: (3, N) points and (3, T) triangles."""
-    m = MeshTri.init_tensor(*[np.linspace(0.0, 1.0, n + 1)] * 2)
-    rng = np.random.default_rng(seed)
-    uv = m.p + 0.1 / n * rng.uniform(-1, 1, m.p.shape) * np.isin(
-        np.arange(m.p.shape[1]), m.interior_nodes())
-    points = np.vstack([uv[0], uv[1], 0.3 * np.sin(2.0 * uv[0]) + 0.2 * uv[1] ** 2])
-    return points, m.t
-
-
-def edge_matrix(x, t):
-    return np.stack([x[:, t[j + 1]] - x[:, t[0]] for j in range(t.shape[0] - 1)], axis=1)
-
-
-def random_distorted(Dm, rng, amount=0.4):
-    """A rest state not coming from nodal positions: Dm times random well-conditioned matrices."""
-    d, _, E = Dm.shape
-    G = np.eye(d)[:, :, None] + amount * rng.uniform(-1, 1, (d, d, E))
-    return np.einsum("ijE,jkE->ikE", Dm, G)
+from helpers import curved_sheet, edge_matrix, jittered_box, random_distorted
 
 
 def test_rest_matrices_tet_follow_skfem_affine_convention():

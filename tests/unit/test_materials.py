@@ -9,6 +9,8 @@ from skinsim.materials import (Biphasic, BiphasicStableNeoHookean, CorotatedLine
                                MembraneBiphasic, MembraneCorotatedLinear, StableNeoHookean, hinge,
                                lame, lame_plane_stress)
 
+from helpers import random_rotation
+
 THRESHOLDS = dict(stiffening=8.0, volume_stiffening=5.0, stretch_threshold=0.15,
                   volume_threshold=0.1, transition_width=0.05)
 MATERIALS = {
@@ -31,14 +33,6 @@ def material(request):
 def scale(mat):
     """A modulus scale for tolerances (Pa or N/m)."""
     return mat.mu + abs(mat.lam) + getattr(mat, "mu_b", 0.0) + getattr(mat, "kappa_b", 0.0)
-
-
-def rotation(rng, d=3):
-    Q, R = np.linalg.qr(rng.standard_normal((d, d)))
-    Q = Q * np.sign(np.diag(R))
-    if np.linalg.det(Q) < 0:
-        Q[:, 0] *= -1
-    return Q
 
 
 # Principal stretches that cross every regime of the biphasic models (thresholds 0.15 in stretch and
@@ -65,7 +59,7 @@ def sample_gradients(mat, seed=0):
     F = []
     for sig in stretches:
         for _ in range(2):
-            R1, R2 = rotation(rng, 3), rotation(rng, mat.dim)
+            R1, R2 = random_rotation(rng, 3), random_rotation(rng, mat.dim)
             F.append(R1[:, :mat.dim] @ np.diag(sig) @ R2.T)
     return np.stack(F, axis=-1)
 
@@ -173,7 +167,7 @@ def test_projection_leaves_a_definite_tangent_unchanged(material):
 def test_energy_is_rotation_invariant_and_isotropic(material):
     rng = np.random.default_rng(6)
     F = sample_gradients(material, seed=6)
-    Q, G = rotation(rng, 3), rotation(rng, material.dim)
+    Q, G = random_rotation(rng, 3), random_rotation(rng, material.dim)
     psi = material.energy(F)
     tol = 1e-10 * scale(material)
     assert np.allclose(material.energy(np.einsum("ij,jkn->ikn", Q, F)), psi, rtol=0, atol=tol)
@@ -185,7 +179,7 @@ def test_energy_is_rotation_invariant_and_isotropic(material):
 
 def test_rest_and_rigid_rotation_are_stress_free(material):
     rng = np.random.default_rng(7)
-    F = np.stack([np.eye(3, material.dim), rotation(rng)[:, :material.dim]], axis=-1)
+    F = np.stack([np.eye(3, material.dim), random_rotation(rng)[:, :material.dim]], axis=-1)
     assert np.allclose(material.energy(F), 0.0, atol=1e-12 * scale(material))
     assert np.allclose(material.stress(F), 0.0, atol=1e-12 * scale(material))
 
@@ -290,7 +284,7 @@ def test_stable_neo_hookean_simple_shear_matches_closed_form(name):
 
 def test_wave_modulus_is_p_wave_modulus_at_rest(material):
     rng = np.random.default_rng(8)
-    F = np.stack([np.eye(3, material.dim), rotation(rng)[:, :material.dim]], axis=-1)
+    F = np.stack([np.eye(3, material.dim), random_rotation(rng)[:, :material.dim]], axis=-1)
     assert np.allclose(material.wave_modulus(F), material.lam + 2 * material.mu, rtol=1e-12)
 
 
