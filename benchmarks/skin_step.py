@@ -159,36 +159,19 @@ def bar_chart(results: list, path: Path) -> None:
 
 # ------------------------------------------------------------------------------------- fold figure
 
-def u_fold(length=1.0, width=0.4, gap=0.02, h=0.04):
-    """A thin U target: lower sheet z = 0, upper sheet z = gap over x in [0, length], joined by a half
-    cylinder at x = 0 (the same surface as the fold test in tests/unit/test_skin.py)."""
-    r = gap / 2
-    arc = np.pi * r
-    total = 2 * length + arc
-    s = np.unique(np.concatenate([np.linspace(0, total, int(np.ceil(total / h)) + 1),
-                                  np.linspace(length, length + arc, 9)]))
-    y = np.linspace(0, width, int(np.ceil(width / h)) + 1)
-    S, Y = (a.ravel() for a in np.meshgrid(s, y, indexing="ij"))
-    lower, bend = S <= length, (S > length) & (S < length + arc)
-    theta = (S - length) / r
-    x = np.where(lower, length - S, np.where(bend, -r * np.sin(theta), S - length - arc))
-    z = np.where(lower, 0.0, np.where(bend, r - r * np.cos(theta), gap))
-    idx = np.arange(S.size).reshape(s.size, y.size)
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
-    return np.stack([x, Y, z]), np.hstack([np.stack([a, b, c]), np.stack([a, c, d])])
-
-
 def fold_paths(gap=0.02, steps=15):
     """A skin patch bound to the lower sheet is pushed up and along, rebinding each step through
     ``SkinModel.rebind``. Returns the vertex path (of the patch's centre vertex), its local bindings and
     the global closest points, each (3, steps + 1)."""
     from skinsim.binding import bind_global
     from skinsim.materials import MembraneBiphasic
-    from skinsim.mesh import triangle_strip
+    from skinsim.mesh import folded_strip, triangle_strip
     from skinsim.model import SkinModel
     from skinsim.state import Control
 
-    P, tris = u_fold(gap=gap)
+    # the fold test's thin U (tests/unit/test_skin.py), the bend sampled finer for the figure
+    fold = folded_strip(gap=gap, bend_points=9)
+    P, tris = fold.points, fold.triangles
     patch = triangle_strip(length=0.04, width=0.04, nx=2, ny=2, origin=(0.4, 0.18, 0.001))
     model = SkinModel(points=patch.points, triangles=patch.triangles,
                       materials=MembraneBiphasic(youngs_modulus=2e4, poisson_ratio=0.3, thickness=1e-3),

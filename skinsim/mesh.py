@@ -828,6 +828,39 @@ def cylinder_surface(radius: float = 0.5, length: float = 1.0, n_around: int = 1
     return _finish_surface(points, triangles, "cylinder_surface")
 
 
+def folded_strip(length: float = 1.0, width: float = 0.4, gap: float = 0.02, h: float = 0.04,
+                 bend_points: int = 5) -> Surface:
+    """A thin U: a lower sheet z = 0 and an upper sheet z = ``gap`` over x in [0, ``length``] (m),
+    joined at x = 0 by a half cylinder of radius ``gap / 2``, as one connected strip of width
+    ``width`` along y (so the sheets are close in space but far apart *along* the surface).
+
+    The strip is sampled about every ``h`` (m) along and across, and at ``bend_points`` points
+    over the bend (its ends included). Vertex ``j`` of row ``i`` has id ``i·n + j`` (rows run along
+    the strip from the lower sheet's end at x = ``length``; ``n`` vertices across). Normals point
+    out of the U (−z on the lower sheet, +z on the upper). The surface of the fold-safe rebinding
+    test.
+    """
+    if length <= 0 or width <= 0 or gap <= 0 or h <= 0 or bend_points < 2:
+        raise MeshError(f"folded_strip: need positive length, width, gap, h and bend_points >= 2; "
+                        f"got {length}, {width}, {gap}, {h}, {bend_points}")
+    r = gap / 2
+    arc = np.pi * r
+    total = 2 * length + arc
+    s = np.unique(np.concatenate([np.linspace(0, total, int(np.ceil(total / h)) + 1),
+                                  np.linspace(length, length + arc, bend_points)]))
+    y = np.linspace(0, width, int(np.ceil(width / h)) + 1)
+    S, Y = (a.ravel() for a in np.meshgrid(s, y, indexing="ij"))
+    lower, bend = S <= length, (S > length) & (S < length + arc)
+    theta = (S - length) / r
+    x = np.where(lower, length - S, np.where(bend, -r * np.sin(theta), S - length - arc))
+    z = np.where(lower, 0.0, np.where(bend, r - r * np.cos(theta), gap))
+    idx = np.arange(S.size).reshape(s.size, y.size)
+    a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    triangles = np.hstack([np.stack([a, b, c]), np.stack([a, c, d])])
+    return _finish_surface(np.stack([x, Y, z]), triangles, "folded_strip")
+
+
 # --------------------------------------------------------------------------------------------
 # surface of a tet mesh
 

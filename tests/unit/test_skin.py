@@ -1,7 +1,6 @@
 """SkinModel: the implicit tracking passes on a real skin, fold-safe rebinding, tracking a rotating target,
 rest retargeting toward the target's pattern, and input validation (DESIGN.md 2.5)."""
 
-import numba
 import numpy as np
 import pytest
 
@@ -9,7 +8,8 @@ from skinsim import retarget as rt
 from skinsim.animation import Procedural
 from skinsim.binding import Binding, BindingError, bind_global, rebind_local
 from skinsim.materials import MembraneBiphasic
-from skinsim.mesh import MeshError, k_ring_triangles, sphere_surface, triangle_strip
+from skinsim.mesh import (MeshError, folded_strip, k_ring_triangles, sphere_surface,
+                          triangle_strip)
 from skinsim.model import SkinModel
 from skinsim.simulate import Scene, simulate
 from skinsim.state import Control
@@ -18,13 +18,8 @@ R = 0.1          # sphere radius, m
 OMEGA = 2.0      # angular velocity of the rotating target, rad/s
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_numba_thread():
-    """These meshes have a few hundred triangles: one thread is fastest, and immune to a busy machine."""
-    previous = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(previous)
+# small meshes: one numba thread is fastest, and immune to a busy machine (conftest.py)
+pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 
 def soft_membrane(**kw):
@@ -127,29 +122,11 @@ def test_normal_pass_converges_to_exact_projection_as_k_n_grows():
 
 # ------------------------------------------------------------------------------ fold-safe rebinding
 
-def u_fold(length=1.0, width=0.4, gap=0.02, h=0.04):
-    """A thin U: a lower sheet z = 0 and an upper sheet z = gap over x in [0, length], joined by a half
-    cylinder at x = 0, as one connected strip (so the sheets are far apart *along* the surface)."""
-    r = gap / 2
-    arc = np.pi * r
-    total = 2 * length + arc
-    s = np.unique(np.concatenate([np.linspace(0, total, int(np.ceil(total / h)) + 1),
-                                  np.linspace(length, length + arc, 5)]))
-    y = np.linspace(0, width, int(np.ceil(width / h)) + 1)
-    S, Y = (a.ravel() for a in np.meshgrid(s, y, indexing="ij"))
-    lower, bend = S <= length, (S > length) & (S < length + arc)
-    theta = (S - length) / r
-    x = np.where(lower, length - S, np.where(bend, -r * np.sin(theta), S - length - arc))
-    z = np.where(lower, 0.0, np.where(bend, r - r * np.cos(theta), gap))
-    idx = np.arange(S.size).reshape(s.size, y.size)
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
-    return np.stack([x, Y, z]), np.hstack([np.stack([a, b, c]), np.stack([a, c, d])])
-
-
 @pytest.mark.parametrize("rebind_tolerance", [0.0, 0.05])
 def test_skin_binding_does_not_cross_fold(rebind_tolerance):
     gap = 0.02
-    P, tris = u_fold(gap=gap)
+    fold = folded_strip(gap=gap)
+    P, tris = fold.points, fold.triangles
     patch = triangle_strip(length=0.04, width=0.04, nx=2, ny=2, origin=(0.4, 0.18, 0.001))
     model = SkinModel(points=patch.points, triangles=patch.triangles, materials=soft_membrane(),
                       target_triangles=tris, target_rest=P, rebind_tolerance=rebind_tolerance)
@@ -193,7 +170,8 @@ def test_lazy_rebinding_stays_within_its_tolerance_of_the_exact_binding():
 
 def test_compiled_rebind_equals_the_vectorized_path():
     rng = np.random.default_rng(4)
-    P, tris = u_fold(gap=0.02)
+    fold = folded_strip(gap=0.02)
+    P, tris = fold.points, fold.triangles
     P = P + 1e-3 * rng.normal(size=P.shape)
     tris = np.hstack([tris, tris[:, :5]])                       # a few duplicate faces: ties
     P2 = P.copy()
