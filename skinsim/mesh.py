@@ -277,6 +277,15 @@ def _longest_edge(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     return longest
 
 
+def _check_no_duplicates(cells: np.ndarray, source, what: str, kind: str) -> None:
+    """Raise ``_fail(source, what, kind, ids)`` when cells repeat the vertex set of an earlier cell
+    (``ids``: the later copies)."""
+    _, first, counts = np.unique(np.sort(cells, axis=0), axis=1, return_index=True,
+                                 return_counts=True)
+    if np.any(counts > 1):
+        raise _fail(source, what, kind, np.setdiff1d(np.arange(cells.shape[1]), first))
+
+
 def validate_tets(points: np.ndarray, tets: np.ndarray, source: Optional[PathLike] = None,
                   fix_orientation: bool = False, rtol: float = DEGENERATE_RTOL) -> np.ndarray:
     """Check a tet mesh and return its connectivity, inverted tets reoriented if asked.
@@ -308,12 +317,8 @@ def validate_tets(points: np.ndarray, tets: np.ndarray, source: Optional[PathLik
     if degenerate.size:
         raise _fail(source, f"degenerate tetrahedra (|6V| <= {rtol:g}·L³, L the longest edge)",
                     "element", degenerate)
-    keys = np.sort(tets, axis=0)
-    _, first, counts = np.unique(keys, axis=1, return_index=True, return_counts=True)
-    if np.any(counts > 1):
-        dup = np.setdiff1d(np.arange(tets.shape[1]), first)
-        raise _fail(source, "duplicate tetrahedra (same four vertices as an earlier one)",
-                    "element", dup)
+    _check_no_duplicates(tets, source, "duplicate tetrahedra (same four vertices as an earlier one)",
+                         "element")
     inverted = np.flatnonzero(six_v < 0.0)
     if inverted.size:
         if not fix_orientation:
@@ -354,12 +359,8 @@ def validate_surface(points: np.ndarray, triangles: np.ndarray,
     if zero.size:
         raise _fail(source, f"zero-area triangles (2A <= {rtol:g}·L², L the longest edge)",
                     "triangle", zero)
-    keys = np.sort(triangles, axis=0)
-    _, first, counts = np.unique(keys, axis=1, return_index=True, return_counts=True)
-    if np.any(counts > 1):
-        dup = np.setdiff1d(np.arange(triangles.shape[1]), first)
-        raise _fail(source, "duplicate triangles (same three vertices as an earlier one)",
-                    "triangle", dup)
+    _check_no_duplicates(triangles, source,
+                         "duplicate triangles (same three vertices as an earlier one)", "triangle")
     referenced = np.zeros(points.shape[1], dtype=bool)
     referenced[triangles.ravel()] = True
     if not referenced.all():
