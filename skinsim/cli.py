@@ -28,7 +28,7 @@ import argparse
 import os
 import signal
 import sys
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 from . import __version__
 
@@ -159,24 +159,22 @@ class _Formatter(argparse.RawDescriptionHelpFormatter):
     pass
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
+def _int_at_least(minimum: int, what: str, bound: str) -> Callable[[str], int]:
+    """An argparse ``type``: an integer ``>= minimum``; errors say "expected {what}" for text that
+    is no integer and "expected {bound}" for one below ``minimum``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected {bound}, got {value}")
+        return value
+    return parse
 
 
-def _frame_index(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a frame index, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a frame index >= 0, got {value}")
-    return value
+_positive_int = _int_at_least(1, "a positive integer", "a positive integer")
+_frame_index = _int_at_least(0, "a frame index", "a frame index >= 0")
 
 
 def _add_out(parser, default_help: str) -> None:
