@@ -72,18 +72,9 @@ class Params(MaterialParams):
     ----------
     shear_min, shear_max : float
         Range of the amount of shear ``γ``.
-    points : int
-        Load steps.
-    size : tuple of float
-        Block edges ``(Lx, Ly, Lz)``, m.
-    divisions : tuple of int
-        Cubes per edge (six tets each).
-    jitter : float
-        Node jitter, fraction of the grid spacing.
-    seed : int
-        Seed of the jitter.
-    tolerance : float
-        Pass threshold on the maximum relative error.
+    points, size, divisions, jitter, seed, tolerance
+        As :class:`.specimen.StretchBlockParams`: load steps, the block and its mesh, the pass
+        threshold.
     """
 
     material: str = "StableNeoHookean"
