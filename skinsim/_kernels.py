@@ -1411,3 +1411,145 @@ def rest_pass(Dm, perm, dphi, G, V0, hmin):
                 h = max(h, g0 * g0 + g1 * g1)
             hmin[e] = 1.0 / math.sqrt(h)
     return bad
+
+
+# --------------------------------------------------------------------------------------------
+# element energies from edge matrices (the retarget energy guard)
+# --------------------------------------------------------------------------------------------
+
+@njit(**_opts)
+def _load_energy3(buf, Ds, Dm, lo, n):
+    """Per lane: F = Ds Dm⁻¹ (rows _F3, Dm⁻¹ by cofactors as in rest_pass) and V0 = |det Dm| / 6
+    (row _VOL3); the flag row is 1 where F is not finite (the energy is then NaN, as numpy's)."""
+    for l in range(n):
+        e = lo + l
+        a, b, c = Dm[0, 0, e], Dm[0, 1, e], Dm[0, 2, e]
+        p, q, r = Dm[1, 0, e], Dm[1, 1, e], Dm[1, 2, e]
+        u, v, w = Dm[2, 0, e], Dm[2, 1, e], Dm[2, 2, e]
+        # cofactors: inv(Dm)[k, j] = C[j, k] / det
+        C00 = q * w - r * v
+        C01 = r * u - p * w
+        C02 = p * v - q * u
+        C10 = c * v - b * w
+        C11 = a * w - c * u
+        C12 = b * u - a * v
+        C20 = b * r - c * q
+        C21 = c * p - a * r
+        C22 = a * q - b * p
+        det = a * C00 + b * C01 + c * C02
+        inv = 1.0 / det
+        total = 0.0
+        for i in range(3):
+            d0, d1, d2 = Ds[i, 0, e], Ds[i, 1, e], Ds[i, 2, e]
+            f0 = (d0 * C00 + d1 * C01 + d2 * C02) * inv
+            f1 = (d0 * C10 + d1 * C11 + d2 * C12) * inv
+            f2 = (d0 * C20 + d1 * C21 + d2 * C22) * inv
+            buf[(_F3 + 3 * i + 0) * CHUNK + l] = f0
+            buf[(_F3 + 3 * i + 1) * CHUNK + l] = f1
+            buf[(_F3 + 3 * i + 2) * CHUNK + l] = f2
+            total += f0 + f1 + f2
+        buf[_VOL3 * CHUNK + l] = abs(det) / 6.0
+        buf[_WM3 * CHUNK + l] = 0.0 if abs(total) < math.inf else 1.0  # False for NaN and inf
+
+
+@njit(**_opts)
+def _energy_lanes3(buf, p, n):
+    """Energy density ψ = Σ f(σi) + g(J) (row _E3) from the stretches, as _stress_lanes3."""
+    fam, mu, mub, kappab, epsc, jc, w, lamg, alpha = _params(p)
+    for l in range(n):
+        s0 = buf[(_S3 + 0) * CHUNK + l]
+        s1 = buf[(_S3 + 1) * CHUNK + l]
+        s2 = buf[(_S3 + 2) * CHUNK + l]
+        J = s0 * (s1 * s2)
+        fa, fa1, fa2 = _f012(s0, fam, mu, mub, epsc, w)
+        fb, fb1, fb2 = _f012(s1, fam, mu, mub, epsc, w)
+        fc, fc1, fc2 = _f012(s2, fam, mu, mub, epsc, w)
+        g, g1, g2 = _g012(J, lamg, alpha, kappab, jc, w)
+        buf[_E3 * CHUNK + l] = fa + fb + fc + g
+
+
+@njit(**_opts)
+def _load_energy2(buf, Ds, Dm, lo, n):
+    """Membranes: F = Ds Dm⁻¹ (3×2, rows _F2), V0 = |det Dm| / 2 (row _VOL2), the non-finite flag
+    in row _WM2."""
+    for l in range(n):
+        e = lo + l
+        a, b = Dm[0, 0, e], Dm[0, 1, e]
+        p, q = Dm[1, 0, e], Dm[1, 1, e]
+        det = a * q - b * p
+        inv = 1.0 / det
+        total = 0.0
+        for i in range(3):
+            d0, d1 = Ds[i, 0, e], Ds[i, 1, e]
+            # inv(Dm) = [[q, -b], [-p, a]] / det
+            f0 = (d0 * q - d1 * p) * inv
+            f1 = (-d0 * b + d1 * a) * inv
+            buf[(_F2 + 2 * i + 0) * CHUNK + l] = f0
+            buf[(_F2 + 2 * i + 1) * CHUNK + l] = f1
+            total += f0 + f1
+        buf[_VOL2 * CHUNK + l] = abs(det) / 2.0
+        buf[_WM2 * CHUNK + l] = 0.0 if abs(total) < math.inf else 1.0
+
+
+@njit(**_opts)
+def _energy_lanes2(buf, p, n):
+    """Membrane energy density ψ = f(σ0) + f(σ1) + g(J) (row _E2), as _stress_lanes2."""
+    fam, mu, mub, kappab, epsc, jc, w, lamg, alpha = _params(p)
+    for l in range(n):
+        s0 = buf[(_S2 + 0) * CHUNK + l]
+        s1 = buf[(_S2 + 1) * CHUNK + l]
+        J = s0 * s1
+        fa, fa1, fa2 = _f012(s0, fam, mu, mub, epsc, w)
+        fb, fb1, fb2 = _f012(s1, fam, mu, mub, epsc, w)
+        g, g1, g2 = _g012(J, lamg, alpha, kappab, jc, w)
+        buf[_E2 * CHUNK + l] = fa + fb + g
+
+
+@njit(**_entry)
+def element_energy_pass(Ds, Dm, mat, params, lo_g, hi_g, out):
+    """Elastic energies ``out[e] = V0 Ψ(Ds Dm⁻¹)`` (J) of the elements ``lo_g:hi_g`` of a list.
+
+    ``Ds`` (3, d, m) deformed edge matrices (m), ``Dm`` (d, d, m) rest edge matrices (m), ``mat``
+    (m,) the row of ``params`` of each element, ``out`` (m,); ``V0 = |det Dm| / d!``. The same SVD
+    (non-warm) and material code as :func:`element_pass`. A non-finite ``F`` (or a singular ``Dm``)
+    gives NaN, as the numpy materials do. Serial and nogil: disjoint ranges may run concurrently.
+    """
+    d = Dm.shape[0]
+    buf = np.empty((_ROWS3 if d == 3 else _ROWS2) * CHUNK)
+    side = np.empty(_ROWS3 * CHUNK if d == 3 else 0)
+    idx = np.empty(CHUNK, np.int64)
+    eo = _E3 if d == 3 else _E2
+    vo = _VOL3 if d == 3 else _VOL2
+    fo = _WM3 if d == 3 else _WM2
+    for lo in range(lo_g, hi_g, CHUNK):
+        n = min(CHUNK, hi_g - lo)
+        if d == 3:
+            _load_energy3(buf, Ds, Dm, lo, n)
+            _jacobi_start3(buf, n, False)
+            for _ in range(MAX_SWEEPS):
+                unconverged = _jacobi_unconverged3(buf, n)
+                if unconverged == 0:
+                    break
+                if 4 * unconverged <= n:
+                    _jacobi_stragglers3(buf, side, idx, n)
+                    break
+                _jacobi_sweep3(buf, n)
+            # the flag row of _svd_finish3 is _FLAG3; keep the non-finite flag (row _WM3) apart
+            _svd_finish3(buf, n)
+            _svd_fallback3(buf, n)
+        else:
+            _load_energy2(buf, Ds, Dm, lo, n)
+            _svd_lanes2(buf, n)
+        l0 = 0
+        while l0 < n:
+            m = mat[lo + l0]
+            l1 = l0 + 1
+            while l1 < n and mat[lo + l1] == m:
+                l1 += 1
+            if d == 3:
+                _energy_lanes3(buf[l0:], params[m], l1 - l0)
+            else:
+                _energy_lanes2(buf[l0:], params[m], l1 - l0)
+            l0 = l1
+        for l in range(n):
+            out[lo + l] = math.nan if buf[fo * CHUNK + l] != 0.0 else buf[vo * CHUNK + l] * buf[eo * CHUNK + l]

@@ -654,6 +654,62 @@ class FusedAssembler:
                 psi[idx] = m.energy(F[..., idx])
         return float(np.dot(self._V0, psi))
 
+    def element_energies(self, Ds: ndarray, Dm: ndarray, elements: ndarray | None = None) -> ndarray:
+        """Elastic energy ``V0(Dm) Ψ(Ds Dm⁻¹)`` (J) of each listed element, for rest matrices of its own.
+
+        What a rest-state guard needs: the energy of elements at their current shape about trial rest
+        states, without :meth:`set_rest` (this touches no state of the assembler).
+
+        Parameters
+        ----------
+        Ds
+            (3, dim, m) deformed edge matrices ``[x1 − x0, x2 − x0(, x3 − x0)]`` of the listed
+            elements, m.
+        Dm
+            (dim, dim, m) rest edge matrices, m; ``V0 = |det Dm| / dim!``.
+        elements
+            (m,) the listed elements' indices (mesh order), which pick their materials; default all
+            elements (m = E).
+
+        Returns
+        -------
+        (m,) float, J. ``'numba'``: one compiled pass (the force pass's SVD and material code),
+        split over threads; ``'numpy'``: ``material.energy(Ds Dm⁻¹) V0``. Non-finite ``F`` gives
+        NaN (numpy's ``inv`` raises for an exactly singular ``Dm``, the kernel gives NaN).
+        """
+        d = self.dim
+        Dm = np.asarray(Dm, dtype=np.float64)
+        Ds = np.asarray(Ds, dtype=np.float64)
+        m = Dm.shape[2] if Dm.ndim == 3 else -1
+        if Dm.shape[:2] != (d, d) or Ds.shape != (3, d, m):
+            raise ValueError(f"element_energies: Ds must be (3, {d}, m) and Dm ({d}, {d}, m), got "
+                             f"{Ds.shape} and {Dm.shape}")
+        index = self.material_index if elements is None else self.material_index[np.asarray(elements)]
+        if index.shape != (m,):
+            raise ValueError(f"element_energies: {index.size} elements listed for {m} matrices")
+        if self.backend == "numba":
+            Ds = np.ascontiguousarray(Ds)
+            Dm = np.ascontiguousarray(Dm)
+            mat = np.ascontiguousarray(index, dtype=np.int64)
+            out = np.empty(m)
+            T = max(1, min(self.nthreads, m // _MIN_ELEMENTS_PER_THREAD))
+
+            def slab(k):
+                return lambda: _kernels.element_energy_pass(Ds, Dm, mat, self._params, (m * k) // T,
+                                                            (m * (k + 1)) // T, out)
+
+            _run([slab(k) for k in range(T)])
+            return out
+        Dmb = np.moveaxis(Dm, -1, 0)
+        F = np.moveaxis(np.moveaxis(Ds, -1, 0) @ np.linalg.inv(Dmb), 0, -1)
+        V0 = np.abs(np.linalg.det(Dmb)) / math.factorial(d)
+        psi = np.empty(m)
+        for k, material in enumerate(self.materials):
+            sel = index == k
+            if sel.any():
+                psi[sel] = material.energy(F[:, :, sel])
+        return V0 * psi
+
     def tangent(self, x: ndarray, project: bool = True) -> sp.csr_matrix:
         """Stiffness ``K = ∂²E/∂x²`` (3N, 3N) CSR, N/m.
 

@@ -8,6 +8,7 @@ definiteness of the projected tangent, a new rest state against a fresh assemble
 vanishing of the total force and torque.
 """
 
+import math
 import os
 import subprocess
 import sys
@@ -310,6 +311,101 @@ def test_tangent_schedule_groups_of_a_phase_share_no_node(nthreads):
             assert relative(threaded.force(x)[0], serial.force(x)[0]) < 1e-14
         finally:
             assembly._MIN_ELEMENTS_PER_THREAD = minimum
+
+
+def _rotation(rng, n):
+    q, r = np.linalg.qr(rng.standard_normal((n, 3, 3)))
+    q *= np.sign(np.diagonal(r, axis1=1, axis2=2))[:, None, :]
+    q[np.linalg.det(q) < 0, :, 0] *= -1.0
+    return q
+
+
+def energy_cases(dim, seed=5):
+    """(Ds (3, dim, m), Dm (dim, dim, m), labels (m,)): random, inverted and near-degenerate F."""
+    rng = np.random.default_rng(seed)
+    n = 40
+    if dim == 3:
+        U, V = _rotation(rng, 8 * n), _rotation(rng, 8 * n)
+        sigma = np.concatenate([
+            rng.uniform(0.5, 1.6, (n, 3)),                                    # random
+            rng.uniform(0.5, 1.6, (n, 3)) * [1.0, 1.0, -1.0],                 # inverted
+            rng.uniform(0.1, 4.0, (n, 3)) * rng.choice([-1.0, 1.0], (n, 3)),   # large, either sign
+            np.c_[rng.uniform(0.5, 1.6, (n, 2)), 10.0 ** rng.uniform(-9, -5, n)],   # nearly flat
+            np.c_[rng.uniform(0.5, 1.6, (n, 2)), -10.0 ** rng.uniform(-9, -5, n)],  # barely inverted
+            np.c_[rng.uniform(0.5, 1.6, (n, 2)), np.zeros(n)],               # flat (rank 2)
+            np.repeat(rng.uniform(0.6, 1.4, (n, 1)), 3, axis=1) * (1 + 1e-9 * rng.standard_normal((n, 3))),
+            np.c_[np.repeat(rng.uniform(0.6, 1.4, (n, 1)), 2, axis=1), rng.uniform(0.2, 2.0, n)],  # two equal
+        ])
+        F = np.einsum("eij,ej,ekj->eik", U, sigma, V)
+        labels = np.repeat(["random", "inverted", "large", "nearly_flat", "barely_inverted", "flat",
+                            "near_isotropic", "two_equal"], n)
+        Dm = np.eye(3) + 0.2 * rng.standard_normal((F.shape[0], 3, 3))
+        Dm[np.linalg.det(Dm) < 0, :, 0] *= -1.0
+    else:
+        a = rng.standard_normal((3 * n, 3, 2))
+        F = np.concatenate([np.eye(3, 2) + 0.4 * a[:n],                                  # random
+                            a[n:2 * n],                                                    # folded / wild
+                            np.stack([a[2 * n:, :, 0], a[2 * n:, :, 0] * (1 + 1e-7)], axis=2)])  # collinear
+        labels = np.repeat(["random", "wild", "collinear"], n)
+        Dm = np.eye(2) + 0.2 * rng.standard_normal((F.shape[0], 2, 2))
+        Dm[np.linalg.det(Dm) < 0, :, 0] *= -1.0
+    Ds = F @ Dm
+    return np.moveaxis(Ds, 0, -1).copy(), np.moveaxis(Dm, 0, -1).copy(), labels
+
+
+ENERGY_CASES = ([("tet", name, m) for name, m in TET_MATERIALS.items()]
+                + [("membrane", name, m) for name, m in MEMBRANE_MATERIALS.items()])
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba is not installed")
+@pytest.mark.parametrize("kind, name, material", ENERGY_CASES, ids=[c[1] for c in ENERGY_CASES])
+def test_compiled_element_energies_equal_the_material_energies(kind, name, material):
+    """``element_energies`` (the retarget guard's energies): the compiled pass equals
+    ``material.energy(Ds Dm⁻¹) V0`` to 1e-12 relative on random, inverted and near-degenerate F, for
+    every material the kernels implement; NaN where F is not finite, as the materials give."""
+    dim = 3 if kind == "tet" else 2
+    Ds, Dm, labels = energy_cases(dim)
+    m = Ds.shape[2]
+    basis, _ = tet_scene(0.0, n=4) if kind == "tet" else sheet_scene(0.0, n=8)
+    # the listed elements pick their materials: two regions, the studied material on the listed ones
+    other = TET_MATERIALS["corotated"] if kind == "tet" else MEMBRANE_MATERIALS["membrane_corotated"]
+    index = np.zeros(basis.nelems, np.int64)
+    index[::2] = 1
+    compiled = FusedAssembler(basis, [other, material], index, backend="numba")
+    vectorized = FusedAssembler(basis, [other, material], index, backend="numpy")
+    assert basis.nelems >= m // 2
+    elements = np.r_[np.arange(0, basis.nelems, 2)[: m // 2], np.arange(1, basis.nelems, 2)[: m - m // 2]]
+    assert elements.size == m and set(index[elements[: m // 2]]) == {1}
+    Dmb = np.moveaxis(Dm, -1, 0)
+    F = np.moveaxis(np.moveaxis(Ds, -1, 0) @ np.linalg.inv(Dmb), 0, -1)
+    V0 = np.abs(np.linalg.det(Dmb)) / math.factorial(dim)
+    mats = [other, material]
+    expected = V0 * np.array([mats[index[e]].energy(F[:, :, k:k + 1])[0] for k, e in enumerate(elements)])
+    got = compiled.element_energies(Ds, Dm, elements)
+    np.testing.assert_array_equal(vectorized.element_energies(Ds, Dm, elements), expected)
+    assert np.all(np.isfinite(got)) and np.all(expected > 0)
+    error = np.abs(got - expected) / np.abs(expected)
+    worst = {lab: float(error[labels == lab].max()) for lab in np.unique(labels)}
+    assert max(worst.values()) <= 1e-12, worst
+    # non-finite input: NaN where the materials give NaN, the other elements untouched
+    Ds[0, 0, 3] = np.nan
+    Ds[1, 0, 7] = np.inf
+    got_nan = compiled.element_energies(Ds, Dm, elements)
+    ref_nan = vectorized.element_energies(Ds, Dm, elements)
+    assert np.isnan(got_nan[[3, 7]]).all() and np.isnan(ref_nan[[3, 7]]).all()
+    keep = np.setdiff1d(np.arange(m), [3, 7])
+    assert np.max(np.abs(got_nan[keep] - expected[keep]) / expected[keep]) <= 1e-12
+    # threads: the same numbers whichever way the list is split
+    from skinsim import assembly
+
+    minimum = assembly._MIN_ELEMENTS_PER_THREAD
+    assembly._MIN_ELEMENTS_PER_THREAD = 8
+    try:
+        compiled.nthreads = 3
+        assert np.max(np.abs(compiled.element_energies(Ds, Dm, elements)[keep] - got_nan[keep])
+                      / expected[keep]) <= 1e-13
+    finally:
+        assembly._MIN_ELEMENTS_PER_THREAD = minimum
 
 
 def test_numpy_path_runs_without_numba():
