@@ -52,10 +52,10 @@ import scipy.sparse.linalg as spla
 from skfem import MeshTet1
 
 from skinsim import materials
-from skinsim.validation import Result
 from skinsim.forms import assemble_force, assemble_tangent
 from skinsim.mapping import from_dofs, rest_matrices_tri, surface_basis, tet_basis, to_dofs
 from skinsim.mesh import box_tets, triangle_strip
+from skinsim.validation import Result
 
 __all__ = [
     "MaterialParams", "Specimen", "principal_stresses", "hinge_slope", "stretch_slope",
