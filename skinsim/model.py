@@ -317,44 +317,61 @@ class FleshModel(_Layer):
         itself asks for). A step that would overshoot both, which happens where the energy is not convex
         along the blend (near inversion, across the stiff-phase knee), is scaled back per tet by
         bisection (``retarget.limit_retarget_energy``), so retargeting never adds energy by itself. τ = 0
-        replaces the rest by ``Dm*`` and needs no guard.
+        replaces the rest by ``Dm*`` and needs no guard. The energies are the assembler's compiled
+        element energies (numpy materials with ``backend='numpy'``); a tet whose blend leaves its rest
+        unchanged bit for bit is only evaluated once (for the tolerance's scale): its step adds nothing.
         """
         if dt is not None and self._never_retarget:
             return rest
         alpha = 1.0 if dt is None else _retarget.alpha_from_tau(dt, self.tau[self.active])
+        guarded = x is not None and dt is not None and bool(self._partial_blend.any())
+        # The guard needs the fully retargeted rest Dm* too: the same pass computes it.
         new = _retarget.retarget_tets_from_positions(rest, self._rest0_active, self._rest0_active_inv,
-                                                     control.x_anim, self._tets_active, alpha)
-        if x is None or dt is None or not self._partial_blend.any():
+                                                     control.x_anim, self._tets_active, alpha,
+                                                     return_target=guarded)
+        if not guarded:
             return new
+        new, target = new
         idx = np.flatnonzero(self._partial_blend)
-        target = _retarget.retarget_tets_from_positions(
-            rest[:, :, idx], self._rest0_active[:, :, idx], self._rest0_active_inv[:, :, idx], control.x_anim,
-            self._tets_active[:, idx], 1.0)
-        Ds = np.take(x, self._tets_active[1:, idx], axis=1) - np.take(x, self._tets_active[:1, idx], axis=1)
+        whole = idx.size == self.n_active_elements  # every active tet blends partially (the default τ)
+        pick = (lambda a: a) if whole else (lambda a: a[..., idx])
+        rest_idx = pick(rest)
+        target = pick(target)
+        Ds = np.take(x, pick(self._tets_active)[1:], axis=1) - np.take(x, pick(self._tets_active)[:1], axis=1)
+        e_old = self._element_energies(Ds, rest_idx, idx)
+        slack = 1e-12 * max(float(np.abs(e_old).max()), 1e-300)
+        # A tet whose blend leaves its rest bit for bit unchanged (its rest has converged to the target to
+        # round-off, e.g. while the animation holds still) keeps it whatever its energies: its step adds
+        # exactly nothing. Only the others are guarded (the slack still scales with every partial tet).
+        moving = np.flatnonzero(np.any(pick(new) != rest_idx, axis=(0, 1)))
+        if moving.size == 0 and not np.isnan(slack):
+            return new
+        if moving.size < idx.size and not np.isnan(slack):
+            sub = lambda a: a[..., moving]
+        else:  # all moving (or a NaN energy, which the limiter reports): no gathers
+            moving, sub = np.arange(idx.size), (lambda a: a)
+        Ds_m, e_old_m, elements_m = sub(Ds), sub(e_old), idx[moving]
+        m = moving.size
 
         def energy(Dm, elements):
-            return self._element_energies(Ds[:, :, elements], Dm, idx[elements])
+            if elements.size == m:  # the limiter's full passes list every element, in order
+                return self._element_energies(Ds_m, Dm, elements_m)
+            return self._element_energies(Ds_m[:, :, elements], Dm, elements_m[elements])
 
-        every = np.arange(idx.size)
-        e_old = energy(rest[:, :, idx], every)
-        budget = np.maximum(energy(target, every) - e_old, 0.0) + 1e-12 * max(float(np.abs(e_old).max()), 1e-300)
-        limited, _ = _retarget.limit_retarget_energy(energy, rest[:, :, idx], new[:, :, idx], budget,
-                                                     energy_old=e_old)
-        new[:, :, idx] = limited
+        every = np.arange(m)
+        budget = np.maximum(energy(sub(target), every) - e_old_m, 0.0) + slack
+        limited, _ = _retarget.limit_retarget_energy(energy, sub(rest_idx), sub(pick(new)), budget,
+                                                     energy_old=e_old_m)
+        new[:, :, idx[moving]] = limited
         return new
 
     def _element_energies(self, Ds: np.ndarray, Dm: np.ndarray, elements: np.ndarray) -> np.ndarray:
-        """Elastic energy (J) of the listed active tets with edge matrices Ds and rest matrices Dm (3, 3, m)."""
-        Dmb = np.moveaxis(Dm, -1, 0)
-        F = np.moveaxis(np.moveaxis(Ds, -1, 0) @ np.linalg.inv(Dmb), 0, -1)
-        V0 = np.abs(np.linalg.det(Dmb)) / 6.0
-        psi = np.empty(elements.size)
-        which = self.element_material[self.active][elements]
-        for k, material in enumerate(self.materials):
-            sel = which == k
-            if sel.any():
-                psi[sel] = material.energy(F[:, :, sel])
-        return V0 * psi
+        """Elastic energy (J) of the listed active tets with edge matrices Ds and rest matrices Dm (3, 3, m).
+
+        The assembler's :meth:`~skinsim.assembly.FusedAssembler.element_energies`: compiled with the
+        'numba' backend, the vectorized materials with 'numpy'.
+        """
+        return self.assembler.element_energies(Ds, Dm, elements)
 
     def apply_attachments(self, x: np.ndarray, v: np.ndarray, control: Control) -> None:
         """Kinematic nodes take the animated position and velocity exactly (in place)."""

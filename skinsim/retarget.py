@@ -96,7 +96,7 @@ def _stretch_target(F, min_stretch):
     return np.einsum("...ki,...k,...kj->...ij", Vt, sigma, Vt)
 
 
-def retarget_tets(Dm, Dm0, Ds_anim, alpha, min_stretch=1e-3):
+def retarget_tets(Dm, Dm0, Ds_anim, alpha, min_stretch=1e-3, return_target=False):
     """One retarget step of tet rest matrices toward the rotation-free animated shape.
 
     ``F_a = Ds_anim Dm0^-1``, target stretch ``S* = sqrt(F_a^T F_a)`` (the polar stretch ``S_a`` when
@@ -115,11 +115,13 @@ def retarget_tets(Dm, Dm0, Ds_anim, alpha, min_stretch=1e-3):
     min_stretch : float
         Floor of the target's principal stretches (dimensionless): a collapsed animated tet gives a rest
         that thin, not a singular one.
+    return_target : bool
+        Also return the fully retargeted rest ``Dm* = S* Dm0`` (what ``alpha = 1`` blends to).
 
     Returns
     -------
     (3, 3, E) float
-        The new rest matrices. If ``Dm Dm0^-1`` is symmetric positive definite (true of every rest this
+        The new rest matrices (and ``Dm*``, (3, 3, E), with ``return_target``). If ``Dm Dm0^-1`` is symmetric positive definite (true of every rest this
         function makes from ``Dm0``), so is the result's. For any other ``Dm`` whose plain blend would
         reach ``det <= 0`` (e.g. a rest carrying a large rotation), the blend is done on the positive
         stretches instead, so ``det Dm > 0`` always holds.
@@ -148,7 +150,7 @@ def retarget_tets(Dm, Dm0, Ds_anim, alpha, min_stretch=1e-3):
         S_tgt = _lead(target[:, :, idx]) @ Dm0_inv[idx]
         a = alpha if alpha.ndim == 0 else alpha[idx, None, None]
         new[:, :, idx] = _trail((S_now + a * (S_tgt - S_now)) @ Dm0_l[idx])
-    return new
+    return (new, target) if return_target else new
 
 
 def limit_retarget_energy(energy_fn, Dm_old, Dm_new, budget, iterations=12, energy_old=None):
@@ -158,7 +160,8 @@ def limit_retarget_energy(energy_fn, Dm_old, Dm_new, budget, iterations=12, ener
     ``E_e(Dm_new) - E_e(Dm_old) <= budget_e``, otherwise the largest ``beta`` found by ``iterations``
     bisection steps on ``[0, 1]`` with an energy increase within budget (``beta = 0``, no step, always
     qualifies). Cheap: two energy evaluations for all elements (one if ``energy_old`` is given), then
-    ``iterations`` evaluations on the offending elements only.
+    ``iterations`` evaluations on the offending elements only (not on those whose ``energy_old`` is
+    NaN, which no step can satisfy: their ``beta`` is 0).
 
     Parameters
     ----------
@@ -199,18 +202,30 @@ def limit_retarget_energy(energy_fn, Dm_old, Dm_new, budget, iterations=12, ener
     over = np.flatnonzero(~(e_new - e_old <= budget))
     if over.size == 0:
         return Dm_new.copy(), beta
-    step = Dm_new[:, :, over] - Dm_old[:, :, over]
+    Dm = Dm_new.copy()
+    # An offender whose energy before the step is NaN fails every comparison: its step is 0 without
+    # bisecting. The others all bracket to the end (each halving keeps a non-empty interval), so the
+    # bisection evaluates exactly those.
+    stuck = np.isnan(e_old[over])
+    if stuck.any():
+        beta[over[stuck]] = 0.0
+        Dm[:, :, over[stuck]] = Dm_old[:, :, over[stuck]]
+        over = over[~stuck]
+        if over.size == 0:
+            return Dm, beta
+    base = Dm_old[:, :, over]
+    step = Dm_new[:, :, over] - base
+    e_old_over, budget_over = e_old[over], budget[over]
     lo = np.zeros(over.size)
     hi = np.ones(over.size)
     for _ in range(int(iterations)):
         mid = 0.5 * (lo + hi)
-        e_mid = energy_fn(Dm_old[:, :, over] + mid * step, over)
-        ok = e_mid - e_old[over] <= budget[over]
+        e_mid = energy_fn(base + mid * step, over)
+        ok = e_mid - e_old_over <= budget_over
         lo = np.where(ok, mid, lo)
         hi = np.where(ok, hi, mid)
     beta[over] = lo
-    Dm = Dm_new.copy()
-    Dm[:, :, over] = Dm_old[:, :, over] + lo * step
+    Dm[:, :, over] = base + lo * step
     return Dm, beta
 
 
@@ -313,7 +328,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
 
 if njit is not None:
     @njit(cache=True, fastmath=False)
-    def _retarget_kernel(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad):
+    def _retarget_kernel(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, target, want_target):
         E = Dm.shape[2]
         floor2 = min_stretch * min_stretch
         C = np.empty((3, 3))
@@ -349,20 +364,23 @@ if njit is not None:
                             Sim += V[i, k] * s[k] * V[m, k]
                         acc += Sim * Dm0[m, j, e]
                     out[i, j, e] = Dm[i, j, e] + a * (acc - Dm[i, j, e])
+                    if want_target:
+                        target[i, j, e] = acc
             det = (out[0, 0, e] * (out[1, 1, e] * out[2, 2, e] - out[1, 2, e] * out[2, 1, e])
                    - out[0, 1, e] * (out[1, 0, e] * out[2, 2, e] - out[1, 2, e] * out[2, 0, e])
                    + out[0, 2, e] * (out[1, 0, e] * out[2, 1, e] - out[1, 1, e] * out[2, 0, e]))
             bad[e] = not det > 0.0
 
 
-def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stretch=1e-3):
+def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stretch=1e-3, return_target=False):
     """:func:`retarget_tets` with the animated edge matrices taken from node positions, compiled.
 
     The time loop's path: one fused pass per tet (animated edges, ``F_a``, its positive stretch, the
     blend) with no temporaries. ``Dm0_inv`` (3, 3, E) is ``Dm0⁻¹``, computed once per model;
     ``x_anim`` (3, N) the animated node positions, m; ``tets`` (4, E). Elements whose plain blend would
     invert (a rest not made by this function) fall back to :func:`retarget_tets`. Without numba it is
-    :func:`retarget_tets` on the edge matrices of ``x_anim``.
+    :func:`retarget_tets` on the edge matrices of ``x_anim``. ``return_target``: also return the fully
+    retargeted rest ``Dm*`` (3, 3, E), from the same pass.
     """
     E = Dm.shape[2]
     alpha = np.atleast_1d(_alpha(alpha, E)).astype(float)
@@ -370,11 +388,12 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
         from .mapping import rest_matrices_tet
 
         return retarget_tets(Dm, Dm0, rest_matrices_tet(x_anim, tets), alpha if alpha.size > 1 else alpha[0],
-                             min_stretch)
+                             min_stretch, return_target=return_target)
     out = np.empty_like(Dm)
     bad = np.zeros(E, dtype=np.bool_)
+    target = np.empty((3, 3, E if return_target else 0))
     _retarget_kernel(np.ascontiguousarray(Dm), Dm0, Dm0_inv, np.ascontiguousarray(x_anim), tets, alpha,
-                     float(min_stretch), out, bad)
+                     float(min_stretch), out, bad, target, bool(return_target))
     if bad.any():
         from .mapping import rest_matrices_tet
 
@@ -382,4 +401,4 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
         a = alpha if alpha.size == 1 else alpha[idx]
         out[:, :, idx] = retarget_tets(Dm[:, :, idx], Dm0[:, :, idx], rest_matrices_tet(x_anim, tets[:, idx]),
                                        a[0] if a.size == 1 else a, min_stretch)
-    return out
+    return (out, target) if return_target else out

@@ -435,3 +435,145 @@ def test_retarget_guard_scales_back_a_step_that_would_overshoot():
     e_guarded = bumpy(None, guarded, idx)[moved]
     assert e_plain.max() > 0.1                      # the plain step sits on the bump
     assert e_guarded.max() <= 1e-9                  # the guarded step stays below both ends (0)
+
+
+# -- the energy guard with the real energies ------------------------------------------------------------
+
+GUARD_MATERIALS = [cls(youngs_modulus=2e4, poisson_ratio=0.45) for cls in
+                   (mat.CorotatedLinear, mat.Biphasic, mat.StableNeoHookean, mat.BiphasicStableNeoHookean)]
+
+
+def overshooting_retarget(backend, seed=7):
+    """A guarded retarget whose real energy overshoots on many tets: ``(model, rest, control, dt, x)``.
+
+    The tets sit at their bind shape; the rest before the step is a random SPD stretch of it (principal
+    stretches 0.1–3) and the animated target another (random node offsets of one mesh spacing). Along
+    such a blend the energy ``V0(Dm) Ψ(Ds Dm⁻¹)`` is not convex: it has a hump past either end on about
+    one tet in seven, for every material: those steps are scaled back. The four kernel materials
+    take turns along the tets.
+    """
+    X, t = bar(divisions=(4, 4, 4), size=(0.1, 0.1, 0.1))
+    E = t.shape[1]
+    rng = np.random.default_rng(seed)
+    animated = X + 0.025 * rng.standard_normal(X.shape)
+    model = FleshModel(points=X, tets=t, materials=GUARD_MATERIALS, element_material=np.arange(E) % 4,
+                       animation=Static(animated), tau=0.05, backend=backend)
+    q, _ = np.linalg.qr(rng.standard_normal((E, 3, 3)))
+    stretch = np.einsum("eij,ej,ekj->ike", q, rng.uniform(0.1, 3.0, (E, 3)), q)
+    rest = np.einsum("ije,jke->ike", stretch, model.rest0)
+    return model, rest, model.control(0.0), 0.02, X.copy()
+
+
+def guard_reference(model, rest, control, dt, x):
+    """The guard evaluated on every partially blended tet, each energy about all of them (the
+    implementation before the compiled energies and the skip of tets that do not move)."""
+    from skinsim import retarget as rt
+
+    new = model.retarget(rest, control, dt)
+    idx = np.flatnonzero(model._partial_blend)
+    target = model.retarget(rest, control, None)[:, :, idx]
+    tets = model._tets_active[:, idx]
+    Ds = np.take(x, tets[1:], axis=1) - np.take(x, tets[:1], axis=1)
+
+    def energy(Dm, elements):
+        return model._element_energies(Ds[:, :, elements], Dm, idx[elements])
+
+    every = np.arange(idx.size)
+    e_old = energy(rest[:, :, idx], every)
+    budget = np.maximum(energy(target, every) - e_old, 0.0) + 1e-12 * max(float(np.abs(e_old).max()), 1e-300)
+    new[:, :, idx] = rt.limit_retarget_energy(energy, rest[:, :, idx], new[:, :, idx], budget, energy_old=e_old)[0]
+    return new
+
+
+@pytest.mark.skipif(not __import__("skinsim.assembly").assembly.numba_available(), reason="numba is not installed")
+def test_guarded_retarget_with_compiled_energies_equals_the_numpy_guard():
+    """The guard on the real energies, where it binds on many tets: the compiled element energies
+    (backend 'numba') give the same limited rests as the numpy materials (backend 'numpy')."""
+    guarded = {}
+    for backend in ("numba", "numpy"):
+        model, rest, control, dt, x = overshooting_retarget(backend)
+        assert model.assembler.backend == backend
+        plain = model.retarget(rest, control, dt)
+        guarded[backend] = model.retarget(rest, control, dt, x=x)
+        scaled = np.any(guarded[backend] != plain, axis=(0, 1))
+        assert scaled.sum() >= 40                                       # the bisection really runs
+        for k in range(4):                                              # on every material
+            assert scaled[model.element_material == k].sum() >= 8
+        idx = np.arange(model.n_active_elements)
+        Ds = np.take(x, model._tets_active[1:], axis=1) - np.take(x, model._tets_active[:1], axis=1)
+        e = lambda Dm: model._element_energies(Ds, Dm, idx)
+        ceiling = np.maximum(e(rest), e(model.retarget(rest, control, None)))
+        assert np.max(e(plain) - ceiling) > 0.01                        # the plain step overshoots
+        assert np.max(e(guarded[backend]) - ceiling) <= 1e-12 * ceiling.max()
+    scale = np.abs(guarded["numpy"]).max()
+    np.testing.assert_allclose(guarded["numba"], guarded["numpy"], rtol=0, atol=1e-13 * scale)
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_retarget_guard_skips_tets_whose_rest_does_not_move_and_equals_the_full_guard(backend):
+    """A tet whose blend leaves its rest bit for bit unchanged (its rest converged to the target) is not
+    guarded (no energy of it is evaluated after the first pass); the result equals the guard evaluated
+    on every tet, exactly, with and without such tets, and on a partial set of partial blends."""
+    if backend == "numba" and not __import__("skinsim.assembly").assembly.numba_available():
+        pytest.skip("numba is not installed")
+    model, rest, control, dt, x = overshooting_retarget(backend)
+    E = model.n_active_elements
+    converged = model.retarget(model.retarget(rest, control, None), control, None)  # Dm* exactly
+    still = np.arange(E) % 3 == 0
+    rest[:, :, still] = converged[:, :, still]
+    assert np.all(model.retarget(rest, control, dt)[:, :, still] == rest[:, :, still])
+    listed = []
+    energies = model._element_energies
+
+    def spy(Ds, Dm, elements):
+        listed.append(np.array(elements))
+        return energies(Ds, Dm, elements)
+
+    model._element_energies = spy
+    guarded = model.retarget(rest, control, dt, x=x)
+    assert listed[0].size == E                                          # the energies before the step
+    assert all(not np.isin(np.flatnonzero(still), e).any() for e in listed[1:])
+    assert len(listed) > 3                                              # and the bisection ran
+    model._element_energies = energies
+    np.testing.assert_array_equal(guarded, guard_reference(model, rest, control, dt, x))
+    np.testing.assert_array_equal(guarded[:, :, still], rest[:, :, still])
+    # nothing moves: one energy pass, the plain blend returned
+    listed.clear()
+    model._element_energies = spy
+    np.testing.assert_array_equal(model.retarget(converged, control, dt, x=x), converged)
+    assert len(listed) == 1
+    model._element_energies = energies
+    # a partial set of partial blends (τ = 0 and τ = ∞ tets are not guarded)
+    tau = np.full(E, 0.05)
+    tau[1::5], tau[2::5] = 0.0, np.inf
+    model = FleshModel(points=model.points, tets=model.tets, materials=GUARD_MATERIALS,
+                       element_material=np.arange(E) % 4, animation=model.animation, tau=tau, backend=backend)
+    np.testing.assert_array_equal(model.retarget(rest, control, dt, x=x), guard_reference(model, rest, control, dt, x))
+
+
+def test_guarded_retarget_runs_without_numba_and_equals_the_compiled_one(tmp_path):
+    """Without numba the guard (the numpy retarget and materials) gives what the compiled one gives."""
+    import os
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(f"""
+        import sys
+        sys.modules["numba"] = None  # import numba now raises ImportError
+        sys.path.insert(0, {os.path.dirname(__file__)!r})
+        import numpy as np
+        from skinsim.assembly import numba_available
+        from test_flesh import overshooting_retarget
+        model, rest, control, dt, x = overshooting_retarget("auto")
+        assert not numba_available() and model.assembler.backend == "numpy"
+        np.save({str(tmp_path / "guarded.npy")!r}, model.retarget(rest, control, dt, x=x))
+        print("ok")
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    model, rest, control, dt, x = overshooting_retarget("auto")
+    guarded = model.retarget(rest, control, dt, x=x)
+    without = np.load(tmp_path / "guarded.npy")
+    assert np.any(guarded != model.retarget(rest, control, dt))
+    np.testing.assert_allclose(without, guarded, rtol=0, atol=1e-12 * np.abs(guarded).max())

@@ -262,6 +262,36 @@ def test_energy_guard_allows_steps_within_budget():
     assert np.all(beta_half[gain > 0] < 1) and np.all(beta_half[gain > 0] > 0)
 
 
+def test_energy_guard_bisects_only_elements_that_can_pass():
+    """An offender whose energy before the step is NaN fails every comparison: it gets beta = 0 and the
+    bisection never evaluates it; the others come out as if it were not there."""
+    count = 60
+    Dm0, Ds_anim, _, _ = tets(count, seed=13)
+    rng = np.random.default_rng(13)
+    Ds_now = trail(lead(Ds_anim) @ (np.eye(3) + 0.3 * rng.normal(size=(count, 3, 3))))
+    energy, calls = corotated_energy(Ds_now)
+    Dm_new = retarget_tets(Dm0, Dm0, Ds_anim, 0.5)
+    every = np.arange(count)
+    e_old = energy(Dm0, every)
+    expected, beta_expected = limit_retarget_energy(energy, Dm0, Dm_new, budget=0.0, energy_old=e_old)
+    over = np.flatnonzero(beta_expected < 1)
+    broken = e_old.copy()
+    broken[over[:3]] = np.nan
+    listed = []
+
+    def spy(Dm, elements):
+        listed.append(np.array(elements))
+        return energy(Dm, elements)
+
+    Dm, beta = limit_retarget_energy(spy, Dm0, Dm_new, budget=0.0, energy_old=broken)
+    np.testing.assert_array_equal(beta[over[:3]], 0.0)
+    np.testing.assert_array_equal(Dm[:, :, over[:3]], Dm0[:, :, over[:3]])
+    keep = np.setdiff1d(every, over[:3])
+    np.testing.assert_array_equal(beta[keep], beta_expected[keep])
+    np.testing.assert_array_equal(Dm[:, :, keep], expected[:, :, keep])
+    assert len(listed) == 13 and all(np.array_equal(e, over[3:]) for e in listed[1:])
+
+
 def test_compiled_retarget_from_positions_equals_the_numpy_retarget():
     from skinsim.mapping import rest_matrices_tet
     from skinsim.mesh import box_tets
@@ -279,3 +309,9 @@ def test_compiled_retarget_from_positions_equals_the_numpy_retarget():
         expected = retarget_tets(Dm, Dm0, rest_matrices_tet(x_anim, t), alpha)
         got = retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, t, alpha)
         assert np.allclose(got, expected, rtol=1e-10, atol=1e-12 * np.abs(Dm0).max())
+        # the fully retargeted rest, from the same pass: what alpha = 1 blends to
+        got2, target = retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, t, alpha, return_target=True)
+        np.testing.assert_array_equal(got2, got)
+        full, target_np = retarget_tets(Dm, Dm0, rest_matrices_tet(x_anim, t), 1.0, return_target=True)
+        assert np.allclose(target, target_np, rtol=1e-10, atol=1e-12 * np.abs(Dm0).max())
+        assert np.allclose(target, full, rtol=1e-10, atol=1e-12 * np.abs(Dm0).max())
