@@ -334,7 +334,7 @@ class FleshModel(_Layer):
         new, target = new
         idx = np.flatnonzero(self._partial_blend)
         whole = idx.size == self.n_active_elements  # every active tet blends partially (the default τ)
-        pick = (lambda a: a) if whole else (lambda a: a[..., idx])
+        pick = (lambda a: a) if whole else (lambda a: np.take(a, idx, axis=-1))
         rest_idx = pick(rest)
         target = pick(target)
         Ds = np.take(x, pick(self._tets_active)[1:], axis=1) - np.take(x, pick(self._tets_active)[:1], axis=1)
@@ -347,7 +347,7 @@ class FleshModel(_Layer):
         if moving.size == 0 and not np.isnan(slack):
             return new
         if moving.size < idx.size and not np.isnan(slack):
-            sub = lambda a: a[..., moving]
+            sub = lambda a: np.take(a, moving, axis=-1)
         else:  # all moving (or a NaN energy, which the limiter reports): no gathers
             moving, sub = np.arange(idx.size), (lambda a: a)
         Ds_m, e_old_m, elements_m = sub(Ds), sub(e_old), idx[moving]
