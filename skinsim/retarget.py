@@ -327,15 +327,15 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
 
 
 if njit is not None:
-    @njit(cache=True, fastmath=False)
-    def _retarget_kernel(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, target, want_target):
-        E = Dm.shape[2]
+    @njit(cache=True, fastmath=False, nogil=True)
+    def _retarget_kernel(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, target, want_target, lo, hi):
+        """Elements ``lo:hi``; serial and nogil (disjoint ranges may run concurrently)."""
         floor2 = min_stretch * min_stretch
         C = np.empty((3, 3))
         V = np.empty((3, 3))
         Fa = np.empty((3, 3))
         s = np.empty(3)
-        for e in range(E):
+        for e in range(lo, hi):
             a = alpha[e] if alpha.shape[0] > 1 else alpha[0]
             n0 = tets[0, e]
             for i in range(3):
@@ -376,7 +376,7 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
     """:func:`retarget_tets` with the animated edge matrices taken from node positions, compiled.
 
     The time loop's path: one fused pass per tet (animated edges, ``F_a``, its positive stretch, the
-    blend) with no temporaries. ``Dm0_inv`` (3, 3, E) is ``Dm0⁻¹``, computed once per model;
+    blend) with no temporaries, split over the assembler's threads. ``Dm0_inv`` (3, 3, E) is ``Dm0⁻¹``, computed once per model;
     ``x_anim`` (3, N) the animated node positions, m; ``tets`` (4, E). Elements whose plain blend would
     invert (a rest not made by this function) fall back to :func:`retarget_tets`. Without numba it is
     :func:`retarget_tets` on the edge matrices of ``x_anim``. ``return_target``: also return the fully
@@ -392,8 +392,12 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
     out = np.empty_like(Dm)
     bad = np.zeros(E, dtype=np.bool_)
     target = np.empty((3, 3, E if return_target else 0))
-    _retarget_kernel(np.ascontiguousarray(Dm), Dm0, Dm0_inv, np.ascontiguousarray(x_anim), tets, alpha,
-                     float(min_stretch), out, bad, target, bool(return_target))
+    from .assembly import _MIN_ELEMENTS_PER_THREAD, _default_threads, _run
+
+    args = (np.ascontiguousarray(Dm), Dm0, Dm0_inv, np.ascontiguousarray(x_anim), tets, alpha, float(min_stretch),
+            out, bad, target, bool(return_target))
+    T = max(1, min(_default_threads(), E // _MIN_ELEMENTS_PER_THREAD))  # the assembler's threads
+    _run([(lambda k: lambda: _retarget_kernel(*args, (E * k) // T, (E * (k + 1)) // T))(k) for k in range(T)])
     if bad.any():
         from .mapping import rest_matrices_tet
 
