@@ -471,10 +471,10 @@ FULL = {
                                    "0.1 ms"),
         SpeedStudy("flagship_default", "flagship", "skin", 24,
                    ({"resolution": "default", "material": "biphasic"},),
-                   (("hybrid", None),) + _ladder((1, 4, 16)),
-                   reference=("hybrid", 2.0e-4), fixed={"start_time": 1.1},
+                   (("hybrid", None),) + _ladder((1, 4, 16, 64, 256)),
+                   reference=("hybrid", 5.0e-5), fixed={"start_time": 1.1},
                    note="the landing at the default resolution (one repeat); reference: hybrid "
-                        "at dt_max 0.2 ms"),
+                        "at dt_max 0.05 ms (its own step is ~0.2 ms here)"),
     ),
     "stability": (
         StabilityStudy("skin_slide", "skin_slide", "skin", ((1.0, 6), (2.0, 6), (4.0, 6)),
