@@ -210,9 +210,13 @@ def test_sigkill_leaves_whole_files_and_resume_equals_an_uninterrupted_run(refer
     if (out / "flesh.pvd").exists():  # (the kill may land before the first index is written)
         for _, path in read_series(out / "flesh.pvd"):
             assert path.exists()
-    if (out / "checkpoint.npz").exists():  # at least as far as the report
+    # the checkpoint is written after the report that counts its frame: a kill between the two
+    # leaves it one frame behind the report, never ahead, and the resume starts from it
+    held = 0
+    if (out / "checkpoint.npz").exists():
         checkpoint = load_checkpoint(out / "checkpoint.npz")["flesh"]
-        assert round(checkpoint.t * FPS) >= done
+        held = round(checkpoint.t * FPS)
+    assert done - 1 <= held <= done
 
     status = cli.main(["run", "jiggle_limb", "--out", str(out), "--resume", "--no-render"])
     assert status == 0
@@ -223,7 +227,7 @@ def test_sigkill_leaves_whole_files_and_resume_equals_an_uninterrupted_run(refer
     resumed = json.loads((out / "report.json").read_text())
     assert resumed["status"] == "complete" and resumed["frames_completed"] == FRAMES
     assert [f["frame"] for f in resumed["frames"]] == list(range(FRAMES))
-    assert len(resumed["resumed"]) == 1 and resumed["resumed"][0]["from_frame"] >= done
+    assert len(resumed["resumed"]) == 1 and resumed["resumed"][0]["from_frame"] == held
     assert resumed["check"]["passed"] is True
     original = json.loads((reference / "report.json").read_text())
     for a, b in zip(original["frames"], resumed["frames"]):
