@@ -449,6 +449,13 @@ class SkinModel(_Layer):
         vertex every substep. The binding then stays within ``rebind_tolerance · sqrt(2 A)`` of the
         closest point of its triangle's plane, which moves the skin off the target by at most that times
         ``sin θ``, θ the tilt between the target's Phong and face normals (docs/skin.md).
+    active : (T,) bool or None
+        Activity mask over the skin triangles. Only active triangles are assembled (membrane forces,
+        step size, rest retargeting and stretch measures act on them; ``State.rest`` holds the active
+        triangles' rest matrices only, in their order). Every vertex of an inactive triangle is
+        *held*: it sits on its home point on the target (the skin with no sliding) with the home
+        point's velocity, at no other cost; a vertex an active triangle shares with an inactive one is
+        held too, so it holds the active region like a flesh attachment. ``None``: all active.
 
     Bad input raises :class:`~skinsim.mesh.MeshError` (skin mesh: zero-area, duplicate or non-manifold
     triangles, unreferenced or coincident vertices, named by id) or :class:`ModelError`.
@@ -472,6 +479,7 @@ class SkinModel(_Layer):
     max_strain_step: float = 0.02
     max_binding_distance: float | None = None
     rebind_tolerance: float = 0.01
+    active: np.ndarray | None = None
     backend: str = "auto"
 
     def __post_init__(self):
@@ -499,22 +507,31 @@ class SkinModel(_Layer):
             raise ModelError(f"max_binding_distance: must be > 0 (m), got {self.max_binding_distance}")
         self.max_binding_distance = float(self.max_binding_distance)
 
+        self._set_active(N, T)
+
         from .mapping import rest_matrices_tri
 
         self.rest0, _ = rest_matrices_tri(self.points, self.triangles)
         from .mapping import surface_basis
 
-        self.assembler = FusedAssembler(surface_basis(self.points, self.triangles, self.rest0, intorder=1),
-                                        self.materials, self.element_material, Dm=self.rest0, backend=self.backend,
+        if self._masked:
+            self._tris_active = np.ascontiguousarray(self.triangles[:, self.active])
+            self._rest0_active = np.ascontiguousarray(self.rest0[:, :, self.active])
+            material_active = self.element_material[self.active]
+        else:  # the arrays themselves, so that no mask is bit for bit the model it always was
+            self._tris_active, self._rest0_active, material_active = self.triangles, self.rest0, self.element_material
+        self.assembler = FusedAssembler(surface_basis(self.points, self._tris_active, self._rest0_active, intorder=1),
+                                        self.materials, material_active, Dm=self._rest0_active, backend=self.backend,
                                         warm_start=False)
         areal = np.array([m.areal_density for m in self.materials])[self.element_material]
-        self.element_density = areal
+        self.element_density = areal[self.active] if self._masked else areal
         areas = 0.5 * np.abs(self.rest0[0, 0] * self.rest0[1, 1] - self.rest0[0, 1] * self.rest0[1, 0])
+        # The lumped mass of the whole sheet: a free vertex's triangles are all active, so its mass is
+        # the active set's; a held vertex's mass only weighs its (prescribed) motion in the reports.
         self.mass = np.bincount(self.triangles.ravel(), weights=np.repeat(
             (areal * areas / 3.0)[None, :], 3, axis=0).ravel(), minlength=N)
         if (self.mass <= 0).any():
             raise ModelError(f"points: vertices {np.flatnonzero(self.mass <= 0)[:10].tolist()} belong to no triangle")
-        self.free = np.ones(N, bool)
         self.element_size = self.assembler.min_heights()
         self.neighborhoods = k_ring_triangles(self.target_triangles, int(self.rings), self.target_rest.shape[1])
         a, b, c = (self.target_rest[:, self.target_triangles[i]] for i in range(3))
@@ -523,6 +540,47 @@ class SkinModel(_Layer):
         # The home (corresponding) point of each vertex: its binding in the rest pose, fixed for the run.
         self.home = self._bind(self.target_rest, "on the target's rest surface")
         self._home_corners = np.take(self.target_triangles, self.home.triangle, axis=1)
+        held = self.held_vertices
+        self._held_corners = np.ascontiguousarray(self._home_corners[:, held])
+        self._held_bary = np.ascontiguousarray(self.home.bary[:, held])
+        self._free_corners = np.ascontiguousarray(self._home_corners[:, self.free_vertices])
+        self._free_bary = np.ascontiguousarray(self.home.bary[:, self.free_vertices])
+        # retargeting reads the home points of the active triangles' vertices only
+        used, local = np.unique(self._tris_active, return_inverse=True)
+        self._active_tri_corners = np.ascontiguousarray(self._home_corners[:, used])
+        self._active_tri_bary = np.ascontiguousarray(self.home.bary[:, used])
+        self._tris_active_local = np.ascontiguousarray(local.reshape(self._tris_active.shape))
+
+    def _set_active(self, N: int, T: int) -> None:
+        """Validate the activity mask; the free and the held vertices (see the class docstring)."""
+        if self.active is None:
+            active = np.ones(T, bool)
+        else:
+            active = np.asarray(self.active)
+            if active.dtype != bool:
+                raise ModelError(f"active: expected a boolean array of shape ({T},) (one value per skin "
+                                 f"triangle), got dtype {active.dtype}")
+            if active.shape != (T,):
+                raise ModelError(f"active: expected a boolean array of shape ({T},) (one value per skin "
+                                 f"triangle), got shape {active.shape}")
+            if not active.any():
+                raise ModelError("active: no skin triangle is active; leave a skin with nothing to simulate "
+                                 "out of the scene")
+            active = active.copy()
+        self.active = active
+        self._masked = not bool(active.all())
+        self.n_active_elements = int(active.sum())
+        # Every vertex of an inactive triangle is held on its home point; where an active triangle
+        # shares it, it holds the active region (a boundary condition, as flesh attachments are).
+        free = np.zeros(N, bool)
+        free[self.triangles[:, active].ravel()] = True
+        free[self.triangles[:, ~active].ravel()] = False
+        #: (N,) bool: vertices simulated (in active triangles only)
+        self.free = free
+        #: (N,) bool: vertices held on their home points (in an inactive triangle)
+        self.held = ~free
+        self.free_vertices = np.flatnonzero(free)
+        self.held_vertices = np.flatnonzero(~free)
 
     def _validate_meshes(self) -> None:
         """Reject a skin mesh the membrane cannot use, and a target that would fail later (ids named)."""
@@ -574,10 +632,39 @@ class SkinModel(_Layer):
         return self.triangles.shape[1]
 
     def initial_state(self, target_points: np.ndarray, t0: float = 0.0) -> State:
-        """The skin starts at its rest positions, bound globally to the target's closest points."""
-        binding = self._bind(np.asarray(target_points, dtype=np.float64), f"on the target at t = {t0:g} s")
-        return State(t=float(t0), x=self.points.copy(), v=np.zeros_like(self.points), rest=self.rest0.copy(),
+        """The skin starts at its rest positions, bound globally to the target's closest points.
+
+        With an activity mask the held vertices start on their home points, bound there, and ``rest``
+        holds the active triangles' rest matrices only.
+        """
+        target_points = np.asarray(target_points, dtype=np.float64)
+        binding = self._bind(target_points, f"on the target at t = {t0:g} s")
+        x = self.points.copy()
+        if self._masked:  # held vertices start on their home points, bound there
+            x[:, self.held_vertices] = _at_corners(target_points, self._held_corners, self._held_bary)
+            binding = self._hold_binding(binding)
+        return State(t=float(t0), x=x, v=np.zeros_like(self.points), rest=self._rest0_active.copy(),
                      binding=binding)
+
+    def _hold_binding(self, binding: Binding) -> Binding:
+        """``binding`` with every held vertex bound to its home point (where it is)."""
+        tri, bary = binding.triangle.copy(), binding.bary.copy()
+        held = self.held_vertices
+        tri[held] = self.home.triangle[held]
+        bary[:, held] = self._held_bary
+        return Binding(tri, bary)
+
+    def apply_attachments(self, x: np.ndarray, v: np.ndarray, control: Control) -> None:
+        """Held vertices (those of inactive triangles) take their home point's position and velocity (in place).
+
+        Nothing to do without an activity mask.
+        """
+        if not self._masked:
+            return
+        P, V = control.target_points, control.target_velocities
+        both = _at_corners(np.concatenate([P, V]), self._held_corners, self._held_bary)
+        a, va = np.split(both, 2)
+        _tracking.apply_attachments(x, v, self.held_vertices, a, va)
 
     # -- tracking ----------------------------------------------------------------------------------
     def tracking_targets(self, binding: Binding, control: Control):
@@ -596,12 +683,36 @@ class SkinModel(_Layer):
         return _at_corners(target_points, self._home_corners, self.home.bary)
 
     def tracking_passes(self, x, v, binding: Binding, control: Control, dt: float) -> np.ndarray:
-        """The implicit normal pass, then the implicit tangential pass (DESIGN.md 2.5): no linear system."""
+        """The implicit normal pass, then the implicit tangential pass (DESIGN.md 2.5): no linear system.
+
+        With an activity mask only the free vertices are passed (the held ones keep ``v``; the substep's
+        end puts them on their home points).
+        """
+        if self._masked:
+            return self._tracking_passes_free(x, v, binding, control, dt)
         p, vp, n, a, va = self.tracking_targets(binding, control)
         m = self.mass
         v = _tracking.normal_pass(x, v, m, p, vp, n, self.k_n * m, self.c_n * m, dt)
         v = _tracking.tangential_pass(x, v, m, a, va, n, self.k_t * m, self.c_t * m, dt)
         return v
+
+    def _tracking_passes_free(self, x, v, binding: Binding, control: Control, dt: float) -> np.ndarray:
+        """The two passes on the free vertices only (the same per-vertex arithmetic)."""
+        idx = self.free_vertices
+        P, V, tris = control.target_points, control.target_velocities, self.target_triangles
+        vn = vertex_normals(P, tris)
+        sub = Binding(np.take(binding.triangle, idx), np.take(binding.bary, idx, axis=1))
+        both = np.concatenate([P, V])
+        p, vp = np.split(_at_corners(both, np.take(tris, sub.triangle, axis=1), sub.bary), 2)
+        n = phong_normals(P, tris, sub, vertex_normals=vn)
+        a, va = np.split(_at_corners(both, self._free_corners, self._free_bary), 2)
+        m = self.mass[idx]
+        xs, vs = np.take(x, idx, axis=1), np.take(v, idx, axis=1)
+        vs = _tracking.normal_pass(xs, vs, m, p, vp, n, self.k_n[idx] * m, self.c_n[idx] * m, dt)
+        vs = _tracking.tangential_pass(xs, vs, m, a, va, n, self.k_t[idx] * m, self.c_t[idx] * m, dt)
+        out = v.copy()
+        out[:, idx] = vs
+        return out
 
     def tracking_forces(self, x, v, binding: Binding, control: Control) -> np.ndarray:
         """The two tracking forces evaluated explicitly (the explicit integrator, for comparison)."""
@@ -623,8 +734,19 @@ class SkinModel(_Layer):
         binding (a material point of the target) unsearched. Returns a new :class:`Binding`.
         """
         keep = self.rebind_tolerance * self.target_size if self.rebind_tolerance > 0 else None
-        return rebind_local(x, control.target_points, self.target_triangles, binding, self.neighborhoods,
-                            keep_within=keep)
+        if not self._masked:
+            return rebind_local(x, control.target_points, self.target_triangles, binding, self.neighborhoods,
+                                keep_within=keep)
+        # Only the free vertices are searched; the held ones sit on their home points, bound there.
+        idx = self.free_vertices
+        new = self._hold_binding(binding)
+        if idx.size:
+            sub = rebind_local(np.take(x, idx, axis=1), control.target_points, self.target_triangles,
+                               Binding(np.take(binding.triangle, idx), np.take(binding.bary, idx, axis=1)),
+                               self.neighborhoods, keep_within=keep)
+            new.triangle[idx] = sub.triangle
+            new.bary[:, idx] = sub.bary
+        return new
 
     def retarget(self, rest: np.ndarray, control: Control, dt: float) -> np.ndarray:
         """Blend each triangle's rest metric toward the metric of its vertices' home points on the target.
@@ -635,9 +757,13 @@ class SkinModel(_Layer):
         alpha = _retarget.alpha_from_tau(dt, self.tau)
         if alpha == 0.0:  # tau = inf: a fixed rest state
             return rest.copy()
-        a = self.home_points(control.target_points)
         G = _retarget.metric(rest)
-        G_target = _retarget.target_metric(np.take(a, self.triangles, axis=1))
+        if self._masked:
+            a = _at_corners(control.target_points, self._active_tri_corners, self._active_tri_bary)
+            G_target = _retarget.target_metric(np.take(a, self._tris_active_local, axis=1))
+        else:
+            a = self.home_points(control.target_points)
+            G_target = _retarget.target_metric(np.take(a, self.triangles, axis=1))
         return _retarget.dm_from_metric(_retarget.retarget_metric(G, G_target, alpha))
 
     def measures(self, state: State, control: Control | None = None) -> dict:
@@ -646,12 +772,13 @@ class SkinModel(_Layer):
         With a ``control``: ``normal_offset_max``/``_rms`` (m, ``|n·(x − p)|``), ``sliding_max`` (m,
         ``|T (x − a)|``), ``inverted_elements`` (skin triangles whose normal points against the target's
         Phong normal at their vertices' bindings) and ``min_J`` (area ratio vs the rest, negative where
-        inverted).
+        inverted). Stretches and inversions are over the active triangles; the tracking errors over every
+        vertex (a held vertex, on its home point, counts 0).
         """
         self.assembler.set_rest(state.rest)
         F = self.assembler.deformation_gradient(state.x)
         S = np.linalg.svd(np.moveaxis(F, -1, 0), compute_uv=False)
-        self.assembler.set_rest(self.rest0)
+        self.assembler.set_rest(self._rest0_active)
         F0 = self.assembler.deformation_gradient(state.x)
         S0 = np.linalg.svd(np.moveaxis(F0, -1, 0), compute_uv=False)
         out = {"max_stretch": float(S.max()), "min_stretch": float(S.min()),
@@ -665,9 +792,10 @@ class SkinModel(_Layer):
             out["normal_offset_max"] = float(np.abs(off).max())
             out["normal_offset_rms"] = float(np.sqrt(np.mean(off ** 2)))
             out["sliding_max"] = float(np.sqrt(np.einsum("in,in->n", slide, slide)).max())
-            x0, x1, x2 = (state.x[:, self.triangles[i]] for i in range(3))
+            tris = self._tris_active
+            x0, x1, x2 = (state.x[:, tris[i]] for i in range(3))
             skin_normal = np.cross(x1 - x0, x2 - x0, axis=0)
-            target_normal = n[:, self.triangles[0]] + n[:, self.triangles[1]] + n[:, self.triangles[2]]
+            target_normal = n[:, tris[0]] + n[:, tris[1]] + n[:, tris[2]]
             orientation = np.sign(np.einsum("in,in->n", skin_normal, target_normal))
             out["inverted_elements"] = int((orientation <= 0).sum())
             out["min_J"] = float((S[:, 0] * S[:, 1] * np.where(orientation > 0, 1.0, -1.0)).min())

@@ -34,7 +34,8 @@ skin point data                   ``velocity`` (3, N) m/s; ``tracking_offset`` =
                                   the binding point); ``normal_offset`` = n·(x − p) (N,) m;
                                   ``sliding_distance`` = |T(x − a)| (N,) m (a the home point)
 skin cell data                    ``principal_stretches`` (2, T); ``J`` (T,) (area ratio);
-                                  ``stretch_excess`` (T,)
+                                  ``stretch_excess`` (T,). Inactive triangles (``SkinModel(active=)``)
+                                  are held on the target: stretches 1, J 1, excess 0.
 =====================  ========  =================================================================
 
 Snapshots are framed by ``scene.meta``: ``camera`` = (position, focal point, up) in m, or
@@ -309,12 +310,18 @@ def layer_fields(scene: Scene, frame: Frame, layer: str) -> tuple[dict, dict]:
     offset = state.x - p
     slide = state.x - a
     slide = slide - np.einsum("in,in->n", n, slide) * n
-    S = _stretches(state.x, model.triangles, state.rest)
+    if model.n_active_elements == model.n_elements:
+        S = _stretches(state.x, model.triangles, state.rest)
+        excess = _excess(S, _thresholds(model))
+    else:  # the rest state holds the active triangles only; inactive ones are on the target
+        S = np.ones((2, model.n_elements))
+        S[:, model.active] = _stretches(state.x, model.triangles[:, model.active], state.rest)
+        excess = np.zeros(model.n_elements)
+        excess[model.active] = _excess(S[:, model.active], _thresholds(model)[model.active])
     point = {"velocity": state.v, "tracking_offset": offset,
              "normal_offset": np.einsum("in,in->n", n, offset),
              "sliding_distance": np.sqrt(np.einsum("in,in->n", slide, slide))}
-    cell = {"principal_stretches": S, "J": np.prod(S, axis=0),
-            "stretch_excess": _excess(S, _thresholds(model))}
+    cell = {"principal_stretches": S, "J": np.prod(S, axis=0), "stretch_excess": excess}
     return point, cell
 
 
@@ -642,7 +649,7 @@ def _frame_stats(scene: Scene, frame: Frame, wall: float) -> dict:
         err = np.abs(frame.flesh.x[:, nodes] - frame.flesh_control.x_anim[:, nodes])
         stats["flesh"]["attachment_error"] = float(err.max(initial=0.0))
     if frame.skin is not None and "skin" in stats:
-        stats["skin"].setdefault("active_elements", scene.skin.n_elements)
+        stats["skin"].setdefault("active_elements", scene.skin.n_active_elements)
     return stats
 
 

@@ -250,7 +250,7 @@ def simulate(scene: Scene, integrator: str | None = None, frames: int | None = N
             kstats.update(scene.skin.measures(skin.current, skin_control))
             ke = scene.skin.kinetic_energy(skin.current.v)
             ee = scene.skin.elastic_energy(skin.current.x, skin.current.rest)
-            kstats.update(kinetic_energy=ke, elastic_energy=ee)
+            kstats.update(kinetic_energy=ke, elastic_energy=ee, active_elements=scene.skin.n_active_elements)
             timers["skin"] = time.perf_counter() - t_skin
             if "skin" not in energy_bound:
                 energy_bound["skin"] = 1e6 * max(1.0, ke + ee)

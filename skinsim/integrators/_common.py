@@ -12,11 +12,14 @@ def finish(model, state_in: State, state_out: State, control: Control, dt: float
            x_new: np.ndarray, v_new: np.ndarray) -> None:
     """Attachments, rest retargeting and (skin) rebinding, then write the substep into ``state_out``.
 
+    Attachments: the flesh's kinematic nodes onto the animation, the skin's held vertices (those of
+    inactive triangles) onto their home points on the target.
+
     Rest retargeting and rebinding come after the material and tracking updates of the substep
     (DESIGN.md 2.6, step 3).
     """
+    model.apply_attachments(x_new, v_new, control)  # skin: held vertices onto their home points
     if isinstance(model, FleshModel):
-        model.apply_attachments(x_new, v_new, control)
         binding = None
     else:
         binding = model.rebind(x_new, state_in.binding, control)

@@ -5,9 +5,10 @@ Backward Euler as a minimization: with ``x̃ = x + dt v`` the next positions min
     Φ(y) = ½ ‖y − x̃‖²_M / dt² + E(y) + ½ (y − x − dt v_ref)ᵀ (α M + β K₀) (y − x − dt v_ref) / dt
            [+ skin: ½ Σ k_n m (n·(y − p⁺))² + ½ Σ k_t m |T(y − a⁺)|² and their damping]
 
-(kinematic flesh nodes fixed to the animation), by projected Newton with a backtracking (Armijo) line
-search; each Newton system ``H d = −∇Φ`` with ``H = M/dt² + K_proj(y) + …`` is solved with Jacobi-CG,
-smoothed-aggregation AMG (pyamg, rigid-body modes) or a sparse direct solve. It is stable at any step
+(kinematic flesh nodes fixed to the animation, held skin vertices to their home points), by projected
+Newton with a backtracking (Armijo) line search; each Newton system ``H d = −∇Φ`` with
+``H = M/dt² + K_proj(y) + …`` is solved with Jacobi-CG, smoothed-aggregation AMG (pyamg, rigid-body
+modes) or a sparse direct solve. It is stable at any step
 but damps the ballistic motion: that difference is what the stability study shows.
 """
 
@@ -117,7 +118,9 @@ def step(model, state_in: State, state_out: State, control: Control, dt: float, 
         y[:, fixed] = control.x_anim[:, fixed]
         track = None
     else:
-        fixed = np.zeros(model.n_points, bool)
+        fixed = model.held  # vertices of inactive triangles: on their home points (none without a mask)
+        if fixed.any():
+            y[:, fixed] = model.home_points(control.target_points)[:, fixed]
         track = _tracking_terms(model, state_in, control, dt)
     free_dofs = asm.to_dofs(np.broadcast_to(~fixed, x.shape).astype(float)) > 0.5
 
