@@ -454,7 +454,8 @@ def flesh_maps(tets: np.ndarray, materials, element_material=None, stiffness=Non
 
 def skin_maps(triangles: np.ndarray, materials, element_material=None, stiffness=None,
               normal_stiffness=None, tangential_stiffness=None, normal_damping=None,
-              tangential_damping=None, n_points: Optional[int] = None, levels: int = 8) -> dict:
+              tangential_damping=None, n_points: Optional[int] = None, levels: int = 8,
+              active=None, active_vertices=None) -> dict:
     """Region maps as :class:`~skinsim.model.SkinModel` keyword arguments.
 
     ``stiffness`` (T,) > 0 scales the membrane's Young's modulus per triangle (quantized as in
@@ -462,6 +463,12 @@ def skin_maps(triangles: np.ndarray, materials, element_material=None, stiffness
     ``normal_damping`` / ``tangential_damping`` (c_n, c_t, 1/s) are per-vertex maps (N,), per unit
     mass: a lower k_t slides more (the sliding response, simulated), a higher k_n holds the profile
     tighter. ``n_points`` defaults to the largest vertex id + 1.
+
+    Activity: ``active`` (T,) bool per triangle, or ``active_vertices`` (N,) bool from a painted vertex
+    mask. From vertices a triangle is active when all three of its vertices are
+    (``~active_from_nodes(~active_vertices, triangles)``): every vertex marked inactive is then in an
+    inactive triangle and follows its home point exactly; the marked vertices on the edge of the region
+    are held too (they hold the active region), the ones inside it slide.
     """
     triangles = np.asarray(triangles)
     if triangles.ndim != 2 or triangles.shape[0] != 3:
@@ -481,6 +488,16 @@ def skin_maps(triangles: np.ndarray, materials, element_material=None, stiffness
                             ("tangential_damping", tangential_damping, False)):
         if value is not None:
             out[key] = check_map(value, N, key, what="skin vertices", allow_inf=inf)
+    if active is not None and active_vertices is not None:
+        raise MapError("active, active_vertices: give the activity per triangle or per vertex, not both")
+    if active is not None:
+        out["active"] = _bool_mask(active, T, "active", "skin triangles")
+    if active_vertices is not None:
+        marks = _bool_mask(active_vertices, N, "active_vertices", "skin vertices")
+        out["active"] = ~active_from_nodes(~marks, triangles)
+    if "active" in out and not out["active"].any():
+        raise MapError("active: no skin triangle is active; leave a skin with nothing to simulate out of "
+                       "the scene")
     return out
 
 

@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from skinsim import artdirect as ad
 from skinsim.integrators import explicit
 from skinsim.model import ModelError, SkinModel
 from skinsim.runner import layer_fields
@@ -138,6 +139,26 @@ def test_bad_activity_masks_name_active():
                          (np.zeros(T, bool), "active: no skin triangle is active")):
         with pytest.raises(ModelError, match=message):
             SkinModel(active=bad, **kw)
+
+
+def test_skin_maps_activity_from_painted_vertices():
+    model = slide_scene(frames=1).skin
+    tris, N = model.triangles, model.n_points
+    marks = model.points[0] > 0.0                         # paint the half x > 0 active
+    kw = ad.skin_maps(tris, model.materials, active_vertices=marks)
+    assert np.array_equal(kw["active"], marks[tris].all(axis=0))
+    kw_model = {f.name: getattr(model, f.name) for f in dataclasses.fields(model) if f.name != "active"}
+    painted = SkinModel(**{**kw_model, "active": kw["active"]})
+    assert np.all(painted.held[~marks])                   # every vertex marked inactive is held
+    assert painted.free.any() and np.all(marks[painted.free])
+    np.testing.assert_array_equal(ad.skin_maps(tris, model.materials, active=kw["active"].astype(int))["active"],
+                                  kw["active"])
+    with pytest.raises(ad.MapError, match="active, active_vertices"):
+        ad.skin_maps(tris, model.materials, active=kw["active"], active_vertices=marks)
+    with pytest.raises(ad.MapError, match="active: no skin triangle is active"):
+        ad.skin_maps(tris, model.materials, active_vertices=np.zeros(N, bool))
+    with pytest.raises(ad.MapError, match="active_vertices: expected %d values" % N):
+        ad.skin_maps(tris, model.materials, active_vertices=np.ones(N + 1, bool), n_points=N)
 
 
 @pytest.mark.parametrize("which", ["x > 0", "x < 0"])
