@@ -401,6 +401,27 @@ def _limb_frames(speed: float) -> int:
     return int(math.ceil(1.3 * 0.35 / speed * 24.0)) + 2
 
 
+def _skin_stability(speeds: tuple, ratios: Sequence[float]) -> "StabilityStudy":
+    """The skin study: skin_slide's soft sheet at ``speeds``, step caps at ``ratios`` of the
+    explicit tracking limit (and a whole frame), hybrid against explicit tracking."""
+    return StabilityStudy("skin_slide", "skin_slide", "skin", speeds, ("biphasic", "corotated"),
+                          _skin_caps(ratios), stretch_bound=1.25,
+                          fixed={"resolution": "coarse", **_SKIN_STAB}, max_substeps=1500,
+                          explicit_limit=_SKIN_LIMIT,
+                          note="over-stretched: above 1 + εc + w + 0.05 = 1.25; diverged includes "
+                               "more than 1500 substeps in a frame (the step collapsed)")
+
+
+#: The flesh study on the jiggling limb (the same in the quick and the full bench).
+_LIMB_STABILITY = StabilityStudy(
+    "jiggle_limb", "jiggle_limb", "flesh", tuple((s, _limb_frames(s)) for s in (1.0, 2.0, 4.0)),
+    ("corotated", "biphasic", "biphasic_snh"),
+    (("hybrid", None), ("implicit", FRAME / 16), ("implicit", None)),
+    stretch_bound=2.0, fixed={"resolution": "coarse", "stiffening": 50.0}, max_substeps=5000,
+    note="over-stretched: a principal stretch above 2 (the flesh twice its animated length); "
+         "stiff phase 50× the soft one")
+
+
 QUICK = {
     "speed": (
         SpeedStudy("plucked_limb", "skinsim.bench:PluckedLimb", "flesh", 12,
@@ -422,20 +443,8 @@ QUICK = {
                    reference=("hybrid", 1.0e-4), note="reference: hybrid at dt_max 0.1 ms"),
     ),
     "stability": (
-        StabilityStudy("skin_slide", "skin_slide", "skin", ((1.0, 6), (4.0, 6)),
-                       ("biphasic", "corotated"), _skin_caps((0.6, 0.9, 1.4, 2.2)),
-                       stretch_bound=1.25, fixed={"resolution": "coarse", **_SKIN_STAB},
-                       max_substeps=1500, explicit_limit=_SKIN_LIMIT,
-                       note="over-stretched: above 1 + εc + w + 0.05 = 1.25; diverged includes "
-                            "more than 1500 substeps in a frame (the step collapsed)"),
-        StabilityStudy("jiggle_limb", "jiggle_limb", "flesh",
-                       tuple((s, _limb_frames(s)) for s in (1.0, 2.0, 4.0)),
-                       ("corotated", "biphasic", "biphasic_snh"),
-                       (("hybrid", None), ("implicit", FRAME / 16), ("implicit", None)),
-                       stretch_bound=2.0, fixed={"resolution": "coarse", "stiffening": 50.0},
-                       max_substeps=5000,
-                       note="over-stretched: a principal stretch above 2 (the flesh twice its "
-                            "animated length); stiff phase 50× the soft one"),
+        _skin_stability(((1.0, 6), (4.0, 6)), (0.6, 0.9, 1.4, 2.2)),
+        _LIMB_STABILITY,
     ),
 }
 
@@ -477,20 +486,8 @@ FULL = {
                         "at dt_max 0.05 ms (its own step is ~0.2 ms here)"),
     ),
     "stability": (
-        StabilityStudy("skin_slide", "skin_slide", "skin", ((1.0, 6), (2.0, 6), (4.0, 6)),
-                       ("biphasic", "corotated"), _skin_caps((0.5, 0.7, 0.9, 1.1, 1.4, 2.2)),
-                       stretch_bound=1.25, fixed={"resolution": "coarse", **_SKIN_STAB},
-                       max_substeps=1500, explicit_limit=_SKIN_LIMIT,
-                       note="over-stretched: above 1 + εc + w + 0.05 = 1.25; diverged includes "
-                            "more than 1500 substeps in a frame (the step collapsed)"),
-        StabilityStudy("jiggle_limb", "jiggle_limb", "flesh",
-                       tuple((s, _limb_frames(s)) for s in (1.0, 2.0, 4.0)),
-                       ("corotated", "biphasic", "biphasic_snh"),
-                       (("hybrid", None), ("implicit", FRAME / 16), ("implicit", None)),
-                       stretch_bound=2.0, fixed={"resolution": "coarse", "stiffening": 50.0},
-                       max_substeps=5000,
-                       note="over-stretched: a principal stretch above 2 (the flesh twice its "
-                            "animated length); stiff phase 50× the soft one"),
+        _skin_stability(((1.0, 6), (2.0, 6), (4.0, 6)), (0.5, 0.7, 0.9, 1.1, 1.4, 2.2)),
+        _LIMB_STABILITY,
         StabilityStudy("flagship", "flagship", "flesh",
                        ((1.0, 66), (2.0, 33), (4.0, 17)),
                        ("corotated", "biphasic", "biphasic_snh"),
