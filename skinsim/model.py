@@ -456,6 +456,13 @@ class SkinModel(_Layer):
         *held*: it sits on its home point on the target (the skin with no sliding) with the home
         point's velocity, at no other cost; a vertex an active triangle shares with an inactive one is
         held too, so it holds the active region like a flesh attachment. ``None``: all active.
+    bending_stiffness : N·m
+        Flexural rigidity ``D = E t³ / (12 (1 − ν²))`` of an optional discrete-shell hinge bending energy
+        over the interior edges of the active triangles (:mod:`skinsim.bending`; rest angles from the bind
+        pose). ``0`` (default): no bending, and nothing else changes. When > 0 the bending force joins
+        :meth:`elastic_force` (hybrid and explicit) and ``stable_dt`` adds its explicit bound
+        ``cfl · 2 / sqrt(λ)`` (``cfl · sqrt(2/27) h² sqrt(ρt / D)`` on an equilateral mesh of height h); the implicit
+        integrator adds its energy, gradient and projected Hessian.
 
     Bad input raises :class:`~skinsim.mesh.MeshError` (skin mesh: zero-area, duplicate or non-manifold
     triangles, unreferenced or coincident vertices, named by id) or :class:`ModelError`.
@@ -481,6 +488,7 @@ class SkinModel(_Layer):
     rebind_tolerance: float = 0.01
     active: np.ndarray | None = None
     backend: str = "auto"
+    bending_stiffness: float = 0.0
 
     def __post_init__(self):
         self.points = np.ascontiguousarray(self.points, dtype=np.float64)
@@ -550,6 +558,48 @@ class SkinModel(_Layer):
         self._active_tri_corners = np.ascontiguousarray(self._home_corners[:, used])
         self._active_tri_bary = np.ascontiguousarray(self.home.bary[:, used])
         self._tris_active_local = np.ascontiguousarray(local.reshape(self._tris_active.shape))
+        if not (np.isfinite(self.bending_stiffness) and self.bending_stiffness >= 0):
+            raise ModelError(f"bending_stiffness: must be finite and >= 0 (N·m), got {self.bending_stiffness}")
+        #: the hinge bending energy (:class:`~skinsim.bending.HingeBending`), None when bending_stiffness = 0
+        self.bending = None
+        if self.bending_stiffness > 0:
+            from .bending import HingeBending
+
+            self.bending = HingeBending(self.points, self._tris_active, float(self.bending_stiffness))
+        self._bending_cache = None
+
+    # -- bending (only when bending_stiffness > 0) -------------------------------------------------
+    def _bending_terms(self, x: np.ndarray):
+        cached = self._bending_cache
+        if cached is not None and cached[0] is x:
+            return cached[1]
+        terms = self.bending.terms(x)
+        self._bending_cache = (x, terms)
+        return terms
+
+    def elastic_force(self, x: np.ndarray, rest: np.ndarray) -> np.ndarray:
+        """Membrane force (and, with ``bending_stiffness`` > 0, the bending force) at x, (3, N) N."""
+        f = _Layer.elastic_force(self, x, rest)
+        if self.bending is None:
+            return f
+        return f + self.bending.force_from_terms(*self._bending_terms(x))
+
+    def elastic_energy(self, x: np.ndarray, rest: np.ndarray) -> float:
+        """Membrane energy about ``rest`` (plus the bending energy when on), J."""
+        e = _Layer.elastic_energy(self, x, rest)
+        if self.bending is None:
+            return e
+        return e + self.bending.energy(x)
+
+    def stable_dt(self, x: np.ndarray, v: np.ndarray, rest: np.ndarray) -> tuple[float, dict]:
+        """The membrane's step (:meth:`_Layer.stable_dt`), and with bending its bound ``cfl · 2/sqrt(λ)``."""
+        dt, info = _Layer.stable_dt(self, x, v, rest)
+        if self.bending is None:
+            return dt, info
+        _, g = self._bending_terms(x)
+        dt_bend = self.cfl * self.bending.stable_dt(x, self.element_density, g=g)
+        info["dt_bending"] = float(dt_bend)
+        return float(min(dt, dt_bend)), info
 
     def _set_active(self, N: int, T: int) -> None:
         """Validate the activity mask; the free and the held vertices (see the class docstring)."""

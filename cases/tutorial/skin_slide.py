@@ -57,6 +57,8 @@ Symbols
     ``twist``              wrist twist amplitude relative to the elbow          rad
     ``bulge``              relative radius increase at the bulge's centre       1
     ``speed``              cycles of twist-and-relax per second                 1/s
+    ``bending_stiffness``  flexural rigidity D of the optional hinge bending    N·m
+                           (0: off; docs/skin.md, "Bending")
     ``integrator``         hybrid | implicit | explicit
     =====================  ===================================================  ========
 """
@@ -103,6 +105,7 @@ class Params:
     twist: float = 0.8
     bulge: float = 0.15
     speed: float = 1.0
+    bending_stiffness: float = 0.0
     integrator: str = "hybrid"
 
 
@@ -156,7 +159,7 @@ def build(params: Params = Params()) -> Scene:
                       target_triangles=target.triangles, target_rest=target.points,
                       normal_stiffness=p.k_n, tangential_stiffness=p.k_t, normal_damping=p.c_n,
                       tangential_damping=p.c_t, tau=p.tau, rings=p.rings,
-                      rebind_tolerance=p.rebind_tolerance)
+                      rebind_tolerance=p.rebind_tolerance, bending_stiffness=p.bending_stiffness)
     edge = min(2.0 * np.pi * p.radius / around, p.length / along)
     return Scene(name="skin_slide", fps=p.fps, frames=p.frames, skin=model,
                  skin_target=target_motion(target.points, p), integrator=p.integrator, params=p,

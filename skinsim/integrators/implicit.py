@@ -122,6 +122,7 @@ def step(model, state_in: State, state_out: State, control: Control, dt: float, 
         if fixed.any():
             y[:, fixed] = model.home_points(control.target_points)[:, fixed]
         track = _tracking_terms(model, state_in, control, dt)
+    bending = getattr(model, "bending", None)  # SkinModel(bending_stiffness > 0) only
     free_dofs = asm.to_dofs(np.broadcast_to(~fixed, x.shape).astype(float)) > 0.5
 
     def nodal_terms(y):
@@ -162,6 +163,10 @@ def step(model, state_in: State, state_out: State, control: Control, dt: float, 
             Dd = damping_matrix @ dd
             value += 0.5 * float(dd @ Dd) / dt
             grad = grad + asm.from_dofs(Dd) / dt
+        if bending is not None:
+            e_bend, g_bend = bending.energy_gradient(y)
+            value += e_bend
+            grad = grad + g_bend
         return value, grad, blocks
 
     value, grad, blocks = objective(y)
@@ -185,6 +190,8 @@ def step(model, state_in: State, state_out: State, control: Control, dt: float, 
         H = asm.tangent(y, project=True) + block_matrix(blocks)
         if damping_matrix is not None:
             H = H + damping_matrix / dt
+        if bending is not None:
+            H = H + bending.hessian(y, project=True)
         H = H.tocsr()[free_dofs][:, free_dofs]
         d_free, solved = _solve(H, -g, settings, modes)
         linear_failures += not solved
