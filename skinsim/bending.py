@@ -29,6 +29,11 @@ import scipy.sparse as sp
 
 from .mesh import edges
 
+try:  # the approved accelerator; the numpy path gives the same numbers to round-off
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+
 __all__ = ["HingeBending", "interior_hinges"]
 
 
@@ -84,6 +89,75 @@ def _angle_terms(X):
     s = np.einsum("ih,ih->h", np.cross(N1, N2, axis=0), e) / L
     c = np.einsum("ih,ih->h", N1, N2)
     return np.arctan2(s, c), g
+
+
+def _force_kernel_py(x, hinges, weight, rest_angle, inv_m, f):
+    """The force and the step bound's ``max_e λ_e`` in one pass over the hinges (compiled below).
+
+    The same arithmetic as :func:`_angle_terms` and :meth:`HingeBending.force_from_terms`, per hinge;
+    ``inv_m`` (3, H): 1 / the hinge's mass shares of its edge, x2 and x3 (zeros: no bound).
+    """
+    lam_max = 0.0
+    for h in range(hinges.shape[1]):
+        i0, i1, i2, i3 = hinges[0, h], hinges[1, h], hinges[2, h], hinges[3, h]
+        e0 = x[0, i1] - x[0, i0]
+        e1 = x[1, i1] - x[1, i0]
+        e2 = x[2, i1] - x[2, i0]
+        a0 = x[0, i2] - x[0, i0]
+        a1 = x[1, i2] - x[1, i0]
+        a2 = x[2, i2] - x[2, i0]
+        b0 = x[0, i3] - x[0, i0]
+        b1 = x[1, i3] - x[1, i0]
+        b2 = x[2, i3] - x[2, i0]
+        L2 = e0 * e0 + e1 * e1 + e2 * e2
+        L = np.sqrt(L2)
+        n10 = e1 * a2 - e2 * a1  # N1 = e × a
+        n11 = e2 * a0 - e0 * a2
+        n12 = e0 * a1 - e1 * a0
+        n20 = b1 * e2 - b2 * e1  # N2 = b × e
+        n21 = b2 * e0 - b0 * e2
+        n22 = b0 * e1 - b1 * e0
+        q1 = L / (n10 * n10 + n11 * n11 + n12 * n12)
+        q2 = L / (n20 * n20 + n21 * n21 + n22 * n22)
+        t1 = (a0 * e0 + a1 * e1 + a2 * e2) / L2
+        t2 = (b0 * e0 + b1 * e1 + b2 * e2) / L2
+        c0 = n11 * n22 - n12 * n21
+        c1 = n12 * n20 - n10 * n22
+        c2 = n10 * n21 - n11 * n20
+        sn = (c0 * e0 + c1 * e1 + c2 * e2) / L
+        cs = n10 * n20 + n11 * n21 + n12 * n22
+        d = np.arctan2(sn, cs) - rest_angle[h]
+        s = -2.0 * weight[h] * d
+        u10, u11, u12 = q1 * n10, q1 * n11, q1 * n12
+        u20, u21, u22 = q2 * n20, q2 * n21, q2 * n22
+        g00 = (1.0 - t1) * u10 + (1.0 - t2) * u20
+        g01 = (1.0 - t1) * u11 + (1.0 - t2) * u21
+        g02 = (1.0 - t1) * u12 + (1.0 - t2) * u22
+        g10 = t1 * u10 + t2 * u20
+        g11 = t1 * u11 + t2 * u21
+        g12 = t1 * u12 + t2 * u22
+        f[0, i0] += s * g00
+        f[1, i0] += s * g01
+        f[2, i0] += s * g02
+        f[0, i1] += s * g10
+        f[1, i1] += s * g11
+        f[2, i1] += s * g12
+        f[0, i2] -= s * u10
+        f[1, i2] -= s * u11
+        f[2, i2] -= s * u12
+        f[0, i3] -= s * u20
+        f[1, i3] -= s * u21
+        f[2, i3] -= s * u22
+        lam = 2.0 * weight[h] * (((g00 * g00 + g01 * g01 + g02 * g02) + (g10 * g10 + g11 * g11 + g12 * g12))
+                                 * inv_m[0, h] + (u10 * u10 + u11 * u11 + u12 * u12) * inv_m[1, h]
+                                 + (u20 * u20 + u21 * u21 + u22 * u22) * inv_m[2, h])
+        if lam > lam_max:
+            lam_max = lam
+    return lam_max
+
+
+_force_kernel = (numba.njit(cache=True, nogil=True, error_model="numpy")(_force_kernel_py)
+                 if numba is not None else None)
 
 
 class HingeBending:
@@ -146,8 +220,33 @@ class HingeBending:
         return f
 
     def force(self, x: np.ndarray) -> np.ndarray:
-        """Bending force −∂E/∂x (3, N), N."""
-        return self.force_from_terms(*self.terms(x))
+        """Bending force −∂E/∂x (3, N), N (compiled when numba is available)."""
+        if _force_kernel is None or self.n_hinges == 0:
+            return self.force_from_terms(*self.terms(x))
+        f = np.zeros((3, self.n_points))
+        _force_kernel(np.ascontiguousarray(x, dtype=np.float64), self.hinges, self.weight, self.rest_angle,
+                      np.zeros((3, self.n_hinges)), f)
+        return f
+
+    def _inverse_mass_shares(self, areal_density: np.ndarray) -> np.ndarray:
+        cached = getattr(self, "_inv_m", None)
+        if cached is not None and cached[0] is areal_density:
+            return cached[1]
+        m1 = areal_density[self.faces[0]] * self.areas[self.faces[0]] / 9.0
+        m2 = areal_density[self.faces[1]] * self.areas[self.faces[1]] / 9.0
+        inv = np.ascontiguousarray(np.vstack([1.0 / (m1 + m2), 1.0 / m1, 1.0 / m2]))
+        self._inv_m = (areal_density, inv)
+        return inv
+
+    def force_and_dt(self, x: np.ndarray, areal_density: np.ndarray) -> tuple[np.ndarray, float]:
+        """The force (3, N) and :meth:`stable_dt` at x from one pass over the hinges."""
+        if _force_kernel is None or self.n_hinges == 0:
+            d, g = self.terms(x)
+            return self.force_from_terms(d, g), self.stable_dt(x, areal_density, g=g)
+        f = np.zeros((3, self.n_points))
+        lam = _force_kernel(np.ascontiguousarray(x, dtype=np.float64), self.hinges, self.weight, self.rest_angle,
+                            self._inverse_mass_shares(areal_density), f)
+        return f, (2.0 / np.sqrt(lam) if lam > 0 else np.inf)
 
     def gradient(self, x: np.ndarray) -> np.ndarray:
         return -self.force(x)

@@ -569,20 +569,21 @@ class SkinModel(_Layer):
         self._bending_cache = None
 
     # -- bending (only when bending_stiffness > 0) -------------------------------------------------
-    def _bending_terms(self, x: np.ndarray):
+    def _bending_force_dt(self, x: np.ndarray):
+        """The bending force and its explicit bound at x, once per substep (stable_dt, then the step)."""
         cached = self._bending_cache
         if cached is not None and cached[0] is x:
             return cached[1]
-        terms = self.bending.terms(x)
-        self._bending_cache = (x, terms)
-        return terms
+        out = self.bending.force_and_dt(x, self.element_density)
+        self._bending_cache = (x, out)
+        return out
 
     def elastic_force(self, x: np.ndarray, rest: np.ndarray) -> np.ndarray:
         """Membrane force (and, with ``bending_stiffness`` > 0, the bending force) at x, (3, N) N."""
         f = _Layer.elastic_force(self, x, rest)
         if self.bending is None:
             return f
-        return f + self.bending.force_from_terms(*self._bending_terms(x))
+        return f + self._bending_force_dt(x)[0]
 
     def elastic_energy(self, x: np.ndarray, rest: np.ndarray) -> float:
         """Membrane energy about ``rest`` (plus the bending energy when on), J."""
@@ -596,8 +597,7 @@ class SkinModel(_Layer):
         dt, info = _Layer.stable_dt(self, x, v, rest)
         if self.bending is None:
             return dt, info
-        _, g = self._bending_terms(x)
-        dt_bend = self.cfl * self.bending.stable_dt(x, self.element_density, g=g)
+        dt_bend = self.cfl * self._bending_force_dt(x)[1]
         info["dt_bending"] = float(dt_bend)
         return float(min(dt, dt_bend)), info
 

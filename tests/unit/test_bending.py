@@ -76,7 +76,19 @@ def test_gradient_equals_central_differences_of_the_energy():
             fd[i, n] = (bend.energy(xp) - bend.energy(xm)) / (2 * h)
     assert np.abs(g - fd).max() <= 1e-6 * np.abs(g).max()
     e, g2 = bend.energy_gradient(x)
-    assert e == bend.energy(x) and np.array_equal(g2, g)
+    assert e == bend.energy(x)
+    np.testing.assert_allclose(g2, g, rtol=0, atol=1e-12 * np.abs(g).max())
+
+
+def test_compiled_force_and_bound_equal_the_numpy_path():
+    bend, _, x = folded_mesh(5)
+    density = np.random.default_rng(5).uniform(0.5, 2.0, bend.areas.size)
+    d, g = bend.terms(x)
+    f_numpy = bend.force_from_terms(d, g)
+    f, dt = bend.force_and_dt(x, density)
+    np.testing.assert_allclose(f, f_numpy, rtol=0, atol=1e-12 * np.abs(f_numpy).max())
+    np.testing.assert_allclose(bend.force(x), f_numpy, rtol=0, atol=1e-12 * np.abs(f_numpy).max())
+    assert dt == pytest.approx(bend.stable_dt(x, density, g=g), rel=1e-12)
 
 
 def test_hessian_equals_central_differences_of_the_gradient():
