@@ -199,13 +199,16 @@ def step(model, state_in: State, state_out: State, control: Control, dt: float, 
         d[free_dofs] = d_free
         d = asm.from_dofs(d)
         slope = float(g @ d_free)
-        if not slope < 0:  # not a descent direction (inexact CG): fall back to steepest descent
+        newton = slope < 0
+        if not newton:  # not a descent direction (inexact CG): fall back to steepest descent
             d = -asm.from_dofs(np.where(free_dofs, asm.to_dofs(grad), 0.0))
             slope = -gnorm ** 2
         iterations += 1
-        if float(np.abs(d).max()) <= step_tol or -slope <= settings.roundoff * max(abs(value), 1e-300):
-            # the step is below the mesh's resolution, or its predicted decrease below the
-            # objective's roundoff: take it and stop (a line search here would compare noise)
+        if newton and (float(np.abs(d).max()) <= step_tol
+                       or -slope <= settings.roundoff * max(abs(value), 1e-300)):
+            # the Newton step is below the mesh's resolution, or its predicted decrease below the
+            # objective's roundoff: take it and stop (a line search here would compare noise).
+            # Not for the steepest-descent fallback: its length is a force, not a displacement.
             y = y + d
             converged = True
             break
