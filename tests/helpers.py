@@ -76,3 +76,18 @@ def limb_with_skin(fps, youngs_modulus, frames=3, meta=None, **skin):
     return Scene(name="two_layer", fps=params.fps, frames=frames, flesh=flesh, skin=model,
                  skin_target_nodes=surface.node_map, params=params,
                  meta={} if meta is None else meta)
+
+
+def count_element_evaluations(model) -> dict:
+    """Count the elements every assembler pass evaluates (force, F, tangent: all work goes through them)."""
+    asm, counter = model.assembler, {"elements": 0, "passes": 0}
+    for name in ("force", "deformation_gradient", "_tangent"):
+        original = getattr(asm, name)
+
+        def counted(*args, _original=original, **kwargs):
+            counter["elements"] += asm.nelems
+            counter["passes"] += 1
+            return _original(*args, **kwargs)
+
+        setattr(asm, name, counted)
+    return counter

@@ -22,7 +22,7 @@ from skinsim.model import FleshModel, SkinModel
 from skinsim.simulate import Frame, Scene, simulate
 from skinsim.state import State
 
-from helpers import limb_with_skin
+from helpers import count_element_evaluations, limb_with_skin
 
 COARSE = jiggle_limb.Params(resolution="coarse")
 
@@ -229,21 +229,6 @@ def test_skin_maps_reach_the_skin_model():
 
 # --------------------------------------------------------------------------------------------
 # activity
-
-
-def count_element_evaluations(model) -> dict:
-    """Count the elements every assembler pass evaluates (force, F, tangent: all work goes through them)."""
-    asm, counter = model.assembler, {"elements": 0, "passes": 0}
-    for name in ("force", "deformation_gradient", "_tangent"):
-        original = getattr(asm, name)
-
-        def counted(*args, _original=original, **kwargs):
-            counter["elements"] += asm.nelems
-            counter["passes"] += 1
-            return _original(*args, **kwargs)
-
-        setattr(asm, name, counted)
-    return counter
 
 
 def test_inactive_region_follows_the_animation_exactly_and_costs_nothing():

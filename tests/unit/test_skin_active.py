@@ -14,22 +14,9 @@ from skinsim.runner import layer_fields
 from skinsim.simulate import simulate
 from skinsim.state import Control
 
+from helpers import count_element_evaluations
+
 pytestmark = pytest.mark.usefixtures("one_numba_thread")
-
-
-def count_element_evaluations(model) -> dict:
-    """Count the elements every assembler pass evaluates (force, F, tangent: all work goes through them)."""
-    asm, counter = model.assembler, {"elements": 0, "passes": 0}
-    for name in ("force", "deformation_gradient", "_tangent"):
-        original = getattr(asm, name)
-
-        def counted(*args, _original=original, **kwargs):
-            counter["elements"] += asm.nelems
-            counter["passes"] += 1
-            return _original(*args, **kwargs)
-
-        setattr(asm, name, counted)
-    return counter
 
 
 def slide_scene(frames=3, integrator="hybrid", **skin):
