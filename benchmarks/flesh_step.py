@@ -463,6 +463,16 @@ def verdicts(results: list, exponents: dict) -> dict:
     return {k: {"value": v, "met": bool(m)} for k, (v, m) in out.items()}
 
 
+def reexec_with_blas_threads(threads, script, argv=None) -> None:
+    """Re-execute ``script`` with OPENBLAS_NUM_THREADS/OMP_NUM_THREADS = ``threads`` unless already so
+    (BLAS reads its thread count once, at import); ``threads`` None: keep the environment."""
+    if threads is None or os.environ.get("OPENBLAS_NUM_THREADS") == str(threads):
+        return
+    os.environ["OPENBLAS_NUM_THREADS"] = os.environ["OMP_NUM_THREADS"] = str(threads)
+    os.execv(sys.executable, [sys.executable, os.path.abspath(script)]
+             + list(sys.argv[1:] if argv is None else argv))
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "out"))
@@ -474,11 +484,7 @@ def main(argv=None) -> int:
     parser.add_argument("--blas-threads", type=int, default=None,
                         help="run with OPENBLAS_NUM_THREADS/OMP_NUM_THREADS set to this (re-executes)")
     args = parser.parse_args(argv)
-    if args.blas_threads is not None and os.environ.get("OPENBLAS_NUM_THREADS") != str(args.blas_threads):
-        # BLAS reads its thread count once, at import: start again with it set
-        os.environ["OPENBLAS_NUM_THREADS"] = os.environ["OMP_NUM_THREADS"] = str(args.blas_threads)
-        os.execv(sys.executable, [sys.executable, os.path.abspath(__file__)] + list(sys.argv[1:] if argv is None
-                                                                                     else argv))
+    reexec_with_blas_threads(args.blas_threads, __file__, argv)
     if args.repeats < 5:
         parser.error("--repeats must be at least 5")
     sizes = args.sizes or (["10k"] if args.quick else ["10k", "50k", "200k"])

@@ -168,10 +168,7 @@ def main(argv=None) -> int:
     parser.add_argument("--blas-threads", type=int, default=None,
                         help="run with OPENBLAS_NUM_THREADS/OMP_NUM_THREADS set to this (re-executes)")
     args = parser.parse_args(argv)
-    if args.blas_threads is not None and os.environ.get("OPENBLAS_NUM_THREADS") != str(args.blas_threads):
-        os.environ["OPENBLAS_NUM_THREADS"] = os.environ["OMP_NUM_THREADS"] = str(args.blas_threads)
-        os.execv(sys.executable, [sys.executable, os.path.abspath(__file__)] + list(sys.argv[1:] if argv is None
-                                                                                     else argv))
+    flesh_step.reexec_with_blas_threads(args.blas_threads, __file__, argv)
     if args.repeats < 3:
         parser.error("--repeats must be at least 3")
     import numba
