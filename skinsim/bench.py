@@ -1195,7 +1195,7 @@ def run_bench(quick: bool = False, out: Optional[PathLike] = None, only: Optiona
     them) in ``out/speed`` and ``out/stability``, ``out/bench.json`` (machine, command, timings)
     and, with ``docs``, the charts copied there (``speed_accuracy.png``, ``stability.png``)."""
     from .io import write_json
-    from .sweep import start_client
+    from .sweep import client_session
 
     log = log or (lambda text: print(text, file=sys.stderr, flush=True))
     config = config or (QUICK if quick else FULL)
@@ -1204,11 +1204,7 @@ def run_bench(quick: bool = False, out: Optional[PathLike] = None, only: Optiona
     t0 = time.perf_counter()
     info = {"machine_start": machine(), "quick": quick, "command": list(sys.argv),
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-    own = client is None
-    cluster = None
-    if own:
-        client, cluster = start_client(scheduler, workers)
-    try:
+    with client_session(client, scheduler, workers) as client:
         info["workers"] = len(client.scheduler_info(n_workers=-1)["workers"])
         jobs, studies = {}, {}
         if only in (None, "speed"):
@@ -1231,11 +1227,6 @@ def run_bench(quick: bool = False, out: Optional[PathLike] = None, only: Optiona
             stab = stability(config["stability"], out / "stability", client, log,
                              {s.name: results[f"stability/{s.name}"]
                               for s in config["stability"]})
-    finally:
-        if own:
-            client.close()
-            if cluster is not None:
-                cluster.close()
     seconds = time.perf_counter() - t0
     info.update(seconds=seconds, machine_end=machine(),
                 finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"),

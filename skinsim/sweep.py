@@ -45,6 +45,7 @@ import os
 import re
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence, Union
@@ -54,8 +55,8 @@ from .runner import REPORT, UsageError, apply_overrides, read_report
 
 __all__ = ["sweep", "SweepResult", "parse_grid", "grid_points", "run_point", "resolve_case",
            "plan", "warm_up", "warm_workers",
-           "summary_row", "write_summary", "read_summary", "start_client", "SWEEP_KEYS",
-           "SWEEP_FILE", "SUMMARY_COLUMNS", "DASK_HINT"]
+           "summary_row", "write_summary", "read_summary", "start_client", "client_session",
+           "SWEEP_KEYS", "SWEEP_FILE", "SUMMARY_COLUMNS", "DASK_HINT"]
 
 PathLike = Union[str, os.PathLike]
 
@@ -479,6 +480,22 @@ def start_client(scheduler: Optional[str] = None, workers: Optional[int] = None)
     return Client(cluster), cluster
 
 
+@contextmanager
+def client_session(client=None, scheduler: Optional[str] = None, workers: Optional[int] = None):
+    """The ``client`` given, left open; or one from :func:`start_client`, closed (with its
+    LocalCluster) on the way out."""
+    if client is not None:
+        yield client
+        return
+    client, cluster = start_client(scheduler, workers)
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
 @dataclass
 class SweepResult:
     """What a sweep did: a row per point (in grid order) and the summary files."""
@@ -580,11 +597,8 @@ def sweep(case: str, grid: Optional[Mapping[str, Sequence[Any]]] = None,
             if r is not None:
                 progress(r, finished, len(rows))
     if tasks:
-        own = client is None
-        cluster = None
-        if own:
-            client, cluster = start_client(scheduler, workers or min(len(tasks), os.cpu_count() or 1))
-        try:
+        with client_session(client, scheduler,
+                            workers or min(len(tasks), os.cpu_count() or 1)) as client:
             from dask.distributed import as_completed
 
             if warm:
@@ -605,11 +619,6 @@ def sweep(case: str, grid: Optional[Mapping[str, Sequence[Any]]] = None,
                 save()
                 if progress:
                     progress(rows[i], finished, len(rows))
-        finally:
-            if own:
-                client.close()
-                if cluster is not None:
-                    cluster.close()
     seconds = time.perf_counter() - t0
     meta["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     meta["seconds"] = seconds
