@@ -19,7 +19,7 @@ import importlib
 import importlib.util
 from types import ModuleType
 
-__all__ = ["CASES", "CaseError", "get_case", "list_cases"]
+__all__ = ["CASES", "CaseError", "get_case", "case_path", "resolve_case", "list_cases"]
 
 #: Scene cases: name → module path. One line per case.
 CASES: dict[str, str] = {
@@ -57,6 +57,44 @@ def get_case(name: str) -> ModuleType:
         raise CaseError(f"unknown case {name!r}; known scene cases: {known} "
                         f"(and 'skinsim validate --list' for the validation cases)")
     return importlib.import_module(CASES[name])
+
+
+def case_path(name: str) -> str:
+    """The import path of the case ``name``: a registered name's module path, or ``name`` itself when
+    it is an import path (``package.module`` or ``package.module:attribute``).
+
+    What a distributed run carries to its workers, which import the case from it. Raises
+    :class:`CaseError` for a bare name that is not registered.
+    """
+    if name in CASES:
+        return CASES[name]
+    if "." not in name and ":" not in name:
+        get_case(name)  # raises, listing the known cases
+    return name
+
+
+def resolve_case(name: str):
+    """The case object named ``name`` (a module, or any object with ``Params`` and ``build``).
+
+    ``name`` is a registered case (``skinsim cases``) or an import path: ``package.module`` (a module
+    with ``Params`` and ``build``, e.g. an unregistered ``skinsim.cases.tutorial.x``) or
+    ``package.module:attribute``. Raises :class:`CaseError` naming the case and what is wrong.
+    """
+    if name in CASES or ("." not in name and ":" not in name):
+        return get_case(name)
+    module_path, _, attribute = name.partition(":")
+    try:
+        obj = importlib.import_module(module_path)
+    except ImportError as err:
+        raise CaseError(f"case {name!r}: cannot import {module_path!r} ({err})") from None
+    if attribute:
+        try:
+            obj = getattr(obj, attribute)
+        except AttributeError:
+            raise CaseError(f"case {name!r}: {module_path} has no {attribute!r}") from None
+    if not (hasattr(obj, "Params") and callable(getattr(obj, "build", None))):
+        raise CaseError(f"case {name!r}: not a case (needs Params and build(params))")
+    return obj
 
 
 def _summary(module_path: str) -> str:

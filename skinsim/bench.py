@@ -57,6 +57,7 @@ from typing import Any, Callable, Literal, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
+from .materials import STRETCH_THRESHOLD
 from .model import FleshModel
 
 PathLike = Union[str, os.PathLike]
@@ -83,7 +84,7 @@ class PluckedLimbParams:
     poisson_ratio: float = 0.4
     density: float = 1000.0
     stiffening: float = 10.0
-    stretch_threshold: float = 0.15
+    stretch_threshold: float = STRETCH_THRESHOLD
     amplitude: float = 1.0e-4
     mode: int = 0
     integrator: Literal["hybrid", "implicit", "explicit"] = "hybrid"

@@ -15,18 +15,17 @@ USD function is called.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import io as _stdio
 import json
 import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping, Optional, Union
+from typing import Any, Mapping, Optional, Union
 
 import numpy as np
 
-from .mesh import _atomic_write, boundary_surface
+from .atomic import atomic_open, atomic_write
+from .mesh import boundary_surface
 
 PathLike = Union[str, os.PathLike]
 
@@ -39,45 +38,6 @@ __all__ = [
 USD_INSTALL_HINT = 'pip install "skinsim[usd]"  (or: pip install usd-core)'
 
 _CELL_NODES = {"tetra": 4, "triangle": 3}
-
-
-# --------------------------------------------------------------------------------------------
-# atomic writes
-
-
-def atomic_write(path: PathLike, write_fn: Callable[[Path], Any]) -> Path:
-    """Call ``write_fn(tmp)`` on a temporary path beside ``path``, then rename it over ``path``.
-
-    The temporary name keeps the target's extensions (meshio, imageio and USD pick the format by
-    them). If ``write_fn`` raises, the temporary file is removed, the exception propagates and an
-    existing ``path`` is untouched. Returns ``path`` as a :class:`~pathlib.Path`.
-    """
-    path = Path(path)
-    _atomic_write(path, write_fn)
-    return path
-
-
-@contextlib.contextmanager
-def atomic_open(path: PathLike, mode: str = "w", **kwargs) -> Iterator[Any]:
-    """``with atomic_open(path) as fh: fh.write(...)``: the file appears only if the block succeeds.
-
-    ``mode`` is ``"w"`` (text, UTF-8 unless ``encoding`` is given) or ``"wb"``. The content is
-    buffered in memory and written at the end of the block, so use :func:`atomic_write` with a
-    writer function for outputs too large for memory.
-    """
-    if mode not in ("w", "wt", "wb"):
-        raise ValueError(f"atomic_open: mode must be 'w', 'wt' or 'wb', got {mode!r}")
-    binary = mode == "wb"
-    encoding = kwargs.pop("encoding", None if binary else "utf-8")
-    buffer = _stdio.BytesIO() if binary else _stdio.StringIO(newline=kwargs.pop("newline", None))
-    if kwargs:
-        raise TypeError(f"atomic_open: unexpected arguments {sorted(kwargs)}")
-    yield buffer
-    data = buffer.getvalue()
-    if binary:
-        _atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
-    else:
-        _atomic_write(path, lambda tmp: Path(tmp).write_text(data, encoding=encoding))
 
 
 # --------------------------------------------------------------------------------------------

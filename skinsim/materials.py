@@ -377,6 +377,13 @@ class Material(ABC):
         return (P.reshape((3, dim) + batch),
                 A.reshape((3, dim, 3, dim) + batch))
 
+    def stretch_excess(self, S):
+        """How far each principal strain is past the stiff phase's threshold, ``|σi − 1| − εc``.
+
+        A single-phase material has no stiff phase: ``−inf`` everywhere. ``S`` (dim, ...).
+        """
+        return np.full_like(np.asarray(S, dtype=np.float64), -np.inf)
+
     def wave_modulus(self, F):
         """Current tangent P-wave modulus (Pa; N/m for membranes) for the CFL step, shape (...).
 
@@ -490,6 +497,13 @@ class _StableNeoHookeanPhase:
         return np.full_like(a, self.mu)
 
 
+#: Defaults of the biphasic parameters: written here once; cases and studies refer to these names.
+STRETCH_THRESHOLD = 0.15   # εc, principal strain where the stiff phase starts
+VOLUME_THRESHOLD = 0.15    # jc, volume (area, for membranes) strain where it starts
+STIFFENING = 10.0          # μb / μ
+TRANSITION_WIDTH = 0.05    # w, strain
+
+
 class _StiffPhase:
     """Stiff phase on top of a soft phase: ``+ μb h(|σi − 1| − εc)`` per stretch, ``+ κb h(|J − 1| − jc)``.
 
@@ -515,17 +529,27 @@ class _StiffPhase:
                 f"lam = {self.lam!r} gives a negative kappa_b; with poisson_ratio < 0 pass "
                 f"volume_stiffening=0")
 
+    def stretch_excess(self, S):
+        """How far each principal strain is past the stretch threshold: ``|σi − 1| − εc`` (dimensionless).
+
+        Negative below the threshold (the soft phase); the stiff phase acts where it is > 0.
+        ``S`` (dim, ...) principal stretches; returns the same shape.
+        """
+        return np.abs(S - 1.0) - self.stretch_threshold
+
+    def volume_excess(self, J):
+        """``|J − 1| − jc``: how far the volume (area) strain is past its threshold; shape of ``J``."""
+        return np.abs(J - 1.0) - self.volume_threshold
+
     # stiff terms alone (so the divided forms can reuse the soft phase's exact ones)
     def _stiff_df(self, s):
-        return self.mu_b * hinge(np.abs(s - 1.0) - self.stretch_threshold, self.transition_width, 1) \
-            * np.sign(s - 1.0)
+        return self.mu_b * hinge(self.stretch_excess(s), self.transition_width, 1) * np.sign(s - 1.0)
 
     def _stiff_d2f(self, s):
-        return self.mu_b * hinge(np.abs(s - 1.0) - self.stretch_threshold, self.transition_width, 2)
+        return self.mu_b * hinge(self.stretch_excess(s), self.transition_width, 2)
 
     def _f(self, s):
-        return super()._f(s) + self.mu_b * hinge(
-            np.abs(s - 1.0) - self.stretch_threshold, self.transition_width)
+        return super()._f(s) + self.mu_b * hinge(self.stretch_excess(s), self.transition_width)
 
     def _df(self, s):
         return super()._df(s) + self._stiff_df(s)
@@ -534,16 +558,14 @@ class _StiffPhase:
         return super()._d2f(s) + self._stiff_d2f(s)
 
     def _g(self, J):
-        return super()._g(J) + self.kappa_b * hinge(
-            np.abs(J - 1.0) - self.volume_threshold, self.transition_width)
+        return super()._g(J) + self.kappa_b * hinge(self.volume_excess(J), self.transition_width)
 
     def _dg(self, J):
-        return super()._dg(J) + self.kappa_b * hinge(
-            np.abs(J - 1.0) - self.volume_threshold, self.transition_width, 1) * np.sign(J - 1.0)
+        return super()._dg(J) + self.kappa_b * hinge(self.volume_excess(J), self.transition_width, 1) \
+            * np.sign(J - 1.0)
 
     def _d2g(self, J):
-        return super()._d2g(J) + self.kappa_b * hinge(
-            np.abs(J - 1.0) - self.volume_threshold, self.transition_width, 2)
+        return super()._d2g(J) + self.kappa_b * hinge(self.volume_excess(J), self.transition_width, 2)
 
     def _df_difference(self, a, b):
         return super()._df_difference(a, b) + _divided_difference(
@@ -644,11 +666,11 @@ class Biphasic(_StiffPhase, _CorotatedPhase, Material):
     youngs_modulus: float
     poisson_ratio: float
     density: float = 1000.0
-    stiffening: float = 10.0
+    stiffening: float = STIFFENING
     volume_stiffening: float | None = None
-    stretch_threshold: float = 0.15
-    volume_threshold: float = 0.15
-    transition_width: float = 0.05
+    stretch_threshold: float = STRETCH_THRESHOLD
+    volume_threshold: float = VOLUME_THRESHOLD
+    transition_width: float = TRANSITION_WIDTH
 
 
 @dataclass(frozen=True)
@@ -688,11 +710,11 @@ class BiphasicStableNeoHookean(_StiffPhase, _StableNeoHookeanPhase, Material):
     youngs_modulus: float
     poisson_ratio: float
     density: float = 1000.0
-    stiffening: float = 10.0
+    stiffening: float = STIFFENING
     volume_stiffening: float | None = None
-    stretch_threshold: float = 0.15
-    volume_threshold: float = 0.15
-    transition_width: float = 0.05
+    stretch_threshold: float = STRETCH_THRESHOLD
+    volume_threshold: float = VOLUME_THRESHOLD
+    transition_width: float = TRANSITION_WIDTH
 
 
 @dataclass(frozen=True)
@@ -740,8 +762,8 @@ class MembraneBiphasic(_Membrane, _StiffPhase, _CorotatedPhase, Material):
     poisson_ratio: float
     thickness: float
     density: float = 1000.0
-    stiffening: float = 10.0
+    stiffening: float = STIFFENING
     volume_stiffening: float | None = None
-    stretch_threshold: float = 0.15
-    volume_threshold: float = 0.15
-    transition_width: float = 0.05
+    stretch_threshold: float = STRETCH_THRESHOLD
+    volume_threshold: float = VOLUME_THRESHOLD
+    transition_width: float = TRANSITION_WIDTH

@@ -29,15 +29,16 @@ from __future__ import annotations
 
 import logging
 import os
-import secrets
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Optional, Sequence, Union
+from typing import Optional, Sequence, Union
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
+
+from .atomic import atomic_write
 
 import skfem
 
@@ -538,34 +539,6 @@ def load_surface(path: PathLike, require_manifold: bool = True, weld: bool = Fal
     return surface
 
 
-def _atomic_write(path: PathLike, write: Callable[[Path], None]) -> None:
-    """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it over ``path``.
-
-    The temporary name keeps every suffix of the target (``.frame.tmpXXXX.0001.vtu`` for
-    ``frame.0001.vtu``) because meshio picks the format by extension. On failure the temporary
-    file is removed and the target is left untouched.
-    """
-    path = Path(path)
-    suffixes = "".join(path.suffixes)
-    base = path.name[: len(path.name) - len(suffixes)] if suffixes else path.name
-    for _ in range(100):
-        tmp = path.parent / f".{base}.tmp{secrets.token_hex(4)}{suffixes}"
-        try:
-            # os.open applies the process umask (mkstemp would make it 0600)
-            os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
-            break
-        except FileExistsError:
-            continue
-    else:
-        raise FileExistsError(f"no free temporary name beside {path}")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def save_surface(surface: Surface, path: PathLike, file_format: Optional[str] = None) -> None:
     """Write a surface with meshio (format from the extension, or ``file_format``), atomically.
 
@@ -577,7 +550,7 @@ def save_surface(surface: Surface, path: PathLike, file_format: Optional[str] = 
     if (file_format or Path(path).suffix.lower().lstrip(".")) == "ply":
         triangles = triangles.astype(np.int32)  # PLY has no 64-bit integers
     mesh = meshio.Mesh(surface.points.T, [("triangle", triangles)])
-    _atomic_write(path, lambda tmp: meshio.write(tmp, mesh, file_format=file_format))
+    atomic_write(path, lambda tmp: meshio.write(tmp, mesh, file_format=file_format))
 
 
 def save_tet_mesh(mesh: skfem.MeshTet1, path: PathLike,
@@ -586,7 +559,7 @@ def save_tet_mesh(mesh: skfem.MeshTet1, path: PathLike,
     import meshio
 
     out = meshio.Mesh(np.asarray(mesh.p).T, [("tetra", np.asarray(mesh.t).T)])
-    _atomic_write(path, lambda tmp: meshio.write(tmp, out, file_format=file_format))
+    atomic_write(path, lambda tmp: meshio.write(tmp, out, file_format=file_format))
 
 
 # --------------------------------------------------------------------------------------------

@@ -8,13 +8,12 @@ animation prescribes at the end of a substep. Nothing here knows about meshes or
 
 from __future__ import annotations
 
-import dataclasses
 import os
-import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
+from .atomic import atomic_write
 from .binding import Binding
 
 
@@ -116,16 +115,12 @@ def save_checkpoint(path: str | os.PathLike, **states: State) -> None:
     for name, state in states.items():
         if state is not None:
             arrays.update(state.arrays(prefix=name + "/"))
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".ckpt.", suffix=".npz")
-    try:
-        with os.fdopen(fd, "wb") as fh:
+
+    def write(tmp):
+        with open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+
+    atomic_write(path, write)
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict[str, State]:

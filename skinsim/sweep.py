@@ -36,14 +36,12 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import importlib
 import io as _io
 import itertools
 import json
 import math
 import os
 import re
-import sys
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -51,7 +49,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence, Union
 
 from .io import _plain, atomic_write, write_json
-from .runner import REPORT, UsageError, apply_overrides, read_report
+from .runner import UsageError, apply_overrides, read_report
 
 __all__ = ["sweep", "SweepResult", "parse_grid", "grid_points", "run_point", "resolve_case",
            "plan", "warm_up", "warm_workers",
@@ -127,32 +125,14 @@ def run_name(point: Mapping[str, Any]) -> str:
 
 
 def resolve_case(name: str):
-    """The case module (or object with ``Params`` and ``build``) named ``name``.
+    """:func:`skinsim.cases.resolve_case`, raising :class:`UsageError`."""
+    from skinsim.cases import CaseError
+    from skinsim.cases import resolve_case as resolve
 
-    ``name`` is a registered case (``skinsim cases``) or an import path: ``package.module`` (a
-    module with ``Params`` and ``build``, e.g. an unregistered ``skinsim.cases.tutorial.x``) or
-    ``package.module:attribute``. Raises :class:`UsageError`.
-    """
-    from skinsim.cases import CASES, CaseError, get_case
-
-    if name in CASES or ("." not in name and ":" not in name):
-        try:
-            return get_case(name)
-        except CaseError as err:
-            raise UsageError(str(err)) from None
-    module_path, _, attribute = name.partition(":")
     try:
-        obj = importlib.import_module(module_path)
-    except ImportError as err:
-        raise UsageError(f"case {name!r}: cannot import {module_path!r} ({err})") from None
-    if attribute:
-        try:
-            obj = getattr(obj, attribute)
-        except AttributeError:
-            raise UsageError(f"case {name!r}: {module_path} has no {attribute!r}") from None
-    if not (hasattr(obj, "Params") and callable(getattr(obj, "build", None))):
-        raise UsageError(f"case {name!r}: not a case (needs Params and build(params))")
-    return obj
+        return resolve(name)
+    except CaseError as err:
+        raise UsageError(str(err)) from None
 
 
 def _case_summary(case) -> str:

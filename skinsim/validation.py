@@ -24,15 +24,15 @@ import argparse
 import io
 import json
 import math
-import os
 import sys
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
+
+from .atomic import atomic_write
 
 __all__ = ["Result", "evaluate", "run_validation", "write_chart", "write_report", "main",
            "TOLERANCE", "STRESS_FLOOR"]
@@ -147,27 +147,6 @@ def evaluate(result: Result, exact: Mapping[str, np.ndarray]) -> Result:
 
 
 # -------------------------------------------------------------------- files
-_UMASK = os.umask(0)
-os.umask(_UMASK)
-
-
-def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """Write through a temporary file in the same directory, then ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
 
 # marker label -> (legend text, line style)
 _MARKER_STYLE = {
@@ -213,8 +192,14 @@ def write_chart(result: Result, exact: Callable, path) -> Path:
     ax.grid(alpha=0.3)
     fig.tight_layout()
     path = Path(path)
-    _atomic_write(path, lambda tmp: _save_png(fig, tmp))
+    _write_into(path, lambda tmp: _save_png(fig, tmp))
     return path
+
+
+def _write_into(path: Path, write: Callable[[Path], None]) -> None:
+    """Atomic write into ``path``, creating its folder."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, write)
 
 
 def _save_png(fig, path):
@@ -279,7 +264,7 @@ def write_report(results: Sequence[Result], path, charts: Mapping[str, str] | No
     }
     text = json.dumps(_jsonable(report), indent=1, ensure_ascii=False)
     path = Path(path)
-    _atomic_write(path, lambda tmp: tmp.write_text(text + "\n", encoding="utf-8"))
+    _write_into(path, lambda tmp: tmp.write_text(text + "\n", encoding="utf-8"))
     return path
 
 

@@ -157,8 +157,8 @@ class Params:
     poisson_ratio: float = 0.4
     density: float = 1000.0
     stiffening: float = 10.0
-    stretch_threshold: float = 0.15
-    volume_threshold: float = 0.15
+    stretch_threshold: float = mat.STRETCH_THRESHOLD
+    volume_threshold: float = mat.VOLUME_THRESHOLD
     transition_width: float = 0.05
     tau: float = 0.0
     damping: float = 2.0
@@ -166,7 +166,7 @@ class Params:
     skin_poisson_ratio: float = 0.3
     skin_thickness: float = 2.0e-3
     skin_stiffening: float = 5.0
-    skin_stretch_threshold: float = 0.15
+    skin_stretch_threshold: float = mat.STRETCH_THRESHOLD
     k_n: float = 1.0e7
     k_t: float = 3000.0
     c_n: float = 6.0e3

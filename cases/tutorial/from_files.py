@@ -99,7 +99,7 @@ class Params:
     poisson_ratio: float = 0.4
     density: float = 1000.0
     stiffening: float = 10.0
-    stretch_threshold: float = 0.15
+    stretch_threshold: float = mat.STRETCH_THRESHOLD
     tau: float = 0.0
     damping: float = 1.0
     skin_youngs_modulus: float = 3.0e4

@@ -70,7 +70,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from skinsim.animation import Procedural
-from skinsim.materials import MembraneBiphasic, MembraneCorotatedLinear
+from skinsim.materials import STRETCH_THRESHOLD, MembraneBiphasic, MembraneCorotatedLinear
 from skinsim.mesh import cylinder_surface
 from skinsim.model import SkinModel
 from skinsim.simulate import Scene
@@ -93,7 +93,7 @@ class Params:
     thickness: float = 1.0e-3
     density: float = 1000.0
     stiffening: float = 20.0
-    stretch_threshold: float = 0.15
+    stretch_threshold: float = STRETCH_THRESHOLD
     transition_width: float = 0.05
     k_n: float = 1.0e6
     k_t: float = 30.0

@@ -98,8 +98,8 @@ class MaterialParams:
     lam: float = 0.0
     stiffening: float = 10.0
     volume_stiffening: float | None = None
-    stretch_threshold: float = 0.15
-    volume_threshold: float = 0.15
+    stretch_threshold: float = materials.STRETCH_THRESHOLD
+    volume_threshold: float = materials.VOLUME_THRESHOLD
     transition_width: float = 0.1
     thickness: float = 1e-3
 
