@@ -1,26 +1,9 @@
-"""Binding of skin vertices to a target surface: closest points, local rebinding, normals.
+"""Bindings of points to a triangle surface, made once over the whole surface and updated locally.
 
-The skin tracks a target triangle surface (DESIGN.md 2.5). Each skin vertex is *bound* to a point on the
-target, stored as a triangle id and barycentric coordinates (:class:`Binding`), so the bound point and its
-velocity follow the target as it deforms.
-
-- :func:`bind_global` makes the first binding: the exact closest point over the whole target (a KD-tree of
-  triangle centroids proposes candidates; a distance bound certifies that none was missed).
-- :func:`rebind_local` updates a binding every step, searching only the triangles within the k-ring of the
-  currently bound triangle (a precomputed CSR neighbourhood), so a binding never jumps across a fold even
-  where the globally closest point lies across it.
-- :func:`phong_normals` gives the normal at a binding: area-weighted vertex normals interpolated with the
-  barycentric coordinates and renormalized (smooth across edges, unlike face normals).
-
-Correspondence (home point): each skin vertex also keeps a fixed *home point* ``a`` on the target, its
-binding in the rest pose. It is just a second :class:`Binding`, made once with
-``home = bind_global(skin_rest_points, target_rest_points, target_triangles)`` and never rebound; every step
-``home.points(target_points, target_triangles)`` carries it along with the deformed target and
-``home.velocities(target_velocities, target_triangles)`` gives its velocity ``v_a``.
-
-Arrays follow scikit-fem's layout: points ``(3, N)``, triangles ``(3, T)`` int. Everything that runs per time
-step is vectorized over vertices (no Python loop per vertex or triangle). This module touches no mesh
-object: neighbourhoods come in as plain CSR arrays (``skinsim.mesh.k_ring_triangles`` builds them).
+:class:`Binding` (a triangle id and barycentric coordinates per point), :func:`bind_global` (the exact
+closest point over the whole target) and :func:`rebind_local` (the closest point among the k-ring of the
+bound triangle, with a compiled loop when numba is available), all on the closest-point test of
+:mod:`skinsim.binding.closest`.
 """
 
 from __future__ import annotations
@@ -31,26 +14,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .closest import _closest_core, _corners, _dot, _triangle_frames, closest_point_on_triangles
+
 try:  # the approved accelerator (a compiled rebind_local); everything works without it
     from numba import njit
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     njit = None
 
-__all__ = [
-    "BindingError",
-    "Binding",
-    "closest_point_on_triangles",
-    "bind_global",
-    "rebind_local",
-    "vertex_normals",
-    "phong_normals",
-]
-
-# A triangle whose squared doubled area |ab x ac|^2 is below this fraction of (longest edge)^4 is
-# treated as degenerate: its face-region formula divides by ~0, so the closest point is also taken over
-# its three edges (exact for a segment-like triangle; the face result is kept where it is valid and
-# closer).
-_DEGENERATE_AREA2 = 1e-8
 # Points per block in rebind_local; (point, candidate) pairs per batch in bind_global's wide search.
 _REBIND_BLOCK = 8192
 _PAIRS_PER_BATCH = 1 << 21
@@ -63,144 +33,6 @@ class BindingError(ValueError):
         super().__init__(message)
         #: ids of the vertices that could not be bound, ``(m,)`` int
         self.vertices = np.asarray([] if vertices is None else vertices, dtype=np.int64)
-
-
-def _dot(u, w):
-    return u[0] * w[0] + u[1] * w[1] + u[2] * w[2]
-
-
-def _closest_on_segments(q, a, b):
-    """Closest point of ``q`` on segment ``ab`` (all (3, n)); robust for a zero-length segment."""
-    ab = b - a
-    ab2 = _dot(ab, ab)
-    t = _dot(q - a, ab) / np.where(ab2 > 0.0, ab2, 1.0)
-    t = np.clip(t, 0.0, 1.0)
-    r = q - (a + t * ab)
-    return t, _dot(r, r)
-
-
-def _triangle_frames(a, b, c):
-    """Per-triangle quantities of the closest-point test: edges, their Gram entries, degeneracy."""
-    ab = b - a
-    ac = c - a
-    abab = _dot(ab, ab)
-    abac = _dot(ab, ac)
-    acac = _dot(ac, ac)
-    bc2 = abab - 2.0 * abac + acac
-    area2 = abab * acac - abac * abac                           # |ab x ac|^2
-    longest2 = np.maximum(np.maximum(abab, acac), bc2)
-    degenerate = ~(area2 > _DEGENERATE_AREA2 * longest2 * longest2)
-    return ab, ac, abab, abac, acac, degenerate
-
-
-def _closest_core(ap, ab, ac, abab, abac, acac, degenerate):
-    """Barycentrics ``(v, w)`` (weights of b and c) and squared distance of ``a + ap`` to each triangle.
-
-    ``ap = q - a``. Ericson's region tests with masks; the six dot products of the reference algorithm
-    reduce to two per query (``d1 = ab.ap``, ``d2 = ac.ap``) plus the triangle's Gram entries.
-    """
-    d1 = _dot(ab, ap)
-    d2 = _dot(ac, ap)
-    d3 = d1 - abab          # ab.(q - b)
-    d4 = d2 - abac          # ac.(q - b)
-    d5 = d1 - abac          # ab.(q - c)
-    d6 = d2 - acac          # ac.(q - c)
-    vc = d1 * d4 - d3 * d2
-    vb = d5 * d2 - d1 * d6
-    va = d3 * d6 - d5 * d4
-
-    # Region masks in Ericson's order; each later region applies only where no earlier one did.
-    in_a = (d1 <= 0.0) & (d2 <= 0.0)
-    in_b = (d3 >= 0.0) & (d4 <= d3)
-    in_ab = (vc <= 0.0) & (d1 >= 0.0) & (d3 <= 0.0)
-    in_c = (d6 >= 0.0) & (d5 <= d6)
-    in_ac = (vb <= 0.0) & (d2 >= 0.0) & (d6 <= 0.0)
-    in_bc = (va <= 0.0) & ((d4 - d3) >= 0.0) & ((d5 - d6) >= 0.0)
-
-    with np.errstate(divide="ignore", invalid="ignore"):
-        denom = va + vb + vc
-        v = vb / denom
-        w = vc / denom
-        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        t_ac = d2 / (d2 - d6)
-        t_ab = d1 / (d1 - d3)
-    # a zero denominator in an edge region means a zero-length edge: any point of it will do
-    t_bc = np.where(np.isfinite(t_bc), t_bc, 0.0)
-    t_ac = np.where(np.isfinite(t_ac), t_ac, 0.0)
-    t_ab = np.where(np.isfinite(t_ab), t_ab, 0.0)
-    # Assign from the last region to the first so that the first matching region wins.
-    v = np.where(in_bc, 1.0 - t_bc, v)
-    w = np.where(in_bc, t_bc, w)
-    v = np.where(in_ac, 0.0, v)
-    w = np.where(in_ac, t_ac, w)
-    v = np.where(in_c, 0.0, v)
-    w = np.where(in_c, 1.0, w)
-    v = np.where(in_ab, t_ab, v)
-    w = np.where(in_ab, 0.0, w)
-    v = np.where(in_b, 1.0, v)
-    w = np.where(in_b, 0.0, w)
-    v = np.where(in_a, 0.0, v)
-    w = np.where(in_a, 0.0, w)
-    r = ap - v * ab - w * ac
-    dist2 = _dot(r, r)
-
-    # Degenerate triangles: the face formula divided by ~0; take the best of the three edges unless the
-    # face result is valid and closer.
-    bad = degenerate | ~np.isfinite(dist2)
-    if np.any(bad):
-        idx = np.flatnonzero(bad)
-        api, abi, aci = ap[:, idx], ab[:, idx], ac[:, idx]
-        zero = np.zeros_like(api)
-        t, best_d2 = _closest_on_segments(api, zero, abi)       # edge ab
-        best_v, best_w = t, np.zeros_like(t)
-        t, d2s = _closest_on_segments(api, zero, aci)           # edge ac
-        better = d2s < best_d2
-        best_v, best_w, best_d2 = (np.where(better, 0.0, best_v), np.where(better, t, best_w),
-                                   np.where(better, d2s, best_d2))
-        t, d2s = _closest_on_segments(api, abi, aci)            # edge bc
-        better = d2s < best_d2
-        best_v, best_w, best_d2 = (np.where(better, 1.0 - t, best_v), np.where(better, t, best_w),
-                                   np.where(better, d2s, best_d2))
-        vi, wi, di = v[idx], w[idx], dist2[idx]
-        face_ok = (np.isfinite(di) & (vi >= -1e-12) & (wi >= -1e-12) & (vi + wi <= 1.0 + 1e-12)
-                   & (di < best_d2))
-        take = idx[~face_ok]
-        v[take] = best_v[~face_ok]
-        w[take] = best_w[~face_ok]
-        dist2[take] = best_d2[~face_ok]
-    return v, w, dist2
-
-
-def closest_point_on_triangles(q, a, b, c):
-    """Exact closest point of each query point on its triangle.
-
-    Ericson's region tests (Real-Time Collision Detection, 5.1.5), vectorized with masks: the Voronoi
-    regions of the vertices, then of the edges, then the face. Degenerate triangles (needles, slivers,
-    zero area, coincident corners) are also checked against their three edges, so the result stays exact
-    where the face formula would divide by ~0.
-
-    Parameters
-    ----------
-    q, a, b, c : (3, n) float
-        Query points and the three corners of the triangle each is tested against (m).
-
-    Returns
-    -------
-    cp : (3, n) float
-        Closest points (m), ``cp = bary[0] a + bary[1] b + bary[2] c``.
-    bary : (3, n) float
-        Barycentric coordinates, each in [0, 1], summing to 1.
-    dist2 : (n,) float
-        Squared distance ``|q - cp|^2`` (m^2).
-    """
-    q = np.asarray(q, dtype=float)
-    a = np.asarray(a, dtype=float)
-    ab, ac, abab, abac, acac, degenerate = _triangle_frames(a, np.asarray(b, dtype=float),
-                                                          np.asarray(c, dtype=float))
-    v, w, dist2 = _closest_core(q - a, ab, ac, abab, abac, acac, degenerate)
-    bary = np.stack([1.0 - v - w, v, w])
-    cp = a + v * ab + w * ac
-    return cp, bary, dist2
 
 
 @dataclass
@@ -252,10 +84,6 @@ class Binding:
         """
         return self._interpolate(surface_velocities, triangles)
 
-
-def _corners(surf_points, triangles, tri):
-    t = triangles[:, tri]
-    return surf_points[:, t[0]], surf_points[:, t[1]], surf_points[:, t[2]]
 
 
 def bind_global(q, surf_points, triangles, max_distance=None, candidates=8, on_missing="raise"):
@@ -664,57 +492,3 @@ if njit is not None:
             out_bary[2, i] = w
 else:  # pragma: no cover
     _rebind_jit = None
-
-
-def vertex_normals(surf_points, triangles):
-    """Area-weighted unit vertex normals, ``(3, N)``: sum of incident face cross products, normalized.
-
-    A vertex with no incident triangle of nonzero area gets a zero normal.
-    """
-    surf_points = np.asarray(surf_points, dtype=float)
-    triangles = np.asarray(triangles)
-    a, b, c = surf_points[:, triangles[0]], surf_points[:, triangles[1]], surf_points[:, triangles[2]]
-    face = np.cross(b - a, c - a, axis=0)                      # |face| = 2 area
-    N = surf_points.shape[1]
-    normals = np.empty((3, N))
-    idx = triangles.ravel()
-    for i in range(3):
-        normals[i] = np.bincount(idx, weights=np.tile(face[i], 3), minlength=N)
-    norm = np.sqrt(_dot(normals, normals))
-    return normals / np.where(norm > 0.0, norm, 1.0)
-
-
-_vertex_normals = vertex_normals
-
-
-def phong_normals(surf_points, triangles, binding, vertex_normals=None):
-    """Unit normals at the bound points, interpolated from vertex normals (Phong) and renormalized.
-
-    Parameters
-    ----------
-    surf_points : (3, N) float, triangles : (3, T) int
-        The target surface.
-    binding : Binding
-    vertex_normals : (3, N) float, optional
-        Precomputed unit vertex normals (e.g. shared by several bindings in one step); by default the
-        area-weighted normals of :func:`vertex_normals`.
-
-    Returns
-    -------
-    (3, n) float
-        Unit normals. Where the interpolated normal vanishes (opposite vertex normals, a degenerate
-        patch), the bound triangle's face normal is used; where that vanishes too, the normal is zero.
-    """
-    if vertex_normals is None:
-        vertex_normals = _vertex_normals(surf_points, triangles)
-    nrm = binding._interpolate(vertex_normals, triangles)
-    length = np.sqrt(_dot(nrm, nrm))
-    weak = length <= 1e-12
-    if np.any(weak):
-        idx = np.flatnonzero(weak)
-        a, b, c = _corners(np.asarray(surf_points, dtype=float), np.asarray(triangles),
-                           binding.triangle[idx])
-        face = np.cross(b - a, c - a, axis=0)
-        nrm[:, idx] = face
-        length[idx] = np.sqrt(_dot(face, face))
-    return nrm / np.where(length > 0.0, length, 1.0)
