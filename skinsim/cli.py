@@ -66,7 +66,7 @@ def _cmd_cases(args) -> int:
 
 
 def _cmd_validate(args) -> int:
-    from .validation import main as validate
+    from .validate import main as validate
 
     return int(validate(args.rest))
 

@@ -1,14 +1,16 @@
-"""Analytic validation: run the cases of ``skinsim.cases.validation``, report and chart them.
+"""Analytic validation, the core: what a validation case returns and how it is judged and written.
 
-Each validation case (DESIGN.md 2.7) solves a small boundary-value problem through the real forms
-and assembly and reads the stress back from the FEM solution; its ``check`` compares the read-back
-with the closed form. This module is the runner around them (``skinsim validate``):
+Each validation case of ``skinsim.cases.validation`` (DESIGN.md 2.7) solves a small boundary-value
+problem through the real forms and assembly and reads the stress back from the FEM solution; its
+``check`` compares the read-back with the closed form using what this module provides:
 
 - :class:`Result`: what a case returns (readouts, closed form, relative errors, pass/fail);
 - :func:`evaluate`: the error measure every ``check`` uses;
-- :func:`run_validation`: run the chosen cases, print the table, write ``validation.json`` and one
-  stress–stretch chart per case (every file written atomically);
-- :func:`main`: the ``skinsim validate [NAME ...] [--out DIR]`` entry point (exit 1 on failure).
+- :func:`write_chart`, :func:`write_report`, :func:`format_table`: the stress–stretch chart of a
+  case, ``validation.json`` and the printed table (every file written atomically).
+
+Running the registry (``skinsim validate``) is :mod:`skinsim.validate`'s job: this module is below
+the cases (layer 5) and imports none of them.
 
 Error measure (per load step, the maximum over the components and quadrature points of a readout):
 stress readouts (keys starting with ``P``) are compared relative to the size of the exact stress
@@ -20,12 +22,9 @@ backend is switched. Touches only the output directory it is given.
 
 from __future__ import annotations
 
-import argparse
 import io
 import json
 import math
-import sys
-import time
 from dataclasses import asdict, dataclass, field, is_dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
@@ -34,8 +33,8 @@ import numpy as np
 
 from .atomic import atomic_write
 
-__all__ = ["Result", "evaluate", "run_validation", "write_chart", "write_report", "main",
-           "TOLERANCE", "STRESS_FLOOR"]
+__all__ = ["Result", "evaluate", "write_chart", "write_report", "format_table", "TOLERANCE",
+           "STRESS_FLOOR"]
 
 #: Default pass threshold on the maximum relative error of a case.
 TOLERANCE = 1e-8
@@ -268,10 +267,7 @@ def write_report(results: Sequence[Result], path, charts: Mapping[str, str] | No
     return path
 
 
-# -------------------------------------------------------------------- runner
-def _registry():
-    from skinsim.cases.validation import CASES
-    return CASES
+# -------------------------------------------------------------------- table
 
 
 def format_table(results: Iterable[Result]) -> str:
@@ -286,78 +282,3 @@ def format_table(results: Iterable[Result]) -> str:
     passed = sum(r.passed for r in results)
     lines.append(f"{passed}/{len(results)} passed in {sum(r.seconds for r in results):.1f} s")
     return "\n".join(lines)
-
-
-def run_validation(names: Sequence[str] | None = None, out=None, echo=print) -> list[Result]:
-    """Run validation cases, print the table, and (with ``out``) write the JSON report and charts.
-
-    Parameters
-    ----------
-    names
-        Registry names (``skinsim.cases.validation.CASES``); ``None`` or empty runs them all.
-    out
-        Directory for ``validation.json`` and ``<name>.png`` (created if missing); ``None`` writes
-        nothing.
-    echo
-        Where the table goes (``print``; ``None`` for silence).
-
-    Raises
-    ------
-    KeyError
-        For an unknown name (the message lists the known ones).
-    """
-    cases = _registry()
-    names = list(names) if names else list(cases)
-    unknown = [n for n in names if n not in cases]
-    if unknown:
-        raise KeyError(f"unknown validation case(s) {', '.join(unknown)}; known: "
-                       f"{', '.join(cases)}")
-    results = []
-    for name in names:
-        start = time.perf_counter()
-        result = cases[name].run(name)
-        results.append(replace(result, seconds=time.perf_counter() - start))
-    if echo is not None:
-        echo(format_table(results))
-    if out is not None:
-        out = Path(out)
-        charts = {}
-        for result in results:
-            write_chart(result, cases[result.name].module.exact, out / f"{result.name}.png")
-            charts[result.name] = f"{result.name}.png"
-        write_report(results, out / "validation.json", charts)
-        if echo is not None:
-            echo(f"wrote {out / 'validation.json'} and {len(charts)} charts")
-    return results
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``skinsim validate [NAME ...] [--out DIR] [--list]``; 0 if every case passes, else 1."""
-    cases = _registry()
-    parser = argparse.ArgumentParser(
-        prog="skinsim validate",
-        description="Analytic validation through the real forms and assembly: homogeneous stretch, "
-                    "compression and shear of small jittered meshes against closed forms "
-                    "(DESIGN.md 2.7). Prints a table, writes validation.json and one chart per "
-                    "test.")
-    parser.add_argument("names", nargs="*", metavar="NAME",
-                        help="tests to run (default: all; see --list)")
-    parser.add_argument("--out", default="validation", metavar="DIR",
-                        help="output directory for validation.json and the charts "
-                             "(default: ./validation)")
-    parser.add_argument("--list", action="store_true", help="list the tests and exit")
-    args = parser.parse_args(sys.argv[1:] if argv is None else list(argv))
-    if args.list:
-        width = max(len(n) for n in cases)
-        for name, case in cases.items():
-            print(f"{name:<{width}}  {case.summary}")
-        return 0
-    unknown = [n for n in args.names if n not in cases]
-    if unknown:
-        parser.error(f"unknown test(s) {', '.join(unknown)}; known: {', '.join(cases)}")
-    results = run_validation(args.names or None, out=args.out)
-    return 0 if all(r.passed for r in results) else 1
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

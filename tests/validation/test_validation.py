@@ -16,7 +16,8 @@ import pytest
 from matplotlib.image import imread
 
 from skinsim.cases.validation import CASES, Case, shear, specimen, stretch
-from skinsim.validation import Result, evaluate, main, run_validation
+from skinsim.validate import main, run_validation
+from skinsim.validation import Result, evaluate
 
 NAMES = list(CASES)
 
@@ -133,7 +134,7 @@ def test_main_exit_codes(validation_run, tmp_path, monkeypatch, capsys):
 
     fake = types.SimpleNamespace(run=run, exact=stretch.exact)
     registry = {"good": Case(fake, good.params, "passes"), "bad": Case(fake, bad.params, "fails")}
-    monkeypatch.setattr("skinsim.validation._registry", lambda: registry)
+    monkeypatch.setattr("skinsim.validate._registry", lambda: registry)
     assert main(["good", "--out", str(tmp_path / "good")]) == 0
     assert main(["good", "bad", "--out", str(tmp_path / "bad")]) == 1
     table = capsys.readouterr().out
