@@ -3,14 +3,15 @@
     python benchmarks/speed_accuracy.py [--quick] [--out DIR] [--scheduler ADDRESS] [--workers N]
                                         [--docs DIR]
 
-Per case (the closed-form cases ``PluckedLimb`` and ``SlidingPlane`` of :mod:`skinsim.bench`, then
-``jiggle_limb`` and ``skin_slide`` with ``--quick``, or the ``flagship`` landing), over integrator
-(hybrid, implicit, explicit), step cap ``dt_max``, mesh resolution and material: wall time of the
-frame loop against the RMS position error of the skin (flesh-only cases: the flesh's boundary
-nodes) relative to the closed form or a reference run, the tracking offset and the ballistic
-energy retained. Every run is a point of a ``skinsim sweep`` on Dask (``--scheduler`` for a
-cluster); writes ``DIR/speed/speed_accuracy.{json,md,png}`` and ``DIR/bench.json`` (the machine).
-The configuration is ``skinsim.bench.QUICK["speed"]`` / ``FULL["speed"]``.
+Per case (the closed-form cases ``plucked_limb`` and ``sliding_plane`` of
+:mod:`skinsim.cases.benchmark`, then ``jiggle_limb`` and ``skin_slide`` with ``--quick``, or the
+``flagship`` landing), over integrator (hybrid, implicit, explicit), step cap ``dt_max``, mesh
+resolution and material: wall time of the frame loop against the RMS position error of the skin
+(flesh-only cases: the flesh's boundary nodes) relative to the closed form or a reference run, the
+tracking offset and the ballistic energy retained. Every run is a point of a ``skinsim sweep`` on
+Dask (``--scheduler`` for a cluster); writes ``DIR/speed/speed_accuracy.{json,md,png}`` and
+``DIR/bench.json`` (the machine). The configuration is ``skinsim.bench.studies.QUICK["speed"]`` /
+``FULL["speed"]``.
 """
 
 from __future__ import annotations

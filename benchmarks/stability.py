@@ -8,10 +8,11 @@ Cells: the motion at 1×, 2×, 4× speed (the cases' ``speed``) × material (sin
 ``corotated``, ``biphasic``, ``biphasic_snh``; the skin: ``biphasic``, ``corotated`` membranes) ×
 integrator (hybrid, explicit, implicit) × step cap (up to a whole frame; for the skin around the
 explicit tracking limit ``dt* = (sqrt(c_n² + 4 k_n) − c_n) / k_n``). Each cell's run report is
-classified (:func:`skinsim.bench.outcome`: stable / off target / over-stretched / inverted /
+classified (:func:`skinsim.bench.metrics.outcome`: stable / off target / over-stretched / inverted /
 diverged); writes ``DIR/stability/stability.{json,md,png}`` (the map, the first failing speed-up of
 every method, the step caps against the prediction, every cell's max stretch, min J, NaN, wall
-time). The configuration is ``skinsim.bench.QUICK["stability"]`` / ``FULL["stability"]``.
+time). The configuration is ``skinsim.bench.studies.QUICK["stability"]`` /
+``FULL["stability"]``.
 """
 
 from __future__ import annotations

@@ -7,12 +7,13 @@ biphasic flesh holds (asserted from the study's own output)."""
 
 import json
 import math
-from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from skinsim import bench
+from skinsim.bench import metrics, studies
+from skinsim.cases.benchmark import plucked_limb, sliding_plane
 from skinsim.simulate import simulate
 
 
@@ -25,10 +26,10 @@ def test_explicit_tracking_limit_is_where_symplectic_euler_leaves_the_unit_circl
         return max(abs(np.linalg.eigvals(A)))
 
     for k, c in ((1e6, 0.0), (1e6, 200.0), (1e6, 2e3), (30.0, 5.0)):
-        limit = bench.explicit_tracking_limit(k, c)
+        limit = metrics.explicit_tracking_limit(k, c)
         assert radius(0.99 * limit, k, c) <= 1 + 1e-9, (k, c)
         assert radius(1.01 * limit, k, c) > 1 + 1e-6, (k, c)
-    assert bench.explicit_tracking_limit(1e6) == pytest.approx(2e-3)
+    assert metrics.explicit_tracking_limit(1e6) == pytest.approx(2e-3)
 
 
 @pytest.mark.parametrize("k, c", [(1e6, 2e3), (30.0, 5.0), (4.0, 0.0)])
@@ -36,7 +37,7 @@ def test_sliding_plane_offset_solves_the_forced_oscillator(k, c):
     A, omega = 0.02, 2 * math.pi
 
     def e(t):
-        return bench._forced_offset(A, omega, k, c, t)
+        return sliding_plane.forced_offset(A, omega, k, c, t)
 
     h = 1e-4 / math.sqrt(max(k, 1.0)) * 10
     assert e(0.0) == pytest.approx(0.0, abs=1e-15)
@@ -49,7 +50,7 @@ def test_sliding_plane_offset_solves_the_forced_oscillator(k, c):
 
 
 def test_plucked_limb_starts_on_a_vibration_mode_every_build_the_same():
-    scene = bench.PluckedLimb.build()
+    scene = plucked_limb.build()
     flesh, shape, omega = scene.flesh, scene.meta["shape"], scene.meta["omega"]
     asm = flesh.assembler
     K = flesh.tangent(flesh.points, flesh.rest0[:, :, flesh.active], project=False)
@@ -60,20 +61,65 @@ def test_plucked_limb_starts_on_a_vibration_mode_every_build_the_same():
     assert np.linalg.norm(residual) <= 1e-8 * np.linalg.norm((K @ phi)[free])
     assert omega > 1.0                                   # not the free spin about the bone line
     assert np.abs(shape).max() == pytest.approx(scene.params.amplitude)
-    assert np.array_equal(bench.PluckedLimb.build().meta["shape"], shape)
+    assert np.array_equal(plucked_limb.build().meta["shape"], shape)
 
 
 def test_known_answers_agree_with_a_fine_hybrid_run():
-    limb = bench.PluckedLimb.build(bench.PluckedLimb.Params(frames=2))
+    limb = plucked_limb.build(plucked_limb.Params(frames=2))
     limb.dt_max = 2e-4
     for frame in simulate(limb):
-        error = np.abs(frame.flesh.x - bench.PluckedLimb.exact(limb, frame.t)).max()
+        error = np.abs(frame.flesh.x - plucked_limb.exact(limb, frame.t)).max()
         assert error < 0.01 * limb.params.amplitude, error
-    plane = bench.SlidingPlane.build(bench.SlidingPlane.Params(frames=2))
+    plane = sliding_plane.build(sliding_plane.Params(frames=2))
     for frame in simulate(plane):
-        x_exact = bench.SlidingPlane.exact(plane, frame.t)
+        x_exact = sliding_plane.exact(plane, frame.t)
         moved = np.abs(x_exact - plane.skin.points).max()
         assert np.abs(frame.skin.x - x_exact).max() < 0.02 * moved
+
+
+def test_known_answer_checks_pass_the_exact_answer_and_reject_a_wrong_one():
+    limb = plucked_limb.build(plucked_limb.Params(frames=3))
+    plane = sliding_plane.build(sliding_plane.Params(frames=3))
+    times = [(k + 1) / 24.0 for k in range(3)]
+
+    def frames(module, scene, layer, shift):
+        return [SimpleNamespace(t=t, stats={layer: {"nan": False, "ballistic_energy": 0.0}},
+                                **{layer: SimpleNamespace(x=module.exact(scene, t) + shift)})
+                for t in times]
+
+    a, slide = limb.params.amplitude, plane.params.slide
+    assert plucked_limb.check(limb, frames(plucked_limb, limb, "flesh", 0.0))["max_error"] == 0.0
+    assert sliding_plane.check(plane, frames(sliding_plane, plane, "skin", 0.0))["max_error"] == 0.0
+    with pytest.raises(AssertionError, match="above twice the amplitude"):
+        plucked_limb.check(limb, frames(plucked_limb, limb, "flesh", 3 * a))
+    with pytest.raises(AssertionError, match="above the slide"):
+        sliding_plane.check(plane, frames(sliding_plane, plane, "skin", 1.5 * slide))
+
+
+def test_exact_offset_is_the_largest_offset_of_the_exact_answer():
+    times = [0.01 * k for k in range(1, 40)]
+    limb = plucked_limb.build()
+    follow = max(float(np.linalg.norm(plucked_limb.exact(limb, t) - limb.flesh.points, axis=0).max())
+                 for t in times)
+    # the mode's largest nodal displacement is along one axis at the node where |φ| peaks
+    assert plucked_limb.exact_offset(limb, times) <= follow * (1 + 1e-12)
+    assert plucked_limb.exact_offset(limb, times) >= follow / math.sqrt(3)
+    plane = sliding_plane.build()
+    p, omega = plane.params, 2 * math.pi * plane.params.frequency
+    normal = max(abs(float(sliding_plane.exact(plane, t)[2, 0] - plane.skin.points[2, 0])
+                     - p.lift * math.sin(omega * t)) for t in times)
+    assert sliding_plane.exact_offset(plane, times) == pytest.approx(normal, rel=1e-9, abs=1e-15)
+
+
+def test_every_study_names_a_case_that_resolves():
+    from skinsim.cases import case_path, resolve_case
+
+    for config in (studies.QUICK, studies.FULL):
+        for study in config["speed"] + config["stability"]:
+            case = resolve_case(case_path(study.case))
+            assert hasattr(case, "Params") and callable(case.build), study.name
+            if getattr(study, "reference", None) == "exact":
+                assert callable(case.exact) and callable(case.exact_offset), study.name
 
 
 # ------------------------------------------------------------------------------ definitions
@@ -86,21 +132,21 @@ def row(**values):
 
 
 def test_outcomes_follow_their_definitions():
-    assert bench.outcome(row(), "flesh", 2.0) == ("stable", "")
-    assert bench.outcome(row(**{"max_stretch.flesh": 2.5}), "flesh", 2.0)[0] == "over-stretched"
-    assert bench.outcome(row(**{"min_J.flesh": -0.1}), "flesh", 2.0)[0] == "inverted"
-    assert bench.outcome(row(**{"inverted.flesh": 3}), "flesh", 2.0)[0] == "inverted"
-    assert bench.outcome(row(nan=True), "flesh", 2.0)[0] == "diverged"
+    assert metrics.outcome(row(), "flesh", 2.0) == ("stable", "")
+    assert metrics.outcome(row(**{"max_stretch.flesh": 2.5}), "flesh", 2.0)[0] == "over-stretched"
+    assert metrics.outcome(row(**{"min_J.flesh": -0.1}), "flesh", 2.0)[0] == "inverted"
+    assert metrics.outcome(row(**{"inverted.flesh": 3}), "flesh", 2.0)[0] == "inverted"
+    assert metrics.outcome(row(nan=True), "flesh", 2.0)[0] == "diverged"
     collapsed = row(status="failed", message="frame 3: step collapsed: more than 10 substeps")
-    assert bench.outcome(collapsed, "flesh", 2.0)[0] == "diverged"
+    assert metrics.outcome(collapsed, "flesh", 2.0)[0] == "diverged"
     # a failed check is judged on the numbers; an inversion before a stop is an inversion
-    assert bench.outcome(row(status="failed", message="check failed: x"), "flesh", 2.0)[0] == \
+    assert metrics.outcome(row(status="failed", message="check failed: x"), "flesh", 2.0)[0] == \
         "stable"
-    assert bench.outcome({**collapsed, "min_J.flesh": -1.0}, "flesh", 2.0)[0] == "inverted"
+    assert metrics.outcome({**collapsed, "min_J.flesh": -1.0}, "flesh", 2.0)[0] == "inverted"
     skin = {"status": "complete", "max_stretch.skin": 1.1, "min_J.skin": 0.9,
             "inverted.skin": 0, "normal_offset_max.skin": 2e-3}
-    assert bench.outcome(skin, "skin", 1.25)[0] == "stable"
-    assert bench.outcome(skin, "skin", 1.25, offset_bound=1e-3)[0] == "off target"
+    assert metrics.outcome(skin, "skin", 1.25)[0] == "stable"
+    assert metrics.outcome(skin, "skin", 1.25, offset_bound=1e-3)[0] == "off target"
 
 
 def test_speedup_is_read_along_the_implicit_ladder_at_the_hybrids_error():
@@ -109,13 +155,13 @@ def test_speedup_is_read_along_the_implicit_ladder_at_the_hybrids_error():
                 "ran": True, "status": "complete", "position_rms_mm": error,
                 "seconds_median": seconds, "method": f"{integrator} {dt}"}
 
-    F = bench.FRAME
+    F = metrics.FRAME
     ladder = [r("implicit", F, 1.0, 1.0), r("implicit", F / 4, 0.1, 4.0),
               r("implicit", F / 16, 0.01, 16.0)]
-    (inside,) = bench._speedups([r("hybrid", F, 0.1 ** 1.5, 2.0)] + ladder)
+    (inside,) = metrics.equal_error_speedups([r("hybrid", F, 0.1 ** 1.5, 2.0)] + ladder)
     assert inside["bound"] == "=" and inside["implicit_seconds_at_equal_error"] == \
         pytest.approx(8.0) and inside["speedup"] == pytest.approx(4.0)
-    (beyond,) = bench._speedups([r("hybrid", F, 1e-3, 2.0)] + ladder)
+    (beyond,) = metrics.equal_error_speedups([r("hybrid", F, 1e-3, 2.0)] + ladder)
     assert beyond["bound"] == ">=" and beyond["speedup"] == pytest.approx(8.0)
 
 
@@ -141,7 +187,7 @@ def test_bench_quick_makes_the_charts_and_a_table_with_every_method(quick):
     table = json.loads((quick / "speed" / "speed_accuracy.json").read_text())
     machine = json.loads((quick / "bench.json").read_text())["machine_start"]
     assert machine["nproc"] >= 1 and machine["cpu_model"] and machine["ram_gib"] > 0
-    for study in bench.QUICK["speed"]:
+    for study in studies.QUICK["speed"]:
         rows = [r for r in table["rows"] if r["study"] == study.name and not r["reference"]]
         assert {r["integrator"] for r in rows} == {"hybrid", "implicit", "explicit"}, study.name
         for r in rows:
@@ -157,7 +203,7 @@ def test_stability_explicit_tracking_fails_above_its_step_where_the_hybrid_bipha
         quick):
     study = json.loads((quick / "stability" / "stability.json").read_text())
     skin = [c for c in study["cells"] if c["study"] == "skin_slide"]
-    limit = bench._SKIN_LIMIT
+    limit = studies.SKIN_LIMIT
     explicit = [c for c in skin if c["integrator"] == "explicit"]
     above = [c for c in explicit if c["dt_max"] > 1.2 * limit]
     below = [c for c in explicit if c["dt_max"] < 0.7 * limit]
