@@ -44,7 +44,10 @@ __all__ = ["SpeedStudy", "StabilityStudy", "QUICK", "FULL", "SKIN_LIMIT", "speed
 class SpeedStudy:
     """One case of the speed-vs-accuracy study.
 
-    ``variants``: Params overrides per mesh resolution / material (each its own reference);
+    ``case``: a registered case name or an import path (``skinsim.cases.case_path`` gives the sweep
+    the import path; a known-answer case's module also has ``exact`` and ``exact_offset``);
+    ``layer``: ``'skin'`` or ``'flesh'``, what the errors are measured on; ``variants``: Params
+    overrides per mesh resolution / material (each its own reference);
     ``methods``: ``(integrator, dt_max)`` pairs (dt_max s, None = one frame); ``reference``:
     ``'exact'`` (the case's closed form) or an ``(integrator, dt_max)`` run per variant.
     """
@@ -65,6 +68,7 @@ class SpeedStudy:
 class StabilityStudy:
     """One case of the stability study: the cells are speeds × materials × methods.
 
+    ``case``: a registered case name or an import path (with a ``speed`` parameter);
     ``speeds``: ``(speed, frames)`` pairs (the frames cover the motion at that speed);
     ``methods``: ``(integrator, dt_max)``; ``layer``: the layer the cells are drawn for
     (``skin_stretch_bound`` also classifies the skin of a two-layer scene: a cell's outcome is its
@@ -90,6 +94,7 @@ class StabilityStudy:
 
 
 def _ladder(divisions: Sequence[int]) -> tuple:
+    """The implicit step-cap ladder: one frame over each of ``divisions``."""
     return tuple(("implicit", FRAME / d) for d in divisions)
 
 
