@@ -18,8 +18,10 @@ Exit status: 0 done, 1 a simulation, check or validation failed (or rendering is
 (SIGINT or SIGTERM; the run's report says where it stopped and ``--resume`` continues it).
 Errors print one line; ``SKINSIM_DEBUG=1`` shows the traceback instead.
 
-This module only parses arguments and reports; the work is in :mod:`skinsim.runner` and
-:mod:`skinsim.validation`.
+This module only parses arguments, resolves case names (``skinsim.cases``) and reports; the work is
+in :mod:`skinsim.runner`, :mod:`skinsim.pictures`, :mod:`skinsim.sweep`, :mod:`skinsim.bench` and
+:mod:`skinsim.validation`. The run layer never sees a case name it would have to look up: it gets
+the case module (``run``) or the case's import path (``sweep``).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import sys
 from typing import Callable, Optional, Sequence
 
 from . import __version__
+from .params import UsageError, parse_set
 
 __all__ = ["main", "build_parser"]
 
@@ -71,13 +74,33 @@ def _cmd_validate(args) -> int:
     return int(validate(args.rest))
 
 
+def _case(name: str):
+    """The case ``name`` (:func:`skinsim.cases.resolve_case`), an unknown one a usage error."""
+    from skinsim.cases import CaseError, resolve_case
+
+    try:
+        return resolve_case(name)
+    except CaseError as err:
+        raise UsageError(str(err)) from None
+
+
+def _case_path(name: str) -> str:
+    """The import path of the case ``name`` (:func:`skinsim.cases.case_path`), for sweep workers."""
+    from skinsim.cases import CaseError, case_path
+
+    try:
+        return case_path(name)
+    except CaseError as err:
+        raise UsageError(str(err)) from None
+
+
 def _run(case: str, args, overrides: dict) -> int:
     from .runner import run_case
 
-    result = run_case(case, overrides, out_dir=args.out, frames=args.frames,
+    result = run_case(_case(case), overrides, out_dir=args.out, frames=args.frames,
                       integrator=args.integrator, fmt=args.format, render=not args.no_render,
                       resume=args.resume, checkpoint_every=args.checkpoint_every,
-                      command=["skinsim"] + list(args.argv))
+                      command=["skinsim"] + list(args.argv), name=case)
     report, report_path = result.report, result.out_dir / "report.json"
     if result.status == "complete":
         print(f"{case}: {report['frames_completed']} frames in {result.out_dir} "
@@ -88,7 +111,6 @@ def _run(case: str, args, overrides: dict) -> int:
 
 
 def _cmd_run(args) -> int:
-    from .runner import parse_set
 
     return _run(args.case, args, parse_set(args.set))
 
@@ -106,8 +128,8 @@ def _cmd_demo(args) -> int:
 
 
 def _cmd_render(args) -> int:
+    from .pictures import render_run
     from .render import probe_rendering
-    from .runner import render_run
 
     ok, message = probe_rendering()
     if not ok:
@@ -120,7 +142,6 @@ def _cmd_render(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from .runner import parse_set
     from .sweep import format_rows, parse_grid, sweep
 
     grid = parse_grid(args.grid)
@@ -129,7 +150,7 @@ def _cmd_sweep(args) -> int:
         state = row["status"] + (" (skipped: finished before)" if row.get("skipped") else "")
         print(f"[{done}/{total}] {row['run']}: {state}", flush=True)
 
-    result = sweep(args.case, grid, fixed=parse_set(args.set), integrator=args.integrator,
+    result = sweep(_case_path(args.case), grid, name=args.case, fixed=parse_set(args.set), integrator=args.integrator,
                    frames=args.frames, out=args.out, scheduler=args.scheduler,
                    workers=args.workers, max_substeps=args.max_substeps,
                    skip_failed=args.skip_failed, warm=args.warm_up, progress=progress,
@@ -203,7 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog="examples:\n"
                               "  skinsim run jiggle_limb --set resolution=coarse --frames 12\n"
                               "  skinsim run jiggle_limb --out runs/j --resume")
-    p.add_argument("case", metavar="CASE", help="case name (see 'skinsim cases')")
+    p.add_argument("case", metavar="CASE",
+                   help="case name (see 'skinsim cases') or an import path package.module[:name]")
     p.add_argument("--frames", type=_positive_int, metavar="N",
                    help="frames to reach (default: the case's)")
     _add_out(p, "run directory (default: runs/CASE)")
@@ -307,8 +329,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except SystemExit as exit_:  # argparse: --help (0) or a usage error (2)
         return int(exit_.code or 0)
     args.argv = argv
-
-    from .runner import UsageError
 
     previous = None
     try:

@@ -1,60 +1,32 @@
-"""Running a case into a run directory: frame caches, run report, checkpoints, snapshots, resume.
+"""Running a scene into a run directory: the frame loop, its report, checkpoints, check and snapshots.
 
-``run_case(name, ...)`` builds a registered case (with ``--set`` style parameter overrides) and
-hands the scene to ``run_scene(scene, out_dir, ...)``, which drives
-:func:`skinsim.simulate.simulate` and, after every frame, writes (each file atomically, so a killed
-run leaves only whole files)
-
-- the frame: ``flesh.NNNN.vtu`` / ``skin.NNNN.vtu`` with their ``flesh.pvd`` / ``skin.pvd`` index
-  (``fmt='vtu'``; only the layers the scene has; ``NNNN`` the frame index k, the state at
-  ``t = (k + 1) / fps``), or the stage ``frames.usdc`` (``fmt='usd'``: prims ``/skinsim/flesh``,
-  ``/skinsim/skin`` with the same fields as primvars, frame k at time code ``t · fps = k + 1``, so
-  the cache lines up with an animation authored in the same time codes);
-- ``checkpoint.npz``: the states of every layer (``state.save_checkpoint``), every
-  ``checkpoint_every`` frames and at the last one;
-- ``report.json``: what ran, where it stands, and the numbers (see :func:`report_schema`).
+``run_case(case, overrides, ...)`` builds a case (a module or object with ``Params``, ``build`` and
+optionally ``check``; the command line resolves a name to it with ``skinsim.cases.resolve_case``)
+with ``--set`` style parameter overrides (:mod:`skinsim.params`) and hands the scene to
+``run_scene(scene, out_dir, ...)``, which drives :func:`skinsim.simulate.simulate` and, after every
+frame, writes the frame, the report and (every ``checkpoint_every`` frames and at the last one) the
+checkpoint into the run directory (:mod:`skinsim.rundir`; the fields are
+:func:`skinsim.fields.layer_fields`).
 
 After the last frame it runs the case's ``check(scene, frames)`` (recorded in the report; a failed
 check fails the run) and renders snapshots (``snapshots/frame.NNNN.png`` of the first, middle and
-last frame and ``snapshots/animation.gif``) when :func:`skinsim.render.probe_rendering` says it can.
+last frame and ``snapshots/animation.gif``, :func:`skinsim.pictures.render_run`) when
+:func:`skinsim.render.probe_rendering` says it can.
 ``resume=True`` continues from ``checkpoint.npz`` and appends to the series; the frames are those
 of an uninterrupted run (bit for bit where the frame loop keeps nothing outside the ``State``; to
 round-off, ~1e-16 relative, while the assembler warm-starts its SVD from the last one).
 
-Per-frame fields (library layout; the files store them as ``(N, k)``):
-
-=====================  ========  =================================================================
-flesh point data                  ``velocity`` (3, N) m/s; ``displacement`` = x − x_anim (3, N) m
-flesh cell data                   ``principal_stretches`` (3, E) (signed: the last is negative for
-                                  an inverted tet); ``J`` (E,); ``stretch_excess`` (E,) =
-                                  maxᵢ max(|σᵢ − 1| − εc, 0) (the biphasic stiff-phase reach; 0 for
-                                  materials without a threshold); ``active`` (E,) 0/1. Inactive tets
-                                  follow the animation: stretches 1, J 1, excess 0.
-skin point data                   ``velocity`` (3, N) m/s; ``tracking_offset`` = x − p (3, N) m (p
-                                  the binding point); ``normal_offset`` = n·(x − p) (N,) m;
-                                  ``sliding_distance`` = |T(x − a)| (N,) m (a the home point)
-skin cell data                    ``principal_stretches`` (2, T); ``J`` (T,) (area ratio);
-                                  ``stretch_excess`` (T,). Inactive triangles (``SkinModel(active=)``)
-                                  are held on the target: stretches 1, J 1, excess 0.
-=====================  ========  =================================================================
-
-Snapshots are framed by ``scene.meta``: ``camera`` = (position, focal point, up) in m, or
-``view`` ('front', 'side', 'top', 'iso'), ``up`` ('z' or 'y') and ``zoom`` for
-:func:`skinsim.render.camera_for` of the first frame (recorded in the report, so ``skinsim render`` frames a run the same way).
-
-This module touches only the run directory it is given (and stderr for progress and notices).
+This module never imports a case. It touches only the run directory it is given (and stderr for
+progress and notices). The run layer's public names stay importable from here.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
-import re
 import sys
 import time
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence, Union
@@ -62,37 +34,21 @@ from typing import Any, Callable, Mapping, Optional, Sequence, Union
 import numpy as np
 
 from . import __version__
-from .io import FrameWriter, UsdWriter, read_frame, read_series, write_json, atomic_write
+from .fields import CELL_FIELDS, layer_fields
+from .io import _plain
+from .params import UsageError, apply_overrides, case_summary, parse_set
+from .pictures import render_run
+from .rundir import (CHECKPOINT, FORMATS, LAYERS, REPORT, SNAPSHOTS, USD_FILE, _clear_outputs, _layers,
+                     _notice, _now, _Output, _Progress, _rebuilt_frames, _remove_temp_files, _render_info,
+                     _resume_point, _summaries, _write_report, read_report, report_schema)
 from .simulate import INTEGRATORS, Frame, Scene, SimulationError, simulate
-from .state import State, load_checkpoint, save_checkpoint
+from .state import State, save_checkpoint
 
 __all__ = ["UsageError", "RunResult", "run_case", "run_scene", "render_run", "apply_overrides",
-           "parse_set", "layer_fields", "REPORT", "CHECKPOINT", "USD_FILE", "FORMATS"]
+           "parse_set", "layer_fields", "read_report", "report_schema", "REPORT", "CHECKPOINT",
+           "USD_FILE", "SNAPSHOTS", "FORMATS", "LAYERS", "CELL_FIELDS"]
 
 PathLike = Union[str, os.PathLike]
-
-REPORT = "report.json"
-CHECKPOINT = "checkpoint.npz"
-USD_FILE = "frames.usdc"
-SNAPSHOTS = "snapshots"
-GIF = "animation.gif"
-FORMATS = ("vtu", "usd")
-LAYERS = ("flesh", "skin")
-#: Cell fields (the rest of a layer's fields are per point); USD needs to know which is which.
-CELL_FIELDS = ("principal_stretches", "J", "stretch_excess", "active")
-#: The longest GIF (frames); longer runs are sampled evenly.
-GIF_MAX_FRAMES = 120
-
-# Temporary files of this project's atomic writes (io/mesh ``.name.tmpXXXXXXXX.ext``, and
-# ``state.save_checkpoint``'s ``.ckpt.*.npz``): left behind only by a killed process.
-_TEMP = re.compile(r"^\..+\.tmp[0-9a-f]{8}(\.[A-Za-z0-9]+)*$|^\.ckpt\..+\.npz$")
-_OUTPUT = re.compile(r"^(flesh|skin)\.(\d+\.vtu|pvd)$"
-                     r"|^(report\.json|checkpoint\.npz|frames\.usdc)$")
-
-
-class UsageError(ValueError):
-    """The user asked for something that cannot run (unknown parameter, bad value, nothing to
-    resume); the message names what is wrong. The command line exits with status 2."""
 
 
 @dataclass
@@ -129,502 +85,6 @@ class RunResult:
         return self.status == "complete"
 
 
-# --------------------------------------------------------------------------------------------
-# parameters
-
-
-def _describe(tp) -> str:
-    origin = typing.get_origin(tp)
-    if origin is typing.Literal:
-        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return " or ".join(_describe(a) for a in args) + " or none"
-    if origin is tuple:
-        return "comma-separated " + "/".join(_describe(a) for a in typing.get_args(tp)
-                                             if a is not Ellipsis)
-    names = {int: "an integer", float: "a number", bool: "a boolean (true/false)", str: "a string"}
-    return names.get(tp, getattr(tp, "__name__", str(tp)))
-
-
-_TRUE = {"1", "true", "yes", "on", "y", "t"}
-_FALSE = {"0", "false", "no", "off", "n", "f"}
-
-
-def _coerce(value: Any, tp) -> Any:
-    """``value`` (a string from the command line, or already a value) as type ``tp``; ValueError."""
-    origin = typing.get_origin(tp)
-    if origin is typing.Literal:
-        choices = typing.get_args(tp)
-        for choice in choices:
-            if value == choice:
-                return choice
-            if isinstance(value, str) and not isinstance(choice, str):
-                try:
-                    if _coerce(value, type(choice)) == choice:
-                        return choice
-                except ValueError:
-                    pass
-        raise ValueError
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
-        args = typing.get_args(tp)
-        if type(None) in args and (value is None or (isinstance(value, str)
-                                                     and value.lower() in ("none", "null"))):
-            return None
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _coerce(value, arg)
-            except ValueError:
-                continue
-        raise ValueError
-    if origin is tuple:
-        args = typing.get_args(tp)
-        items = value.split(",") if isinstance(value, str) else list(value)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v.strip() if isinstance(v, str) else v, args[0]) for v in items)
-        if len(items) != len(args):
-            raise ValueError
-        return tuple(_coerce(v.strip() if isinstance(v, str) else v, a)
-                     for v, a in zip(items, args))
-    if tp is bool:
-        if isinstance(value, (bool, np.bool_)):
-            return bool(value)
-        if isinstance(value, str) and value.strip().lower() in _TRUE | _FALSE:
-            return value.strip().lower() in _TRUE
-        raise ValueError
-    if tp is int:
-        if isinstance(value, (bool, np.bool_)):
-            raise ValueError
-        if isinstance(value, (int, np.integer)):
-            return int(value)
-        if isinstance(value, str):
-            return int(value.strip().replace("_", ""), 10)
-        raise ValueError
-    if tp is float:
-        if isinstance(value, (bool, np.bool_)):
-            raise ValueError
-        if isinstance(value, (int, float, np.integer, np.floating)):
-            return float(value)
-        if isinstance(value, str):
-            return float(value.strip())
-        raise ValueError
-    if tp is str:
-        if isinstance(value, str):
-            return value
-        raise ValueError
-    raise TypeError(f"a parameter of type {_describe(tp)} cannot be set from the command line")
-
-
-def _field_types(params_cls) -> dict[str, Any]:
-    hints = typing.get_type_hints(params_cls)
-    return {f.name: hints.get(f.name, type(f.default)) for f in dataclasses.fields(params_cls)}
-
-
-def apply_overrides(params, overrides: Optional[Mapping[str, Any]], case: str = "") -> Any:
-    """``params`` (a frozen dataclass instance or class) with ``overrides`` applied, type-checked.
-
-    Values may be strings (from ``--set key=value``: parsed by the field's annotation: int, float,
-    bool, str, ``Literal[...]`` choices, ``X | None``, tuples as ``a,b,c``) or values. Raises
-    :class:`UsageError` for an unknown key (listing the valid ones) or a bad value (naming the key,
-    the value and the type expected).
-    """
-    if isinstance(params, type):
-        params = params()
-    if not overrides:
-        return params
-    types = _field_types(type(params))
-    where = f"case {case}: " if case else ""
-    changes = {}
-    for key, value in overrides.items():
-        if key not in types:
-            import difflib
-
-            close = difflib.get_close_matches(key, list(types), n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise UsageError(f"{where}unknown parameter {key!r}{hint}; valid keys: "
-                             f"{', '.join(types)}")
-        try:
-            changes[key] = _coerce(value, types[key])
-        except TypeError as err:
-            raise UsageError(f"{where}--set {key}: {err}") from None
-        except ValueError:
-            raise UsageError(f"{where}--set {key}={value}: bad value {value!r} for {key!r}: "
-                             f"expected {_describe(types[key])}") from None
-    return dataclasses.replace(params, **changes)
-
-
-def parse_set(items: Sequence[str]) -> dict[str, str]:
-    """``['key=value', ...]`` → ``{key: value}`` (the last of a repeated key wins)."""
-    out = {}
-    for item in items or ():
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise UsageError(f"--set {item!r}: expected key=value")
-        out[key] = value
-    return out
-
-
-# --------------------------------------------------------------------------------------------
-# per-frame fields
-
-
-def _thresholds(model) -> np.ndarray:
-    """εc of each element (inf where the material has no stiff phase)."""
-    eps = np.array([float(getattr(m, "stretch_threshold", np.inf)) for m in model.materials])
-    return eps[model.element_material]
-
-
-def _excess(S: np.ndarray, eps: np.ndarray) -> np.ndarray:
-    with np.errstate(invalid="ignore"):
-        return np.maximum(np.abs(S - 1.0) - eps, 0.0).max(axis=0)
-
-
-def _stretches(x: np.ndarray, cells: np.ndarray, rest: np.ndarray) -> np.ndarray:
-    """Principal stretches (k, E) of F = Ds Dm⁻¹ (signed for tets: invertible SVD)."""
-    from .diagonalize import svd_invertible
-
-    Ds = np.stack([x[:, cells[i]] - x[:, cells[0]] for i in range(1, cells.shape[0])], axis=1)
-    Dm_inv = np.linalg.inv(np.moveaxis(rest, -1, 0))          # (E, k, k)
-    F = np.einsum("ike,ekj->ije", Ds, Dm_inv)                  # (3, k, E)
-    return svd_invertible(F)[1]
-
-
-def layer_fields(scene: Scene, frame: Frame, layer: str) -> tuple[dict, dict]:
-    """``(point_data, cell_data)`` of one layer at a frame (the table in the module docstring)."""
-    if layer == "flesh":
-        model, state, control = scene.flesh, frame.flesh, frame.flesh_control
-        E = model.n_elements
-        S = np.ones((3, E))
-        S[:, model.active] = _stretches(state.x, model.tets[:, model.active], state.rest)
-        excess = np.zeros(E)
-        excess[model.active] = _excess(S[:, model.active], _thresholds(model)[model.active])
-        point = {"velocity": state.v, "displacement": state.x - control.x_anim}
-        cell = {"principal_stretches": S, "J": np.prod(S, axis=0), "stretch_excess": excess,
-                "active": model.active.astype(np.int32)}
-        return point, cell
-    model, state, control = scene.skin, frame.skin, frame.skin_control
-    p, _, n, a, _ = model.tracking_targets(state.binding, control)
-    offset = state.x - p
-    slide = state.x - a
-    slide = slide - np.einsum("in,in->n", n, slide) * n
-    if model.n_active_elements == model.n_elements:
-        S = _stretches(state.x, model.triangles, state.rest)
-        excess = _excess(S, _thresholds(model))
-    else:  # the rest state holds the active triangles only; inactive ones are on the target
-        S = np.ones((2, model.n_elements))
-        S[:, model.active] = _stretches(state.x, model.triangles[:, model.active], state.rest)
-        excess = np.zeros(model.n_elements)
-        excess[model.active] = _excess(S[:, model.active], _thresholds(model)[model.active])
-    point = {"velocity": state.v, "tracking_offset": offset,
-             "normal_offset": np.einsum("in,in->n", n, offset),
-             "sliding_distance": np.sqrt(np.einsum("in,in->n", slide, slide))}
-    cell = {"principal_stretches": S, "J": np.prod(S, axis=0), "stretch_excess": excess}
-    return point, cell
-
-
-def _layers(scene: Scene) -> list[str]:
-    return [name for name in LAYERS if getattr(scene, name) is not None]
-
-
-def _cells(scene: Scene, layer: str) -> dict:
-    model = getattr(scene, layer)
-    return {"tetra": model.tets} if layer == "flesh" else {"triangle": model.triangles}
-
-
-# --------------------------------------------------------------------------------------------
-# the report
-
-
-def report_schema() -> dict:
-    """The keys of ``report.json`` and what they hold (also the reference for docs)."""
-    return {
-        "schema": "report format version (1)",
-        "case": "case name (or the scene's name for run_scene without a case)",
-        "summary": "the case's one-line summary",
-        "parameters": "every field of the case's Params, as run",
-        "overrides": "the --set values given (strings as typed)",
-        "integrator": "hybrid | implicit | explicit",
-        "format": "vtu | usd",
-        "fps": "frames per second",
-        "frames_requested": "frames the run is to reach (indices 0 .. frames_requested - 1)",
-        "frames_completed": "frames whole on disk (from frame 0)",
-        "last_frame": "index of the last whole frame (null if none)",
-        "status": "complete | interrupted | failed (a run in progress, or killed, reads "
-                  "'interrupted' with the frame it is on)",
-        "message": "why it stopped or failed (null when complete)",
-        "stopped_at_frame": "the frame being computed when it stopped (null when complete)",
-        "layers": "the layers the scene has: flesh, skin",
-        "outputs": "files: flesh/skin series (.pvd), usd stage, checkpoint, snapshots, gif",
-        "checkpoint": "{file, frame}: the frame the checkpoint holds",
-        "resumed": "list of {from_frame, at}: every resume",
-        "seconds": "wall seconds per stage (build, simulate, write, checkpoint, report, check, "
-                   "render, total) summed over every invocation; simulate_stages: the frame "
-                   "loop's own timers (step_size, integrate, damping, measure, skin)",
-        "substeps": "{layer: total substeps}",
-        "dt": "{layer: {min, max}} substep sizes, s",
-        "max_stretch": "{layer: largest principal stretch about the current rest}",
-        "max_stretch_from_bind": "{layer: largest principal stretch about the bind pose}",
-        "min_J": "{layer: smallest volume (area) ratio}",
-        "inverted_elements": "{flesh: largest count in a frame}",
-        "nan": "true if any frame had a NaN",
-        "tracking_error": "flesh: attachment_max (m, kinematic nodes vs the animation); "
-                          "skin: normal_offset_max / normal_offset_rms / sliding_max (m)",
-        "energies": "per frame: {frame, t, flesh: {kinetic, elastic, ballistic}, "
-                    "skin: {kinetic, elastic}} (J)",
-        "active_elements": "{layer: elements simulated}",
-        "frames": "per frame: the frame loop's statistics plus wall_seconds",
-        "check": "{passed, values | message} of the case's check, or null",
-        "rendering": "{ok, message}: whether snapshots could be drawn",
-        "render": "{view, up, zoom, camera}: how snapshots are framed (from scene.meta)",
-        "versions": "skinsim, numpy, python",
-        "command": "the command line",
-        "updated": "time of the last write (ISO 8601)",
-    }
-
-
-def _now() -> str:
-    return time.strftime("%Y-%m-%dT%H:%M:%S%z")
-
-
-def _render_info(scene: Scene) -> dict:
-    meta = scene.meta or {}
-    camera = meta.get("camera")
-    if camera is not None:
-        camera = [[float(c) for c in vec] for vec in camera]
-    return {"view": meta.get("view", "iso"), "up": meta.get("up", "z"),
-            "zoom": float(meta.get("zoom", 1.0)), "camera": camera}
-
-
-def _summaries(report: dict) -> None:
-    """Fill the run-wide numbers of the report from its per-frame entries."""
-    frames = report["frames"]
-    report["substeps"], report["dt"], report["max_stretch"] = {}, {}, {}
-    report["max_stretch_from_bind"], report["min_J"], report["active_elements"] = {}, {}, {}
-    report["inverted_elements"], report["tracking_error"], report["energies"] = {}, {}, []
-    report["nan"] = False
-    for layer in report["layers"]:
-        st = [f[layer] for f in frames if layer in f]
-        if not st:
-            continue
-        report["substeps"][layer] = int(sum(s.get("substeps", 0) for s in st))
-        dts = [s for s in st if s.get("substeps")]
-        report["dt"][layer] = {"min": min((s["dt_min"] for s in dts), default=None),
-                               "max": max((s["dt_max"] for s in dts), default=None)}
-        report["max_stretch"][layer] = max(s["max_stretch"] for s in st)
-        if all("max_stretch_from_bind" in s for s in st):
-            report["max_stretch_from_bind"][layer] = max(s["max_stretch_from_bind"] for s in st)
-        if all("min_J" in s for s in st):
-            report["min_J"][layer] = min(s["min_J"] for s in st)
-        if all("inverted_elements" in s for s in st):
-            report["inverted_elements"][layer] = max(s["inverted_elements"] for s in st)
-        report["nan"] = report["nan"] or any(s.get("nan", False) for s in st)
-        errors = {}
-        for key in ("attachment_error", "normal_offset_max", "normal_offset_rms", "sliding_max"):
-            if all(key in s for s in st):
-                errors["attachment_max" if key == "attachment_error" else key] = \
-                    max(s[key] for s in st)
-        report["tracking_error"][layer] = errors
-        if "active_elements" in st[-1]:
-            report["active_elements"][layer] = st[-1]["active_elements"]
-    for f in frames:
-        entry = {"frame": f["frame"], "t": f["t"]}
-        for layer in report["layers"]:
-            if layer in f:
-                s = f[layer]
-                entry[layer] = {k: s[k] for k in ("kinetic_energy", "elastic_energy",
-                                                  "ballistic_energy") if k in s}
-                entry[layer] = {k.replace("_energy", ""): v for k, v in entry[layer].items()}
-        report["energies"].append(entry)
-    done = len(frames)
-    report["frames_completed"] = done
-    report["last_frame"] = frames[-1]["frame"] if frames else None
-
-
-def _write_report(out_dir: Path, report: dict) -> None:
-    report["updated"] = _now()
-    write_json(out_dir / REPORT, report)
-
-
-def read_report(run_dir: PathLike) -> dict:
-    path = Path(run_dir) / REPORT
-    try:
-        with open(path, encoding="utf-8") as fh:
-            return json.load(fh)
-    except FileNotFoundError:
-        raise UsageError(f"{run_dir}: no {REPORT} (not a run directory)") from None
-    except json.JSONDecodeError as err:
-        raise UsageError(f"{path}: not a run report ({err})") from None
-
-
-# --------------------------------------------------------------------------------------------
-# the run directory
-
-
-def _remove_temp_files(out_dir: Path) -> list[str]:
-    """Delete temporaries a killed process left behind (never a finished file)."""
-    removed = []
-    for directory in (out_dir, out_dir / SNAPSHOTS):
-        if directory.is_dir():
-            for path in directory.iterdir():
-                if path.is_file() and _TEMP.match(path.name):
-                    path.unlink(missing_ok=True)
-                    removed.append(path.name)
-    return removed
-
-
-def _clear_outputs(out_dir: Path) -> None:
-    """A fresh run: remove this project's outputs of an earlier run (and nothing else)."""
-    _remove_temp_files(out_dir)
-    if not out_dir.is_dir():
-        return
-    for path in out_dir.iterdir():
-        if path.is_file() and _OUTPUT.match(path.name):
-            path.unlink()
-    snapshots = out_dir / SNAPSHOTS
-    if snapshots.is_dir():
-        for path in snapshots.iterdir():
-            if path.is_file() and (path.suffix in (".png", ".gif")):
-                path.unlink()
-
-
-def _truncate_series(out_dir: Path, layer: str, last: int) -> None:
-    """Drop frames after ``last`` from a layer's series (files and index): a resume redoes them."""
-    pvd = out_dir / f"{layer}.pvd"
-    for path in out_dir.glob(f"{layer}.*.vtu"):
-        m = re.fullmatch(rf"{layer}\.(\d+)\.vtu", path.name)
-        if m and int(m.group(1)) > last:
-            path.unlink()
-    if pvd.exists():
-        keep = [(t, p) for t, p in read_series(pvd) if p.exists()]
-        # The index format is FrameWriter's (io); rewritten here only to drop entries.
-        lines = ['<?xml version="1.0"?>', '<VTKFile type="Collection" version="0.1" '
-                 'byte_order="LittleEndian">', "  <Collection>"]
-        lines += [f'    <DataSet timestep="{t!r}" group="" part="0" file="{p.name}" />'
-                  for t, p in keep]
-        lines += ["  </Collection>", "</VTKFile>", ""]
-        text = "\n".join(lines)
-        atomic_write(pvd, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
-
-
-class _Output:
-    """The frame cache of a run: VTU series per layer, or one USD stage."""
-
-    def __init__(self, scene: Scene, out_dir: Path, fmt: str, resume_last: Optional[int]):
-        self.scene, self.out_dir, self.fmt = scene, out_dir, fmt
-        self.layers = _layers(scene)
-        self.writers: dict[str, FrameWriter] = {}
-        self.usd: Optional[UsdWriter] = None
-        if fmt == "vtu":
-            for layer in self.layers:
-                if resume_last is not None:
-                    _truncate_series(out_dir, layer, resume_last)
-                model = getattr(scene, layer)
-                self.writers[layer] = FrameWriter(out_dir, layer, model.points,
-                                                  _cells(scene, layer),
-                                                  append=resume_last is not None)
-        else:
-            up = str((scene.meta or {}).get("up", "z")).upper()
-            self.usd = UsdWriter(out_dir / USD_FILE, fps=scene.fps, up_axis=up)
-            from pxr import UsdGeom
-
-            self._tet_prims = hasattr(UsdGeom, "TetMesh")
-            for layer in self.layers:
-                model = getattr(scene, layer)
-                self.usd.add_mesh(layer, model.points, _cells(scene, layer))
-            if resume_last is not None:
-                self._reload_usd(resume_last)
-
-    def _reload_usd(self, last: int) -> None:
-        """Put the time samples of frames 0..last of the existing stage back (float32 exactly)."""
-        from .io import read_usd_points, read_usd_primvars
-
-        path = self.out_dir / USD_FILE
-        if not path.exists():
-            raise UsageError(f"{path}: missing, cannot resume a USD run without its stage")
-        points = {layer: read_usd_points(path, f"{UsdWriter.ROOT}/{layer}")
-                  for layer in self.layers}
-        primvars = {layer: read_usd_primvars(path, f"{UsdWriter.ROOT}/{layer}")
-                    for layer in self.layers}
-        codes = sorted({c for layer in self.layers for c in points[layer] if c <= last + 1})
-        for code in codes:
-            x = {layer: points[layer][code] for layer in self.layers}
-            pv, cv = {}, {}
-            for layer in self.layers:
-                pv[layer] = {k: v[code] for k, v in primvars[layer].items()
-                             if code in v and k not in CELL_FIELDS}
-                cv[layer] = {k: v[code] for k, v in primvars[layer].items()
-                             if code in v and k in CELL_FIELDS}
-            self.usd.write(int(code), x, pv, cv)
-
-    def write(self, frame: Frame) -> None:
-        fields = {layer: layer_fields(self.scene, frame, layer) for layer in self.layers}
-        if self.fmt == "vtu":
-            for layer in self.layers:
-                point, cell = fields[layer]
-                state = getattr(frame, layer)
-                self.writers[layer].write(frame.index, frame.t, state.x, point, cell)
-            return
-        x = {layer: getattr(frame, layer).x for layer in self.layers}
-        point = {layer: fields[layer][0] for layer in self.layers}
-        cell = {layer: fields[layer][1] for layer in self.layers
-                if layer != "flesh" or self._tet_prims}
-        self.usd.write(frame.index + 1, x, point, cell)  # time code = t · fps
-
-    def save(self) -> None:
-        """Put the frames written on disk: the USD stage is saved whole (every frame: a killed run
-        keeps every frame its report counts); VTU frames already are."""
-        if self.usd is not None:
-            self.usd.save()
-
-    def outputs(self) -> dict:
-        if self.fmt == "vtu":
-            return {layer: f"{layer}.pvd" for layer in self.layers}
-        return {"usd": USD_FILE}
-
-
-# --------------------------------------------------------------------------------------------
-# progress
-
-
-class _Progress:
-    """A tqdm bar on a terminal; plain lines every few frames otherwise."""
-
-    def __init__(self, mode, first: int, total: int, stream=None):
-        self.stream = stream or sys.stderr
-        if mode == "auto":
-            mode = "bar" if getattr(self.stream, "isatty", lambda: False)() else "lines"
-        self.mode, self.first, self.total = mode, first, total
-        self.every = max(1, total // 12)
-        self.bar = None
-        if mode == "bar":
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, initial=first, unit="frame", file=self.stream,
-                            dynamic_ncols=True)
-
-    def update(self, frame: Frame, wall: float) -> None:
-        subs = sum(frame.stats.get(layer, {}).get("substeps", 0) for layer in LAYERS)
-        if callable(self.mode):
-            self.mode(frame, self.total, wall)
-        elif self.bar is not None:
-            self.bar.set_postfix_str(f"t={frame.t:.3f} s substeps={subs}", refresh=False)
-            self.bar.update(1)
-        elif self.mode == "lines":
-            done = frame.index + 1
-            if done % self.every == 0 or done == self.total or frame.index == self.first:
-                print(f"frame {done}/{self.total}  t={frame.t:.3f} s  substeps={subs}  "
-                      f"{wall:.1f} s", file=self.stream, flush=True)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
-def _notice(message: str) -> None:
-    print(f"skinsim: {message}", file=sys.stderr, flush=True)
 
 
 # --------------------------------------------------------------------------------------------
@@ -653,49 +113,6 @@ def _frame_stats(scene: Scene, frame: Frame, wall: float) -> dict:
     return stats
 
 
-def _plain(obj):
-    from .io import _plain as plain
-
-    return plain(obj)
-
-
-def _rebuilt_frames(scene: Scene, out_dir: Path, fmt: str, entries: list[dict]) -> list[Frame]:
-    """Frames simulated before a resume, for the check: stats from the report, states (t, x, v)
-    from the VTU series (float64, exact); from a USD stage only the stats."""
-    frames = []
-    for entry in entries:
-        k, t = int(entry["frame"]), float(entry["t"])
-        states = {}
-        for layer in _layers(scene):
-            path = out_dir / f"{layer}.{k:04d}.vtu"
-            if fmt == "vtu" and path.exists():
-                x, point, _ = read_frame(path)
-                states[layer] = State(t=t, x=x, v=point["velocity"], rest=None)
-        flesh_control = scene.flesh.control(t) if "flesh" in states else None
-        frames.append(Frame(index=k, t=t, flesh=states.get("flesh"), skin=states.get("skin"),
-                            flesh_control=flesh_control, skin_control=None, stats=entry))
-    return frames
-
-
-def _resume_point(scene: Scene, out_dir: Path) -> tuple[int, dict]:
-    path = out_dir / CHECKPOINT
-    if not path.exists():
-        raise UsageError(f"{out_dir}: no {CHECKPOINT} to resume from")
-    states = load_checkpoint(path)
-    layers = _layers(scene)
-    if sorted(states) != sorted(layers):
-        raise UsageError(f"{path}: holds layers {sorted(states)}, the scene has {layers}")
-    for layer in layers:
-        n = getattr(scene, layer).n_points
-        if states[layer].x.shape != (3, n):
-            raise UsageError(f"{path}: {layer} has {states[layer].x.shape[1]} nodes, the scene "
-                             f"{n}: not this scene's checkpoint")
-    t = states[layers[0]].t
-    k = int(round(t * scene.fps)) - 1
-    if k < 0 or abs(t - (k + 1) / scene.fps) > 1e-9 * max(1.0, t):
-        raise UsageError(f"{path}: time {t} s is not at the end of a frame at {scene.fps} fps")
-    return k, states
-
 
 def run_scene(scene: Scene, out_dir: PathLike, frames: Optional[int] = None,
               integrator: Optional[str] = None, fmt: str = "vtu", render: bool = True,
@@ -703,7 +120,7 @@ def run_scene(scene: Scene, out_dir: PathLike, frames: Optional[int] = None,
               case: Optional[str] = None, summary: str = "",
               overrides: Optional[Mapping[str, Any]] = None, checkpoint_every: int = 1,
               build_seconds: float = 0.0, command: Optional[Sequence[str]] = None) -> RunResult:
-    """Run ``scene`` into ``out_dir`` (see the module docstring for what is written).
+    """Run ``scene`` into ``out_dir`` (:mod:`skinsim.rundir` says what is written).
 
     Parameters
     ----------
@@ -916,25 +333,25 @@ def run_scene(scene: Scene, out_dir: PathLike, frames: Optional[int] = None,
     return RunResult(out_dir, status, message, report, result_frames, pictures)
 
 
-def run_case(name: str, params_overrides: Optional[Mapping[str, Any]] = None,
+
+def run_case(case, params_overrides: Optional[Mapping[str, Any]] = None,
              out_dir: Optional[PathLike] = None, frames: Optional[int] = None,
              integrator: Optional[str] = None, fmt: str = "vtu", render: bool = True,
              resume: bool = False, progress="auto", checkpoint_every: int = 1,
-             command: Optional[Sequence[str]] = None) -> RunResult:
-    """Build the registered case ``name`` with ``params_overrides`` and run it (:func:`run_scene`).
+             command: Optional[Sequence[str]] = None, name: Optional[str] = None) -> RunResult:
+    """Build ``case`` with ``params_overrides`` and run it (:func:`run_scene`).
 
+    ``case`` is a case module or any object with ``Params`` and ``build(params)`` (and optionally
+    ``check(scene, frames)``): ``skinsim.cases.resolve_case`` gives it for a registered name or an
+    import path. ``name`` is what the report calls it (default: the last part of the module's name).
     ``out_dir`` defaults to ``runs/<name>``. With ``resume`` the parameters, integrator and format
     are those of the run in ``out_dir`` (given ones must agree); ``frames`` may extend it.
-    Raises :class:`UsageError` (unknown case, parameter or value; nothing to resume).
+    Raises :class:`UsageError` (unknown parameter or value; nothing to resume).
     """
-    from skinsim.cases import CaseError, _summary, CASES, get_case
-
-    try:
-        module = get_case(name)
-    except CaseError as err:
-        raise UsageError(str(err)) from None
+    if name is None:
+        name = str(getattr(case, "__name__", type(case).__name__)).rpartition(".")[2]
     out_dir = Path(out_dir) if out_dir is not None else Path("runs") / name
-    base = module.Params()
+    base = case.Params()
     overrides = dict(params_overrides or {})
     if resume:
         previous = read_report(out_dir)
@@ -959,225 +376,12 @@ def run_case(name: str, params_overrides: Optional[Mapping[str, Any]] = None,
     params = apply_overrides(base, overrides, name)
     t0 = time.perf_counter()
     try:
-        scene = module.build(params)
+        scene = case.build(params)
     except (ValueError, TypeError) as err:
         raise UsageError(f"case {name}: {err}") from None
     build_seconds = time.perf_counter() - t0
     return run_scene(scene, out_dir, frames=frames, integrator=integrator, fmt=fmt, render=render,
-                     resume=resume, progress=progress, check=getattr(module, "check", None),
-                     case=name, summary=_summary(CASES[name]), overrides=overrides,
+                     resume=resume, progress=progress, check=getattr(case, "check", None),
+                     case=name, summary=case_summary(case), overrides=overrides,
                      checkpoint_every=checkpoint_every, build_seconds=build_seconds,
                      command=command)
-
-
-# --------------------------------------------------------------------------------------------
-# snapshots of a run on disk
-
-
-class _RunFrames:
-    """The frames of a run directory, read back from its VTU series or its USD stage."""
-
-    def __init__(self, run_dir: Path):
-        self.run_dir = run_dir
-        self.series: dict[str, dict[int, tuple[float, Path]]] = {}
-        self.cells: dict[str, np.ndarray] = {}
-        self.usd = None
-        for layer in LAYERS:
-            pvd = run_dir / f"{layer}.pvd"
-            if pvd.exists():
-                entries = {}
-                for t, path in read_series(pvd):
-                    m = re.fullmatch(rf"{layer}\.(\d+)\.vtu", path.name)
-                    if m and path.exists():
-                        entries[int(m.group(1))] = (t, path)
-                if entries:
-                    self.series[layer] = entries
-        if not self.series and (run_dir / USD_FILE).exists():
-            self._open_usd(run_dir / USD_FILE)
-        if not self.series:
-            raise UsageError(f"{run_dir}: no frames (no flesh.pvd / skin.pvd with frames, "
-                             f"no {USD_FILE})")
-        self.layers = [layer for layer in LAYERS if layer in self.series]
-        common = set.intersection(*(set(self.series[layer]) for layer in self.layers))
-        self.indices = sorted(common)
-
-    def _open_usd(self, path: Path) -> None:
-        from .io import _open_stage, read_usd_points, read_usd_primvars
-
-        stage = _open_stage(path)
-        fps = stage.GetTimeCodesPerSecond()
-        self.usd = {}
-        for layer in LAYERS:
-            prim = stage.GetPrimAtPath(f"{UsdWriter.ROOT}/{layer}")
-            if not prim.IsValid():
-                continue
-            if prim.GetTypeName() == "TetMesh":
-                conn = np.asarray(prim.GetAttribute("tetVertexIndices").Get()).reshape(-1, 4).T
-            else:
-                conn = np.asarray(prim.GetAttribute("faceVertexIndices").Get()).reshape(-1, 3).T
-            self.cells[layer] = np.ascontiguousarray(conn, dtype=np.intp)
-            points = read_usd_points(path, prim.GetPath().pathString)
-            primvars = read_usd_primvars(path, prim.GetPath().pathString)
-            self.usd[layer] = (points, primvars)
-            self.series[layer] = {int(c) - 1: (c / fps, None) for c in points}
-
-    def time(self, k: int) -> float:
-        return self.series[self.layers[0]][k][0]
-
-    def read(self, k: int) -> dict[str, tuple[np.ndarray, np.ndarray, dict, dict]]:
-        """``{layer: (x (3, N), cells, point_data, cell_data)}`` of frame ``k``."""
-        out = {}
-        for layer in self.layers:
-            if self.usd is not None:
-                points, primvars = self.usd[layer]
-                code = float(k + 1)
-                fields = {name: v[code] for name, v in primvars.items() if code in v}
-                point = {n: v for n, v in fields.items() if n not in CELL_FIELDS}
-                cell = {n: v for n, v in fields.items() if n in CELL_FIELDS}
-                out[layer] = (points[code], self.cells[layer], point, cell)
-                continue
-            path = self.series[layer][k][1]
-            x, point, cell = read_frame(path)
-            if layer not in self.cells:
-                import meshio
-
-                mesh = meshio.read(os.fspath(path))
-                self.cells[layer] = np.ascontiguousarray(mesh.cells[0].data.T, dtype=np.intp)
-            out[layer] = (x, self.cells[layer], point, cell)
-        return out
-
-
-def _face_tets(tets: np.ndarray, triangles_nodes: np.ndarray) -> np.ndarray:
-    """The tet each boundary triangle (given by its tet-node ids (3, F)) belongs to."""
-    n = int(tets.max()) + 1
-    faces = np.concatenate([np.sort(tets[[i for i in range(4) if i != j]], axis=0)
-                            for j in range(4)], axis=1)
-    owner = np.tile(np.arange(tets.shape[1]), 4)
-    keys = (faces[0].astype(np.int64) * n + faces[1]) * n + faces[2]
-    order = np.argsort(keys)
-    tri = np.sort(triangles_nodes, axis=0).astype(np.int64)
-    want = (tri[0] * n + tri[1]) * n + tri[2]
-    pos = np.searchsorted(keys[order], want)
-    return owner[order[pos]]
-
-
-_EXCESS, _SLIDING = "stretch excess", "sliding distance (m)"
-#: The smallest colour range of a field: below it, the picture shows "nothing happens".
-_MIN_RANGE = {_EXCESS: 0.05}
-
-
-class _Pictures:
-    """Layers of a frame: skin by sliding distance, flesh boundary by stretch excess, clipped
-    when the run has both layers."""
-
-    def __init__(self, source: _RunFrames, render_info: dict):
-        from .render import camera_for
-
-        self.source = source
-        first = source.read(source.indices[0])
-        self.surface = None
-        if "flesh" in first:
-            x, tets, _, _ = first["flesh"]
-            import skfem
-
-            from .mesh import boundary_surface
-
-            surface = boundary_surface(skfem.MeshTet1(np.ascontiguousarray(x),
-                                                      np.ascontiguousarray(tets), validate=False))
-            self.surface = (surface.node_map, surface.triangles,
-                            _face_tets(tets, surface.node_map[surface.triangles]))
-        info = render_info or {}
-        view, up, zoom = info.get("view", "iso"), info.get("up", "z"), info.get("zoom", 1.0)
-        camera = info.get("camera")
-        if camera is None:
-            camera = camera_for([first[layer][0] for layer in first], view=view, zoom=zoom, up=up)
-        self.camera = tuple(tuple(float(c) for c in vec) for vec in camera)
-        position, focal = np.asarray(self.camera[0]), np.asarray(self.camera[1])
-        normal = (position - focal) / max(np.linalg.norm(position - focal), 1e-300)
-        self.clip = (tuple(focal), tuple(normal)) if len(first) > 1 else None
-
-    def layers(self, k: int):
-        from .render import Layer
-
-        data = self.source.read(k)
-        out = []
-        if "flesh" in data:
-            x, tets, _, cell = data["flesh"]
-            excess = cell.get("stretch_excess", np.zeros(tets.shape[1]))
-            if self.clip is not None:
-                out.append(Layer(x, tets, cell_scalars=excess, scalar_name=_EXCESS,
-                                 cmap="OrRd", clip=self.clip, show_scalar_bar=False))
-            else:
-                node_map, triangles, owner = self.surface
-                out.append(Layer(x[:, node_map], triangles, cell_scalars=excess[owner],
-                                 scalar_name=_EXCESS, cmap="OrRd"))
-        if "skin" in data:
-            x, triangles, point, _ = data["skin"]
-            sliding = point.get("sliding_distance")
-            out.append(Layer(x, triangles, scalars=sliding, scalar_name=_SLIDING,
-                             cmap="viridis", clip=self.clip))
-        return out
-
-
-def render_run(run_dir: PathLike, frames: Optional[Sequence[int]] = None, gif: bool = False,
-               size: tuple[int, int] = (800, 600)) -> list[Path]:
-    """Snapshots of a run on disk: ``snapshots/frame.NNNN.png`` of ``frames`` (default: the first,
-    middle and last) and, with ``gif``, ``snapshots/animation.gif``. Returns the files written.
-
-    Raises :class:`UsageError` for a directory without frames or a frame it does not hold, and
-    :class:`skinsim.render.RenderError` when off-screen rendering is unavailable.
-    """
-    from .render import animation_gif, render_frame
-
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise UsageError(f"{run_dir}: no such run directory")
-    try:
-        report = read_report(run_dir)
-    except UsageError:
-        report = {}
-    source = _RunFrames(run_dir)
-    if not source.indices:
-        raise UsageError(f"{run_dir}: no frame common to every layer")
-    if frames is None:
-        idx = source.indices
-        frames = sorted({idx[0], idx[len(idx) // 2], idx[-1]})
-    missing = [k for k in frames if k not in source.indices]
-    if missing:
-        raise UsageError(f"{run_dir}: no frame {missing[0]} (frames {source.indices[0]}.."
-                         f"{source.indices[-1]})")
-    pictures = _Pictures(source, report.get("render", {}))
-    (run_dir / SNAPSHOTS).mkdir(exist_ok=True)
-    _remove_temp_files(run_dir)
-    case = report.get("case", run_dir.name)
-    written = []
-    stride = max(1, math.ceil(len(source.indices) / GIF_MAX_FRAMES))
-    gif_frames = source.indices[::stride] if gif else []
-    # one colour range per layer over every frame drawn, so pictures compare; both fields are
-    # >= 0, so the range starts at 0 (0 is the palest colour) and is never empty
-    drawn = {k: pictures.layers(k) for k in sorted(set(frames) | set(gif_frames))}
-    ranges: dict[int, tuple[float, float]] = {}
-    for layers in drawn.values():
-        for i, layer in enumerate(layers):
-            values = layer.values
-            if values is not None and values.size:
-                hi = float(np.nanmax(values))
-                ranges[i] = (0.0, max(ranges.get(i, (0.0, 0.0))[1], hi))
-    for i, layer in enumerate(next(iter(drawn.values()))):
-        if i in ranges:
-            ranges[i] = (0.0, max(ranges[i][1], _MIN_RANGE.get(layer.scalar_name, 1e-12)))
-    for k, layers in drawn.items():
-        drawn[k] = [dataclasses.replace(layer, clim=ranges[i]) if i in ranges else layer
-                    for i, layer in enumerate(layers)]
-    for k in frames:
-        path = run_dir / SNAPSHOTS / f"frame.{k:04d}.png"
-        render_frame(path, drawn[k], size=size, camera=pictures.camera,
-                     title=f"{case}  frame {k}  t = {source.time(k):.3f} s")
-        written.append(path)
-    if gif:
-        fps = float(report.get("fps", 24.0)) / stride
-        path = run_dir / SNAPSHOTS / GIF
-        animation_gif(path, [drawn[k] for k in gif_frames], fps=fps, camera=pictures.camera,
-                      size=(480, 360), title=case)
-        written.append(path)
-    return written

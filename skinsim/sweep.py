@@ -1,14 +1,18 @@
 """Parameter sweeps ("wedges") on Dask: every point of a grid an independent run in its own directory.
 
-``sweep(case, grid)`` runs the cartesian product of ``grid`` (``{key: [values]}``; or an explicit
-list of ``points``) as independent tasks on a ``dask.distributed`` cluster and writes a summary
-table of every run's report::
+``sweep(case, grid, name=...)`` runs the cartesian product of ``grid`` (``{key: [values]}``; or an
+explicit list of ``points``) of the case at the import path ``case`` as independent tasks on a
+``dask.distributed`` cluster and writes a summary table of every run's report::
 
     out/
       run-<key=value,...>/     one run directory per point (runner.run_scene: frames, report.json,
                                checkpoint.npz) and sweep.json, the point's full specification
       summary.json             {case, grid, fixed, rows: [...]}: a row per point (grid values and
       summary.csv              the key metrics of its report, see SUMMARY_COLUMNS)
+
+The case travels as its import path (``package.module[:attribute]``; the command line gives
+``skinsim.cases.case_path(name)``), which each worker imports (:func:`skinsim.params.load_case`);
+``name``, the name the user typed, is what the summary and the run reports call it.
 
 A key of the grid is a field of the case's ``Params`` (type-checked as ``--set`` is) or one the
 sweep handles itself (:data:`SWEEP_KEYS`): ``integrator``, ``dt_max`` (the substep cap,
@@ -49,9 +53,12 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence, Union
 
 from .io import _plain, atomic_write, write_json
-from .runner import UsageError, apply_overrides, read_report
+from .params import UsageError, apply_overrides, case_summary, load_case
+from .rundir import read_report
+from .runner import run_scene
+from .simulate import SimulationError, simulate
 
-__all__ = ["sweep", "SweepResult", "parse_grid", "grid_points", "run_point", "resolve_case",
+__all__ = ["sweep", "SweepResult", "parse_grid", "grid_points", "run_point",
            "plan", "warm_up", "warm_workers",
            "summary_row", "write_summary", "read_summary", "start_client", "client_session",
            "SWEEP_KEYS", "SWEEP_FILE", "SUMMARY_COLUMNS", "DASK_HINT"]
@@ -101,7 +108,7 @@ def parse_grid(items: Sequence[str]) -> dict[str, list[str]]:
 def grid_points(grid: Mapping[str, Sequence[Any]]) -> list[dict[str, Any]]:
     """The cartesian product of ``grid`` as dicts, the first key varying slowest."""
     keys = list(grid)
-    return [dict(zip(keys, values)) for values in itertools.product(*(grid[k] for k in keys))]
+    return [dict(zip(keys, values, strict=True)) for values in itertools.product(*(grid[k] for k in keys))]
 
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9._+=-]")
@@ -121,40 +128,29 @@ def run_name(point: Mapping[str, Any]) -> str:
 
 
 # --------------------------------------------------------------------------------------------
-# cases
+# the runs' specifications
 
 
-def resolve_case(name: str):
-    """:func:`skinsim.cases.resolve_case`, raising :class:`UsageError`."""
-    from skinsim.cases import CaseError
-    from skinsim.cases import resolve_case as resolve
-
-    try:
-        return resolve(name)
-    except CaseError as err:
-        raise UsageError(str(err)) from None
-
-
-def _case_summary(case) -> str:
-    doc = (getattr(case, "__doc__", None) or "").strip()
-    return doc.splitlines()[0].strip() if doc else ""
-
-
-def plan(case_name: str, points: Sequence[Mapping[str, Any]],
+def plan(case: str, points: Sequence[Mapping[str, Any]],
          fixed: Optional[Mapping[str, Any]] = None, integrator: Optional[str] = None,
-         frames: Optional[int] = None, max_substeps: Optional[int] = None) -> list[tuple[dict, dict]]:
-    """``(point, spec)`` per point of a sweep of ``case_name`` (validated; see :func:`sweep`)."""
-    return _specs(case_name, resolve_case(case_name), points, fixed or {}, integrator, frames,
+         frames: Optional[int] = None, max_substeps: Optional[int] = None,
+         name: Optional[str] = None) -> list[tuple[dict, dict]]:
+    """``(point, spec)`` per point of a sweep of the case at the import path ``case``, called
+    ``name`` (default: the path) in messages and reports (validated; see :func:`sweep`)."""
+    name = name or case
+    return _specs(name, case, load_case(case), points, fixed or {}, integrator, frames,
                   max_substeps)
 
 
-def _specs(case_name: str, case, points: Sequence[Mapping[str, Any]],
+def _specs(case_name: str, case_path: str, case, points: Sequence[Mapping[str, Any]],
            fixed: Mapping[str, Any], integrator: Optional[str], frames: Optional[int],
            max_substeps: Optional[int]) -> list[tuple[dict, dict]]:
     """``(point, spec)`` per point: the point's values coerced, and everything a run depends on.
 
-    The spec is what ``sweep.json`` holds and what a re-run compares: a finished run is skipped
-    only if its spec is equal. Raises :class:`UsageError` for an unknown key or a bad value.
+    ``case`` is the case loaded from ``case_path``; ``case_name`` the name the user gave it. The
+    spec is what ``sweep.json`` holds and what a re-run compares: a finished run is skipped only if
+    its spec is equal; its ``case`` is the name (the run reports carry it), its ``case_path`` what a
+    worker loads. Raises :class:`UsageError` for an unknown key or a bad value.
     """
     fields = {f.name for f in dataclasses.fields(case.Params)}
     base = apply_overrides(case.Params(), dict(fixed or {}), case_name)
@@ -178,8 +174,8 @@ def _specs(case_name: str, case, points: Sequence[Mapping[str, Any]],
                 coerced = SWEEP_KEYS[key](value) if not isinstance(value, str) else \
                     SWEEP_KEYS[key](value.strip())
             except ValueError:
-                raise UsageError(f"grid {key}={value!r}: expected "
-                                 f"{'a number' if SWEEP_KEYS[key] is float else 'an integer' if SWEEP_KEYS[key] is int else 'a string'}") from None
+                expected = {float: "a number", int: "an integer"}.get(SWEEP_KEYS[key], "a string")
+                raise UsageError(f"grid {key}={value!r}: expected {expected}") from None
             if key == "integrator" and coerced not in INTEGRATOR_NAMES:
                 raise UsageError(f"grid integrator={value!r}: expected one of "
                                  f"{', '.join(INTEGRATOR_NAMES)}")
@@ -192,7 +188,8 @@ def _specs(case_name: str, case, points: Sequence[Mapping[str, Any]],
         if run["integrator"] is not None and "integrator" in fields:
             overrides["integrator"] = run["integrator"]  # Params and run agree on what ran
         params = apply_overrides(base, overrides, case_name)
-        spec = {"case": case_name, "overrides": {k: _plain(v) for k, v in overrides.items()},
+        spec = {"case": case_name, "case_path": case_path,
+                "overrides": {k: _plain(v) for k, v in overrides.items()},
                 "parameters": _plain(params), "integrator": run["integrator"],
                 "dt_max": run["dt_max"], "frames": run["frames"], "repeat": run["repeat"],
                 "max_substeps": max_substeps}
@@ -285,13 +282,11 @@ def warm_up(specs: Sequence[Mapping[str, Any]], threads: int = 1) -> float:
     frame of 0.1 ms. Never raises; returns the seconds it took."""
     import warnings
 
-    from .simulate import simulate
-
     t0 = time.perf_counter()
     _limit_threads(threads)
     for spec in specs:
         try:
-            case = resolve_case(spec["case"])
+            case = load_case(spec["case_path"])
             scene = case.build(apply_overrides(case.Params(), spec["overrides"], spec["case"]))
             scene.fps, scene.dt_max = 1.0e4, None
             with warnings.catch_warnings():
@@ -312,7 +307,7 @@ def warm_workers(client, specs: Sequence[Mapping[str, Any]], threads: int = 1) -
     for spec in specs:  # materials compile their own kernels; resolutions share them
         material = spec["parameters"].get("material") if isinstance(spec["parameters"], dict) \
             else None
-        first.setdefault((spec["case"], spec["integrator"], material), spec)
+        first.setdefault((spec["case_path"], spec["integrator"], material), spec)
     addresses = list(client.scheduler_info(n_workers=-1)["workers"])
     wait([client.submit(warm_up, list(first.values()), threads, workers=[a],
                         allow_other_workers=False, pure=False) for a in addresses])
@@ -327,9 +322,6 @@ def run_point(task: Mapping[str, Any]) -> dict:
     (and usage errors) are the run's result, in its report and row; anything else (an I/O error, a
     lost worker) propagates, so Dask retries the task.
     """
-    from .runner import run_scene
-    from .simulate import SimulationError
-
     run_dir = Path(task["run_dir"])
     spec, point = task["spec"], dict(task["point"])
     done = _finished(run_dir, spec, task.get("skip_failed", False))
@@ -338,7 +330,7 @@ def run_point(task: Mapping[str, Any]) -> dict:
     _limit_threads(task.get("threads", 1))
     t0 = time.perf_counter()
     try:
-        case = resolve_case(spec["case"])
+        case = load_case(spec["case_path"])
         params = apply_overrides(case.Params(), spec["overrides"], spec["case"])
         scene = case.build(params)
     except (UsageError, ValueError, TypeError) as err:
@@ -356,7 +348,7 @@ def run_point(task: Mapping[str, Any]) -> dict:
     kwargs = dict(frames=spec["frames"], integrator=spec["integrator"], render=False,
                   progress=budget.frame_done if budget else None,
                   check=getattr(case, "check", None), case=spec["case"],
-                  summary=_case_summary(case), overrides=spec["overrides"],
+                  summary=case_summary(case), overrides=spec["overrides"],
                   build_seconds=build_seconds, command=task.get("command"))
     try:
         try:
@@ -506,12 +498,16 @@ def sweep(case: str, grid: Optional[Mapping[str, Sequence[Any]]] = None,
           scheduler: Optional[str] = None, workers: Optional[int] = None, client=None,
           max_substeps: Optional[int] = None, skip_failed: bool = False, threads: int = 1,
           progress: Optional[Callable[[dict, int, int], None]] = None,
-          warm: bool = False, command: Optional[Sequence[str]] = None) -> SweepResult:
+          warm: bool = False, command: Optional[Sequence[str]] = None,
+          name: Optional[str] = None) -> SweepResult:
     """Run every point of ``grid`` (or ``points``) of ``case`` as an independent Dask task.
 
     Parameters
     ----------
-    case : a registered case name, or an import path (see :func:`resolve_case`)
+    case : the case's import path, ``package.module[:attribute]`` (:func:`skinsim.params.load_case`;
+        for a registered name, ``skinsim.cases.case_path(name)`` gives it); the workers import it
+    name : what the summary, the run reports and the default ``out`` call the case (default:
+        ``case``), e.g. the registered name the user typed
     grid : {key: [values]}; values as strings (typed like ``--set``) or values
     points : explicit points instead of a grid (e.g. a speed paired with its frame count)
     fixed : ``--set`` overrides shared by every point
@@ -540,21 +536,22 @@ def sweep(case: str, grid: Optional[Mapping[str, Sequence[Any]]] = None,
         raise UsageError(f"max_substeps: must be >= 1, got {max_substeps}")
     if integrator is not None and integrator not in INTEGRATOR_NAMES:
         raise UsageError(f"integrator: expected one of {', '.join(INTEGRATOR_NAMES)}")
-    case_obj = resolve_case(case)
-    specs = _specs(case, case_obj, points, fixed or {}, integrator, frames, max_substeps)
-    out_dir = Path(out) if out is not None else Path("runs") / f"sweep-{case.replace(':', '.')}"
+    case_name = name or case
+    specs = _specs(case_name, case, load_case(case), points, fixed or {}, integrator, frames,
+                   max_substeps)
+    out_dir = Path(out) if out is not None else Path("runs") / f"sweep-{case_name.replace(':', '.')}"
     names = [run_name(point) for point, _ in specs]
     if len(set(names)) != len(names):
         names = [f"{n}#{i}" if names.count(n) > 1 else n for i, n in enumerate(names)]
         names = [_UNSAFE.sub("_", n) for n in names]
-    meta = {"case": case, "grid": {k: list(v) for k, v in grid.items()} if grid else None,
+    meta = {"case": case_name, "case_path": case, "grid": {k: list(v) for k, v in grid.items()} if grid else None,
             "points": None if grid else points, "fixed": dict(fixed or {}),
             "integrator": integrator, "frames": frames, "max_substeps": max_substeps,
             "scheduler": scheduler or "LocalCluster", "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     out_dir.mkdir(parents=True, exist_ok=True)
     rows: list[Optional[dict]] = [None] * len(specs)
     tasks = []
-    for i, ((point, spec), name) in enumerate(zip(specs, names)):
+    for i, ((point, spec), name) in enumerate(zip(specs, names, strict=True)):
         run_dir = out_dir / name
         done = _finished(run_dir, spec, skip_failed)
         if done is not None:  # no need to reach the cluster for it

@@ -142,6 +142,15 @@ def test_set_without_equals_and_unknown_case_exit_2(tmp_path):
     assert status == 2 and "jiggle_limb" in one_line_error(stderr)
 
 
+def test_sweep_of_an_unknown_case_exits_2_listing_the_known_ones(tmp_path):
+    # the command line resolves the name (the sweep itself only takes import paths)
+    status, _, stderr = run_cli("sweep", "no_such_case", "--grid", "repeat=0,1", "--out", tmp_path)
+    assert status == 2 and "unknown case 'no_such_case'" in one_line_error(stderr)
+    assert "jiggle_limb" in stderr and not list(tmp_path.iterdir())
+    status, _, stderr = run_cli("sweep", "membrane_uniaxial", "--grid", "repeat=0", "--out", tmp_path)
+    assert status == 2 and "skinsim validate membrane_uniaxial" in one_line_error(stderr)
+
+
 def test_argparse_errors_exit_2(tmp_path):
     assert run_cli("run", "jiggle_limb", "--frames", "0")[0] == 2
     assert run_cli("run", "jiggle_limb", "--integrator", "rk4")[0] == 2

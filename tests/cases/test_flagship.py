@@ -164,6 +164,6 @@ def test_broken_file_set_surfaces_through_the_runner_as_a_usage_error(tmp_path):
     from_files.write_inputs(tmp_path, from_files.Params(**COARSE_FILES))
     _break_missing_frame(tmp_path)
     with pytest.raises(runner.UsageError, match=r"anim\.0003\.vtu"):
-        runner.run_case("from_files", {"workdir": str(tmp_path), "write_files": "false",
+        runner.run_case(from_files, {"workdir": str(tmp_path), "write_files": "false",
                                        "resolution": "coarse"}, out_dir=tmp_path / "run", frames=1,
                         render=False, progress=None)

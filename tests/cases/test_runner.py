@@ -19,7 +19,8 @@ from typing import Literal, Optional
 import numpy as np
 import pytest
 
-from skinsim import cli, runner
+from skinsim import cli, rundir, runner
+from skinsim.cases.tutorial import jiggle_limb
 from skinsim.io import read_frame, read_series
 from skinsim.state import load_checkpoint
 
@@ -35,7 +36,7 @@ TEMP = re.compile(r"^\..*\.tmp[0-9a-f]{8}.*$|^\.ckpt\..*\.npz$")
 def reference(tmp_path_factory):
     """An uninterrupted run of the limb: FRAMES frames, VTU, no pictures."""
     out = tmp_path_factory.mktemp("reference") / "run"
-    result = runner.run_case("jiggle_limb", FAST, out, frames=FRAMES, render=False, progress=None)
+    result = runner.run_case(jiggle_limb, FAST, out, frames=FRAMES, render=False, progress=None)
     assert result.status == "complete", result.message
     return out
 
@@ -74,8 +75,6 @@ def temp_files(directory: Path) -> list[str]:
 
 
 def test_run_directory_holds_frames_report_and_checkpoint(reference):
-    from skinsim.cases.tutorial import jiggle_limb
-
     names = sorted(p.name for p in reference.iterdir())
     assert names == ["checkpoint.npz", *[f"flesh.{k:04d}.vtu" for k in range(FRAMES)],
                      "flesh.pvd", "report.json"]
@@ -114,8 +113,6 @@ def test_run_directory_holds_frames_report_and_checkpoint(reference):
 
 
 def test_frame_fields_have_their_shapes_and_meaning(reference):
-    from skinsim.cases.tutorial import jiggle_limb
-
     scene = jiggle_limb.build(runner.apply_overrides(jiggle_limb.Params, FAST))
     N, E = scene.flesh.n_points, scene.flesh.n_elements
     x, point, cell = read_frame(reference / f"flesh.{FRAMES - 1:04d}.vtu")
@@ -230,7 +227,7 @@ def test_sigkill_leaves_whole_files_and_resume_equals_an_uninterrupted_run(refer
     assert len(resumed["resumed"]) == 1 and resumed["resumed"][0]["from_frame"] == held
     assert resumed["check"]["passed"] is True
     original = json.loads((reference / "report.json").read_text())
-    for a, b in zip(original["frames"], resumed["frames"]):
+    for a, b in zip(original["frames"], resumed["frames"], strict=True):
         assert a["flesh"]["substeps"] == b["flesh"]["substeps"]
         assert a["flesh"]["ballistic_energy"] == pytest.approx(b["flesh"]["ballistic_energy"],
                                                                rel=1e-12)
@@ -267,10 +264,10 @@ def test_interrupted_two_layer_run_resumes_to_the_same_frames(two_layer, tmp_pat
 
 def test_resume_refuses_other_parameters(reference, tmp_path):
     with pytest.raises(runner.UsageError, match="youngs_modulus"):
-        runner.run_case("jiggle_limb", {"youngs_modulus": "1e4"}, reference, resume=True,
+        runner.run_case(jiggle_limb, {"youngs_modulus": "1e4"}, reference, resume=True,
                         render=False, progress=None)
     with pytest.raises(runner.UsageError, match="format"):
-        runner.run_case("jiggle_limb", {}, reference, resume=True, fmt="usd", render=False,
+        runner.run_case(jiggle_limb, {}, reference, resume=True, fmt="usd", render=False,
                         progress=None)
 
 
@@ -279,7 +276,7 @@ def test_resume_of_a_complete_run_extends_it(reference, tmp_path):
 
     out = tmp_path / "extended"
     shutil.copytree(reference, out)
-    result = runner.run_case("jiggle_limb", {}, out, frames=FRAMES + 1, resume=True,
+    result = runner.run_case(jiggle_limb, {}, out, frames=FRAMES + 1, resume=True,
                              render=False, progress=None)
     assert result.status == "complete"
     assert result.report["frames_completed"] == FRAMES + 1
@@ -288,13 +285,11 @@ def test_resume_of_a_complete_run_extends_it(reference, tmp_path):
 
 
 def test_a_failing_check_fails_the_run(tmp_path):
-    from skinsim.cases.tutorial import jiggle_limb
-
     scene = jiggle_limb.build(runner.apply_overrides(jiggle_limb.Params, FAST))
 
     def check(scene, frames):
         assert len(frames) == 2 and frames[-1].flesh.rest is not None
-        assert False, "the limb fell off"
+        raise AssertionError("the limb fell off")
 
     result = runner.run_scene(scene, tmp_path, frames=2, render=False, progress=None,
                               check=check)
@@ -314,7 +309,7 @@ def test_usd_stage_points_equal_the_vtu_run(reference, tmp_path):
     from skinsim.io import read_usd_points, read_usd_primvars
 
     out = tmp_path / "usd"
-    result = runner.run_case("jiggle_limb", FAST, out, frames=FRAMES, fmt="usd", render=False,
+    result = runner.run_case(jiggle_limb, FAST, out, frames=FRAMES, fmt="usd", render=False,
                              progress=None)
     assert result.status == "complete"
     names = sorted(p.name for p in out.iterdir())
@@ -404,8 +399,27 @@ def test_progress_is_a_bar_on_a_terminal_and_lines_otherwise():
         def isatty(self):
             return True
 
-    bar = runner._Progress("auto", 0, 48, stream=Terminal())
+    bar = rundir._Progress("auto", 0, 48, stream=Terminal())
     assert bar.mode == "bar" and bar.bar is not None
     bar.close()
-    lines = runner._Progress("auto", 0, 48, stream=io.StringIO())
+    lines = rundir._Progress("auto", 0, 48, stream=io.StringIO())
     assert lines.mode == "lines" and lines.every == 4
+
+
+def test_the_run_layer_imports_no_case_and_runs_the_case_it_is_given(tmp_path):
+    code = ("import sys\n"
+            "import skinsim.runner, skinsim.sweep, skinsim.pictures, skinsim.params, skinsim.fields\n"
+            "loaded = [m for m in sys.modules if m.startswith('skinsim.cases')]\n"
+            "assert not loaded, loaded\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    # a case is any object with Params and build: the report calls it by the name it is given
+    case = type("Limb", (), {"Params": jiggle_limb.Params, "build": staticmethod(jiggle_limb.build),
+                             "__doc__": "A limb under another name.\n\nMore."})()
+    result = runner.run_case(case, FAST, tmp_path / "r", frames=1, render=False, progress=None,
+                             name="my_limb")
+    assert result.status == "complete", result.message
+    assert result.report["case"] == "my_limb" and result.report["summary"] == "A limb under another name."
+    assert result.report["check"] is None  # no check given, none run
+    with pytest.raises(runner.UsageError, match="holds a run of 'my_limb', not 'jiggle_limb'"):
+        runner.run_case(jiggle_limb, FAST, tmp_path / "r", resume=True, render=False, progress=None)

@@ -17,6 +17,8 @@ import pytest
 pytest.importorskip("dask.distributed")
 
 from skinsim import sweep as sw  # noqa: E402
+from skinsim.cases import case_path  # noqa: E402
+from skinsim.params import load_case  # noqa: E402
 from skinsim.runner import UsageError, read_report  # noqa: E402
 
 SKIN = {"resolution": "coarse"}
@@ -37,8 +39,8 @@ def client():
 @pytest.fixture(scope="module")
 def two_runs(client, tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep") / "skin"
-    result = sw.sweep("skin_slide", {"integrator": ["hybrid", "explicit"]}, fixed=SKIN, frames=2,
-                      out=out, client=client)
+    result = sw.sweep(case_path("skin_slide"), {"integrator": ["hybrid", "explicit"]}, fixed=SKIN,
+                      frames=2, out=out, client=client, name="skin_slide")
     return out, result
 
 
@@ -49,7 +51,7 @@ def test_two_run_sweep_completes_and_its_summary_is_the_reports(two_runs):
     with open(out / "summary.csv", newline="") as fh:
         table = list(csv.DictReader(fh))
     assert len(summary["rows"]) == len(table) == 2
-    for row, line in zip(summary["rows"], table):
+    for row, line in zip(summary["rows"], table, strict=True):
         report = read_report(out / row["run"])
         assert row["status"] == report["status"] == "complete", row["message"]
         assert row["integrator"] == report["integrator"] == line["integrator"]
@@ -64,19 +66,23 @@ def test_two_run_sweep_completes_and_its_summary_is_the_reports(two_runs):
         spec = json.loads((out / row["run"] / sw.SWEEP_FILE).read_text())
         assert spec["parameters"] == report["parameters"] and spec["integrator"] == row["integrator"]
         assert report["parameters"]["resolution"] == "coarse"
+        # the name the user typed is what the runs are called; the import path is what they load
+        assert report["case"] == spec["case"] == summary["case"] == "skin_slide"
+        assert spec["case_path"] == summary["case_path"] == "skinsim.cases.tutorial.skin_slide"
 
 
 def test_a_rerun_skips_the_finished_runs_without_a_cluster(two_runs):
     out, first = two_runs
     stamps = {r["run"]: read_report(out / r["run"])["updated"] for r in first.rows}
     # no client, no scheduler: if any run were not skipped, a LocalCluster would have to start
-    again = sw.sweep("skin_slide", {"integrator": ["hybrid", "explicit"]}, fixed=SKIN, frames=2,
-                     out=out, scheduler="tcp://127.0.0.1:9")
+    again = sw.sweep(case_path("skin_slide"), {"integrator": ["hybrid", "explicit"]}, fixed=SKIN,
+                     frames=2, out=out, scheduler="tcp://127.0.0.1:9", name="skin_slide")
     assert all(r["skipped"] and r["status"] == "complete" for r in again.rows)
     assert {r["run"]: read_report(out / r["run"])["updated"] for r in again.rows} == stamps
     assert [r["max_stretch.skin"] for r in again.rows] == [r["max_stretch.skin"] for r in first.rows]
     # a changed parameter is a different run: not skipped
-    specs = sw._specs("skin_slide", sw.resolve_case("skin_slide"), [{"integrator": "hybrid"}],
+    path = case_path("skin_slide")
+    specs = sw._specs("skin_slide", path, load_case(path), [{"integrator": "hybrid"}],
                       {**SKIN, "k_t": "40"}, None, 2, None)
     assert sw._finished(out / "run-integrator=hybrid", specs[0][1]) is None
 
@@ -106,8 +112,8 @@ def test_a_worker_killed_mid_run_still_completes_every_run(client, tmp_path):
     killed: dict = {}
     killer = threading.Thread(target=_kill_worker_mid_run, args=(client, out, killed), daemon=True)
     killer.start()
-    result = sw.sweep("jiggle_limb", {"repeat": [0, 1]}, fixed={"resolution": "coarse"}, frames=6,
-                      out=out, client=client)
+    result = sw.sweep(case_path("jiggle_limb"), {"repeat": [0, 1]}, fixed={"resolution": "coarse"},
+                      frames=6, out=out, client=client, name="jiggle_limb")
     killer.join(timeout=5)
     assert killed, "no run was caught mid-run"
     assert all(r["status"] == "complete" and r["frames"] == 6 for r in result.rows), result.rows
@@ -130,16 +136,29 @@ def test_grid_usage_errors_name_the_key():
         sw.parse_grid(["novalue"])
     with pytest.raises(UsageError, match="given twice"):
         sw.parse_grid(["a=1", "a=2"])
-    case = sw.resolve_case("jiggle_limb")
     with pytest.raises(UsageError, match="unknown grid key 'stifening'"):
-        sw._specs("jiggle_limb", case, [{"stifening": "2"}], {}, None, None, None)
+        sw.plan(case_path("jiggle_limb"), [{"stifening": "2"}], name="jiggle_limb")
     with pytest.raises(UsageError, match="youngs_modulus"):
-        sw._specs("jiggle_limb", case, [{"youngs_modulus": "soft"}], {}, None, None, None)
+        sw.plan(case_path("jiggle_limb"), [{"youngs_modulus": "soft"}], name="jiggle_limb")
     with pytest.raises(UsageError, match="dt_max"):
-        sw._specs("jiggle_limb", case, [{"dt_max": "-1"}], {}, None, None, None)
-    with pytest.raises(UsageError, match="unknown case"):
-        sw.resolve_case("no_such_case")
+        sw.plan(case_path("jiggle_limb"), [{"dt_max": "-1"}], name="jiggle_limb")
     assert sw.run_name({"dt_max": 1 / 24, "material": "a/b"}) == "run-dt_max=0.0416667,material=a_b"
+
+
+def test_a_sweep_loads_its_case_from_an_import_path_only():
+    point, spec = sw.plan("skinsim.cases.tutorial.jiggle_limb", [{"repeat": 0}],
+                          fixed={"resolution": "coarse"}, name="jiggle_limb")[0]
+    assert spec["case"] == "jiggle_limb" and spec["case_path"] == "skinsim.cases.tutorial.jiggle_limb"
+    assert spec["parameters"]["resolution"] == "coarse" and point == {"repeat": 0}
+    # a bare name is not looked up (the sweep never imports the registry): the caller resolves it
+    with pytest.raises(UsageError, match="not an import path"):
+        sw.plan("jiggle_limb", [{"repeat": 0}])
+    with pytest.raises(UsageError, match=r"cannot import 'skinsim\.cases\.tutorial\.no_such_case'"):
+        sw.plan("skinsim.cases.tutorial.no_such_case", [{"repeat": 0}])
+    with pytest.raises(UsageError, match="has no 'nothing'"):
+        sw.plan("skinsim.cases.tutorial.jiggle_limb:nothing", [{"repeat": 0}])
+    with pytest.raises(UsageError, match="not a case"):
+        sw.plan("skinsim.mesh", [{"repeat": 0}])
 
 
 def test_without_dask_the_message_says_what_to_install(monkeypatch):

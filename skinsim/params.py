@@ -1,0 +1,200 @@
+"""Case parameters: ``--set key=value`` overrides typed by a case's ``Params``, and loading a case
+from its import path.
+
+A case is a module (or any object) with a frozen dataclass ``Params``, ``build(params) -> Scene``
+and optionally ``check(scene, frames)`` (docs/architecture.md, ``skinsim.cases``). This module
+never imports a registered case by name: the command line resolves names
+(``skinsim.cases.resolve_case``); a distributed run carries the case's import path
+(``skinsim.cases.case_path``), which :func:`load_case` imports on the worker.
+
+It touches nothing outside the objects it is given (and the modules it imports).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import typing
+from typing import Any, Mapping, Optional, Sequence
+
+import numpy as np
+
+__all__ = ["UsageError", "apply_overrides", "parse_set", "load_case", "case_summary"]
+
+
+class UsageError(ValueError):
+    """The user asked for something that cannot run (unknown parameter, bad value, nothing to
+    resume); the message names what is wrong. The command line exits with status 2."""
+
+
+# --------------------------------------------------------------------------------------------
+# parameters
+
+
+def _describe(tp) -> str:
+    origin = typing.get_origin(tp)
+    if origin is typing.Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return " or ".join(_describe(a) for a in args) + " or none"
+    if origin is tuple:
+        return "comma-separated " + "/".join(_describe(a) for a in typing.get_args(tp)
+                                             if a is not Ellipsis)
+    names = {int: "an integer", float: "a number", bool: "a boolean (true/false)", str: "a string"}
+    return names.get(tp, getattr(tp, "__name__", str(tp)))
+
+
+_TRUE = {"1", "true", "yes", "on", "y", "t"}
+_FALSE = {"0", "false", "no", "off", "n", "f"}
+
+
+def _coerce(value: Any, tp) -> Any:
+    """``value`` (a string from the command line, or already a value) as type ``tp``; ValueError."""
+    origin = typing.get_origin(tp)
+    if origin is typing.Literal:
+        choices = typing.get_args(tp)
+        for choice in choices:
+            if value == choice:
+                return choice
+            if isinstance(value, str) and not isinstance(choice, str):
+                try:
+                    if _coerce(value, type(choice)) == choice:
+                        return choice
+                except ValueError:
+                    pass
+        raise ValueError
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        args = typing.get_args(tp)
+        if type(None) in args and (value is None or (isinstance(value, str)
+                                                     and value.lower() in ("none", "null"))):
+            return None
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg)
+            except ValueError:
+                continue
+        raise ValueError
+    if origin is tuple:
+        args = typing.get_args(tp)
+        items = value.split(",") if isinstance(value, str) else list(value)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v.strip() if isinstance(v, str) else v, args[0]) for v in items)
+        if len(items) != len(args):
+            raise ValueError
+        return tuple(_coerce(v.strip() if isinstance(v, str) else v, a)
+                     for v, a in zip(items, args, strict=True))
+    if tp is bool:
+        if isinstance(value, (bool, np.bool_)):
+            return bool(value)
+        if isinstance(value, str) and value.strip().lower() in _TRUE | _FALSE:
+            return value.strip().lower() in _TRUE
+        raise ValueError
+    if tp is int:
+        if isinstance(value, (bool, np.bool_)):
+            raise ValueError
+        if isinstance(value, (int, np.integer)):
+            return int(value)
+        if isinstance(value, str):
+            return int(value.strip().replace("_", ""), 10)
+        raise ValueError
+    if tp is float:
+        if isinstance(value, (bool, np.bool_)):
+            raise ValueError
+        if isinstance(value, (int, float, np.integer, np.floating)):
+            return float(value)
+        if isinstance(value, str):
+            return float(value.strip())
+        raise ValueError
+    if tp is str:
+        if isinstance(value, str):
+            return value
+        raise ValueError
+    raise TypeError(f"a parameter of type {_describe(tp)} cannot be set from the command line")
+
+
+def _field_types(params_cls) -> dict[str, Any]:
+    hints = typing.get_type_hints(params_cls)
+    return {f.name: hints.get(f.name, type(f.default)) for f in dataclasses.fields(params_cls)}
+
+
+def apply_overrides(params, overrides: Optional[Mapping[str, Any]], case: str = "") -> Any:
+    """``params`` (a frozen dataclass instance or class) with ``overrides`` applied, type-checked.
+
+    Values may be strings (from ``--set key=value``: parsed by the field's annotation: int, float,
+    bool, str, ``Literal[...]`` choices, ``X | None``, tuples as ``a,b,c``) or values. Raises
+    :class:`UsageError` for an unknown key (listing the valid ones) or a bad value (naming the key,
+    the value and the type expected).
+    """
+    if isinstance(params, type):
+        params = params()
+    if not overrides:
+        return params
+    types = _field_types(type(params))
+    where = f"case {case}: " if case else ""
+    changes = {}
+    for key, value in overrides.items():
+        if key not in types:
+            import difflib
+
+            close = difflib.get_close_matches(key, list(types), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise UsageError(f"{where}unknown parameter {key!r}{hint}; valid keys: "
+                             f"{', '.join(types)}")
+        try:
+            changes[key] = _coerce(value, types[key])
+        except TypeError as err:
+            raise UsageError(f"{where}--set {key}: {err}") from None
+        except ValueError:
+            raise UsageError(f"{where}--set {key}={value}: bad value {value!r} for {key!r}: "
+                             f"expected {_describe(types[key])}") from None
+    return dataclasses.replace(params, **changes)
+
+
+def parse_set(items: Sequence[str]) -> dict[str, str]:
+    """``['key=value', ...]`` → ``{key: value}`` (the last of a repeated key wins)."""
+    out = {}
+    for item in items or ():
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise UsageError(f"--set {item!r}: expected key=value")
+        out[key] = value
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# cases
+
+
+def load_case(import_path: str):
+    """The case at ``import_path``: ``package.module`` (a module with ``Params`` and ``build``) or
+    ``package.module:attribute`` (any object with them), imported now.
+
+    What a sweep's workers call with the path the command line gave them
+    (``skinsim.cases.case_path``). Raises :class:`UsageError` naming the path and what is wrong.
+    """
+    module_path, _, attribute = str(import_path).partition(":")
+    if "." not in module_path and not attribute:
+        raise UsageError(f"case {import_path!r}: not an import path (package.module[:attribute]); "
+                         f"skinsim.cases.case_path gives a registered case's")
+    try:
+        obj = importlib.import_module(module_path)
+    except ImportError as err:
+        raise UsageError(f"case {import_path!r}: cannot import {module_path!r} ({err})") from None
+    if attribute:
+        try:
+            obj = getattr(obj, attribute)
+        except AttributeError:
+            raise UsageError(f"case {import_path!r}: {module_path} has no {attribute!r}") from None
+    if not (hasattr(obj, "Params") and callable(getattr(obj, "build", None))):
+        raise UsageError(f"case {import_path!r}: not a case (needs Params and build(params))")
+    return obj
+
+
+def case_summary(case) -> str:
+    """The first line of a case's docstring (its one-line summary; ``''`` without one)."""
+    doc = (getattr(case, "__doc__", None) or "").strip()
+    return doc.splitlines()[0].strip() if doc else ""

@@ -1,0 +1,396 @@
+"""The run directory: its files, the run report, temporaries, the frame cache, resume, progress.
+
+A run directory (written by :func:`skinsim.runner.run_scene`, each file atomically, so a killed run
+leaves only whole files) holds
+
+- the frame: ``flesh.NNNN.vtu`` / ``skin.NNNN.vtu`` with their ``flesh.pvd`` / ``skin.pvd`` index
+  (``fmt='vtu'``; only the layers the scene has; ``NNNN`` the frame index k, the state at
+  ``t = (k + 1) / fps``), or the stage ``frames.usdc`` (``fmt='usd'``: prims ``/skinsim/flesh``,
+  ``/skinsim/skin`` with the same fields as primvars, frame k at time code ``t · fps = k + 1``, so
+  the cache lines up with an animation authored in the same time codes); the fields are
+  :func:`skinsim.fields.layer_fields`;
+- ``checkpoint.npz``: the states of every layer (``state.save_checkpoint``);
+- ``report.json``: what ran, where it stands, and the numbers (see :func:`report_schema`);
+- ``snapshots/``: pictures (:mod:`skinsim.pictures`).
+
+This module reads and writes only the run directory it is given (and stderr for progress and
+notices).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import sys
+import time
+from pathlib import Path
+from typing import Optional, Union
+
+from .fields import CELL_FIELDS, layer_fields
+from .io import FrameWriter, UsdWriter, atomic_write, read_frame, read_series, write_json
+from .params import UsageError
+from .simulate import Frame, Scene
+from .state import State, load_checkpoint
+
+__all__ = ["report_schema", "read_report", "REPORT", "CHECKPOINT", "USD_FILE", "SNAPSHOTS", "FORMATS",
+           "LAYERS"]
+
+PathLike = Union[str, os.PathLike]
+
+REPORT = "report.json"
+CHECKPOINT = "checkpoint.npz"
+USD_FILE = "frames.usdc"
+SNAPSHOTS = "snapshots"
+FORMATS = ("vtu", "usd")
+LAYERS = ("flesh", "skin")
+
+# Temporary files of this project's atomic writes (io/mesh ``.name.tmpXXXXXXXX.ext``, and
+# ``state.save_checkpoint``'s ``.ckpt.*.npz``): left behind only by a killed process.
+_TEMP = re.compile(r"^\..+\.tmp[0-9a-f]{8}(\.[A-Za-z0-9]+)*$|^\.ckpt\..+\.npz$")
+_OUTPUT = re.compile(r"^(flesh|skin)\.(\d+\.vtu|pvd)$"
+                     r"|^(report\.json|checkpoint\.npz|frames\.usdc)$")
+
+
+def _layers(scene: Scene) -> list[str]:
+    return [name for name in LAYERS if getattr(scene, name) is not None]
+
+
+def _cells(scene: Scene, layer: str) -> dict:
+    model = getattr(scene, layer)
+    return {"tetra": model.tets} if layer == "flesh" else {"triangle": model.triangles}
+
+
+# --------------------------------------------------------------------------------------------
+# the report
+
+
+def report_schema() -> dict:
+    """The keys of ``report.json`` and what they hold (also the reference for docs)."""
+    return {
+        "schema": "report format version (1)",
+        "case": "case name (or the scene's name for run_scene without a case)",
+        "summary": "the case's one-line summary",
+        "parameters": "every field of the case's Params, as run",
+        "overrides": "the --set values given (strings as typed)",
+        "integrator": "hybrid | implicit | explicit",
+        "format": "vtu | usd",
+        "fps": "frames per second",
+        "frames_requested": "frames the run is to reach (indices 0 .. frames_requested - 1)",
+        "frames_completed": "frames whole on disk (from frame 0)",
+        "last_frame": "index of the last whole frame (null if none)",
+        "status": "complete | interrupted | failed (a run in progress, or killed, reads "
+                  "'interrupted' with the frame it is on)",
+        "message": "why it stopped or failed (null when complete)",
+        "stopped_at_frame": "the frame being computed when it stopped (null when complete)",
+        "layers": "the layers the scene has: flesh, skin",
+        "outputs": "files: flesh/skin series (.pvd), usd stage, checkpoint, snapshots, gif",
+        "checkpoint": "{file, frame}: the frame the checkpoint holds",
+        "resumed": "list of {from_frame, at}: every resume",
+        "seconds": "wall seconds per stage (build, simulate, write, checkpoint, report, check, "
+                   "render, total) summed over every invocation; simulate_stages: the frame "
+                   "loop's own timers (step_size, integrate, damping, measure, skin)",
+        "substeps": "{layer: total substeps}",
+        "dt": "{layer: {min, max}} substep sizes, s",
+        "max_stretch": "{layer: largest principal stretch about the current rest}",
+        "max_stretch_from_bind": "{layer: largest principal stretch about the bind pose}",
+        "min_J": "{layer: smallest volume (area) ratio}",
+        "inverted_elements": "{flesh: largest count in a frame}",
+        "nan": "true if any frame had a NaN",
+        "tracking_error": "flesh: attachment_max (m, kinematic nodes vs the animation); "
+                          "skin: normal_offset_max / normal_offset_rms / sliding_max (m)",
+        "energies": "per frame: {frame, t, flesh: {kinetic, elastic, ballistic}, "
+                    "skin: {kinetic, elastic}} (J)",
+        "active_elements": "{layer: elements simulated}",
+        "frames": "per frame: the frame loop's statistics plus wall_seconds",
+        "check": "{passed, values | message} of the case's check, or null",
+        "rendering": "{ok, message}: whether snapshots could be drawn",
+        "render": "{view, up, zoom, camera}: how snapshots are framed (from scene.meta)",
+        "versions": "skinsim, numpy, python",
+        "command": "the command line",
+        "updated": "time of the last write (ISO 8601)",
+    }
+
+
+def _now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%S%z")
+
+
+def _render_info(scene: Scene) -> dict:
+    meta = scene.meta or {}
+    camera = meta.get("camera")
+    if camera is not None:
+        camera = [[float(c) for c in vec] for vec in camera]
+    return {"view": meta.get("view", "iso"), "up": meta.get("up", "z"),
+            "zoom": float(meta.get("zoom", 1.0)), "camera": camera}
+
+
+def _summaries(report: dict) -> None:
+    """Fill the run-wide numbers of the report from its per-frame entries."""
+    frames = report["frames"]
+    report["substeps"], report["dt"], report["max_stretch"] = {}, {}, {}
+    report["max_stretch_from_bind"], report["min_J"], report["active_elements"] = {}, {}, {}
+    report["inverted_elements"], report["tracking_error"], report["energies"] = {}, {}, []
+    report["nan"] = False
+    for layer in report["layers"]:
+        st = [f[layer] for f in frames if layer in f]
+        if not st:
+            continue
+        report["substeps"][layer] = int(sum(s.get("substeps", 0) for s in st))
+        dts = [s for s in st if s.get("substeps")]
+        report["dt"][layer] = {"min": min((s["dt_min"] for s in dts), default=None),
+                               "max": max((s["dt_max"] for s in dts), default=None)}
+        report["max_stretch"][layer] = max(s["max_stretch"] for s in st)
+        if all("max_stretch_from_bind" in s for s in st):
+            report["max_stretch_from_bind"][layer] = max(s["max_stretch_from_bind"] for s in st)
+        if all("min_J" in s for s in st):
+            report["min_J"][layer] = min(s["min_J"] for s in st)
+        if all("inverted_elements" in s for s in st):
+            report["inverted_elements"][layer] = max(s["inverted_elements"] for s in st)
+        report["nan"] = report["nan"] or any(s.get("nan", False) for s in st)
+        errors = {}
+        for key in ("attachment_error", "normal_offset_max", "normal_offset_rms", "sliding_max"):
+            if all(key in s for s in st):
+                errors["attachment_max" if key == "attachment_error" else key] = \
+                    max(s[key] for s in st)
+        report["tracking_error"][layer] = errors
+        if "active_elements" in st[-1]:
+            report["active_elements"][layer] = st[-1]["active_elements"]
+    for f in frames:
+        entry = {"frame": f["frame"], "t": f["t"]}
+        for layer in report["layers"]:
+            if layer in f:
+                s = f[layer]
+                entry[layer] = {k: s[k] for k in ("kinetic_energy", "elastic_energy",
+                                                  "ballistic_energy") if k in s}
+                entry[layer] = {k.replace("_energy", ""): v for k, v in entry[layer].items()}
+        report["energies"].append(entry)
+    done = len(frames)
+    report["frames_completed"] = done
+    report["last_frame"] = frames[-1]["frame"] if frames else None
+
+
+def _write_report(out_dir: Path, report: dict) -> None:
+    report["updated"] = _now()
+    write_json(out_dir / REPORT, report)
+
+
+def read_report(run_dir: PathLike) -> dict:
+    path = Path(run_dir) / REPORT
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return json.load(fh)
+    except FileNotFoundError:
+        raise UsageError(f"{run_dir}: no {REPORT} (not a run directory)") from None
+    except json.JSONDecodeError as err:
+        raise UsageError(f"{path}: not a run report ({err})") from None
+
+
+# --------------------------------------------------------------------------------------------
+# the run directory
+
+
+def _remove_temp_files(out_dir: Path) -> list[str]:
+    """Delete temporaries a killed process left behind (never a finished file)."""
+    removed = []
+    for directory in (out_dir, out_dir / SNAPSHOTS):
+        if directory.is_dir():
+            for path in directory.iterdir():
+                if path.is_file() and _TEMP.match(path.name):
+                    path.unlink(missing_ok=True)
+                    removed.append(path.name)
+    return removed
+
+
+def _clear_outputs(out_dir: Path) -> None:
+    """A fresh run: remove this project's outputs of an earlier run (and nothing else)."""
+    _remove_temp_files(out_dir)
+    if not out_dir.is_dir():
+        return
+    for path in out_dir.iterdir():
+        if path.is_file() and _OUTPUT.match(path.name):
+            path.unlink()
+    snapshots = out_dir / SNAPSHOTS
+    if snapshots.is_dir():
+        for path in snapshots.iterdir():
+            if path.is_file() and (path.suffix in (".png", ".gif")):
+                path.unlink()
+
+
+def _truncate_series(out_dir: Path, layer: str, last: int) -> None:
+    """Drop frames after ``last`` from a layer's series (files and index): a resume redoes them."""
+    pvd = out_dir / f"{layer}.pvd"
+    for path in out_dir.glob(f"{layer}.*.vtu"):
+        m = re.fullmatch(rf"{layer}\.(\d+)\.vtu", path.name)
+        if m and int(m.group(1)) > last:
+            path.unlink()
+    if pvd.exists():
+        keep = [(t, p) for t, p in read_series(pvd) if p.exists()]
+        # The index format is FrameWriter's (io); rewritten here only to drop entries.
+        lines = ['<?xml version="1.0"?>', '<VTKFile type="Collection" version="0.1" '
+                 'byte_order="LittleEndian">', "  <Collection>"]
+        lines += [f'    <DataSet timestep="{t!r}" group="" part="0" file="{p.name}" />'
+                  for t, p in keep]
+        lines += ["  </Collection>", "</VTKFile>", ""]
+        text = "\n".join(lines)
+        atomic_write(pvd, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+
+
+class _Output:
+    """The frame cache of a run: VTU series per layer, or one USD stage."""
+
+    def __init__(self, scene: Scene, out_dir: Path, fmt: str, resume_last: Optional[int]):
+        self.scene, self.out_dir, self.fmt = scene, out_dir, fmt
+        self.layers = _layers(scene)
+        self.writers: dict[str, FrameWriter] = {}
+        self.usd: Optional[UsdWriter] = None
+        if fmt == "vtu":
+            for layer in self.layers:
+                if resume_last is not None:
+                    _truncate_series(out_dir, layer, resume_last)
+                model = getattr(scene, layer)
+                self.writers[layer] = FrameWriter(out_dir, layer, model.points,
+                                                  _cells(scene, layer),
+                                                  append=resume_last is not None)
+        else:
+            up = str((scene.meta or {}).get("up", "z")).upper()
+            self.usd = UsdWriter(out_dir / USD_FILE, fps=scene.fps, up_axis=up)
+            from pxr import UsdGeom
+
+            self._tet_prims = hasattr(UsdGeom, "TetMesh")
+            for layer in self.layers:
+                model = getattr(scene, layer)
+                self.usd.add_mesh(layer, model.points, _cells(scene, layer))
+            if resume_last is not None:
+                self._reload_usd(resume_last)
+
+    def _reload_usd(self, last: int) -> None:
+        """Put the time samples of frames 0..last of the existing stage back (float32 exactly)."""
+        from .io import read_usd_points, read_usd_primvars
+
+        path = self.out_dir / USD_FILE
+        if not path.exists():
+            raise UsageError(f"{path}: missing, cannot resume a USD run without its stage")
+        points = {layer: read_usd_points(path, f"{UsdWriter.ROOT}/{layer}")
+                  for layer in self.layers}
+        primvars = {layer: read_usd_primvars(path, f"{UsdWriter.ROOT}/{layer}")
+                    for layer in self.layers}
+        codes = sorted({c for layer in self.layers for c in points[layer] if c <= last + 1})
+        for code in codes:
+            x = {layer: points[layer][code] for layer in self.layers}
+            pv, cv = {}, {}
+            for layer in self.layers:
+                pv[layer] = {k: v[code] for k, v in primvars[layer].items()
+                             if code in v and k not in CELL_FIELDS}
+                cv[layer] = {k: v[code] for k, v in primvars[layer].items()
+                             if code in v and k in CELL_FIELDS}
+            self.usd.write(int(code), x, pv, cv)
+
+    def write(self, frame: Frame) -> None:
+        fields = {layer: layer_fields(self.scene, frame, layer) for layer in self.layers}
+        if self.fmt == "vtu":
+            for layer in self.layers:
+                point, cell = fields[layer]
+                state = getattr(frame, layer)
+                self.writers[layer].write(frame.index, frame.t, state.x, point, cell)
+            return
+        x = {layer: getattr(frame, layer).x for layer in self.layers}
+        point = {layer: fields[layer][0] for layer in self.layers}
+        cell = {layer: fields[layer][1] for layer in self.layers
+                if layer != "flesh" or self._tet_prims}
+        self.usd.write(frame.index + 1, x, point, cell)  # time code = t · fps
+
+    def save(self) -> None:
+        """Put the frames written on disk: the USD stage is saved whole (every frame: a killed run
+        keeps every frame its report counts); VTU frames already are."""
+        if self.usd is not None:
+            self.usd.save()
+
+    def outputs(self) -> dict:
+        if self.fmt == "vtu":
+            return {layer: f"{layer}.pvd" for layer in self.layers}
+        return {"usd": USD_FILE}
+
+
+# --------------------------------------------------------------------------------------------
+# progress
+
+
+class _Progress:
+    """A tqdm bar on a terminal; plain lines every few frames otherwise."""
+
+    def __init__(self, mode, first: int, total: int, stream=None):
+        self.stream = stream or sys.stderr
+        if mode == "auto":
+            mode = "bar" if getattr(self.stream, "isatty", lambda: False)() else "lines"
+        self.mode, self.first, self.total = mode, first, total
+        self.every = max(1, total // 12)
+        self.bar = None
+        if mode == "bar":
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=first, unit="frame", file=self.stream,
+                            dynamic_ncols=True)
+
+    def update(self, frame: Frame, wall: float) -> None:
+        subs = sum(frame.stats.get(layer, {}).get("substeps", 0) for layer in LAYERS)
+        if callable(self.mode):
+            self.mode(frame, self.total, wall)
+        elif self.bar is not None:
+            self.bar.set_postfix_str(f"t={frame.t:.3f} s substeps={subs}", refresh=False)
+            self.bar.update(1)
+        elif self.mode == "lines":
+            done = frame.index + 1
+            if done % self.every == 0 or done == self.total or frame.index == self.first:
+                print(f"frame {done}/{self.total}  t={frame.t:.3f} s  substeps={subs}  "
+                      f"{wall:.1f} s", file=self.stream, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _notice(message: str) -> None:
+    print(f"skinsim: {message}", file=sys.stderr, flush=True)
+
+
+# --------------------------------------------------------------------------------------------
+# resume
+
+
+def _rebuilt_frames(scene: Scene, out_dir: Path, fmt: str, entries: list[dict]) -> list[Frame]:
+    """Frames simulated before a resume, for the check: stats from the report, states (t, x, v)
+    from the VTU series (float64, exact); from a USD stage only the stats."""
+    frames = []
+    for entry in entries:
+        k, t = int(entry["frame"]), float(entry["t"])
+        states = {}
+        for layer in _layers(scene):
+            path = out_dir / f"{layer}.{k:04d}.vtu"
+            if fmt == "vtu" and path.exists():
+                x, point, _ = read_frame(path)
+                states[layer] = State(t=t, x=x, v=point["velocity"], rest=None)
+        flesh_control = scene.flesh.control(t) if "flesh" in states else None
+        frames.append(Frame(index=k, t=t, flesh=states.get("flesh"), skin=states.get("skin"),
+                            flesh_control=flesh_control, skin_control=None, stats=entry))
+    return frames
+
+
+def _resume_point(scene: Scene, out_dir: Path) -> tuple[int, dict]:
+    path = out_dir / CHECKPOINT
+    if not path.exists():
+        raise UsageError(f"{out_dir}: no {CHECKPOINT} to resume from")
+    states = load_checkpoint(path)
+    layers = _layers(scene)
+    if sorted(states) != sorted(layers):
+        raise UsageError(f"{path}: holds layers {sorted(states)}, the scene has {layers}")
+    for layer in layers:
+        n = getattr(scene, layer).n_points
+        if states[layer].x.shape != (3, n):
+            raise UsageError(f"{path}: {layer} has {states[layer].x.shape[1]} nodes, the scene "
+                             f"{n}: not this scene's checkpoint")
+    t = states[layers[0]].t
+    k = int(round(t * scene.fps)) - 1
+    if k < 0 or abs(t - (k + 1) / scene.fps) > 1e-9 * max(1.0, t):
+        raise UsageError(f"{path}: time {t} s is not at the end of a frame at {scene.fps} fps")
+    return k, states
