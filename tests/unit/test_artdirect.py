@@ -15,6 +15,7 @@ import pytest
 
 from skinsim import artdirect as ad
 from skinsim import materials
+from skinsim.edit import edit_frames, edit_run
 from skinsim.animation import Procedural
 from skinsim.cases.tutorial import jiggle_limb
 from skinsim.mesh import sphere_surface
@@ -171,7 +172,7 @@ def test_vertex_and_element_maps_convert_by_means():
 
 def test_per_region_stiffness_and_tau_reach_the_flesh_model():
     base = limb_flesh()
-    tets, E = base.tets, base.n_elements
+    tets = base.tets
     c = ad.centroids(base.points, tets)
     region = c[0] > 0.0                                    # the forearm
     stiffness = np.where(region, 3.0, 1.0)
@@ -280,17 +281,17 @@ def test_an_active_island_is_held_by_the_animated_region_around_it():
 def test_edit_with_unit_weights_is_the_simulation(run):
     scene, frames, _ = run
     ones = np.ones(scene.skin.n_points)
-    for edited in (ad.edit_frames(scene, frames), ad.edit_frames(scene, frames, 1.0, ones)):
-        for f, e in zip(frames, edited):
+    for edited in (edit_frames(scene, frames), edit_frames(scene, frames, 1.0, ones)):
+        for f, e in zip(frames, edited, strict=True):
             assert np.array_equal(e.flesh.x, f.flesh.x) and np.array_equal(e.skin.x, f.skin.x)
             assert np.array_equal(e.flesh.v, f.flesh.v) and np.array_equal(e.skin.v, f.skin.v)
 
 
 def test_edit_with_zero_weights_is_the_animation_without_sliding(run):
     scene, frames, _ = run
-    edited = ad.edit_frames(scene, frames, volume_weights=0.0, slide_weights=0.0)
+    edited = edit_frames(scene, frames, volume_weights=0.0, slide_weights=0.0)
     assert finite(edited)
-    for f, e in zip(frames, edited):
+    for f, e in zip(frames, edited, strict=True):
         assert np.array_equal(e.flesh.x, f.flesh_control.x_anim)
         assert np.array_equal(e.flesh.v, f.flesh_control.v_anim)
         # the skin stuck to its home point on the animated surface
@@ -305,11 +306,11 @@ def test_edit_with_zero_weights_is_the_animation_without_sliding(run):
 def test_edit_is_linear_in_the_weights(run):
     scene, frames, _ = run
     f = frames[-1]
-    x = {w: ad.edit_frames(scene, [f], volume_weights=w)[0] for w in (0.0, 0.5, 1.0, 2.0)}
+    x = {w: edit_frames(scene, [f], volume_weights=w)[0] for w in (0.0, 0.5, 1.0, 2.0)}
     np.testing.assert_allclose(x[0.5].flesh.x, 0.5 * (x[0.0].flesh.x + x[1.0].flesh.x), rtol=0, atol=1e-15)
     np.testing.assert_allclose(x[2.0].flesh.x - x[1.0].flesh.x, x[1.0].flesh.x - x[0.0].flesh.x, atol=1e-15)
     for volume in (1.0, 0.3):                        # linear in the slide weight at any flesh edit
-        s = {w: ad.edit_frames(scene, [f], volume, w)[0].skin.x for w in (0.0, 0.5, 1.0)}
+        s = {w: edit_frames(scene, [f], volume, w)[0].skin.x for w in (0.0, 0.5, 1.0)}
         np.testing.assert_allclose(s[0.5], 0.5 * (s[0.0] + s[1.0]), rtol=0, atol=1e-15)
         flesh = x[0.0].flesh.x + volume * (x[1.0].flesh.x - x[0.0].flesh.x)
         np.testing.assert_allclose(s[0.0], home_on(scene, flesh), atol=1e-15)
@@ -323,12 +324,12 @@ def test_two_regions_edit_independently(run):
     wa = np.where(a, 0.3, 1.0)
     wb = np.where(b, 1.8, 1.0)
     both = np.where(a, 0.3, np.where(b, 1.8, 1.0))
-    ea, eb, ab = (ad.edit_frames(scene, [f], volume_weights=w)[0].flesh.x for w in (wa, wb, both))
+    ea, eb, ab = (edit_frames(scene, [f], volume_weights=w)[0].flesh.x for w in (wa, wb, both))
     assert np.array_equal(ab[:, a], ea[:, a]) and np.array_equal(ab[:, b], eb[:, b])
     assert np.array_equal(ab[:, ~(a | b)], f.flesh.x[:, ~(a | b)])
     S = scene.skin.points
     sa, sb = np.where(S[0] < 0, 0.0, 1.0), np.where(S[0] >= 0, 2.0, 1.0)
-    ka, kb, kab = (ad.edit_frames(scene, [f], slide_weights=w)[0].skin.x for w in (sa, sb, sa * sb))
+    ka, kb, kab = (edit_frames(scene, [f], slide_weights=w)[0].skin.x for w in (sa, sb, sa * sb))
     left = S[0] < 0
     assert np.array_equal(kab[:, left], ka[:, left]) and np.array_equal(kab[:, ~left], kb[:, ~left])
 
@@ -336,11 +337,11 @@ def test_two_regions_edit_independently(run):
 def test_flesh_and_skin_edits_are_independent_and_the_skin_rides_the_edited_flesh(run):
     scene, frames, _ = run
     f = frames[-1]
-    sim = ad.edit_frames(scene, [f])[0]
-    slid = ad.edit_frames(scene, [f], slide_weights=0.2)[0]
+    sim = edit_frames(scene, [f])[0]
+    slid = edit_frames(scene, [f], slide_weights=0.2)[0]
     assert np.array_equal(slid.flesh.x, sim.flesh.x)               # the slide never touches the flesh
-    flesh_edit = ad.edit_frames(scene, [f], volume_weights=0.0)[0]
-    both = ad.edit_frames(scene, [f], volume_weights=0.0, slide_weights=0.2)[0]
+    flesh_edit = edit_frames(scene, [f], volume_weights=0.0)[0]
+    both = edit_frames(scene, [f], volume_weights=0.0, slide_weights=0.2)[0]
     assert np.array_equal(both.flesh.x, flesh_edit.flesh.x)
     # w_slide = 1 on an edited flesh: the skin keeps its simulated offset from its home point, on the
     # edited surface (rotated with the surface normal, so its length is kept)
@@ -366,22 +367,22 @@ def test_skin_only_edit_sticks_to_the_home_points_of_the_animated_surface():
                   binding=model.initial_state(target.points).binding)
     frame = Frame(index=0, t=t, flesh=None, skin=state, flesh_control=None, skin_control=None, stats={})
     home = model.home_points(motion.positions(t))
-    zero, half, one = (ad.edit_frames(scene, [frame], slide_weights=w)[0] for w in (0.0, 0.5, 1.0))
+    zero, half, one = (edit_frames(scene, [frame], slide_weights=w)[0] for w in (0.0, 0.5, 1.0))
     assert np.array_equal(zero.skin.x, home) and np.array_equal(one.skin.x, x)
     np.testing.assert_allclose(half.skin.x, 0.5 * (home + x), rtol=0, atol=1e-16)
     with pytest.raises(ad.MapError, match="volume_weights: scene 'skin_only' has no flesh"):
-        ad.edit_frames(scene, [frame], volume_weights=0.5)
+        edit_frames(scene, [frame], volume_weights=0.5)
 
 
 def test_edit_rejects_bad_weights(run):
     scene, frames, _ = run
     with pytest.raises(ad.MapError, match=r"volume_weights: expected a scalar or 194 values, one for each of "
                                           r"the flesh nodes; got shape \(3,\)"):
-        ad.edit_frames(scene, frames, volume_weights=np.ones(3))
+        edit_frames(scene, frames, volume_weights=np.ones(3))
     with pytest.raises(ad.MapError, match=r"slide_weights: values below 0 at skin vertices \[0\]"):
-        ad.edit_frames(scene, frames, slide_weights=np.r_[-1.0, np.ones(scene.skin.n_points - 1)])
+        edit_frames(scene, frames, slide_weights=np.r_[-1.0, np.ones(scene.skin.n_points - 1)])
     with pytest.raises(ad.MapError, match="slide_weights: NaN at skin vertices"):
-        ad.edit_frames(scene, frames, slide_weights=np.nan)
+        edit_frames(scene, frames, slide_weights=np.nan)
 
 
 def test_edit_run_writes_the_edited_series_of_a_run_directory(run, tmp_path):
@@ -391,12 +392,12 @@ def test_edit_run_writes_the_edited_series_of_a_run_directory(run, tmp_path):
     volume = ad.falloff_map(scene.flesh.points, ad.HalfSpace((0.0, 0, 0), (1.0, 0, 0)), 0.1,
                             inside=0.0, outside=1.0)            # the forearm's jiggle removed
     slide = np.full(scene.skin.n_points, 0.5)
-    out = ad.edit_run(run_dir, tmp_path / "edited", volume_weights=volume, slide_weights=slide, scene=scene)
-    expected = ad.edit_frames(scene, frames, volume_weights=volume, slide_weights=slide)
+    out = edit_run(run_dir, tmp_path / "edited", volume_weights=volume, slide_weights=slide, scene=scene)
+    expected = edit_frames(scene, frames, volume_weights=volume, slide_weights=slide)
     for layer in ("flesh", "skin"):
         series = read_series(out / f"{layer}.pvd")
         assert [p.name for _, p in series] == [f"{layer}.{k:04d}.vtu" for k in range(len(frames))]
-        for (t, path), e in zip(series, expected):
+        for (_, path), e in zip(series, expected, strict=True):
             x, point, cell = read_frame(path)
             np.testing.assert_allclose(x, getattr(e, layer).x, rtol=0, atol=1e-15)
             np.testing.assert_allclose(point["velocity"], getattr(e, layer).v, rtol=0, atol=1e-12)
@@ -411,17 +412,17 @@ def test_edit_run_writes_the_edited_series_of_a_run_directory(run, tmp_path):
     np.testing.assert_array_equal(np.load(out / "edit_weights.npz")["volume_weights"], volume)
 
     # a slide-only edit leaves the flesh series as it was, fields included
-    only_slide = ad.edit_run(run_dir, tmp_path / "slide", slide_weights=slide, scene=scene)
+    only_slide = edit_run(run_dir, tmp_path / "slide", slide_weights=slide, scene=scene)
     xs, ps, cs = read_frame(run_dir / "flesh.0001.vtu")
     xe, pe, ce = read_frame(only_slide / "flesh.0001.vtu")
     assert np.array_equal(xs, xe) and sorted(cs) == sorted(ce)
     assert all(np.array_equal(cs[k], ce[k]) for k in cs) and all(np.array_equal(ps[k], pe[k]) for k in ps)
     with pytest.raises(ad.MapError, match="exists and is not an empty directory"):
-        ad.edit_run(run_dir, out, slide_weights=slide, scene=scene)
+        edit_run(run_dir, out, slide_weights=slide, scene=scene)
     with pytest.raises(ad.MapError, match="never overwrites the run"):
-        ad.edit_run(run_dir, run_dir, slide_weights=slide, scene=scene)
+        edit_run(run_dir, run_dir, slide_weights=slide, scene=scene)
     with pytest.raises(ad.MapError, match="not a registered scene case"):
-        ad.edit_run(run_dir, tmp_path / "no_scene", slide_weights=slide)
+        edit_run(run_dir, tmp_path / "no_scene", slide_weights=slide)
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]   # no temporaries left
 
 
