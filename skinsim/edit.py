@@ -27,6 +27,7 @@ import numpy as np
 from .artdirect import MapError, check_map
 from .binding import Binding, bind_global, phong_normals
 from .cases import CaseError, get_case
+from .fields import point_fields
 from .io import FrameWriter, read_frame, read_series, write_json
 from .params import apply_overrides
 from .rundir import _cells, _layers, read_report
@@ -217,24 +218,13 @@ def _series(run_dir: Path, layer: str) -> dict[int, tuple[float, Path]]:
 
 def _fields(scene: Scene, frame: Frame, layer: str, source: tuple[dict, dict],
             edited: bool) -> tuple[dict, dict]:
-    """The runner's fields of an edited layer: point data recomputed from the edited state, cell data
-    reduced to the activity (the stretches need the rest state, which the frames do not hold). An
-    unedited layer keeps the source fields (its positions are bit-equal)."""
+    """The runner's fields of an edited layer: point data recomputed from the edited state
+    (:func:`skinsim.fields.point_fields`), cell data reduced to the activity (the stretches need the
+    rest state, which the frames do not hold). An unedited layer keeps the source fields (its
+    positions are bit-equal)."""
     if not edited:
         return source
-    state = getattr(frame, layer)
-    cells = {k: v for k, v in source[1].items() if k == "active"}
-    if layer == "flesh":
-        return {"velocity": state.v, "displacement": state.x - frame.flesh_control.x_anim}, cells
-    model, control = scene.skin, frame.skin_control
-    p, _, n, a, _ = model.tracking_targets(state.binding, control)
-    offset = state.x - p
-    slide = state.x - a
-    slide = slide - np.einsum("in,in->n", n, slide) * n
-    point = {"velocity": state.v, "tracking_offset": offset,
-             "normal_offset": np.einsum("in,in->n", n, offset),
-             "sliding_distance": np.sqrt(np.einsum("in,in->n", slide, slide))}
-    return point, cells
+    return point_fields(scene, frame, layer), {k: v for k, v in source[1].items() if k == "active"}
 
 
 def _summary(w: Optional[np.ndarray]) -> Optional[dict]:

@@ -29,7 +29,7 @@ import numpy as np
 from .diagonalize import svd_invertible
 from .simulate import Frame, Scene
 
-__all__ = ["layer_fields", "CELL_FIELDS"]
+__all__ = ["layer_fields", "point_fields", "CELL_FIELDS"]
 
 #: Cell fields (the rest of a layer's fields are per point); USD needs to know which is which.
 CELL_FIELDS = ("principal_stretches", "J", "stretch_excess", "active")
@@ -55,24 +55,37 @@ def _stretches(x: np.ndarray, cells: np.ndarray, rest: np.ndarray) -> np.ndarray
     return svd_invertible(F)[1]
 
 
-def layer_fields(scene: Scene, frame: Frame, layer: str) -> tuple[dict, dict]:
-    """``(point_data, cell_data)`` of one layer at a frame (the table in the module docstring)."""
+def point_fields(scene: Scene, frame: Frame, layer: str) -> dict:
+    """The point data of one layer at a frame (the table in the module docstring): from its
+    positions, velocities and control alone (the skin's also from its binding), so an edited frame
+    without a rest state has them too."""
     if layer == "flesh":
-        model, state, control = scene.flesh, frame.flesh, frame.flesh_control
-        E = model.n_elements
-        S = np.ones((3, E))
-        S[:, model.active] = _stretches(state.x, model.tets[:, model.active], state.rest)
-        excess = np.zeros(E)
-        excess[model.active] = _excess(model, S[:, model.active], model.active)
-        point = {"velocity": state.v, "displacement": state.x - control.x_anim}
-        cell = {"principal_stretches": S, "J": np.prod(S, axis=0), "stretch_excess": excess,
-                "active": model.active.astype(np.int32)}
-        return point, cell
+        state, control = frame.flesh, frame.flesh_control
+        return {"velocity": state.v, "displacement": state.x - control.x_anim}
     model, state, control = scene.skin, frame.skin, frame.skin_control
     p, _, n, a, _ = model.tracking_targets(state.binding, control)
     offset = state.x - p
     slide = state.x - a
     slide = slide - np.einsum("in,in->n", n, slide) * n
+    return {"velocity": state.v, "tracking_offset": offset,
+            "normal_offset": np.einsum("in,in->n", n, offset),
+            "sliding_distance": np.sqrt(np.einsum("in,in->n", slide, slide))}
+
+
+def layer_fields(scene: Scene, frame: Frame, layer: str) -> tuple[dict, dict]:
+    """``(point_data, cell_data)`` of one layer at a frame (the table in the module docstring)."""
+    point = point_fields(scene, frame, layer)
+    if layer == "flesh":
+        model, state = scene.flesh, frame.flesh
+        E = model.n_elements
+        S = np.ones((3, E))
+        S[:, model.active] = _stretches(state.x, model.tets[:, model.active], state.rest)
+        excess = np.zeros(E)
+        excess[model.active] = _excess(model, S[:, model.active], model.active)
+        cell = {"principal_stretches": S, "J": np.prod(S, axis=0), "stretch_excess": excess,
+                "active": model.active.astype(np.int32)}
+        return point, cell
+    model, state = scene.skin, frame.skin
     if model.n_active_elements == model.n_elements:
         S = _stretches(state.x, model.triangles, state.rest)
         excess = _excess(model, S, slice(None))
@@ -81,9 +94,6 @@ def layer_fields(scene: Scene, frame: Frame, layer: str) -> tuple[dict, dict]:
         S[:, model.active] = _stretches(state.x, model.triangles[:, model.active], state.rest)
         excess = np.zeros(model.n_elements)
         excess[model.active] = _excess(model, S[:, model.active], model.active)
-    point = {"velocity": state.v, "tracking_offset": offset,
-             "normal_offset": np.einsum("in,in->n", n, offset),
-             "sliding_distance": np.sqrt(np.einsum("in,in->n", slide, slide))}
     cell = {"principal_stretches": S, "J": np.prod(S, axis=0), "stretch_excess": excess}
     return point, cell
 
