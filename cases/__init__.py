@@ -82,19 +82,12 @@ def resolve_case(name: str):
     """
     if name in CASES or ("." not in name and ":" not in name):
         return get_case(name)
-    module_path, _, attribute = name.partition(":")
+    from skinsim.params import UsageError, load_case
+
     try:
-        obj = importlib.import_module(module_path)
-    except ImportError as err:
-        raise CaseError(f"case {name!r}: cannot import {module_path!r} ({err})") from None
-    if attribute:
-        try:
-            obj = getattr(obj, attribute)
-        except AttributeError:
-            raise CaseError(f"case {name!r}: {module_path} has no {attribute!r}") from None
-    if not (hasattr(obj, "Params") and callable(getattr(obj, "build", None))):
-        raise CaseError(f"case {name!r}: not a case (needs Params and build(params))")
-    return obj
+        return load_case(name)  # the loader sweep workers use: one place that imports a case path
+    except UsageError as err:
+        raise CaseError(str(err)) from None
 
 
 def _summary(module_path: str) -> str:

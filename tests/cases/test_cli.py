@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from skinsim import cli, runner
-from skinsim.cases import CASES, CaseError, get_case, list_cases
+from skinsim.cases import CASES, CaseError, case_path, get_case, list_cases, resolve_case
 
 FAST = ["--set", "resolution=coarse"]
 
@@ -81,6 +81,22 @@ def test_unknown_case_lists_the_known_ones():
     with pytest.raises(CaseError, match="skinsim validate membrane_uniaxial"):
         get_case("membrane_uniaxial")
     assert get_case("jiggle_limb").__name__ == CASES["jiggle_limb"]
+
+
+def test_a_case_is_a_registered_name_or_an_import_path():
+    assert resolve_case("jiggle_limb") is get_case("jiggle_limb")
+    assert resolve_case("skinsim.cases.tutorial.jiggle_limb") is get_case("jiggle_limb")
+    with pytest.raises(CaseError, match=r"cannot import 'skinsim\.cases\.tutorial\.nope'"):
+        resolve_case("skinsim.cases.tutorial.nope")
+    with pytest.raises(CaseError, match="has no 'nothing'"):
+        resolve_case("skinsim.cases.tutorial.jiggle_limb:nothing")
+    with pytest.raises(CaseError, match=r"not a case \(needs Params and build"):
+        resolve_case("skinsim.mesh")
+    # what a sweep carries to its workers: the module path of a name, an import path as given
+    assert case_path("jiggle_limb") == CASES["jiggle_limb"]
+    assert case_path("pkg.module:attribute") == "pkg.module:attribute"
+    with pytest.raises(CaseError, match="unknown case 'nope'"):
+        case_path("nope")
 
 
 # --------------------------------------------------------------------------------------------
