@@ -85,8 +85,6 @@ class RunResult:
         return self.status == "complete"
 
 
-
-
 # --------------------------------------------------------------------------------------------
 # running
 
@@ -111,7 +109,6 @@ def _frame_stats(scene: Scene, frame: Frame, wall: float) -> dict:
     if frame.skin is not None and "skin" in stats:
         stats["skin"].setdefault("active_elements", scene.skin.n_active_elements)
     return stats
-
 
 
 def run_scene(scene: Scene, out_dir: PathLike, frames: Optional[int] = None,
@@ -331,7 +328,6 @@ def run_scene(scene: Scene, out_dir: PathLike, frames: Optional[int] = None,
     add("total", time.perf_counter() - t_start)
     _write_report(out_dir, report)
     return RunResult(out_dir, status, message, report, result_frames, pictures)
-
 
 
 def run_case(case, params_overrides: Optional[Mapping[str, Any]] = None,
