@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from skinsim import cli, runner
-from skinsim.cases import CASES, CaseError, get_case, list_cases
+from skinsim.cases import CASES, CaseError, case_path, get_case, list_cases, resolve_case
 
 FAST = ["--set", "resolution=coarse"]
 
@@ -83,6 +83,22 @@ def test_unknown_case_lists_the_known_ones():
     assert get_case("jiggle_limb").__name__ == CASES["jiggle_limb"]
 
 
+def test_a_case_is_a_registered_name_or_an_import_path():
+    assert resolve_case("jiggle_limb") is get_case("jiggle_limb")
+    assert resolve_case("skinsim.cases.tutorial.jiggle_limb") is get_case("jiggle_limb")
+    with pytest.raises(CaseError, match=r"cannot import 'skinsim\.cases\.tutorial\.nope'"):
+        resolve_case("skinsim.cases.tutorial.nope")
+    with pytest.raises(CaseError, match="has no 'nothing'"):
+        resolve_case("skinsim.cases.tutorial.jiggle_limb:nothing")
+    with pytest.raises(CaseError, match=r"not a case \(needs Params and build"):
+        resolve_case("skinsim.mesh")
+    # what a sweep carries to its workers: the module path of a name, an import path as given
+    assert case_path("jiggle_limb") == CASES["jiggle_limb"]
+    assert case_path("pkg.module:attribute") == "pkg.module:attribute"
+    with pytest.raises(CaseError, match="unknown case 'nope'"):
+        case_path("nope")
+
+
 # --------------------------------------------------------------------------------------------
 # validate
 
@@ -140,6 +156,15 @@ def test_set_without_equals_and_unknown_case_exit_2(tmp_path):
     assert status == 2 and "key=value" in one_line_error(stderr)
     status, _, stderr = run_cli("run", "no_such_case", "--out", tmp_path)
     assert status == 2 and "jiggle_limb" in one_line_error(stderr)
+
+
+def test_sweep_of_an_unknown_case_exits_2_listing_the_known_ones(tmp_path):
+    # the command line resolves the name (the sweep itself only takes import paths)
+    status, _, stderr = run_cli("sweep", "no_such_case", "--grid", "repeat=0,1", "--out", tmp_path)
+    assert status == 2 and "unknown case 'no_such_case'" in one_line_error(stderr)
+    assert "jiggle_limb" in stderr and not list(tmp_path.iterdir())
+    status, _, stderr = run_cli("sweep", "membrane_uniaxial", "--grid", "repeat=0", "--out", tmp_path)
+    assert status == 2 and "skinsim validate membrane_uniaxial" in one_line_error(stderr)
 
 
 def test_argparse_errors_exit_2(tmp_path):
