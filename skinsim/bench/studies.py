@@ -244,13 +244,13 @@ def stability_points(study: StabilityStudy) -> list[dict]:
 def _sweep_all(jobs: Mapping[str, Mapping[str, Any]], client, log) -> dict:
     """Run the sweeps ``{label: sweep kwargs}`` concurrently on one client (their tasks share
     the workers); returns ``{label: SweepResult}``. A job's ``case`` (a registered name or an
-    import path) goes to the sweep as its import path."""
+    import path) goes to the sweep as its import path, and as the name it records."""
     from concurrent.futures import ThreadPoolExecutor
 
-    jobs = {label: {**kw, "case": case_path(kw["case"])} for label, kw in jobs.items()}
+    jobs = {label: {**kw, "case": case_path(kw["case"]), "name": kw["case"]} for label, kw in jobs.items()}
     specs = [spec for kw in jobs.values()
              for _, spec in plan(kw["case"], kw["points"], kw.get("fixed"), None,
-                                 kw.get("frames"), kw.get("max_substeps"))]
+                                 kw.get("frames"), kw.get("max_substeps"), name=kw["name"])]
     log(f"warming up the workers ({len(specs)} runs planned)")
     warm_workers(client, specs)
 
