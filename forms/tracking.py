@@ -13,8 +13,9 @@ solve (the target is kinematic in the skin update; rebinding happens between ste
 is exact and constant. A damping term ``f = −c B̂ (v − v_y)`` has the matrix
 ``tracking_hessian(normal_blocks(n, c_n), basis)`` (likewise tangential).
 
-The per-vertex closed-form passes of the hybrid integrator live in ``skinsim.tracking``; this module
-is for the reference (fully implicit) integrator and for tests.
+The formulas live in ``skinsim.tracking`` (with the per-vertex closed-form passes of the hybrid
+integrator and the potential the fully implicit integrator minimizes); this module only wraps them as
+dof vectors and sparse matrices for scikit-fem style use and for tests.
 """
 
 from __future__ import annotations
@@ -22,6 +23,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 from numpy import ndarray
+
+from skinsim import tracking as _tracking
+from skinsim.mapping import to_dofs
 
 __all__ = ["normal_blocks", "tangential_blocks", "tracking_energy", "tracking_gradient",
            "tracking_hessian"]
@@ -56,28 +60,23 @@ def normal_blocks(normals: ndarray, stiffness) -> ndarray:
         (N s/m) gives the damping blocks.
     """
     n = _unit_normals(normals)
-    return _stiffness(stiffness, n.shape[1], "normal stiffness") * np.einsum("in,jn->ijn", n, n)
+    return _tracking.normal_blocks(n, _stiffness(stiffness, n.shape[1], "normal stiffness"))
 
 
 def tangential_blocks(normals: ndarray, stiffness) -> ndarray:
     """Blocks ``k (I − n nᵀ)`` (3, 3, N), N/m; arguments as :func:`normal_blocks`."""
     n = _unit_normals(normals)
-    T = np.eye(3)[:, :, None] - np.einsum("in,jn->ijn", n, n)
-    return _stiffness(stiffness, n.shape[1], "tangential stiffness") * T
+    return _tracking.tangential_blocks(n, _stiffness(stiffness, n.shape[1], "tangential stiffness"))
 
 
 def tracking_energy(x: ndarray, target: ndarray, blocks: ndarray) -> float:
     """``E = Σ ½ (x − y)ᵀ B (x − y)``, J; x, target (3, N), m; blocks (3, 3, N), N/m."""
-    d = np.asarray(x) - np.asarray(target)
-    return 0.5 * float(np.einsum("in,ijn,jn->", d, blocks, d))
+    return float(np.sum(_tracking.block_quadratic(x, target, blocks)[0]))
 
 
 def tracking_gradient(x: ndarray, target: ndarray, blocks: ndarray, basis) -> ndarray:
     """``∂E/∂x = B (x − y)`` as a dof vector (basis.N,), N; the tracking force is its negative."""
-    from skinsim.mapping import to_dofs
-
-    d = np.asarray(x) - np.asarray(target)
-    return to_dofs(np.einsum("ijn,jn->in", blocks, d), basis)
+    return to_dofs(_tracking.block_quadratic(x, target, blocks)[1], basis)
 
 
 def tracking_hessian(blocks: ndarray, basis):

@@ -21,8 +21,9 @@ Two backends compute the same numbers:
 Dof ordering (scikit-fem's ``ElementVector``, checked at construction): dof ``3 n + c`` is component
 ``c`` of node ``n``, for every point of ``mesh.p`` (scikit-fem stops at the highest node an element
 uses; trailing unused points get empty rows here). Nodal arrays are ``(3, N)``;
-:meth:`FusedAssembler.to_dofs` / :meth:`FusedAssembler.from_dofs` convert. Signs (as :mod:`skinsim.forms.elasticity`): the force is
-the elastic force ``f = −∂E/∂x``, the tangent is the stiffness ``K = ∂²E/∂x² = −∂f/∂x``.
+:meth:`FusedAssembler.to_dofs` / :meth:`FusedAssembler.from_dofs` convert. Signs (as
+:mod:`skinsim.forms.elasticity`): the force is the elastic force ``f = −∂E/∂x``, the tangent is the
+stiffness ``K = ∂²E/∂x² = −∂f/∂x``.
 
 This module touches only the basis it is given and the materials; it owns no state of a run.
 """
@@ -555,8 +556,15 @@ class FusedAssembler:
             return F
         return np.einsum("iae,Jae->iJe", x[:, self._t], self._G)
 
-    def deformation_gradient(self, x: ndarray) -> ndarray:
-        """``F = Ds Dm⁻¹`` per element, (3, dim, E), from positions x (3, N), m."""
+    def _at_rest(self, rest):
+        """Set the rest state the caller means (``None``: the one last set, e.g. at construction)."""
+        if rest is not None:
+            self.set_rest(rest)
+
+    def deformation_gradient(self, x: ndarray, rest: ndarray | None = None) -> ndarray:
+        """``F = Ds Dm⁻¹`` per element, (3, dim, E), from positions x (3, N), m, about ``rest``
+        (d, d, E) when given (see :meth:`force`)."""
+        self._at_rest(rest)
         return self._to_mesh_order(self._deformation_gradient(self._positions(x)))
 
     def min_heights(self) -> ndarray:
@@ -569,7 +577,7 @@ class FusedAssembler:
         U, S, V = svd_invertible(F)
         P = np.empty_like(F)
         psi = np.empty(self.nelems)
-        for m, idx in zip(self.materials, self._groups):
+        for m, idx in zip(self.materials, self._groups, strict=True):
             if idx.size:
                 Sg = S[:, idx]
                 P[..., idx] = np.einsum("ian,an,Jan->iJn", U[..., idx], m.dpsi(Sg), V[..., idx])
@@ -586,7 +594,7 @@ class FusedAssembler:
         P = np.empty_like(F) if want_force else None
         data = np.zeros(self.nnz)
         emap = self._flat_slots()
-        for m, idx in zip(self.materials, self._groups):
+        for m, idx in zip(self.materials, self._groups, strict=True):
             if not idx.size:
                 continue
             Pg, A = m.stress_and_tangent(F[..., idx], project)
@@ -601,22 +609,28 @@ class FusedAssembler:
 
     def _numpy_wave(self, F):
         out = np.empty(self.nelems)
-        for m, idx in zip(self.materials, self._groups):
+        for m, idx in zip(self.materials, self._groups, strict=True):
             if idx.size:
                 out[idx] = m.wave_modulus(F[..., idx])
         return out
 
     # ------------------------------------------------------------------ assembly
-    def force(self, x: ndarray, wave_moduli: bool = False) -> tuple[ndarray, ElementFields]:
+    def force(self, x: ndarray, rest: ndarray | None = None,
+              wave_moduli: bool = False) -> tuple[ndarray, ElementFields]:
         """Elastic force ``f = −∂E/∂x`` (3, N), N, and the per-element by-products.
 
         Parameters
         ----------
         x
             (3, N) current positions, m.
+        rest
+            (d, d, E) rest matrices ``Dm`` the force is about, m: set in the same call
+            (:meth:`set_rest`), so the result does not depend on what an earlier call set. ``None``
+            keeps the rest last set. Every assembling method takes it alike.
         wave_moduli
             Also return the per-element wave moduli (as :meth:`wave_moduli`), from the same SVD.
         """
+        self._at_rest(rest)
         x = self._positions(x)
         if self.backend == "numba":
             E, T = self.nelems, self._threads()
@@ -642,14 +656,15 @@ class FusedAssembler:
         wave = self._to_mesh_order(self._numpy_wave(F)) if wave_moduli else None
         return self._scatter_force(P), ElementFields(self._to_mesh_order(S), energy, wave)
 
-    def energy(self, x: ndarray) -> float:
-        """Total elastic energy ``Σ V0 Ψ(F)``, J."""
+    def energy(self, x: ndarray, rest: ndarray | None = None) -> float:
+        """Total elastic energy ``Σ V0 Ψ(F)``, J, about ``rest`` when given (see :meth:`force`)."""
+        self._at_rest(rest)
         x = self._positions(x)
         if self.backend == "numba":
             return self.force(x)[1].energy  # the SVD is the cost; one kernel for both
         F = self._deformation_gradient(x)
         psi = np.empty(self.nelems)
-        for m, idx in zip(self.materials, self._groups):
+        for m, idx in zip(self.materials, self._groups, strict=True):
             if idx.size:
                 psi[idx] = m.energy(F[..., idx])
         return float(np.dot(self._V0, psi))
@@ -710,18 +725,21 @@ class FusedAssembler:
                 psi[sel] = material.energy(F[:, :, sel])
         return V0 * psi
 
-    def tangent(self, x: ndarray, project: bool = True) -> sp.csr_matrix:
-        """Stiffness ``K = ∂²E/∂x²`` (3N, 3N) CSR, N/m.
+    def tangent(self, x: ndarray, rest: ndarray | None = None, project: bool = True) -> sp.csr_matrix:
+        """Stiffness ``K = ∂²E/∂x²`` (3N, 3N) CSR, N/m, about ``rest`` when given (see :meth:`force`).
 
         ``project=True`` clamps every diagonal-space block to PSD (symmetric positive semidefinite
         ``K``, for implicit solves); ``project=False`` is the exact Hessian. The returned matrices
         share ``indices``/``indptr`` with each other (the fixed pattern): do not change their
         structure in place.
         """
+        self._at_rest(rest)
         return self._tangent(x, project, want_force=False)[1]
 
-    def force_and_tangent(self, x: ndarray, project: bool = True) -> tuple[ndarray, sp.csr_matrix]:
+    def force_and_tangent(self, x: ndarray, rest: ndarray | None = None,
+                          project: bool = True) -> tuple[ndarray, sp.csr_matrix]:
         """``(f, K)`` as :meth:`force` and :meth:`tangent`, from one SVD per element."""
+        self._at_rest(rest)
         return self._tangent(x, project, want_force=True)
 
     def _tangent(self, x, project, want_force):
@@ -746,13 +764,14 @@ class FusedAssembler:
         f, data = self._numpy_tangent(self._deformation_gradient(x), project, want_force)
         return f, self._matrix(data)
 
-    def wave_moduli(self, x: ndarray) -> ndarray:
+    def wave_moduli(self, x: ndarray, rest: ndarray | None = None) -> ndarray:
         """Current P-wave modulus per element (E,), Pa (N/m for membranes), for the adaptive CFL.
 
         As :meth:`skinsim.materials.Material.wave_modulus`: the largest diagonal-space modulus of
         the element's current phase; ``c = sqrt(modulus / density)`` with :meth:`min_heights` gives
         ``dt ≤ C h / c``. ``force(x, wave_moduli=True)`` gives them with the force, from one SVD.
         """
+        self._at_rest(rest)
         x = self._positions(x)
         if self.backend == "numba":
             return self.force(x, wave_moduli=True)[1].wave_moduli

@@ -5,7 +5,9 @@ layer takes as many substeps as its integrator needs: the hybrid and explicit in
 substep from the current stiffness (``model.stable_dt``), the implicit one takes the largest step allowed
 (``dt_max``, a whole frame by default). The flesh advances first; the skin then advances over the same
 frame on the flesh's simulated surface (interpolated linearly in time), or on an animated surface in
-skin-only scenes. A NaN, an unbounded energy or a runaway substep count stops the run with a
+skin-only scenes. The loop holds each model through the layer contract (:class:`skinsim.model.Layer`)
+and keeps what a substep reuses in a per-layer workspace (:class:`_LayerRun`): the model keeps no
+per-run state. A NaN, an unbounded energy or a runaway substep count stops the run with a
 ``SimulationError`` that names the frame, substep and worst elements; frames already yielded are whole.
 """
 
@@ -17,10 +19,12 @@ from dataclasses import dataclass, field
 from typing import Any, Iterator
 
 import numpy as np
+import scipy.sparse as sp
 
 from .animation import Animation
-from .integrators import explicit, hybrid, implicit
-from .model import FleshModel, SkinModel
+from .integrators import StepInfo, explicit, hybrid, implicit
+from .integrators.implicit import NewtonSettings
+from .model import FleshModel, Layer, SkinModel
 from .state import Control, State
 
 INTEGRATORS = {"hybrid": hybrid, "implicit": implicit, "explicit": explicit}
@@ -48,6 +52,8 @@ class Scene:
         With a flesh: the flesh node of each target-surface vertex (``boundary_surface(...).node_map``).
     integrator : 'hybrid' | 'implicit' | 'explicit'
     dt_max : float or None, s — cap on a substep (the implicit step size); default one frame
+    newton : NewtonSettings — the implicit integrator's Newton and linear-solver controls
+        (``linear_solver`` 'cg', 'amg' or 'direct'); unused by the other integrators
     params : the case's Params (for the report)
     meta : dict, anything a case wants to pass to its check() or renderer (camera, fields)
     """
@@ -61,6 +67,7 @@ class Scene:
     skin_target_nodes: np.ndarray | None = None
     integrator: str = "hybrid"
     dt_max: float | None = None
+    newton: NewtonSettings = field(default_factory=NewtonSettings)
     params: Any = None
     meta: dict = field(default_factory=dict)
 
@@ -92,54 +99,64 @@ class Frame:
 
 @dataclass
 class _LayerRun:
-    """The two states of one layer (swapped every substep) and the damping matrix of the frame."""
+    """One layer's workspace in the frame loop: its two states (swapped every substep) and what the
+    substeps reuse, so that the model itself keeps no per-run state.
 
-    model: Any
+    ``damping_matrix`` is the β K of the current frame (None when β = 0); ``elastic_force`` (3, N), N,
+    is the force ``model.stable_dt`` computed at ``current`` for the substep that follows it (None
+    once that substep is taken, or for the implicit integrator).
+    """
+
+    model: Layer
     current: State
     spare: State
     substeps: int = 0
+    damping_matrix: sp.csr_matrix | None = None
+    elastic_force: np.ndarray | None = None
 
     def swap(self):
         self.current, self.spare = self.spare, self.current
 
 
 def _substeps(integrator: str, layer: _LayerRun, t_end: float, dt_max: float, control_at, frame: int,
-              stats: dict, timers: dict) -> None:
-    """Advance one layer to ``t_end`` in adaptive substeps."""
+              stats: dict, timers: dict, newton: NewtonSettings | None = None) -> None:
+    """Advance one layer to ``t_end`` in adaptive substeps; ``stats`` aggregates their :class:`StepInfo`."""
     model = layer.model
     module = INTEGRATORS[integrator]
+    adaptive = integrator != "implicit"  # the implicit integrator takes the largest step allowed
     t0 = time.perf_counter()
-    D = model.damping_matrix(layer.current.x, layer.current.rest) if integrator != "explicit" or model.damping_beta else None
+    layer.damping_matrix = model.damping_matrix(layer.current.x, layer.current.rest) \
+        if integrator != "explicit" or model.damping_beta else None
     timers["damping"] = timers.get("damping", 0.0) + time.perf_counter() - t0
-    dts = []
-    newton, unconverged = [], 0
+    infos: list[StepInfo] = []
     substep = 0
     max_substeps = 200000
     while t_end - layer.current.t > 1e-12 * max(1.0, t_end):
         s = layer.current
         remaining = t_end - s.t
-        if integrator == "implicit":
-            dt = min(dt_max, remaining)
-        else:
+        if adaptive:
             t1 = time.perf_counter()
-            dt_stable, _ = model.stable_dt(s.x, s.v, s.rest)
+            dt_stable, step_info = model.stable_dt(s.x, s.v, s.rest)
+            layer.elastic_force = step_info["elastic_force"]
             timers["step_size"] = timers.get("step_size", 0.0) + time.perf_counter() - t1
             dt = min(dt_stable, dt_max, remaining)
             if not dt > 0 or not math.isfinite(dt):
                 raise SimulationError(f"frame {frame}, substep {substep}: no stable step (dt = {dt})")
+            extra = {"elastic_force": layer.elastic_force}
+        else:
+            dt = min(dt_max, remaining)
+            extra = {"settings": newton}
         # Split what remains of the frame evenly rather than ending on a sliver.
         n = math.ceil(remaining / dt - 1e-9)
         dt = remaining / n
         control = control_at(s.t + dt)
         t1 = time.perf_counter()
-        info = module.step(model, s, layer.spare, control, dt, damping_matrix=D)
+        infos.append(module.step(model, s, layer.spare, control, dt, damping_matrix=layer.damping_matrix,
+                                 **extra))
+        layer.elastic_force = None  # it was the force at the state just left
         timers["integrate"] = timers.get("integrate", 0.0) + time.perf_counter() - t1
-        if isinstance(info, dict) and "newton_iterations" in info:
-            newton.append(info["newton_iterations"])
-            unconverged += not info.get("converged", True)
         layer.swap()
         substep += 1
-        dts.append(dt)
         new = layer.current
         if not (np.isfinite(new.x).all() and np.isfinite(new.v).all()):
             bad = np.flatnonzero(~np.isfinite(new.x).all(axis=0) | ~np.isfinite(new.v).all(axis=0))
@@ -149,19 +166,21 @@ def _substeps(integrator: str, layer: _LayerRun, t_end: float, dt_max: float, co
         if substep >= max_substeps:
             raise SimulationError(f"frame {frame}: more than {max_substeps} substeps (dt = {dt:.3g} s)")
     layer.substeps += substep
+    dts = [info.dt for info in infos]
     stats["substeps"] = substep
     stats["dt_min"] = float(min(dts)) if dts else 0.0
     stats["dt_max"] = float(max(dts)) if dts else 0.0
-    if newton:
-        stats["newton_iterations"] = int(sum(newton))
-        stats["newton_unconverged"] = int(unconverged)
+    newton_infos = [info for info in infos if info.newton_iterations is not None]
+    if newton_infos:
+        stats["newton_iterations"] = int(sum(info.newton_iterations for info in newton_infos))
+        stats["newton_unconverged"] = int(sum(not info.converged for info in newton_infos))
+        stats["newton_line_search_failures"] = int(sum(info.line_search_failed for info in newton_infos))
+        stats["newton_linear_failures"] = int(sum(info.linear_failures for info in newton_infos))
 
 
 def _blowup_check(model, state: State, control: Control, frame: int, energy: float, bound: float) -> None:
     if not math.isfinite(energy) or energy > bound:
-        model.assembler.set_rest(state.rest)
-        F = model.assembler.deformation_gradient(state.x)
-        S = np.linalg.svd(np.moveaxis(F, -1, 0), compute_uv=False)
+        S = model.stretches(state.x, state.rest)
         worst = np.argsort(-np.abs(S - 1).max(axis=1))[:10]
         raise SimulationError(
             f"frame {frame}: unbounded energy in the {type(model).__name__} ({energy:.3g} J > {bound:.3g} J); "
@@ -215,7 +234,7 @@ def simulate(scene: Scene, integrator: str | None = None, frames: int | None = N
             fstats: dict = {}
             t_a = flesh.current.t
             p_start = flesh.current.x[:, scene.skin_target_nodes].copy() if skin is not None else None
-            _substeps(integrator, flesh, t_end, dt_max, scene.flesh.control, k, fstats, timers)
+            _substeps(integrator, flesh, t_end, dt_max, scene.flesh.control, k, fstats, timers, scene.newton)
             flesh_control = scene.flesh.control(t_end)
             s = flesh.current
             t1 = time.perf_counter()
@@ -245,7 +264,7 @@ def simulate(scene: Scene, integrator: str | None = None, frames: int | None = N
                 return Control(t=float(t), x_anim=P, v_anim=V, target_points=P, target_velocities=V)
 
             t_skin = time.perf_counter()
-            _substeps(integrator, skin, t_end, dt_max, skin_control_at, k, kstats, timers)
+            _substeps(integrator, skin, t_end, dt_max, skin_control_at, k, kstats, timers, scene.newton)
             skin_control = skin_control_at(t_end)
             kstats.update(scene.skin.measures(skin.current, skin_control))
             ke = scene.skin.kinetic_energy(skin.current.v)

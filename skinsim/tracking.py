@@ -24,9 +24,15 @@ projection onto the target's tangent plane at ``p+``: ``n.(x+ - p+) = 0``.
 The stiffness and damping coefficients may be per-vertex arrays: a per-vertex ``k_t`` map is the
 art-direction knob for the sliding response.
 
-For the fully implicit mode (the whole model as one minimization, DESIGN.md 2.6),
-:func:`tracking_energy_normal` and :func:`tracking_energy_tangential` give the value, gradient and
-per-vertex Hessian blocks of the two tracking potentials, with ``n``, ``p``, ``a`` frozen within the step.
+This module is the one place of the tracking formulas. :func:`tracking_energy_normal` and
+:func:`tracking_energy_tangential` give the value, gradient and per-vertex Hessian blocks
+(:func:`normal_blocks`, :func:`tangential_blocks`) of the two potentials, with ``n``, ``p``, ``a``
+frozen within the step. Their damping is the same potential of the velocity: with ``v = (y − x)/dt``,
+``c n nᵀ (v − v_p)`` is the gradient in ``y`` of ``E_n(y; x + dt v_p, c / dt)``. So
+:func:`tracking_potential` (the fully implicit mode, the whole model as one minimization, DESIGN.md
+2.6) and :func:`tracking_forces` (the explicit integrator) are sums of these two functions, and the
+closed-form passes above are the exact backward-Euler minimizers of the inertia plus
+:func:`tracking_potential` (``tests/unit/test_tracking.py`` holds them equal).
 
 Units: positions m, velocities m/s, masses kg, stiffness N/m, damping N s/m, time s. Layout ``(3, n)``.
 Functions of arrays only: this module touches no model, state or mesh (the integrators call it).
@@ -42,6 +48,11 @@ __all__ = [
     "apply_attachments",
     "tracking_energy_normal",
     "tracking_energy_tangential",
+    "normal_blocks",
+    "tangential_blocks",
+    "tracking_potential",
+    "tracking_forces",
+    "block_quadratic",
 ]
 
 
@@ -227,8 +238,7 @@ def tracking_energy_normal(x, p, n, k_n):
     d = _dot(n, np.asarray(x) - p)
     energy = 0.5 * k_n * d * d
     gradient = k_n * d * n
-    hessian = k_n * n[:, None, :] * n[None, :, :]
-    return energy, gradient, hessian
+    return energy, gradient, normal_blocks(n, k_n)
 
 
 def tracking_energy_tangential(x, a, n, k_t):
@@ -258,6 +268,73 @@ def tracking_energy_tangential(x, a, n, k_t):
     r = r - _dot(n, r) * n
     energy = 0.5 * k_t * _dot(r, r)
     gradient = k_t * r
-    projector = np.eye(3)[:, :, None] - n[:, None, :] * n[None, :, :]
-    hessian = k_t * projector
-    return energy, gradient, hessian
+    return energy, gradient, tangential_blocks(n, k_t)
+
+
+def normal_blocks(n, k):
+    """Per-vertex Hessian blocks ``k n nᵀ`` (3, 3, n) of the normal potential, N/m (``k`` scalar or (n,))."""
+    return k * (n[:, None, :] * n[None, :, :])  # k (n nᵀ): exactly symmetric
+
+
+def tangential_blocks(n, k):
+    """Per-vertex Hessian blocks ``k (I − n nᵀ)`` (3, 3, n) of the tangential potential, N/m."""
+    return k * (np.eye(3)[:, :, None] - n[:, None, :] * n[None, :, :])
+
+
+def block_quadratic(x, target, blocks):
+    """``½ (x − y)ᵀ B (x − y)`` per vertex (n,) J and its gradient ``B (x − y)`` (3, n) N, any blocks (3, 3, n)."""
+    d = np.asarray(x) - np.asarray(target)
+    Bd = np.einsum("ijn,jn->in", blocks, d)
+    return 0.5 * _dot(d, Bd), Bd
+
+
+def tracking_potential(y, x, dt, p, v_p, a, v_a, n, k_n, c_n, k_t, c_t):
+    """The backward-Euler potential of both tracking forces and their damping over a substep.
+
+    ``Φ(y) = E_n(y; p, k_n) + E_n(y; x + dt v_p, c_n/dt) + E_t(y; a, k_t) + E_t(y; x + dt v_a, c_t/dt)``
+    (:func:`tracking_energy_normal`, :func:`tracking_energy_tangential`): its gradient at the end-of-step
+    positions ``y`` is minus the tracking force at ``(y, (y − x)/dt)``.
+
+    Parameters
+    ----------
+    y : (3, n) float
+        Positions at the end of the substep (the unknowns), m.
+    x : (3, n) float
+        Positions at its start, m.
+    dt : float
+        Substep, s.
+    p, v_p, a, v_a, n
+        Binding points and their velocities, home points and theirs, unit normals (3, n), frozen.
+    k_n, c_n, k_t, c_t : scalar or (n,) float, finite, >= 0
+        Stiffnesses (N/m) and damping coefficients (N s/m).
+
+    Returns
+    -------
+    value : float, J
+    gradient : (3, n) float, N
+    blocks : (3, 3, n) float, N/m — the exact per-vertex Hessian (constant: the potential is quadratic).
+    """
+    if not (np.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt must be positive and finite, got {dt}")
+    value, grad, blocks = 0.0, 0.0, 0.0
+    for energy, target, k in ((tracking_energy_normal, p, k_n), (tracking_energy_normal, x + dt * v_p, c_n / dt),
+                              (tracking_energy_tangential, a, k_t),
+                              (tracking_energy_tangential, x + dt * v_a, c_t / dt)):
+        e, g, h = energy(y, target, n, k)
+        value += float(np.sum(e))
+        grad = grad + g
+        blocks = blocks + h
+    return value, grad, blocks
+
+
+def tracking_forces(x, v, p, v_p, a, v_a, n, k_n, c_n, k_t, c_t):
+    """Both tracking forces with their damping at (x, v), explicitly, (3, n) N.
+
+    ``f = −k_n (n.(x − p)) n − c_n (n.(v − v_p)) n − k_t T (x − a) − c_t T (v − v_a)``: minus the
+    gradients of :func:`tracking_energy_normal` and :func:`tracking_energy_tangential` in x (stiffness)
+    and in v (damping). Arguments as :func:`tracking_potential`.
+    """
+    f = -tracking_energy_normal(x, p, n, k_n)[1]
+    f = f - tracking_energy_normal(v, v_p, n, c_n)[1]
+    f = f - tracking_energy_tangential(x, a, n, k_t)[1]
+    return f - tracking_energy_tangential(v, v_a, n, c_t)[1]

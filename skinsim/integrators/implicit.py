@@ -2,10 +2,13 @@
 
 Backward Euler as a minimization: with ``x̃ = x + dt v`` the next positions minimize
 
-    Φ(y) = ½ ‖y − x̃‖²_M / dt² + E(y) + ½ (y − x − dt v_ref)ᵀ (α M + β K₀) (y − x − dt v_ref) / dt
-           [+ skin: ½ Σ k_n m (n·(y − p⁺))² + ½ Σ k_t m |T(y − a⁺)|² and their damping]
+    Φ(y) = ½ ‖y − x̃‖²_M / dt² + E(y) + ½ (y − x − dt v_ref)ᵀ (α M + β K₀) (y − x − dt v_ref) / dt + C(y)
 
-(kinematic flesh nodes fixed to the animation, held skin vertices to their home points), by projected
+with ``E`` the layer's whole elastic energy (``model.elastic_energy``: the skin's hinge bending included)
+and ``C`` its constraint potential (``model.constraint_potential``: the flesh's goal springs
+``½ Σ k m |y − x_anim|²``; the skin's ``½ Σ k_n m (n·(y − p⁺))² + ½ Σ k_t m |T(y − a⁺)|²`` and their
+damping, from :mod:`skinsim.tracking`), the model's fixed nodes held at ``model.fixed_positions`` (the
+kinematic flesh nodes on the animation, the held skin vertices on their home points), by projected
 Newton with a backtracking (Armijo) line search; each Newton system ``H d = −∇Φ`` with
 ``H = M/dt² + K_proj(y) + …`` is solved with Jacobi-CG, smoothed-aggregation AMG (pyamg, rigid-body
 modes) or a sparse direct solve. It is stable at any step
@@ -15,14 +18,17 @@ but damps the ballistic motion: that difference is what the stability study show
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..model import FleshModel, SkinModel
+from ..model import Layer
 from ..state import Control, State
-from ._common import finish, reference_velocity
+from ._common import StepInfo, finish
+
+LINEAR_SOLVERS = ("cg", "amg", "direct")
 
 
 @dataclass
@@ -35,32 +41,35 @@ class NewtonSettings:
     the objective can resolve in floating point (``roundoff`` relative to its value): past those
     points a line search compares numbers that differ in roundoff only, and further iterations
     would move nothing.
+
+    ``linear_solver`` solves each Newton system: ``'cg'`` (Jacobi-preconditioned CG, ``cg_rtol``,
+    ``cg_maxiter``), ``'amg'`` (CG preconditioned by pyamg's smoothed aggregation with the rigid-body
+    modes, the same tolerances) or ``'direct'`` (sparse LU); another name is refused here, naming it.
+    A scene chooses them with ``Scene.newton``.
     """
 
     tol: float = 1e-6
     step_tol: float = 1e-9
     roundoff: float = 1e-12
     max_iterations: int = 30
-    linear_solver: str = "cg"  # 'cg' | 'amg' | 'direct'
-    cg_rtol: float = 1e-6
+    linear_solver: Literal["cg", "amg", "direct"] = "cg"
+    cg_rtol: float = 1e-6  # also the AMG-preconditioned CG's relative tolerance
     cg_maxiter: int = 500
+
+    def __post_init__(self):
+        if self.linear_solver not in LINEAR_SOLVERS:
+            raise ValueError(f"NewtonSettings.linear_solver: expected one of {LINEAR_SOLVERS}, "
+                             f"got {self.linear_solver!r}")
+        for name, value in (("tol", self.tol), ("step_tol", self.step_tol), ("roundoff", self.roundoff),
+                            ("cg_rtol", self.cg_rtol)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"NewtonSettings.{name}: must be finite and > 0, got {value!r}")
+        for name, value, least in (("max_iterations", self.max_iterations, 0), ("cg_maxiter", self.cg_maxiter, 1)):
+            if int(value) != value or value < least:
+                raise ValueError(f"NewtonSettings.{name}: must be an integer >= {least}, got {value!r}")
 
 
 SETTINGS = NewtonSettings()
-
-
-def _tracking_terms(model: SkinModel, state_in: State, control: Control, dt: float):
-    """Per-vertex 3×3 blocks and offsets of the skin's tracking potentials (n, p, a frozen in the step)."""
-    p, vp, n, a, va = model.tracking_targets(state_in.binding, control)
-    m = model.mass
-    nn = np.einsum("in,jn->ijn", n, n)
-    T = np.eye(3)[:, :, None] - nn
-    # stiffness blocks (N/m) and damping blocks (N s/m) toward p⁺ (normal) and a⁺ (tangential)
-    Kn = model.k_n * m * nn
-    Kt = model.k_t * m * T
-    Cn = model.c_n * m * nn
-    Ct = model.c_t * m * T
-    return p, vp, a, va, Kn, Kt, Cn, Ct
 
 
 def _rigid_modes(x: np.ndarray, asm) -> np.ndarray:
@@ -92,58 +101,41 @@ def _solve(H: sp.csr_matrix, rhs: np.ndarray, settings: NewtonSettings, modes=No
                      residuals=residuals)
         r0 = max(float(np.linalg.norm(rhs)), 1e-300)
         return d, bool(residuals and residuals[-1] <= settings.cg_rtol * r0 * (1 + 1e-6))
-    if settings.linear_solver != "cg":
-        raise ValueError(f"linear_solver: expected 'cg', 'amg' or 'direct', got {settings.linear_solver!r}")
     diag = H.diagonal()
     precond = spla.LinearOperator(H.shape, matvec=lambda r: r / diag)
     d, info = spla.cg(H, rhs, rtol=settings.cg_rtol, atol=0.0, maxiter=settings.cg_maxiter, M=precond)
     return d, info == 0
 
 
-def step(model, state_in: State, state_out: State, control: Control, dt: float, damping_matrix=None,
-         settings: NewtonSettings | None = None) -> dict:
-    """Advance ``state_in`` by ``dt`` into ``state_out`` by backward Euler; returns Newton statistics."""
+def step(model: Layer, state_in: State, state_out: State, control: Control, dt: float, damping_matrix=None,
+         settings: NewtonSettings | None = None) -> StepInfo:
+    """Advance ``state_in`` by ``dt`` into ``state_out`` by backward Euler; returns the Newton statistics."""
     settings = settings or SETTINGS
     asm = model.assembler
-    x, v = state_in.x, state_in.v
-    v_ref = reference_velocity(model, state_in, control)
+    x, v, rest = state_in.x, state_in.v, state_in.rest
+    v_ref = model.reference_velocity(state_in, control)
     m3 = np.broadcast_to(model.mass, x.shape)
     x_tilde = x + dt * v
     x_damp = x + dt * v_ref  # the damping potential is centred on moving with the reference velocity
     alpha = model.damping_alpha
 
     y = x_tilde.copy()
-    if isinstance(model, FleshModel):
-        fixed = model.kinematic
-        y[:, fixed] = control.x_anim[:, fixed]
-        track = None
-    else:
-        fixed = model.held  # vertices of inactive triangles: on their home points (none without a mask)
-        if fixed.any():
-            y[:, fixed] = model.home_points(control.target_points)[:, fixed]
-        track = _tracking_terms(model, state_in, control, dt)
-    bending = getattr(model, "bending", None)  # SkinModel(bending_stiffness > 0) only
+    fixed = model.fixed  # flesh: kinematic nodes; skin: vertices of inactive triangles
+    if fixed.any():
+        y[:, fixed] = model.fixed_positions(control)[:, fixed]
+    constraint = model.constraint_potential(state_in, control, dt)
     free_dofs = asm.to_dofs(np.broadcast_to(~fixed, x.shape).astype(float)) > 0.5
 
     def nodal_terms(y):
-        """Value, gradient (3, N) and 3×3 blocks of the inertia, α-damping and tracking terms."""
+        """Value, gradient (3, N) and 3×3 blocks of the inertia, α-damping and constraint terms."""
         dy = y - x_tilde
         dd = y - x_damp
         value = 0.5 * np.sum(m3 * dy * dy) / dt ** 2 + 0.5 * alpha * np.sum(m3 * dd * dd) / dt
         grad = m3 * dy / dt ** 2 + alpha * m3 * dd / dt
         scale = model.mass * (1.0 / dt ** 2 + alpha / dt)
         blocks = scale[None, None, :] * np.eye(3)[:, :, None]
-        if track is not None:
-            p, vp, a, va, Kn, Kt, Cn, Ct = track
-            for K, C, target, vt in ((Kn, Cn, p, vp), (Kt, Ct, a, va)):
-                e = y - target
-                ed = y - (x + dt * vt)
-                Ke = np.einsum("ijn,jn->in", K, e)
-                Ce = np.einsum("ijn,jn->in", C, ed)
-                value += 0.5 * np.sum(e * Ke) + 0.5 * np.sum(ed * Ce) / dt
-                grad = grad + Ke + Ce / dt
-                blocks = blocks + K + C / dt
-        return value, grad, blocks
+        c_value, c_grad, c_blocks = constraint(y)
+        return value + c_value, grad + c_grad, blocks + c_blocks
 
     def block_matrix(blocks):
         """Per-node 3×3 blocks (3, 3, N) → a block-diagonal CSR matrix in the dof order 3 n + c."""
@@ -155,18 +147,13 @@ def step(model, state_in: State, state_out: State, control: Control, dt: float, 
 
     def objective(y):
         value, grad, blocks = nodal_terms(y)
-        asm.set_rest(state_in.rest)
-        value += float(asm.energy(y))
-        grad = grad - asm.force(y)[0]
+        value += model.elastic_energy(y, rest)
+        grad = grad - model.elastic_force(y, rest)
         if damping_matrix is not None:
             dd = asm.to_dofs(y - x_damp)
             Dd = damping_matrix @ dd
             value += 0.5 * float(dd @ Dd) / dt
             grad = grad + asm.from_dofs(Dd) / dt
-        if bending is not None:
-            e_bend, g_bend = bending.energy_gradient(y)
-            value += e_bend
-            grad = grad + g_bend
         return value, grad, blocks
 
     value, grad, blocks = objective(y)
@@ -187,11 +174,9 @@ def step(model, state_in: State, state_out: State, control: Control, dt: float, 
             break
         if iterations == settings.max_iterations:
             break
-        H = asm.tangent(y, project=True) + block_matrix(blocks)
+        H = model.tangent(y, rest, project=True) + block_matrix(blocks)
         if damping_matrix is not None:
             H = H + damping_matrix / dt
-        if bending is not None:
-            H = H + bending.hessian(y, project=True)
         H = H.tocsr()[free_dofs][:, free_dofs]
         d_free, solved = _solve(H, -g, settings, modes)
         linear_failures += not solved
@@ -228,6 +213,5 @@ def step(model, state_in: State, state_out: State, control: Control, dt: float, 
         y, value, grad, blocks = y_try, value_try, grad_try, blocks_try
     v_new = (y - x) / dt
     finish(model, state_in, state_out, control, dt, y, v_new)
-    return {"newton_iterations": iterations, "line_search_halvings": halvings,
-            "converged": converged, "line_search_failed": line_search_failed,
-            "linear_solver_failures": linear_failures}
+    return StepInfo(dt=dt, newton_iterations=iterations, converged=converged, line_search_halvings=halvings,
+                    line_search_failed=line_search_failed, linear_failures=linear_failures)

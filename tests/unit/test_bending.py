@@ -13,7 +13,7 @@ from skinsim.bending import HingeBending, interior_hinges
 from skinsim.integrators import hybrid, implicit
 from skinsim.materials import MembraneCorotatedLinear
 from skinsim.mesh import sphere_surface, triangle_strip
-from skinsim.model import ModelError, SkinModel, _Layer
+from skinsim.model import LayerBase, ModelError, SkinModel
 from skinsim.simulate import simulate
 from skinsim.state import Control
 
@@ -239,7 +239,7 @@ def test_bending_flattens_wrinkles_on_a_soft_normal_spring(integrator):
 @pytest.mark.parametrize("integrator", ["hybrid", "implicit"])
 def test_zero_bending_stiffness_is_bit_for_bit_the_model_without_bending(integrator, monkeypatch):
     """``skin_slide`` (coarse, 3 frames): the default (bending_stiffness = 0) against the membrane-only
-    methods the skin had before bending existed (``_Layer``'s), every array equal."""
+    methods the skin had before bending existed (``LayerBase``'s), every array equal."""
     from skinsim.cases import get_case
 
     case = get_case("skin_slide")
@@ -247,8 +247,8 @@ def test_zero_bending_stiffness_is_bit_for_bit_the_model_without_bending(integra
     assert scene.skin.bending_stiffness == 0.0 and scene.skin.bending is None
     default = list(simulate(scene))
     with monkeypatch.context() as patch:
-        for name in ("elastic_force", "elastic_energy", "stable_dt"):
-            patch.setattr(SkinModel, name, getattr(_Layer, name))
+        for name in ("elastic_force", "elastic_energy", "tangent", "stable_dt"):
+            patch.setattr(SkinModel, name, getattr(LayerBase, name))
         scene = case.build(case.Params(resolution="coarse", frames=3, integrator=integrator))
         before = list(simulate(scene))
     assert len(default) == len(before) == 3

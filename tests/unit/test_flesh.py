@@ -123,8 +123,8 @@ def test_backward_euler_newton_stops_at_roundoff_and_never_accepts_a_rise():
         info = implicit.step(model, s, out, model.control(s.t + dt), dt)
     finally:
         implicit._solve = original
-    assert info["line_search_failed"] and not info["converged"]
-    assert info["newton_iterations"] == 1
+    assert info.line_search_failed and not info.converged
+    assert info.newton_iterations == 1
     np.testing.assert_allclose(out.x, s.x + dt * s.v, rtol=0, atol=1e-15)
 
 

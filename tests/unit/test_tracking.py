@@ -1,4 +1,5 @@
-"""Tracking passes: closed-form per-vertex backward Euler, its stiff limit, stability, energies."""
+"""Tracking: closed-form per-vertex backward Euler, its stiff limit, stability, and the one source of the
+tracking formulas (the potentials, their sum over a step, the explicit forces) the passes minimize."""
 
 import numpy as np
 import pytest
@@ -9,6 +10,8 @@ from skinsim.tracking import (
     tangential_pass,
     tracking_energy_normal,
     tracking_energy_tangential,
+    tracking_forces,
+    tracking_potential,
 )
 
 
@@ -245,3 +248,69 @@ def test_implicit_energy_minimizer_equals_the_stiff_pass():
     x_new = x_tilde - np.moveaxis(np.linalg.solve(np.moveaxis(A, -1, 0), g0.T[:, :, None])[:, :, 0], 0, 1)
     v_pass = normal_pass(s["x"], s["v"], s["mass"], s["p"], s["v_p"], s["n"], s["k"], 0.0, dt)
     np.testing.assert_allclose(x_new, s["x"] + dt * v_pass, rtol=1e-11, atol=1e-11)
+
+
+def step_scene(seed):
+    """A normal target (p, v_p) and an independent tangential one (a, v_a) with their own coefficients."""
+    sn, st = scene(seed=seed), scene(seed=seed + 100)
+    return dict(x=sn["x"], v=sn["v"], mass=sn["mass"], n=sn["n"], p=sn["p"], v_p=sn["v_p"], a=st["p"],
+                v_a=st["v_p"], k_n=sn["k"], c_n=sn["c"], k_t=st["k"], c_t=st["c"])
+
+
+def potential_of(s, dt):
+    return lambda y: tracking_potential(y, s["x"], dt, s["p"], s["v_p"], s["a"], s["v_a"], s["n"], s["k_n"],
+                                        s["c_n"], s["k_t"], s["c_t"])
+
+
+def test_tracking_potential_gradient_and_blocks_match_finite_differences():
+    s, dt, h = step_scene(20), 0.03, 1e-6
+    potential = potential_of(s, dt)
+    y = s["x"] + dt * s["v"]
+    _, gradient, blocks = potential(y)
+    fd_gradient, fd_blocks = np.empty_like(y), np.empty_like(blocks)
+    for i in range(3):
+        e = np.zeros_like(y)
+        e[i] = h
+        # the potential is a sum over vertices: a shift of component i of every vertex differentiates each
+        fd_gradient[i] = (np.array([potential(y + e * mask)[0] for mask in np.eye(y.shape[1])])
+                          - np.array([potential(y - e * mask)[0] for mask in np.eye(y.shape[1])])) / (2 * h)
+        fd_blocks[:, i] = (potential(y + e)[1] - potential(y - e)[1]) / (2 * h)
+    np.testing.assert_allclose(gradient, fd_gradient, rtol=1e-6, atol=1e-6 * np.abs(gradient).max())
+    np.testing.assert_allclose(blocks, fd_blocks, rtol=1e-7, atol=1e-7 * np.abs(blocks).max())
+
+
+def test_tracking_potential_gradient_is_minus_the_tracking_force_at_the_step_end():
+    """∇Φ(y) = −f(y, (y − x)/dt): the damping enters the potential as the same quadratic of the velocity."""
+    s, dt = step_scene(21), 0.02
+    y = s["x"] + dt * s["v"]
+    _, gradient, _ = potential_of(s, dt)(y)
+    force = tracking_forces(y, (y - s["x"]) / dt, s["p"], s["v_p"], s["a"], s["v_a"], s["n"], s["k_n"],
+                            s["c_n"], s["k_t"], s["c_t"])
+    np.testing.assert_allclose(gradient, -force, rtol=1e-12, atol=1e-12 * np.abs(force).max())
+
+
+@pytest.mark.parametrize("dt", [1e-3, 0.04, 1.0])
+def test_passes_are_the_backward_euler_minimizer_of_the_tracking_potential(dt):
+    """The normal pass then the tangential pass give exactly the minimizer of the inertia
+    ½ m |y − x − dt v|² / dt² plus :func:`tracking_potential` (quadratic: one 3×3 solve per vertex)."""
+    s = step_scene(22)
+    y0 = s["x"] + dt * s["v"]
+    _, gradient, blocks = potential_of(s, dt)(y0)
+    H = (s["mass"] / dt ** 2) * np.eye(3)[:, :, None] + blocks
+    step = np.linalg.solve(np.moveaxis(H, -1, 0), gradient.T[:, :, None])[:, :, 0].T  # inertia's gradient is 0
+    y_min = y0 - step
+    v1 = normal_pass(s["x"], s["v"], s["mass"], s["p"], s["v_p"], s["n"], s["k_n"], s["c_n"], dt)
+    v2 = tangential_pass(s["x"], v1, s["mass"], s["a"], s["v_a"], s["n"], s["k_t"], s["c_t"], dt)
+    scale = np.abs(y_min - s["x"]).max()
+    np.testing.assert_allclose(s["x"] + dt * v2, y_min, rtol=0, atol=1e-11 * scale)
+    assert np.abs(step).max() > 1e-3 * scale  # the tracking terms did move the step
+
+
+def test_tracking_forces_are_the_explicit_normal_and_tangential_forces():
+    s = step_scene(23)
+    f = tracking_forces(s["x"], s["v"], s["p"], s["v_p"], s["a"], s["v_a"], s["n"], s["k_n"], s["c_n"], s["k_t"],
+                        s["c_t"])
+    fn = normal_force(dict(n=s["n"], p=s["p"], v_p=s["v_p"], k=s["k_n"], c=s["c_n"]))
+    ft = tangential_force(dict(n=s["n"], p=s["a"], v_p=s["v_a"], k=s["k_t"], c=s["c_t"]))
+    reference = fn(s["x"], s["v"]) + ft(s["x"], s["v"])
+    np.testing.assert_allclose(f, reference, rtol=1e-12, atol=1e-12 * np.abs(reference).max())

@@ -1,0 +1,252 @@
+"""The layer contract (:class:`Layer`) and what flesh and skin share: elastic forces, damping, the step size.
+
+The integrators and the frame loop (``skinsim.integrators``, ``skinsim.simulate``) hold a model only
+through :class:`Layer`: they never ask which kind of layer it is. A model is fixed for a run and keeps
+no per-run state: every method that uses the assembler passes it the rest matrices it means in the same
+call, so no result depends on what an earlier call did; what a substep reuses (the elastic force
+:meth:`LayerBase.stable_dt` computed) travels in the frame loop's workspace, not in the model.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Protocol, runtime_checkable
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..assembly import FusedAssembler
+from ..binding import Binding
+from ..materials import Material
+from ..state import Control, State
+
+#: ``y ↦ (value J, gradient (3, N) N, per-node Hessian blocks (3, 3, N) N/m)`` of a step's constraint potential
+Potential = Callable[[np.ndarray], tuple[float, np.ndarray, np.ndarray]]
+
+
+class ModelError(ValueError):
+    """A model was given inconsistent input; the message names the parameter."""
+
+
+@runtime_checkable
+class Layer(Protocol):
+    """What an integrator may ask of a layer (flesh or skin). Arrays are (3, N) unless noted; SI units.
+
+    ``assembler``, ``mass`` (N,) kg, ``free``/``fixed`` (N,) bool (the simulated nodes and the
+    prescribed ones), ``damping_alpha`` 1/s, ``damping_beta`` s, ``points`` (3, N) m.
+    """
+
+    assembler: FusedAssembler
+    mass: np.ndarray
+    free: np.ndarray
+    fixed: np.ndarray
+    damping_alpha: float
+    damping_beta: float
+    points: np.ndarray
+
+    def elastic_force(self, x: np.ndarray, rest: np.ndarray) -> np.ndarray:
+        """−∂E/∂x of the layer's whole elastic energy (skin: membrane and hinge bending), N."""
+
+    def elastic_energy(self, x: np.ndarray, rest: np.ndarray) -> float:
+        """The layer's whole elastic energy about ``rest``, J."""
+
+    def tangent(self, x: np.ndarray, rest: np.ndarray, project: bool = True) -> sp.csr_matrix:
+        """∂²E/∂x² of the whole elastic energy (projected PSD by default), assembler dof order, N/m."""
+
+    def stretches(self, x: np.ndarray, rest: np.ndarray) -> np.ndarray:
+        """Principal stretches of every active element about ``rest``, (E, dim)."""
+
+    def stable_dt(self, x: np.ndarray, v: np.ndarray, rest: np.ndarray) -> tuple[float, dict]:
+        """``(dt, info)``: the largest stable substep; ``info['elastic_force']`` is the force at x."""
+
+    def damping_matrix(self, x: np.ndarray, rest: np.ndarray) -> sp.csr_matrix | None:
+        """β K of the Rayleigh damping (None when β = 0)."""
+
+    def implicit_damping(self, v_star: np.ndarray, v_ref: np.ndarray, dt: float, D_beta=None,
+                         warm: np.ndarray | None = None) -> np.ndarray:
+        """The velocity after the implicit Rayleigh damping relative to ``v_ref``, m/s."""
+
+    def reference_velocity(self, state: State, control: Control) -> np.ndarray:
+        """The velocity damping is measured against (flesh: the animation's; skin: the binding point's)."""
+
+    def constraint_pass(self, x: np.ndarray, v: np.ndarray, state: State, control: Control,
+                        dt: float) -> np.ndarray:
+        """The per-node implicit constraint update of the velocity (flesh: goal springs; skin: tracking)."""
+
+    def constraint_force(self, x: np.ndarray, v: np.ndarray, state: State, control: Control) -> np.ndarray:
+        """The same constraint forces evaluated explicitly at (x, v), N."""
+
+    def constraint_potential(self, state: State, control: Control, dt: float) -> Potential:
+        """The backward-Euler potential of the constraint forces over a step of ``dt`` from ``state``."""
+
+    def fixed_positions(self, control: Control) -> np.ndarray:
+        """Where the fixed nodes are at the control's time (only the ``fixed`` columns are meaningful), m."""
+
+    def apply_attachments(self, x: np.ndarray, v: np.ndarray, control: Control) -> None:
+        """Fixed nodes take their prescribed position and velocity (in place)."""
+
+    def retarget(self, rest: np.ndarray, control: Control, dt: float | None,
+                 x: np.ndarray | None = None) -> np.ndarray:
+        """The rest matrices after a substep of ``dt`` (``x``: the positions the new rest acts on)."""
+
+    def rebind(self, x: np.ndarray, binding: Binding | None, control: Control) -> Binding | None:
+        """The binding after a substep (flesh: None, it has none)."""
+
+
+def per_item(value, n: int, name: str, positive: bool = False, allow_inf: bool = False) -> np.ndarray:
+    """A scalar or an (n,) array → an (n,) float array, validated."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ModelError(f"{name}: expected a scalar or an array of shape ({n},), got shape {arr.shape}")
+    bad = np.isnan(arr) | (arr < 0) | (~np.isfinite(arr) if not allow_inf else np.zeros(n, bool))
+    if positive:
+        bad |= arr == 0
+    if bad.any():
+        ids = np.flatnonzero(bad)[:10].tolist()
+        rule = "> 0" if positive else ">= 0"
+        raise ModelError(f"{name}: values must be finite and {rule}; bad at items {ids} ({bad.sum()} in all)")
+    return arr
+
+
+def material_index(materials, element_material, n_elements: int, dim: int, name: str):
+    """The materials as a tuple and the (E,) material index of every element, validated."""
+    if isinstance(materials, Material):
+        materials = (materials,)
+    materials = tuple(materials)
+    for i, mat in enumerate(materials):
+        if not isinstance(mat, Material):
+            raise ModelError(f"{name}[{i}]: expected a skinsim material, got {type(mat).__name__}")
+        if mat.dim != dim:
+            raise ModelError(f"{name}[{i}]: {type(mat).__name__} has dim {mat.dim}, this layer needs dim {dim}")
+    if element_material is None:
+        element_material = np.zeros(n_elements, dtype=np.intp)
+    element_material = np.asarray(element_material, dtype=np.intp)
+    if element_material.shape != (n_elements,):
+        raise ModelError(f"element_material: expected shape ({n_elements},), got {element_material.shape}")
+    bad = (element_material < 0) | (element_material >= len(materials))
+    if bad.any():
+        raise ModelError(
+            f"element_material: indices must be in [0, {len(materials)}); bad at elements "
+            f"{np.flatnonzero(bad)[:10].tolist()}"
+        )
+    return materials, element_material
+
+
+def _strain_rate(F: np.ndarray, Fdot: np.ndarray) -> np.ndarray:
+    """Frobenius norm of the Green-strain rate sym(Fᵀ Ḟ) per element: zero for rigid motion."""
+    E_dot = np.einsum("kie,kje->ije", F, Fdot)
+    E_dot = 0.5 * (E_dot + E_dot.transpose(1, 0, 2))
+    return np.sqrt(np.einsum("ije,ije->e", E_dot, E_dot))
+
+
+class LayerBase:
+    """The shared part of :class:`Layer`: elastic forces, damping and the adaptive step.
+
+    Subclasses set ``assembler``, ``mass``, ``free``, ``element_density``, ``element_size`` and the
+    damping, CFL and strain-step parameters in their constructor.
+    """
+
+    assembler: FusedAssembler
+    mass: np.ndarray
+    free: np.ndarray
+    element_density: np.ndarray
+    element_size: np.ndarray
+    damping_alpha: float
+    damping_beta: float
+    cfl: float
+    max_strain_step: float
+
+    @property
+    def fixed(self) -> np.ndarray:
+        """(N,) bool: the prescribed nodes (``~free``); the implicit integrator fixes their dofs."""
+        return ~self.free
+
+    # -- elastic part (subclasses add to it: the skin's bending) ------------------------------------
+    def elastic_force(self, x: np.ndarray, rest: np.ndarray) -> np.ndarray:
+        """Elastic force −∂E/∂x at positions x (3, N) with rest matrices ``rest``: (3, N), N."""
+        return self.assembler.force(x, rest)[0]
+
+    def elastic_energy(self, x: np.ndarray, rest: np.ndarray) -> float:
+        """Elastic energy about the given rest state, J."""
+        return float(self.assembler.energy(x, rest))
+
+    def tangent(self, x: np.ndarray, rest: np.ndarray, project: bool = True) -> sp.csr_matrix:
+        """Stiffness ∂²E/∂x² (projected PSD by default), in the assembler's dof order."""
+        return self.assembler.tangent(x, rest, project=project)
+
+    def deformation_gradient(self, x: np.ndarray, rest: np.ndarray) -> np.ndarray:
+        """``F`` of every active element about ``rest``, (3, dim, E)."""
+        return self.assembler.deformation_gradient(x, rest)
+
+    def stable_dt(self, x: np.ndarray, v: np.ndarray, rest: np.ndarray) -> tuple[float, dict]:
+        """The largest stable material substep from the CURRENT stiffness (DESIGN.md 2.6).
+
+        ``dt = min(cfl · h_e / c_e, ε_max / |ε̇_e|)`` over elements, with ``c_e = sqrt(M_e / ρ_e)`` the
+        tangent P-wave speed of the element's current phase (so an element in its stiff phase drives the
+        step down) and ``ε̇`` the Green-strain rate (zero for rigid motion). Returns ``(dt, info)``;
+        the same pass gives the elastic force at x (``info['elastic_force']``, (3, N) N, exactly
+        :meth:`elastic_force`), which the frame loop hands to the substep that follows.
+        """
+        f, fields = self.assembler.force(x, rest, wave_moduli=True)
+        modulus = fields.wave_moduli
+        speed = np.sqrt(np.maximum(modulus, 0.0) / self.element_density)
+        with np.errstate(divide="ignore"):
+            dt_cfl = np.where(speed > 0, self.cfl * self.element_size / np.maximum(speed, 1e-300), np.inf)
+        F = self.assembler.deformation_gradient(x, rest)
+        Fdot = self.assembler.deformation_gradient(v, rest)  # F is linear in the nodal values
+        rate = _strain_rate(F, Fdot)
+        with np.errstate(divide="ignore"):
+            dt_rate = np.where(rate > 0, self.max_strain_step / np.maximum(rate, 1e-300), np.inf)
+        i_cfl = int(np.argmin(dt_cfl))
+        dt = float(min(dt_cfl[i_cfl], dt_rate.min()))
+        info = {"dt_cfl": float(dt_cfl[i_cfl]), "dt_strain_rate": float(dt_rate.min()), "limiting_element": i_cfl,
+                "max_wave_speed": float(speed.max()), "elastic_force": f}
+        return dt, info
+
+    def damping_matrix(self, x: np.ndarray, rest: np.ndarray) -> sp.csr_matrix | None:
+        """The stiffness-proportional part β K of the Rayleigh damping (None when β = 0).
+
+        ``K`` is the assembled material stiffness (for the skin: the membrane's, not the bending's).
+        """
+        if self.damping_beta == 0:
+            return None
+        return self.damping_beta * self.assembler.tangent(x, rest, project=True)
+
+    def implicit_damping(self, v_star: np.ndarray, v_ref: np.ndarray, dt: float, D_beta=None,
+                         warm: np.ndarray | None = None) -> np.ndarray:
+        """Solve ``(M + dt D)(v⁺ − v_ref) = M (v* − v_ref)`` with ``D = α M + β K`` on the free nodes.
+
+        Damping acts on the velocity relative to the animation (``v_ref``), so the gross animated motion
+        is not damped. With β = 0 this is closed form per node; otherwise warm-started Jacobi-CG.
+        """
+        rel = v_star - v_ref
+        if D_beta is None:
+            return v_ref + rel / (1.0 + dt * self.damping_alpha)
+        from scipy.sparse.linalg import cg
+
+        asm = self.assembler
+        m = asm.to_dofs(np.broadcast_to(self.mass, (3, self.mass.size)))
+        free = asm.to_dofs(np.broadcast_to(self.free, (3, self.free.size)).astype(float)) > 0.5
+        A = dt * D_beta
+        A = (A[free][:, free] + sp.diags((1.0 + dt * self.damping_alpha) * m[free])).tocsr()
+        b = m[free] * asm.to_dofs(rel)[free]
+        x0 = None
+        if warm is not None:
+            x0 = asm.to_dofs(warm - v_ref)[free]
+        diag = A.diagonal()
+        precond = sp.linalg.LinearOperator(A.shape, matvec=lambda r: r / diag)
+        y, _ = cg(A, b, x0=x0, rtol=1e-8, atol=0.0, maxiter=200, M=precond)
+        out = asm.to_dofs(rel)
+        out[:] = 0.0
+        out[free] = y
+        return v_ref + asm.from_dofs(out)
+
+    def kinetic_energy(self, v: np.ndarray) -> float:
+        """½ Σ m |v|², J."""
+        return 0.5 * float(np.sum(self.mass * np.einsum("in,in->n", v, v)))
+
+    def stretches(self, x: np.ndarray, rest: np.ndarray) -> np.ndarray:
+        """Principal stretches of every active element about ``rest``, (E, dim), sorted descending."""
+        F = self.assembler.deformation_gradient(x, rest)
+        return np.linalg.svd(np.moveaxis(F, -1, 0), compute_uv=False)
