@@ -392,12 +392,16 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
     out = np.empty_like(Dm)
     bad = np.zeros(E, dtype=np.bool_)
     target = np.empty((3, 3, E if return_target else 0))
-    from .assembly import _MIN_ELEMENTS_PER_THREAD, _default_threads, _run
+    from .assembly import parallel
 
     args = (np.ascontiguousarray(Dm), Dm0, Dm0_inv, np.ascontiguousarray(x_anim), tets, alpha, float(min_stretch),
             out, bad, target, bool(return_target))
-    T = max(1, min(_default_threads(), E // _MIN_ELEMENTS_PER_THREAD))  # the assembler's threads
-    _run([(lambda k: lambda: _retarget_kernel(*args, (E * k) // T, (E * (k + 1)) // T))(k) for k in range(T)])
+    T = max(1, min(parallel.default_threads(), E // parallel.MIN_ELEMENTS_PER_THREAD))  # the assembler's threads
+
+    def slab(k):
+        return lambda: _retarget_kernel(*args, (E * k) // T, (E * (k + 1)) // T)
+
+    parallel.run_tasks([slab(k) for k in range(T)])
     if bad.any():
         from .mapping import rest_matrices_tet
 

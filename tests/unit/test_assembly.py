@@ -19,6 +19,7 @@ import pytest
 from skfem import MeshTet, MeshTri
 
 from skinsim import materials as M
+from skinsim.diagonalize import svd_invertible
 from skinsim.assembly import FusedAssembler, numba_available, tangent_schedule
 from skinsim.forms import assemble_force, assemble_tangent
 from skinsim.mapping import (basis_with_rest, deformation_gradient, rest_matrices_tet,
@@ -117,6 +118,12 @@ def test_fused_assembly_equals_skfem_forms(kind, name, materials, backend):
         F = deformation_gradient(basis, x)
         inverted = np.count_nonzero(np.linalg.det(np.moveaxis(F[..., 0], -1, 0)) < 0)
         assert 0 < inverted < basis.nelems // 2  # a partly inverted mesh
+    # every stiff phase is really tested: some of its elements are past the stretch threshold
+    S = svd_invertible(deformation_gradient(basis, x)[..., 0])[1]
+    for k, material in enumerate(materials):
+        excess = material.stretch_excess(S[:, index == k])
+        if np.isfinite(excess).all():  # a biphasic material (a single phase has no threshold: -inf)
+            assert (excess > 0).any(axis=0).sum() > 0, name
 
     for project in (True, False):
         F, f_ref, K_ref, energy_ref = reference(basis, materials, index, x, project)
@@ -304,13 +311,13 @@ def test_tangent_schedule_groups_of_a_phase_share_no_node(nthreads):
         material = TET_MATERIALS["biphasic"]
         serial = FusedAssembler(basis, material, backend="numba", nthreads=1)
         threaded = FusedAssembler(basis, material, backend="numba", nthreads=nthreads)
-        import skinsim.assembly as assembly
-        minimum, assembly._MIN_ELEMENTS_PER_THREAD = assembly._MIN_ELEMENTS_PER_THREAD, 1
+        from skinsim.assembly import parallel
+        minimum, parallel.MIN_ELEMENTS_PER_THREAD = parallel.MIN_ELEMENTS_PER_THREAD, 1
         try:
             assert sparse_relative(threaded.tangent(x), serial.tangent(x)) < 1e-14
             assert relative(threaded.force(x)[0], serial.force(x)[0]) < 1e-14
         finally:
-            assembly._MIN_ELEMENTS_PER_THREAD = minimum
+            parallel.MIN_ELEMENTS_PER_THREAD = minimum
 
 
 def _rotation(rng, n):
@@ -396,16 +403,16 @@ def test_compiled_element_energies_equal_the_material_energies(kind, name, mater
     keep = np.setdiff1d(np.arange(m), [3, 7])
     assert np.max(np.abs(got_nan[keep] - expected[keep]) / expected[keep]) <= 1e-12
     # threads: the same numbers whichever way the list is split
-    from skinsim import assembly
+    from skinsim.assembly import parallel
 
-    minimum = assembly._MIN_ELEMENTS_PER_THREAD
-    assembly._MIN_ELEMENTS_PER_THREAD = 8
+    minimum = parallel.MIN_ELEMENTS_PER_THREAD
+    parallel.MIN_ELEMENTS_PER_THREAD = 8
     try:
         compiled.nthreads = 3
         assert np.max(np.abs(compiled.element_energies(Ds, Dm, elements)[keep] - got_nan[keep])
                       / expected[keep]) <= 1e-13
     finally:
-        assembly._MIN_ELEMENTS_PER_THREAD = minimum
+        parallel.MIN_ELEMENTS_PER_THREAD = minimum
 
 
 def test_numpy_path_runs_without_numba():

@@ -316,14 +316,14 @@ def test_compiled_retarget_from_positions_equals_the_numpy_retarget():
         assert np.allclose(target, target_np, rtol=1e-10, atol=1e-12 * np.abs(Dm0).max())
         assert np.allclose(target, full, rtol=1e-10, atol=1e-12 * np.abs(Dm0).max())
         # split over threads: the same numbers
-        from skinsim import assembly
+        from skinsim.assembly import parallel
 
-        minimum = assembly._MIN_ELEMENTS_PER_THREAD
-        assembly._MIN_ELEMENTS_PER_THREAD = 8
+        minimum = parallel.MIN_ELEMENTS_PER_THREAD
+        parallel.MIN_ELEMENTS_PER_THREAD = 8
         try:
             threaded, threaded_target = retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, t, alpha,
                                                                      return_target=True)
         finally:
-            assembly._MIN_ELEMENTS_PER_THREAD = minimum
+            parallel.MIN_ELEMENTS_PER_THREAD = minimum
         np.testing.assert_array_equal(threaded, got)
         np.testing.assert_array_equal(threaded_target, target)

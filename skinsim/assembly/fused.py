@@ -1,39 +1,11 @@
-"""The fused P1 assembler: elastic energy, force and (projected) tangent of flesh tets and skin
-membranes at time-loop speed (DESIGN.md §3).
-
-The scikit-fem forms of :mod:`skinsim.forms` are the declared physics and the reference;
-:class:`FusedAssembler` computes the same quantities for P1 elements without per-quadrature-point
-arrays: it reads the skfem basis once (reference shape gradients from the skfem element, the
-dofs, the rest matrices ``Dm``), precomputes per-element rest gradients ``G = Dm⁻ᵀ ∇̂φ`` and rest
-measures, a fixed CSR sparsity pattern and the map from element blocks to CSR data slots, and then
-assembles by writing element blocks straight into ``csr.data``. Tests hold it equal to
-``skfem.asm`` of ``internal_force`` / ``tangent_stiffness`` fed with :mod:`skinsim.materials` to
-~1e-12.
-
-Two backends compute the same numbers:
-
-- ``'numba'``: compiled per-element kernels (:mod:`skinsim._kernels`): SVD, material, element
-  stiffness and scatter fused per element, parallel over elements.
-- ``'numpy'``: the vectorized :mod:`skinsim.materials` (one batched SVD per material group) and an
-  ``np.bincount`` scatter through the same slot map; used when numba is not installed or for a
-  material the kernels do not know.
-
-Dof ordering (scikit-fem's ``ElementVector``, checked at construction): dof ``3 n + c`` is component
-``c`` of node ``n``, for every point of ``mesh.p`` (scikit-fem stops at the highest node an element
-uses; trailing unused points get empty rows here). Nodal arrays are ``(3, N)``;
-:meth:`FusedAssembler.to_dofs` / :meth:`FusedAssembler.from_dofs` convert. Signs (as
-:mod:`skinsim.forms.elasticity`): the force is the elastic force ``f = −∂E/∂x``, the tangent is the
-stiffness ``K = ∂²E/∂x² = −∂f/∂x``.
-
-This module touches only the basis it is given and the materials; it owns no state of a run.
+"""The fused P1 assembler itself (:class:`FusedAssembler`); the package docstring
+(:mod:`skinsim.assembly`) describes what it computes. Its parallel schedule and element ordering are
+in :mod:`.parallel`, the numpy backend's vectorized pieces in :mod:`.numpy_backend`.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import threading
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,7 +14,9 @@ from numpy import ndarray
 from skfem import ElementTetP1, ElementTriP1, ElementVector
 
 from skinsim import materials as _materials
-from skinsim.diagonalize import svd_invertible
+
+from . import numpy_backend, parallel
+from .parallel import morton_order, tangent_schedule
 
 try:  # the approved accelerator; everything works without it (backend='numpy')
     import numba
@@ -51,42 +25,9 @@ try:  # the approved accelerator; everything works without it (backend='numpy')
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     numba = _kernels = None
 
-__all__ = ["FusedAssembler", "ElementFields", "material_parameters", "tangent_schedule",
-           "morton_order", "BACKENDS", "numba_available"]
+__all__ = ["FusedAssembler", "ElementFields", "material_parameters", "BACKENDS", "numba_available"]
 
 BACKENDS = ("auto", "numba", "numpy")
-
-
-# Below this many elements per thread a pass runs on the calling thread only (a thread handoff
-# costs tens of microseconds).
-_MIN_ELEMENTS_PER_THREAD = 2048
-
-_pool_lock = threading.Lock()
-_pool: ThreadPoolExecutor | None = None
-_pool_size = 0
-
-
-def _default_threads() -> int:
-    if numba is not None:
-        return int(numba.config.NUMBA_NUM_THREADS)
-    return os.cpu_count() or 1
-
-
-def _run(tasks):
-    """Run callables concurrently (the kernels release the GIL); the first on this thread."""
-    global _pool, _pool_size
-    if len(tasks) == 1:
-        return [tasks[0]()]
-    with _pool_lock:
-        if _pool is None or _pool_size < len(tasks) - 1:
-            if _pool is not None:
-                _pool.shutdown(wait=False)
-            _pool_size = len(tasks) - 1
-            _pool = ThreadPoolExecutor(max_workers=_pool_size, thread_name_prefix="skinsim-asm")
-        pool = _pool
-    futures = [pool.submit(task) for task in tasks[1:]]
-    first = tasks[0]()
-    return [first] + [f.result() for f in futures]
 
 
 def numba_available() -> bool:
@@ -150,83 +91,6 @@ def material_parameters(material) -> ndarray:
         stiff = (0.0, 0.0, 0.0, 0.0, 1.0)  # no stiff phase (any w > 0)
     return np.array((family, material.mu, material.lam) + tuple(stiff) + (lamg, alpha),
                     dtype=np.float64)
-
-
-def _slab_phases(elems: ndarray, t: ndarray, nnodes: int, T: int):
-    """Cut ``elems`` (in order) into 2T slabs: two phases (even, odd slabs) of node-disjoint groups.
-
-    Returns ``(groups, deferred)``: per phase the T groups of its slabs without the elements that
-    touch a node another slab of the same phase also touches, and those deferred elements.
-    """
-    B = 2 * T
-    bounds = (np.arange(B + 1) * elems.size) // B
-    block = np.repeat(np.arange(B), np.diff(bounds))
-    deferred = np.zeros(elems.size, bool)
-    for phase in range(2):
-        mine = np.flatnonzero(block % 2 == phase)
-        nodes = t[:, elems[mine]]
-        blocks = np.broadcast_to(block[mine], nodes.shape).ravel()
-        lo = np.full(nnodes, B, np.int64)
-        hi = np.full(nnodes, -1, np.int64)
-        np.minimum.at(lo, nodes.ravel(), blocks)
-        np.maximum.at(hi, nodes.ravel(), blocks)
-        deferred[mine] = (lo != hi)[nodes].any(axis=0)
-    groups = [[elems[bounds[b]:bounds[b + 1]][~deferred[bounds[b]:bounds[b + 1]]]
-               for b in range(phase, B, 2)] for phase in range(2)]
-    return groups, elems[deferred]
-
-
-def tangent_schedule(t: ndarray, nnodes: int, nthreads: int, key: ndarray | None = None,
-                     locality: ndarray | None = None, levels: int = 4):
-    """A race-free parallel schedule of element blocks: ``(phase_ptr, group_ptr, order)``.
-
-    Phases run one after the other; the groups of a phase (``order[group_ptr[g]:group_ptr[g+1]]``
-    for ``g`` in ``phase_ptr[p]:phase_ptr[p+1]``) share no node, so one thread per group writes its
-    element blocks without atomics. The elements, sorted by ``key`` (E,) (default: mesh order; the
-    assembler passes the rest centroids' coordinate along the longest axis), are cut into
-    ``2 nthreads`` slabs: even slabs form one phase, odd slabs the next, so for slabs thicker than
-    an element everything runs in two parallel regions. Elements touching a node that two slabs of
-    their phase share are scheduled the same way again (``levels`` times), and what is left runs as
-    one serial group. Within a group the elements follow ``locality`` (an ordering of all elements,
-    e.g. :func:`morton_order`) when given.
-    """
-    nn, E = t.shape
-    T = max(1, int(nthreads))
-    phases = []
-    rest = np.arange(E) if key is None else np.argsort(key, kind="stable")
-    for _ in range(levels):
-        if rest.size < 2 * T:
-            break
-        groups, rest = _slab_phases(rest, t, nnodes, T)
-        phases.extend(groups)
-    if rest.size:
-        phases.append([rest])
-    phase_ptr = np.zeros(len(phases) + 1, np.int64)
-    np.cumsum([len(p) for p in phases], out=phase_ptr[1:])
-    flat = [g for p in phases for g in p]
-    if locality is not None:
-        rank = np.empty(E, np.int64)
-        rank[np.asarray(locality)] = np.arange(E)
-        flat = [g[np.argsort(rank[g], kind="stable")] for g in flat]
-    group_ptr = np.zeros(len(flat) + 1, np.int64)
-    np.cumsum([g.size for g in flat], out=group_ptr[1:])
-    order = np.concatenate(flat) if flat else np.zeros(0, np.int64)
-    return phase_ptr, group_ptr, np.ascontiguousarray(order, dtype=np.int64)
-
-
-def morton_order(points: ndarray, bits: int = 10) -> ndarray:
-    """Indices sorting points (d, n) along a Z-order (Morton) curve of ``2^bits`` cells per axis."""
-    points = np.asarray(points, dtype=np.float64)
-    if points.shape[1] == 0:
-        return np.zeros(0, np.int64)
-    lo = points.min(axis=1, keepdims=True)
-    span = np.maximum(np.ptp(points, axis=1, keepdims=True), np.finfo(float).tiny)
-    cells = np.minimum(((points - lo) / span * (1 << bits)).astype(np.int64), (1 << bits) - 1)
-    code = np.zeros(points.shape[1], np.int64)
-    for b in range(bits):
-        for axis in range(points.shape[0]):
-            code |= ((cells[axis] >> b) & 1) << (points.shape[0] * b + axis)
-    return np.argsort(code, kind="stable")
 
 
 def _check_reference_element(basis):
@@ -307,7 +171,7 @@ class FusedAssembler:
         self.nelems = E
         self.N = 3 * self.nnodes
         self._requested_backend = backend
-        self.nthreads = _default_threads() if nthreads is None else max(1, int(nthreads))
+        self.nthreads = parallel.default_threads() if nthreads is None else max(1, int(nthreads))
         self.warm_start = bool(warm_start)
 
         # reference gradients ∇̂φ_a (d, nn): P1 gradients are constant, evaluate at the centroid
@@ -439,7 +303,7 @@ class FusedAssembler:
         return self._Vw, True
 
     def _threads(self):
-        return max(1, min(self.nthreads, self.nelems // _MIN_ELEMENTS_PER_THREAD))
+        return max(1, min(self.nthreads, self.nelems // parallel.MIN_ELEMENTS_PER_THREAD))
 
     def _schedule(self):
         """The race-free parallel schedule of the tangent kernel for the current thread count."""
@@ -571,49 +435,6 @@ class FusedAssembler:
         """Smallest rest height of each element (E,), m: ``1 / max_a |∇_X φ_a|`` (for the CFL)."""
         return self._to_mesh_order(self._hmin)
 
-    # ------------------------------------------------------------------ numpy backend pieces
-    def _numpy_force(self, F):
-        """(P (3, d, E), stretches (d, E), energy) from the vectorized materials, one SVD."""
-        U, S, V = svd_invertible(F)
-        P = np.empty_like(F)
-        psi = np.empty(self.nelems)
-        for m, idx in zip(self.materials, self._groups, strict=True):
-            if idx.size:
-                Sg = S[:, idx]
-                P[..., idx] = np.einsum("ian,an,Jan->iJn", U[..., idx], m.dpsi(Sg), V[..., idx])
-                psi[idx] = m.psi(Sg)
-        return P, S, float(np.dot(self._V0, psi))
-
-    def _scatter_force(self, P):
-        fe = -self._V0 * np.einsum("iJe,Jae->iae", P, self._G)
-        t = self._t.ravel()
-        return np.stack([np.bincount(t, weights=fe[i].ravel(), minlength=self.nnodes)
-                         for i in range(3)])
-
-    def _numpy_tangent(self, F, project, want_force):
-        P = np.empty_like(F) if want_force else None
-        data = np.zeros(self.nnz)
-        emap = self._flat_slots()
-        for m, idx in zip(self.materials, self._groups, strict=True):
-            if not idx.size:
-                continue
-            Pg, A = m.stress_and_tangent(F[..., idx], project)
-            if want_force:
-                P[..., idx] = Pg
-            G = self._G[..., idx]
-            GA = np.einsum("Jae,iJkLe->eaikL", G, A, optimize=True)
-            Ke = np.einsum("eaikL,Lbe,e->eaibk", GA, G, self._V0[idx], optimize=True)
-            data += np.bincount(emap[idx].ravel(), weights=Ke.ravel(), minlength=self.nnz)
-        f = self._scatter_force(P) if want_force else None
-        return f, data
-
-    def _numpy_wave(self, F):
-        out = np.empty(self.nelems)
-        for m, idx in zip(self.materials, self._groups, strict=True):
-            if idx.size:
-                out[idx] = m.wave_modulus(F[..., idx])
-        return out
-
     # ------------------------------------------------------------------ assembly
     def force(self, x: ndarray, rest: ndarray | None = None,
               wave_moduli: bool = False) -> tuple[ndarray, ElementFields]:
@@ -647,14 +468,14 @@ class FusedAssembler:
                     acc[k], S, wave, False, False, self._block_slot, self._row_stride,
                     self._no_data)
 
-            energies = _run([slab(k) for k in range(T)])
+            energies = parallel.run_tasks([slab(k) for k in range(T)])
             f = np.ascontiguousarray((acc[0] if T == 1 else acc.sum(axis=0)).T)
             return f, ElementFields(self._to_mesh_order(S), float(sum(energies)),
                                     self._to_mesh_order(wave) if wave_moduli else None)
         F = self._deformation_gradient(x)
-        P, S, energy = self._numpy_force(F)
-        wave = self._to_mesh_order(self._numpy_wave(F)) if wave_moduli else None
-        return self._scatter_force(P), ElementFields(self._to_mesh_order(S), energy, wave)
+        P, S, energy = numpy_backend.force(self, F)
+        wave = self._to_mesh_order(numpy_backend.wave_moduli(self, F)) if wave_moduli else None
+        return numpy_backend.scatter_force(self, P), ElementFields(self._to_mesh_order(S), energy, wave)
 
     def energy(self, x: ndarray, rest: ndarray | None = None) -> float:
         """Total elastic energy ``Σ V0 Ψ(F)``, J, about ``rest`` when given (see :meth:`force`)."""
@@ -707,13 +528,13 @@ class FusedAssembler:
             Dm = np.ascontiguousarray(Dm)
             mat = np.ascontiguousarray(index, dtype=np.int64)
             out = np.empty(m)
-            T = max(1, min(self.nthreads, m // _MIN_ELEMENTS_PER_THREAD))
+            T = max(1, min(self.nthreads, m // parallel.MIN_ELEMENTS_PER_THREAD))
 
             def slab(k):
                 return lambda: _kernels.element_energy_pass(Ds, Dm, mat, self._params, (m * k) // T,
                                                             (m * (k + 1)) // T, out)
 
-            _run([slab(k) for k in range(T)])
+            parallel.run_tasks([slab(k) for k in range(T)])
             return out
         Dmb = np.moveaxis(Dm, -1, 0)
         F = np.moveaxis(np.moveaxis(Ds, -1, 0) @ np.linalg.inv(Dmb), 0, -1)
@@ -759,9 +580,9 @@ class FusedAssembler:
                     self._no_data, True, bool(project), self._block_slot, self._row_stride, data)
 
             for p in range(phase_ptr.size - 1):
-                _run([group(g) for g in range(phase_ptr[p], phase_ptr[p + 1])])
+                parallel.run_tasks([group(g) for g in range(phase_ptr[p], phase_ptr[p + 1])])
             return (np.ascontiguousarray(f.T) if want_force else None), self._matrix(data)
-        f, data = self._numpy_tangent(self._deformation_gradient(x), project, want_force)
+        f, data = numpy_backend.tangent(self, self._deformation_gradient(x), project, want_force)
         return f, self._matrix(data)
 
     def wave_moduli(self, x: ndarray, rest: ndarray | None = None) -> ndarray:
@@ -775,4 +596,4 @@ class FusedAssembler:
         x = self._positions(x)
         if self.backend == "numba":
             return self.force(x, wave_moduli=True)[1].wave_moduli
-        return self._to_mesh_order(self._numpy_wave(self._deformation_gradient(x)))
+        return self._to_mesh_order(numpy_backend.wave_moduli(self, self._deformation_gradient(x)))

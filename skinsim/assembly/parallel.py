@@ -1,0 +1,130 @@
+"""The assembler's parallel machinery: a small thread pool, the race-free schedule of element blocks
+for the parallel tangent, and the Morton (Z-order) element ordering.
+
+Used by :mod:`.fused` and by the compiled retargeting pass (:mod:`skinsim.retarget`); touches no
+mesh or material.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+from numpy import ndarray
+
+try:  # the thread count of the compiled kernels; without numba, the cores
+    import numba
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    numba = None
+
+__all__ = ["MIN_ELEMENTS_PER_THREAD", "default_threads", "run_tasks", "tangent_schedule", "morton_order"]
+
+# Below this many elements per thread a pass runs on the calling thread only (a thread handoff
+# costs tens of microseconds).
+MIN_ELEMENTS_PER_THREAD = 2048
+
+_pool_lock = threading.Lock()
+_pool: ThreadPoolExecutor | None = None
+_pool_size = 0
+
+
+def default_threads() -> int:
+    if numba is not None:
+        return int(numba.config.NUMBA_NUM_THREADS)
+    return os.cpu_count() or 1
+
+
+def run_tasks(tasks):
+    """Run callables concurrently (the kernels release the GIL); the first on this thread."""
+    global _pool, _pool_size
+    if len(tasks) == 1:
+        return [tasks[0]()]
+    with _pool_lock:
+        if _pool is None or _pool_size < len(tasks) - 1:
+            if _pool is not None:
+                _pool.shutdown(wait=False)
+            _pool_size = len(tasks) - 1
+            _pool = ThreadPoolExecutor(max_workers=_pool_size, thread_name_prefix="skinsim-asm")
+        pool = _pool
+    futures = [pool.submit(task) for task in tasks[1:]]
+    first = tasks[0]()
+    return [first] + [f.result() for f in futures]
+
+
+def _slab_phases(elems: ndarray, t: ndarray, nnodes: int, T: int):
+    """Cut ``elems`` (in order) into 2T slabs: two phases (even, odd slabs) of node-disjoint groups.
+
+    Returns ``(groups, deferred)``: per phase the T groups of its slabs without the elements that
+    touch a node another slab of the same phase also touches, and those deferred elements.
+    """
+    B = 2 * T
+    bounds = (np.arange(B + 1) * elems.size) // B
+    block = np.repeat(np.arange(B), np.diff(bounds))
+    deferred = np.zeros(elems.size, bool)
+    for phase in range(2):
+        mine = np.flatnonzero(block % 2 == phase)
+        nodes = t[:, elems[mine]]
+        blocks = np.broadcast_to(block[mine], nodes.shape).ravel()
+        lo = np.full(nnodes, B, np.int64)
+        hi = np.full(nnodes, -1, np.int64)
+        np.minimum.at(lo, nodes.ravel(), blocks)
+        np.maximum.at(hi, nodes.ravel(), blocks)
+        deferred[mine] = (lo != hi)[nodes].any(axis=0)
+    groups = [[elems[bounds[b]:bounds[b + 1]][~deferred[bounds[b]:bounds[b + 1]]]
+               for b in range(phase, B, 2)] for phase in range(2)]
+    return groups, elems[deferred]
+
+
+def tangent_schedule(t: ndarray, nnodes: int, nthreads: int, key: ndarray | None = None,
+                     locality: ndarray | None = None, levels: int = 4):
+    """A race-free parallel schedule of element blocks: ``(phase_ptr, group_ptr, order)``.
+
+    Phases run one after the other; the groups of a phase (``order[group_ptr[g]:group_ptr[g+1]]``
+    for ``g`` in ``phase_ptr[p]:phase_ptr[p+1]``) share no node, so one thread per group writes its
+    element blocks without atomics. The elements, sorted by ``key`` (E,) (default: mesh order; the
+    assembler passes the rest centroids' coordinate along the longest axis), are cut into
+    ``2 nthreads`` slabs: even slabs form one phase, odd slabs the next, so for slabs thicker than
+    an element everything runs in two parallel regions. Elements touching a node that two slabs of
+    their phase share are scheduled the same way again (``levels`` times), and what is left runs as
+    one serial group. Within a group the elements follow ``locality`` (an ordering of all elements,
+    e.g. :func:`morton_order`) when given.
+    """
+    nn, E = t.shape
+    T = max(1, int(nthreads))
+    phases = []
+    rest = np.arange(E) if key is None else np.argsort(key, kind="stable")
+    for _ in range(levels):
+        if rest.size < 2 * T:
+            break
+        groups, rest = _slab_phases(rest, t, nnodes, T)
+        phases.extend(groups)
+    if rest.size:
+        phases.append([rest])
+    phase_ptr = np.zeros(len(phases) + 1, np.int64)
+    np.cumsum([len(p) for p in phases], out=phase_ptr[1:])
+    flat = [g for p in phases for g in p]
+    if locality is not None:
+        rank = np.empty(E, np.int64)
+        rank[np.asarray(locality)] = np.arange(E)
+        flat = [g[np.argsort(rank[g], kind="stable")] for g in flat]
+    group_ptr = np.zeros(len(flat) + 1, np.int64)
+    np.cumsum([g.size for g in flat], out=group_ptr[1:])
+    order = np.concatenate(flat) if flat else np.zeros(0, np.int64)
+    return phase_ptr, group_ptr, np.ascontiguousarray(order, dtype=np.int64)
+
+
+def morton_order(points: ndarray, bits: int = 10) -> ndarray:
+    """Indices sorting points (d, n) along a Z-order (Morton) curve of ``2^bits`` cells per axis."""
+    points = np.asarray(points, dtype=np.float64)
+    if points.shape[1] == 0:
+        return np.zeros(0, np.int64)
+    lo = points.min(axis=1, keepdims=True)
+    span = np.maximum(np.ptp(points, axis=1, keepdims=True), np.finfo(float).tiny)
+    cells = np.minimum(((points - lo) / span * (1 << bits)).astype(np.int64), (1 << bits) - 1)
+    code = np.zeros(points.shape[1], np.int64)
+    for b in range(bits):
+        for axis in range(points.shape[0]):
+            code |= ((cells[axis] >> b) & 1) << (points.shape[0] * b + axis)
+    return np.argsort(code, kind="stable")
