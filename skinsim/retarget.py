@@ -121,8 +121,9 @@ def retarget_tets(Dm, Dm0, Ds_anim, alpha, min_stretch=1e-3, return_target=False
     Returns
     -------
     (3, 3, E) float
-        The new rest matrices (and ``Dm*``, (3, 3, E), with ``return_target``). If ``Dm Dm0^-1`` is symmetric positive definite (true of every rest this
-        function makes from ``Dm0``), so is the result's. For any other ``Dm`` whose plain blend would
+        The new rest matrices (and ``Dm*``, (3, 3, E), with ``return_target``). If ``Dm Dm0^-1`` is
+        symmetric positive definite (true of every rest this function makes from ``Dm0``), so is the
+        result's. For any other ``Dm`` whose plain blend would
         reach ``det <= 0`` (e.g. a rest carrying a large rotation), the blend is done on the positive
         stretches instead, so ``det Dm > 0`` always holds.
     """
@@ -376,7 +377,8 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
     """:func:`retarget_tets` with the animated edge matrices taken from node positions, compiled.
 
     The time loop's path: one fused pass per tet (animated edges, ``F_a``, its positive stretch, the
-    blend) with no temporaries, split over the assembler's threads. ``Dm0_inv`` (3, 3, E) is ``Dm0⁻¹``, computed once per model;
+    blend) with no temporaries, split over the assembler's threads. ``Dm0_inv`` (3, 3, E) is ``Dm0⁻¹``,
+    computed once per model;
     ``x_anim`` (3, N) the animated node positions, m; ``tets`` (4, E). Elements whose plain blend would
     invert (a rest not made by this function) fall back to :func:`retarget_tets`. Without numba it is
     :func:`retarget_tets` on the edge matrices of ``x_anim``. ``return_target``: also return the fully

@@ -4,7 +4,6 @@ Derivatives against finite differences, the rest state and rigid motions, the pl
 cylinder, the explicit step bound, bending_stiffness = 0 bit for bit the model without it, and one
 physical effect (wrinkles on a soft normal spring flatten)."""
 
-import dataclasses
 
 import numpy as np
 import pytest
@@ -100,7 +99,8 @@ def test_hessian_equals_central_differences_of_the_gradient():
         up, um = u.copy(), u.copy()
         up[j] += h
         um[j] -= h
-        fd[:, j] = (bend.gradient(up.reshape(-1, 3).T).T.ravel() - bend.gradient(um.reshape(-1, 3).T).T.ravel()) / (2 * h)
+        fd[:, j] = (bend.gradient(up.reshape(-1, 3).T).T.ravel()
+                    - bend.gradient(um.reshape(-1, 3).T).T.ravel()) / (2 * h)
     assert np.abs(H - fd).max() <= 1e-6 * np.abs(H).max()
     assert np.linalg.eigvalsh(H).min() < 0                                  # folded: indefinite, hence projection
 
@@ -252,7 +252,7 @@ def test_zero_bending_stiffness_is_bit_for_bit_the_model_without_bending(integra
         scene = case.build(case.Params(resolution="coarse", frames=3, integrator=integrator))
         before = list(simulate(scene))
     assert len(default) == len(before) == 3
-    for a, b in zip(default, before):
+    for a, b in zip(default, before, strict=True):
         for name in ("x", "v", "rest"):
             np.testing.assert_array_equal(getattr(a.skin, name), getattr(b.skin, name))
         np.testing.assert_array_equal(a.skin.binding.triangle, b.skin.binding.triangle)

@@ -7,7 +7,6 @@ animation in the quasi-static limit, and how much ballistic (secondary) energy s
 
 from __future__ import annotations
 
-import dataclasses
 
 import numpy as np
 import pytest
@@ -16,7 +15,7 @@ import scipy.sparse.linalg as spla
 
 from skinsim import materials as mat
 from skinsim.animation import Procedural, Static
-from skinsim.integrators import explicit, hybrid, implicit
+from skinsim.integrators import hybrid, implicit
 from skinsim.mesh import box_tets
 from skinsim.model import FleshModel, ModelError
 from skinsim.simulate import Scene, simulate
@@ -382,7 +381,6 @@ def test_partial_retargeting_never_adds_energy_beyond_the_animated_target():
     energy before the step and its energy about the fully retargeted rest."""
     model = wobbling_block(0.05, 0.03, tau=0.02)
     scene = Scene(name="guard", fps=24, frames=6, flesh=model)
-    from skinsim.integrators import _common
 
     checked = []
     original = model.retarget
@@ -421,7 +419,8 @@ def test_retarget_guard_scales_back_a_step_that_would_overshoot():
     span = np.einsum("ije,ije->e", target - old, target - old) + 1e-300
 
     def bumpy(Ds, Dm, elements):
-        a = np.einsum("ije,ije->e", Dm - old[:, :, elements], target[:, :, elements] - old[:, :, elements]) / span[elements]
+        a = np.einsum("ije,ije->e", Dm - old[:, :, elements],
+                      target[:, :, elements] - old[:, :, elements]) / span[elements]
         a_plain = np.einsum("ije,ije->e", plain[:, :, elements] - old[:, :, elements],
                             target[:, :, elements] - old[:, :, elements]) / span[elements]
         return np.exp(-((a - a_plain) / 0.05) ** 2) * a * (1 - a) * 4
@@ -501,7 +500,10 @@ def test_guarded_retarget_with_compiled_energies_equals_the_numpy_guard():
             assert scaled[model.element_material == k].sum() >= 8
         idx = np.arange(model.n_active_elements)
         Ds = np.take(x, model._tets_active[1:], axis=1) - np.take(x, model._tets_active[:1], axis=1)
-        e = lambda Dm: model._element_energies(Ds, Dm, idx)
+
+        def e(Dm, model=model, Ds=Ds, idx=idx):
+            return model._element_energies(Ds, Dm, idx)
+
         ceiling = np.maximum(e(rest), e(model.retarget(rest, control, None)))
         assert np.max(e(plain) - ceiling) > 0.01                        # the plain step overshoots
         assert np.max(e(guarded[backend]) - ceiling) <= 1e-12 * ceiling.max()

@@ -6,7 +6,7 @@ import pytest
 
 from skinsim import retarget as rt
 from skinsim.animation import Procedural
-from skinsim.binding import Binding, BindingError, bind_global, rebind_local
+from skinsim.binding import BindingError, bind_global, rebind_local
 from skinsim.materials import MembraneBiphasic
 from skinsim.mesh import (MeshError, folded_strip, k_ring_triangles, sphere_surface,
                           triangle_strip)
@@ -312,7 +312,7 @@ def test_duplicate_skin_vertices_name_the_vertices_and_their_triangles():
         skin_model(points, triangles)
     message = str(info.value)
     assert "0" in message and str(points.shape[1] - 1) in message
-    assert f"skin triangles [" in message and str(t) in message.split("skin triangles")[1]
+    assert "skin triangles [" in message and str(t) in message.split("skin triangles")[1]
 
 
 def test_zero_area_skin_triangles_are_named():

@@ -44,7 +44,7 @@ def test_all_true_mask_equals_no_mask_bit_for_bit(integrator):
     plain = slide_scene(frames=3)
     masked = slide_scene(frames=3, active=np.ones(plain.skin.n_elements, bool))
     assert plain.skin.active is not masked.skin.active and masked.skin.active.all()
-    for a, b in zip(run(plain, integrator), run(masked, integrator)):
+    for a, b in zip(run(plain, integrator), run(masked, integrator), strict=True):
         for name in ("x", "v", "rest"):
             np.testing.assert_array_equal(getattr(a.skin, name), getattr(b.skin, name))
         np.testing.assert_array_equal(a.skin.binding.triangle, b.skin.binding.triangle)
