@@ -229,14 +229,13 @@ class HingeBending:
         return f
 
     def _inverse_mass_shares(self, areal_density: np.ndarray) -> np.ndarray:
-        cached = getattr(self, "_inv_m", None)
-        if cached is not None and cached[0] is areal_density:
-            return cached[1]
+        """1 / the lumped mass shares of every hinge (3, H): at the edge's ends, at each opposite vertex.
+
+        Recomputed per call (a few vector operations per hinge): nothing is kept between calls.
+        """
         m1 = areal_density[self.faces[0]] * self.areas[self.faces[0]] / 9.0
         m2 = areal_density[self.faces[1]] * self.areas[self.faces[1]] / 9.0
-        inv = np.ascontiguousarray(np.vstack([1.0 / (m1 + m2), 1.0 / m1, 1.0 / m2]))
-        self._inv_m = (areal_density, inv)
-        return inv
+        return np.ascontiguousarray(np.vstack([1.0 / (m1 + m2), 1.0 / m1, 1.0 / m2]))
 
     def force_and_dt(self, x: np.ndarray, areal_density: np.ndarray) -> tuple[np.ndarray, float]:
         """The force (3, N) and :meth:`stable_dt` at x from one pass over the hinges."""
