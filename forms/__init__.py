@@ -7,7 +7,8 @@ on bases from :mod:`skinsim.mapping` (the unknown is the current position, ``gra
   (``∂²E/∂x²``, field ``A``) and the array-taking wrappers ``assemble_force``/``assemble_tangent``;
 - :mod:`.mass`: ``mass(density)`` (consistent), ``lumped_mass(basis, density)``;
 - :mod:`.damping`: ``rayleigh_damping(M, K, alpha, beta)``, ``rayleigh(alpha, beta, density)``;
-- :mod:`.tracking`: nodal tracking energies with gradients and block-diagonal Hessians.
+- :mod:`.tracking`: the nodal tracking energies of :mod:`skinsim.tracking` as dof-vector gradients and
+  block-diagonal sparse Hessians (thin wrappers; the formulas live there).
 """
 
 from .damping import rayleigh, rayleigh_damping
