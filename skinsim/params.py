@@ -14,10 +14,13 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import types
 import typing
 from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
+
+from .integrators.implicit import NewtonSettings
 
 __all__ = ["UsageError", "apply_overrides", "parse_set", "load_case", "case_summary"]
 
@@ -151,6 +154,63 @@ def apply_overrides(params, overrides: Optional[Mapping[str, Any]], case: str = 
             raise UsageError(f"{where}--set {key}={value}: bad value {value!r} for {key!r}: "
                              f"expected {_describe(types[key])}") from None
     return dataclasses.replace(params, **changes)
+
+
+#: Scene settings a run may override beside the case's parameters, as ``--set GROUP.KEY=VALUE``:
+#: ``newton`` is the implicit integrator's :class:`~skinsim.integrators.implicit.NewtonSettings`
+#: (``newton.linear_solver=cg|amg|direct``, ``newton.tol``, ``newton.max_iterations``, ...).
+SCENE_SETTINGS = {"newton": NewtonSettings}
+
+
+def case_overrides(overrides: Optional[Mapping[str, Any]]) -> dict[str, Any]:
+    """The overrides that set the case's ``Params`` (every key but the ``GROUP.KEY`` scene settings)."""
+    return {k: v for k, v in (overrides or {}).items() if k.partition(".")[0] not in SCENE_SETTINGS}
+
+
+def scene_overrides(overrides: Optional[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
+    """The scene-setting overrides, ``{group: {key: value}}`` (``newton.tol=1e-8`` → ``{'newton': {'tol': ...}}``)."""
+    out: dict[str, dict[str, Any]] = {}
+    for key, value in (overrides or {}).items():
+        group, dot, rest = key.partition(".")
+        if dot and group in SCENE_SETTINGS:
+            out.setdefault(group, {})[rest] = value
+    return out
+
+
+def check_scene_settings(overrides: Optional[Mapping[str, Any]], case: str = "") -> None:
+    """Validate the ``GROUP.KEY`` settings in ``overrides`` against the defaults, before any scene is
+    built (a sweep checks every point first). Raises :class:`UsageError` naming the key."""
+    defaults = types.SimpleNamespace(**{group: make() for group, make in SCENE_SETTINGS.items()})
+    apply_scene_settings(defaults, overrides, case)
+
+
+def apply_scene_settings(scene, overrides: Optional[Mapping[str, Any]], case: str = ""):
+    """``scene`` with its ``GROUP.KEY`` settings overridden (in place; also returned).
+
+    Each group is a dataclass on the scene (``scene.newton``): values are coerced by its field types
+    and validated by its constructor. Raises :class:`UsageError` naming the key.
+    """
+    where = f"case {case}: " if case else ""
+    for group, values in scene_overrides(overrides).items():
+        current = getattr(scene, group)
+        types = _field_types(type(current))
+        for key in values:
+            if key not in types:
+                import difflib
+
+                close = difflib.get_close_matches(key, list(types), n=1)
+                hint = f" (did you mean '{group}.{close[0]}'?)" if close else ""
+                raise UsageError(f"{where}unknown setting '{group}.{key}'{hint}; valid keys: "
+                                 f"{', '.join(f'{group}.{k}' for k in types)}")
+        try:
+            updated = apply_overrides(current, values, case)
+        except UsageError as err:
+            raise UsageError(str(err).replace("--set ", f"--set {group}.", 1)) from None
+        try:
+            setattr(scene, group, dataclasses.replace(updated))  # replace() runs the validation
+        except ValueError as err:
+            raise UsageError(f"{where}--set {group}: {err}") from None
+    return scene
 
 
 def parse_set(items: Sequence[str]) -> dict[str, str]:

@@ -36,7 +36,8 @@ import numpy as np
 from . import __version__
 from .fields import CELL_FIELDS, layer_fields
 from .io import _plain
-from .params import UsageError, apply_overrides, case_summary, parse_set
+from .params import (UsageError, apply_overrides, apply_scene_settings, case_overrides, case_summary, parse_set,
+                     scene_overrides)
 from .pictures import render_run
 from .rundir import (CHECKPOINT, FORMATS, LAYERS, REPORT, SNAPSHOTS, USD_FILE, _clear_outputs, _layers,
                      _notice, _now, _Output, _Progress, _rebuilt_frames, _remove_temp_files, _render_info,
@@ -357,9 +358,13 @@ def run_case(case, params_overrides: Optional[Mapping[str, Any]] = None,
         recorded = {k: v for k, v in previous.get("parameters", {}).items()
                     if k in {f.name for f in dataclasses.fields(base)}}
         base = apply_overrides(base, recorded, name)
-        given = apply_overrides(base, overrides, name)
-        if given != base:
-            changed = sorted(k for k in overrides if getattr(given, k) != getattr(base, k))
+        given = apply_overrides(base, case_overrides(overrides), name)
+        changed = sorted(k for k in case_overrides(overrides) if getattr(given, k) != getattr(base, k))
+        recorded_settings = scene_overrides(previous.get("overrides", {}))
+        changed += sorted(f"{group}.{key}" for group, values in scene_overrides(overrides).items()
+                          for key, value in values.items()
+                          if str(recorded_settings.get(group, {}).get(key)) != str(value))
+        if changed:
             raise UsageError(f"--resume: --set {', '.join(changed)} differ from the run in "
                              f"{out_dir}; a resumed run keeps its parameters")
         overrides = previous.get("overrides", {})
@@ -369,12 +374,13 @@ def run_case(case, params_overrides: Optional[Mapping[str, Any]] = None,
                              f"{previous.get('format')!r}, not {fmt!r}")
         if frames is None:
             frames = previous.get("frames_requested")
-    params = apply_overrides(base, overrides, name)
+    params = apply_overrides(base, case_overrides(overrides), name)
     t0 = time.perf_counter()
     try:
         scene = case.build(params)
     except (ValueError, TypeError) as err:
         raise UsageError(f"case {name}: {err}") from None
+    apply_scene_settings(scene, overrides, name)
     build_seconds = time.perf_counter() - t0
     return run_scene(scene, out_dir, frames=frames, integrator=integrator, fmt=fmt, render=render,
                      resume=resume, progress=progress, check=getattr(case, "check", None),

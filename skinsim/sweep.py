@@ -53,7 +53,8 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Optional, Sequence, Union
 
 from .io import _plain, atomic_write, write_json
-from .params import UsageError, apply_overrides, case_summary, load_case
+from .params import (SCENE_SETTINGS, UsageError, apply_overrides, apply_scene_settings, case_overrides,
+                     case_summary, check_scene_settings, load_case)
 from .rundir import read_report
 from .runner import run_scene
 from .simulate import SimulationError, simulate
@@ -153,16 +154,23 @@ def _specs(case_name: str, case_path: str, case, points: Sequence[Mapping[str, A
     worker loads. Raises :class:`UsageError` for an unknown key or a bad value.
     """
     fields = {f.name for f in dataclasses.fields(case.Params)}
-    base = apply_overrides(case.Params(), dict(fixed or {}), case_name)
+    base = apply_overrides(case.Params(), case_overrides(fixed), case_name)
+    check_scene_settings(fixed, case_name)
     out = []
     for raw in points:
-        unknown = [k for k in raw if k not in fields and k not in SWEEP_KEYS]
+        unknown = [k for k in raw if k not in fields and k not in SWEEP_KEYS
+                   and k.partition(".")[0] not in SCENE_SETTINGS]
         if unknown:
             raise UsageError(f"case {case_name}: unknown grid key {unknown[0]!r}; valid keys: "
                              f"{', '.join(sorted(fields | set(SWEEP_KEYS)))}")
         point, overrides = {}, dict(fixed or {})
         run = {"integrator": integrator, "dt_max": None, "frames": frames, "repeat": None}
         for key, value in raw.items():
+            if key.partition(".")[0] in SCENE_SETTINGS:  # newton.linear_solver=..., checked now
+                check_scene_settings({key: value}, case_name)
+                point[key] = value if isinstance(value, str) else _plain(value)
+                overrides[key] = point[key]
+                continue
             if key in fields:
                 params = apply_overrides(base, {key: value}, case_name)
                 point[key] = _plain(getattr(params, key))
@@ -187,7 +195,7 @@ def _specs(case_name: str, case_path: str, case, points: Sequence[Mapping[str, A
             run[key] = coerced
         if run["integrator"] is not None and "integrator" in fields:
             overrides["integrator"] = run["integrator"]  # Params and run agree on what ran
-        params = apply_overrides(base, overrides, case_name)
+        params = apply_overrides(base, case_overrides(overrides), case_name)
         spec = {"case": case_name, "case_path": case_path,
                 "overrides": {k: _plain(v) for k, v in overrides.items()},
                 "parameters": _plain(params), "integrator": run["integrator"],
@@ -287,7 +295,8 @@ def warm_up(specs: Sequence[Mapping[str, Any]], threads: int = 1) -> float:
     for spec in specs:
         try:
             case = load_case(spec["case_path"])
-            scene = case.build(apply_overrides(case.Params(), spec["overrides"], spec["case"]))
+            scene = case.build(apply_overrides(case.Params(), case_overrides(spec["overrides"]), spec["case"]))
+            apply_scene_settings(scene, spec["overrides"], spec["case"])
             scene.fps, scene.dt_max = 1.0e4, None
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -331,8 +340,9 @@ def run_point(task: Mapping[str, Any]) -> dict:
     t0 = time.perf_counter()
     try:
         case = load_case(spec["case_path"])
-        params = apply_overrides(case.Params(), spec["overrides"], spec["case"])
+        params = apply_overrides(case.Params(), case_overrides(spec["overrides"]), spec["case"])
         scene = case.build(params)
+        apply_scene_settings(scene, spec["overrides"], spec["case"])
     except (UsageError, ValueError, TypeError) as err:
         return summary_row(task["name"], point, None, error=f"{type(err).__name__}: {err}")
     build_seconds = time.perf_counter() - t0

@@ -423,3 +423,38 @@ def test_the_run_layer_imports_no_case_and_runs_the_case_it_is_given(tmp_path):
     assert result.report["check"] is None  # no check given, none run
     with pytest.raises(runner.UsageError, match="holds a run of 'my_limb', not 'jiggle_limb'"):
         runner.run_case(jiggle_limb, FAST, tmp_path / "r", resume=True, render=False, progress=None)
+
+
+def test_newton_settings_are_set_from_the_command_line_and_recorded(tmp_path, monkeypatch):
+    """``--set newton.KEY=VALUE`` reaches the implicit step's NewtonSettings and the report keeps it."""
+    from skinsim.integrators import implicit
+
+    seen = []
+    real_step = implicit.step
+
+    def spy(*args, settings=None, **kwargs):
+        seen.append(settings)
+        return real_step(*args, settings=settings, **kwargs)
+
+    monkeypatch.setattr(implicit, "step", spy)
+    overrides = {**FAST, "newton.linear_solver": "direct", "newton.tol": "1e-7"}
+    result = runner.run_case(jiggle_limb, overrides, tmp_path / "r", frames=1, integrator="implicit",
+                             render=False, progress=None)
+    assert result.status == "complete", result.message
+    assert seen and all(s.linear_solver == "direct" and s.tol == 1e-7 for s in seen)
+    report = runner.read_report(tmp_path / "r")
+    assert report["overrides"]["newton.linear_solver"] == "direct"
+    with pytest.raises(runner.UsageError, match=r"--set newton.tol.*differ"):
+        runner.run_case(jiggle_limb, {**overrides, "newton.tol": "1e-9"}, tmp_path / "r", resume=True,
+                        render=False, progress=None)
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("newton.linear_solvr", "amg", r"unknown setting 'newton.linear_solvr' \(did you mean 'newton.linear_solver'\?\)"),
+    ("newton.linear_solver", "lu", r"newton.*linear_solver.*'lu'"),
+    ("newton.tol", "fast", r"--set newton.tol=fast: bad value"),
+])
+def test_bad_newton_setting_names_the_key(tmp_path, key, value, message):
+    with pytest.raises(runner.UsageError, match=message):
+        runner.run_case(jiggle_limb, {**FAST, key: value}, tmp_path / "r", frames=1, render=False,
+                        progress=None)

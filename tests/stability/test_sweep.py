@@ -165,3 +165,15 @@ def test_without_dask_the_message_says_what_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "dask.distributed", None)
     with pytest.raises(UsageError, match=r'pip install "skinsim\[dask\]"'):
         sw.start_client()
+
+
+def test_newton_settings_in_a_grid_are_checked_before_any_run():
+    path = case_path("jiggle_limb")
+    specs = sw.plan(path, [{"newton.linear_solver": "amg"}, {"newton.linear_solver": "direct"}],
+                    fixed={"resolution": "coarse"}, name="jiggle_limb")
+    assert [spec["overrides"]["newton.linear_solver"] for _, spec in specs] == ["amg", "direct"]
+    assert all("newton.linear_solver" not in spec["parameters"] for _, spec in specs)
+    with pytest.raises(UsageError, match="newton.linear_solver"):
+        sw.plan(path, [{"newton.linear_solver": "lu"}], name="jiggle_limb")
+    with pytest.raises(UsageError, match="unknown setting 'newton.tl'"):
+        sw.plan(path, [{}], fixed={"newton.tl": "1e-8"}, name="jiggle_limb")
