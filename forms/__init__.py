@@ -1,6 +1,6 @@
 """scikit-fem weak forms of skinsim (importable as ``skinsim.forms``; never as bare ``forms``).
 
-Thin forms fed precomputed material fields (DESIGN.md §3), for flesh tets and skin membranes alike,
+Thin forms fed precomputed material fields (docs/design.md §3), for flesh tets and skin membranes alike,
 on bases from :mod:`skinsim.mapping` (the unknown is the current position, ``grad(x) = F``):
 
 - :mod:`.elasticity`: ``internal_force`` (``∂E/∂x``, field ``P``), ``tangent_stiffness``

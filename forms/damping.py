@@ -1,4 +1,4 @@
-"""Rayleigh damping ``D = α M + β K`` for the implicit damping solve (DESIGN.md §2.6).
+"""Rayleigh damping ``D = α M + β K`` for the implicit damping solve (docs/design.md §2.6).
 
 ``K`` is the (projected) tangent stiffness at the current or the rest state, ``M`` the consistent or
 lumped mass. The damping force is ``f_d = −D v``.

@@ -2,7 +2,7 @@
 
 The forms are thin: the material work (SVD, ``P``, projected ``A``) is done once per assembly by
 ``skinsim.materials``, vectorized over elements and quadrature points, and enters as precomputed
-fields (DESIGN.md §3). The same integrands serve tets (``F`` 3×3) and membranes (``F`` 3×2): on a
+fields (docs/design.md §3). The same integrands serve tets (``F`` 3×3) and membranes (``F`` 3×2): on a
 basis from :mod:`skinsim.mapping` the unknown is the current position ``x`` and ``grad(x) = F``.
 
 Sign convention: :data:`internal_force` assembles the **energy gradient** ``∂E/∂x``; the elastic

@@ -1,6 +1,6 @@
 """Tracking energies of the skin (normal binding, tangential home springs) for a fully implicit solve.
 
-These are **nodal**, not integrals: one quadratic potential per skin vertex (DESIGN.md §2.5),
+These are **nodal**, not integrals: one quadratic potential per skin vertex (docs/design.md §2.5),
 
     E = Σ_n ½ (x_n − y_n)ᵀ B_n (x_n − y_n),
 

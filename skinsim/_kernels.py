@@ -1,7 +1,7 @@
 """Compiled per-element kernels of the fused P1 assembler (numba, nopython). Private to
 :mod:`skinsim.assembly`; importing this module needs numba.
 
-The physics is that of :mod:`skinsim.materials` (DESIGN.md §2.1–2.3) written per element, so that
+The physics is that of :mod:`skinsim.materials` (docs/design.md §2.1–2.3) written per element, so that
 the time loop never builds per-quadrature-point arrays: the tests hold both equal to round-off.
 
 How the work is laid out, and why:

@@ -1,6 +1,6 @@
 """Art direction: region maps, per-region parameters and activity masks.
 
-The method's promise (DESIGN.md §1.3): per region, turn the volumetric (flesh) and the sliding (skin)
+The method's promise (docs/design.md §1.3): per region, turn the volumetric (flesh) and the sliding (skin)
 response up or down, independently, without re-tuning the rig and, where possible, without
 re-simulating. This module provides the maps and their use as simulation parameters
 (docs/art_direction.md):

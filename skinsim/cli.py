@@ -1,4 +1,4 @@
-"""The ``skinsim`` command (also ``python -m skinsim``): the user's entry point (DESIGN.md §5).
+"""The ``skinsim`` command (also ``python -m skinsim``): the user's entry point (docs/design.md §5).
 
 ::
 

@@ -1,6 +1,6 @@
 """Invertible diagonalization of deformation gradients: SVD and polar decomposition.
 
-This is the only module that deals with inverted and degenerate elements (DESIGN.md 2.1). Everything
+This is the only module that deals with inverted and degenerate elements (docs/design.md 2.1). Everything
 else works with the principal stretches it returns and never calls an SVD of its own.
 
 Layout follows scikit-fem: the matrix indices of ``F`` lead and any batch shape trails, exactly as

@@ -1,6 +1,6 @@
 """The rest mapping: scikit-fem's affine mapping with a given rest matrix per element.
 
-This module is skinsim's one extension of scikit-fem (DESIGN.md §3). A P1 element is mapped from
+This module is skinsim's one extension of scikit-fem (docs/design.md §3). A P1 element is mapped from
 scikit-fem's reference simplex by ``X_ref ↦ x0 + Ds X_ref``; scikit-fem differentiates basis
 functions through the Jacobian of that map. :class:`MappingRest` keeps the spatial map (the 3D nodal
 positions of the mesh) but replaces the Jacobian by a **given** per-element rest matrix ``Dm``:

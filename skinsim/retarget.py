@@ -1,6 +1,6 @@
 """Rest-state retargeting: the rest shapes of flesh tets and skin triangles follow the animation.
 
-DESIGN.md 2.4 (flesh) and 2.5 (skin), step 3 of the hybrid integrator. The elastic forces then measure
+docs/design.md 2.4 (flesh) and 2.5 (skin), step 3 of the hybrid integrator. The elastic forces then measure
 only the deviation from the animated shape, so secondary motion is a free oscillation about a moving rest
 state instead of being bled off by goal springs.
 
@@ -25,7 +25,7 @@ its metric ``G = Dm^T Dm`` (2x2), blended toward the metric of the triangle that
 on the target, and ``Dm`` is rebuilt rotation-free as the upper-triangular Cholesky factor of ``G``.
 
 Layout: matrix indices lead, elements trail: ``Dm`` is ``(3, 3, E)`` for tets and ``(2, 2, T)`` for
-triangles (DESIGN.md / docs/architecture.md). Everything is vectorized over elements. Lengths in m.
+triangles (docs/design.md / docs/architecture.md). Everything is vectorized over elements. Lengths in m.
 Functions of arrays only: this module touches no model, state, mesh or mapping (the models call it and
 hand the new rest matrices to the rest mapping). The polar stretch is taken from numpy's SVD directly:
 only its positive factor ``V |Sigma| V^T`` is needed, which needs no sign fix.

@@ -1,6 +1,6 @@
 """Tracking of a kinematic target: per-vertex implicit passes, attachments, tracking energies.
 
-DESIGN.md 2.5 and 2.6 (step 2 of the hybrid integrator). Two independent forces bind each skin vertex to
+docs/design.md 2.5 and 2.6 (step 2 of the hybrid integrator). Two independent forces bind each skin vertex to
 its target, with a unit normal ``n`` at the binding (``binding.phong_normals``):
 
 - normal, stiff, toward the binding point ``p``:
@@ -29,7 +29,7 @@ This module is the one place of the tracking formulas. :func:`tracking_energy_no
 (:func:`normal_blocks`, :func:`tangential_blocks`) of the two potentials, with ``n``, ``p``, ``a``
 frozen within the step. Their damping is the same potential of the velocity: with ``v = (y − x)/dt``,
 ``c n nᵀ (v − v_p)`` is the gradient in ``y`` of ``E_n(y; x + dt v_p, c / dt)``. So
-:func:`tracking_potential` (the fully implicit mode, the whole model as one minimization, DESIGN.md
+:func:`tracking_potential` (the fully implicit mode, the whole model as one minimization, docs/design.md
 2.6) and :func:`tracking_forces` (the explicit integrator) are sums of these two functions, and the
 closed-form passes above are the exact backward-Euler minimizers of the inertia plus
 :func:`tracking_potential` (``tests/unit/test_tracking.py`` holds them equal).

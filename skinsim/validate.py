@@ -81,7 +81,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog="skinsim validate",
         description="Analytic validation through the real forms and assembly: homogeneous stretch, "
                     "compression and shear of small jittered meshes against closed forms "
-                    "(DESIGN.md 2.7). Prints a table, writes validation.json and one chart per "
+                    "(docs/design.md 2.7). Prints a table, writes validation.json and one chart per "
                     "test.")
     parser.add_argument("names", nargs="*", metavar="NAME",
                         help="tests to run (default: all; see --list)")

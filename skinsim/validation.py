@@ -1,6 +1,6 @@
 """Analytic validation, the core: what a validation case returns and how it is judged and written.
 
-Each validation case of ``skinsim.cases.validation`` (DESIGN.md 2.7) solves a small boundary-value
+Each validation case of ``skinsim.cases.validation`` (docs/design.md 2.7) solves a small boundary-value
 problem through the real forms and assembly and reads the stress back from the FEM solution; its
 ``check`` compares the read-back with the closed form using what this module provides:
 

@@ -22,14 +22,14 @@ What it shows
 The maths
     Rig (linear-blend skinning): ``x_anim(t) = Σ_b w_b (A_b(t) X + c_b(t))``, with the torso's weights
     smoothstep blends across the two spine joints (:func:`~skinsim.animation.smooth_weights_along_axis`)
-    and the arm weighted wholly to its bone. Flesh (DESIGN.md 2.4): kinematic nodes ``x = x_anim``;
+    and the arm weighted wholly to its bone. Flesh (docs/design.md 2.4): kinematic nodes ``x = x_anim``;
     every tet's rest retargeted toward the rotation-free animated shape, ``F_a = Ds(x_anim) Dm0⁻¹ =
-    R_a S_a``, ``Dm ← Dm + α (S_a Dm0 − Dm)``, ``α = 1 − exp(−dt/τ)``; biphasic energy (DESIGN.md 2.2)
+    R_a S_a``, ``Dm ← Dm + α (S_a Dm0 − Dm)``, ``α = 1 − exp(−dt/τ)``; biphasic energy (docs/design.md 2.2)
 
         Ψ(σ) = μ Σ (σi − 1)² + λ/2 (J − 1)² + μb Σ h(|σi − 1| − εc) + κb h(|J − 1| − jc),
 
     ``μb = stiffening μ``, ``κb = stiffening λ``; damping ``α_d`` of the velocity relative to the
-    animation. Skin (DESIGN.md 2.5): per vertex a normal force ``−k_n m (n·(x − p)) n − c_n m (n·(v −
+    animation. Skin (docs/design.md 2.5): per vertex a normal force ``−k_n m (n·(x − p)) n − c_n m (n·(v −
     v_p)) n`` toward its binding point ``p`` on the flesh surface and a tangential one ``−k_t m T (x −
     a) − c_t m T (v − v_a)`` toward its home point ``a``, each integrated by closed-form backward
     Euler; biphasic membrane; rest metrics relaxed toward the flesh surface's pattern with time
@@ -37,7 +37,7 @@ The maths
     wrinkles at the scale of its edge ``h`` once its stress per areal mass exceeds ``k_n h²``, i.e.
     for ``k_n < E_skin ε / (ρ h²)`` (≈ 1.4e6 1/s² at 20% strain on the ``fine`` skin, whose normal
     offsets grew to 30% of an edge at ``k_n`` = 1e6); hence the stiff default ``k_n`` = 1e7 (the
-    normal pass is implicit, so it costs nothing) with ``c_n`` near critical. Time (DESIGN.md 2.6):
+    normal pass is implicit, so it costs nothing) with ``c_n`` near critical. Time (docs/design.md 2.6):
     hybrid substeps, ``dt ≤ cfl · h / c`` with ``c = sqrt((λ_t + 2μ_t)/ρ)`` of each element's current
     phase (about 11 m/s in the soft phase at the defaults, so ~0.5 ms at rest with the default mesh;
     the stiff phase and the strain-rate limit take it down to ~0.1–0.2 ms after the landing).

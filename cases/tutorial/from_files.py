@@ -20,7 +20,7 @@ The maths
     The cache is interpolated in time by C¹ cubic Hermite (Catmull-Rom) splines through the frames at
     ``t_k = k / cache_fps`` (zero velocity at the first and last frame, held after the last). Nodes
     within ``bone_radius`` of the limb's axis are kinematic (``x = x_anim``); every tet's rest state is
-    retargeted toward the rotation-free animated shape (DESIGN.md 2.4), biphasic flesh (2.2), and the
+    retargeted toward the rotation-free animated shape (docs/design.md 2.4), biphasic flesh (2.2), and the
     skin tracks the flesh's simulated surface (2.5).
 
     The written motion, for a rest point at axial coordinate ``u = x + length/2`` (clamped at 0), with

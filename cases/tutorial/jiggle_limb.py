@@ -4,13 +4,13 @@ What it shows
     Flesh only. A capsule of soft tissue around a two-bone chain (upper arm, forearm). The bones
     swing the limb and flex the elbow fast, then hold still. The bone cores are kinematic
     attachments (they carry the gross motion); every tet's rest state is retargeted toward the
-    rotation-free animated shape (DESIGN.md 2.4), so the flesh tracks the animation, while the
+    rotation-free animated shape (docs/design.md 2.4), so the flesh tracks the animation, while the
     ballistic motion (follow-through, jiggle) survives as a free oscillation about the moving rest.
 
 The maths
     Rig: ``x_anim(t) = Σ_b w_b (A_b(t) X + c_b(t))`` (linear-blend skinning, smoothstep weights
     across the elbow). Retargeting: ``F_a = Ds(x_anim) Dm0⁻¹ = R_a S_a``, ``Dm* = S_a Dm0``,
-    ``Dm ← Dm + α (Dm* − Dm)``, ``α = 1 − exp(−dt/τ)``. Material: biphasic (DESIGN.md 2.2).
+    ``Dm ← Dm + α (Dm* − Dm)``, ``α = 1 − exp(−dt/τ)``. Material: biphasic (docs/design.md 2.2).
 
 Symbols
     ====================  =========================================  ======

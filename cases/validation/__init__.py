@@ -1,4 +1,4 @@
-"""Analytic validation cases (DESIGN.md 2.7): homogeneous deformations solved through the forms.
+"""Analytic validation cases (docs/design.md 2.7): homogeneous deformations solved through the forms.
 
 Each case module (:mod:`.stretch` uniaxial stress, :mod:`.confined` confined uniaxial strain,
 :mod:`.shear` simple shear, :mod:`.membrane` membrane uniaxial/equibiaxial) has a docstring with the

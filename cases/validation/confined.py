@@ -21,7 +21,7 @@ With ``σ = (s, 1, 1)`` and ``J = s`` the separable energy ``Ψ = Σ f(σi) + g(
 
 - Co-rotated family (``Biphasic``): ``f'(σ) = 2μ(σ − 1) + μb sign(σ − 1) h'(|σ − 1| − εc)``, so
   ``f'(1) = 0``, and ``g'(J) = λ(J − 1) + κb sign(J − 1) h'(|J − 1| − jc)``:
-  ``P11 = 2μ e + μb sign(e) h'(|e| − εc) + g'(s)``, ``P22 = P33 = s g'(s)`` (DESIGN.md 2.7).
+  ``P11 = 2μ e + μb sign(e) h'(|e| − εc) + g'(s)``, ``P22 = P33 = s g'(s)`` (docs/design.md 2.7).
 - Stable Neo-Hookean soft phase (``BiphasicStableNeoHookean``): ``f'(σ) = μσ + (stiff)``, so
   ``f'(1) = μ`` and ``g'(J) = λ'(J − α) + (stiff) = (λ + μ)(J − 1) − μ + κb sign(J − 1) h'(...)``:
   ``P11 = μ s + g'(s) + μb sign(e) h'(|e| − εc)``, ``P22 = P33 = μ + s g'(s)`` — **not**

@@ -30,7 +30,7 @@ and ``σ2 = 1/σ1``, with the proper rotations (``c = 1/√(1 + σ1²)``)
 ``ψi = f'(σi) + g'(1) σj σk``. Stable Neo-Hookean (with the constant shift of ``Ψ(I) = 0``, which
 moves no stress): ``P = μ F + λ'(J − α) cof F = μ F − μ F⁻ᵀ`` at ``J = 1`` (``λ'(1 − α) = −μ``), and
 ``F⁻ᵀ = I − γ e2⊗e1``, so ``P = μγ (e1⊗e2 + e2⊗e1)`` exactly: ``P12 = P21 = μγ``,
-``P11 = P22 = P33 = 0`` for every ``γ`` (DESIGN.md 2.7; used as is for ``StableNeoHookean``). The
+``P11 = P22 = P33 = 0`` for every ``γ`` (docs/design.md 2.7; used as is for ``StableNeoHookean``). The
 co-rotated family has ``ψ1 + ψ2 = 2μ(σ1 + σ2 − 2) ≠ 0``: simple shear there also needs normal
 stresses ``P11 = P22 > 0`` (a Poynting-type effect), and its shear stress is not linear in ``γ``.
 The stiff phase switches on where ``σ1 − 1`` or ``1 − σ2`` passes ``εc`` (``J = 1``: ``jc`` never

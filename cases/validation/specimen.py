@@ -8,13 +8,13 @@ solve the boundary-value problem with Newton through the real forms
 :mod:`skinsim.mapping`), and read the stress back from the solution: resultant reaction forces on
 the loaded faces divided by the rest area, and the first Piola–Kirchhoff stress at every quadrature
 point. A P1 mesh reproduces a homogeneous deformation
-exactly, so the read-back must agree with the closed form to round-off (DESIGN.md 2.7).
+exactly, so the read-back must agree with the closed form to round-off (docs/design.md 2.7).
 
 This module holds what they share:
 
 - :class:`MaterialParams`: the material part of every case's ``Params`` and the model it builds;
 - :func:`principal_stresses`: the closed-form principal stresses ``ψi = ∂Ψ/∂σi``, written out again
-  from the energies of DESIGN.md 2.2 (deliberately **not** calling :mod:`skinsim.materials`, whose
+  from the energies of docs/design.md 2.2 (deliberately **not** calling :mod:`skinsim.materials`, whose
   code is what is being checked);
 - :func:`lateral_stretch`: the root of ``∂Ψ/∂σ2 = 0`` that uniaxial stress needs (bisection, to
   round-off);
@@ -175,7 +175,7 @@ class StretchBlockParams(MaterialParams):
 
 # -------------------------------------------------------------------- closed forms
 def hinge_slope(d, w):
-    """``h'(d) = 0 | d²/w | 2d − w`` on ``d ≤ 0 | 0 < d ≤ w | d > w`` (DESIGN.md 2.2)."""
+    """``h'(d) = 0 | d²/w | 2d − w`` on ``d ≤ 0 | 0 < d ≤ w | d > w`` (docs/design.md 2.2)."""
     d = np.maximum(np.asarray(d, dtype=float), 0.0)
     return np.where(d <= w, d * d / w, 2.0 * d - w)
 

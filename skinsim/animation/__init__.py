@@ -1,7 +1,7 @@
 """The animated target over time: rigs (bones, skinning) and cached mesh sequences.
 
 An :class:`Animation` gives, at any time ``t`` (s), the animated position ``x_anim`` (m) and velocity
-``v_anim`` (m/s) of a fixed set of nodes, in scikit-fem's layout ``(3, N)`` (DESIGN.md §2.4). The flesh
+``v_anim`` (m/s) of a fixed set of nodes, in scikit-fem's layout ``(3, N)`` (docs/design.md §2.4). The flesh
 retargets its rest state toward ``x_anim``, attachments follow it, and skin-only scenes bind to it.
 This package only describes the motion; which nodes are kinematic is the model's decision.
 

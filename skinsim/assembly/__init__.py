@@ -1,5 +1,5 @@
 """The fused P1 assembler: elastic energy, force and (projected) tangent of flesh tets and skin
-membranes at time-loop speed (DESIGN.md §3).
+membranes at time-loop speed (docs/design.md §3).
 
 The scikit-fem forms of :mod:`skinsim.forms` are the declared physics and the reference;
 :class:`FusedAssembler` computes the same quantities for P1 elements without per-quadrature-point

@@ -1,6 +1,6 @@
 """Binding of skin vertices to a target surface: closest points, local rebinding, normals.
 
-The skin tracks a target triangle surface (DESIGN.md 2.5). Each skin vertex is *bound* to a point on the
+The skin tracks a target triangle surface (docs/design.md 2.5). Each skin vertex is *bound* to a point on the
 target, stored as a triangle id and barycentric coordinates (:class:`Binding`), so the bound point and its
 velocity follow the target as it deforms.
 

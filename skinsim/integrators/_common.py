@@ -49,7 +49,7 @@ def finish(model: Layer, state_in: State, state_out: State, control: Control, dt
     onto the animation, the skin's held vertices onto their home points on the target).
 
     Rest retargeting and rebinding come after the material and tracking updates of the substep
-    (DESIGN.md 2.6, step 3).
+    (docs/design.md 2.6, step 3).
     """
     model.apply_attachments(x_new, v_new, control)
     binding = model.rebind(x_new, state_in.binding, control)

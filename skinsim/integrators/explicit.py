@@ -1,4 +1,4 @@
-"""The explicit integrator, for comparison only (DESIGN.md 2.6).
+"""The explicit integrator, for comparison only (docs/design.md 2.6).
 
 Everything explicit (symplectic Euler): elastic forces, damping and the constraint forces (the flesh's
 goal springs, the skin's tracking forces). With stiff tracking it needs ``dt < 2 sqrt(m / k_n)``; the

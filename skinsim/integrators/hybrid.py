@@ -1,4 +1,4 @@
-"""The hybrid integrator (the method; the default), DESIGN.md 2.6.
+"""The hybrid integrator (the method; the default), docs/design.md 2.6.
 
 Per substep:
 

@@ -1,4 +1,4 @@
-"""The fully implicit integrator (the reference), DESIGN.md 2.6.
+"""The fully implicit integrator (the reference), docs/design.md 2.6.
 
 Backward Euler as a minimization: with ``x̃ = x + dt v`` the next positions minimize
 

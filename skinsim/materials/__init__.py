@@ -1,7 +1,7 @@
 """Constitutive models: energy density, first Piola–Kirchhoff stress, (projected) tangent, wave modulus.
 
 Every model here is isotropic and *separable* in the principal stretches ``σ`` of the deformation
-gradient (DESIGN.md 2.2–2.3)::
+gradient (docs/design.md 2.2–2.3)::
 
     Ψ(σ) = Σ_i f(σ_i) + g(J),        J = Π_i σ_i
 

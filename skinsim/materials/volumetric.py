@@ -34,7 +34,7 @@ class CorotatedLinear(_CorotatedPhase, Material):
 
 @dataclass(frozen=True)
 class Biphasic(_StiffPhase, _CorotatedPhase, Material):
-    """Biphasic (two stiffness phases) co-rotated flesh, C² in the stretches (DESIGN.md 2.2).
+    """Biphasic (two stiffness phases) co-rotated flesh, C² in the stretches (docs/design.md 2.2).
 
     ``Ψ(σ) = μ Σ (σi − 1)² + λ/2 (J − 1)² + μb Σ h(|σi − 1| − εc) + κb h(|J − 1| − jc)``
 

@@ -180,7 +180,7 @@ class LayerBase:
         return self.assembler.deformation_gradient(x, rest)
 
     def stable_dt(self, x: np.ndarray, v: np.ndarray, rest: np.ndarray) -> tuple[float, dict]:
-        """The largest stable material substep from the CURRENT stiffness (DESIGN.md 2.6).
+        """The largest stable material substep from the CURRENT stiffness (docs/design.md 2.6).
 
         ``dt = min(cfl · h_e / c_e, ε_max / |ε̇_e|)`` over elements, with ``c_e = sqrt(M_e / ρ_e)`` the
         tangent P-wave speed of the element's current phase (so an element in its stiff phase drives the

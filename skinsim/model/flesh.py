@@ -1,4 +1,4 @@
-"""The flesh: a tetrahedral mesh that tracks an animation by rest-state retargeting (DESIGN.md 2.4).
+"""The flesh: a tetrahedral mesh that tracks an animation by rest-state retargeting (docs/design.md 2.4).
 
 A :class:`~skinsim.model.base.Layer`: elastic forces through the fused assembler, optional implicit
 goal springs toward the animation (its constraint), the kinematic nodes (its attachments), the guarded
@@ -156,7 +156,7 @@ class FleshModel(LayerBase):
     # -- pieces of a substep ---------------------------------------------------------------------
     def retarget(self, rest: np.ndarray, control: Control, dt: float | None,
                  x: np.ndarray | None = None) -> np.ndarray:
-        """Blend each active tet's rest toward the rotation-free animated shape (DESIGN.md 2.4).
+        """Blend each active tet's rest toward the rotation-free animated shape (docs/design.md 2.4).
 
         With ``x`` (the positions the new rest will act on) the step is energy-guarded where it is a
         partial blend (0 < τ < ∞): a tet's elastic energy after the step may not exceed the larger of its

@@ -1,4 +1,4 @@
-"""The skin: a triangle membrane bound to a target surface by two implicit tracking forces (DESIGN.md 2.5).
+"""The skin: a triangle membrane bound to a target surface by two implicit tracking forces (docs/design.md 2.5).
 
 A :class:`~skinsim.model.base.Layer`: membrane forces through the fused assembler (with the optional
 hinge bending inside its elastic energy, force and tangent), the normal and tangential tracking
@@ -347,7 +347,7 @@ class SkinModel(LayerBase):
         return _at_corners(target_points, self._home_corners, self.home.bary)
 
     def tracking_passes(self, x, v, binding: Binding, control: Control, dt: float) -> np.ndarray:
-        """The implicit normal pass, then the implicit tangential pass (DESIGN.md 2.5): no linear system.
+        """The implicit normal pass, then the implicit tangential pass (docs/design.md 2.5): no linear system.
 
         With an activity mask only the free vertices are passed (the held ones keep ``v``; the substep's
         end puts them on their home points).
@@ -444,7 +444,7 @@ class SkinModel(LayerBase):
         """Blend each triangle's rest metric toward the metric of its vertices' home points on the target.
 
         The home points (each vertex's correspondence on the target) carry the animated pattern; the
-        rest is rebuilt from the blended metric by Cholesky, rotation-free (DESIGN.md 2.5). ``x`` is
+        rest is rebuilt from the blended metric by Cholesky, rotation-free (docs/design.md 2.5). ``x`` is
         not used (the contract's signature: the flesh guards its step with it).
         """
         alpha = _retarget.alpha_from_tau(dt, self.tau)

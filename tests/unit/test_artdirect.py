@@ -1,4 +1,4 @@
-"""Art direction (DESIGN.md §1.3): region maps validate their input; the post edit is the simulation at
+"""Art direction (docs/design.md §1.3): region maps validate their input; the post edit is the simulation at
 w = 1, the animation (flesh) / no sliding (skin) at w = 0 and linear in w, per region and per layer;
 per-region stiffness, τ and tracking maps reach the models; an inactive region follows the animation
 exactly and costs nothing, and an active island is held by the animated region around it.

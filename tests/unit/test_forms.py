@@ -1,6 +1,6 @@
 """Properties of the skfem forms (skinsim.forms) on the rest mapping, tets and membranes.
 
-The forms are checked against a per-element reference written from DESIGN.md §2.1 (nodal forces
+The forms are checked against a per-element reference written from docs/design.md §2.1 (nodal forces
 ``[f1 f2 f3] = −V0 P Dm⁻ᵀ``, ``f0 = −(f1 + f2 + f3)``), against complex-step derivatives, against
 scikit-fem's own linear elasticity, and by patch tests. A local St. Venant–Kirchhoff material (closed
 form tangent, analytic in F so complex steps are exact) stands in for the library materials; the
@@ -70,7 +70,7 @@ SVK = SaintVenantKirchhoff(mu=1.3, lam=0.7)
 
 
 def reference_force(x, t, Dm, P):
-    """Nodal elastic forces (3, N) of DESIGN.md §2.1 from one P (3, d, E) per element."""
+    """Nodal elastic forces (3, N) of docs/design.md §2.1 from one P (3, d, E) per element."""
     d = Dm.shape[0]
     V0 = np.abs(np.linalg.det(np.moveaxis(Dm, -1, 0))) / (6.0 if d == 3 else 2.0)
     H = -V0 * np.einsum("iJE,kJE->ikE", P, np.linalg.inv(np.moveaxis(Dm, -1, 0)).transpose(1, 2, 0))

@@ -1,6 +1,6 @@
 """Material models: every potential against finite differences of the one before, invariances,
 definiteness of the projected tangent, the small-strain limit (also through scikit-fem), the closed
-forms of DESIGN.md 2.7, the hinge and the parameter validation."""
+forms of docs/design.md 2.7, the hinge and the parameter validation."""
 
 import numpy as np
 import pytest
@@ -224,7 +224,7 @@ def test_tangent_at_rest_assembles_to_skfem_linear_elasticity(name):
     assert np.abs(K - K_ref).max() <= 1e-10 * np.abs(K_ref).max()
 
 
-# ---------------------------------------------------------------- closed forms (DESIGN.md 2.7)
+# ---------------------------------------------------------------- closed forms (docs/design.md 2.7)
 
 @pytest.mark.parametrize("cls", [Biphasic, MembraneBiphasic])
 def test_uniaxial_stress_without_volume_terms_matches_closed_form(cls):

@@ -1,5 +1,5 @@
 """SkinModel: the implicit tracking passes on a real skin, fold-safe rebinding, tracking a rotating target,
-rest retargeting toward the target's pattern, and input validation (DESIGN.md 2.5)."""
+rest retargeting toward the target's pattern, and input validation (docs/design.md 2.5)."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""The analytic validation (DESIGN.md 2.7) through the real forms and assembly.
+"""The analytic validation (docs/design.md 2.7) through the real forms and assembly.
 
 Every registered case solves its boundary-value problem with Newton on a small jittered mesh and
 reads the stress back (reactions over rest areas, quadrature-point P); the read-back must match the
