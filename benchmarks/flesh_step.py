@@ -142,8 +142,9 @@ class SizeBench:
         self.state = lagging_state(model, 0.55 * p.motion_time)
         self.spare = self.state.copy()
         for _ in range(2):  # compile and warm
-            dt, _ = model.stable_dt(self.state.x, self.state.v, self.state.rest)
-            hybrid.step(model, self.state, self.spare, model.control(self.state.t + dt), dt)
+            dt, info = model.stable_dt(self.state.x, self.state.v, self.state.rest)
+            hybrid.step(model, self.state, self.spare, model.control(self.state.t + dt), dt,
+                        elastic_force=info["elastic_force"])
             self.state, self.spare = self.spare, self.state
         self.states, self.dts, self.limits = [], [], []
         self.samples = {k: [] for k in ("step_size", "step", "set_rest", "retarget", "retarget_guarded",
@@ -165,7 +166,7 @@ class SizeBench:
         self.states.append(s.copy())
         t_size, (dt, info) = _timed(model.stable_dt, s.x, s.v, s.rest)
         control = model.control(s.t + dt)
-        t_step, _ = _timed(hybrid.step, model, s, self.spare, control, dt)
+        t_step, _ = _timed(hybrid.step, model, s, self.spare, control, dt, elastic_force=info["elastic_force"])
         self.state, self.spare = self.spare, self.state
         self.samples["step_size"].append(t_size)
         self.samples["step"].append(t_step)

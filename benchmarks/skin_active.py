@@ -64,13 +64,13 @@ def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
         x_next = x + dt * v
         stages = {
             "step size": lambda: model.stable_dt(state.x, state.v, state.rest),
-            # the assembler itself: elastic_force reuses the force stable_dt computed for the same state
-            "membrane force": lambda: (model.assembler.set_rest(state.rest), model.assembler.force(state.x)),
+            # the assembler itself (the substep takes the force stable_dt computed for the same state)
+            "membrane force": lambda: model.assembler.force(state.x, state.rest),
             "tracking passes": lambda: model.tracking_passes(state.x, state.v, state.binding, c, dt),
             "rebinding": lambda: model.rebind(x_next, state.binding, c),
             "retarget": lambda: model.retarget(state.rest, c, dt),
-            "substep": lambda: (model.stable_dt(state.x, state.v, state.rest),
-                                hybrid.step(model, state, spare, c, dt)),
+            "substep": lambda: hybrid.step(model, state, spare, c, dt,
+                                elastic_force=model.stable_dt(state.x, state.v, state.rest)[1]["elastic_force"]),
         }
         out[name] = {"triangles": model.n_elements, "assembled_triangles": int(model.assembler.nelems),
                      "free_vertices": int(model.free.sum()), "vertices": model.n_points,

@@ -55,7 +55,7 @@ def main(argv=None):
             def substep():
                 nonlocal state, spare
                 dt, info = model.stable_dt(state.x, state.v, state.rest)
-                hybrid.step(model, state, spare, control, dt)
+                hybrid.step(model, state, spare, control, dt, elastic_force=info["elastic_force"])
                 state, spare = spare, state
                 return info
 

@@ -120,8 +120,8 @@ def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
     }
     out = {name: _median_ms(fn, repeats) for name, fn in stages.items()}
     out["rebinding (every vertex)"] = _median_ms(lambda: exact.rebind(x_next, state.binding, c), repeats)
-    out["substep"] = _median_ms(lambda: (model.stable_dt(state.x, state.v, state.rest),
-                                         hybrid.step(model, state, spare, c, dt)), repeats)
+    out["substep"] = _median_ms(lambda: hybrid.step(model, state, spare, c, dt,
+                                         elastic_force=model.stable_dt(state.x, state.v, state.rest)[1]["elastic_force"]), repeats)
     T = model.n_elements
     return {
         "skin_triangles": T, "skin_vertices": model.n_points, "target_triangles": int(target.triangles.shape[1]),
