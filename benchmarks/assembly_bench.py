@@ -26,6 +26,7 @@ wall times and take away the second core.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -45,11 +46,17 @@ import numpy as np  # noqa: E402
 _parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
 _parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "out")
 _parser.add_argument("--repeats", type=int, default=5)
-_parser.add_argument("--sizes", type=int, nargs="+", default=[12, 20, 32],
-                     help="cubes per side; 6 tets per cube (12, 20, 32 → 10k, 48k, 197k tets)")
+_parser.add_argument(
+    "--sizes",
+    type=int,
+    nargs="+",
+    default=[12, 20, 32],
+    help="cubes per side; 6 tets per cube (12, 20, 32 → 10k, 48k, 197k tets)",
+)
 _parser.add_argument("--threads", type=int, default=None, help="kernel threads (default: cores)")
-_parser.add_argument("--reference-repeats", type=int, default=None,
-                     help="repeats of the scikit-fem timings (default: --repeats)")
+_parser.add_argument(
+    "--reference-repeats", type=int, default=None, help="repeats of the scikit-fem timings (default: --repeats)"
+)
 
 
 def _median_time(fn, repeats):
@@ -77,8 +84,14 @@ def run(args):
     from skinsim.mapping import deformation_gradient, tet_basis, to_dofs
     from skinsim.materials import Biphasic
 
-    material = Biphasic(youngs_modulus=2e4, poisson_ratio=0.45, stiffening=10.0,
-                        stretch_threshold=0.05, volume_threshold=0.05, transition_width=0.05)
+    material = Biphasic(
+        youngs_modulus=2e4,
+        poisson_ratio=0.45,
+        stiffening=10.0,
+        stretch_threshold=0.05,
+        volume_threshold=0.05,
+        transition_width=0.05,
+    )
     repeats = max(5, args.repeats)
     ref_repeats = max(1, args.reference_repeats or repeats)
     rows = []
@@ -97,12 +110,10 @@ def run(args):
         print(f"--- {E} tets, {N} nodes", flush=True)
 
         t0 = time.perf_counter()
-        fused = FusedAssembler(basis, material, backend="numba", nthreads=args.threads,
-                               warm_start=False)
+        fused = FusedAssembler(basis, material, backend="numba", nthreads=args.threads, warm_start=False)
         row["fused_build_s"] = time.perf_counter() - t0
         fused_1 = FusedAssembler(basis, material, backend="numba", nthreads=1, warm_start=False)
-        fused_warm = FusedAssembler(basis, material, backend="numba", nthreads=args.threads,
-                                    warm_start=True)
+        fused_warm = FusedAssembler(basis, material, backend="numba", nthreads=args.threads, warm_start=True)
         fused_np = FusedAssembler(basis, material, backend="numpy")
         row["threads"] = fused.nthreads
 
@@ -128,11 +139,14 @@ def run(args):
         _timed(row, "force_skfem_asm_s", lambda: asm(internal_force, basis, P=P), ref_repeats)
         row["force_skfem_s"] = row["force_skfem_material_s"] + row["force_skfem_asm_s"]
         row["force_skfem_s_cpu"] = row["force_skfem_material_s_cpu"] + row["force_skfem_asm_s_cpu"]
-        print(f"force:   fused numba {row['force_fused_numba_s'] * 1e3:8.2f} ms "
-              f"(1 thread {row['force_fused_numba_1thread_s'] * 1e3:.2f}, warm "
-              f"{row['force_fused_numba_warm_s'] * 1e3:.2f}), numpy "
-              f"{row['force_fused_numpy_s'] * 1e3:8.2f} ms, skfem {row['force_skfem_s'] * 1e3:8.2f}"
-              f" ms (material {row['force_skfem_material_s'] * 1e3:.2f})", flush=True)
+        print(
+            f"force:   fused numba {row['force_fused_numba_s'] * 1e3:8.2f} ms "
+            f"(1 thread {row['force_fused_numba_1thread_s'] * 1e3:.2f}, warm "
+            f"{row['force_fused_numba_warm_s'] * 1e3:.2f}), numpy "
+            f"{row['force_fused_numpy_s'] * 1e3:8.2f} ms, skfem {row['force_skfem_s'] * 1e3:8.2f}"
+            f" ms (material {row['force_skfem_material_s'] * 1e3:.2f})",
+            flush=True,
+        )
 
         # ---- projected tangent
         def skfem_tangent_material():
@@ -151,27 +165,30 @@ def run(args):
         _timed(row, "tangent_fused_numpy_s", lambda: fused_np.tangent(x), repeats)
         _timed(row, "tangent_skfem_material_s", skfem_tangent_material, ref_repeats)
         A = skfem_tangent_material()
-        _timed(row, "tangent_skfem_asm_s", lambda: asm(tangent_stiffness, basis, A=A), ref_repeats)
+        _timed(row, "tangent_skfem_asm_s", functools.partial(asm, tangent_stiffness, basis, A=A), ref_repeats)
         del A, K_ref
         row["tangent_skfem_s"] = row["tangent_skfem_material_s"] + row["tangent_skfem_asm_s"]
-        row["tangent_skfem_s_cpu"] = (row["tangent_skfem_material_s_cpu"]
-                                      + row["tangent_skfem_asm_s_cpu"])
-        print(f"tangent: fused numba {row['tangent_fused_numba_s'] * 1e3:8.1f} ms "
-              f"(1 thread {row['tangent_fused_numba_1thread_s'] * 1e3:.1f}), numpy "
-              f"{row['tangent_fused_numpy_s'] * 1e3:8.1f} ms, skfem "
-              f"{row['tangent_skfem_s'] * 1e3:8.1f} ms (material "
-              f"{row['tangent_skfem_material_s'] * 1e3:.1f})", flush=True)
+        row["tangent_skfem_s_cpu"] = row["tangent_skfem_material_s_cpu"] + row["tangent_skfem_asm_s_cpu"]
+        print(
+            f"tangent: fused numba {row['tangent_fused_numba_s'] * 1e3:8.1f} ms "
+            f"(1 thread {row['tangent_fused_numba_1thread_s'] * 1e3:.1f}), numpy "
+            f"{row['tangent_fused_numpy_s'] * 1e3:8.1f} ms, skfem "
+            f"{row['tangent_skfem_s'] * 1e3:8.1f} ms (material "
+            f"{row['tangent_skfem_material_s'] * 1e3:.1f})",
+            flush=True,
+        )
         row["force_speedup_vs_skfem"] = row["force_skfem_s"] / row["force_fused_numba_s"]
         row["tangent_speedup_vs_skfem"] = row["tangent_skfem_s"] / row["tangent_fused_numba_s"]
-        row["force_speedup_vs_skfem_1thread_cpu"] = (row["force_skfem_s_cpu"]
-                                                     / row["force_fused_numba_1thread_s_cpu"])
-        row["tangent_speedup_vs_skfem_1thread_cpu"] = (row["tangent_skfem_s_cpu"]
-                                                       / row["tangent_fused_numba_1thread_s_cpu"])
+        row["force_speedup_vs_skfem_1thread_cpu"] = row["force_skfem_s_cpu"] / row["force_fused_numba_1thread_s_cpu"]
+        row["tangent_speedup_vs_skfem_1thread_cpu"] = (
+            row["tangent_skfem_s_cpu"] / row["tangent_fused_numba_1thread_s_cpu"]
+        )
         rows.append(row)
 
     import numba
     import scipy
     import skfem
+
     result = {
         "benchmark": "fused P1 assembler vs scikit-fem forms (Biphasic)",
         "material": repr(material),
@@ -186,9 +203,14 @@ def run(args):
             "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"),
             "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS"),
         },
-        "versions": {"python": sys.version.split()[0], "numpy": np.__version__,
-                     "scipy": scipy.__version__, "scikit-fem": skfem.__version__,
-                     "numba": numba.__version__, "skinsim": getattr(skinsim, "__version__", None)},
+        "versions": {
+            "python": sys.version.split()[0],
+            "numpy": np.__version__,
+            "scipy": scipy.__version__,
+            "scikit-fem": skfem.__version__,
+            "numba": numba.__version__,
+            "skinsim": getattr(skinsim, "__version__", None),
+        },
     }
     result["machine"]["load_average_start"] = args.load_start
     result["scaling"] = _scaling(rows)
@@ -202,9 +224,16 @@ def _scaling(rows):
         return {}
     lo, hi = rows[0], rows[-1]
     out = {}
-    for key in ("force_fused_numba_s", "force_fused_numba_1thread_s", "tangent_fused_numba_s",
-                "tangent_fused_numba_1thread_s", "force_skfem_s", "tangent_skfem_s",
-                "force_fused_numba_1thread_s_cpu", "tangent_fused_numba_1thread_s_cpu"):
+    for key in (
+        "force_fused_numba_s",
+        "force_fused_numba_1thread_s",
+        "tangent_fused_numba_s",
+        "tangent_fused_numba_1thread_s",
+        "force_skfem_s",
+        "tangent_skfem_s",
+        "force_fused_numba_1thread_s_cpu",
+        "tangent_fused_numba_1thread_s_cpu",
+    ):
         out[key] = (hi[key] / hi["elements"]) / (lo[key] / lo["elements"])
     return out
 
@@ -222,6 +251,7 @@ def _targets(rows):
 
 def chart(result, path):
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -229,25 +259,26 @@ def chart(result, path):
     E = [r["elements"] for r in rows]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     series = {
-        "force": [("force_fused_numba_s", f"fused numba ({rows[0]['threads']} threads)", "C0", "-"),
-                  ("force_fused_numba_1thread_s", "fused numba (1 thread)", "C0", ":"),
-                  ("force_fused_numba_1thread_s_cpu", "fused numba (1 thread), CPU time", "0.5",
-                   "-."),
-                  ("force_fused_numba_warm_s", "fused numba, warm-started SVD", "C0", "--"),
-                  ("force_fused_numpy_s", "fused numpy", "C1", "-"),
-                  ("force_skfem_s", "skfem LinearForm (+ material)", "C3", "-"),
-                  ("force_skfem_asm_s", "skfem LinearForm (asm only)", "C3", ":")],
-        "tangent": [("tangent_fused_numba_s", f"fused numba ({rows[0]['threads']} threads)", "C0",
-                     "-"),
-                    ("tangent_fused_numba_1thread_s", "fused numba (1 thread)", "C0", ":"),
-                    ("tangent_fused_numba_1thread_s_cpu", "fused numba (1 thread), CPU time",
-                     "0.5", "-."),
-                    ("tangent_fused_numpy_s", "fused numpy", "C1", "-"),
-                    ("tangent_skfem_s", "skfem BilinearForm (+ material)", "C3", "-"),
-                    ("tangent_skfem_asm_s", "skfem BilinearForm (asm only)", "C3", ":")],
+        "force": [
+            ("force_fused_numba_s", f"fused numba ({rows[0]['threads']} threads)", "C0", "-"),
+            ("force_fused_numba_1thread_s", "fused numba (1 thread)", "C0", ":"),
+            ("force_fused_numba_1thread_s_cpu", "fused numba (1 thread), CPU time", "0.5", "-."),
+            ("force_fused_numba_warm_s", "fused numba, warm-started SVD", "C0", "--"),
+            ("force_fused_numpy_s", "fused numpy", "C1", "-"),
+            ("force_skfem_s", "skfem LinearForm (+ material)", "C3", "-"),
+            ("force_skfem_asm_s", "skfem LinearForm (asm only)", "C3", ":"),
+        ],
+        "tangent": [
+            ("tangent_fused_numba_s", f"fused numba ({rows[0]['threads']} threads)", "C0", "-"),
+            ("tangent_fused_numba_1thread_s", "fused numba (1 thread)", "C0", ":"),
+            ("tangent_fused_numba_1thread_s_cpu", "fused numba (1 thread), CPU time", "0.5", "-."),
+            ("tangent_fused_numpy_s", "fused numpy", "C1", "-"),
+            ("tangent_skfem_s", "skfem BilinearForm (+ material)", "C3", "-"),
+            ("tangent_skfem_asm_s", "skfem BilinearForm (asm only)", "C3", ":"),
+        ],
     }
     titles = {"force": "force pass (Biphasic, with SVD)", "tangent": "projected tangent"}
-    for ax, (kind, lines) in zip(axes, series.items()):
+    for ax, (kind, lines) in zip(axes, series.items(), strict=True):
         for key, label, color, style in lines:
             ax.loglog(E, [r[key] for r in rows], style, color=color, marker="o", label=label)
         ax.set_xlabel("tets")
@@ -256,9 +287,11 @@ def chart(result, path):
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
     load = result["machine"]
-    fig.suptitle(f"skinsim fused P1 assembler vs scikit-fem — {load['cpus']} cores, load average "
-                 f"{load['load_average_start'][0]:.1f} → {load['load_average_end'][0]:.1f}",
-                 fontsize=10)
+    fig.suptitle(
+        f"skinsim fused P1 assembler vs scikit-fem — {load['cpus']} cores, load average "
+        f"{load['load_average_start'][0]:.1f} → {load['load_average_end'][0]:.1f}",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -273,8 +306,7 @@ def main(argv=None):
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "assembly_bench.json").write_text(json.dumps(result, indent=2) + "\n")
     chart(result, args.out / "assembly_bench.png")
-    print(json.dumps({"scaling": result["scaling"], "targets_at_50k": result["targets_at_50k"]},
-                     indent=2))
+    print(json.dumps({"scaling": result["scaling"], "targets_at_50k": result["targets_at_50k"]}, indent=2))
     print(f"wrote {args.out / 'assembly_bench.json'} and {args.out / 'assembly_bench.png'}")
 
 

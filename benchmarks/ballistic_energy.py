@@ -41,10 +41,10 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-SIZE = 0.1          # m, edge of the cube
-CELLS = 3           # cells per edge (6 tets per cell)
-SHIFT = 0.02        # m, how far the plate slides the block
-DURATION = 0.05     # s, length of the slide
+SIZE = 0.1  # m, edge of the cube
+CELLS = 3  # cells per edge (6 tets per cell)
+SHIFT = 0.02  # m, how far the plate slides the block
+DURATION = 0.05  # s, length of the slide
 FPS = 24.0
 YOUNGS_MODULUS = 2e4
 POISSON_RATIO = 0.3
@@ -78,8 +78,15 @@ def wobbling_block(tau: float, goal_stiffness: float = 0.0):
 
     animation = Procedural(positions, rest_positions=X, velocity=velocities, duration=DURATION)
     material = mat.Biphasic(youngs_modulus=YOUNGS_MODULUS, poisson_ratio=POISSON_RATIO)
-    return FleshModel(points=X, tets=tets, materials=material, animation=animation, kinematic=base, tau=tau,
-                      goal_stiffness=goal_stiffness)
+    return FleshModel(
+        points=X,
+        tets=tets,
+        materials=material,
+        animation=animation,
+        kinematic=base,
+        tau=tau,
+        goal_stiffness=goal_stiffness,
+    )
 
 
 def lowest_frequency(model) -> float:
@@ -121,10 +128,16 @@ def energy_run(model, integrator: str, frames: int, goal: float = 0.0, dt_max: f
         dt_max_seen.append(fr.stats["flesh"]["dt_max"])
         recording_stable_dt.t = fr.t
     after = [(c, r) for (ta, c, r) in limits if ta >= DURATION + 1.0 / FPS - 1e-9]
-    return {"t": t, "energy": energy, "substeps": substeps, "dt_min": dt_min, "dt_max": dt_max_seen,
-            "strain_rate_limited_share_after_hold": float(np.mean([r < c for c, r in after])) if after else None,
-            "cfl_bound_after_hold": [float(min(c for c, _ in after)), float(max(c for c, _ in after))] if after
-            else None, "wall_seconds": time.perf_counter() - t0}
+    return {
+        "t": t,
+        "energy": energy,
+        "substeps": substeps,
+        "dt_min": dt_min,
+        "dt_max": dt_max_seen,
+        "strain_rate_limited_share_after_hold": float(np.mean([r < c for c, r in after])) if after else None,
+        "cfl_bound_after_hold": [float(min(c for c, _ in after)), float(max(c for c, _ in after))] if after else None,
+        "wall_seconds": time.perf_counter() - t0,
+    }
 
 
 def figure(result: dict, path: Path) -> None:
@@ -134,8 +147,11 @@ def figure(result: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     styles = {"hybrid": ("tab:blue", "-"), "implicit": ("tab:red", "-"), "goal springs": ("tab:green", "-")}
-    labels = {"hybrid": "hybrid (retargeted rest)", "implicit": "implicit, dt = 1 frame",
-              "goal springs": "goal springs (k = ω²), no retargeting"}
+    labels = {
+        "hybrid": "hybrid (retargeted rest)",
+        "implicit": "implicit, dt = 1 frame",
+        "goal springs": "goal springs (k = ω²), no retargeting",
+    }
     fig, ax = plt.subplots(figsize=(7.5, 5.0), dpi=80)
     P, t_hold = result["period"], result["t_hold"]
     for name, run in result["runs"].items():
@@ -143,8 +159,16 @@ def figure(result: dict, path: Path) -> None:
         e = np.asarray(run["normalised_energy"])
         keep = t >= t_hold - 1e-9
         color, ls = styles[name]
-        ax.semilogy((t[keep] - t_hold) / P, np.maximum(e[keep], 1e-30), ls, color=color, lw=1.6,
-                    marker="o", ms=2.5, label=f"{labels[name]}: {run['retained_10_periods']:.3g}")
+        ax.semilogy(
+            (t[keep] - t_hold) / P,
+            np.maximum(e[keep], 1e-30),
+            ls,
+            color=color,
+            lw=1.6,
+            marker="o",
+            ms=2.5,
+            label=f"{labels[name]}: {run['retained_10_periods']:.3g}",
+        )
         k = result["frame_10_periods"] - 1  # the frame the retained fraction is read at
         ax.plot([(t[k] - t_hold) / P], [e[k]], "o", color=color, ms=7, mfc="none", mew=1.5)
     ax.axvline(10.0, color="k", lw=0.8, ls="--")
@@ -178,20 +202,22 @@ def main(argv=None) -> int:
     period = 2 * np.pi / omega
     t_hold = DURATION + 1.0 / FPS
     frames = int(np.ceil((t_hold + args.periods * period) * FPS))
-    frames_10 = int(np.ceil((t_hold + 10 * period) * FPS))   # the test's run length
+    frames_10 = int(np.ceil((t_hold + 10 * period) * FPS))  # the test's run length
     runs = {
         "hybrid": energy_run(wobbling_block(tau=0.0), "hybrid", frames),
         "implicit": energy_run(wobbling_block(tau=0.0), "implicit", frames),
-        "goal springs": energy_run(wobbling_block(tau=np.inf, goal_stiffness=omega ** 2), "hybrid", frames,
-                                   goal=omega ** 2),
+        "goal springs": energy_run(
+            wobbling_block(tau=np.inf, goal_stiffness=omega**2), "hybrid", frames, goal=omega**2
+        ),
     }
     # Where the losses come from (JSON only, not drawn): the hybrid at a constant substep (dt_max below
     # every adaptive step, so each frame is split into equal substeps), and the same goal springs
     # integrated explicitly (symplectic Euler, no numerical damping of the springs).
     diagnostics = {
         "hybrid, constant substep": energy_run(wobbling_block(tau=0.0), "hybrid", frames_10, dt_max=CONSTANT_DT),
-        "goal springs, explicit": energy_run(wobbling_block(tau=np.inf, goal_stiffness=omega ** 2), "explicit",
-                                             frames_10, goal=omega ** 2),
+        "goal springs, explicit": energy_run(
+            wobbling_block(tau=np.inf, goal_stiffness=omega**2), "explicit", frames_10, goal=omega**2
+        ),
     }
     for name, run in list(runs.items()) + list(diagnostics.items()):
         t, e = np.asarray(run["t"]), np.asarray(run["energy"])
@@ -203,26 +229,48 @@ def main(argv=None) -> int:
         run["mean_substeps_per_frame"] = float(np.mean(run["substeps"]))
         hold = slice(i, None)
         run["dt_range_after_hold"] = [float(min(run["dt_min"][hold])), float(max(run["dt_max"][hold]))]
-        print(f"{name:>24}: energy at the hold {e[i]:.4g} J, retained after 10 periods "
-              f"{run['retained_10_periods']:.3g} (at the last frame: {run['retained_end']:.3g}), "
-              f"{run['mean_substeps_per_frame']:.1f} substeps per frame, substeps after the hold "
-              f"{run['dt_range_after_hold'][0]:.3g}..{run['dt_range_after_hold'][1]:.3g} s"
-              + (f" ({100 * run['strain_rate_limited_share_after_hold']:.0f}% strain-rate limited, CFL bound "
-                 f"{run['cfl_bound_after_hold'][0]:.3g}..{run['cfl_bound_after_hold'][1]:.3g} s)"
-                 if run["strain_rate_limited_share_after_hold"] is not None else "") + ", "
-              f"{run['wall_seconds']:.1f} s", flush=True)
+        print(
+            f"{name:>24}: energy at the hold {e[i]:.4g} J, retained after 10 periods "
+            f"{run['retained_10_periods']:.3g} (at the last frame: {run['retained_end']:.3g}), "
+            f"{run['mean_substeps_per_frame']:.1f} substeps per frame, substeps after the hold "
+            f"{run['dt_range_after_hold'][0]:.3g}..{run['dt_range_after_hold'][1]:.3g} s"
+            + (
+                f" ({100 * run['strain_rate_limited_share_after_hold']:.0f}% strain-rate limited, CFL bound "
+                f"{run['cfl_bound_after_hold'][0]:.3g}..{run['cfl_bound_after_hold'][1]:.3g} s)"
+                if run["strain_rate_limited_share_after_hold"] is not None
+                else ""
+            )
+            + ", "
+            f"{run['wall_seconds']:.1f} s",
+            flush=True,
+        )
     result = {
         "benchmark": "ballistic_energy",
-        "scene": {"size_m": SIZE, "cells": CELLS, "tets": 6 * CELLS ** 3, "shift_m": SHIFT,
-                  "slide_seconds": DURATION, "youngs_modulus_pa": YOUNGS_MODULUS,
-                  "poisson_ratio": POISSON_RATIO, "tau_s": 0.0, "damping": 0.0, "fps": FPS},
-        "omega_rad_s": omega, "period": period, "t_hold": t_hold, "frames": frames,
-        "frame_10_periods": frames_10, "backward_euler_energy_factor_per_frame":
-            1.0 / (1.0 + (omega / FPS) ** 2),
-        "load_average": os.getloadavg(), "runs": runs, "diagnostics": diagnostics,
+        "scene": {
+            "size_m": SIZE,
+            "cells": CELLS,
+            "tets": 6 * CELLS**3,
+            "shift_m": SHIFT,
+            "slide_seconds": DURATION,
+            "youngs_modulus_pa": YOUNGS_MODULUS,
+            "poisson_ratio": POISSON_RATIO,
+            "tau_s": 0.0,
+            "damping": 0.0,
+            "fps": FPS,
+        },
+        "omega_rad_s": omega,
+        "period": period,
+        "t_hold": t_hold,
+        "frames": frames,
+        "frame_10_periods": frames_10,
+        "backward_euler_energy_factor_per_frame": 1.0 / (1.0 + (omega / FPS) ** 2),
+        "load_average": os.getloadavg(),
+        "runs": runs,
+        "diagnostics": diagnostics,
     }
-    print(f"lowest mode: ω = {omega:.4g} rad/s, period {1e3 * period:.1f} ms, ω dt = {omega / FPS:.3f} at "
-          f"the frame rate")
+    print(
+        f"lowest mode: ω = {omega:.4g} rad/s, period {1e3 * period:.1f} ms, ω dt = {omega / FPS:.3f} at the frame rate"
+    )
     with open(out / "ballistic_energy.json", "w") as fh:
         json.dump(result, fh, indent=1)
     figure(result, png)

@@ -9,7 +9,8 @@ at ~10k, ~50k and ~200k tets (``--quick``: 10k only), with the ``jiggle_limb`` t
 (``Biphasic``, E = 3e4 Pa, ν = 0.4, stiffening 10), its two-bone ``Rig`` and a kinematic bone core
 (nodes within 2 cm of the axis). The state is taken mid-swing: the bones at t* = 0.55 × motion_time
 (the limb's tip at ~2 m/s), the flesh lagging them smoothly by up to 2 ms of the motion (nothing at the
-bone core, all of it at the surface; strains of a few percent), the rest retargeted (τ = 0). From there ``--repeats`` hybrid substeps are run one after
+bone core, all of it at the surface; strains of a few percent), the rest retargeted (τ = 0). From there
+``--repeats`` hybrid substeps are run one after
 another (``stable_dt`` then ``integrators.hybrid.step``, as the frame loop does) and their positions
 are the inputs of every other measurement, so the SVD warm start sees per-substep changes as in a run.
 
@@ -64,12 +65,17 @@ import numpy as np
 SIZES = {"10k": (30, 8, 8), "50k": (50, 13, 13), "200k": (80, 20, 20)}
 LIMB_SIZE = (0.5, 0.12, 0.12)
 BONE_RADIUS = 0.02
-LAG = 0.002         # s, how far the outer flesh lags the bones in the benchmark state
+LAG = 0.002  # s, how far the outer flesh lags the bones in the benchmark state
 FRAME = 1.0 / 24.0  # s, the implicit step
 TAU_GUARDED = 0.05  # s, the partial-blend τ whose energy-guarded retarget is timed too
 
-TARGETS = {"force_ms_at_50k": 5.0, "force_speedup_at_50k": 25.0, "tangent_s_at_50k": 0.2,
-           "tangent_speedup_at_50k": 10.0, "max_growth_exponent": 1.1}
+TARGETS = {
+    "force_ms_at_50k": 5.0,
+    "force_speedup_at_50k": 25.0,
+    "tangent_s_at_50k": 0.2,
+    "tangent_speedup_at_50k": 10.0,
+    "max_growth_exponent": 1.1,
+}
 
 
 def _load() -> list:
@@ -85,13 +91,24 @@ def limb_model(divisions, tau=None):
     p = jiggle_limb.Params()
     mesh = box_tets(size=LIMB_SIZE, divisions=divisions, origin=tuple(-0.5 * s for s in LIMB_SIZE))
     X = mesh.p
-    material = jiggle_limb.MATERIALS[p.material](youngs_modulus=p.youngs_modulus, poisson_ratio=p.poisson_ratio,
-                                                 density=p.density, stiffening=p.stiffening,
-                                                 stretch_threshold=p.stretch_threshold)
+    material = jiggle_limb.MATERIALS[p.material](
+        youngs_modulus=p.youngs_modulus,
+        poisson_ratio=p.poisson_ratio,
+        density=p.density,
+        stiffening=p.stiffening,
+        stretch_threshold=p.stretch_threshold,
+    )
     kinematic = np.hypot(X[1], X[2]) <= BONE_RADIUS + 1e-9
-    model = FleshModel(points=X, tets=mesh.t, materials=material, animation=jiggle_limb.rig(X, p),
-                       kinematic=kinematic, tau=p.tau if tau is None else tau, damping_alpha=p.damping_alpha,
-                       damping_beta=p.damping_beta)
+    model = FleshModel(
+        points=X,
+        tets=mesh.t,
+        materials=material,
+        animation=jiggle_limb.rig(X, p),
+        kinematic=kinematic,
+        tau=p.tau if tau is None else tau,
+        damping_alpha=p.damping_alpha,
+        damping_beta=p.damping_beta,
+    )
     return model, mesh, material, p
 
 
@@ -137,24 +154,42 @@ class SizeBench:
         self.build_s = time.perf_counter() - t0
         model, material = self.model, self.material
         self.asm = model.assembler
-        print(f"{label}: {model.n_elements} tets, {model.n_points} nodes ({int(model.kinematic.sum())} kinematic), "
-              f"backend {self.asm.backend}, {self.asm.nthreads} threads; load {self.load_before}", flush=True)
+        print(
+            f"{label}: {model.n_elements} tets, {model.n_points} nodes ({int(model.kinematic.sum())} kinematic), "
+            f"backend {self.asm.backend}, {self.asm.nthreads} threads; load {self.load_before}",
+            flush=True,
+        )
         self.state = lagging_state(model, 0.55 * p.motion_time)
         self.spare = self.state.copy()
         for _ in range(2):  # compile and warm
             dt, info = model.stable_dt(self.state.x, self.state.v, self.state.rest)
-            hybrid.step(model, self.state, self.spare, model.control(self.state.t + dt), dt,
-                        elastic_force=info["elastic_force"])
+            hybrid.step(
+                model, self.state, self.spare, model.control(self.state.t + dt), dt, elastic_force=info["elastic_force"]
+            )
             self.state, self.spare = self.spare, self.state
         self.states, self.dts, self.limits = [], [], []
-        self.samples = {k: [] for k in ("step_size", "step", "set_rest", "retarget", "retarget_guarded",
-                                        "force_fused", "force_skfem",
-                                        "tangent_fused", "tangent_skfem", "newton", "newton_solve")}
+        self.samples = {
+            k: []
+            for k in (
+                "step_size",
+                "step",
+                "set_rest",
+                "retarget",
+                "retarget_guarded",
+                "force_fused",
+                "force_skfem",
+                "tangent_fused",
+                "tangent_skfem",
+                "newton",
+                "newton_solve",
+            )
+        }
         self.basis = None
         self.model_tau = None
         self._skfem_force = lambda x: assemble_force(self.basis, material.stress(deformation_gradient(self.basis, x)))
         self._skfem_tangent = lambda x: assemble_tangent(
-            self.basis, material.tangent(deformation_gradient(self.basis, x), project=True))
+            self.basis, material.tangent(deformation_gradient(self.basis, x), project=True)
+        )
         self._MeshTet1, self._tet_basis = MeshTet1, tet_basis
 
     # -- one sample of each measurement ------------------------------------------------------------
@@ -184,13 +219,15 @@ class SizeBench:
             self.model_tau = limb_model(SIZES[self.label], tau=TAU_GUARDED)[0]
         lagging = 0.5 * (s.rest + self.model_tau.rest0)
         self.samples["retarget_guarded"].append(
-            _timed(self.model_tau.retarget, lagging, control, self.dts[j], s_next.x)[0])
+            _timed(self.model_tau.retarget, lagging, control, self.dts[j], s_next.x)[0]
+        )
 
     def _prepare_assembly(self):
         if self.basis is None:
             rest = self.states[0].rest
-            self.basis = self._tet_basis(self._MeshTet1(self.model.points, self.model.tets, sort_t=False,
-                                                        validate=False), rest, intorder=1)
+            self.basis = self._tet_basis(
+                self._MeshTet1(self.model.points, self.model.tets, sort_t=False, validate=False), rest, intorder=1
+            )
             self.asm.set_rest(rest)
             self.asm.force(self.states[0].x), self._skfem_force(self.states[0].x)  # warm
         self.asm.set_rest(self.states[0].rest)
@@ -214,8 +251,9 @@ class SizeBench:
 
     def tangent(self, j: int):
         self._prepare_assembly()
-        K, K_skfem = self._pair(j, lambda x: self.asm.tangent(x, project=True), self._skfem_tangent,
-                                ("tangent_fused", "tangent_skfem"))
+        K, K_skfem = self._pair(
+            j, lambda x: self.asm.tangent(x, project=True), self._skfem_tangent, ("tangent_fused", "tangent_skfem")
+        )
         if j == 0:
             self.tangent_difference = float(abs(K - K_skfem).max() / abs(K_skfem).max())
 
@@ -237,8 +275,9 @@ class SizeBench:
         try:
             s = self.states[0]
             out = s.copy()
-            t, _ = _timed(lambda: implicit.step(self.model, s, out, self.model.control(s.t + FRAME), FRAME,
-                                                   settings=settings))
+            t, _ = _timed(
+                lambda: implicit.step(self.model, s, out, self.model.control(s.t + FRAME), FRAME, settings=settings)
+            )
         finally:
             implicit._solve = original
         if not warm:
@@ -252,9 +291,15 @@ class SizeBench:
         H, rhs, st = self._system
         diag = H.diagonal()
         count = [0]
-        spla.cg(H, rhs, rtol=st.cg_rtol, atol=0.0, maxiter=st.cg_maxiter,
-                M=spla.LinearOperator(H.shape, matvec=lambda r: r / diag),
-                callback=lambda _: count.__setitem__(0, count[0] + 1))
+        spla.cg(
+            H,
+            rhs,
+            rtol=st.cg_rtol,
+            atol=0.0,
+            maxiter=st.cg_maxiter,
+            M=spla.LinearOperator(H.shape, matvec=lambda r: r / diag),
+            callback=lambda _: count.__setitem__(0, count[0] + 1),
+        )
         del self._system
         return count[0]
 
@@ -262,28 +307,52 @@ class SizeBench:
         from skinsim.integrators import implicit
 
         m = {k: v for k, v in self.samples.items()}
-        pair = lambda a, b: _median([y / x for x, y in zip(m[a], m[b])])
+        pair = lambda a, b: _median([y / x for x, y in zip(m[a], m[b], strict=True)])
         cg = self.cg_iterations()
         return {
-            "label": self.label, "tets": self.model.n_elements, "nodes": self.model.n_points,
-            "kinematic_nodes": int(self.model.kinematic.sum()), "divisions": SIZES[self.label],
-            "build_seconds": self.build_s, "substep_dt_s": self.dts, "dt_limits": self.limits,
-            "force": {"fused_s": _median(m["force_fused"]), "skfem_s": _median(m["force_skfem"]),
-                      "speedup": pair("force_fused", "force_skfem"), "max_rel_difference": self.force_difference,
-                      "fused_samples_s": m["force_fused"], "skfem_samples_s": m["force_skfem"]},
-            "tangent": {"fused_s": _median(m["tangent_fused"]), "skfem_s": _median(m["tangent_skfem"]),
-                        "speedup": pair("tangent_fused", "tangent_skfem"),
-                        "max_rel_difference": self.tangent_difference,
-                        "fused_samples_s": m["tangent_fused"], "skfem_samples_s": m["tangent_skfem"]},
-            "hybrid": {"step_size_s": _median(m["step_size"]), "step_s": _median(m["step"]),
-                       "substep_s": _median([a + b for a, b in zip(m["step_size"], m["step"])]),
-                       "set_rest_s": _median(m["set_rest"]), "retarget_s": _median(m["retarget"]),
-                       "retarget_guarded_s": _median(m["retarget_guarded"]), "tau_guarded": TAU_GUARDED},
-            "implicit_newton_iteration": {"dt": FRAME, "iteration_s": _median(m["newton"]),
-                                          "linear_solve_s": _median(m["newton_solve"]), "cg_iterations": cg,
-                                          "cg_maxiter": implicit.NewtonSettings().cg_maxiter,
-                                          "samples_s": m["newton"]},
-            "load_before": self.load_before, "load_after": _load(),
+            "label": self.label,
+            "tets": self.model.n_elements,
+            "nodes": self.model.n_points,
+            "kinematic_nodes": int(self.model.kinematic.sum()),
+            "divisions": SIZES[self.label],
+            "build_seconds": self.build_s,
+            "substep_dt_s": self.dts,
+            "dt_limits": self.limits,
+            "force": {
+                "fused_s": _median(m["force_fused"]),
+                "skfem_s": _median(m["force_skfem"]),
+                "speedup": pair("force_fused", "force_skfem"),
+                "max_rel_difference": self.force_difference,
+                "fused_samples_s": m["force_fused"],
+                "skfem_samples_s": m["force_skfem"],
+            },
+            "tangent": {
+                "fused_s": _median(m["tangent_fused"]),
+                "skfem_s": _median(m["tangent_skfem"]),
+                "speedup": pair("tangent_fused", "tangent_skfem"),
+                "max_rel_difference": self.tangent_difference,
+                "fused_samples_s": m["tangent_fused"],
+                "skfem_samples_s": m["tangent_skfem"],
+            },
+            "hybrid": {
+                "step_size_s": _median(m["step_size"]),
+                "step_s": _median(m["step"]),
+                "substep_s": _median([a + b for a, b in zip(m["step_size"], m["step"], strict=True)]),
+                "set_rest_s": _median(m["set_rest"]),
+                "retarget_s": _median(m["retarget"]),
+                "retarget_guarded_s": _median(m["retarget_guarded"]),
+                "tau_guarded": TAU_GUARDED,
+            },
+            "implicit_newton_iteration": {
+                "dt": FRAME,
+                "iteration_s": _median(m["newton"]),
+                "linear_solve_s": _median(m["newton_solve"]),
+                "cg_iterations": cg,
+                "cg_maxiter": implicit.NewtonSettings().cg_maxiter,
+                "samples_s": m["newton"],
+            },
+            "load_before": self.load_before,
+            "load_after": _load(),
         }
 
 
@@ -291,10 +360,12 @@ def bench_sizes(labels: list, repeats: int) -> list:
     """Every measurement round-robin over the sizes (sample j of every size, then sample j + 1), so a
     change of the machine's load hits all sizes alike and the growth exponents stay meaningful."""
     benches = [SizeBench(label) for label in labels]
-    stages = [("hybrid substeps", lambda b, j: b.substep()),
-              ("rest pass and retarget", lambda b, j: b.rest_and_retarget(j)),
-              ("force pass, fused vs skfem", lambda b, j: b.force(j)),
-              ("tangent, fused vs skfem", lambda b, j: b.tangent(j))]
+    stages = [
+        ("hybrid substeps", lambda b, j: b.substep()),
+        ("rest pass and retarget", lambda b, j: b.rest_and_retarget(j)),
+        ("force pass, fused vs skfem", lambda b, j: b.force(j)),
+        ("tangent, fused vs skfem", lambda b, j: b.tangent(j)),
+    ]
     for name, fn in stages:
         for j in range(repeats):
             for b in benches:
@@ -302,18 +373,21 @@ def bench_sizes(labels: list, repeats: int) -> list:
         print(f"  {name}: done, load {_load()}", flush=True)
     for b in benches:
         b.newton(warm=True)
-    for j in range(repeats):
+    for _ in range(repeats):
         for b in benches:
             b.newton()
     print(f"  implicit Newton iterations: done, load {_load()}", flush=True)
     results = [b.result() for b in benches]
     for r in results:
         f, k, h, n = r["force"], r["tangent"], r["hybrid"], r["implicit_newton_iteration"]
-        print(f"  {r['label']}: force fused {1e3 * f['fused_s']:.2f} ms, skfem {1e3 * f['skfem_s']:.1f} ms, "
-              f"×{f['speedup']:.1f}; tangent fused {k['fused_s']:.3f} s, skfem {k['skfem_s']:.2f} s, "
-              f"×{k['speedup']:.1f}; substep {1e3 * h['substep_s']:.1f} ms (stable_dt {1e3 * h['step_size_s']:.1f}, "
-              f"step {1e3 * h['step_s']:.1f}); Newton iteration {n['iteration_s']:.2f} s "
-              f"({n['cg_iterations']} CG iterations)", flush=True)
+        print(
+            f"  {r['label']}: force fused {1e3 * f['fused_s']:.2f} ms, skfem {1e3 * f['skfem_s']:.1f} ms, "
+            f"×{f['speedup']:.1f}; tangent fused {k['fused_s']:.3f} s, skfem {k['skfem_s']:.2f} s, "
+            f"×{k['speedup']:.1f}; substep {1e3 * h['substep_s']:.1f} ms (stable_dt {1e3 * h['step_size_s']:.1f}, "
+            f"step {1e3 * h['step_s']:.1f}); Newton iteration {n['iteration_s']:.2f} s "
+            f"({n['cg_iterations']} CG iterations)",
+            flush=True,
+        )
     return results
 
 
@@ -342,18 +416,33 @@ def bench_limb(resolution: str, integrator: str, frames: int) -> dict:
         last = now
         substeps.append(fr.stats["flesh"]["substeps"])
         newton.append(fr.stats["flesh"].get("newton_iterations", 0))
-    out = {"resolution": resolution, "integrator": integrator, "tets": model.n_elements, "frames": frames,
-           "seconds_per_frame_mean": float(np.mean(walls)), "seconds_per_frame_median": _median(walls),
-           "seconds_total": float(np.sum(walls)), "substeps_per_frame": float(np.mean(substeps)),
-           "ms_per_substep": 1e3 * float(np.sum(walls)) / max(1, sum(substeps)),
-           "strain_rate_limited_share": float(np.mean(limits)) if limits else None,
-           "newton_iterations_per_frame": float(np.mean(newton)), "wall_per_frame_s": walls,
-           "load_before": load_before, "load_after": _load()}
-    print(f"jiggle_limb {resolution} ({out['tets']} tets), {integrator}: {out['seconds_per_frame_mean']:.3f} s per "
-          f"frame (median {out['seconds_per_frame_median']:.3f}), {out['substeps_per_frame']:.0f} substeps per frame"
-          + (f", {100 * out['strain_rate_limited_share']:.0f}% strain-rate limited" if limits else
-             f", {out['newton_iterations_per_frame']:.1f} Newton iterations per frame")
-          + f"; load {out['load_after']}", flush=True)
+    out = {
+        "resolution": resolution,
+        "integrator": integrator,
+        "tets": model.n_elements,
+        "frames": frames,
+        "seconds_per_frame_mean": float(np.mean(walls)),
+        "seconds_per_frame_median": _median(walls),
+        "seconds_total": float(np.sum(walls)),
+        "substeps_per_frame": float(np.mean(substeps)),
+        "ms_per_substep": 1e3 * float(np.sum(walls)) / max(1, sum(substeps)),
+        "strain_rate_limited_share": float(np.mean(limits)) if limits else None,
+        "newton_iterations_per_frame": float(np.mean(newton)),
+        "wall_per_frame_s": walls,
+        "load_before": load_before,
+        "load_after": _load(),
+    }
+    print(
+        f"jiggle_limb {resolution} ({out['tets']} tets), {integrator}: {out['seconds_per_frame_mean']:.3f} s per "
+        f"frame (median {out['seconds_per_frame_median']:.3f}), {out['substeps_per_frame']:.0f} substeps per frame"
+        + (
+            f", {100 * out['strain_rate_limited_share']:.0f}% strain-rate limited"
+            if limits
+            else f", {out['newton_iterations_per_frame']:.1f} Newton iterations per frame"
+        )
+        + f"; load {out['load_after']}",
+        flush=True,
+    )
     return out
 
 
@@ -382,9 +471,14 @@ def chart(results: list, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    styles = {"force, fused": ("tab:blue", "-o"), "force, skfem LinearForm": ("tab:blue", "--o"),
-              "tangent, fused": ("tab:orange", "-s"), "tangent, skfem BilinearForm": ("tab:orange", "--s"),
-              "hybrid substep": ("tab:green", "-^"), "implicit Newton iteration": ("tab:red", "-v")}
+    styles = {
+        "force, fused": ("tab:blue", "-o"),
+        "force, skfem LinearForm": ("tab:blue", "--o"),
+        "tangent, fused": ("tab:orange", "-s"),
+        "tangent, skfem BilinearForm": ("tab:orange", "--s"),
+        "hybrid substep": ("tab:green", "-^"),
+        "implicit Newton iteration": ("tab:red", "-v"),
+    }
     fig, ax = plt.subplots(figsize=(7.5, 5.0), dpi=80)
     E = np.array([r["tets"] for r in results], float)
     for name, pick in MEASURES.items():
@@ -392,8 +486,14 @@ def chart(results: list, path: Path) -> None:
         ax.loglog(E, [pick(r) for r in results], style, color=color, ms=5, lw=1.4, label=name)
     if E.size > 1:
         ref = np.array([E.min(), E.max()])
-        ax.loglog(ref, 2e-2 * ref / ref[0] * results[0]["force"]["fused_s"] / 2e-2, ":", color="0.5", lw=1,
-                  label="linear growth (from fused force at 10k)")
+        ax.loglog(
+            ref,
+            2e-2 * ref / ref[0] * results[0]["force"]["fused_s"] / 2e-2,
+            ":",
+            color="0.5",
+            lw=1,
+            label="linear growth (from fused force at 10k)",
+        )
     near = min(results, key=lambda r: abs(np.log(r["tets"] / 5e4)))
     ax.plot([near["tets"]], [TARGETS["force_ms_at_50k"] * 1e-3], "*", color="tab:blue", ms=11, mfc="none")
     ax.plot([near["tets"]], [TARGETS["tangent_s_at_50k"]], "*", color="tab:orange", ms=11, mfc="none")
@@ -412,23 +512,38 @@ def table(results: list, limbs: list, exponents: dict) -> str:
     rows = [("tets", [f"{r['tets']:,}" for r in results], "")]
     rows += [
         ("force, fused (ms)", [f"{1e3 * r['force']['fused_s']:.2f}" for r in results], exponents["force, fused"]),
-        ("force, skfem LinearForm (ms)", [f"{1e3 * r['force']['skfem_s']:.1f}" for r in results],
-         exponents["force, skfem LinearForm"]),
+        (
+            "force, skfem LinearForm (ms)",
+            [f"{1e3 * r['force']['skfem_s']:.1f}" for r in results],
+            exponents["force, skfem LinearForm"],
+        ),
         ("  speedup (paired median)", [f"{r['force']['speedup']:.1f}×" for r in results], ""),
         ("tangent, fused (s)", [f"{r['tangent']['fused_s']:.3f}" for r in results], exponents["tangent, fused"]),
-        ("tangent, skfem BilinearForm (s)", [f"{r['tangent']['skfem_s']:.2f}" for r in results],
-         exponents["tangent, skfem BilinearForm"]),
+        (
+            "tangent, skfem BilinearForm (s)",
+            [f"{r['tangent']['skfem_s']:.2f}" for r in results],
+            exponents["tangent, skfem BilinearForm"],
+        ),
         ("  speedup (paired median)", [f"{r['tangent']['speedup']:.1f}×" for r in results], ""),
-        ("hybrid substep (ms)", [f"{1e3 * r['hybrid']['substep_s']:.1f}" for r in results],
-         exponents["hybrid substep"]),
+        (
+            "hybrid substep (ms)",
+            [f"{1e3 * r['hybrid']['substep_s']:.1f}" for r in results],
+            exponents["hybrid substep"],
+        ),
         ("  stable_dt (ms)", [f"{1e3 * r['hybrid']['step_size_s']:.1f}" for r in results], ""),
         ("  hybrid.step (ms)", [f"{1e3 * r['hybrid']['step_s']:.1f}" for r in results], ""),
         ("  set_rest, one call (ms)", [f"{1e3 * r['hybrid']['set_rest_s']:.2f}" for r in results], ""),
         ("  retarget, τ = 0 (ms)", [f"{1e3 * r['hybrid']['retarget_s']:.2f}" for r in results], ""),
-        ("  retarget, τ = 50 ms, guarded (ms)", [f"{1e3 * r['hybrid']['retarget_guarded_s']:.1f}" for r in results],
-         ""),
-        ("implicit Newton iteration (s)", [f"{r['implicit_newton_iteration']['iteration_s']:.2f}" for r in results],
-         exponents["implicit Newton iteration"]),
+        (
+            "  retarget, τ = 50 ms, guarded (ms)",
+            [f"{1e3 * r['hybrid']['retarget_guarded_s']:.1f}" for r in results],
+            "",
+        ),
+        (
+            "implicit Newton iteration (s)",
+            [f"{r['implicit_newton_iteration']['iteration_s']:.2f}" for r in results],
+            exponents["implicit Newton iteration"],
+        ),
         ("  of which CG solve (s)", [f"{r['implicit_newton_iteration']['linear_solve_s']:.2f}" for r in results], ""),
         ("  CG iterations", [f"{r['implicit_newton_iteration']['cg_iterations']}" for r in results], ""),
         ("load average (1 min) after", [f"{r['load_after'][0]:.1f}" for r in results], ""),
@@ -436,15 +551,16 @@ def table(results: list, limbs: list, exponents: dict) -> str:
     width = max(len(r[0]) for r in rows)
     lines = []
     for name, cells, exp in rows:
-        e = "" if exp == "" else ("growth exponent" if name == "tets" else
-                                  (f"{exp:.2f}" if exp is not None else "-"))
+        e = "" if exp == "" else ("growth exponent" if name == "tets" else (f"{exp:.2f}" if exp is not None else "-"))
         if name == "tets":
             e = "exponent"
         lines.append(f"{name:<{width}}  " + "  ".join(f"{c:>9}" for c in cells) + f"  {e:>8}")
     for limb in limbs:
-        lines.append(f"jiggle_limb {limb['resolution']} ({limb['tets']} tets), {limb['integrator']}: "
-                     f"{limb['seconds_per_frame_mean']:.3f} s/frame (median {limb['seconds_per_frame_median']:.3f}), "
-                     f"{limb['substeps_per_frame']:.0f} substeps/frame, {limb['ms_per_substep']:.2f} ms/substep")
+        lines.append(
+            f"jiggle_limb {limb['resolution']} ({limb['tets']} tets), {limb['integrator']}: "
+            f"{limb['seconds_per_frame_mean']:.3f} s/frame (median {limb['seconds_per_frame_median']:.3f}), "
+            f"{limb['substeps_per_frame']:.0f} substeps/frame, {limb['ms_per_substep']:.2f} ms/substep"
+        )
     return "\n".join(lines)
 
 
@@ -453,11 +569,14 @@ def verdicts(results: list, exponents: dict) -> dict:
     near = [r for r in results if r["label"] == "50k"]
     if near:
         r = near[0]
-        out["force_ms_at_50k"] = (1e3 * r["force"]["fused_s"], 1e3 * r["force"]["fused_s"] <= TARGETS["force_ms_at_50k"])
+        force_ms = 1e3 * r["force"]["fused_s"]
+        out["force_ms_at_50k"] = (force_ms, force_ms <= TARGETS["force_ms_at_50k"])
         out["force_speedup_at_50k"] = (r["force"]["speedup"], r["force"]["speedup"] >= TARGETS["force_speedup_at_50k"])
         out["tangent_s_at_50k"] = (r["tangent"]["fused_s"], r["tangent"]["fused_s"] <= TARGETS["tangent_s_at_50k"])
-        out["tangent_speedup_at_50k"] = (r["tangent"]["speedup"],
-                                         r["tangent"]["speedup"] >= TARGETS["tangent_speedup_at_50k"])
+        out["tangent_speedup_at_50k"] = (
+            r["tangent"]["speedup"],
+            r["tangent"]["speedup"] >= TARGETS["tangent_speedup_at_50k"],
+        )
     for name in ("force, fused", "tangent, fused", "hybrid substep", "implicit Newton iteration"):
         if exponents[name] is not None:
             out[f"linear growth: {name}"] = (exponents[name], exponents[name] <= TARGETS["max_growth_exponent"])
@@ -470,8 +589,7 @@ def reexec_with_blas_threads(threads, script, argv=None) -> None:
     if threads is None or os.environ.get("OPENBLAS_NUM_THREADS") == str(threads):
         return
     os.environ["OPENBLAS_NUM_THREADS"] = os.environ["OMP_NUM_THREADS"] = str(threads)
-    os.execv(sys.executable, [sys.executable, os.path.abspath(script)]
-             + list(sys.argv[1:] if argv is None else argv))
+    os.execv(sys.executable, [sys.executable, os.path.abspath(script)] + list(sys.argv[1:] if argv is None else argv))
 
 
 def main(argv=None) -> int:
@@ -482,8 +600,12 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--limb-frames", type=int, default=36, help="frames of the jiggle_limb runs (0: skip)")
     parser.add_argument("--figure", default=None, help="chart path (default: OUT/flesh_step.png)")
-    parser.add_argument("--blas-threads", type=int, default=None,
-                        help="run with OPENBLAS_NUM_THREADS/OMP_NUM_THREADS set to this (re-executes)")
+    parser.add_argument(
+        "--blas-threads",
+        type=int,
+        default=None,
+        help="run with OPENBLAS_NUM_THREADS/OMP_NUM_THREADS set to this (re-executes)",
+    )
     args = parser.parse_args(argv)
     reexec_with_blas_threads(args.blas_threads, __file__, argv)
     if args.repeats < 5:
@@ -497,12 +619,15 @@ def main(argv=None) -> int:
     import skfem
 
     load_start = _load()
-    print(f"load average at the start: {load_start} on {os.cpu_count()} cores; numba threads "
-          f"{numba.get_num_threads()}; OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}", flush=True)
+    print(
+        f"load average at the start: {load_start} on {os.cpu_count()} cores; numba threads "
+        f"{numba.get_num_threads()}; OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}",
+        flush=True,
+    )
     results = bench_sizes(sizes, args.repeats)
     limbs = []
     if args.limb_frames > 0:
-        for resolution in (["coarse"] if args.quick else ["coarse", "default"]):
+        for resolution in ["coarse"] if args.quick else ["coarse", "default"]:
             for integrator in ("hybrid", "implicit"):
                 limbs.append(bench_limb(resolution, integrator, args.limb_frames))
     exponents = {name: growth(results, pick) for name, pick in MEASURES.items()}
@@ -512,13 +637,25 @@ def main(argv=None) -> int:
     for name, v in checks.items():
         print(f"target {name}: {v['value']:.3g} -> {'met' if v['met'] else 'NOT met'}")
     report = {
-        "benchmark": "flesh_step", "repeats": args.repeats, "numba_threads": numba.get_num_threads(),
-        "cpu_count": os.cpu_count(), "load_average_start": load_start, "load_average_end": _load(),
-        "python": sys.version.split()[0], "numpy": np.__version__, "scipy": scipy.__version__,
-        "skfem": skfem.__version__, "machine": platform.machine(), "targets": TARGETS,
-        "blas_threads_env": {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS",
-                                                            "NUMBA_NUM_THREADS")},
-        "growth_exponents": exponents, "verdicts": checks, "results": results, "jiggle_limb": limbs,
+        "benchmark": "flesh_step",
+        "repeats": args.repeats,
+        "numba_threads": numba.get_num_threads(),
+        "cpu_count": os.cpu_count(),
+        "load_average_start": load_start,
+        "load_average_end": _load(),
+        "python": sys.version.split()[0],
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "skfem": skfem.__version__,
+        "machine": platform.machine(),
+        "targets": TARGETS,
+        "blas_threads_env": {
+            k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "NUMBA_NUM_THREADS")
+        },
+        "growth_exponents": exponents,
+        "verdicts": checks,
+        "results": results,
+        "jiggle_limb": limbs,
         "table": text,
     }
     with open(out / "flesh_step.json", "w") as fh:

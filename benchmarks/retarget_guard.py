@@ -85,8 +85,11 @@ class GuardBench:
         self.difference = {"numpy_vs_before": 0.0, "numba_vs_before": 0.0}
         self.scaled_back = []
         model = self.models["numba"]
-        print(f"{label}: {model.n_elements} tets, backends {[m.assembler.backend for m in self.models.values()]}, "
-              f"{model.assembler.nthreads} threads; load {self.load_before}", flush=True)
+        print(
+            f"{label}: {model.n_elements} tets, backends {[m.assembler.backend for m in self.models.values()]}, "
+            f"{model.assembler.nthreads} threads; load {self.load_before}",
+            flush=True,
+        )
         self.sample(0, record=False)  # compile and warm every path
 
     @staticmethod
@@ -94,9 +97,17 @@ class GuardBench:
         """The same limb model with the given assembler backend (``limb_model`` builds 'auto')."""
         from skinsim.model import FleshModel
 
-        return FleshModel(points=model.points, tets=model.tets, materials=model.materials,
-                          animation=model.animation, kinematic=model.kinematic, tau=TAU,
-                          damping_alpha=model.damping_alpha, damping_beta=model.damping_beta, backend=backend)
+        return FleshModel(
+            points=model.points,
+            tets=model.tets,
+            materials=model.materials,
+            animation=model.animation,
+            kinematic=model.kinematic,
+            tau=TAU,
+            damping_alpha=model.damping_alpha,
+            damping_beta=model.damping_beta,
+            backend=backend,
+        )
 
     def inputs(self, j: int):
         s, s_next = self.states[j], self.states[j + 1]
@@ -108,7 +119,7 @@ class GuardBench:
     def sample(self, j: int, record: bool = True):
         rest, control, dt, x = self.inputs(j)
         names = ["before", "numpy", "numba"]
-        names = names[j % 3:] + names[:j % 3]  # rotate which path goes first
+        names = names[j % 3 :] + names[: j % 3]  # rotate which path goes first
         out = {}
         for name in names:
             t, out[name] = _timed(self.paths[name], rest, control, dt, x)
@@ -130,32 +141,40 @@ class GuardBench:
     def result(self) -> dict:
         m = self.samples
         med = {k: statistics.median(v) for k, v in m.items()}
-        pair = lambda a, b: statistics.median([y / x for x, y in zip(m[a], m[b])])
+        pair = lambda a, b: statistics.median([y / x for x, y in zip(m[a], m[b], strict=True)])
         model = self.models["numba"]
         return {
-            "label": self.label, "tets": model.n_elements, "nodes": model.n_points, "tau": TAU,
+            "label": self.label,
+            "tets": model.n_elements,
+            "nodes": model.n_points,
+            "tau": TAU,
             "partially_blended_tets": int(model._partial_blend.sum()),
-            "substep_dt_s": self.dts, "seconds": med, "samples_s": m,
+            "substep_dt_s": self.dts,
+            "seconds": med,
+            "samples_s": m,
             "speedup_numba_vs_before": pair("numba", "before"),
             "speedup_numpy_vs_before": pair("numpy", "before"),
             "numba_over_unguarded_blend": pair("unguarded", "numba"),
             "tets_scaled_back_per_sample": self.scaled_back,
             "max_rel_difference": self.difference,
-            "load_before": self.load_before, "load_after": _load(),
+            "load_before": self.load_before,
+            "load_after": _load(),
         }
 
 
 def table(results: list) -> str:
-    rows = [("tets", [f"{r['tets']:,}" for r in results]),
-            ("before: numpy energies (s)", [f"{r['seconds']['before']:.3f}" for r in results]),
-            ("now, backend='numpy' (s)", [f"{r['seconds']['numpy']:.3f}" for r in results]),
-            ("now, backend='numba' (ms)", [f"{1e3 * r['seconds']['numba']:.1f}" for r in results]),
-            ("  speedup over before (paired median)", [f"{r['speedup_numba_vs_before']:.0f}×" for r in results]),
-            ("  unguarded blend, same call without x (ms)", [f"{1e3 * r['seconds']['unguarded']:.1f}" for r in results]),
-            ("  held still, rest converged (ms)", [f"{1e3 * r['seconds']['numba_still']:.1f}" for r in results]),
-            ("tets scaled back (median)", [f"{statistics.median(r['tets_scaled_back_per_sample'])}" for r in results]),
-            ("largest difference from before", [f"{max(r['max_rel_difference'].values()):.0e}" for r in results]),
-            ("load average (1 min) after", [f"{r['load_after'][0]:.1f}" for r in results])]
+    rows = [
+        ("tets", [f"{r['tets']:,}" for r in results]),
+        ("before: numpy energies (s)", [f"{r['seconds']['before']:.3f}" for r in results]),
+        ("now, backend='numpy' (s)", [f"{r['seconds']['numpy']:.3f}" for r in results]),
+        ("now, backend='numba' (ms)", [f"{1e3 * r['seconds']['numba']:.1f}" for r in results]),
+        ("  speedup over before (paired median)", [f"{r['speedup_numba_vs_before']:.0f}×" for r in results]),
+        ("  unguarded blend, same call without x (ms)", [f"{1e3 * r['seconds']['unguarded']:.1f}" for r in results]),
+        ("  held still, rest converged (ms)", [f"{1e3 * r['seconds']['numba_still']:.1f}" for r in results]),
+        ("tets scaled back (median)", [f"{statistics.median(r['tets_scaled_back_per_sample'])}" for r in results]),
+        ("largest difference from before", [f"{max(r['max_rel_difference'].values()):.0e}" for r in results]),
+        ("load average (1 min) after", [f"{r['load_after'][0]:.1f}" for r in results]),
+    ]
     width = max(len(r[0]) for r in rows)
     return "\n".join(f"{name:<{width}}  " + "  ".join(f"{c:>9}" for c in cells) for name, cells in rows)
 
@@ -165,8 +184,12 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default=str(HERE / "out"))
     parser.add_argument("--sizes", nargs="+", choices=sorted(flesh_step.SIZES), default=DEFAULT_SIZES)
     parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--blas-threads", type=int, default=None,
-                        help="run with OPENBLAS_NUM_THREADS/OMP_NUM_THREADS set to this (re-executes)")
+    parser.add_argument(
+        "--blas-threads",
+        type=int,
+        default=None,
+        help="run with OPENBLAS_NUM_THREADS/OMP_NUM_THREADS set to this (re-executes)",
+    )
     args = parser.parse_args(argv)
     flesh_step.reexec_with_blas_threads(args.blas_threads, __file__, argv)
     if args.repeats < 3:
@@ -176,8 +199,11 @@ def main(argv=None) -> int:
     import skfem
 
     load_start = _load()
-    print(f"load average at the start: {load_start} on {os.cpu_count()} cores; numba threads "
-          f"{numba.get_num_threads()}; OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}", flush=True)
+    print(
+        f"load average at the start: {load_start} on {os.cpu_count()} cores; numba threads "
+        f"{numba.get_num_threads()}; OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}",
+        flush=True,
+    )
     sizes = sorted(args.sizes, key=lambda s: flesh_step.SIZES[s][0])
     benches = [GuardBench(label, args.repeats) for label in sizes]
     for j in range(args.repeats):  # round-robin over the sizes, as flesh_step
@@ -187,13 +213,22 @@ def main(argv=None) -> int:
     text = table(results)
     print("\n" + text + "\n")
     report = {
-        "benchmark": "retarget_guard", "repeats": args.repeats, "numba_threads": numba.get_num_threads(),
-        "cpu_count": os.cpu_count(), "load_average_start": load_start, "load_average_end": _load(),
-        "python": sys.version.split()[0], "numpy": np.__version__, "scipy": scipy.__version__,
-        "skfem": skfem.__version__, "machine": platform.machine(),
-        "blas_threads_env": {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS",
-                                                            "NUMBA_NUM_THREADS")},
-        "results": results, "table": text,
+        "benchmark": "retarget_guard",
+        "repeats": args.repeats,
+        "numba_threads": numba.get_num_threads(),
+        "cpu_count": os.cpu_count(),
+        "load_average_start": load_start,
+        "load_average_end": _load(),
+        "python": sys.version.split()[0],
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "skfem": skfem.__version__,
+        "machine": platform.machine(),
+        "blas_threads_env": {
+            k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "NUMBA_NUM_THREADS")
+        },
+        "results": results,
+        "table": text,
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -20,8 +20,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from skin_step import _forearm, _median_ms, _sliding_skin  # noqa: E402
 
@@ -42,14 +40,24 @@ def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
     half = skin.points[0][skin.triangles].mean(axis=0) > 0.0
     out = {}
     for name, active in (("all active", None), ("half inactive", half)):
-        model = SkinModel(points=skin.points, triangles=skin.triangles, materials=material(p),
-                          target_triangles=target.triangles, target_rest=target.points,
-                          normal_stiffness=p.k_n, tangential_stiffness=p.k_t, normal_damping=p.c_n,
-                          tangential_damping=p.c_t, tau=p.tau, rings=p.rings,
-                          rebind_tolerance=p.rebind_tolerance, active=active)
+        model = SkinModel(
+            points=skin.points,
+            triangles=skin.triangles,
+            materials=material(p),
+            target_triangles=target.triangles,
+            target_rest=target.points,
+            normal_stiffness=p.k_n,
+            tangential_stiffness=p.k_t,
+            normal_damping=p.c_n,
+            tangential_damping=p.c_t,
+            tau=p.tau,
+            rings=p.rings,
+            rebind_tolerance=p.rebind_tolerance,
+            active=active,
+        )
         t_star = 0.25 / p.speed
         x, v = _sliding_skin(p, skin.points, t_star)
-        model.apply_attachments(x, v, control(t_star))       # held vertices on their home points
+        model.apply_attachments(x, v, control(t_star))  # held vertices on their home points
         start = model.initial_state(motion.positions(t_star), t_star)
         dt, _ = model.stable_dt(x, v, start.rest)
         t0 = t_star - warmup_substeps * dt
@@ -69,12 +77,22 @@ def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
             "tracking passes": lambda: model.tracking_passes(state.x, state.v, state.binding, c, dt),
             "rebinding": lambda: model.rebind(x_next, state.binding, c),
             "retarget": lambda: model.retarget(state.rest, c, dt),
-            "substep": lambda: hybrid.step(model, state, spare, c, dt,
-                                elastic_force=model.stable_dt(state.x, state.v, state.rest)[1]["elastic_force"]),
+            "substep": lambda: hybrid.step(
+                model,
+                state,
+                spare,
+                c,
+                dt,
+                elastic_force=model.stable_dt(state.x, state.v, state.rest)[1]["elastic_force"],
+            ),
         }
-        out[name] = {"triangles": model.n_elements, "assembled_triangles": int(model.assembler.nelems),
-                     "free_vertices": int(model.free.sum()), "vertices": model.n_points,
-                     "median_ms": {k: _median_ms(fn, repeats) for k, fn in stages.items()}}
+        out[name] = {
+            "triangles": model.n_elements,
+            "assembled_triangles": int(model.assembler.nelems),
+            "free_vertices": int(model.free.sum()),
+            "vertices": model.n_points,
+            "median_ms": {k: _median_ms(fn, repeats) for k, fn in stages.items()},
+        }
     return out
 
 
@@ -94,16 +112,24 @@ def main(argv=None) -> int:
         r = bench_size(size, args.repeats)
         results[size] = r
         full, half = r["all active"], r["half inactive"]
-        print(f"~{size} triangles: assembled {full['assembled_triangles']} vs {half['assembled_triangles']}, "
-              f"free vertices {full['free_vertices']} vs {half['free_vertices']}")
+        print(
+            f"~{size} triangles: assembled {full['assembled_triangles']} vs {half['assembled_triangles']}, "
+            f"free vertices {full['free_vertices']} vs {half['free_vertices']}"
+        )
         for stage in full["median_ms"]:
             a, b = full["median_ms"][stage], half["median_ms"][stage]
             print(f"    {stage:16s} {a:8.2f} ms  {b:8.2f} ms  ({b / a:.2f}×)", flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    report = {"benchmark": "skin_active", "repeats": args.repeats, "numba_threads": numba.get_num_threads(),
-              "cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "results": results,
-              "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    report = {
+        "benchmark": "skin_active",
+        "repeats": args.repeats,
+        "numba_threads": numba.get_num_threads(),
+        "cpu_count": os.cpu_count(),
+        "load_average": os.getloadavg(),
+        "results": results,
+        "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
     with open(out / "skin_active.json", "w") as fh:
         json.dump(report, fh, indent=1)
     return 0

@@ -35,19 +35,34 @@ def main(argv=None):
     from skinsim.state import Control
 
     print(f"numba threads: {numba.get_num_threads()}")
-    membrane = MembraneBiphasic(youngs_modulus=2e4, poisson_ratio=0.3, thickness=1e-3, density=1000.0,
-                                stiffening=20.0, stretch_threshold=0.15, volume_threshold=0.15,
-                                transition_width=0.05)
+    membrane = MembraneBiphasic(
+        youngs_modulus=2e4,
+        poisson_ratio=0.3,
+        thickness=1e-3,
+        density=1000.0,
+        stiffening=20.0,
+        stretch_threshold=0.15,
+        volume_threshold=0.15,
+        transition_width=0.05,
+    )
     for n in args.sizes:
         target = cylinder_surface(0.04, 0.3, n_around=n // 2, n_along=n // 2, axis="x")
         skin = cylinder_surface(0.04, 0.3, n_around=n, n_along=n, axis="x")
         for D in (0.0, args.rigidity):
-            model = SkinModel(points=skin.points, triangles=skin.triangles, materials=membrane,
-                              target_triangles=target.triangles, target_rest=target.points,
-                              normal_stiffness=1e6, normal_damping=2e3, bending_stiffness=D)
+            model = SkinModel(
+                points=skin.points,
+                triangles=skin.triangles,
+                materials=membrane,
+                target_triangles=target.triangles,
+                target_rest=target.points,
+                normal_stiffness=1e6,
+                normal_damping=2e3,
+                bending_stiffness=D,
+            )
             P = target.points
-            control = Control(t=0.0, x_anim=model.points, v_anim=0 * model.points, target_points=P,
-                              target_velocities=0 * P)
+            control = Control(
+                t=0.0, x_anim=model.points, v_anim=0 * model.points, target_points=P, target_velocities=0 * P
+            )
             state = model.initial_state(P)
             state.x = state.x + 1e-4 * np.random.default_rng(0).standard_normal(state.x.shape)
             spare = state.copy()
@@ -74,10 +89,12 @@ def main(argv=None):
                 t0 = time.perf_counter()
                 model.bending.hessian(state.x)
                 hessian = time.perf_counter() - t0
-            print(f"triangles {model.n_elements}, hinges {model.bending.n_hinges if model.bending else 0}, "
-                  f"D = {D:g} N·m: substep {per * 1e3:.2f} ms, bending force {force * 1e3:.2f} ms, "
-                  f"projected bending Hessian {hessian * 1e3:.0f} ms; membrane CFL dt {info['dt_cfl']:.3g} s, "
-                  f"bending dt {info.get('dt_bending', float('inf')):.3g} s")
+            print(
+                f"triangles {model.n_elements}, hinges {model.bending.n_hinges if model.bending else 0}, "
+                f"D = {D:g} N·m: substep {per * 1e3:.2f} ms, bending force {force * 1e3:.2f} ms, "
+                f"projected bending Hessian {hessian * 1e3:.0f} ms; membrane CFL dt {info['dt_cfl']:.3g} s, "
+                f"bending dt {info.get('dt_bending', float('inf')):.3g} s"
+            )
 
 
 if __name__ == "__main__":

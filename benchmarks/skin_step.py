@@ -42,7 +42,7 @@ def _forearm(size: int):
     """Skin and target meshes of the forearm with ~``size`` skin triangles (skin 2× finer per direction)."""
     from skinsim.cases.tutorial import skin_slide
 
-    n = int(round(np.sqrt(size / 2.0)))           # n × n quads, two triangles each
+    n = int(round(np.sqrt(size / 2.0)))  # n × n quads, two triangles each
     n -= n % 2
     p = skin_slide.Params()
     from skinsim.mesh import cylinder_surface
@@ -63,7 +63,7 @@ def _sliding_skin(p, skin_points, t):
 
 
 def _median_ms(fn, repeats: int) -> float:
-    fn()                                       # warm (compiled kernels, caches)
+    fn()  # warm (compiled kernels, caches)
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -80,21 +80,37 @@ def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
 
     p, skin, target = _forearm(size)
     t_build = time.perf_counter()
-    model = SkinModel(points=skin.points, triangles=skin.triangles, materials=material(p),
-                      target_triangles=target.triangles, target_rest=target.points,
-                      normal_stiffness=p.k_n, tangential_stiffness=p.k_t, normal_damping=p.c_n,
-                      tangential_damping=p.c_t, tau=p.tau, rings=p.rings, rebind_tolerance=p.rebind_tolerance)
+    model = SkinModel(
+        points=skin.points,
+        triangles=skin.triangles,
+        materials=material(p),
+        target_triangles=target.triangles,
+        target_rest=target.points,
+        normal_stiffness=p.k_n,
+        tangential_stiffness=p.k_t,
+        normal_damping=p.c_n,
+        tangential_damping=p.c_t,
+        tau=p.tau,
+        rings=p.rings,
+        rebind_tolerance=p.rebind_tolerance,
+    )
     build_s = time.perf_counter() - t_build
-    exact = SkinModel(points=skin.points, triangles=skin.triangles, materials=material(p),
-                      target_triangles=target.triangles, target_rest=target.points, rings=p.rings,
-                      rebind_tolerance=0.0)
+    exact = SkinModel(
+        points=skin.points,
+        triangles=skin.triangles,
+        materials=material(p),
+        target_triangles=target.triangles,
+        target_rest=target.points,
+        rings=p.rings,
+        rebind_tolerance=0.0,
+    )
     motion = target_motion(target.points, p)
 
     def control(t):
         P, V = motion.positions(t), motion.velocities(t)
         return Control(t=t, x_anim=P, v_anim=V, target_points=P, target_velocities=V)
 
-    t_star = 0.25 / p.speed                     # the fastest twist
+    t_star = 0.25 / p.speed  # the fastest twist
     x, v = _sliding_skin(p, skin.points, t_star)
     dt, _ = model.stable_dt(x, v, model.rest0)
     # carry the binding along the sliding motion up to t*, substep by substep (lazy, as in a run)
@@ -120,15 +136,23 @@ def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
     }
     out = {name: _median_ms(fn, repeats) for name, fn in stages.items()}
     out["rebinding (every vertex)"] = _median_ms(lambda: exact.rebind(x_next, state.binding, c), repeats)
-    out["substep"] = _median_ms(lambda: hybrid.step(model, state, spare, c, dt,
-                                         elastic_force=model.stable_dt(state.x, state.v, state.rest)[1]["elastic_force"]), repeats)
+
+    def substep():
+        _, info = model.stable_dt(state.x, state.v, state.rest)
+        hybrid.step(model, state, spare, c, dt, elastic_force=info["elastic_force"])
+
+    out["substep"] = _median_ms(substep, repeats)
     T = model.n_elements
     return {
-        "skin_triangles": T, "skin_vertices": model.n_points, "target_triangles": int(target.triangles.shape[1]),
-        "dt": dt, "build_seconds": build_s, "median_ms": out,
+        "skin_triangles": T,
+        "skin_vertices": model.n_points,
+        "target_triangles": int(target.triangles.shape[1]),
+        "dt": dt,
+        "build_seconds": build_s,
+        "median_ms": out,
         "ns_per_triangle": {k: 1e6 * ms / T for k, ms in out.items()},
         "rebinding_share_of_substep": out["rebinding"] / out["substep"],
-        "vertices_rebound_per_substep": float(np.mean(searched[warmup_substeps // 2:])),
+        "vertices_rebound_per_substep": float(np.mean(searched[warmup_substeps // 2 :])),
     }
 
 
@@ -138,14 +162,25 @@ def bar_chart(results: list, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = ["step size", "membrane force", "tracking passes", "rebinding", "rebinding (every vertex)",
-             "retarget", "substep"]
+    names = [
+        "step size",
+        "membrane force",
+        "tracking passes",
+        "rebinding",
+        "rebinding (every vertex)",
+        "retarget",
+        "substep",
+    ]
     fig, ax = plt.subplots(figsize=(8, 3.6), dpi=110)
     width = 0.8 / len(results)
     for i, r in enumerate(results):
         values = [r["ns_per_triangle"][n] for n in names]
-        ax.bar(np.arange(len(names)) + (i - (len(results) - 1) / 2) * width, values, width,
-               label=f"{r['skin_triangles']:,} triangles")
+        ax.bar(
+            np.arange(len(names)) + (i - (len(results) - 1) / 2) * width,
+            values,
+            width,
+            label=f"{r['skin_triangles']:,} triangles",
+        )
     ax.axhline(200.0, color="k", lw=0.8, ls="--")
     ax.text(len(names) - 0.5, 203.0, "target: 200 ns per triangle per substep", ha="right", va="bottom", fontsize=8)
     ax.set_xticks(np.arange(len(names)), [n.replace(" (", "\n(") for n in names], fontsize=8)
@@ -158,6 +193,7 @@ def bar_chart(results: list, path: Path) -> None:
 
 
 # ------------------------------------------------------------------------------------- fold figure
+
 
 def fold_paths(gap=0.02, steps=15):
     """A skin patch bound to the lower sheet is pushed up and along, rebinding each step through
@@ -173,16 +209,23 @@ def fold_paths(gap=0.02, steps=15):
     fold = folded_strip(gap=gap, bend_points=9)
     P, tris = fold.points, fold.triangles
     patch = triangle_strip(length=0.04, width=0.04, nx=2, ny=2, origin=(0.4, 0.18, 0.001))
-    model = SkinModel(points=patch.points, triangles=patch.triangles,
-                      materials=MembraneBiphasic(youngs_modulus=2e4, poisson_ratio=0.3, thickness=1e-3),
-                      target_triangles=tris, target_rest=P)
+    model = SkinModel(
+        points=patch.points,
+        triangles=patch.triangles,
+        materials=MembraneBiphasic(youngs_modulus=2e4, poisson_ratio=0.3, thickness=1e-3),
+        target_triangles=tris,
+        target_rest=P,
+    )
     zero = np.zeros_like(P)
     control = Control(t=0.0, x_anim=P, v_anim=zero, target_points=P, target_velocities=zero)
-    centre = 4                                          # the middle vertex of the 3 × 3 patch
+    centre = 4  # the middle vertex of the 3 × 3 patch
     x = patch.points.copy()
     binding = model.initial_state(P).binding
-    path, local, nearest = [x[:, centre]], [binding.points(P, tris)[:, centre]], [
-        bind_global(x[:, [centre]], P, tris).points(P, tris)[:, 0]]
+    path, local, nearest = (
+        [x[:, centre]],
+        [binding.points(P, tris)[:, centre]],
+        [bind_global(x[:, [centre]], P, tris).points(P, tris)[:, 0]],
+    )
     for _ in range(steps):
         x = x + np.array([[0.01], [0.0], [0.001]])
         binding = model.rebind(x, binding, control)
@@ -224,6 +267,7 @@ def fold_figure(path: Path) -> None:
 
 # ------------------------------------------------------------------------------------- entry point
 
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "out"))
@@ -248,13 +292,22 @@ def main(argv=None) -> int:
         r = bench_size(size, args.repeats)
         results.append(r)
         ms = r["median_ms"]
-        print(f"{r['skin_triangles']:>7} triangles: " + ", ".join(f"{k} {v:.2f} ms" for k, v in ms.items())
-              + f"; rebinding {100 * r['rebinding_share_of_substep']:.0f}% of the substep, "
-              f"{100 * r['vertices_rebound_per_substep']:.1f}% of vertices rebound per substep", flush=True)
+        print(
+            f"{r['skin_triangles']:>7} triangles: "
+            + ", ".join(f"{k} {v:.2f} ms" for k, v in ms.items())
+            + f"; rebinding {100 * r['rebinding_share_of_substep']:.0f}% of the substep, "
+            f"{100 * r['vertices_rebound_per_substep']:.1f}% of vertices rebound per substep",
+            flush=True,
+        )
     report = {
-        "benchmark": "skin_step", "repeats": args.repeats, "numba_threads": numba.get_num_threads(),
-        "cpu_count": os.cpu_count(), "load_average": os.getloadavg(), "python": sys.version.split()[0],
-        "machine": platform.machine(), "results": results,
+        "benchmark": "skin_step",
+        "repeats": args.repeats,
+        "numba_threads": numba.get_num_threads(),
+        "cpu_count": os.cpu_count(),
+        "load_average": os.getloadavg(),
+        "python": sys.version.split()[0],
+        "machine": platform.machine(),
+        "results": results,
         "targets": {"ns_per_triangle_per_substep_at_100k": 200.0, "rebinding_share_max": 0.30},
     }
     with open(out / "skin_step.json", "w") as fh:

@@ -30,8 +30,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     from skinsim.bench import run_bench
 
-    result = run_bench(quick=args.quick, out=args.out, only="speed", scheduler=args.scheduler,
-                       workers=args.workers, docs=args.docs)
+    result = run_bench(
+        quick=args.quick, out=args.out, only="speed", scheduler=args.scheduler, workers=args.workers, docs=args.docs
+    )
     return 0 if result.ok else 1
 
 

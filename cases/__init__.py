@@ -52,10 +52,13 @@ def get_case(name: str) -> ModuleType:
     if name not in CASES:
         known = ", ".join(sorted(CASES)) or "none"
         if name in _validation_cases():
-            raise CaseError(f"{name!r} is a validation case: run it with 'skinsim validate {name}' "
-                            f"(scene cases: {known})")
-        raise CaseError(f"unknown case {name!r}; known scene cases: {known} "
-                        f"(and 'skinsim validate --list' for the validation cases)")
+            raise CaseError(
+                f"{name!r} is a validation case: run it with 'skinsim validate {name}' (scene cases: {known})"
+            )
+        raise CaseError(
+            f"unknown case {name!r}; known scene cases: {known} "
+            f"(and 'skinsim validate --list' for the validation cases)"
+        )
     return importlib.import_module(CASES[name])
 
 

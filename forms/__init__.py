@@ -12,15 +12,23 @@ on bases from :mod:`skinsim.mapping` (the unknown is the current position, ``gra
 """
 
 from .damping import rayleigh, rayleigh_damping
-from .elasticity import (assemble_force, assemble_tangent, internal_force, quadrature_field,
-                         tangent_stiffness)
+from .elasticity import assemble_force, assemble_tangent, internal_force, quadrature_field, tangent_stiffness
 from .mass import lumped_mass, mass
-from .tracking import (normal_blocks, tangential_blocks, tracking_energy, tracking_gradient,
-                       tracking_hessian)
+from .tracking import normal_blocks, tangential_blocks, tracking_energy, tracking_gradient, tracking_hessian
 
 __all__ = [
-    "internal_force", "tangent_stiffness", "assemble_force", "assemble_tangent",
-    "quadrature_field", "mass", "lumped_mass", "rayleigh_damping", "rayleigh",
-    "normal_blocks", "tangential_blocks", "tracking_energy", "tracking_gradient",
+    "internal_force",
+    "tangent_stiffness",
+    "assemble_force",
+    "assemble_tangent",
+    "quadrature_field",
+    "mass",
+    "lumped_mass",
+    "rayleigh_damping",
+    "rayleigh",
+    "normal_blocks",
+    "tangential_blocks",
+    "tracking_energy",
+    "tracking_gradient",
     "tracking_hessian",
 ]

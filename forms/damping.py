@@ -60,7 +60,6 @@ def rayleigh(alpha: float, beta: float, density=1.0) -> BilinearForm:
 
     @BilinearForm
     def rayleigh_damping_form(u, v, w):
-        return (alpha * density * dot(u, v)
-                + beta * np.einsum('ij...,ijkl...,kl...->...', grad(v), w['A'], grad(u)))
+        return alpha * density * dot(u, v) + beta * np.einsum("ij...,ijkl...,kl...->...", grad(v), w["A"], grad(u))
 
     return rayleigh_damping_form

@@ -24,8 +24,7 @@ from numpy import ndarray
 from skfem import BilinearForm, LinearForm, asm
 from skfem.helpers import ddot, grad
 
-__all__ = ["internal_force", "tangent_stiffness", "assemble_force", "assemble_tangent",
-           "quadrature_field"]
+__all__ = ["internal_force", "tangent_stiffness", "assemble_force", "assemble_tangent", "quadrature_field"]
 
 
 @LinearForm
@@ -41,7 +40,7 @@ def internal_force(v, w):
     Assembled: (ndofs,) ``∂E/∂x`` in N; the elastic force is its negative. Per tet with one
     quadrature value this is ``[g1 g2 g3] = V0 P Dm⁻ᵀ``, ``g0 = −(g1 + g2 + g3)``.
     """
-    return ddot(w['P'], grad(v))
+    return ddot(w["P"], grad(v))
 
 
 @BilinearForm
@@ -56,7 +55,7 @@ def tangent_stiffness(u, v, w):
 
     Assembled: (ndofs, ndofs) ``K = ∂²E/∂x²`` in N/m; symmetric when ``A`` has the major symmetry.
     """
-    return np.einsum('ij...,ijkl...,kl...->...', grad(v), w['A'], grad(u))
+    return np.einsum("ij...,ijkl...,kl...->...", grad(v), w["A"], grad(u))
 
 
 def quadrature_field(basis, value: ndarray, ndim: int, name: str = "field") -> ndarray:
@@ -71,13 +70,14 @@ def quadrature_field(basis, value: ndarray, ndim: int, name: str = "field") -> n
     if value.shape[ndim:] == (nelems,):
         return np.broadcast_to(value[..., None], tensor + (nelems, nqp))
     if value.shape[ndim:] != (nelems, nqp):
-        raise ValueError(f"{name} must have shape {tensor} + ({nelems},) or + ({nelems}, {nqp}) "
-                         f"for this basis, got {value.shape}")
+        raise ValueError(
+            f"{name} must have shape {tensor} + ({nelems},) or + ({nelems}, {nqp}) for this basis, got {value.shape}"
+        )
     return value
 
 
 def _check_tensor(value, expected, name):
-    if tuple(np.shape(value)[:len(expected)]) != expected:
+    if tuple(np.shape(value)[: len(expected)]) != expected:
         raise ValueError(f"{name} must lead with axes {expected}, got shape {np.shape(value)}")
 
 

@@ -21,8 +21,7 @@ def _density_field(density):
         return float(density)
     if density.ndim == 1:
         return density[:, None]  # per element, broadcast over quadrature points
-    raise ValueError(f"density must be a number or a per-element array (nelems,), got shape "
-                     f"{density.shape}")
+    raise ValueError(f"density must be a number or a per-element array (nelems,), got shape {density.shape}")
 
 
 def mass(density=1.0) -> BilinearForm:

@@ -27,8 +27,7 @@ from numpy import ndarray
 from skinsim import tracking as _tracking
 from skinsim.mapping import to_dofs
 
-__all__ = ["normal_blocks", "tangential_blocks", "tracking_energy", "tracking_gradient",
-           "tracking_hessian"]
+__all__ = ["normal_blocks", "tangential_blocks", "tracking_energy", "tracking_gradient", "tracking_hessian"]
 
 
 def _unit_normals(n: ndarray) -> ndarray:
@@ -87,5 +86,4 @@ def tracking_hessian(blocks: ndarray, basis):
         raise ValueError(f"blocks must be (3, 3, {nodal.shape[1]}), got {blocks.shape}")
     rows = np.broadcast_to(nodal[:, None, :], blocks.shape)
     cols = np.broadcast_to(nodal[None, :, :], blocks.shape)
-    return sp.csr_matrix((blocks.ravel(), (rows.ravel(), cols.ravel())),
-                         shape=(basis.N, basis.N))
+    return sp.csr_matrix((blocks.ravel(), (rows.ravel(), cols.ravel())), shape=(basis.N, basis.N))

@@ -13,7 +13,8 @@ How the work is laid out, and why:
 - Invertible 3×3 SVD (Irving, Teran, Fedkiw 2004): exact cyclic Jacobi sweeps on ``(F V₀)ᵀ(F V₀)``
   give ``V`` (a rotation), sweep after sweep until every lane of the chunk is at round-off (three
   or four from ``V₀ = I`` for generic F, two or three from the previous step's ``V`` as warm start
-  since ``FᵀF`` does not see rotations); once only a few lanes are left they are swept alone. The columns of ``F V``, sorted, orthonormalized (Gram–Schmidt,
+  since ``FᵀF`` does not see rotations); once only a few lanes are left they are swept alone. The columns
+  of ``F V``, sorted, orthonormalized (Gram–Schmidt,
   ``u₂ = u₀ × u₁``) give ``U`` (a rotation) and the stretches, the last one ``u₂·(F v₂)`` signed
   like ``det F``; stretches from ``F V`` keep the absolute accuracy ``eps σmax`` (no square root of
   an eigenvalue of ``FᵀF``). Lanes still unconverged, or rank-deficient, are redone by the
@@ -83,6 +84,7 @@ _ROWS2 = 45
 # SVD building blocks (the inlined scalar ones, and the iterative fallback)
 # --------------------------------------------------------------------------------------------
 
+
 @njit(**_inline)
 def _sweep(s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22):
     """One cyclic Jacobi sweep, pairs (0,1), (0,2), (1,2), of the symmetric 3×3 S; V ← V R.
@@ -151,8 +153,7 @@ def _givens(a, b):
 
 
 @njit(**_inline)
-def _svd3_finish(f00, f01, f02, f10, f11, f12, f20, f21, f22, l0, l1, l2,
-                 v00, v01, v02, v10, v11, v12, v20, v21, v22):
+def _svd3_finish(f00, f01, f02, f10, f11, f12, f20, f21, f22, l0, l1, l2, v00, v01, v02, v10, v11, v12, v20, v21, v22):
     """Sort the eigenpairs of FᵀF (keeping det V = 1), then U and the signed S from F V."""
     # swap(a, b): V[:, a] ← −V[:, b], V[:, b] ← V[:, a]
     sw = l0 < l1
@@ -214,8 +215,7 @@ def _svd3_finish(f00, f01, f02, f10, f11, f12, f20, f21, f22, l0, l1, l2,
     u12 = u20 * u01 - u00 * u21
     u22 = u00 * u11 - u10 * u01
     q2 = u02 * b02 + u12 * b12 + u22 * b22
-    return (u00, u01, u02, u10, u11, u12, u20, u21, u22, q0, q1, q2,
-            v00, v01, v02, v10, v11, v12, v20, v21, v22, ok)
+    return (u00, u01, u02, u10, u11, u12, u20, u21, u22, q0, q1, q2, v00, v01, v02, v10, v11, v12, v20, v21, v22, ok)
 
 
 @njit(**_inline)
@@ -386,6 +386,7 @@ def _svd32(f00, f01, f10, f11, f20, f21):
 # material (separable Ψ = Σ f(σi) + g(J); same formulas and fallbacks as skinsim.materials)
 # --------------------------------------------------------------------------------------------
 
+
 @njit(**_opts)
 def _sign(x):
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
@@ -461,6 +462,7 @@ def _params(p):
 # stride LLVM proves the rows disjoint and vectorizes the lane loops (a 2D buffer's runtime stride
 # needs a run-time alias check per pair of rows, and the vectorizer gives up).
 # --------------------------------------------------------------------------------------------
+
 
 @njit(**_opts)
 def _load3(buf, x, t, G, V0, Vw, warm, elems, lo, n):
@@ -575,11 +577,17 @@ def _store_V3(buf, Vw, elems, lo, n):
     """Keep each lane's V as the next warm start (identity where it is not finite)."""
     # a lane is kept if its V is finite: the flag row is free once the fallback has run
     for l in range(n):
-        total = (buf[(_V3 + 0) * CHUNK + l] + buf[(_V3 + 1) * CHUNK + l]
-                 + buf[(_V3 + 2) * CHUNK + l] + buf[(_V3 + 3) * CHUNK + l]
-                 + buf[(_V3 + 4) * CHUNK + l] + buf[(_V3 + 5) * CHUNK + l]
-                 + buf[(_V3 + 6) * CHUNK + l] + buf[(_V3 + 7) * CHUNK + l]
-                 + buf[(_V3 + 8) * CHUNK + l])
+        total = (
+            buf[(_V3 + 0) * CHUNK + l]
+            + buf[(_V3 + 1) * CHUNK + l]
+            + buf[(_V3 + 2) * CHUNK + l]
+            + buf[(_V3 + 3) * CHUNK + l]
+            + buf[(_V3 + 4) * CHUNK + l]
+            + buf[(_V3 + 5) * CHUNK + l]
+            + buf[(_V3 + 6) * CHUNK + l]
+            + buf[(_V3 + 7) * CHUNK + l]
+            + buf[(_V3 + 8) * CHUNK + l]
+        )
         buf[_FLAG3 * CHUNK + l] = 1.0 if abs(total) <= 9.0 else 0.0  # False for NaN and inf
     contiguous = True
     for l in range(n):
@@ -588,12 +596,10 @@ def _store_V3(buf, Vw, elems, lo, n):
         identity = 1.0 if k % 4 == 0 else 0.0
         if contiguous:  # the force pass: a vectorizable copy into Vw[k, lo:lo + n]
             for l in range(n):
-                Vw[k, lo + l] = buf[(_V3 + k) * CHUNK + l] if buf[_FLAG3 * CHUNK + l] != 0.0 \
-                    else identity
+                Vw[k, lo + l] = buf[(_V3 + k) * CHUNK + l] if buf[_FLAG3 * CHUNK + l] != 0.0 else identity
         else:
             for l in range(n):
-                Vw[k, elems[lo + l]] = buf[(_V3 + k) * CHUNK + l] \
-                    if buf[_FLAG3 * CHUNK + l] != 0.0 else identity
+                Vw[k, elems[lo + l]] = buf[(_V3 + k) * CHUNK + l] if buf[_FLAG3 * CHUNK + l] != 0.0 else identity
 
 
 @njit(**_opts)
@@ -603,9 +609,16 @@ def _jacobi_start3(buf, n, warm):
     if not warm:
         for l in range(n):
             s00, s11, s22, s01, s02, s12 = _gram3(
-                buf[0 * CHUNK + l], buf[1 * CHUNK + l], buf[2 * CHUNK + l], buf[3 * CHUNK + l],
-                buf[4 * CHUNK + l], buf[5 * CHUNK + l], buf[6 * CHUNK + l], buf[7 * CHUNK + l],
-                buf[8 * CHUNK + l])
+                buf[0 * CHUNK + l],
+                buf[1 * CHUNK + l],
+                buf[2 * CHUNK + l],
+                buf[3 * CHUNK + l],
+                buf[4 * CHUNK + l],
+                buf[5 * CHUNK + l],
+                buf[6 * CHUNK + l],
+                buf[7 * CHUNK + l],
+                buf[8 * CHUNK + l],
+            )
             buf[(_C3 + 0) * CHUNK + l] = s00
             buf[(_C3 + 1) * CHUNK + l] = s11
             buf[(_C3 + 2) * CHUNK + l] = s22
@@ -695,7 +708,8 @@ def _jacobi_sweep3(buf, n):
         v21 = buf[(_V3 + 7) * CHUNK + l]
         v22 = buf[(_V3 + 8) * CHUNK + l]
         s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22 = _sweep(
-            s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22)
+            s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22
+        )
         buf[(_C3 + 0) * CHUNK + l] = s00
         buf[(_C3 + 1) * CHUNK + l] = s11
         buf[(_C3 + 2) * CHUNK + l] = s22
@@ -779,10 +793,11 @@ def _svd_finish3(buf, n):
         v22 = buf[(_V3 + 8) * CHUNK + l]
         off = s01 * s01 + s02 * s02 + s12 * s12
         converged = off <= JACOBI_TOL * (s00 * s00 + s11 * s11 + s22 * s22)
-        (u00, u01, u02, u10, u11, u12, u20, u21, u22, q0, q1, q2,
-         v00, v01, v02, v10, v11, v12, v20, v21, v22, ok) = _svd3_finish(
-            f00, f01, f02, f10, f11, f12, f20, f21, f22, s00, s11, s22,
-            v00, v01, v02, v10, v11, v12, v20, v21, v22)
+        (u00, u01, u02, u10, u11, u12, u20, u21, u22, q0, q1, q2, v00, v01, v02, v10, v11, v12, v20, v21, v22, ok) = (
+            _svd3_finish(
+                f00, f01, f02, f10, f11, f12, f20, f21, f22, s00, s11, s22, v00, v01, v02, v10, v11, v12, v20, v21, v22
+            )
+        )
         buf[_FLAG3 * CHUNK + l] = 0.0 if (converged and ok) else 1.0
         buf[(_U3 + 0) * CHUNK + l] = u00
         buf[(_U3 + 1) * CHUNK + l] = u01
@@ -985,8 +1000,13 @@ def _scatter2(buf, f, t, elems, lo, n):
 def _svd_lanes2(buf, n):
     for l in range(n):
         (u00, u01, u02, u10, u11, u12, u20, u21, u22, s0, s1, v00, v01, v10, v11) = _svd32(
-            buf[0 * CHUNK + l], buf[1 * CHUNK + l], buf[2 * CHUNK + l], buf[3 * CHUNK + l],
-            buf[4 * CHUNK + l], buf[5 * CHUNK + l])
+            buf[0 * CHUNK + l],
+            buf[1 * CHUNK + l],
+            buf[2 * CHUNK + l],
+            buf[3 * CHUNK + l],
+            buf[4 * CHUNK + l],
+            buf[5 * CHUNK + l],
+        )
         buf[(_U2 + 0) * CHUNK + l] = u00
         buf[(_U2 + 1) * CHUNK + l] = u01
         buf[(_U2 + 2) * CHUNK + l] = u02
@@ -1056,6 +1076,7 @@ def _wave_lanes2(buf, p, n):
 # element stiffness (scalar; modes of ∂P/∂F)
 # --------------------------------------------------------------------------------------------
 
+
 @njit(**_opts)
 def _rank1(K, lam, q, nd):
     """K += lam q qᵀ (full square: the inner loop vectorizes; symmetrized at the end)."""
@@ -1071,9 +1092,11 @@ def _project_sym(H, Hp, d):
     """Hp = H with negative eigenvalues clamped (Sylvester test first, as skinsim.materials)."""
     if d == 3:
         minor2 = H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]
-        det = (H[0, 0] * (H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1])
-               - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
-               + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0]))
+        det = (
+            H[0, 0] * (H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1])
+            - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
+            + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0])
+        )
         definite = H[0, 0] > 0.0 and minor2 > 0.0 and det > 0.0
     else:
         definite = H[0, 0] > 0.0 and H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0] > 0.0
@@ -1225,9 +1248,31 @@ def _element_stiffness(buf, l, d, nn, params, m, G, e, v0, project, K, W, Dq, Y,
 # passes
 # --------------------------------------------------------------------------------------------
 
+
 @njit(**_entry)
-def element_pass(x, t, G, V0, mat, params, Vw, warm, elems, lo_g, hi_g, want_force, want_wave,
-                 f, S_out, wave_out, want_tangent, project, block_slot, row_stride, data):
+def element_pass(
+    x,
+    t,
+    G,
+    V0,
+    mat,
+    params,
+    Vw,
+    warm,
+    elems,
+    lo_g,
+    hi_g,
+    want_force,
+    want_wave,
+    f,
+    S_out,
+    wave_out,
+    want_tangent,
+    project,
+    block_slot,
+    row_stride,
+    data,
+):
     """Everything the assembler computes per element, for the elements ``elems[lo_g:hi_g]``.
 
     Positions ``x`` and forces ``f`` are node-major here, (N, 3): an element then touches one
@@ -1324,8 +1369,7 @@ def element_pass(x, t, G, V0, mat, params, Vw, warm, elems, lo_g, hi_g, want_for
         if want_tangent:
             for l in range(n):
                 e = elems[lo + l]
-                _element_stiffness(buf, l, d, nn, params, mat[e], G, e, V0[e], project, K, W, Dq,
-                                   Y, q, H, Hp)
+                _element_stiffness(buf, l, d, nn, params, mat[e], G, e, V0[e], project, K, W, Dq, Y, q, H, Hp)
                 for a in range(nn):
                     rs = row_stride[t[a, e]]
                     for b in range(nn):
@@ -1376,8 +1420,9 @@ def rest_pass(Dm, perm, dphi, G, V0, hmin):
             C21 = c * p - a * r
             C22 = a * q - b * p
             det = a * C00 + b * C01 + c * C02
-            scale = (math.sqrt(a * a + p * p + u * u) * math.sqrt(b * b + q * q + v * v)
-                     * math.sqrt(c * c + r * r + w * w))
+            scale = (
+                math.sqrt(a * a + p * p + u * u) * math.sqrt(b * b + q * q + v * v) * math.sqrt(c * c + r * r + w * w)
+            )
             if not abs(det) > 1e-14 * scale:
                 bad += 1
             inv = 1.0 / det
@@ -1416,6 +1461,7 @@ def rest_pass(Dm, perm, dphi, G, V0, hmin):
 # --------------------------------------------------------------------------------------------
 # element energies from edge matrices (the retarget energy guard)
 # --------------------------------------------------------------------------------------------
+
 
 @njit(**_opts)
 def _load_energy3(buf, Ds, Dm, lo, n):

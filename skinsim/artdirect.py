@@ -26,20 +26,34 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Mapping, Optional, Sequence, Union
 
 import numpy as np
 
 from .materials import Material
 
 __all__ = [
-    "MapError", "check_map", "set_map", "named_set_map", "Sphere", "Box", "HalfSpace",
-    "falloff_map", "point_data_map", "centroids", "vertex_to_element", "element_to_vertex",
-    "quantize", "scaled_materials", "active_from_nodes", "flesh_maps", "skin_maps",
+    "MapError",
+    "check_map",
+    "set_map",
+    "named_set_map",
+    "Sphere",
+    "Box",
+    "HalfSpace",
+    "falloff_map",
+    "point_data_map",
+    "centroids",
+    "vertex_to_element",
+    "element_to_vertex",
+    "quantize",
+    "scaled_materials",
+    "active_from_nodes",
+    "flesh_maps",
+    "skin_maps",
 ]
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 _SHOWN = 10
 
@@ -58,8 +72,15 @@ def _ids(ids) -> str:
 # maps
 
 
-def check_map(values, n: int, name: str, what: str = "vertices", minimum: Optional[float] = 0.0,
-              positive: bool = False, allow_inf: bool = False) -> np.ndarray:
+def check_map(
+    values,
+    n: int,
+    name: str,
+    what: str = "vertices",
+    minimum: float | None = 0.0,
+    positive: bool = False,
+    allow_inf: bool = False,
+) -> np.ndarray:
     """A scalar or an ``(n,)`` array as a validated ``(n,)`` float map.
 
     ``what`` names the items in messages ("flesh nodes", "tets"). Values must not be NaN, must be
@@ -76,8 +97,7 @@ def check_map(values, n: int, name: str, what: str = "vertices", minimum: Option
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
-        raise MapError(f"{name}: expected a scalar or {n} values, one for each of the {what}; got shape "
-                       f"{arr.shape}")
+        raise MapError(f"{name}: expected a scalar or {n} values, one for each of the {what}; got shape {arr.shape}")
     nan = np.isnan(arr)
     if nan.any():
         raise MapError(f"{name}: NaN at {what} {_ids(np.flatnonzero(nan))}")
@@ -86,16 +106,18 @@ def check_map(values, n: int, name: str, what: str = "vertices", minimum: Option
     if minimum is not None:
         low = arr < minimum
         if low.any():
-            raise MapError(f"{name}: values below {minimum:g} at {what} {_ids(np.flatnonzero(low))} "
-                           f"(smallest {arr[low].min():.4g}); {name} must be >= {minimum:g}")
+            raise MapError(
+                f"{name}: values below {minimum:g} at {what} {_ids(np.flatnonzero(low))} "
+                f"(smallest {arr[low].min():.4g}); {name} must be >= {minimum:g}"
+            )
     if positive and (arr <= 0).any():
-        raise MapError(f"{name}: values must be > 0; zero or negative at {what} "
-                       f"{_ids(np.flatnonzero(arr <= 0))}")
+        raise MapError(f"{name}: values must be > 0; zero or negative at {what} {_ids(np.flatnonzero(arr <= 0))}")
     return arr
 
 
-def set_map(n: int, ids, inside: float = 1.0, outside: float = 0.0, name: str = "map",
-            what: str = "vertices") -> np.ndarray:
+def set_map(
+    n: int, ids, inside: float = 1.0, outside: float = 0.0, name: str = "map", what: str = "vertices"
+) -> np.ndarray:
     """``inside`` on the items of a set (int ids or an ``(n,)`` boolean mask), ``outside`` elsewhere."""
     ids = np.asarray(ids)
     out = np.full(n, float(outside))
@@ -114,8 +136,14 @@ def set_map(n: int, ids, inside: float = 1.0, outside: float = 0.0, name: str = 
     return out
 
 
-def named_set_map(sets: Mapping[str, Sequence[int]], set_name: str, n: int, inside: float = 1.0,
-                  outside: float = 0.0, what: str = "vertices") -> np.ndarray:
+def named_set_map(
+    sets: Mapping[str, Sequence[int]],
+    set_name: str,
+    n: int,
+    inside: float = 1.0,
+    outside: float = 0.0,
+    what: str = "vertices",
+) -> np.ndarray:
     """:func:`set_map` of the set ``sets[set_name]`` (e.g. ``mesh.subdomains`` of a gmsh file)."""
     if set_name not in (sets or {}):
         known = ", ".join(sorted(sets or {})) or "none"
@@ -187,8 +215,9 @@ class HalfSpace:
         return -(n @ (points - np.asarray(self.point, dtype=np.float64)[:, None]))
 
 
-def falloff_map(points: np.ndarray, shape, width: float, inside: float = 1.0, outside: float = 0.0,
-                name: str = "falloff") -> np.ndarray:
+def falloff_map(
+    points: np.ndarray, shape, width: float, inside: float = 1.0, outside: float = 0.0, name: str = "falloff"
+) -> np.ndarray:
     """``inside`` within ``shape``, ``outside`` beyond ``width`` of it, a smoothstep between.
 
     ``w(d) = inside + (outside − inside) s(d / width)``, ``s(u) = 3u² − 2u³`` on ``[0, 1]`` (0 below,
@@ -215,8 +244,14 @@ def falloff_map(points: np.ndarray, shape, width: float, inside: float = 1.0, ou
     return inside + (outside - inside) * u
 
 
-def point_data_map(path: PathLike, field: str, n: Optional[int] = None, component: Optional[int] = None,
-                   node_map: Optional[np.ndarray] = None, minimum: Optional[float] = 0.0) -> np.ndarray:
+def point_data_map(
+    path: PathLike,
+    field: str,
+    n: int | None = None,
+    component: int | None = None,
+    node_map: np.ndarray | None = None,
+    minimum: float | None = 0.0,
+) -> np.ndarray:
     """A per-vertex map from a mesh file's point data (any format meshio reads).
 
     ``component`` picks a column of a vector field; ``node_map`` (the file's point index of each
@@ -250,13 +285,14 @@ def point_data_map(path: PathLike, field: str, n: Optional[int] = None, componen
         node_map = np.asarray(node_map, dtype=np.int64)
         bad = (node_map < 0) | (node_map >= values.shape[0])
         if bad.any():
-            raise MapError(f"{where}: node_map ids out of range [0, {values.shape[0]}): "
-                           f"{_ids(node_map[bad])}")
+            raise MapError(f"{where}: node_map ids out of range [0, {values.shape[0]}): {_ids(node_map[bad])}")
         values = values[node_map]
     n = values.shape[0] if n is None else int(n)
     if values.shape[0] != n:
-        raise MapError(f"{where}: {values.shape[0]} values for {n} vertices (a file whose unreferenced "
-                       "points were dropped on loading needs node_map)")
+        raise MapError(
+            f"{where}: {values.shape[0]} values for {n} vertices (a file whose unreferenced "
+            "points were dropped on loading needs node_map)"
+        )
     return check_map(values, n, where, minimum=minimum)
 
 
@@ -271,15 +307,23 @@ def vertex_to_element(values, cells: np.ndarray, name: str = "map") -> np.ndarra
     n = int(cells.max()) + 1 if cells.size else 0
     values = np.asarray(values, dtype=np.float64)
     if values.ndim != 1 or values.shape[0] < n:
-        raise MapError(f"{name}: a vertex map needs at least {n} values (the cells' largest vertex id + 1), "
-                       f"got shape {values.shape}")
+        raise MapError(
+            f"{name}: a vertex map needs at least {n} values (the cells' largest vertex id + 1), "
+            f"got shape {values.shape}"
+        )
     if np.isnan(values).any():
         raise MapError(f"{name}: NaN at vertices {_ids(np.flatnonzero(np.isnan(values)))}")
     return values[cells].mean(axis=0)
 
 
-def element_to_vertex(values, cells: np.ndarray, n_points: int, name: str = "map",
-                      weights: Optional[np.ndarray] = None, fill: Optional[float] = None) -> np.ndarray:
+def element_to_vertex(
+    values,
+    cells: np.ndarray,
+    n_points: int,
+    name: str = "map",
+    weights: np.ndarray | None = None,
+    fill: float | None = None,
+) -> np.ndarray:
     """Per-vertex map ``(N,)``: the mean of the values of the elements around each vertex.
 
     ``weights`` (E,), e.g. element volumes, weight the mean. A vertex in no element gets ``fill``;
@@ -288,14 +332,12 @@ def element_to_vertex(values, cells: np.ndarray, n_points: int, name: str = "map
     cells = np.asarray(cells)
     E = cells.shape[1]
     values = check_map(values, E, name, what="elements", minimum=None)
-    w = np.ones(E) if weights is None else check_map(weights, E, f"{name} weights", what="elements",
-                                                     positive=True)
+    w = np.ones(E) if weights is None else check_map(weights, E, f"{name} weights", what="elements", positive=True)
     k = cells.shape[0]
     total = np.bincount(cells.ravel(), weights=np.tile(w * values, k), minlength=n_points)
     count = np.bincount(cells.ravel(), weights=np.tile(w, k), minlength=n_points)
     if total.shape[0] > n_points:
-        raise MapError(f"{name}: cells refer to vertex ids up to {total.shape[0] - 1}, n_points is "
-                       f"{n_points}")
+        raise MapError(f"{name}: cells refer to vertex ids up to {total.shape[0] - 1}, n_points is {n_points}")
     empty = count == 0
     if empty.any() and fill is None:
         raise MapError(f"{name}: vertices {_ids(np.flatnonzero(empty))} belong to no element (pass fill=)")
@@ -349,8 +391,9 @@ def scaled_materials(materials, element_material, scale, levels: int = 8, name: 
         raise MapError(f"element_material: expected shape ({E},) like {name}, got {base.shape}")
     bad = (base < 0) | (base >= len(materials))
     if bad.any():
-        raise MapError(f"element_material: indices outside [0, {len(materials)}) at elements "
-                       f"{_ids(np.flatnonzero(bad))}")
+        raise MapError(
+            f"element_material: indices outside [0, {len(materials)}) at elements {_ids(np.flatnonzero(bad))}"
+        )
     level_values, level = quantize(scale, levels, name)
     pairs, index = np.unique(base * len(level_values) + level, return_inverse=True)
     out = []
@@ -369,8 +412,10 @@ def active_from_nodes(node_active, tets: np.ndarray) -> np.ndarray:
     node_active = np.asarray(node_active)
     n = int(tets.max()) + 1
     if node_active.dtype != bool or node_active.ndim != 1 or node_active.shape[0] < n:
-        raise MapError(f"active_nodes: expected a boolean mask of one value per node (>= {n}), got "
-                       f"{node_active.dtype} of shape {node_active.shape}")
+        raise MapError(
+            f"active_nodes: expected a boolean mask of one value per node (>= {n}), got "
+            f"{node_active.dtype} of shape {node_active.shape}"
+        )
     return node_active[tets].any(axis=0)
 
 
@@ -378,16 +423,27 @@ def _bool_mask(mask, n: int, name: str, what: str) -> np.ndarray:
     mask = np.asarray(mask)
     if mask.dtype != bool:
         if not np.isin(mask, (0, 1)).all():
-            raise MapError(f"{name}: expected a boolean mask (or 0/1), got other values at {what} "
-                           f"{_ids(np.flatnonzero(~np.isin(mask, (0, 1))))}")
+            raise MapError(
+                f"{name}: expected a boolean mask (or 0/1), got other values at {what} "
+                f"{_ids(np.flatnonzero(~np.isin(mask, (0, 1))))}"
+            )
         mask = mask.astype(bool)
     if mask.shape != (n,):
         raise MapError(f"{name}: expected {n} values, one for each of the {what}; got shape {mask.shape}")
     return mask
 
 
-def flesh_maps(tets: np.ndarray, materials, element_material=None, stiffness=None, tau=None,
-               active=None, active_nodes=None, kinematic=None, levels: int = 8) -> dict:
+def flesh_maps(
+    tets: np.ndarray,
+    materials,
+    element_material=None,
+    stiffness=None,
+    tau=None,
+    active=None,
+    active_nodes=None,
+    kinematic=None,
+    levels: int = 8,
+) -> dict:
     """Region maps as :class:`~skinsim.model.FleshModel` keyword arguments.
 
     Parameters
@@ -418,11 +474,12 @@ def flesh_maps(tets: np.ndarray, materials, element_material=None, stiffness=Non
     if stiffness is not None:
         stiffness = np.asarray(stiffness)
         if stiffness.ndim == 1 and stiffness.shape[0] != E:
-            raise MapError(f"stiffness: expected one scale per tet ({E}), got {stiffness.shape[0]} values "
-                           "(a per-vertex map? convert it with vertex_to_element(map, tets))")
+            raise MapError(
+                f"stiffness: expected one scale per tet ({E}), got {stiffness.shape[0]} values "
+                "(a per-vertex map? convert it with vertex_to_element(map, tets))"
+            )
         scale = check_map(stiffness, E, "stiffness", what="tets", positive=True)
-        out["materials"], out["element_material"] = scaled_materials(materials, element_material, scale,
-                                                                     levels)
+        out["materials"], out["element_material"] = scaled_materials(materials, element_material, scale, levels)
     else:
         out["materials"], out["element_material"] = materials, element_material
     if tau is not None:
@@ -446,10 +503,20 @@ def flesh_maps(tets: np.ndarray, materials, element_material=None, stiffness=Non
     return out
 
 
-def skin_maps(triangles: np.ndarray, materials, element_material=None, stiffness=None,
-              normal_stiffness=None, tangential_stiffness=None, normal_damping=None,
-              tangential_damping=None, n_points: Optional[int] = None, levels: int = 8,
-              active=None, active_vertices=None) -> dict:
+def skin_maps(
+    triangles: np.ndarray,
+    materials,
+    element_material=None,
+    stiffness=None,
+    normal_stiffness=None,
+    tangential_stiffness=None,
+    normal_damping=None,
+    tangential_damping=None,
+    n_points: int | None = None,
+    levels: int = 8,
+    active=None,
+    active_vertices=None,
+) -> dict:
     """Region maps as :class:`~skinsim.model.SkinModel` keyword arguments.
 
     ``stiffness`` (T,) > 0 scales the membrane's Young's modulus per triangle (quantized as in
@@ -472,14 +539,15 @@ def skin_maps(triangles: np.ndarray, materials, element_material=None, stiffness
     out: dict = {}
     if stiffness is not None:
         scale = check_map(stiffness, T, "stiffness", what="triangles", positive=True)
-        out["materials"], out["element_material"] = scaled_materials(materials, element_material, scale,
-                                                                     levels)
+        out["materials"], out["element_material"] = scaled_materials(materials, element_material, scale, levels)
     else:
         out["materials"], out["element_material"] = materials, element_material
-    for key, value, inf in (("normal_stiffness", normal_stiffness, True),
-                            ("tangential_stiffness", tangential_stiffness, False),
-                            ("normal_damping", normal_damping, False),
-                            ("tangential_damping", tangential_damping, False)):
+    for key, value, inf in (
+        ("normal_stiffness", normal_stiffness, True),
+        ("tangential_stiffness", tangential_stiffness, False),
+        ("normal_damping", normal_damping, False),
+        ("tangential_damping", tangential_damping, False),
+    ):
         if value is not None:
             out[key] = check_map(value, N, key, what="skin vertices", allow_inf=inf)
     if active is not None and active_vertices is not None:
@@ -490,6 +558,5 @@ def skin_maps(triangles: np.ndarray, materials, element_material=None, stiffness
         marks = _bool_mask(active_vertices, N, "active_vertices", "skin vertices")
         out["active"] = ~active_from_nodes(~marks, triangles)
     if "active" in out and not out["active"].any():
-        raise MapError("active: no skin triangle is active; leave a skin with nothing to simulate out of "
-                       "the scene")
+        raise MapError("active: no skin triangle is active; leave a skin with nothing to simulate out of the scene")
     return out

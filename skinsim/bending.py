@@ -148,16 +148,21 @@ def _force_kernel_py(x, hinges, weight, rest_angle, inv_m, f):
         f[0, i3] -= s * u20
         f[1, i3] -= s * u21
         f[2, i3] -= s * u22
-        lam = 2.0 * weight[h] * (((g00 * g00 + g01 * g01 + g02 * g02) + (g10 * g10 + g11 * g11 + g12 * g12))
-                                 * inv_m[0, h] + (u10 * u10 + u11 * u11 + u12 * u12) * inv_m[1, h]
-                                 + (u20 * u20 + u21 * u21 + u22 * u22) * inv_m[2, h])
+        lam = (
+            2.0
+            * weight[h]
+            * (
+                ((g00 * g00 + g01 * g01 + g02 * g02) + (g10 * g10 + g11 * g11 + g12 * g12)) * inv_m[0, h]
+                + (u10 * u10 + u11 * u11 + u12 * u12) * inv_m[1, h]
+                + (u20 * u20 + u21 * u21 + u22 * u22) * inv_m[2, h]
+            )
+        )
         if lam > lam_max:
             lam_max = lam
     return lam_max
 
 
-_force_kernel = (numba.njit(cache=True, nogil=True, error_model="numpy")(_force_kernel_py)
-                 if numba is not None else None)
+_force_kernel = numba.njit(cache=True, nogil=True, error_model="numpy")(_force_kernel_py) if numba is not None else None
 
 
 class HingeBending:
@@ -224,8 +229,14 @@ class HingeBending:
         if _force_kernel is None or self.n_hinges == 0:
             return self.force_from_terms(*self.terms(x))
         f = np.zeros((3, self.n_points))
-        _force_kernel(np.ascontiguousarray(x, dtype=np.float64), self.hinges, self.weight, self.rest_angle,
-                      np.zeros((3, self.n_hinges)), f)
+        _force_kernel(
+            np.ascontiguousarray(x, dtype=np.float64),
+            self.hinges,
+            self.weight,
+            self.rest_angle,
+            np.zeros((3, self.n_hinges)),
+            f,
+        )
         return f
 
     def _inverse_mass_shares(self, areal_density: np.ndarray) -> np.ndarray:
@@ -243,8 +254,14 @@ class HingeBending:
             d, g = self.terms(x)
             return self.force_from_terms(d, g), self.stable_dt(x, areal_density, g=g)
         f = np.zeros((3, self.n_points))
-        lam = _force_kernel(np.ascontiguousarray(x, dtype=np.float64), self.hinges, self.weight, self.rest_angle,
-                            self._inverse_mass_shares(areal_density), f)
+        lam = _force_kernel(
+            np.ascontiguousarray(x, dtype=np.float64),
+            self.hinges,
+            self.weight,
+            self.rest_angle,
+            self._inverse_mass_shares(areal_density),
+            f,
+        )
         return f, (2.0 / np.sqrt(lam) if lam > 0 else np.inf)
 
     def gradient(self, x: np.ndarray) -> np.ndarray:

@@ -30,7 +30,7 @@ import argparse
 import os
 import signal
 import sys
-from typing import Callable, Optional, Sequence
+from collections.abc import Callable, Sequence
 
 from . import __version__
 from .params import UsageError, parse_set
@@ -97,14 +97,25 @@ def _case_path(name: str) -> str:
 def _run(case: str, args, overrides: dict) -> int:
     from .runner import run_case
 
-    result = run_case(_case(case), overrides, out_dir=args.out, frames=args.frames,
-                      integrator=args.integrator, fmt=args.format, render=not args.no_render,
-                      resume=args.resume, checkpoint_every=args.checkpoint_every,
-                      command=["skinsim"] + list(args.argv), name=case)
+    result = run_case(
+        _case(case),
+        overrides,
+        out_dir=args.out,
+        frames=args.frames,
+        integrator=args.integrator,
+        fmt=args.format,
+        render=not args.no_render,
+        resume=args.resume,
+        checkpoint_every=args.checkpoint_every,
+        command=["skinsim"] + list(args.argv),
+        name=case,
+    )
     report, report_path = result.report, result.out_dir / "report.json"
     if result.status == "complete":
-        print(f"{case}: {report['frames_completed']} frames in {result.out_dir} "
-              f"({report['seconds'].get('total', 0.0):.1f} s); report {report_path}")
+        print(
+            f"{case}: {report['frames_completed']} frames in {result.out_dir} "
+            f"({report['seconds'].get('total', 0.0):.1f} s); report {report_path}"
+        )
         return EXIT_OK
     _error(f"{case}: run {result.status}: {result.message} (report: {report_path})")
     return EXIT_FAILED
@@ -119,8 +130,10 @@ def _cmd_demo(args) -> int:
     from skinsim.cases import CASES
 
     if DEMO_CASE not in CASES:
-        _error(f"the demo runs the {DEMO_CASE!r} case, which is not registered yet "
-               f"(scene cases: {', '.join(CASES) or 'none'}); try 'skinsim run jiggle_limb'")
+        _error(
+            f"the demo runs the {DEMO_CASE!r} case, which is not registered yet "
+            f"(scene cases: {', '.join(CASES) or 'none'}); try 'skinsim run jiggle_limb'"
+        )
         return EXIT_FAILED
     args.frames, args.integrator, args.format, args.no_render = None, None, "vtu", False
     args.resume, args.checkpoint_every = False, 1
@@ -150,11 +163,22 @@ def _cmd_sweep(args) -> int:
         state = row["status"] + (" (skipped: finished before)" if row.get("skipped") else "")
         print(f"[{done}/{total}] {row['run']}: {state}", flush=True)
 
-    result = sweep(_case_path(args.case), grid, name=args.case, fixed=parse_set(args.set), integrator=args.integrator,
-                   frames=args.frames, out=args.out, scheduler=args.scheduler,
-                   workers=args.workers, max_substeps=args.max_substeps,
-                   skip_failed=args.skip_failed, warm=args.warm_up, progress=progress,
-                   command=["skinsim"] + list(args.argv))
+    result = sweep(
+        _case_path(args.case),
+        grid,
+        name=args.case,
+        fixed=parse_set(args.set),
+        integrator=args.integrator,
+        frames=args.frames,
+        out=args.out,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        max_substeps=args.max_substeps,
+        skip_failed=args.skip_failed,
+        warm=args.warm_up,
+        progress=progress,
+        command=["skinsim"] + list(args.argv),
+    )
     print(format_rows(result.rows, list(grid)))
     print(f"summary: {result.summary_json} {result.summary_csv} ({result.seconds:.1f} s)")
     failed = [row["run"] for row in result.rows if row["status"] != "complete"]
@@ -167,8 +191,9 @@ def _cmd_sweep(args) -> int:
 def _cmd_bench(args) -> int:
     from .bench import run_bench
 
-    outcome = run_bench(quick=args.quick, out=args.out, only=args.only,
-                        scheduler=args.scheduler, workers=args.workers, docs=args.docs)
+    outcome = run_bench(
+        quick=args.quick, out=args.out, only=args.only, scheduler=args.scheduler, workers=args.workers, docs=args.docs
+    )
     return EXIT_OK if outcome.ok else EXIT_FAILED
 
 
@@ -183,6 +208,7 @@ class _Formatter(argparse.RawDescriptionHelpFormatter):
 def _int_at_least(minimum: int, what: str, bound: str) -> Callable[[str], int]:
     """An argparse ``type``: an integer ``>= minimum``; errors say "expected {what}" for text that
     is no integer and "expected {bound}" for one below ``minimum``."""
+
     def parse(text: str) -> int:
         try:
             value = int(text)
@@ -191,6 +217,7 @@ def _int_at_least(minimum: int, what: str, bound: str) -> Callable[[str], int]:
         if value < minimum:
             raise argparse.ArgumentTypeError(f"expected {bound}, got {value}")
         return value
+
     return parse
 
 
@@ -204,123 +231,179 @@ def _add_out(parser, default_help: str) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="skinsim", formatter_class=_Formatter,
+        prog="skinsim",
+        formatter_class=_Formatter,
         description="Art-directable flesh and sliding skin with biphasic materials, on scikit-fem.",
-        epilog="exit status: 0 done, 1 failed, 2 usage error, 130 interrupted. "
-               "SKINSIM_DEBUG=1 shows tracebacks.")
+        epilog="exit status: 0 done, 1 failed, 2 usage error, 130 interrupted. SKINSIM_DEBUG=1 shows tracebacks.",
+    )
     parser.add_argument("--version", action="version", version=f"skinsim {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("cases", help="list the cases with one line each",
-                       description="List the scene and validation cases, one line each: name, "
-                                   "kind (scene | validation), summary.")
+    p = sub.add_parser(
+        "cases",
+        help="list the cases with one line each",
+        description="List the scene and validation cases, one line each: name, kind (scene | validation), summary.",
+    )
     p.set_defaults(func=_cmd_cases)
 
-    p = sub.add_parser("run", help="simulate a case into a run directory",
-                       formatter_class=_Formatter,
-                       description="Simulate a scene case. The run directory gets the frames "
-                                   "(flesh.pvd/skin.pvd + .vtu, or frames.usdc), report.json "
-                                   "(written after every frame), checkpoint.npz and snapshots.",
-                       epilog="examples:\n"
-                              "  skinsim run jiggle_limb --set resolution=coarse --frames 12\n"
-                              "  skinsim run jiggle_limb --out runs/j --resume")
-    p.add_argument("case", metavar="CASE",
-                   help="case name (see 'skinsim cases') or an import path package.module[:name]")
-    p.add_argument("--frames", type=_positive_int, metavar="N",
-                   help="frames to reach (default: the case's)")
+    p = sub.add_parser(
+        "run",
+        help="simulate a case into a run directory",
+        formatter_class=_Formatter,
+        description="Simulate a scene case. The run directory gets the frames "
+        "(flesh.pvd/skin.pvd + .vtu, or frames.usdc), report.json "
+        "(written after every frame), checkpoint.npz and snapshots.",
+        epilog="examples:\n"
+        "  skinsim run jiggle_limb --set resolution=coarse --frames 12\n"
+        "  skinsim run jiggle_limb --out runs/j --resume",
+    )
+    p.add_argument(
+        "case", metavar="CASE", help="case name (see 'skinsim cases') or an import path package.module[:name]"
+    )
+    p.add_argument("--frames", type=_positive_int, metavar="N", help="frames to reach (default: the case's)")
     _add_out(p, "run directory (default: runs/CASE)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a field of the case's Params (repeatable); "
-                        "values are type-checked")
-    p.add_argument("--integrator", choices=("hybrid", "implicit", "explicit"),
-                   help="time integrator (default: the case's; hybrid is the method)")
-    p.add_argument("--format", choices=("vtu", "usd"), default="vtu",
-                   help="frame cache: VTU series per layer (default) or one USD stage")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a field of the case's Params (repeatable); values are type-checked",
+    )
+    p.add_argument(
+        "--integrator",
+        choices=("hybrid", "implicit", "explicit"),
+        help="time integrator (default: the case's; hybrid is the method)",
+    )
+    p.add_argument(
+        "--format",
+        choices=("vtu", "usd"),
+        default="vtu",
+        help="frame cache: VTU series per layer (default) or one USD stage",
+    )
     p.add_argument("--no-render", action="store_true", help="no snapshots")
-    p.add_argument("--resume", action="store_true",
-                   help="continue the run in --out from its checkpoint (same parameters)")
-    p.add_argument("--checkpoint-every", type=_positive_int, default=1, metavar="K",
-                   help="checkpoint every K frames (default 1)")
+    p.add_argument(
+        "--resume", action="store_true", help="continue the run in --out from its checkpoint (same parameters)"
+    )
+    p.add_argument(
+        "--checkpoint-every", type=_positive_int, default=1, metavar="K", help="checkpoint every K frames (default 1)"
+    )
     p.set_defaults(func=_cmd_run)
 
-    p = sub.add_parser("demo", help=f"run the {DEMO_CASE} scene with its defaults",
-                       description=f"Run the {DEMO_CASE} scene with its defaults "
-                                   f"(= skinsim run {DEMO_CASE}); needs no input files.")
+    p = sub.add_parser(
+        "demo",
+        help=f"run the {DEMO_CASE} scene with its defaults",
+        description=f"Run the {DEMO_CASE} scene with its defaults (= skinsim run {DEMO_CASE}); needs no input files.",
+    )
     _add_out(p, f"run directory (default: runs/{DEMO_CASE})")
     p.set_defaults(func=_cmd_demo)
 
     # The validation runner has its own parser (its --help is this command's help).
-    p = sub.add_parser("validate", help="analytic validation: table, JSON, charts",
-                       add_help=False, prefix_chars="\0")
+    p = sub.add_parser("validate", help="analytic validation: table, JSON, charts", add_help=False, prefix_chars="\0")
     p.add_argument("rest", nargs=argparse.REMAINDER)
     p.set_defaults(func=_cmd_validate)
 
-    p = sub.add_parser("render", help="snapshots of a run",
-                       description="Draw snapshots of a run from its frames on disk: "
-                                   "RUN_DIR/snapshots/frame.NNNN.png (default: the first, "
-                                   "middle and last frame) and, with --gif, animation.gif.")
+    p = sub.add_parser(
+        "render",
+        help="snapshots of a run",
+        description="Draw snapshots of a run from its frames on disk: "
+        "RUN_DIR/snapshots/frame.NNNN.png (default: the first, "
+        "middle and last frame) and, with --gif, animation.gif.",
+    )
     p.add_argument("run_dir", metavar="RUN_DIR", help="a run directory")
-    p.add_argument("--frame", type=_frame_index, action="append", metavar="N",
-                   help="frame to draw (repeatable; default: first, middle, last)")
+    p.add_argument(
+        "--frame",
+        type=_frame_index,
+        action="append",
+        metavar="N",
+        help="frame to draw (repeatable; default: first, middle, last)",
+    )
     p.add_argument("--gif", action="store_true", help="also an animation of every frame")
     p.set_defaults(func=_cmd_render)
 
-    p = sub.add_parser("sweep", help="runs of a parameter grid on Dask",
-                       formatter_class=_Formatter,
-                       description="Run the cartesian product of the --grid values of a case as "
-                                   "independent runs on Dask (a LocalCluster, or --scheduler), "
-                                   "each in DIR/run-<key=value,...>; finished runs are skipped on "
-                                   "a re-run. DIR/summary.json and summary.csv hold a row per run. "
-                                   "Grid keys: the case's Params fields and integrator, dt_max "
-                                   "(substep cap, s), frames, repeat. Needs skinsim[dask].",
-                       epilog="examples:\n"
-                              "  skinsim sweep jiggle_limb --grid integrator=hybrid,implicit "
-                              "--grid material=biphasic,corotated --set resolution=coarse\n"
-                              "  skinsim sweep skin_slide --grid dt_max=0.001,0.002 "
-                              "--scheduler tcp://head:8786")
-    p.add_argument("case", metavar="CASE",
-                   help="case name (see 'skinsim cases') or an import path package.module[:name]")
-    p.add_argument("--grid", action="append", default=[], required=True, metavar="KEY=V1,V2",
-                   help="a grid axis (repeatable); ';' separates values that contain commas")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a field of the case's Params in every run (repeatable)")
-    p.add_argument("--integrator", choices=("hybrid", "implicit", "explicit"),
-                   help="time integrator of every run (default: the case's)")
+    p = sub.add_parser(
+        "sweep",
+        help="runs of a parameter grid on Dask",
+        formatter_class=_Formatter,
+        description="Run the cartesian product of the --grid values of a case as "
+        "independent runs on Dask (a LocalCluster, or --scheduler), "
+        "each in DIR/run-<key=value,...>; finished runs are skipped on "
+        "a re-run. DIR/summary.json and summary.csv hold a row per run. "
+        "Grid keys: the case's Params fields and integrator, dt_max "
+        "(substep cap, s), frames, repeat. Needs skinsim[dask].",
+        epilog="examples:\n"
+        "  skinsim sweep jiggle_limb --grid integrator=hybrid,implicit "
+        "--grid material=biphasic,corotated --set resolution=coarse\n"
+        "  skinsim sweep skin_slide --grid dt_max=0.001,0.002 "
+        "--scheduler tcp://head:8786",
+    )
+    p.add_argument(
+        "case", metavar="CASE", help="case name (see 'skinsim cases') or an import path package.module[:name]"
+    )
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        required=True,
+        metavar="KEY=V1,V2",
+        help="a grid axis (repeatable); ';' separates values that contain commas",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a field of the case's Params in every run (repeatable)",
+    )
+    p.add_argument(
+        "--integrator",
+        choices=("hybrid", "implicit", "explicit"),
+        help="time integrator of every run (default: the case's)",
+    )
     p.add_argument("--frames", type=_positive_int, metavar="N", help="frames of every run")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="a running Dask scheduler (tcp://host:8786); default: a LocalCluster")
-    p.add_argument("--workers", type=_positive_int, metavar="N",
-                   help="LocalCluster worker processes (default: min(runs, CPUs))")
+    p.add_argument(
+        "--scheduler", metavar="ADDRESS", help="a running Dask scheduler (tcp://host:8786); default: a LocalCluster"
+    )
+    p.add_argument(
+        "--workers", type=_positive_int, metavar="N", help="LocalCluster worker processes (default: min(runs, CPUs))"
+    )
     _add_out(p, "sweep directory (default: runs/sweep-CASE)")
-    p.add_argument("--max-substeps", type=_positive_int, metavar="N",
-                   help="stop a run whose adaptive step collapses (more than N substeps of a "
-                        "layer in one frame) as failed")
-    p.add_argument("--skip-failed", action="store_true",
-                   help="on a re-run, also skip runs that failed (a simulation failure is a result)")
-    p.add_argument("--warm-up", action="store_true",
-                   help="compile on every worker before the runs (for timing)")
+    p.add_argument(
+        "--max-substeps",
+        type=_positive_int,
+        metavar="N",
+        help="stop a run whose adaptive step collapses (more than N substeps of a layer in one frame) as failed",
+    )
+    p.add_argument(
+        "--skip-failed",
+        action="store_true",
+        help="on a re-run, also skip runs that failed (a simulation failure is a result)",
+    )
+    p.add_argument("--warm-up", action="store_true", help="compile on every worker before the runs (for timing)")
     p.set_defaults(func=_cmd_sweep)
 
-    p = sub.add_parser("bench", help="speed-vs-accuracy and stability studies",
-                       description="Speed vs accuracy (wall time vs error against a reference or "
-                                   "a closed form, per integrator, step cap, resolution and "
-                                   "material) and the stability map (material x speed-up x "
-                                   "integrator x step cap), run through 'skinsim sweep': tables "
-                                   "(JSON, Markdown) and charts in DIR. --quick: a small version "
-                                   "in minutes (coarse tutorial cases). Needs skinsim[dask].")
+    p = sub.add_parser(
+        "bench",
+        help="speed-vs-accuracy and stability studies",
+        description="Speed vs accuracy (wall time vs error against a reference or "
+        "a closed form, per integrator, step cap, resolution and "
+        "material) and the stability map (material x speed-up x "
+        "integrator x step cap), run through 'skinsim sweep': tables "
+        "(JSON, Markdown) and charts in DIR. --quick: a small version "
+        "in minutes (coarse tutorial cases). Needs skinsim[dask].",
+    )
     p.add_argument("--quick", action="store_true", help="the small version (CI)")
     _add_out(p, "output directory (default: runs/bench, runs/bench-quick with --quick)")
     p.add_argument("--only", choices=("speed", "stability"), help="one study only")
     p.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler")
-    p.add_argument("--workers", type=_positive_int, metavar="N",
-                   help="LocalCluster worker processes (default: the CPU count)")
-    p.add_argument("--docs", metavar="DIR",
-                   help="also copy the charts to DIR (e.g. docs/img/bench)")
+    p.add_argument(
+        "--workers", type=_positive_int, metavar="N", help="LocalCluster worker processes (default: the CPU count)"
+    )
+    p.add_argument("--docs", metavar="DIR", help="also copy the charts to DIR (e.g. docs/img/bench)")
     p.set_defaults(func=_cmd_bench)
     return parser
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
@@ -340,9 +423,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except SystemExit as exit_:  # a delegated parser (validate) exits
         return int(exit_.code or 0) if not isinstance(exit_.code, str) else EXIT_USAGE
     except KeyboardInterrupt:
-        _error("interrupted" + (f"; continue with: skinsim run {args.case} --out "
-                                f"{args.out or 'runs/' + args.case} --resume"
-                                if args.command == "run" else ""))
+        _error(
+            "interrupted"
+            + (
+                f"; continue with: skinsim run {args.case} --out {args.out or 'runs/' + args.case} --resume"
+                if args.command == "run"
+                else ""
+            )
+        )
         return EXIT_INTERRUPTED
     except UsageError as err:
         if _debug():

@@ -47,7 +47,8 @@ def _check_shape(F):
     if F.ndim < 2 or F.shape[:2] not in ((3, 3), (2, 2), (3, 2)):
         raise ValueError(
             "F must have leading matrix shape (3, 3), (2, 2) or (3, 2) followed by any batch "
-            f"shape, got shape {F.shape}")
+            f"shape, got shape {F.shape}"
+        )
     return F
 
 

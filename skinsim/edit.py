@@ -18,9 +18,9 @@ import dataclasses
 import os
 import shutil
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, Sequence, Union
 
 import numpy as np
 
@@ -36,7 +36,7 @@ from .state import Control, State
 
 __all__ = ["edit_frames", "edit_run"]
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 
 # --------------------------------------------------------------------------------------------
@@ -63,8 +63,8 @@ def _rotate(vectors: np.ndarray, n_from: np.ndarray, n_to: np.ndarray) -> np.nda
 
 @dataclass
 class _Weights:
-    volume: Optional[np.ndarray]   # (N_flesh,) or None (the simulation)
-    slide: Optional[np.ndarray]    # (N_skin,) or None (the simulation)
+    volume: np.ndarray | None  # (N_flesh,) or None (the simulation)
+    slide: np.ndarray | None  # (N_skin,) or None (the simulation)
 
 
 def _weights(scene: Scene, volume_weights, slide_weights) -> _Weights:
@@ -78,8 +78,10 @@ def _weights(scene: Scene, volume_weights, slide_weights) -> _Weights:
             raise MapError(f"slide_weights: scene {scene.name!r} has no skin")
         slide = check_map(slide_weights, scene.skin.n_points, "slide_weights", what="skin vertices")
     # All ones is the simulation itself: leave the layer untouched (bit for bit).
-    return _Weights(None if volume is None or (volume == 1).all() else volume,
-                    None if slide is None or (slide == 1).all() else slide)
+    return _Weights(
+        None if volume is None or (volume == 1).all() else volume,
+        None if slide is None or (slide == 1).all() else slide,
+    )
 
 
 def _skin_target(scene: Scene, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
@@ -97,8 +99,7 @@ def _skin_target(scene: Scene, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
     return frame.flesh.x[:, nodes], frame.flesh.v[:, nodes]
 
 
-def _edit_frame(scene: Scene, frame: Frame, weights: _Weights, binding: Optional[Binding],
-                measure: bool) -> Frame:
+def _edit_frame(scene: Scene, frame: Frame, weights: _Weights, binding: Binding | None, measure: bool) -> Frame:
     flesh = flesh_control = skin = skin_control = None
     stats = copy.deepcopy(frame.stats) if frame.stats else {}
     edited = {}
@@ -150,12 +151,20 @@ def _edit_frame(scene: Scene, frame: Frame, weights: _Weights, binding: Optional
         if measure and rest is not None and "skin" in edited:
             stats.setdefault("skin", {}).update(model.measures(skin, skin_control))
     stats["edit"] = {"flesh": "flesh" in edited, "skin": "skin" in edited}
-    return Frame(index=frame.index, t=frame.t, flesh=flesh, skin=skin, flesh_control=flesh_control,
-                 skin_control=skin_control, stats=stats)
+    return Frame(
+        index=frame.index,
+        t=frame.t,
+        flesh=flesh,
+        skin=skin,
+        flesh_control=flesh_control,
+        skin_control=skin_control,
+        stats=stats,
+    )
 
 
-def edit_frames(scene: Scene, frames: Sequence[Frame], volume_weights=None, slide_weights=None,
-                measure: bool = True) -> list[Frame]:
+def edit_frames(
+    scene: Scene, frames: Sequence[Frame], volume_weights=None, slide_weights=None, measure: bool = True
+) -> list[Frame]:
     """The post-simulation edit of simulated frames: new :class:`~skinsim.simulate.Frame` objects.
 
     Flesh (volumetric response), per flesh node with weight ``w_volume``::
@@ -195,11 +204,14 @@ def _scene_of_report(report: dict, run_dir: Path) -> Scene:
     try:
         module = get_case(case)
     except CaseError as error:
-        raise MapError(f"{run_dir}: the run's case {case!r} is not a registered scene case ({error}); "
-                       "pass the scene it ran: edit_run(..., scene=scene)") from None
+        raise MapError(
+            f"{run_dir}: the run's case {case!r} is not a registered scene case ({error}); "
+            "pass the scene it ran: edit_run(..., scene=scene)"
+        ) from None
     fields = {f.name for f in dataclasses.fields(module.Params)}
-    params = apply_overrides(module.Params(), {k: v for k, v in report.get("parameters", {}).items()
-                                               if k in fields}, case)
+    params = apply_overrides(
+        module.Params(), {k: v for k, v in report.get("parameters", {}).items() if k in fields}, case
+    )
     return module.build(params)
 
 
@@ -216,8 +228,7 @@ def _series(run_dir: Path, layer: str) -> dict[int, tuple[float, Path]]:
     return out
 
 
-def _fields(scene: Scene, frame: Frame, layer: str, source: tuple[dict, dict],
-            edited: bool) -> tuple[dict, dict]:
+def _fields(scene: Scene, frame: Frame, layer: str, source: tuple[dict, dict], edited: bool) -> tuple[dict, dict]:
     """The runner's fields of an edited layer: point data recomputed from the edited state
     (:func:`skinsim.fields.point_fields`), cell data reduced to the activity (the stretches need the
     rest state, which the frames do not hold). An unedited layer keeps the source fields (its
@@ -227,14 +238,15 @@ def _fields(scene: Scene, frame: Frame, layer: str, source: tuple[dict, dict],
     return point_fields(scene, frame, layer), {k: v for k, v in source[1].items() if k == "active"}
 
 
-def _summary(w: Optional[np.ndarray]) -> Optional[dict]:
+def _summary(w: np.ndarray | None) -> dict | None:
     if w is None:
         return None
     return {"min": float(w.min()), "max": float(w.max()), "mean": float(w.mean())}
 
 
-def edit_run(run_dir: PathLike, out_dir: PathLike, volume_weights=None, slide_weights=None,
-             scene: Optional[Scene] = None) -> Path:
+def edit_run(
+    run_dir: PathLike, out_dir: PathLike, volume_weights=None, slide_weights=None, scene: Scene | None = None
+) -> Path:
     """The post edit of a finished VTU run directory into a new run directory ``out_dir``.
 
     Reads every frame of the run's ``flesh.pvd`` / ``skin.pvd`` (:func:`skinsim.io.read_series`,
@@ -258,8 +270,10 @@ def edit_run(run_dir: PathLike, out_dir: PathLike, volume_weights=None, slide_we
         raise MapError(f"{out_dir}: exists and is not an empty directory")
     report = read_report(run_dir)
     if report.get("format", "vtu") != "vtu":
-        raise MapError(f"{run_dir}: a {report.get('format')!r} run; edit_run reads VTU series "
-                       "(run with --format vtu, or edit the frames in memory with edit_frames)")
+        raise MapError(
+            f"{run_dir}: a {report.get('format')!r} run; edit_run reads VTU series "
+            "(run with --format vtu, or edit the frames in memory with edit_frames)"
+        )
     if scene is None:
         scene = _scene_of_report(report, run_dir)
     weights = _weights(scene, volume_weights, slide_weights)
@@ -286,20 +300,23 @@ def edit_run(run_dir: PathLike, out_dir: PathLike, volume_weights=None, slide_we
                 x, point, cell = read_frame(path)
                 model = getattr(scene, layer)
                 if x.shape != (3, model.n_points) or "velocity" not in point:
-                    raise MapError(f"{path}: {x.shape[1]} points with point data {sorted(point)}; the "
-                                   f"scene's {layer} has {model.n_points} points: not this scene's run")
+                    raise MapError(
+                        f"{path}: {x.shape[1]} points with point data {sorted(point)}; the "
+                        f"scene's {layer} has {model.n_points} points: not this scene's run"
+                    )
                 states[layer] = State(t=t, x=x, v=point["velocity"], rest=None)
                 source[layer] = (point, cell)
             flesh_control = scene.flesh.control(t) if "flesh" in states else None
             if flesh_control is not None:
                 displacement = source["flesh"][0].get("displacement")
                 if displacement is None:
-                    raise MapError(f"{series['flesh'][k][1]}: no point data 'displacement': not a "
-                                   "skinsim run")
+                    raise MapError(f"{series['flesh'][k][1]}: no point data 'displacement': not a skinsim run")
                 drift = float(np.abs(states["flesh"].x - displacement - flesh_control.x_anim).max())
                 if drift > 1e-6 * max(1.0, float(np.abs(flesh_control.x_anim).max())):
-                    raise MapError(f"{run_dir}: frame {k}: x − displacement is {drift:.3g} m off the "
-                                   "scene's animation: the scene is not the one that ran")
+                    raise MapError(
+                        f"{run_dir}: frame {k}: x − displacement is {drift:.3g} m off the "
+                        "scene's animation: the scene is not the one that ran"
+                    )
             skin_control = None
             if "skin" in states and "flesh" in states:
                 nodes = scene.skin_target_nodes
@@ -310,8 +327,15 @@ def edit_run(run_dir: PathLike, out_dir: PathLike, volume_weights=None, slide_we
                 V = (P - before) * scene.fps if before is not None else states["flesh"].v[:, nodes]
                 surface = {k: P}
                 skin_control = Control(t=t, x_anim=P, v_anim=V, target_points=P, target_velocities=V)
-            frame = Frame(index=k, t=t, flesh=states.get("flesh"), skin=states.get("skin"),
-                          flesh_control=flesh_control, skin_control=skin_control, stats={})
+            frame = Frame(
+                index=k,
+                t=t,
+                flesh=states.get("flesh"),
+                skin=states.get("skin"),
+                flesh_control=flesh_control,
+                skin_control=skin_control,
+                stats={},
+            )
             if frame.skin is not None and binding is None:
                 P0 = _skin_target(scene, frame)[0]
                 binding = bind_global(frame.skin.x, P0, scene.skin.target_triangles)
@@ -328,11 +352,13 @@ def edit_run(run_dir: PathLike, out_dir: PathLike, volume_weights=None, slide_we
         report = dict(report)
         report["outputs"] = {layer: f"{layer}.pvd" for layer in layers}
         report["checkpoint"] = None
-        report["edit"] = {"source": os.fspath(run_dir.resolve()), "frames": len(indices),
-                          "volume_weights": _summary(weights.volume),
-                          "slide_weights": _summary(weights.slide),
-                          "note": "frame statistics are the simulation's; positions and point fields "
-                                  "are edited"}
+        report["edit"] = {
+            "source": os.fspath(run_dir.resolve()),
+            "frames": len(indices),
+            "volume_weights": _summary(weights.volume),
+            "slide_weights": _summary(weights.slide),
+            "note": "frame statistics are the simulation's; positions and point fields are edited",
+        }
         write_json(tmp / "report.json", report)
         if out_dir.exists():
             out_dir.rmdir()  # empty (checked above)
@@ -341,4 +367,3 @@ def edit_run(run_dir: PathLike, out_dir: PathLike, volume_weights=None, slide_we
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out_dir
-

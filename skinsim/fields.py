@@ -50,8 +50,8 @@ def _excess(model, S: np.ndarray, elements) -> np.ndarray:
 def _stretches(x: np.ndarray, cells: np.ndarray, rest: np.ndarray) -> np.ndarray:
     """Principal stretches (k, E) of F = Ds Dm⁻¹ (signed for tets: invertible SVD)."""
     Ds = np.stack([x[:, cells[i]] - x[:, cells[0]] for i in range(1, cells.shape[0])], axis=1)
-    Dm_inv = np.linalg.inv(np.moveaxis(rest, -1, 0))          # (E, k, k)
-    F = np.einsum("ike,ekj->ije", Ds, Dm_inv)                  # (3, k, E)
+    Dm_inv = np.linalg.inv(np.moveaxis(rest, -1, 0))  # (E, k, k)
+    F = np.einsum("ike,ekj->ije", Ds, Dm_inv)  # (3, k, E)
     return svd_invertible(F)[1]
 
 
@@ -67,9 +67,12 @@ def point_fields(scene: Scene, frame: Frame, layer: str) -> dict:
     offset = state.x - p
     slide = state.x - a
     slide = slide - np.einsum("in,in->n", n, slide) * n
-    return {"velocity": state.v, "tracking_offset": offset,
-            "normal_offset": np.einsum("in,in->n", n, offset),
-            "sliding_distance": np.sqrt(np.einsum("in,in->n", slide, slide))}
+    return {
+        "velocity": state.v,
+        "tracking_offset": offset,
+        "normal_offset": np.einsum("in,in->n", n, offset),
+        "sliding_distance": np.sqrt(np.einsum("in,in->n", slide, slide)),
+    }
 
 
 def layer_fields(scene: Scene, frame: Frame, layer: str) -> tuple[dict, dict]:
@@ -82,8 +85,12 @@ def layer_fields(scene: Scene, frame: Frame, layer: str) -> tuple[dict, dict]:
         S[:, model.active] = _stretches(state.x, model.tets[:, model.active], state.rest)
         excess = np.zeros(E)
         excess[model.active] = _excess(model, S[:, model.active], model.active)
-        cell = {"principal_stretches": S, "J": np.prod(S, axis=0), "stretch_excess": excess,
-                "active": model.active.astype(np.int32)}
+        cell = {
+            "principal_stretches": S,
+            "J": np.prod(S, axis=0),
+            "stretch_excess": excess,
+            "active": model.active.astype(np.int32),
+        }
         return point, cell
     model, state = scene.skin, frame.skin
     if model.n_active_elements == model.n_elements:
@@ -96,4 +103,3 @@ def layer_fields(scene: Scene, frame: Frame, layer: str) -> tuple[dict, dict]:
         excess[model.active] = _excess(model, S[:, model.active], model.active)
     cell = {"principal_stretches": S, "J": np.prod(S, axis=0), "stretch_excess": excess}
     return point, cell
-

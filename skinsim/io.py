@@ -19,19 +19,28 @@ import dataclasses
 import json
 import os
 import xml.etree.ElementTree as ET
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping, Optional, Union
+from typing import Any
 
 import numpy as np
 
 from .atomic import atomic_open, atomic_write
 from .mesh import boundary_surface
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 __all__ = [
-    "atomic_write", "atomic_open", "FrameWriter", "read_frame", "read_series", "UsdWriter",
-    "read_usd_points", "read_usd_primvars", "write_json", "USD_INSTALL_HINT",
+    "atomic_write",
+    "atomic_open",
+    "FrameWriter",
+    "read_frame",
+    "read_series",
+    "UsdWriter",
+    "read_usd_points",
+    "read_usd_primvars",
+    "write_json",
+    "USD_INSTALL_HINT",
 ]
 
 #: What to tell a user whose Python has no ``pxr``.
@@ -87,22 +96,22 @@ def write_json(path: PathLike, obj: Any, indent: int = 2) -> Path:
 
 def _check_cells(cells: Mapping[str, np.ndarray], n_points: int, where: str) -> tuple[str, np.ndarray]:
     if len(cells) != 1:
-        raise ValueError(f"{where}: cells must hold exactly one of {sorted(_CELL_NODES)}, "
-                         f"got {sorted(cells)}")
-    (kind, conn), = cells.items()
+        raise ValueError(f"{where}: cells must hold exactly one of {sorted(_CELL_NODES)}, got {sorted(cells)}")
+    ((kind, conn),) = cells.items()
     if kind not in _CELL_NODES:
         raise ValueError(f"{where}: cell type {kind!r} is not one of {sorted(_CELL_NODES)}")
     conn = np.asarray(conn)
     k = _CELL_NODES[kind]
     if conn.ndim != 2 or conn.shape[0] != k or not np.issubdtype(conn.dtype, np.integer):
-        raise ValueError(f"{where}: {kind} connectivity must be an integer array ({k}, E), "
-                         f"got {conn.dtype} {conn.shape}")
+        raise ValueError(
+            f"{where}: {kind} connectivity must be an integer array ({k}, E), got {conn.dtype} {conn.shape}"
+        )
     if conn.size and (conn.min() < 0 or conn.max() >= n_points):
         raise ValueError(f"{where}: {kind} connectivity refers to nodes outside 0..{n_points - 1}")
     return kind, conn
 
 
-def _check_points(x: np.ndarray, n_points: Optional[int], where: str) -> np.ndarray:
+def _check_points(x: np.ndarray, n_points: int | None, where: str) -> np.ndarray:
     x = np.asarray(x, dtype=np.float64)
     if x.ndim != 2 or x.shape[0] != 3 or (n_points is not None and x.shape[1] != n_points):
         want = "(3, N)" if n_points is None else f"(3, {n_points})"
@@ -148,8 +157,14 @@ class FrameWriter:
         replaces its entry. Otherwise the index starts empty.
     """
 
-    def __init__(self, out_dir: PathLike, name: str, points_rest: np.ndarray,
-                 cells: Mapping[str, np.ndarray], append: bool = False):
+    def __init__(
+        self,
+        out_dir: PathLike,
+        name: str,
+        points_rest: np.ndarray,
+        cells: Mapping[str, np.ndarray],
+        append: bool = False,
+    ):
         if not name or os.sep in name or (os.altsep and os.altsep in name):
             raise ValueError(f"FrameWriter: name must be a plain file stem, got {name!r}")
         self.out_dir = Path(out_dir)
@@ -178,9 +193,14 @@ class FrameWriter:
         """``out_dir/name.{frame:04d}.vtu``."""
         return self.out_dir / f"{self.name}.{int(frame_index):04d}.vtu"
 
-    def write(self, frame_index: int, t: float, x: np.ndarray,
-              point_data: Optional[Mapping[str, np.ndarray]] = None,
-              cell_data: Optional[Mapping[str, np.ndarray]] = None) -> Path:
+    def write(
+        self,
+        frame_index: int,
+        t: float,
+        x: np.ndarray,
+        point_data: Mapping[str, np.ndarray] | None = None,
+        cell_data: Mapping[str, np.ndarray] | None = None,
+    ) -> Path:
         """Write frame ``frame_index`` at time ``t`` (s) with positions ``x`` (3, N), m.
 
         ``point_data`` values are ``(N,)`` or ``(k, N)`` (velocity ``(3, N)`` is stored as an
@@ -193,12 +213,15 @@ class FrameWriter:
         where = f"FrameWriter {self.name!r} frame {frame_index}"
         x = _check_points(x, self.n_points, where)
         n_cells = self._cells_file[0][1].shape[0]
-        pdata = {key: _to_file_layout(val, self.n_points, f"{where}: point_data[{key!r}]")
-                 for key, val in (point_data or {}).items()}
-        cdata = {key: [_to_file_layout(val, n_cells, f"{where}: cell_data[{key!r}]")]
-                 for key, val in (cell_data or {}).items()}
-        mesh = meshio.Mesh(np.ascontiguousarray(x.T), self._cells_file, point_data=pdata,
-                           cell_data=cdata)
+        pdata = {
+            key: _to_file_layout(val, self.n_points, f"{where}: point_data[{key!r}]")
+            for key, val in (point_data or {}).items()
+        }
+        cdata = {
+            key: [_to_file_layout(val, n_cells, f"{where}: cell_data[{key!r}]")]
+            for key, val in (cell_data or {}).items()
+        }
+        mesh = meshio.Mesh(np.ascontiguousarray(x.T), self._cells_file, point_data=pdata, cell_data=cdata)
         path = self.frame_path(frame_index)
         atomic_write(path, lambda tmp: meshio.write(tmp, mesh, file_format="vtu"))
         self._entries[int(frame_index)] = (float(t), path.name)
@@ -221,16 +244,16 @@ class FrameWriter:
             self._write_index()
             self._closed = True
 
-    def __enter__(self) -> "FrameWriter":
+    def __enter__(self) -> FrameWriter:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
 
-def _frame_of(file_name: str, stem: str) -> Optional[int]:
+def _frame_of(file_name: str, stem: str) -> int | None:
     prefix, suffix = stem + ".", ".vtu"
-    middle = file_name[len(prefix):-len(suffix)]
+    middle = file_name[len(prefix) : -len(suffix)]
     if file_name.startswith(prefix) and file_name.endswith(suffix) and middle.isdigit():
         return int(middle)
     return None
@@ -265,8 +288,10 @@ def read_frame(path: PathLike) -> tuple[np.ndarray, dict[str, np.ndarray], dict[
     mesh = meshio.read(os.fspath(path))
     x = np.ascontiguousarray(np.asarray(mesh.points, dtype=np.float64).T)
     point_data = {key: _from_file_layout(val) for key, val in mesh.point_data.items()}
-    cell_data = {key: _from_file_layout(np.concatenate([np.asarray(b) for b in blocks], axis=0))
-                 for key, blocks in mesh.cell_data.items()}
+    cell_data = {
+        key: _from_file_layout(np.concatenate([np.asarray(b) for b in blocks], axis=0))
+        for key, blocks in mesh.cell_data.items()
+    }
     return x, point_data, cell_data
 
 
@@ -278,18 +303,16 @@ def _pxr():
     try:
         from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
     except ImportError as err:
-        raise ImportError(f"USD output needs usd-core, which is not installed: "
-                          f"{USD_INSTALL_HINT}") from err
+        raise ImportError(f"USD output needs usd-core, which is not installed: {USD_INSTALL_HINT}") from err
     return Gf, Sdf, Tf, Usd, UsdGeom, Vt
 
 
 class _UsdPrim:
     """One prim of a :class:`UsdWriter`: its schema object and how library arrays map onto it."""
 
-    def __init__(self, geom, kind: str, n_points: int, n_cells: int,
-                 node_map: Optional[np.ndarray]):
+    def __init__(self, geom, kind: str, n_points: int, n_cells: int, node_map: np.ndarray | None):
         self.geom = geom
-        self.kind = kind          # "TetMesh" or "Mesh"
+        self.kind = kind  # "TetMesh" or "Mesh"
         self.n_points = n_points  # library nodes
         self.n_cells = n_cells
         self.node_map = node_map  # nodes written (boundary surface of a tet mesh), or None
@@ -358,8 +381,9 @@ class UsdWriter:
         self._closed = False
 
     # -- topology ------------------------------------------------------------------------------
-    def add_mesh(self, name: str, points_rest: np.ndarray, cells: Mapping[str, np.ndarray],
-                 as_surface: bool = False) -> str:
+    def add_mesh(
+        self, name: str, points_rest: np.ndarray, cells: Mapping[str, np.ndarray], as_surface: bool = False
+    ) -> str:
         """Add the prim ``/skinsim/<name>`` with rest positions (3, N) m and fixed connectivity.
 
         ``cells`` is ``{"triangle": (3, T)}`` or ``{"tetra": (4, E)}`` (positively oriented tets).
@@ -380,12 +404,12 @@ class UsdWriter:
         if kind == "tetra" and tet_schema:
             geom = UsdGeom.TetMesh.Define(self.stage, prim_path)
             geom.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
-            geom.CreateTetVertexIndicesAttr(Vt.Vec4iArray.FromNumpy(
-                np.ascontiguousarray(conn.T, dtype=np.int32)))
+            geom.CreateTetVertexIndicesAttr(Vt.Vec4iArray.FromNumpy(np.ascontiguousarray(conn.T, dtype=np.int32)))
             surface = boundary_surface(_tet_mesh(X, conn))
             faces = surface.node_map[surface.triangles]
-            geom.CreateSurfaceFaceVertexIndicesAttr(Vt.Vec3iArray.FromNumpy(
-                np.ascontiguousarray(faces.T, dtype=np.int32)))
+            geom.CreateSurfaceFaceVertexIndicesAttr(
+                Vt.Vec3iArray.FromNumpy(np.ascontiguousarray(faces.T, dtype=np.int32))
+            )
             entry = _UsdPrim(geom, "TetMesh", X.shape[1], conn.shape[1], None)
         else:
             node_map = None
@@ -395,12 +419,11 @@ class UsdWriter:
             geom = UsdGeom.Mesh.Define(self.stage, prim_path)
             geom.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
             geom.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-            geom.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(
-                np.full(conn.shape[1], 3, dtype=np.int32)))
-            geom.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(
-                np.ascontiguousarray(conn.T, dtype=np.int32).reshape(-1)))
-            entry = _UsdPrim(geom, "Mesh", X.shape[1], conn.shape[1] if kind == "triangle" else -1,
-                             node_map)
+            geom.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(conn.shape[1], 3, dtype=np.int32)))
+            geom.CreateFaceVertexIndicesAttr(
+                Vt.IntArray.FromNumpy(np.ascontiguousarray(conn.T, dtype=np.int32).reshape(-1))
+            )
+            entry = _UsdPrim(geom, "Mesh", X.shape[1], conn.shape[1] if kind == "triangle" else -1, node_map)
         points = entry.select(X)
         geom.CreatePointsAttr(_vec3f(points))
         geom.CreateExtentAttr(_extent(points))
@@ -408,9 +431,13 @@ class UsdWriter:
         return prim_path
 
     # -- frames --------------------------------------------------------------------------------
-    def write(self, frame: int, x: Union[np.ndarray, Mapping[str, np.ndarray]],
-              primvars: Optional[Mapping[str, Any]] = None,
-              cell_primvars: Optional[Mapping[str, Any]] = None) -> None:
+    def write(
+        self,
+        frame: int,
+        x: np.ndarray | Mapping[str, np.ndarray],
+        primvars: Mapping[str, Any] | None = None,
+        cell_primvars: Mapping[str, Any] | None = None,
+    ) -> None:
         """Add time samples at time code ``frame``.
 
         ``x`` maps mesh names to positions (3, N) m (a bare array is allowed when the stage holds a
@@ -433,8 +460,7 @@ class UsdWriter:
         for group in (primvars, cell_primvars):
             unknown |= set(group or {}) - set(self._prims)
         if unknown:
-            raise ValueError(f"UsdWriter.write: no mesh named {sorted(unknown)}; "
-                             f"meshes are {sorted(self._prims)}")
+            raise ValueError(f"UsdWriter.write: no mesh named {sorted(unknown)}; meshes are {sorted(self._prims)}")
         code = Usd.TimeCode(int(frame))
         for name, positions in x.items():
             entry = self._prims[name]
@@ -452,8 +478,7 @@ class UsdWriter:
         self.stage.SetStartTimeCode(min(self._frames))
         self.stage.SetEndTimeCode(max(self._frames))
 
-    def _set_primvar(self, entry: _UsdPrim, mesh: str, key: str, values, interpolation: str,
-                     code, frame: int) -> None:
+    def _set_primvar(self, entry: _UsdPrim, mesh: str, key: str, values, interpolation: str, code, frame: int) -> None:
         Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
         where = f"UsdWriter.write frame {frame} mesh {mesh!r} primvar {key!r}"
         if not Tf.IsValidIdentifier(key):
@@ -462,25 +487,28 @@ class UsdWriter:
             values = entry.select(_to_file_layout(values, entry.n_points, where).T).T
         else:
             if entry.n_cells < 0:
-                raise ValueError(f"{where}: per-tet values need a TetMesh prim "
-                                 f"(this mesh is written as its boundary surface)")
+                raise ValueError(
+                    f"{where}: per-tet values need a TetMesh prim (this mesh is written as its boundary surface)"
+                )
             values = _to_file_layout(values, entry.n_cells, where)
         integer = np.issubdtype(values.dtype, np.integer) or values.dtype == bool
         width = 1 if values.ndim == 1 else values.shape[1]
-        types = {1: ("IntArray", Vt.IntArray, np.int32) if integer else
-                 ("FloatArray", Vt.FloatArray, np.float32)}
+        types = {1: ("IntArray", Vt.IntArray, np.int32) if integer else ("FloatArray", Vt.FloatArray, np.float32)}
         if not integer:
             types[2] = ("Float2Array", Vt.Vec2fArray, np.float32)
             types[3] = ("Vector3fArray", Vt.Vec3fArray, np.float32)
         if width not in types:
-            raise ValueError(f"{where}: {'integer' if integer else 'float'} values with {width} "
-                             f"components are not supported (use {sorted(types)})")
+            raise ValueError(
+                f"{where}: {'integer' if integer else 'float'} values with {width} "
+                f"components are not supported (use {sorted(types)})"
+            )
         type_name, array_type, dtype = types[width]
         signature = (type_name, interpolation)
         if key not in entry.primvars:
             api = UsdGeom.PrimvarsAPI(entry.geom.GetPrim())
-            primvar = api.CreatePrimvar(key, getattr(Sdf.ValueTypeNames, type_name),
-                                        getattr(UsdGeom.Tokens, interpolation))
+            primvar = api.CreatePrimvar(
+                key, getattr(Sdf.ValueTypeNames, type_name), getattr(UsdGeom.Tokens, interpolation)
+            )
             entry.primvars[key] = (primvar, signature)
         primvar, first = entry.primvars[key]
         if first != signature:
@@ -504,7 +532,7 @@ class UsdWriter:
             self.save()
             self._closed = True
 
-    def __enter__(self) -> "UsdWriter":
+    def __enter__(self) -> UsdWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -556,8 +584,10 @@ def read_usd_points(path: PathLike, prim_path: str) -> dict[float, np.ndarray]:
     Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
     stage = _open_stage(path)
     attr = UsdGeom.PointBased(_prim(stage, path, prim_path)).GetPointsAttr()
-    return {float(code): np.asarray(attr.Get(code), dtype=np.float64).reshape(-1, 3).T.copy()
-            for code in attr.GetTimeSamples()}
+    return {
+        float(code): np.asarray(attr.Get(code), dtype=np.float64).reshape(-1, 3).T.copy()
+        for code in attr.GetTimeSamples()
+    }
 
 
 def read_usd_primvars(path: PathLike, prim_path: str) -> dict[str, dict[float, np.ndarray]]:
@@ -571,6 +601,6 @@ def read_usd_primvars(path: PathLike, prim_path: str) -> dict[str, dict[float, n
             continue  # schema fallbacks such as displayColor
         attr = primvar.GetAttr()
         out[primvar.GetPrimvarName()] = {
-            float(code): _from_file_layout(np.asarray(attr.Get(code)))
-            for code in attr.GetTimeSamples()}
+            float(code): _from_file_layout(np.asarray(attr.Get(code))) for code in attr.GetTimeSamples()
+        }
     return out

@@ -56,7 +56,8 @@ def _as_connectivity(t: ndarray, nnodes: int, npoints: int, name: str) -> ndarra
     if t.ndim != 2 or t.shape[0] != nnodes or not np.issubdtype(t.dtype, np.integer):
         raise ValueError(
             f"{name} must be ({nnodes}, E) integer connectivity in skfem layout, got shape "
-            f"{t.shape} and dtype {t.dtype}")
+            f"{t.shape} and dtype {t.dtype}"
+        )
     if t.size and (t.min() < 0 or t.max() >= npoints):
         raise ValueError(f"{name} refers to nodes outside 0..{npoints - 1}")
     return t
@@ -118,8 +119,7 @@ def rest_matrices_tri(X: ndarray, t: ndarray) -> tuple[ndarray, ndarray]:
     scale = np.maximum(l1 * np.linalg.norm(d2, axis=0), np.finfo(float).tiny)
     bad = np.nonzero(twice_area <= 1e-14 * scale)[0]
     if bad.size:
-        raise ValueError(f"degenerate (zero-area) rest triangles: {bad[:10].tolist()}"
-                         f"{' ...' if bad.size > 10 else ''}")
+        raise ValueError(f"degenerate (zero-area) rest triangles: {bad[:10].tolist()}{' ...' if bad.size > 10 else ''}")
     e1 = d1 / l1
     e2 = np.cross(normal / twice_area, e1, axis=0)
     Dm = np.zeros((2, 2, t.shape[1]))
@@ -158,16 +158,16 @@ class MappingRest(MappingAffine):
         super().__init__(mesh)
         p = np.asarray(mesh.p, dtype=np.float64)
         if p.shape[0] != 3:
-            raise ValueError(f"MappingRest needs a mesh with 3D points, got mesh.p of shape "
-                             f"{p.shape}; build surface meshes with skinsim.mapping.surface_mesh")
+            raise ValueError(
+                f"MappingRest needs a mesh with 3D points, got mesh.p of shape "
+                f"{p.shape}; build surface meshes with skinsim.mapping.surface_mesh"
+            )
         d = mesh.t.shape[0] - 1
         if d not in (2, 3):
-            raise ValueError(f"MappingRest supports triangles and tets, got {mesh.t.shape[0]} "
-                             "nodes per element")
+            raise ValueError(f"MappingRest supports triangles and tets, got {mesh.t.shape[0]} nodes per element")
         Dm = np.asarray(Dm, dtype=np.float64)
         if Dm.shape != (d, d, mesh.t.shape[1]):
-            raise ValueError(f"Dm must have shape {(d, d, mesh.t.shape[1])} for this mesh, got "
-                             f"{Dm.shape}")
+            raise ValueError(f"Dm must have shape {(d, d, mesh.t.shape[1])} for this mesh, got {Dm.shape}")
         self.dim = d
         """Dimension of the reference element and the rest chart (3 tets, 2 triangles)."""
         self._A = Dm
@@ -178,8 +178,9 @@ class MappingRest(MappingAffine):
         scale = np.prod(np.linalg.norm(Dm, axis=0), axis=0)
         bad = np.nonzero(~(np.abs(detA) > 1e-14 * scale))[0]
         if bad.size:
-            raise ValueError(f"singular rest matrices Dm at elements {bad[:10].tolist()}"
-                             f"{' ...' if bad.size > 10 else ''}")
+            raise ValueError(
+                f"singular rest matrices Dm at elements {bad[:10].tolist()}{' ...' if bad.size > 10 else ''}"
+            )
         self._detA = detA
         self._invA = np.moveaxis(np.linalg.inv(np.moveaxis(Dm, -1, 0)), 0, -1)
         t = mesh.t
@@ -197,13 +198,12 @@ class MappingRest(MappingAffine):
         """(E,): rest volume (m³, tets) or rest area (m², triangles), ``|det Dm| / d!``."""
         return np.abs(self._detA) / (6.0 if self.dim == 3 else 2.0)
 
-    def with_rest(self, Dm: ndarray) -> "MappingRest":
+    def with_rest(self, Dm: ndarray) -> MappingRest:
         """The same mesh with another rest state ``Dm`` (d, d, E)."""
         return type(self)(self.mesh, Dm)
 
     def F(self, X, tind=None):
-        S, b = ((self.spatial_edges, self._b) if tind is None
-                else (self.spatial_edges[:, :, tind], self._b[:, tind]))
+        S, b = (self.spatial_edges, self._b) if tind is None else (self.spatial_edges[:, :, tind], self._b[:, tind])
         if X.ndim == 2:
             return np.einsum("ijk,jl->ikl", S, X) + b[:, :, None]
         if X.ndim == 3:
@@ -215,16 +215,17 @@ class MappingRest(MappingAffine):
             raise NotImplementedError(
                 "MappingRest.invF: a triangle in 3D has no inverse map (points off the surface "
                 "have no reference coordinates); probes/interpolator are not available on "
-                "surface bases")
-        S, b = ((self.spatial_edges, self._b) if tind is None
-                else (self.spatial_edges[:, :, tind], self._b[:, tind]))
+                "surface bases"
+            )
+        S, b = (self.spatial_edges, self._b) if tind is None else (self.spatial_edges[:, :, tind], self._b[:, tind])
         invS = np.moveaxis(np.linalg.inv(np.moveaxis(S, -1, 0)), 0, -1)
         return np.einsum("ijk,jkl->ikl", invS, x - b[:, :, None])
 
     def _no_facets(self, *args, **kwargs):
         raise NotImplementedError(
             "MappingRest has no facet mapping: a rest state is per element; build a FacetBasis "
-            "on the mesh's own mapping (tets) instead")
+            "on the mesh's own mapping (tets) instead"
+        )
 
     G = detDG = normals = _no_facets
 
@@ -272,12 +273,12 @@ def tet_basis(mesh: MeshTet1, Dm: ndarray | None = None, intorder: int | None = 
         raise ValueError(f"tet_basis needs a skfem.MeshTet1, got {type(mesh).__name__}")
     if Dm is None:
         Dm = rest_matrices_tet(mesh.p, mesh.t)
-    return CellBasis(mesh, ElementVector(ElementTetP1()), mapping=MappingRest(mesh, Dm),
-                     intorder=intorder)
+    return CellBasis(mesh, ElementVector(ElementTetP1()), mapping=MappingRest(mesh, Dm), intorder=intorder)
 
 
-def surface_basis(points, triangles: ndarray | None = None, Dm: ndarray | None = None,
-                  intorder: int | None = None) -> CellBasis:
+def surface_basis(
+    points, triangles: ndarray | None = None, Dm: ndarray | None = None, intorder: int | None = None
+) -> CellBasis:
     """Vector (3-component) P1 basis on a triangle surface in 3D with the rest mapping.
 
     Parameters
@@ -296,14 +297,14 @@ def surface_basis(points, triangles: ndarray | None = None, Dm: ndarray | None =
     mesh = points if isinstance(points, MeshTri1) else surface_mesh(points, triangles)
     if Dm is None:
         Dm = rest_matrices_tri(mesh.p, mesh.t)[0]
-    return CellBasis(mesh, ElementVector(ElementTriP1(), dim=3), mapping=MappingRest(mesh, Dm),
-                     intorder=intorder)
+    return CellBasis(mesh, ElementVector(ElementTriP1(), dim=3), mapping=MappingRest(mesh, Dm), intorder=intorder)
 
 
 def basis_with_rest(basis: CellBasis, Dm: ndarray) -> CellBasis:
     """The same basis (mesh, element, quadrature, dofs) with a new rest state ``Dm`` (d, d, E)."""
-    return CellBasis(basis.mesh, basis.elem, mapping=basis.mapping.with_rest(Dm),
-                     quadrature=basis.quadrature, dofs=basis.dofs)
+    return CellBasis(
+        basis.mesh, basis.elem, mapping=basis.mapping.with_rest(Dm), quadrature=basis.quadrature, dofs=basis.dofs
+    )
 
 
 def to_dofs(x: ndarray, basis) -> ndarray:

@@ -16,7 +16,8 @@ import dataclasses
 import importlib
 import types
 import typing
-from typing import Any, Mapping, Optional, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -42,8 +43,7 @@ def _describe(tp) -> str:
         args = [a for a in typing.get_args(tp) if a is not type(None)]
         return " or ".join(_describe(a) for a in args) + " or none"
     if origin is tuple:
-        return "comma-separated " + "/".join(_describe(a) for a in typing.get_args(tp)
-                                             if a is not Ellipsis)
+        return "comma-separated " + "/".join(_describe(a) for a in typing.get_args(tp) if a is not Ellipsis)
     names = {int: "an integer", float: "a number", bool: "a boolean (true/false)", str: "a string"}
     return names.get(tp, getattr(tp, "__name__", str(tp)))
 
@@ -69,8 +69,7 @@ def _coerce(value: Any, tp) -> Any:
         raise ValueError
     if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
         args = typing.get_args(tp)
-        if type(None) in args and (value is None or (isinstance(value, str)
-                                                     and value.lower() in ("none", "null"))):
+        if type(None) in args and (value is None or (isinstance(value, str) and value.lower() in ("none", "null"))):
             return None
         for arg in args:
             if arg is type(None):
@@ -87,8 +86,7 @@ def _coerce(value: Any, tp) -> Any:
             return tuple(_coerce(v.strip() if isinstance(v, str) else v, args[0]) for v in items)
         if len(items) != len(args):
             raise ValueError
-        return tuple(_coerce(v.strip() if isinstance(v, str) else v, a)
-                     for v, a in zip(items, args, strict=True))
+        return tuple(_coerce(v.strip() if isinstance(v, str) else v, a) for v, a in zip(items, args, strict=True))
     if tp is bool:
         if isinstance(value, (bool, np.bool_)):
             return bool(value)
@@ -123,7 +121,7 @@ def _field_types(params_cls) -> dict[str, Any]:
     return {f.name: hints.get(f.name, type(f.default)) for f in dataclasses.fields(params_cls)}
 
 
-def apply_overrides(params, overrides: Optional[Mapping[str, Any]], case: str = "") -> Any:
+def apply_overrides(params, overrides: Mapping[str, Any] | None, case: str = "") -> Any:
     """``params`` (a frozen dataclass instance or class) with ``overrides`` applied, type-checked.
 
     Values may be strings (from ``--set key=value``: parsed by the field's annotation: int, float,
@@ -144,15 +142,15 @@ def apply_overrides(params, overrides: Optional[Mapping[str, Any]], case: str = 
 
             close = difflib.get_close_matches(key, list(types), n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise UsageError(f"{where}unknown parameter {key!r}{hint}; valid keys: "
-                             f"{', '.join(types)}")
+            raise UsageError(f"{where}unknown parameter {key!r}{hint}; valid keys: {', '.join(types)}")
         try:
             changes[key] = _coerce(value, types[key])
         except TypeError as err:
             raise UsageError(f"{where}--set {key}: {err}") from None
         except ValueError:
-            raise UsageError(f"{where}--set {key}={value}: bad value {value!r} for {key!r}: "
-                             f"expected {_describe(types[key])}") from None
+            raise UsageError(
+                f"{where}--set {key}={value}: bad value {value!r} for {key!r}: expected {_describe(types[key])}"
+            ) from None
     return dataclasses.replace(params, **changes)
 
 
@@ -162,12 +160,12 @@ def apply_overrides(params, overrides: Optional[Mapping[str, Any]], case: str = 
 SCENE_SETTINGS = {"newton": NewtonSettings}
 
 
-def case_overrides(overrides: Optional[Mapping[str, Any]]) -> dict[str, Any]:
+def case_overrides(overrides: Mapping[str, Any] | None) -> dict[str, Any]:
     """The overrides that set the case's ``Params`` (every key but the ``GROUP.KEY`` scene settings)."""
     return {k: v for k, v in (overrides or {}).items() if k.partition(".")[0] not in SCENE_SETTINGS}
 
 
-def scene_overrides(overrides: Optional[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
+def scene_overrides(overrides: Mapping[str, Any] | None) -> dict[str, dict[str, Any]]:
     """The scene-setting overrides, ``{group: {key: value}}`` (``newton.tol=1e-8`` → ``{'newton': {'tol': ...}}``)."""
     out: dict[str, dict[str, Any]] = {}
     for key, value in (overrides or {}).items():
@@ -177,14 +175,14 @@ def scene_overrides(overrides: Optional[Mapping[str, Any]]) -> dict[str, dict[st
     return out
 
 
-def check_scene_settings(overrides: Optional[Mapping[str, Any]], case: str = "") -> None:
+def check_scene_settings(overrides: Mapping[str, Any] | None, case: str = "") -> None:
     """Validate the ``GROUP.KEY`` settings in ``overrides`` against the defaults, before any scene is
     built (a sweep checks every point first). Raises :class:`UsageError` naming the key."""
     defaults = types.SimpleNamespace(**{group: make() for group, make in SCENE_SETTINGS.items()})
     apply_scene_settings(defaults, overrides, case)
 
 
-def apply_scene_settings(scene, overrides: Optional[Mapping[str, Any]], case: str = ""):
+def apply_scene_settings(scene, overrides: Mapping[str, Any] | None, case: str = ""):
     """``scene`` with its ``GROUP.KEY`` settings overridden (in place; also returned).
 
     Each group is a dataclass on the scene (``scene.newton``): values are coerced by its field types
@@ -200,8 +198,10 @@ def apply_scene_settings(scene, overrides: Optional[Mapping[str, Any]], case: st
 
                 close = difflib.get_close_matches(key, list(types), n=1)
                 hint = f" (did you mean '{group}.{close[0]}'?)" if close else ""
-                raise UsageError(f"{where}unknown setting '{group}.{key}'{hint}; valid keys: "
-                                 f"{', '.join(f'{group}.{k}' for k in types)}")
+                raise UsageError(
+                    f"{where}unknown setting '{group}.{key}'{hint}; valid keys: "
+                    f"{', '.join(f'{group}.{k}' for k in types)}"
+                )
         try:
             updated = apply_overrides(current, values, case)
         except UsageError as err:
@@ -238,8 +238,10 @@ def load_case(import_path: str):
     """
     module_path, _, attribute = str(import_path).partition(":")
     if "." not in module_path and not attribute:
-        raise UsageError(f"case {import_path!r}: not an import path (package.module[:attribute]); "
-                         f"skinsim.cases.case_path gives a registered case's")
+        raise UsageError(
+            f"case {import_path!r}: not an import path (package.module[:attribute]); "
+            f"skinsim.cases.case_path gives a registered case's"
+        )
     try:
         obj = importlib.import_module(module_path)
     except ImportError as err:

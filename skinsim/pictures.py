@@ -16,8 +16,8 @@ import dataclasses
 import math
 import os
 import re
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Optional, Sequence, Union
 
 import numpy as np
 
@@ -28,7 +28,7 @@ from .rundir import LAYERS, SNAPSHOTS, USD_FILE, _remove_temp_files, read_report
 
 __all__ = ["render_run", "GIF", "GIF_MAX_FRAMES"]
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 GIF = "animation.gif"
 #: The longest GIF (frames); longer runs are sampled evenly.
@@ -56,8 +56,7 @@ class _RunFrames:
         if not self.series and (run_dir / USD_FILE).exists():
             self._open_usd(run_dir / USD_FILE)
         if not self.series:
-            raise UsageError(f"{run_dir}: no frames (no flesh.pvd / skin.pvd with frames, "
-                             f"no {USD_FILE})")
+            raise UsageError(f"{run_dir}: no frames (no flesh.pvd / skin.pvd with frames, no {USD_FILE})")
         self.layers = [layer for layer in LAYERS if layer in self.series]
         common = set.intersection(*(set(self.series[layer]) for layer in self.layers))
         self.indices = sorted(common)
@@ -111,8 +110,7 @@ class _RunFrames:
 def _face_tets(tets: np.ndarray, triangles_nodes: np.ndarray) -> np.ndarray:
     """The tet each boundary triangle (given by its tet-node ids (3, F)) belongs to."""
     n = int(tets.max()) + 1
-    faces = np.concatenate([np.sort(tets[[i for i in range(4) if i != j]], axis=0)
-                            for j in range(4)], axis=1)
+    faces = np.concatenate([np.sort(tets[[i for i in range(4) if i != j]], axis=0) for j in range(4)], axis=1)
     owner = np.tile(np.arange(tets.shape[1]), 4)
     keys = (faces[0].astype(np.int64) * n + faces[1]) * n + faces[2]
     order = np.argsort(keys)
@@ -143,10 +141,10 @@ class _Pictures:
 
             from .mesh import boundary_surface
 
-            surface = boundary_surface(skfem.MeshTet1(np.ascontiguousarray(x),
-                                                      np.ascontiguousarray(tets), validate=False))
-            self.surface = (surface.node_map, surface.triangles,
-                            _face_tets(tets, surface.node_map[surface.triangles]))
+            surface = boundary_surface(
+                skfem.MeshTet1(np.ascontiguousarray(x), np.ascontiguousarray(tets), validate=False)
+            )
+            self.surface = (surface.node_map, surface.triangles, _face_tets(tets, surface.node_map[surface.triangles]))
         info = render_info or {}
         view, up, zoom = info.get("view", "iso"), info.get("up", "z"), info.get("zoom", 1.0)
         camera = info.get("camera")
@@ -166,22 +164,32 @@ class _Pictures:
             x, tets, _, cell = data["flesh"]
             excess = cell.get("stretch_excess", np.zeros(tets.shape[1]))
             if self.clip is not None:
-                out.append(Layer(x, tets, cell_scalars=excess, scalar_name=_EXCESS,
-                                 cmap="OrRd", clip=self.clip, show_scalar_bar=False))
+                out.append(
+                    Layer(
+                        x,
+                        tets,
+                        cell_scalars=excess,
+                        scalar_name=_EXCESS,
+                        cmap="OrRd",
+                        clip=self.clip,
+                        show_scalar_bar=False,
+                    )
+                )
             else:
                 node_map, triangles, owner = self.surface
-                out.append(Layer(x[:, node_map], triangles, cell_scalars=excess[owner],
-                                 scalar_name=_EXCESS, cmap="OrRd"))
+                out.append(
+                    Layer(x[:, node_map], triangles, cell_scalars=excess[owner], scalar_name=_EXCESS, cmap="OrRd")
+                )
         if "skin" in data:
             x, triangles, point, _ = data["skin"]
             sliding = point.get("sliding_distance")
-            out.append(Layer(x, triangles, scalars=sliding, scalar_name=_SLIDING,
-                             cmap="viridis", clip=self.clip))
+            out.append(Layer(x, triangles, scalars=sliding, scalar_name=_SLIDING, cmap="viridis", clip=self.clip))
         return out
 
 
-def render_run(run_dir: PathLike, frames: Optional[Sequence[int]] = None, gif: bool = False,
-               size: tuple[int, int] = (800, 600)) -> list[Path]:
+def render_run(
+    run_dir: PathLike, frames: Sequence[int] | None = None, gif: bool = False, size: tuple[int, int] = (800, 600)
+) -> list[Path]:
     """Snapshots of a run on disk: ``snapshots/frame.NNNN.png`` of ``frames`` (default: the first,
     middle and last) and, with ``gif``, ``snapshots/animation.gif``. Returns the files written.
 
@@ -205,8 +213,7 @@ def render_run(run_dir: PathLike, frames: Optional[Sequence[int]] = None, gif: b
         frames = sorted({idx[0], idx[len(idx) // 2], idx[-1]})
     missing = [k for k in frames if k not in source.indices]
     if missing:
-        raise UsageError(f"{run_dir}: no frame {missing[0]} (frames {source.indices[0]}.."
-                         f"{source.indices[-1]})")
+        raise UsageError(f"{run_dir}: no frame {missing[0]} (frames {source.indices[0]}..{source.indices[-1]})")
     pictures = _Pictures(source, report.get("render", {}))
     (run_dir / SNAPSHOTS).mkdir(exist_ok=True)
     _remove_temp_files(run_dir)
@@ -228,17 +235,20 @@ def render_run(run_dir: PathLike, frames: Optional[Sequence[int]] = None, gif: b
         if i in ranges:
             ranges[i] = (0.0, max(ranges[i][1], _MIN_RANGE.get(layer.scalar_name, 1e-12)))
     for k, layers in drawn.items():
-        drawn[k] = [dataclasses.replace(layer, clim=ranges[i]) if i in ranges else layer
-                    for i, layer in enumerate(layers)]
+        drawn[k] = [
+            dataclasses.replace(layer, clim=ranges[i]) if i in ranges else layer for i, layer in enumerate(layers)
+        ]
     for k in frames:
         path = run_dir / SNAPSHOTS / f"frame.{k:04d}.png"
-        render_frame(path, drawn[k], size=size, camera=pictures.camera,
-                     title=f"{case}  frame {k}  t = {source.time(k):.3f} s")
+        render_frame(
+            path, drawn[k], size=size, camera=pictures.camera, title=f"{case}  frame {k}  t = {source.time(k):.3f} s"
+        )
         written.append(path)
     if gif:
         fps = float(report.get("fps", 24.0)) / stride
         path = run_dir / SNAPSHOTS / GIF
-        animation_gif(path, [drawn[k] for k in gif_frames], fps=fps, camera=pictures.camera,
-                      size=(480, 360), title=case)
+        animation_gif(
+            path, [drawn[k] for k in gif_frames], fps=fps, camera=pictures.camera, size=(480, 360), title=case
+        )
         written.append(path)
     return written

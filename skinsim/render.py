@@ -20,29 +20,39 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Optional, Sequence, Union
 
 import numpy as np
 
 from .io import atomic_write
 from .mesh import Surface
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 Camera = tuple[Sequence[float], Sequence[float], Sequence[float]]
 
-__all__ = ["RenderError", "Layer", "probe_rendering", "camera_for", "render_frame", "turntable",
-           "animation_gif", "INSTALL_HINT"]
+__all__ = [
+    "RenderError",
+    "Layer",
+    "probe_rendering",
+    "camera_for",
+    "render_frame",
+    "turntable",
+    "animation_gif",
+    "INSTALL_HINT",
+]
 
 #: What to install when off-screen rendering does not work.
-INSTALL_HINT = ("install EGL and Mesa's OpenGL drivers (Debian/Ubuntu: "
-                "apt-get install libegl1 libgl1-mesa-dri) and set "
-                "VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow")
+INSTALL_HINT = (
+    "install EGL and Mesa's OpenGL drivers (Debian/Ubuntu: "
+    "apt-get install libegl1 libgl1-mesa-dri) and set "
+    "VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow"
+)
 
 _EGL = "vtkEGLRenderWindow"
-_PROBE: Optional[tuple[bool, str]] = None
-_PROBE_ENV: dict[str, Optional[str]] = {}
+_PROBE: tuple[bool, str] | None = None
+_PROBE_ENV: dict[str, str | None] = {}
 
 _PROBE_SCRIPT = r"""
 import numpy as np, pyvista as pv
@@ -65,15 +75,16 @@ class RenderError(RuntimeError):
 # probing
 
 
-def _run_probe(env_value: Optional[str], timeout: float) -> tuple[bool, str]:
+def _run_probe(env_value: str | None, timeout: float) -> tuple[bool, str]:
     env = dict(os.environ)
     if env_value is None:
         env.pop("VTK_DEFAULT_OPENGL_WINDOW", None)
     else:
         env["VTK_DEFAULT_OPENGL_WINDOW"] = env_value
     try:
-        done = subprocess.run([sys.executable, "-c", _PROBE_SCRIPT], env=env, capture_output=True,
-                              text=True, timeout=timeout)
+        done = subprocess.run(
+            [sys.executable, "-c", _PROBE_SCRIPT], env=env, capture_output=True, text=True, timeout=timeout
+        )
     except subprocess.TimeoutExpired:
         return False, f"a test render did not finish in {timeout:g} s"
     if done.returncode == 0 and "OK" in done.stdout:
@@ -110,8 +121,7 @@ def probe_rendering(timeout: float = 60.0) -> tuple[bool, str]:
             return _PROBE
         label = f"VTK_DEFAULT_OPENGL_WINDOW={value}" if value else "VTK's default window"
         reasons.append(f"{label}: {message}")
-    _PROBE = (False, "off-screen rendering is unavailable (" + "; ".join(reasons) + "); "
-              + INSTALL_HINT)
+    _PROBE = (False, "off-screen rendering is unavailable (" + "; ".join(reasons) + "); " + INSTALL_HINT)
     return _PROBE
 
 
@@ -154,14 +164,14 @@ class Layer:
 
     points: np.ndarray
     cells: np.ndarray
-    scalars: Optional[np.ndarray] = None
-    cell_scalars: Optional[np.ndarray] = None
+    scalars: np.ndarray | None = None
+    cell_scalars: np.ndarray | None = None
     scalar_name: str = "value"
-    color: Union[str, tuple] = "lightgray"
+    color: str | tuple = "lightgray"
     opacity: float = 1.0
-    cmap: Optional[str] = None
-    clim: Optional[tuple[float, float]] = None
-    clip: Optional[tuple[Sequence[float], Sequence[float]]] = None
+    cmap: str | None = None
+    clim: tuple[float, float] | None = None
+    clip: tuple[Sequence[float], Sequence[float]] | None = None
     show_edges: bool = False
     smooth_shading: bool = True
     show_scalar_bar: bool = True
@@ -171,33 +181,33 @@ class Layer:
         self.cells = np.asarray(self.cells)
         if self.points.ndim != 2 or self.points.shape[0] != 3:
             raise ValueError(f"Layer.points must have shape (3, N), got {self.points.shape}")
-        if self.cells.ndim != 2 or self.cells.shape[0] not in (3, 4) \
-                or not np.issubdtype(self.cells.dtype, np.integer):
-            raise ValueError(f"Layer.cells must be integer (3, T) triangles or (4, E) tets, got "
-                             f"{self.cells.dtype} {self.cells.shape}")
+        if self.cells.ndim != 2 or self.cells.shape[0] not in (3, 4) or not np.issubdtype(self.cells.dtype, np.integer):
+            raise ValueError(
+                f"Layer.cells must be integer (3, T) triangles or (4, E) tets, got "
+                f"{self.cells.dtype} {self.cells.shape}"
+            )
         if self.scalars is not None and self.cell_scalars is not None:
             raise ValueError("Layer: give scalars (per point) or cell_scalars, not both")
         if self.scalars is not None:
             self.scalars = np.asarray(self.scalars, dtype=np.float64)
             if self.scalars.shape != (self.points.shape[1],):
-                raise ValueError(f"Layer.scalars must have shape ({self.points.shape[1]},), got "
-                                 f"{self.scalars.shape}")
+                raise ValueError(f"Layer.scalars must have shape ({self.points.shape[1]},), got {self.scalars.shape}")
         if self.cell_scalars is not None:
             self.cell_scalars = np.asarray(self.cell_scalars, dtype=np.float64)
             if self.cell_scalars.shape != (self.cells.shape[1],):
-                raise ValueError(f"Layer.cell_scalars must have shape ({self.cells.shape[1]},), "
-                                 f"got {self.cell_scalars.shape}")
+                raise ValueError(
+                    f"Layer.cell_scalars must have shape ({self.cells.shape[1]},), got {self.cell_scalars.shape}"
+                )
         if not 0.0 <= self.opacity <= 1.0:
             raise ValueError(f"Layer.opacity must be in [0, 1], got {self.opacity}")
 
     @classmethod
-    def from_surface(cls, surface: Surface, points: Optional[np.ndarray] = None,
-                     **style) -> "Layer":
+    def from_surface(cls, surface: Surface, points: np.ndarray | None = None, **style) -> Layer:
         """A layer of a :class:`~skinsim.mesh.Surface`, at ``points`` (3, N) or its own."""
         return cls(surface.points if points is None else points, surface.triangles, **style)
 
     @property
-    def values(self) -> Optional[np.ndarray]:
+    def values(self) -> np.ndarray | None:
         """The scalar field, point or cell, or None."""
         return self.scalars if self.scalars is not None else self.cell_scalars
 
@@ -211,9 +221,7 @@ class Layer:
         if k == 3:
             data = pv.PolyData(pts, faces=flat.ravel())
         else:
-            data = pv.UnstructuredGrid(flat.ravel(),
-                                       np.full(self.cells.shape[1], pv.CellType.TETRA, np.uint8),
-                                       pts)
+            data = pv.UnstructuredGrid(flat.ravel(), np.full(self.cells.shape[1], pv.CellType.TETRA, np.uint8), pts)
         if self.scalars is not None:
             data.point_data[self.scalar_name] = self.scalars
         elif self.cell_scalars is not None:
@@ -226,8 +234,7 @@ class Layer:
 
 def _surface_of(data):
     try:  # pyvista >= 0.47 asks for the algorithm explicitly
-        return data.extract_surface(pass_pointid=False, pass_cellid=False,
-                                    algorithm="dataset_surface")
+        return data.extract_surface(pass_pointid=False, pass_cellid=False, algorithm="dataset_surface")
     except TypeError:
         return data.extract_surface(pass_pointid=False, pass_cellid=False)
 
@@ -251,10 +258,8 @@ def _as_layers(layers) -> list[Layer]:
 # cameras
 
 _VIEWS = {  # (direction from the focal point to the camera, for up = z; the same for up = y)
-    "z": {"front": (0, -1, 0), "back": (0, 1, 0), "side": (1, 0, 0), "top": (0, 0, 1),
-          "iso": (1, -1, 0.8)},
-    "y": {"front": (0, 0, 1), "back": (0, 0, -1), "side": (1, 0, 0), "top": (0, 1, 0),
-          "iso": (1, 0.8, 1)},
+    "z": {"front": (0, -1, 0), "back": (0, 1, 0), "side": (1, 0, 0), "top": (0, 0, 1), "iso": (1, -1, 0.8)},
+    "y": {"front": (0, 0, 1), "back": (0, 0, -1), "side": (1, 0, 0), "top": (0, 1, 0), "iso": (1, 0.8, 1)},
 }
 _VIEW_ANGLE = 30.0  # degrees, VTK's default
 _MARGIN = 1.15  # room around the framed sphere
@@ -288,8 +293,7 @@ def camera_for(points, view: str = "iso", zoom: float = 1.0, up: str = "z") -> C
     lo = np.min([a.min(axis=1) for a in arrays], axis=0)
     hi = np.max([a.max(axis=1) for a in arrays], axis=0)
     center = 0.5 * (lo + hi)
-    radius = max(max(float(np.linalg.norm(a - center[:, None], axis=0).max()) for a in arrays),
-                 1e-12)
+    radius = max(max(float(np.linalg.norm(a - center[:, None], axis=0).max()) for a in arrays), 1e-12)
     direction = np.asarray(_VIEWS[up][view], dtype=np.float64)
     direction /= np.linalg.norm(direction)
     distance = _MARGIN * radius / np.sin(np.radians(0.5 * _VIEW_ANGLE)) / zoom
@@ -321,16 +325,27 @@ def _add_layers(plotter, layers: list[Layer], cmap, clim, title) -> None:
         data = layer.dataset()
         smooth = layer.smooth_shading and data.n_cells > 0
         # split_sharp_edges: smooth shading of a limb, crisp edges of a cut or a box
-        kwargs = dict(opacity=layer.opacity, show_edges=layer.show_edges, smooth_shading=smooth,
-                      split_sharp_edges=smooth)
+        kwargs = dict(
+            opacity=layer.opacity, show_edges=layer.show_edges, smooth_shading=smooth, split_sharp_edges=smooth
+        )
         if layer.values is not None and layer.scalar_name in data.array_names:
-            kwargs.update(scalars=layer.scalar_name, cmap=layer.cmap or cmap or "viridis",
-                          clim=layer.clim if layer.clim is not None else clim,
-                          show_scalar_bar=layer.show_scalar_bar,
-                          scalar_bar_args={"title": layer.scalar_name, "color": "black",
-                                           "vertical": True, "position_x": 0.8,
-                                           "position_y": 0.1, "width": 0.06, "height": 0.8,
-                                           "n_labels": 5, "fmt": "%.3g"})
+            kwargs.update(
+                scalars=layer.scalar_name,
+                cmap=layer.cmap or cmap or "viridis",
+                clim=layer.clim if layer.clim is not None else clim,
+                show_scalar_bar=layer.show_scalar_bar,
+                scalar_bar_args={
+                    "title": layer.scalar_name,
+                    "color": "black",
+                    "vertical": True,
+                    "position_x": 0.8,
+                    "position_y": 0.1,
+                    "width": 0.06,
+                    "height": 0.8,
+                    "n_labels": 5,
+                    "fmt": "%.3g",
+                },
+            )
         else:
             kwargs.update(color=layer.color)
         if data.n_points:
@@ -374,11 +389,19 @@ def _write_gif(path: PathLike, images: list[np.ndarray], fps: float) -> Path:
     return atomic_write(path, lambda tmp: iio.imwrite(tmp, stack, duration=1000.0 / fps, loop=0))
 
 
-def render_frame(path: Optional[PathLike], layers, size: tuple[int, int] = (800, 600),
-                 camera: Optional[Camera] = None, title: Optional[str] = None,
-                 cmap: Optional[str] = None, clim: Optional[tuple[float, float]] = None,
-                 view: str = "iso", zoom: float = 1.0, up: str = "z",
-                 background="white") -> np.ndarray:
+def render_frame(
+    path: PathLike | None,
+    layers,
+    size: tuple[int, int] = (800, 600),
+    camera: Camera | None = None,
+    title: str | None = None,
+    cmap: str | None = None,
+    clim: tuple[float, float] | None = None,
+    view: str = "iso",
+    zoom: float = 1.0,
+    up: str = "z",
+    background="white",
+) -> np.ndarray:
     """Render ``layers`` (Layer or Surface objects) to a PNG of exactly ``size`` = (width, height).
 
     ``camera`` is ``(position, focal point, up)`` (m), or None for :func:`camera_for` of all layers'
@@ -401,10 +424,20 @@ def render_frame(path: Optional[PathLike], layers, size: tuple[int, int] = (800,
     return image
 
 
-def turntable(path_gif: PathLike, layers, n_views: int = 24, size: tuple[int, int] = (480, 360),
-              fps: float = 12.0, view: str = "iso", zoom: float = 1.0, up: str = "z",
-              title: Optional[str] = None, cmap: Optional[str] = None,
-              clim: Optional[tuple[float, float]] = None, background="white") -> Path:
+def turntable(
+    path_gif: PathLike,
+    layers,
+    n_views: int = 24,
+    size: tuple[int, int] = (480, 360),
+    fps: float = 12.0,
+    view: str = "iso",
+    zoom: float = 1.0,
+    up: str = "z",
+    title: str | None = None,
+    cmap: str | None = None,
+    clim: tuple[float, float] | None = None,
+    background="white",
+) -> Path:
     """A GIF of ``n_views`` views on a full turn about the ``up`` axis through the layers' centre.
 
     The first view is :func:`camera_for` ``(view, zoom, up)``; the others rotate it by ``360°/n_views``.
@@ -422,8 +455,11 @@ def turntable(path_gif: PathLike, layers, n_views: int = 24, size: tuple[int, in
     try:
         _add_layers(plotter, layers, cmap, clim, title)
         for angle in 2.0 * np.pi * np.arange(int(n_views)) / int(n_views):
-            rotated = (offset * np.cos(angle) + np.cross(axis, offset) * np.sin(angle)
-                       + axis * (axis @ offset) * (1.0 - np.cos(angle)))
+            rotated = (
+                offset * np.cos(angle)
+                + np.cross(axis, offset) * np.sin(angle)
+                + axis * (axis @ offset) * (1.0 - np.cos(angle))
+            )
             _set_camera(plotter, (focal + rotated, focal, up_vector))
             images.append(_shot(plotter, size))
     finally:
@@ -431,11 +467,20 @@ def turntable(path_gif: PathLike, layers, n_views: int = 24, size: tuple[int, in
     return _write_gif(path_gif, images, fps)
 
 
-def animation_gif(path_gif: PathLike, frames: Sequence, fps: float = 24.0,
-                  size: tuple[int, int] = (480, 360), camera: Optional[Camera] = None,
-                  view: str = "iso", zoom: float = 1.0, up: str = "z",
-                  title: Optional[str] = None, cmap: Optional[str] = None,
-                  clim: Optional[tuple[float, float]] = None, background="white") -> Path:
+def animation_gif(
+    path_gif: PathLike,
+    frames: Sequence,
+    fps: float = 24.0,
+    size: tuple[int, int] = (480, 360),
+    camera: Camera | None = None,
+    view: str = "iso",
+    zoom: float = 1.0,
+    up: str = "z",
+    title: str | None = None,
+    cmap: str | None = None,
+    clim: tuple[float, float] | None = None,
+    background="white",
+) -> Path:
     """A GIF with one picture per entry of ``frames`` (each a list of layers), at ``fps``.
 
     The camera is fixed (given, or framing every frame's points), and a layer with scalars but no
@@ -450,8 +495,7 @@ def animation_gif(path_gif: PathLike, frames: Sequence, fps: float = 24.0,
     shared: dict[int, tuple[float, float]] = {}
     for layers in frames:
         for i, layer in enumerate(layers):
-            if layer.values is not None and layer.clim is None and clim is None \
-                    and layer.values.size:
+            if layer.values is not None and layer.clim is None and clim is None and layer.values.size:
                 lo, hi = float(np.min(layer.values)), float(np.max(layer.values))
                 old = shared.get(i, (lo, hi))
                 shared[i] = (min(old[0], lo), max(old[1], hi))
@@ -460,8 +504,7 @@ def animation_gif(path_gif: PathLike, frames: Sequence, fps: float = 24.0,
     try:
         for layers in frames:
             plotter.clear_actors()  # also the scalar bars and the title
-            layers = [replace(layer, clim=shared[i]) if i in shared else layer
-                      for i, layer in enumerate(layers)]
+            layers = [replace(layer, clim=shared[i]) if i in shared else layer for i, layer in enumerate(layers)]
             _add_layers(plotter, layers, cmap, clim, title)
             _set_camera(plotter, camera)
             images.append(_shot(plotter, size))

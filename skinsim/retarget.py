@@ -131,8 +131,9 @@ def retarget_tets(Dm, Dm0, Ds_anim, alpha, min_stretch=1e-3, return_target=False
     Dm0 = np.asarray(Dm0, dtype=float)
     Ds_anim = np.asarray(Ds_anim, dtype=float)
     if Dm.shape[:2] != (3, 3) or Dm0.shape != Dm.shape or Ds_anim.shape != Dm.shape:
-        raise ValueError(f"retarget_tets: Dm, Dm0, Ds_anim must all be (3, 3, E); got {Dm.shape}, "
-                         f"{Dm0.shape}, {Ds_anim.shape}")
+        raise ValueError(
+            f"retarget_tets: Dm, Dm0, Ds_anim must all be (3, 3, E); got {Dm.shape}, {Dm0.shape}, {Ds_anim.shape}"
+        )
     E = Dm.shape[2]
     alpha = _alpha(alpha, E)
     if not min_stretch > 0.0:
@@ -190,8 +191,10 @@ def limit_retarget_energy(energy_fn, Dm_old, Dm_new, budget, iterations=12, ener
     Dm_old = np.asarray(Dm_old, dtype=float)
     Dm_new = np.asarray(Dm_new, dtype=float)
     if Dm_old.shape != Dm_new.shape or Dm_old.ndim != 3:
-        raise ValueError(f"limit_retarget_energy: Dm_old and Dm_new must be (d, d, E) of equal shape, "
-                         f"got {Dm_old.shape} and {Dm_new.shape}")
+        raise ValueError(
+            f"limit_retarget_energy: Dm_old and Dm_new must be (d, d, E) of equal shape, "
+            f"got {Dm_old.shape} and {Dm_new.shape}"
+        )
     E = Dm_old.shape[2]
     budget = np.broadcast_to(np.asarray(budget, dtype=float), (E,))
     if np.any(~(budget >= 0.0)):
@@ -253,7 +256,7 @@ def target_metric(corner_points):
     corner_points = np.asarray(corner_points, dtype=float)
     if corner_points.ndim != 3 or corner_points.shape[:2] != (3, 3):
         raise ValueError(f"target_metric: corner_points must be (3, 3, T), got {corner_points.shape}")
-    edges = corner_points[:, 1:, :] - corner_points[:, :1, :]   # (3, 2, T)
+    edges = corner_points[:, 1:, :] - corner_points[:, :1, :]  # (3, 2, T)
     return metric(edges)
 
 
@@ -269,8 +272,7 @@ def retarget_metric(G, G_target, alpha):
     G = np.asarray(G, dtype=float)
     G_target = np.asarray(G_target, dtype=float)
     if G.shape != G_target.shape or G.shape[:2] != (2, 2):
-        raise ValueError(f"retarget_metric: G and G_target must be (2, 2, T), got {G.shape}, "
-                         f"{G_target.shape}")
+        raise ValueError(f"retarget_metric: G and G_target must be (2, 2, T), got {G.shape}, {G_target.shape}")
     alpha = _alpha(alpha, G.shape[2])
     return G + alpha * (G_target - G)
 
@@ -303,8 +305,9 @@ def dm_from_metric(G, floor=1e-4):
     scale2 = 0.5 * (g11 + g22)
     bad = ~(np.isfinite(scale2) & (scale2 > 0.0))
     if np.any(bad):
-        raise ValueError(f"dm_from_metric: metrics of triangles {np.flatnonzero(bad)[:20].tolist()} are "
-                         "zero or not finite")
+        raise ValueError(
+            f"dm_from_metric: metrics of triangles {np.flatnonzero(bad)[:20].tolist()} are zero or not finite"
+        )
     min2 = floor * floor * scale2
     g11 = np.maximum(g11, min2)
     d11 = np.sqrt(g11)
@@ -328,6 +331,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
 
 
 if njit is not None:
+
     @njit(cache=True, fastmath=False, nogil=True)
     def _retarget_kernel(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, target, want_target, lo, hi):
         """Elements ``lo:hi``; serial and nogil (disjoint ranges may run concurrently)."""
@@ -367,9 +371,11 @@ if njit is not None:
                     out[i, j, e] = Dm[i, j, e] + a * (acc - Dm[i, j, e])
                     if want_target:
                         target[i, j, e] = acc
-            det = (out[0, 0, e] * (out[1, 1, e] * out[2, 2, e] - out[1, 2, e] * out[2, 1, e])
-                   - out[0, 1, e] * (out[1, 0, e] * out[2, 2, e] - out[1, 2, e] * out[2, 0, e])
-                   + out[0, 2, e] * (out[1, 0, e] * out[2, 1, e] - out[1, 1, e] * out[2, 0, e]))
+            det = (
+                out[0, 0, e] * (out[1, 1, e] * out[2, 2, e] - out[1, 2, e] * out[2, 1, e])
+                - out[0, 1, e] * (out[1, 0, e] * out[2, 2, e] - out[1, 2, e] * out[2, 0, e])
+                + out[0, 2, e] * (out[1, 0, e] * out[2, 1, e] - out[1, 1, e] * out[2, 0, e])
+            )
             bad[e] = not det > 0.0
 
 
@@ -389,15 +395,32 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
     if njit is None:
         from .mapping import rest_matrices_tet
 
-        return retarget_tets(Dm, Dm0, rest_matrices_tet(x_anim, tets), alpha if alpha.size > 1 else alpha[0],
-                             min_stretch, return_target=return_target)
+        return retarget_tets(
+            Dm,
+            Dm0,
+            rest_matrices_tet(x_anim, tets),
+            alpha if alpha.size > 1 else alpha[0],
+            min_stretch,
+            return_target=return_target,
+        )
     out = np.empty_like(Dm)
     bad = np.zeros(E, dtype=np.bool_)
     target = np.empty((3, 3, E if return_target else 0))
     from .assembly import parallel
 
-    args = (np.ascontiguousarray(Dm), Dm0, Dm0_inv, np.ascontiguousarray(x_anim), tets, alpha, float(min_stretch),
-            out, bad, target, bool(return_target))
+    args = (
+        np.ascontiguousarray(Dm),
+        Dm0,
+        Dm0_inv,
+        np.ascontiguousarray(x_anim),
+        tets,
+        alpha,
+        float(min_stretch),
+        out,
+        bad,
+        target,
+        bool(return_target),
+    )
     T = max(1, min(parallel.default_threads(), E // parallel.MIN_ELEMENTS_PER_THREAD))  # the assembler's threads
 
     def slab(k):
@@ -409,6 +432,11 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
 
         idx = np.flatnonzero(bad)
         a = alpha if alpha.size == 1 else alpha[idx]
-        out[:, :, idx] = retarget_tets(Dm[:, :, idx], Dm0[:, :, idx], rest_matrices_tet(x_anim, tets[:, idx]),
-                                       a[0] if a.size == 1 else a, min_stretch)
+        out[:, :, idx] = retarget_tets(
+            Dm[:, :, idx],
+            Dm0[:, :, idx],
+            rest_matrices_tet(x_anim, tets[:, idx]),
+            a[0] if a.size == 1 else a,
+            min_stretch,
+        )
     return (out, target) if return_target else out

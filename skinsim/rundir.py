@@ -25,7 +25,6 @@ import re
 import sys
 import time
 from pathlib import Path
-from typing import Optional, Union
 
 from .fields import CELL_FIELDS, layer_fields
 from .io import FrameWriter, UsdWriter, atomic_write, read_frame, read_series, write_json
@@ -33,10 +32,9 @@ from .params import UsageError
 from .simulate import Frame, Scene
 from .state import State, load_checkpoint
 
-__all__ = ["report_schema", "read_report", "REPORT", "CHECKPOINT", "USD_FILE", "SNAPSHOTS", "FORMATS",
-           "LAYERS"]
+__all__ = ["report_schema", "read_report", "REPORT", "CHECKPOINT", "USD_FILE", "SNAPSHOTS", "FORMATS", "LAYERS"]
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 REPORT = "report.json"
 CHECKPOINT = "checkpoint.npz"
@@ -48,8 +46,10 @@ LAYERS = ("flesh", "skin")
 # Temporary files of this project's atomic writes (io/mesh ``.name.tmpXXXXXXXX.ext``, and
 # ``state.save_checkpoint``'s ``.ckpt.*.npz``): left behind only by a killed process.
 _TEMP = re.compile(r"^\..+\.tmp[0-9a-f]{8}(\.[A-Za-z0-9]+)*$|^\.ckpt\..+\.npz$")
-_OUTPUT = re.compile(r"^(flesh|skin)\.(\d+\.vtu|pvd)$"
-                     r"|^(report\.json|checkpoint\.npz|frames\.usdc)$")
+_OUTPUT = re.compile(
+    r"^(flesh|skin)\.(\d+\.vtu|pvd)$"
+    r"|^(report\.json|checkpoint\.npz|frames\.usdc)$"
+)
 
 
 def _layers(scene: Scene) -> list[str]:
@@ -80,7 +80,7 @@ def report_schema() -> dict:
         "frames_completed": "frames whole on disk (from frame 0)",
         "last_frame": "index of the last whole frame (null if none)",
         "status": "complete | interrupted | failed (a run in progress, or killed, reads "
-                  "'interrupted' with the frame it is on)",
+        "'interrupted' with the frame it is on)",
         "message": "why it stopped or failed (null when complete)",
         "stopped_at_frame": "the frame being computed when it stopped (null when complete)",
         "layers": "the layers the scene has: flesh, skin",
@@ -88,8 +88,8 @@ def report_schema() -> dict:
         "checkpoint": "{file, frame}: the frame the checkpoint holds",
         "resumed": "list of {from_frame, at}: every resume",
         "seconds": "wall seconds per stage (build, simulate, write, checkpoint, report, check, "
-                   "render, total) summed over every invocation; simulate_stages: the frame "
-                   "loop's own timers (step_size, integrate, damping, measure, skin)",
+        "render, total) summed over every invocation; simulate_stages: the frame "
+        "loop's own timers (step_size, integrate, damping, measure, skin)",
         "substeps": "{layer: total substeps}",
         "dt": "{layer: {min, max}} substep sizes, s",
         "max_stretch": "{layer: largest principal stretch about the current rest}",
@@ -98,9 +98,8 @@ def report_schema() -> dict:
         "inverted_elements": "{flesh: largest count in a frame}",
         "nan": "true if any frame had a NaN",
         "tracking_error": "flesh: attachment_max (m, kinematic nodes vs the animation); "
-                          "skin: normal_offset_max / normal_offset_rms / sliding_max (m)",
-        "energies": "per frame: {frame, t, flesh: {kinetic, elastic, ballistic}, "
-                    "skin: {kinetic, elastic}} (J)",
+        "skin: normal_offset_max / normal_offset_rms / sliding_max (m)",
+        "energies": "per frame: {frame, t, flesh: {kinetic, elastic, ballistic}, skin: {kinetic, elastic}} (J)",
         "active_elements": "{layer: elements simulated}",
         "frames": "per frame: the frame loop's statistics plus wall_seconds",
         "check": "{passed, values | message} of the case's check, or null",
@@ -121,8 +120,12 @@ def _render_info(scene: Scene) -> dict:
     camera = meta.get("camera")
     if camera is not None:
         camera = [[float(c) for c in vec] for vec in camera]
-    return {"view": meta.get("view", "iso"), "up": meta.get("up", "z"),
-            "zoom": float(meta.get("zoom", 1.0)), "camera": camera}
+    return {
+        "view": meta.get("view", "iso"),
+        "up": meta.get("up", "z"),
+        "zoom": float(meta.get("zoom", 1.0)),
+        "camera": camera,
+    }
 
 
 def _summaries(report: dict) -> None:
@@ -138,8 +141,10 @@ def _summaries(report: dict) -> None:
             continue
         report["substeps"][layer] = int(sum(s.get("substeps", 0) for s in st))
         dts = [s for s in st if s.get("substeps")]
-        report["dt"][layer] = {"min": min((s["dt_min"] for s in dts), default=None),
-                               "max": max((s["dt_max"] for s in dts), default=None)}
+        report["dt"][layer] = {
+            "min": min((s["dt_min"] for s in dts), default=None),
+            "max": max((s["dt_max"] for s in dts), default=None),
+        }
         report["max_stretch"][layer] = max(s["max_stretch"] for s in st)
         if all("max_stretch_from_bind" in s for s in st):
             report["max_stretch_from_bind"][layer] = max(s["max_stretch_from_bind"] for s in st)
@@ -151,8 +156,7 @@ def _summaries(report: dict) -> None:
         errors = {}
         for key in ("attachment_error", "normal_offset_max", "normal_offset_rms", "sliding_max"):
             if all(key in s for s in st):
-                errors["attachment_max" if key == "attachment_error" else key] = \
-                    max(s[key] for s in st)
+                errors["attachment_max" if key == "attachment_error" else key] = max(s[key] for s in st)
         report["tracking_error"][layer] = errors
         if "active_elements" in st[-1]:
             report["active_elements"][layer] = st[-1]["active_elements"]
@@ -161,8 +165,7 @@ def _summaries(report: dict) -> None:
         for layer in report["layers"]:
             if layer in f:
                 s = f[layer]
-                entry[layer] = {k: s[k] for k in ("kinetic_energy", "elastic_energy",
-                                                  "ballistic_energy") if k in s}
+                entry[layer] = {k: s[k] for k in ("kinetic_energy", "elastic_energy", "ballistic_energy") if k in s}
                 entry[layer] = {k.replace("_energy", ""): v for k, v in entry[layer].items()}
         report["energies"].append(entry)
     done = len(frames)
@@ -227,10 +230,12 @@ def _truncate_series(out_dir: Path, layer: str, last: int) -> None:
     if pvd.exists():
         keep = [(t, p) for t, p in read_series(pvd) if p.exists()]
         # The index format is FrameWriter's (io); rewritten here only to drop entries.
-        lines = ['<?xml version="1.0"?>', '<VTKFile type="Collection" version="0.1" '
-                 'byte_order="LittleEndian">', "  <Collection>"]
-        lines += [f'    <DataSet timestep="{t!r}" group="" part="0" file="{p.name}" />'
-                  for t, p in keep]
+        lines = [
+            '<?xml version="1.0"?>',
+            '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
+            "  <Collection>",
+        ]
+        lines += [f'    <DataSet timestep="{t!r}" group="" part="0" file="{p.name}" />' for t, p in keep]
         lines += ["  </Collection>", "</VTKFile>", ""]
         text = "\n".join(lines)
         atomic_write(pvd, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
@@ -239,19 +244,19 @@ def _truncate_series(out_dir: Path, layer: str, last: int) -> None:
 class _Output:
     """The frame cache of a run: VTU series per layer, or one USD stage."""
 
-    def __init__(self, scene: Scene, out_dir: Path, fmt: str, resume_last: Optional[int]):
+    def __init__(self, scene: Scene, out_dir: Path, fmt: str, resume_last: int | None):
         self.scene, self.out_dir, self.fmt = scene, out_dir, fmt
         self.layers = _layers(scene)
         self.writers: dict[str, FrameWriter] = {}
-        self.usd: Optional[UsdWriter] = None
+        self.usd: UsdWriter | None = None
         if fmt == "vtu":
             for layer in self.layers:
                 if resume_last is not None:
                     _truncate_series(out_dir, layer, resume_last)
                 model = getattr(scene, layer)
-                self.writers[layer] = FrameWriter(out_dir, layer, model.points,
-                                                  _cells(scene, layer),
-                                                  append=resume_last is not None)
+                self.writers[layer] = FrameWriter(
+                    out_dir, layer, model.points, _cells(scene, layer), append=resume_last is not None
+                )
         else:
             up = str((scene.meta or {}).get("up", "z")).upper()
             self.usd = UsdWriter(out_dir / USD_FILE, fps=scene.fps, up_axis=up)
@@ -271,19 +276,15 @@ class _Output:
         path = self.out_dir / USD_FILE
         if not path.exists():
             raise UsageError(f"{path}: missing, cannot resume a USD run without its stage")
-        points = {layer: read_usd_points(path, f"{UsdWriter.ROOT}/{layer}")
-                  for layer in self.layers}
-        primvars = {layer: read_usd_primvars(path, f"{UsdWriter.ROOT}/{layer}")
-                    for layer in self.layers}
+        points = {layer: read_usd_points(path, f"{UsdWriter.ROOT}/{layer}") for layer in self.layers}
+        primvars = {layer: read_usd_primvars(path, f"{UsdWriter.ROOT}/{layer}") for layer in self.layers}
         codes = sorted({c for layer in self.layers for c in points[layer] if c <= last + 1})
         for code in codes:
             x = {layer: points[layer][code] for layer in self.layers}
             pv, cv = {}, {}
             for layer in self.layers:
-                pv[layer] = {k: v[code] for k, v in primvars[layer].items()
-                             if code in v and k not in CELL_FIELDS}
-                cv[layer] = {k: v[code] for k, v in primvars[layer].items()
-                             if code in v and k in CELL_FIELDS}
+                pv[layer] = {k: v[code] for k, v in primvars[layer].items() if code in v and k not in CELL_FIELDS}
+                cv[layer] = {k: v[code] for k, v in primvars[layer].items() if code in v and k in CELL_FIELDS}
             self.usd.write(int(code), x, pv, cv)
 
     def write(self, frame: Frame) -> None:
@@ -296,8 +297,7 @@ class _Output:
             return
         x = {layer: getattr(frame, layer).x for layer in self.layers}
         point = {layer: fields[layer][0] for layer in self.layers}
-        cell = {layer: fields[layer][1] for layer in self.layers
-                if layer != "flesh" or self._tet_prims}
+        cell = {layer: fields[layer][1] for layer in self.layers if layer != "flesh" or self._tet_prims}
         self.usd.write(frame.index + 1, x, point, cell)  # time code = t · fps
 
     def save(self) -> None:
@@ -329,8 +329,7 @@ class _Progress:
         if mode == "bar":
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, initial=first, unit="frame", file=self.stream,
-                            dynamic_ncols=True)
+            self.bar = tqdm(total=total, initial=first, unit="frame", file=self.stream, dynamic_ncols=True)
 
     def update(self, frame: Frame, wall: float) -> None:
         subs = sum(frame.stats.get(layer, {}).get("substeps", 0) for layer in LAYERS)
@@ -342,8 +341,11 @@ class _Progress:
         elif self.mode == "lines":
             done = frame.index + 1
             if done % self.every == 0 or done == self.total or frame.index == self.first:
-                print(f"frame {done}/{self.total}  t={frame.t:.3f} s  substeps={subs}  "
-                      f"{wall:.1f} s", file=self.stream, flush=True)
+                print(
+                    f"frame {done}/{self.total}  t={frame.t:.3f} s  substeps={subs}  {wall:.1f} s",
+                    file=self.stream,
+                    flush=True,
+                )
 
     def close(self) -> None:
         if self.bar is not None:
@@ -371,8 +373,17 @@ def _rebuilt_frames(scene: Scene, out_dir: Path, fmt: str, entries: list[dict]) 
                 x, point, _ = read_frame(path)
                 states[layer] = State(t=t, x=x, v=point["velocity"], rest=None)
         flesh_control = scene.flesh.control(t) if "flesh" in states else None
-        frames.append(Frame(index=k, t=t, flesh=states.get("flesh"), skin=states.get("skin"),
-                            flesh_control=flesh_control, skin_control=None, stats=entry))
+        frames.append(
+            Frame(
+                index=k,
+                t=t,
+                flesh=states.get("flesh"),
+                skin=states.get("skin"),
+                flesh_control=flesh_control,
+                skin_control=None,
+                stats=entry,
+            )
+        )
     return frames
 
 
@@ -387,8 +398,9 @@ def _resume_point(scene: Scene, out_dir: Path) -> tuple[int, dict]:
     for layer in layers:
         n = getattr(scene, layer).n_points
         if states[layer].x.shape != (3, n):
-            raise UsageError(f"{path}: {layer} has {states[layer].x.shape[1]} nodes, the scene "
-                             f"{n}: not this scene's checkpoint")
+            raise UsageError(
+                f"{path}: {layer} has {states[layer].x.shape[1]} nodes, the scene {n}: not this scene's checkpoint"
+            )
     t = states[layers[0]].t
     k = int(round(t * scene.fps)) - 1
     if k < 0 or abs(t - (k + 1) / scene.fps) > 1e-9 * max(1.0, t):

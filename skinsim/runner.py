@@ -27,29 +27,72 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Optional, Sequence, Union
+from typing import Any
 
 import numpy as np
 
 from . import __version__
 from .fields import CELL_FIELDS, layer_fields
 from .io import _plain
-from .params import (UsageError, apply_overrides, apply_scene_settings, case_overrides, case_summary, parse_set,
-                     scene_overrides)
+from .params import (
+    UsageError,
+    apply_overrides,
+    apply_scene_settings,
+    case_overrides,
+    case_summary,
+    parse_set,
+    scene_overrides,
+)
 from .pictures import render_run
-from .rundir import (CHECKPOINT, FORMATS, LAYERS, REPORT, SNAPSHOTS, USD_FILE, _clear_outputs, _layers,
-                     _notice, _now, _Output, _Progress, _rebuilt_frames, _remove_temp_files, _render_info,
-                     _resume_point, _summaries, _write_report, read_report, report_schema)
+from .rundir import (
+    CHECKPOINT,
+    FORMATS,
+    LAYERS,
+    REPORT,
+    SNAPSHOTS,
+    USD_FILE,
+    _clear_outputs,
+    _layers,
+    _notice,
+    _now,
+    _Output,
+    _Progress,
+    _rebuilt_frames,
+    _remove_temp_files,
+    _render_info,
+    _resume_point,
+    _summaries,
+    _write_report,
+    read_report,
+    report_schema,
+)
 from .simulate import INTEGRATORS, Frame, Scene, SimulationError, simulate
 from .state import State, save_checkpoint
 
-__all__ = ["UsageError", "RunResult", "run_case", "run_scene", "render_run", "apply_overrides",
-           "parse_set", "layer_fields", "read_report", "report_schema", "REPORT", "CHECKPOINT",
-           "USD_FILE", "SNAPSHOTS", "FORMATS", "LAYERS", "CELL_FIELDS"]
+__all__ = [
+    "UsageError",
+    "RunResult",
+    "run_case",
+    "run_scene",
+    "render_run",
+    "apply_overrides",
+    "parse_set",
+    "layer_fields",
+    "read_report",
+    "report_schema",
+    "REPORT",
+    "CHECKPOINT",
+    "USD_FILE",
+    "SNAPSHOTS",
+    "FORMATS",
+    "LAYERS",
+    "CELL_FIELDS",
+]
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 
 @dataclass
@@ -76,7 +119,7 @@ class RunResult:
 
     out_dir: Path
     status: str
-    message: Optional[str]
+    message: str | None
     report: dict
     frames: list = field(default_factory=list)
     pictures: list = field(default_factory=list)
@@ -90,13 +133,12 @@ class RunResult:
 # running
 
 
-def _light_copy(state: Optional[State]) -> Optional[State]:
+def _light_copy(state: State | None) -> State | None:
     if state is None:
         return None
     from .binding import Binding
 
-    binding = None if state.binding is None else Binding(state.binding.triangle.copy(),
-                                                         state.binding.bary.copy())
+    binding = None if state.binding is None else Binding(state.binding.triangle.copy(), state.binding.bary.copy())
     return State(t=float(state.t), x=state.x.copy(), v=state.v.copy(), rest=None, binding=binding)
 
 
@@ -112,12 +154,23 @@ def _frame_stats(scene: Scene, frame: Frame, wall: float) -> dict:
     return stats
 
 
-def run_scene(scene: Scene, out_dir: PathLike, frames: Optional[int] = None,
-              integrator: Optional[str] = None, fmt: str = "vtu", render: bool = True,
-              resume: bool = False, progress="auto", check: Optional[Callable] = None,
-              case: Optional[str] = None, summary: str = "",
-              overrides: Optional[Mapping[str, Any]] = None, checkpoint_every: int = 1,
-              build_seconds: float = 0.0, command: Optional[Sequence[str]] = None) -> RunResult:
+def run_scene(
+    scene: Scene,
+    out_dir: PathLike,
+    frames: int | None = None,
+    integrator: str | None = None,
+    fmt: str = "vtu",
+    render: bool = True,
+    resume: bool = False,
+    progress="auto",
+    check: Callable | None = None,
+    case: str | None = None,
+    summary: str = "",
+    overrides: Mapping[str, Any] | None = None,
+    checkpoint_every: int = 1,
+    build_seconds: float = 0.0,
+    command: Sequence[str] | None = None,
+) -> RunResult:
     """Run ``scene`` into ``out_dir`` (:mod:`skinsim.rundir` says what is written).
 
     Parameters
@@ -144,8 +197,7 @@ def run_scene(scene: Scene, out_dir: PathLike, frames: Optional[int] = None,
         raise UsageError(f"format: expected one of {', '.join(FORMATS)}, got {fmt!r}")
     integrator = integrator or scene.integrator
     if integrator not in INTEGRATORS:
-        raise UsageError(f"integrator: expected one of {', '.join(INTEGRATORS)}, "
-                         f"got {integrator!r}")
+        raise UsageError(f"integrator: expected one of {', '.join(INTEGRATORS)}, got {integrator!r}")
     if int(checkpoint_every) < 1:
         raise UsageError(f"checkpoint_every: must be >= 1, got {checkpoint_every}")
     total = scene.frames if frames is None else int(frames)
@@ -157,8 +209,7 @@ def run_scene(scene: Scene, out_dir: PathLike, frames: Optional[int] = None,
         except ImportError:
             from .io import USD_INSTALL_HINT
 
-            raise UsageError(f"--format usd needs usd-core, which is not installed: "
-                             f"{USD_INSTALL_HINT}") from None
+            raise UsageError(f"--format usd needs usd-core, which is not installed: {USD_INSTALL_HINT}") from None
     case = case or scene.name
     params = _plain(scene.params) if scene.params is not None else {}
     layers = _layers(scene)
@@ -167,11 +218,12 @@ def run_scene(scene: Scene, out_dir: PathLike, frames: Optional[int] = None,
     start_frame, start = 0, None
     if resume:
         previous = read_report(out_dir)
-        for key, mine in (("case", case), ("integrator", integrator), ("format", fmt),
-                          ("parameters", params)):
+        for key, mine in (("case", case), ("integrator", integrator), ("format", fmt), ("parameters", params)):
             if previous.get(key) != mine:
-                raise UsageError(f"--resume: the run in {out_dir} has {key} {previous.get(key)!r}, "
-                                 f"this run {mine!r}; resume with the same settings")
+                raise UsageError(
+                    f"--resume: the run in {out_dir} has {key} {previous.get(key)!r}, "
+                    f"this run {mine!r}; resume with the same settings"
+                )
         _remove_temp_files(out_dir)
         if (out_dir / CHECKPOINT).exists():
             last, start = _resume_point(scene, out_dir)
@@ -182,14 +234,28 @@ def run_scene(scene: Scene, out_dir: PathLike, frames: Optional[int] = None,
         _clear_outputs(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
 
-    report = previous if previous is not None else {
-        "schema": 1, "case": case, "summary": summary, "parameters": params,
-        "overrides": dict(overrides or {}), "integrator": integrator, "format": fmt,
-        "fps": scene.fps, "layers": layers, "resumed": [], "frames": [],
-        "seconds": {}, "check": None, "rendering": None, "render": _render_info(scene),
-        "versions": {"skinsim": __version__, "numpy": np.__version__,
-                     "python": sys.version.split()[0]},
-    }
+    report = (
+        previous
+        if previous is not None
+        else {
+            "schema": 1,
+            "case": case,
+            "summary": summary,
+            "parameters": params,
+            "overrides": dict(overrides or {}),
+            "integrator": integrator,
+            "format": fmt,
+            "fps": scene.fps,
+            "layers": layers,
+            "resumed": [],
+            "frames": [],
+            "seconds": {},
+            "check": None,
+            "rendering": None,
+            "render": _render_info(scene),
+            "versions": {"skinsim": __version__, "numpy": np.__version__, "python": sys.version.split()[0]},
+        }
+    )
     report["command"] = list(command) if command is not None else list(sys.argv)
     report["frames_requested"] = max(total, start_frame)
     seconds = report.setdefault("seconds", {})
@@ -211,7 +277,7 @@ def run_scene(scene: Scene, out_dir: PathLike, frames: Optional[int] = None,
         report["checkpoint"] = None
     _summaries(report)
 
-    def set_status(status: str, message: Optional[str], stopped: Optional[int]) -> None:
+    def set_status(status: str, message: str | None, stopped: int | None) -> None:
         report["status"], report["message"], report["stopped_at_frame"] = status, message, stopped
 
     kept_frames = _rebuilt_frames(scene, out_dir, fmt, kept) if (resume and check) else []
@@ -224,13 +290,17 @@ def run_scene(scene: Scene, out_dir: PathLike, frames: Optional[int] = None,
     try:
         output = _Output(scene, out_dir, fmt, start_frame - 1 if start is not None else None)
         report["outputs"] = output.outputs()
-        set_status("interrupted", f"running (or killed) before frame {current} finished",
-                   current)
+        set_status("interrupted", f"running (or killed) before frame {current} finished", current)
         _write_report(out_dir, report)
         if todo > 0:
             bar = _Progress(progress, start_frame, total) if progress is not None else None
-            loop = simulate(scene, integrator=integrator, frames=todo,
-                            start={k: v for k, v in (start or {}).items()}, start_frame=start_frame)
+            loop = simulate(
+                scene,
+                integrator=integrator,
+                frames=todo,
+                start={k: v for k, v in (start or {}).items()},
+                start_frame=start_frame,
+            )
             last_frame = None
             while True:
                 t0 = time.perf_counter()
@@ -253,18 +323,22 @@ def run_scene(scene: Scene, out_dir: PathLike, frames: Optional[int] = None,
                 _summaries(report)
                 current = frame.index + 1
                 last_frame = frame
-                result_frames.append(dataclasses.replace(
-                    frame, flesh=_light_copy(frame.flesh), skin=_light_copy(frame.skin)))
-                set_status("interrupted", f"running (or killed) after frame {frame.index}: "
-                           f"resume with --resume" if current < total else
-                           "every frame done; checking the run", current)
+                result_frames.append(
+                    dataclasses.replace(frame, flesh=_light_copy(frame.flesh), skin=_light_copy(frame.skin))
+                )
+                set_status(
+                    "interrupted",
+                    f"running (or killed) after frame {frame.index}: resume with --resume"
+                    if current < total
+                    else "every frame done; checking the run",
+                    current,
+                )
                 t1 = time.perf_counter()
                 _write_report(out_dir, report)
                 add("report", time.perf_counter() - t1)
                 if (current - start_frame) % int(checkpoint_every) == 0 or current == total:
                     t1 = time.perf_counter()
-                    save_checkpoint(out_dir / CHECKPOINT, **{layer: getattr(frame, layer)
-                                                             for layer in layers})
+                    save_checkpoint(out_dir / CHECKPOINT, **{layer: getattr(frame, layer) for layer in layers})
                     # the report says so from its next write on
                     report["checkpoint"] = {"file": CHECKPOINT, "frame": frame.index}
                     add("checkpoint", time.perf_counter() - t1)
@@ -272,8 +346,7 @@ def run_scene(scene: Scene, out_dir: PathLike, frames: Optional[int] = None,
                     bar.update(frame, wall)
             if last_frame is not None and result_frames:
                 # the last frame keeps its full states (rest included) for the check
-                result_frames[-1] = dataclasses.replace(
-                    result_frames[-1], flesh=last_frame.flesh, skin=last_frame.skin)
+                result_frames[-1] = dataclasses.replace(result_frames[-1], flesh=last_frame.flesh, skin=last_frame.skin)
     except SimulationError as err:
         if bar is not None:
             bar.close()
@@ -331,11 +404,20 @@ def run_scene(scene: Scene, out_dir: PathLike, frames: Optional[int] = None,
     return RunResult(out_dir, status, message, report, result_frames, pictures)
 
 
-def run_case(case, params_overrides: Optional[Mapping[str, Any]] = None,
-             out_dir: Optional[PathLike] = None, frames: Optional[int] = None,
-             integrator: Optional[str] = None, fmt: str = "vtu", render: bool = True,
-             resume: bool = False, progress="auto", checkpoint_every: int = 1,
-             command: Optional[Sequence[str]] = None, name: Optional[str] = None) -> RunResult:
+def run_case(
+    case,
+    params_overrides: Mapping[str, Any] | None = None,
+    out_dir: PathLike | None = None,
+    frames: int | None = None,
+    integrator: str | None = None,
+    fmt: str = "vtu",
+    render: bool = True,
+    resume: bool = False,
+    progress="auto",
+    checkpoint_every: int = 1,
+    command: Sequence[str] | None = None,
+    name: str | None = None,
+) -> RunResult:
     """Build ``case`` with ``params_overrides`` and run it (:func:`run_scene`).
 
     ``case`` is a case module or any object with ``Params`` and ``build(params)`` (and optionally
@@ -353,25 +435,29 @@ def run_case(case, params_overrides: Optional[Mapping[str, Any]] = None,
     if resume:
         previous = read_report(out_dir)
         if previous.get("case") != name:
-            raise UsageError(f"--resume: {out_dir} holds a run of {previous.get('case')!r}, "
-                             f"not {name!r}")
-        recorded = {k: v for k, v in previous.get("parameters", {}).items()
-                    if k in {f.name for f in dataclasses.fields(base)}}
+            raise UsageError(f"--resume: {out_dir} holds a run of {previous.get('case')!r}, not {name!r}")
+        recorded = {
+            k: v for k, v in previous.get("parameters", {}).items() if k in {f.name for f in dataclasses.fields(base)}
+        }
         base = apply_overrides(base, recorded, name)
         given = apply_overrides(base, case_overrides(overrides), name)
         changed = sorted(k for k in case_overrides(overrides) if getattr(given, k) != getattr(base, k))
         recorded_settings = scene_overrides(previous.get("overrides", {}))
-        changed += sorted(f"{group}.{key}" for group, values in scene_overrides(overrides).items()
-                          for key, value in values.items()
-                          if str(recorded_settings.get(group, {}).get(key)) != str(value))
+        changed += sorted(
+            f"{group}.{key}"
+            for group, values in scene_overrides(overrides).items()
+            for key, value in values.items()
+            if str(recorded_settings.get(group, {}).get(key)) != str(value)
+        )
         if changed:
-            raise UsageError(f"--resume: --set {', '.join(changed)} differ from the run in "
-                             f"{out_dir}; a resumed run keeps its parameters")
+            raise UsageError(
+                f"--resume: --set {', '.join(changed)} differ from the run in "
+                f"{out_dir}; a resumed run keeps its parameters"
+            )
         overrides = previous.get("overrides", {})
         integrator = integrator or previous.get("integrator")
         if fmt != previous.get("format", fmt):
-            raise UsageError(f"--resume: the run in {out_dir} is in format "
-                             f"{previous.get('format')!r}, not {fmt!r}")
+            raise UsageError(f"--resume: the run in {out_dir} is in format {previous.get('format')!r}, not {fmt!r}")
         if frames is None:
             frames = previous.get("frames_requested")
     params = apply_overrides(base, case_overrides(overrides), name)
@@ -382,8 +468,20 @@ def run_case(case, params_overrides: Optional[Mapping[str, Any]] = None,
         raise UsageError(f"case {name}: {err}") from None
     apply_scene_settings(scene, overrides, name)
     build_seconds = time.perf_counter() - t0
-    return run_scene(scene, out_dir, frames=frames, integrator=integrator, fmt=fmt, render=render,
-                     resume=resume, progress=progress, check=getattr(case, "check", None),
-                     case=name, summary=case_summary(case), overrides=overrides,
-                     checkpoint_every=checkpoint_every, build_seconds=build_seconds,
-                     command=command)
+    return run_scene(
+        scene,
+        out_dir,
+        frames=frames,
+        integrator=integrator,
+        fmt=fmt,
+        render=render,
+        resume=resume,
+        progress=progress,
+        check=getattr(case, "check", None),
+        case=name,
+        summary=case_summary(case),
+        overrides=overrides,
+        checkpoint_every=checkpoint_every,
+        build_seconds=build_seconds,
+        command=command,
+    )

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -118,15 +119,27 @@ class _LayerRun:
         self.current, self.spare = self.spare, self.current
 
 
-def _substeps(integrator: str, layer: _LayerRun, t_end: float, dt_max: float, control_at, frame: int,
-              stats: dict, timers: dict, newton: NewtonSettings | None = None) -> None:
+def _substeps(
+    integrator: str,
+    layer: _LayerRun,
+    t_end: float,
+    dt_max: float,
+    control_at,
+    frame: int,
+    stats: dict,
+    timers: dict,
+    newton: NewtonSettings | None = None,
+) -> None:
     """Advance one layer to ``t_end`` in adaptive substeps; ``stats`` aggregates their :class:`StepInfo`."""
     model = layer.model
     module = INTEGRATORS[integrator]
     adaptive = integrator != "implicit"  # the implicit integrator takes the largest step allowed
     t0 = time.perf_counter()
-    layer.damping_matrix = model.damping_matrix(layer.current.x, layer.current.rest) \
-        if integrator != "explicit" or model.damping_beta else None
+    layer.damping_matrix = (
+        model.damping_matrix(layer.current.x, layer.current.rest)
+        if integrator != "explicit" or model.damping_beta
+        else None
+    )
     timers["damping"] = timers.get("damping", 0.0) + time.perf_counter() - t0
     infos: list[StepInfo] = []
     substep = 0
@@ -151,8 +164,7 @@ def _substeps(integrator: str, layer: _LayerRun, t_end: float, dt_max: float, co
         dt = remaining / n
         control = control_at(s.t + dt)
         t1 = time.perf_counter()
-        infos.append(module.step(model, s, layer.spare, control, dt, damping_matrix=layer.damping_matrix,
-                                 **extra))
+        infos.append(module.step(model, s, layer.spare, control, dt, damping_matrix=layer.damping_matrix, **extra))
         layer.elastic_force = None  # it was the force at the state just left
         timers["integrate"] = timers.get("integrate", 0.0) + time.perf_counter() - t1
         layer.swap()
@@ -162,7 +174,8 @@ def _substeps(integrator: str, layer: _LayerRun, t_end: float, dt_max: float, co
             bad = np.flatnonzero(~np.isfinite(new.x).all(axis=0) | ~np.isfinite(new.v).all(axis=0))
             raise SimulationError(
                 f"frame {frame}, substep {substep}: NaN or infinite positions at {type(model).__name__} nodes "
-                f"{bad[:10].tolist()} ({bad.size} in all)")
+                f"{bad[:10].tolist()} ({bad.size} in all)"
+            )
         if substep >= max_substeps:
             raise SimulationError(f"frame {frame}: more than {max_substeps} substeps (dt = {dt:.3g} s)")
     layer.substeps += substep
@@ -184,11 +197,18 @@ def _blowup_check(model, state: State, control: Control, frame: int, energy: flo
         worst = np.argsort(-np.abs(S - 1).max(axis=1))[:10]
         raise SimulationError(
             f"frame {frame}: unbounded energy in the {type(model).__name__} ({energy:.3g} J > {bound:.3g} J); "
-            f"worst elements {worst.tolist()} (max stretch {S.max():.3g})")
+            f"worst elements {worst.tolist()} (max stretch {S.max():.3g})"
+        )
 
 
-def simulate(scene: Scene, integrator: str | None = None, frames: int | None = None,
-             dt_max: float | None = None, start: dict | None = None, start_frame: int = 0) -> Iterator[Frame]:
+def simulate(
+    scene: Scene,
+    integrator: str | None = None,
+    frames: int | None = None,
+    dt_max: float | None = None,
+    start: dict | None = None,
+    start_frame: int = 0,
+) -> Iterator[Frame]:
     """Run ``scene`` frame by frame; yields a :class:`Frame` at the end of every frame.
 
     ``start`` ({'flesh': State, 'skin': State}) and ``start_frame`` resume from a checkpoint.
@@ -242,8 +262,9 @@ def simulate(scene: Scene, integrator: str | None = None, frames: int | None = N
             ke = scene.flesh.kinetic_energy(s.v)
             ee = scene.flesh.elastic_energy(s.x, s.rest)
             be = scene.flesh.kinetic_energy(s.v - flesh_control.v_anim) + ee
-            fstats.update(kinetic_energy=ke, elastic_energy=ee, ballistic_energy=be,
-                          active_elements=scene.flesh.n_active_elements)
+            fstats.update(
+                kinetic_energy=ke, elastic_energy=ee, ballistic_energy=be, active_elements=scene.flesh.n_active_elements
+            )
             timers["measure"] = timers.get("measure", 0.0) + time.perf_counter() - t1
             if "flesh" not in energy_bound:
                 energy_bound["flesh"] = 1e6 * max(1.0, ke + ee, scene.flesh.kinetic_energy(flesh_control.v_anim))
@@ -277,6 +298,12 @@ def simulate(scene: Scene, integrator: str | None = None, frames: int | None = N
             stats["skin"] = kstats
         stats["seconds"] = timers
         # Copies: the two states of a layer are reused by the next substeps.
-        yield Frame(index=k, t=t_end, flesh=None if flesh is None else flesh.current.copy(),
-                    skin=None if skin is None else skin.current.copy(), flesh_control=flesh_control,
-                    skin_control=skin_control, stats=stats)
+        yield Frame(
+            index=k,
+            t=t_end,
+            flesh=None if flesh is None else flesh.current.copy(),
+            skin=None if skin is None else skin.current.copy(),
+            flesh_control=flesh_control,
+            skin_control=skin_control,
+            stats=stats,
+        )

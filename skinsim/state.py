@@ -41,7 +41,7 @@ class State:
     rest: np.ndarray
     binding: Binding | None = None
 
-    def copy(self) -> "State":
+    def copy(self) -> State:
         return State(
             t=float(self.t),
             x=self.x.copy(),
@@ -50,7 +50,7 @@ class State:
             binding=None if self.binding is None else Binding(self.binding.triangle.copy(), self.binding.bary.copy()),
         )
 
-    def assign(self, other: "State") -> None:
+    def assign(self, other: State) -> None:
         """Copy ``other`` into this state's arrays (no reallocation when the shapes agree)."""
         self.t = float(other.t)
         for name in ("x", "v", "rest"):
@@ -73,7 +73,7 @@ class State:
         return out
 
     @classmethod
-    def from_arrays(cls, data, prefix: str = "") -> "State":
+    def from_arrays(cls, data, prefix: str = "") -> State:
         binding = None
         if prefix + "binding_triangle" in data:
             binding = Binding(np.asarray(data[prefix + "binding_triangle"]), np.asarray(data[prefix + "binding_bary"]))

@@ -47,24 +47,48 @@ import math
 import os
 import re
 import time
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Optional, Sequence, Union
+from typing import Any
 
 from .io import _plain, atomic_write, write_json
-from .params import (SCENE_SETTINGS, UsageError, apply_overrides, apply_scene_settings, case_overrides,
-                     case_summary, check_scene_settings, load_case)
+from .params import (
+    SCENE_SETTINGS,
+    UsageError,
+    apply_overrides,
+    apply_scene_settings,
+    case_overrides,
+    case_summary,
+    check_scene_settings,
+    load_case,
+)
 from .rundir import read_report
 from .runner import run_scene
 from .simulate import SimulationError, simulate
 
-__all__ = ["sweep", "SweepResult", "parse_grid", "grid_points", "run_point",
-           "plan", "warm_up", "warm_workers",
-           "summary_row", "write_summary", "read_summary", "start_client", "client_session",
-           "SWEEP_KEYS", "SWEEP_FILE", "SUMMARY_COLUMNS", "DASK_HINT"]
+__all__ = [
+    "sweep",
+    "SweepResult",
+    "parse_grid",
+    "grid_points",
+    "run_point",
+    "plan",
+    "warm_up",
+    "warm_workers",
+    "summary_row",
+    "write_summary",
+    "read_summary",
+    "start_client",
+    "client_session",
+    "SWEEP_KEYS",
+    "SWEEP_FILE",
+    "SUMMARY_COLUMNS",
+    "DASK_HINT",
+]
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 SWEEP_FILE = "sweep.json"
 SUMMARY_JSON, SUMMARY_CSV = "summary.json", "summary.csv"
@@ -76,11 +100,29 @@ INTEGRATOR_NAMES = ("hybrid", "implicit", "explicit")
 
 #: The metrics of a summary row (after the run name and the grid values), from the run's report.
 SUMMARY_COLUMNS = (
-    "status", "message", "skipped", "frames", "wall_seconds", "simulate_seconds",
-    "substeps", "substeps.flesh", "substeps.skin", "dt_min.flesh", "dt_min.skin",
-    "max_stretch.flesh", "max_stretch.skin", "min_J.flesh", "min_J.skin",
-    "inverted.flesh", "inverted.skin", "nan", "attachment_max.flesh", "normal_offset_max.skin",
-    "normal_offset_rms.skin", "sliding_max.skin", "check",
+    "status",
+    "message",
+    "skipped",
+    "frames",
+    "wall_seconds",
+    "simulate_seconds",
+    "substeps",
+    "substeps.flesh",
+    "substeps.skin",
+    "dt_min.flesh",
+    "dt_min.skin",
+    "max_stretch.flesh",
+    "max_stretch.skin",
+    "min_J.flesh",
+    "min_J.skin",
+    "inverted.flesh",
+    "inverted.skin",
+    "nan",
+    "attachment_max.flesh",
+    "normal_offset_max.skin",
+    "normal_offset_rms.skin",
+    "sliding_max.skin",
+    "check",
 )
 
 
@@ -132,20 +174,31 @@ def run_name(point: Mapping[str, Any]) -> str:
 # the runs' specifications
 
 
-def plan(case: str, points: Sequence[Mapping[str, Any]],
-         fixed: Optional[Mapping[str, Any]] = None, integrator: Optional[str] = None,
-         frames: Optional[int] = None, max_substeps: Optional[int] = None,
-         name: Optional[str] = None) -> list[tuple[dict, dict]]:
+def plan(
+    case: str,
+    points: Sequence[Mapping[str, Any]],
+    fixed: Mapping[str, Any] | None = None,
+    integrator: str | None = None,
+    frames: int | None = None,
+    max_substeps: int | None = None,
+    name: str | None = None,
+) -> list[tuple[dict, dict]]:
     """``(point, spec)`` per point of a sweep of the case at the import path ``case``, called
     ``name`` (default: the path) in messages and reports (validated; see :func:`sweep`)."""
     name = name or case
-    return _specs(name, case, load_case(case), points, fixed or {}, integrator, frames,
-                  max_substeps)
+    return _specs(name, case, load_case(case), points, fixed or {}, integrator, frames, max_substeps)
 
 
-def _specs(case_name: str, case_path: str, case, points: Sequence[Mapping[str, Any]],
-           fixed: Mapping[str, Any], integrator: Optional[str], frames: Optional[int],
-           max_substeps: Optional[int]) -> list[tuple[dict, dict]]:
+def _specs(
+    case_name: str,
+    case_path: str,
+    case,
+    points: Sequence[Mapping[str, Any]],
+    fixed: Mapping[str, Any],
+    integrator: str | None,
+    frames: int | None,
+    max_substeps: int | None,
+) -> list[tuple[dict, dict]]:
     """``(point, spec)`` per point: the point's values coerced, and everything a run depends on.
 
     ``case`` is the case loaded from ``case_path``; ``case_name`` the name the user gave it. The
@@ -158,11 +211,14 @@ def _specs(case_name: str, case_path: str, case, points: Sequence[Mapping[str, A
     check_scene_settings(fixed, case_name)
     out = []
     for raw in points:
-        unknown = [k for k in raw if k not in fields and k not in SWEEP_KEYS
-                   and k.partition(".")[0] not in SCENE_SETTINGS]
+        unknown = [
+            k for k in raw if k not in fields and k not in SWEEP_KEYS and k.partition(".")[0] not in SCENE_SETTINGS
+        ]
         if unknown:
-            raise UsageError(f"case {case_name}: unknown grid key {unknown[0]!r}; valid keys: "
-                             f"{', '.join(sorted(fields | set(SWEEP_KEYS)))}")
+            raise UsageError(
+                f"case {case_name}: unknown grid key {unknown[0]!r}; valid keys: "
+                f"{', '.join(sorted(fields | set(SWEEP_KEYS)))}"
+            )
         point, overrides = {}, dict(fixed or {})
         run = {"integrator": integrator, "dt_max": None, "frames": frames, "repeat": None}
         for key, value in raw.items():
@@ -179,14 +235,12 @@ def _specs(case_name: str, case_path: str, case, points: Sequence[Mapping[str, A
                     run["integrator"] = point[key]
                 continue
             try:
-                coerced = SWEEP_KEYS[key](value) if not isinstance(value, str) else \
-                    SWEEP_KEYS[key](value.strip())
+                coerced = SWEEP_KEYS[key](value) if not isinstance(value, str) else SWEEP_KEYS[key](value.strip())
             except ValueError:
                 expected = {float: "a number", int: "an integer"}.get(SWEEP_KEYS[key], "a string")
                 raise UsageError(f"grid {key}={value!r}: expected {expected}") from None
             if key == "integrator" and coerced not in INTEGRATOR_NAMES:
-                raise UsageError(f"grid integrator={value!r}: expected one of "
-                                 f"{', '.join(INTEGRATOR_NAMES)}")
+                raise UsageError(f"grid integrator={value!r}: expected one of {', '.join(INTEGRATOR_NAMES)}")
             if key == "dt_max" and not (coerced > 0 and math.isfinite(coerced)):
                 raise UsageError(f"grid dt_max={value!r}: must be finite and > 0 (s)")
             if key in ("frames",) and coerced < 1:
@@ -196,11 +250,17 @@ def _specs(case_name: str, case_path: str, case, points: Sequence[Mapping[str, A
         if run["integrator"] is not None and "integrator" in fields:
             overrides["integrator"] = run["integrator"]  # Params and run agree on what ran
         params = apply_overrides(base, case_overrides(overrides), case_name)
-        spec = {"case": case_name, "case_path": case_path,
-                "overrides": {k: _plain(v) for k, v in overrides.items()},
-                "parameters": _plain(params), "integrator": run["integrator"],
-                "dt_max": run["dt_max"], "frames": run["frames"], "repeat": run["repeat"],
-                "max_substeps": max_substeps}
+        spec = {
+            "case": case_name,
+            "case_path": case_path,
+            "overrides": {k: _plain(v) for k, v in overrides.items()},
+            "parameters": _plain(params),
+            "integrator": run["integrator"],
+            "dt_max": run["dt_max"],
+            "frames": run["frames"],
+            "repeat": run["repeat"],
+            "max_substeps": max_substeps,
+        }
         out.append((point, json.loads(json.dumps(spec))))
     return out
 
@@ -235,7 +295,8 @@ class _SubstepBudget:
                     raise SimulationError(
                         f"frame {self.frame}: step collapsed: more than {self.per_frame} {_layer} "
                         f"substeps in one frame (substep budget; smallest step "
-                        f"{self.smallest.get(_layer, float('nan')):.3g} s)")
+                        f"{self.smallest.get(_layer, float('nan')):.3g} s)"
+                    )
                 dt, info = _original(x, v, rest)
                 self.smallest[_layer] = min(self.smallest.get(_layer, math.inf), dt)
                 return dt, info
@@ -248,7 +309,7 @@ class _SubstepBudget:
         self.frame = frame.index + 1
 
 
-def _finished(run_dir: Path, spec: Mapping, skip_failed: bool = False) -> Optional[dict]:
+def _finished(run_dir: Path, spec: Mapping, skip_failed: bool = False) -> dict | None:
     """The run's report if ``run_dir`` holds a finished run of ``spec`` (else None)."""
     try:
         with open(run_dir / SWEEP_FILE, encoding="utf-8") as fh:
@@ -270,9 +331,12 @@ def _resumable(run_dir: Path, spec: Mapping) -> bool:
         report = read_report(run_dir)
     except (OSError, ValueError):
         return False
-    return (recorded == spec and report.get("status") == "interrupted"
-            and report.get("parameters") == spec["parameters"]
-            and (run_dir / "checkpoint.npz").exists())
+    return (
+        recorded == spec
+        and report.get("status") == "interrupted"
+        and report.get("parameters") == spec["parameters"]
+        and (run_dir / "checkpoint.npz").exists()
+    )
 
 
 def _limit_threads(threads: int) -> None:
@@ -314,12 +378,15 @@ def warm_workers(client, specs: Sequence[Mapping[str, Any]], threads: int = 1) -
 
     first: dict = {}
     for spec in specs:  # materials compile their own kernels; resolutions share them
-        material = spec["parameters"].get("material") if isinstance(spec["parameters"], dict) \
-            else None
+        material = spec["parameters"].get("material") if isinstance(spec["parameters"], dict) else None
         first.setdefault((spec["case_path"], spec["integrator"], material), spec)
     addresses = list(client.scheduler_info(n_workers=-1)["workers"])
-    wait([client.submit(warm_up, list(first.values()), threads, workers=[a],
-                        allow_other_workers=False, pure=False) for a in addresses])
+    wait(
+        [
+            client.submit(warm_up, list(first.values()), threads, workers=[a], allow_other_workers=False, pure=False)
+            for a in addresses
+        ]
+    )
 
 
 def run_point(task: Mapping[str, Any]) -> dict:
@@ -355,11 +422,18 @@ def run_point(task: Mapping[str, Any]) -> dict:
         first = int(read_report(run_dir).get("frames_completed") or 0)
     write_json(run_dir / SWEEP_FILE, spec)
     budget = _SubstepBudget(scene, spec["max_substeps"], first) if spec["max_substeps"] else None
-    kwargs = dict(frames=spec["frames"], integrator=spec["integrator"], render=False,
-                  progress=budget.frame_done if budget else None,
-                  check=getattr(case, "check", None), case=spec["case"],
-                  summary=case_summary(case), overrides=spec["overrides"],
-                  build_seconds=build_seconds, command=task.get("command"))
+    kwargs = dict(
+        frames=spec["frames"],
+        integrator=spec["integrator"],
+        render=False,
+        progress=budget.frame_done if budget else None,
+        check=getattr(case, "check", None),
+        case=spec["case"],
+        summary=case_summary(case),
+        overrides=spec["overrides"],
+        build_seconds=build_seconds,
+        command=task.get("command"),
+    )
     try:
         try:
             result = run_scene(scene, run_dir, resume=resume, **kwargs)
@@ -384,8 +458,9 @@ def run_point(task: Mapping[str, Any]) -> dict:
 # summary
 
 
-def summary_row(name: str, point: Mapping[str, Any], report: Optional[Mapping],
-                skipped: bool = False, error: Optional[str] = None) -> dict:
+def summary_row(
+    name: str, point: Mapping[str, Any], report: Mapping | None, skipped: bool = False, error: str | None = None
+) -> dict:
     """A summary row: the run's name, its grid values, then :data:`SUMMARY_COLUMNS` from its
     report (per layer ``metric.layer``; missing values are ``None``)."""
     row: dict[str, Any] = {"run": name, **point}
@@ -431,8 +506,7 @@ def write_summary(out_dir: PathLike, rows: Sequence[Mapping], meta: Mapping) -> 
     for row in rows:
         writer.writerow({k: ("" if row.get(k) is None else row.get(k)) for k in columns})
     text = buffer.getvalue()
-    csv_path = atomic_write(out_dir / SUMMARY_CSV,
-                            lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+    csv_path = atomic_write(out_dir / SUMMARY_CSV, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
     return json_path, csv_path
 
 
@@ -445,7 +519,7 @@ def read_summary(out_dir: PathLike) -> dict:
 # the cluster
 
 
-def start_client(scheduler: Optional[str] = None, workers: Optional[int] = None):
+def start_client(scheduler: str | None = None, workers: int | None = None):
     """A ``dask.distributed.Client``: connected to ``scheduler``, or on a new LocalCluster of
     ``workers`` single-threaded worker processes (default: the CPU count). Returns
     ``(client, cluster)``; ``cluster`` is None when joining a scheduler. Raises
@@ -457,13 +531,12 @@ def start_client(scheduler: Optional[str] = None, workers: Optional[int] = None)
     if scheduler:
         return Client(scheduler), None
     n = int(workers or os.cpu_count() or 1)
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=None)
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
     return Client(cluster), cluster
 
 
 @contextmanager
-def client_session(client=None, scheduler: Optional[str] = None, workers: Optional[int] = None):
+def client_session(client=None, scheduler: str | None = None, workers: int | None = None):
     """The ``client`` given, left open; or one from :func:`start_client`, closed (with its
     LocalCluster) on the way out."""
     if client is not None:
@@ -501,15 +574,25 @@ class SweepResult:
         return found[0]
 
 
-def sweep(case: str, grid: Optional[Mapping[str, Sequence[Any]]] = None,
-          points: Optional[Sequence[Mapping[str, Any]]] = None,
-          fixed: Optional[Mapping[str, Any]] = None, integrator: Optional[str] = None,
-          frames: Optional[int] = None, out: Optional[PathLike] = None,
-          scheduler: Optional[str] = None, workers: Optional[int] = None, client=None,
-          max_substeps: Optional[int] = None, skip_failed: bool = False, threads: int = 1,
-          progress: Optional[Callable[[dict, int, int], None]] = None,
-          warm: bool = False, command: Optional[Sequence[str]] = None,
-          name: Optional[str] = None) -> SweepResult:
+def sweep(
+    case: str,
+    grid: Mapping[str, Sequence[Any]] | None = None,
+    points: Sequence[Mapping[str, Any]] | None = None,
+    fixed: Mapping[str, Any] | None = None,
+    integrator: str | None = None,
+    frames: int | None = None,
+    out: PathLike | None = None,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    client=None,
+    max_substeps: int | None = None,
+    skip_failed: bool = False,
+    threads: int = 1,
+    progress: Callable[[dict, int, int], None] | None = None,
+    warm: bool = False,
+    command: Sequence[str] | None = None,
+    name: str | None = None,
+) -> SweepResult:
     """Run every point of ``grid`` (or ``points``) of ``case`` as an independent Dask task.
 
     Parameters
@@ -547,19 +630,26 @@ def sweep(case: str, grid: Optional[Mapping[str, Sequence[Any]]] = None,
     if integrator is not None and integrator not in INTEGRATOR_NAMES:
         raise UsageError(f"integrator: expected one of {', '.join(INTEGRATOR_NAMES)}")
     case_name = name or case
-    specs = _specs(case_name, case, load_case(case), points, fixed or {}, integrator, frames,
-                   max_substeps)
+    specs = _specs(case_name, case, load_case(case), points, fixed or {}, integrator, frames, max_substeps)
     out_dir = Path(out) if out is not None else Path("runs") / f"sweep-{case_name.replace(':', '.')}"
     names = [run_name(point) for point, _ in specs]
     if len(set(names)) != len(names):
         names = [f"{n}#{i}" if names.count(n) > 1 else n for i, n in enumerate(names)]
         names = [_UNSAFE.sub("_", n) for n in names]
-    meta = {"case": case_name, "case_path": case, "grid": {k: list(v) for k, v in grid.items()} if grid else None,
-            "points": None if grid else points, "fixed": dict(fixed or {}),
-            "integrator": integrator, "frames": frames, "max_substeps": max_substeps,
-            "scheduler": scheduler or "LocalCluster", "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    meta = {
+        "case": case_name,
+        "case_path": case,
+        "grid": {k: list(v) for k, v in grid.items()} if grid else None,
+        "points": None if grid else points,
+        "fixed": dict(fixed or {}),
+        "integrator": integrator,
+        "frames": frames,
+        "max_substeps": max_substeps,
+        "scheduler": scheduler or "LocalCluster",
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
     out_dir.mkdir(parents=True, exist_ok=True)
-    rows: list[Optional[dict]] = [None] * len(specs)
+    rows: list[dict | None] = [None] * len(specs)
     tasks = []
     for i, ((point, spec), name) in enumerate(zip(specs, names, strict=True)):
         run_dir = out_dir / name
@@ -567,15 +657,25 @@ def sweep(case: str, grid: Optional[Mapping[str, Sequence[Any]]] = None,
         if done is not None:  # no need to reach the cluster for it
             rows[i] = summary_row(name, point, done, skipped=True)
             continue
-        tasks.append((i, {"run_dir": os.fspath(run_dir.resolve()), "name": name, "point": point,
-                          "spec": spec, "threads": threads, "skip_failed": skip_failed,
-                          "command": list(command) if command else ["skinsim.sweep", case]}))
+        tasks.append(
+            (
+                i,
+                {
+                    "run_dir": os.fspath(run_dir.resolve()),
+                    "name": name,
+                    "point": point,
+                    "spec": spec,
+                    "threads": threads,
+                    "skip_failed": skip_failed,
+                    "command": list(command) if command else ["skinsim.sweep", case],
+                },
+            )
+        )
 
     t0 = time.perf_counter()
 
     def save():
-        write_summary(out_dir, [r for r in rows if r is not None],
-                      {**meta, "seconds": time.perf_counter() - t0})
+        write_summary(out_dir, [r for r in rows if r is not None], {**meta, "seconds": time.perf_counter() - t0})
 
     save()
     finished = sum(r is not None for r in rows)
@@ -584,24 +684,23 @@ def sweep(case: str, grid: Optional[Mapping[str, Sequence[Any]]] = None,
             if r is not None:
                 progress(r, finished, len(rows))
     if tasks:
-        with client_session(client, scheduler,
-                            workers or min(len(tasks), os.cpu_count() or 1)) as client:
+        with client_session(client, scheduler, workers or min(len(tasks), os.cpu_count() or 1)) as client:
             from dask.distributed import as_completed
 
             if warm:
                 warm_workers(client, [task["spec"] for _, task in tasks], threads)
             futures = {}
             for i, task in tasks:
-                future = client.submit(run_point, task, pure=False, retries=2,
-                                       key=f"skinsim-run-{task['name']}-{os.urandom(4).hex()}")
+                future = client.submit(
+                    run_point, task, pure=False, retries=2, key=f"skinsim-run-{task['name']}-{os.urandom(4).hex()}"
+                )
                 futures[future] = (i, task)
             for future in as_completed(futures):
                 i, task = futures[future]
                 try:
                     rows[i] = future.result()
                 except Exception as err:  # the task failed after its retries (or its worker died)
-                    rows[i] = summary_row(task["name"], task["point"], None,
-                                          error=f"{type(err).__name__}: {err}")
+                    rows[i] = summary_row(task["name"], task["point"], None, error=f"{type(err).__name__}: {err}")
                 finished += 1
                 save()
                 if progress:
@@ -618,14 +717,19 @@ def format_rows(rows: Sequence[Mapping], keys: Sequence[str]) -> str:
     cols = ["run", *keys, "status", "wall_seconds", "substeps", "max_stretch", "min_J"]
     table = []
     for row in rows:
-        layer = "skin" if row.get("max_stretch.skin") is not None and \
-            row.get("max_stretch.flesh") is None else "flesh"
-        line = {"run": row["run"], **{k: row.get(k) for k in keys}, "status": row["status"]
-                + (" (skipped)" if row.get("skipped") else ""),
-                "wall_seconds": row.get("wall_seconds"), "substeps": row.get("substeps"),
-                "max_stretch": row.get(f"max_stretch.{layer}"), "min_J": row.get(f"min_J.{layer}")}
-        table.append({k: ("-" if v is None else f"{v:.4g}" if isinstance(v, float) else str(v))
-                      for k, v in line.items()})
+        layer = "skin" if row.get("max_stretch.skin") is not None and row.get("max_stretch.flesh") is None else "flesh"
+        line = {
+            "run": row["run"],
+            **{k: row.get(k) for k in keys},
+            "status": row["status"] + (" (skipped)" if row.get("skipped") else ""),
+            "wall_seconds": row.get("wall_seconds"),
+            "substeps": row.get("substeps"),
+            "max_stretch": row.get(f"max_stretch.{layer}"),
+            "min_J": row.get(f"min_J.{layer}"),
+        }
+        table.append(
+            {k: ("-" if v is None else f"{v:.4g}" if isinstance(v, float) else str(v)) for k, v in line.items()}
+        )
     widths = {c: max([len(c)] + [len(t[c]) for t in table]) for c in cols}
     lines = ["  ".join(f"{c:<{widths[c]}}" for c in cols)]
     lines += ["  ".join(f"{t[c]:<{widths[c]}}" for c in cols) for t in table]

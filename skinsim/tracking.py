@@ -175,7 +175,7 @@ def tangential_pass(x, v, mass, a, v_a, n, k_t, c_t, dt):
     k_t = _coefficient(k_t, count, "k_t", allow_inf=True)
     c_t = _coefficient(c_t, count, "c_t")
     s = _dot(n, v)
-    u = v - s * n                                   # tangential part of v
+    u = v - s * n  # tangential part of v
     offset = x - a
     offset = offset - _dot(n, offset) * n
     target_rate = v_a - _dot(n, v_a) * n
@@ -204,7 +204,8 @@ def apply_attachments(x, v, nodes, x_target, v_target):
     if x_target.shape != (3, nodes.shape[0]) or v_target.shape != (3, nodes.shape[0]):
         raise ValueError(
             f"apply_attachments: targets must be (3, {nodes.shape[0]}) for {nodes.shape[0]} nodes, got "
-            f"{x_target.shape} and {v_target.shape}")
+            f"{x_target.shape} and {v_target.shape}"
+        )
     x[:, nodes] = x_target
     v[:, nodes] = v_target
     return x, v
@@ -317,9 +318,12 @@ def tracking_potential(y, x, dt, p, v_p, a, v_a, n, k_n, c_n, k_t, c_t):
     if not (np.isfinite(dt) and dt > 0.0):
         raise ValueError(f"dt must be positive and finite, got {dt}")
     value, grad, blocks = 0.0, 0.0, 0.0
-    for energy, target, k in ((tracking_energy_normal, p, k_n), (tracking_energy_normal, x + dt * v_p, c_n / dt),
-                              (tracking_energy_tangential, a, k_t),
-                              (tracking_energy_tangential, x + dt * v_a, c_t / dt)):
+    for energy, target, k in (
+        (tracking_energy_normal, p, k_n),
+        (tracking_energy_normal, x + dt * v_p, c_n / dt),
+        (tracking_energy_tangential, a, k_t),
+        (tracking_energy_tangential, x + dt * v_a, c_t / dt),
+    ):
         e, g, h = energy(y, target, n, k)
         value += float(np.sum(e))
         grad = grad + g

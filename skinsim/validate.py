@@ -16,9 +16,9 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Sequence
 
 from .cases.validation import CASES
 from .validation import Result, format_table, write_chart, write_report
@@ -53,8 +53,7 @@ def run_validation(names: Sequence[str] | None = None, out=None, echo=print) -> 
     names = list(names) if names else list(cases)
     unknown = [n for n in names if n not in cases]
     if unknown:
-        raise KeyError(f"unknown validation case(s) {', '.join(unknown)}; known: "
-                       f"{', '.join(cases)}")
+        raise KeyError(f"unknown validation case(s) {', '.join(unknown)}; known: {', '.join(cases)}")
     results = []
     for name in names:
         start = time.perf_counter()
@@ -80,14 +79,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="skinsim validate",
         description="Analytic validation through the real forms and assembly: homogeneous stretch, "
-                    "compression and shear of small jittered meshes against closed forms "
-                    "(docs/design.md 2.7). Prints a table, writes validation.json and one chart per "
-                    "test.")
-    parser.add_argument("names", nargs="*", metavar="NAME",
-                        help="tests to run (default: all; see --list)")
-    parser.add_argument("--out", default="validation", metavar="DIR",
-                        help="output directory for validation.json and the charts "
-                             "(default: ./validation)")
+        "compression and shear of small jittered meshes against closed forms "
+        "(docs/design.md 2.7). Prints a table, writes validation.json and one chart per "
+        "test.",
+    )
+    parser.add_argument("names", nargs="*", metavar="NAME", help="tests to run (default: all; see --list)")
+    parser.add_argument(
+        "--out",
+        default="validation",
+        metavar="DIR",
+        help="output directory for validation.json and the charts (default: ./validation)",
+    )
     parser.add_argument("--list", action="store_true", help="list the tests and exit")
     args = parser.parse_args(sys.argv[1:] if argv is None else list(argv))
     if args.list:

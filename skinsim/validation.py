@@ -25,16 +25,16 @@ from __future__ import annotations
 import io
 import json
 import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, is_dataclass, replace
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from .atomic import atomic_write
 
-__all__ = ["Result", "evaluate", "write_chart", "write_report", "format_table", "TOLERANCE",
-           "STRESS_FLOOR"]
+__all__ = ["Result", "evaluate", "write_chart", "write_report", "format_table", "TOLERANCE", "STRESS_FLOOR"]
 
 #: Default pass threshold on the maximum relative error of a case.
 TOLERANCE = 1e-8
@@ -124,8 +124,7 @@ def evaluate(result: Result, exact: Mapping[str, np.ndarray]) -> Result:
     n = len(result.loads)
     stress_norm = None
     if "P" in exact:
-        stress_norm = np.maximum(_per_load_max(exact["P"], n),
-                                 STRESS_FLOOR * result.stress_scale)
+        stress_norm = np.maximum(_per_load_max(exact["P"], n), STRESS_FLOOR * result.stress_scale)
     errors = {}
     for key, fem in result.fem.items():
         fem = np.asarray(fem, dtype=float)
@@ -136,8 +135,11 @@ def evaluate(result: Result, exact: Mapping[str, np.ndarray]) -> Result:
         ref_b = ref.reshape(ref.shape + (1,) * (fem.ndim - ref.ndim))
         deviation = _per_load_max(fem - ref_b, n)
         if key.startswith("P"):
-            scale = stress_norm if stress_norm is not None else np.maximum(
-                _per_load_max(ref, n), STRESS_FLOOR * result.stress_scale)
+            scale = (
+                stress_norm
+                if stress_norm is not None
+                else np.maximum(_per_load_max(ref, n), STRESS_FLOOR * result.stress_scale)
+            )
         else:
             scale = np.maximum(_per_load_max(ref, n), np.finfo(float).tiny)
         err = deviation / scale
@@ -174,8 +176,7 @@ def write_chart(result: Result, exact: Callable, path) -> Path:
     for k, key in enumerate(result.plot):
         color = f"C{k}"
         ax.plot(dense, np.asarray(curve[key]), color=color, lw=1.6, label=f"{key} closed form")
-        ax.plot(loads, np.asarray(result.fem[key]), "o", color=color, mfc="none", ms=6,
-                label=f"{key} FEM (reactions)")
+        ax.plot(loads, np.asarray(result.fem[key]), "o", color=color, mfc="none", ms=6, label=f"{key} FEM (reactions)")
     seen = set()
     for label, x in result.markers:
         text, style = _MARKER_STYLE.get(label, (label, dict(color="0.5", linestyle="--")))
@@ -185,8 +186,9 @@ def write_chart(result: Result, exact: Callable, path) -> Path:
     ax.set_xlabel(result.load_label)
     ax.set_ylabel(f"first Piola–Kirchhoff stress [{result.stress_unit}]")
     verdict = "pass" if result.passed else "FAIL"
-    ax.set_title(f"{result.name}: max rel. error {result.max_error:.1e} "
-                 f"(tol {result.tolerance:.0e}, {verdict})", fontsize=11)
+    ax.set_title(
+        f"{result.name}: max rel. error {result.max_error:.1e} (tol {result.tolerance:.0e}, {verdict})", fontsize=11
+    )
     ax.legend(fontsize=8, loc="best", framealpha=0.85)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -232,22 +234,26 @@ def _jsonable(value):
 def _result_record(result: Result, chart: str | None) -> dict:
     readouts = {}
     for key, err in result.errors.items():
-        entry = {"max_relative_error": float(np.max(err)) if np.size(err) else None,
-                 "relative_error": err}
+        entry = {"max_relative_error": float(np.max(err)) if np.size(err) else None, "relative_error": err}
         fem = np.asarray(result.fem[key])
         if fem.ndim == 1:  # scalar readouts: values too (tensors are per quadrature point)
             entry["fem"] = fem
             entry["exact"] = np.asarray(result.exact.get(key, np.full(fem.shape, np.nan)))
         readouts[key] = entry
     return {
-        "name": result.name, "title": result.title, "passed": result.passed,
-        "max_relative_error": result.max_error, "tolerance": result.tolerance,
-        "seconds": result.seconds, "params": result.params,
+        "name": result.name,
+        "title": result.title,
+        "passed": result.passed,
+        "max_relative_error": result.max_error,
+        "tolerance": result.tolerance,
+        "seconds": result.seconds,
+        "params": result.params,
         "load": {"label": result.load_label, "values": result.loads},
         "stress_unit": result.stress_unit,
         "newton_iterations": result.iterations,
         "markers": [{"label": label, "load": x} for label, x in result.markers],
-        "readouts": readouts, "chart": chart,
+        "readouts": readouts,
+        "chart": chart,
     }
 
 
@@ -274,11 +280,12 @@ def format_table(results: Iterable[Result]) -> str:
     """The table ``run_validation`` prints: test, max relative error, tolerance, pass."""
     results = list(results)
     width = max([len("test")] + [len(r.name) for r in results])
-    lines = [f"{'test':<{width}}  {'max rel. error':>14}  {'tolerance':>9}  pass",
-             f"{'-' * width}  {'-' * 14}  {'-' * 9}  ----"]
+    lines = [
+        f"{'test':<{width}}  {'max rel. error':>14}  {'tolerance':>9}  pass",
+        f"{'-' * width}  {'-' * 14}  {'-' * 9}  ----",
+    ]
     for r in results:
-        lines.append(f"{r.name:<{width}}  {r.max_error:>14.2e}  {r.tolerance:>9.0e}  "
-                     f"{'yes' if r.passed else 'NO'}")
+        lines.append(f"{r.name:<{width}}  {r.max_error:>14.2e}  {r.tolerance:>9.0e}  {'yes' if r.passed else 'NO'}")
     passed = sum(r.passed for r in results)
     lines.append(f"{passed}/{len(results)} passed in {sum(r.seconds for r in results):.1f} s")
     return "\n".join(lines)

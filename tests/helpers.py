@@ -23,8 +23,7 @@ def curved_sheet(n=4, seed=0):
     """A jittered triangle sheet bent into 3D: (3, N) points and (3, T) triangles."""
     m = MeshTri.init_tensor(*[np.linspace(0.0, 1.0, n + 1)] * 2)
     rng = np.random.default_rng(seed)
-    uv = m.p + 0.1 / n * rng.uniform(-1, 1, m.p.shape) * np.isin(
-        np.arange(m.p.shape[1]), m.interior_nodes())
+    uv = m.p + 0.1 / n * rng.uniform(-1, 1, m.p.shape) * np.isin(np.arange(m.p.shape[1]), m.interior_nodes())
     points = np.vstack([uv[0], uv[1], 0.3 * np.sin(2.0 * uv[0]) + 0.2 * uv[1] ** 2])
     return points, m.t
 
@@ -69,13 +68,25 @@ def limb_with_skin(fps, youngs_modulus, frames=3, meta=None, **skin):
     params = jiggle_limb.Params(resolution="coarse", fps=fps)
     flesh = jiggle_limb.build(params).flesh
     surface = boundary_surface(skfem.MeshTet1(flesh.points, flesh.tets))
-    membrane = materials.MembraneBiphasic(youngs_modulus=youngs_modulus, poisson_ratio=0.3,
-                                          thickness=1e-3)
-    model = SkinModel(points=surface.points, triangles=surface.triangles, materials=membrane,
-                      target_triangles=surface.triangles, target_rest=surface.points, **skin)
-    return Scene(name="two_layer", fps=params.fps, frames=frames, flesh=flesh, skin=model,
-                 skin_target_nodes=surface.node_map, params=params,
-                 meta={} if meta is None else meta)
+    membrane = materials.MembraneBiphasic(youngs_modulus=youngs_modulus, poisson_ratio=0.3, thickness=1e-3)
+    model = SkinModel(
+        points=surface.points,
+        triangles=surface.triangles,
+        materials=membrane,
+        target_triangles=surface.triangles,
+        target_rest=surface.points,
+        **skin,
+    )
+    return Scene(
+        name="two_layer",
+        fps=params.fps,
+        frames=frames,
+        flesh=flesh,
+        skin=model,
+        skin_target_nodes=surface.node_map,
+        params=params,
+        meta={} if meta is None else meta,
+    )
 
 
 def count_element_evaluations(model) -> dict:

@@ -81,8 +81,7 @@ def build(params: Params = Params()) -> Scene:
     p = params
     if p.amplitude <= 0:
         raise ValueError(f"amplitude: must be > 0 (m), got {p.amplitude}")
-    mesh = capsule_tets(radius=p.radius, length=p.length, axis="x",
-                        refine=jiggle_limb.REFINE[p.resolution])
+    mesh = capsule_tets(radius=p.radius, length=p.length, axis="x", refine=jiggle_limb.REFINE[p.resolution])
     X = mesh.p
     kw = dict(youngs_modulus=p.youngs_modulus, poisson_ratio=p.poisson_ratio, density=p.density)
     if p.material in ("biphasic", "biphasic_snh"):
@@ -90,15 +89,22 @@ def build(params: Params = Params()) -> Scene:
     material = jiggle_limb.MATERIALS[p.material](**kw)
     r = np.hypot(X[1], X[2])
     kinematic = (r <= p.bone_radius + 1e-9) & (np.abs(X[0]) <= p.length / 2)
-    flesh = PluckedFlesh(points=X, tets=mesh.t, materials=material, animation=Static(X),
-                         kinematic=kinematic, tau=math.inf)
+    flesh = PluckedFlesh(
+        points=X, tets=mesh.t, materials=material, animation=Static(X), kinematic=kinematic, tau=math.inf
+    )
     omega, shape = lowest_mode(flesh, p.mode)
     shape = shape * (p.amplitude / np.abs(shape).max())
     flesh.offset = shape
-    energy = 0.5 * omega ** 2 * float(np.sum(flesh.mass * np.einsum("in,in->n", shape, shape)))
-    return Scene(name="plucked_limb", fps=p.fps, frames=p.frames, flesh=flesh,
-                 integrator=p.integrator, params=p,
-                 meta={"view": "top", "omega": omega, "shape": shape, "energy": energy})
+    energy = 0.5 * omega**2 * float(np.sum(flesh.mass * np.einsum("in,in->n", shape, shape)))
+    return Scene(
+        name="plucked_limb",
+        fps=p.fps,
+        frames=p.frames,
+        flesh=flesh,
+        integrator=p.integrator,
+        params=p,
+        meta={"view": "top", "omega": omega, "shape": shape, "energy": energy},
+    )
 
 
 def lowest_mode(flesh, mode: int) -> tuple[float, np.ndarray]:
@@ -115,8 +121,9 @@ def lowest_mode(flesh, mode: int) -> tuple[float, np.ndarray]:
     # a few more than asked: a bone core of nodes on a line leaves the spin about it free
     # a fixed start vector and a fixed sign: every process builds the same mode (ARPACK starts
     # from a random vector, and -φ is as good an eigenvector as φ)
-    values, vectors = eigsh(Kf.tocsc(), k=mode + 4, M=Mf.tocsc(), sigma=-1.0, which="LM",
-                            v0=np.linspace(1.0, 2.0, Kf.shape[0]))
+    values, vectors = eigsh(
+        Kf.tocsc(), k=mode + 4, M=Mf.tocsc(), sigma=-1.0, which="LM", v0=np.linspace(1.0, 2.0, Kf.shape[0])
+    )
     scale = float(np.max(Kf.diagonal() / m[free]))
     order = [i for i in np.argsort(values) if values[i] > 1e-9 * scale]
     u = np.zeros(free.size)
@@ -132,18 +139,19 @@ def exact(scene, t: float) -> np.ndarray:
 
 def exact_offset(scene, times) -> float:
     """The largest displacement from the (still) animation over ``times``, m: ``max|a φ| max|cos ω t|``."""
-    return float(np.abs(scene.meta["shape"]).max() * max(abs(math.cos(scene.meta["omega"] * t))
-                                                         for t in times))
+    return float(np.abs(scene.meta["shape"]).max() * max(abs(math.cos(scene.meta["omega"] * t)) for t in times))
 
 
 def check(scene, frames) -> dict:
     """No NaN; the frames close to the exact answer (max error below twice the amplitude)."""
     stats = [f.stats["flesh"] for f in frames]
     assert not any(s["nan"] for s in stats), "NaN in the flesh"
-    error = max(float(np.abs(f.flesh.x - exact(scene, f.t)).max())
-                for f in frames if f.flesh is not None)
+    error = max(float(np.abs(f.flesh.x - exact(scene, f.t)).max()) for f in frames if f.flesh is not None)
     a = scene.params.amplitude
     assert error < 2 * a, f"max error {error:.3g} m above twice the amplitude {a:.3g} m"
-    return {"max_error": error, "omega": scene.meta["omega"],
-            "energy_exact": scene.meta["energy"],
-            "energy_last": stats[-1]["ballistic_energy"]}
+    return {
+        "max_error": error,
+        "omega": scene.meta["omega"],
+        "energy_exact": scene.meta["energy"],
+        "energy_last": stats[-1]["ballistic_energy"],
+    }

@@ -80,31 +80,48 @@ def build(params: Params = Params()) -> Scene:
     L = p.size
     skin = triangle_strip(L, L, n, n, origin=(-L / 2, -L / 2, 0.0))
     target = triangle_strip(3 * L, 3 * L, 6, 6, origin=(-1.5 * L, -1.5 * L, 0.0))
-    model = SkinModel(points=skin.points, triangles=skin.triangles,
-                      materials=MembraneBiphasic(youngs_modulus=p.youngs_modulus,
-                                                 poisson_ratio=p.poisson_ratio,
-                                                 thickness=p.thickness, density=p.density),
-                      target_triangles=target.triangles, target_rest=target.points,
-                      normal_stiffness=p.k_n, tangential_stiffness=p.k_t,
-                      normal_damping=p.c_n, tangential_damping=p.c_t, tau=p.tau,
-                      max_binding_distance=math.inf)
+    model = SkinModel(
+        points=skin.points,
+        triangles=skin.triangles,
+        materials=MembraneBiphasic(
+            youngs_modulus=p.youngs_modulus, poisson_ratio=p.poisson_ratio, thickness=p.thickness, density=p.density
+        ),
+        target_triangles=target.triangles,
+        target_rest=target.points,
+        normal_stiffness=p.k_n,
+        tangential_stiffness=p.k_t,
+        normal_damping=p.c_n,
+        tangential_damping=p.c_t,
+        tau=p.tau,
+        max_binding_distance=math.inf,
+    )
     P0 = target.points
     amplitude = np.array([[p.slide], [0.0], [p.lift]])
     omega = 2 * math.pi * p.frequency
-    motion = Procedural(lambda t: P0 + amplitude * math.sin(omega * t), rest_positions=P0,
-                        velocity=lambda t: np.broadcast_to(amplitude * omega * math.cos(omega * t),
-                                                           P0.shape).copy())
-    return Scene(name="sliding_plane", fps=p.fps, frames=p.frames, skin=model,
-                 skin_target=motion, integrator=p.integrator, params=p, meta={"view": "iso"})
+    motion = Procedural(
+        lambda t: P0 + amplitude * math.sin(omega * t),
+        rest_positions=P0,
+        velocity=lambda t: np.broadcast_to(amplitude * omega * math.cos(omega * t), P0.shape).copy(),
+    )
+    return Scene(
+        name="sliding_plane",
+        fps=p.fps,
+        frames=p.frames,
+        skin=model,
+        skin_target=motion,
+        integrator=p.integrator,
+        params=p,
+        meta={"view": "iso"},
+    )
 
 
 def forced_offset(A: float, omega: float, k: float, c: float, t: float) -> float:
     """``e(t)`` of ``ë + c ė + k e = A Ω² sin Ω t``, ``e(0) = 0``, ``ė(0) = −A Ω`` (closed form)."""
     from scipy.linalg import expm
 
-    D = (k - omega ** 2) ** 2 + (c * omega) ** 2
-    B, C = (k - omega ** 2) / D, -c * omega / D
-    scale = A * omega ** 2
+    D = (k - omega**2) ** 2 + (c * omega) ** 2
+    B, C = (k - omega**2) / D, -c * omega / D
+    scale = A * omega**2
     particular = scale * (B * math.sin(omega * t) + C * math.cos(omega * t))
     y0 = np.array([-scale * C, -A * omega - scale * B * omega])
     homogeneous = expm(np.array([[0.0, 1.0], [-k, -c]]) * t) @ y0
@@ -132,7 +149,6 @@ def check(scene, frames) -> dict:
     """No NaN; the frames close to the exact answer (max error below the slide amplitude)."""
     stats = [f.stats["skin"] for f in frames]
     assert not any(s["nan"] for s in stats), "NaN in the skin"
-    error = max(float(np.abs(f.skin.x - exact(scene, f.t)).max())
-                for f in frames if f.skin is not None)
+    error = max(float(np.abs(f.skin.x - exact(scene, f.t)).max()) for f in frames if f.skin is not None)
     assert error < scene.params.slide, f"max error {error:.3g} m above the slide"
     return {"max_error": error}

@@ -117,20 +117,20 @@ MATERIALS = {
 RESOLUTION = {"coarse": (2, 1, 1), "default": (3, 2, 1), "fine": (4, 2, 2)}
 
 # Geometry (m). z up, the character faces −y (the front view looks from −y).
-TORSO_RADII = (0.30, 0.27, 0.40)   # semi-axes of the egg before the belly profile
-TORSO_CENTER_Z = 0.40              # the torso stands on z = 0
-BELLY_BULGE = 0.15                 # relative widening of the lower belly
-BELLY_FORWARD = 0.04               # forward (−y) push of the lower belly
-SPINE_JOINTS = (0.30, 0.55)        # pelvis|belly and belly|chest joints, z
-SPINE_BLEND = 0.35                 # smoothstep width of the LBS blends across each joint
+TORSO_RADII = (0.30, 0.27, 0.40)  # semi-axes of the egg before the belly profile
+TORSO_CENTER_Z = 0.40  # the torso stands on z = 0
+BELLY_BULGE = 0.15  # relative widening of the lower belly
+BELLY_FORWARD = 0.04  # forward (−y) push of the lower belly
+SPINE_JOINTS = (0.30, 0.55)  # pelvis|belly and belly|chest joints, z
+SPINE_BLEND = 0.35  # smoothstep width of the LBS blends across each joint
 PELVIS_ORIGIN = (0.0, 0.0, 0.15)
 #: The kinematic body core (spine, pelvis, rib cage and organs), an ellipsoid in the torso's unit-ball
 #: coordinates (centre, semi-axes), set back from the belly: the soft flesh outside it is about 0.18 m
 #: thick at the belly, 0.15 m at the sides, 0.12 m at the back.
 BODY_CORE = ((0.0, 0.1, 0.0), (0.5, 0.45, 0.8))
 ARM_RADIUS = 0.075
-ARM_LENGTH = 0.45                  # cylinder part; the arm is ARM_LENGTH + 2 ARM_RADIUS = 0.6 m long
-SHOULDER = (0.25, 0.0, 0.62)       # shoulder pivot; the arm's inner cap is buried in the torso
+ARM_LENGTH = 0.45  # cylinder part; the arm is ARM_LENGTH + 2 ARM_RADIUS = 0.6 m long
+SHOULDER = (0.25, 0.0, 0.62)  # shoulder pivot; the arm's inner cap is buried in the torso
 ARM_BONE_RADIUS = 0.035
 ARM_BONE_END = ARM_LENGTH / 2 + 0.6 * ARM_RADIUS  # the bone reaches into the hand's cap (from the centre)
 
@@ -139,11 +139,11 @@ G = 9.81
 TAKEOFF_SPEED = 2.2
 TAKEOFF_TIME = 0.75
 FLIGHT_TIME = 2.0 * TAKEOFF_SPEED / G
-LANDING_TIME = TAKEOFF_TIME + FLIGHT_TIME      # 1.20 s
-STOP_TIME = 0.08                               # the hard landing: 2.2 m/s → 0 in 80 ms
+LANDING_TIME = TAKEOFF_TIME + FLIGHT_TIME  # 1.20 s
+STOP_TIME = 0.08  # the hard landing: 2.2 m/s → 0 in 80 ms
 SQUASH = 0.12
 TWIST_START, TWIST_END, TWIST = 1.95, 2.25, 0.6
-KEY_RATE = 120.0                               # bone keys per second (sampled from the curves)
+KEY_RATE = 120.0  # bone keys per second (sampled from the curves)
 
 
 @dataclass(frozen=True)
@@ -213,8 +213,14 @@ def subdivide(surface: Surface, levels: int) -> Surface:
         mid = 0.5 * (points[:, edge_list[0]] + points[:, edge_list[1]])
         m = points.shape[1] + t2e  # midpoint id of edge k (opposite vertex k)
         a, b, c = triangles
-        triangles = np.hstack([np.vstack([a, m[2], m[1]]), np.vstack([b, m[0], m[2]]),
-                               np.vstack([c, m[1], m[0]]), np.vstack([m[0], m[1], m[2]])])
+        triangles = np.hstack(
+            [
+                np.vstack([a, m[2], m[1]]),
+                np.vstack([b, m[0], m[2]]),
+                np.vstack([c, m[1], m[0]]),
+                np.vstack([m[0], m[1], m[2]]),
+            ]
+        )
         points = np.hstack([points, mid])
     return Surface(points, triangles)
 
@@ -240,11 +246,15 @@ def _hermite_curve(knots):
         k = np.clip(np.searchsorted(T, t, side="right") - 1, 0, len(T) - 2)
         h = T[k + 1] - T[k]
         s = np.clip((t - T[k]) / h, 0.0, 1.0)
-        s3, s4, s5 = s ** 3, s ** 4, s ** 5
-        return ((1 - 10 * s3 + 15 * s4 - 6 * s5) * V[k] + (s - 6 * s3 + 8 * s4 - 3 * s5) * h * M[k]
-                + (0.5 * s * s - 1.5 * s3 + 1.5 * s4 - 0.5 * s5) * h * h * A[k]
-                + (0.5 * s3 - s4 + 0.5 * s5) * h * h * A[k + 1]
-                + (-4 * s3 + 7 * s4 - 3 * s5) * h * M[k + 1] + (10 * s3 - 15 * s4 + 6 * s5) * V[k + 1])
+        s3, s4, s5 = s**3, s**4, s**5
+        return (
+            (1 - 10 * s3 + 15 * s4 - 6 * s5) * V[k]
+            + (s - 6 * s3 + 8 * s4 - 3 * s5) * h * M[k]
+            + (0.5 * s * s - 1.5 * s3 + 1.5 * s4 - 0.5 * s5) * h * h * A[k]
+            + (0.5 * s3 - s4 + 0.5 * s5) * h * h * A[k + 1]
+            + (-4 * s3 + 7 * s4 - 3 * s5) * h * M[k + 1]
+            + (10 * s3 - 15 * s4 + 6 * s5) * V[k + 1]
+        )
 
     return curve
 
@@ -257,14 +267,44 @@ def motion_curves(end: float):
     tl, ts = LANDING_TIME, LANDING_TIME + STOP_TIME
     v0 = TAKEOFF_SPEED
     end = max(end, TWIST_END + 0.1)
-    height = _hermite_curve([(0.0, 0.0), (0.2, 0.0), (0.6, -SQUASH), (TAKEOFF_TIME, 0.0, v0, -G),
-                             (tl, 0.0, -v0, -G), (ts, -SQUASH), (tl + 0.55, 0.0), (end, 0.0)])
-    lean = _hermite_curve([(0.0, 0.0), (0.2, 0.0), (0.6, 0.25), (TAKEOFF_TIME + 0.05, -0.1), (1.05, 0.0),
-                           (tl, 0.0), (tl + 0.15, 0.2), (tl + 0.6, 0.0), (end, 0.0)])
-    swing = _hermite_curve([(0.0, 0.0), (0.2, 0.0), (0.6, 0.35), (TAKEOFF_TIME + 0.15, -0.35),
-                            (1.1, -0.3), (tl + 0.12, 0.35), (tl + 0.6, 0.5), (end, 0.5)])
-    twist = _hermite_curve([(0.0, 0.0), (1.75, 0.0), (TWIST_START, -0.15), (TWIST_END, TWIST),
-                            (end, TWIST)])
+    height = _hermite_curve(
+        [
+            (0.0, 0.0),
+            (0.2, 0.0),
+            (0.6, -SQUASH),
+            (TAKEOFF_TIME, 0.0, v0, -G),
+            (tl, 0.0, -v0, -G),
+            (ts, -SQUASH),
+            (tl + 0.55, 0.0),
+            (end, 0.0),
+        ]
+    )
+    lean = _hermite_curve(
+        [
+            (0.0, 0.0),
+            (0.2, 0.0),
+            (0.6, 0.25),
+            (TAKEOFF_TIME + 0.05, -0.1),
+            (1.05, 0.0),
+            (tl, 0.0),
+            (tl + 0.15, 0.2),
+            (tl + 0.6, 0.0),
+            (end, 0.0),
+        ]
+    )
+    swing = _hermite_curve(
+        [
+            (0.0, 0.0),
+            (0.2, 0.0),
+            (0.6, 0.35),
+            (TAKEOFF_TIME + 0.15, -0.35),
+            (1.1, -0.3),
+            (tl + 0.12, 0.35),
+            (tl + 0.6, 0.5),
+            (end, 0.5),
+        ]
+    )
+    twist = _hermite_curve([(0.0, 0.0), (1.75, 0.0), (TWIST_START, -0.15), (TWIST_END, TWIST), (end, TWIST)])
     return {"height": height, "lean": lean, "swing": swing, "twist": twist}
 
 
@@ -289,18 +329,37 @@ def rig(points: np.ndarray, n_torso: int, duration: float) -> Rig:
     n = times.size
     j1, j2 = SPINE_JOINTS
     pelvis_origin = np.asarray(PELVIS_ORIGIN)
-    pelvis = Bone("pelvis", times, translations=pelvis_origin + np.stack(
-        [np.zeros(n), np.zeros(n), curves["height"](times)], axis=1))
-    belly = Bone("belly", times, rotations=_rot(0, curves["lean"](times)),
-                 translations=np.tile([0.0, 0.0, j1 - pelvis_origin[2]], (n, 1)), parent="pelvis")
-    chest = Bone("chest", times, rotations=_rot(2, curves["twist"](times)),
-                 translations=np.tile([0.0, 0.0, j2 - j1], (n, 1)), parent="belly")
-    arm = Bone("arm", times, rotations=_rot(1, curves["swing"](times)),
-               translations=np.tile([SHOULDER[0], SHOULDER[1], SHOULDER[2] - j2], (n, 1)), parent="chest")
+    pelvis = Bone(
+        "pelvis",
+        times,
+        translations=pelvis_origin + np.stack([np.zeros(n), np.zeros(n), curves["height"](times)], axis=1),
+    )
+    belly = Bone(
+        "belly",
+        times,
+        rotations=_rot(0, curves["lean"](times)),
+        translations=np.tile([0.0, 0.0, j1 - pelvis_origin[2]], (n, 1)),
+        parent="pelvis",
+    )
+    chest = Bone(
+        "chest",
+        times,
+        rotations=_rot(2, curves["twist"](times)),
+        translations=np.tile([0.0, 0.0, j2 - j1], (n, 1)),
+        parent="belly",
+    )
+    arm = Bone(
+        "arm",
+        times,
+        rotations=_rot(1, curves["swing"](times)),
+        translations=np.tile([SHOULDER[0], SHOULDER[1], SHOULDER[2] - j2], (n, 1)),
+        parent="chest",
+    )
     N = points.shape[1]
     weights = np.zeros((4, N))
-    weights[:3, :n_torso] = smooth_weights_along_axis(points[:, :n_torso], list(SPINE_JOINTS), 2,
-                                                      blend_width=SPINE_BLEND)
+    weights[:3, :n_torso] = smooth_weights_along_axis(
+        points[:, :n_torso], list(SPINE_JOINTS), 2, blend_width=SPINE_BLEND
+    )
     weights[3, n_torso:] = 1.0
     return Rig([pelvis, belly, chest, arm], weights, points, bind_time=0.0)
 
@@ -335,17 +394,26 @@ def flesh_material(p: Params):
         raise ValueError(f"material: expected one of {sorted(MATERIALS)}, got {p.material!r}")
     kw = dict(youngs_modulus=p.youngs_modulus, poisson_ratio=p.poisson_ratio, density=p.density)
     if p.material in ("biphasic", "biphasic_snh"):
-        kw.update(stiffening=p.stiffening, stretch_threshold=p.stretch_threshold,
-                  volume_threshold=p.volume_threshold, transition_width=p.transition_width)
+        kw.update(
+            stiffening=p.stiffening,
+            stretch_threshold=p.stretch_threshold,
+            volume_threshold=p.volume_threshold,
+            transition_width=p.transition_width,
+        )
     return MATERIALS[p.material](**kw)
 
 
 def skin_material(p: Params):
-    return mat.MembraneBiphasic(youngs_modulus=p.skin_youngs_modulus, poisson_ratio=p.skin_poisson_ratio,
-                                thickness=p.skin_thickness, density=p.density, stiffening=p.skin_stiffening,
-                                stretch_threshold=p.skin_stretch_threshold,
-                                volume_threshold=p.skin_stretch_threshold,
-                                transition_width=p.transition_width)
+    return mat.MembraneBiphasic(
+        youngs_modulus=p.skin_youngs_modulus,
+        poisson_ratio=p.skin_poisson_ratio,
+        thickness=p.skin_thickness,
+        density=p.density,
+        stiffening=p.skin_stiffening,
+        stretch_threshold=p.skin_stretch_threshold,
+        volume_threshold=p.skin_stretch_threshold,
+        transition_width=p.transition_width,
+    )
 
 
 def build(params: Params = Params()) -> Scene:
@@ -374,8 +442,9 @@ def build(params: Params = Params()) -> Scene:
     torso = np.arange(X.shape[1]) < n_torso
     kinematic = np.zeros(X.shape[1], bool)
     kinematic[:n_torso] = _in_ellipsoid(torso_unit, *BODY_CORE)
-    arm_bone = (np.hypot(X[1] - arm_center[1], X[2] - arm_center[2]) <= ARM_BONE_RADIUS + 1e-9) \
-        & (np.abs(X[0] - arm_center[0]) <= ARM_BONE_END + 1e-9)
+    arm_bone = (np.hypot(X[1] - arm_center[1], X[2] - arm_center[2]) <= ARM_BONE_RADIUS + 1e-9) & (
+        np.abs(X[0] - arm_center[0]) <= ARM_BONE_END + 1e-9
+    )
     kinematic |= ~torso & arm_bone
 
     duration = p.speed * (p.start_time + p.frames / p.fps)  # rig time at the last frame
@@ -386,27 +455,58 @@ def build(params: Params = Params()) -> Scene:
         animation = _Shifted(animation, p.start_time)
     # Tets wholly inside a bone core only follow it: inactive, they cost nothing (nor limit the step).
     active = ~kinematic[tets].all(axis=0)
-    flesh = FleshModel(points=X, tets=tets, materials=flesh_material(p), animation=animation,
-                       kinematic=kinematic, tau=p.tau, damping_alpha=p.damping, active=active)
+    flesh = FleshModel(
+        points=X,
+        tets=tets,
+        materials=flesh_material(p),
+        animation=animation,
+        kinematic=kinematic,
+        tau=p.tau,
+        damping_alpha=p.damping,
+        active=active,
+    )
 
     # Skin: the flesh's boundary surface, subdivided; bound (and at rest) in the pose the run starts in.
     boundary = boundary_surface(mesh)
     pose = animation.positions(0.0)[:, boundary.node_map]
     target = Surface(pose, boundary.triangles)
     skin_mesh = subdivide(target, skin_levels)
-    skin = SkinModel(points=skin_mesh.points, triangles=skin_mesh.triangles, materials=skin_material(p),
-                     target_triangles=boundary.triangles, target_rest=pose, normal_stiffness=p.k_n,
-                     tangential_stiffness=p.k_t, normal_damping=p.c_n, tangential_damping=p.c_t,
-                     tau=p.skin_tau)
+    skin = SkinModel(
+        points=skin_mesh.points,
+        triangles=skin_mesh.triangles,
+        materials=skin_material(p),
+        target_triangles=boundary.triangles,
+        target_rest=pose,
+        normal_stiffness=p.k_n,
+        tangential_stiffness=p.k_t,
+        normal_damping=p.c_n,
+        tangential_damping=p.c_t,
+        tau=p.skin_tau,
+    )
     edge_list, _ = edges(skin_mesh.triangles)
-    skin_edge = float(np.median(np.linalg.norm(
-        skin_mesh.points[:, edge_list[0]] - skin_mesh.points[:, edge_list[1]], axis=0)))
+    skin_edge = float(
+        np.median(np.linalg.norm(skin_mesh.points[:, edge_list[0]] - skin_mesh.points[:, edge_list[1]], axis=0))
+    )
     belly = torso & ~kinematic & (X[1] < -0.1) & (X[2] > 0.2) & (X[2] < 0.5)
-    meta = {"view": "front", "zoom": 0.9, "skin_edge": skin_edge, "belly_nodes": np.flatnonzero(belly),
-            "landing_time": (LANDING_TIME / p.speed) - p.start_time,
-            "stop_time": ((LANDING_TIME + STOP_TIME) / p.speed) - p.start_time}
-    return Scene(name="flagship", fps=p.fps, frames=int(p.frames), flesh=flesh, skin=skin,
-                 skin_target_nodes=boundary.node_map, integrator=p.integrator, params=p, meta=meta)
+    meta = {
+        "view": "front",
+        "zoom": 0.9,
+        "skin_edge": skin_edge,
+        "belly_nodes": np.flatnonzero(belly),
+        "landing_time": (LANDING_TIME / p.speed) - p.start_time,
+        "stop_time": ((LANDING_TIME + STOP_TIME) / p.speed) - p.start_time,
+    }
+    return Scene(
+        name="flagship",
+        fps=p.fps,
+        frames=int(p.frames),
+        flesh=flesh,
+        skin=skin,
+        skin_target_nodes=boundary.node_map,
+        integrator=p.integrator,
+        params=p,
+        meta=meta,
+    )
 
 
 def check(scene: Scene, frames) -> dict:
@@ -441,14 +541,18 @@ def check(scene: Scene, frames) -> dict:
     assert skin_stretch < skin_limit, f"skin max stretch {skin_stretch:.3f} >= {skin_limit:.3f}"
     edge = scene.meta["skin_edge"]
     offset = max(s["normal_offset_max"] for s in skin_stats)
-    assert offset <= 0.05 * edge, \
-        f"skin off the flesh surface by {offset:.3g} m (> 5% of the skin edge {edge:.3g} m)"
+    assert offset <= 0.05 * edge, f"skin off the flesh surface by {offset:.3g} m (> 5% of the skin edge {edge:.3g} m)"
 
-    out = {"min_J": min_J, "max_stretch": stretch, "skin_max_stretch": skin_stretch,
-           "normal_offset_max": offset, "normal_offset_relative": offset / edge,
-           "sliding_max": max(s["sliding_max"] for s in skin_stats),
-           "flesh_substeps": sum(s["substeps"] for s in flesh_stats),
-           "skin_substeps": sum(s["substeps"] for s in skin_stats)}
+    out = {
+        "min_J": min_J,
+        "max_stretch": stretch,
+        "skin_max_stretch": skin_stretch,
+        "normal_offset_max": offset,
+        "normal_offset_relative": offset / edge,
+        "sliding_max": max(s["sliding_max"] for s in skin_stats),
+        "flesh_substeps": sum(s["substeps"] for s in flesh_stats),
+        "skin_substeps": sum(s["substeps"] for s in skin_stats),
+    }
     after = [i for i, f in enumerate(frames) if f.t > scene.meta["stop_time"]]
     if after:  # the window includes the landing: secondary motion must show
         belly = scene.meta["belly_nodes"]
@@ -456,17 +560,22 @@ def check(scene: Scene, frames) -> dict:
         for f in (frames[i] for i in after):
             if f.flesh is None:
                 continue
-            x_anim = f.flesh_control.x_anim if f.flesh_control is not None \
-                else scene.flesh.animation.positions(f.t)
+            x_anim = f.flesh_control.x_anim if f.flesh_control is not None else scene.flesh.animation.positions(f.t)
             d = np.linalg.norm(f.flesh.x[:, belly] - x_anim[:, belly], axis=0)
             deviation = max(deviation, float(d.max(initial=0.0)))
         anim_ke = max(scene.flesh.kinetic_energy(scene.flesh.animation.velocities(f.t)) for f in frames)
         ballistic = max(flesh_stats[i]["ballistic_energy"] for i in after)
-        out.update(belly_deviation_after_landing=deviation, ballistic_energy_after_landing=ballistic,
-                   animation_kinetic_energy_max=anim_ke)
-        assert deviation > 1e-2, f"the belly follows the animation within {deviation * 1e3:.2f} mm after " \
-                                 f"the landing: no visible secondary motion"
-        assert ballistic > 1e-2 * anim_ke, \
-            f"ballistic energy after the landing {ballistic:.3g} J <= 1% of the animation's largest " \
+        out.update(
+            belly_deviation_after_landing=deviation,
+            ballistic_energy_after_landing=ballistic,
+            animation_kinetic_energy_max=anim_ke,
+        )
+        assert deviation > 1e-2, (
+            f"the belly follows the animation within {deviation * 1e3:.2f} mm after "
+            f"the landing: no visible secondary motion"
+        )
+        assert ballistic > 1e-2 * anim_ke, (
+            f"ballistic energy after the landing {ballistic:.3g} J <= 1% of the animation's largest "
             f"kinetic energy {anim_ke:.3g} J"
+        )
     return out

@@ -67,8 +67,7 @@ import numpy as np
 
 from skinsim import materials as mat
 from skinsim.animation import AnimationError, MeshSequence
-from skinsim.mesh import boundary_surface, capsule_tets, edges, load_surface, load_tet_mesh, save_surface, \
-    save_tet_mesh
+from skinsim.mesh import boundary_surface, capsule_tets, edges, load_surface, load_tet_mesh, save_surface, save_tet_mesh
 from skinsim.model import FleshModel, SkinModel
 from skinsim.simulate import Scene
 
@@ -118,7 +117,7 @@ class Params:
 
 def _smootherstep(s):
     s = np.clip(s, 0.0, 1.0)
-    return s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s)
+    return s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
 
 
 def limb_pose(X: np.ndarray, t: float, p: Params) -> np.ndarray:
@@ -134,17 +133,17 @@ def limb_pose(X: np.ndarray, t: float, p: Params) -> np.ndarray:
     phi = kappa * u
     small = np.abs(phi) < 1e-8
     safe = np.where(small, 1.0, phi)
-    sinc = np.where(small, 1.0 - phi ** 2 / 6.0, np.sin(safe) / safe)           # sin φ / φ
-    versc = np.where(small, phi / 2.0, (1.0 - np.cos(safe)) / safe)           # (1 − cos φ) / φ
-    return np.vstack([np.where(x < x0, x, x0 + u * sinc - y * np.sin(phi)),
-                      np.where(x < x0, y, y * np.cos(phi) + u * versc), z])
+    sinc = np.where(small, 1.0 - phi**2 / 6.0, np.sin(safe) / safe)  # sin φ / φ
+    versc = np.where(small, phi / 2.0, (1.0 - np.cos(safe)) / safe)  # (1 − cos φ) / φ
+    return np.vstack(
+        [np.where(x < x0, x, x0 + u * sinc - y * np.sin(phi)), np.where(x < x0, y, y * np.cos(phi) + u * versc), z]
+    )
 
 
 def frame_name(pattern: str, k: int) -> str:
     """File name of frame ``k``: the pattern's ``*`` replaced by ``k`` zero-padded to 4 digits."""
     if pattern.count("*") != 1:
-        raise ValueError(f"animation: the pattern needs exactly one '*' for the frame number, "
-                         f"got {pattern!r}")
+        raise ValueError(f"animation: the pattern needs exactly one '*' for the frame number, got {pattern!r}")
     return pattern.replace("*", f"{k:04d}")
 
 
@@ -200,11 +199,14 @@ def load_inputs(directory, p: Params = Params()):
     tet_path = directory / p.tet_mesh
     mesh = load_tet_mesh(tet_path)
     skin = load_surface(directory / p.skin_mesh)
-    animation = MeshSequence.from_files(frame_paths(directory, p.animation), fps=p.cache_fps,
-                                        rest_mesh=tet_path, cell_types=("tetra",))
+    animation = MeshSequence.from_files(
+        frame_paths(directory, p.animation), fps=p.cache_fps, rest_mesh=tet_path, cell_types=("tetra",)
+    )
     if animation.n_points != mesh.p.shape[1]:  # the tet loader dropped nodes no tet references
-        raise AnimationError(f"animation: the frames have {animation.n_points} nodes, the tet mesh "
-                             f"{str(tet_path)!r} has {mesh.p.shape[1]} used by its tets")
+        raise AnimationError(
+            f"animation: the frames have {animation.n_points} nodes, the tet mesh "
+            f"{str(tet_path)!r} has {mesh.p.shape[1]} used by its tets"
+        )
     return mesh, skin, animation
 
 
@@ -220,27 +222,64 @@ def build(params: Params = Params()) -> Scene:
     X = mesh.p
     kinematic = (np.hypot(X[1], X[2]) <= p.bone_radius + 1e-9) & (np.abs(X[0]) <= p.length / 2 + 1e-9)
     if not kinematic.any():
-        raise ValueError(f"bone_radius: no node of {str(directory / p.tet_mesh)!r} lies within "
-                         f"{p.bone_radius} m of the x axis; the limb needs a bone")
-    material = mat.Biphasic(youngs_modulus=p.youngs_modulus, poisson_ratio=p.poisson_ratio, density=p.density,
-                            stiffening=p.stiffening, stretch_threshold=p.stretch_threshold)
+        raise ValueError(
+            f"bone_radius: no node of {str(directory / p.tet_mesh)!r} lies within "
+            f"{p.bone_radius} m of the x axis; the limb needs a bone"
+        )
+    material = mat.Biphasic(
+        youngs_modulus=p.youngs_modulus,
+        poisson_ratio=p.poisson_ratio,
+        density=p.density,
+        stiffening=p.stiffening,
+        stretch_threshold=p.stretch_threshold,
+    )
     active = ~kinematic[mesh.t].all(axis=0)
-    flesh = FleshModel(points=X, tets=mesh.t, materials=material, animation=animation, kinematic=kinematic,
-                       tau=p.tau, damping_alpha=p.damping, active=active)
+    flesh = FleshModel(
+        points=X,
+        tets=mesh.t,
+        materials=material,
+        animation=animation,
+        kinematic=kinematic,
+        tau=p.tau,
+        damping_alpha=p.damping,
+        active=active,
+    )
     boundary = boundary_surface(mesh)
-    skin_material = mat.MembraneBiphasic(youngs_modulus=p.skin_youngs_modulus, poisson_ratio=0.3,
-                                         thickness=p.skin_thickness, density=p.density)
-    skin_model = SkinModel(points=skin.points, triangles=skin.triangles, materials=skin_material,
-                           target_triangles=boundary.triangles, target_rest=boundary.points,
-                           normal_stiffness=p.k_n, tangential_stiffness=p.k_t, normal_damping=p.c_n,
-                           tangential_damping=p.c_t, tau=p.skin_tau)
+    skin_material = mat.MembraneBiphasic(
+        youngs_modulus=p.skin_youngs_modulus, poisson_ratio=0.3, thickness=p.skin_thickness, density=p.density
+    )
+    skin_model = SkinModel(
+        points=skin.points,
+        triangles=skin.triangles,
+        materials=skin_material,
+        target_triangles=boundary.triangles,
+        target_rest=boundary.points,
+        normal_stiffness=p.k_n,
+        tangential_stiffness=p.k_t,
+        normal_damping=p.c_n,
+        tangential_damping=p.c_t,
+        tau=p.skin_tau,
+    )
     edge_list, _ = edges(skin.triangles)
-    skin_edge = float(np.median(np.linalg.norm(skin.points[:, edge_list[0]] - skin.points[:, edge_list[1]],
-                                               axis=0)))
-    meta = {"view": "top", "zoom": 0.8, "workdir": str(directory), "skin_edge": skin_edge,
-            "motion_end": 0.1 + p.motion_time}
-    return Scene(name="from_files", fps=p.fps, frames=int(p.frames), flesh=flesh, skin=skin_model,
-                 skin_target_nodes=boundary.node_map, integrator=p.integrator, params=p, meta=meta)
+    skin_edge = float(np.median(np.linalg.norm(skin.points[:, edge_list[0]] - skin.points[:, edge_list[1]], axis=0)))
+    meta = {
+        "view": "top",
+        "zoom": 0.8,
+        "workdir": str(directory),
+        "skin_edge": skin_edge,
+        "motion_end": 0.1 + p.motion_time,
+    }
+    return Scene(
+        name="from_files",
+        fps=p.fps,
+        frames=int(p.frames),
+        flesh=flesh,
+        skin=skin_model,
+        skin_target_nodes=boundary.node_map,
+        integrator=p.integrator,
+        params=p,
+        meta=meta,
+    )
 
 
 def check(scene: Scene, frames) -> dict:
@@ -260,14 +299,18 @@ def check(scene: Scene, frames) -> dict:
     for f in frames:
         if f.flesh is None:
             continue
-        x_anim = f.flesh_control.x_anim if f.flesh_control is not None \
-            else scene.flesh.animation.positions(f.t)
+        x_anim = f.flesh_control.x_anim if f.flesh_control is not None else scene.flesh.animation.positions(f.t)
         error = max(error, float(np.abs(f.flesh.x[:, nodes] - x_anim[:, nodes]).max()))
     tolerance = 1e-12 * scene.params.length
     assert error <= tolerance, f"the bone is {error:.3g} m off the loaded animation (> {tolerance:.3g} m)"
     edge = scene.meta["skin_edge"]
     offset = max(s["normal_offset_max"] for s in skin_stats)
     assert offset <= 0.05 * edge, f"skin off the flesh by {offset:.3g} m (> 5% of the skin edge {edge:.3g} m)"
-    return {"min_J": min_J, "max_stretch": stretch, "attachment_error": error, "normal_offset_max": offset,
-            "normal_offset_relative": offset / edge,
-            "max_ballistic_energy": max(s["ballistic_energy"] for s in flesh_stats)}
+    return {
+        "min_J": min_J,
+        "max_stretch": stretch,
+        "attachment_error": error,
+        "normal_offset_max": offset,
+        "normal_offset_relative": offset / edge,
+        "max_ballistic_energy": max(s["ballistic_energy"] for s in flesh_stats),
+    }

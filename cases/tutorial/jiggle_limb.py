@@ -88,10 +88,19 @@ def rig(points: np.ndarray, p: Params) -> Rig:
     times = np.array([0.0, 0.15 * T, T, 1.3 * T])
     shoulder = [0.0, 0.0, p.swing, p.swing]
     elbow = [0.0, 0.0, p.flex, p.flex]
-    upper = Bone("upper", times, rotations=np.stack([_rotz(a) for a in shoulder]),
-                 translations=np.tile([-half, 0.0, 0.0], (4, 1)))
-    lower = Bone("lower", times, rotations=np.stack([_rotz(a) for a in elbow]),
-                 translations=np.tile([half, 0.0, 0.0], (4, 1)), parent="upper")
+    upper = Bone(
+        "upper",
+        times,
+        rotations=np.stack([_rotz(a) for a in shoulder]),
+        translations=np.tile([-half, 0.0, 0.0], (4, 1)),
+    )
+    lower = Bone(
+        "lower",
+        times,
+        rotations=np.stack([_rotz(a) for a in elbow]),
+        translations=np.tile([half, 0.0, 0.0], (4, 1)),
+        parent="upper",
+    )
     weights = smooth_weights_along_axis(points, [0.0], 0, blend_width=0.3 * p.length)
     return Rig([upper, lower], weights, points)
 
@@ -113,10 +122,25 @@ def build(params: Params = Params()) -> Scene:
     animation = rig(X, p)
     if p.speed != 1.0:
         animation = time_scaled(animation, p.speed)
-    flesh = FleshModel(points=X, tets=mesh.t, materials=material, animation=animation, kinematic=kinematic,
-                       tau=p.tau, damping_alpha=p.damping_alpha, damping_beta=p.damping_beta)
-    return Scene(name="jiggle_limb", fps=p.fps, frames=p.frames, flesh=flesh, integrator=p.integrator,
-                 params=p, meta={"view": "top", "zoom": 0.65})  # the swing is about z
+    flesh = FleshModel(
+        points=X,
+        tets=mesh.t,
+        materials=material,
+        animation=animation,
+        kinematic=kinematic,
+        tau=p.tau,
+        damping_alpha=p.damping_alpha,
+        damping_beta=p.damping_beta,
+    )
+    return Scene(
+        name="jiggle_limb",
+        fps=p.fps,
+        frames=p.frames,
+        flesh=flesh,
+        integrator=p.integrator,
+        params=p,
+        meta={"view": "top", "zoom": 0.65},
+    )  # the swing is about z
 
 
 def check(scene, frames) -> dict:
@@ -134,12 +158,9 @@ def check(scene, frames) -> dict:
     for f in frames:
         if f.flesh is None:
             continue
-        x_anim = f.flesh_control.x_anim if f.flesh_control is not None \
-            else scene.flesh.animation.positions(f.t)
+        x_anim = f.flesh_control.x_anim if f.flesh_control is not None else scene.flesh.animation.positions(f.t)
         error = max(error, float(np.abs(f.flesh.x[:, nodes] - x_anim[:, nodes]).max()))
     # "exactly": the attachment sets x = x_anim; allow only round-off of the substep times.
     tolerance = 1e-12 * scene.params.length
-    assert error <= tolerance, \
-        f"kinematic nodes are {error:.3g} m off the animation (> {tolerance:.3g} m)"
-    return {"max_ballistic_energy": max(s["ballistic_energy"] for s in stats),
-            "attachment_error": error}
+    assert error <= tolerance, f"kinematic nodes are {error:.3g} m off the animation (> {tolerance:.3g} m)"
+    return {"max_ballistic_energy": max(s["ballistic_energy"] for s in stats), "attachment_error": error}

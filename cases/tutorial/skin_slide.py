@@ -113,7 +113,7 @@ def target_motion(points: np.ndarray, p: Params) -> Procedural:
     """The twisting, bulging forearm surface: positions and exact velocities of the target vertices."""
     x, y, z = points
     x0 = x.min()
-    axial = (x - x0) / p.length                                     # 0 at the elbow, 1 at the wrist
+    axial = (x - x0) / p.length  # 0 at the elbow, 1 at the wrist
     hump = np.exp(-(((x - (x0 + 0.45 * p.length)) / (0.2 * p.length)) ** 2))
     omega = 2.0 * np.pi * p.speed
 
@@ -140,12 +140,18 @@ def target_motion(points: np.ndarray, p: Params) -> Procedural:
 def material(p: Params):
     if p.material not in MATERIALS:
         raise ValueError(f"material: expected one of {list(MATERIALS)}, got {p.material!r}")
-    soft = dict(youngs_modulus=p.youngs_modulus, poisson_ratio=p.poisson_ratio, thickness=p.thickness,
-                density=p.density)
+    soft = dict(
+        youngs_modulus=p.youngs_modulus, poisson_ratio=p.poisson_ratio, thickness=p.thickness, density=p.density
+    )
     if p.material == "corotated":
         return MembraneCorotatedLinear(**soft)
-    return MembraneBiphasic(**soft, stiffening=p.stiffening, stretch_threshold=p.stretch_threshold,
-                            volume_threshold=p.stretch_threshold, transition_width=p.transition_width)
+    return MembraneBiphasic(
+        **soft,
+        stiffening=p.stiffening,
+        stretch_threshold=p.stretch_threshold,
+        volume_threshold=p.stretch_threshold,
+        transition_width=p.transition_width,
+    )
 
 
 def build(params: Params = Params()) -> Scene:
@@ -155,15 +161,32 @@ def build(params: Params = Params()) -> Scene:
     around, along = RESOLUTION[p.resolution]
     target = cylinder_surface(p.radius, p.length, n_around=around, n_along=along, axis="x")
     skin = cylinder_surface(p.radius, p.length, n_around=2 * around, n_along=2 * along, axis="x")
-    model = SkinModel(points=skin.points, triangles=skin.triangles, materials=material(p),
-                      target_triangles=target.triangles, target_rest=target.points,
-                      normal_stiffness=p.k_n, tangential_stiffness=p.k_t, normal_damping=p.c_n,
-                      tangential_damping=p.c_t, tau=p.tau, rings=p.rings,
-                      rebind_tolerance=p.rebind_tolerance, bending_stiffness=p.bending_stiffness)
+    model = SkinModel(
+        points=skin.points,
+        triangles=skin.triangles,
+        materials=material(p),
+        target_triangles=target.triangles,
+        target_rest=target.points,
+        normal_stiffness=p.k_n,
+        tangential_stiffness=p.k_t,
+        normal_damping=p.c_n,
+        tangential_damping=p.c_t,
+        tau=p.tau,
+        rings=p.rings,
+        rebind_tolerance=p.rebind_tolerance,
+        bending_stiffness=p.bending_stiffness,
+    )
     edge = min(2.0 * np.pi * p.radius / around, p.length / along)
-    return Scene(name="skin_slide", fps=p.fps, frames=p.frames, skin=model,
-                 skin_target=target_motion(target.points, p), integrator=p.integrator, params=p,
-                 meta={"view": "front", "target_edge": edge})
+    return Scene(
+        name="skin_slide",
+        fps=p.fps,
+        frames=p.frames,
+        skin=model,
+        skin_target=target_motion(target.points, p),
+        integrator=p.integrator,
+        params=p,
+        meta={"view": "front", "target_edge": edge},
+    )
 
 
 def check(scene: Scene, frames) -> dict:
@@ -180,7 +203,11 @@ def check(scene: Scene, frames) -> dict:
     p = scene.params
     limit = (1.0 + p.stretch_threshold + p.transition_width + 0.05) if p.material == "biphasic" else 1.5
     assert stretch <= limit, f"max stretch {stretch:.3f} above {limit:.3f}"
-    return {"normal_offset_max": offset, "normal_offset_relative": offset / edge,
-            "sliding_max": max(s["sliding_max"] for s in stats), "max_stretch": stretch,
-            "min_stretch": min(s["min_stretch"] for s in stats),
-            "substeps": sum(s["substeps"] for s in stats)}
+    return {
+        "normal_offset_max": offset,
+        "normal_offset_relative": offset / edge,
+        "sliding_max": max(s["sliding_max"] for s in stats),
+        "max_stretch": stretch,
+        "min_stretch": min(s["min_stretch"] for s in stats),
+        "substeps": sum(s["substeps"] for s in stats),
+    }

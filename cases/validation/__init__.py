@@ -49,45 +49,64 @@ _MU, _LAM = 1000.0, 1500.0
 
 CASES: dict[str, Case] = {
     "uniaxial_biphasic": Case(
-        stretch, stretch.Params(material="Biphasic", lam=0.0),
-        "uniaxial stress, Biphasic, λ = κb = 0: t = 1, P11 = 2μe + μb sign(e) h'(|e| − εc)"),
+        stretch,
+        stretch.Params(material="Biphasic", lam=0.0),
+        "uniaxial stress, Biphasic, λ = κb = 0: t = 1, P11 = 2μe + μb sign(e) h'(|e| − εc)",
+    ),
     "uniaxial_biphasic_poisson": Case(
-        stretch, stretch.Params(material="Biphasic", lam=_LAM, volume_stiffening=1.0,
-                                volume_threshold=0.03),
-        "uniaxial stress, Biphasic, λ > 0: t from ∂Ψ/∂σ2 = 0, P11 = ∂Ψ/∂σ1"),
+        stretch,
+        stretch.Params(material="Biphasic", lam=_LAM, volume_stiffening=1.0, volume_threshold=0.03),
+        "uniaxial stress, Biphasic, λ > 0: t from ∂Ψ/∂σ2 = 0, P11 = ∂Ψ/∂σ1",
+    ),
     "uniaxial_snh": Case(
-        stretch, stretch.Params(material="StableNeoHookean", lam=_LAM),
-        "uniaxial stress, StableNeoHookean, λ > 0: t from ∂Ψ/∂σ2 = 0"),
+        stretch,
+        stretch.Params(material="StableNeoHookean", lam=_LAM),
+        "uniaxial stress, StableNeoHookean, λ > 0: t from ∂Ψ/∂σ2 = 0",
+    ),
     "uniaxial_snh_lambda0": Case(
-        stretch, stretch.Params(material="StableNeoHookean", lam=0.0),
-        "uniaxial stress, StableNeoHookean, λ = 0: t = √(2s − 1)/s (not 1)"),
+        stretch,
+        stretch.Params(material="StableNeoHookean", lam=0.0),
+        "uniaxial stress, StableNeoHookean, λ = 0: t = √(2s − 1)/s (not 1)",
+    ),
     "uniaxial_biphasic_snh": Case(
-        stretch, stretch.Params(material="BiphasicStableNeoHookean", lam=_LAM,
-                                volume_stiffening=1.0, volume_threshold=0.03),
-        "uniaxial stress, BiphasicStableNeoHookean, λ > 0: t from ∂Ψ/∂σ2 = 0"),
+        stretch,
+        stretch.Params(material="BiphasicStableNeoHookean", lam=_LAM, volume_stiffening=1.0, volume_threshold=0.03),
+        "uniaxial stress, BiphasicStableNeoHookean, λ > 0: t from ∂Ψ/∂σ2 = 0",
+    ),
     "confined_biphasic": Case(
-        confined, confined.Params(material="Biphasic", lam=_LAM, volume_threshold=0.2),
-        "confined uniaxial strain, Biphasic: P11 = f'(s) + g'(s), P22 = P33 = s g'(s)"),
+        confined,
+        confined.Params(material="Biphasic", lam=_LAM, volume_threshold=0.2),
+        "confined uniaxial strain, Biphasic: P11 = f'(s) + g'(s), P22 = P33 = s g'(s)",
+    ),
     "confined_biphasic_snh": Case(
-        confined, confined.Params(material="BiphasicStableNeoHookean", lam=_LAM,
-                                  volume_threshold=0.2),
-        "confined uniaxial strain, BiphasicStableNeoHookean: P22 = P33 = μ + s g'(s)"),
+        confined,
+        confined.Params(material="BiphasicStableNeoHookean", lam=_LAM, volume_threshold=0.2),
+        "confined uniaxial strain, BiphasicStableNeoHookean: P22 = P33 = μ + s g'(s)",
+    ),
     "shear_snh": Case(
-        shear, shear.Params(material="StableNeoHookean", lam=_LAM),
-        "simple shear, StableNeoHookean: P12 = P21 = μγ, P11 = P22 = 0"),
+        shear,
+        shear.Params(material="StableNeoHookean", lam=_LAM),
+        "simple shear, StableNeoHookean: P12 = P21 = μγ, P11 = P22 = 0",
+    ),
     "shear_biphasic": Case(
-        shear, shear.Params(material="Biphasic", lam=_LAM),
-        "simple shear, Biphasic: P from the 2×2 SVD of the shear"),
+        shear, shear.Params(material="Biphasic", lam=_LAM), "simple shear, Biphasic: P from the 2×2 SVD of the shear"
+    ),
     "shear_biphasic_snh": Case(
-        shear, shear.Params(material="BiphasicStableNeoHookean", lam=_LAM),
-        "simple shear, BiphasicStableNeoHookean: P from the 2×2 SVD of the shear"),
+        shear,
+        shear.Params(material="BiphasicStableNeoHookean", lam=_LAM),
+        "simple shear, BiphasicStableNeoHookean: P from the 2×2 SVD of the shear",
+    ),
     "membrane_uniaxial": Case(
-        membrane, membrane.Params(loading="uniaxial", lam=0.0),
-        "membrane uniaxial, MembraneBiphasic, λ = κb = 0: t = 1"),
+        membrane, membrane.Params(loading="uniaxial", lam=0.0), "membrane uniaxial, MembraneBiphasic, λ = κb = 0: t = 1"
+    ),
     "membrane_uniaxial_poisson": Case(
-        membrane, membrane.Params(loading="uniaxial", lam=5.0, volume_threshold=0.05),
-        "membrane uniaxial, MembraneBiphasic, λ > 0: t from ∂Ψ/∂σ2 = 0"),
+        membrane,
+        membrane.Params(loading="uniaxial", lam=5.0, volume_threshold=0.05),
+        "membrane uniaxial, MembraneBiphasic, λ > 0: t from ∂Ψ/∂σ2 = 0",
+    ),
     "membrane_equibiaxial": Case(
-        membrane, membrane.Params(loading="equibiaxial", lam=5.0, volume_threshold=0.2),
-        "membrane equibiaxial, MembraneBiphasic: σ1 = σ2 = s, J = s²"),
+        membrane,
+        membrane.Params(loading="equibiaxial", lam=5.0, volume_threshold=0.2),
+        "membrane equibiaxial, MembraneBiphasic: σ1 = σ2 = s, J = s²",
+    ),
 }

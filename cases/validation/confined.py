@@ -49,9 +49,18 @@ import numpy as np
 
 from skinsim.validation import Result, evaluate
 
-from .specimen import (StretchBlockParams, block_of, perturb, point_fields, run_sweep,
-                       sampled_markers, solve_equilibrium, stretch_slope, stretched_along_e1,
-                       volume_slope)
+from .specimen import (
+    StretchBlockParams,
+    block_of,
+    perturb,
+    point_fields,
+    run_sweep,
+    sampled_markers,
+    solve_equilibrium,
+    stretch_slope,
+    stretched_along_e1,
+    volume_slope,
+)
 
 __all__ = ["Params", "build", "exact", "run", "check"]
 
@@ -71,16 +80,15 @@ def exact(params: Params, s) -> dict:
     ``J``, the principal stretches ``sigma`` (3, n)."""
     s = np.atleast_1d(np.asarray(s, dtype=float))
     ones = np.ones_like(s)
-    dg = volume_slope(params, s)                       # g'(J), J = s
-    P11 = stretch_slope(params, s) + dg                # f'(s) + g'(s)
-    P22 = stretch_slope(params, ones) + s * dg         # f'(1) + s g'(s)
+    dg = volume_slope(params, s)  # g'(J), J = s
+    P11 = stretch_slope(params, s) + dg  # f'(s) + g'(s)
+    P22 = stretch_slope(params, ones) + s * dg  # f'(1) + s g'(s)
     n = s.size
     F = np.zeros((n, 3, 3))
     F[:, 0, 0], F[:, 1, 1], F[:, 2, 2] = s, 1.0, 1.0
     P = np.zeros((n, 3, 3))
     P[:, 0, 0], P[:, 1, 1], P[:, 2, 2] = P11, P22, P22
-    return {"P11": P11, "P22": P22, "P33": P22, "F": F, "P": P, "J": s,
-            "sigma": np.stack([s, ones, ones])}
+    return {"P11": P11, "P22": P22, "P33": P22, "F": F, "P": P, "J": s, "sigma": np.stack([s, ones, ones])}
 
 
 def _solve(specimen, s, previous):
@@ -113,11 +121,20 @@ def markers(params: Params):
 def run(params: Params = Params(), name: str = "confined_strain", title: str = "") -> Result:
     """Solve the stretch sweep through the forms, read the stresses back, and :func:`check` them."""
     return run_sweep(
-        params, build(params), np.linspace(params.stretch_min, params.stretch_max, params.points),
-        1.0, _solve, _readouts, check, name=name,
+        params,
+        build(params),
+        np.linspace(params.stretch_min, params.stretch_max, params.points),
+        1.0,
+        _solve,
+        _readouts,
+        check,
+        name=name,
         title=title or f"confined uniaxial strain, {params.material}",
-        load_label="imposed stretch s = x1 / X1 = J", plot=("P11", "P22"), stress_unit="Pa",
-        markers=markers(params))
+        load_label="imposed stretch s = x1 / X1 = J",
+        plot=("P11", "P22"),
+        stress_unit="Pa",
+        markers=markers(params),
+    )
 
 
 def check(result: Result) -> Result:

@@ -53,9 +53,19 @@ import numpy as np
 
 from skinsim.validation import Result, evaluate
 
-from .specimen import (MaterialParams, lateral_stretch, perturb, point_fields, principal_stresses,
-                       rest_frames, run_sweep, sampled_markers, solve_equilibrium, stretch_slope,
-                       strip)
+from .specimen import (
+    MaterialParams,
+    lateral_stretch,
+    perturb,
+    point_fields,
+    principal_stresses,
+    rest_frames,
+    run_sweep,
+    sampled_markers,
+    solve_equilibrium,
+    stretch_slope,
+    strip,
+)
 
 __all__ = ["Params", "build", "exact", "run", "check"]
 
@@ -102,14 +112,12 @@ class Params(MaterialParams):
 
     def __post_init__(self):
         if self.loading not in LOADINGS:
-            raise ValueError(f"membrane.Params: loading must be one of {LOADINGS}, "
-                             f"got {self.loading!r}")
+            raise ValueError(f"membrane.Params: loading must be one of {LOADINGS}, got {self.loading!r}")
 
 
 def build(params: Params):
     """The specimen: a jittered strip with the membrane material (:func:`.specimen.strip`)."""
-    return strip(params.model(), params.length, params.width, params.nx, params.ny,
-                 params.jitter, params.seed)
+    return strip(params.model(), params.length, params.width, params.nx, params.ny, params.jitter, params.seed)
 
 
 def exact(params: Params, s) -> dict:
@@ -158,15 +166,14 @@ def _solve(specimen, s, previous, loading):
     if loading == "equibiaxial":
         x[1, specimen.faces["y1"]] = s * W
     x = perturb(x, fixed, specimen, s)
-    return solve_equilibrium(specimen.basis, specimen.material, x, fixed,
-                             specimen.material.mu * W)
+    return solve_equilibrium(specimen.basis, specimen.material, x, fixed, specimen.material.mu * W)
 
 
 def _readouts(specimen, solutions, loading):
     L, W = specimen.size
-    R = rest_frames(specimen)                                  # (2, 2, T)
+    R = rest_frames(specimen)  # (2, 2, T)
 
-    def global_axes(a):                                        # (3, 2, T, nqp) -> (3, 2, T·nqp)
+    def global_axes(a):  # (3, 2, T, nqp) -> (3, 2, T·nqp)
         return np.einsum("iKtq,JKt->iJtq", a, R).reshape(3, 2, -1)
 
     out = {
@@ -189,12 +196,20 @@ def run(params: Params = Params(), name: str = "membrane", title: str = "") -> R
     """Solve the stretch sweep through the membrane forms, read the stress back, check it."""
     loading = params.loading
     return run_sweep(
-        params, build(params), np.linspace(params.stretch_min, params.stretch_max, params.points),
-        1.0, partial(_solve, loading=loading), partial(_readouts, loading=loading), check,
-        name=name, title=title or f"membrane {loading} stretch, {params.material}",
+        params,
+        build(params),
+        np.linspace(params.stretch_min, params.stretch_max, params.points),
+        1.0,
+        partial(_solve, loading=loading),
+        partial(_readouts, loading=loading),
+        check,
+        name=name,
+        title=title or f"membrane {loading} stretch, {params.material}",
         load_label=f"imposed stretch s ({loading})",
-        plot=("P11",) if loading == "uniaxial" else ("P11", "P22"), stress_unit="N/m",
-        markers=markers(params))
+        plot=("P11",) if loading == "uniaxial" else ("P11", "P22"),
+        stress_unit="N/m",
+        markers=markers(params),
+    )
 
 
 def check(result: Result) -> Result:

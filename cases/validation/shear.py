@@ -58,8 +58,16 @@ import numpy as np
 
 from skinsim.validation import Result, evaluate
 
-from .specimen import (MaterialParams, block_of, perturb, point_fields, principal_stresses,
-                       run_sweep, sampled_markers, solve_equilibrium)
+from .specimen import (
+    MaterialParams,
+    block_of,
+    perturb,
+    point_fields,
+    principal_stresses,
+    run_sweep,
+    sampled_markers,
+    solve_equilibrium,
+)
 
 __all__ = ["Params", "build", "exact", "run", "check"]
 
@@ -120,9 +128,16 @@ def exact(params: Params, gamma) -> dict:
         P[:, 0, 1] = (s1 * s1 * psi1 - psi2) / d
         P[:, 1, 0] = (psi1 - s1 * s1 * psi2) / d
         P[:, 2, 2] = psi3
-    return {"P11": P[:, 0, 0], "P12": P[:, 0, 1], "P21": P[:, 1, 0], "P22": P[:, 1, 1],
-            "F": shear_gradient(gamma), "P": P, "J": s1 * s2 * s3,
-            "sigma": np.stack([s1, s2, s3])}
+    return {
+        "P11": P[:, 0, 0],
+        "P12": P[:, 0, 1],
+        "P21": P[:, 1, 0],
+        "P22": P[:, 1, 1],
+        "F": shear_gradient(gamma),
+        "P": P,
+        "J": s1 * s2 * s3,
+        "sigma": np.stack([s1, s2, s3]),
+    }
 
 
 def _solve(specimen, gamma, previous):
@@ -132,8 +147,7 @@ def _solve(specimen, gamma, previous):
     x[:, boundary] = shear_gradient(gamma)[0] @ specimen.X[:, boundary]
     x = perturb(x, fixed, specimen, gamma)
     Lx, Ly, Lz = specimen.size
-    return solve_equilibrium(specimen.basis, specimen.material, x, fixed,
-                             specimen.material.mu * Ly * Lz)
+    return solve_equilibrium(specimen.basis, specimen.material, x, fixed, specimen.material.mu * Ly * Lz)
 
 
 def _readouts(specimen, solutions):
@@ -142,7 +156,10 @@ def _readouts(specimen, solutions):
     # P̄_iJ = (1/V) Σ_a r_a,i X_a,J : the average stress from the nodal reactions
     mean = np.stack([np.einsum("in,Jn->iJ", u.gradient[d], specimen.X) / volume for u in solutions])
     return {
-        "P11": mean[:, 0, 0], "P12": mean[:, 0, 1], "P21": mean[:, 1, 0], "P22": mean[:, 1, 1],
+        "P11": mean[:, 0, 0],
+        "P12": mean[:, 0, 1],
+        "P21": mean[:, 1, 0],
+        "P22": mean[:, 1, 1],
         **point_fields(solutions),
     }
 
@@ -155,11 +172,20 @@ def markers(params: Params):
 def run(params: Params = Params(), name: str = "simple_shear", title: str = "") -> Result:
     """Solve the shear sweep through the forms, read the stresses back, and :func:`check` them."""
     return run_sweep(
-        params, build(params), np.linspace(params.shear_min, params.shear_max, params.points),
-        0.0, _solve, _readouts, check, name=name,
+        params,
+        build(params),
+        np.linspace(params.shear_min, params.shear_max, params.points),
+        0.0,
+        _solve,
+        _readouts,
+        check,
+        name=name,
         title=title or f"simple shear, {params.material}",
-        load_label="amount of shear γ (x1 = X1 + γ X2)", plot=("P12", "P11"), stress_unit="Pa",
-        markers=markers(params))
+        load_label="amount of shear γ (x1 = X1 + γ X2)",
+        plot=("P12", "P11"),
+        stress_unit="Pa",
+        markers=markers(params),
+    )
 
 
 def check(result: Result) -> Result:

@@ -58,11 +58,32 @@ from skinsim.mesh import box_tets, triangle_strip
 from skinsim.validation import Result
 
 __all__ = [
-    "MaterialParams", "Specimen", "principal_stresses", "hinge_slope", "stretch_slope",
-    "volume_slope", "lateral_stretch", "jittered_box",
-    "jittered_strip", "block", "strip", "rest_frames", "solve_equilibrium", "Solution", "sweep",
-    "threshold_markers", "nodes_on", "face_resultant", "perturb", "StretchBlockParams", "block_of",
-    "stretched_along_e1", "per_point", "point_fields", "sampled_markers", "run_sweep",
+    "MaterialParams",
+    "Specimen",
+    "principal_stresses",
+    "hinge_slope",
+    "stretch_slope",
+    "volume_slope",
+    "lateral_stretch",
+    "jittered_box",
+    "jittered_strip",
+    "block",
+    "strip",
+    "rest_frames",
+    "solve_equilibrium",
+    "Solution",
+    "sweep",
+    "threshold_markers",
+    "nodes_on",
+    "face_resultant",
+    "perturb",
+    "StretchBlockParams",
+    "block_of",
+    "stretched_along_e1",
+    "per_point",
+    "point_fields",
+    "sampled_markers",
+    "run_sweep",
 ]
 
 #: Models with a stiff phase (their ``Params`` thresholds are meaningful).
@@ -131,10 +152,13 @@ class MaterialParams:
         cls = getattr(materials, self.material)
         kw = {}
         if self.is_biphasic:
-            kw = dict(stiffening=self.stiffening, volume_stiffening=self.volume_stiffening,
-                      stretch_threshold=self.stretch_threshold,
-                      volume_threshold=self.volume_threshold,
-                      transition_width=self.transition_width)
+            kw = dict(
+                stiffening=self.stiffening,
+                volume_stiffening=self.volume_stiffening,
+                stretch_threshold=self.stretch_threshold,
+                volume_threshold=self.volume_threshold,
+                transition_width=self.transition_width,
+            )
         if self.material in MEMBRANES:
             kw["thickness"] = self.thickness
         return cls.from_lame(self.mu, self.lam, **kw)
@@ -184,12 +208,11 @@ def stretch_slope(p: MaterialParams, s):
     """``f'(σ)``: soft phase plus stiff phase of one principal stretch."""
     s = np.asarray(s, dtype=float)
     if p.material in STABLE_NEO_HOOKEAN:
-        soft = p.mu * s                                   # d/dσ  μ/2 (σ² − 1)
+        soft = p.mu * s  # d/dσ  μ/2 (σ² − 1)
     else:
-        soft = 2.0 * p.mu * (s - 1.0)                     # d/dσ  μ (σ − 1)²
+        soft = 2.0 * p.mu * (s - 1.0)  # d/dσ  μ (σ − 1)²
     e = s - 1.0
-    return soft + p.mu_b * np.sign(e) * hinge_slope(np.abs(e) - p.stretch_threshold,
-                                                    p.transition_width)
+    return soft + p.mu_b * np.sign(e) * hinge_slope(np.abs(e) - p.stretch_threshold, p.transition_width)
 
 
 def volume_slope(p: MaterialParams, J):
@@ -201,8 +224,7 @@ def volume_slope(p: MaterialParams, J):
     else:
         soft = p.lam * (J - 1.0)
     e = J - 1.0
-    return soft + p.kappa_b * np.sign(e) * hinge_slope(np.abs(e) - p.volume_threshold,
-                                                       p.transition_width)
+    return soft + p.kappa_b * np.sign(e) * hinge_slope(np.abs(e) - p.volume_threshold, p.transition_width)
 
 
 def principal_stresses(p: MaterialParams, *sigma):
@@ -296,8 +318,7 @@ def jittered_strip(length=1.0, width=0.5, nx=4, ny=2, jitter=0.2, seed=0):
     Returns ``(points (3, N), triangles (3, T))`` from :func:`skinsim.mesh.triangle_strip`.
     """
     strip = triangle_strip(length, width, nx, ny)
-    p = _jitter(strip.points, (0.0, 0.0, 0.0), (length, width, 0.0),
-                (length / nx, width / ny, 0.0), jitter, seed)
+    p = _jitter(strip.points, (0.0, 0.0, 0.0), (length, width, 0.0), (length / nx, width / ny, 0.0), jitter, seed)
     return p, strip.triangles
 
 
@@ -354,16 +375,22 @@ class Specimen:
 
 def _faces(X, size):
     names = "xyz"
-    return {f"{names[k]}{end}": nodes_on(X, k, value)
-            for k in range(len(size)) for end, value in ((0, 0.0), (1, size[k]))}
+    return {
+        f"{names[k]}{end}": nodes_on(X, k, value) for k in range(len(size)) for end, value in ((0, 0.0), (1, size[k]))
+    }
 
 
 def block(material, size=(1.0, 0.8, 0.6), divisions=(3, 3, 3), jitter=0.2, seed=0) -> Specimen:
     """A jittered tet block (:func:`jittered_box`) with the rest-mapped basis of ``tet_basis``."""
     mesh = jittered_box(size, divisions, jitter, seed)
-    return Specimen(basis=tet_basis(mesh, intorder=1), material=material, X=mesh.p,
-                    size=tuple(size), faces=_faces(mesh.p, size),
-                    spacing=min(s / n for s, n in zip(size, divisions, strict=True)))
+    return Specimen(
+        basis=tet_basis(mesh, intorder=1),
+        material=material,
+        X=mesh.p,
+        size=tuple(size),
+        faces=_faces(mesh.p, size),
+        spacing=min(s / n for s, n in zip(size, divisions, strict=True)),
+    )
 
 
 def block_of(params) -> Specimen:
@@ -375,9 +402,14 @@ def block_of(params) -> Specimen:
 def strip(material, length=1.0, width=0.5, nx=4, ny=2, jitter=0.2, seed=0) -> Specimen:
     """A jittered flat triangle strip (:func:`jittered_strip`) with the membrane basis."""
     points, triangles = jittered_strip(length, width, nx, ny, jitter, seed)
-    return Specimen(basis=surface_basis(points, triangles, intorder=1), material=material,
-                    X=points, size=(length, width), faces=_faces(points, (length, width)),
-                    spacing=min(length / nx, width / ny))
+    return Specimen(
+        basis=surface_basis(points, triangles, intorder=1),
+        material=material,
+        X=points,
+        size=(length, width),
+        faces=_faces(points, (length, width)),
+        spacing=min(length / nx, width / ny),
+    )
 
 
 def rest_frames(specimen):
@@ -453,8 +485,9 @@ def solve_equilibrium(basis, material, x, fixed, force_scale, rtol=1e-13, max_it
     iterations = 0
     while residual > rtol * force_scale:
         if iterations == max_iterations:
-            raise RuntimeError(f"solve_equilibrium: no convergence in {max_iterations} Newton "
-                               f"iterations (residual {residual:.3e} N)")
+            raise RuntimeError(
+                f"solve_equilibrium: no convergence in {max_iterations} Newton iterations (residual {residual:.3e} N)"
+            )
         K = assemble_tangent(basis, A)
         du = spla.spsolve(K[free][:, free].tocsc(), -gradient[free])
         step = 1.0
@@ -470,11 +503,9 @@ def solve_equilibrium(basis, material, x, fixed, force_scale, rtol=1e-13, max_it
         if not trial_residual < residual:
             if residual <= 1e3 * rtol * force_scale:
                 break  # round-off floor reached
-            raise RuntimeError(f"solve_equilibrium: the line search failed (residual "
-                               f"{residual:.3e} N)")
+            raise RuntimeError(f"solve_equilibrium: the line search failed (residual {residual:.3e} N)")
         u, (F, P, A, gradient), residual = trial, state, trial_residual
-    return Solution(x=from_dofs(u, basis), gradient=gradient, F=F, P=P, iterations=iterations,
-                    residual=float(residual))
+    return Solution(x=from_dofs(u, basis), gradient=gradient, F=F, P=P, iterations=iterations, residual=float(residual))
 
 
 def sweep(loads, reference, solve):
@@ -516,8 +547,11 @@ def stretched_along_e1(specimen, s, previous):
     to the new load ``s``, with ``x1`` set on both faces; the lateral constraints are the case's.
     """
     Lx = specimen.size[0]
-    x = specimen.X.copy() if previous is None else previous.x * np.array(
-        [[s / previous.x[0, specimen.faces["x1"]].mean() * Lx], [1.0], [1.0]])
+    x = (
+        specimen.X.copy()
+        if previous is None
+        else previous.x * np.array([[s / previous.x[0, specimen.faces["x1"]].mean() * Lx], [1.0], [1.0]])
+    )
     x[0, specimen.faces["x0"]] = 0.0
     x[0, specimen.faces["x1"]] = s * Lx
     return x
@@ -548,9 +582,15 @@ def run_sweep(params, specimen, loads, reference, solve, readouts, check, **labe
     Newton iterations of every load) is returned through the case's ``check``.
     """
     solutions = sweep(loads, reference, lambda load, previous: solve(specimen, load, previous))
-    result = Result(params=params, loads=loads, fem=readouts(specimen, solutions),
-                    stress_scale=params.mu, iterations=np.array([u.iterations for u in solutions]),
-                    tolerance=params.tolerance, **labels)
+    result = Result(
+        params=params,
+        loads=loads,
+        fem=readouts(specimen, solutions),
+        stress_scale=params.mu,
+        iterations=np.array([u.iterations for u in solutions]),
+        tolerance=params.tolerance,
+        **labels,
+    )
     return check(result)
 
 

@@ -59,9 +59,20 @@ import numpy as np
 
 from skinsim.validation import Result, evaluate
 
-from .specimen import (STABLE_NEO_HOOKEAN, StretchBlockParams, block_of, lateral_stretch,
-                       perturb, point_fields, principal_stresses, run_sweep, sampled_markers,
-                       solve_equilibrium, stretch_slope, stretched_along_e1)
+from .specimen import (
+    STABLE_NEO_HOOKEAN,
+    StretchBlockParams,
+    block_of,
+    lateral_stretch,
+    perturb,
+    point_fields,
+    principal_stresses,
+    run_sweep,
+    sampled_markers,
+    solve_equilibrium,
+    stretch_slope,
+    stretched_along_e1,
+)
 
 __all__ = ["Params", "build", "exact", "run", "check"]
 
@@ -95,8 +106,7 @@ def exact(params: Params, s) -> dict:
     F[:, 0, 0], F[:, 1, 1], F[:, 2, 2] = s, t, t
     P = np.zeros((n, 3, 3))
     P[:, 0, 0] = P11
-    return {"t": t, "P11": P11, "P11_x0": P11, "F": F, "P": P, "J": s * t * t,
-            "sigma": np.stack([s, t, t])}
+    return {"t": t, "P11": P11, "P11_x0": P11, "F": F, "P": P, "J": s * t * t, "sigma": np.stack([s, t, t])}
 
 
 def _solve(specimen, s, previous):
@@ -118,8 +128,12 @@ def _readouts(specimen, solutions):
     return {
         "P11": np.array([specimen.reaction(u, "x1", 0) / area for u in solutions]),
         "P11_x0": np.array([-specimen.reaction(u, "x0", 0) / area for u in solutions]),
-        "t": np.array([0.5 * (u.x[1, specimen.faces["y1"]].mean() / Ly
-                              + u.x[2, specimen.faces["z1"]].mean() / Lz) for u in solutions]),
+        "t": np.array(
+            [
+                0.5 * (u.x[1, specimen.faces["y1"]].mean() / Ly + u.x[2, specimen.faces["z1"]].mean() / Lz)
+                for u in solutions
+            ]
+        ),
         **point_fields(solutions),
     }
 
@@ -132,11 +146,20 @@ def markers(params: Params):
 def run(params: Params = Params(), name: str = "uniaxial_stress", title: str = "") -> Result:
     """Solve the stretch sweep through the forms, read the stress back, and :func:`check` it."""
     return run_sweep(
-        params, build(params), np.linspace(params.stretch_min, params.stretch_max, params.points),
-        1.0, _solve, _readouts, check, name=name,
+        params,
+        build(params),
+        np.linspace(params.stretch_min, params.stretch_max, params.points),
+        1.0,
+        _solve,
+        _readouts,
+        check,
+        name=name,
         title=title or f"uniaxial stress, {params.material}",
-        load_label="imposed stretch s = x1 / X1", plot=("P11",), stress_unit="Pa",
-        markers=markers(params))
+        load_label="imposed stretch s = x1 / X1",
+        plot=("P11",),
+        stress_unit="Pa",
+        markers=markers(params),
+    )
 
 
 def check(result: Result) -> Result:

@@ -71,9 +71,7 @@ def _check_times(name, times):
         raise AnimationError(f"{name}: times contain NaN or inf")
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
-        raise AnimationError(
-            f"{name}: times must be strictly increasing; not at key(s) {(bad + 1).tolist()}"
-        )
+        raise AnimationError(f"{name}: times must be strictly increasing; not at key(s) {(bad + 1).tolist()}")
     return t
 
 
@@ -189,9 +187,7 @@ class Procedural(Animation):
     def _call(self, f, t):
         x = np.array(f(t), dtype=float)
         if x.shape != self._X.shape:
-            raise AnimationError(
-                f"Procedural: callable returned shape {x.shape} at t={t}, expected {self._X.shape}"
-            )
+            raise AnimationError(f"Procedural: callable returned shape {x.shape} at t={t}, expected {self._X.shape}")
         return x
 
     def positions(self, t):

@@ -107,9 +107,7 @@ class Bone:
         else:
             P = np.asarray(self.translations, dtype=float)
             if P.shape != (K, 3):
-                raise AnimationError(
-                    f"bone {name!r}: translations must have shape ({K}, 3), got {P.shape}"
-                )
+                raise AnimationError(f"bone {name!r}: translations must have shape ({K}, 3), got {P.shape}")
             if not np.all(np.isfinite(P)):
                 raise AnimationError(f"bone {name!r}: translation keys contain NaN or inf")
         bind_R = bind_p = None
@@ -223,15 +221,12 @@ class Rig(Animation):
         W = np.asarray(weights, dtype=float)
         nb = len(self.bones)
         if W.shape != (nb, X.shape[1]):
-            raise AnimationError(
-                f"Rig: weights must have shape (n_bones, N) = ({nb}, {X.shape[1]}), got {W.shape}"
-            )
+            raise AnimationError(f"Rig: weights must have shape (n_bones, N) = ({nb}, {X.shape[1]}), got {W.shape}")
         for b in range(nb):
             bad = np.flatnonzero(~(W[b] >= 0))  # also catches NaN
             if bad.size:
                 raise AnimationError(
-                    f"Rig: negative or NaN weight of bone {self.bone_names[b]!r} "
-                    f"at node(s) {_list(bad)}"
+                    f"Rig: negative or NaN weight of bone {self.bone_names[b]!r} at node(s) {_list(bad)}"
                 )
         sums = W.sum(axis=0)
         bad = np.flatnonzero(np.abs(sums - 1.0) > _WEIGHT_SUM_TOL)

@@ -60,17 +60,13 @@ class MeshSequence(Animation):
         for f in range(frames.shape[0]):
             bad = np.flatnonzero(~np.all(np.isfinite(frames[f]), axis=0))
             if bad.size:
-                raise AnimationError(
-                    f"MeshSequence: frame {f} has NaN or inf coordinates at node(s) {_list(bad)}"
-                )
+                raise AnimationError(f"MeshSequence: frame {f} has NaN or inf coordinates at node(s) {_list(bad)}")
         if rest_positions is None:
             X = frames[0]
         else:
             X = _check_positions("MeshSequence: rest_positions", rest_positions)
         if X.shape != frames.shape[1:]:
-            raise AnimationError(
-                f"MeshSequence: rest_positions has shape {X.shape}, frames have {frames.shape[1:]}"
-            )
+            raise AnimationError(f"MeshSequence: rest_positions has shape {X.shape}, frames have {frames.shape[1:]}")
         self.frames = _readonly(frames)
         self.times = _readonly(times)
         self._X = _readonly(X)
@@ -135,9 +131,7 @@ class MeshSequence(Animation):
 
         fps = float(fps)
         if not (math.isfinite(fps) and fps > 0):
-            raise AnimationError(
-                f"MeshSequence.from_files: fps must be finite and > 0 (1/s), got {fps}"
-            )
+            raise AnimationError(f"MeshSequence.from_files: fps must be finite and > 0 (1/s), got {fps}")
         start_time = _check_time(start_time)
         paths = [os.fspath(p) for p in paths]
         if not paths:
@@ -155,9 +149,7 @@ class MeshSequence(Animation):
                 raise AnimationError(f"{what}: {path!r} points must be 3-D, got shape {pts.shape}")
             bad = np.flatnonzero(~np.all(np.isfinite(pts), axis=1))
             if bad.size:
-                raise AnimationError(
-                    f"{what}: {path!r} has NaN or inf coordinates at node(s) {_list(bad)}"
-                )
+                raise AnimationError(f"{what}: {path!r} has NaN or inf coordinates at node(s) {_list(bad)}")
             cells = {k: np.asarray(v) for k, v in mesh.cells_dict.items() if k in cell_types}
             return pts, cells
 
@@ -181,23 +173,17 @@ class MeshSequence(Animation):
             else:
                 pts, cells = read(path, f"frame {i}")
             if pts.shape[0] != ref_pts.shape[0]:
-                raise AnimationError(
-                    f"frame {i}: {path!r} has {pts.shape[0]} nodes, {ref_name} has {ref_pts.shape[0]}"
-                )
+                raise AnimationError(f"frame {i}: {path!r} has {pts.shape[0]} nodes, {ref_name} has {ref_pts.shape[0]}")
             for kind, ref in ref_cells.items():
                 if kind not in cells or not np.array_equal(cells[kind], ref):
-                    raise AnimationError(
-                        f"frame {i}: {path!r} has a {kind!r} connectivity different from {ref_name}"
-                    )
+                    raise AnimationError(f"frame {i}: {path!r} has a {kind!r} connectivity different from {ref_name}")
             frames[i] = pts.T
         times = start_time + np.arange(len(paths)) / fps
         cells = {k: v.T for k, v in ref_cells.items()}
         return cls(frames, times, rest_positions=ref_pts.T, cells=cells)
 
     @classmethod
-    def from_usd(
-        cls, path: str | os.PathLike, prim_path: str, rest_time: float | None = None
-    ) -> MeshSequence:
+    def from_usd(cls, path: str | os.PathLike, prim_path: str, rest_time: float | None = None) -> MeshSequence:
         """Read the time-sampled ``points`` of a ``UsdGeom.Mesh`` or ``UsdGeom.TetMesh`` prim.
 
         Times (s) are the time codes divided by the stage's time codes per second. The rest pose is the
@@ -231,8 +217,7 @@ class MeshSequence(Animation):
             topo_attr = geom.GetFaceVertexIndicesAttr()
         else:
             raise AnimationError(
-                f"MeshSequence.from_usd: {path!r} prim {prim_path!r} is a "
-                f"{prim.GetTypeName()!r}, not a Mesh or TetMesh"
+                f"MeshSequence.from_usd: {path!r} prim {prim_path!r} is a {prim.GetTypeName()!r}, not a Mesh or TetMesh"
             )
         points_attr = geom.GetPointsAttr()
         codes = list(points_attr.GetTimeSamples())
@@ -246,9 +231,7 @@ class MeshSequence(Animation):
             pts = np.zeros((0, 3)) if value is None else np.asarray(value, dtype=float).reshape(-1, 3)
             bad = np.flatnonzero(~np.all(np.isfinite(pts), axis=1))
             if bad.size:
-                raise AnimationError(
-                    f"{path!r} {prim_path}: {what} has NaN or inf points at node(s) {_list(bad)}"
-                )
+                raise AnimationError(f"{path!r} {prim_path}: {what} has NaN or inf points at node(s) {_list(bad)}")
             return pts
 
         def topology_at(code):
@@ -268,14 +251,11 @@ class MeshSequence(Animation):
             pts = points_at(code, what)
             if pts.shape[0] != rest.shape[0]:
                 raise AnimationError(
-                    f"{path!r} {prim_path}: {what} has {pts.shape[0]} points, "
-                    f"the rest pose has {rest.shape[0]}"
+                    f"{path!r} {prim_path}: {what} has {pts.shape[0]} points, the rest pose has {rest.shape[0]}"
                 )
             topo = topology_at(code)
             if (topo is None) != (ref_topo is None) or not np.array_equal(topo, ref_topo):
-                raise AnimationError(
-                    f"{path!r} {prim_path}: {what} has a topology different from the first sample"
-                )
+                raise AnimationError(f"{path!r} {prim_path}: {what} has a topology different from the first sample")
             frames[i] = pts.T
         times = np.array([0.0 if c is None else c / per_second for c in codes_or_default])
         cells = {}

@@ -33,5 +33,12 @@ This package touches only the basis it is given and the materials; it owns no st
 from .fused import BACKENDS, ElementFields, FusedAssembler, material_parameters, numba_available
 from .parallel import morton_order, tangent_schedule
 
-__all__ = ["FusedAssembler", "ElementFields", "material_parameters", "tangent_schedule",
-           "morton_order", "BACKENDS", "numba_available"]
+__all__ = [
+    "FusedAssembler",
+    "ElementFields",
+    "material_parameters",
+    "tangent_schedule",
+    "morton_order",
+    "BACKENDS",
+    "numba_available",
+]

@@ -78,28 +78,32 @@ def material_parameters(material) -> ndarray:
     """
     family = _KERNEL_FAMILIES.get(type(material))
     if family is None:
-        raise ValueError(f"the compiled kernels do not implement {type(material).__name__}; use "
-                         "backend='numpy'")
+        raise ValueError(f"the compiled kernels do not implement {type(material).__name__}; use backend='numpy'")
     if family == 1.0:
         lamg, alpha = material._lam_snh, material._alpha
     else:
         lamg, alpha = material.lam, 1.0
     if isinstance(material, _materials._StiffPhase):
-        stiff = (material.mu_b, material.kappa_b, material.stretch_threshold,
-                 material.volume_threshold, material.transition_width)
+        stiff = (
+            material.mu_b,
+            material.kappa_b,
+            material.stretch_threshold,
+            material.volume_threshold,
+            material.transition_width,
+        )
     else:
         stiff = (0.0, 0.0, 0.0, 0.0, 1.0)  # no stiff phase (any w > 0)
-    return np.array((family, material.mu, material.lam) + tuple(stiff) + (lamg, alpha),
-                    dtype=np.float64)
+    return np.array((family, material.mu, material.lam) + tuple(stiff) + (lamg, alpha), dtype=np.float64)
 
 
 def _check_reference_element(basis):
     elem = basis.elem
-    if not (isinstance(elem, ElementVector)
-            and isinstance(elem.elem, (ElementTetP1, ElementTriP1))):
-        raise ValueError("FusedAssembler needs a vector P1 basis (ElementVector(ElementTetP1()) or "
-                         f"ElementVector(ElementTriP1(), dim=3)), got {type(elem).__name__}"
-                         f"({type(getattr(elem, 'elem', None)).__name__})")
+    if not (isinstance(elem, ElementVector) and isinstance(elem.elem, (ElementTetP1, ElementTriP1))):
+        raise ValueError(
+            "FusedAssembler needs a vector P1 basis (ElementVector(ElementTetP1()) or "
+            f"ElementVector(ElementTriP1(), dim=3)), got {type(elem).__name__}"
+            f"({type(getattr(elem, 'elem', None)).__name__})"
+        )
     if elem.dim != 3:
         raise ValueError(f"FusedAssembler needs 3 components per node, got {elem.dim}")
     return elem.elem
@@ -158,8 +162,7 @@ class FusedAssembler:
         Whether the compiled SVD starts from the previous call's ``V`` (may be changed).
     """
 
-    def __init__(self, basis, materials, material_index=None, Dm=None, backend="auto",
-                 nthreads=None, warm_start=True):
+    def __init__(self, basis, materials, material_index=None, Dm=None, backend="auto", nthreads=None, warm_start=True):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         elem = _check_reference_element(basis)
@@ -177,7 +180,8 @@ class FusedAssembler:
         # reference gradients ∇̂φ_a (d, nn): P1 gradients are constant, evaluate at the centroid
         X = np.full((self.dim, 1), 1.0 / (self.dim + 1))
         self._dphi = np.ascontiguousarray(
-            np.stack([elem.lbasis(X, a)[1][:, 0] for a in range(nn)], axis=1), dtype=np.float64)
+            np.stack([elem.lbasis(X, a)[1][:, 0] for a in range(nn)], axis=1), dtype=np.float64
+        )
         self._check_dofs(basis)
 
         # Internally the elements are renumbered along a space-filling curve of their rest
@@ -202,6 +206,7 @@ class FusedAssembler:
             Dm = getattr(basis.mapping, "Dm", None)
         if Dm is None:
             from skinsim.mapping import rest_matrices_tet, rest_matrices_tri
+
             p = np.asarray(mesh.p, dtype=np.float64)
             Dm = rest_matrices_tet(p, mesh.t) if self.dim == 3 else rest_matrices_tri(p, mesh.t)[0]
         self._G = np.empty((self.dim, nn, E))
@@ -233,14 +238,22 @@ class FusedAssembler:
         nodal = np.asarray(basis.nodal_dofs)
         nv = nodal.shape[1] if nodal.ndim == 2 else -1
         interleaved = 3 * np.arange(max(nv, 0))[None, :] + np.arange(3)[:, None]
-        if (nodal.shape[0] != 3 or not 0 <= nv <= self.nnodes or basis.N != 3 * nv
-                or not np.array_equal(nodal, interleaved)):
-            raise ValueError("FusedAssembler expects scikit-fem's interleaved vector dofs "
-                             "(dof 3 n + c is component c of node n) and no other dofs")
+        if (
+            nodal.shape[0] != 3
+            or not 0 <= nv <= self.nnodes
+            or basis.N != 3 * nv
+            or not np.array_equal(nodal, interleaved)
+        ):
+            raise ValueError(
+                "FusedAssembler expects scikit-fem's interleaved vector dofs "
+                "(dof 3 n + c is component c of node n) and no other dofs"
+            )
         expected = np.transpose(nodal[:, self.t], (1, 0, 2)).reshape(-1, self.nelems)
         if not np.array_equal(np.asarray(basis.element_dofs), expected):
-            raise ValueError("basis.element_dofs does not list (node, component) pairs in the "
-                             "order of mesh.t; FusedAssembler cannot map element blocks")
+            raise ValueError(
+                "basis.element_dofs does not list (node, component) pairs in the "
+                "order of mesh.t; FusedAssembler cannot map element blocks"
+            )
 
     def _build_pattern(self):
         """CSR pattern of the dof matrix and the slot of every element node block, once."""
@@ -263,12 +276,16 @@ class FusedAssembler:
         indptr[:-1] = (9 * nptr[:-1, None] + 3 * deg[:, None] * np.arange(3)[None, :]).ravel()
         indptr[-1] = nnz
         local = np.arange(node_keys.size) - nptr[node_rows]
-        start = ((9 * nptr[node_rows])[:, None, None]
-                 + 3 * deg[node_rows][:, None, None] * np.arange(3)[None, :, None]
-                 + 3 * local[:, None, None] + np.arange(3)[None, None, :])
+        start = (
+            (9 * nptr[node_rows])[:, None, None]
+            + 3 * deg[node_rows][:, None, None] * np.arange(3)[None, :, None]
+            + 3 * local[:, None, None]
+            + np.arange(3)[None, None, :]
+        )
         indices = np.empty(nnz, index_type)
         indices[start.ravel()] = np.broadcast_to(
-            (3 * node_cols)[:, None, None] + np.arange(3)[None, None, :], start.shape).ravel()
+            (3 * node_cols)[:, None, None] + np.arange(3)[None, None, :], start.shape
+        ).ravel()
         self.indptr = indptr.astype(index_type)
         """(3N + 1,) CSR row pointers of the fixed pattern (int32 where it fits)."""
         self.indices = indices
@@ -287,9 +304,11 @@ class FusedAssembler:
             s0 = np.transpose(self._block_slot, (2, 0, 1)).astype(np.int64)  # (E, a, b)
             rs = self._row_stride[self._t].T.astype(np.int64)  # (E, a)
             c = np.arange(3)
-            emap = (s0[:, :, None, :, None]
-                    + rs[:, :, None, None, None] * c[None, None, :, None, None]
-                    + c[None, None, None, None, :])
+            emap = (
+                s0[:, :, None, :, None]
+                + rs[:, :, None, None, None] * c[None, None, :, None, None]
+                + c[None, None, None, None, :]
+            )
             self._emap = np.ascontiguousarray(emap.reshape(E, -1).astype(self.indices.dtype))
         return self._emap
 
@@ -309,8 +328,7 @@ class FusedAssembler:
         """The race-free parallel schedule of the tangent kernel for the current thread count."""
         T = self._threads()
         if self._schedule_cache is None or self._schedule_cache[0] != T:
-            self._schedule_cache = (T, tangent_schedule(self._t, self.nnodes, T, self._slab_key,
-                                                        self._elements))
+            self._schedule_cache = (T, tangent_schedule(self._t, self.nnodes, T, self._slab_key, self._elements))
         return self._schedule_cache[1]
 
     # ------------------------------------------------------------------ state setters
@@ -325,15 +343,18 @@ class FusedAssembler:
             if not isinstance(m, _materials.Material):
                 raise ValueError(f"materials[{k}] is a {type(m).__name__}, not a skinsim material")
             if m.dim != self.dim:
-                raise ValueError(f"materials[{k}] ({type(m).__name__}) is for dim {m.dim}, the "
-                                 f"basis has dim {self.dim} (use membrane models for triangles)")
+                raise ValueError(
+                    f"materials[{k}] ({type(m).__name__}) is for dim {m.dim}, the "
+                    f"basis has dim {self.dim} (use membrane models for triangles)"
+                )
         if material_index is None:
             index = np.zeros(self.nelems, np.int64)
         else:
             index = np.asarray(material_index)
             if index.shape != (self.nelems,) or not np.issubdtype(index.dtype, np.integer):
-                raise ValueError(f"material_index must be ({self.nelems},) integers, got shape "
-                                 f"{index.shape} and dtype {index.dtype}")
+                raise ValueError(
+                    f"material_index must be ({self.nelems},) integers, got shape {index.shape} and dtype {index.dtype}"
+                )
             if index.size and (index.min() < 0 or index.max() >= len(materials)):
                 raise ValueError(f"material_index must be in 0..{len(materials) - 1}")
             index = np.ascontiguousarray(index, dtype=np.int64)
@@ -345,9 +366,12 @@ class FusedAssembler:
             except ValueError:
                 known = False
         if self._requested_backend == "numba" and not known:
-            raise ValueError("backend='numba' needs numba and models the kernels implement ("
-                             + ", ".join(c.__name__ for c in _KERNEL_FAMILIES) + ")"
-                             + ("" if _kernels is not None else "; numba is not installed"))
+            raise ValueError(
+                "backend='numba' needs numba and models the kernels implement ("
+                + ", ".join(c.__name__ for c in _KERNEL_FAMILIES)
+                + ")"
+                + ("" if _kernels is not None else "; numba is not installed")
+            )
         self.backend = "numba" if (self._requested_backend != "numpy" and known) else "numpy"
         self.materials = tuple(materials)
         """The materials, indexed by :attr:`material_index`."""
@@ -367,8 +391,7 @@ class FusedAssembler:
         if Dm.shape != (d, d, self.nelems):
             raise ValueError(f"Dm must have shape {(d, d, self.nelems)}, got {Dm.shape}")
         if self.backend == "numba":
-            bad = _kernels.rest_pass(np.ascontiguousarray(Dm), self._perm, self._dphi, self._G,
-                                     self._V0, self._hmin)
+            bad = _kernels.rest_pass(np.ascontiguousarray(Dm), self._perm, self._dphi, self._G, self._V0, self._hmin)
         else:
             Dmb = np.moveaxis(Dm[:, :, self._perm], -1, 0)
             det = np.linalg.det(Dmb)
@@ -384,8 +407,9 @@ class FusedAssembler:
             det = np.linalg.det(Dmb)
             scale = np.prod(np.linalg.norm(Dmb, axis=1), axis=1)
             which = np.flatnonzero(~(np.abs(det) > 1e-14 * scale))
-            raise ValueError(f"singular rest matrices Dm at elements {which[:10].tolist()}"
-                             f"{' ...' if which.size > 10 else ''}")
+            raise ValueError(
+                f"singular rest matrices Dm at elements {which[:10].tolist()}{' ...' if which.size > 10 else ''}"
+            )
 
     # ------------------------------------------------------------------ conversions
     def to_dofs(self, x: ndarray) -> ndarray:
@@ -436,8 +460,9 @@ class FusedAssembler:
         return self._to_mesh_order(self._hmin)
 
     # ------------------------------------------------------------------ assembly
-    def force(self, x: ndarray, rest: ndarray | None = None,
-              wave_moduli: bool = False) -> tuple[ndarray, ElementFields]:
+    def force(
+        self, x: ndarray, rest: ndarray | None = None, wave_moduli: bool = False
+    ) -> tuple[ndarray, ElementFields]:
         """Elastic force ``f = −∂E/∂x`` (3, N), N, and the per-element by-products.
 
         Parameters
@@ -463,15 +488,34 @@ class FusedAssembler:
 
             def slab(k):
                 return lambda: _kernels.element_pass(
-                    xn, self._t, self._G, self._V0, self._mat, self._params, Vw, warm,
-                    self._elements, (E * k) // T, (E * (k + 1)) // T, True, bool(wave_moduli),
-                    acc[k], S, wave, False, False, self._block_slot, self._row_stride,
-                    self._no_data)
+                    xn,
+                    self._t,
+                    self._G,
+                    self._V0,
+                    self._mat,
+                    self._params,
+                    Vw,
+                    warm,
+                    self._elements,
+                    (E * k) // T,
+                    (E * (k + 1)) // T,
+                    True,
+                    bool(wave_moduli),
+                    acc[k],
+                    S,
+                    wave,
+                    False,
+                    False,
+                    self._block_slot,
+                    self._row_stride,
+                    self._no_data,
+                )
 
             energies = parallel.run_tasks([slab(k) for k in range(T)])
             f = np.ascontiguousarray((acc[0] if T == 1 else acc.sum(axis=0)).T)
-            return f, ElementFields(self._to_mesh_order(S), float(sum(energies)),
-                                    self._to_mesh_order(wave) if wave_moduli else None)
+            return f, ElementFields(
+                self._to_mesh_order(S), float(sum(energies)), self._to_mesh_order(wave) if wave_moduli else None
+            )
         F = self._deformation_gradient(x)
         P, S, energy = numpy_backend.force(self, F)
         wave = self._to_mesh_order(numpy_backend.wave_moduli(self, F)) if wave_moduli else None
@@ -518,8 +562,9 @@ class FusedAssembler:
         Ds = np.asarray(Ds, dtype=np.float64)
         m = Dm.shape[2] if Dm.ndim == 3 else -1
         if Dm.shape[:2] != (d, d) or Ds.shape != (3, d, m):
-            raise ValueError(f"element_energies: Ds must be (3, {d}, m) and Dm ({d}, {d}, m), got "
-                             f"{Ds.shape} and {Dm.shape}")
+            raise ValueError(
+                f"element_energies: Ds must be (3, {d}, m) and Dm ({d}, {d}, m), got {Ds.shape} and {Dm.shape}"
+            )
         index = self.material_index if elements is None else self.material_index[np.asarray(elements)]
         if index.shape != (m,):
             raise ValueError(f"element_energies: {index.size} elements listed for {m} matrices")
@@ -531,8 +576,9 @@ class FusedAssembler:
             T = max(1, min(self.nthreads, m // parallel.MIN_ELEMENTS_PER_THREAD))
 
             def slab(k):
-                return lambda: _kernels.element_energy_pass(Ds, Dm, mat, self._params, (m * k) // T,
-                                                            (m * (k + 1)) // T, out)
+                return lambda: _kernels.element_energy_pass(
+                    Ds, Dm, mat, self._params, (m * k) // T, (m * (k + 1)) // T, out
+                )
 
             parallel.run_tasks([slab(k) for k in range(T)])
             return out
@@ -557,8 +603,9 @@ class FusedAssembler:
         self._at_rest(rest)
         return self._tangent(x, project, want_force=False)[1]
 
-    def force_and_tangent(self, x: ndarray, rest: ndarray | None = None,
-                          project: bool = True) -> tuple[ndarray, sp.csr_matrix]:
+    def force_and_tangent(
+        self, x: ndarray, rest: ndarray | None = None, project: bool = True
+    ) -> tuple[ndarray, sp.csr_matrix]:
         """``(f, K)`` as :meth:`force` and :meth:`tangent`, from one SVD per element."""
         self._at_rest(rest)
         return self._tangent(x, project, want_force=True)
@@ -575,9 +622,28 @@ class FusedAssembler:
 
             def group(g):
                 return lambda: _kernels.element_pass(
-                    xn, self._t, self._G, self._V0, self._mat, self._params, Vw, warm, order,
-                    group_ptr[g], group_ptr[g + 1], bool(want_force), False, f, S,
-                    self._no_data, True, bool(project), self._block_slot, self._row_stride, data)
+                    xn,
+                    self._t,
+                    self._G,
+                    self._V0,
+                    self._mat,
+                    self._params,
+                    Vw,
+                    warm,
+                    order,
+                    group_ptr[g],
+                    group_ptr[g + 1],
+                    bool(want_force),
+                    False,
+                    f,
+                    S,
+                    self._no_data,
+                    True,
+                    bool(project),
+                    self._block_slot,
+                    self._row_stride,
+                    data,
+                )
 
             for p in range(phase_ptr.size - 1):
                 parallel.run_tasks([group(g) for g in range(phase_ptr[p], phase_ptr[p + 1])])

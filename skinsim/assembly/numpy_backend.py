@@ -30,8 +30,7 @@ def scatter_force(asm, P):
     """The nodal force (3, N) of first Piola-Kirchhoff stresses P (3, d, E): ``−Σ V0 P ∇φ`` per node."""
     fe = -asm._V0 * np.einsum("iJe,Jae->iae", P, asm._G)
     t = asm._t.ravel()
-    return np.stack([np.bincount(t, weights=fe[i].ravel(), minlength=asm.nnodes)
-                     for i in range(3)])
+    return np.stack([np.bincount(t, weights=fe[i].ravel(), minlength=asm.nnodes) for i in range(3)])
 
 
 def tangent(asm, F, project, want_force):

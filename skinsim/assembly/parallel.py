@@ -72,13 +72,16 @@ def _slab_phases(elems: ndarray, t: ndarray, nnodes: int, T: int):
         np.minimum.at(lo, nodes.ravel(), blocks)
         np.maximum.at(hi, nodes.ravel(), blocks)
         deferred[mine] = (lo != hi)[nodes].any(axis=0)
-    groups = [[elems[bounds[b]:bounds[b + 1]][~deferred[bounds[b]:bounds[b + 1]]]
-               for b in range(phase, B, 2)] for phase in range(2)]
+    groups = [
+        [elems[bounds[b] : bounds[b + 1]][~deferred[bounds[b] : bounds[b + 1]]] for b in range(phase, B, 2)]
+        for phase in range(2)
+    ]
     return groups, elems[deferred]
 
 
-def tangent_schedule(t: ndarray, nnodes: int, nthreads: int, key: ndarray | None = None,
-                     locality: ndarray | None = None, levels: int = 4):
+def tangent_schedule(
+    t: ndarray, nnodes: int, nthreads: int, key: ndarray | None = None, locality: ndarray | None = None, levels: int = 4
+):
     """A race-free parallel schedule of element blocks: ``(phase_ptr, group_ptr, order)``.
 
     Phases run one after the other; the groups of a phase (``order[group_ptr[g]:group_ptr[g+1]]``

@@ -33,9 +33,33 @@ from skinsim.cases.benchmark import sliding_plane as SlidingPlane
 
 from .machine import machine
 from .metrics import FRAME, explicit_tracking_limit, outcome, run_errors
-from .studies import (FULL, QUICK, BenchResult, SpeedStudy, StabilityStudy, run_bench,
-                      speed_accuracy, stability, summary_lines)
+from .studies import (
+    FULL,
+    QUICK,
+    BenchResult,
+    SpeedStudy,
+    StabilityStudy,
+    run_bench,
+    speed_accuracy,
+    stability,
+    summary_lines,
+)
 
-__all__ = ["PluckedLimb", "SlidingPlane", "speed_accuracy", "stability", "run_bench", "outcome",
-           "summary_lines", "explicit_tracking_limit", "run_errors", "machine", "QUICK", "FULL",
-           "FRAME", "BenchResult", "SpeedStudy", "StabilityStudy"]
+__all__ = [
+    "PluckedLimb",
+    "SlidingPlane",
+    "speed_accuracy",
+    "stability",
+    "run_bench",
+    "outcome",
+    "summary_lines",
+    "explicit_tracking_limit",
+    "run_errors",
+    "machine",
+    "QUICK",
+    "FULL",
+    "FRAME",
+    "BenchResult",
+    "SpeedStudy",
+    "StabilityStudy",
+]

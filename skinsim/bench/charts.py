@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Mapping, Sequence
 
 from ..io import atomic_write, write_json
 from .metrics import FRAME, OUTCOMES, fmt, method_label, step_cap
@@ -19,8 +19,13 @@ from .metrics import FRAME, OUTCOMES, fmt, method_label, step_cap
 __all__ = ["markdown", "speed_chart", "stability_chart", "write_speed", "write_stability", "COLORS"]
 
 #: the colour of each outcome in the stability grid
-COLORS = {"stable": "#4caf50", "off target": "#ffd54f", "over-stretched": "#fb8c00",
-          "inverted": "#e53935", "diverged": "#4a148c"}
+COLORS = {
+    "stable": "#4caf50",
+    "off target": "#ffd54f",
+    "over-stretched": "#fb8c00",
+    "inverted": "#e53935",
+    "diverged": "#4a148c",
+}
 
 
 def markdown(rows: Sequence[Mapping], columns: Sequence[tuple[str, str]]) -> str:
@@ -34,19 +39,32 @@ def markdown(rows: Sequence[Mapping], columns: Sequence[tuple[str, str]]) -> str
 # ============================================================================================
 # speed vs accuracy
 
-SPEED_COLUMNS = (("study", "case"), ("resolution", "resolution"), ("material", "material"),
-                 ("method", "method"), ("status", "status"), ("substeps", "substeps"),
-                 ("seconds_median", "time (s, median)"), ("position_rms_mm", "RMS error (mm)"),
-                 ("position_max_mm", "max error (mm)"), ("offset_mm", "offset (mm)"),
-                 ("offset_ref_mm", "offset, ref. (mm)"),
-                 ("ballistic_retained", "ballistic energy / ref."))
-SPEEDUP_COLUMNS = (("study", "case"), ("resolution", "resolution"), ("material", "material"),
-                   ("hybrid_error_mm", "hybrid RMS error (mm)"),
-                   ("hybrid_seconds", "hybrid time (s)"),
-                   ("implicit_seconds_at_equal_error", "implicit time at that error (s)"),
-                   ("bound", ""), ("speedup", "speed-up"),
-                   ("implicit_finest", "finest implicit"),
-                   ("implicit_finest_error_mm", "its error (mm)"))
+SPEED_COLUMNS = (
+    ("study", "case"),
+    ("resolution", "resolution"),
+    ("material", "material"),
+    ("method", "method"),
+    ("status", "status"),
+    ("substeps", "substeps"),
+    ("seconds_median", "time (s, median)"),
+    ("position_rms_mm", "RMS error (mm)"),
+    ("position_max_mm", "max error (mm)"),
+    ("offset_mm", "offset (mm)"),
+    ("offset_ref_mm", "offset, ref. (mm)"),
+    ("ballistic_retained", "ballistic energy / ref."),
+)
+SPEEDUP_COLUMNS = (
+    ("study", "case"),
+    ("resolution", "resolution"),
+    ("material", "material"),
+    ("hybrid_error_mm", "hybrid RMS error (mm)"),
+    ("hybrid_seconds", "hybrid time (s)"),
+    ("implicit_seconds_at_equal_error", "implicit time at that error (s)"),
+    ("bound", ""),
+    ("speedup", "speed-up"),
+    ("implicit_finest", "finest implicit"),
+    ("implicit_finest_error_mm", "its error (mm)"),
+)
 
 
 def speed_chart(rows: Sequence[Mapping], path: Path) -> Path:
@@ -68,30 +86,52 @@ def speed_chart(rows: Sequence[Mapping], path: Path) -> Path:
     for i, (key, group) in enumerate(groups.items()):
         ax = fig.add_subplot(nrows, cols, i + 1)
         for integrator in ("implicit", "explicit", "hybrid"):
-            pts = sorted([(r["seconds_median"], r["position_rms_mm"], r) for r in group
-                          if r["integrator"] == integrator and not r["reference"] and r["ran"]
-                          and r["seconds_median"] and r["position_rms_mm"]],
-                         key=lambda p: -p[2]["dt_max"])
+            pts = sorted(
+                [
+                    (r["seconds_median"], r["position_rms_mm"], r)
+                    for r in group
+                    if r["integrator"] == integrator
+                    and not r["reference"]
+                    and r["ran"]
+                    and r["seconds_median"]
+                    and r["position_rms_mm"]
+                ],
+                key=lambda p: -p[2]["dt_max"],
+            )
             if not pts:
                 continue
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker=markers[integrator],
-                    color=colors[integrator], lw=1.5, ms=6, label=integrator)
+            ax.plot(
+                [p[0] for p in pts],
+                [p[1] for p in pts],
+                marker=markers[integrator],
+                color=colors[integrator],
+                lw=1.5,
+                ms=6,
+                label=integrator,
+            )
             for t, e, r in pts:
                 if r["status"] != "complete":  # every frame, but its case's check failed
                     ax.plot([t], [e], marker="x", color="k", ms=9, mew=1.2)
                 cap = r["dt_max"]
-                text = "T" if abs(cap - FRAME) < 1e-12 else (
-                    f"T/{int(round(FRAME / cap))}" if abs(FRAME / cap - round(FRAME / cap)) < 1e-6
-                    else f"{cap * 1e3:.2g}ms")
-                ax.annotate(text, (t, e), textcoords="offset points", xytext=(4, 3), fontsize=7,
-                            color=colors[integrator])
+                text = (
+                    "T"
+                    if abs(cap - FRAME) < 1e-12
+                    else (
+                        f"T/{int(round(FRAME / cap))}"
+                        if abs(FRAME / cap - round(FRAME / cap)) < 1e-6
+                        else f"{cap * 1e3:.2g}ms"
+                    )
+                )
+                ax.annotate(
+                    text, (t, e), textcoords="offset points", xytext=(4, 3), fontsize=7, color=colors[integrator]
+                )
         failed = [r for r in group if not r["ran"] and not r["reference"]]
         checks = [r for r in group if r["ran"] and r["status"] != "complete"]
-        notes = (["stopped: " + ", ".join(r["method"] for r in failed)] if failed else []) + \
-            (["× check failed: " + ", ".join(r["method"] for r in checks)] if checks else [])
+        notes = (["stopped: " + ", ".join(r["method"] for r in failed)] if failed else []) + (
+            ["× check failed: " + ", ".join(r["method"] for r in checks)] if checks else []
+        )
         if notes:
-            ax.text(0.02, 0.02, "\n".join(notes), transform=ax.transAxes, fontsize=7,
-                    color="0.3")
+            ax.text(0.02, 0.02, "\n".join(notes), transform=ax.transAxes, fontsize=7, color="0.3")
         ax.set_xscale("log")
         ax.set_yscale("log")
         from matplotlib.ticker import NullFormatter
@@ -103,49 +143,78 @@ def speed_chart(rows: Sequence[Mapping], path: Path) -> Path:
         ax.set_title(" · ".join(str(k) for k in key), fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("Speed vs accuracy (T = one frame cap; hybrid/explicit pick their own step "
-                 "below it)", fontsize=10)
+    fig.suptitle("Speed vs accuracy (T = one frame cap; hybrid/explicit pick their own step below it)", fontsize=10)
     fig.tight_layout()
     atomic_write(path, lambda tmp: fig.savefig(tmp))
     return path
 
 
-def write_speed(studies: Sequence, rows: Sequence[Mapping], speedups: Sequence[Mapping],
-                out: Path) -> dict:
+def write_speed(studies: Sequence, rows: Sequence[Mapping], speedups: Sequence[Mapping], out: Path) -> dict:
     """``speed_accuracy.json``, ``speed_accuracy.md`` and ``speed_accuracy.png`` in ``out`` from a
     speed study's rows and equal-error speed-ups (:mod:`skinsim.bench.metrics`)."""
-    table = {"rows": rows, "speedups": speedups,
-             "studies": [dataclasses.asdict(s) for s in studies]}
+    table = {"rows": rows, "speedups": speedups, "studies": [dataclasses.asdict(s) for s in studies]}
     write_json(out / "speed_accuracy.json", table)
     chart = speed_chart(rows, out / "speed_accuracy.png")
-    text = ["# Speed vs accuracy", "", "Equal-error speed-up of the hybrid over the implicit "
-            "integrator (RMS position error of what the user sees):", "",
-            markdown(speedups, SPEEDUP_COLUMNS), "", "Every run (time: median over the "
-            "repeats, measured side by side on the same workers):", "",
-            markdown(rows, SPEED_COLUMNS), ""]
-    atomic_write(out / "speed_accuracy.md",
-                 lambda tmp: Path(tmp).write_text("\n".join(text), encoding="utf-8"))
-    return {"rows": rows, "speedups": speedups, "chart": chart,
-            "table": out / "speed_accuracy.md", "json": out / "speed_accuracy.json"}
+    text = [
+        "# Speed vs accuracy",
+        "",
+        "Equal-error speed-up of the hybrid over the implicit integrator (RMS position error of what the user sees):",
+        "",
+        markdown(speedups, SPEEDUP_COLUMNS),
+        "",
+        "Every run (time: median over the repeats, measured side by side on the same workers):",
+        "",
+        markdown(rows, SPEED_COLUMNS),
+        "",
+    ]
+    atomic_write(out / "speed_accuracy.md", lambda tmp: Path(tmp).write_text("\n".join(text), encoding="utf-8"))
+    return {
+        "rows": rows,
+        "speedups": speedups,
+        "chart": chart,
+        "table": out / "speed_accuracy.md",
+        "json": out / "speed_accuracy.json",
+    }
 
 
 # ============================================================================================
 # stability
 
-STABILITY_COLUMNS = (("study", "case"), ("material", "material"), ("speed", "speed-up"),
-                     ("method", "method"), ("dt_over_limit", "dt cap / dt*"), ("outcome", "outcome"),
-                     ("max_stretch", "max stretch"), ("min_J", "min J"), ("inverted", "inverted"),
-                     ("nan", "NaN"), ("skin_max_stretch", "skin max stretch"),
-                     ("offset_mm", "skin normal offset (mm)"),
-                     ("ballistic_energy", "ballistic energy, last frame (J)"),
-                     ("substeps", "substeps"), ("wall_seconds", "wall (s)"), ("reason", "why"))
-FAILURE_COLUMNS = (("study", "case"), ("material", "material"), ("method", "method"),
-                   ("first_failing_speed", "first failing speed-up"), ("outcome", "outcome"),
-                   ("reason", "why"))
-LIMIT_COLUMNS = (("study", "case"), ("material", "material"), ("speed", "speed-up"),
-                 ("integrator", "integrator"), ("largest_stable_dt", "largest stable cap (s)"),
-                 ("smallest_failing_dt", "smallest failing cap (s)"),
-                 ("predicted_limit", "predicted explicit limit dt* (s)"))
+STABILITY_COLUMNS = (
+    ("study", "case"),
+    ("material", "material"),
+    ("speed", "speed-up"),
+    ("method", "method"),
+    ("dt_over_limit", "dt cap / dt*"),
+    ("outcome", "outcome"),
+    ("max_stretch", "max stretch"),
+    ("min_J", "min J"),
+    ("inverted", "inverted"),
+    ("nan", "NaN"),
+    ("skin_max_stretch", "skin max stretch"),
+    ("offset_mm", "skin normal offset (mm)"),
+    ("ballistic_energy", "ballistic energy, last frame (J)"),
+    ("substeps", "substeps"),
+    ("wall_seconds", "wall (s)"),
+    ("reason", "why"),
+)
+FAILURE_COLUMNS = (
+    ("study", "case"),
+    ("material", "material"),
+    ("method", "method"),
+    ("first_failing_speed", "first failing speed-up"),
+    ("outcome", "outcome"),
+    ("reason", "why"),
+)
+LIMIT_COLUMNS = (
+    ("study", "case"),
+    ("material", "material"),
+    ("speed", "speed-up"),
+    ("integrator", "integrator"),
+    ("largest_stable_dt", "largest stable cap (s)"),
+    ("smallest_failing_dt", "smallest failing cap (s)"),
+    ("predicted_limit", "predicted explicit limit dt* (s)"),
+)
 
 
 def stability_chart(studies: Sequence, cells: Sequence[Mapping], path: Path) -> Path:
@@ -170,19 +239,27 @@ def stability_chart(studies: Sequence, cells: Sequence[Mapping], path: Path) -> 
         ax = fig.add_subplot(grid[k])
         for j, (material, speed) in enumerate(columns):
             for i, (integrator, cap) in enumerate(methods):
-                cell = next((c for c in mine if c["material"] == material and c["speed"] == speed
-                             and c["integrator"] == integrator and c["dt_max"] == cap), None)
+                cell = next(
+                    (
+                        c
+                        for c in mine
+                        if c["material"] == material
+                        and c["speed"] == speed
+                        and c["integrator"] == integrator
+                        and c["dt_max"] == cap
+                    ),
+                    None,
+                )
                 if cell is None:
                     continue
-                ax.add_patch(Rectangle((j, i), 1, 1, facecolor=COLORS[cell["outcome"]], edgecolor="white",
-                                       lw=1.5))
-                text = "NaN" if cell["nan"] else (
-                    "" if cell["max_stretch"] is None else f"{cell['max_stretch']:.2f}")
+                ax.add_patch(Rectangle((j, i), 1, 1, facecolor=COLORS[cell["outcome"]], edgecolor="white", lw=1.5))
+                text = "NaN" if cell["nan"] else ("" if cell["max_stretch"] is None else f"{cell['max_stretch']:.2f}")
                 if cell["outcome"] == "diverged" and not cell["nan"]:
                     text = "×" + (f" {cell['max_stretch']:.2f}" if cell["max_stretch"] else "")
                 dark = cell["outcome"] in ("inverted", "diverged")
-                ax.text(j + 0.5, i + 0.5, text, ha="center", va="center", fontsize=7,
-                        color="white" if dark else "black")
+                ax.text(
+                    j + 0.5, i + 0.5, text, ha="center", va="center", fontsize=7, color="white" if dark else "black"
+                )
         ax.set_xlim(0, len(columns))
         ax.set_ylim(len(methods), 0)
         ax.set_xticks([j + 0.5 for j in range(len(columns))])
@@ -200,31 +277,61 @@ def stability_chart(studies: Sequence, cells: Sequence[Mapping], path: Path) -> 
             title += f"; dt* = {study.explicit_limit * 1e3:.3g} ms (explicit tracking limit)"
         ax.set_title(title, fontsize=9)
         ax.tick_params(length=0)
-    fig.legend(handles=[Patch(color=COLORS[o], label=o) for o in OUTCOMES], loc="lower center",
-               ncol=len(OUTCOMES), fontsize=8, frameon=False)
+    fig.legend(
+        handles=[Patch(color=COLORS[o], label=o) for o in OUTCOMES],
+        loc="lower center",
+        ncol=len(OUTCOMES),
+        fontsize=8,
+        frameon=False,
+    )
     fig.tight_layout(rect=(0, 0.04, 1, 1))
     atomic_write(path, lambda tmp: fig.savefig(tmp))
     return path
 
 
-def write_stability(studies: Sequence, cells: Sequence[Mapping], failures: Sequence[Mapping],
-                    limits: Sequence[Mapping], out: Path) -> dict:
+def write_stability(
+    studies: Sequence, cells: Sequence[Mapping], failures: Sequence[Mapping], limits: Sequence[Mapping], out: Path
+) -> dict:
     """``stability.json``, ``stability.md`` and ``stability.png`` in ``out`` from a stability
     study's cells, first failures and step limits (:mod:`skinsim.bench.metrics`)."""
     chart = stability_chart(studies, cells, out / "stability.png")
-    write_json(out / "stability.json", {"cells": cells, "first_failures": failures,
-                                        "step_limits": limits,
-                                        "studies": [dataclasses.asdict(s) for s in studies]})
+    write_json(
+        out / "stability.json",
+        {
+            "cells": cells,
+            "first_failures": failures,
+            "step_limits": limits,
+            "studies": [dataclasses.asdict(s) for s in studies],
+        },
+    )
     notes = [f"- {s.name}: {s.note}" for s in studies if s.note]
-    text = ["# Stability", "", "Bounds:", "", *notes, "",
-            "First failing speed-up per material and method (– : none of the speeds tried):", "",
-            markdown(failures, FAILURE_COLUMNS), ""]
+    text = [
+        "# Stability",
+        "",
+        "Bounds:",
+        "",
+        *notes,
+        "",
+        "First failing speed-up per material and method (– : none of the speeds tried):",
+        "",
+        markdown(failures, FAILURE_COLUMNS),
+        "",
+    ]
     if limits:
-        text += ["Step caps (skin): the largest stable and smallest failing cap per integrator, "
-                 "against the predicted explicit tracking limit:", "",
-                 markdown(limits, LIMIT_COLUMNS), ""]
+        text += [
+            "Step caps (skin): the largest stable and smallest failing cap per integrator, "
+            "against the predicted explicit tracking limit:",
+            "",
+            markdown(limits, LIMIT_COLUMNS),
+            "",
+        ]
     text += ["Every cell:", "", markdown(cells, STABILITY_COLUMNS), ""]
-    atomic_write(out / "stability.md",
-                 lambda tmp: Path(tmp).write_text("\n".join(text), encoding="utf-8"))
-    return {"cells": cells, "first_failures": failures, "step_limits": limits, "chart": chart,
-            "table": out / "stability.md", "json": out / "stability.json"}
+    atomic_write(out / "stability.md", lambda tmp: Path(tmp).write_text("\n".join(text), encoding="utf-8"))
+    return {
+        "cells": cells,
+        "first_failures": failures,
+        "step_limits": limits,
+        "chart": chart,
+        "table": out / "stability.md",
+        "json": out / "stability.json",
+    }

@@ -17,8 +17,12 @@ __all__ = ["machine"]
 
 def machine() -> dict:
     """Where the numbers come from: CPUs, CPU model, RAM, load, versions."""
-    info: dict[str, Any] = {"nproc": os.cpu_count(), "platform": platform.platform(),
-                            "python": sys.version.split()[0], "numpy": np.__version__}
+    info: dict[str, Any] = {
+        "nproc": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": sys.version.split()[0],
+        "numpy": np.__version__,
+    }
     try:
         info["cpus_usable"] = len(os.sched_getaffinity(0))
     except AttributeError:
@@ -33,7 +37,7 @@ def machine() -> dict:
         with open("/proc/meminfo", encoding="utf-8") as fh:
             for line in fh:
                 if line.startswith("MemTotal:"):
-                    info["ram_gib"] = round(int(line.split()[1]) / 2 ** 20, 1)
+                    info["ram_gib"] = round(int(line.split()[1]) / 2**20, 1)
     except OSError:
         pass
     try:

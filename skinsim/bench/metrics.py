@@ -24,8 +24,8 @@ from __future__ import annotations
 import math
 import os
 import statistics
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Callable, Mapping, Optional, Sequence, Union
 
 import numpy as np
 import skfem
@@ -36,17 +36,30 @@ from ..io import read_frame, read_series
 from ..mesh import boundary_surface
 from ..runner import apply_overrides, read_report
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
-__all__ = ["PathLike", "FRAME", "method_label", "step_cap", "fmt", "explicit_tracking_limit", "run_errors",
-           "speed_rows", "equal_error_speedups", "OUTCOMES", "outcome", "stability_rows",
-           "first_failures", "step_limits"]
+__all__ = [
+    "PathLike",
+    "FRAME",
+    "method_label",
+    "step_cap",
+    "fmt",
+    "explicit_tracking_limit",
+    "run_errors",
+    "speed_rows",
+    "equal_error_speedups",
+    "OUTCOMES",
+    "outcome",
+    "stability_rows",
+    "first_failures",
+    "step_limits",
+]
 
 #: One frame at 24 fps (s): the step cap ``None`` of a study's method.
 FRAME = 1.0 / 24.0
 
 
-def method_label(integrator: str, dt_max: Optional[float]) -> str:
+def method_label(integrator: str, dt_max: float | None) -> str:
     """A method's name in tables and charts: ``'implicit, dt ≤ frame/16'``."""
     if dt_max is None or abs(dt_max - FRAME) < 1e-12:
         return f"{integrator}, dt ≤ 1 frame"
@@ -56,7 +69,7 @@ def method_label(integrator: str, dt_max: Optional[float]) -> str:
     return f"{integrator}, dt ≤ {dt_max * 1e3:.3g} ms"
 
 
-def step_cap(dt_max: Optional[float]) -> float:
+def step_cap(dt_max: float | None) -> float:
     """A method's substep cap (s): ``None`` is one frame."""
     return FRAME if dt_max is None else float(dt_max)
 
@@ -109,13 +122,15 @@ def observed_nodes(scene, layer: str) -> np.ndarray:
     """The vertices a user sees: every skin vertex, or the flesh's boundary nodes."""
     if layer == "skin":
         return np.arange(scene.skin.n_points)
-    mesh = skfem.MeshTet1(np.ascontiguousarray(scene.flesh.points),
-                         np.ascontiguousarray(scene.flesh.tets), validate=False)
+    mesh = skfem.MeshTet1(
+        np.ascontiguousarray(scene.flesh.points), np.ascontiguousarray(scene.flesh.tets), validate=False
+    )
     return np.asarray(boundary_surface(mesh).node_map)
 
 
-def run_errors(run_dir: PathLike, layer: str, nodes: np.ndarray,
-               reference: Union[Callable[[float], np.ndarray], PathLike]) -> dict:
+def run_errors(
+    run_dir: PathLike, layer: str, nodes: np.ndarray, reference: Callable[[float], np.ndarray] | PathLike
+) -> dict:
     """Position error (mm) of ``layer`` at ``nodes`` over the run's frames against ``reference``:
     a callable ``t -> x (3, N)`` (a closed form) or the run directory of a reference run (frame by
     frame). Returns ``position_rms_mm``, ``position_max_mm`` (RMS and max over vertices and
@@ -139,7 +154,7 @@ def run_errors(run_dir: PathLike, layer: str, nodes: np.ndarray,
     return {"position_rms_mm": 1e3 * rms, "position_max_mm": 1e3 * worst, "frames_compared": n}
 
 
-def _follow_through(run_dir: Path, nodes: np.ndarray) -> Optional[float]:
+def _follow_through(run_dir: Path, nodes: np.ndarray) -> float | None:
     """Largest ``|x − x_anim|`` of the flesh ``nodes`` over the frames, m."""
     worst = None
     for _, _, point in frames_of(run_dir, "flesh"):
@@ -148,7 +163,7 @@ def _follow_through(run_dir: Path, nodes: np.ndarray) -> Optional[float]:
     return worst
 
 
-def last_ballistic(run_dir: Path) -> Optional[float]:
+def last_ballistic(run_dir: Path) -> float | None:
     """The flesh's ballistic energy at the run's last frame (J), from its report; None if absent."""
     try:
         energies = read_report(run_dir).get("energies") or []
@@ -158,13 +173,12 @@ def last_ballistic(run_dir: Path) -> Optional[float]:
     return flesh[-1] if flesh else None
 
 
-def run_offset(run_dir: Path, layer: str, nodes: np.ndarray) -> Optional[float]:
+def run_offset(run_dir: Path, layer: str, nodes: np.ndarray) -> float | None:
     """Skin: the largest normal tracking offset of the run (its report); flesh: the largest
     follow-through of ``nodes``. m; None if the run has none."""
     if layer == "skin":
         try:
-            return (read_report(run_dir).get("tracking_error", {}).get("skin", {})
-                    .get("normal_offset_max"))
+            return read_report(run_dir).get("tracking_error", {}).get("skin", {}).get("normal_offset_max")
         except ValueError:
             return None
     return _follow_through(run_dir, nodes)
@@ -189,8 +203,7 @@ def speed_rows(study, result, log) -> list[dict]:
             ref_dir = None
         else:
             integrator, dt = study.reference
-            ref_row = next(r for r in rows if r["integrator"] == integrator
-                           and r["dt_max"] == step_cap(dt))
+            ref_row = next(r for r in rows if r["integrator"] == integrator and r["dt_max"] == step_cap(dt))
             ref_dir = result.out_dir / ref_row["run"]
             reference = ref_dir
         ref_frames = [t for t, _, _ in frames_of(ref_dir, study.layer)] if ref_dir else None
@@ -217,26 +230,34 @@ def speed_rows(study, result, log) -> list[dict]:
             errors = run_errors(run_dir, study.layer, nodes, reference)
             offset = run_offset(run_dir, study.layer, nodes)
             ballistic = last_ballistic(run_dir) if scene.flesh is not None else None
-            out.append({
-                "study": study.name, "case": study.case,
-                **{k: v for k, v in variant.items()},
-                "method": method_label(integrator, dt), "integrator": integrator, "dt_max": step_cap(dt),
-                "reference": is_reference, "status": first["status"],
-                "ran": first.get("frames") == study.frames,
-                "message": first.get("message"), "frames": first.get("frames"),
-                "seconds_median": statistics.median(seconds) if seconds else None,
-                "seconds_all": seconds, "repeats": len(reps),
-                "substeps": first.get("substeps"),
-                **errors,
-                "offset_mm": None if offset is None else 1e3 * offset,
-                "offset_ref_mm": None if ref_offset is None else 1e3 * ref_offset,
-                "ballistic_retained": (ballistic / ref_ballistic
-                                       if ballistic is not None and ref_ballistic else None),
-                "run": first["run"],
-            })
+            out.append(
+                {
+                    "study": study.name,
+                    "case": study.case,
+                    **{k: v for k, v in variant.items()},
+                    "method": method_label(integrator, dt),
+                    "integrator": integrator,
+                    "dt_max": step_cap(dt),
+                    "reference": is_reference,
+                    "status": first["status"],
+                    "ran": first.get("frames") == study.frames,
+                    "message": first.get("message"),
+                    "frames": first.get("frames"),
+                    "seconds_median": statistics.median(seconds) if seconds else None,
+                    "seconds_all": seconds,
+                    "repeats": len(reps),
+                    "substeps": first.get("substeps"),
+                    **errors,
+                    "offset_mm": None if offset is None else 1e3 * offset,
+                    "offset_ref_mm": None if ref_offset is None else 1e3 * ref_offset,
+                    "ballistic_retained": (
+                        ballistic / ref_ballistic if ballistic is not None and ref_ballistic else None
+                    ),
+                    "run": first["run"],
+                }
+            )
         if ref_frames is not None and len(ref_frames) < study.frames:
-            log(f"{study.name} {variant}: the reference has {len(ref_frames)} of "
-                f"{study.frames} frames")
+            log(f"{study.name} {variant}: the reference has {len(ref_frames)} of {study.frames} frames")
     return out
 
 
@@ -253,16 +274,22 @@ def equal_error_speedups(rows: Sequence[Mapping]) -> list[dict]:
         groups.setdefault(key, []).append(r)
     out = []
     for key, group in groups.items():
-        hybrid = [r for r in group if r["integrator"] == "hybrid" and not r["reference"]
-                  and r["dt_max"] == FRAME and r["ran"]]
-        implicit = sorted([r for r in group if r["integrator"] == "implicit" and r["ran"]
-                           and r["position_rms_mm"] and r["seconds_median"]],
-                          key=lambda r: -r["dt_max"])
+        hybrid = [
+            r for r in group if r["integrator"] == "hybrid" and not r["reference"] and r["dt_max"] == FRAME and r["ran"]
+        ]
+        implicit = sorted(
+            [
+                r
+                for r in group
+                if r["integrator"] == "implicit" and r["ran"] and r["position_rms_mm"] and r["seconds_median"]
+            ],
+            key=lambda r: -r["dt_max"],
+        )
         if not hybrid or not implicit or not hybrid[0]["position_rms_mm"]:
             continue
         h = hybrid[0]
         E, T = h["position_rms_mm"], h["seconds_median"]
-        errors = [r["position_rms_mm"] for r in implicit]          # from the largest step down
+        errors = [r["position_rms_mm"] for r in implicit]  # from the largest step down
         times = [r["seconds_median"] for r in implicit]
         finest = implicit[-1]
         # the first step of the ladder whose error is at or below the hybrid's
@@ -277,16 +304,21 @@ def equal_error_speedups(rows: Sequence[Mapping]) -> list[dict]:
             w = (math.log(E) - math.log(errors[i])) / (math.log(errors[i + 1]) - math.log(errors[i]))
             t_equal = float(math.exp((1 - w) * math.log(times[i]) + w * math.log(times[i + 1])))
             bound = "="
-        entry = {"study": key[0], **dict(key[1:]), "hybrid_seconds": T, "hybrid_error_mm": E,
-                 "implicit_seconds_at_equal_error": t_equal, "speedup": t_equal / T,
-                 "bound": bound,
-                 "implicit_finest": finest["method"],
-                 "implicit_finest_error_mm": float(errors[-1]),
-                 "implicit_finest_seconds": float(times[-1])}
+        entry = {
+            "study": key[0],
+            **dict(key[1:]),
+            "hybrid_seconds": T,
+            "hybrid_error_mm": E,
+            "implicit_seconds_at_equal_error": t_equal,
+            "speedup": t_equal / T,
+            "bound": bound,
+            "implicit_finest": finest["method"],
+            "implicit_finest_error_mm": float(errors[-1]),
+            "implicit_finest_seconds": float(times[-1]),
+        }
         ballistic = [r.get("ballistic_retained") for r in (h, finest)]
         if all(b is not None for b in ballistic):
-            entry["hybrid_ballistic_retained"], entry["implicit_finest_ballistic_retained"] = \
-                ballistic
+            entry["hybrid_ballistic_retained"], entry["implicit_finest_ballistic_retained"] = ballistic
         out.append(entry)
     return out
 
@@ -297,8 +329,7 @@ def equal_error_speedups(rows: Sequence[Mapping]) -> list[dict]:
 OUTCOMES = ("stable", "off target", "over-stretched", "inverted", "diverged")
 
 
-def outcome(row: Mapping, layer: str, stretch_bound: float,
-            offset_bound: Optional[float] = None) -> tuple[str, str]:
+def outcome(row: Mapping, layer: str, stretch_bound: float, offset_bound: float | None = None) -> tuple[str, str]:
     """``(outcome, reason)`` of a sweep row (its run's report), worst first:
 
     - ``diverged``: a NaN was recorded, or the run stopped with an error other than a failed
@@ -312,8 +343,7 @@ def outcome(row: Mapping, layer: str, stretch_bound: float,
     message = row.get("message") or ""
     if row.get("nan"):
         return "diverged", "NaN"
-    stopped = row.get("status") == "error" or (row.get("status") == "failed"
-                                               and not message.startswith("check "))
+    stopped = row.get("status") == "error" or (row.get("status") == "failed" and not message.startswith("check "))
     min_j, inverted = row.get(f"min_J.{layer}"), row.get(f"inverted.{layer}")
     if (min_j is not None and min_j <= 0) or (inverted or 0) > 0:
         reason = f"min J {fmt(min_j)}, {inverted or 0} inverted elements"
@@ -340,22 +370,31 @@ def stability_rows(study, result) -> list[dict]:
             if OUTCOMES.index(skin_label) > OUTCOMES.index(label):
                 label, reason = skin_label, "skin: " + skin_reason
         ballistic = last_ballistic(result.out_dir / r["run"]) if study.layer == "flesh" else None
-        cell = {"study": study.name, "case": study.case, "material": r["material"],
-                "speed": r["speed"], "integrator": r["integrator"], "dt_max": r["dt_max"],
-                "method": method_label(r["integrator"], r["dt_max"]),
-                "dt_over_limit": (r["dt_max"] / study.explicit_limit
-                                  if study.explicit_limit else None),
-                "outcome": label, "reason": reason, "status": r["status"],
-                "max_stretch": r.get(f"max_stretch.{study.layer}"),
-                "min_J": r.get(f"min_J.{study.layer}"),
-                "inverted": r.get(f"inverted.{study.layer}"), "nan": bool(r.get("nan")),
-                "offset_mm": (None if r.get("normal_offset_max.skin") is None
-                              else 1e3 * r["normal_offset_max.skin"]),
-                "skin_max_stretch": r.get("max_stretch.skin"),
-                "ballistic_energy": ballistic, "substeps": r.get("substeps"),
-                "dt_min": r.get(f"dt_min.{study.layer}"),
-                "wall_seconds": r.get("wall_seconds"), "frames": r.get("frames"),
-                "run": r["run"]}
+        cell = {
+            "study": study.name,
+            "case": study.case,
+            "material": r["material"],
+            "speed": r["speed"],
+            "integrator": r["integrator"],
+            "dt_max": r["dt_max"],
+            "method": method_label(r["integrator"], r["dt_max"]),
+            "dt_over_limit": (r["dt_max"] / study.explicit_limit if study.explicit_limit else None),
+            "outcome": label,
+            "reason": reason,
+            "status": r["status"],
+            "max_stretch": r.get(f"max_stretch.{study.layer}"),
+            "min_J": r.get(f"min_J.{study.layer}"),
+            "inverted": r.get(f"inverted.{study.layer}"),
+            "nan": bool(r.get("nan")),
+            "offset_mm": (None if r.get("normal_offset_max.skin") is None else 1e3 * r["normal_offset_max.skin"]),
+            "skin_max_stretch": r.get("max_stretch.skin"),
+            "ballistic_energy": ballistic,
+            "substeps": r.get("substeps"),
+            "dt_min": r.get(f"dt_min.{study.layer}"),
+            "wall_seconds": r.get("wall_seconds"),
+            "frames": r.get("frames"),
+            "run": r["run"],
+        }
         out.append(cell)
     return out
 
@@ -365,17 +404,26 @@ def first_failures(study, cells: Sequence[Mapping]) -> list[dict]:
     out = []
     for material in study.materials:
         for integrator, dt in study.methods:
-            mine = sorted([c for c in cells if c["material"] == material
-                           and c["integrator"] == integrator and c["dt_max"] == step_cap(dt)],
-                          key=lambda c: c["speed"])
+            mine = sorted(
+                [
+                    c
+                    for c in cells
+                    if c["material"] == material and c["integrator"] == integrator and c["dt_max"] == step_cap(dt)
+                ],
+                key=lambda c: c["speed"],
+            )
             failed = [c for c in mine if c["outcome"] != "stable"]
-            entry = {"study": study.name, "material": material,
-                     "method": method_label(integrator, dt), "integrator": integrator,
-                     "dt_max": step_cap(dt),
-                     "first_failing_speed": failed[0]["speed"] if failed else None,
-                     "outcome": failed[0]["outcome"] if failed else "stable",
-                     "reason": failed[0]["reason"] if failed else "",
-                     "speeds": [c["speed"] for c in mine]}
+            entry = {
+                "study": study.name,
+                "material": material,
+                "method": method_label(integrator, dt),
+                "integrator": integrator,
+                "dt_max": step_cap(dt),
+                "first_failing_speed": failed[0]["speed"] if failed else None,
+                "outcome": failed[0]["outcome"] if failed else "stable",
+                "reason": failed[0]["reason"] if failed else "",
+                "speeds": [c["speed"] for c in mine],
+            }
             if study.explicit_limit:
                 entry["dt_over_limit"] = step_cap(dt) / study.explicit_limit
             out.append(entry)
@@ -391,16 +439,30 @@ def step_limits(study, cells: Sequence[Mapping]) -> list[dict]:
     for material in study.materials:
         for speed, _ in study.speeds:
             for integrator in sorted({i for i, _ in study.methods}):
-                mine = sorted([c for c in cells if c["material"] == material
-                               and c["speed"] == speed and c["integrator"] == integrator],
-                              key=lambda c: c["dt_max"])
+                mine = sorted(
+                    [
+                        c
+                        for c in cells
+                        if c["material"] == material and c["speed"] == speed and c["integrator"] == integrator
+                    ],
+                    key=lambda c: c["dt_max"],
+                )
                 stable = [c["dt_max"] for c in mine if c["outcome"] == "stable"]
                 failing = [c["dt_max"] for c in mine if c["outcome"] != "stable"]
-                out.append({"study": study.name, "material": material, "speed": speed,
-                            "integrator": integrator,
-                            "largest_stable_dt": max(stable) if stable else None,
-                            "smallest_failing_dt": min(failing) if failing else None,
-                            "predicted_limit": study.explicit_limit,
-                            "failures": {f"{c['dt_max'] / study.explicit_limit:.2f}": c["outcome"]
-                                         for c in mine if c["outcome"] != "stable"}})
+                out.append(
+                    {
+                        "study": study.name,
+                        "material": material,
+                        "speed": speed,
+                        "integrator": integrator,
+                        "largest_stable_dt": max(stable) if stable else None,
+                        "smallest_failing_dt": min(failing) if failing else None,
+                        "predicted_limit": study.explicit_limit,
+                        "failures": {
+                            f"{c['dt_max'] / study.explicit_limit:.2f}": c["outcome"]
+                            for c in mine
+                            if c["outcome"] != "stable"
+                        },
+                    }
+                )
     return out

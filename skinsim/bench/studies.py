@@ -23,9 +23,10 @@ import math
 import shutil
 import sys
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Optional, Sequence
+from typing import Any
 
 from skinsim.cases import case_path
 
@@ -33,11 +34,33 @@ from ..io import write_json
 from ..sweep import client_session, plan, sweep, warm_workers
 from .charts import write_speed, write_stability
 from .machine import machine
-from .metrics import (FRAME, PathLike, equal_error_speedups, explicit_tracking_limit,
-                      first_failures, fmt, speed_rows, stability_rows, step_cap, step_limits)
+from .metrics import (
+    FRAME,
+    PathLike,
+    equal_error_speedups,
+    explicit_tracking_limit,
+    first_failures,
+    fmt,
+    speed_rows,
+    stability_rows,
+    step_cap,
+    step_limits,
+)
 
-__all__ = ["SpeedStudy", "StabilityStudy", "QUICK", "FULL", "SKIN_LIMIT", "speed_accuracy",
-           "stability", "run_bench", "BenchResult", "summary_lines", "speed_points", "stability_points"]
+__all__ = [
+    "SpeedStudy",
+    "StabilityStudy",
+    "QUICK",
+    "FULL",
+    "SKIN_LIMIT",
+    "speed_accuracy",
+    "stability",
+    "run_bench",
+    "BenchResult",
+    "summary_lines",
+    "speed_points",
+    "stability_points",
+]
 
 
 @dataclass(frozen=True)
@@ -86,10 +109,10 @@ class StabilityStudy:
     methods: tuple
     stretch_bound: float
     fixed: Mapping = field(default_factory=dict)
-    skin_stretch_bound: Optional[float] = None
-    offset_bound: Optional[float] = None
-    max_substeps: Optional[int] = None
-    explicit_limit: Optional[float] = None
+    skin_stretch_bound: float | None = None
+    offset_bound: float | None = None
+    max_substeps: int | None = None
+    explicit_limit: float | None = None
     note: str = ""
 
 
@@ -114,46 +137,81 @@ def _limb_frames(speed: float) -> int:
     return int(math.ceil(1.3 * 0.35 / speed * 24.0)) + 2
 
 
-def _skin_stability(speeds: tuple, ratios: Sequence[float]) -> "StabilityStudy":
+def _skin_stability(speeds: tuple, ratios: Sequence[float]) -> StabilityStudy:
     """The skin study: skin_slide's soft sheet at ``speeds``, step caps at ``ratios`` of the
     explicit tracking limit (and a whole frame), hybrid against explicit tracking."""
-    return StabilityStudy("skin_slide", "skin_slide", "skin", speeds, ("biphasic", "corotated"),
-                          _skin_caps(ratios), stretch_bound=1.25,
-                          fixed={"resolution": "coarse", **SKIN_STAB}, max_substeps=1500,
-                          explicit_limit=SKIN_LIMIT,
-                          note="over-stretched: above 1 + εc + w + 0.05 = 1.25; diverged includes "
-                               "more than 1500 substeps in a frame (the step collapsed)")
+    return StabilityStudy(
+        "skin_slide",
+        "skin_slide",
+        "skin",
+        speeds,
+        ("biphasic", "corotated"),
+        _skin_caps(ratios),
+        stretch_bound=1.25,
+        fixed={"resolution": "coarse", **SKIN_STAB},
+        max_substeps=1500,
+        explicit_limit=SKIN_LIMIT,
+        note="over-stretched: above 1 + εc + w + 0.05 = 1.25; diverged includes "
+        "more than 1500 substeps in a frame (the step collapsed)",
+    )
 
 
 #: The flesh study on the jiggling limb (the same in the quick and the full bench).
 _LIMB_STABILITY = StabilityStudy(
-    "jiggle_limb", "jiggle_limb", "flesh", tuple((s, _limb_frames(s)) for s in (1.0, 2.0, 4.0)),
+    "jiggle_limb",
+    "jiggle_limb",
+    "flesh",
+    tuple((s, _limb_frames(s)) for s in (1.0, 2.0, 4.0)),
     ("corotated", "biphasic", "biphasic_snh"),
     (("hybrid", None), ("implicit", FRAME / 16), ("implicit", None)),
-    stretch_bound=2.0, fixed={"resolution": "coarse", "stiffening": 50.0}, max_substeps=5000,
+    stretch_bound=2.0,
+    fixed={"resolution": "coarse", "stiffening": 50.0},
+    max_substeps=5000,
     note="over-stretched: a principal stretch above 2 (the flesh twice its animated length); "
-         "stiff phase 50× the soft one")
+    "stiff phase 50× the soft one",
+)
 
 
 QUICK = {
     "speed": (
-        SpeedStudy("plucked_limb", "skinsim.cases.benchmark.plucked_limb", "flesh", 12,
-                   ({"resolution": "coarse", "material": "biphasic"},),
-                   (("hybrid", None), ("explicit", None)) + _ladder((1, 4, 16, 64)),
-                   note="closed form (linear modes of the mesh)"),
-        SpeedStudy("sliding_plane", "skinsim.cases.benchmark.sliding_plane", "skin", 12,
-                   ({"resolution": "coarse"},),
-                   (("hybrid", None), ("explicit", None), ("explicit", FRAME / 128))
-                   + _ladder((1, 4, 16, 64)),
-                   note="closed form (every vertex a forced oscillator)"),
-        SpeedStudy("jiggle_limb", "jiggle_limb", "flesh", 12,
-                   ({"resolution": "coarse", "material": "biphasic"},),
-                   (("hybrid", None), ("explicit", None)) + _ladder((1, 4, 16, 64)),
-                   reference=("hybrid", 5.0e-5), note="reference: hybrid at dt_max 0.05 ms"),
-        SpeedStudy("skin_slide", "skin_slide", "skin", 12,
-                   ({"resolution": "coarse", "material": "biphasic"},),
-                   (("hybrid", None), ("explicit", None)) + _ladder((1, 4, 16, 64)),
-                   reference=("hybrid", 1.0e-4), note="reference: hybrid at dt_max 0.1 ms"),
+        SpeedStudy(
+            "plucked_limb",
+            "skinsim.cases.benchmark.plucked_limb",
+            "flesh",
+            12,
+            ({"resolution": "coarse", "material": "biphasic"},),
+            (("hybrid", None), ("explicit", None)) + _ladder((1, 4, 16, 64)),
+            note="closed form (linear modes of the mesh)",
+        ),
+        SpeedStudy(
+            "sliding_plane",
+            "skinsim.cases.benchmark.sliding_plane",
+            "skin",
+            12,
+            ({"resolution": "coarse"},),
+            (("hybrid", None), ("explicit", None), ("explicit", FRAME / 128)) + _ladder((1, 4, 16, 64)),
+            note="closed form (every vertex a forced oscillator)",
+        ),
+        SpeedStudy(
+            "jiggle_limb",
+            "jiggle_limb",
+            "flesh",
+            12,
+            ({"resolution": "coarse", "material": "biphasic"},),
+            (("hybrid", None), ("explicit", None)) + _ladder((1, 4, 16, 64)),
+            reference=("hybrid", 5.0e-5),
+            note="reference: hybrid at dt_max 0.05 ms",
+        ),
+        SpeedStudy(
+            "skin_slide",
+            "skin_slide",
+            "skin",
+            12,
+            ({"resolution": "coarse", "material": "biphasic"},),
+            (("hybrid", None), ("explicit", None)) + _ladder((1, 4, 16, 64)),
+            reference=("hybrid", 1.0e-4),
+            note="reference: hybrid at dt_max 0.1 ms",
+        ),
     ),
     "stability": (
         _skin_stability(((1.0, 6), (4.0, 6)), (0.6, 0.9, 1.4, 2.2)),
@@ -163,54 +221,94 @@ QUICK = {
 
 FULL = {
     "speed": (
-        SpeedStudy("plucked_limb", "skinsim.cases.benchmark.plucked_limb", "flesh", 12,
-                   tuple({"resolution": r, "material": m} for r in ("coarse", "default")
-                         for m in ("biphasic", "biphasic_snh")),
-                   (("hybrid", None), ("explicit", None)) + _ladder((1, 4, 16, 64, 256)),
-                   repeats=3, note="closed form (linear modes of the mesh)"),
-        SpeedStudy("sliding_plane", "skinsim.cases.benchmark.sliding_plane", "skin", 12,
-                   tuple({"resolution": r} for r in ("coarse", "default")),
-                   (("hybrid", None), ("explicit", None), ("explicit", FRAME / 128))
-                   + _ladder((1, 4, 16, 64, 256)),
-                   repeats=3, note="closed form (every vertex a forced oscillator)"),
-        SpeedStudy("jiggle_limb", "jiggle_limb", "flesh", 12,
-                   ({"resolution": "coarse", "material": "biphasic"},),
-                   (("hybrid", None), ("explicit", None)) + _ladder((1, 4, 16, 64, 256, 1024)),
-                   reference=("hybrid", 5.0e-5), repeats=3,
-                   note="reference: hybrid at dt_max 0.05 ms; the implicit ladder down to "
-                        "frame/1024 (41 µs) shows both converging to it"),
-        SpeedStudy("skin_slide", "skin_slide", "skin", 12,
-                   ({"resolution": "coarse", "material": "biphasic"},),
-                   (("hybrid", None), ("explicit", None)) + _ladder((1, 4, 16, 64, 256)),
-                   reference=("hybrid", 1.0e-4), repeats=3,
-                   note="reference: hybrid at dt_max 0.1 ms"),
-        SpeedStudy("flagship", "flagship", "skin", 24,
-                   ({"resolution": "coarse", "material": "biphasic"},
-                    {"resolution": "coarse", "material": "biphasic_snh"}),
-                   (("hybrid", None), ("explicit", None)) + _ladder((1, 4, 16, 64, 256)),
-                   reference=("hybrid", 1.0e-4), fixed={"start_time": 1.1},
-                   repeats=3, note="the landing (from 1.1 s, 1 s); reference: hybrid at dt_max "
-                                   "0.1 ms"),
-        SpeedStudy("flagship_default", "flagship", "skin", 24,
-                   ({"resolution": "default", "material": "biphasic"},),
-                   (("hybrid", None),) + _ladder((1, 4, 16, 64, 256)),
-                   reference=("hybrid", 5.0e-5), fixed={"start_time": 1.1},
-                   note="the landing at the default resolution (one repeat); reference: hybrid "
-                        "at dt_max 0.05 ms (its own step is ~0.2 ms here)"),
+        SpeedStudy(
+            "plucked_limb",
+            "skinsim.cases.benchmark.plucked_limb",
+            "flesh",
+            12,
+            tuple(
+                {"resolution": r, "material": m} for r in ("coarse", "default") for m in ("biphasic", "biphasic_snh")
+            ),
+            (("hybrid", None), ("explicit", None)) + _ladder((1, 4, 16, 64, 256)),
+            repeats=3,
+            note="closed form (linear modes of the mesh)",
+        ),
+        SpeedStudy(
+            "sliding_plane",
+            "skinsim.cases.benchmark.sliding_plane",
+            "skin",
+            12,
+            tuple({"resolution": r} for r in ("coarse", "default")),
+            (("hybrid", None), ("explicit", None), ("explicit", FRAME / 128)) + _ladder((1, 4, 16, 64, 256)),
+            repeats=3,
+            note="closed form (every vertex a forced oscillator)",
+        ),
+        SpeedStudy(
+            "jiggle_limb",
+            "jiggle_limb",
+            "flesh",
+            12,
+            ({"resolution": "coarse", "material": "biphasic"},),
+            (("hybrid", None), ("explicit", None)) + _ladder((1, 4, 16, 64, 256, 1024)),
+            reference=("hybrid", 5.0e-5),
+            repeats=3,
+            note="reference: hybrid at dt_max 0.05 ms; the implicit ladder down to "
+            "frame/1024 (41 µs) shows both converging to it",
+        ),
+        SpeedStudy(
+            "skin_slide",
+            "skin_slide",
+            "skin",
+            12,
+            ({"resolution": "coarse", "material": "biphasic"},),
+            (("hybrid", None), ("explicit", None)) + _ladder((1, 4, 16, 64, 256)),
+            reference=("hybrid", 1.0e-4),
+            repeats=3,
+            note="reference: hybrid at dt_max 0.1 ms",
+        ),
+        SpeedStudy(
+            "flagship",
+            "flagship",
+            "skin",
+            24,
+            ({"resolution": "coarse", "material": "biphasic"}, {"resolution": "coarse", "material": "biphasic_snh"}),
+            (("hybrid", None), ("explicit", None)) + _ladder((1, 4, 16, 64, 256)),
+            reference=("hybrid", 1.0e-4),
+            fixed={"start_time": 1.1},
+            repeats=3,
+            note="the landing (from 1.1 s, 1 s); reference: hybrid at dt_max 0.1 ms",
+        ),
+        SpeedStudy(
+            "flagship_default",
+            "flagship",
+            "skin",
+            24,
+            ({"resolution": "default", "material": "biphasic"},),
+            (("hybrid", None),) + _ladder((1, 4, 16, 64, 256)),
+            reference=("hybrid", 5.0e-5),
+            fixed={"start_time": 1.1},
+            note="the landing at the default resolution (one repeat); reference: hybrid "
+            "at dt_max 0.05 ms (its own step is ~0.2 ms here)",
+        ),
     ),
     "stability": (
         _skin_stability(((1.0, 6), (2.0, 6), (4.0, 6)), (0.5, 0.7, 0.9, 1.1, 1.4, 2.2)),
         _LIMB_STABILITY,
-        StabilityStudy("flagship", "flagship", "flesh",
-                       ((1.0, 66), (2.0, 33), (4.0, 17)),
-                       ("corotated", "biphasic", "biphasic_snh"),
-                       (("hybrid", None), ("explicit", None), ("implicit", FRAME / 4),
-                        ("implicit", None)),
-                       stretch_bound=2.0, skin_stretch_bound=1.5,
-                       fixed={"resolution": "coarse"}, max_substeps=5000,
-                       note="over-stretched: a flesh principal stretch above 2, or a skin one "
-                            "above 1 + εc + w + 0.3 = 1.5 (the case's own check); the whole "
-                            "motion at each speed"),
+        StabilityStudy(
+            "flagship",
+            "flagship",
+            "flesh",
+            ((1.0, 66), (2.0, 33), (4.0, 17)),
+            ("corotated", "biphasic", "biphasic_snh"),
+            (("hybrid", None), ("explicit", None), ("implicit", FRAME / 4), ("implicit", None)),
+            stretch_bound=2.0,
+            skin_stretch_bound=1.5,
+            fixed={"resolution": "coarse"},
+            max_substeps=5000,
+            note="over-stretched: a flesh principal stretch above 2, or a skin one "
+            "above 1 + εc + w + 0.3 = 1.5 (the case's own check); the whole "
+            "motion at each speed",
+        ),
     ),
 }
 
@@ -225,8 +323,7 @@ def speed_points(study: SpeedStudy) -> list[dict]:
     for variant in study.variants:
         for integrator, dt in study.methods:
             for r in range(study.repeats):
-                points.append({**variant, "integrator": integrator, "dt_max": step_cap(dt),
-                               "repeat": r})
+                points.append({**variant, "integrator": integrator, "dt_max": step_cap(dt), "repeat": r})
         if study.reference != "exact":
             integrator, dt = study.reference
             points.append({**variant, "integrator": integrator, "dt_max": step_cap(dt), "repeat": 0})
@@ -235,10 +332,12 @@ def speed_points(study: SpeedStudy) -> list[dict]:
 
 def stability_points(study: StabilityStudy) -> list[dict]:
     """The sweep points of a stability study: speed × material × method."""
-    return [{"speed": speed, "frames": frames, "material": material, "integrator": integrator,
-             "dt_max": step_cap(dt)}
-            for speed, frames in study.speeds for material in study.materials
-            for integrator, dt in study.methods]
+    return [
+        {"speed": speed, "frames": frames, "material": material, "integrator": integrator, "dt_max": step_cap(dt)}
+        for speed, frames in study.speeds
+        for material in study.materials
+        for integrator, dt in study.methods
+    ]
 
 
 def _sweep_all(jobs: Mapping[str, Mapping[str, Any]], client, log) -> dict:
@@ -248,9 +347,13 @@ def _sweep_all(jobs: Mapping[str, Mapping[str, Any]], client, log) -> dict:
     from concurrent.futures import ThreadPoolExecutor
 
     jobs = {label: {**kw, "case": case_path(kw["case"]), "name": kw["case"]} for label, kw in jobs.items()}
-    specs = [spec for kw in jobs.values()
-             for _, spec in plan(kw["case"], kw["points"], kw.get("fixed"), None,
-                                 kw.get("frames"), kw.get("max_substeps"), name=kw["name"])]
+    specs = [
+        spec
+        for kw in jobs.values()
+        for _, spec in plan(
+            kw["case"], kw["points"], kw.get("fixed"), None, kw.get("frames"), kw.get("max_substeps"), name=kw["name"]
+        )
+    ]
     log(f"warming up the workers ({len(specs)} runs planned)")
     warm_workers(client, specs)
 
@@ -258,23 +361,28 @@ def _sweep_all(jobs: Mapping[str, Mapping[str, Any]], client, log) -> dict:
         def progress(row, done, total):
             skipped = " (done before)" if row.get("skipped") else ""
             log(f"{label} [{done}/{total}] {row['run']}: {row['status']}{skipped}")
+
         return progress
 
     with ThreadPoolExecutor(max(1, len(jobs))) as pool:
-        futures = {label: pool.submit(sweep, client=client, skip_failed=True,
-                                      progress=progress_for(label), **kw)
-                   for label, kw in jobs.items()}
+        futures = {
+            label: pool.submit(sweep, client=client, skip_failed=True, progress=progress_for(label), **kw)
+            for label, kw in jobs.items()
+        }
         return {label: future.result() for label, future in futures.items()}
 
 
-def speed_accuracy(studies: Sequence[SpeedStudy], out: PathLike, client, log=print,
-                   results: Optional[dict] = None) -> dict:
+def speed_accuracy(
+    studies: Sequence[SpeedStudy], out: PathLike, client, log=print, results: dict | None = None
+) -> dict:
     """Run the speed-vs-accuracy ``studies`` (sweeps in ``out/<name>``) and write
     ``speed_accuracy.json``, ``speed_accuracy.md`` and ``speed_accuracy.png`` to ``out``."""
     out = Path(out)
     if results is None:
-        jobs = {s.name: dict(case=s.case, points=speed_points(s), fixed=dict(s.fixed),
-                             frames=s.frames, out=out / s.name) for s in studies}
+        jobs = {
+            s.name: dict(case=s.case, points=speed_points(s), fixed=dict(s.fixed), frames=s.frames, out=out / s.name)
+            for s in studies
+        }
         results = _sweep_all(jobs, client, log)
     rows = []
     for s in studies:
@@ -282,14 +390,21 @@ def speed_accuracy(studies: Sequence[SpeedStudy], out: PathLike, client, log=pri
     return write_speed(studies, rows, equal_error_speedups(rows), out)
 
 
-def stability(studies: Sequence[StabilityStudy], out: PathLike, client, log=print,
-              results: Optional[dict] = None) -> dict:
+def stability(studies: Sequence[StabilityStudy], out: PathLike, client, log=print, results: dict | None = None) -> dict:
     """Run the stability ``studies`` (sweeps in ``out/<name>``) and write ``stability.json``,
     ``stability.md`` and ``stability.png`` to ``out``."""
     out = Path(out)
     if results is None:
-        jobs = {s.name: dict(case=s.case, points=stability_points(s), fixed=dict(s.fixed),
-                             max_substeps=s.max_substeps, out=out / s.name) for s in studies}
+        jobs = {
+            s.name: dict(
+                case=s.case,
+                points=stability_points(s),
+                fixed=dict(s.fixed),
+                max_substeps=s.max_substeps,
+                out=out / s.name,
+            )
+            for s in studies
+        }
         results = _sweep_all(jobs, client, log)
     cells, failures, limits = [], [], []
     for s in studies:
@@ -310,20 +425,28 @@ class BenchResult:
     ``only``), and its wall time (s)."""
 
     out_dir: Path
-    speed: Optional[dict]
-    stability: Optional[dict]
+    speed: dict | None
+    stability: dict | None
     seconds: float
 
     @property
     def ok(self) -> bool:
-        return (self.speed is None or bool(self.speed["rows"])) and \
-            (self.stability is None or bool(self.stability["cells"]))
+        return (self.speed is None or bool(self.speed["rows"])) and (
+            self.stability is None or bool(self.stability["cells"])
+        )
 
 
-def run_bench(quick: bool = False, out: Optional[PathLike] = None, only: Optional[str] = None,
-              scheduler: Optional[str] = None, workers: Optional[int] = None,
-              docs: Optional[PathLike] = None, client=None, config: Optional[Mapping] = None,
-              log: Callable[[str], None] = None) -> BenchResult:
+def run_bench(
+    quick: bool = False,
+    out: PathLike | None = None,
+    only: str | None = None,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    docs: PathLike | None = None,
+    client=None,
+    config: Mapping | None = None,
+    log: Callable[[str], None] = None,
+) -> BenchResult:
     """``skinsim bench``: the speed-vs-accuracy study and the stability study (``only`` one of
     them) in ``out/speed`` and ``out/stability``, ``out/bench.json`` (machine, command, timings)
     and, with ``docs``, the charts copied there (``speed_accuracy.png``, ``stability.png``)."""
@@ -332,37 +455,65 @@ def run_bench(quick: bool = False, out: Optional[PathLike] = None, only: Optiona
     out = Path(out) if out is not None else Path("runs") / ("bench-quick" if quick else "bench")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    info = {"machine_start": machine(), "quick": quick, "command": list(sys.argv),
-            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    info = {
+        "machine_start": machine(),
+        "quick": quick,
+        "command": list(sys.argv),
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
     with client_session(client, scheduler, workers) as client:
         info["workers"] = len(client.scheduler_info(n_workers=-1)["workers"])
         jobs = {}
         if only in (None, "speed"):
             for s in config["speed"]:
-                jobs[f"speed/{s.name}"] = dict(case=s.case, points=speed_points(s),
-                                               fixed=dict(s.fixed), frames=s.frames,
-                                               out=out / "speed" / s.name)
+                jobs[f"speed/{s.name}"] = dict(
+                    case=s.case,
+                    points=speed_points(s),
+                    fixed=dict(s.fixed),
+                    frames=s.frames,
+                    out=out / "speed" / s.name,
+                )
         if only in (None, "stability"):
             for s in config["stability"]:
-                jobs[f"stability/{s.name}"] = dict(case=s.case, points=stability_points(s),
-                                                   fixed=dict(s.fixed),
-                                                   max_substeps=s.max_substeps,
-                                                   out=out / "stability" / s.name)
+                jobs[f"stability/{s.name}"] = dict(
+                    case=s.case,
+                    points=stability_points(s),
+                    fixed=dict(s.fixed),
+                    max_substeps=s.max_substeps,
+                    out=out / "stability" / s.name,
+                )
         results = _sweep_all(jobs, client, log)
         speed = stab = None
         if only in (None, "speed"):
-            speed = speed_accuracy(config["speed"], out / "speed", client, log,
-                                   {s.name: results[f"speed/{s.name}"] for s in config["speed"]})
+            speed = speed_accuracy(
+                config["speed"],
+                out / "speed",
+                client,
+                log,
+                {s.name: results[f"speed/{s.name}"] for s in config["speed"]},
+            )
         if only in (None, "stability"):
-            stab = stability(config["stability"], out / "stability", client, log,
-                             {s.name: results[f"stability/{s.name}"]
-                              for s in config["stability"]})
+            stab = stability(
+                config["stability"],
+                out / "stability",
+                client,
+                log,
+                {s.name: results[f"stability/{s.name}"] for s in config["stability"]},
+            )
     seconds = time.perf_counter() - t0
-    info.update(seconds=seconds, machine_end=machine(),
-                finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                sweeps={label: {"seconds": r.seconds, "runs": len(r.rows),
-                                "skipped": sum(bool(row.get("skipped")) for row in r.rows)}
-                        for label, r in results.items()})
+    info.update(
+        seconds=seconds,
+        machine_end=machine(),
+        finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        sweeps={
+            label: {
+                "seconds": r.seconds,
+                "runs": len(r.rows),
+                "skipped": sum(bool(row.get("skipped")) for row in r.rows),
+            }
+            for label, r in results.items()
+        },
+    )
     write_json(out / "bench.json", info)
     if docs is not None:
         docs = Path(docs)
@@ -385,20 +536,22 @@ def summary_lines(result: BenchResult) -> list[str]:
     if result.speed is not None:
         for e in result.speed["speedups"]:
             variant = "/".join(str(e[k]) for k in ("resolution", "material") if k in e)
-            lines.append(f"speed: {e['study']} ({variant}): hybrid {e['hybrid_seconds']:.3g} s at "
-                         f"{e['hybrid_error_mm']:.3g} mm; implicit at that error "
-                         f"{e['bound']} {e['implicit_seconds_at_equal_error']:.3g} s: speed-up "
-                         f"{e['bound']} {e['speedup']:.3g}")
+            lines.append(
+                f"speed: {e['study']} ({variant}): hybrid {e['hybrid_seconds']:.3g} s at "
+                f"{e['hybrid_error_mm']:.3g} mm; implicit at that error "
+                f"{e['bound']} {e['implicit_seconds_at_equal_error']:.3g} s: speed-up "
+                f"{e['bound']} {e['speedup']:.3g}"
+            )
     if result.stability is not None:
         for e in result.stability["first_failures"]:
-            first = "none" if e["first_failing_speed"] is None else \
-                f"{e['first_failing_speed']:g}x ({e['outcome']})"
+            first = "none" if e["first_failing_speed"] is None else f"{e['first_failing_speed']:g}x ({e['outcome']})"
             speeds = ",".join(f"{v:g}" for v in e["speeds"])
-            lines.append(f"stability: {e['study']} {e['material']} {e['method']}: first failure "
-                         f"at {first} of {speeds}")
+            lines.append(f"stability: {e['study']} {e['material']} {e['method']}: first failure at {first} of {speeds}")
         for e in result.stability["step_limits"]:
-            lines.append(f"step caps: {e['study']} {e['material']} {e['speed']:g}x "
-                         f"{e['integrator']}: stable up to {fmt(e['largest_stable_dt'])} s, "
-                         f"fails from {fmt(e['smallest_failing_dt'])} s "
-                         f"(predicted {e['predicted_limit']:.3g} s)")
+            lines.append(
+                f"step caps: {e['study']} {e['material']} {e['speed']:g}x "
+                f"{e['integrator']}: stable up to {fmt(e['largest_stable_dt'])} s, "
+                f"fails from {fmt(e['smallest_failing_dt'])} s "
+                f"(predicted {e['predicted_limit']:.3g} s)"
+            )
     return lines

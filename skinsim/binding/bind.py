@@ -54,8 +54,8 @@ class Binding:
         self.bary = np.asarray(self.bary, dtype=float)
         if self.triangle.ndim != 1 or self.bary.shape != (3, self.triangle.shape[0]):
             raise ValueError(
-                f"Binding: triangle must be (n,) and bary (3, n); got {self.triangle.shape} and "
-                f"{self.bary.shape}")
+                f"Binding: triangle must be (n,) and bary (3, n); got {self.triangle.shape} and {self.bary.shape}"
+            )
 
     def __len__(self):
         return self.triangle.shape[0]
@@ -65,7 +65,7 @@ class Binding:
 
     def _interpolate(self, values, triangles):
         # np.take along the last axis is several times faster than fancy indexing on axis 1
-        corners = np.take(np.asarray(triangles), self.triangle, axis=1)   # (3 corners, n)
+        corners = np.take(np.asarray(triangles), self.triangle, axis=1)  # (3 corners, n)
         values = np.asarray(values)
         out = np.take(values, corners[0], axis=-1) * self.bary[0]
         out += np.take(values, corners[1], axis=-1) * self.bary[1]
@@ -83,7 +83,6 @@ class Binding:
         including any sliding of the binding itself, which is what a kinematic target velocity needs.
         """
         return self._interpolate(surface_velocities, triangles)
-
 
 
 def bind_global(q, surf_points, triangles, max_distance=None, candidates=8, on_missing="raise"):
@@ -126,7 +125,7 @@ def bind_global(q, surf_points, triangles, max_distance=None, candidates=8, on_m
         raise ValueError(f"bind_global: triangles must be (3, T) with T > 0, got {triangles.shape}")
     n = q.shape[1]
     T = triangles.shape[1]
-    corners = surf_points[:, triangles]                          # (3, 3 corners, T)
+    corners = surf_points[:, triangles]  # (3, 3 corners, T)
     centroids = corners.mean(axis=1)
     radius = np.sqrt(np.max(np.sum((corners - centroids[:, None, :]) ** 2, axis=0)))
     tree = cKDTree(centroids.T)
@@ -171,15 +170,15 @@ def bind_global(q, surf_points, triangles, max_distance=None, candidates=8, on_m
         # group rows by a power-of-two k >= their ball count: one padded k-NN query per group
         bucket = np.ceil(np.log2(np.maximum(counts, 1))).astype(np.int64)
         for e in np.unique(bucket):
-            kk = int(min(2 ** e, T))
+            kk = int(min(2**e, T))
             if kk <= k:
-                continue        # these balls hold no more centroids than phase 1 tested
+                continue  # these balls hold no more centroids than phase 1 tested
             group = todo[bucket == e]
-            per_batch = max(1, _PAIRS_PER_BATCH // kk)    # bounds the memory of far-away points
+            per_batch = max(1, _PAIRS_PER_BATCH // kk)  # bounds the memory of far-away points
             for lo in range(0, group.size, per_batch):
-                rows = group[lo:lo + per_batch]
+                rows = group[lo : lo + per_batch]
                 dj, cj = tree.query(q[:, rows].T, k=kk)
-                dj = dj.reshape(rows.size, kk)[:, k:]       # the first k were tested in phase 1
+                dj = dj.reshape(rows.size, kk)[:, k:]  # the first k were tested in phase 1
                 cj = cj.reshape(rows.size, kk)[:, k:]
                 valid = dj <= reach[rows, None]
                 test(np.repeat(rows, valid.sum(axis=1)), cj[valid])
@@ -192,7 +191,9 @@ def bind_global(q, surf_points, triangles, max_distance=None, candidates=8, on_m
             shown = ", ".join(str(i) for i in missing[:20]) + (" ..." if missing.size > 20 else "")
             raise BindingError(
                 f"bind_global: {missing.size} vertices have no target triangle within max_distance="
-                f"{max_distance}: vertex ids {shown}", missing)
+                f"{max_distance}: vertex ids {shown}",
+                missing,
+            )
         best_tri[missing] = -1
         best_bary[:, missing] = np.nan
     binding = Binding(best_tri, best_bary)
@@ -252,49 +253,58 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods, keep_within=
     q = np.asarray(q, dtype=float)
     tri = binding.triangle
     if np.any(tri < 0):
-        raise BindingError("rebind_local: the binding has unbound vertices (triangle -1)",
-                           np.flatnonzero(tri < 0))
+        raise BindingError("rebind_local: the binding has unbound vertices (triangle -1)", np.flatnonzero(tri < 0))
     start = indptr[tri]
     sizes = indptr[tri + 1] - start
     if np.any(sizes <= 0):
-        raise ValueError("rebind_local: a neighbourhood must contain its own triangle; empty for "
-                         f"triangles {np.unique(tri[sizes <= 0])[:20].tolist()}")
+        raise ValueError(
+            "rebind_local: a neighbourhood must contain its own triangle; empty for "
+            f"triangles {np.unique(tri[sizes <= 0])[:20].tolist()}"
+        )
     n = tri.shape[0]
     if n == 0:
         return binding.copy()
     surf_points = np.asarray(surf_points, dtype=float)
     triangles = np.asarray(triangles)
     # the per-triangle part of the test once per triangle, then gathered per pair
-    a0, b0, c0 = (surf_points[:, triangles[0]], surf_points[:, triangles[1]],
-                  surf_points[:, triangles[2]])
+    a0, b0, c0 = (surf_points[:, triangles[0]], surf_points[:, triangles[1]], surf_points[:, triangles[2]])
     ab, ac, abab, abac, acac, degenerate = _triangle_frames(a0, b0, c0)
     centroid = (a0 + b0 + c0) / 3.0
-    radius = np.sqrt(np.maximum(np.maximum(_dot(a0 - centroid, a0 - centroid),
-                                           _dot(b0 - centroid, b0 - centroid)),
-                                _dot(c0 - centroid, c0 - centroid)))
+    radius = np.sqrt(
+        np.maximum(
+            np.maximum(_dot(a0 - centroid, a0 - centroid), _dot(b0 - centroid, b0 - centroid)),
+            _dot(c0 - centroid, c0 - centroid),
+        )
+    )
 
     if keep_within is not None:
         keep_within = np.ascontiguousarray(keep_within, dtype=float)
         if keep_within.shape != (triangles.shape[1],):
-            raise ValueError(f"rebind_local: keep_within must be ({triangles.shape[1]},), got "
-                             f"{keep_within.shape}")
+            raise ValueError(f"rebind_local: keep_within must be ({triangles.shape[1]},), got {keep_within.shape}")
     if _rebind_jit is not None and backend != "numpy":
         packed = np.empty((triangles.shape[1], _PACK_WIDTH))
-        packed[:, _PACK_CENTROID:_PACK_CENTROID + 3] = centroid.T
+        packed[:, _PACK_CENTROID : _PACK_CENTROID + 3] = centroid.T
         packed[:, _PACK_RADIUS] = radius
-        packed[:, _PACK_A:_PACK_A + 3] = a0.T
-        packed[:, _PACK_AB:_PACK_AB + 3] = ab.T
-        packed[:, _PACK_AC:_PACK_AC + 3] = ac.T
+        packed[:, _PACK_A : _PACK_A + 3] = a0.T
+        packed[:, _PACK_AB : _PACK_AB + 3] = ab.T
+        packed[:, _PACK_AC : _PACK_AC + 3] = ac.T
         packed[:, _PACK_GRAM] = abab
         packed[:, _PACK_GRAM + 1] = abac
         packed[:, _PACK_GRAM + 2] = acac
         packed[:, _PACK_DEGENERATE] = degenerate
         best_tri = np.empty(n, dtype=np.int64)
         bary = np.empty((3, n))
-        _rebind_jit(np.ascontiguousarray(q), np.ascontiguousarray(tri, dtype=np.int64),
-                    np.ascontiguousarray(indptr, dtype=np.int64), np.ascontiguousarray(indices, dtype=np.int64),
-                    packed, np.ascontiguousarray(binding.bary),
-                    np.empty(0) if keep_within is None else keep_within, best_tri, bary)
+        _rebind_jit(
+            np.ascontiguousarray(q),
+            np.ascontiguousarray(tri, dtype=np.int64),
+            np.ascontiguousarray(indptr, dtype=np.int64),
+            np.ascontiguousarray(indices, dtype=np.int64),
+            packed,
+            np.ascontiguousarray(binding.bary),
+            np.empty(0) if keep_within is None else keep_within,
+            best_tri,
+            bary,
+        )
         return Binding(best_tri, bary)
     frames = (a0, ab, ac, abab, abac, acac, degenerate, centroid, radius)
     best_tri = tri.astype(np.int64, copy=True)
@@ -313,9 +323,10 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods, keep_within=
         search = np.flatnonzero(~(tangential2 <= limit * limit))
     # Blocks of points keep the flat pair arrays in cache (the work is the same for any block size).
     for lo in range(0, search.size, _REBIND_BLOCK):
-        rows = search[lo:lo + _REBIND_BLOCK]
-        best_tri[rows], v, w = _rebind_block(np.take(q, rows, axis=1), tri[rows], start[rows], sizes[rows],
-                                             indices, frames)
+        rows = search[lo : lo + _REBIND_BLOCK]
+        best_tri[rows], v, w = _rebind_block(
+            np.take(q, rows, axis=1), tri[rows], start[rows], sizes[rows], indices, frames
+        )
         bary[0, rows] = 1.0 - v - w
         bary[1, rows] = v
         bary[2, rows] = w
@@ -327,12 +338,19 @@ def _rebind_block(q, tri, start, sizes, indices, frames):
     a0, ab, ac, abab, abac, acac, degenerate, centroid, radius = frames
     n = tri.shape[0]
 
-    def take(values, index):      # np.take is several times faster than fancy indexing on axis 1
+    def take(values, index):  # np.take is several times faster than fancy indexing on axis 1
         return np.take(values, index, axis=-1)
 
     # The current triangle is the incumbent: exact distance first.
-    v, w, d2 = _closest_core(q - take(a0, tri), take(ab, tri), take(ac, tri), take(abab, tri),
-                             take(abac, tri), take(acac, tri), take(degenerate, tri))
+    v, w, d2 = _closest_core(
+        q - take(a0, tri),
+        take(ab, tri),
+        take(ac, tri),
+        take(abab, tri),
+        take(abac, tri),
+        take(acac, tri),
+        take(degenerate, tri),
+    )
     best_tri = tri.copy()
 
     # All (point, ring triangle) pairs, flat: pair j belongs to point rows[j].
@@ -350,13 +368,19 @@ def _rebind_block(q, tri, start, sizes, indices, frames):
     keep = np.flatnonzero(dc2 <= reach * reach)
     rows, cand = take(rows, keep), take(cand, keep)
 
-    cv, cw, cd2 = _closest_core(take(q, rows) - take(a0, cand), take(ab, cand), take(ac, cand),
-                                take(abab, cand), take(abac, cand), take(acac, cand),
-                                take(degenerate, cand))
+    cv, cw, cd2 = _closest_core(
+        take(q, rows) - take(a0, cand),
+        take(ab, cand),
+        take(ac, cand),
+        take(abab, cand),
+        take(abac, cand),
+        take(acac, cand),
+        take(degenerate, cand),
+    )
     starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
     seg_min = np.minimum.reduceat(cd2, starts)
     hit = np.flatnonzero(cd2 <= np.repeat(seg_min, np.diff(np.r_[starts, rows.size])))
-    first = hit[np.r_[True, rows[hit[1:]] != rows[hit[:-1]]]]    # first minimiser of each point
+    first = hit[np.r_[True, rows[hit[1:]] != rows[hit[:-1]]]]  # first minimiser of each point
     r = rows[first]
     # strictly better only: on a tie the binding stays where it is
     better = cd2[first] < d2[r]
@@ -433,8 +457,7 @@ if njit is not None:
             t, e = _segment_jit(p0, p1, p2, b0, b1, b2, c0, c1, c2)
             if e < best:
                 bv, bw, best = 1.0 - t, t, e
-            face_ok = (math.isfinite(dist2) and v >= -1e-12 and w >= -1e-12 and v + w <= 1.0 + 1e-12
-                       and dist2 < best)
+            face_ok = math.isfinite(dist2) and v >= -1e-12 and w >= -1e-12 and v + w <= 1.0 + 1e-12 and dist2 < best
             if not face_ok:
                 v, w, dist2 = bv, bw, best
         return v, w, dist2

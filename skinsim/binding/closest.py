@@ -38,7 +38,7 @@ def _triangle_frames(a, b, c):
     abac = _dot(ab, ac)
     acac = _dot(ac, ac)
     bc2 = abab - 2.0 * abac + acac
-    area2 = abab * acac - abac * abac                           # |ab x ac|^2
+    area2 = abab * acac - abac * abac  # |ab x ac|^2
     longest2 = np.maximum(np.maximum(abab, acac), bc2)
     degenerate = ~(area2 > _DEGENERATE_AREA2 * longest2 * longest2)
     return ab, ac, abab, abac, acac, degenerate
@@ -52,10 +52,10 @@ def _closest_core(ap, ab, ac, abab, abac, acac, degenerate):
     """
     d1 = _dot(ab, ap)
     d2 = _dot(ac, ap)
-    d3 = d1 - abab          # ab.(q - b)
-    d4 = d2 - abac          # ac.(q - b)
-    d5 = d1 - abac          # ab.(q - c)
-    d6 = d2 - acac          # ac.(q - c)
+    d3 = d1 - abab  # ab.(q - b)
+    d4 = d2 - abac  # ac.(q - b)
+    d5 = d1 - abac  # ab.(q - c)
+    d6 = d2 - acac  # ac.(q - c)
     vc = d1 * d4 - d3 * d2
     vb = d5 * d2 - d1 * d6
     va = d3 * d6 - d5 * d4
@@ -102,19 +102,24 @@ def _closest_core(ap, ab, ac, abab, abac, acac, degenerate):
         idx = np.flatnonzero(bad)
         api, abi, aci = ap[:, idx], ab[:, idx], ac[:, idx]
         zero = np.zeros_like(api)
-        t, best_d2 = _closest_on_segments(api, zero, abi)       # edge ab
+        t, best_d2 = _closest_on_segments(api, zero, abi)  # edge ab
         best_v, best_w = t, np.zeros_like(t)
-        t, d2s = _closest_on_segments(api, zero, aci)           # edge ac
+        t, d2s = _closest_on_segments(api, zero, aci)  # edge ac
         better = d2s < best_d2
-        best_v, best_w, best_d2 = (np.where(better, 0.0, best_v), np.where(better, t, best_w),
-                                   np.where(better, d2s, best_d2))
-        t, d2s = _closest_on_segments(api, abi, aci)            # edge bc
+        best_v, best_w, best_d2 = (
+            np.where(better, 0.0, best_v),
+            np.where(better, t, best_w),
+            np.where(better, d2s, best_d2),
+        )
+        t, d2s = _closest_on_segments(api, abi, aci)  # edge bc
         better = d2s < best_d2
-        best_v, best_w, best_d2 = (np.where(better, 1.0 - t, best_v), np.where(better, t, best_w),
-                                   np.where(better, d2s, best_d2))
+        best_v, best_w, best_d2 = (
+            np.where(better, 1.0 - t, best_v),
+            np.where(better, t, best_w),
+            np.where(better, d2s, best_d2),
+        )
         vi, wi, di = v[idx], w[idx], dist2[idx]
-        face_ok = (np.isfinite(di) & (vi >= -1e-12) & (wi >= -1e-12) & (vi + wi <= 1.0 + 1e-12)
-                   & (di < best_d2))
+        face_ok = np.isfinite(di) & (vi >= -1e-12) & (wi >= -1e-12) & (vi + wi <= 1.0 + 1e-12) & (di < best_d2)
         take = idx[~face_ok]
         v[take] = best_v[~face_ok]
         w[take] = best_w[~face_ok]
@@ -146,8 +151,7 @@ def closest_point_on_triangles(q, a, b, c):
     """
     q = np.asarray(q, dtype=float)
     a = np.asarray(a, dtype=float)
-    ab, ac, abab, abac, acac, degenerate = _triangle_frames(a, np.asarray(b, dtype=float),
-                                                          np.asarray(c, dtype=float))
+    ab, ac, abab, abac, acac, degenerate = _triangle_frames(a, np.asarray(b, dtype=float), np.asarray(c, dtype=float))
     v, w, dist2 = _closest_core(q - a, ab, ac, abab, abac, acac, degenerate)
     bary = np.stack([1.0 - v - w, v, w])
     cp = a + v * ab + w * ac

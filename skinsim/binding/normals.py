@@ -15,7 +15,7 @@ def vertex_normals(surf_points, triangles):
     surf_points = np.asarray(surf_points, dtype=float)
     triangles = np.asarray(triangles)
     a, b, c = surf_points[:, triangles[0]], surf_points[:, triangles[1]], surf_points[:, triangles[2]]
-    face = np.cross(b - a, c - a, axis=0)                      # |face| = 2 area
+    face = np.cross(b - a, c - a, axis=0)  # |face| = 2 area
     N = surf_points.shape[1]
     normals = np.empty((3, N))
     idx = triangles.ravel()
@@ -53,8 +53,7 @@ def phong_normals(surf_points, triangles, binding, vertex_normals=None):
     weak = length <= 1e-12
     if np.any(weak):
         idx = np.flatnonzero(weak)
-        a, b, c = _corners(np.asarray(surf_points, dtype=float), np.asarray(triangles),
-                           binding.triangle[idx])
+        a, b, c = _corners(np.asarray(surf_points, dtype=float), np.asarray(triangles), binding.triangle[idx])
         face = np.cross(b - a, c - a, axis=0)
         nrm[:, idx] = face
         length[idx] = np.sqrt(_dot(face, face))

@@ -41,8 +41,9 @@ class StepInfo:
     linear_failures: int = 0
 
 
-def finish(model: Layer, state_in: State, state_out: State, control: Control, dt: float,
-           x_new: np.ndarray, v_new: np.ndarray) -> None:
+def finish(
+    model: Layer, state_in: State, state_out: State, control: Control, dt: float, x_new: np.ndarray, v_new: np.ndarray
+) -> None:
     """Attachments, rest retargeting and rebinding, then write the substep into ``state_out``.
 
     Attachments: the model's fixed nodes onto their prescribed positions (the flesh's kinematic nodes

@@ -14,8 +14,15 @@ from ..state import Control, State
 from ._common import StepInfo, finish
 
 
-def step(model: Layer, state_in: State, state_out: State, control: Control, dt: float, damping_matrix=None,
-         elastic_force: np.ndarray | None = None) -> StepInfo:
+def step(
+    model: Layer,
+    state_in: State,
+    state_out: State,
+    control: Control,
+    dt: float,
+    damping_matrix=None,
+    elastic_force: np.ndarray | None = None,
+) -> StepInfo:
     """Advance ``state_in`` by ``dt`` into ``state_out`` with every force explicit (arguments as hybrid.step)."""
     x, v = state_in.x, state_in.v
     v_ref = model.reference_velocity(state_in, control)

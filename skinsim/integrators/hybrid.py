@@ -21,8 +21,15 @@ from ..state import Control, State
 from ._common import StepInfo, finish
 
 
-def step(model: Layer, state_in: State, state_out: State, control: Control, dt: float, damping_matrix=None,
-         elastic_force: np.ndarray | None = None) -> StepInfo:
+def step(
+    model: Layer,
+    state_in: State,
+    state_out: State,
+    control: Control,
+    dt: float,
+    damping_matrix=None,
+    elastic_force: np.ndarray | None = None,
+) -> StepInfo:
     """Advance ``state_in`` by ``dt`` into ``state_out``; ``control`` is the animation at ``t + dt``.
 
     ``damping_matrix`` is the β K part of the Rayleigh damping (reused across the substeps of a frame);
@@ -32,8 +39,9 @@ def step(model: Layer, state_in: State, state_out: State, control: Control, dt: 
     x, v = state_in.x, state_in.v
     f = model.elastic_force(x, state_in.rest) if elastic_force is None else elastic_force
     v_star = v + (dt / model.mass) * f
-    v_new = model.implicit_damping(v_star, model.reference_velocity(state_in, control), dt,
-                                   D_beta=damping_matrix, warm=v_star)
+    v_new = model.implicit_damping(
+        v_star, model.reference_velocity(state_in, control), dt, D_beta=damping_matrix, warm=v_star
+    )
     v_new = model.constraint_pass(x, v_new, state_in, control, dt)
     finish(model, state_in, state_out, control, dt, x + dt * v_new, v_new)
     return StepInfo(dt=dt)

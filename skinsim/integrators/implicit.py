@@ -58,10 +58,15 @@ class NewtonSettings:
 
     def __post_init__(self):
         if self.linear_solver not in LINEAR_SOLVERS:
-            raise ValueError(f"NewtonSettings.linear_solver: expected one of {LINEAR_SOLVERS}, "
-                             f"got {self.linear_solver!r}")
-        for name, value in (("tol", self.tol), ("step_tol", self.step_tol), ("roundoff", self.roundoff),
-                            ("cg_rtol", self.cg_rtol)):
+            raise ValueError(
+                f"NewtonSettings.linear_solver: expected one of {LINEAR_SOLVERS}, got {self.linear_solver!r}"
+            )
+        for name, value in (
+            ("tol", self.tol),
+            ("step_tol", self.step_tol),
+            ("roundoff", self.roundoff),
+            ("cg_rtol", self.cg_rtol),
+        ):
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"NewtonSettings.{name}: must be finite and > 0, got {value!r}")
         for name, value, least in (("max_iterations", self.max_iterations, 0), ("cg_maxiter", self.cg_maxiter, 1)):
@@ -97,8 +102,7 @@ def _solve(H: sp.csr_matrix, rhs: np.ndarray, settings: NewtonSettings, modes=No
 
         ml = pyamg.smoothed_aggregation_solver(H, B=modes, coarse_solver="splu")
         residuals = []
-        d = ml.solve(rhs, tol=settings.cg_rtol, accel="cg", maxiter=settings.cg_maxiter,
-                     residuals=residuals)
+        d = ml.solve(rhs, tol=settings.cg_rtol, accel="cg", maxiter=settings.cg_maxiter, residuals=residuals)
         r0 = max(float(np.linalg.norm(rhs)), 1e-300)
         return d, bool(residuals and residuals[-1] <= settings.cg_rtol * r0 * (1 + 1e-6))
     diag = H.diagonal()
@@ -107,8 +111,15 @@ def _solve(H: sp.csr_matrix, rhs: np.ndarray, settings: NewtonSettings, modes=No
     return d, info == 0
 
 
-def step(model: Layer, state_in: State, state_out: State, control: Control, dt: float, damping_matrix=None,
-         settings: NewtonSettings | None = None) -> StepInfo:
+def step(
+    model: Layer,
+    state_in: State,
+    state_out: State,
+    control: Control,
+    dt: float,
+    damping_matrix=None,
+    settings: NewtonSettings | None = None,
+) -> StepInfo:
     """Advance ``state_in`` by ``dt`` into ``state_out`` by backward Euler; returns the Newton statistics."""
     settings = settings or SETTINGS
     asm = model.assembler
@@ -130,9 +141,9 @@ def step(model: Layer, state_in: State, state_out: State, control: Control, dt: 
         """Value, gradient (3, N) and 3×3 blocks of the inertia, α-damping and constraint terms."""
         dy = y - x_tilde
         dd = y - x_damp
-        value = 0.5 * np.sum(m3 * dy * dy) / dt ** 2 + 0.5 * alpha * np.sum(m3 * dd * dd) / dt
-        grad = m3 * dy / dt ** 2 + alpha * m3 * dd / dt
-        scale = model.mass * (1.0 / dt ** 2 + alpha / dt)
+        value = 0.5 * np.sum(m3 * dy * dy) / dt**2 + 0.5 * alpha * np.sum(m3 * dd * dd) / dt
+        grad = m3 * dy / dt**2 + alpha * m3 * dd / dt
+        scale = model.mass * (1.0 / dt**2 + alpha / dt)
         blocks = scale[None, None, :] * np.eye(3)[:, :, None]
         c_value, c_grad, c_blocks = constraint(y)
         return value + c_value, grad + c_grad, blocks + c_blocks
@@ -187,10 +198,9 @@ def step(model: Layer, state_in: State, state_out: State, control: Control, dt: 
         newton = slope < 0
         if not newton:  # not a descent direction (inexact CG): fall back to steepest descent
             d = -asm.from_dofs(np.where(free_dofs, asm.to_dofs(grad), 0.0))
-            slope = -gnorm ** 2
+            slope = -(gnorm**2)
         iterations += 1
-        if newton and (float(np.abs(d).max()) <= step_tol
-                       or -slope <= settings.roundoff * max(abs(value), 1e-300)):
+        if newton and (float(np.abs(d).max()) <= step_tol or -slope <= settings.roundoff * max(abs(value), 1e-300)):
             # the Newton step is below the mesh's resolution, or its predicted decrease below the
             # objective's roundoff: take it and stop (a line search here would compare noise).
             # Not for the steepest-descent fallback: its length is a force, not a displacement.
@@ -213,5 +223,11 @@ def step(model: Layer, state_in: State, state_out: State, control: Control, dt: 
         y, value, grad, blocks = y_try, value_try, grad_try, blocks_try
     v_new = (y - x) / dt
     finish(model, state_in, state_out, control, dt, y, v_new)
-    return StepInfo(dt=dt, newton_iterations=iterations, converged=converged, line_search_halvings=halvings,
-                    line_search_failed=line_search_failed, linear_failures=linear_failures)
+    return StepInfo(
+        dt=dt,
+        newton_iterations=iterations,
+        converged=converged,
+        line_search_halvings=halvings,
+        line_search_failed=line_search_failed,
+        linear_failures=linear_failures,
+    )

@@ -139,8 +139,7 @@ class Material(ABC):
             try:
                 number = float(value)
             except (TypeError, ValueError):
-                raise MaterialError(
-                    f"{name}: {field.name} must be a real number {allowed}, got {value!r}") from None
+                raise MaterialError(f"{name}: {field.name} must be a real number {allowed}, got {value!r}") from None
             if not (isfinite(number) and test(number)):
                 unit = f" [{unit}]" if unit else ""
                 raise MaterialError(f"{name}: {field.name}{unit} must be {allowed}, got {value!r}")
@@ -165,8 +164,8 @@ class Material(ABC):
             raise MaterialError(f"{cls.__name__}.from_lame: mu [Pa] must be > 0, got {mu!r}")
         if not (isfinite(lam) and lam > -2.0 * mu / 3.0):
             raise MaterialError(
-                f"{cls.__name__}.from_lame: lam [Pa] must be > -2 mu / 3 (Poisson ratio > -1), "
-                f"got {lam!r}")
+                f"{cls.__name__}.from_lame: lam [Pa] must be > -2 mu / 3 (Poisson ratio > -1), got {lam!r}"
+            )
         return mu * (3.0 * lam + 2.0 * mu) / (lam + mu), lam / (2.0 * (lam + mu))
 
     @classmethod
@@ -276,8 +275,7 @@ class Material(ABC):
     def _decompose(self, F):
         F = np.asarray(F, dtype=float)
         if F.ndim < 2 or F.shape[:2] != (3, self.dim):
-            raise ValueError(f"{type(self).__name__}: F must have shape (3, {self.dim}, ...), "
-                             f"got {F.shape}")
+            raise ValueError(f"{type(self).__name__}: F must have shape (3, {self.dim}, ...), got {F.shape}")
         batch = F.shape[2:]
         U, S, V = svd_invertible(F.reshape(3, self.dim, -1))
         return batch, U, S, V
@@ -337,8 +335,7 @@ class Material(ABC):
             modes.append(out)
             weighted.append(moduli[:, None] * out)
         A = np.einsum("mpn,mqn->pqn", np.concatenate(modes), np.concatenate(weighted))
-        return (P.reshape((3, dim) + batch),
-                A.reshape((3, dim, 3, dim) + batch))
+        return (P.reshape((3, dim) + batch), A.reshape((3, dim, 3, dim) + batch))
 
     def stretch_excess(self, S):
         """How far each principal strain is past the stiff phase's threshold, ``|σi − 1| − εc``.
@@ -375,9 +372,11 @@ def _project_psd(H):
     """
     if H.shape[0] == 3:
         minor2 = H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]
-        det = (H[0, 0] * (H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1])
-               - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
-               + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0]))
+        det = (
+            H[0, 0] * (H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1])
+            - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
+            + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0])
+        )
         definite = (H[0, 0] > 0) & (minor2 > 0) & (det > 0)
     else:
         definite = (H[0, 0] > 0) & (H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0] > 0)
@@ -392,7 +391,7 @@ def _project_psd(H):
 
 
 #: Defaults of the biphasic parameters: written here once; cases and studies refer to these names.
-STRETCH_THRESHOLD = 0.15   # εc, principal strain where the stiff phase starts
-VOLUME_THRESHOLD = 0.15    # jc, volume (area, for membranes) strain where it starts
-STIFFENING = 10.0          # μb / μ
-TRANSITION_WIDTH = 0.05    # w, strain
+STRETCH_THRESHOLD = 0.15  # εc, principal strain where the stiff phase starts
+VOLUME_THRESHOLD = 0.15  # jc, volume (area, for membranes) strain where it starts
+STIFFENING = 10.0  # μb / μ
+TRANSITION_WIDTH = 0.05  # w, strain

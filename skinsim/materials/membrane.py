@@ -49,7 +49,8 @@ class _Membrane:
         if not (isfinite(lam) and -mu < lam < 2.0 * mu):
             raise MaterialError(
                 f"{cls.__name__}.from_lame: lam [N/m] must be in (-mu, 2 mu) (plane-stress Poisson "
-                f"ratio in (-1, 0.5)), got {lam!r}")
+                f"ratio in (-1, 0.5)), got {lam!r}"
+            )
         thickness = float(kw["thickness"])
         if not (isfinite(thickness) and thickness > 0):
             raise MaterialError(f"{cls.__name__}: thickness [m] must be > 0, got {kw['thickness']!r}")

@@ -80,8 +80,6 @@ class _StableNeoHookeanPhase:
         return np.full_like(a, self.mu)
 
 
-
-
 class _StiffPhase:
     """Stiff phase on top of a soft phase: ``+ μb h(|σi − 1| − εc)`` per stretch, ``+ κb h(|J − 1| − jc)``.
 
@@ -105,7 +103,8 @@ class _StiffPhase:
             raise MaterialError(
                 f"{type(self).__name__}: volume_stiffening (or stiffening when it is None) times "
                 f"lam = {self.lam!r} gives a negative kappa_b; with poisson_ratio < 0 pass "
-                f"volume_stiffening=0")
+                f"volume_stiffening=0"
+            )
 
     def stretch_excess(self, S):
         """How far each principal strain is past the stretch threshold: ``|σi − 1| − εc`` (dimensionless).
@@ -139,15 +138,13 @@ class _StiffPhase:
         return super()._g(J) + self.kappa_b * hinge(self.volume_excess(J), self.transition_width)
 
     def _dg(self, J):
-        return super()._dg(J) + self.kappa_b * hinge(self.volume_excess(J), self.transition_width, 1) \
-            * np.sign(J - 1.0)
+        return super()._dg(J) + self.kappa_b * hinge(self.volume_excess(J), self.transition_width, 1) * np.sign(J - 1.0)
 
     def _d2g(self, J):
         return super()._d2g(J) + self.kappa_b * hinge(self.volume_excess(J), self.transition_width, 2)
 
     def _df_difference(self, a, b):
-        return super()._df_difference(a, b) + _divided_difference(
-            self._stiff_df, self._stiff_d2f, a, b)
+        return super()._df_difference(a, b) + _divided_difference(self._stiff_df, self._stiff_d2f, a, b)
 
     def _df_sum(self, a, b):
         return super()._df_sum(a, b) + (self._stiff_df(a) + self._stiff_df(b)) / _safe_denominator(a + b)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import skfem
@@ -76,18 +75,20 @@ def load_tet_mesh(path: PathLike, fix_orientation: bool = True) -> skfem.MeshTet
     for name, per_block in (mesh.cell_sets or {}).items():
         if name.startswith("gmsh:"):
             continue
-        ids = [offsets[j] + np.asarray(per_block[i], dtype=np.int64)
-               for j, (i, _) in enumerate(blocks)
-               if i < len(per_block) and per_block[i] is not None and len(per_block[i])]
+        ids = [
+            offsets[j] + np.asarray(per_block[i], dtype=np.int64)
+            for j, (i, _) in enumerate(blocks)
+            if i < len(per_block) and per_block[i] is not None and len(per_block[i])
+        ]
         if ids:
             subdomains[name] = np.concatenate(ids).astype(np.int32)
 
     used, inverse = np.unique(tets, return_inverse=True)
     if used.size < points.shape[0]:
-        logger.info("%s: dropped %d vertices no tetrahedron references", path,
-                    points.shape[0] - used.size)
-    return skfem.MeshTet1(np.ascontiguousarray(points[used].T), inverse.reshape(tets.shape),
-                          _subdomains=subdomains or None)
+        logger.info("%s: dropped %d vertices no tetrahedron references", path, points.shape[0] - used.size)
+    return skfem.MeshTet1(
+        np.ascontiguousarray(points[used].T), inverse.reshape(tets.shape), _subdomains=subdomains or None
+    )
 
 
 def load_surface(path: PathLike, require_manifold: bool = True, weld: bool = False) -> Surface:
@@ -113,8 +114,7 @@ def load_surface(path: PathLike, require_manifold: bool = True, weld: bool = Fal
             for i in range(1, data.shape[1] - 1):
                 pieces.append(data[:, [0, i, i + 1]])
     if not pieces:
-        raise _plain_error(path, f"no triangles or quads in the file "
-                                 f"(found: {_cell_summary(mesh)})")
+        raise _plain_error(path, f"no triangles or quads in the file (found: {_cell_summary(mesh)})")
     points = np.asarray(mesh.points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] not in (2, 3):
         raise _plain_error(path, f"surface points must be 2D or 3D, got shape {points.shape}")
@@ -122,15 +122,14 @@ def load_surface(path: PathLike, require_manifold: bool = True, weld: bool = Fal
         points = np.hstack([points, np.zeros((points.shape[0], 1))])
     surface = Surface(points.T, np.concatenate(pieces, axis=0).T)
     if any(b.type not in _SURFACE_CELL_TYPES for b in mesh.cells):
-        surface = _compact(Surface(surface.points, surface.triangles,
-                                   np.arange(surface.n_points)))
+        surface = _compact(Surface(surface.points, surface.triangles, np.arange(surface.n_points)))
     if weld:
         surface = weld_vertices(surface)
     surface.validate(source=path, require_manifold=require_manifold)
     return surface
 
 
-def save_surface(surface: Surface, path: PathLike, file_format: Optional[str] = None) -> None:
+def save_surface(surface: Surface, path: PathLike, file_format: str | None = None) -> None:
     """Write a surface with meshio (format from the extension, or ``file_format``), atomically.
 
     Only points (m) and triangles are written; ``node_map`` is not.
@@ -144,8 +143,7 @@ def save_surface(surface: Surface, path: PathLike, file_format: Optional[str] = 
     atomic_write(path, lambda tmp: meshio.write(tmp, mesh, file_format=file_format))
 
 
-def save_tet_mesh(mesh: skfem.MeshTet1, path: PathLike,
-                  file_format: Optional[str] = None) -> None:
+def save_tet_mesh(mesh: skfem.MeshTet1, path: PathLike, file_format: str | None = None) -> None:
     """Write a tet mesh's points (m) and tets with meshio, atomically (subdomains not written)."""
     import meshio
 

@@ -7,7 +7,7 @@ cases and benchmarks build their meshes here.
 
 from __future__ import annotations
 
-from typing import Sequence, Union
+from collections.abc import Sequence
 
 import numpy as np
 import skfem
@@ -28,9 +28,11 @@ def _triple(value) -> tuple:
     return tuple(np.broadcast_to(np.asarray(value), (3,)).tolist())
 
 
-def box_tets(size: Sequence[float] = (1.0, 1.0, 1.0),
-             divisions: Union[int, Sequence[int]] = (4, 4, 4),
-             origin: Sequence[float] = (0.0, 0.0, 0.0)) -> skfem.MeshTet1:
+def box_tets(
+    size: Sequence[float] = (1.0, 1.0, 1.0),
+    divisions: int | Sequence[int] = (4, 4, 4),
+    origin: Sequence[float] = (0.0, 0.0, 0.0),
+) -> skfem.MeshTet1:
     """A box ``[origin, origin + size]`` (m) split into ``divisions`` cubes, six tets each.
 
     ``skfem.MeshTet.init_tensor``, reoriented positively. ``divisions`` an int or three ints.
@@ -53,8 +55,7 @@ def _unit_ball(refine: int):
     return skfem.MeshTet.init_ball(int(refine))
 
 
-def ball_tets(radius: float = 1.0, refine: int = 3,
-              center: Sequence[float] = (0.0, 0.0, 0.0)) -> skfem.MeshTet1:
+def ball_tets(radius: float = 1.0, refine: int = 3, center: Sequence[float] = (0.0, 0.0, 0.0)) -> skfem.MeshTet1:
     """A ball of ``radius`` (m): ``skfem.MeshTet.init_ball(refine)`` scaled and reoriented.
 
     ``8·8^refine`` tets; the boundary nodes lie on the sphere, so the volume converges to
@@ -76,8 +77,13 @@ def _axis_rows(axis: str) -> list:
     return _AXIS_ROWS[axis]
 
 
-def capsule_tets(radius: float = 0.5, length: float = 1.0, axis: str = "z", refine: int = 2,
-                 center: Sequence[float] = (0.0, 0.0, 0.0)) -> skfem.MeshTet1:
+def capsule_tets(
+    radius: float = 0.5,
+    length: float = 1.0,
+    axis: str = "z",
+    refine: int = 2,
+    center: Sequence[float] = (0.0, 0.0, 0.0),
+) -> skfem.MeshTet1:
     """A capsule: a cylinder of ``radius`` and ``length`` (m) along ``axis``, hemispherical caps.
 
     Total extent along the axis is ``length + 2·radius``; analytic volume
@@ -103,8 +109,7 @@ def capsule_tets(radius: float = 0.5, length: float = 1.0, axis: str = "z", refi
     else:
         facets = m.facets
         disk = facets[:, np.all(on_plane[facets], axis=0)]
-        edge_lengths = [np.linalg.norm(p[:, disk[a]] - p[:, disk[(a + 1) % 3]], axis=0)
-                        for a in range(3)]
+        edge_lengths = [np.linalg.norm(p[:, disk[a]] - p[:, disk[(a + 1) % 3]], axis=0) for a in range(3)]
         n_layers = max(1, int(np.ceil(2.0 * half / np.mean(edge_lengths))))
 
         n = p.shape[1]
@@ -129,10 +134,10 @@ def capsule_tets(radius: float = 0.5, length: float = 1.0, axis: str = "z", refi
         upper_id[plane_nodes] = layer_id(n_layers, plane_nodes)
 
         z_layers = np.linspace(-half, half, n_layers + 1)
-        disk_points = np.concatenate(
-            [np.vstack([p[:2, plane_nodes], np.full(n_plane, z)]) for z in z_layers], axis=1)
-        points = np.hstack([p[:, lower_nodes] - [[0.0], [0.0], [half]], disk_points,
-                            p[:, upper_nodes] + [[0.0], [0.0], [half]]])
+        disk_points = np.concatenate([np.vstack([p[:2, plane_nodes], np.full(n_plane, z)]) for z in z_layers], axis=1)
+        points = np.hstack(
+            [p[:, lower_nodes] - [[0.0], [0.0], [half]], disk_points, p[:, upper_nodes] + [[0.0], [0.0], [half]]]
+        )
 
         is_upper = p[2, t].sum(axis=0) > 0.0
         tets_lower = lower_id[t[:, ~is_upper]]
@@ -143,9 +148,11 @@ def capsule_tets(radius: float = 0.5, length: float = 1.0, axis: str = "z", refi
             b = [layer_id(layer, v) for v in (i, j, k)]
             u = [layer_id(layer + 1, v) for v in (i, j, k)]
             # quad (i,j): diagonal i-j'; (j,k): j-k'; (i,k): i-k'  (lowest id to the top)
-            prisms += [np.vstack([b[0], b[1], b[2], u[2]]),
-                       np.vstack([b[0], b[1], u[1], u[2]]),
-                       np.vstack([b[0], u[0], u[1], u[2]])]
+            prisms += [
+                np.vstack([b[0], b[1], b[2], u[2]]),
+                np.vstack([b[0], b[1], u[1], u[2]]),
+                np.vstack([b[0], u[0], u[1], u[2]]),
+            ]
         tets = np.hstack([tets_lower, tets_upper] + prisms)
     points = radius * points[rows] + np.asarray(center, dtype=np.float64).reshape(3, 1)
     return _finish_tets(points, tets, "capsule_tets")
@@ -159,16 +166,16 @@ def _finish_surface(points: np.ndarray, triangles: np.ndarray, source: str) -> S
     return Surface(points, triangles).validate(source=source)
 
 
-def triangle_strip(length: float = 1.0, width: float = 0.1, nx: int = 10, ny: int = 1,
-                   origin: Sequence[float] = (0.0, 0.0, 0.0)) -> Surface:
+def triangle_strip(
+    length: float = 1.0, width: float = 0.1, nx: int = 10, ny: int = 1, origin: Sequence[float] = (0.0, 0.0, 0.0)
+) -> Surface:
     """A flat membrane ``[0, length] × [0, width]`` (m) in the plane z = origin_z, normal +z.
 
     ``nx × ny`` rectangles, each split into two triangles along the same diagonal:
     ``(nx + 1)(ny + 1)`` vertices, vertex ``(a, b)`` (a along x) has id ``b (nx + 1) + a``.
     """
     if length <= 0 or width <= 0 or nx < 1 or ny < 1:
-        raise MeshError(f"triangle_strip: need positive length, width, nx, ny; "
-                        f"got {length}, {width}, {nx}, {ny}")
+        raise MeshError(f"triangle_strip: need positive length, width, nx, ny; got {length}, {width}, {nx}, {ny}")
     x = np.linspace(0.0, length, nx + 1)
     y = np.linspace(0.0, width, ny + 1)
     X, Y = np.meshgrid(x, y)  # (ny + 1, nx + 1): id = b (nx + 1) + a
@@ -187,39 +194,83 @@ def _subdivide_sphere(points: np.ndarray, triangles: np.ndarray):
     mid /= np.linalg.norm(mid, axis=0)
     m = points.shape[1] + t2e  # midpoint id of edge k (opposite vertex k)
     a, b, c = triangles
-    triangles = np.hstack([np.vstack([a, m[2], m[1]]), np.vstack([b, m[0], m[2]]),
-                           np.vstack([c, m[1], m[0]]), np.vstack([m[0], m[1], m[2]])])
+    triangles = np.hstack(
+        [
+            np.vstack([a, m[2], m[1]]),
+            np.vstack([b, m[0], m[2]]),
+            np.vstack([c, m[1], m[0]]),
+            np.vstack([m[0], m[1], m[2]]),
+        ]
+    )
     return np.hstack([points, mid]), triangles
 
 
-def sphere_surface(radius: float = 1.0, subdivisions: int = 2,
-                   center: Sequence[float] = (0.0, 0.0, 0.0)) -> Surface:
+def sphere_surface(radius: float = 1.0, subdivisions: int = 2, center: Sequence[float] = (0.0, 0.0, 0.0)) -> Surface:
     """An icosphere of ``radius`` (m): ``20·4^subdivisions`` triangles, normals outward.
 
     Each subdivision splits every triangle into four at its edge midpoints, projected to the
     sphere.
     """
     if radius <= 0 or subdivisions < 0 or int(subdivisions) != subdivisions:
-        raise MeshError(f"sphere_surface: need radius > 0 and integer subdivisions >= 0, "
-                        f"got {radius}, {subdivisions}")
+        raise MeshError(f"sphere_surface: need radius > 0 and integer subdivisions >= 0, got {radius}, {subdivisions}")
     g = (1.0 + np.sqrt(5.0)) / 2.0
-    points = np.array([[-1, g, 0], [1, g, 0], [-1, -g, 0], [1, -g, 0],
-                       [0, -1, g], [0, 1, g], [0, -1, -g], [0, 1, -g],
-                       [g, 0, -1], [g, 0, 1], [-g, 0, -1], [-g, 0, 1]], dtype=np.float64).T
+    points = np.array(
+        [
+            [-1, g, 0],
+            [1, g, 0],
+            [-1, -g, 0],
+            [1, -g, 0],
+            [0, -1, g],
+            [0, 1, g],
+            [0, -1, -g],
+            [0, 1, -g],
+            [g, 0, -1],
+            [g, 0, 1],
+            [-g, 0, -1],
+            [-g, 0, 1],
+        ],
+        dtype=np.float64,
+    ).T
     points /= np.linalg.norm(points, axis=0)
-    triangles = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11],
-                          [1, 5, 9], [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8],
-                          [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9],
-                          [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]]).T
+    triangles = np.array(
+        [
+            [0, 11, 5],
+            [0, 5, 1],
+            [0, 1, 7],
+            [0, 7, 10],
+            [0, 10, 11],
+            [1, 5, 9],
+            [5, 11, 4],
+            [11, 10, 2],
+            [10, 7, 6],
+            [7, 1, 8],
+            [3, 9, 4],
+            [3, 4, 2],
+            [3, 2, 6],
+            [3, 6, 8],
+            [3, 8, 9],
+            [4, 9, 5],
+            [2, 4, 11],
+            [6, 2, 10],
+            [8, 6, 7],
+            [9, 8, 1],
+        ]
+    ).T
     for _ in range(int(subdivisions)):
         points, triangles = _subdivide_sphere(points, triangles)
     points = radius * points + np.asarray(center, dtype=np.float64).reshape(3, 1)
     return _finish_surface(points, triangles, "sphere_surface")
 
 
-def cylinder_surface(radius: float = 0.5, length: float = 1.0, n_around: int = 16,
-                     n_along: int = 8, capped: bool = False, axis: str = "z",
-                     center: Sequence[float] = (0.0, 0.0, 0.0)) -> Surface:
+def cylinder_surface(
+    radius: float = 0.5,
+    length: float = 1.0,
+    n_around: int = 16,
+    n_along: int = 8,
+    capped: bool = False,
+    axis: str = "z",
+    center: Sequence[float] = (0.0, 0.0, 0.0),
+) -> Surface:
     """A cylinder of ``radius`` and ``length`` (m) along ``axis``, centred on ``center``.
 
     ``n_around`` vertices per ring, ``n_along`` segments along the axis (``n_along + 1`` rings;
@@ -227,14 +278,20 @@ def cylinder_surface(radius: float = 0.5, length: float = 1.0, n_around: int = 1
     ends with a fan around a centre vertex (ids ``(n_along + 1)·n_around`` bottom, then top).
     """
     if radius <= 0 or length <= 0 or n_around < 3 or n_along < 1:
-        raise MeshError(f"cylinder_surface: need radius, length > 0, n_around >= 3, "
-                        f"n_along >= 1; got {radius}, {length}, {n_around}, {n_along}")
+        raise MeshError(
+            f"cylinder_surface: need radius, length > 0, n_around >= 3, "
+            f"n_along >= 1; got {radius}, {length}, {n_around}, {n_along}"
+        )
     rows = _axis_rows(axis)
     theta = 2.0 * np.pi * np.arange(n_around) / n_around
     z = np.linspace(-0.5 * length, 0.5 * length, n_along + 1)
-    points = np.vstack([np.tile(radius * np.cos(theta), n_along + 1),
-                        np.tile(radius * np.sin(theta), n_along + 1),
-                        np.repeat(z, n_around)])
+    points = np.vstack(
+        [
+            np.tile(radius * np.cos(theta), n_along + 1),
+            np.tile(radius * np.sin(theta), n_along + 1),
+            np.repeat(z, n_around),
+        ]
+    )
     ring = np.arange(n_around)
     nxt = (ring + 1) % n_around
     quads = []
@@ -247,16 +304,20 @@ def cylinder_surface(radius: float = 0.5, length: float = 1.0, n_around: int = 1
         bottom, top = points.shape[1], points.shape[1] + 1
         points = np.hstack([points, [[0.0, 0.0], [0.0, 0.0], [z[0], z[-1]]]])
         top_ring = n_along * n_around
-        triangles = np.hstack([triangles,
-                               np.vstack([np.full(n_around, bottom), nxt, ring]),
-                               np.vstack([np.full(n_around, top), top_ring + ring,
-                                          top_ring + nxt])])
+        triangles = np.hstack(
+            [
+                triangles,
+                np.vstack([np.full(n_around, bottom), nxt, ring]),
+                np.vstack([np.full(n_around, top), top_ring + ring, top_ring + nxt]),
+            ]
+        )
     points = points[rows] + np.asarray(center, dtype=np.float64).reshape(3, 1)
     return _finish_surface(points, triangles, "cylinder_surface")
 
 
-def folded_strip(length: float = 1.0, width: float = 0.4, gap: float = 0.02, h: float = 0.04,
-                 bend_points: int = 5) -> Surface:
+def folded_strip(
+    length: float = 1.0, width: float = 0.4, gap: float = 0.02, h: float = 0.04, bend_points: int = 5
+) -> Surface:
     """A thin U: a lower sheet z = 0 and an upper sheet z = ``gap`` over x in [0, ``length``] (m),
     joined at x = 0 by a half cylinder of radius ``gap / 2``, as one connected strip of width
     ``width`` along y (so the sheets are close in space but far apart *along* the surface).
@@ -268,13 +329,18 @@ def folded_strip(length: float = 1.0, width: float = 0.4, gap: float = 0.02, h: 
     test.
     """
     if length <= 0 or width <= 0 or gap <= 0 or h <= 0 or bend_points < 2:
-        raise MeshError(f"folded_strip: need positive length, width, gap, h and bend_points >= 2; "
-                        f"got {length}, {width}, {gap}, {h}, {bend_points}")
+        raise MeshError(
+            f"folded_strip: need positive length, width, gap, h and bend_points >= 2; "
+            f"got {length}, {width}, {gap}, {h}, {bend_points}"
+        )
     r = gap / 2
     arc = np.pi * r
     total = 2 * length + arc
-    s = np.unique(np.concatenate([np.linspace(0, total, int(np.ceil(total / h)) + 1),
-                                  np.linspace(length, length + arc, bend_points)]))
+    s = np.unique(
+        np.concatenate(
+            [np.linspace(0, total, int(np.ceil(total / h)) + 1), np.linspace(length, length + arc, bend_points)]
+        )
+    )
     y = np.linspace(0, width, int(np.ceil(width / h)) + 1)
     S, Y = (a.ravel() for a in np.meshgrid(s, y, indexing="ij"))
     lower, bend = S <= length, (S > length) & (S < length + arc)

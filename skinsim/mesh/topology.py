@@ -10,7 +10,6 @@ bending use, as plain arrays (CSR for the rings).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
 
 import numpy as np
 import scipy.sparse as sp
@@ -45,7 +44,7 @@ class Surface:
 
     points: np.ndarray
     triangles: np.ndarray
-    node_map: Optional[np.ndarray] = None
+    node_map: np.ndarray | None = None
 
     def __post_init__(self):
         self.points = np.ascontiguousarray(self.points, dtype=np.float64)
@@ -53,13 +52,13 @@ class Surface:
         if self.points.ndim != 2 or self.points.shape[0] != 3:
             raise MeshError(f"Surface.points must have shape (3, N), got {self.points.shape}")
         if self.triangles.ndim != 2 or self.triangles.shape[0] != 3:
-            raise MeshError(
-                f"Surface.triangles must have shape (3, T), got {self.triangles.shape}")
+            raise MeshError(f"Surface.triangles must have shape (3, T), got {self.triangles.shape}")
         if self.node_map is not None:
             self.node_map = np.ascontiguousarray(self.node_map, dtype=np.intp)
             if self.node_map.shape != (self.points.shape[1],):
-                raise MeshError(f"Surface.node_map must have shape ({self.points.shape[1]},), "
-                                f"got {self.node_map.shape}")
+                raise MeshError(
+                    f"Surface.node_map must have shape ({self.points.shape[1]},), got {self.node_map.shape}"
+                )
 
     @property
     def n_points(self) -> int:
@@ -71,7 +70,7 @@ class Surface:
         """Number of triangles T."""
         return self.triangles.shape[1]
 
-    def _points(self, points: Optional[np.ndarray]) -> np.ndarray:
+    def _points(self, points: np.ndarray | None) -> np.ndarray:
         if points is None:
             return self.points
         points = np.asarray(points, dtype=np.float64)
@@ -79,34 +78,33 @@ class Surface:
             raise MeshError(f"points must have shape {self.points.shape}, got {points.shape}")
         return points
 
-    def _area_vectors(self, points: Optional[np.ndarray]) -> np.ndarray:
+    def _area_vectors(self, points: np.ndarray | None) -> np.ndarray:
         """(x1 - x0) × (x2 - x0), shape (3, T): twice the area times the unit normal (m²)."""
         x = self._points(points)
         x0, x1, x2 = (x[:, self.triangles[i]] for i in range(3))
         return np.cross(x1 - x0, x2 - x0, axis=0)
 
-    def areas(self, points: Optional[np.ndarray] = None) -> np.ndarray:
+    def areas(self, points: np.ndarray | None = None) -> np.ndarray:
         """Triangle areas, shape (T,), m², at ``points`` (3, N) or the stored points."""
         return 0.5 * np.linalg.norm(self._area_vectors(points), axis=0)
 
-    def face_normals(self, points: Optional[np.ndarray] = None) -> np.ndarray:
+    def face_normals(self, points: np.ndarray | None = None) -> np.ndarray:
         """Unit triangle normals, shape (3, T); zero for a zero-area triangle."""
         n = self._area_vectors(points)
         length = np.linalg.norm(n, axis=0)
         return n / np.where(length > 0.0, length, 1.0)
 
-    def vertex_normals(self, points: Optional[np.ndarray] = None) -> np.ndarray:
+    def vertex_normals(self, points: np.ndarray | None = None) -> np.ndarray:
         """Area-weighted unit vertex normals, shape (3, N); zero at a vertex with no area."""
         n = self._area_vectors(points)
         out = np.zeros((3, self.n_points))
         for corner in range(3):
             for axis in range(3):
-                out[axis] += np.bincount(self.triangles[corner], weights=n[axis],
-                                         minlength=self.n_points)
+                out[axis] += np.bincount(self.triangles[corner], weights=n[axis], minlength=self.n_points)
         length = np.linalg.norm(out, axis=0)
         return out / np.where(length > 0.0, length, 1.0)
 
-    def enclosed_volume(self, points: Optional[np.ndarray] = None) -> float:
+    def enclosed_volume(self, points: np.ndarray | None = None) -> float:
         """Signed volume enclosed by a closed surface (m³), positive when oriented outward.
 
         Divergence theorem: ``V = Σ x0 · ((x1 - x0) × (x2 - x0)) / 6`` over the triangles.
@@ -115,15 +113,13 @@ class Surface:
         x0 = x[:, self.triangles[0]]
         return float(np.einsum("ij,ij->", x0, self._area_vectors(points)) / 6.0)
 
-    def validate(self, source: Optional[PathLike] = None,
-                 require_manifold: bool = True) -> "Surface":
+    def validate(self, source: PathLike | None = None, require_manifold: bool = True) -> Surface:
         """Run :func:`validate_surface` on this surface; return it."""
-        validate_surface(self.points, self.triangles, source=source,
-                         require_manifold=require_manifold)
+        validate_surface(self.points, self.triangles, source=source, require_manifold=require_manifold)
         return self
 
 
-def weld_vertices(surface: Surface, tolerance: Optional[float] = None) -> Surface:
+def weld_vertices(surface: Surface, tolerance: float | None = None) -> Surface:
     """Merge vertices closer than ``tolerance`` (m; default 1e-9 of the bounding-box diagonal).
 
     Returns a new :class:`Surface`; triangles that collapse (two corners merged) are dropped and
@@ -140,8 +136,7 @@ def weld_vertices(surface: Surface, tolerance: Optional[float] = None) -> Surfac
     representative = np.full(label.max() + 1, n, dtype=np.intp)
     np.minimum.at(representative, label, np.arange(n))
     triangles = representative[label][surface.triangles]
-    keep = ((triangles[0] != triangles[1]) & (triangles[1] != triangles[2])
-            & (triangles[2] != triangles[0]))
+    keep = (triangles[0] != triangles[1]) & (triangles[1] != triangles[2]) & (triangles[2] != triangles[0])
     return _compact(Surface(points, triangles[:, keep], surface.node_map))
 
 
@@ -200,8 +195,7 @@ def _edge_triangles(triangles: np.ndarray):
     counts = np.bincount(eid, minlength=edge_list.shape[1])
     if np.any(counts > 2):
         bad = np.flatnonzero(np.any(np.isin(t2e, np.flatnonzero(counts > 2)), axis=0))
-        raise _fail(None, "triangles on non-manifold edges (shared by more than two triangles)",
-                    "triangle", bad)
+        raise _fail(None, "triangles on non-manifold edges (shared by more than two triangles)", "triangle", bad)
     order = np.lexsort((tri, eid))
     start = np.concatenate([[0], np.cumsum(counts)[:-1]])
     e2t = np.full((2, edge_list.shape[1]), -1, dtype=np.intp)
@@ -233,7 +227,7 @@ def triangle_neighbors(triangles: np.ndarray) -> np.ndarray:
     return np.where(first == own, second, first)
 
 
-def _incidence(triangles: np.ndarray, n_points: Optional[int]) -> sp.csr_matrix:
+def _incidence(triangles: np.ndarray, n_points: int | None) -> sp.csr_matrix:
     """Triangle–vertex incidence (T, N), ones (int32)."""
     triangles = np.asarray(triangles)
     n_tri = triangles.shape[1]
@@ -241,8 +235,7 @@ def _incidence(triangles: np.ndarray, n_points: Optional[int]) -> sp.csr_matrix:
         n_points = int(triangles.max()) + 1 if triangles.size else 0
     rows = np.repeat(np.arange(n_tri), 3)
     cols = triangles.T.ravel()
-    A = sp.csr_matrix((np.ones(rows.size, dtype=np.int32), (rows, cols)),
-                      shape=(n_tri, n_points))
+    A = sp.csr_matrix((np.ones(rows.size, dtype=np.int32), (rows, cols)), shape=(n_tri, n_points))
     A.data[:] = 1  # a repeated vertex sums; keep the pattern
     return A
 
@@ -252,8 +245,7 @@ def _csr_arrays(M: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray]:
     return M.indptr.astype(np.intp), M.indices.astype(np.intp)
 
 
-def vertex_triangles(triangles: np.ndarray,
-                     n_points: Optional[int] = None) -> tuple[np.ndarray, np.ndarray]:
+def vertex_triangles(triangles: np.ndarray, n_points: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Triangles around each vertex, CSR: ``indices[indptr[v]:indptr[v + 1]]`` (ascending).
 
     ``triangles`` (3, T); ``n_points`` N (default ``max id + 1``). ``indptr`` (N + 1,),
@@ -262,8 +254,7 @@ def vertex_triangles(triangles: np.ndarray,
     return _csr_arrays(_incidence(triangles, n_points).T.tocsr())
 
 
-def k_ring_triangles(triangles: np.ndarray, k: int,
-                     n_points: Optional[int] = None) -> tuple[np.ndarray, np.ndarray]:
+def k_ring_triangles(triangles: np.ndarray, k: int, n_points: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """For every triangle, all triangles within ``k`` vertex-adjacency rings, itself included.
 
     Ring 1 of a triangle is every triangle sharing a vertex with it; ring k the triangles sharing a

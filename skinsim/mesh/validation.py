@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import logging
 import os
-from typing import Optional, Union
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 logger = logging.getLogger(__name__)
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 #: Default relative tolerance for degenerate elements: ``|6V| <= rtol·L³`` (tets),
 #: ``2A <= rtol·L²`` (triangles), ``L`` the element's longest edge.
@@ -41,8 +40,7 @@ class MeshError(ValueError):
         All offending element or vertex ids (the message shows the first ten and the count).
     """
 
-    def __init__(self, message: str, *, source: Optional[str] = None,
-                 ids: Optional[np.ndarray] = None):
+    def __init__(self, message: str, *, source: str | None = None, ids: np.ndarray | None = None):
         super().__init__(message)
         self.source = source
         self.ids = None if ids is None else np.asarray(ids)
@@ -63,8 +61,7 @@ def _ids_text(ids: np.ndarray) -> str:
     return f"[{shown}{more}]"
 
 
-def _fail(source: Optional[PathLike], count_what: str, kind: str, ids: np.ndarray,
-          hint: str = "") -> MeshError:
+def _fail(source: PathLike | None, count_what: str, kind: str, ids: np.ndarray, hint: str = "") -> MeshError:
     """Build the error ``"<file>: <n> <what>: <kind> ids [..]<hint>"``."""
     ids = np.unique(np.asarray(ids, dtype=np.int64).ravel())
     prefix = f"{source}: " if source is not None else ""
@@ -72,7 +69,7 @@ def _fail(source: Optional[PathLike], count_what: str, kind: str, ids: np.ndarra
     return MeshError(message, source=None if source is None else str(source), ids=ids)
 
 
-def _plain_error(source: Optional[PathLike], message: str) -> MeshError:
+def _plain_error(source: PathLike | None, message: str) -> MeshError:
     prefix = f"{source}: " if source is not None else ""
     return MeshError(prefix + message, source=None if source is None else str(source))
 
@@ -115,8 +112,7 @@ def _check_points(points: np.ndarray, source) -> np.ndarray:
     return points
 
 
-def _check_cells(cells: np.ndarray, n_points: int, n_nodes: int, name: str,
-                 source) -> np.ndarray:
+def _check_cells(cells: np.ndarray, n_points: int, n_nodes: int, name: str, source) -> np.ndarray:
     cells = np.asarray(cells)
     if cells.ndim != 2 or cells.shape[0] != n_nodes:
         raise _plain_error(source, f"{name} must have shape ({n_nodes}, M), got {cells.shape}")
@@ -125,14 +121,12 @@ def _check_cells(cells: np.ndarray, n_points: int, n_nodes: int, name: str,
     if not np.issubdtype(cells.dtype, np.integer):
         as_int = cells.astype(np.int64)
         if not np.array_equal(as_int, cells):
-            raise _plain_error(source, f"{name} must hold integer vertex ids, "
-                                       f"got dtype {cells.dtype}")
+            raise _plain_error(source, f"{name} must hold integer vertex ids, got dtype {cells.dtype}")
         cells = as_int
     cells = cells.astype(np.intp, copy=False)
     bad = np.flatnonzero(np.any((cells < 0) | (cells >= n_points), axis=0))
     if bad.size:
-        raise _fail(source, f"{name} with vertex ids out of range [0, {n_points})",
-                    "element", bad)
+        raise _fail(source, f"{name} with vertex ids out of range [0, {n_points})", "element", bad)
     return cells
 
 
@@ -149,14 +143,18 @@ def _longest_edge(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
 def _check_no_duplicates(cells: np.ndarray, source, what: str, kind: str) -> None:
     """Raise ``_fail(source, what, kind, ids)`` when cells repeat the vertex set of an earlier cell
     (``ids``: the later copies)."""
-    _, first, counts = np.unique(np.sort(cells, axis=0), axis=1, return_index=True,
-                                 return_counts=True)
+    _, first, counts = np.unique(np.sort(cells, axis=0), axis=1, return_index=True, return_counts=True)
     if np.any(counts > 1):
         raise _fail(source, what, kind, np.setdiff1d(np.arange(cells.shape[1]), first))
 
 
-def validate_tets(points: np.ndarray, tets: np.ndarray, source: Optional[PathLike] = None,
-                  fix_orientation: bool = False, rtol: float = DEGENERATE_RTOL) -> np.ndarray:
+def validate_tets(
+    points: np.ndarray,
+    tets: np.ndarray,
+    source: PathLike | None = None,
+    fix_orientation: bool = False,
+    rtol: float = DEGENERATE_RTOL,
+) -> np.ndarray:
     """Check a tet mesh and return its connectivity, inverted tets reoriented if asked.
 
     Parameters
@@ -184,26 +182,38 @@ def validate_tets(points: np.ndarray, tets: np.ndarray, source: Optional[PathLik
     six_v = 6.0 * tet_volumes(points, tets)
     degenerate = np.flatnonzero(np.abs(six_v) <= rtol * _longest_edge(points, tets) ** 3)
     if degenerate.size:
-        raise _fail(source, f"degenerate tetrahedra (|6V| <= {rtol:g}·L³, L the longest edge)",
-                    "element", degenerate)
-    _check_no_duplicates(tets, source, "duplicate tetrahedra (same four vertices as an earlier one)",
-                         "element")
+        raise _fail(source, f"degenerate tetrahedra (|6V| <= {rtol:g}·L³, L the longest edge)", "element", degenerate)
+    _check_no_duplicates(tets, source, "duplicate tetrahedra (same four vertices as an earlier one)", "element")
     inverted = np.flatnonzero(six_v < 0.0)
     if inverted.size:
         if not fix_orientation:
-            raise _fail(source, "inverted tetrahedra (det < 0)", "element", inverted,
-                        "; pass fix_orientation=True to reorient them")
+            raise _fail(
+                source,
+                "inverted tetrahedra (det < 0)",
+                "element",
+                inverted,
+                "; pass fix_orientation=True to reorient them",
+            )
         tets = tets.copy()
         tets[2, inverted], tets[3, inverted] = tets[3, inverted], tets[2, inverted].copy()
         prefix = f"{source}: " if source is not None else ""
-        logger.info("%sreoriented %d of %d inverted tetrahedra (swapped local nodes 2 and 3): "
-                    "ids %s", prefix, inverted.size, tets.shape[1], _ids_text(inverted))
+        logger.info(
+            "%sreoriented %d of %d inverted tetrahedra (swapped local nodes 2 and 3): ids %s",
+            prefix,
+            inverted.size,
+            tets.shape[1],
+            _ids_text(inverted),
+        )
     return tets
 
 
-def validate_surface(points: np.ndarray, triangles: np.ndarray,
-                     source: Optional[PathLike] = None, require_manifold: bool = True,
-                     rtol: float = DEGENERATE_RTOL) -> None:
+def validate_surface(
+    points: np.ndarray,
+    triangles: np.ndarray,
+    source: PathLike | None = None,
+    require_manifold: bool = True,
+    rtol: float = DEGENERATE_RTOL,
+) -> None:
     """Check a triangle surface; raise :class:`MeshError` on the first problem found.
 
     Parameters
@@ -226,27 +236,32 @@ def validate_surface(points: np.ndarray, triangles: np.ndarray,
     twice_area = np.linalg.norm(np.cross(x1 - x0, x2 - x0, axis=0), axis=0)
     zero = np.flatnonzero(twice_area <= rtol * _longest_edge(points, triangles) ** 2)
     if zero.size:
-        raise _fail(source, f"zero-area triangles (2A <= {rtol:g}·L², L the longest edge)",
-                    "triangle", zero)
-    _check_no_duplicates(triangles, source,
-                         "duplicate triangles (same three vertices as an earlier one)", "triangle")
+        raise _fail(source, f"zero-area triangles (2A <= {rtol:g}·L², L the longest edge)", "triangle", zero)
+    _check_no_duplicates(triangles, source, "duplicate triangles (same three vertices as an earlier one)", "triangle")
     referenced = np.zeros(points.shape[1], dtype=bool)
     referenced[triangles.ravel()] = True
     if not referenced.all():
-        raise _fail(source, "unreferenced vertices (in no triangle)", "vertex",
-                    np.flatnonzero(~referenced))
+        raise _fail(source, "unreferenced vertices (in no triangle)", "vertex", np.flatnonzero(~referenced))
     coincident = _coincident_pairs(points)
     if coincident.size:
-        raise _fail(source, "coincident vertices (same position, different ids; weld them, "
-                            "e.g. weld_vertices or load_surface(weld=True))", "vertex",
-                    coincident.ravel())
+        raise _fail(
+            source,
+            "coincident vertices (same position, different ids; weld them, "
+            "e.g. weld_vertices or load_surface(weld=True))",
+            "vertex",
+            coincident.ravel(),
+        )
     edge_ids, _ = _edge_ids(triangles)
     counts = np.bincount(edge_ids.ravel())
     if require_manifold and np.any(counts > 2):
         bad_edges = np.flatnonzero(counts > 2)
         on_bad = np.flatnonzero(np.any(np.isin(edge_ids, bad_edges), axis=0))
-        raise _fail(source, f"triangles on {bad_edges.size} non-manifold edges "
-                            "(shared by more than two triangles)", "triangle", on_bad)
+        raise _fail(
+            source,
+            f"triangles on {bad_edges.size} non-manifold edges (shared by more than two triangles)",
+            "triangle",
+            on_bad,
+        )
     # On a consistently oriented manifold edge the two triangles traverse it in opposite
     # directions; the same direction twice means one of them is flipped.
     first_v = triangles[[1, 2, 0]].ravel()
@@ -258,8 +273,13 @@ def validate_surface(points: np.ndarray, triangles: np.ndarray,
     bad_edges = np.flatnonzero((counts == 2) & (n_forward != 1))
     if bad_edges.size:
         on_bad = np.flatnonzero(np.any(np.isin(edge_ids, bad_edges), axis=0))
-        raise _fail(source, f"triangles inconsistently oriented across {bad_edges.size} edges "
-                            "(both traverse the shared edge the same way)", "triangle", on_bad)
+        raise _fail(
+            source,
+            f"triangles inconsistently oriented across {bad_edges.size} edges "
+            "(both traverse the shared edge the same way)",
+            "triangle",
+            on_bad,
+        )
 
 
 def _coincident_pairs(points: np.ndarray) -> np.ndarray:
@@ -269,7 +289,6 @@ def _coincident_pairs(points: np.ndarray) -> np.ndarray:
     diagonal = float(np.linalg.norm(np.ptp(points, axis=1)))
     tree = cKDTree(points.T)
     return tree.query_pairs(r=1e-12 * diagonal, output_type="ndarray")
-
 
 
 # The edge numbering (edge k opposite vertex k) shared by the manifold and orientation checks above and

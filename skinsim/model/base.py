@@ -9,7 +9,8 @@ call, so no result depends on what an earlier call did; what a substep reuses (t
 
 from __future__ import annotations
 
-from typing import Callable, Protocol, runtime_checkable
+from collections.abc import Callable
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import scipy.sparse as sp
@@ -61,15 +62,15 @@ class Layer(Protocol):
     def damping_matrix(self, x: np.ndarray, rest: np.ndarray) -> sp.csr_matrix | None:
         """β K of the Rayleigh damping (None when β = 0)."""
 
-    def implicit_damping(self, v_star: np.ndarray, v_ref: np.ndarray, dt: float, D_beta=None,
-                         warm: np.ndarray | None = None) -> np.ndarray:
+    def implicit_damping(
+        self, v_star: np.ndarray, v_ref: np.ndarray, dt: float, D_beta=None, warm: np.ndarray | None = None
+    ) -> np.ndarray:
         """The velocity after the implicit Rayleigh damping relative to ``v_ref``, m/s."""
 
     def reference_velocity(self, state: State, control: Control) -> np.ndarray:
         """The velocity damping is measured against (flesh: the animation's; skin: the binding point's)."""
 
-    def constraint_pass(self, x: np.ndarray, v: np.ndarray, state: State, control: Control,
-                        dt: float) -> np.ndarray:
+    def constraint_pass(self, x: np.ndarray, v: np.ndarray, state: State, control: Control, dt: float) -> np.ndarray:
         """The per-node implicit constraint update of the velocity (flesh: goal springs; skin: tracking)."""
 
     def constraint_force(self, x: np.ndarray, v: np.ndarray, state: State, control: Control) -> np.ndarray:
@@ -84,8 +85,7 @@ class Layer(Protocol):
     def apply_attachments(self, x: np.ndarray, v: np.ndarray, control: Control) -> None:
         """Fixed nodes take their prescribed position and velocity (in place)."""
 
-    def retarget(self, rest: np.ndarray, control: Control, dt: float | None,
-                 x: np.ndarray | None = None) -> np.ndarray:
+    def retarget(self, rest: np.ndarray, control: Control, dt: float | None, x: np.ndarray | None = None) -> np.ndarray:
         """The rest matrices after a substep of ``dt`` (``x``: the positions the new rest acts on)."""
 
     def rebind(self, x: np.ndarray, binding: Binding | None, control: Control) -> Binding | None:
@@ -200,8 +200,13 @@ class LayerBase:
             dt_rate = np.where(rate > 0, self.max_strain_step / np.maximum(rate, 1e-300), np.inf)
         i_cfl = int(np.argmin(dt_cfl))
         dt = float(min(dt_cfl[i_cfl], dt_rate.min()))
-        info = {"dt_cfl": float(dt_cfl[i_cfl]), "dt_strain_rate": float(dt_rate.min()), "limiting_element": i_cfl,
-                "max_wave_speed": float(speed.max()), "elastic_force": f}
+        info = {
+            "dt_cfl": float(dt_cfl[i_cfl]),
+            "dt_strain_rate": float(dt_rate.min()),
+            "limiting_element": i_cfl,
+            "max_wave_speed": float(speed.max()),
+            "elastic_force": f,
+        }
         return dt, info
 
     def damping_matrix(self, x: np.ndarray, rest: np.ndarray) -> sp.csr_matrix | None:
@@ -213,8 +218,9 @@ class LayerBase:
             return None
         return self.damping_beta * self.assembler.tangent(x, rest, project=True)
 
-    def implicit_damping(self, v_star: np.ndarray, v_ref: np.ndarray, dt: float, D_beta=None,
-                         warm: np.ndarray | None = None) -> np.ndarray:
+    def implicit_damping(
+        self, v_star: np.ndarray, v_ref: np.ndarray, dt: float, D_beta=None, warm: np.ndarray | None = None
+    ) -> np.ndarray:
         """Solve ``(M + dt D)(v⁺ − v_ref) = M (v* − v_ref)`` with ``D = α M + β K`` on the free nodes.
 
         Damping acts on the velocity relative to the animation (``v_ref``), so the gross animated motion

@@ -8,8 +8,8 @@ prescribes at any time.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from skfem import MeshTet1
@@ -79,8 +79,7 @@ class FleshModel(LayerBase):
         N, E = self.points.shape[1], self.tets.shape[1]
         if self.animation.n_points != N:
             raise ModelError(f"animation: animates {self.animation.n_points} nodes, the flesh mesh has {N}")
-        self.materials, self.element_material = material_index(
-            self.materials, self.element_material, E, 3, "materials")
+        self.materials, self.element_material = material_index(self.materials, self.element_material, E, 3, "materials")
         kin = np.zeros(N, bool) if self.kinematic is None else np.asarray(self.kinematic, bool)
         if kin.shape != (N,):
             raise ModelError(f"kinematic: expected a boolean array of shape ({N},), got {kin.shape}")
@@ -117,19 +116,29 @@ class FleshModel(LayerBase):
         self._tets_active = np.ascontiguousarray(self.tets[:, active])
         self._rest0_active = np.ascontiguousarray(self.rest0[:, :, active])
         self._rest0_active_inv = np.ascontiguousarray(
-            np.moveaxis(np.linalg.inv(np.moveaxis(self._rest0_active, -1, 0)), 0, -1))
+            np.moveaxis(np.linalg.inv(np.moveaxis(self._rest0_active, -1, 0)), 0, -1)
+        )
         # sort_t=False: the rest matrices refer to the given node order of every tet.
-        mesh = MeshTet1(np.ascontiguousarray(self.points), np.ascontiguousarray(self.tets[:, active]),
-                        sort_t=False, validate=False)
-        self.assembler = FusedAssembler(tet_basis(mesh, self.rest0[:, :, active], intorder=1), self.materials,
-                                        self.element_material[active], Dm=self.rest0[:, :, active],
-                                        backend=self.backend, warm_start=False)
+        mesh = MeshTet1(
+            np.ascontiguousarray(self.points), np.ascontiguousarray(self.tets[:, active]), sort_t=False, validate=False
+        )
+        self.assembler = FusedAssembler(
+            tet_basis(mesh, self.rest0[:, :, active], intorder=1),
+            self.materials,
+            self.element_material[active],
+            Dm=self.rest0[:, :, active],
+            backend=self.backend,
+            warm_start=False,
+        )
         # warm_start=False: a warm-started SVD carries state outside the State (its last V), which would
         # make a resumed run differ from an uninterrupted one at round-off; it gained only 3–8%.
         self.element_density = np.array([m.density for m in self.materials])[self.element_material[active]]
         volumes = np.abs(np.linalg.det(np.moveaxis(self.rest0[:, :, active], -1, 0))) / 6.0
-        self.mass = np.bincount(self.tets[:, active].ravel(), weights=np.repeat(
-            (self.element_density * volumes / 4.0)[None, :], 4, axis=0).ravel(), minlength=N)
+        self.mass = np.bincount(
+            self.tets[:, active].ravel(),
+            weights=np.repeat((self.element_density * volumes / 4.0)[None, :], 4, axis=0).ravel(),
+            minlength=N,
+        )
         self.mass = np.where(self.mass > 0, self.mass, 1.0)  # inactive nodes: kinematic, mass unused
         self.element_size = self.assembler.min_heights()
 
@@ -154,8 +163,7 @@ class FleshModel(LayerBase):
         return State(t=float(t0), x=c.x_anim.copy(), v=c.v_anim.copy(), rest=rest)
 
     # -- pieces of a substep ---------------------------------------------------------------------
-    def retarget(self, rest: np.ndarray, control: Control, dt: float | None,
-                 x: np.ndarray | None = None) -> np.ndarray:
+    def retarget(self, rest: np.ndarray, control: Control, dt: float | None, x: np.ndarray | None = None) -> np.ndarray:
         """Blend each active tet's rest toward the rotation-free animated shape (docs/design.md 2.4).
 
         With ``x`` (the positions the new rest will act on) the step is energy-guarded where it is a
@@ -173,9 +181,15 @@ class FleshModel(LayerBase):
         alpha = 1.0 if dt is None else _retarget.alpha_from_tau(dt, self.tau[self.active])
         guarded = x is not None and dt is not None and bool(self._partial_blend.any())
         # The guard needs the fully retargeted rest Dm* too: the same pass computes it.
-        new = _retarget.retarget_tets_from_positions(rest, self._rest0_active, self._rest0_active_inv,
-                                                     control.x_anim, self._tets_active, alpha,
-                                                     return_target=guarded)
+        new = _retarget.retarget_tets_from_positions(
+            rest,
+            self._rest0_active,
+            self._rest0_active_inv,
+            control.x_anim,
+            self._tets_active,
+            alpha,
+            return_target=guarded,
+        )
         if not guarded:
             return new
         new, target = new
@@ -194,6 +208,7 @@ class FleshModel(LayerBase):
         if moving.size == 0 and not np.isnan(slack):
             return new
         if moving.size < idx.size and not np.isnan(slack):
+
             def sub(a):
                 return np.take(a, moving, axis=-1)
         else:  # all moving (or a NaN energy, which the limiter reports): no gathers
@@ -208,8 +223,7 @@ class FleshModel(LayerBase):
 
         every = np.arange(m)
         budget = np.maximum(energy(sub(target), every) - e_old_m, 0.0) + slack
-        limited, _ = _retarget.limit_retarget_energy(energy, sub(rest_idx), sub(pick(new)), budget,
-                                                     energy_old=e_old_m)
+        limited, _ = _retarget.limit_retarget_energy(energy, sub(rest_idx), sub(pick(new)), budget, energy_old=e_old_m)
         new[:, :, idx[moving]] = limited
         return new
 
@@ -254,8 +268,7 @@ class FleshModel(LayerBase):
         num = self.mass * v - dt * k * (x - control.x_anim)
         return num / (self.mass + dt * dt * k)
 
-    def constraint_pass(self, x: np.ndarray, v: np.ndarray, state: State, control: Control,
-                        dt: float) -> np.ndarray:
+    def constraint_pass(self, x: np.ndarray, v: np.ndarray, state: State, control: Control, dt: float) -> np.ndarray:
         """The hybrid's implicit constraint update: :meth:`goal_pass`."""
         return self.goal_pass(x, v, control, dt)
 
@@ -288,8 +301,10 @@ class FleshModel(LayerBase):
         J = np.linalg.det(np.moveaxis(F, -1, 0))
         S0 = self.stretches(state.x, self._rest0_active)
         return {
-            "max_stretch": float(S.max()), "min_stretch": float(S.min()),
+            "max_stretch": float(S.max()),
+            "min_stretch": float(S.min()),
             "max_stretch_from_bind": float(S0.max()),
-            "min_J": float(J.min()), "inverted_elements": int((J <= 0).sum()),
+            "min_J": float(J.min()),
+            "inverted_elements": int((J <= 0).sum()),
             "nan": bool(not np.isfinite(state.x).all() or not np.isfinite(state.v).all()),
         }

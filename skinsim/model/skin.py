@@ -8,8 +8,8 @@ attachments), lazy k-ring rebinding and the retargeting of its rest metric towar
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import scipy.sparse as sp
@@ -115,8 +115,7 @@ class SkinModel(LayerBase):
         self.target_rest = np.ascontiguousarray(self.target_rest, dtype=np.float64)
         self._validate_meshes()
         N, T = self.points.shape[1], self.triangles.shape[1]
-        self.materials, self.element_material = material_index(
-            self.materials, self.element_material, T, 2, "materials")
+        self.materials, self.element_material = material_index(self.materials, self.element_material, T, 2, "materials")
         self.k_n = per_item(self.normal_stiffness, N, "normal_stiffness", allow_inf=True)
         self.k_t = per_item(self.tangential_stiffness, N, "tangential_stiffness")
         self.c_n = per_item(self.normal_damping, N, "normal_damping")
@@ -142,16 +141,22 @@ class SkinModel(LayerBase):
             material_active = self.element_material[self.active]
         else:  # the arrays themselves, so that no mask is bit for bit the model it always was
             self._tris_active, self._rest0_active, material_active = self.triangles, self.rest0, self.element_material
-        self.assembler = FusedAssembler(surface_basis(self.points, self._tris_active, self._rest0_active, intorder=1),
-                                        self.materials, material_active, Dm=self._rest0_active, backend=self.backend,
-                                        warm_start=False)
+        self.assembler = FusedAssembler(
+            surface_basis(self.points, self._tris_active, self._rest0_active, intorder=1),
+            self.materials,
+            material_active,
+            Dm=self._rest0_active,
+            backend=self.backend,
+            warm_start=False,
+        )
         areal = np.array([m.areal_density for m in self.materials])[self.element_material]
         self.element_density = areal[self.active] if self._masked else areal
         areas = 0.5 * np.abs(self.rest0[0, 0] * self.rest0[1, 1] - self.rest0[0, 1] * self.rest0[1, 0])
         # The lumped mass of the whole sheet: a free vertex's triangles are all active, so its mass is
         # the active set's; a held vertex's mass only weighs its (prescribed) motion in the reports.
-        self.mass = np.bincount(self.triangles.ravel(), weights=np.repeat(
-            (areal * areas / 3.0)[None, :], 3, axis=0).ravel(), minlength=N)
+        self.mass = np.bincount(
+            self.triangles.ravel(), weights=np.repeat((areal * areas / 3.0)[None, :], 3, axis=0).ravel(), minlength=N
+        )
         if (self.mass <= 0).any():
             raise ModelError(f"points: vertices {np.flatnonzero(self.mass <= 0)[:10].tolist()} belong to no triangle")
         self.element_size = self.assembler.min_heights()
@@ -222,14 +227,19 @@ class SkinModel(LayerBase):
         else:
             active = np.asarray(self.active)
             if active.dtype != bool:
-                raise ModelError(f"active: expected a boolean array of shape ({T},) (one value per skin "
-                                 f"triangle), got dtype {active.dtype}")
+                raise ModelError(
+                    f"active: expected a boolean array of shape ({T},) (one value per skin "
+                    f"triangle), got dtype {active.dtype}"
+                )
             if active.shape != (T,):
-                raise ModelError(f"active: expected a boolean array of shape ({T},) (one value per skin "
-                                 f"triangle), got shape {active.shape}")
+                raise ModelError(
+                    f"active: expected a boolean array of shape ({T},) (one value per skin "
+                    f"triangle), got shape {active.shape}"
+                )
             if not active.any():
-                raise ModelError("active: no skin triangle is active; leave a skin with nothing to simulate "
-                                 "out of the scene")
+                raise ModelError(
+                    "active: no skin triangle is active; leave a skin with nothing to simulate out of the scene"
+                )
             active = active.copy()
         self.active = active
         self._masked = not bool(active.all())
@@ -257,8 +267,9 @@ class SkinModel(LayerBase):
                 if users.size:  # coincident vertices: name the triangles that use them too
                     shown = ", ".join(str(int(t)) for t in users[:10])
                     more = f", ... ({users.size - 10} more)" if users.size > 10 else ""
-                    raise MeshError(f"{error}; they are used by skin triangles [{shown}{more}]",
-                                    source="skin", ids=ids) from error
+                    raise MeshError(
+                        f"{error}; they are used by skin triangles [{shown}{more}]", source="skin", ids=ids
+                    ) from error
             raise
         P, tris = self.target_rest, self.target_triangles
         if P.ndim != 2 or P.shape[0] != 3 or P.shape[1] == 0:
@@ -270,22 +281,26 @@ class SkinModel(LayerBase):
             raise ModelError(f"target_rest: non-finite coordinates at target vertices {bad[:10].tolist()}")
         bad = np.flatnonzero(((tris < 0) | (tris >= P.shape[1])).any(axis=0))
         if bad.size:
-            raise ModelError(f"target_triangles: vertex ids out of range [0, {P.shape[1]}) in target "
-                             f"triangles {bad[:10].tolist()}")
+            raise ModelError(
+                f"target_triangles: vertex ids out of range [0, {P.shape[1]}) in target triangles {bad[:10].tolist()}"
+            )
 
     def _bind(self, target_points: np.ndarray, where: str) -> Binding:
         """Global binding of the rest skin vertices, every vertex within ``max_binding_distance``."""
         reach = self.max_binding_distance
         try:
-            return bind_global(self.points, target_points, self.target_triangles,
-                               max_distance=None if np.isinf(reach) else reach)
+            return bind_global(
+                self.points, target_points, self.target_triangles, max_distance=None if np.isinf(reach) else reach
+            )
         except BindingError as error:
             ids = error.vertices
             shown = ", ".join(str(int(i)) for i in ids[:20]) + (" ..." if ids.size > 20 else "")
             raise BindingError(
                 f"SkinModel: {ids.size} skin vertices have no target triangle within max_binding_distance = "
                 f"{reach:.4g} m {where}: vertex ids [{shown}]; move the skin onto the target or raise "
-                "max_binding_distance", ids) from error
+                "max_binding_distance",
+                ids,
+            ) from error
 
     @property
     def n_points(self) -> int:
@@ -307,8 +322,7 @@ class SkinModel(LayerBase):
         if self._masked:  # held vertices start on their home points, bound there
             x[:, self.held_vertices] = _at_corners(target_points, self._held_corners, self._held_bary)
             binding = self._hold_binding(binding)
-        return State(t=float(t0), x=x, v=np.zeros_like(self.points), rest=self._rest0_active.copy(),
-                     binding=binding)
+        return State(t=float(t0), x=x, v=np.zeros_like(self.points), rest=self._rest0_active.copy(), binding=binding)
 
     def _hold_binding(self, binding: Binding) -> Binding:
         """``binding`` with every held vertex bound to its home point (where it is)."""
@@ -382,16 +396,14 @@ class SkinModel(LayerBase):
         """The two tracking forces and their damping at (x, v), (3, N) N (:func:`skinsim.tracking.tracking_forces`)."""
         p, vp, n, a, va = self.tracking_targets(binding, control)
         m = self.mass
-        return _tracking.tracking_forces(x, v, p, vp, a, va, n, self.k_n * m, self.c_n * m,
-                                         self.k_t * m, self.c_t * m)
+        return _tracking.tracking_forces(x, v, p, vp, a, va, n, self.k_n * m, self.c_n * m, self.k_t * m, self.c_t * m)
 
     # -- the layer contract ---------------------------------------------------------------------------
     def reference_velocity(self, state: State, control: Control) -> np.ndarray:
         """Damping acts on the velocity relative to each vertex's binding point, (3, N) m/s."""
         return state.binding.velocities(control.target_velocities, self.target_triangles)
 
-    def constraint_pass(self, x: np.ndarray, v: np.ndarray, state: State, control: Control,
-                        dt: float) -> np.ndarray:
+    def constraint_pass(self, x: np.ndarray, v: np.ndarray, state: State, control: Control, dt: float) -> np.ndarray:
         """The hybrid's implicit constraint update: :meth:`tracking_passes` (normal, then tangential)."""
         return self.tracking_passes(x, v, state.binding, control, dt)
 
@@ -426,21 +438,26 @@ class SkinModel(LayerBase):
         """
         keep = self.rebind_tolerance * self.target_size if self.rebind_tolerance > 0 else None
         if not self._masked:
-            return rebind_local(x, control.target_points, self.target_triangles, binding, self.neighborhoods,
-                                keep_within=keep)
+            return rebind_local(
+                x, control.target_points, self.target_triangles, binding, self.neighborhoods, keep_within=keep
+            )
         # Only the free vertices are searched; the held ones sit on their home points, bound there.
         idx = self.free_vertices
         new = self._hold_binding(binding)
         if idx.size:
-            sub = rebind_local(np.take(x, idx, axis=1), control.target_points, self.target_triangles,
-                               Binding(np.take(binding.triangle, idx), np.take(binding.bary, idx, axis=1)),
-                               self.neighborhoods, keep_within=keep)
+            sub = rebind_local(
+                np.take(x, idx, axis=1),
+                control.target_points,
+                self.target_triangles,
+                Binding(np.take(binding.triangle, idx), np.take(binding.bary, idx, axis=1)),
+                self.neighborhoods,
+                keep_within=keep,
+            )
             new.triangle[idx] = sub.triangle
             new.bary[:, idx] = sub.bary
         return new
 
-    def retarget(self, rest: np.ndarray, control: Control, dt: float,
-                 x: np.ndarray | None = None) -> np.ndarray:
+    def retarget(self, rest: np.ndarray, control: Control, dt: float, x: np.ndarray | None = None) -> np.ndarray:
         """Blend each triangle's rest metric toward the metric of its vertices' home points on the target.
 
         The home points (each vertex's correspondence on the target) carry the animated pattern; the
@@ -470,16 +487,20 @@ class SkinModel(LayerBase):
         """
         S = self.stretches(state.x, state.rest)
         S0 = self.stretches(state.x, self._rest0_active)
-        out = {"max_stretch": float(S.max()), "min_stretch": float(S.min()),
-               "max_stretch_from_bind": float(S0.max()), "min_stretch_from_bind": float(S0.min()),
-               "nan": bool(not np.isfinite(state.x).all() or not np.isfinite(state.v).all())}
+        out = {
+            "max_stretch": float(S.max()),
+            "min_stretch": float(S.min()),
+            "max_stretch_from_bind": float(S0.max()),
+            "min_stretch_from_bind": float(S0.min()),
+            "nan": bool(not np.isfinite(state.x).all() or not np.isfinite(state.v).all()),
+        }
         if control is not None and state.binding is not None:
             p, _, n, a, _ = self.tracking_targets(state.binding, control)
             off = np.einsum("in,in->n", n, state.x - p)
             slide = state.x - a
             slide -= np.einsum("in,in->n", n, slide) * n
             out["normal_offset_max"] = float(np.abs(off).max())
-            out["normal_offset_rms"] = float(np.sqrt(np.mean(off ** 2)))
+            out["normal_offset_rms"] = float(np.sqrt(np.mean(off**2)))
             out["sliding_max"] = float(np.sqrt(np.einsum("in,in->n", slide, slide)).max())
             tris = self._tris_active
             x0, x1, x2 = (state.x[:, tris[i]] for i in range(3))

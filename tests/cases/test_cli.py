@@ -48,8 +48,7 @@ def test_every_command_has_help(command):
 
 
 def test_python_dash_m_is_the_same_command():
-    done = subprocess.run([sys.executable, "-m", "skinsim", "--help"], capture_output=True,
-                          text=True, timeout=120)
+    done = subprocess.run([sys.executable, "-m", "skinsim", "--help"], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0 and "usage: skinsim" in done.stdout
 
 
@@ -65,13 +64,14 @@ def test_cases_lists_one_line_each():
 
 
 def test_importing_the_registry_imports_no_case():
-    code = ("import sys, skinsim.cases as c\n"
-            "loaded = [m for m in sys.modules if m.startswith('skinsim.cases.')]\n"
-            "assert not loaded, loaded\n"
-            "c.list_cases()\n"
-            "assert not any(m in sys.modules for m in c.CASES.values()), 'imported a case'\n")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=120)
+    code = (
+        "import sys, skinsim.cases as c\n"
+        "loaded = [m for m in sys.modules if m.startswith('skinsim.cases.')]\n"
+        "assert not loaded, loaded\n"
+        "c.list_cases()\n"
+        "assert not any(m in sys.modules for m in c.CASES.values()), 'imported a case'\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
 
 
@@ -129,20 +129,22 @@ def one_line_error(stderr: str) -> str:
 
 
 def test_set_unknown_key_exits_2_listing_valid_keys(tmp_path):
-    status, _, stderr = run_cli("run", "jiggle_limb", "--set", "youngs_modulu=1e4",
-                                "--out", tmp_path / "r")
+    status, _, stderr = run_cli("run", "jiggle_limb", "--set", "youngs_modulu=1e4", "--out", tmp_path / "r")
     assert status == 2
     line = one_line_error(stderr)
     assert "'youngs_modulu'" in line and "valid keys" in line and "youngs_modulus" in line
     assert not (tmp_path / "r").exists()
 
 
-@pytest.mark.parametrize("item, expected", [
-    ("frames=abc", "an integer"),
-    ("youngs_modulus=soft", "a number"),
-    ("resolution=huge", "one of 'coarse', 'default', 'fine'"),
-    ("material=rubber", "one of 'biphasic'"),
-])
+@pytest.mark.parametrize(
+    "item, expected",
+    [
+        ("frames=abc", "an integer"),
+        ("youngs_modulus=soft", "a number"),
+        ("resolution=huge", "one of 'coarse', 'default', 'fine'"),
+        ("material=rubber", "one of 'biphasic'"),
+    ],
+)
 def test_set_bad_value_exits_2_naming_key_value_and_type(tmp_path, item, expected):
     key, value = item.split("=")
     status, _, stderr = run_cli("run", "jiggle_limb", "--set", item, "--out", tmp_path / "r")
@@ -190,8 +192,7 @@ def test_a_failed_simulation_exits_1_with_one_line(tmp_path, monkeypatch):
         yield  # a generator, like simulate
 
     monkeypatch.setattr(runner, "simulate", failing)
-    status, _, stderr = run_cli("run", "jiggle_limb", *FAST, "--frames", 2, "--no-render",
-                                "--out", tmp_path)
+    status, _, stderr = run_cli("run", "jiggle_limb", *FAST, "--frames", 2, "--no-render", "--out", tmp_path)
     assert status == 1
     line = one_line_error(stderr)
     assert "failed" in line and "frame 0, substep 3" in line
@@ -213,8 +214,9 @@ def test_run_writes_a_run_directory_and_progress_lines(cli_run):
         assert (out / name).is_file()
     # stderr is not a terminal here: plain progress lines
     lines = [line for line in stderr.splitlines() if line.startswith("frame ")]
-    assert lines and all(re.fullmatch(r"frame \d+/3  t=\d+\.\d{3} s  substeps=\d+  \d+\.\d s", line)
-                         for line in lines), stderr
+    assert lines and all(
+        re.fullmatch(r"frame \d+/3  t=\d+\.\d{3} s  substeps=\d+  \d+\.\d s", line) for line in lines
+    ), stderr
     assert lines[-1].startswith("frame 3/3")
     report = json.loads((out / "report.json").read_text())
     assert report["status"] == "complete" and report["check"]["passed"]
@@ -229,14 +231,14 @@ def test_run_snapshots_when_rendering_works(cli_run):
     ok, message = probe_rendering()
     assert report["rendering"]["ok"] == ok
     if not ok:
-        assert "snapshots" not in [p.name for p in out.iterdir()] or \
-            not list((out / "snapshots").glob("*.png"))
+        assert "snapshots" not in [p.name for p in out.iterdir()] or not list((out / "snapshots").glob("*.png"))
         pytest.skip(message)
     pngs = sorted(p.name for p in (out / "snapshots").glob("*.png"))
     assert pngs == ["frame.0000.png", "frame.0001.png", "frame.0002.png"]
     assert (out / "snapshots" / "animation.gif").is_file()
     assert sorted(report["outputs"]["snapshots"]) == sorted(
-        [f"snapshots/{p}" for p in pngs] + ["snapshots/animation.gif"])
+        [f"snapshots/{p}" for p in pngs] + ["snapshots/animation.gif"]
+    )
 
 
 @pytest.mark.render

@@ -70,8 +70,9 @@ def test_flagship_start_time_shifts_the_animation():
     whole = flagship.build(flagship.Params(resolution="coarse"))
     window = flagship.build(LANDING_WINDOW)
     t = 0.1
-    assert np.allclose(window.flesh.animation.positions(t),
-                       whole.flesh.animation.positions(LANDING_WINDOW.start_time + t), atol=1e-14)
+    assert np.allclose(
+        window.flesh.animation.positions(t), whole.flesh.animation.positions(LANDING_WINDOW.start_time + t), atol=1e-14
+    )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -88,8 +89,7 @@ def test_from_files_round_trip_and_few_frames_pass_check(tmp_path):
     assert "flesh.msh" in names and "skin.obj" in names
     written = capsule_tets(radius=params.radius, length=params.length, axis="x", refine=1)
     assert np.abs(scene.flesh.points - written.p).max() < 1e-12
-    assert np.abs(scene.flesh.animation.positions(1.0)
-                  - from_files.limb_pose(written.p, 1.0, params)).max() < 1e-12
+    assert np.abs(scene.flesh.animation.positions(1.0) - from_files.limb_pose(written.p, 1.0, params)).max() < 1e-12
     frames = list(simulate(scene))
     values = from_files.check(scene, frames)
     assert values["attachment_error"] == 0.0
@@ -130,13 +130,16 @@ def _break_skin(directory):
     (directory / "skin.obj").unlink()
 
 
-@pytest.mark.parametrize("damage, named", [
-    (_break_missing_frame, [r"frame 3", r"anim\.0003\.vtu", "does not exist"]),
-    (_break_topology, [r"frame 5", r"anim\.0005\.vtu", "nodes"]),
-    (_break_connectivity, [r"frame 2", r"anim\.0002\.vtu", "connectivity"]),
-    (_break_tet_mesh, [r"flesh\.msh"]),
-    (_break_skin, [r"skin\.obj"]),
-])
+@pytest.mark.parametrize(
+    "damage, named",
+    [
+        (_break_missing_frame, [r"frame 3", r"anim\.0003\.vtu", "does not exist"]),
+        (_break_topology, [r"frame 5", r"anim\.0005\.vtu", "nodes"]),
+        (_break_connectivity, [r"frame 2", r"anim\.0002\.vtu", "connectivity"]),
+        (_break_tet_mesh, [r"flesh\.msh"]),
+        (_break_skin, [r"skin\.obj"]),
+    ],
+)
 def test_broken_file_set_is_rejected_naming_the_file(tmp_path, damage, named):
     from_files.write_inputs(tmp_path, from_files.Params(**COARSE_FILES))
     damage(tmp_path)
@@ -149,21 +152,26 @@ def test_broken_file_set_is_rejected_naming_the_file(tmp_path, damage, named):
 def test_bad_cache_fps_is_rejected_naming_fps(tmp_path):
     from_files.write_inputs(tmp_path, from_files.Params(**COARSE_FILES))
     with pytest.raises(AnimationError, match="fps"):
-        from_files.build(from_files.Params(workdir=str(tmp_path), write_files=False, cache_fps=0.0,
-                                           **COARSE_FILES))
+        from_files.build(from_files.Params(workdir=str(tmp_path), write_files=False, cache_fps=0.0, **COARSE_FILES))
 
 
 def test_no_frames_is_rejected_naming_the_pattern(tmp_path):
     from_files.write_inputs(tmp_path, from_files.Params(**COARSE_FILES))
     with pytest.raises(AnimationError, match=r"no frame files matching 'take2\.\*\.vtu'"):
-        from_files.build(from_files.Params(workdir=str(tmp_path), write_files=False, animation="take2.*.vtu",
-                                           **COARSE_FILES))
+        from_files.build(
+            from_files.Params(workdir=str(tmp_path), write_files=False, animation="take2.*.vtu", **COARSE_FILES)
+        )
 
 
 def test_broken_file_set_surfaces_through_the_runner_as_a_usage_error(tmp_path):
     from_files.write_inputs(tmp_path, from_files.Params(**COARSE_FILES))
     _break_missing_frame(tmp_path)
     with pytest.raises(runner.UsageError, match=r"anim\.0003\.vtu"):
-        runner.run_case(from_files, {"workdir": str(tmp_path), "write_files": "false",
-                                       "resolution": "coarse"}, out_dir=tmp_path / "run", frames=1,
-                        render=False, progress=None)
+        runner.run_case(
+            from_files,
+            {"workdir": str(tmp_path), "write_files": "false", "resolution": "coarse"},
+            out_dir=tmp_path / "run",
+            frames=1,
+            render=False,
+            progress=None,
+        )

@@ -14,17 +14,16 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Literal
 
 import numpy as np
 import pytest
+from helpers import limb_with_skin
 
 from skinsim import cli, rundir, runner
 from skinsim.cases.tutorial import jiggle_limb
 from skinsim.io import read_frame, read_series
 from skinsim.state import load_checkpoint
-
-from helpers import limb_with_skin
 
 FAST = {"resolution": "coarse"}
 FPS = 24.0
@@ -61,8 +60,7 @@ def assert_same_frames(a: Path, b: Path, layer: str, frames: int) -> None:
         xa, pa, ca = read_frame(a / f"{layer}.{k:04d}.vtu")
         xb, pb, cb = read_frame(b / f"{layer}.{k:04d}.vtu")
         assert sorted(pa) == sorted(pb) and sorted(ca) == sorted(cb)
-        for name, u, w in [("positions", xa, xb), *((n, pa[n], pb[n]) for n in pa),
-                           *((n, ca[n], cb[n]) for n in ca)]:
+        for name, u, w in [("positions", xa, xb), *((n, pa[n], pb[n]) for n in pa), *((n, ca[n], cb[n]) for n in ca)]:
             np.testing.assert_array_equal(w, u, err_msg=f"{layer} frame {k} {name}")
 
 
@@ -76,8 +74,7 @@ def temp_files(directory: Path) -> list[str]:
 
 def test_run_directory_holds_frames_report_and_checkpoint(reference):
     names = sorted(p.name for p in reference.iterdir())
-    assert names == ["checkpoint.npz", *[f"flesh.{k:04d}.vtu" for k in range(FRAMES)],
-                     "flesh.pvd", "report.json"]
+    assert names == ["checkpoint.npz", *[f"flesh.{k:04d}.vtu" for k in range(FRAMES)], "flesh.pvd", "report.json"]
     series = read_series(reference / "flesh.pvd")
     assert [p.name for _, p in series] == [f"flesh.{k:04d}.vtu" for k in range(FRAMES)]
     fps = FPS
@@ -127,8 +124,7 @@ def test_frame_fields_have_their_shapes_and_meaning(reference):
     S = cell["principal_stretches"]
     np.testing.assert_allclose(cell["J"], np.prod(S, axis=0), rtol=1e-12)
     eps = scene.flesh.materials[0].stretch_threshold
-    np.testing.assert_allclose(cell["stretch_excess"],
-                               np.maximum(np.abs(S - 1) - eps, 0).max(axis=0), atol=1e-15)
+    np.testing.assert_allclose(cell["stretch_excess"], np.maximum(np.abs(S - 1) - eps, 0).max(axis=0), atol=1e-15)
     assert np.abs(S - 1).max() > 1e-3  # the limb moves
 
 
@@ -144,8 +140,7 @@ def test_skin_layer_has_its_own_series_and_fields(two_layer):
     report = json.loads((two_layer / "report.json").read_text())
     assert report["layers"] == ["flesh", "skin"]
     errors = report["tracking_error"]["skin"]
-    assert errors["normal_offset_max"] == pytest.approx(
-        max(f["skin"]["normal_offset_max"] for f in report["frames"]))
+    assert errors["normal_offset_max"] == pytest.approx(max(f["skin"]["normal_offset_max"] for f in report["frames"]))
     assert errors["normal_offset_max"] >= np.abs(point["normal_offset"]).max() - 1e-15
     assert set(load_checkpoint(two_layer / "checkpoint.npz")) == {"flesh", "skin"}
 
@@ -171,8 +166,18 @@ def test_two_layer_snapshots_are_drawn_clipped(two_layer):
 
 def test_sigkill_leaves_whole_files_and_resume_equals_an_uninterrupted_run(reference, tmp_path):
     out = tmp_path / "killed"
-    argv = [sys.executable, "-m", "skinsim", "run", "jiggle_limb", "--frames", str(FRAMES),
-            "--out", str(out), "--no-render"]
+    argv = [
+        sys.executable,
+        "-m",
+        "skinsim",
+        "run",
+        "jiggle_limb",
+        "--frames",
+        str(FRAMES),
+        "--out",
+        str(out),
+        "--no-render",
+    ]
     for key, value in FAST.items():
         argv += ["--set", f"{key}={value}"]
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -200,8 +205,7 @@ def test_sigkill_leaves_whole_files_and_resume_equals_an_uninterrupted_run(refer
     for path in out.iterdir():
         if TEMP.match(path.name):
             continue
-        assert re.fullmatch(r"flesh\.\d{4}\.vtu|flesh\.pvd|report\.json|checkpoint\.npz",
-                            path.name), path.name
+        assert re.fullmatch(r"flesh\.\d{4}\.vtu|flesh\.pvd|report\.json|checkpoint\.npz", path.name), path.name
         if path.suffix == ".vtu":
             read_frame(path)
     if (out / "flesh.pvd").exists():  # (the kill may land before the first index is written)
@@ -219,8 +223,7 @@ def test_sigkill_leaves_whole_files_and_resume_equals_an_uninterrupted_run(refer
     assert status == 0
     assert temp_files(out) == []
     assert_same_frames(reference, out, "flesh", FRAMES)
-    assert [p.name for _, p in read_series(out / "flesh.pvd")] == \
-        [f"flesh.{k:04d}.vtu" for k in range(FRAMES)]
+    assert [p.name for _, p in read_series(out / "flesh.pvd")] == [f"flesh.{k:04d}.vtu" for k in range(FRAMES)]
     resumed = json.loads((out / "report.json").read_text())
     assert resumed["status"] == "complete" and resumed["frames_completed"] == FRAMES
     assert [f["frame"] for f in resumed["frames"]] == list(range(FRAMES))
@@ -229,8 +232,7 @@ def test_sigkill_leaves_whole_files_and_resume_equals_an_uninterrupted_run(refer
     original = json.loads((reference / "report.json").read_text())
     for a, b in zip(original["frames"], resumed["frames"], strict=True):
         assert a["flesh"]["substeps"] == b["flesh"]["substeps"]
-        assert a["flesh"]["ballistic_energy"] == pytest.approx(b["flesh"]["ballistic_energy"],
-                                                               rel=1e-12)
+        assert a["flesh"]["ballistic_energy"] == pytest.approx(b["flesh"]["ballistic_energy"], rel=1e-12)
 
 
 class _Stop:
@@ -264,11 +266,9 @@ def test_interrupted_two_layer_run_resumes_to_the_same_frames(two_layer, tmp_pat
 
 def test_resume_refuses_other_parameters(reference, tmp_path):
     with pytest.raises(runner.UsageError, match="youngs_modulus"):
-        runner.run_case(jiggle_limb, {"youngs_modulus": "1e4"}, reference, resume=True,
-                        render=False, progress=None)
+        runner.run_case(jiggle_limb, {"youngs_modulus": "1e4"}, reference, resume=True, render=False, progress=None)
     with pytest.raises(runner.UsageError, match="format"):
-        runner.run_case(jiggle_limb, {}, reference, resume=True, fmt="usd", render=False,
-                        progress=None)
+        runner.run_case(jiggle_limb, {}, reference, resume=True, fmt="usd", render=False, progress=None)
 
 
 def test_resume_of_a_complete_run_extends_it(reference, tmp_path):
@@ -276,8 +276,7 @@ def test_resume_of_a_complete_run_extends_it(reference, tmp_path):
 
     out = tmp_path / "extended"
     shutil.copytree(reference, out)
-    result = runner.run_case(jiggle_limb, {}, out, frames=FRAMES + 1, resume=True,
-                             render=False, progress=None)
+    result = runner.run_case(jiggle_limb, {}, out, frames=FRAMES + 1, resume=True, render=False, progress=None)
     assert result.status == "complete"
     assert result.report["frames_completed"] == FRAMES + 1
     assert (out / f"flesh.{FRAMES:04d}.vtu").exists()
@@ -291,8 +290,7 @@ def test_a_failing_check_fails_the_run(tmp_path):
         assert len(frames) == 2 and frames[-1].flesh.rest is not None
         raise AssertionError("the limb fell off")
 
-    result = runner.run_scene(scene, tmp_path, frames=2, render=False, progress=None,
-                              check=check)
+    result = runner.run_scene(scene, tmp_path, frames=2, render=False, progress=None, check=check)
     assert result.status == "failed" and "the limb fell off" in result.message
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["status"] == "failed"
@@ -309,8 +307,7 @@ def test_usd_stage_points_equal_the_vtu_run(reference, tmp_path):
     from skinsim.io import read_usd_points, read_usd_primvars
 
     out = tmp_path / "usd"
-    result = runner.run_case(jiggle_limb, FAST, out, frames=FRAMES, fmt="usd", render=False,
-                             progress=None)
+    result = runner.run_case(jiggle_limb, FAST, out, frames=FRAMES, fmt="usd", render=False, progress=None)
     assert result.status == "complete"
     names = sorted(p.name for p in out.iterdir())
     assert names == ["checkpoint.npz", "frames.usdc", "report.json"]
@@ -320,10 +317,8 @@ def test_usd_stage_points_equal_the_vtu_run(reference, tmp_path):
     for k in range(FRAMES):
         x, point, cell = read_frame(reference / f"flesh.{k:04d}.vtu")
         np.testing.assert_array_equal(points[k + 1.0], x.astype(np.float32))
-        np.testing.assert_array_equal(primvars["velocity"][k + 1.0],
-                                      point["velocity"].astype(np.float32))
-        np.testing.assert_array_equal(primvars["stretch_excess"][k + 1.0],
-                                      cell["stretch_excess"].astype(np.float32))
+        np.testing.assert_array_equal(primvars["velocity"][k + 1.0], point["velocity"].astype(np.float32))
+        np.testing.assert_array_equal(primvars["stretch_excess"][k + 1.0], cell["stretch_excess"].astype(np.float32))
     report = json.loads((out / "report.json").read_text())
     assert report["format"] == "usd" and report["outputs"]["usd"] == "frames.usdc"
 
@@ -336,16 +331,14 @@ def test_interrupted_usd_run_resumes_to_the_same_stage(two_layer, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         runner.run_scene(two_layer_scene(), out, fmt="usd", render=False, progress=_Stop(1))
     assert sorted(read_usd_points(out / "frames.usdc", "/skinsim/skin")) == [1.0, 2.0]
-    runner.run_scene(two_layer_scene(), out, fmt="usd", render=False, resume=True,
-                     progress=None)
+    runner.run_scene(two_layer_scene(), out, fmt="usd", render=False, resume=True, progress=None)
     for layer in ("flesh", "skin"):
         points = read_usd_points(out / "frames.usdc", f"/skinsim/{layer}")
         assert sorted(points) == [1.0, 2.0, 3.0]
         for k in range(3):
             x, _, _ = read_frame(two_layer / f"{layer}.{k:04d}.vtu")
             x32 = x.astype(np.float32)  # a round-off apart may round to a neighbouring float32
-            np.testing.assert_allclose(points[k + 1.0], x32, rtol=0,
-                                       atol=float(np.spacing(np.abs(x32).max())))
+            np.testing.assert_allclose(points[k + 1.0], x32, rtol=0, atol=float(np.spacing(np.abs(x32).max())))
 
 
 # --------------------------------------------------------------------------------------------
@@ -359,26 +352,41 @@ class _Params:
     flag: bool = False
     name: str = "a"
     mode: Literal["fast", "slow"] = "fast"
-    limit: Optional[float] = None
+    limit: float | None = None
     size: tuple[float, float] = (1.0, 2.0)
 
 
-@pytest.mark.parametrize("key, text, value", [
-    ("count", "12", 12), ("scale", "3e4", 3.0e4), ("scale", "inf", float("inf")),
-    ("flag", "yes", True), ("flag", "False", False), ("name", "x=y", "x=y"),
-    ("mode", "slow", "slow"), ("limit", "none", None), ("limit", "0.5", 0.5),
-    ("size", "3, 4", (3.0, 4.0)),
-])
+@pytest.mark.parametrize(
+    "key, text, value",
+    [
+        ("count", "12", 12),
+        ("scale", "3e4", 3.0e4),
+        ("scale", "inf", float("inf")),
+        ("flag", "yes", True),
+        ("flag", "False", False),
+        ("name", "x=y", "x=y"),
+        ("mode", "slow", "slow"),
+        ("limit", "none", None),
+        ("limit", "0.5", 0.5),
+        ("size", "3, 4", (3.0, 4.0)),
+    ],
+)
 def test_overrides_are_parsed_by_the_annotation(key, text, value):
     params = runner.apply_overrides(_Params, runner.parse_set([f"{key}={text}"]))
     assert getattr(params, key) == value
     assert type(getattr(params, key)) is type(value)
 
 
-@pytest.mark.parametrize("key, text, expected", [
-    ("count", "1.5", "an integer"), ("scale", "big", "a number"), ("flag", "maybe", "boolean"),
-    ("mode", "medium", "one of 'fast', 'slow'"), ("size", "1,2,3", "comma-separated"),
-])
+@pytest.mark.parametrize(
+    "key, text, expected",
+    [
+        ("count", "1.5", "an integer"),
+        ("scale", "big", "a number"),
+        ("flag", "maybe", "boolean"),
+        ("mode", "medium", "one of 'fast', 'slow'"),
+        ("size", "1,2,3", "comma-separated"),
+    ],
+)
 def test_bad_override_names_key_value_and_type(key, text, expected):
     with pytest.raises(runner.UsageError) as err:
         runner.apply_overrides(_Params, {key: text}, case="demo")
@@ -387,8 +395,11 @@ def test_bad_override_names_key_value_and_type(key, text, expected):
 
 
 def test_unknown_override_lists_the_valid_keys():
-    with pytest.raises(runner.UsageError, match=r"'cont' \(did you mean 'count'\?\); valid keys: "
-                                                r"count, scale, flag"):
+    with pytest.raises(
+        runner.UsageError,
+        match=r"'cont' \(did you mean 'count'\?\); valid keys: "
+        r"count, scale, flag",
+    ):
         runner.apply_overrides(_Params, {"cont": "1"})
 
 
@@ -407,17 +418,25 @@ def test_progress_is_a_bar_on_a_terminal_and_lines_otherwise():
 
 
 def test_the_run_layer_imports_no_case_and_runs_the_case_it_is_given(tmp_path):
-    code = ("import sys\n"
-            "import skinsim.runner, skinsim.sweep, skinsim.pictures, skinsim.params, skinsim.fields\n"
-            "loaded = [m for m in sys.modules if m.startswith('skinsim.cases')]\n"
-            "assert not loaded, loaded\n")
+    code = (
+        "import sys\n"
+        "import skinsim.runner, skinsim.sweep, skinsim.pictures, skinsim.params, skinsim.fields\n"
+        "loaded = [m for m in sys.modules if m.startswith('skinsim.cases')]\n"
+        "assert not loaded, loaded\n"
+    )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     # a case is any object with Params and build: the report calls it by the name it is given
-    case = type("Limb", (), {"Params": jiggle_limb.Params, "build": staticmethod(jiggle_limb.build),
-                             "__doc__": "A limb under another name.\n\nMore."})()
-    result = runner.run_case(case, FAST, tmp_path / "r", frames=1, render=False, progress=None,
-                             name="my_limb")
+    case = type(
+        "Limb",
+        (),
+        {
+            "Params": jiggle_limb.Params,
+            "build": staticmethod(jiggle_limb.build),
+            "__doc__": "A limb under another name.\n\nMore.",
+        },
+    )()
+    result = runner.run_case(case, FAST, tmp_path / "r", frames=1, render=False, progress=None, name="my_limb")
     assert result.status == "complete", result.message
     assert result.report["case"] == "my_limb" and result.report["summary"] == "A limb under another name."
     assert result.report["check"] is None  # no check given, none run
@@ -438,23 +457,31 @@ def test_newton_settings_are_set_from_the_command_line_and_recorded(tmp_path, mo
 
     monkeypatch.setattr(implicit, "step", spy)
     overrides = {**FAST, "newton.linear_solver": "direct", "newton.tol": "1e-7"}
-    result = runner.run_case(jiggle_limb, overrides, tmp_path / "r", frames=1, integrator="implicit",
-                             render=False, progress=None)
+    result = runner.run_case(
+        jiggle_limb, overrides, tmp_path / "r", frames=1, integrator="implicit", render=False, progress=None
+    )
     assert result.status == "complete", result.message
     assert seen and all(s.linear_solver == "direct" and s.tol == 1e-7 for s in seen)
     report = runner.read_report(tmp_path / "r")
     assert report["overrides"]["newton.linear_solver"] == "direct"
     with pytest.raises(runner.UsageError, match=r"--set newton.tol.*differ"):
-        runner.run_case(jiggle_limb, {**overrides, "newton.tol": "1e-9"}, tmp_path / "r", resume=True,
-                        render=False, progress=None)
+        runner.run_case(
+            jiggle_limb, {**overrides, "newton.tol": "1e-9"}, tmp_path / "r", resume=True, render=False, progress=None
+        )
 
 
-@pytest.mark.parametrize("key, value, message", [
-    ("newton.linear_solvr", "amg", r"unknown setting 'newton.linear_solvr' \(did you mean 'newton.linear_solver'\?\)"),
-    ("newton.linear_solver", "lu", r"newton.*linear_solver.*'lu'"),
-    ("newton.tol", "fast", r"--set newton.tol=fast: bad value"),
-])
+@pytest.mark.parametrize(
+    "key, value, message",
+    [
+        (
+            "newton.linear_solvr",
+            "amg",
+            r"unknown setting 'newton.linear_solvr' \(did you mean 'newton.linear_solver'\?\)",
+        ),
+        ("newton.linear_solver", "lu", r"newton.*linear_solver.*'lu'"),
+        ("newton.tol", "fast", r"--set newton.tol=fast: bad value"),
+    ],
+)
 def test_bad_newton_setting_names_the_key(tmp_path, key, value, message):
     with pytest.raises(runner.UsageError, match=message):
-        runner.run_case(jiggle_limb, {**FAST, key: value}, tmp_path / "r", frames=1, render=False,
-                        progress=None)
+        runner.run_case(jiggle_limb, {**FAST, key: value}, tmp_path / "r", frames=1, render=False, progress=None)

@@ -16,7 +16,6 @@ from skinsim.bench import metrics, studies
 from skinsim.cases.benchmark import plucked_limb, sliding_plane
 from skinsim.simulate import simulate
 
-
 # ------------------------------------------------------------------------------ known answers
 
 
@@ -44,8 +43,8 @@ def test_sliding_plane_offset_solves_the_forced_oscillator(k, c):
     assert (e(h) - e(-h)) / (2 * h) == pytest.approx(-A * omega, rel=1e-5)
     for t in (0.013, 0.2, 0.77):
         d1 = (e(t + h) - e(t - h)) / (2 * h)
-        d2 = (e(t + h) - 2 * e(t) + e(t - h)) / h ** 2
-        scale = A * omega ** 2
+        d2 = (e(t + h) - 2 * e(t) + e(t - h)) / h**2
+        scale = A * omega**2
         assert d2 + c * d1 + k * e(t) == pytest.approx(scale * math.sin(omega * t), abs=1e-4 * scale)
 
 
@@ -57,9 +56,9 @@ def test_plucked_limb_starts_on_a_vibration_mode_every_build_the_same():
     phi = asm.to_dofs(shape)
     m = asm.to_dofs(np.broadcast_to(flesh.mass, shape.shape))
     free = asm.to_dofs(np.broadcast_to(flesh.free, shape.shape).astype(float)) > 0.5
-    residual = (K @ phi - omega ** 2 * m * phi)[free]
+    residual = (K @ phi - omega**2 * m * phi)[free]
     assert np.linalg.norm(residual) <= 1e-8 * np.linalg.norm((K @ phi)[free])
-    assert omega > 1.0                                   # not the free spin about the bone line
+    assert omega > 1.0  # not the free spin about the bone line
     assert np.abs(shape).max() == pytest.approx(scene.params.amplitude)
     assert np.array_equal(plucked_limb.build().meta["shape"], shape)
 
@@ -83,9 +82,14 @@ def test_known_answer_checks_pass_the_exact_answer_and_reject_a_wrong_one():
     times = [(k + 1) / 24.0 for k in range(3)]
 
     def frames(module, scene, layer, shift):
-        return [SimpleNamespace(t=t, stats={layer: {"nan": False, "ballistic_energy": 0.0}},
-                                **{layer: SimpleNamespace(x=module.exact(scene, t) + shift)})
-                for t in times]
+        return [
+            SimpleNamespace(
+                t=t,
+                stats={layer: {"nan": False, "ballistic_energy": 0.0}},
+                **{layer: SimpleNamespace(x=module.exact(scene, t) + shift)},
+            )
+            for t in times
+        ]
 
     a, slide = limb.params.amplitude, plane.params.slide
     assert plucked_limb.check(limb, frames(plucked_limb, limb, "flesh", 0.0))["max_error"] == 0.0
@@ -99,15 +103,16 @@ def test_known_answer_checks_pass_the_exact_answer_and_reject_a_wrong_one():
 def test_exact_offset_is_the_largest_offset_of_the_exact_answer():
     times = [0.01 * k for k in range(1, 40)]
     limb = plucked_limb.build()
-    follow = max(float(np.linalg.norm(plucked_limb.exact(limb, t) - limb.flesh.points, axis=0).max())
-                 for t in times)
+    follow = max(float(np.linalg.norm(plucked_limb.exact(limb, t) - limb.flesh.points, axis=0).max()) for t in times)
     # the mode's largest nodal displacement is along one axis at the node where |φ| peaks
     assert plucked_limb.exact_offset(limb, times) <= follow * (1 + 1e-12)
     assert plucked_limb.exact_offset(limb, times) >= follow / math.sqrt(3)
     plane = sliding_plane.build()
     p, omega = plane.params, 2 * math.pi * plane.params.frequency
-    normal = max(abs(float(sliding_plane.exact(plane, t)[2, 0] - plane.skin.points[2, 0])
-                     - p.lift * math.sin(omega * t)) for t in times)
+    normal = max(
+        abs(float(sliding_plane.exact(plane, t)[2, 0] - plane.skin.points[2, 0]) - p.lift * math.sin(omega * t))
+        for t in times
+    )
     assert sliding_plane.exact_offset(plane, times) == pytest.approx(normal, rel=1e-9, abs=1e-15)
 
 
@@ -126,8 +131,14 @@ def test_every_study_names_a_case_that_resolves():
 
 
 def row(**values):
-    base = {"status": "complete", "message": None, "nan": False, "max_stretch.flesh": 1.2,
-            "min_J.flesh": 0.8, "inverted.flesh": 0}
+    base = {
+        "status": "complete",
+        "message": None,
+        "nan": False,
+        "max_stretch.flesh": 1.2,
+        "min_J.flesh": 0.8,
+        "inverted.flesh": 0,
+    }
     return {**base, **values}
 
 
@@ -140,27 +151,41 @@ def test_outcomes_follow_their_definitions():
     collapsed = row(status="failed", message="frame 3: step collapsed: more than 10 substeps")
     assert metrics.outcome(collapsed, "flesh", 2.0)[0] == "diverged"
     # a failed check is judged on the numbers; an inversion before a stop is an inversion
-    assert metrics.outcome(row(status="failed", message="check failed: x"), "flesh", 2.0)[0] == \
-        "stable"
+    assert metrics.outcome(row(status="failed", message="check failed: x"), "flesh", 2.0)[0] == "stable"
     assert metrics.outcome({**collapsed, "min_J.flesh": -1.0}, "flesh", 2.0)[0] == "inverted"
-    skin = {"status": "complete", "max_stretch.skin": 1.1, "min_J.skin": 0.9,
-            "inverted.skin": 0, "normal_offset_max.skin": 2e-3}
+    skin = {
+        "status": "complete",
+        "max_stretch.skin": 1.1,
+        "min_J.skin": 0.9,
+        "inverted.skin": 0,
+        "normal_offset_max.skin": 2e-3,
+    }
     assert metrics.outcome(skin, "skin", 1.25)[0] == "stable"
     assert metrics.outcome(skin, "skin", 1.25, offset_bound=1e-3)[0] == "off target"
 
 
 def test_speedup_is_read_along_the_implicit_ladder_at_the_hybrids_error():
     def r(integrator, dt, error, seconds):
-        return {"study": "s", "integrator": integrator, "dt_max": dt, "reference": False,
-                "ran": True, "status": "complete", "position_rms_mm": error,
-                "seconds_median": seconds, "method": f"{integrator} {dt}"}
+        return {
+            "study": "s",
+            "integrator": integrator,
+            "dt_max": dt,
+            "reference": False,
+            "ran": True,
+            "status": "complete",
+            "position_rms_mm": error,
+            "seconds_median": seconds,
+            "method": f"{integrator} {dt}",
+        }
 
     F = metrics.FRAME
-    ladder = [r("implicit", F, 1.0, 1.0), r("implicit", F / 4, 0.1, 4.0),
-              r("implicit", F / 16, 0.01, 16.0)]
-    (inside,) = metrics.equal_error_speedups([r("hybrid", F, 0.1 ** 1.5, 2.0)] + ladder)
-    assert inside["bound"] == "=" and inside["implicit_seconds_at_equal_error"] == \
-        pytest.approx(8.0) and inside["speedup"] == pytest.approx(4.0)
+    ladder = [r("implicit", F, 1.0, 1.0), r("implicit", F / 4, 0.1, 4.0), r("implicit", F / 16, 0.01, 16.0)]
+    (inside,) = metrics.equal_error_speedups([r("hybrid", F, 0.1**1.5, 2.0)] + ladder)
+    assert (
+        inside["bound"] == "="
+        and inside["implicit_seconds_at_equal_error"] == pytest.approx(8.0)
+        and inside["speedup"] == pytest.approx(4.0)
+    )
     (beyond,) = metrics.equal_error_speedups([r("hybrid", F, 1e-3, 2.0)] + ladder)
     assert beyond["bound"] == ">=" and beyond["speedup"] == pytest.approx(8.0)
 
@@ -199,8 +224,7 @@ def test_bench_quick_makes_the_charts_and_a_table_with_every_method(quick):
 
 
 @pytest.mark.slow
-def test_stability_explicit_tracking_fails_above_its_step_where_the_hybrid_biphasic_rig_does_not(
-        quick):
+def test_stability_explicit_tracking_fails_above_its_step_where_the_hybrid_biphasic_rig_does_not(quick):
     study = json.loads((quick / "stability" / "stability.json").read_text())
     skin = [c for c in study["cells"] if c["study"] == "skin_slide"]
     limit = studies.SKIN_LIMIT
@@ -208,21 +232,32 @@ def test_stability_explicit_tracking_fails_above_its_step_where_the_hybrid_bipha
     above = [c for c in explicit if c["dt_max"] > 1.2 * limit]
     below = [c for c in explicit if c["dt_max"] < 0.7 * limit]
     assert above and below
-    assert all(c["outcome"] != "stable" for c in above), [(c["dt_over_limit"], c["outcome"])
-                                                          for c in above]
-    assert all(c["outcome"] == "stable" for c in below), [(c["dt_over_limit"], c["outcome"])
-                                                          for c in below]
+    assert all(c["outcome"] != "stable" for c in above), [(c["dt_over_limit"], c["outcome"]) for c in above]
+    assert all(c["outcome"] == "stable" for c in below), [(c["dt_over_limit"], c["outcome"]) for c in below]
     for c in above:  # the hybrid biphasic skin at the same speed and step cap
-        twin = next(h for h in skin if h["integrator"] == "hybrid" and h["material"] == "biphasic"
-                    and h["speed"] == c["speed"] and h["dt_max"] == c["dt_max"])
+        twin = next(
+            h
+            for h in skin
+            if h["integrator"] == "hybrid"
+            and h["material"] == "biphasic"
+            and h["speed"] == c["speed"]
+            and h["dt_max"] == c["dt_max"]
+        )
         assert twin["outcome"] == "stable", twin
         assert c["outcome"] == "diverged" or twin["max_stretch"] < c["max_stretch"]
-    flesh = {(c["material"], c["speed"]): c for c in study["cells"]
-             if c["study"] == "jiggle_limb" and c["integrator"] == "hybrid"}
+    flesh = {
+        (c["material"], c["speed"]): c
+        for c in study["cells"]
+        if c["study"] == "jiggle_limb" and c["integrator"] == "hybrid"
+    }
     speeds = sorted({s for _, s in flesh})
     assert any(flesh[("corotated", s)]["outcome"] != "stable" for s in speeds)
-    assert all(flesh[(m, s)]["outcome"] == "stable" for m in ("biphasic", "biphasic_snh")
-               for s in speeds), {k: v["outcome"] for k, v in flesh.items()}
-    first = {(f["material"], f["integrator"]): f["first_failing_speed"]
-             for f in study["first_failures"] if f["study"] == "jiggle_limb"}
+    assert all(flesh[(m, s)]["outcome"] == "stable" for m in ("biphasic", "biphasic_snh") for s in speeds), {
+        k: v["outcome"] for k, v in flesh.items()
+    }
+    first = {
+        (f["material"], f["integrator"]): f["first_failing_speed"]
+        for f in study["first_failures"]
+        if f["study"] == "jiggle_limb"
+    }
     assert first[("biphasic", "hybrid")] is None and first[("corotated", "hybrid")] is not None

@@ -5,14 +5,13 @@ import numpy as np
 import pytest
 
 from skinsim.animation import Procedural, smooth_weights_along_axis
+from skinsim.binding import bind_global, phong_normals
+from skinsim.integrators import explicit, hybrid
 from skinsim.materials import MembraneBiphasic, MembraneCorotatedLinear
 from skinsim.mesh import cylinder_surface, sphere_surface
 from skinsim.model import SkinModel
-from skinsim.binding import bind_global, phong_normals
-from skinsim.integrators import explicit, hybrid
 from skinsim.simulate import Scene, simulate
 from skinsim.state import Control
-
 
 # small meshes: one numba thread is fastest, and immune to a busy machine (conftest.py)
 pytestmark = pytest.mark.usefixtures("one_numba_thread")
@@ -20,8 +19,8 @@ pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 # ------------------------------------------------------------------------------ explicit vs hybrid
 
-K_N = 1.0e6                                   # normal stiffness per unit mass, 1/s²
-EXPLICIT_LIMIT = 2.0 / np.sqrt(K_N)           # symplectic Euler on m ẍ = −k_n m x: dt < 2 sqrt(m / k_n)
+K_N = 1.0e6  # normal stiffness per unit mass, 1/s²
+EXPLICIT_LIMIT = 2.0 / np.sqrt(K_N)  # symplectic Euler on m ẍ = −k_n m x: dt < 2 sqrt(m / k_n)
 
 
 def static_sphere(offset=1e-9):
@@ -32,14 +31,20 @@ def static_sphere(offset=1e-9):
     R = 0.1
     skin, target = sphere_surface(R, 2), sphere_surface(R, 1)
     home = bind_global(skin.points, target.points, target.triangles)
-    points = (home.points(target.points, target.triangles)
-              + offset * phong_normals(target.points, target.triangles, home))
+    points = home.points(target.points, target.triangles) + offset * phong_normals(
+        target.points, target.triangles, home
+    )
     # A very soft sheet: its own explicit CFL step (~0.03 s) is far above the tracking limit, so the
     # tracking force alone decides stability. No normal damping: the limit is exactly 2 / sqrt(k_n).
-    model = SkinModel(points=points, triangles=skin.triangles,
-                      materials=MembraneBiphasic(youngs_modulus=200.0, poisson_ratio=0.3, thickness=1e-3),
-                      target_triangles=target.triangles, target_rest=target.points,
-                      normal_stiffness=K_N, normal_damping=0.0)
+    model = SkinModel(
+        points=points,
+        triangles=skin.triangles,
+        materials=MembraneBiphasic(youngs_modulus=200.0, poisson_ratio=0.3, thickness=1e-3),
+        target_triangles=target.triangles,
+        target_rest=target.points,
+        normal_stiffness=K_N,
+        normal_damping=0.0,
+    )
     P = target.points
     return model, Procedural(lambda t: P, rest_positions=P, velocity=lambda t: 0.0 * P)
 
@@ -50,7 +55,7 @@ def run_fixed_step(integrator, dt, steps):
     module = {"explicit": explicit, "hybrid": hybrid}[integrator]
     state = model.initial_state(target.positions(0.0))
     material_dt, _ = model.stable_dt(state.x, state.v, state.rest)
-    assert material_dt > 5 * dt, (material_dt, dt)       # the material alone would be stable at dt
+    assert material_dt > 5 * dt, (material_dt, dt)  # the material alone would be stable at dt
     spare = state.copy()
     offsets = [model.measures(state, control_at(model, target, 0.0))["normal_offset_max"]]
     with np.errstate(all="ignore"):
@@ -72,7 +77,7 @@ def control_at(model, target, t):
 
 
 def test_explicit_tracking_diverges_where_the_hybrid_step_is_stable():
-    dt = 1.5 * EXPLICIT_LIMIT                  # 3.0e-3 s, 1.5× the explicit limit 2 / sqrt(k_n) = 2.0e-3 s
+    dt = 1.5 * EXPLICIT_LIMIT  # 3.0e-3 s, 1.5× the explicit limit 2 / sqrt(k_n) = 2.0e-3 s
     explicit_offsets = run_fixed_step("explicit", dt, 40)
     hybrid_offsets = run_fixed_step("hybrid", dt, 40)
     # Explicit (symplectic Euler) on the normal mode: v⁺ = v − dt ω² x, x⁺ = x + dt v⁺ has trace
@@ -80,9 +85,10 @@ def test_explicit_tracking_diverges_where_the_hybrid_step_is_stable():
     lam = (7 + np.sqrt(45)) / 2
     growth = (explicit_offsets[6] / explicit_offsets[2]) ** 0.25
     assert growth == pytest.approx(lam, rel=0.02), f"explicit growth per step {growth:.3f}, theory {lam:.3f}"
-    blown = ~np.isfinite(explicit_offsets) | (explicit_offsets > 0.1)     # NaN, or off by more than R
-    assert blown.any(), (f"explicit at dt = {dt:.2e} s (1.5× its limit {EXPLICIT_LIMIT:.2e} s) must blow "
-                         f"up: {explicit_offsets}")
+    blown = ~np.isfinite(explicit_offsets) | (explicit_offsets > 0.1)  # NaN, or off by more than R
+    assert blown.any(), (
+        f"explicit at dt = {dt:.2e} s (1.5× its limit {EXPLICIT_LIMIT:.2e} s) must blow up: {explicit_offsets}"
+    )
     # hybrid, same step: the implicit passes take the vertices onto the target and keep them there
     assert np.all(np.isfinite(hybrid_offsets)) and hybrid_offsets[1:].max() < hybrid_offsets[0], hybrid_offsets
     assert hybrid_offsets[-1] < 1e-3 * hybrid_offsets[0], hybrid_offsets
@@ -91,15 +97,14 @@ def test_explicit_tracking_diverges_where_the_hybrid_step_is_stable():
 def test_hybrid_frame_loop_takes_the_step_explicit_tracking_cannot():
     dt = 1.5 * EXPLICIT_LIMIT
     model, target = static_sphere(offset=1e-3)
-    scene = Scene(name="static_sphere", fps=1.0 / (8 * dt), frames=6, skin=model, skin_target=target,
-                  dt_max=dt)
+    scene = Scene(name="static_sphere", fps=1.0 / (8 * dt), frames=6, skin=model, skin_target=target, dt_max=dt)
     offsets = []
     for frame in simulate(scene):
         stats = frame.stats["skin"]
         # the material's own CFL step is far larger, so the loop takes dt: the tracking does not drive it
         assert stats["dt_min"] == pytest.approx(dt) and stats["dt_max"] == pytest.approx(dt)
         offsets.append(stats["normal_offset_max"])
-    assert max(offsets) < 1e-3 * 1e-3, offsets          # from 1 mm off to well under a micron
+    assert max(offsets) < 1e-3 * 1e-3, offsets  # from 1 mm off to well under a micron
 
 
 def test_explicit_tracking_is_stable_below_its_limit():
@@ -110,9 +115,9 @@ def test_explicit_tracking_is_stable_below_its_limit():
 
 # ------------------------------------------------------------------------------ the elbow
 
-RADIUS, LENGTH, BLEND = 0.04, 0.4, 0.12       # m: forearm-like cylinder, width of the LBS blend at the joint
-FLEX, FLEX_TIME = 1.0, 0.1                    # rad, s: a fast flex, then hold
-EPS_C, WIDTH = 0.15, 0.05                     # biphasic threshold and transition width
+RADIUS, LENGTH, BLEND = 0.04, 0.4, 0.12  # m: forearm-like cylinder, width of the LBS blend at the joint
+FLEX, FLEX_TIME = 1.0, 0.1  # rad, s: a fast flex, then hold
+EPS_C, WIDTH = 0.15, 0.05  # biphasic threshold and transition width
 
 
 def elbow(points):
@@ -122,7 +127,7 @@ def elbow(points):
 
     def angle(t):
         s = min(max(t / FLEX_TIME, 0.0), 1.0)
-        return FLEX * (3 * s * s - 2 * s ** 3), (FLEX * 6 * s * (1 - s) / FLEX_TIME if t < FLEX_TIME else 0.0)
+        return FLEX * (3 * s * s - 2 * s**3), (FLEX * 6 * s * (1 - s) / FLEX_TIME if t < FLEX_TIME else 0.0)
 
     def rot(a):
         c, s = np.cos(a), np.sin(a)
@@ -132,8 +137,11 @@ def elbow(points):
         c, s = np.cos(a), np.sin(a)
         return np.array([[-s, -c, 0.0], [c, -s, 0.0], [0.0, 0.0, 0.0]])
 
-    return Procedural(lambda t: (1 - w) * points + w * (rot(angle(t)[0]) @ points), rest_positions=points,
-                      velocity=lambda t: w * (angle(t)[1] * drot(angle(t)[0]) @ points))
+    return Procedural(
+        lambda t: (1 - w) * points + w * (rot(angle(t)[0]) @ points),
+        rest_positions=points,
+        velocity=lambda t: w * (angle(t)[1] * drot(angle(t)[0]) @ points),
+    )
 
 
 def run_elbow(material, frames=10):
@@ -142,10 +150,18 @@ def run_elbow(material, frames=10):
     (τ = 1 s), so the stretch the material sees is real."""
     target = cylinder_surface(RADIUS, LENGTH, n_around=12, n_along=16, axis="x")
     skin = cylinder_surface(RADIUS, LENGTH, n_around=24, n_along=32, axis="x")
-    model = SkinModel(points=skin.points, triangles=skin.triangles, materials=material,
-                      target_triangles=target.triangles, target_rest=target.points,
-                      normal_stiffness=1e6, normal_damping=2e3, tangential_stiffness=2e3,
-                      tangential_damping=2 * np.sqrt(2e3), tau=1.0)
+    model = SkinModel(
+        points=skin.points,
+        triangles=skin.triangles,
+        materials=material,
+        target_triangles=target.triangles,
+        target_rest=target.points,
+        normal_stiffness=1e6,
+        normal_damping=2e3,
+        tangential_stiffness=2e3,
+        tangential_damping=2 * np.sqrt(2e3),
+        tau=1.0,
+    )
     worst = dict(max_stretch=0.0, min_stretch=np.inf, inverted=0, normal_offset=0.0)
     for frame in simulate(Scene(name="elbow", frames=frames, skin=model, skin_target=elbow(target.points))):
         s = frame.stats["skin"]
@@ -158,15 +174,20 @@ def run_elbow(material, frames=10):
 
 
 def test_biphasic_skin_stays_in_its_band_on_a_fast_elbow_where_a_linear_skin_overstretches():
-    soft = dict(youngs_modulus=2e3, poisson_ratio=0.3, thickness=1e-3)     # the same soft phase for both
-    biphasic = run_elbow(MembraneBiphasic(**soft, stiffening=100.0, stretch_threshold=EPS_C,
-                                          volume_threshold=EPS_C, transition_width=WIDTH))
+    soft = dict(youngs_modulus=2e3, poisson_ratio=0.3, thickness=1e-3)  # the same soft phase for both
+    biphasic = run_elbow(
+        MembraneBiphasic(
+            **soft, stiffening=100.0, stretch_threshold=EPS_C, volume_threshold=EPS_C, transition_width=WIDTH
+        )
+    )
     linear = run_elbow(MembraneCorotatedLinear(**soft))
     band = 1.0 + EPS_C + WIDTH + 0.02
-    summary = (f"max stretch: biphasic {biphasic['max_stretch']:.3f} (band <= {band:.2f}), "
-               f"co-rotated linear {linear['max_stretch']:.3f}")
+    summary = (
+        f"max stretch: biphasic {biphasic['max_stretch']:.3f} (band <= {band:.2f}), "
+        f"co-rotated linear {linear['max_stretch']:.3f}"
+    )
     assert biphasic["max_stretch"] <= band, summary
     assert linear["max_stretch"] > biphasic["max_stretch"] + 0.15, summary
-    assert biphasic["min_stretch"] >= 1.0 - EPS_C - WIDTH - 0.02, biphasic   # it stops compression too
-    assert biphasic["inverted"] == 0, biphasic                             # no skin triangle flips
-    assert biphasic["normal_offset"] < 0.02 * RADIUS, biphasic               # and the profile is kept
+    assert biphasic["min_stretch"] >= 1.0 - EPS_C - WIDTH - 0.02, biphasic  # it stops compression too
+    assert biphasic["inverted"] == 0, biphasic  # no skin triangle flips
+    assert biphasic["normal_offset"] < 0.02 * RADIUS, biphasic  # and the profile is kept

@@ -28,8 +28,7 @@ SKIN = {"resolution": "coarse"}
 def client():
     from dask.distributed import Client, LocalCluster
 
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                           dashboard_address=None)
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
     client = Client(cluster)
     yield client
     client.close()
@@ -39,8 +38,15 @@ def client():
 @pytest.fixture(scope="module")
 def two_runs(client, tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep") / "skin"
-    result = sw.sweep(case_path("skin_slide"), {"integrator": ["hybrid", "explicit"]}, fixed=SKIN,
-                      frames=2, out=out, client=client, name="skin_slide")
+    result = sw.sweep(
+        case_path("skin_slide"),
+        {"integrator": ["hybrid", "explicit"]},
+        fixed=SKIN,
+        frames=2,
+        out=out,
+        client=client,
+        name="skin_slide",
+    )
     return out, result
 
 
@@ -75,15 +81,23 @@ def test_a_rerun_skips_the_finished_runs_without_a_cluster(two_runs):
     out, first = two_runs
     stamps = {r["run"]: read_report(out / r["run"])["updated"] for r in first.rows}
     # no client, no scheduler: if any run were not skipped, a LocalCluster would have to start
-    again = sw.sweep(case_path("skin_slide"), {"integrator": ["hybrid", "explicit"]}, fixed=SKIN,
-                     frames=2, out=out, scheduler="tcp://127.0.0.1:9", name="skin_slide")
+    again = sw.sweep(
+        case_path("skin_slide"),
+        {"integrator": ["hybrid", "explicit"]},
+        fixed=SKIN,
+        frames=2,
+        out=out,
+        scheduler="tcp://127.0.0.1:9",
+        name="skin_slide",
+    )
     assert all(r["skipped"] and r["status"] == "complete" for r in again.rows)
     assert {r["run"]: read_report(out / r["run"])["updated"] for r in again.rows} == stamps
     assert [r["max_stretch.skin"] for r in again.rows] == [r["max_stretch.skin"] for r in first.rows]
     # a changed parameter is a different run: not skipped
     path = case_path("skin_slide")
-    specs = sw._specs("skin_slide", path, load_case(path), [{"integrator": "hybrid"}],
-                      {**SKIN, "k_t": "40"}, None, 2, None)
+    specs = sw._specs(
+        "skin_slide", path, load_case(path), [{"integrator": "hybrid"}], {**SKIN, "k_t": "40"}, None, 2, None
+    )
     assert sw._finished(out / "run-integrator=hybrid", specs[0][1]) is None
 
 
@@ -112,8 +126,15 @@ def test_a_worker_killed_mid_run_still_completes_every_run(client, tmp_path):
     killed: dict = {}
     killer = threading.Thread(target=_kill_worker_mid_run, args=(client, out, killed), daemon=True)
     killer.start()
-    result = sw.sweep(case_path("jiggle_limb"), {"repeat": [0, 1]}, fixed={"resolution": "coarse"},
-                      frames=6, out=out, client=client, name="jiggle_limb")
+    result = sw.sweep(
+        case_path("jiggle_limb"),
+        {"repeat": [0, 1]},
+        fixed={"resolution": "coarse"},
+        frames=6,
+        out=out,
+        client=client,
+        name="jiggle_limb",
+    )
     killer.join(timeout=5)
     assert killed, "no run was caught mid-run"
     assert all(r["status"] == "complete" and r["frames"] == 6 for r in result.rows), result.rows
@@ -146,8 +167,9 @@ def test_grid_usage_errors_name_the_key():
 
 
 def test_a_sweep_loads_its_case_from_an_import_path_only():
-    point, spec = sw.plan("skinsim.cases.tutorial.jiggle_limb", [{"repeat": 0}],
-                          fixed={"resolution": "coarse"}, name="jiggle_limb")[0]
+    point, spec = sw.plan(
+        "skinsim.cases.tutorial.jiggle_limb", [{"repeat": 0}], fixed={"resolution": "coarse"}, name="jiggle_limb"
+    )[0]
     assert spec["case"] == "jiggle_limb" and spec["case_path"] == "skinsim.cases.tutorial.jiggle_limb"
     assert spec["parameters"]["resolution"] == "coarse" and point == {"repeat": 0}
     # a bare name is not looked up (the sweep never imports the registry): the caller resolves it
@@ -169,8 +191,12 @@ def test_without_dask_the_message_says_what_to_install(monkeypatch):
 
 def test_newton_settings_in_a_grid_are_checked_before_any_run():
     path = case_path("jiggle_limb")
-    specs = sw.plan(path, [{"newton.linear_solver": "amg"}, {"newton.linear_solver": "direct"}],
-                    fixed={"resolution": "coarse"}, name="jiggle_limb")
+    specs = sw.plan(
+        path,
+        [{"newton.linear_solver": "amg"}, {"newton.linear_solver": "direct"}],
+        fixed={"resolution": "coarse"},
+        name="jiggle_limb",
+    )
     assert [spec["overrides"]["newton.linear_solver"] for _, spec in specs] == ["amg", "direct"]
     assert all("newton.linear_solver" not in spec["parameters"] for _, spec in specs)
     with pytest.raises(UsageError, match="newton.linear_solver"):

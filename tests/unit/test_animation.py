@@ -49,13 +49,13 @@ def three_bone_rig(seed=0):
     axes = rng.normal(size=(3, len(times), 3))
     angles = rng.uniform(-2.5, 2.5, size=(3, len(times)))
     angles[:, 0] = 0.0
-    rot = [np.array([axis_angle(a, g) for a, g in zip(axes[b], angles[b])]) for b in range(3)]
+    rot = [np.array([axis_angle(a, g) for a, g in zip(axes[b], angles[b], strict=True)]) for b in range(3)]
     root_t = rng.normal(scale=0.2, size=(len(times), 3))
     root_t[0] = 0
     bones = [
         Bone("hip", times, rot[0], root_t),
         # quaternion keys for one bone: both input forms in one rig
-        Bone("knee", times, np.array([quat(a, g) for a, g in zip(axes[1], angles[1])]),
+        Bone("knee", times, np.array([quat(a, g) for a, g in zip(axes[1], angles[1], strict=True)]),
              np.tile([0, 0, 0.5], (len(times), 1)), parent=0),
         Bone("ankle", times, rot[2], np.tile([0, 0, 0.5], (len(times), 1)), parent="knee"),
     ]  # fmt: skip
@@ -172,10 +172,10 @@ def test_quaternion_and_matrix_keys_agree():
     rng = np.random.default_rng(3)
     axes, angles = rng.normal(size=(4, 3)), rng.uniform(-3, 3, 4)
     times = [0.0, 0.2, 0.9, 1.0]
-    a = Bone("a", times, np.array([axis_angle(x, g) for x, g in zip(axes, angles)]))
-    b = Bone("b", times, np.array([quat(x, g) * s for x, g, s in zip(axes, angles, [1, -1, 1, -1])]))
+    a = Bone("a", times, np.array([axis_angle(x, g) for x, g in zip(axes, angles, strict=True)]))
+    b = Bone("b", times, np.array([quat(x, g) * s for x, g, s in zip(axes, angles, [1, -1, 1, -1], strict=True)]))
     for t in [0.1, 0.5, 0.95]:
-        for u, w in zip(a.evaluate(t), b.evaluate(t)):
+        for u, w in zip(a.evaluate(t), b.evaluate(t), strict=True):
             np.testing.assert_allclose(u, w, atol=1e-12)
 
 
@@ -358,6 +358,7 @@ def test_from_files_rejects_bad_fps(tmp_path, fps):
 def test_from_usd_reads_time_samples_in_seconds(tmp_path):
     pytest.importorskip("pxr", reason="usd-core not installed")
     from pxr import Usd, UsdGeom, Vt
+
     path = str(tmp_path / "cache.usda")
     stage = Usd.Stage.CreateNew(path)
     stage.SetTimeCodesPerSecond(24)
@@ -366,7 +367,7 @@ def test_from_usd_reads_time_samples_in_seconds(tmp_path):
     mesh.GetFaceVertexIndicesAttr().Set([0, 1, 2, 0, 2, 3])
     rng = np.random.default_rng(7)
     frames = rng.uniform(size=(3, 4, 3)).astype(np.float32)
-    for code, pts in zip([0, 2, 4], frames):
+    for code, pts in zip([0, 2, 4], frames, strict=True):
         mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts), Usd.TimeCode(code))
     stage.Save()
     seq = MeshSequence.from_usd(path, "/skin")

@@ -19,15 +19,15 @@ import pytest
 from skfem import MeshTet, MeshTri
 
 from skinsim import materials as M
-from skinsim.diagonalize import svd_invertible
 from skinsim.assembly import FusedAssembler, numba_available, tangent_schedule
+from skinsim.diagonalize import svd_invertible
 from skinsim.forms import assemble_force, assemble_tangent
-from skinsim.mapping import (basis_with_rest, deformation_gradient, rest_matrices_tet,
-                             surface_basis, tet_basis, to_dofs)
+from skinsim.mapping import basis_with_rest, deformation_gradient, rest_matrices_tet, surface_basis, tet_basis, to_dofs
 
-BACKENDS = [pytest.param("numba", marks=pytest.mark.skipif(not numba_available(),
-                                                            reason="numba is not installed")),
-            "numpy"]
+BACKENDS = [
+    pytest.param("numba", marks=pytest.mark.skipif(not numba_available(), reason="numba is not installed")),
+    "numpy",
+]
 
 # Thresholds low enough that the stiff phases are active at the strains of the distorted meshes.
 STIFF = dict(stiffening=5.0, stretch_threshold=0.05, volume_threshold=0.05, transition_width=0.1)
@@ -35,14 +35,11 @@ TET_MATERIALS = {
     "corotated": M.CorotatedLinear(youngs_modulus=2e4, poisson_ratio=0.35),
     "biphasic": M.Biphasic(youngs_modulus=2e4, poisson_ratio=0.35, **STIFF),
     "neo_hookean": M.StableNeoHookean(youngs_modulus=2e4, poisson_ratio=0.45),
-    "biphasic_neo_hookean": M.BiphasicStableNeoHookean(youngs_modulus=2e4, poisson_ratio=0.45,
-                                                      **STIFF),
+    "biphasic_neo_hookean": M.BiphasicStableNeoHookean(youngs_modulus=2e4, poisson_ratio=0.45, **STIFF),
 }
 MEMBRANE_MATERIALS = {
-    "membrane_corotated": M.MembraneCorotatedLinear(youngs_modulus=1e5, poisson_ratio=0.3,
-                                                    thickness=1e-3),
-    "membrane_biphasic": M.MembraneBiphasic(youngs_modulus=1e5, poisson_ratio=0.3,
-                                            thickness=1e-3, **STIFF),
+    "membrane_corotated": M.MembraneCorotatedLinear(youngs_modulus=1e5, poisson_ratio=0.3, thickness=1e-3),
+    "membrane_biphasic": M.MembraneBiphasic(youngs_modulus=1e5, poisson_ratio=0.3, thickness=1e-3, **STIFF),
 }
 
 
@@ -71,15 +68,17 @@ def scene(kind, amplitude=0.35, seed=0):
     return tet_scene(amplitude, seed) if kind == "tet" else sheet_scene(amplitude, seed)
 
 
-CASES = ([("tet", name, [m]) for name, m in TET_MATERIALS.items()]
-         + [("tet", "two_regions", [TET_MATERIALS["biphasic"], TET_MATERIALS["neo_hookean"]])]
-         + [("membrane", name, [m]) for name, m in MEMBRANE_MATERIALS.items()])
+CASES = (
+    [("tet", name, [m]) for name, m in TET_MATERIALS.items()]
+    + [("tet", "two_regions", [TET_MATERIALS["biphasic"], TET_MATERIALS["neo_hookean"]])]
+    + [("membrane", name, [m]) for name, m in MEMBRANE_MATERIALS.items()]
+)
 
 
 def regions(basis, materials):
     """Element → material index: the first half of the elements, then the rest."""
     index = np.zeros(basis.nelems, dtype=np.int64)
-    index[basis.nelems // 2:] = len(materials) - 1
+    index[basis.nelems // 2 :] = len(materials) - 1
     return index
 
 
@@ -147,11 +146,15 @@ def test_fused_assembly_equals_skfem_forms(kind, name, materials, backend):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-@pytest.mark.parametrize("kind, material", [("tet", TET_MATERIALS["biphasic"]),
-                                            ("tet", TET_MATERIALS["biphasic_neo_hookean"]),
-                                            ("membrane", MEMBRANE_MATERIALS["membrane_biphasic"])])
-def test_force_is_minus_energy_gradient_and_tangent_is_minus_force_jacobian(kind, material,
-                                                                           backend):
+@pytest.mark.parametrize(
+    "kind, material",
+    [
+        ("tet", TET_MATERIALS["biphasic"]),
+        ("tet", TET_MATERIALS["biphasic_neo_hookean"]),
+        ("membrane", MEMBRANE_MATERIALS["membrane_biphasic"]),
+    ],
+)
+def test_force_is_minus_energy_gradient_and_tangent_is_minus_force_jacobian(kind, material, backend):
     basis, x = scene(kind, amplitude=0.2, seed=3)
     fused = FusedAssembler(basis, material, backend=backend)
     rng = np.random.default_rng(7)
@@ -268,8 +271,7 @@ def test_dof_ordering_is_the_skfem_one():
     u = fused.to_dofs(x)
     assert np.array_equal(u, to_dofs(x, basis))
     assert np.array_equal(fused.from_dofs(u), x)
-    assert np.array_equal(basis.nodal_dofs, fused.to_dofs(np.arange(basis.N).reshape(-1, 3).T)
-                          .reshape(-1, 3).T)
+    assert np.array_equal(basis.nodal_dofs, fused.to_dofs(np.arange(basis.N).reshape(-1, 3).T).reshape(-1, 3).T)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -289,8 +291,8 @@ def test_points_no_element_uses_get_empty_rows(backend):
     unused = np.setdiff1d(np.arange(mesh.p.shape[1]), part.t)
     assert np.all(f[:, unused] == 0.0)
     assert np.all(np.diff(K.indptr)[(3 * unused[:, None] + np.arange(3)).ravel()] == 0)
-    F = deformation_gradient(basis, x[:, :basis.N // 3])
-    assert relative(fused.to_dofs(f)[:basis.N], -assemble_force(basis, material.stress(F))) < 1e-12
+    F = deformation_gradient(basis, x[:, : basis.N // 3])
+    assert relative(fused.to_dofs(f)[: basis.N], -assemble_force(basis, material.stress(F))) < 1e-12
 
 
 @pytest.mark.parametrize("nthreads", [2, 3])
@@ -304,7 +306,7 @@ def test_tangent_schedule_groups_of_a_phase_share_no_node(nthreads):
         for p in range(phase_ptr.size - 1):
             owner = np.full(basis.mesh.p.shape[1], -1)
             for g in range(phase_ptr[p], phase_ptr[p + 1]):
-                nodes = np.unique(t[:, order[group_ptr[g]:group_ptr[g + 1]]])
+                nodes = np.unique(t[:, order[group_ptr[g] : group_ptr[g + 1]]])
                 assert np.all(owner[nodes] == -1)
                 owner[nodes] = g
     if numba_available():
@@ -312,6 +314,7 @@ def test_tangent_schedule_groups_of_a_phase_share_no_node(nthreads):
         serial = FusedAssembler(basis, material, backend="numba", nthreads=1)
         threaded = FusedAssembler(basis, material, backend="numba", nthreads=nthreads)
         from skinsim.assembly import parallel
+
         minimum, parallel.MIN_ELEMENTS_PER_THREAD = parallel.MIN_ELEMENTS_PER_THREAD, 1
         try:
             assert sparse_relative(threaded.tangent(x), serial.tangent(x)) < 1e-14
@@ -333,26 +336,33 @@ def energy_cases(dim, seed=5):
     n = 40
     if dim == 3:
         U, V = _rotation(rng, 8 * n), _rotation(rng, 8 * n)
-        sigma = np.concatenate([
-            rng.uniform(0.5, 1.6, (n, 3)),                                    # random
-            rng.uniform(0.5, 1.6, (n, 3)) * [1.0, 1.0, -1.0],                 # inverted
-            rng.uniform(0.1, 4.0, (n, 3)) * rng.choice([-1.0, 1.0], (n, 3)),   # large, either sign
-            np.c_[rng.uniform(0.5, 1.6, (n, 2)), 10.0 ** rng.uniform(-9, -5, n)],   # nearly flat
-            np.c_[rng.uniform(0.5, 1.6, (n, 2)), -10.0 ** rng.uniform(-9, -5, n)],  # barely inverted
-            np.c_[rng.uniform(0.5, 1.6, (n, 2)), np.zeros(n)],               # flat (rank 2)
-            np.repeat(rng.uniform(0.6, 1.4, (n, 1)), 3, axis=1) * (1 + 1e-9 * rng.standard_normal((n, 3))),
-            np.c_[np.repeat(rng.uniform(0.6, 1.4, (n, 1)), 2, axis=1), rng.uniform(0.2, 2.0, n)],  # two equal
-        ])
+        sigma = np.concatenate(
+            [
+                rng.uniform(0.5, 1.6, (n, 3)),  # random
+                rng.uniform(0.5, 1.6, (n, 3)) * [1.0, 1.0, -1.0],  # inverted
+                rng.uniform(0.1, 4.0, (n, 3)) * rng.choice([-1.0, 1.0], (n, 3)),  # large, either sign
+                np.c_[rng.uniform(0.5, 1.6, (n, 2)), 10.0 ** rng.uniform(-9, -5, n)],  # nearly flat
+                np.c_[rng.uniform(0.5, 1.6, (n, 2)), -(10.0 ** rng.uniform(-9, -5, n))],  # barely inverted
+                np.c_[rng.uniform(0.5, 1.6, (n, 2)), np.zeros(n)],  # flat (rank 2)
+                np.repeat(rng.uniform(0.6, 1.4, (n, 1)), 3, axis=1) * (1 + 1e-9 * rng.standard_normal((n, 3))),
+                np.c_[np.repeat(rng.uniform(0.6, 1.4, (n, 1)), 2, axis=1), rng.uniform(0.2, 2.0, n)],  # two equal
+            ]
+        )
         F = np.einsum("eij,ej,ekj->eik", U, sigma, V)
-        labels = np.repeat(["random", "inverted", "large", "nearly_flat", "barely_inverted", "flat",
-                            "near_isotropic", "two_equal"], n)
+        labels = np.repeat(
+            ["random", "inverted", "large", "nearly_flat", "barely_inverted", "flat", "near_isotropic", "two_equal"], n
+        )
         Dm = np.eye(3) + 0.2 * rng.standard_normal((F.shape[0], 3, 3))
         Dm[np.linalg.det(Dm) < 0, :, 0] *= -1.0
     else:
         a = rng.standard_normal((3 * n, 3, 2))
-        F = np.concatenate([np.eye(3, 2) + 0.4 * a[:n],                                  # random
-                            a[n:2 * n],                                                    # folded / wild
-                            np.stack([a[2 * n:, :, 0], a[2 * n:, :, 0] * (1 + 1e-7)], axis=2)])  # collinear
+        F = np.concatenate(
+            [
+                np.eye(3, 2) + 0.4 * a[:n],  # random
+                a[n : 2 * n],  # folded / wild
+                np.stack([a[2 * n :, :, 0], a[2 * n :, :, 0] * (1 + 1e-7)], axis=2),
+            ]
+        )  # collinear
         labels = np.repeat(["random", "wild", "collinear"], n)
         Dm = np.eye(2) + 0.2 * rng.standard_normal((F.shape[0], 2, 2))
         Dm[np.linalg.det(Dm) < 0, :, 0] *= -1.0
@@ -360,8 +370,9 @@ def energy_cases(dim, seed=5):
     return np.moveaxis(Ds, 0, -1).copy(), np.moveaxis(Dm, 0, -1).copy(), labels
 
 
-ENERGY_CASES = ([("tet", name, m) for name, m in TET_MATERIALS.items()]
-                + [("membrane", name, m) for name, m in MEMBRANE_MATERIALS.items()])
+ENERGY_CASES = [("tet", name, m) for name, m in TET_MATERIALS.items()] + [
+    ("membrane", name, m) for name, m in MEMBRANE_MATERIALS.items()
+]
 
 
 @pytest.mark.skipif(not numba_available(), reason="numba is not installed")
@@ -387,7 +398,7 @@ def test_compiled_element_energies_equal_the_material_energies(kind, name, mater
     F = np.moveaxis(np.moveaxis(Ds, -1, 0) @ np.linalg.inv(Dmb), 0, -1)
     V0 = np.abs(np.linalg.det(Dmb)) / math.factorial(dim)
     mats = [other, material]
-    expected = V0 * np.array([mats[index[e]].energy(F[:, :, k:k + 1])[0] for k, e in enumerate(elements)])
+    expected = V0 * np.array([mats[index[e]].energy(F[:, :, k : k + 1])[0] for k, e in enumerate(elements)])
     got = compiled.element_energies(Ds, Dm, elements)
     np.testing.assert_array_equal(vectorized.element_energies(Ds, Dm, elements), expected)
     assert np.all(np.isfinite(got)) and np.all(expected > 0)
@@ -409,8 +420,9 @@ def test_compiled_element_energies_equal_the_material_energies(kind, name, mater
     parallel.MIN_ELEMENTS_PER_THREAD = 8
     try:
         compiled.nthreads = 3
-        assert np.max(np.abs(compiled.element_energies(Ds, Dm, elements)[keep] - got_nan[keep])
-                      / expected[keep]) <= 1e-13
+        assert (
+            np.max(np.abs(compiled.element_energies(Ds, Dm, elements)[keep] - got_nan[keep]) / expected[keep]) <= 1e-13
+        )
     finally:
         parallel.MIN_ELEMENTS_PER_THREAD = minimum
 
@@ -432,8 +444,7 @@ def test_numpy_path_runs_without_numba():
         print("ok", float(np.abs(f).max()) > 0, K.shape)
     """)
     env = dict(os.environ)
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
-                         timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("ok True")
 

@@ -4,7 +4,6 @@ Derivatives against finite differences, the rest state and rigid motions, the pl
 cylinder, the explicit step bound, bending_stiffness = 0 bit for bit the model without it, and one
 physical effect (wrinkles on a soft normal spring flatten)."""
 
-
 import numpy as np
 import pytest
 
@@ -54,10 +53,10 @@ def rotation(axis, angle):
 def test_interior_hinges_are_the_interior_edges_with_their_opposite_vertices():
     sphere = sphere_surface(1.0, subdivisions=1)
     hinges, faces = interior_hinges(sphere.triangles)
-    assert hinges.shape[1] == 3 * sphere.triangles.shape[1] // 2          # closed: every edge a hinge
+    assert hinges.shape[1] == 3 * sphere.triangles.shape[1] // 2  # closed: every edge a hinge
     strip = triangle_strip(1.0, 1.0, nx=3, ny=2)
     hinges, faces = interior_hinges(strip.triangles)
-    assert hinges.shape[1] == 2 * 2 + 3 * 1 + 3 * 2          # inner vertical and horizontal grid edges + diagonals
+    assert hinges.shape[1] == 2 * 2 + 3 * 1 + 3 * 2  # inner vertical and horizontal grid edges + diagonals
     for k in range(hinges.shape[1]):
         t1, t2 = strip.triangles[:, faces[0, k]], strip.triangles[:, faces[1, k]]
         assert set(hinges[[0, 1, 2], k]) == set(t1) and set(hinges[[0, 1, 3], k]) == set(t2)
@@ -99,10 +98,11 @@ def test_hessian_equals_central_differences_of_the_gradient():
         up, um = u.copy(), u.copy()
         up[j] += h
         um[j] -= h
-        fd[:, j] = (bend.gradient(up.reshape(-1, 3).T).T.ravel()
-                    - bend.gradient(um.reshape(-1, 3).T).T.ravel()) / (2 * h)
+        fd[:, j] = (bend.gradient(up.reshape(-1, 3).T).T.ravel() - bend.gradient(um.reshape(-1, 3).T).T.ravel()) / (
+            2 * h
+        )
     assert np.abs(H - fd).max() <= 1e-6 * np.abs(H).max()
-    assert np.linalg.eigvalsh(H).min() < 0                                  # folded: indefinite, hence projection
+    assert np.linalg.eigvalsh(H).min() < 0  # folded: indefinite, hence projection
 
 
 def test_projected_hessian_is_symmetric_psd_and_exact_where_convex():
@@ -111,8 +111,9 @@ def test_projected_hessian_is_symmetric_psd_and_exact_where_convex():
     np.testing.assert_allclose(P, P.T, rtol=0, atol=1e-12 * np.abs(P).max())
     assert np.linalg.eigvalsh(P).min() >= -1e-10 * np.abs(P).max()
     # at the rest state the Hessian 2 w ∇θ ∇θᵀ is PSD already: projection changes nothing
-    np.testing.assert_allclose(bend.hessian(rest).toarray(), bend.hessian(rest, project=False).toarray(),
-                               rtol=0, atol=1e-9 * np.abs(P).max())
+    np.testing.assert_allclose(
+        bend.hessian(rest).toarray(), bend.hessian(rest, project=False).toarray(), rtol=0, atol=1e-9 * np.abs(P).max()
+    )
 
 
 def test_rest_state_has_zero_energy_and_force_and_rigid_motions_change_nothing():
@@ -143,7 +144,7 @@ def test_strip_bent_to_a_cylinder_converges_to_the_plate_energy_at_first_order()
         bend = HingeBending(points, tris, D)
         u, v = points[0], points[1]
         bent = np.vstack([R * np.sin(u / R), v, R * (1 - np.cos(u / R))])
-        exact = 0.5 * D * bend.areas.sum() / R ** 2
+        exact = 0.5 * D * bend.areas.sum() / R**2
         errors.append(abs(bend.energy(bent) / exact - 1.0))
     assert errors[-1] < 0.011
     rates = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
@@ -161,7 +162,7 @@ def test_explicit_step_bound_is_stable_and_twice_it_is_not():
     m = np.bincount(tris.ravel(), weights=np.repeat((rho_t * bend.areas / 3)[None], 3, 0).ravel())
     dt = bend.stable_dt(points, density)
     h = 0.2 / 20 * np.sqrt(3) / 2
-    assert dt == pytest.approx(np.sqrt(2 / 27) * h ** 2 * np.sqrt(rho_t / D), rel=1e-9)
+    assert dt == pytest.approx(np.sqrt(2 / 27) * h**2 * np.sqrt(rho_t / D), rel=1e-9)
 
     def run(step, n=1500):
         rng = np.random.default_rng(0)
@@ -183,11 +184,23 @@ def flat_skin(bending_stiffness=0.0, **kw):
     target = triangle_strip(0.1, 0.1, nx=5, ny=5)
     skin = triangle_strip(0.1, 0.1, nx=24, ny=24)
     membrane = MembraneCorotatedLinear(youngs_modulus=2.0e4, poisson_ratio=0.3, thickness=1e-3, density=1000.0)
-    args = dict(normal_stiffness=100.0, normal_damping=200.0, tangential_stiffness=50.0, tangential_damping=5.0,
-                tau=np.inf, bending_stiffness=bending_stiffness)
+    args = dict(
+        normal_stiffness=100.0,
+        normal_damping=200.0,
+        tangential_stiffness=50.0,
+        tangential_damping=5.0,
+        tau=np.inf,
+        bending_stiffness=bending_stiffness,
+    )
     args.update(kw)
-    return SkinModel(points=skin.points, triangles=skin.triangles, materials=membrane,
-                     target_triangles=target.triangles, target_rest=target.points, **args), target
+    return SkinModel(
+        points=skin.points,
+        triangles=skin.triangles,
+        materials=membrane,
+        target_triangles=target.triangles,
+        target_rest=target.points,
+        **args,
+    ), target
 
 
 def test_bending_dt_joins_the_skins_step_with_the_cfl_factor():
@@ -214,8 +227,7 @@ def test_bending_flattens_wrinkles_on_a_soft_normal_spring(integrator):
         model, target = flat_skin(D)
         angles = HingeBending(model.points, model.triangles, 1.0).angles
         P = target.points
-        control = Control(t=0.0, x_anim=model.points, v_anim=0 * model.points, target_points=P,
-                          target_velocities=0 * P)
+        control = Control(t=0.0, x_anim=model.points, v_anim=0 * model.points, target_points=P, target_velocities=0 * P)
         s = model.initial_state(P)
         s.x = s.x.copy()
         s.x[2] += amplitude * np.sin(2 * np.pi * s.x[0] / 0.02) * np.sin(np.pi * s.x[1] / 0.1)
@@ -232,7 +244,7 @@ def test_bending_flattens_wrinkles_on_a_soft_normal_spring(integrator):
         inner = (np.abs(model.points[0] - 0.05) < 0.04) & (np.abs(model.points[1] - 0.05) < 0.04)
         results[D] = (np.abs(angles(s.x)).max() / theta0, np.abs(s.x[2, inner]).max() / amplitude)
     (theta_off, offset_off), (theta_on, offset_on) = results[0.0], results[1.8e-6]
-    assert theta_off > 0.5 and offset_off > 0.5          # the membrane alone barely resists a wrinkle
+    assert theta_off > 0.5 and offset_off > 0.5  # the membrane alone barely resists a wrinkle
     assert theta_on < 0.2 * theta_off and offset_on < 0.25 * offset_off
 
 

@@ -15,14 +15,13 @@ from skinsim.binding import (
     vertex_normals,
 )
 
-
 # ---------------------------------------------------------------------------------------------- helpers
+
 
 def k_ring(triangles, k, n_points):
     """CSR of the triangles within k vertex-rings of each triangle, itself included (test-local copy)."""
     T = triangles.shape[1]
-    A = sp.csr_matrix((np.ones(3 * T), (np.repeat(np.arange(T), 3), triangles.T.ravel())),
-                      shape=(T, n_points))
+    A = sp.csr_matrix((np.ones(3 * T), (np.repeat(np.arange(T), 3), triangles.T.ravel())), shape=(T, n_points))
     B = (A @ A.T).astype(bool).astype(np.int32)
     R = B
     for _ in range(k - 1):
@@ -50,8 +49,9 @@ def brute_force_closest(q, pts, tris):
     """Closest point over all triangles by testing every (point, triangle) pair."""
     n, T = q.shape[1], tris.shape[1]
     rows, cand = np.repeat(np.arange(n), T), np.tile(np.arange(T), n)
-    cp, _, d2 = closest_point_on_triangles(q[:, rows], pts[:, tris[0, cand]], pts[:, tris[1, cand]],
-                                           pts[:, tris[2, cand]])
+    cp, _, d2 = closest_point_on_triangles(
+        q[:, rows], pts[:, tris[0, cand]], pts[:, tris[1, cand]], pts[:, tris[2, cand]]
+    )
     j = np.argmin(d2.reshape(n, T), axis=1)
     return d2.reshape(n, T)[np.arange(n), j], cp.reshape(3, n, T)[:, np.arange(n), j]
 
@@ -69,9 +69,14 @@ def dense_minimum(q, a, b, c, m=120):
         r = a + z[0] * (b - a) + z[1] * (c - a) - q
         return r @ r
 
-    res = minimize(f, [v[k], w[k]], method="SLSQP", bounds=[(0, 1), (0, 1)],
-                   constraints=[{"type": "ineq", "fun": lambda z: 1 - z[0] - z[1]}],
-                   options={"ftol": 1e-16, "maxiter": 200})
+    res = minimize(
+        f,
+        [v[k], w[k]],
+        method="SLSQP",
+        bounds=[(0, 1), (0, 1)],
+        constraints=[{"type": "ineq", "fun": lambda z: 1 - z[0] - z[1]}],
+        options={"ftol": 1e-16, "maxiter": 200},
+    )
     return min(d2[k], res.fun) if res.x.sum() <= 1 + 1e-12 and np.all(res.x >= -1e-12) else d2[k]
 
 
@@ -80,16 +85,17 @@ def random_triangles(rng, count):
     a, b, c = rng.normal(size=(3, 3, count))
     kinds = np.arange(count) % 6
     eps = rng.normal(size=(3, count))
-    c = np.where(kinds == 1, a + 1e-7 * eps, c)                    # needle: a and c almost coincide
-    c = np.where(kinds == 2, 0.5 * (a + b) + 1e-9 * eps, c)        # sliver: c almost on ab
-    c = np.where(kinds == 3, a + 0.3 * (b - a), c)                 # exactly collinear
-    b = np.where(kinds == 4, a, b)                                 # zero-length edge
-    b = np.where(kinds == 5, a, b)                                 # a single point
+    c = np.where(kinds == 1, a + 1e-7 * eps, c)  # needle: a and c almost coincide
+    c = np.where(kinds == 2, 0.5 * (a + b) + 1e-9 * eps, c)  # sliver: c almost on ab
+    c = np.where(kinds == 3, a + 0.3 * (b - a), c)  # exactly collinear
+    b = np.where(kinds == 4, a, b)  # zero-length edge
+    b = np.where(kinds == 5, a, b)  # a single point
     c = np.where(kinds == 5, a, c)
     return a, b, c
 
 
 # ------------------------------------------------------------------------------------- closest point
+
 
 def test_closest_point_equals_dense_minimisation_including_degenerate_triangles():
     rng = np.random.default_rng(0)
@@ -111,14 +117,14 @@ def test_closest_point_equals_dense_minimisation_including_degenerate_triangles(
 
 def test_closest_point_in_each_voronoi_region():
     a, b, c = np.array([0.0, 0, 0]), np.array([1.0, 0, 0]), np.array([0.0, 1, 0])
-    cases = {                      # query -> expected closest point
-        (0.2, 0.2, 0.7): (0.2, 0.2, 0.0),      # face
-        (-1.0, -1.0, 0.3): (0.0, 0.0, 0.0),    # vertex a
-        (2.0, -0.5, -0.1): (1.0, 0.0, 0.0),    # vertex b
-        (-0.3, 3.0, 0.0): (0.0, 1.0, 0.0),     # vertex c
-        (0.5, -2.0, 1.0): (0.5, 0.0, 0.0),     # edge ab
-        (-2.0, 0.5, 1.0): (0.0, 0.5, 0.0),     # edge ac
-        (1.0, 1.0, 0.0): (0.5, 0.5, 0.0),      # edge bc
+    cases = {  # query -> expected closest point
+        (0.2, 0.2, 0.7): (0.2, 0.2, 0.0),  # face
+        (-1.0, -1.0, 0.3): (0.0, 0.0, 0.0),  # vertex a
+        (2.0, -0.5, -0.1): (1.0, 0.0, 0.0),  # vertex b
+        (-0.3, 3.0, 0.0): (0.0, 1.0, 0.0),  # vertex c
+        (0.5, -2.0, 1.0): (0.5, 0.0, 0.0),  # edge ab
+        (-2.0, 0.5, 1.0): (0.0, 0.5, 0.0),  # edge ac
+        (1.0, 1.0, 0.0): (0.5, 0.5, 0.0),  # edge bc
     }
     q = np.array(list(cases)).T
     n = q.shape[1]
@@ -128,20 +134,23 @@ def test_closest_point_in_each_voronoi_region():
 
 # ------------------------------------------------------------------------------------- global binding
 
+
 def test_bind_global_equals_brute_force_over_all_triangles():
     rng = np.random.default_rng(1)
     pts, tris = grid_surface(14, 11, lambda x, y: 0.2 * np.sin(5 * x) * np.cos(4 * y), jitter=0.4)
     # near the surface, far above it, outside its border
-    q = np.hstack([
-        np.vstack([rng.random((2, 300)), 0.2 * rng.normal(size=300)]),
-        np.vstack([rng.random((2, 30)), 3.0 + rng.random(30)]),
-        rng.uniform(-1, 2, (3, 30)),
-    ])
+    q = np.hstack(
+        [
+            np.vstack([rng.random((2, 300)), 0.2 * rng.normal(size=300)]),
+            np.vstack([rng.random((2, 30)), 3.0 + rng.random(30)]),
+            rng.uniform(-1, 2, (3, 30)),
+        ]
+    )
     binding = bind_global(q, pts, tris, candidates=2)
     d2_ref, cp_ref = brute_force_closest(q, pts, tris)
     cp = binding.points(pts, tris)
     np.testing.assert_allclose(np.sum((q - cp) ** 2, axis=0), d2_ref, rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(cp, cp_ref, atol=1e-9)        # the closest point is unique here
+    np.testing.assert_allclose(cp, cp_ref, atol=1e-9)  # the closest point is unique here
 
 
 def test_bind_global_is_exact_with_a_few_huge_triangles():
@@ -181,14 +190,16 @@ def test_home_point_is_the_rest_binding_carried_with_the_target():
     angle = 0.7
     Rz = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
     moved = Rz @ pts + np.array([[1.0], [2.0], [3.0]])
-    np.testing.assert_allclose(home.points(moved, tris),
-                               Rz @ home.points(pts, tris) + np.array([[1.0], [2.0], [3.0]]), atol=1e-14)
+    np.testing.assert_allclose(
+        home.points(moved, tris), Rz @ home.points(pts, tris) + np.array([[1.0], [2.0], [3.0]]), atol=1e-14
+    )
     # and a uniform target velocity is the home point's velocity
     vel = np.repeat(np.array([[0.3], [-1.0], [2.0]]), pts.shape[1], axis=1)
     np.testing.assert_allclose(home.velocities(vel, tris), vel[:, :40], atol=1e-15)
 
 
 # ------------------------------------------------------------------------------------- local rebinding
+
 
 def test_rebind_local_is_exact_over_the_ring():
     rng = np.random.default_rng(4)
@@ -201,9 +212,9 @@ def test_rebind_local_is_exact_over_the_ring():
     d2 = np.sum((q_new - new.points(pts, tris)) ** 2, axis=0)
     indptr, indices = rings
     for i in range(q.shape[1]):
-        ring = indices[indptr[binding.triangle[i]]:indptr[binding.triangle[i] + 1]]
+        ring = indices[indptr[binding.triangle[i]] : indptr[binding.triangle[i] + 1]]
         assert new.triangle[i] in ring
-        d2_ring, _ = brute_force_closest(q_new[:, i:i + 1], pts, tris[:, ring])
+        d2_ring, _ = brute_force_closest(q_new[:, i : i + 1], pts, tris[:, ring])
         assert d2[i] == pytest.approx(d2_ring[0], rel=1e-12, abs=1e-15)
 
 
@@ -215,14 +226,13 @@ def test_rebind_local_agrees_with_global_for_small_motions_on_a_smooth_surface()
     binding = bind_global(q, pts, tris)
     q_new = q + 0.01 * rng.normal(size=q.shape)
     local = rebind_local(q_new, pts, tris, binding, rings)
-    np.testing.assert_allclose(local.points(pts, tris), bind_global(q_new, pts, tris).points(pts, tris),
-                               atol=1e-12)
+    np.testing.assert_allclose(local.points(pts, tris), bind_global(q_new, pts, tris).points(pts, tris), atol=1e-12)
 
 
 def test_rebind_local_keeps_the_binding_on_a_tie():
     pts, tris = grid_surface(4, 4)
     rings = k_ring(tris, 1, pts.shape[1])
-    vertex = 12                                   # an interior vertex shared by six triangles
+    vertex = 12  # an interior vertex shared by six triangles
     q = pts[:, [vertex]] + np.array([[0.0], [0.0], [0.3]])
     incident = np.flatnonzero(np.any(tris == vertex, axis=0))
     for t in incident:
@@ -265,19 +275,20 @@ def test_binding_does_not_cross_fold():
     assert binding.points(pts, tris)[2, 0] == pytest.approx(0.0, abs=1e-12)
     start_triangle = binding.triangle[0]
     # push the vertex up toward the upper sheet, drifting along the sheet, rebinding every step
-    for step in range(15):
+    for _step in range(15):
         q = q + np.array([[0.01], [0.0], [0.001]])
         binding = rebind_local(q, pts, tris, binding, rings)
-    assert q[2, 0] > 0.75 * gap                   # now much closer to the upper sheet
+    assert q[2, 0] > 0.75 * gap  # now much closer to the upper sheet
     local_point = binding.points(pts, tris)
-    assert local_point[2, 0] == pytest.approx(0.0, abs=1e-12)        # still on the lower sheet ...
-    np.testing.assert_allclose(local_point[:2, 0], q[:2, 0], atol=1e-12)   # ... right below the vertex
+    assert local_point[2, 0] == pytest.approx(0.0, abs=1e-12)  # still on the lower sheet ...
+    np.testing.assert_allclose(local_point[:2, 0], q[:2, 0], atol=1e-12)  # ... right below the vertex
     assert binding.triangle[0] != start_triangle  # the binding did slide along with the vertex
     global_point = bind_global(q, pts, tris).points(pts, tris)
-    assert global_point[2, 0] == pytest.approx(gap, abs=1e-12)       # the global closest point jumps
+    assert global_point[2, 0] == pytest.approx(gap, abs=1e-12)  # the global closest point jumps
 
 
 # ------------------------------------------------------------------------------------------- normals
+
 
 def test_phong_normals_are_unit():
     rng = np.random.default_rng(6)
@@ -326,8 +337,7 @@ def test_phong_normals_vary_continuously_across_edges():
 def test_vertex_normals_of_a_sphere_point_outward():
     # an octahedron refined three times and pushed to the unit sphere
     pts = np.array([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]).T
-    tris = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5],
-                     [0, 3, 5]]).T
+    tris = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]]).T
     for _ in range(3):
         edges = np.sort(np.hstack([tris[[0, 1]], tris[[1, 2]], tris[[2, 0]]]), axis=0)
         uniq, inv = np.unique(edges, axis=1, return_inverse=True)
@@ -335,15 +345,17 @@ def test_vertex_normals_of_a_sphere_point_outward():
         pts = np.hstack([pts, 0.5 * (pts[:, uniq[0]] + pts[:, uniq[1]])])
         m01, m12, m20 = mids
         a, b, c = tris
-        tris = np.hstack([np.stack([a, m01, m20]), np.stack([m01, b, m12]), np.stack([m20, m12, c]),
-                          np.stack([m01, m12, m20])])
+        tris = np.hstack(
+            [np.stack([a, m01, m20]), np.stack([m01, b, m12]), np.stack([m20, m12, c]), np.stack([m01, m12, m20])]
+        )
         pts = pts / np.linalg.norm(pts, axis=0)
     nrm = vertex_normals(pts, tris)
     np.testing.assert_allclose(np.linalg.norm(nrm, axis=0), 1.0, atol=1e-14)
-    assert np.min(np.sum(nrm * pts, axis=0)) > 0.998      # within ~3.5 degrees of the radius
+    assert np.min(np.sum(nrm * pts, axis=0)) > 0.998  # within ~3.5 degrees of the radius
 
 
 # -------------------------------------------------------------------------------------- the two k-rings
+
 
 def test_local_k_ring_helper_matches_mesh_k_ring_triangles():
     mesh = pytest.importorskip("skinsim.mesh")

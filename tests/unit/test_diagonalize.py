@@ -2,13 +2,12 @@
 
 import numpy as np
 import pytest
+from helpers import random_rotation
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from skinsim.diagonalize import polar, svd_invertible
-
-from helpers import random_rotation
 
 
 def degenerate_gradients(d=3, k=3):
@@ -16,8 +15,15 @@ def degenerate_gradients(d=3, k=3):
     rng = np.random.default_rng(7)
     R, Q = random_rotation(rng, d), random_rotation(rng, k)
     cases = [np.zeros((d, k)), np.eye(d, k), 2.0 * np.eye(d, k), R[:, :k] @ Q]
-    for sig in ([1.0, 1.0, 0.0], [1.0, 0.0, 0.0], [2.0, 2.0, 1e-14], [1.0, 1.0, -1.0],
-                [-1.0, -1.0, -1.0], [3.0, 1e-9, 1e-9], [1.0, 1.0 + 1e-13, 1.0]):
+    for sig in (
+        [1.0, 1.0, 0.0],
+        [1.0, 0.0, 0.0],
+        [2.0, 2.0, 1e-14],
+        [1.0, 1.0, -1.0],
+        [-1.0, -1.0, -1.0],
+        [3.0, 1e-9, 1e-9],
+        [1.0, 1.0 + 1e-13, 1.0],
+    ):
         cases.append(R[:, :k] @ np.diag(sig[:k]) @ Q.T)
     cases.append(np.diag([1.0, 1.0, -1.0][:d])[:, :k])
     return np.stack(cases, axis=-1)

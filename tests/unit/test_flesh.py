@@ -7,7 +7,6 @@ animation in the quasi-static limit, and how much ballistic (secondary) energy s
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -102,8 +101,9 @@ def test_backward_euler_newton_stops_at_roundoff_and_never_accepts_a_rise():
     the time, and the last line-search try was accepted even when the objective rose."""
     from skinsim.bench import PluckedLimb
 
-    scene = PluckedLimb.build(PluckedLimb.Params(resolution="coarse", material="biphasic_snh",
-                                                 frames=1, integrator="implicit"))
+    scene = PluckedLimb.build(
+        PluckedLimb.Params(resolution="coarse", material="biphasic_snh", frames=1, integrator="implicit")
+    )
     frame = next(iter(simulate(scene, dt_max=1.0 / 24 / 16)))
     stats = frame.stats["flesh"]
     assert stats["substeps"] == 16
@@ -177,8 +177,9 @@ def test_backward_euler_energy_decays_monotonically():
 @pytest.mark.parametrize("name", sorted(ALL_MATERIALS))
 def test_crushed_inverted_block_recovers_its_rest_shape(name):
     X, t = bar(divisions=(3, 3, 3), size=(0.1, 0.1, 0.1))
-    model = FleshModel(points=X, tets=t, materials=ALL_MATERIALS[name], animation=Static(X), tau=np.inf,
-                       damping_alpha=20.0)
+    model = FleshModel(
+        points=X, tets=t, materials=ALL_MATERIALS[name], animation=Static(X), tau=np.inf, damping_alpha=20.0
+    )
     s = model.initial_state()
     c = s.x.mean(axis=1, keepdims=True)
     s.x = c + np.diag([1.0, 1.0, -0.05]) @ (s.x - c)  # flattened through itself: every tet inverted
@@ -197,8 +198,14 @@ def test_crushed_inverted_block_recovers_its_rest_shape(name):
 
 
 def test_stiff_phase_lowers_the_step_by_the_ratio_of_wave_speeds():
-    material = mat.Biphasic(youngs_modulus=2e4, poisson_ratio=0.3, stiffening=10.0, stretch_threshold=0.1,
-                            volume_threshold=0.1, transition_width=0.02)
+    material = mat.Biphasic(
+        youngs_modulus=2e4,
+        poisson_ratio=0.3,
+        stiffening=10.0,
+        stretch_threshold=0.1,
+        volume_threshold=0.1,
+        transition_width=0.02,
+    )
     model = free_body(material, tau=np.inf)
     s = model.initial_state()
     dt_rest, _ = model.stable_dt(s.x, s.v, s.rest)
@@ -208,8 +215,8 @@ def test_stiff_phase_lowers_the_step_by_the_ratio_of_wave_speeds():
     dt_stiff, _ = model.stable_dt(x, s.v, s.rest)
     mu, lam, mub, kb = material.mu, material.lam, material.mu_b, material.kappa_b
     # diagonal-space moduli ∂²Ψ/∂σi² at σ = (s, 1, 1), J = s, both hinges past their band (h'' = 2):
-    along = 2 * mu + 2 * mub + (lam + 2 * kb)          # σ1: stretched axis (cofactor σ2σ3 = 1)
-    across = 2 * mu + (lam + 2 * kb) * stretch ** 2     # σ2, σ3: cofactor σ1σ3 = s
+    along = 2 * mu + 2 * mub + (lam + 2 * kb)  # σ1: stretched axis (cofactor σ2σ3 = 1)
+    across = 2 * mu + (lam + 2 * kb) * stretch**2  # σ2, σ3: cofactor σ1σ3 = s
     expected = np.sqrt((lam + 2 * mu) / max(along, across))
     assert dt_stiff / dt_rest == pytest.approx(expected, rel=1e-9)
     assert dt_stiff < 0.5 * dt_rest
@@ -219,8 +226,14 @@ def test_step_grows_to_the_frame_length_when_the_scene_comes_to_rest():
     """A soft coarse bar whose soft-phase CFL step exceeds a frame: while it is strained into the stiff
     phase and moving fast the substeps are small; once it settles the step is the whole frame."""
     X, t = bar(divisions=(2, 1, 1), size=(2.0, 1.0, 1.0))
-    material = mat.Biphasic(youngs_modulus=20.0, poisson_ratio=0.3, density=100.0, stiffening=400.0,
-                            stretch_threshold=0.05, transition_width=0.02)
+    material = mat.Biphasic(
+        youngs_modulus=20.0,
+        poisson_ratio=0.3,
+        density=100.0,
+        stiffening=400.0,
+        stretch_threshold=0.05,
+        transition_width=0.02,
+    )
     model = FleshModel(points=X, tets=t, materials=material, animation=Static(X), tau=np.inf, damping_alpha=8.0)
     s = model.initial_state()
     c = s.x.mean(axis=1, keepdims=True)
@@ -237,16 +250,22 @@ def test_invalid_model_parameters_name_the_parameter():
     with pytest.raises(ModelError, match="tau"):
         FleshModel(points=X, tets=t, materials=ALL_MATERIALS["biphasic"], animation=Static(X), tau=-1.0)
     with pytest.raises(ModelError, match="kinematic"):
-        FleshModel(points=X, tets=t, materials=ALL_MATERIALS["biphasic"], animation=Static(X),
-                   kinematic=np.zeros(3, bool))
+        FleshModel(
+            points=X, tets=t, materials=ALL_MATERIALS["biphasic"], animation=Static(X), kinematic=np.zeros(3, bool)
+        )
     with pytest.raises(ModelError, match="animation"):
         FleshModel(points=X, tets=t, materials=ALL_MATERIALS["biphasic"], animation=Static(X[:, :5]))
     with pytest.raises(ModelError, match="materials"):
-        FleshModel(points=X, tets=t, materials=mat.MembraneBiphasic(youngs_modulus=1e4, poisson_ratio=0.3,
-                                                                    thickness=1e-3), animation=Static(X))
+        FleshModel(
+            points=X,
+            tets=t,
+            materials=mat.MembraneBiphasic(youngs_modulus=1e4, poisson_ratio=0.3, thickness=1e-3),
+            animation=Static(X),
+        )
 
 
 # -- tracking the animation -------------------------------------------------------------------------
+
 
 def swinging_bar(duration, angle, hold=True, **kw):
     """A cantilever bar whose root face is attached to a bone that swings it about the z axis by
@@ -282,7 +301,7 @@ def wobbling_block(duration, shift, **kw):
 def _rotation_about_z(X, duration, angle):
     def theta(time):
         s = np.clip(time / duration, 0.0, 1.0)
-        return angle * (3 * s * s - 2 * s ** 3)
+        return angle * (3 * s * s - 2 * s**3)
 
     def dtheta(time):
         s = np.clip(time / duration, 0.0, 1.0)
@@ -302,8 +321,14 @@ def _rotation_about_z(X, duration, angle):
 def _driven(X, t, kinematic, motion, duration, **kw):
     positions, velocities = motion
     anim = Procedural(positions, rest_positions=X, velocity=velocities, duration=duration)
-    return FleshModel(points=X, tets=t, materials=kw.pop("material", ALL_MATERIALS["biphasic"]), animation=anim,
-                      kinematic=kinematic, **kw)
+    return FleshModel(
+        points=X,
+        tets=t,
+        materials=kw.pop("material", ALL_MATERIALS["biphasic"]),
+        animation=anim,
+        kinematic=kinematic,
+        **kw,
+    )
 
 
 def lowest_frequency(model, state):
@@ -327,8 +352,9 @@ def test_slow_animation_with_instant_retargeting_equals_the_animation():
     simulation follows the animation with no secondary motion."""
     from skinsim.cases.tutorial import jiggle_limb
 
-    params = jiggle_limb.Params(resolution="coarse", motion_time=3.0, swing=0.3, flex=0.4, frames=8, fps=2.0,
-                                damping_alpha=5.0, tau=0.0)
+    params = jiggle_limb.Params(
+        resolution="coarse", motion_time=3.0, swing=0.3, flex=0.4, frames=8, fps=2.0, damping_alpha=5.0, tau=0.0
+    )
     scene = jiggle_limb.build(params)
     frames = list(simulate(scene))
     deviation = max(np.abs(fr.flesh.x - fr.flesh_control.x_anim).max() for fr in frames)
@@ -366,11 +392,13 @@ def test_ballistic_energy_survives_under_hybrid_but_not_implicit_or_goal_springs
 
     hyb = retained(ballistic_run("hybrid", model, frames))
     imp = retained(ballistic_run("implicit", wobbling_block(duration, shift, tau=0.0), frames))
-    goal_model = wobbling_block(duration, shift, tau=np.inf, goal_stiffness=omega ** 2)
-    goal = retained(ballistic_run("hybrid", goal_model, frames, goal=omega ** 2))
+    goal_model = wobbling_block(duration, shift, tau=np.inf, goal_stiffness=omega**2)
+    goal = retained(ballistic_run("hybrid", goal_model, frames, goal=omega**2))
     with capsys.disabled():
-        print(f"\nwobble period {period:.3f} s; ballistic energy retained after 10 periods: hybrid {hyb:.3f}, "
-              f"implicit {imp:.2e}, goal springs {goal:.3f}")
+        print(
+            f"\nwobble period {period:.3f} s; ballistic energy retained after 10 periods: hybrid {hyb:.3f}, "
+            f"implicit {imp:.2e}, goal springs {goal:.3f}"
+        )
     assert hyb >= 0.90
     assert imp < 0.05
     assert goal < 0.5
@@ -419,11 +447,17 @@ def test_retarget_guard_scales_back_a_step_that_would_overshoot():
     span = np.einsum("ije,ije->e", target - old, target - old) + 1e-300
 
     def bumpy(Ds, Dm, elements):
-        a = np.einsum("ije,ije->e", Dm - old[:, :, elements],
-                      target[:, :, elements] - old[:, :, elements]) / span[elements]
-        a_plain = np.einsum("ije,ije->e", plain[:, :, elements] - old[:, :, elements],
-                            target[:, :, elements] - old[:, :, elements]) / span[elements]
-        return np.exp(-((a - a_plain) / 0.05) ** 2) * a * (1 - a) * 4
+        a = (
+            np.einsum("ije,ije->e", Dm - old[:, :, elements], target[:, :, elements] - old[:, :, elements])
+            / span[elements]
+        )
+        a_plain = (
+            np.einsum(
+                "ije,ije->e", plain[:, :, elements] - old[:, :, elements], target[:, :, elements] - old[:, :, elements]
+            )
+            / span[elements]
+        )
+        return np.exp(-(((a - a_plain) / 0.05) ** 2)) * a * (1 - a) * 4
 
     model._element_energies = bumpy
     guarded = model.retarget(old, control, 0.01, x=s.x)
@@ -432,14 +466,16 @@ def test_retarget_guard_scales_back_a_step_that_would_overshoot():
     assert moved.sum() > 10
     e_plain = bumpy(None, plain, idx)[moved]
     e_guarded = bumpy(None, guarded, idx)[moved]
-    assert e_plain.max() > 0.1                      # the plain step sits on the bump
-    assert e_guarded.max() <= 1e-9                  # the guarded step stays below both ends (0)
+    assert e_plain.max() > 0.1  # the plain step sits on the bump
+    assert e_guarded.max() <= 1e-9  # the guarded step stays below both ends (0)
 
 
 # -- the energy guard with the real energies ------------------------------------------------------------
 
-GUARD_MATERIALS = [cls(youngs_modulus=2e4, poisson_ratio=0.45) for cls in
-                   (mat.CorotatedLinear, mat.Biphasic, mat.StableNeoHookean, mat.BiphasicStableNeoHookean)]
+GUARD_MATERIALS = [
+    cls(youngs_modulus=2e4, poisson_ratio=0.45)
+    for cls in (mat.CorotatedLinear, mat.Biphasic, mat.StableNeoHookean, mat.BiphasicStableNeoHookean)
+]
 
 
 def overshooting_retarget(backend, seed=7):
@@ -455,8 +491,15 @@ def overshooting_retarget(backend, seed=7):
     E = t.shape[1]
     rng = np.random.default_rng(seed)
     animated = X + 0.025 * rng.standard_normal(X.shape)
-    model = FleshModel(points=X, tets=t, materials=GUARD_MATERIALS, element_material=np.arange(E) % 4,
-                       animation=Static(animated), tau=0.05, backend=backend)
+    model = FleshModel(
+        points=X,
+        tets=t,
+        materials=GUARD_MATERIALS,
+        element_material=np.arange(E) % 4,
+        animation=Static(animated),
+        tau=0.05,
+        backend=backend,
+    )
     q, _ = np.linalg.qr(rng.standard_normal((E, 3, 3)))
     stretch = np.einsum("eij,ej,ekj->ike", q, rng.uniform(0.1, 3.0, (E, 3)), q)
     rest = np.einsum("ije,jke->ike", stretch, model.rest0)
@@ -495,8 +538,8 @@ def test_guarded_retarget_with_compiled_energies_equals_the_numpy_guard():
         plain = model.retarget(rest, control, dt)
         guarded[backend] = model.retarget(rest, control, dt, x=x)
         scaled = np.any(guarded[backend] != plain, axis=(0, 1))
-        assert scaled.sum() >= 40                                       # the bisection really runs
-        for k in range(4):                                              # on every material
+        assert scaled.sum() >= 40  # the bisection really runs
+        for k in range(4):  # on every material
             assert scaled[model.element_material == k].sum() >= 8
         idx = np.arange(model.n_active_elements)
         Ds = np.take(x, model._tets_active[1:], axis=1) - np.take(x, model._tets_active[:1], axis=1)
@@ -505,7 +548,7 @@ def test_guarded_retarget_with_compiled_energies_equals_the_numpy_guard():
             return model._element_energies(Ds, Dm, idx)
 
         ceiling = np.maximum(e(rest), e(model.retarget(rest, control, None)))
-        assert np.max(e(plain) - ceiling) > 0.01                        # the plain step overshoots
+        assert np.max(e(plain) - ceiling) > 0.01  # the plain step overshoots
         assert np.max(e(guarded[backend]) - ceiling) <= 1e-12 * ceiling.max()
     scale = np.abs(guarded["numpy"]).max()
     np.testing.assert_allclose(guarded["numba"], guarded["numpy"], rtol=0, atol=1e-13 * scale)
@@ -533,9 +576,9 @@ def test_retarget_guard_skips_tets_whose_rest_does_not_move_and_equals_the_full_
 
     model._element_energies = spy
     guarded = model.retarget(rest, control, dt, x=x)
-    assert listed[0].size == E                                          # the energies before the step
+    assert listed[0].size == E  # the energies before the step
     assert all(not np.isin(np.flatnonzero(still), e).any() for e in listed[1:])
-    assert len(listed) > 3                                              # and the bisection ran
+    assert len(listed) > 3  # and the bisection ran
     model._element_energies = energies
     np.testing.assert_array_equal(guarded, guard_reference(model, rest, control, dt, x))
     np.testing.assert_array_equal(guarded[:, :, still], rest[:, :, still])
@@ -548,8 +591,15 @@ def test_retarget_guard_skips_tets_whose_rest_does_not_move_and_equals_the_full_
     # a partial set of partial blends (τ = 0 and τ = ∞ tets are not guarded)
     tau = np.full(E, 0.05)
     tau[1::5], tau[2::5] = 0.0, np.inf
-    model = FleshModel(points=model.points, tets=model.tets, materials=GUARD_MATERIALS,
-                       element_material=np.arange(E) % 4, animation=model.animation, tau=tau, backend=backend)
+    model = FleshModel(
+        points=model.points,
+        tets=model.tets,
+        materials=GUARD_MATERIALS,
+        element_material=np.arange(E) % 4,
+        animation=model.animation,
+        tau=tau,
+        backend=backend,
+    )
     np.testing.assert_array_equal(model.retarget(rest, control, dt, x=x), guard_reference(model, rest, control, dt, x))
 
 

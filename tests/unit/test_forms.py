@@ -12,17 +12,33 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 import scipy.sparse.linalg as spla
+from helpers import curved_sheet, edge_matrix, jittered_box, random_distorted
 from skfem import Basis, ElementTetP1, ElementVector, MeshTri, asm
 from skfem.models.elasticity import linear_elasticity
 
-from skinsim.forms import (assemble_force, assemble_tangent, internal_force, lumped_mass, mass,
-                           normal_blocks, rayleigh, rayleigh_damping, tangent_stiffness,
-                           tangential_blocks, tracking_energy, tracking_gradient,
-                           tracking_hessian)
-from skinsim.mapping import (deformation_gradient, rest_matrices_tet, rest_matrices_tri,
-                             surface_basis, tet_basis, to_dofs)
-
-from helpers import curved_sheet, edge_matrix, jittered_box, random_distorted
+from skinsim.forms import (
+    assemble_force,
+    assemble_tangent,
+    internal_force,
+    lumped_mass,
+    mass,
+    normal_blocks,
+    rayleigh,
+    rayleigh_damping,
+    tangent_stiffness,
+    tangential_blocks,
+    tracking_energy,
+    tracking_gradient,
+    tracking_hessian,
+)
+from skinsim.mapping import (
+    deformation_gradient,
+    rest_matrices_tet,
+    rest_matrices_tri,
+    surface_basis,
+    tet_basis,
+    to_dofs,
+)
 
 
 @dataclass(frozen=True)
@@ -46,8 +62,7 @@ class SaintVenantKirchhoff:
 
     def energy(self, F):
         E, _ = self._strain_and_pk2(F)
-        return (self.mu * np.einsum("IJ...,IJ...->...", E, E)
-                + 0.5 * self.lam * np.einsum("II...->...", E) ** 2)
+        return self.mu * np.einsum("IJ...,IJ...->...", E, E) + 0.5 * self.lam * np.einsum("II...->...", E) ** 2
 
     def stress(self, F):
         return np.einsum("iK...,KJ...->iJ...", F, self._strain_and_pk2(F)[1])
@@ -56,11 +71,15 @@ class SaintVenantKirchhoff:
         if project:
             raise NotImplementedError("the test material has only the exact tangent")
         _, S = self._strain_and_pk2(F)
-        return (np.einsum("ik...,JL...->iJkL...", self._eye(3, F), S)
-                + self.mu * (np.einsum("iL...,kJ...->iJkL...", F, F)
-                             + np.einsum("iM...,kM...,JL...->iJkL...", F, F,
-                                         self._eye(F.shape[1], F)))
-                + self.lam * np.einsum("iJ...,kL...->iJkL...", F, F))
+        return (
+            np.einsum("ik...,JL...->iJkL...", self._eye(3, F), S)
+            + self.mu
+            * (
+                np.einsum("iL...,kJ...->iJkL...", F, F)
+                + np.einsum("iM...,kM...,JL...->iJkL...", F, F, self._eye(F.shape[1], F))
+            )
+            + self.lam * np.einsum("iJ...,kL...->iJkL...", F, F)
+        )
 
     def stress_and_tangent(self, F, project=False):
         return self.stress(F), self.tangent(F, project)
@@ -82,8 +101,7 @@ def reference_force(x, t, Dm, P):
 
 
 def element_F(x, t, Dm):
-    return np.einsum("ijE,jkE->ikE", edge_matrix(x, t), np.linalg.inv(np.moveaxis(Dm, -1, 0))
-                     .transpose(1, 2, 0))
+    return np.einsum("ijE,jkE->ikE", edge_matrix(x, t), np.linalg.inv(np.moveaxis(Dm, -1, 0)).transpose(1, 2, 0))
 
 
 def complex_step_stiffness(x, t, Dm, material, basis, h=1e-30):
@@ -163,9 +181,9 @@ def test_wrappers_accept_per_element_fields_and_check_shapes(kind):
     basis, x, t, Dm = CASES[kind]()
     Fe = element_F(x, t, Dm)
     Fq = deformation_gradient(basis, x)
-    np.testing.assert_allclose(assemble_force(basis, SVK.stress(Fe)),
-                               asm(internal_force, basis, P=SVK.stress(Fq)), rtol=1e-12,
-                               atol=1e-13)
+    np.testing.assert_allclose(
+        assemble_force(basis, SVK.stress(Fe)), asm(internal_force, basis, P=SVK.stress(Fq)), rtol=1e-12, atol=1e-13
+    )
     Ke = assemble_tangent(basis, SVK.tangent(Fe))
     Kq = asm(tangent_stiffness, basis, A=SVK.tangent(Fq))
     assert abs(Ke - Kq).max() < 1e-12 * abs(Kq).max()
@@ -267,8 +285,7 @@ def test_lumped_mass_sums_to_density_times_rest_measure(kind):
     np.testing.assert_allclose(m[basis.nodal_dofs].sum(axis=1), rho * measure.sum(), rtol=1e-13)
     per_node = np.zeros(basis.mesh.p.shape[1])
     np.add.at(per_node, t.ravel(), np.tile(rho * measure / (d + 1), d + 1))
-    np.testing.assert_allclose(m[basis.nodal_dofs], np.broadcast_to(per_node, (3,) + per_node.shape),
-                               rtol=1e-12)
+    np.testing.assert_allclose(m[basis.nodal_dofs], np.broadcast_to(per_node, (3,) + per_node.shape), rtol=1e-12)
     M = asm(mass(rho), basis)
     np.testing.assert_allclose(np.asarray(M.sum(axis=1)).ravel(), m, rtol=1e-12)
 
@@ -278,23 +295,20 @@ def test_mass_accepts_per_element_density():
     rho = np.linspace(1.0, 2.0, basis.nelems)
     m = lumped_mass(basis, rho)
     np.testing.assert_allclose(m.sum() / 3, np.sum(rho * basis.dx.sum(axis=1)), rtol=1e-13)
-    np.testing.assert_allclose(np.asarray(asm(mass(rho), basis).sum(axis=1)).ravel(), m,
-                               rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(asm(mass(rho), basis).sum(axis=1)).ravel(), m, rtol=1e-12)
 
 
 def test_small_strain_tangent_equals_skfem_linear_elasticity():
     m = jittered_box(3, seed=2)
     lam, mu = 2.5, 1.5
     d = np.eye(3)
-    C = (lam * np.einsum("iJ,kL->iJkL", d, d)
-         + mu * (np.einsum("ik,JL->iJkL", d, d) + np.einsum("iL,Jk->iJkL", d, d)))
+    C = lam * np.einsum("iJ,kL->iJkL", d, d) + mu * (np.einsum("ik,JL->iJkL", d, d) + np.einsum("iL,Jk->iJkL", d, d))
     basis = tet_basis(m, intorder=1)
     K = assemble_tangent(basis, np.broadcast_to(C[..., None], C.shape + (m.nelements,)))
     K_skfem = asm(linear_elasticity(Lambda=lam, Mu=mu), Basis(m, ElementVector(ElementTetP1())))
     assert abs(K - K_skfem).max() < 1e-12 * abs(K_skfem).max()
     # and the SVK tangent at the rest state is this small-strain tangent
-    K_svk = assemble_tangent(basis, SaintVenantKirchhoff(mu, lam).tangent(
-        deformation_gradient(basis, m.p)))
+    K_svk = assemble_tangent(basis, SaintVenantKirchhoff(mu, lam).tangent(deformation_gradient(basis, m.p)))
     assert abs(K_svk - K_skfem).max() < 1e-12 * abs(K_skfem).max()
 
 
@@ -308,8 +322,7 @@ def test_rayleigh_form_equals_alpha_mass_plus_beta_stiffness(kind):
     D_form = asm(rayleigh(alpha, beta, rho), basis, A=A)
     assert abs(D - D_form).max() < 1e-12 * abs(D).max()
     D_lumped = rayleigh_damping(lumped_mass(basis, rho), K, alpha, beta)
-    np.testing.assert_allclose(D_lumped.diagonal() - beta * K.diagonal(),
-                               alpha * lumped_mass(basis, rho), rtol=1e-12)
+    np.testing.assert_allclose(D_lumped.diagonal() - beta * K.diagonal(), alpha * lumped_mass(basis, rho), rtol=1e-12)
     with pytest.raises(ValueError, match="Rayleigh"):
         rayleigh_damping(M, K, -1.0, beta)
 
@@ -326,8 +339,9 @@ def test_tracking_gradient_and_hessian_are_derivatives_of_the_energy():
         H = tracking_hessian(blocks, basis)
         direction = rng.standard_normal(x.shape)
         h = 1e-4  # quadratic energy: central differences are exact up to round-off
-        dE = (tracking_energy(x + h * direction, target, blocks)
-              - tracking_energy(x - h * direction, target, blocks)) / (2 * h)
+        dE = (
+            tracking_energy(x + h * direction, target, blocks) - tracking_energy(x - h * direction, target, blocks)
+        ) / (2 * h)
         assert abs(dE - g @ to_dofs(direction, basis)) < 1e-9 * np.abs(g).sum()
         np.testing.assert_allclose(H @ to_dofs(x - target, basis), g, rtol=1e-12, atol=1e-12)
         assert abs(H - H.T).max() == 0
@@ -340,8 +354,7 @@ def test_tracking_blocks_split_normal_and_tangential_directions():
     unit = n / np.linalg.norm(n, axis=0)
     np.testing.assert_allclose(np.einsum("ijn,jn->in", Bn, unit), 4.0 * unit, atol=1e-14)
     np.testing.assert_allclose(np.einsum("ijn,jn->in", Bt, unit), 0.0, atol=1e-14)
-    np.testing.assert_allclose(Bn + Bt, np.broadcast_to(4.0 * np.eye(3)[:, :, None], Bn.shape),
-                               atol=1e-14)
+    np.testing.assert_allclose(Bn + Bt, np.broadcast_to(4.0 * np.eye(3)[:, :, None], Bn.shape), atol=1e-14)
 
 
 # ---------------------------------------------------------------- the library materials
@@ -356,8 +369,7 @@ def library_material(name):
     cls = getattr(materials, name)
     kw = {"thickness": 1e-3} if name.startswith("Membrane") else {}
     if "Biphasic" in name:
-        kw.update(stiffening=5.0, stretch_threshold=0.04, volume_threshold=0.04,
-                  transition_width=0.05)
+        kw.update(stiffening=5.0, stretch_threshold=0.04, volume_threshold=0.04, transition_width=0.05)
     return cls(youngs_modulus=1.0e3, poisson_ratio=0.3, **kw)
 
 
@@ -366,9 +378,12 @@ def central_difference_stiffness(x, t, Dm, material, basis, h=1e-6):
     for a in range(basis.N):
         e = np.zeros(basis.N)
         e[a] = h
-        fp, fm = (reference_force(x + s * e[basis.nodal_dofs], t, Dm,
-                                  material.stress(element_F(x + s * e[basis.nodal_dofs], t, Dm)))
-                  for s in (1.0, -1.0))
+        fp, fm = (
+            reference_force(
+                x + s * e[basis.nodal_dofs], t, Dm, material.stress(element_F(x + s * e[basis.nodal_dofs], t, Dm))
+            )
+            for s in (1.0, -1.0)
+        )
         K[:, a] = -to_dofs(fp - fm, basis) / (2 * h)
     return K
 
@@ -408,8 +423,7 @@ def test_library_material_total_force_and_torque_vanish(name):
     X = basis.mesh.p
     for scale in (0.1, 1.0):
         x = X + scale * rng.standard_normal(X.shape)
-        f = -assemble_force(basis, material.stress(deformation_gradient(basis, x)))[
-            basis.nodal_dofs]
+        f = -assemble_force(basis, material.stress(deformation_gradient(basis, x)))[basis.nodal_dofs]
         size = np.abs(f).max()
         assert np.abs(f.sum(axis=1)).max() < 1e-12 * size * f.shape[1]
         torque = np.cross(x, f, axis=0).sum(axis=1)
@@ -433,6 +447,5 @@ def test_library_material_rest_tangent_equals_skfem_linear_elasticity(name):
     m = jittered_box(2, seed=3)
     basis = tet_basis(m, intorder=1)
     K = assemble_tangent(basis, material.tangent(deformation_gradient(basis, m.p)))
-    K_skfem = asm(linear_elasticity(Lambda=material.lam, Mu=material.mu),
-                  Basis(m, ElementVector(ElementTetP1())))
+    K_skfem = asm(linear_elasticity(Lambda=material.lam, Mu=material.mu), Basis(m, ElementVector(ElementTetP1())))
     assert abs(K - K_skfem).max() < 1e-12 * abs(K_skfem).max()

@@ -12,12 +12,12 @@ from skinsim.mesh import box_tets, sphere_surface
 
 try:
     import pxr  # noqa: F401
+
     HAVE_USD = True
 except ImportError:
     HAVE_USD = False
 
-needs_usd = pytest.mark.skipif(not HAVE_USD, reason="usd-core not installed: "
-                               + sio.USD_INSTALL_HINT)
+needs_usd = pytest.mark.skipif(not HAVE_USD, reason="usd-core not installed: " + sio.USD_INSTALL_HINT)
 
 
 def leftovers(directory: Path) -> list[str]:
@@ -35,9 +35,11 @@ def frames_of(X, n_frames, n_cells, seed=0):
     rng = np.random.default_rng(seed)
     for frame in range(n_frames):
         x = X + 0.01 * frame * rng.standard_normal(X.shape)
-        point_data = {"velocity": rng.standard_normal(X.shape),
-                      "stretch_phase": rng.integers(0, 3, X.shape[1]).astype(np.int32),
-                      "offset": rng.standard_normal(X.shape[1])}
+        point_data = {
+            "velocity": rng.standard_normal(X.shape),
+            "stretch_phase": rng.integers(0, 3, X.shape[1]).astype(np.int32),
+            "offset": rng.standard_normal(X.shape[1]),
+        }
         cell_data = {"J": rng.standard_normal(n_cells), "F_diag": rng.standard_normal((3, n_cells))}
         yield frame, frame / 24.0, x, point_data, cell_data
 
@@ -53,7 +55,7 @@ def test_vtu_series_reads_back_points_point_and_cell_data(tmp_path, flesh):
         for frame, t, x, point_data, cell_data in written:
             path = writer.write(frame, t, x, point_data, cell_data)
             assert path == tmp_path / f"flesh.{frame:04d}.vtu"
-    for frame, t, x, point_data, cell_data in written:
+    for frame, _t, x, point_data, cell_data in written:
         x_read, pd_read, cd_read = sio.read_frame(tmp_path / f"flesh.{frame:04d}.vtu")
         np.testing.assert_array_equal(x_read, x)
         assert set(pd_read) == set(point_data) and set(cd_read) == set(cell_data)
@@ -95,8 +97,7 @@ def test_appending_to_a_series_keeps_earlier_frames_and_replaces_rewritten_ones(
     first = sio.FrameWriter(tmp_path, "skin", skin.points, {"triangle": skin.triangles})
     for frame in range(3):
         first.write(frame, 0.1 * frame, skin.points)
-    resumed = sio.FrameWriter(tmp_path, "skin", skin.points, {"triangle": skin.triangles},
-                              append=True)
+    resumed = sio.FrameWriter(tmp_path, "skin", skin.points, {"triangle": skin.triangles}, append=True)
     resumed.write(2, 0.25, skin.points)
     resumed.write(3, 0.3, skin.points)
     assert [t for t, _ in sio.read_series(tmp_path / "skin.pvd")] == [0.0, 0.1, 0.25, 0.3]
@@ -105,11 +106,14 @@ def test_appending_to_a_series_keeps_earlier_frames_and_replaces_rewritten_ones(
     assert len(sio.read_series(tmp_path / "skin.pvd")) == 1
 
 
-@pytest.mark.parametrize("bad, named", [
-    (dict(x=np.zeros((5, 3))), "positions"),
-    (dict(point_data={"velocity": np.zeros((3, 2))}), "velocity"),
-    (dict(cell_data={"J": np.zeros(7)}), "J"),
-])
+@pytest.mark.parametrize(
+    "bad, named",
+    [
+        (dict(x=np.zeros((5, 3))), "positions"),
+        (dict(point_data={"velocity": np.zeros((3, 2))}), "velocity"),
+        (dict(cell_data={"J": np.zeros(7)}), "J"),
+    ],
+)
 def test_wrong_shapes_are_value_errors_that_name_the_field(tmp_path, bad, named):
     skin = sphere_surface(subdivisions=0)
     writer = sio.FrameWriter(tmp_path, "skin", skin.points, {"triangle": skin.triangles})
@@ -153,8 +157,7 @@ def test_failed_write_keeps_the_existing_target(tmp_path):
 
 def test_temp_file_keeps_the_extension_and_the_directory(tmp_path):
     seen = []
-    sio.atomic_write(tmp_path / "skin.0003.vtu", lambda tmp: (seen.append(Path(tmp)),
-                                                              Path(tmp).write_text("x")))
+    sio.atomic_write(tmp_path / "skin.0003.vtu", lambda tmp: (seen.append(Path(tmp)), Path(tmp).write_text("x")))
     assert seen[0].parent == tmp_path and seen[0].name.endswith(".0003.vtu")
     assert (tmp_path / "skin.0003.vtu").read_text() == "x"
 
@@ -201,9 +204,14 @@ def test_failed_vtu_write_keeps_the_previous_frame_file(tmp_path, monkeypatch):
 
 def test_write_json_turns_numpy_values_into_python(tmp_path):
     report = {
-        "frames": np.int64(12), "dt_min": np.float32(0.25), "nan": np.bool_(False),
-        "energies": np.linspace(0.0, 1.0, 3), "substeps": np.arange(3, dtype=np.int32),
-        np.int64(7): "numpy key", "dir": tmp_path, "stretch": np.array([[1.0, 2.0]]),
+        "frames": np.int64(12),
+        "dt_min": np.float32(0.25),
+        "nan": np.bool_(False),
+        "energies": np.linspace(0.0, 1.0, 3),
+        "substeps": np.arange(3, dtype=np.int32),
+        np.int64(7): "numpy key",
+        "dir": tmp_path,
+        "stretch": np.array([[1.0, 2.0]]),
         "diverged_at": float("nan"),
     }
     sio.write_json(tmp_path / "report.json", report)
@@ -234,17 +242,18 @@ def test_usd_points_round_trip_at_every_time_sample(tmp_path, flesh):
     X, tets = flesh
     skin = sphere_surface(subdivisions=2)
     rng = np.random.default_rng(1)
-    skin_frames = {f: skin.points + 0.1 * f * rng.standard_normal(skin.points.shape)
-                   for f in range(1, 5)}
+    skin_frames = {f: skin.points + 0.1 * f * rng.standard_normal(skin.points.shape) for f in range(1, 5)}
     flesh_frames = {f: X + 0.05 * f * rng.standard_normal(X.shape) for f in range(1, 5)}
     path = tmp_path / "cache.usdc"
     with sio.UsdWriter(path, fps=30.0) as usd:
         assert usd.add_mesh("skin", skin.points, {"triangle": skin.triangles}) == "/skinsim/skin"
         usd.add_mesh("flesh", X, {"tetra": tets})
         for f in skin_frames:
-            usd.write(f, {"skin": skin_frames[f], "flesh": flesh_frames[f]},
-                      {"skin": {"tracking_offset": skin_frames[f] - skin.points,
-                                "stretch_excess": skin_frames[f][0]}})
+            usd.write(
+                f,
+                {"skin": skin_frames[f], "flesh": flesh_frames[f]},
+                {"skin": {"tracking_offset": skin_frames[f] - skin.points, "stretch_excess": skin_frames[f][0]}},
+            )
     assert leftovers(tmp_path) == []
     for prim, frames in (("/skinsim/skin", skin_frames), ("/skinsim/flesh", flesh_frames)):
         read = sio.read_usd_points(path, prim)
@@ -253,10 +262,8 @@ def test_usd_points_round_trip_at_every_time_sample(tmp_path, flesh):
             # USD points are float32: equal to the input rounded to float32
             np.testing.assert_array_equal(read[float(f)], x.astype(np.float32))
     primvars = sio.read_usd_primvars(path, "/skinsim/skin")
-    np.testing.assert_array_equal(primvars["tracking_offset"][3.0],
-                                  (skin_frames[3] - skin.points).astype(np.float32))
-    np.testing.assert_array_equal(primvars["stretch_excess"][4.0],
-                                  skin_frames[4][0].astype(np.float32))
+    np.testing.assert_array_equal(primvars["tracking_offset"][3.0], (skin_frames[3] - skin.points).astype(np.float32))
+    np.testing.assert_array_equal(primvars["stretch_excess"][4.0], skin_frames[4][0].astype(np.float32))
 
     stage = Usd.Stage.Open(os.fspath(path))
     assert stage.GetTimeCodesPerSecond() == 30.0
@@ -265,16 +272,17 @@ def test_usd_points_round_trip_at_every_time_sample(tmp_path, flesh):
     assert stage.GetPrimAtPath("/skinsim/flesh").IsA(UsdGeom.TetMesh)
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/skinsim/skin"))
     assert mesh.GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.none
-    np.testing.assert_array_equal(np.asarray(mesh.GetPointsAttr().Get()),
-                                  skin.points.T.astype(np.float32))  # default value: rest pose
+    np.testing.assert_array_equal(
+        np.asarray(mesh.GetPointsAttr().Get()), skin.points.T.astype(np.float32)
+    )  # default value: rest pose
 
 
 @needs_usd
 def test_usd_tet_mesh_surface_faces_match_the_boundary_surface(tmp_path, flesh):
+    import skfem
     from pxr import Usd, UsdGeom
 
     from skinsim.mesh import boundary_surface
-    import skfem
 
     X, tets = flesh
     path = tmp_path / "flesh.usdc"
@@ -307,8 +315,9 @@ def test_usd_flesh_as_surface_writes_the_boundary_nodes(tmp_path, flesh):
         with pytest.raises(ValueError, match="TetMesh"):
             usd.write(2, 2 * X, cell_primvars={"J": np.ones(tets.shape[1])})
     node_map = boundary_surface(skfem.MeshTet1(X, tets)).node_map
-    np.testing.assert_array_equal(sio.read_usd_points(path, "/skinsim/flesh")[2.0],
-                                  (2 * X[:, node_map]).astype(np.float32))
+    np.testing.assert_array_equal(
+        sio.read_usd_points(path, "/skinsim/flesh")[2.0], (2 * X[:, node_map]).astype(np.float32)
+    )
 
 
 @needs_usd
@@ -319,15 +328,13 @@ def test_usd_save_is_atomic_and_rereads_the_new_file(tmp_path):
         with sio.UsdWriter(path) as usd:
             usd.add_mesh("skin", skin.points, {"triangle": skin.triangles})
             usd.write(0, scale * skin.points)
-        np.testing.assert_allclose(sio.read_usd_points(path, "/skinsim/skin")[0.0],
-                                   scale * skin.points, rtol=1e-6)
+        np.testing.assert_allclose(sio.read_usd_points(path, "/skinsim/skin")[0.0], scale * skin.points, rtol=1e-6)
     with pytest.raises(RuntimeError):
         with sio.UsdWriter(path) as usd:
             usd.add_mesh("skin", skin.points, {"triangle": skin.triangles})
             usd.write(0, 3 * skin.points)
             raise RuntimeError("simulation failed")
-    np.testing.assert_allclose(sio.read_usd_points(path, "/skinsim/skin")[0.0],
-                               2 * skin.points, rtol=1e-6)
+    np.testing.assert_allclose(sio.read_usd_points(path, "/skinsim/skin")[0.0], 2 * skin.points, rtol=1e-6)
     assert leftovers(tmp_path) == []
 
 

@@ -28,8 +28,7 @@ SOFT = mat.Biphasic(youngs_modulus=2e4, poisson_ratio=0.3)
 def flesh(**kw):
     mesh = box_tets(size=(0.2, 0.05, 0.05), divisions=(4, 1, 1))
     X = mesh.p.copy()
-    return FleshModel(points=X, tets=mesh.t.copy(), materials=kw.pop("materials", SOFT), animation=Static(X),
-                      **kw)
+    return FleshModel(points=X, tets=mesh.t.copy(), materials=kw.pop("materials", SOFT), animation=Static(X), **kw)
 
 
 def waving_flesh(**kw):
@@ -43,15 +42,26 @@ def waving_flesh(**kw):
     def velocity(t):
         return np.array([[0.0], [0.4 * np.cos(20 * t)], [0.0]]) * (X[0] < 1e-9)
 
-    return FleshModel(points=X, tets=mesh.t.copy(), materials=SOFT, kinematic=X[0] < 1e-9,
-                      animation=Procedural(at, rest_positions=X, velocity=velocity), **kw)
+    return FleshModel(
+        points=X,
+        tets=mesh.t.copy(),
+        materials=SOFT,
+        kinematic=X[0] < 1e-9,
+        animation=Procedural(at, rest_positions=X, velocity=velocity),
+        **kw,
+    )
 
 
 def skin(**kw):
     surface, target = sphere_surface(R, 1), sphere_surface(R, 1)
-    return SkinModel(points=surface.points * 1.01, triangles=surface.triangles,
-                     materials=mat.MembraneBiphasic(youngs_modulus=2e4, poisson_ratio=0.3, thickness=1e-3),
-                     target_triangles=target.triangles, target_rest=target.points, **kw), target
+    return SkinModel(
+        points=surface.points * 1.01,
+        triangles=surface.triangles,
+        materials=mat.MembraneBiphasic(youngs_modulus=2e4, poisson_ratio=0.3, thickness=1e-3),
+        target_triangles=target.triangles,
+        target_rest=target.points,
+        **kw,
+    ), target
 
 
 def rotating(points, omega=2.0):
@@ -60,8 +70,11 @@ def rotating(points, omega=2.0):
         return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
     spin = omega * np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-    return Procedural(lambda t: rotation(omega * t) @ points, rest_positions=points,
-                      velocity=lambda t: spin @ rotation(omega * t) @ points)
+    return Procedural(
+        lambda t: rotation(omega * t) @ points,
+        rest_positions=points,
+        velocity=lambda t: spin @ rotation(omega * t) @ points,
+    )
 
 
 def skin_control(target, t):
@@ -79,13 +92,21 @@ def deformed(model, seed=0, scale=0.01):
 
 # ------------------------------------------------------------------------------------ the contract
 
+
 def test_both_models_implement_the_layer_contract_with_the_same_signatures():
     model_flesh, (model_skin, _) = flesh(), skin()
     assert isinstance(model_flesh, Layer) and isinstance(model_skin, Layer)
-    methods = [name for name, member in vars(Layer).items()
-               if callable(member) and not name.startswith("_")]
-    assert {"constraint_pass", "constraint_force", "constraint_potential", "reference_velocity",
-            "fixed_positions", "apply_attachments", "retarget", "rebind"} <= set(methods)
+    methods = [name for name, member in vars(Layer).items() if callable(member) and not name.startswith("_")]
+    assert {
+        "constraint_pass",
+        "constraint_force",
+        "constraint_potential",
+        "reference_velocity",
+        "fixed_positions",
+        "apply_attachments",
+        "retarget",
+        "rebind",
+    } <= set(methods)
     for name in methods:
         contract = list(inspect.signature(getattr(Layer, name)).parameters)
         for model in (model_flesh, model_skin):
@@ -107,10 +128,12 @@ def test_integrators_and_the_frame_loop_never_ask_what_kind_of_layer_they_hold()
 
 # ---------------------------------------------------------------------- no hidden per-run state
 
+
 @pytest.mark.parametrize("kind", ["flesh", "skin"])
 def test_results_do_not_depend_on_the_order_of_calls(kind):
     """Energy about rest A, then force, tangent, step size and measures about rest B: each equal, bit for
     bit, to the same call on a fresh model that never saw rest A."""
+
     def build():
         return flesh() if kind == "flesh" else skin(bending_stiffness=1e-6)[0]
 
@@ -142,12 +165,14 @@ def test_stable_dt_gives_the_elastic_force_the_substep_uses(kind):
     x = deformed(model)
     rest = model.rest0[:, :, model.active] if kind == "flesh" else model.rest0
     _, info = model.stable_dt(x, 0 * x, rest)
-    np.testing.assert_allclose(info["elastic_force"], model.elastic_force(x, rest), rtol=0,
-                               atol=1e-13 * np.abs(info["elastic_force"]).max())
+    np.testing.assert_allclose(
+        info["elastic_force"], model.elastic_force(x, rest), rtol=0, atol=1e-13 * np.abs(info["elastic_force"]).max()
+    )
     assert np.abs(info["elastic_force"]).max() > 0
 
 
 # ------------------------------------------------------------------------------- StepInfo
+
 
 @pytest.mark.parametrize("module", [hybrid, explicit, implicit])
 def test_every_step_returns_a_step_info(module):
@@ -160,6 +185,7 @@ def test_every_step_returns_a_step_info(module):
 
 
 # ------------------------------------------------------------- the flesh's goal springs in the implicit
+
 
 def test_implicit_step_minimizes_with_the_goal_springs():
     """With goal springs the implicit step is stationary for inertia + elastic + goal potential:
@@ -176,7 +202,7 @@ def test_implicit_step_minimizes_with_the_goal_springs():
     settings = NewtonSettings(tol=1e-12, linear_solver="direct")
     implicit.step(model, s, out, control, dt, settings=settings)
     y, m = out.x, model.mass
-    inertia = m * (y - (s.x + dt * s.v)) / dt ** 2 - model.elastic_force(y, s.rest)
+    inertia = m * (y - (s.x + dt * s.v)) / dt**2 - model.elastic_force(y, s.rest)
     goal = k * m * (y - control.x_anim)
     scale = np.abs(goal).max()
     assert np.abs(inertia + goal).max() < 1e-6 * scale
@@ -205,6 +231,7 @@ def test_implicit_goal_springs_equal_the_hybrid_goal_pass_on_a_translated_bar():
 
 # -------------------------------------------------------------------------- Newton settings
 
+
 def test_an_unknown_linear_solver_is_refused_naming_it():
     with pytest.raises(ValueError, match="'gmres'"):
         NewtonSettings(linear_solver="gmres")
@@ -214,21 +241,32 @@ def test_an_unknown_linear_solver_is_refused_naming_it():
 
 def test_the_scene_newton_settings_reach_the_implicit_step():
     model = waving_flesh()
-    frame = next(iter(simulate(Scene(name="one-iteration", fps=24, frames=1, flesh=model, integrator="implicit",
-                                     newton=NewtonSettings(max_iterations=0)))))
+    frame = next(
+        iter(
+            simulate(
+                Scene(
+                    name="one-iteration",
+                    fps=24,
+                    frames=1,
+                    flesh=model,
+                    integrator="implicit",
+                    newton=NewtonSettings(max_iterations=0),
+                )
+            )
+        )
+    )
     stats = frame.stats["flesh"]
     assert stats["newton_iterations"] == 0 and stats["newton_unconverged"] == stats["substeps"] == 1
-    default = next(iter(simulate(Scene(name="default", fps=24, frames=1, flesh=waving_flesh(),
-                                       integrator="implicit"))))
+    default = next(iter(simulate(Scene(name="default", fps=24, frames=1, flesh=waving_flesh(), integrator="implicit"))))
     assert default.stats["flesh"]["newton_iterations"] > 0 and default.stats["flesh"]["newton_unconverged"] == 0
 
 
 def _run_implicit(scene_of, solver):
-    frames = list(simulate(scene_of(NewtonSettings(tol=1e-10, linear_solver=solver, cg_rtol=1e-10,
-                                                   cg_maxiter=2000))))
+    frames = list(simulate(scene_of(NewtonSettings(tol=1e-10, linear_solver=solver, cg_rtol=1e-10, cg_maxiter=2000))))
     last = frames[-1]
-    assert all(f.stats[layer]["newton_unconverged"] == 0 for f in frames for layer in ("flesh", "skin")
-               if layer in f.stats)
+    assert all(
+        f.stats[layer]["newton_unconverged"] == 0 for f in frames for layer in ("flesh", "skin") if layer in f.stats
+    )
     return (last.flesh or last.skin).x
 
 
@@ -238,15 +276,34 @@ def test_cg_amg_and_direct_linear_solvers_give_the_same_result(kind):
     agree to 1e-7 of the motion (the Newton tolerance, 1e-10 of the gradient, bounds the difference)."""
     pytest.importorskip("pyamg")
     if kind == "flesh":
+
         def scene_of(newton):
-            return Scene(name="solvers", fps=24, frames=2, flesh=waving_flesh(), integrator="implicit",
-                         dt_max=1 / 96, newton=newton)
+            return Scene(
+                name="solvers",
+                fps=24,
+                frames=2,
+                flesh=waving_flesh(),
+                integrator="implicit",
+                dt_max=1 / 96,
+                newton=newton,
+            )
+
         x0 = waving_flesh().points
     else:
+
         def scene_of(newton):
             model, target = skin()
-            return Scene(name="solvers", fps=24, frames=2, skin=model, skin_target=rotating(target.points),
-                         integrator="implicit", dt_max=1 / 96, newton=newton)
+            return Scene(
+                name="solvers",
+                fps=24,
+                frames=2,
+                skin=model,
+                skin_target=rotating(target.points),
+                integrator="implicit",
+                dt_max=1 / 96,
+                newton=newton,
+            )
+
         x0 = skin()[0].points
     results = {solver: _run_implicit(scene_of, solver) for solver in ("cg", "amg", "direct")}
     motion = np.abs(results["direct"] - x0).max()

@@ -54,8 +54,7 @@ def layer_table(markdown: str) -> dict[str, Entry]:
             continue
         for name, package in re.findall(r"`([^`]+)`(\s*\(pkg\))?", cells[1]):
             if name in table:
-                raise ValueError(f"docs/architecture.md: {name!r} is in layers {table[name].layer} "
-                                 f"and {cells[0]}")
+                raise ValueError(f"docs/architecture.md: {name!r} is in layers {table[name].layer} and {cells[0]}")
             table[name] = Entry(int(cells[0]), bool(package))
     if not table:
         raise ValueError("docs/architecture.md: the 'Import order' section has no layer table")
@@ -101,11 +100,10 @@ def imports(root: Path) -> list[Import]:
                 base = node.module or ""
                 if node.level:
                     anchor = _package_of(module, path).split(".")
-                    anchor = anchor[:len(anchor) - (node.level - 1)]
+                    anchor = anchor[: len(anchor) - (node.level - 1)]
                     base = ".".join(anchor + ([base] if base else []))
                 # ``from a import b``: the submodule a.b when there is one, else module a
-                names = [f"{base}.{alias.name}" if f"{base}.{alias.name}" in modules else base
-                         for alias in node.names]
+                names = [f"{base}.{alias.name}" if f"{base}.{alias.name}" in modules else base for alias in node.names]
             else:
                 continue
             for name in dict.fromkeys(names):
@@ -184,15 +182,16 @@ def violations(root: Path) -> dict[str, list[str]]:
     table = layer_table((root / "docs" / "architecture.md").read_text(encoding="utf-8"))
     modules = module_files(root)
     found = imports(root)
-    missing = [f"{path.relative_to(root).as_posix()}: {module} is not in the layer table of "
-               f"docs/architecture.md" for module, path in modules.items()
-               if layer_of(module, table) is None]
+    missing = [
+        f"{path.relative_to(root).as_posix()}: {module} is not in the layer table of docs/architecture.md"
+        for module, path in modules.items()
+        if layer_of(module, table) is None
+    ]
     upward = []
     for imp in found:
         mine, theirs = layer_of(imp.importer, table), layer_of(imp.target, table)
         if mine is not None and theirs is not None and theirs > mine:
-            upward.append(f"{imp.path}:{imp.line} imports {imp.target} (layer {theirs}) "
-                          f"from layer {mine}")
+            upward.append(f"{imp.path}:{imp.line} imports {imp.target} (layer {theirs}) from layer {mine}")
     graph: dict[str, set[str]] = {}
     where: dict[tuple[str, str], Import] = {}
     for imp in found:
@@ -201,14 +200,17 @@ def violations(root: Path) -> dict[str, list[str]]:
     cycles = []
     for component in _strongly_connected(graph):
         members = set(component)
-        pairs = [(a, b) for a in component for b in component
-                 if a < b and b in graph.get(a, ()) and a in graph.get(b, ())]
+        pairs = [
+            (a, b) for a in component for b in component if a < b and b in graph.get(a, ()) and a in graph.get(b, ())
+        ]
         loops = [[a, b, a] for a, b in pairs] or [_shortest_cycle(component[0], graph, members)]
         for loop in loops:
             steps = [where[(a, b)] for a, b in zip(loop[:-1], loop[1:], strict=True)]
-            cycles.append(f"{steps[0].path}:{steps[0].line} imports {steps[0].target}, which imports "
-                          + ", which imports ".join(f"{s.target} ({s.path}:{s.line})" for s in steps[1:])
-                          + " (a cycle)")
+            cycles.append(
+                f"{steps[0].path}:{steps[0].line} imports {steps[0].target}, which imports "
+                + ", which imports ".join(f"{s.target} ({s.path}:{s.line})" for s in steps[1:])
+                + " (a cycle)"
+            )
     return {"missing": missing, "upward": upward, "cycles": cycles}
 
 
@@ -288,9 +290,16 @@ def test_a_tree_that_keeps_the_order_has_no_violation(tmp_path):
 
 def test_the_table_is_read_from_its_section_only():
     table = layer_table(TABLE)
-    assert table == {"__init__": Entry(0, False), "low": Entry(0, False), "mid": Entry(1, False),
-                     "tools": Entry(1, True), "peer_a": Entry(1, False), "peer_b": Entry(1, False),
-                     "cases": Entry(2, True), "top": Entry(2, False)}
+    assert table == {
+        "__init__": Entry(0, False),
+        "low": Entry(0, False),
+        "mid": Entry(1, False),
+        "tools": Entry(1, True),
+        "peer_a": Entry(1, False),
+        "peer_b": Entry(1, False),
+        "cases": Entry(2, True),
+        "top": Entry(2, False),
+    }
     with pytest.raises(ValueError, match="no '## Import order'"):
         layer_table("# nothing here\n")
 
@@ -311,12 +320,15 @@ def test_a_lazy_import_of_a_higher_layer_is_a_violation(tmp_path):
     assert found["missing"] == [] and found["cycles"] == []
 
 
-@pytest.mark.parametrize("source, target, layer", [
-    ("from ..cases import thing\n", "skinsim.cases.thing", 2),       # relative, two levels
-    ("from .. import top\n", "skinsim.top", 2),                        # from .. import a module
-    ("import skinsim.cases.thing as t\n", "skinsim.cases.thing", 2),
-    ("from skinsim.top import name\n", "skinsim.top", 2),
-])
+@pytest.mark.parametrize(
+    "source, target, layer",
+    [
+        ("from ..cases import thing\n", "skinsim.cases.thing", 2),  # relative, two levels
+        ("from .. import top\n", "skinsim.top", 2),  # from .. import a module
+        ("import skinsim.cases.thing as t\n", "skinsim.cases.thing", 2),
+        ("from skinsim.top import name\n", "skinsim.top", 2),
+    ],
+)
 def test_relative_and_absolute_imports_resolve_to_the_module(tmp_path, source, target, layer):
     files = dict(CLEAN)
     files["skinsim/tools/shape.py"] = source
@@ -328,8 +340,7 @@ def test_a_package_folder_counts_as_its_package(tmp_path):
     # forms/ is skinsim.forms, cases/ is skinsim.cases: cases importing down is fine, forms is unlisted
     files = {**CLEAN, "forms/__init__.py": "from skinsim.top import t\n"}
     found = violations(tree(tmp_path, files))
-    assert found["missing"] == ["forms/__init__.py: skinsim.forms is not in the layer table of "
-                                "docs/architecture.md"]
+    assert found["missing"] == ["forms/__init__.py: skinsim.forms is not in the layer table of docs/architecture.md"]
     assert found["upward"] == []  # an unlisted module has no layer to compare
 
 
@@ -340,33 +351,47 @@ def test_a_module_missing_from_the_table_is_a_violation(tmp_path):
     found = violations(tree(tmp_path, files))
     assert found["missing"] == [
         "skinsim/mid/sub.py: skinsim.mid.sub is not in the layer table of docs/architecture.md",
-        "skinsim/newcomer.py: skinsim.newcomer is not in the layer table of docs/architecture.md"]
+        "skinsim/newcomer.py: skinsim.newcomer is not in the layer table of docs/architecture.md",
+    ]
 
 
 def test_two_modules_of_one_layer_importing_each_other_are_a_cycle(tmp_path):
-    files = {**CLEAN, "skinsim/peer_a.py": "from .peer_b import b\n",
-             "skinsim/peer_b.py": "\n\ndef f():\n    from skinsim import peer_a\n"}
+    files = {
+        **CLEAN,
+        "skinsim/peer_a.py": "from .peer_b import b\n",
+        "skinsim/peer_b.py": "\n\ndef f():\n    from skinsim import peer_a\n",
+    }
     found = violations(tree(tmp_path, files))
     assert found["upward"] == []
-    assert found["cycles"] == ["skinsim/peer_a.py:1 imports skinsim.peer_b, which imports "
-                               "skinsim.peer_a (skinsim/peer_b.py:4) (a cycle)"]
+    assert found["cycles"] == [
+        "skinsim/peer_a.py:1 imports skinsim.peer_b, which imports skinsim.peer_a (skinsim/peer_b.py:4) (a cycle)"
+    ]
 
 
 def test_a_longer_cycle_is_named_with_every_step(tmp_path):
-    files = {**CLEAN, "skinsim/mid.py": "from .peer_a import a\n",
-             "skinsim/peer_a.py": "from .peer_b import b\n",
-             "skinsim/peer_b.py": "from . import mid\n"}
+    files = {
+        **CLEAN,
+        "skinsim/mid.py": "from .peer_a import a\n",
+        "skinsim/peer_a.py": "from .peer_b import b\n",
+        "skinsim/peer_b.py": "from . import mid\n",
+    }
     found = violations(tree(tmp_path, files))
-    assert found["cycles"] == ["skinsim/mid.py:1 imports skinsim.peer_a, which imports skinsim.peer_b "
-                               "(skinsim/peer_a.py:1), which imports skinsim.mid (skinsim/peer_b.py:1) "
-                               "(a cycle)"]
+    assert found["cycles"] == [
+        "skinsim/mid.py:1 imports skinsim.peer_a, which imports skinsim.peer_b "
+        "(skinsim/peer_a.py:1), which imports skinsim.mid (skinsim/peer_b.py:1) "
+        "(a cycle)"
+    ]
 
 
 def test_from_package_import_name_is_the_submodule_only_when_there_is_one(tmp_path):
     # ``from skinsim.tools import shape`` is the submodule; ``from skinsim.tools import helper``
     # (no such file) is the package itself: both layer 1, and neither imports up from mid
-    files = {**CLEAN, "skinsim/mid.py": "from skinsim.tools import shape, helper\n",
-             "skinsim/tools/shape.py": "from skinsim import mid\n"}
+    files = {
+        **CLEAN,
+        "skinsim/mid.py": "from skinsim.tools import shape, helper\n",
+        "skinsim/tools/shape.py": "from skinsim import mid\n",
+    }
     found = violations(tree(tmp_path, files))
-    assert found["cycles"] == ["skinsim/mid.py:1 imports skinsim.tools.shape, which imports "
-                               "skinsim.mid (skinsim/tools/shape.py:1) (a cycle)"]
+    assert found["cycles"] == [
+        "skinsim/mid.py:1 imports skinsim.tools.shape, which imports skinsim.mid (skinsim/tools/shape.py:1) (a cycle)"
+    ]

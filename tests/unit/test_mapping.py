@@ -2,14 +2,22 @@
 
 import numpy as np
 import pytest
-from skfem import Basis, ElementTetP1, ElementTriP1, ElementVector, MeshTet, MeshTri, asm
+from helpers import curved_sheet, edge_matrix, jittered_box, random_distorted
+from skfem import Basis, ElementTriP1, ElementVector, MeshTet, MeshTri, asm
 
 from skinsim.forms import mass
-from skinsim.mapping import (MappingRest, basis_with_rest, deformation_gradient, from_dofs,
-                             rest_matrices_tet, rest_matrices_tri, surface_basis, surface_mesh,
-                             tet_basis, to_dofs)
-
-from helpers import curved_sheet, edge_matrix, jittered_box, random_distorted
+from skinsim.mapping import (
+    MappingRest,
+    basis_with_rest,
+    deformation_gradient,
+    from_dofs,
+    rest_matrices_tet,
+    rest_matrices_tri,
+    surface_basis,
+    surface_mesh,
+    tet_basis,
+    to_dofs,
+)
 
 
 def test_rest_matrices_tet_follow_skfem_affine_convention():
@@ -24,8 +32,7 @@ def test_rest_matrices_tri_are_upper_triangular_in_an_orthonormal_frame():
     assert np.all(Dm[1, 0] == 0) and np.all(Dm[0, 0] > 0) and np.all(Dm[1, 1] > 0)
     gram = np.einsum("iaT,ibT->abT", frame, frame)
     np.testing.assert_allclose(gram, np.broadcast_to(np.eye(2)[:, :, None], gram.shape), atol=1e-14)
-    np.testing.assert_allclose(np.einsum("iaT,abT->ibT", frame, Dm), edge_matrix(points, tri),
-                               atol=1e-14)
+    np.testing.assert_allclose(np.einsum("iaT,abT->ibT", frame, Dm), edge_matrix(points, tri), atol=1e-14)
 
 
 def test_degenerate_rest_triangle_is_rejected():
@@ -54,8 +61,9 @@ def test_grad_of_position_is_Ds_Dm_inverse_on_tets(retargeted):
     F = deformation_gradient(basis, x)
     expected = np.einsum("ijE,jkE->ikE", edge_matrix(x, m.t), np.linalg.inv(Dm.T).T)
     assert F.shape == (3, 3, m.nelements, basis.X.shape[1])
-    np.testing.assert_allclose(F, np.broadcast_to(expected[..., None], F.shape), rtol=0,
-                               atol=1e-13 * np.abs(expected).max())
+    np.testing.assert_allclose(
+        F, np.broadcast_to(expected[..., None], F.shape), rtol=0, atol=1e-13 * np.abs(expected).max()
+    )
 
 
 @pytest.mark.parametrize("retargeted", [False, True])
@@ -70,8 +78,9 @@ def test_grad_of_position_is_Ds_Dm_inverse_on_membranes(retargeted):
     F = deformation_gradient(basis, x)
     expected = np.einsum("ijT,jkT->ikT", edge_matrix(x, tri), np.linalg.inv(Dm.T).T)
     assert F.shape == (3, 2, tri.shape[1], basis.X.shape[1])
-    np.testing.assert_allclose(F, np.broadcast_to(expected[..., None], F.shape), rtol=0,
-                               atol=1e-13 * np.abs(expected).max())
+    np.testing.assert_allclose(
+        F, np.broadcast_to(expected[..., None], F.shape), rtol=0, atol=1e-13 * np.abs(expected).max()
+    )
 
 
 def test_dx_sums_to_rest_volume_and_area():
@@ -80,8 +89,7 @@ def test_dx_sums_to_rest_volume_and_area():
     Dm = random_distorted(rest_matrices_tet(m.p, m.t), rng)
     basis = tet_basis(m, Dm)
     np.testing.assert_allclose(basis.dx.sum(axis=1), np.abs(np.linalg.det(Dm.T)) / 6, rtol=1e-13)
-    np.testing.assert_allclose(basis.mapping.rest_measure, np.abs(np.linalg.det(Dm.T)) / 6,
-                               rtol=1e-13)
+    np.testing.assert_allclose(basis.mapping.rest_measure, np.abs(np.linalg.det(Dm.T)) / 6, rtol=1e-13)
     points, tri = curved_sheet()
     sbasis = surface_basis(points, tri)
     d1, d2 = (points[:, tri[j]] - points[:, tri[0]] for j in (1, 2))
@@ -96,8 +104,9 @@ def test_tet_rest_from_positions_Y_equals_basis_rebuilt_on_Y():
     retargeted = basis_with_rest(tet_basis(m), rest_matrices_tet(Y, m.t))
     rebuilt = tet_basis(MeshTet(Y, m.t))
     x = Y + 0.2 * rng.standard_normal(Y.shape)
-    np.testing.assert_allclose(deformation_gradient(retargeted, x),
-                               deformation_gradient(rebuilt, x), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        deformation_gradient(retargeted, x), deformation_gradient(rebuilt, x), rtol=1e-12, atol=1e-12
+    )
     np.testing.assert_allclose(retargeted.dx, rebuilt.dx, rtol=1e-13)
     M1, M2 = asm(mass(3.0), retargeted), asm(mass(3.0), rebuilt)
     np.testing.assert_allclose(M1.toarray(), M2.toarray(), rtol=0, atol=1e-13 * abs(M2).max())
@@ -110,8 +119,9 @@ def test_surface_rest_from_positions_Y_equals_basis_rebuilt_on_Y():
     retargeted = basis_with_rest(surface_basis(points, tri), rest_matrices_tri(Y, tri)[0])
     rebuilt = surface_basis(Y, tri)
     x = Y + 0.1 * rng.standard_normal(Y.shape)
-    np.testing.assert_allclose(deformation_gradient(retargeted, x),
-                               deformation_gradient(rebuilt, x), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        deformation_gradient(retargeted, x), deformation_gradient(rebuilt, x), rtol=1e-12, atol=1e-12
+    )
     np.testing.assert_allclose(retargeted.dx, rebuilt.dx, rtol=1e-13)
 
 
@@ -122,7 +132,7 @@ def test_retargeting_keeps_mesh_quadrature_and_dofs():
     new = basis_with_rest(basis, Dm)
     assert new.mesh is basis.mesh and new.dofs is basis.dofs
     assert np.array_equal(new.X, basis.X) and np.array_equal(new.element_dofs, basis.element_dofs)
-    np.testing.assert_allclose(new.dx, 1.1 ** 3 * basis.dx, rtol=1e-13)
+    np.testing.assert_allclose(new.dx, 1.1**3 * basis.dx, rtol=1e-13)
 
 
 def test_planar_surface_basis_matches_skfem_2d_basis():
@@ -131,8 +141,7 @@ def test_planar_surface_basis_matches_skfem_2d_basis():
     ours = surface_basis(points, m.t)
     theirs = Basis(m, ElementVector(ElementTriP1(), dim=3))
     np.testing.assert_allclose(ours.dx, theirs.dx, rtol=1e-13)
-    np.testing.assert_allclose(asm(mass(2.0), ours).toarray(), asm(mass(2.0), theirs).toarray(),
-                               atol=1e-15)
+    np.testing.assert_allclose(asm(mass(2.0), ours).toarray(), asm(mass(2.0), theirs).toarray(), atol=1e-15)
 
 
 def test_global_coordinates_are_the_3d_positions():
@@ -158,8 +167,9 @@ def test_tet_inverse_map_recovers_reference_points():
     m = jittered_box(2)
     mapping = tet_basis(m).mapping
     Xref = np.array([[0.1, 0.2, 0.3], [0.25, 0.25, 0.25]]).T
-    np.testing.assert_allclose(mapping.invF(mapping.F(Xref)),
-                               np.broadcast_to(Xref[:, None, :], (3, m.nelements, 2)), atol=1e-13)
+    np.testing.assert_allclose(
+        mapping.invF(mapping.F(Xref)), np.broadcast_to(Xref[:, None, :], (3, m.nelements, 2)), atol=1e-13
+    )
 
 
 def test_meaningless_methods_raise_with_a_message():
@@ -186,6 +196,5 @@ def test_element_subset_basis_sees_the_same_rest_state():
     subset = np.array([3, 7, 11])
     x = m.p + 0.1 * rng.standard_normal(m.p.shape)
     part = basis.with_elements(subset)
-    np.testing.assert_allclose(deformation_gradient(part, x),
-                               deformation_gradient(basis, x)[:, :, subset], atol=1e-14)
+    np.testing.assert_allclose(deformation_gradient(part, x), deformation_gradient(basis, x)[:, :, subset], atol=1e-14)
     np.testing.assert_allclose(part.dx, basis.dx[subset], rtol=1e-14)

@@ -4,15 +4,24 @@ forms of docs/design.md 2.7, the hinge and the parameter validation."""
 
 import numpy as np
 import pytest
-
-from skinsim.materials import (Biphasic, BiphasicStableNeoHookean, CorotatedLinear, MaterialError,
-                               MembraneBiphasic, MembraneCorotatedLinear, StableNeoHookean, hinge,
-                               lame, lame_plane_stress)
-
 from helpers import random_rotation
 
-THRESHOLDS = dict(stiffening=8.0, volume_stiffening=5.0, stretch_threshold=0.15,
-                  volume_threshold=0.1, transition_width=0.05)
+from skinsim.materials import (
+    Biphasic,
+    BiphasicStableNeoHookean,
+    CorotatedLinear,
+    MaterialError,
+    MembraneBiphasic,
+    MembraneCorotatedLinear,
+    StableNeoHookean,
+    hinge,
+    lame,
+    lame_plane_stress,
+)
+
+THRESHOLDS = dict(
+    stiffening=8.0, volume_stiffening=5.0, stretch_threshold=0.15, volume_threshold=0.1, transition_width=0.05
+)
 MATERIALS = {
     "corotated": CorotatedLinear(1e4, 0.3),
     "biphasic": Biphasic(1e4, 0.3, **THRESHOLDS),
@@ -40,14 +49,39 @@ def scale(mat):
 # near-repeated. No pair sums near zero (where the co-rotated pair modulus is truly singular), and
 # no stretch or J exactly on a knot of the hinge (the tangent is only C⁰ there: FD error O(h)).
 TET_STRETCHES = [
-    (1.0, 1.0, 1.0), (1.05, 0.97, 1.02), (1.17, 1.0, 1.0), (1.12, 1.0, 1.0), (1.19, 0.83, 1.0),
-    (1.3, 1.0, 0.95), (1.6, 0.7, 0.9), (0.82, 0.82, 1.0), (0.6, 0.86, 1.1), (1.21, 1.0, -0.3),
-    (0.9, 1.1, -0.05), (1.4, 0.5, 0.05), (1.0, 1.0 + 1e-9, 1.3), (1.17, 1.17, 1.17 + 1e-10),
-    (1.0, 1.0, 0.5), (0.4, 1.5, 1.8), (2.0, 1.0, -0.6), (0.88, 0.9, 1.25),
+    (1.0, 1.0, 1.0),
+    (1.05, 0.97, 1.02),
+    (1.17, 1.0, 1.0),
+    (1.12, 1.0, 1.0),
+    (1.19, 0.83, 1.0),
+    (1.3, 1.0, 0.95),
+    (1.6, 0.7, 0.9),
+    (0.82, 0.82, 1.0),
+    (0.6, 0.86, 1.1),
+    (1.21, 1.0, -0.3),
+    (0.9, 1.1, -0.05),
+    (1.4, 0.5, 0.05),
+    (1.0, 1.0 + 1e-9, 1.3),
+    (1.17, 1.17, 1.17 + 1e-10),
+    (1.0, 1.0, 0.5),
+    (0.4, 1.5, 1.8),
+    (2.0, 1.0, -0.6),
+    (0.88, 0.9, 1.25),
 ]
 MEMBRANE_STRETCHES = [
-    (1.0, 1.0), (1.05, 0.97), (1.17, 1.0), (1.12, 1.0), (1.19, 0.83), (1.3, 0.95), (1.6, 0.7),
-    (0.82, 0.82), (0.6, 1.1), (1.0, 1.0 + 1e-9), (1.17, 1.17 + 1e-10), (0.4, 1.8), (0.88, 1.27),
+    (1.0, 1.0),
+    (1.05, 0.97),
+    (1.17, 1.0),
+    (1.12, 1.0),
+    (1.19, 0.83),
+    (1.3, 0.95),
+    (1.6, 0.7),
+    (0.82, 0.82),
+    (0.6, 1.1),
+    (1.0, 1.0 + 1e-9),
+    (1.17, 1.17 + 1e-10),
+    (0.4, 1.8),
+    (0.88, 1.27),
     (1.08, 1.04),
 ]
 
@@ -60,7 +94,7 @@ def sample_gradients(mat, seed=0):
     for sig in stretches:
         for _ in range(2):
             R1, R2 = random_rotation(rng, 3), random_rotation(rng, mat.dim)
-            F.append(R1[:, :mat.dim] @ np.diag(sig) @ R2.T)
+            F.append(R1[:, : mat.dim] @ np.diag(sig) @ R2.T)
     return np.stack(F, axis=-1)
 
 
@@ -85,6 +119,7 @@ def as_matrices(A):
 
 # ---------------------------------------------------------------- derivatives
 
+
 def test_stress_is_energy_gradient(material):
     F = sample_gradients(material)
     P = material.stress(F)
@@ -104,8 +139,7 @@ def test_diagonal_space_derivatives_are_consistent(material):
     h = 1e-6
     eye = np.eye(material.dim)[:, :, None]
     grad = np.stack([(material.psi(S + h * e) - material.psi(S - h * e)) / (2 * h) for e in eye])
-    hess = np.stack([(material.dpsi(S + h * e) - material.dpsi(S - h * e)) / (2 * h) for e in eye],
-                    axis=1)
+    hess = np.stack([(material.dpsi(S + h * e) - material.dpsi(S - h * e)) / (2 * h) for e in eye], axis=1)
     assert np.abs(material.dpsi(S) - grad).max() <= 1e-7 * scale(material)
     assert np.abs(material.d2psi(S) - hess).max() <= 1e-7 * scale(material)
 
@@ -130,12 +164,18 @@ def test_batch_shape_follows_skfem_layout(material):
 
 # ---------------------------------------------------------------- definiteness
 
+
 def hard_gradients(mat, seed=4):
     """Anything goes: large random F, inverted, flattened, near the singular pair sums."""
     rng = np.random.default_rng(seed)
     F = np.eye(3, mat.dim)[:, :, None] + 0.8 * rng.standard_normal((3, mat.dim, 400))
-    extra = [np.zeros((3, mat.dim)), np.eye(3, mat.dim), np.diag([1.0, 1.0, -1.0])[:, :mat.dim],
-             np.diag([0.3, -0.3, 1.0])[:, :mat.dim], np.diag([2.0, 1e-9, 1e-9])[:, :mat.dim]]
+    extra = [
+        np.zeros((3, mat.dim)),
+        np.eye(3, mat.dim),
+        np.diag([1.0, 1.0, -1.0])[:, : mat.dim],
+        np.diag([0.3, -0.3, 1.0])[:, : mat.dim],
+        np.diag([2.0, 1e-9, 1e-9])[:, : mat.dim],
+    ]
     return np.concatenate([F, np.stack(extra, axis=-1), sample_gradients(mat, seed)], axis=-1)
 
 
@@ -158,11 +198,11 @@ def test_projection_leaves_a_definite_tangent_unchanged(material):
         definite = eig[:, 0] >= -1e-12 * scale(material)
         assert definite.any()
         projected = material.tangent(F, project=True)
-        assert np.allclose(projected[..., definite], exact[..., definite], rtol=0,
-                           atol=1e-12 * scale(material))
+        assert np.allclose(projected[..., definite], exact[..., definite], rtol=0, atol=1e-12 * scale(material))
 
 
 # ---------------------------------------------------------------- invariance and rest state
+
 
 def test_energy_is_rotation_invariant_and_isotropic(material):
     rng = np.random.default_rng(6)
@@ -173,26 +213,32 @@ def test_energy_is_rotation_invariant_and_isotropic(material):
     assert np.allclose(material.energy(np.einsum("ij,jkn->ikn", Q, F)), psi, rtol=0, atol=tol)
     assert np.allclose(material.energy(np.einsum("ijn,jk->ikn", F, G)), psi, rtol=0, atol=tol)
     # and the stress turns with the deformation: P(QF) = Q P(F)
-    assert np.allclose(material.stress(np.einsum("ij,jkn->ikn", Q, F)),
-                       np.einsum("ij,jkn->ikn", Q, material.stress(F)), rtol=0, atol=tol)
+    assert np.allclose(
+        material.stress(np.einsum("ij,jkn->ikn", Q, F)),
+        np.einsum("ij,jkn->ikn", Q, material.stress(F)),
+        rtol=0,
+        atol=tol,
+    )
 
 
 def test_rest_and_rigid_rotation_are_stress_free(material):
     rng = np.random.default_rng(7)
-    F = np.stack([np.eye(3, material.dim), random_rotation(rng)[:, :material.dim]], axis=-1)
+    F = np.stack([np.eye(3, material.dim), random_rotation(rng)[:, : material.dim]], axis=-1)
     assert np.allclose(material.energy(F), 0.0, atol=1e-12 * scale(material))
     assert np.allclose(material.stress(F), 0.0, atol=1e-12 * scale(material))
 
 
 # ---------------------------------------------------------------- small strain
 
+
 def linear_elasticity_tensor(mu, lam, dim):
     """``λ δiJ δkL + μ (δik δJL + δiL δkJ)``; for a membrane only in plane (no transverse stiffness
     at rest: the out-of-plane modulus ψj/σj vanishes with the stress)."""
     d = np.eye(3)[:, :dim]  # δ between a spatial index and a material one
     plane = d @ d.T
-    return (lam * np.einsum("iJ,kL->iJkL", d, d)
-            + mu * (np.einsum("ik,JL->iJkL", plane, np.eye(dim)) + np.einsum("iL,kJ->iJkL", d, d)))
+    return lam * np.einsum("iJ,kL->iJkL", d, d) + mu * (
+        np.einsum("ik,JL->iJkL", plane, np.eye(dim)) + np.einsum("iL,kJ->iJkL", d, d)
+    )
 
 
 def test_tangent_at_rest_is_linear_elasticity(material):
@@ -226,12 +272,12 @@ def test_tangent_at_rest_assembles_to_skfem_linear_elasticity(name):
 
 # ---------------------------------------------------------------- closed forms (docs/design.md 2.7)
 
+
 @pytest.mark.parametrize("cls", [Biphasic, MembraneBiphasic])
 def test_uniaxial_stress_without_volume_terms_matches_closed_form(cls):
     mu, mu_b, eps_c, w = 2.0, 30.0, 0.15, 0.05
     kw = dict(thickness=1e-3) if cls is MembraneBiphasic else {}
-    mat = cls.from_lame(mu, 0.0, stiffening=mu_b / mu, stretch_threshold=eps_c,
-                        transition_width=w, **kw)
+    mat = cls.from_lame(mu, 0.0, stiffening=mu_b / mu, stretch_threshold=eps_c, transition_width=w, **kw)
     assert mat.lam == 0.0 and mat.kappa_b == 0.0
     s = np.linspace(0.5, 1.5, 101)
     F = np.zeros((3, mat.dim, s.size))
@@ -258,10 +304,12 @@ def test_confined_uniaxial_strain_matches_closed_form(cls):
     F[0, 0], F[1, 1], F[2, 2] = s, 1.0, 1.0
     P = mat.stress(F)
     e = s - 1.0
-    dg = mat.lam * e + kappa_b * np.sign(e) * hinge(np.abs(e) - THRESHOLDS["volume_threshold"],
-                                                    THRESHOLDS["transition_width"], 1)
-    stretch = 2 * mat.mu * e + mu_b * np.sign(e) * hinge(np.abs(e) - THRESHOLDS["stretch_threshold"],
-                                                         THRESHOLDS["transition_width"], 1)
+    dg = mat.lam * e + kappa_b * np.sign(e) * hinge(
+        np.abs(e) - THRESHOLDS["volume_threshold"], THRESHOLDS["transition_width"], 1
+    )
+    stretch = 2 * mat.mu * e + mu_b * np.sign(e) * hinge(
+        np.abs(e) - THRESHOLDS["stretch_threshold"], THRESHOLDS["transition_width"], 1
+    )
     tol = 1e-11 * scale(mat)
     assert np.allclose(P[0, 0], stretch + dg, rtol=0, atol=tol)
     assert np.allclose(P[1, 1], s * dg, rtol=0, atol=tol)
@@ -282,9 +330,10 @@ def test_stable_neo_hookean_simple_shear_matches_closed_form(name):
 
 # ---------------------------------------------------------------- wave modulus
 
+
 def test_wave_modulus_is_p_wave_modulus_at_rest(material):
     rng = np.random.default_rng(8)
-    F = np.stack([np.eye(3, material.dim), random_rotation(rng)[:, :material.dim]], axis=-1)
+    F = np.stack([np.eye(3, material.dim), random_rotation(rng)[:, : material.dim]], axis=-1)
     assert np.allclose(material.wave_modulus(F), material.lam + 2 * material.mu, rtol=1e-12)
 
 
@@ -308,6 +357,7 @@ def test_wave_modulus_reports_the_stiff_phase(name):
 
 # ---------------------------------------------------------------- hinge
 
+
 def test_hinge_is_twice_continuously_differentiable():
     w = 0.05
     for knot in (0.0, w):
@@ -327,6 +377,7 @@ def test_hinge_is_twice_continuously_differentiable():
 
 
 # ---------------------------------------------------------------- parameters
+
 
 def test_lame_parameters_follow_the_standard_formulas():
     mu, lam = lame(1e4, 0.3)
@@ -352,21 +403,29 @@ def test_from_lame_round_trips(name, mu, lam):
 
 
 INVALID = [
-    ("youngs_modulus", 0.0), ("youngs_modulus", -1.0), ("youngs_modulus", np.nan),
-    ("poisson_ratio", 0.5), ("poisson_ratio", -1.0), ("poisson_ratio", 0.7),
-    ("density", 0.0), ("density", -5.0),
+    ("youngs_modulus", 0.0),
+    ("youngs_modulus", -1.0),
+    ("youngs_modulus", np.nan),
+    ("poisson_ratio", 0.5),
+    ("poisson_ratio", -1.0),
+    ("poisson_ratio", 0.7),
+    ("density", 0.0),
+    ("density", -5.0),
 ]
 INVALID_BIPHASIC = [
-    ("stretch_threshold", -0.1), ("volume_threshold", -0.01), ("transition_width", 0.0),
-    ("transition_width", -0.05), ("stiffening", -1.0), ("volume_stiffening", -2.0),
+    ("stretch_threshold", -0.1),
+    ("volume_threshold", -0.01),
+    ("transition_width", 0.0),
+    ("transition_width", -0.05),
+    ("stiffening", -1.0),
+    ("volume_stiffening", -2.0),
 ]
 INVALID_MEMBRANE = [("thickness", 0.0), ("thickness", -1e-3)]
 
 
 def invalid_cases():
     for name, mat in MATERIALS.items():
-        rules = INVALID + (INVALID_BIPHASIC if name in BIPHASIC else []) \
-            + (INVALID_MEMBRANE if mat.dim == 2 else [])
+        rules = INVALID + (INVALID_BIPHASIC if name in BIPHASIC else []) + (INVALID_MEMBRANE if mat.dim == 2 else [])
         for parameter, value in rules:
             yield pytest.param(name, parameter, value, id=f"{name}-{parameter}={value}")
 

@@ -14,10 +14,29 @@ import pytest
 
 from skinsim import mesh as sm
 from skinsim.mesh import (
-    MeshError, Surface, ball_tets, boundary_surface, box_tets, capsule_tets, cylinder_surface,
-    edge_triangles, edges, k_ring_triangles, load_surface, load_tet_mesh, orient_tets,
-    save_surface, save_tet_mesh, sphere_surface, tet_volumes, triangle_neighbors,
-    triangle_strip, validate_surface, validate_tets, vertex_triangles, weld_vertices,
+    MeshError,
+    Surface,
+    ball_tets,
+    boundary_surface,
+    box_tets,
+    capsule_tets,
+    cylinder_surface,
+    edge_triangles,
+    edges,
+    k_ring_triangles,
+    load_surface,
+    load_tet_mesh,
+    orient_tets,
+    save_surface,
+    save_tet_mesh,
+    sphere_surface,
+    tet_volumes,
+    triangle_neighbors,
+    triangle_strip,
+    validate_surface,
+    validate_tets,
+    vertex_triangles,
+    weld_vertices,
 )
 
 
@@ -240,10 +259,15 @@ def test_surface_from_a_file_with_tets_is_compacted_with_its_file_ids(tmp_path):
 
 def test_subdomains_come_from_named_cell_sets(tmp_path, monkeypatch):
     m = box_tets(divisions=1)
-    fake = meshio.Mesh(m.p.T, [("triangle", np.array([[0, 1, 2]])), ("tetra", m.t.T)],
-                       cell_sets={"soft": [None, np.array([0, 2])],
-                                  "hard": [None, np.array([1, 3, 4, 5])],
-                                  "gmsh:bounding_entities": [np.array([0]), None]})
+    fake = meshio.Mesh(
+        m.p.T,
+        [("triangle", np.array([[0, 1, 2]])), ("tetra", m.t.T)],
+        cell_sets={
+            "soft": [None, np.array([0, 2])],
+            "hard": [None, np.array([1, 3, 4, 5])],
+            "gmsh:bounding_entities": [np.array([0]), None],
+        },
+    )
     monkeypatch.setattr(meshio, "read", lambda path: fake)
     (tmp_path / "regions.msh").write_text("stub")
     loaded = load_tet_mesh(tmp_path / "regions.msh")
@@ -344,7 +368,7 @@ def test_box_volume_is_exact_and_positive():
 
 
 def test_ball_volume_converges_from_below():
-    exact = 4.0 / 3.0 * np.pi * 0.5 ** 3
+    exact = 4.0 / 3.0 * np.pi * 0.5**3
     errors = []
     for refine in (1, 2, 3):
         m = ball_tets(0.5, refine, center=(1.0, 0.0, 0.0))
@@ -360,7 +384,7 @@ def test_ball_volume_converges_from_below():
 @pytest.mark.parametrize("axis", ["x", "y", "z"])
 def test_capsule_volume_converges_and_lies_along_the_axis(axis):
     radius, length = 0.25, 1.0
-    exact = np.pi * radius ** 2 * length + 4.0 / 3.0 * np.pi * radius ** 3
+    exact = np.pi * radius**2 * length + 4.0 / 3.0 * np.pi * radius**3
     errors = []
     for refine in (1, 2, 3):
         m = capsule_tets(radius, length, axis=axis, refine=refine)
@@ -383,15 +407,19 @@ def test_capsule_volume_converges_and_lies_along_the_axis(axis):
 
 def test_capsule_of_zero_length_is_the_ball():
     m = capsule_tets(1.0, 0.0, refine=2)
-    np.testing.assert_allclose(tet_volumes(m.p, m.t).sum(),
-                               tet_volumes(ball_tets(1.0, 2).p, ball_tets(1.0, 2).t).sum())
+    np.testing.assert_allclose(tet_volumes(m.p, m.t).sum(), tet_volumes(ball_tets(1.0, 2).p, ball_tets(1.0, 2).t).sum())
 
 
 def test_bad_generator_arguments_are_mesh_errors():
-    for call in (lambda: box_tets(size=(1, -1, 1)), lambda: box_tets(divisions=0),
-                 lambda: ball_tets(-1.0), lambda: capsule_tets(axis="w"),
-                 lambda: sphere_surface(subdivisions=-1), lambda: triangle_strip(nx=0),
-                 lambda: cylinder_surface(n_around=2)):
+    for call in (
+        lambda: box_tets(size=(1, -1, 1)),
+        lambda: box_tets(divisions=0),
+        lambda: ball_tets(-1.0),
+        lambda: capsule_tets(axis="w"),
+        lambda: sphere_surface(subdivisions=-1),
+        lambda: triangle_strip(nx=0),
+        lambda: cylinder_surface(n_around=2),
+    ):
         with pytest.raises(MeshError):
             call()
 
@@ -408,7 +436,7 @@ def test_sphere_surface_is_closed_outward_and_converges():
     errors = []
     for n in (1, 2, 3):
         s = sphere_surface(2.0, n)
-        assert s.n_triangles == 20 * 4 ** n
+        assert s.n_triangles == 20 * 4**n
         np.testing.assert_allclose(np.linalg.norm(s.points, axis=0), 2.0)
         np.testing.assert_allclose(s.vertex_normals(), s.points / 2.0, atol=0.05)
         errors.append(4.0 / 3.0 * np.pi * 8.0 - s.enclosed_volume())
@@ -429,8 +457,7 @@ def test_open_cylinder_has_two_boundary_loops():
     assert s.n_points == 48 and s.n_triangles == 72
     _, e2t = edge_triangles(s.triangles)
     assert np.sum(e2t[1] < 0) == 24
-    outward = np.einsum("ij,ij->j", s.face_normals(),
-                        s.points[:, s.triangles].mean(axis=1) * [[1.0], [1.0], [0.0]])
+    outward = np.einsum("ij,ij->j", s.face_normals(), s.points[:, s.triangles].mean(axis=1) * [[1.0], [1.0], [0.0]])
     assert np.all(outward > 0)
 
 
@@ -501,7 +528,7 @@ def test_k_ring_of_a_regular_grid_matches_brute_force(k):
     indptr, indices = k_ring_triangles(s.triangles, k)
     expected = brute_force_k_ring(s.triangles, k)
     for t, ring in enumerate(expected):
-        assert list(indices[indptr[t]:indptr[t + 1]]) == ring
+        assert list(indices[indptr[t] : indptr[t + 1]]) == ring
     if k == 1:
         # an interior triangle of this grid shares a vertex with 12 others
         assert np.diff(indptr).max() == 13
@@ -555,7 +582,7 @@ def test_vertex_triangles_matches_brute_force():
     indptr, indices = vertex_triangles(s.triangles, s.n_points)
     for v in range(s.n_points):
         expected = np.flatnonzero((s.triangles == v).any(axis=0))
-        np.testing.assert_array_equal(indices[indptr[v]:indptr[v + 1]], expected)
+        np.testing.assert_array_equal(indices[indptr[v] : indptr[v + 1]], expected)
 
 
 def test_weld_vertices_merges_and_drops_collapsed_triangles():
@@ -613,7 +640,16 @@ def test_failed_save_keeps_the_previous_file(tmp_path, monkeypatch):
 
 
 def test_module_names_are_public():
-    for name in ("MeshError", "Surface", "load_tet_mesh", "load_surface", "box_tets",
-                 "ball_tets", "capsule_tets", "boundary_surface", "triangle_neighbors",
-                 "k_ring_triangles"):
+    for name in (
+        "MeshError",
+        "Surface",
+        "load_tet_mesh",
+        "load_surface",
+        "box_tets",
+        "ball_tets",
+        "capsule_tets",
+        "boundary_surface",
+        "triangle_neighbors",
+        "k_ring_triangles",
+    ):
         assert hasattr(sm, name)

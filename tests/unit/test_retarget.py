@@ -49,8 +49,7 @@ def test_alpha_from_tau_limits_and_arrays():
     assert alpha_from_tau(0.01, 0.0) == 1.0
     assert alpha_from_tau(0.01, np.inf) == 0.0
     assert alpha_from_tau(0.01, 0.1) == pytest.approx(1 - np.exp(-0.1), rel=1e-15)
-    np.testing.assert_allclose(alpha_from_tau(0.5, np.array([0.0, 1.0, np.inf])),
-                               [1.0, 1 - np.exp(-0.5), 0.0])
+    np.testing.assert_allclose(alpha_from_tau(0.5, np.array([0.0, 1.0, np.inf])), [1.0, 1 - np.exp(-0.5), 0.0])
     with pytest.raises(ValueError, match="tau"):
         alpha_from_tau(0.01, -1.0)
 
@@ -58,8 +57,8 @@ def test_alpha_from_tau_limits_and_arrays():
 def test_tau_zero_reproduces_the_rotation_free_animated_shape():
     Dm0, Ds, R, _ = tets(50)
     Dm = retarget_tets(Dm0, Dm0, Ds, alpha_from_tau(0.01, 0.0))
-    F = lead(Ds) @ np.linalg.inv(lead(Dm))            # the animated shape against the new rest ...
-    np.testing.assert_allclose(F, R, atol=1e-10)      # ... is a pure rotation: the polar R_a
+    F = lead(Ds) @ np.linalg.inv(lead(Dm))  # the animated shape against the new rest ...
+    np.testing.assert_allclose(F, R, atol=1e-10)  # ... is a pure rotation: the polar R_a
     R_ref = np.array([polar(f)[0] for f in lead(Ds) @ np.linalg.inv(lead(Dm0))])
     np.testing.assert_allclose(F, R_ref, atol=1e-10)
 
@@ -75,13 +74,13 @@ def test_retargeted_rest_is_rotation_free_with_positive_determinant():
     rng = np.random.default_rng(2)
     Dm0, _, _, _ = tets(40, seed=2)
     Dm = Dm0.copy()
-    alpha = rng.uniform(0.05, 0.9, 40)                # per-element time constants
-    for _ in range(10):                               # a changing animation
+    alpha = rng.uniform(0.05, 0.9, 40)  # per-element time constants
+    for _ in range(10):  # a changing animation
         R, S = deformation(rng, 40)
         Dm = retarget_tets(Dm, Dm0, trail(R @ S @ lead(Dm0)), alpha)
         S = lead(Dm) @ np.linalg.inv(lead(Dm0))
-        np.testing.assert_allclose(S, np.swapaxes(S, 1, 2), atol=1e-12)   # Dm Dm0^-1 symmetric
-        assert np.all(np.linalg.eigvalsh(0.5 * (S + np.swapaxes(S, 1, 2))) > 0)   # ... and SPD
+        np.testing.assert_allclose(S, np.swapaxes(S, 1, 2), atol=1e-12)  # Dm Dm0^-1 symmetric
+        assert np.all(np.linalg.eigvalsh(0.5 * (S + np.swapaxes(S, 1, 2))) > 0)  # ... and SPD
         assert np.all(np.linalg.det(lead(Dm)) > 0)
 
 
@@ -97,7 +96,7 @@ def test_repeated_retarget_converges_geometrically_to_the_target():
 def test_inverted_animation_keeps_det_positive_and_the_animated_metric():
     Dm0, Ds, _, _ = tets(30, seed=4)
     mirror = np.diag([1.0, 1.0, -1.0])
-    Ds_inverted = trail(mirror @ lead(Ds))            # det F_a < 0: S_a indefinite
+    Ds_inverted = trail(mirror @ lead(Ds))  # det F_a < 0: S_a indefinite
     for alpha in (0.3, 1.0):
         Dm = retarget_tets(Dm0, Dm0, Ds_inverted, alpha)
         assert np.all(np.linalg.det(lead(Dm)) > 0)
@@ -108,7 +107,7 @@ def test_inverted_animation_keeps_det_positive_and_the_animated_metric():
 def test_collapsed_animation_gives_a_floored_invertible_rest():
     Dm0, Ds, _, _ = tets(5, seed=5)
     Ds_flat = Ds.copy()
-    Ds_flat[2] = 0.0                                 # every animated tet flattened into z = 0
+    Ds_flat[2] = 0.0  # every animated tet flattened into z = 0
     Dm = retarget_tets(Dm0, Dm0, Ds_flat, 1.0, min_stretch=1e-3)
     S = lead(Dm) @ np.linalg.inv(lead(Dm0))
     assert np.all(np.linalg.eigvalsh(S) >= 1e-3 * (1 - 1e-9))
@@ -128,7 +127,7 @@ def test_blend_from_a_rotated_rest_never_inverts():
         plain_inverts |= bool(np.any(np.linalg.det(lead(plain)) <= 0))
         Dm = retarget_tets(Dm_rotated, Dm0, Ds, alpha)
         assert np.all(np.linalg.det(lead(Dm)) > 0)
-    assert plain_inverts                               # the case the fallback is for did occur
+    assert plain_inverts  # the case the fallback is for did occur
 
 
 # ------------------------------------------------------------------------------------------ skin
@@ -136,7 +135,7 @@ def test_blend_from_a_rotated_rest_never_inverts():
 
 def random_metrics(count, seed=7):
     rng = np.random.default_rng(seed)
-    edges = rng.normal(size=(3, 2, count))             # two edge vectors in 3D
+    edges = rng.normal(size=(3, 2, count))  # two edge vectors in 3D
     return metric(edges), edges
 
 
@@ -157,8 +156,13 @@ def test_dm_from_metric_is_rotation_free():
 
 def test_dm_from_metric_clamps_degenerate_metrics_to_the_floor():
     e1 = np.array([1.0, 2.0, 0.5])
-    edges = np.stack([np.stack([e1, 3 * e1], axis=1),              # collinear edges: zero area
-                      np.stack([0 * e1, e1], axis=1)], axis=-1)    # a zero-length first edge
+    edges = np.stack(
+        [
+            np.stack([e1, 3 * e1], axis=1),  # collinear edges: zero area
+            np.stack([0 * e1, e1], axis=1),
+        ],
+        axis=-1,
+    )  # a zero-length first edge
     G = metric(edges)
     floor = 1e-4
     Dm = dm_from_metric(G, floor=floor)
@@ -172,7 +176,7 @@ def test_dm_from_metric_clamps_degenerate_metrics_to_the_floor():
 
 def test_target_metric_is_the_metric_of_the_bound_triangle():
     rng = np.random.default_rng(9)
-    corners = rng.normal(size=(3, 3, 25))                          # [xyz, corner, triangle]
+    corners = rng.normal(size=(3, 3, 25))  # [xyz, corner, triangle]
     G = target_metric(corners)
     e1, e2 = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
     np.testing.assert_allclose(G[0, 0], np.sum(e1 * e1, axis=0))
@@ -191,7 +195,7 @@ def test_metric_retarget_converges_to_the_target_metric():
     errors = []
     for _ in range(200):
         G = retarget_metric(G, G_target, alpha)
-        assert np.all(np.linalg.eigvalsh(lead(G)) > 0)             # stays SPD
+        assert np.all(np.linalg.eigvalsh(lead(G)) > 0)  # stays SPD
         errors.append(np.max(np.abs(G - G_target)))
     assert errors[-1] < 1e-12
     np.testing.assert_allclose(errors[1] / errors[0], 1 - alpha, rtol=1e-10)
@@ -232,18 +236,18 @@ def test_energy_guard_scales_steps_that_would_add_energy():
     iterations = 14
     Dm, beta = limit_retarget_energy(energy, Dm_old, Dm_new, budget=0.0, iterations=iterations)
     limited = energy(Dm, every) - energy(Dm_old, every)
-    assert np.all(limited <= 1e-15)                                   # no energy injected
-    np.testing.assert_array_equal(beta[gain <= 0], 1.0)               # harmless steps untouched
+    assert np.all(limited <= 1e-15)  # no energy injected
+    np.testing.assert_array_equal(beta[gain <= 0], 1.0)  # harmless steps untouched
     np.testing.assert_array_equal(Dm[:, :, gain <= 0], Dm_new[:, :, gain <= 0])
     over = np.flatnonzero(gain > 0)
     assert np.all(beta[over] < 1)
     step = (Dm_new - Dm_old)[:, :, over]
     np.testing.assert_allclose(Dm[:, :, over], Dm_old[:, :, over] + beta[over] * step)
     # bisection is tight: a step 2^-iterations longer would exceed the budget
-    longer = Dm_old[:, :, over] + (beta[over] + 2.0 ** -iterations) * step
+    longer = Dm_old[:, :, over] + (beta[over] + 2.0**-iterations) * step
     assert np.all(energy(longer, over) - energy(Dm_old[:, :, over], over) > 0)
     # cheap: two passes over all elements, then the offenders only
-    assert calls[:2] == [count, count] and all(c == over.size for c in calls[2:2 + iterations])
+    assert calls[:2] == [count, count] and all(c == over.size for c in calls[2 : 2 + iterations])
 
 
 def test_energy_guard_allows_steps_within_budget():
@@ -321,8 +325,9 @@ def test_compiled_retarget_from_positions_equals_the_numpy_retarget():
         minimum = parallel.MIN_ELEMENTS_PER_THREAD
         parallel.MIN_ELEMENTS_PER_THREAD = 8
         try:
-            threaded, threaded_target = retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, t, alpha,
-                                                                     return_target=True)
+            threaded, threaded_target = retarget_tets_from_positions(
+                Dm, Dm0, Dm0_inv, x_anim, t, alpha, return_target=True
+            )
         finally:
             parallel.MIN_ELEMENTS_PER_THREAD = minimum
         np.testing.assert_array_equal(threaded, got)

@@ -8,14 +8,13 @@ from skinsim import retarget as rt
 from skinsim.animation import Procedural
 from skinsim.binding import BindingError, bind_global, rebind_local
 from skinsim.materials import MembraneBiphasic
-from skinsim.mesh import (MeshError, folded_strip, k_ring_triangles, sphere_surface,
-                          triangle_strip)
+from skinsim.mesh import MeshError, folded_strip, k_ring_triangles, sphere_surface, triangle_strip
 from skinsim.model import SkinModel
 from skinsim.simulate import Scene, simulate
 from skinsim.state import Control
 
-R = 0.1          # sphere radius, m
-OMEGA = 2.0      # angular velocity of the rotating target, rad/s
+R = 0.1  # sphere radius, m
+OMEGA = 2.0  # angular velocity of the rotating target, rad/s
 
 
 # small meshes: one numba thread is fastest, and immune to a busy machine (conftest.py)
@@ -23,15 +22,20 @@ pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 
 def soft_membrane(**kw):
-    return MembraneBiphasic(youngs_modulus=kw.pop("youngs_modulus", 2.0e4), poisson_ratio=0.3,
-                            thickness=1e-3, **kw)
+    return MembraneBiphasic(youngs_modulus=kw.pop("youngs_modulus", 2.0e4), poisson_ratio=0.3, thickness=1e-3, **kw)
 
 
 def sphere_skin(skin_subdivisions=2, target_subdivisions=1, **kw):
     """A skin icosphere bound to a coarser icosphere target of the same radius (skin finer than target)."""
     skin, target = sphere_surface(R, skin_subdivisions), sphere_surface(R, target_subdivisions)
-    model = SkinModel(points=skin.points, triangles=skin.triangles, materials=kw.pop("materials", soft_membrane()),
-                      target_triangles=target.triangles, target_rest=target.points, **kw)
+    model = SkinModel(
+        points=skin.points,
+        triangles=skin.triangles,
+        materials=kw.pop("materials", soft_membrane()),
+        target_triangles=target.triangles,
+        target_rest=target.points,
+        **kw,
+    )
     return model, target
 
 
@@ -43,8 +47,11 @@ def rotation(angle):
 def rotating(points, omega=OMEGA):
     """The target spinning about z at ``omega`` from t = 0, with exact velocities."""
     spin = omega * np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-    return Procedural(lambda t: rotation(omega * t) @ points, rest_positions=points,
-                      velocity=lambda t: spin @ rotation(omega * t) @ points)
+    return Procedural(
+        lambda t: rotation(omega * t) @ points,
+        rest_positions=points,
+        velocity=lambda t: spin @ rotation(omega * t) @ points,
+    )
 
 
 def moved_target_control(target, seed=0):
@@ -57,12 +64,17 @@ def moved_target_control(target, seed=0):
 
 # ------------------------------------------------------------------------------ the tracking passes
 
+
 def test_tracking_passes_equal_dense_backward_euler_with_per_vertex_maps():
     rng = np.random.default_rng(1)
     skin = sphere_surface(R, 2)
     N = skin.n_points
-    maps = dict(normal_stiffness=10 ** rng.uniform(3, 6, N), tangential_stiffness=10 ** rng.uniform(0, 3, N),
-                normal_damping=rng.uniform(0, 100, N), tangential_damping=rng.uniform(0, 10, N))
+    maps = dict(
+        normal_stiffness=10 ** rng.uniform(3, 6, N),
+        tangential_stiffness=10 ** rng.uniform(0, 3, N),
+        normal_damping=rng.uniform(0, 100, N),
+        tangential_damping=rng.uniform(0, 10, N),
+    )
     model, target = sphere_skin(**maps)
     control = moved_target_control(target)
     binding = model.initial_state(target.points).binding
@@ -84,8 +96,11 @@ def test_tracking_passes_equal_dense_backward_euler_with_per_vertex_maps():
     for i in range(N):
         s = slice(3 * i, 3 * i + 3)
         A[s, s] = m[i] * np.eye(3) + dt * (Cn[i] + Ct[i]) + dt * dt * (Kn[i] + Kt[i])
-        rhs[s] = (m[i] * v[:, i] - dt * (Kn[i] @ (x[:, i] - p[:, i]) + Kt[i] @ (x[:, i] - a[:, i]))
-                  + dt * (Cn[i] @ vp[:, i] + Ct[i] @ va[:, i]))
+        rhs[s] = (
+            m[i] * v[:, i]
+            - dt * (Kn[i] @ (x[:, i] - p[:, i]) + Kt[i] @ (x[:, i] - a[:, i]))
+            + dt * (Cn[i] @ vp[:, i] + Ct[i] @ va[:, i])
+        )
     v_dense = np.linalg.solve(A, rhs).reshape(N, 3).T
     np.testing.assert_allclose(v_new, v_dense, rtol=0, atol=1e-12 * np.abs(v_dense).max())
 
@@ -122,27 +137,34 @@ def test_normal_pass_converges_to_exact_projection_as_k_n_grows():
 
 # ------------------------------------------------------------------------------ fold-safe rebinding
 
+
 @pytest.mark.parametrize("rebind_tolerance", [0.0, 0.05])
 def test_skin_binding_does_not_cross_fold(rebind_tolerance):
     gap = 0.02
     fold = folded_strip(gap=gap)
     P, tris = fold.points, fold.triangles
     patch = triangle_strip(length=0.04, width=0.04, nx=2, ny=2, origin=(0.4, 0.18, 0.001))
-    model = SkinModel(points=patch.points, triangles=patch.triangles, materials=soft_membrane(),
-                      target_triangles=tris, target_rest=P, rebind_tolerance=rebind_tolerance)
+    model = SkinModel(
+        points=patch.points,
+        triangles=patch.triangles,
+        materials=soft_membrane(),
+        target_triangles=tris,
+        target_rest=P,
+        rebind_tolerance=rebind_tolerance,
+    )
     control = Control(t=0.0, x_anim=P, v_anim=np.zeros_like(P), target_points=P, target_velocities=np.zeros_like(P))
     binding = model.initial_state(P).binding
-    assert np.allclose(binding.points(P, tris)[2], 0.0)           # bound to the lower sheet
+    assert np.allclose(binding.points(P, tris)[2], 0.0)  # bound to the lower sheet
     x = patch.points.copy()
-    for _ in range(15):        # push the skin up toward the upper sheet, sliding along, rebinding each step
+    for _ in range(15):  # push the skin up toward the upper sheet, sliding along, rebinding each step
         x = x + np.array([[0.01], [0.0], [0.001]])
         binding = model.rebind(x, binding, control)
-    assert np.all(x[2] > 0.75 * gap)                              # now much closer to the upper sheet
+    assert np.all(x[2] > 0.75 * gap)  # now much closer to the upper sheet
     local = binding.points(P, tris)
-    np.testing.assert_allclose(local[2], 0.0, atol=1e-12)         # local: still on the lower sheet ...
-    np.testing.assert_allclose(local[:2], x[:2], atol=1e-12)      # ... right below the vertices
+    np.testing.assert_allclose(local[2], 0.0, atol=1e-12)  # local: still on the lower sheet ...
+    np.testing.assert_allclose(local[:2], x[:2], atol=1e-12)  # ... right below the vertices
     p, _, n, _, _ = model.tracking_targets(binding, control)
-    np.testing.assert_allclose(np.abs(n[2]), 1.0, atol=1e-9)      # the normal force pulls straight down
+    np.testing.assert_allclose(np.abs(n[2]), 1.0, atol=1e-9)  # the normal force pulls straight down
     global_points = bind_global(x, P, tris).points(P, tris)
     np.testing.assert_allclose(global_points[2], gap, atol=1e-12)  # the global closest point jumps the gap
 
@@ -154,7 +176,7 @@ def test_lazy_rebinding_stays_within_its_tolerance_of_the_exact_binding():
     control = Control(t=0.0, x_anim=P, v_anim=0 * P, target_points=P, target_velocities=0 * P)
     exact = lazy = model_exact.initial_state(P).binding
     skipped = 0
-    for k in range(1, 40):     # the skin slides slowly over the target: a small rotation per step
+    for k in range(1, 40):  # the skin slides slowly over the target: a small rotation per step
         x = rotation(0.002 * k) @ model_exact.points
         exact = model_exact.rebind(x, exact, control)
         previous = lazy
@@ -165,7 +187,7 @@ def test_lazy_rebinding_stays_within_its_tolerance_of_the_exact_binding():
         # tilted by the dihedral angle (~0.36 rad on this coarse target) the distance grows by ~1/cos
         allowed = 0.05 * model_lazy.target_size[lazy.triangle] / np.cos(0.4)
         assert np.all(gap <= allowed), (k, (gap / allowed).max())
-    assert skipped > 0.5 * 39 * model_exact.n_points       # most vertices were not searched on most steps
+    assert skipped > 0.5 * 39 * model_exact.n_points  # most vertices were not searched on most steps
 
 
 def test_compiled_rebind_equals_the_vectorized_path():
@@ -173,9 +195,9 @@ def test_compiled_rebind_equals_the_vectorized_path():
     fold = folded_strip(gap=0.02)
     P, tris = fold.points, fold.triangles
     P = P + 1e-3 * rng.normal(size=P.shape)
-    tris = np.hstack([tris, tris[:, :5]])                       # a few duplicate faces: ties
+    tris = np.hstack([tris, tris[:, :5]])  # a few duplicate faces: ties
     P2 = P.copy()
-    tris[2, 7] = tris[1, 7]                                      # one degenerate (segment) triangle
+    tris[2, 7] = tris[1, 7]  # one degenerate (segment) triangle
     rings = k_ring_triangles(tris, 2, P.shape[1])
     q = np.vstack([rng.uniform(-0.1, 1.0, 3000), rng.uniform(0, 0.4, 3000), rng.uniform(-0.01, 0.03, 3000)])
     binding = bind_global(q, P2, tris)
@@ -189,12 +211,13 @@ def test_compiled_rebind_equals_the_vectorized_path():
 
 # ------------------------------------------------------------------------------ a rotating target
 
+
 def run_rotating(frames=8, **kw):
     """Skin-only scene on a rigidly rotating sphere; per frame the model's measures and the skin state."""
     model, target = sphere_skin(**kw)
     scene = Scene(name="rotating_sphere", frames=frames, skin=model, skin_target=rotating(target.points))
     out = []
-    for frame in simulate(scene):      # the loop reuses its two states: keep a copy of each frame's
+    for frame in simulate(scene):  # the loop reuses its two states: keep a copy of each frame's
         frame.skin = frame.skin.copy()
         out.append(frame)
     return model, out
@@ -207,7 +230,7 @@ def test_normal_offset_vanishes_as_k_n_grows_on_a_rotating_sphere():
         _, frames = run_rotating(normal_stiffness=k_n, rebind_tolerance=0.0)
         settled.append(max(f.stats["skin"]["normal_offset_max"] for f in frames[4:]))
     settled = np.array(settled)
-    h = 0.6 * R                                                 # edge of the coarse target
+    h = 0.6 * R  # edge of the coarse target
     assert np.all(np.diff(settled) < 0), f"settled normal offsets {settled} m must fall with k_n"
     assert settled[-1] < 1e-2 * h, settled
     assert settled[0] / settled[-1] > 10, settled
@@ -219,6 +242,7 @@ def test_lazy_rebinding_adds_a_normal_offset_within_tolerance_times_the_target_f
     # a binding up to eta sqrt(2A) behind on a facet tilted by at most the Phong-vs-face angle theta
     P, tris = model.target_rest, model.target_triangles
     from skinsim.binding import vertex_normals
+
     vn = vertex_normals(P, tris)
     face = np.cross(P[:, tris[1]] - P[:, tris[0]], P[:, tris[2]] - P[:, tris[0]], axis=0)
     face /= np.linalg.norm(face, axis=0)
@@ -254,21 +278,32 @@ def test_rest_metric_converges_to_the_metric_of_the_home_points():
         G = rt.metric(state.rest)
         G_target = rt.target_metric(model.home.points(P, model.target_triangles)[:, model.triangles])
         errors.append(np.abs(G - G_target).max() / np.abs(G_target).max())
-    assert errors[0] > 1e-2          # the skin's own rest is not the target's pattern ...
+    assert errors[0] > 1e-2  # the skin's own rest is not the target's pattern ...
     assert errors[-1] < 1e-9, errors  # ... and after 60 tau it is, while the target has turned 0.67 rad
 
 
 # ------------------------------------------------------------------------------ the skin's own report
 
+
 def test_measures_count_skin_triangles_facing_against_the_target():
     model, target = sphere_skin()
     state = model.initial_state(target.points)
-    control = Control(t=0.0, x_anim=target.points, v_anim=0 * target.points, target_points=target.points,
-                      target_velocities=0 * target.points)
+    control = Control(
+        t=0.0,
+        x_anim=target.points,
+        v_anim=0 * target.points,
+        target_points=target.points,
+        target_velocities=0 * target.points,
+    )
     assert model.measures(state, control)["inverted_elements"] == 0
     skin = sphere_surface(R, 2)
-    inside_out = SkinModel(points=skin.points, triangles=skin.triangles[[0, 2, 1]],
-                           materials=soft_membrane(), target_triangles=target.triangles, target_rest=target.points)
+    inside_out = SkinModel(
+        points=skin.points,
+        triangles=skin.triangles[[0, 2, 1]],
+        materials=soft_membrane(),
+        target_triangles=target.triangles,
+        target_rest=target.points,
+    )
     report = inside_out.measures(inside_out.initial_state(target.points), control)
     assert report["inverted_elements"] == inside_out.n_elements
     assert report["min_J"] < 0
@@ -276,18 +311,25 @@ def test_measures_count_skin_triangles_facing_against_the_target():
 
 # ------------------------------------------------------------------------------ bad input
 
+
 def skin_model(points, triangles, **kw):
     target = sphere_surface(R, 1)
-    return SkinModel(points=points, triangles=triangles, materials=soft_membrane(),
-                     target_triangles=target.triangles, target_rest=target.points, **kw)
+    return SkinModel(
+        points=points,
+        triangles=triangles,
+        materials=soft_membrane(),
+        target_triangles=target.triangles,
+        target_rest=target.points,
+        **kw,
+    )
 
 
 def test_non_manifold_skin_edges_are_named():
     skin = sphere_surface(R, 2)
-    a, b = skin.triangles[0, 0], skin.triangles[1, 0]           # an edge of triangle 0
+    a, b = skin.triangles[0, 0], skin.triangles[1, 0]  # an edge of triangle 0
     apex = 0.5 * (skin.points[:, a] + skin.points[:, b]) + np.array([0.0, 0.0, 0.05])
     points = np.hstack([skin.points, apex[:, None]])
-    triangles = np.hstack([skin.triangles, [[a], [b], [points.shape[1] - 1]]])   # a third triangle on it
+    triangles = np.hstack([skin.triangles, [[a], [b], [points.shape[1] - 1]]])  # a third triangle on it
     with pytest.raises(MeshError, match="non-manifold") as info:
         skin_model(points, triangles)
     assert "skin" in str(info.value)
@@ -304,10 +346,10 @@ def test_unreferenced_skin_vertices_are_named():
 
 def test_duplicate_skin_vertices_name_the_vertices_and_their_triangles():
     skin = sphere_surface(R, 2)
-    points = np.hstack([skin.points, skin.points[:, :1]])       # a copy of vertex 0 ...
+    points = np.hstack([skin.points, skin.points[:, :1]])  # a copy of vertex 0 ...
     triangles = skin.triangles.copy()
     t = int(np.flatnonzero((triangles == 0).any(axis=0))[0])
-    triangles[triangles[:, t] == 0, t] = points.shape[1] - 1      # ... used by one of its triangles
+    triangles[triangles[:, t] == 0, t] = points.shape[1] - 1  # ... used by one of its triangles
     with pytest.raises(MeshError, match="coincident") as info:
         skin_model(points, triangles)
     message = str(info.value)
@@ -319,7 +361,7 @@ def test_zero_area_skin_triangles_are_named():
     skin = sphere_surface(R, 2)
     points = skin.points.copy()
     a, b, c = skin.triangles[:, 17]
-    points[:, a] = 0.5 * (points[:, b] + points[:, c])          # triangle 17 collapses onto an edge
+    points[:, a] = 0.5 * (points[:, b] + points[:, c])  # triangle 17 collapses onto an edge
     with pytest.raises(MeshError, match="zero-area") as info:
         skin_model(points, skin.triangles)
     assert 17 in info.value.ids
@@ -328,7 +370,7 @@ def test_zero_area_skin_triangles_are_named():
 def test_skin_vertex_beyond_reach_of_the_target_is_reported():
     skin = sphere_surface(R, 2)
     points = skin.points.copy()
-    points[:, 5] *= 3.0                                         # a spike far off the target
+    points[:, 5] *= 3.0  # a spike far off the target
     with pytest.raises(BindingError, match="max_binding_distance") as info:
         skin_model(points, skin.triangles)
     assert info.value.vertices.tolist() == [5]
@@ -348,11 +390,12 @@ def test_target_out_of_reach_at_the_start_of_a_run_is_reported():
 
 # ------------------------------------------------------------------------------ the tutorial case
 
+
 def test_skin_slide_tutorial_runs_and_passes_its_check():
     from skinsim.cases.tutorial import skin_slide
 
     params = skin_slide.Params(resolution="coarse", frames=12, speed=2.0)
     scene = skin_slide.build(params)
     result = skin_slide.check(scene, list(simulate(scene)))
-    assert result["sliding_max"] > 1e-3          # the skin does slide over the twisting target ...
-    assert result["normal_offset_relative"] < 0.02   # ... and keeps its profile
+    assert result["sliding_max"] > 1e-3  # the skin does slide over the twisting target ...
+    assert result["normal_offset_relative"] < 0.02  # ... and keeps its profile

@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from helpers import count_element_evaluations
 
 from skinsim import artdirect as ad
 from skinsim.integrators import explicit
@@ -14,8 +15,6 @@ from skinsim.runner import layer_fields
 from skinsim.simulate import simulate
 from skinsim.state import Control
 
-from helpers import count_element_evaluations
-
 pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 
@@ -23,8 +22,7 @@ def slide_scene(frames=3, integrator="hybrid", **skin):
     """The coarse ``skin_slide`` forearm (a twisting, bulging target), its skin rebuilt with ``skin``."""
     from skinsim.cases.tutorial import skin_slide
 
-    scene = skin_slide.build(skin_slide.Params(resolution="coarse", frames=frames, speed=2.0,
-                                               integrator=integrator))
+    scene = skin_slide.build(skin_slide.Params(resolution="coarse", frames=frames, speed=2.0, integrator=integrator))
     if skin:
         scene = dataclasses.replace(scene, skin=dataclasses.replace(scene.skin, **skin))
     return scene
@@ -61,7 +59,7 @@ def test_half_inactive_sheet_holds_its_vertices_on_the_target_and_costs_less(int
     assert model.n_active_elements == model.assembler.nelems == int(active.sum()) < 0.6 * model.n_elements
     held = model.held
     assert held.sum() > 0.4 * model.n_points and model.free.sum() > 0.3 * model.n_points
-    assert np.all(held[model.triangles[:, ~active]])      # every vertex of an inactive triangle is held
+    assert np.all(held[model.triangles[:, ~active]])  # every vertex of an inactive triangle is held
 
     counts = {}
     for name, sc in (("full", slide_scene(frames=4)), ("half", scene)):
@@ -71,7 +69,7 @@ def test_half_inactive_sheet_holds_its_vertices_on_the_target_and_costs_less(int
     assert counts["half"]["elements"] < 0.6 * counts["full"]["elements"]
 
     radius = scene.params.radius
-    for f in frames:                                      # the half-active run
+    for f in frames:  # the half-active run
         c = f.skin_control
         a = model.home_points(c.target_points)
         va = model.home_points(c.target_velocities)
@@ -121,9 +119,11 @@ def test_bad_activity_masks_name_active():
     model = slide_scene(frames=1).skin
     T = model.n_elements
     kw = {f.name: getattr(model, f.name) for f in dataclasses.fields(model) if f.name != "active"}
-    for bad, message in ((np.ones(T - 1, bool), r"active: .*shape \(%d,\).*got shape \(%d,\)" % (T, T - 1)),
-                         (np.ones(T, int), "active: .*boolean.*dtype int"),
-                         (np.zeros(T, bool), "active: no skin triangle is active")):
+    for bad, message in (
+        (np.ones(T - 1, bool), rf"active: .*shape \({T},\).*got shape \({T - 1},\)"),
+        (np.ones(T, int), "active: .*boolean.*dtype int"),
+        (np.zeros(T, bool), "active: no skin triangle is active"),
+    ):
         with pytest.raises(ModelError, match=message):
             SkinModel(active=bad, **kw)
 
@@ -131,20 +131,21 @@ def test_bad_activity_masks_name_active():
 def test_skin_maps_activity_from_painted_vertices():
     model = slide_scene(frames=1).skin
     tris, N = model.triangles, model.n_points
-    marks = model.points[0] > 0.0                         # paint the half x > 0 active
+    marks = model.points[0] > 0.0  # paint the half x > 0 active
     kw = ad.skin_maps(tris, model.materials, active_vertices=marks)
     assert np.array_equal(kw["active"], marks[tris].all(axis=0))
     kw_model = {f.name: getattr(model, f.name) for f in dataclasses.fields(model) if f.name != "active"}
     painted = SkinModel(**{**kw_model, "active": kw["active"]})
-    assert np.all(painted.held[~marks])                   # every vertex marked inactive is held
+    assert np.all(painted.held[~marks])  # every vertex marked inactive is held
     assert painted.free.any() and np.all(marks[painted.free])
-    np.testing.assert_array_equal(ad.skin_maps(tris, model.materials, active=kw["active"].astype(int))["active"],
-                                  kw["active"])
+    np.testing.assert_array_equal(
+        ad.skin_maps(tris, model.materials, active=kw["active"].astype(int))["active"], kw["active"]
+    )
     with pytest.raises(ad.MapError, match="active, active_vertices"):
         ad.skin_maps(tris, model.materials, active=kw["active"], active_vertices=marks)
     with pytest.raises(ad.MapError, match="active: no skin triangle is active"):
         ad.skin_maps(tris, model.materials, active_vertices=np.zeros(N, bool))
-    with pytest.raises(ad.MapError, match="active_vertices: expected %d values" % N):
+    with pytest.raises(ad.MapError, match=f"active_vertices: expected {N} values"):
         ad.skin_maps(tris, model.materials, active_vertices=np.ones(N + 1, bool), n_points=N)
 
 
@@ -154,7 +155,7 @@ def test_masked_retarget_and_force_equal_the_full_model_on_the_active_triangles(
     full = scene.skin
     active = half_mask(full) if which == "x > 0" else ~half_mask(full)
     half = dataclasses.replace(full, active=active)
-    if which == "x < 0":    # leaves out the highest-numbered vertices: the assembler still takes it
+    if which == "x < 0":  # leaves out the highest-numbered vertices: the assembler still takes it
         assert half.held[-1] and full.triangles[:, active].max() < full.n_points - 1
         assert half.assembler.nelems == active.sum()
     t = 0.05
@@ -162,11 +163,13 @@ def test_masked_retarget_and_force_equal_the_full_model_on_the_active_triangles(
     control = Control(t=t, x_anim=P, v_anim=V, target_points=P, target_velocities=V)
     rng = np.random.default_rng(0)
     rest = full.rest0 * (1.0 + 0.05 * rng.standard_normal(full.rest0.shape))
-    np.testing.assert_array_equal(half.retarget(rest[:, :, active], control, 1e-3),
-                                  full.retarget(rest, control, 1e-3)[:, :, active])
+    np.testing.assert_array_equal(
+        half.retarget(rest[:, :, active], control, 1e-3), full.retarget(rest, control, 1e-3)[:, :, active]
+    )
     # the membrane force on a free vertex comes from active triangles only: the same as the full sheet's
     x = full.points + 1e-3 * rng.standard_normal(full.points.shape)
     f_full = full.elastic_force(x, rest)
     f_half = half.elastic_force(x, rest[:, :, active])
-    np.testing.assert_allclose(f_half[:, half.free], f_full[:, half.free], rtol=1e-12,
-                               atol=1e-12 * np.abs(f_full).max())
+    np.testing.assert_allclose(
+        f_half[:, half.free], f_full[:, half.free], rtol=1e-12, atol=1e-12 * np.abs(f_full).max()
+    )

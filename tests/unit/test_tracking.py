@@ -22,35 +22,40 @@ def unit(v):
 def scene(n=12, seed=0):
     rng = np.random.default_rng(seed)
     return dict(
-        x=rng.normal(size=(3, n)), v=rng.normal(size=(3, n)), mass=rng.uniform(0.5, 2.0, n),
-        p=rng.normal(size=(3, n)), v_p=rng.normal(size=(3, n)), n=unit(rng.normal(size=(3, n))),
-        k=rng.uniform(10.0, 1e3, n), c=rng.uniform(0.0, 5.0, n),
+        x=rng.normal(size=(3, n)),
+        v=rng.normal(size=(3, n)),
+        mass=rng.uniform(0.5, 2.0, n),
+        p=rng.normal(size=(3, n)),
+        v_p=rng.normal(size=(3, n)),
+        n=unit(rng.normal(size=(3, n))),
+        k=rng.uniform(10.0, 1e3, n),
+        c=rng.uniform(0.0, 5.0, n),
     )
 
 
 def normal_force(s):
     def f(x, v):
         nn = np.einsum("in,jn->ijn", s["n"], s["n"])
-        return (-s["k"] * np.einsum("ijn,jn->in", nn, x - s["p"])
-                - s["c"] * np.einsum("ijn,jn->in", nn, v - s["v_p"]))
+        return -s["k"] * np.einsum("ijn,jn->in", nn, x - s["p"]) - s["c"] * np.einsum("ijn,jn->in", nn, v - s["v_p"])
+
     return f
 
 
 def tangential_force(s):
     def f(x, v):
         T = np.eye(3)[:, :, None] - np.einsum("in,jn->ijn", s["n"], s["n"])
-        return (-s["k"] * np.einsum("ijn,jn->in", T, x - s["p"])
-                - s["c"] * np.einsum("ijn,jn->in", T, v - s["v_p"]))
+        return -s["k"] * np.einsum("ijn,jn->in", T, x - s["p"]) - s["c"] * np.einsum("ijn,jn->in", T, v - s["v_p"])
+
     return f
 
 
 def dense_backward_euler(force, x, v, mass, dt):
     """Solve M (v+ - v) = dt f(x + dt v+, v+) as one stacked 3n system (f affine, Jacobians by columns)."""
     n = x.shape[1]
-    flat = lambda a: a.T.ravel()                         # noqa: E731  (3, n) -> (3n,) vertex-major
-    shaped = lambda a: a.reshape(n, 3).T                 # noqa: E731
+    flat = lambda a: a.T.ravel()  # noqa: E731  (3, n) -> (3n,) vertex-major
+    shaped = lambda a: a.reshape(n, 3).T  # noqa: E731
     f0 = flat(force(x, np.zeros_like(v)))
-    J = np.empty((3 * n, 3 * n))                         # d f(x + dt w, w) / d w
+    J = np.empty((3 * n, 3 * n))  # d f(x + dt w, w) / d w
     for j in range(3 * n):
         e = np.zeros(3 * n)
         e[j] = 1.0
@@ -89,15 +94,14 @@ def test_normal_then_tangential_pass_equals_dense_backward_euler_of_the_sum():
 def test_normal_pass_leaves_tangential_velocity_untouched():
     s = scene(seed=4)
     v_new = normal_pass(s["x"], s["v"], s["mass"], s["p"], s["v_p"], s["n"], 1e6, 3.0, 0.01)
-    tangential = lambda v: v - np.sum(s["n"] * v, axis=0) * s["n"]       # noqa: E731
+    tangential = lambda v: v - np.sum(s["n"] * v, axis=0) * s["n"]  # noqa: E731
     np.testing.assert_allclose(tangential(v_new), tangential(s["v"]), atol=1e-12)
 
 
 def test_tangential_pass_leaves_normal_velocity_untouched():
     s = scene(seed=5)
     v_new = tangential_pass(s["x"], s["v"], s["mass"], s["p"], s["v_p"], s["n"], 1e6, 3.0, 0.01)
-    np.testing.assert_allclose(np.sum(s["n"] * v_new, axis=0), np.sum(s["n"] * s["v"], axis=0),
-                               atol=1e-12)
+    np.testing.assert_allclose(np.sum(s["n"] * v_new, axis=0), np.sum(s["n"] * s["v"], axis=0), atol=1e-12)
 
 
 def test_normal_pass_converges_to_projection_as_stiffness_grows():
@@ -111,8 +115,8 @@ def test_normal_pass_converges_to_projection_as_stiffness_grows():
     for k in stiffness:
         v_new = normal_pass(x, v, mass, p, np.zeros_like(p), n, k, 0.0, dt)
         offsets.append(np.abs(np.sum(n * (x + dt * v_new - p), axis=0)))
-    offsets = np.array(offsets)                                   # (stiffness, vertex)
-    assert np.all(np.diff(offsets, axis=0) < 0)                   # monotone
+    offsets = np.array(offsets)  # (stiffness, vertex)
+    assert np.all(np.diff(offsets, axis=0) < 0)  # monotone
     # the rate: offset = d0 m / (m + dt^2 k) ~ d0 m / (dt^2 k)
     np.testing.assert_allclose(offsets, d0 * mass / (mass + dt * dt * stiffness[:, None]), rtol=1e-6)
     slope = np.polyfit(np.log(stiffness[4:]), np.log(offsets[4:, 0]), 1)[0]
@@ -122,7 +126,7 @@ def test_normal_pass_converges_to_projection_as_stiffness_grows():
 def test_infinite_normal_stiffness_is_exact_projection():
     s = scene(seed=7)
     dt = 0.02
-    k = np.where(np.arange(s["x"].shape[1]) % 2 == 0, np.inf, 50.0)   # per vertex, some infinite
+    k = np.where(np.arange(s["x"].shape[1]) % 2 == 0, np.inf, 50.0)  # per vertex, some infinite
     v_new = normal_pass(s["x"], s["v"], s["mass"], s["p"], s["v_p"], s["n"], k, s["c"], dt)
     offset = np.sum(s["n"] * (s["x"] + dt * v_new - s["p"]), axis=0)
     np.testing.assert_allclose(offset[::2], 0.0, atol=1e-13)
@@ -146,14 +150,14 @@ def test_normal_pass_is_unconditionally_stable():
     v = s["v"].copy()
     dt, k = 0.1, 1e10 * mass
     d = np.sum(n * (x - p), axis=0)
-    bound = np.sqrt(d ** 2 + mass * np.sum(n * v, axis=0) ** 2 / k)   # from the initial energy
-    energy = 0.5 * mass * np.sum(n * v, axis=0) ** 2 + 0.5 * k * d ** 2
+    bound = np.sqrt(d**2 + mass * np.sum(n * v, axis=0) ** 2 / k)  # from the initial energy
+    energy = 0.5 * mass * np.sum(n * v, axis=0) ** 2 + 0.5 * k * d**2
     round_off = 1e-12 * energy
     for _ in range(50):
         v = normal_pass(x, v, mass, p, np.zeros_like(p), n, k, 0.0, dt)
         x = x + dt * v
         d = np.sum(n * (x - p), axis=0)
-        new_energy = 0.5 * mass * np.sum(n * v, axis=0) ** 2 + 0.5 * k * d ** 2
+        new_energy = 0.5 * mass * np.sum(n * v, axis=0) ** 2 + 0.5 * k * d**2
         assert np.all(np.abs(d) <= bound * (1 + 1e-12))
         assert np.all(new_energy <= energy * (1 + 1e-12) + round_off)
         energy = new_energy
@@ -177,14 +181,19 @@ def test_passes_do_not_modify_their_inputs():
         np.testing.assert_array_equal(s[key], copies[key])
 
 
-@pytest.mark.parametrize("kwargs, name", [
-    (dict(k_n=-1.0), "k_n"), (dict(c_n=np.inf), "c_n"), (dict(c_n=np.full(3, 1.0)), "c_n"),
-    (dict(dt=0.0), "dt"), (dict(mass=0.0), "mass"),
-])
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        (dict(k_n=-1.0), "k_n"),
+        (dict(c_n=np.inf), "c_n"),
+        (dict(c_n=np.full(3, 1.0)), "c_n"),
+        (dict(dt=0.0), "dt"),
+        (dict(mass=0.0), "mass"),
+    ],
+)
 def test_bad_parameters_raise_naming_the_parameter(kwargs, name):
     s = scene(seed=11)
-    args = dict(x=s["x"], v=s["v"], mass=s["mass"], p=s["p"], v_p=s["v_p"], n=s["n"], k_n=1.0, c_n=1.0,
-                dt=0.01)
+    args = dict(x=s["x"], v=s["v"], mass=s["mass"], p=s["p"], v_p=s["v_p"], n=s["n"], k_n=1.0, c_n=1.0, dt=0.01)
     args.update(kwargs)
     with pytest.raises(ValueError, match=name):
         normal_pass(**args)
@@ -216,7 +225,7 @@ def test_tracking_energy_gradient_matches_finite_differences(energy):
     for i in range(3):
         e = np.zeros_like(x)
         e[i] = h
-        value = lambda y: energy(y, s["p"], s["n"], s["k"])[0]            # noqa: E731
+        value = lambda y: energy(y, s["p"], s["n"], s["k"])[0]  # noqa: E731
         fd[i] = (value(x + e) - value(x - e)) / (2 * h)
     np.testing.assert_allclose(gradient, fd, rtol=1e-7, atol=1e-6)
 
@@ -230,7 +239,7 @@ def test_tracking_energy_hessian_matches_finite_differences(energy):
     for j in range(3):
         e = np.zeros_like(x)
         e[j] = h
-        grad = lambda y: energy(y, s["p"], s["n"], s["k"])[1]             # noqa: E731
+        grad = lambda y: energy(y, s["p"], s["n"], s["k"])[1]  # noqa: E731
         fd[:, j] = (grad(x + e) - grad(x - e)) / (2 * h)
     np.testing.assert_allclose(hessian, fd, rtol=1e-7, atol=1e-6)
     np.testing.assert_allclose(hessian, np.swapaxes(hessian, 0, 1), atol=1e-12)
@@ -244,7 +253,7 @@ def test_implicit_energy_minimizer_equals_the_stiff_pass():
     dt = 0.05
     x_tilde = s["x"] + dt * s["v"]
     _, g0, H = tracking_energy_normal(x_tilde, s["p"], s["n"], s["k"])
-    A = (s["mass"] / dt ** 2) * np.eye(3)[:, :, None] + H
+    A = (s["mass"] / dt**2) * np.eye(3)[:, :, None] + H
     x_new = x_tilde - np.moveaxis(np.linalg.solve(np.moveaxis(A, -1, 0), g0.T[:, :, None])[:, :, 0], 0, 1)
     v_pass = normal_pass(s["x"], s["v"], s["mass"], s["p"], s["v_p"], s["n"], s["k"], 0.0, dt)
     np.testing.assert_allclose(x_new, s["x"] + dt * v_pass, rtol=1e-11, atol=1e-11)
@@ -253,13 +262,26 @@ def test_implicit_energy_minimizer_equals_the_stiff_pass():
 def step_scene(seed):
     """A normal target (p, v_p) and an independent tangential one (a, v_a) with their own coefficients."""
     sn, st = scene(seed=seed), scene(seed=seed + 100)
-    return dict(x=sn["x"], v=sn["v"], mass=sn["mass"], n=sn["n"], p=sn["p"], v_p=sn["v_p"], a=st["p"],
-                v_a=st["v_p"], k_n=sn["k"], c_n=sn["c"], k_t=st["k"], c_t=st["c"])
+    return dict(
+        x=sn["x"],
+        v=sn["v"],
+        mass=sn["mass"],
+        n=sn["n"],
+        p=sn["p"],
+        v_p=sn["v_p"],
+        a=st["p"],
+        v_a=st["v_p"],
+        k_n=sn["k"],
+        c_n=sn["c"],
+        k_t=st["k"],
+        c_t=st["c"],
+    )
 
 
 def potential_of(s, dt):
-    return lambda y: tracking_potential(y, s["x"], dt, s["p"], s["v_p"], s["a"], s["v_a"], s["n"], s["k_n"],
-                                        s["c_n"], s["k_t"], s["c_t"])
+    return lambda y: tracking_potential(
+        y, s["x"], dt, s["p"], s["v_p"], s["a"], s["v_a"], s["n"], s["k_n"], s["c_n"], s["k_t"], s["c_t"]
+    )
 
 
 def test_tracking_potential_gradient_and_blocks_match_finite_differences():
@@ -272,8 +294,10 @@ def test_tracking_potential_gradient_and_blocks_match_finite_differences():
         e = np.zeros_like(y)
         e[i] = h
         # the potential is a sum over vertices: a shift of component i of every vertex differentiates each
-        fd_gradient[i] = (np.array([potential(y + e * mask)[0] for mask in np.eye(y.shape[1])])
-                          - np.array([potential(y - e * mask)[0] for mask in np.eye(y.shape[1])])) / (2 * h)
+        fd_gradient[i] = (
+            np.array([potential(y + e * mask)[0] for mask in np.eye(y.shape[1])])
+            - np.array([potential(y - e * mask)[0] for mask in np.eye(y.shape[1])])
+        ) / (2 * h)
         fd_blocks[:, i] = (potential(y + e)[1] - potential(y - e)[1]) / (2 * h)
     np.testing.assert_allclose(gradient, fd_gradient, rtol=1e-6, atol=1e-6 * np.abs(gradient).max())
     np.testing.assert_allclose(blocks, fd_blocks, rtol=1e-7, atol=1e-7 * np.abs(blocks).max())
@@ -284,8 +308,9 @@ def test_tracking_potential_gradient_is_minus_the_tracking_force_at_the_step_end
     s, dt = step_scene(21), 0.02
     y = s["x"] + dt * s["v"]
     _, gradient, _ = potential_of(s, dt)(y)
-    force = tracking_forces(y, (y - s["x"]) / dt, s["p"], s["v_p"], s["a"], s["v_a"], s["n"], s["k_n"],
-                            s["c_n"], s["k_t"], s["c_t"])
+    force = tracking_forces(
+        y, (y - s["x"]) / dt, s["p"], s["v_p"], s["a"], s["v_a"], s["n"], s["k_n"], s["c_n"], s["k_t"], s["c_t"]
+    )
     np.testing.assert_allclose(gradient, -force, rtol=1e-12, atol=1e-12 * np.abs(force).max())
 
 
@@ -296,7 +321,7 @@ def test_passes_are_the_backward_euler_minimizer_of_the_tracking_potential(dt):
     s = step_scene(22)
     y0 = s["x"] + dt * s["v"]
     _, gradient, blocks = potential_of(s, dt)(y0)
-    H = (s["mass"] / dt ** 2) * np.eye(3)[:, :, None] + blocks
+    H = (s["mass"] / dt**2) * np.eye(3)[:, :, None] + blocks
     step = np.linalg.solve(np.moveaxis(H, -1, 0), gradient.T[:, :, None])[:, :, 0].T  # inertia's gradient is 0
     y_min = y0 - step
     v1 = normal_pass(s["x"], s["v"], s["mass"], s["p"], s["v_p"], s["n"], s["k_n"], s["c_n"], dt)
@@ -308,8 +333,9 @@ def test_passes_are_the_backward_euler_minimizer_of_the_tracking_potential(dt):
 
 def test_tracking_forces_are_the_explicit_normal_and_tangential_forces():
     s = step_scene(23)
-    f = tracking_forces(s["x"], s["v"], s["p"], s["v_p"], s["a"], s["v_a"], s["n"], s["k_n"], s["c_n"], s["k_t"],
-                        s["c_t"])
+    f = tracking_forces(
+        s["x"], s["v"], s["p"], s["v_p"], s["a"], s["v_a"], s["n"], s["k_n"], s["c_n"], s["k_t"], s["c_t"]
+    )
     fn = normal_force(dict(n=s["n"], p=s["p"], v_p=s["v_p"], k=s["k_n"], c=s["c_n"]))
     ft = tangential_force(dict(n=s["n"], p=s["a"], v_p=s["v_a"], k=s["k_t"], c=s["c_t"]))
     reference = fn(s["x"], s["v"]) + ft(s["x"], s["v"])

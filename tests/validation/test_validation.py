@@ -74,20 +74,25 @@ def test_newton_starts_away_from_the_answer(validation_run, name):
 def test_wrong_closed_form_fails(validation_run, name):
     result = validation_run[1][name]
     module = CASES[name].module
-    wrong_mu = module.check(replace(result, params=replace(result.params,
-                                                           mu=result.params.mu * (1 + 1e-6))))
+    wrong_mu = module.check(replace(result, params=replace(result.params, mu=result.params.mu * (1 + 1e-6))))
     assert not wrong_mu.passed
     assert 1e-7 < wrong_mu.max_error < 1e-4
     if result.params.is_biphasic:
         eps = result.params.stretch_threshold
-        wrong_eps = module.check(replace(result, params=replace(result.params,
-                                                                stretch_threshold=eps + 1e-4)))
+        wrong_eps = module.check(replace(result, params=replace(result.params, stretch_threshold=eps + 1e-4)))
         assert not wrong_eps.passed
 
 
 def test_nan_readout_fails():
-    result = Result(name="nan", title="", params=None, load_label="s", loads=np.array([1.0, 2.0]),
-                    fem={"P11": np.array([0.0, np.nan])}, stress_scale=1.0)
+    result = Result(
+        name="nan",
+        title="",
+        params=None,
+        load_label="s",
+        loads=np.array([1.0, 2.0]),
+        fem={"P11": np.array([0.0, np.nan])},
+        stress_scale=1.0,
+    )
     checked = evaluate(result, {"P11": np.array([0.0, 1.0])})
     assert not checked.passed and checked.max_error == np.inf
     assert not evaluate(replace(result, fem={"P11": np.zeros(2)}), {}).passed  # no closed form
