@@ -63,14 +63,18 @@ def atomic_open(path: PathLike, mode: str = "w", **kwargs) -> Iterator[Any]:
     """
     if mode not in ("w", "wt", "wb"):
         raise ValueError(f"atomic_open: mode must be 'w', 'wt' or 'wb', got {mode!r}")
-    binary = mode == "wb"
-    encoding = kwargs.pop("encoding", None if binary else "utf-8")
-    buffer = io.BytesIO() if binary else io.StringIO(newline=kwargs.pop("newline", None))
+    if mode == "wb":
+        if kwargs:
+            raise TypeError(f"atomic_open: unexpected arguments {sorted(kwargs)}")
+        raw = io.BytesIO()
+        yield raw
+        payload = raw.getvalue()
+        atomic_write(path, lambda tmp: Path(tmp).write_bytes(payload))
+        return
+    encoding = kwargs.pop("encoding", "utf-8")
+    text = io.StringIO(newline=kwargs.pop("newline", None))
     if kwargs:
         raise TypeError(f"atomic_open: unexpected arguments {sorted(kwargs)}")
-    yield buffer
-    data = buffer.getvalue()
-    if binary:
-        atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
-    else:
-        atomic_write(path, lambda tmp: Path(tmp).write_text(data, encoding=encoding))
+    yield text
+    content = text.getvalue()
+    atomic_write(path, lambda tmp: Path(tmp).write_text(content, encoding=encoding))

@@ -32,7 +32,7 @@ from .mesh import edges
 try:  # the approved accelerator; the numpy path gives the same numbers to round-off
     import numba
 except ImportError:  # pragma: no cover
-    numba = None
+    numba = None  # type: ignore[assignment]
 
 __all__ = ["HingeBending", "interior_hinges"]
 

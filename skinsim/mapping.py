@@ -294,7 +294,12 @@ def surface_basis(
 
     ``grad`` of the position field is the 3×2 membrane deformation gradient ``F = Ds Dm⁻¹``.
     """
-    mesh = points if isinstance(points, MeshTri1) else surface_mesh(points, triangles)
+    if isinstance(points, MeshTri1):
+        mesh = points
+    elif triangles is None:
+        raise ValueError("surface_basis: triangles (3, T) are needed with a points array")
+    else:
+        mesh = surface_mesh(points, triangles)
     if Dm is None:
         Dm = rest_matrices_tri(mesh.p, mesh.t)[0]
     return CellBasis(mesh, ElementVector(ElementTriP1(), dim=3), mapping=MappingRest(mesh, Dm), intorder=intorder)

@@ -327,7 +327,7 @@ try:  # numba is the approved accelerator; without it the numpy path above is us
 
     from ._kernels import _jacobi3
 except ImportError:  # pragma: no cover - exercised only where numba is absent
-    njit = None
+    njit = None  # type: ignore[assignment]
 
 
 if njit is not None:

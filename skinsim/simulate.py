@@ -185,7 +185,7 @@ def _substeps(
     stats["dt_max"] = float(max(dts)) if dts else 0.0
     newton_infos = [info for info in infos if info.newton_iterations is not None]
     if newton_infos:
-        stats["newton_iterations"] = int(sum(info.newton_iterations for info in newton_infos))
+        stats["newton_iterations"] = int(sum(info.newton_iterations or 0 for info in newton_infos))
         stats["newton_unconverged"] = int(sum(not info.converged for info in newton_infos))
         stats["newton_line_search_failures"] = int(sum(info.line_search_failed for info in newton_infos))
         stats["newton_linear_failures"] = int(sum(info.linear_failures for info in newton_infos))
@@ -218,31 +218,35 @@ def simulate(
         raise ValueError(f"integrator: expected one of {sorted(INTEGRATORS)}, got {integrator!r}")
     frames = scene.frames if frames is None else int(frames)
     frame_dt = 1.0 / scene.fps
-    dt_max = frame_dt if (dt_max or scene.dt_max) is None else float(dt_max or scene.dt_max)
+    cap = dt_max or scene.dt_max
+    dt_max = frame_dt if cap is None else float(cap)
     t0 = start_frame * frame_dt
     start = start or {}
 
+    flesh_model, skin_model, skin_target = scene.flesh, scene.skin, scene.skin_target
     flesh = skin = None
-    if scene.flesh is not None:
-        s = start.get("flesh") or scene.flesh.initial_state(t0)
-        flesh = _LayerRun(scene.flesh, s, s.copy())
+    if flesh_model is not None:
+        s = start.get("flesh") or flesh_model.initial_state(t0)
+        flesh = _LayerRun(flesh_model, s, s.copy())
 
     def skin_target_at(t, p0=None, p1=None, ta=None, tb=None):
-        if scene.flesh is None:
-            return scene.skin_target.positions(t), scene.skin_target.velocities(t)
+        if flesh is None:
+            assert skin_target is not None  # Scene checks: a skin-only scene has its target
+            return skin_target.positions(t), skin_target.velocities(t)
         w = (t - ta) / (tb - ta)
         return (1 - w) * p0 + w * p1, (p1 - p0) / (tb - ta)
 
-    if scene.skin is not None:
+    if skin_model is not None:
         if "skin" in start:
             s = start["skin"]
         else:
-            if scene.flesh is not None:
+            if flesh is not None:
                 P = flesh.current.x[:, scene.skin_target_nodes]
             else:
-                P = scene.skin_target.positions(t0)
-            s = scene.skin.initial_state(P, t0)
-        skin = _LayerRun(scene.skin, s, s.copy())
+                assert skin_target is not None
+                P = skin_target.positions(t0)
+            s = skin_model.initial_state(P, t0)
+        skin = _LayerRun(skin_model, s, s.copy())
 
     energy_bound = {}
     for k in range(start_frame, start_frame + frames):
@@ -250,29 +254,29 @@ def simulate(
         stats: dict = {"frame": k, "t": t_end}
         timers: dict = {}
         flesh_control = skin_control = None
-        if flesh is not None:
+        if flesh is not None and flesh_model is not None:
             fstats: dict = {}
             t_a = flesh.current.t
             p_start = flesh.current.x[:, scene.skin_target_nodes].copy() if skin is not None else None
-            _substeps(integrator, flesh, t_end, dt_max, scene.flesh.control, k, fstats, timers, scene.newton)
-            flesh_control = scene.flesh.control(t_end)
+            _substeps(integrator, flesh, t_end, dt_max, flesh_model.control, k, fstats, timers, scene.newton)
+            flesh_control = flesh_model.control(t_end)
             s = flesh.current
             t1 = time.perf_counter()
-            fstats.update(scene.flesh.measures(s))
-            ke = scene.flesh.kinetic_energy(s.v)
-            ee = scene.flesh.elastic_energy(s.x, s.rest)
-            be = scene.flesh.kinetic_energy(s.v - flesh_control.v_anim) + ee
+            fstats.update(flesh_model.measures(s))
+            ke = flesh_model.kinetic_energy(s.v)
+            ee = flesh_model.elastic_energy(s.x, s.rest)
+            be = flesh_model.kinetic_energy(s.v - flesh_control.v_anim) + ee
             fstats.update(
-                kinetic_energy=ke, elastic_energy=ee, ballistic_energy=be, active_elements=scene.flesh.n_active_elements
+                kinetic_energy=ke, elastic_energy=ee, ballistic_energy=be, active_elements=flesh_model.n_active_elements
             )
             timers["measure"] = timers.get("measure", 0.0) + time.perf_counter() - t1
             if "flesh" not in energy_bound:
-                energy_bound["flesh"] = 1e6 * max(1.0, ke + ee, scene.flesh.kinetic_energy(flesh_control.v_anim))
-            _blowup_check(scene.flesh, s, flesh_control, k, ke + ee, energy_bound["flesh"])
+                energy_bound["flesh"] = 1e6 * max(1.0, ke + ee, flesh_model.kinetic_energy(flesh_control.v_anim))
+            _blowup_check(flesh_model, s, flesh_control, k, ke + ee, energy_bound["flesh"])
             stats["flesh"] = fstats
-        if skin is not None:
+        if skin is not None and skin_model is not None:
             kstats: dict = {}
-            if scene.flesh is not None:
+            if flesh is not None:
                 p_end = flesh.current.x[:, scene.skin_target_nodes].copy()
 
                 def target(t, p0=p_start, p1=p_end, ta=t_a, tb=t_end):
@@ -287,14 +291,14 @@ def simulate(
             t_skin = time.perf_counter()
             _substeps(integrator, skin, t_end, dt_max, skin_control_at, k, kstats, timers, scene.newton)
             skin_control = skin_control_at(t_end)
-            kstats.update(scene.skin.measures(skin.current, skin_control))
-            ke = scene.skin.kinetic_energy(skin.current.v)
-            ee = scene.skin.elastic_energy(skin.current.x, skin.current.rest)
-            kstats.update(kinetic_energy=ke, elastic_energy=ee, active_elements=scene.skin.n_active_elements)
+            kstats.update(skin_model.measures(skin.current, skin_control))
+            ke = skin_model.kinetic_energy(skin.current.v)
+            ee = skin_model.elastic_energy(skin.current.x, skin.current.rest)
+            kstats.update(kinetic_energy=ke, elastic_energy=ee, active_elements=skin_model.n_active_elements)
             timers["skin"] = time.perf_counter() - t_skin
             if "skin" not in energy_bound:
                 energy_bound["skin"] = 1e6 * max(1.0, ke + ee)
-            _blowup_check(scene.skin, skin.current, skin_control, k, ke + ee, energy_bound["skin"])
+            _blowup_check(skin_model, skin.current, skin_control, k, ke + ee, energy_bound["skin"])
             stats["skin"] = kstats
         stats["seconds"] = timers
         # Copies: the two states of a layer are reused by the next substeps.

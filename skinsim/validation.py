@@ -197,7 +197,7 @@ def write_chart(result: Result, exact: Callable, path) -> Path:
     return path
 
 
-def _write_into(path: Path, write: Callable[[Path], None]) -> None:
+def _write_into(path: Path, write: Callable[[Path], object]) -> None:
     """Atomic write into ``path``, creating its folder."""
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     atomic_write(path, write)

@@ -154,6 +154,7 @@ class Bone:
         """
         t = _check_time(t)
         times, R, P = self.times, self.rotations, self.translations
+        assert R is not None and P is not None  # __post_init__ fills both
         if t <= times[0] or t >= times[-1]:
             k = 0 if t <= times[0] else -1
             return R[k].copy(), P[k].copy(), np.zeros((3, 3)), np.zeros(3)
@@ -222,11 +223,11 @@ class Rig(Animation):
         nb = len(self.bones)
         if W.shape != (nb, X.shape[1]):
             raise AnimationError(f"Rig: weights must have shape (n_bones, N) = ({nb}, {X.shape[1]}), got {W.shape}")
-        for b in range(nb):
-            bad = np.flatnonzero(~(W[b] >= 0))  # also catches NaN
+        for j in range(nb):
+            bad = np.flatnonzero(~(W[j] >= 0))  # also catches NaN
             if bad.size:
                 raise AnimationError(
-                    f"Rig: negative or NaN weight of bone {self.bone_names[b]!r} at node(s) {_list(bad)}"
+                    f"Rig: negative or NaN weight of bone {self.bone_names[j]!r} at node(s) {_list(bad)}"
                 )
         sums = W.sum(axis=0)
         bad = np.flatnonzero(np.abs(sums - 1.0) > _WEIGHT_SUM_TOL)

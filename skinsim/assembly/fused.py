@@ -23,7 +23,7 @@ try:  # the approved accelerator; everything works without it (backend='numpy')
 
     from skinsim import _kernels
 except ImportError:  # pragma: no cover - exercised only where numba is missing
-    numba = _kernels = None
+    numba = _kernels = None  # type: ignore[assignment]
 
 __all__ = ["FusedAssembler", "ElementFields", "material_parameters", "BACKENDS", "numba_available"]
 
@@ -57,7 +57,7 @@ class ElementFields:
 
 # The models the compiled kernels implement, by exact type (a subclass may change the physics):
 # family 0 = fixed co-rotated soft phase, 1 = stable Neo-Hookean soft phase.
-_KERNEL_FAMILIES = {
+_KERNEL_FAMILIES: dict[type, float] = {
     _materials.CorotatedLinear: 0.0,
     _materials.Biphasic: 0.0,
     _materials.StableNeoHookean: 1.0,
@@ -518,8 +518,8 @@ class FusedAssembler:
             )
         F = self._deformation_gradient(x)
         P, S, energy = numpy_backend.force(self, F)
-        wave = self._to_mesh_order(numpy_backend.wave_moduli(self, F)) if wave_moduli else None
-        return numpy_backend.scatter_force(self, P), ElementFields(self._to_mesh_order(S), energy, wave)
+        moduli = self._to_mesh_order(numpy_backend.wave_moduli(self, F)) if wave_moduli else None
+        return numpy_backend.scatter_force(self, P), ElementFields(self._to_mesh_order(S), energy, moduli)
 
     def energy(self, x: ndarray, rest: ndarray | None = None) -> float:
         """Total elastic energy ``Σ V0 Ψ(F)``, J, about ``rest`` when given (see :meth:`force`)."""
@@ -661,5 +661,7 @@ class FusedAssembler:
         self._at_rest(rest)
         x = self._positions(x)
         if self.backend == "numba":
-            return self.force(x, wave_moduli=True)[1].wave_moduli
+            moduli = self.force(x, wave_moduli=True)[1].wave_moduli
+            assert moduli is not None  # asked for
+            return moduli
         return self._to_mesh_order(numpy_backend.wave_moduli(self, self._deformation_gradient(x)))

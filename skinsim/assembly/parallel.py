@@ -17,7 +17,7 @@ from numpy import ndarray
 try:  # the thread count of the compiled kernels; without numba, the cores
     import numba
 except ImportError:  # pragma: no cover - exercised only where numba is missing
-    numba = None
+    numba = None  # type: ignore[assignment]
 
 __all__ = ["MIN_ELEMENTS_PER_THREAD", "default_threads", "run_tasks", "tangent_schedule", "morton_order"]
 
@@ -32,7 +32,7 @@ _pool_size = 0
 
 def default_threads() -> int:
     if numba is not None:
-        return int(numba.config.NUMBA_NUM_THREADS)
+        return int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
     return os.cpu_count() or 1
 
 

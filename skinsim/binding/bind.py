@@ -19,7 +19,7 @@ from .closest import _closest_core, _corners, _dot, _triangle_frames, closest_po
 try:  # the approved accelerator (a compiled rebind_local); everything works without it
     from numba import njit
 except ImportError:  # pragma: no cover - exercised only where numba is missing
-    njit = None
+    njit = None  # type: ignore[assignment]
 
 # Points per block in rebind_local; (point, candidate) pairs per batch in bind_global's wide search.
 _REBIND_BLOCK = 8192

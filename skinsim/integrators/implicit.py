@@ -101,7 +101,7 @@ def _solve(H: sp.csr_matrix, rhs: np.ndarray, settings: NewtonSettings, modes=No
         import pyamg
 
         ml = pyamg.smoothed_aggregation_solver(H, B=modes, coarse_solver="splu")
-        residuals = []
+        residuals: list[float] = []
         d = ml.solve(rhs, tol=settings.cg_rtol, accel="cg", maxiter=settings.cg_maxiter, residuals=residuals)
         r0 = max(float(np.linalg.norm(rhs)), 1e-300)
         return d, bool(residuals and residuals[-1] <= settings.cg_rtol * r0 * (1 + 1e-6))

@@ -86,6 +86,13 @@ class _StiffPhase:
     ``μb = stiffening μ``, ``κb = (volume_stiffening if not None else stiffening) λ``.
     """
 
+    # the parameters the models that mix this in declare as dataclass fields
+    stiffening: float
+    volume_stiffening: float | None
+    stretch_threshold: float
+    volume_threshold: float
+    transition_width: float
+
     @property
     def mu_b(self):
         """Stiff-phase shear modulus ``μb = stiffening μ`` (Pa; N/m for membranes)."""

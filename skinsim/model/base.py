@@ -39,10 +39,12 @@ class Layer(Protocol):
     assembler: FusedAssembler
     mass: np.ndarray
     free: np.ndarray
-    fixed: np.ndarray
     damping_alpha: float
     damping_beta: float
     points: np.ndarray
+
+    @property
+    def fixed(self) -> np.ndarray: ...
 
     def elastic_force(self, x: np.ndarray, rest: np.ndarray) -> np.ndarray:
         """−∂E/∂x of the layer's whole elastic energy (skin: membrane and hinge bending), N."""
@@ -190,6 +192,7 @@ class LayerBase:
         """
         f, fields = self.assembler.force(x, rest, wave_moduli=True)
         modulus = fields.wave_moduli
+        assert modulus is not None  # asked for above
         speed = np.sqrt(np.maximum(modulus, 0.0) / self.element_density)
         with np.errstate(divide="ignore"):
             dt_cfl = np.where(speed > 0, self.cfl * self.element_size / np.maximum(speed, 1e-300), np.inf)

@@ -178,7 +178,7 @@ class FleshModel(LayerBase):
         """
         if dt is not None and self._never_retarget:
             return rest
-        alpha = 1.0 if dt is None else _retarget.alpha_from_tau(dt, self.tau[self.active])
+        alpha = 1.0 if dt is None else _retarget.alpha_from_tau(dt, np.asarray(self.tau)[self.active])
         guarded = x is not None and dt is not None and bool(self._partial_blend.any())
         # The guard needs the fully retargeted rest Dm* too: the same pass computes it.
         new = _retarget.retarget_tets_from_positions(
@@ -192,6 +192,7 @@ class FleshModel(LayerBase):
         )
         if not guarded:
             return new
+        assert x is not None  # guarded needs it
         new, target = new
         idx = np.flatnonzero(self._partial_blend)
         whole = idx.size == self.n_active_elements  # every active tet blends partially (the default τ)

@@ -288,6 +288,7 @@ class SkinModel(LayerBase):
     def _bind(self, target_points: np.ndarray, where: str) -> Binding:
         """Global binding of the rest skin vertices, every vertex within ``max_binding_distance``."""
         reach = self.max_binding_distance
+        assert reach is not None  # __post_init__ gives the default
         try:
             return bind_global(
                 self.points, target_points, self.target_triangles, max_distance=None if np.isinf(reach) else reach
@@ -399,24 +400,33 @@ class SkinModel(LayerBase):
         return _tracking.tracking_forces(x, v, p, vp, a, va, n, self.k_n * m, self.c_n * m, self.k_t * m, self.c_t * m)
 
     # -- the layer contract ---------------------------------------------------------------------------
+    @staticmethod
+    def _binding(binding: Binding | None) -> Binding:
+        """A skin state's binding (every skin state has one: :meth:`initial_state` makes it)."""
+        if binding is None:
+            raise ModelError(
+                "SkinModel: the state has no binding (State.binding is None); start from SkinModel.initial_state"
+            )
+        return binding
+
     def reference_velocity(self, state: State, control: Control) -> np.ndarray:
         """Damping acts on the velocity relative to each vertex's binding point, (3, N) m/s."""
-        return state.binding.velocities(control.target_velocities, self.target_triangles)
+        return self._binding(state.binding).velocities(control.target_velocities, self.target_triangles)
 
     def constraint_pass(self, x: np.ndarray, v: np.ndarray, state: State, control: Control, dt: float) -> np.ndarray:
         """The hybrid's implicit constraint update: :meth:`tracking_passes` (normal, then tangential)."""
-        return self.tracking_passes(x, v, state.binding, control, dt)
+        return self.tracking_passes(x, v, self._binding(state.binding), control, dt)
 
     def constraint_force(self, x: np.ndarray, v: np.ndarray, state: State, control: Control) -> np.ndarray:
         """The tracking forces evaluated explicitly: :meth:`tracking_forces`."""
-        return self.tracking_forces(x, v, state.binding, control)
+        return self.tracking_forces(x, v, self._binding(state.binding), control)
 
     def constraint_potential(self, state: State, control: Control, dt: float) -> Potential:
         """The tracking potentials and their damping over a step from ``state`` (n, p, a frozen in it).
 
         :func:`skinsim.tracking.tracking_potential` with the targets at the control's time.
         """
-        p, vp, n, a, va = self.tracking_targets(state.binding, control)
+        p, vp, n, a, va = self.tracking_targets(self._binding(state.binding), control)
         m, x = self.mass, state.x
         k_n, c_n, k_t, c_t = self.k_n * m, self.c_n * m, self.k_t * m, self.c_t * m
 
@@ -425,17 +435,26 @@ class SkinModel(LayerBase):
 
         return potential
 
+    @staticmethod
+    def _target(control: Control) -> tuple[np.ndarray, np.ndarray]:
+        """The target surface's points and velocities in a skin control (the frame loop sets both)."""
+        P, V = control.target_points, control.target_velocities
+        if P is None or V is None:
+            raise ModelError("SkinModel: the control has no target surface (target_points/target_velocities)")
+        return P, V
+
     def fixed_positions(self, control: Control) -> np.ndarray:
         """The held vertices' positions: every vertex's home point on the target, (3, N) m."""
-        return self.home_points(control.target_points)
+        return self.home_points(self._target(control)[0])
 
-    def rebind(self, x, binding: Binding, control: Control) -> Binding:
+    def rebind(self, x: np.ndarray, binding: Binding | None, control: Control) -> Binding:
         """Closest point among the triangles within k rings of the current binding (fold-safe).
 
         Lazy (``rebind_tolerance`` > 0): a vertex whose offset from its bound point, in the plane of the
         bound triangle, is within ``rebind_tolerance · sqrt(2 A_rest)`` of that triangle keeps its
         binding (a material point of the target) unsearched. Returns a new :class:`Binding`.
         """
+        binding = self._binding(binding)
         keep = self.rebind_tolerance * self.target_size if self.rebind_tolerance > 0 else None
         if not self._masked:
             return rebind_local(
@@ -457,22 +476,24 @@ class SkinModel(LayerBase):
             new.bary[:, idx] = sub.bary
         return new
 
-    def retarget(self, rest: np.ndarray, control: Control, dt: float, x: np.ndarray | None = None) -> np.ndarray:
+    def retarget(self, rest: np.ndarray, control: Control, dt: float | None, x: np.ndarray | None = None) -> np.ndarray:
         """Blend each triangle's rest metric toward the metric of its vertices' home points on the target.
 
         The home points (each vertex's correspondence on the target) carry the animated pattern; the
         rest is rebuilt from the blended metric by Cholesky, rotation-free (docs/design.md 2.5). ``x`` is
-        not used (the contract's signature: the flesh guards its step with it).
+        not used (the contract's signature: the flesh guards its step with it). ``dt=None`` retargets
+        at once (as the flesh's initial state does).
         """
-        alpha = _retarget.alpha_from_tau(dt, self.tau)
+        alpha = 1.0 if dt is None else _retarget.alpha_from_tau(dt, self.tau)
         if alpha == 0.0:  # tau = inf: a fixed rest state
             return rest.copy()
         G = _retarget.metric(rest)
+        P = self._target(control)[0]
         if self._masked:
-            a = _at_corners(control.target_points, self._active_tri_corners, self._active_tri_bary)
+            a = _at_corners(P, self._active_tri_corners, self._active_tri_bary)
             G_target = _retarget.target_metric(np.take(a, self._tris_active_local, axis=1))
         else:
-            a = self.home_points(control.target_points)
+            a = self.home_points(P)
             G_target = _retarget.target_metric(np.take(a, self.triangles, axis=1))
         return _retarget.dm_from_metric(_retarget.retarget_metric(G, G_target, alpha))
 
