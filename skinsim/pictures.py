@@ -16,12 +16,13 @@ import json
 import math
 import os
 import re
+import time
 from pathlib import Path
-from typing import Optional, Sequence, Union
+from typing import Callable, Optional, Sequence, Union
 
 import numpy as np
 
-from .io import UsdWriter, read_frame, read_series
+from .io import UsdWriter, read_frame, read_series, write_json
 
 __all__ = ["render_run", "read_report", "UsageError", "REPORT", "USD_FILE", "SNAPSHOTS", "GIF",
            "LAYERS", "CELL_FIELDS", "GIF_MAX_FRAMES"]
@@ -162,22 +163,70 @@ def _face_tets(tets: np.ndarray, triangles_nodes: np.ndarray) -> np.ndarray:
     return owner[order[pos]]
 
 
-_EXCESS, _SLIDING = "stretch excess", "sliding distance (m)"
-#: The smallest colour range of a field: below it, the picture shows "nothing happens".
-_MIN_RANGE = {_EXCESS: 0.05}
+@dataclasses.dataclass(frozen=True)
+class Field:
+    """A colour field drawn on the skin: its colour bar's title (with units), colour map, the
+    factor from the stored unit to the drawn one, and the smallest colour range (below it a
+    picture would show noise as "something happens")."""
+
+    title: str
+    cmap: str
+    scale: float
+    min_range: float
 
 
-class _Pictures:
-    """Layers of a frame: skin by sliding distance, flesh boundary by stretch excess, clipped
-    when the run has both layers."""
+#: The fields a picture can colour the skin by (``none``: plain skin).
+FIELDS = {
+    "sliding": Field("skin sliding distance (mm)", "viridis", 1e3, 1.0),
+    "stiff_phase": Field("flesh stiff phase: stretch past threshold", "plasma", 1.0, 0.05),
+    "stretch": Field("skin stretch: max |s - 1|", "magma", 1.0, 0.05),
+    "jiggle": Field("distance from the animation (mm)", "cividis", 1e3, 1.0),
+    "none": Field("", "", 1.0, 0.0),
+}
+FLESH_MODES = ("hidden", "cutaway")
+LAYOUTS = ("side_by_side", "overlay")
+SKIN_COLOR = (0.87, 0.72, 0.60)
+TARGET_COLOR = (0.72, 0.72, 0.74)
+PICTURES_JSON = "pictures.json"
+#: The colour range of a field ends at this percentile of a frame's values (the largest over the shot).
+RANGE_PERCENTILE = 99.0
+MP4 = "animation.mp4"
+CONTACT_SHEET = "contact_sheet.png"
 
-    def __init__(self, source: _RunFrames, render_info: dict):
-        from .render import camera_for
 
-        self.source = source
-        first = source.read(source.indices[0])
+class Shot:
+    """The pictures of one run directory: one camera and one colour range per field for the
+    whole shot, the skin coloured by :data:`FIELDS`, the animation (target) beside it.
+
+    ``fields`` are the simulation panels' colourings (one panel each); ``flesh`` ``"hidden"`` (the
+    skin alone: the flesh lies within a millimetre under it and would cover it) or ``"cutaway"``
+    (skin and flesh cut by the plane through the focal point facing the camera, the flesh coloured
+    by its stiff phase); ``layout`` ``"side_by_side"`` (the animation in a panel of its own) or
+    ``"overlay"`` (the animation drawn translucent over each simulation panel). The flesh's fields
+    reach the skin through the boundary triangle nearest each skin vertex in the first frame.
+    """
+
+    def __init__(self, run_dir: PathLike, fields: Sequence[str] = ("sliding", "stiff_phase"),
+                 flesh: str = "hidden", layout: str = "side_by_side",
+                 render_info: Optional[dict] = None):
+        unknown = [f for f in fields if f not in FIELDS]
+        if unknown or not fields:
+            raise UsageError(f"fields: expected some of {', '.join(FIELDS)}, got {list(fields)}")
+        if flesh not in FLESH_MODES:
+            raise UsageError(f"flesh: expected one of {', '.join(FLESH_MODES)}, got {flesh!r}")
+        if layout not in LAYOUTS:
+            raise UsageError(f"layout: expected one of {', '.join(LAYOUTS)}, got {layout!r}")
+        self.run_dir = Path(run_dir)
+        self.source = _RunFrames(self.run_dir)
+        if not self.source.indices:
+            raise UsageError(f"{self.run_dir}: no frame common to every layer")
+        self.fields, self.flesh_mode, self.layout = tuple(fields), flesh, layout
+        self.info = dict(render_info or {})
+        self._cache: dict[int, dict] = {}
+        first = self.read(self.source.indices[0])
+        self.has_flesh, self.has_skin = "flesh" in first, "skin" in first
         self.surface = None
-        if "flesh" in first:
+        if self.has_flesh:
             x, tets, _, _ = first["flesh"]
             import skfem
 
@@ -187,49 +236,230 @@ class _Pictures:
                                                       np.ascontiguousarray(tets), validate=False))
             self.surface = (surface.node_map, surface.triangles,
                             _face_tets(tets, surface.node_map[surface.triangles]))
-        info = render_info or {}
-        view, up, zoom = info.get("view", "iso"), info.get("up", "z"), info.get("zoom", 1.0)
-        camera = info.get("camera")
+        self.nearest_face = None
+        if self.has_flesh and self.has_skin:
+            from scipy.spatial import cKDTree
+
+            node_map, triangles, _ = self.surface
+            centroids = first["flesh"][0][:, node_map][:, triangles].mean(axis=1)
+            _, self.nearest_face = cKDTree(centroids.T).query(first["skin"][0].T)
+        self.camera = None
+        self.ranges: dict[str, tuple[float, float]] = {}
+
+    # ---- data
+
+    def read(self, k: int) -> dict:
+        if k not in self._cache:
+            if len(self._cache) > 256:
+                self._cache.clear()
+            self._cache[k] = self.source.read(k)
+        return self._cache[k]
+
+    def time(self, k: int) -> float:
+        return self.source.time(k)
+
+    def target(self, k: int) -> Optional[tuple[np.ndarray, np.ndarray]]:
+        """The animated shape ``(points (3, N), triangles (3, T))`` at frame k: the flesh's
+        boundary at ``x − displacement``, or (a skin-only run) the skin's binding points."""
+        data = self.read(k)
+        if self.has_flesh:
+            x, _, point, _ = data["flesh"]
+            node_map, triangles, _ = self.surface
+            anim = x - point.get("displacement", np.zeros_like(x))
+            return anim[:, node_map], triangles
+        x, triangles, point, _ = data["skin"]
+        if "tracking_offset" not in point:
+            return None
+        return x - point["tracking_offset"], triangles
+
+    def simulated(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The drawn simulated shape: the skin, or (a flesh-only run) the flesh's boundary."""
+        data = self.read(k)
+        if self.has_skin:
+            return data["skin"][0], data["skin"][1]
+        node_map, triangles, _ = self.surface
+        return data["flesh"][0][:, node_map], triangles
+
+    def values(self, k: int, field: str) -> tuple[Optional[np.ndarray], bool]:
+        """``(values in the drawn unit, per_cell)`` of ``field`` on the simulated shape at frame k
+        (None for ``none`` or a field the run did not store)."""
+        spec = FIELDS[field]
+        data = self.read(k)
+        flesh_excess = flesh_jiggle = None
+        if self.has_flesh:
+            x, tets, point, cell = data["flesh"]
+            node_map, triangles, owner = self.surface
+            excess = cell.get("stretch_excess")
+            flesh_excess = None if excess is None else excess[owner]  # per boundary triangle
+            disp = point.get("displacement")
+            if disp is not None:
+                flesh_jiggle = np.linalg.norm(disp[:, node_map], axis=0)[triangles].mean(axis=0)
+        if field == "none":
+            return None, False
+        if not self.has_skin:  # flesh only: the boundary triangles carry the flesh's fields
+            per_face = {"stiff_phase": flesh_excess, "jiggle": flesh_jiggle}.get(field)
+            return (None if per_face is None else spec.scale * per_face), True
+        _, triangles, point, cell = data["skin"]
+        if field == "sliding":
+            v = point.get("sliding_distance")
+            return (None if v is None else spec.scale * v), False
+        if field == "stretch":
+            s = cell.get("principal_stretches")
+            return (None if s is None else spec.scale * np.abs(np.atleast_2d(s) - 1.0).max(axis=0)), True
+        source = flesh_excess if field == "stiff_phase" else flesh_jiggle
+        if source is not None and self.nearest_face is not None:
+            return spec.scale * source[self.nearest_face], False
+        if field == "stiff_phase" and "stretch_excess" in cell:  # a skin-only run: its own phase
+            return spec.scale * cell["stretch_excess"], True
+        if field == "jiggle" and "tracking_offset" in point:
+            return spec.scale * np.linalg.norm(point["tracking_offset"], axis=0), False
+        return None, False
+
+    # ---- one framing and one range per field for the shot
+
+    def fix(self, frames: Sequence[int]) -> None:
+        """Fix the camera (framing every given frame's target and simulated shape) and each
+        field's colour range: 0 to the largest over the frames of each frame's 99th percentile
+        (a few vertices far above the rest would leave the body in one colour; they are drawn in
+        the top colour), never below the field's smallest range."""
+        from .render import camera_for
+
+        camera = self.info.get("camera")
         if camera is None:
-            camera = camera_for([first[layer][0] for layer in first], view=view, zoom=zoom, up=up)
+            points = []
+            for k in frames:
+                points.append(self.simulated(k)[0])
+                target = self.target(k)
+                if target is not None:
+                    points.append(target[0])
+            camera = camera_for(points, view=self.info.get("view") or "front",
+                                zoom=float(self.info.get("zoom", 1.0)), up=self.info.get("up") or "z")
         self.camera = tuple(tuple(float(c) for c in vec) for vec in camera)
+        fields = set(self.fields) | ({"stiff_phase"} if self.flesh_mode == "cutaway" else set())
+        for field in fields - {"none"}:
+            hi = 0.0
+            for k in frames:
+                v, _ = self.values(k, field)
+                if v is not None and v.size:
+                    hi = max(hi, float(np.nanpercentile(v, RANGE_PERCENTILE)))
+            self.ranges[field] = (0.0, max(hi, FIELDS[field].min_range))
+
+    # ---- layers
+
+    def _clip(self):
         position, focal = np.asarray(self.camera[0]), np.asarray(self.camera[1])
         normal = (position - focal) / max(np.linalg.norm(position - focal), 1e-300)
-        self.clip = (tuple(focal), tuple(normal)) if len(first) > 1 else None
+        return tuple(focal), tuple(normal)
 
-    def layers(self, k: int):
+    def target_layers(self, k: int, opacity: float = 1.0) -> list:
         from .render import Layer
 
-        data = self.source.read(k)
+        target = self.target(k)
+        if target is None:
+            return []
+        return [Layer(target[0], target[1], color=TARGET_COLOR, opacity=opacity)]
+
+    def simulation_layers(self, k: int, field: str) -> list:
+        from .render import Layer
+
+        if self.camera is None:
+            raise RuntimeError("Shot.fix(frames) first")
+        points, triangles = self.simulated(k)
+        clip = self._clip() if self.flesh_mode == "cutaway" else None
+        values, per_cell = self.values(k, field)
         out = []
-        if "flesh" in data:
-            x, tets, _, cell = data["flesh"]
+        if self.flesh_mode == "cutaway" and self.has_flesh:
+            x, tets, _, cell = self.read(k)["flesh"]
             excess = cell.get("stretch_excess", np.zeros(tets.shape[1]))
-            if self.clip is not None:
-                out.append(Layer(x, tets, cell_scalars=excess, scalar_name=_EXCESS,
-                                 cmap="OrRd", clip=self.clip, show_scalar_bar=False))
-            else:
-                node_map, triangles, owner = self.surface
-                out.append(Layer(x[:, node_map], triangles, cell_scalars=excess[owner],
-                                 scalar_name=_EXCESS, cmap="OrRd"))
-        if "skin" in data:
-            x, triangles, point, _ = data["skin"]
-            sliding = point.get("sliding_distance")
-            out.append(Layer(x, triangles, scalars=sliding, scalar_name=_SLIDING,
-                             cmap="viridis", clip=self.clip))
+            spec = FIELDS["stiff_phase"]
+            out.append(Layer(x, tets, cell_scalars=spec.scale * excess, scalar_name=spec.title,
+                             cmap=spec.cmap, clim=self.ranges["stiff_phase"], clip=clip,
+                             show_scalar_bar=field != "stiff_phase"))
+        if values is None:
+            out.append(Layer(points, triangles, color=SKIN_COLOR, clip=clip))
+        else:
+            spec = FIELDS[field]
+            kind = "cell_scalars" if per_cell else "scalars"
+            out.append(Layer(points, triangles, **{kind: values}, scalar_name=spec.title,
+                             cmap=spec.cmap, clim=self.ranges[field], clip=clip))
+        if self.layout == "overlay":
+            out += self.target_layers(k, opacity=0.25)
         return out
+
+    def panels(self, k: int) -> list[tuple[str, list]]:
+        """``[(panel title, layers)]`` of frame k: the animation (side by side), then one
+        simulation panel per field."""
+        out = []
+        if self.layout == "side_by_side" and self.target(k) is not None:
+            out.append(("animation (target)", self.target_layers(k)))
+        for field in self.fields:
+            name = "simulation" if field == "none" else f"simulation: {field.replace('_', ' ')}"
+            if self.layout == "overlay":
+                name += " (grey: animation)"
+            out.append((name, self.simulation_layers(k, field)))
+        return out
+
+    def title(self, k: int, case: str) -> str:
+        idx = self.source.indices
+        return f"{case}   frame {k}  ({idx.index(k) + 1} of {len(idx)})   t = {self.time(k):.3f} s"
+
+
+def _panel_sizes(width: int, n: int) -> list[int]:
+    return [width // n + (1 if i < width % n else 0) for i in range(n)]
+
+
+class _Painter:
+    """Draws a Shot's frames into images of exactly ``size``: a title band over the panels."""
+
+    def __init__(self, shot: Shot, size: tuple[int, int], case: str):
+        from .render import Renderer
+
+        self.shot, self.case = shot, case
+        self.size = (int(size[0]), int(size[1]))
+        self.band = max(16, min(36, round(0.06 * self.size[1])))
+        n = len(shot.panels(shot.source.indices[0]))
+        height = self.size[1] - self.band
+        if height < 8 or self.size[0] < n:
+            raise ValueError(f"picture size {size} too small for {n} panels")
+        font = max(6, min(11, round(self.size[0] / n / 40)))
+        self.renderers = [Renderer((w, height), bar="horizontal", font_size=font)
+                          for w in _panel_sizes(self.size[0], n)]
+
+    def image(self, k: int) -> np.ndarray:
+        from .render import caption, side_by_side
+
+        images = [r.draw(layers, self.shot.camera, title=name)
+                  for r, (name, layers) in zip(self.renderers, self.shot.panels(k), strict=True)]
+        return caption(side_by_side(images), self.shot.title(k, self.case), height=self.band,
+                       font_size=max(10, self.band - 10))
+
+    def close(self) -> None:
+        for r in self.renderers:
+            r.close()
 
 
 def render_run(run_dir: PathLike, frames: Optional[Sequence[int]] = None, gif: bool = False,
-               size: tuple[int, int] = (800, 600)) -> list[Path]:
-    """Snapshots of a run on disk: ``snapshots/frame.NNNN.png`` of ``frames`` (default: the first,
-    middle and last) and, with ``gif``, ``snapshots/animation.gif``. Returns the files written.
+               size: tuple[int, int] = (1200, 520), fields: Sequence[str] = ("sliding", "stiff_phase"),
+               flesh: str = "hidden", layout: str = "side_by_side", movie: Optional[bool] = None,
+               contact: int = 8, flipbook_size: tuple[int, int] = (960, 420),
+               progress: Optional[Callable[[str], None]] = None) -> list[Path]:
+    """Snapshots of a run on disk, in ``snapshots/``: ``frame.NNNN.png`` of ``frames`` (default:
+    the first, middle and last) and, with ``gif``, the flipbook ``animation.gif`` (every frame, at
+    most :data:`GIF_MAX_FRAMES` sampled evenly), ``animation.mp4`` (``movie``; default: when
+    imageio-ffmpeg is installed) and ``contact_sheet.png`` (``contact`` frames in one picture; 0:
+    none). ``pictures.json`` records the fields, colour ranges, camera and seconds per picture.
 
-    Raises :class:`UsageError` for a directory without frames or a frame it does not hold, and
-    :class:`skinsim.render.RenderError` when off-screen rendering is unavailable.
+    Each picture is one framing for the whole shot (from ``report.json``'s ``render``: the case's
+    view, ``front`` by default), the animation beside the simulation (:class:`Shot`), one colour
+    range per field over every frame drawn, a title with the case, frame and time. ``progress``
+    gets one plain line per picture. Returns the files written.
+
+    Raises :class:`UsageError` for a directory without frames, a frame it does not hold or an unknown
+    field / mode, and :class:`skinsim.render.RenderError` when off-screen rendering is unavailable.
     """
-    from .render import animation_gif, render_frame
+    from .render import can_write_mp4, contact_sheet, write_gif, write_mp4, write_png
 
+    say = progress or (lambda line: None)
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise UsageError(f"{run_dir}: no such run directory")
@@ -237,48 +467,61 @@ def render_run(run_dir: PathLike, frames: Optional[Sequence[int]] = None, gif: b
         report = read_report(run_dir)
     except UsageError:
         report = {}
-    source = _RunFrames(run_dir)
-    if not source.indices:
-        raise UsageError(f"{run_dir}: no frame common to every layer")
+    shot = Shot(run_dir, fields=fields, flesh=flesh, layout=layout, render_info=report.get("render"))
+    idx = shot.source.indices
     if frames is None:
-        idx = source.indices
         frames = sorted({idx[0], idx[len(idx) // 2], idx[-1]})
-    missing = [k for k in frames if k not in source.indices]
+    missing = [k for k in frames if k not in idx]
     if missing:
-        raise UsageError(f"{run_dir}: no frame {missing[0]} (frames {source.indices[0]}.."
-                         f"{source.indices[-1]})")
-    pictures = _Pictures(source, report.get("render", {}))
+        raise UsageError(f"{run_dir}: no frame {missing[0]} (frames {idx[0]}..{idx[-1]})")
+    stride = max(1, math.ceil(len(idx) / GIF_MAX_FRAMES))
+    book = idx[::stride] if gif else []
+    t0 = time.perf_counter()
+    shot.fix(sorted(set(frames) | set(book) | {idx[0], idx[-1]}))
+    say(f"pictures: camera and colour ranges over {len(set(frames) | set(book))} frames "
+        f"({time.perf_counter() - t0:.1f} s)")
     (run_dir / SNAPSHOTS).mkdir(exist_ok=True)
     _remove_temp_files(run_dir)
     case = report.get("case", run_dir.name)
-    written = []
-    stride = max(1, math.ceil(len(source.indices) / GIF_MAX_FRAMES))
-    gif_frames = source.indices[::stride] if gif else []
-    # one colour range per layer over every frame drawn, so pictures compare; both fields are
-    # >= 0, so the range starts at 0 (0 is the palest colour) and is never empty
-    drawn = {k: pictures.layers(k) for k in sorted(set(frames) | set(gif_frames))}
-    ranges: dict[int, tuple[float, float]] = {}
-    for layers in drawn.values():
-        for i, layer in enumerate(layers):
-            values = layer.values
-            if values is not None and values.size:
-                hi = float(np.nanmax(values))
-                ranges[i] = (0.0, max(ranges.get(i, (0.0, 0.0))[1], hi))
-    for i, layer in enumerate(next(iter(drawn.values()))):
-        if i in ranges:
-            ranges[i] = (0.0, max(ranges[i][1], _MIN_RANGE.get(layer.scalar_name, 1e-12)))
-    for k, layers in drawn.items():
-        drawn[k] = [dataclasses.replace(layer, clim=ranges[i]) if i in ranges else layer
-                    for i, layer in enumerate(layers)]
-    for k in frames:
-        path = run_dir / SNAPSHOTS / f"frame.{k:04d}.png"
-        render_frame(path, drawn[k], size=size, camera=pictures.camera,
-                     title=f"{case}  frame {k}  t = {source.time(k):.3f} s")
-        written.append(path)
-    if gif:
+    written, seconds = [], {"snapshot": [], "flipbook": []}
+    painter = _Painter(shot, size, case)
+    try:
+        for i, k in enumerate(frames):
+            t1 = time.perf_counter()
+            path = write_png(run_dir / SNAPSHOTS / f"frame.{k:04d}.png", painter.image(k))
+            seconds["snapshot"].append(time.perf_counter() - t1)
+            written.append(path)
+            say(f"pictures: snapshot {i + 1}/{len(frames)} {path.name} ({seconds['snapshot'][-1]:.2f} s)")
+    finally:
+        painter.close()
+    if book:
         fps = float(report.get("fps", 24.0)) / stride
-        path = run_dir / SNAPSHOTS / GIF
-        animation_gif(path, [drawn[k] for k in gif_frames], fps=fps, camera=pictures.camera,
-                      size=(480, 360), title=case)
-        written.append(path)
+        painter = _Painter(shot, flipbook_size, case)
+        images = []
+        try:
+            for i, k in enumerate(book):
+                t1 = time.perf_counter()
+                images.append(painter.image(k))
+                seconds["flipbook"].append(time.perf_counter() - t1)
+                if (i + 1) % 10 == 0 or i + 1 == len(book):
+                    say(f"pictures: flipbook frame {i + 1}/{len(book)} "
+                        f"({np.mean(seconds['flipbook']):.2f} s a frame)")
+        finally:
+            painter.close()
+        written.append(write_gif(run_dir / SNAPSHOTS / GIF, images, fps))
+        say(f"pictures: {GIF} ({len(images)} frames at {fps:g} fps)")
+        if movie if movie is not None else can_write_mp4():
+            written.append(write_mp4(run_dir / SNAPSHOTS / MP4, images, fps))
+            say(f"pictures: {MP4}")
+        if contact > 0:
+            picks = sorted({book[round(j)] for j in np.linspace(0, len(book) - 1, min(contact, len(book)))})
+            sheet = contact_sheet([images[book.index(k)] for k in picks], columns=4,
+                                  labels=[f"frame {k}  t = {shot.time(k):.3f} s" for k in picks])
+            written.append(write_png(run_dir / SNAPSHOTS / CONTACT_SHEET, sheet))
+            say(f"pictures: {CONTACT_SHEET} ({len(picks)} frames)")
+    record = {"fields": {f: {"title": FIELDS[f].title, "cmap": FIELDS[f].cmap, "range": shot.ranges.get(f)}
+                         for f in shot.fields}, "flesh": flesh, "layout": layout,
+              "camera": shot.camera, "snapshots": [int(k) for k in frames], "flipbook": [int(k) for k in book],
+              "seconds": seconds, "files": [p.name for p in written]}
+    write_json(run_dir / SNAPSHOTS / PICTURES_JSON, record)
     return written

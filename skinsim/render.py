@@ -1,4 +1,4 @@
-"""Off-screen pictures of a run: PyVista snapshots (PNG), turntables and animations (GIF).
+"""Off-screen pictures: PyVista snapshots (PNG), turntables, animations (GIF, MP4), contact sheets.
 
 A picture is a list of :class:`Layer` objects (points, triangles or tets, an optional scalar field
 and a few style settings): the skin coloured by its sliding offset or stretch phase, the flesh
@@ -13,6 +13,12 @@ render functions check it too and raise :class:`RenderError` instead of segfault
 
 Positions come in the library's layout ``(3, N)`` (m), connectivity ``(3, T)`` / ``(4, E)``; the
 conversion to VTK's ``(N, 3)`` happens here. Nothing here knows about simulation state or time.
+
+Every picture is lit by the same rig of camera lights (a key light above and left of the camera, a
+fill from the right, a dim rim from behind), so the shading does not depend on where the camera is
+and works off-screen. :class:`Renderer` keeps one off-screen window for many pictures of the same
+size (a flipbook); :func:`side_by_side`, :func:`caption` and :func:`contact_sheet` compose finished
+images (numpy ``(H, W, 3)`` uint8) with Pillow.
 """
 
 from __future__ import annotations
@@ -32,8 +38,9 @@ from .mesh import Surface
 PathLike = Union[str, os.PathLike]
 Camera = tuple[Sequence[float], Sequence[float], Sequence[float]]
 
-__all__ = ["RenderError", "Layer", "probe_rendering", "camera_for", "render_frame", "turntable",
-           "animation_gif", "INSTALL_HINT"]
+__all__ = ["RenderError", "Layer", "Renderer", "probe_rendering", "camera_for", "render_frame",
+           "turntable", "animation_gif", "side_by_side", "caption", "contact_sheet", "write_png",
+           "write_gif", "write_mp4", "can_write_mp4", "INSTALL_HINT"]
 
 #: What to install when off-screen rendering does not work.
 INSTALL_HINT = ("install EGL and Mesa's OpenGL drivers (Debian/Ubuntu: "
@@ -316,27 +323,62 @@ def _plotter(size: tuple[int, int], background):
     return plotter
 
 
-def _add_layers(plotter, layers: list[Layer], cmap, clim, title) -> None:
+#: (elevation, azimuth in degrees relative to the camera, intensity): key, fill, rim.
+_LIGHT_RIG = ((30.0, -30.0, 0.9), (0.0, 45.0, 0.45), (-20.0, 180.0, 0.3))
+
+_BAR = {  # scalar bar placement in the viewport (0..1)
+    "vertical": {"vertical": True, "position_x": 0.8, "position_y": 0.1, "width": 0.06, "height": 0.8},
+    "horizontal": {"vertical": False, "position_x": 0.1, "position_y": 0.06, "width": 0.8,
+                   "height": 0.07},
+}
+
+
+def _light_rig(plotter) -> None:
+    """Camera lights: they move with the camera, so every view is lit the same way."""
+    import pyvista as pv
+
+    plotter.remove_all_lights()
+    for elevation, azimuth, intensity in _LIGHT_RIG:
+        light = pv.Light(light_type="camera light", intensity=intensity)
+        light.set_direction_angle(elevation, azimuth)
+        plotter.add_light(light)
+
+
+def _add_layers(plotter, layers: list[Layer], cmap, clim, title, bar: str = "vertical",
+                font_size: int = 12) -> None:
+    _light_rig(plotter)
     for layer in layers:
         data = layer.dataset()
         smooth = layer.smooth_shading and data.n_cells > 0
         # split_sharp_edges: smooth shading of a limb, crisp edges of a cut or a box
         kwargs = dict(opacity=layer.opacity, show_edges=layer.show_edges, smooth_shading=smooth,
-                      split_sharp_edges=smooth)
+                      split_sharp_edges=smooth, specular=0.2, specular_power=20.0, diffuse=0.8,
+                      ambient=0.3)
         if layer.values is not None and layer.scalar_name in data.array_names:
             kwargs.update(scalars=layer.scalar_name, cmap=layer.cmap or cmap or "viridis",
                           clim=layer.clim if layer.clim is not None else clim,
                           show_scalar_bar=layer.show_scalar_bar,
                           scalar_bar_args={"title": layer.scalar_name, "color": "black",
-                                           "vertical": True, "position_x": 0.8,
-                                           "position_y": 0.1, "width": 0.06, "height": 0.8,
-                                           "n_labels": 5, "fmt": "%.3g"})
+                                           "n_labels": 5, "fmt": "%.3g", "title_font_size": 14,
+                                           "label_font_size": 12, **_BAR[bar]})
         else:
             kwargs.update(color=layer.color)
         if data.n_points:
             plotter.add_mesh(data, **kwargs)
+            if bar == "horizontal" and kwargs.get("show_scalar_bar") \
+                    and layer.scalar_name in plotter.scalar_bars:
+                # labels below the bar, the title above it (by default both go above and overlap)
+                plotter.scalar_bars[layer.scalar_name].SetTextPositionToPrecedeScalarBar()
     if title:
-        plotter.add_text(title, font_size=12, color="black")
+        plotter.add_text(title, font_size=font_size, color="black")
+
+
+def _clear(plotter) -> None:
+    """An empty scene for the next picture: no actors, no text, no scalar bars (a bar left in the
+    plotter's registry would stop the next layer of the same name from drawing its own)."""
+    for name in list(plotter.scalar_bars.keys()):
+        plotter.remove_scalar_bar(name)
+    plotter.clear_actors()
 
 
 def _set_camera(plotter, camera: Camera) -> None:
@@ -359,19 +401,164 @@ def _shot(plotter, size: tuple[int, int]) -> np.ndarray:
     return np.ascontiguousarray(image, dtype=np.uint8)
 
 
-def _write_image(path: PathLike, image: np.ndarray) -> Path:
+def write_png(path: PathLike, image: np.ndarray) -> Path:
+    """Write an image (H, W, 3) uint8 to ``path`` (PNG), atomically."""
     import imageio.v3 as iio
 
     return atomic_write(path, lambda tmp: iio.imwrite(tmp, image))
 
 
-def _write_gif(path: PathLike, images: list[np.ndarray], fps: float) -> Path:
+def write_gif(path: PathLike, images: Sequence[np.ndarray], fps: float) -> Path:
+    """An endless GIF of ``images`` (each (H, W, 3) uint8, one size) at ``fps``, atomically."""
     import imageio.v3 as iio
 
     if not fps > 0:
         raise ValueError(f"fps must be > 0, got {fps}")
     stack = np.stack(images)
     return atomic_write(path, lambda tmp: iio.imwrite(tmp, stack, duration=1000.0 / fps, loop=0))
+
+
+def can_write_mp4() -> bool:
+    """True when imageio's ffmpeg writer (the ``imageio-ffmpeg`` package) is installed."""
+    try:
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def write_mp4(path: PathLike, images: Sequence[np.ndarray], fps: float) -> Path:
+    """An H.264 MP4 (yuv420p, plays in browsers) of ``images`` at ``fps``, atomically.
+
+    Needs ``imageio-ffmpeg`` (:func:`can_write_mp4`); raises :class:`RenderError` without it. Odd
+    sizes are padded by one white row / column (the codec wants even sizes).
+    """
+    if not fps > 0:
+        raise ValueError(f"fps must be > 0, got {fps}")
+    if not can_write_mp4():
+        raise RenderError("MP4 needs the imageio-ffmpeg package (pip install imageio-ffmpeg)")
+    import imageio.v2 as iio2
+
+    height, width = images[0].shape[:2]
+    pad = ((0, height % 2), (0, width % 2), (0, 0))
+
+    def write(tmp: Path) -> None:
+        with iio2.get_writer(tmp, format="FFMPEG", mode="I", fps=float(fps), codec="libx264",
+                             pixelformat="yuv420p", macro_block_size=1,
+                             ffmpeg_log_level="error") as writer:
+            for image in images:
+                writer.append_data(np.pad(image, pad, constant_values=255))
+
+    return atomic_write(path, write)
+
+
+# --------------------------------------------------------------------------------------------
+# composing finished images
+
+
+def _font(size: int):
+    from PIL import ImageFont
+
+    try:
+        return ImageFont.load_default(size=size)
+    except TypeError:  # Pillow < 10.1: one fixed bitmap font
+        return ImageFont.load_default()
+
+
+def caption(image: np.ndarray, text: str, height: int = 28, font_size: int = 16,
+            where: str = "top") -> np.ndarray:
+    """``image`` with a white band of ``height`` pixels above (``where='top'``) or below it holding
+    ``text`` (black, left-aligned)."""
+    from PIL import Image, ImageDraw
+
+    band = Image.new("RGB", (image.shape[1], int(height)), "white")
+    ImageDraw.Draw(band).text((8, (height - font_size) // 2 - 1), text, fill="black",
+                              font=_font(font_size))
+    parts = [np.asarray(band), image] if where == "top" else [image, np.asarray(band)]
+    return np.ascontiguousarray(np.concatenate(parts, axis=0), dtype=np.uint8)
+
+
+def side_by_side(images: Sequence[np.ndarray], gap: int = 0) -> np.ndarray:
+    """Images of one height next to each other (white ``gap`` pixels between them)."""
+    images = [np.asarray(im, dtype=np.uint8) for im in images]
+    if not images or len({im.shape[0] for im in images}) != 1:
+        raise ValueError("side_by_side: give one or more images of the same height")
+    parts = []
+    for i, image in enumerate(images):
+        if i and gap:
+            parts.append(np.full((image.shape[0], gap, 3), 255, np.uint8))
+        parts.append(image[..., :3])
+    return np.ascontiguousarray(np.concatenate(parts, axis=1))
+
+
+def contact_sheet(images: Sequence[np.ndarray], columns: int = 4,
+                  labels: Optional[Sequence[str]] = None, scale: float = 0.5) -> np.ndarray:
+    """One image holding ``images`` (one size) on a grid of ``columns``, each shrunk by ``scale`` and
+    labelled below by ``labels`` (e.g. the frame and time)."""
+    from PIL import Image
+
+    if not images:
+        raise ValueError("contact_sheet: no images")
+    if labels is not None and len(labels) != len(images):
+        raise ValueError(f"contact_sheet: {len(labels)} labels for {len(images)} images")
+    height, width = images[0].shape[:2]
+    size = (max(1, round(width * scale)), max(1, round(height * scale)))
+    tiles = []
+    for i, image in enumerate(images):
+        tile = np.asarray(Image.fromarray(np.asarray(image, np.uint8)).resize(size, Image.LANCZOS))
+        tiles.append(caption(tile, labels[i], height=22, font_size=13, where="bottom")
+                     if labels is not None else tile)
+    columns = max(1, min(int(columns), len(tiles)))
+    blank = np.full_like(tiles[0], 255)
+    rows = [side_by_side((tiles[r:r + columns] + [blank] * columns)[:columns], gap=4)
+            for r in range(0, len(tiles), columns)]
+    gap_row = np.full((4, rows[0].shape[1], 3), 255, np.uint8)
+    out = [rows[0]]
+    for row in rows[1:]:
+        out += [gap_row, row]
+    return np.ascontiguousarray(np.concatenate(out, axis=0))
+
+
+# --------------------------------------------------------------------------------------------
+# one window, many pictures
+
+
+class Renderer:
+    """An off-screen window of ``size`` = (width, height) that draws many pictures in turn.
+
+    ``with Renderer((640, 480)) as r: image = r.draw(layers, camera, title)``. Each :meth:`draw`
+    starts from an empty scene (layers, scalar bars and text of the last one are removed), so a
+    flipbook costs one window, not one per frame. ``bar`` places scalar bars (``"vertical"`` on the
+    right, ``"horizontal"`` along the bottom). Raises :class:`RenderError` where off-screen
+    rendering is unavailable.
+    """
+
+    def __init__(self, size: tuple[int, int] = (800, 600), background="white",
+                 bar: str = "vertical", font_size: int = 12):
+        if bar not in _BAR:
+            raise ValueError(f"Renderer: bar must be one of {sorted(_BAR)}, got {bar!r}")
+        self.size = (int(size[0]), int(size[1]))
+        self.bar, self.font_size = bar, int(font_size)
+        self._plotter = _plotter(self.size, background)
+
+    def draw(self, layers, camera: Camera, title: Optional[str] = None, cmap: Optional[str] = None,
+             clim: Optional[tuple[float, float]] = None) -> np.ndarray:
+        """The picture (H, W, 3) uint8 of ``layers`` seen from ``camera``."""
+        layers = _as_layers(layers)
+        _clear(self._plotter)
+        _add_layers(self._plotter, layers, cmap, clim, title, bar=self.bar,
+                    font_size=self.font_size)
+        _set_camera(self._plotter, camera)
+        return _shot(self._plotter, self.size)
+
+    def close(self) -> None:
+        self._plotter.close()
+
+    def __enter__(self) -> "Renderer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def render_frame(path: Optional[PathLike], layers, size: tuple[int, int] = (800, 600),
@@ -397,7 +584,7 @@ def render_frame(path: Optional[PathLike], layers, size: tuple[int, int] = (800,
     finally:
         plotter.close()
     if path is not None:
-        _write_image(path, image)
+        write_png(path, image)
     return image
 
 
@@ -428,7 +615,7 @@ def turntable(path_gif: PathLike, layers, n_views: int = 24, size: tuple[int, in
             images.append(_shot(plotter, size))
     finally:
         plotter.close()
-    return _write_gif(path_gif, images, fps)
+    return write_gif(path_gif, images, fps)
 
 
 def animation_gif(path_gif: PathLike, frames: Sequence, fps: float = 24.0,
@@ -459,7 +646,7 @@ def animation_gif(path_gif: PathLike, frames: Sequence, fps: float = 24.0,
     images = []
     try:
         for layers in frames:
-            plotter.clear_actors()  # also the scalar bars and the title
+            _clear(plotter)
             layers = [replace(layer, clim=shared[i]) if i in shared else layer
                       for i, layer in enumerate(layers)]
             _add_layers(plotter, layers, cmap, clim, title)
@@ -467,4 +654,4 @@ def animation_gif(path_gif: PathLike, frames: Sequence, fps: float = 24.0,
             images.append(_shot(plotter, size))
     finally:
         plotter.close()
-    return _write_gif(path_gif, images, fps)
+    return write_gif(path_gif, images, fps)
