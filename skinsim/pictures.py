@@ -177,10 +177,10 @@ class Field:
 
 #: The fields a picture can colour the skin by (``none``: plain skin).
 FIELDS = {
-    "sliding": Field("skin sliding distance (mm)", "viridis", 1e3, 1.0),
-    "stiff_phase": Field("flesh stiff phase: stretch past threshold", "plasma", 1.0, 0.05),
-    "stretch": Field("skin stretch: max |s - 1|", "magma", 1.0, 0.05),
-    "jiggle": Field("distance from the animation (mm)", "cividis", 1e3, 1.0),
+    "sliding": Field("skin sliding (mm)", "viridis", 1e3, 1.0),
+    "stiff_phase": Field("flesh stretch past threshold", "plasma", 1.0, 0.05),
+    "stretch": Field("skin stretch max |s - 1|", "magma", 1.0, 0.05),
+    "jiggle": Field("off the animation (mm)", "cividis", 1e3, 1.0),
     "none": Field("", "", 1.0, 0.0),
 }
 FLESH_MODES = ("hidden", "cutaway")
@@ -317,8 +317,15 @@ class Shot:
 
     # ---- one framing and one range per field for the shot
 
-    def fix(self, frames: Sequence[int]) -> None:
-        """Fix the camera (framing every given frame's target and simulated shape) and each
+    @property
+    def n_panels(self) -> int:
+        """Panels a picture has: the animation's (side by side, when the run has one) and one per field."""
+        has_target = self.layout == "side_by_side" and self.target(self.source.indices[0]) is not None
+        return len(self.fields) + int(has_target)
+
+    def fix(self, frames: Sequence[int], aspect: float = 1.0) -> None:
+        """Fix the camera (framing every given frame's target and simulated shape in panels of
+        ``aspect`` = width / height) and each
         field's colour range: 0 to the largest over the frames of each frame's 99th percentile
         (a few vertices far above the rest would leave the body in one colour; they are drawn in
         the top colour), never below the field's smallest range."""
@@ -333,7 +340,8 @@ class Shot:
                 if target is not None:
                     points.append(target[0])
             camera = camera_for(points, view=self.info.get("view") or "front",
-                                zoom=float(self.info.get("zoom", 1.0)), up=self.info.get("up") or "z")
+                                zoom=float(self.info.get("zoom", 1.0)), up=self.info.get("up") or "z",
+                                aspect=aspect)
         self.camera = tuple(tuple(float(c) for c in vec) for vec in camera)
         fields = set(self.fields) | ({"stiff_phase"} if self.flesh_mode == "cutaway" else set())
         for field in fields - {"none"}:
@@ -404,6 +412,15 @@ class Shot:
         return f"{case}   frame {k}  ({idx.index(k) + 1} of {len(idx)})   t = {self.time(k):.3f} s"
 
 
+def _band(size: tuple[int, int]) -> int:
+    """Height of a picture's title band (pixels)."""
+    return max(16, min(36, round(0.06 * int(size[1]))))
+
+
+def _panel_aspect(size: tuple[int, int], n: int) -> float:
+    return (int(size[0]) / n) / max(1, int(size[1]) - _band(size))
+
+
 def _panel_sizes(width: int, n: int) -> list[int]:
     return [width // n + (1 if i < width % n else 0) for i in range(n)]
 
@@ -416,12 +433,12 @@ class _Painter:
 
         self.shot, self.case = shot, case
         self.size = (int(size[0]), int(size[1]))
-        self.band = max(16, min(36, round(0.06 * self.size[1])))
-        n = len(shot.panels(shot.source.indices[0]))
+        self.band = _band(self.size)
+        n = shot.n_panels
         height = self.size[1] - self.band
         if height < 8 or self.size[0] < n:
             raise ValueError(f"picture size {size} too small for {n} panels")
-        font = max(6, min(11, round(self.size[0] / n / 40)))
+        font = max(6, min(12, round(self.size[0] / n / 36)))
         self.renderers = [Renderer((w, height), bar="horizontal", font_size=font)
                           for w in _panel_sizes(self.size[0], n)]
 
@@ -477,7 +494,8 @@ def render_run(run_dir: PathLike, frames: Optional[Sequence[int]] = None, gif: b
     stride = max(1, math.ceil(len(idx) / GIF_MAX_FRAMES))
     book = idx[::stride] if gif else []
     t0 = time.perf_counter()
-    shot.fix(sorted(set(frames) | set(book) | {idx[0], idx[-1]}))
+    aspect = min(_panel_aspect(size, shot.n_panels), _panel_aspect(flipbook_size, shot.n_panels) if gif else 1e9)
+    shot.fix(sorted(set(frames) | set(book) | {idx[0], idx[-1]}), aspect=aspect)
     say(f"pictures: camera and colour ranges over {len(set(frames) | set(book))} frames "
         f"({time.perf_counter() - t0:.1f} s)")
     (run_dir / SNAPSHOTS).mkdir(exist_ok=True)

@@ -276,14 +276,16 @@ def _point_arrays(points) -> list[np.ndarray]:
     return arrays
 
 
-def camera_for(points, view: str = "iso", zoom: float = 1.0, up: str = "z") -> Camera:
+def camera_for(points, view: str = "iso", zoom: float = 1.0, up: str = "z",
+               aspect: float = 1.0) -> Camera:
     """A camera ``(position, focal point, up)`` that frames ``points`` from ``view``.
 
     ``points`` is one array (3, N) or a list of them (m). ``view`` is ``"front"``, ``"back"``,
     ``"side"``, ``"top"`` or ``"iso"``, relative to the ``up`` axis (``"z"`` or ``"y"``): with z up
     the front view looks from −y, the side view from +x; with y up from +z and +x. The focal
     point is the bounding box's centre; the distance fits the sphere about it through the farthest
-    point in a 30° view with a small margin, divided by ``zoom``.
+    point in a 30° view (vertical; narrower across a picture of ``aspect`` = width / height < 1)
+    with a small margin, divided by ``zoom``.
     """
     if up not in _VIEWS:
         raise ValueError(f"camera_for: up must be 'z' or 'y', got {up!r}")
@@ -299,7 +301,11 @@ def camera_for(points, view: str = "iso", zoom: float = 1.0, up: str = "z") -> C
                  1e-12)
     direction = np.asarray(_VIEWS[up][view], dtype=np.float64)
     direction /= np.linalg.norm(direction)
-    distance = _MARGIN * radius / np.sin(np.radians(0.5 * _VIEW_ANGLE)) / zoom
+    if not aspect > 0:
+        raise ValueError(f"camera_for: aspect must be > 0, got {aspect}")
+    half = np.radians(0.5 * _VIEW_ANGLE)
+    half = min(half, np.arctan(np.tan(half) * aspect))  # the narrower of the two
+    distance = _MARGIN * radius / np.sin(half) / zoom
     up_vector = (0.0, 0.0, 1.0) if up == "z" else (0.0, 1.0, 0.0)
     if view == "top":
         up_vector = (0.0, 1.0, 0.0) if up == "z" else (0.0, 0.0, -1.0)
@@ -359,8 +365,9 @@ def _add_layers(plotter, layers: list[Layer], cmap, clim, title, bar: str = "ver
                           clim=layer.clim if layer.clim is not None else clim,
                           show_scalar_bar=layer.show_scalar_bar,
                           scalar_bar_args={"title": layer.scalar_name, "color": "black",
-                                           "n_labels": 5, "fmt": "%.3g", "title_font_size": 14,
-                                           "label_font_size": 12, **_BAR[bar]})
+                                           "n_labels": 5 if bar == "vertical" else 3, "fmt": "%.3g",
+                                           "title_font_size": font_size + 2,
+                                           "label_font_size": font_size, **_BAR[bar]})
         else:
             kwargs.update(color=layer.color)
         if data.n_points:
