@@ -197,7 +197,7 @@ def test_run_writes_a_run_directory_and_progress_lines(cli_run):
 
 
 def test_run_snapshots_when_rendering_works(cli_run):
-    from skinsim.render import probe_rendering
+    from skinsim.render import can_write_mp4, probe_rendering
 
     out = cli_run[0]
     report = json.loads((out / "report.json").read_text())
@@ -207,11 +207,12 @@ def test_run_snapshots_when_rendering_works(cli_run):
         assert "snapshots" not in [p.name for p in out.iterdir()] or \
             not list((out / "snapshots").glob("*.png"))
         pytest.skip(message)
-    pngs = sorted(p.name for p in (out / "snapshots").glob("*.png"))
+    pngs = sorted(p.name for p in (out / "snapshots").glob("frame.*.png"))
     assert pngs == ["frame.0000.png", "frame.0001.png", "frame.0002.png"]
     assert (out / "snapshots" / "animation.gif").is_file()
+    flipbook = ["animation.gif", "contact_sheet.png"] + (["animation.mp4"] if can_write_mp4() else [])
     assert sorted(report["outputs"]["snapshots"]) == sorted(
-        [f"snapshots/{p}" for p in pngs] + ["snapshots/animation.gif"])
+        [f"snapshots/{p}" for p in pngs + flipbook])
 
 
 @pytest.mark.render
@@ -230,7 +231,7 @@ def test_render_command_draws_a_frame_and_a_gif(cli_run):
     assert status == 0, stderr
     assert png.is_file() and str(png) in stdout
     image = iio.imread(png)
-    assert image.shape[:2] == (600, 800)
+    assert image.shape[:2] == (520, 1200)  # render_run's default size
     assert np.mean(np.any(image[..., :3] != 255, axis=-1)) > 0.02  # something is drawn
     assert len(iio.imread(out / "snapshots" / "animation.gif", index=None)) == 3
 
