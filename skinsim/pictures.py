@@ -178,11 +178,14 @@ class Field:
 #: The fields a picture can colour the skin by (``none``: plain skin).
 FIELDS = {
     "sliding": Field("skin sliding (mm)", "viridis", 1e3, 1.0),
-    "stiff_phase": Field("flesh stretch past threshold", "plasma", 1.0, 0.05),
-    "stretch": Field("skin stretch max |s - 1|", "magma", 1.0, 0.05),
-    "jiggle": Field("off the animation (mm)", "cividis", 1e3, 1.0),
+    "stiff_phase": Field("stretch past threshold", "plasma", 1.0, 0.05),
+    "stretch": Field("skin stretch: max abs(s - 1)", "magma", 1.0, 0.05),
+    "jiggle": Field("off the animation (mm)", "cool", 1e3, 1.0),
     "none": Field("", "", 1.0, 0.0),
 }
+#: The simulation panels when none are asked for, by (has flesh, has skin): what each run shows best.
+DEFAULT_FIELDS = {(True, True): ("sliding", "stiff_phase"), (True, False): ("jiggle", "stiff_phase"),
+                  (False, True): ("sliding", "stretch")}
 FLESH_MODES = ("hidden", "cutaway")
 LAYOUTS = ("side_by_side", "overlay")
 SKIN_COLOR = (0.87, 0.72, 0.60)
@@ -206,11 +209,11 @@ class Shot:
     reach the skin through the boundary triangle nearest each skin vertex in the first frame.
     """
 
-    def __init__(self, run_dir: PathLike, fields: Sequence[str] = ("sliding", "stiff_phase"),
+    def __init__(self, run_dir: PathLike, fields: Optional[Sequence[str]] = None,
                  flesh: str = "hidden", layout: str = "side_by_side",
                  render_info: Optional[dict] = None):
-        unknown = [f for f in fields if f not in FIELDS]
-        if unknown or not fields:
+        unknown = [f for f in fields if f not in FIELDS] if fields is not None else []
+        if unknown or (fields is not None and not fields):
             raise UsageError(f"fields: expected some of {', '.join(FIELDS)}, got {list(fields)}")
         if flesh not in FLESH_MODES:
             raise UsageError(f"flesh: expected one of {', '.join(FLESH_MODES)}, got {flesh!r}")
@@ -220,11 +223,14 @@ class Shot:
         self.source = _RunFrames(self.run_dir)
         if not self.source.indices:
             raise UsageError(f"{self.run_dir}: no frame common to every layer")
-        self.fields, self.flesh_mode, self.layout = tuple(fields), flesh, layout
+        self.flesh_mode, self.layout = flesh, layout
         self.info = dict(render_info or {})
         self._cache: dict[int, dict] = {}
         first = self.read(self.source.indices[0])
         self.has_flesh, self.has_skin = "flesh" in first, "skin" in first
+        if fields is None:
+            fields = DEFAULT_FIELDS[(self.has_flesh, self.has_skin)]
+        self.fields = tuple(fields)
         self.surface = None
         if self.has_flesh:
             x, tets, _, _ = first["flesh"]
@@ -315,6 +321,14 @@ class Shot:
             return spec.scale * np.linalg.norm(point["tracking_offset"], axis=0), False
         return None, False
 
+    def field_title(self, field: str) -> str:
+        """The colour bar's title of ``field`` in this run (the stiff phase is the flesh's when the
+        run has flesh, else the skin's own)."""
+        title = FIELDS[field].title
+        if field == "stiff_phase":
+            title = ("flesh " if self.has_flesh else "skin ") + title
+        return title
+
     # ---- one framing and one range per field for the shot
 
     @property
@@ -380,7 +394,7 @@ class Shot:
             x, tets, _, cell = self.read(k)["flesh"]
             excess = cell.get("stretch_excess", np.zeros(tets.shape[1]))
             spec = FIELDS["stiff_phase"]
-            out.append(Layer(x, tets, cell_scalars=spec.scale * excess, scalar_name=spec.title,
+            out.append(Layer(x, tets, cell_scalars=spec.scale * excess, scalar_name=self.field_title("stiff_phase"),
                              cmap=spec.cmap, clim=self.ranges["stiff_phase"], clip=clip,
                              show_scalar_bar=field != "stiff_phase"))
         if values is None:
@@ -388,7 +402,7 @@ class Shot:
         else:
             spec = FIELDS[field]
             kind = "cell_scalars" if per_cell else "scalars"
-            out.append(Layer(points, triangles, **{kind: values}, scalar_name=spec.title,
+            out.append(Layer(points, triangles, **{kind: values}, scalar_name=self.field_title(field),
                              cmap=spec.cmap, clim=self.ranges[field], clip=clip))
         if self.layout == "overlay":
             out += self.target_layers(k, opacity=0.25)
@@ -456,7 +470,7 @@ class _Painter:
 
 
 def render_run(run_dir: PathLike, frames: Optional[Sequence[int]] = None, gif: bool = False,
-               size: tuple[int, int] = (1200, 520), fields: Sequence[str] = ("sliding", "stiff_phase"),
+               size: tuple[int, int] = (1200, 520), fields: Optional[Sequence[str]] = None,
                flesh: str = "hidden", layout: str = "side_by_side", movie: Optional[bool] = None,
                contact: int = 8, flipbook_size: tuple[int, int] = (960, 420),
                progress: Optional[Callable[[str], None]] = None) -> list[Path]:
@@ -467,7 +481,8 @@ def render_run(run_dir: PathLike, frames: Optional[Sequence[int]] = None, gif: b
     none). ``pictures.json`` records the fields, colour ranges, camera and seconds per picture.
 
     Each picture is one framing for the whole shot (from ``report.json``'s ``render``: the case's
-    view, ``front`` by default), the animation beside the simulation (:class:`Shot`), one colour
+    view, ``front`` by default), the animation beside the simulation (:class:`Shot`; ``fields``
+    default to :data:`DEFAULT_FIELDS` of the run's layers), one colour
     range per field over every frame drawn, a title with the case, frame and time. ``progress``
     gets one plain line per picture. Returns the files written.
 
@@ -537,7 +552,7 @@ def render_run(run_dir: PathLike, frames: Optional[Sequence[int]] = None, gif: b
                                   labels=[f"frame {k}  t = {shot.time(k):.3f} s" for k in picks])
             written.append(write_png(run_dir / SNAPSHOTS / CONTACT_SHEET, sheet))
             say(f"pictures: {CONTACT_SHEET} ({len(picks)} frames)")
-    record = {"fields": {f: {"title": FIELDS[f].title, "cmap": FIELDS[f].cmap, "range": shot.ranges.get(f)}
+    record = {"fields": {f: {"title": shot.field_title(f), "cmap": FIELDS[f].cmap, "range": shot.ranges.get(f)}
                          for f in shot.fields}, "flesh": flesh, "layout": layout,
               "camera": shot.camera, "snapshots": [int(k) for k in frames], "flipbook": [int(k) for k in book],
               "seconds": seconds, "files": [p.name for p in written]}

@@ -130,7 +130,7 @@ def _mesh_data(shot: Shot, frames: Sequence[int], fields: Sequence[str]) -> dict
     for field in fields:
         spec = FIELDS[field]
         lo, hi = shot.ranges[field]
-        out["fields"].append({"name": field, "title": spec.title, "range": [lo, hi],
+        out["fields"].append({"name": field, "title": shot.field_title(field), "range": [lo, hi],
                               "stops": [[int(c) for c in _rgb(np.array([lo + s * (hi - lo)]), lo, hi, spec.cmap)[0]]
                                         for s in np.linspace(0.0, 1.0, 6)]})
     for k in frames:
@@ -172,12 +172,13 @@ def _json_block(element_id: str, data: Any) -> str:
 
 
 def write_report_page(run_dir: PathLike, frames3d: Optional[Sequence[int]] = None,
-                      fields3d: Sequence[str] = ("sliding", "stiff_phase"),
+                      fields3d: Optional[Sequence[str]] = None,
                       progress: Optional[Callable[[str], None]] = None) -> Path:
     """Write ``report.html`` into ``run_dir`` (atomically) and return its path.
 
     ``frames3d`` are the frames of the 3D view (default: those of the snapshots, else the first,
-    middle and last); ``fields3d`` its colourings (names of :data:`skinsim.pictures.FIELDS`).
+    middle and last); ``fields3d`` its colourings (names of :data:`skinsim.pictures.FIELDS`;
+    default: :data:`skinsim.pictures.DEFAULT_FIELDS` of the run's layers).
     The pictures are the ones in ``snapshots/`` (make them first with
     :func:`skinsim.pictures.render_run`; without them the page says so). ``progress`` gets one plain
     line per step. Raises :class:`~skinsim.pictures.UsageError` for a directory without a report or
@@ -191,11 +192,12 @@ def write_report_page(run_dir: PathLike, frames3d: Optional[Sequence[int]] = Non
     pictures = {}
     if (snapshots / PICTURES_JSON).exists():
         pictures = json.loads((snapshots / PICTURES_JSON).read_text(encoding="utf-8"))
-    unknown = [f for f in fields3d if f not in FIELDS or f == "none"]
+    unknown = [f for f in fields3d or () if f not in FIELDS or f == "none"]
     if unknown:
         raise UsageError(f"fields3d: expected some of {', '.join(f for f in FIELDS if f != 'none')}, "
                          f"got {list(fields3d)}")
     shot = Shot(run_dir, fields=fields3d, render_info=report.get("render"))
+    fields3d = [f for f in shot.fields if f != "none"] or ["sliding" if shot.has_skin else "jiggle"]
     idx = shot.source.indices
     if frames3d is None:
         frames3d = [k for k in pictures.get("snapshots", []) if k in idx] or \
