@@ -480,7 +480,8 @@ def render_run(run_dir: PathLike, frames: Optional[Sequence[int]] = None, gif: b
     imageio-ffmpeg is installed) and ``contact_sheet.png`` (``contact`` frames in one picture; 0:
     none). ``pictures.json`` records the fields, colour ranges, camera and seconds per picture.
 
-    Each picture is one framing for the whole shot (from ``report.json``'s ``render``: the case's
+    Each picture is one framing for the whole shot (every frame of the run, at most
+    :data:`GIF_MAX_FRAMES` sampled evenly; from ``report.json``'s ``render``: the case's
     view, ``front`` by default), the animation beside the simulation (:class:`Shot`; ``fields``
     default to :data:`DEFAULT_FIELDS` of the run's layers), one colour
     range per field over every frame drawn, a title with the case, frame and time. ``progress``
@@ -507,11 +508,13 @@ def render_run(run_dir: PathLike, frames: Optional[Sequence[int]] = None, gif: b
     if missing:
         raise UsageError(f"{run_dir}: no frame {missing[0]} (frames {idx[0]}..{idx[-1]})")
     stride = max(1, math.ceil(len(idx) / GIF_MAX_FRAMES))
-    book = idx[::stride] if gif else []
+    sampled = idx[::stride]
+    book = sampled if gif else []
     t0 = time.perf_counter()
     aspect = min(_panel_aspect(size, shot.n_panels), _panel_aspect(flipbook_size, shot.n_panels) if gif else 1e9)
-    shot.fix(sorted(set(frames) | set(book) | {idx[0], idx[-1]}), aspect=aspect)
-    say(f"pictures: camera and colour ranges over {len(set(frames) | set(book))} frames "
+    # the shot is the whole run: a frame drawn alone is framed and coloured as in the flipbook
+    shot.fix(sorted(set(frames) | set(sampled) | {idx[-1]}), aspect=aspect)
+    say(f"pictures: camera and colour ranges over {len(set(frames) | set(sampled) | {idx[-1]})} frames "
         f"({time.perf_counter() - t0:.1f} s)")
     (run_dir / SNAPSHOTS).mkdir(exist_ok=True)
     _remove_temp_files(run_dir)

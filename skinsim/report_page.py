@@ -28,7 +28,8 @@ from typing import Any, Callable, Optional, Sequence, Union
 import numpy as np
 
 from .io import atomic_write
-from .pictures import CONTACT_SHEET, FIELDS, GIF, MP4, PICTURES_JSON, SNAPSHOTS, Shot, UsageError, read_report
+from .pictures import (CONTACT_SHEET, FIELDS, GIF, GIF_MAX_FRAMES, MP4, PICTURES_JSON, SNAPSHOTS, Shot,
+                       UsageError, read_report)
 
 __all__ = ["write_report_page", "report_series", "REPORT_PAGE"]
 
@@ -207,7 +208,8 @@ def write_report_page(run_dir: PathLike, frames3d: Optional[Sequence[int]] = Non
         raise UsageError(f"{run_dir}: no frame {missing[0]} (frames {idx[0]}..{idx[-1]})")
     series = report_series(report, shot)
     say(f"report page: series of {len(series['frame'])} frames ({time.perf_counter() - t0:.1f} s)")
-    shot.fix(sorted(set(frames3d) | {idx[0], idx[-1]}))
+    stride = max(1, -(-len(idx) // GIF_MAX_FRAMES))
+    shot.fix(sorted(set(frames3d) | set(idx[::stride]) | {idx[-1]}))  # the ranges of render_run
     mesh = _mesh_data(shot, list(frames3d), list(fields3d))
     say(f"report page: 3D view of frames {', '.join(map(str, frames3d))} ({time.perf_counter() - t0:.1f} s)")
 
