@@ -21,6 +21,7 @@ import base64
 import html
 import json
 import os
+import re
 import time
 from pathlib import Path
 from typing import Any, Callable, Optional, Sequence, Union
@@ -180,7 +181,7 @@ def write_report_page(run_dir: PathLike, frames3d: Optional[Sequence[int]] = Non
     ``frames3d`` are the frames of the 3D view (default: those of the snapshots, else the first,
     middle and last); ``fields3d`` its colourings (names of :data:`skinsim.pictures.FIELDS`;
     default: :data:`skinsim.pictures.DEFAULT_FIELDS` of the run's layers).
-    The pictures are the ones in ``snapshots/`` (make them first with
+    The pictures are the ones in ``snapshots/`` (every ``frame.NNNN.png``; make them first with
     :func:`skinsim.pictures.render_run`; without them the page says so). ``progress`` gets one plain
     line per step. Raises :class:`~skinsim.pictures.UsageError` for a directory without a report or
     frames.
@@ -200,9 +201,10 @@ def write_report_page(run_dir: PathLike, frames3d: Optional[Sequence[int]] = Non
     shot = Shot(run_dir, fields=fields3d, render_info=report.get("render"))
     fields3d = [f for f in shot.fields if f != "none"] or ["sliding" if shot.has_skin else "jiggle"]
     idx = shot.source.indices
+    shots = sorted(snapshots.glob("frame.*.png")) if snapshots.is_dir() else []
     if frames3d is None:
-        frames3d = [k for k in pictures.get("snapshots", []) if k in idx] or \
-            sorted({idx[0], idx[len(idx) // 2], idx[-1]})
+        drawn = [int(m.group(1)) for m in (re.fullmatch(r"frame\.(\d+)\.png", p.name) for p in shots) if m]
+        frames3d = [k for k in drawn if k in idx] or sorted({idx[0], idx[len(idx) // 2], idx[-1]})
     missing = [k for k in frames3d if k not in idx]
     if missing:
         raise UsageError(f"{run_dir}: no frame {missing[0]} (frames {idx[0]}..{idx[-1]})")
@@ -232,9 +234,6 @@ def write_report_page(run_dir: PathLike, frames3d: Optional[Sequence[int]] = Non
                  "end) is not recorded in report.json; the substep sizes are.</p><div id=charts></div>")
 
     parts.append("<h2>Pictures</h2>")
-    # the snapshots of the last render_run (one colour range), else whatever frame pictures there are
-    shots = [snapshots / f"frame.{k:04d}.png" for k in pictures.get("snapshots", [])]
-    shots = [p for p in shots if p.exists()] or (sorted(snapshots.glob("frame.*.png")) if snapshots.is_dir() else [])
     if not shots:
         parts.append("<p>no snapshots (rendering was off or unavailable: <code>skinsim render RUN_DIR --gif"
                      "</code> makes them)</p>")
