@@ -203,8 +203,8 @@ class Shot:
 
     ``fields`` are the simulation panels' colourings (one panel each); ``flesh`` ``"hidden"`` (the
     skin alone: the flesh lies within a millimetre under it and would cover it) or ``"cutaway"``
-    (skin and flesh cut by the plane through the focal point facing the camera, the flesh coloured
-    by its stiff phase); ``layout`` ``"side_by_side"`` (the animation in a panel of its own) or
+    (skin and flesh cut by a plane through the focal point that removes the front right, the flesh
+    coloured by its stiff phase); ``layout`` ``"side_by_side"`` (the animation in a panel of its own) or
     ``"overlay"`` (the animation drawn translucent over each simulation panel). The flesh's fields
     reach the skin through the boundary triangle nearest each skin vertex in the first frame.
     """
@@ -369,8 +369,13 @@ class Shot:
     # ---- layers
 
     def _clip(self):
-        position, focal = np.asarray(self.camera[0]), np.asarray(self.camera[1])
-        normal = (position - focal) / max(np.linalg.norm(position - focal), 1e-300)
+        """The cut-away plane: through the focal point, removing the half in front of it and to the
+        right (seen from the camera), so the skin on the left and the cut flesh both show."""
+        position, focal, up = (np.asarray(v, dtype=np.float64) for v in self.camera)
+        towards = (position - focal) / max(np.linalg.norm(position - focal), 1e-300)
+        right = np.cross(up, towards)
+        right /= max(np.linalg.norm(right), 1e-300)
+        normal = (towards + right) / np.sqrt(2.0)
         return tuple(focal), tuple(normal)
 
     def target_layers(self, k: int, opacity: float = 1.0) -> list:
@@ -396,7 +401,7 @@ class Shot:
             spec = FIELDS["stiff_phase"]
             out.append(Layer(x, tets, cell_scalars=spec.scale * excess, scalar_name=self.field_title("stiff_phase"),
                              cmap=spec.cmap, clim=self.ranges["stiff_phase"], clip=clip,
-                             show_scalar_bar=field != "stiff_phase"))
+                             show_scalar_bar=field != "stiff_phase", scalar_bar_slot=1, section=True))
         if values is None:
             out.append(Layer(points, triangles, color=SKIN_COLOR, clip=clip))
         else:

@@ -157,6 +157,12 @@ class Layer:
         ``(origin, normal)`` of a plane, m; the part on the side the normal points to is removed.
     show_edges, smooth_shading, show_scalar_bar : bool
         Style.
+    section : bool
+        With ``clip``: draw only the cut face (the plane's section of the tets), not the solid's
+        outer surface, which would fight a skin lying on it.
+    scalar_bar_slot : int
+        Where the bar goes when a picture has several: 0 the default place, 1, 2, ... stacked above
+        a horizontal one (left of a vertical one).
     """
 
     points: np.ndarray
@@ -172,6 +178,8 @@ class Layer:
     show_edges: bool = False
     smooth_shading: bool = True
     show_scalar_bar: bool = True
+    scalar_bar_slot: int = 0
+    section: bool = False
 
     def __post_init__(self):
         self.points = np.asarray(self.points, dtype=np.float64)
@@ -225,6 +233,9 @@ class Layer:
             data.point_data[self.scalar_name] = self.scalars
         elif self.cell_scalars is not None:
             data.cell_data[self.scalar_name] = self.cell_scalars
+        if self.clip is not None and self.section:
+            origin, normal = self.clip
+            return data.slice(normal=tuple(normal), origin=tuple(origin))
         if self.clip is not None:
             origin, normal = self.clip
             data = data.clip(normal=tuple(normal), origin=tuple(origin), invert=True)
@@ -339,6 +350,15 @@ _BAR = {  # scalar bar placement in the viewport (0..1)
 }
 
 
+def _bar_place(bar: str, slot: int) -> dict:
+    place = dict(_BAR[bar])
+    if bar == "horizontal":
+        place["position_y"] += 0.13 * slot
+    else:
+        place["position_x"] -= 0.14 * slot
+    return place
+
+
 def _light_rig(plotter) -> None:
     """Camera lights: they move with the camera, so every view is lit the same way."""
     import pyvista as pv
@@ -367,7 +387,8 @@ def _add_layers(plotter, layers: list[Layer], cmap, clim, title, bar: str = "ver
                           scalar_bar_args={"title": layer.scalar_name, "color": "black",
                                            "n_labels": 5 if bar == "vertical" else 3, "fmt": "%.3g",
                                            "title_font_size": font_size + 2,
-                                           "label_font_size": font_size, **_BAR[bar]})
+                                           "label_font_size": font_size,
+                                           **_bar_place(bar, layer.scalar_bar_slot)})
         else:
             kwargs.update(color=layer.color)
         if data.n_points:
