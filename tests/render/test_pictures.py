@@ -284,5 +284,19 @@ def test_cutaway_shows_the_flesh_inside(shot, landing):
     assert np.abs(inside.astype(int) - hidden.astype(int))[mask | character(hidden)].mean() > 20
 
 
+def test_overlay_draws_the_animation_over_each_simulation_panel(shot, landing):
+    over = Shot(landing, fields=("sliding",), layout="overlay")
+    over.fix(over.source.indices)
+    assert over.n_panels == 1 and shot.n_panels == 3
+    [(name, layers)] = over.panels(LANDED)
+    assert "animation" in name and layers[-1].opacity < 1
+    alone = panel(shot, no_bars(shot.simulation_layers(LANDED, "sliding")))
+    overlaid = panel(over, no_bars(layers))
+    mask = character(alone)
+    # the translucent grey animation greys the colours: less colour-map chromaticity than alone
+    cmap = FIELDS["sliding"].cmap
+    assert colour_map_share(overlaid, mask, cmap) < colour_map_share(alone, mask, cmap) - 0.2
+
+
 if __name__ == "__main__":  # pragma: no cover
     raise SystemExit(pytest.main([str(Path(__file__)), "-q"]))
