@@ -1,13 +1,14 @@
 """scikit-fem weak forms of skinsim (importable as ``skinsim.forms``; never as bare ``forms``).
 
-Thin forms fed precomputed material fields (DESIGN.md §3), for flesh tets and skin membranes alike,
+Thin forms fed precomputed material fields (docs/design.md §3), for flesh tets and skin membranes alike,
 on bases from :mod:`skinsim.mapping` (the unknown is the current position, ``grad(x) = F``):
 
 - :mod:`.elasticity`: ``internal_force`` (``∂E/∂x``, field ``P``), ``tangent_stiffness``
   (``∂²E/∂x²``, field ``A``) and the array-taking wrappers ``assemble_force``/``assemble_tangent``;
 - :mod:`.mass`: ``mass(density)`` (consistent), ``lumped_mass(basis, density)``;
 - :mod:`.damping`: ``rayleigh_damping(M, K, alpha, beta)``, ``rayleigh(alpha, beta, density)``;
-- :mod:`.tracking`: nodal tracking energies with gradients and block-diagonal Hessians.
+- :mod:`.tracking`: the nodal tracking energies of :mod:`skinsim.tracking` as dof-vector gradients and
+  block-diagonal sparse Hessians (thin wrappers; the formulas live there).
 """
 
 from .damping import rayleigh, rayleigh_damping

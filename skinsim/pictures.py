@@ -1,10 +1,10 @@
-"""Pictures of a run directory: snapshots (PNG) and the animation (GIF) of the frames on disk.
+"""Pictures of a run directory: snapshots (PNG), the flipbook (GIF, MP4) and a contact sheet.
 
-:func:`render_run` reads a run directory's frames (its VTU series or its USD stage) and its
-``report.json`` (``render``: how the run is framed) and draws them with :mod:`skinsim.render`; the
-runner calls it after the last frame, ``skinsim render`` on a finished run. It also holds the names
-of a run directory's files that both the runner and the pictures need (the runner imports this
-module, so they live here and not there).
+:func:`render_run` reads a run directory's frames back (its VTU series or its USD stage) and its
+``report.json`` (``render``: how the run is framed, from ``scene.meta``) and draws them with
+:mod:`skinsim.render`: the skin coloured by a chosen field beside the animation it follows, one
+camera and one colour range per field for the whole shot (:class:`Shot`, docs/pictures.md). The
+runner calls it after the last frame, ``skinsim render`` on a finished run.
 
 This module reads the run directory it is given and writes only into its ``snapshots/`` folder.
 """
@@ -12,7 +12,6 @@ This module reads the run directory it is given and writes only into its ``snaps
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import re
@@ -22,54 +21,19 @@ from typing import Callable, Optional, Sequence, Union
 
 import numpy as np
 
+from .fields import CELL_FIELDS
 from .io import UsdWriter, read_frame, read_series, write_json
+from .params import UsageError
+from .rundir import LAYERS, SNAPSHOTS, USD_FILE, _remove_temp_files, read_report
 
-__all__ = ["render_run", "read_report", "UsageError", "REPORT", "USD_FILE", "SNAPSHOTS", "GIF",
-           "LAYERS", "CELL_FIELDS", "GIF_MAX_FRAMES"]
+__all__ = ["render_run", "Shot", "Field", "FIELDS", "DEFAULT_FIELDS", "GIF", "GIF_MAX_FRAMES", "MP4",
+           "CONTACT_SHEET", "PICTURES_JSON"]
 
 PathLike = Union[str, os.PathLike]
 
-REPORT = "report.json"
-USD_FILE = "frames.usdc"
-SNAPSHOTS = "snapshots"
 GIF = "animation.gif"
-LAYERS = ("flesh", "skin")
-#: Cell fields (the rest of a layer's fields are per point); USD needs to know which is which.
-CELL_FIELDS = ("principal_stretches", "J", "stretch_excess", "active")
 #: The longest GIF (frames); longer runs are sampled evenly.
 GIF_MAX_FRAMES = 120
-
-# Temporary files of this project's atomic writes (io/mesh ``.name.tmpXXXXXXXX.ext``, and
-# ``state.save_checkpoint``'s ``.ckpt.*.npz``): left behind only by a killed process.
-_TEMP = re.compile(r"^\..+\.tmp[0-9a-f]{8}(\.[A-Za-z0-9]+)*$|^\.ckpt\..+\.npz$")
-
-
-class UsageError(ValueError):
-    """The user asked for something that cannot run (unknown parameter, bad value, nothing to
-    resume); the message names what is wrong. The command line exits with status 2."""
-
-
-def read_report(run_dir: PathLike) -> dict:
-    path = Path(run_dir) / REPORT
-    try:
-        with open(path, encoding="utf-8") as fh:
-            return json.load(fh)
-    except FileNotFoundError:
-        raise UsageError(f"{run_dir}: no {REPORT} (not a run directory)") from None
-    except json.JSONDecodeError as err:
-        raise UsageError(f"{path}: not a run report ({err})") from None
-
-
-def _remove_temp_files(out_dir: Path) -> list[str]:
-    """Delete temporaries a killed process left behind (never a finished file)."""
-    removed = []
-    for directory in (out_dir, out_dir / SNAPSHOTS):
-        if directory.is_dir():
-            for path in directory.iterdir():
-                if path.is_file() and _TEMP.match(path.name):
-                    path.unlink(missing_ok=True)
-                    removed.append(path.name)
-    return removed
 
 
 # --------------------------------------------------------------------------------------------

@@ -11,8 +11,8 @@ JSON, a small canvas viewer): it works with no network.
 The charts are drawn in the browser from the JSON block ``<script id="skinsim-series">`` so the
 numbers plotted are exactly the numbers stored: each series is the report's per-frame value (the
 share in the stiff phase, not in the report, is counted here from the frame files). Nothing here
-imports the runner (the runner imports this); the run directory is read with :mod:`json` and
-:mod:`skinsim.pictures`.
+imports the runner (the runner may import this); the run directory is read with
+:mod:`skinsim.rundir` and :mod:`skinsim.pictures`.
 """
 
 from __future__ import annotations
@@ -29,8 +29,9 @@ from typing import Any, Callable, Optional, Sequence, Union
 import numpy as np
 
 from .io import atomic_write
-from .pictures import (CONTACT_SHEET, FIELDS, GIF, GIF_MAX_FRAMES, MP4, PICTURES_JSON, SNAPSHOTS, Shot,
-                       UsageError, read_report)
+from .params import UsageError
+from .pictures import CONTACT_SHEET, FIELDS, GIF, GIF_MAX_FRAMES, MP4, PICTURES_JSON, Shot
+from .rundir import SNAPSHOTS, read_report
 
 __all__ = ["write_report_page", "report_series", "REPORT_PAGE"]
 
@@ -183,7 +184,7 @@ def write_report_page(run_dir: PathLike, frames3d: Optional[Sequence[int]] = Non
     default: :data:`skinsim.pictures.DEFAULT_FIELDS` of the run's layers).
     The pictures are the ones in ``snapshots/`` (every ``frame.NNNN.png``; make them first with
     :func:`skinsim.pictures.render_run`; without them the page says so). ``progress`` gets one plain
-    line per step. Raises :class:`~skinsim.pictures.UsageError` for a directory without a report or
+    line per step. Raises :class:`~skinsim.params.UsageError` for a directory without a report or
     frames.
     """
     say = progress or (lambda line: None)

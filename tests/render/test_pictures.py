@@ -48,7 +48,9 @@ def gl():
 @pytest.fixture(scope="module")
 def landing(gl, tmp_path_factory):
     out = tmp_path_factory.mktemp("flagship") / "run"
-    runner.run_case("flagship", dict(WINDOW), out, render=False, progress=None)
+    from skinsim.cases.tutorial import flagship
+
+    runner.run_case(flagship, dict(WINDOW), out, render=False, progress=None)
     return out
 
 

@@ -4,7 +4,6 @@ Derivatives against finite differences, the rest state and rigid motions, the pl
 cylinder, the explicit step bound, bending_stiffness = 0 bit for bit the model without it, and one
 physical effect (wrinkles on a soft normal spring flatten)."""
 
-import dataclasses
 
 import numpy as np
 import pytest
@@ -13,7 +12,7 @@ from skinsim.bending import HingeBending, interior_hinges
 from skinsim.integrators import hybrid, implicit
 from skinsim.materials import MembraneCorotatedLinear
 from skinsim.mesh import sphere_surface, triangle_strip
-from skinsim.model import ModelError, SkinModel, _Layer
+from skinsim.model import LayerBase, ModelError, SkinModel
 from skinsim.simulate import simulate
 from skinsim.state import Control
 
@@ -100,7 +99,8 @@ def test_hessian_equals_central_differences_of_the_gradient():
         up, um = u.copy(), u.copy()
         up[j] += h
         um[j] -= h
-        fd[:, j] = (bend.gradient(up.reshape(-1, 3).T).T.ravel() - bend.gradient(um.reshape(-1, 3).T).T.ravel()) / (2 * h)
+        fd[:, j] = (bend.gradient(up.reshape(-1, 3).T).T.ravel()
+                    - bend.gradient(um.reshape(-1, 3).T).T.ravel()) / (2 * h)
     assert np.abs(H - fd).max() <= 1e-6 * np.abs(H).max()
     assert np.linalg.eigvalsh(H).min() < 0                                  # folded: indefinite, hence projection
 
@@ -239,7 +239,7 @@ def test_bending_flattens_wrinkles_on_a_soft_normal_spring(integrator):
 @pytest.mark.parametrize("integrator", ["hybrid", "implicit"])
 def test_zero_bending_stiffness_is_bit_for_bit_the_model_without_bending(integrator, monkeypatch):
     """``skin_slide`` (coarse, 3 frames): the default (bending_stiffness = 0) against the membrane-only
-    methods the skin had before bending existed (``_Layer``'s), every array equal."""
+    methods the skin had before bending existed (``LayerBase``'s), every array equal."""
     from skinsim.cases import get_case
 
     case = get_case("skin_slide")
@@ -247,12 +247,12 @@ def test_zero_bending_stiffness_is_bit_for_bit_the_model_without_bending(integra
     assert scene.skin.bending_stiffness == 0.0 and scene.skin.bending is None
     default = list(simulate(scene))
     with monkeypatch.context() as patch:
-        for name in ("elastic_force", "elastic_energy", "stable_dt"):
-            patch.setattr(SkinModel, name, getattr(_Layer, name))
+        for name in ("elastic_force", "elastic_energy", "tangent", "stable_dt"):
+            patch.setattr(SkinModel, name, getattr(LayerBase, name))
         scene = case.build(case.Params(resolution="coarse", frames=3, integrator=integrator))
         before = list(simulate(scene))
     assert len(default) == len(before) == 3
-    for a, b in zip(default, before):
+    for a, b in zip(default, before, strict=True):
         for name in ("x", "v", "rest"):
             np.testing.assert_array_equal(getattr(a.skin, name), getattr(b.skin, name))
         np.testing.assert_array_equal(a.skin.binding.triangle, b.skin.binding.triangle)

@@ -1,4 +1,4 @@
-"""The analytic validation (DESIGN.md 2.7) through the real forms and assembly.
+"""The analytic validation (docs/design.md 2.7) through the real forms and assembly.
 
 Every registered case solves its boundary-value problem with Newton on a small jittered mesh and
 reads the stress back (reactions over rest areas, quadrature-point P); the read-back must match the
@@ -16,7 +16,8 @@ import pytest
 from matplotlib.image import imread
 
 from skinsim.cases.validation import CASES, Case, shear, specimen, stretch
-from skinsim.validation import Result, evaluate, main, run_validation
+from skinsim.validate import main, run_validation
+from skinsim.validation import Result, evaluate
 
 NAMES = list(CASES)
 
@@ -133,7 +134,7 @@ def test_main_exit_codes(validation_run, tmp_path, monkeypatch, capsys):
 
     fake = types.SimpleNamespace(run=run, exact=stretch.exact)
     registry = {"good": Case(fake, good.params, "passes"), "bad": Case(fake, bad.params, "fails")}
-    monkeypatch.setattr("skinsim.validation._registry", lambda: registry)
+    monkeypatch.setattr("skinsim.validate._registry", lambda: registry)
     assert main(["good", "--out", str(tmp_path / "good")]) == 0
     assert main(["good", "bad", "--out", str(tmp_path / "bad")]) == 1
     table = capsys.readouterr().out
