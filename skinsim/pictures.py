@@ -16,8 +16,9 @@ import math
 import os
 import re
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Optional, Sequence, Union
+from typing import Any
 
 import numpy as np
 
@@ -26,10 +27,20 @@ from .io import UsdWriter, read_frame, read_series, write_json
 from .params import UsageError
 from .rundir import LAYERS, SNAPSHOTS, USD_FILE, _remove_temp_files, read_report
 
-__all__ = ["render_run", "Shot", "Field", "FIELDS", "DEFAULT_FIELDS", "GIF", "GIF_MAX_FRAMES", "MP4",
-           "CONTACT_SHEET", "PICTURES_JSON"]
+__all__ = [
+    "render_run",
+    "Shot",
+    "Field",
+    "FIELDS",
+    "DEFAULT_FIELDS",
+    "GIF",
+    "GIF_MAX_FRAMES",
+    "MP4",
+    "CONTACT_SHEET",
+    "PICTURES_JSON",
+]
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 GIF = "animation.gif"
 #: The longest GIF (frames); longer runs are sampled evenly.
@@ -45,9 +56,9 @@ class _RunFrames:
 
     def __init__(self, run_dir: Path):
         self.run_dir = run_dir
-        self.series: dict[str, dict[int, tuple[float, Path]]] = {}
+        self.series: dict[str, dict[int, tuple[float, Any]]] = {}  # (t, the frame's file or None)
         self.cells: dict[str, np.ndarray] = {}
-        self.usd = None
+        self.usd: dict[str, tuple[dict, dict]] | None = None
         for layer in LAYERS:
             pvd = run_dir / f"{layer}.pvd"
             if pvd.exists():
@@ -61,8 +72,7 @@ class _RunFrames:
         if not self.series and (run_dir / USD_FILE).exists():
             self._open_usd(run_dir / USD_FILE)
         if not self.series:
-            raise UsageError(f"{run_dir}: no frames (no flesh.pvd / skin.pvd with frames, "
-                             f"no {USD_FILE})")
+            raise UsageError(f"{run_dir}: no frames (no flesh.pvd / skin.pvd with frames, no {USD_FILE})")
         self.layers = [layer for layer in LAYERS if layer in self.series]
         common = set.intersection(*(set(self.series[layer]) for layer in self.layers))
         self.indices = sorted(common)
@@ -72,7 +82,7 @@ class _RunFrames:
 
         stage = _open_stage(path)
         fps = stage.GetTimeCodesPerSecond()
-        self.usd = {}
+        self.usd = usd = {}
         for layer in LAYERS:
             prim = stage.GetPrimAtPath(f"{UsdWriter.ROOT}/{layer}")
             if not prim.IsValid():
@@ -84,7 +94,7 @@ class _RunFrames:
             self.cells[layer] = np.ascontiguousarray(conn, dtype=np.intp)
             points = read_usd_points(path, prim.GetPath().pathString)
             primvars = read_usd_primvars(path, prim.GetPath().pathString)
-            self.usd[layer] = (points, primvars)
+            usd[layer] = (points, primvars)
             self.series[layer] = {int(c) - 1: (c / fps, None) for c in points}
 
     def time(self, k: int) -> float:
@@ -116,8 +126,7 @@ class _RunFrames:
 def _face_tets(tets: np.ndarray, triangles_nodes: np.ndarray) -> np.ndarray:
     """The tet each boundary triangle (given by its tet-node ids (3, F)) belongs to."""
     n = int(tets.max()) + 1
-    faces = np.concatenate([np.sort(tets[[i for i in range(4) if i != j]], axis=0)
-                            for j in range(4)], axis=1)
+    faces = np.concatenate([np.sort(tets[[i for i in range(4) if i != j]], axis=0) for j in range(4)], axis=1)
     owner = np.tile(np.arange(tets.shape[1]), 4)
     keys = (faces[0].astype(np.int64) * n + faces[1]) * n + faces[2]
     order = np.argsort(keys)
@@ -148,8 +157,11 @@ FIELDS = {
     "none": Field("", "", 1.0, 0.0),
 }
 #: The simulation panels when none are asked for, by (has flesh, has skin): what each run shows best.
-DEFAULT_FIELDS = {(True, True): ("sliding", "stiff_phase"), (True, False): ("jiggle", "stiff_phase"),
-                  (False, True): ("sliding", "stretch")}
+DEFAULT_FIELDS = {
+    (True, True): ("sliding", "stiff_phase"),
+    (True, False): ("jiggle", "stiff_phase"),
+    (False, True): ("sliding", "stretch"),
+}
 FLESH_MODES = ("hidden", "cutaway")
 LAYOUTS = ("side_by_side", "overlay")
 SKIN_COLOR = (0.87, 0.72, 0.60)
@@ -173,12 +185,17 @@ class Shot:
     reach the skin through the boundary triangle nearest each skin vertex in the first frame.
     """
 
-    def __init__(self, run_dir: PathLike, fields: Optional[Sequence[str]] = None,
-                 flesh: str = "hidden", layout: str = "side_by_side",
-                 render_info: Optional[dict] = None):
+    def __init__(
+        self,
+        run_dir: PathLike,
+        fields: Sequence[str] | None = None,
+        flesh: str = "hidden",
+        layout: str = "side_by_side",
+        render_info: dict | None = None,
+    ):
         unknown = [f for f in fields if f not in FIELDS] if fields is not None else []
         if unknown or (fields is not None and not fields):
-            raise UsageError(f"fields: expected some of {', '.join(FIELDS)}, got {list(fields)}")
+            raise UsageError(f"fields: expected some of {', '.join(FIELDS)}, got {list(fields or ())}")
         if flesh not in FLESH_MODES:
             raise UsageError(f"flesh: expected one of {', '.join(FLESH_MODES)}, got {flesh!r}")
         if layout not in LAYOUTS:
@@ -195,25 +212,26 @@ class Shot:
         if fields is None:
             fields = DEFAULT_FIELDS[(self.has_flesh, self.has_skin)]
         self.fields = tuple(fields)
-        self.surface = None
+        self.surface: Any = None  # (node map, triangles, owner tet of each triangle) of the flesh's boundary
         if self.has_flesh:
             x, tets, _, _ = first["flesh"]
             import skfem
 
             from .mesh import boundary_surface
 
-            surface = boundary_surface(skfem.MeshTet1(np.ascontiguousarray(x),
-                                                      np.ascontiguousarray(tets), validate=False))
-            self.surface = (surface.node_map, surface.triangles,
-                            _face_tets(tets, surface.node_map[surface.triangles]))
-        self.nearest_face = None
+            surface = boundary_surface(
+                skfem.MeshTet1(np.ascontiguousarray(x), np.ascontiguousarray(tets), validate=False)
+            )
+            node_map = np.asarray(surface.node_map)
+            self.surface = (node_map, surface.triangles, _face_tets(tets, node_map[surface.triangles]))
+        self.nearest_face: np.ndarray | None = None
         if self.has_flesh and self.has_skin:
             from scipy.spatial import cKDTree
 
             node_map, triangles, _ = self.surface
             centroids = first["flesh"][0][:, node_map][:, triangles].mean(axis=1)
             _, self.nearest_face = cKDTree(centroids.T).query(first["skin"][0].T)
-        self.camera = None
+        self.camera: Any = None  # (position, focal point, up) once fixed
         self.ranges: dict[str, tuple[float, float]] = {}
 
     # ---- data
@@ -228,7 +246,7 @@ class Shot:
     def time(self, k: int) -> float:
         return self.source.time(k)
 
-    def target(self, k: int) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    def target(self, k: int) -> tuple[np.ndarray, np.ndarray] | None:
         """The animated shape ``(points (3, N), triangles (3, T))`` at frame k: the flesh's
         boundary at ``x − displacement``, or (a skin-only run) the skin's binding points."""
         data = self.read(k)
@@ -250,7 +268,7 @@ class Shot:
         node_map, triangles, _ = self.surface
         return data["flesh"][0][:, node_map], triangles
 
-    def values(self, k: int, field: str) -> tuple[Optional[np.ndarray], bool]:
+    def values(self, k: int, field: str) -> tuple[np.ndarray | None, bool]:
         """``(values in the drawn unit, per_cell)`` of ``field`` on the simulated shape at frame k
         (None for ``none`` or a field the run did not store)."""
         spec = FIELDS[field]
@@ -317,9 +335,13 @@ class Shot:
                 target = self.target(k)
                 if target is not None:
                     points.append(target[0])
-            camera = camera_for(points, view=self.info.get("view") or "front",
-                                zoom=float(self.info.get("zoom", 1.0)), up=self.info.get("up") or "z",
-                                aspect=aspect)
+            camera = camera_for(
+                points,
+                view=self.info.get("view") or "front",
+                zoom=float(self.info.get("zoom", 1.0)),
+                up=self.info.get("up") or "z",
+                aspect=aspect,
+            )
         self.camera = tuple(tuple(float(c) for c in vec) for vec in camera)
         fields = set(self.fields) | ({"stiff_phase"} if self.flesh_mode == "cutaway" else set())
         for field in fields - {"none"}:
@@ -363,16 +385,36 @@ class Shot:
             x, tets, _, cell = self.read(k)["flesh"]
             excess = cell.get("stretch_excess", np.zeros(tets.shape[1]))
             spec = FIELDS["stiff_phase"]
-            out.append(Layer(x, tets, cell_scalars=spec.scale * excess, scalar_name=self.field_title("stiff_phase"),
-                             cmap=spec.cmap, clim=self.ranges["stiff_phase"], clip=clip,
-                             show_scalar_bar=field != "stiff_phase", scalar_bar_slot=1, section=True))
+            out.append(
+                Layer(
+                    x,
+                    tets,
+                    cell_scalars=spec.scale * excess,
+                    scalar_name=self.field_title("stiff_phase"),
+                    cmap=spec.cmap,
+                    clim=self.ranges["stiff_phase"],
+                    clip=clip,
+                    show_scalar_bar=field != "stiff_phase",
+                    scalar_bar_slot=1,
+                    section=True,
+                )
+            )
         if values is None:
             out.append(Layer(points, triangles, color=SKIN_COLOR, clip=clip))
         else:
             spec = FIELDS[field]
-            kind = "cell_scalars" if per_cell else "scalars"
-            out.append(Layer(points, triangles, **{kind: values}, scalar_name=self.field_title(field),
-                             cmap=spec.cmap, clim=self.ranges[field], clip=clip))
+            out.append(
+                Layer(
+                    points,
+                    triangles,
+                    scalars=None if per_cell else values,
+                    cell_scalars=values if per_cell else None,
+                    scalar_name=self.field_title(field),
+                    cmap=spec.cmap,
+                    clim=self.ranges[field],
+                    clip=clip,
+                )
+            )
         if self.layout == "overlay":
             out += self.target_layers(k, opacity=0.25)
         return out
@@ -422,27 +464,39 @@ class _Painter:
         if height < 8 or self.size[0] < n:
             raise ValueError(f"picture size {size} too small for {n} panels")
         font = max(6, min(12, round(self.size[0] / n / 36)))
-        self.renderers = [Renderer((w, height), bar="horizontal", font_size=font)
-                          for w in _panel_sizes(self.size[0], n)]
+        self.renderers = [
+            Renderer((w, height), bar="horizontal", font_size=font) for w in _panel_sizes(self.size[0], n)
+        ]
 
     def image(self, k: int) -> np.ndarray:
         from .render import caption, side_by_side
 
-        images = [r.draw(layers, self.shot.camera, title=name)
-                  for r, (name, layers) in zip(self.renderers, self.shot.panels(k), strict=True)]
-        return caption(side_by_side(images), self.shot.title(k, self.case), height=self.band,
-                       font_size=max(10, self.band - 10))
+        images = [
+            r.draw(layers, self.shot.camera, title=name)
+            for r, (name, layers) in zip(self.renderers, self.shot.panels(k), strict=True)
+        ]
+        return caption(
+            side_by_side(images), self.shot.title(k, self.case), height=self.band, font_size=max(10, self.band - 10)
+        )
 
     def close(self) -> None:
         for r in self.renderers:
             r.close()
 
 
-def render_run(run_dir: PathLike, frames: Optional[Sequence[int]] = None, gif: bool = False,
-               size: tuple[int, int] = (1200, 520), fields: Optional[Sequence[str]] = None,
-               flesh: str = "hidden", layout: str = "side_by_side", movie: Optional[bool] = None,
-               contact: int = 8, flipbook_size: tuple[int, int] = (960, 420),
-               progress: Optional[Callable[[str], None]] = None) -> list[Path]:
+def render_run(
+    run_dir: PathLike,
+    frames: Sequence[int] | None = None,
+    gif: bool = False,
+    size: tuple[int, int] = (1200, 520),
+    fields: Sequence[str] | None = None,
+    flesh: str = "hidden",
+    layout: str = "side_by_side",
+    movie: bool | None = None,
+    contact: int = 8,
+    flipbook_size: tuple[int, int] = (960, 420),
+    progress: Callable[[str], None] | None = None,
+) -> list[Path]:
     """Snapshots of a run on disk, in ``snapshots/``: ``frame.NNNN.png`` of ``frames`` (default:
     the first, middle and last) and, with ``gif``, the flipbook ``animation.gif`` (every frame, at
     most :data:`GIF_MAX_FRAMES` sampled evenly), ``animation.mp4`` (``movie``; default: when
@@ -483,12 +537,15 @@ def render_run(run_dir: PathLike, frames: Optional[Sequence[int]] = None, gif: b
     aspect = min(_panel_aspect(size, shot.n_panels), _panel_aspect(flipbook_size, shot.n_panels) if gif else 1e9)
     # the shot is the whole run: a frame drawn alone is framed and coloured as in the flipbook
     shot.fix(sorted(set(frames) | set(sampled) | {idx[-1]}), aspect=aspect)
-    say(f"pictures: camera and colour ranges over {len(set(frames) | set(sampled) | {idx[-1]})} frames "
-        f"({time.perf_counter() - t0:.1f} s)")
+    say(
+        f"pictures: camera and colour ranges over {len(set(frames) | set(sampled) | {idx[-1]})} frames "
+        f"({time.perf_counter() - t0:.1f} s)"
+    )
     (run_dir / SNAPSHOTS).mkdir(exist_ok=True)
     _remove_temp_files(run_dir)
     case = report.get("case", run_dir.name)
-    written, seconds = [], {"snapshot": [], "flipbook": []}
+    written: list[Path] = []
+    seconds: dict[str, list[float]] = {"snapshot": [], "flipbook": []}
     painter = _Painter(shot, size, case)
     try:
         for i, k in enumerate(frames):
@@ -509,8 +566,7 @@ def render_run(run_dir: PathLike, frames: Optional[Sequence[int]] = None, gif: b
                 images.append(painter.image(k))
                 seconds["flipbook"].append(time.perf_counter() - t1)
                 if (i + 1) % 10 == 0 or i + 1 == len(book):
-                    say(f"pictures: flipbook frame {i + 1}/{len(book)} "
-                        f"({np.mean(seconds['flipbook']):.2f} s a frame)")
+                    say(f"pictures: flipbook frame {i + 1}/{len(book)} ({np.mean(seconds['flipbook']):.2f} s a frame)")
         finally:
             painter.close()
         written.append(write_gif(run_dir / SNAPSHOTS / GIF, images, fps))
@@ -520,13 +576,24 @@ def render_run(run_dir: PathLike, frames: Optional[Sequence[int]] = None, gif: b
             say(f"pictures: {MP4}")
         if contact > 0:
             picks = sorted({book[round(j)] for j in np.linspace(0, len(book) - 1, min(contact, len(book)))})
-            sheet = contact_sheet([images[book.index(k)] for k in picks], columns=4,
-                                  labels=[f"frame {k}  t = {shot.time(k):.3f} s" for k in picks])
+            sheet = contact_sheet(
+                [images[book.index(k)] for k in picks],
+                columns=4,
+                labels=[f"frame {k}  t = {shot.time(k):.3f} s" for k in picks],
+            )
             written.append(write_png(run_dir / SNAPSHOTS / CONTACT_SHEET, sheet))
             say(f"pictures: {CONTACT_SHEET} ({len(picks)} frames)")
-    record = {"fields": {f: {"title": shot.field_title(f), "cmap": FIELDS[f].cmap, "range": shot.ranges.get(f)}
-                         for f in shot.fields}, "flesh": flesh, "layout": layout,
-              "camera": shot.camera, "snapshots": [int(k) for k in frames], "flipbook": [int(k) for k in book],
-              "seconds": seconds, "files": [p.name for p in written]}
+    record = {
+        "fields": {
+            f: {"title": shot.field_title(f), "cmap": FIELDS[f].cmap, "range": shot.ranges.get(f)} for f in shot.fields
+        },
+        "flesh": flesh,
+        "layout": layout,
+        "camera": shot.camera,
+        "snapshots": [int(k) for k in frames],
+        "flipbook": [int(k) for k in book],
+        "seconds": seconds,
+        "files": [p.name for p in written],
+    }
     write_json(run_dir / SNAPSHOTS / PICTURES_JSON, record)
     return written

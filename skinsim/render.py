@@ -26,30 +26,48 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Optional, Sequence, Union
 
 import numpy as np
 
 from .io import atomic_write
 from .mesh import Surface
 
-PathLike = Union[str, os.PathLike]
-Camera = tuple[Sequence[float], Sequence[float], Sequence[float]]
+PathLike = str | os.PathLike
+Vector = Sequence[float] | np.ndarray
+Camera = tuple[Vector, Vector, Vector]
 
-__all__ = ["RenderError", "Layer", "Renderer", "probe_rendering", "camera_for", "render_frame",
-           "turntable", "animation_gif", "side_by_side", "caption", "contact_sheet", "write_png",
-           "write_gif", "write_mp4", "can_write_mp4", "INSTALL_HINT"]
+__all__ = [
+    "RenderError",
+    "Layer",
+    "Renderer",
+    "probe_rendering",
+    "camera_for",
+    "render_frame",
+    "turntable",
+    "animation_gif",
+    "side_by_side",
+    "caption",
+    "contact_sheet",
+    "write_png",
+    "write_gif",
+    "write_mp4",
+    "can_write_mp4",
+    "INSTALL_HINT",
+]
 
 #: What to install when off-screen rendering does not work.
-INSTALL_HINT = ("install EGL and Mesa's OpenGL drivers (Debian/Ubuntu: "
-                "apt-get install libegl1 libgl1-mesa-dri) and set "
-                "VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow")
+INSTALL_HINT = (
+    "install EGL and Mesa's OpenGL drivers (Debian/Ubuntu: "
+    "apt-get install libegl1 libgl1-mesa-dri) and set "
+    "VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow"
+)
 
 _EGL = "vtkEGLRenderWindow"
-_PROBE: Optional[tuple[bool, str]] = None
-_PROBE_ENV: dict[str, Optional[str]] = {}
+_PROBE: tuple[bool, str] | None = None
+_PROBE_ENV: dict[str, str | None] = {}
 
 _PROBE_SCRIPT = r"""
 import numpy as np, pyvista as pv
@@ -72,15 +90,16 @@ class RenderError(RuntimeError):
 # probing
 
 
-def _run_probe(env_value: Optional[str], timeout: float) -> tuple[bool, str]:
+def _run_probe(env_value: str | None, timeout: float) -> tuple[bool, str]:
     env = dict(os.environ)
     if env_value is None:
         env.pop("VTK_DEFAULT_OPENGL_WINDOW", None)
     else:
         env["VTK_DEFAULT_OPENGL_WINDOW"] = env_value
     try:
-        done = subprocess.run([sys.executable, "-c", _PROBE_SCRIPT], env=env, capture_output=True,
-                              text=True, timeout=timeout)
+        done = subprocess.run(
+            [sys.executable, "-c", _PROBE_SCRIPT], env=env, capture_output=True, text=True, timeout=timeout
+        )
     except subprocess.TimeoutExpired:
         return False, f"a test render did not finish in {timeout:g} s"
     if done.returncode == 0 and "OK" in done.stdout:
@@ -117,8 +136,7 @@ def probe_rendering(timeout: float = 60.0) -> tuple[bool, str]:
             return _PROBE
         label = f"VTK_DEFAULT_OPENGL_WINDOW={value}" if value else "VTK's default window"
         reasons.append(f"{label}: {message}")
-    _PROBE = (False, "off-screen rendering is unavailable (" + "; ".join(reasons) + "); "
-              + INSTALL_HINT)
+    _PROBE = (False, "off-screen rendering is unavailable (" + "; ".join(reasons) + "); " + INSTALL_HINT)
     return _PROBE
 
 
@@ -167,14 +185,14 @@ class Layer:
 
     points: np.ndarray
     cells: np.ndarray
-    scalars: Optional[np.ndarray] = None
-    cell_scalars: Optional[np.ndarray] = None
+    scalars: np.ndarray | None = None
+    cell_scalars: np.ndarray | None = None
     scalar_name: str = "value"
-    color: Union[str, tuple] = "lightgray"
+    color: str | tuple = "lightgray"
     opacity: float = 1.0
-    cmap: Optional[str] = None
-    clim: Optional[tuple[float, float]] = None
-    clip: Optional[tuple[Sequence[float], Sequence[float]]] = None
+    cmap: str | None = None
+    clim: tuple[float, float] | None = None
+    clip: tuple[Sequence[float], Sequence[float]] | None = None
     show_edges: bool = False
     smooth_shading: bool = True
     show_scalar_bar: bool = True
@@ -186,33 +204,33 @@ class Layer:
         self.cells = np.asarray(self.cells)
         if self.points.ndim != 2 or self.points.shape[0] != 3:
             raise ValueError(f"Layer.points must have shape (3, N), got {self.points.shape}")
-        if self.cells.ndim != 2 or self.cells.shape[0] not in (3, 4) \
-                or not np.issubdtype(self.cells.dtype, np.integer):
-            raise ValueError(f"Layer.cells must be integer (3, T) triangles or (4, E) tets, got "
-                             f"{self.cells.dtype} {self.cells.shape}")
+        if self.cells.ndim != 2 or self.cells.shape[0] not in (3, 4) or not np.issubdtype(self.cells.dtype, np.integer):
+            raise ValueError(
+                f"Layer.cells must be integer (3, T) triangles or (4, E) tets, got "
+                f"{self.cells.dtype} {self.cells.shape}"
+            )
         if self.scalars is not None and self.cell_scalars is not None:
             raise ValueError("Layer: give scalars (per point) or cell_scalars, not both")
         if self.scalars is not None:
             self.scalars = np.asarray(self.scalars, dtype=np.float64)
             if self.scalars.shape != (self.points.shape[1],):
-                raise ValueError(f"Layer.scalars must have shape ({self.points.shape[1]},), got "
-                                 f"{self.scalars.shape}")
+                raise ValueError(f"Layer.scalars must have shape ({self.points.shape[1]},), got {self.scalars.shape}")
         if self.cell_scalars is not None:
             self.cell_scalars = np.asarray(self.cell_scalars, dtype=np.float64)
             if self.cell_scalars.shape != (self.cells.shape[1],):
-                raise ValueError(f"Layer.cell_scalars must have shape ({self.cells.shape[1]},), "
-                                 f"got {self.cell_scalars.shape}")
+                raise ValueError(
+                    f"Layer.cell_scalars must have shape ({self.cells.shape[1]},), got {self.cell_scalars.shape}"
+                )
         if not 0.0 <= self.opacity <= 1.0:
             raise ValueError(f"Layer.opacity must be in [0, 1], got {self.opacity}")
 
     @classmethod
-    def from_surface(cls, surface: Surface, points: Optional[np.ndarray] = None,
-                     **style) -> "Layer":
+    def from_surface(cls, surface: Surface, points: np.ndarray | None = None, **style) -> Layer:
         """A layer of a :class:`~skinsim.mesh.Surface`, at ``points`` (3, N) or its own."""
         return cls(surface.points if points is None else points, surface.triangles, **style)
 
     @property
-    def values(self) -> Optional[np.ndarray]:
+    def values(self) -> np.ndarray | None:
         """The scalar field, point or cell, or None."""
         return self.scalars if self.scalars is not None else self.cell_scalars
 
@@ -226,9 +244,7 @@ class Layer:
         if k == 3:
             data = pv.PolyData(pts, faces=flat.ravel())
         else:
-            data = pv.UnstructuredGrid(flat.ravel(),
-                                       np.full(self.cells.shape[1], pv.CellType.TETRA, np.uint8),
-                                       pts)
+            data = pv.UnstructuredGrid(flat.ravel(), np.full(self.cells.shape[1], pv.CellType.TETRA, np.uint8), pts)
         if self.scalars is not None:
             data.point_data[self.scalar_name] = self.scalars
         elif self.cell_scalars is not None:
@@ -244,8 +260,7 @@ class Layer:
 
 def _surface_of(data):
     try:  # pyvista >= 0.47 asks for the algorithm explicitly
-        return data.extract_surface(pass_pointid=False, pass_cellid=False,
-                                    algorithm="dataset_surface")
+        return data.extract_surface(pass_pointid=False, pass_cellid=False, algorithm="dataset_surface")
     except TypeError:
         return data.extract_surface(pass_pointid=False, pass_cellid=False)
 
@@ -268,11 +283,10 @@ def _as_layers(layers) -> list[Layer]:
 # --------------------------------------------------------------------------------------------
 # cameras
 
-_VIEWS = {  # (direction from the focal point to the camera, for up = z; the same for up = y)
-    "z": {"front": (0, -1, 0), "back": (0, 1, 0), "side": (1, 0, 0), "top": (0, 0, 1),
-          "iso": (1, -1, 0.8)},
-    "y": {"front": (0, 0, 1), "back": (0, 0, -1), "side": (1, 0, 0), "top": (0, 1, 0),
-          "iso": (1, 0.8, 1)},
+# direction from the focal point to the camera, for up = z and for up = y
+_VIEWS: dict[str, dict[str, tuple[float, float, float]]] = {
+    "z": {"front": (0, -1, 0), "back": (0, 1, 0), "side": (1, 0, 0), "top": (0, 0, 1), "iso": (1, -1, 0.8)},
+    "y": {"front": (0, 0, 1), "back": (0, 0, -1), "side": (1, 0, 0), "top": (0, 1, 0), "iso": (1, 0.8, 1)},
 }
 _VIEW_ANGLE = 30.0  # degrees, VTK's default
 _MARGIN = 1.15  # room around the framed sphere
@@ -287,8 +301,7 @@ def _point_arrays(points) -> list[np.ndarray]:
     return arrays
 
 
-def camera_for(points, view: str = "iso", zoom: float = 1.0, up: str = "z",
-               aspect: float = 1.0) -> Camera:
+def camera_for(points, view: str = "iso", zoom: float = 1.0, up: str = "z", aspect: float = 1.0) -> Camera:
     """A camera ``(position, focal point, up)`` that frames ``points`` from ``view``.
 
     ``points`` is one array (3, N) or a list of them (m). ``view`` is ``"front"``, ``"back"``,
@@ -308,8 +321,7 @@ def camera_for(points, view: str = "iso", zoom: float = 1.0, up: str = "z",
     lo = np.min([a.min(axis=1) for a in arrays], axis=0)
     hi = np.max([a.max(axis=1) for a in arrays], axis=0)
     center = 0.5 * (lo + hi)
-    radius = max(max(float(np.linalg.norm(a - center[:, None], axis=0).max()) for a in arrays),
-                 1e-12)
+    radius = max(max(float(np.linalg.norm(a - center[:, None], axis=0).max()) for a in arrays), 1e-12)
     direction = np.asarray(_VIEWS[up][view], dtype=np.float64)
     direction /= np.linalg.norm(direction)
     if not aspect > 0:
@@ -335,7 +347,7 @@ def _plotter(size: tuple[int, int], background):
     width, height = (int(s) for s in size)
     if width < 1 or height < 1:
         raise ValueError(f"image size must be positive (width, height), got {size}")
-    plotter = pv.Plotter(off_screen=True, window_size=(width, height))
+    plotter = pv.Plotter(off_screen=True, window_size=[width, height])
     plotter.set_background(background)
     return plotter
 
@@ -345,8 +357,7 @@ _LIGHT_RIG = ((30.0, -30.0, 0.9), (0.0, 45.0, 0.45), (-20.0, 180.0, 0.3))
 
 _BAR = {  # scalar bar placement in the viewport (0..1)
     "vertical": {"vertical": True, "position_x": 0.8, "position_y": 0.1, "width": 0.06, "height": 0.8},
-    "horizontal": {"vertical": False, "position_x": 0.1, "position_y": 0.06, "width": 0.8,
-                   "height": 0.07},
+    "horizontal": {"vertical": False, "position_x": 0.1, "position_y": 0.06, "width": 0.8, "height": 0.07},
 }
 
 
@@ -370,31 +381,43 @@ def _light_rig(plotter) -> None:
         plotter.add_light(light)
 
 
-def _add_layers(plotter, layers: list[Layer], cmap, clim, title, bar: str = "vertical",
-                font_size: int = 12) -> None:
+def _add_layers(plotter, layers: list[Layer], cmap, clim, title, bar: str = "vertical", font_size: int = 12) -> None:
     _light_rig(plotter)
     for layer in layers:
         data = layer.dataset()
         smooth = layer.smooth_shading and data.n_cells > 0
         # split_sharp_edges: smooth shading of a limb, crisp edges of a cut or a box
-        kwargs = dict(opacity=layer.opacity, show_edges=layer.show_edges, smooth_shading=smooth,
-                      split_sharp_edges=smooth, specular=0.2, specular_power=20.0, diffuse=0.8,
-                      ambient=0.3)
+        kwargs = dict(
+            opacity=layer.opacity,
+            show_edges=layer.show_edges,
+            smooth_shading=smooth,
+            split_sharp_edges=smooth,
+            specular=0.2,
+            specular_power=20.0,
+            diffuse=0.8,
+            ambient=0.3,
+        )
         if layer.values is not None and layer.scalar_name in data.array_names:
-            kwargs.update(scalars=layer.scalar_name, cmap=layer.cmap or cmap or "viridis",
-                          clim=layer.clim if layer.clim is not None else clim,
-                          show_scalar_bar=layer.show_scalar_bar,
-                          scalar_bar_args={"title": layer.scalar_name, "color": "black",
-                                           "n_labels": 5 if bar == "vertical" else 3, "fmt": "%.3g",
-                                           "title_font_size": font_size + 2,
-                                           "label_font_size": font_size,
-                                           **_bar_place(bar, layer.scalar_bar_slot)})
+            kwargs.update(
+                scalars=layer.scalar_name,
+                cmap=layer.cmap or cmap or "viridis",
+                clim=layer.clim if layer.clim is not None else clim,
+                show_scalar_bar=layer.show_scalar_bar,
+                scalar_bar_args={
+                    "title": layer.scalar_name,
+                    "color": "black",
+                    "n_labels": 5 if bar == "vertical" else 3,
+                    "fmt": "%.3g",
+                    "title_font_size": font_size + 2,
+                    "label_font_size": font_size,
+                    **_bar_place(bar, layer.scalar_bar_slot),
+                },
+            )
         else:
             kwargs.update(color=layer.color)
         if data.n_points:
             plotter.add_mesh(data, **kwargs)
-            if bar == "horizontal" and kwargs.get("show_scalar_bar") \
-                    and layer.scalar_name in plotter.scalar_bars:
+            if bar == "horizontal" and kwargs.get("show_scalar_bar") and layer.scalar_name in plotter.scalar_bars:
                 # labels below the bar, the title above it (by default both go above and overlap)
                 plotter.scalar_bars[layer.scalar_name].SetTextPositionToPrecedeScalarBar()
     if title:
@@ -425,7 +448,7 @@ def _shot(plotter, size: tuple[int, int]) -> np.ndarray:
     if image.shape[:2] != (height, width):  # e.g. a display scaling factor: resample exactly
         from PIL import Image
 
-        image = np.asarray(Image.fromarray(image).resize((width, height), Image.LANCZOS))
+        image = np.asarray(Image.fromarray(image).resize((width, height), Image.Resampling.LANCZOS))
     return np.ascontiguousarray(image, dtype=np.uint8)
 
 
@@ -471,11 +494,18 @@ def write_mp4(path: PathLike, images: Sequence[np.ndarray], fps: float) -> Path:
     pad = ((0, height % 2), (0, width % 2), (0, 0))
 
     def write(tmp: Path) -> None:
-        with iio2.get_writer(tmp, format="FFMPEG", mode="I", fps=float(fps), codec="libx264",
-                             pixelformat="yuv420p", macro_block_size=1,
-                             ffmpeg_log_level="error") as writer:
+        with iio2.get_writer(
+            tmp,
+            format="FFMPEG",
+            mode="I",
+            fps=float(fps),
+            codec="libx264",
+            pixelformat="yuv420p",
+            macro_block_size=1,
+            ffmpeg_log_level="error",
+        ) as writer:
             for image in images:
-                writer.append_data(np.pad(image, pad, constant_values=255))
+                writer.append_data(np.pad(image, pad, constant_values=255))  # type: ignore[attr-defined]
 
     return atomic_write(path, write)
 
@@ -493,15 +523,13 @@ def _font(size: int):
         return ImageFont.load_default()
 
 
-def caption(image: np.ndarray, text: str, height: int = 28, font_size: int = 16,
-            where: str = "top") -> np.ndarray:
+def caption(image: np.ndarray, text: str, height: int = 28, font_size: int = 16, where: str = "top") -> np.ndarray:
     """``image`` with a white band of ``height`` pixels above (``where='top'``) or below it holding
     ``text`` (black, left-aligned)."""
     from PIL import Image, ImageDraw
 
     band = Image.new("RGB", (image.shape[1], int(height)), "white")
-    ImageDraw.Draw(band).text((8, (height - font_size) // 2 - 1), text, fill="black",
-                              font=_font(font_size))
+    ImageDraw.Draw(band).text((8, (height - font_size) // 2 - 1), text, fill="black", font=_font(font_size))
     parts = [np.asarray(band), image] if where == "top" else [image, np.asarray(band)]
     return np.ascontiguousarray(np.concatenate(parts, axis=0), dtype=np.uint8)
 
@@ -519,8 +547,9 @@ def side_by_side(images: Sequence[np.ndarray], gap: int = 0) -> np.ndarray:
     return np.ascontiguousarray(np.concatenate(parts, axis=1))
 
 
-def contact_sheet(images: Sequence[np.ndarray], columns: int = 4,
-                  labels: Optional[Sequence[str]] = None, scale: float = 0.5) -> np.ndarray:
+def contact_sheet(
+    images: Sequence[np.ndarray], columns: int = 4, labels: Sequence[str] | None = None, scale: float = 0.5
+) -> np.ndarray:
     """One image holding ``images`` (one size) on a grid of ``columns``, each shrunk by ``scale`` and
     labelled below by ``labels`` (e.g. the frame and time)."""
     from PIL import Image
@@ -533,13 +562,14 @@ def contact_sheet(images: Sequence[np.ndarray], columns: int = 4,
     size = (max(1, round(width * scale)), max(1, round(height * scale)))
     tiles = []
     for i, image in enumerate(images):
-        tile = np.asarray(Image.fromarray(np.asarray(image, np.uint8)).resize(size, Image.LANCZOS))
-        tiles.append(caption(tile, labels[i], height=22, font_size=13, where="bottom")
-                     if labels is not None else tile)
+        tile = np.asarray(Image.fromarray(np.asarray(image, np.uint8)).resize(size, Image.Resampling.LANCZOS))
+        tiles.append(caption(tile, labels[i], height=22, font_size=13, where="bottom") if labels is not None else tile)
     columns = max(1, min(int(columns), len(tiles)))
     blank = np.full_like(tiles[0], 255)
-    rows = [side_by_side((tiles[r:r + columns] + [blank] * columns)[:columns], gap=4)
-            for r in range(0, len(tiles), columns)]
+    rows = [
+        side_by_side((tiles[r : r + columns] + [blank] * columns)[:columns], gap=4)
+        for r in range(0, len(tiles), columns)
+    ]
     gap_row = np.full((4, rows[0].shape[1], 3), 255, np.uint8)
     out = [rows[0]]
     for row in rows[1:]:
@@ -561,39 +591,53 @@ class Renderer:
     rendering is unavailable.
     """
 
-    def __init__(self, size: tuple[int, int] = (800, 600), background="white",
-                 bar: str = "vertical", font_size: int = 12):
+    def __init__(
+        self, size: tuple[int, int] = (800, 600), background="white", bar: str = "vertical", font_size: int = 12
+    ):
         if bar not in _BAR:
             raise ValueError(f"Renderer: bar must be one of {sorted(_BAR)}, got {bar!r}")
         self.size = (int(size[0]), int(size[1]))
         self.bar, self.font_size = bar, int(font_size)
         self._plotter = _plotter(self.size, background)
 
-    def draw(self, layers, camera: Camera, title: Optional[str] = None, cmap: Optional[str] = None,
-             clim: Optional[tuple[float, float]] = None) -> np.ndarray:
+    def draw(
+        self,
+        layers,
+        camera: Camera,
+        title: str | None = None,
+        cmap: str | None = None,
+        clim: tuple[float, float] | None = None,
+    ) -> np.ndarray:
         """The picture (H, W, 3) uint8 of ``layers`` seen from ``camera``."""
         layers = _as_layers(layers)
         _clear(self._plotter)
-        _add_layers(self._plotter, layers, cmap, clim, title, bar=self.bar,
-                    font_size=self.font_size)
+        _add_layers(self._plotter, layers, cmap, clim, title, bar=self.bar, font_size=self.font_size)
         _set_camera(self._plotter, camera)
         return _shot(self._plotter, self.size)
 
     def close(self) -> None:
         self._plotter.close()
 
-    def __enter__(self) -> "Renderer":
+    def __enter__(self) -> Renderer:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
 
-def render_frame(path: Optional[PathLike], layers, size: tuple[int, int] = (800, 600),
-                 camera: Optional[Camera] = None, title: Optional[str] = None,
-                 cmap: Optional[str] = None, clim: Optional[tuple[float, float]] = None,
-                 view: str = "iso", zoom: float = 1.0, up: str = "z",
-                 background="white") -> np.ndarray:
+def render_frame(
+    path: PathLike | None,
+    layers,
+    size: tuple[int, int] = (800, 600),
+    camera: Camera | None = None,
+    title: str | None = None,
+    cmap: str | None = None,
+    clim: tuple[float, float] | None = None,
+    view: str = "iso",
+    zoom: float = 1.0,
+    up: str = "z",
+    background="white",
+) -> np.ndarray:
     """Render ``layers`` (Layer or Surface objects) to a PNG of exactly ``size`` = (width, height).
 
     ``camera`` is ``(position, focal point, up)`` (m), or None for :func:`camera_for` of all layers'
@@ -616,10 +660,20 @@ def render_frame(path: Optional[PathLike], layers, size: tuple[int, int] = (800,
     return image
 
 
-def turntable(path_gif: PathLike, layers, n_views: int = 24, size: tuple[int, int] = (480, 360),
-              fps: float = 12.0, view: str = "iso", zoom: float = 1.0, up: str = "z",
-              title: Optional[str] = None, cmap: Optional[str] = None,
-              clim: Optional[tuple[float, float]] = None, background="white") -> Path:
+def turntable(
+    path_gif: PathLike,
+    layers,
+    n_views: int = 24,
+    size: tuple[int, int] = (480, 360),
+    fps: float = 12.0,
+    view: str = "iso",
+    zoom: float = 1.0,
+    up: str = "z",
+    title: str | None = None,
+    cmap: str | None = None,
+    clim: tuple[float, float] | None = None,
+    background="white",
+) -> Path:
     """A GIF of ``n_views`` views on a full turn about the ``up`` axis through the layers' centre.
 
     The first view is :func:`camera_for` ``(view, zoom, up)``; the others rotate it by ``360°/n_views``.
@@ -628,8 +682,8 @@ def turntable(path_gif: PathLike, layers, n_views: int = 24, size: tuple[int, in
     layers = _as_layers(layers)
     if int(n_views) < 1:
         raise ValueError(f"turntable: n_views must be >= 1, got {n_views}")
-    position, focal, up_vector = camera_for([layer.points for layer in layers], view, zoom, up)
-    position, focal = np.asarray(position), np.asarray(focal)
+    start, target, up_vector = camera_for([layer.points for layer in layers], view, zoom, up)
+    position, focal = np.asarray(start, dtype=np.float64), np.asarray(target, dtype=np.float64)
     axis = np.array([0.0, 0.0, 1.0]) if up == "z" else np.array([0.0, 1.0, 0.0])
     offset = position - focal
     plotter = _plotter(size, background)
@@ -637,8 +691,11 @@ def turntable(path_gif: PathLike, layers, n_views: int = 24, size: tuple[int, in
     try:
         _add_layers(plotter, layers, cmap, clim, title)
         for angle in 2.0 * np.pi * np.arange(int(n_views)) / int(n_views):
-            rotated = (offset * np.cos(angle) + np.cross(axis, offset) * np.sin(angle)
-                       + axis * (axis @ offset) * (1.0 - np.cos(angle)))
+            rotated = (
+                offset * np.cos(angle)
+                + np.cross(axis, offset) * np.sin(angle)
+                + axis * (axis @ offset) * (1.0 - np.cos(angle))
+            )
             _set_camera(plotter, (focal + rotated, focal, up_vector))
             images.append(_shot(plotter, size))
     finally:
@@ -646,11 +703,20 @@ def turntable(path_gif: PathLike, layers, n_views: int = 24, size: tuple[int, in
     return write_gif(path_gif, images, fps)
 
 
-def animation_gif(path_gif: PathLike, frames: Sequence, fps: float = 24.0,
-                  size: tuple[int, int] = (480, 360), camera: Optional[Camera] = None,
-                  view: str = "iso", zoom: float = 1.0, up: str = "z",
-                  title: Optional[str] = None, cmap: Optional[str] = None,
-                  clim: Optional[tuple[float, float]] = None, background="white") -> Path:
+def animation_gif(
+    path_gif: PathLike,
+    frames: Sequence,
+    fps: float = 24.0,
+    size: tuple[int, int] = (480, 360),
+    camera: Camera | None = None,
+    view: str = "iso",
+    zoom: float = 1.0,
+    up: str = "z",
+    title: str | None = None,
+    cmap: str | None = None,
+    clim: tuple[float, float] | None = None,
+    background="white",
+) -> Path:
     """A GIF with one picture per entry of ``frames`` (each a list of layers), at ``fps``.
 
     The camera is fixed (given, or framing every frame's points), and a layer with scalars but no
@@ -665,8 +731,7 @@ def animation_gif(path_gif: PathLike, frames: Sequence, fps: float = 24.0,
     shared: dict[int, tuple[float, float]] = {}
     for layers in frames:
         for i, layer in enumerate(layers):
-            if layer.values is not None and layer.clim is None and clim is None \
-                    and layer.values.size:
+            if layer.values is not None and layer.clim is None and clim is None and layer.values.size:
                 lo, hi = float(np.min(layer.values)), float(np.max(layer.values))
                 old = shared.get(i, (lo, hi))
                 shared[i] = (min(old[0], lo), max(old[1], hi))
@@ -675,8 +740,7 @@ def animation_gif(path_gif: PathLike, frames: Sequence, fps: float = 24.0,
     try:
         for layers in frames:
             _clear(plotter)
-            layers = [replace(layer, clim=shared[i]) if i in shared else layer
-                      for i, layer in enumerate(layers)]
+            layers = [replace(layer, clim=shared[i]) if i in shared else layer for i, layer in enumerate(layers)]
             _add_layers(plotter, layers, cmap, clim, title)
             _set_camera(plotter, camera)
             images.append(_shot(plotter, size))

@@ -23,8 +23,9 @@ import json
 import os
 import re
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Optional, Sequence, Union
+from typing import Any
 
 import numpy as np
 
@@ -35,41 +36,79 @@ from .rundir import SNAPSHOTS, read_report
 
 __all__ = ["write_report_page", "report_series", "REPORT_PAGE"]
 
-PathLike = Union[str, os.PathLike]
+PathLike = str | os.PathLike
 
 REPORT_PAGE = "report.html"
 #: Largest flipbook embedded in the page (bytes); a larger one is linked instead.
 EMBED_MAX_BYTES = 12_000_000
 
-#: (chart title, unit, [(series key, label, layer, report entry or callable, scale)])
-_CHARTS = [
-    ("substeps per frame", "", [("flesh.substeps", "flesh", "flesh", "substeps", 1.0),
-                                ("skin.substeps", "skin", "skin", "substeps", 1.0)]),
-    ("substep size", "ms", [("flesh.dt_min", "flesh min", "flesh", "dt_min", 1e3),
-                            ("flesh.dt_max", "flesh max", "flesh", "dt_max", 1e3),
-                            ("skin.dt_min", "skin min", "skin", "dt_min", 1e3),
-                            ("skin.dt_max", "skin max", "skin", "dt_max", 1e3)]),
-    ("flesh energy", "J", [("flesh.kinetic_energy", "kinetic", "flesh", "kinetic_energy", 1.0),
-                           ("flesh.elastic_energy", "elastic", "flesh", "elastic_energy", 1.0),
-                           ("flesh.ballistic_energy", "ballistic", "flesh", "ballistic_energy", 1.0)]),
-    ("skin energy", "J", [("skin.kinetic_energy", "kinetic", "skin", "kinetic_energy", 1.0),
-                          ("skin.elastic_energy", "elastic", "skin", "elastic_energy", 1.0)]),
-    ("max principal stretch", "", [("flesh.max_stretch", "flesh", "flesh", "max_stretch", 1.0),
-                                   ("skin.max_stretch", "skin", "skin", "max_stretch", 1.0)]),
-    ("min J (volume / area ratio)", "", [("flesh.min_J", "flesh", "flesh", "min_J", 1.0),
-                                         ("skin.min_J", "skin", "skin", "min_J", 1.0)]),
-    ("share of elements in the stiff phase", "%", [("flesh.stiff_share", "flesh", "flesh", None, 100.0),
-                                                   ("skin.stiff_share", "skin", "skin", None, 100.0)]),
-    ("skin offset from its target and sliding", "mm",
-     [("skin.normal_offset_max", "normal offset max", "skin", "normal_offset_max", 1e3),
-      ("skin.normal_offset_rms", "normal offset rms", "skin", "normal_offset_rms", 1e3),
-      ("skin.sliding_max", "sliding max", "skin", "sliding_max", 1e3)]),
+#: (chart title, unit, [(series key, label, layer, report entry or None: counted here, scale)])
+_CHARTS: list[tuple[str, str, list[tuple[str, str, str, str | None, float]]]] = [
+    (
+        "substeps per frame",
+        "",
+        [("flesh.substeps", "flesh", "flesh", "substeps", 1.0), ("skin.substeps", "skin", "skin", "substeps", 1.0)],
+    ),
+    (
+        "substep size",
+        "ms",
+        [
+            ("flesh.dt_min", "flesh min", "flesh", "dt_min", 1e3),
+            ("flesh.dt_max", "flesh max", "flesh", "dt_max", 1e3),
+            ("skin.dt_min", "skin min", "skin", "dt_min", 1e3),
+            ("skin.dt_max", "skin max", "skin", "dt_max", 1e3),
+        ],
+    ),
+    (
+        "flesh energy",
+        "J",
+        [
+            ("flesh.kinetic_energy", "kinetic", "flesh", "kinetic_energy", 1.0),
+            ("flesh.elastic_energy", "elastic", "flesh", "elastic_energy", 1.0),
+            ("flesh.ballistic_energy", "ballistic", "flesh", "ballistic_energy", 1.0),
+        ],
+    ),
+    (
+        "skin energy",
+        "J",
+        [
+            ("skin.kinetic_energy", "kinetic", "skin", "kinetic_energy", 1.0),
+            ("skin.elastic_energy", "elastic", "skin", "elastic_energy", 1.0),
+        ],
+    ),
+    (
+        "max principal stretch",
+        "",
+        [
+            ("flesh.max_stretch", "flesh", "flesh", "max_stretch", 1.0),
+            ("skin.max_stretch", "skin", "skin", "max_stretch", 1.0),
+        ],
+    ),
+    (
+        "min J (volume / area ratio)",
+        "",
+        [("flesh.min_J", "flesh", "flesh", "min_J", 1.0), ("skin.min_J", "skin", "skin", "min_J", 1.0)],
+    ),
+    (
+        "share of elements in the stiff phase",
+        "%",
+        [("flesh.stiff_share", "flesh", "flesh", None, 100.0), ("skin.stiff_share", "skin", "skin", None, 100.0)],
+    ),
+    (
+        "skin offset from its target and sliding",
+        "mm",
+        [
+            ("skin.normal_offset_max", "normal offset max", "skin", "normal_offset_max", 1e3),
+            ("skin.normal_offset_rms", "normal offset rms", "skin", "normal_offset_rms", 1e3),
+            ("skin.sliding_max", "sliding max", "skin", "sliding_max", 1e3),
+        ],
+    ),
 ]
 
 
-def _stiff_shares(shot: Shot, frames: Sequence[int]) -> dict[str, list[Optional[float]]]:
+def _stiff_shares(shot: Shot, frames: Sequence[int]) -> dict[str, list[float | None]]:
     """Per frame and layer, the share of active elements with ``stretch_excess > 0``."""
-    out: dict[str, list[Optional[float]]] = {"flesh": [], "skin": []}
+    out: dict[str, list[float | None]] = {"flesh": [], "skin": []}
     for k in frames:
         data = shot.read(k) if k in shot.source.indices else {}
         for layer in out:
@@ -84,7 +123,7 @@ def _stiff_shares(shot: Shot, frames: Sequence[int]) -> dict[str, list[Optional[
     return out
 
 
-def report_series(report: dict, shot: Optional[Shot] = None) -> dict[str, Any]:
+def report_series(report: dict, shot: Shot | None = None) -> dict[str, Any]:
     """The charts' numbers: ``{"frame": [...], "t": [...], "charts": [{title, unit, series:
     [{key, label, values}]}]}``, each value the report's per-frame entry times the chart's scale
     (None where a frame lacks it). The stiff-phase shares are counted from the frames (``shot``;
@@ -103,8 +142,9 @@ def report_series(report: dict, shot: Optional[Shot] = None) -> dict[str, Any]:
                     continue
                 values = [None if v is None else scale * v for v in shares[layer]]
             else:
-                values = [None if f.get(layer, {}).get(entry) is None else scale * float(f[layer][entry])
-                          for f in frames]
+                values = [
+                    None if f.get(layer, {}).get(entry) is None else scale * float(f[layer][entry]) for f in frames
+                ]
             if any(v is not None for v in values):
                 series.append({"key": key, "label": label, "values": values})
         if series:
@@ -128,14 +168,26 @@ def _mesh_data(shot: Shot, frames: Sequence[int], fields: Sequence[str]) -> dict
     """The 3D view's data: per frame the simulated shape's points (float32) and per field the
     vertex colours (uint8 RGB) and the colour range; triangles once (the mesh does not change)."""
     points0, triangles = shot.simulated(frames[0])
-    out: dict[str, Any] = {"triangles": _b64(triangles.T.astype(np.uint32)), "n_points": int(points0.shape[1]),
-                           "frames": [], "fields": []}
+    out: dict[str, Any] = {
+        "triangles": _b64(triangles.T.astype(np.uint32)),
+        "n_points": int(points0.shape[1]),
+        "frames": [],
+        "fields": [],
+    }
     for field in fields:
         spec = FIELDS[field]
         lo, hi = shot.ranges[field]
-        out["fields"].append({"name": field, "title": shot.field_title(field), "range": [lo, hi],
-                              "stops": [[int(c) for c in _rgb(np.array([lo + s * (hi - lo)]), lo, hi, spec.cmap)[0]]
-                                        for s in np.linspace(0.0, 1.0, 6)]})
+        out["fields"].append(
+            {
+                "name": field,
+                "title": shot.field_title(field),
+                "range": [lo, hi],
+                "stops": [
+                    [int(c) for c in _rgb(np.array([lo + s * (hi - lo)]), lo, hi, spec.cmap)[0]]
+                    for s in np.linspace(0.0, 1.0, 6)
+                ],
+            }
+        )
     for k in frames:
         points, _ = shot.simulated(k)
         colours = {}
@@ -148,8 +200,9 @@ def _mesh_data(shot: Shot, frames: Sequence[int], fields: Sequence[str]) -> dict
                 count = np.bincount(triangles.ravel(), minlength=points.shape[1])
                 values = total / np.maximum(count, 1)
             colours[field] = _b64(_rgb(values, *shot.ranges[field], FIELDS[field].cmap))
-        out["frames"].append({"frame": int(k), "t": shot.time(k), "points": _b64(points.T.astype(np.float32)),
-                              "colours": colours})
+        out["frames"].append(
+            {"frame": int(k), "t": shot.time(k), "points": _b64(points.T.astype(np.float32)), "colours": colours}
+        )
     return out
 
 
@@ -174,9 +227,12 @@ def _json_block(element_id: str, data: Any) -> str:
     return f'<script type="application/json" id="{element_id}">{text}</script>'
 
 
-def write_report_page(run_dir: PathLike, frames3d: Optional[Sequence[int]] = None,
-                      fields3d: Optional[Sequence[str]] = None,
-                      progress: Optional[Callable[[str], None]] = None) -> Path:
+def write_report_page(
+    run_dir: PathLike,
+    frames3d: Sequence[int] | None = None,
+    fields3d: Sequence[str] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> Path:
     """Write ``report.html`` into ``run_dir`` (atomically) and return its path.
 
     ``frames3d`` are the frames of the 3D view (default: those of the snapshots, else the first,
@@ -197,8 +253,9 @@ def write_report_page(run_dir: PathLike, frames3d: Optional[Sequence[int]] = Non
         pictures = json.loads((snapshots / PICTURES_JSON).read_text(encoding="utf-8"))
     unknown = [f for f in fields3d or () if f not in FIELDS or f == "none"]
     if unknown:
-        raise UsageError(f"fields3d: expected some of {', '.join(f for f in FIELDS if f != 'none')}, "
-                         f"got {list(fields3d)}")
+        raise UsageError(
+            f"fields3d: expected some of {', '.join(f for f in FIELDS if f != 'none')}, got {list(fields3d or ())}"
+        )
     shot = Shot(run_dir, fields=fields3d, render_info=report.get("render"))
     fields3d = [f for f in shot.fields if f != "none"] or ["sliding" if shot.has_skin else "jiggle"]
     idx = shot.source.indices
@@ -216,13 +273,23 @@ def write_report_page(run_dir: PathLike, frames3d: Optional[Sequence[int]] = Non
     mesh = _mesh_data(shot, list(frames3d), list(fields3d))
     say(f"report page: 3D view of frames {', '.join(map(str, frames3d))} ({time.perf_counter() - t0:.1f} s)")
 
-    parts = [f"<h1>{html.escape(str(report.get('case', run_dir.name)))}</h1>",
-             f"<p class=summary>{html.escape(str(report.get('summary', '')))}</p>",
-             _table([("status", report.get("status")), ("message", report.get("message")),
-                     ("frames", f"{report.get('frames_completed')} of {report.get('frames_requested')} "
-                                f"at {report.get('fps')} fps"),
-                     ("integrator", report.get("integrator")), ("command", report.get("command")),
-                     ("updated", report.get("updated"))])]
+    parts = [
+        f"<h1>{html.escape(str(report.get('case', run_dir.name)))}</h1>",
+        f"<p class=summary>{html.escape(str(report.get('summary', '')))}</p>",
+        _table(
+            [
+                ("status", report.get("status")),
+                ("message", report.get("message")),
+                (
+                    "frames",
+                    f"{report.get('frames_completed')} of {report.get('frames_requested')} at {report.get('fps')} fps",
+                ),
+                ("integrator", report.get("integrator")),
+                ("command", report.get("command")),
+                ("updated", report.get("updated")),
+            ]
+        ),
+    ]
     check = report.get("check") or {}
     parts.append("<h2>Check</h2>")
     if check:
@@ -231,39 +298,64 @@ def write_report_page(run_dir: PathLike, frames3d: Optional[Sequence[int]] = Non
         parts.append(_table(sorted((check.get("values") or {}).items())))
     else:
         parts.append("<p>no check ran</p>")
-    parts.append("<h2>Over the frames</h2><p class=note>What limited each substep (CFL, strain rate, frame "
-                 "end) is not recorded in report.json; the substep sizes are.</p><div id=charts></div>")
+    parts.append(
+        "<h2>Over the frames</h2><p class=note>What limited each substep (CFL, strain rate, frame "
+        "end) is not recorded in report.json; the substep sizes are.</p><div id=charts></div>"
+    )
 
     parts.append("<h2>Pictures</h2>")
     if not shots:
-        parts.append("<p>no snapshots (rendering was off or unavailable: <code>skinsim render RUN_DIR --gif"
-                     "</code> makes them)</p>")
+        parts.append(
+            "<p>no snapshots (rendering was off or unavailable: <code>skinsim render RUN_DIR --gif"
+            "</code> makes them)</p>"
+        )
     for path in shots:
-        parts.append(f'<figure><img alt="{path.name}" src="{_data_uri(path, "image/png")}">'
-                     f"<figcaption>{path.name}</figcaption></figure>")
+        parts.append(
+            f'<figure><img alt="{path.name}" src="{_data_uri(path, "image/png")}">'
+            f"<figcaption>{path.name}</figcaption></figure>"
+        )
     for name, mime in ((MP4, "video/mp4"), (GIF, "image/gif")):
         path = snapshots / name
         if path.exists():
             if path.stat().st_size > EMBED_MAX_BYTES:
                 parts.append(f'<p>flipbook: <a href="{SNAPSHOTS}/{name}">{name}</a> (too large to embed)</p>')
             elif mime == "video/mp4":
-                parts.append(f'<figure><video controls loop muted autoplay src="{_data_uri(path, mime)}">'
-                             f"</video><figcaption>flipbook ({name})</figcaption></figure>")
+                parts.append(
+                    f'<figure><video controls loop muted autoplay src="{_data_uri(path, mime)}">'
+                    f"</video><figcaption>flipbook ({name})</figcaption></figure>"
+                )
             else:
-                parts.append(f'<figure><img alt="flipbook" src="{_data_uri(path, mime)}">'
-                             f"<figcaption>flipbook ({name})</figcaption></figure>")
+                parts.append(
+                    f'<figure><img alt="flipbook" src="{_data_uri(path, mime)}">'
+                    f"<figcaption>flipbook ({name})</figcaption></figure>"
+                )
             break
     if (snapshots / CONTACT_SHEET).exists():
-        parts.append(f'<figure><img alt="contact sheet" src="{_data_uri(snapshots / CONTACT_SHEET, "image/png")}">'
-                     f"<figcaption>{CONTACT_SHEET}</figcaption></figure>")
+        parts.append(
+            f'<figure><img alt="contact sheet" src="{_data_uri(snapshots / CONTACT_SHEET, "image/png")}">'
+            f"<figcaption>{CONTACT_SHEET}</figcaption></figure>"
+        )
     parts.append("<h2>3D view</h2><p class=note>drag to turn, wheel to zoom</p><div id=viewer></div>")
     parts.append("<h2>Parameters</h2>" + _table(sorted((report.get("parameters") or {}).items())))
-    parts.append("<h2>Run</h2>" + _table([("seconds", report.get("seconds")), ("substeps", report.get("substeps")),
-                                          ("dt", report.get("dt")), ("versions", report.get("versions")),
-                                          ("pictures", pictures.get("seconds"))]))
-    page = (_HEAD.replace("{title}", html.escape(f"skinsim: {report.get('case', run_dir.name)}"))
-            + "\n".join(parts) + _json_block("skinsim-series", series) + _json_block("skinsim-mesh", mesh)
-            + f"<script>{_SCRIPT}</script></body></html>\n")
+    parts.append(
+        "<h2>Run</h2>"
+        + _table(
+            [
+                ("seconds", report.get("seconds")),
+                ("substeps", report.get("substeps")),
+                ("dt", report.get("dt")),
+                ("versions", report.get("versions")),
+                ("pictures", pictures.get("seconds")),
+            ]
+        )
+    )
+    page = (
+        _HEAD.replace("{title}", html.escape(f"skinsim: {report.get('case', run_dir.name)}"))
+        + "\n".join(parts)
+        + _json_block("skinsim-series", series)
+        + _json_block("skinsim-mesh", mesh)
+        + f"<script>{_SCRIPT}</script></body></html>\n"
+    )
     path = atomic_write(run_dir / REPORT_PAGE, lambda tmp: Path(tmp).write_text(page, encoding="utf-8"))
     say(f"report page: {path.name} ({path.stat().st_size / 1e6:.1f} MB, {time.perf_counter() - t0:.1f} s)")
     return path

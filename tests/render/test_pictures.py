@@ -57,8 +57,9 @@ def landing(gl, tmp_path_factory):
 @pytest.fixture(scope="module")
 def pictures(landing):
     lines = []
-    paths = render_run(landing, frames=[LANDED], gif=True, size=(1200, 520), flipbook_size=(600, 300),
-                       progress=lines.append)
+    paths = render_run(
+        landing, frames=[LANDED], gif=True, size=(1200, 520), flipbook_size=(600, 300), progress=lines.append
+    )
     return landing, paths, lines
 
 
@@ -121,9 +122,15 @@ def test_the_characters_pixels_come_from_the_skin(shot, landing):
     x, point, _ = read_frame(landing / f"skin.{LANDED:04d}.vtu")
     triangles = shot.simulated(LANDED)[1]
     spec = FIELDS["sliding"]
-    skin_only = render.Layer(x, triangles, scalars=spec.scale * point["sliding_distance"],
-                             scalar_name=spec.title, cmap=spec.cmap, clim=shot.ranges["sliding"],
-                             show_scalar_bar=False)
+    skin_only = render.Layer(
+        x,
+        triangles,
+        scalars=spec.scale * point["sliding_distance"],
+        scalar_name=spec.title,
+        cmap=spec.cmap,
+        clim=shot.ranges["sliding"],
+        show_scalar_bar=False,
+    )
     alone = panel(shot, [skin_only])
     default = panel(shot, no_bars(shot.simulation_layers(LANDED, "sliding")))
     mask = character(alone)
@@ -144,7 +151,7 @@ def test_snapshot_has_panels_title_and_bars(pictures):
     assert image.shape == (520, 1200, 3)
     assert os.path.getsize(run / SNAPSHOTS / f"frame.{LANDED:04d}.png") < 300_000
     # three panels: the grey animation, then the two coloured simulations
-    thirds = [image[40:, i * 400:(i + 1) * 400] for i in range(3)]
+    thirds = [image[40:, i * 400 : (i + 1) * 400] for i in range(3)]
     grey = thirds[0][character(thirds[0])].astype(int)
     assert np.ptp(grey, axis=-1).mean() < 12  # the animation is drawn grey
     for third, field in zip(thirds[1:], ("sliding", "stiff_phase"), strict=True):
@@ -166,7 +173,9 @@ def test_flipbook_has_every_frame_and_the_camera_holds_the_shot(pictures):
         # bars, the outer columns stay background
         body = image[40:240]
         for left in (0, 200, 400):
-            assert not character(body[:, left:left + 2]).any() and not character(body[:, left + 198:left + 200]).any()
+            assert (
+                not character(body[:, left : left + 2]).any() and not character(body[:, left + 198 : left + 200]).any()
+            )
     assert not np.array_equal(frames[0], frames[-1])
     if render.can_write_mp4():
         import imageio.v2 as iio2
@@ -208,10 +217,18 @@ def test_report_page_plots_report_json(page):
     assert series == report_series(report, Shot(run))
     assert series["t"] == [f["t"] for f in report["frames"]]
     by_key = {s["key"]: s["values"] for chart in series["charts"] for s in chart["series"]}
-    for key, scale in [("flesh.substeps", 1), ("skin.substeps", 1), ("flesh.dt_min", 1e3),
-                       ("flesh.kinetic_energy", 1), ("flesh.elastic_energy", 1),
-                       ("flesh.ballistic_energy", 1), ("flesh.max_stretch", 1), ("flesh.min_J", 1),
-                       ("skin.normal_offset_max", 1e3), ("skin.sliding_max", 1e3)]:
+    for key, scale in [
+        ("flesh.substeps", 1),
+        ("skin.substeps", 1),
+        ("flesh.dt_min", 1e3),
+        ("flesh.kinetic_energy", 1),
+        ("flesh.elastic_energy", 1),
+        ("flesh.ballistic_energy", 1),
+        ("flesh.max_stretch", 1),
+        ("flesh.min_J", 1),
+        ("skin.normal_offset_max", 1e3),
+        ("skin.sliding_max", 1e3),
+    ]:
         layer, entry = key.split(".")
         assert by_key[key] == [scale * f[layer][entry] for f in report["frames"]], key
     # the stiff-phase share, counted here from the frame files
@@ -238,10 +255,26 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 def _chromium(url: str, *args: str) -> subprocess.CompletedProcess:
     with tempfile.TemporaryDirectory() as profile:
         return subprocess.run(
-            [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-             "--disable-background-networking", "--disable-component-update", "--disable-sync",
-             f"--user-data-dir={profile}", "--enable-logging=stderr", "--v=0", *args, url],
-            capture_output=True, text=True, timeout=120)
+            [
+                CHROMIUM,
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-quic",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                f"--user-data-dir={profile}",
+                "--enable-logging=stderr",
+                "--v=0",
+                *args,
+                url,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="no Chromium (Debian: apt-get install chromium)")

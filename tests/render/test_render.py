@@ -46,8 +46,7 @@ def read_png(path):
 def test_probe_failure_says_what_to_install(monkeypatch):
     # a machine without GL libraries segfaults at the first render: the probe must survive it
     monkeypatch.setattr(render, "_PROBE", None)
-    monkeypatch.setattr(render, "_PROBE_SCRIPT",
-                        "import os, signal; os.kill(os.getpid(), signal.SIGSEGV)")
+    monkeypatch.setattr(render, "_PROBE_SCRIPT", "import os, signal; os.kill(os.getpid(), signal.SIGSEGV)")
     monkeypatch.setenv("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
     ok, message = render.probe_rendering(timeout=30)
     assert not ok
@@ -67,8 +66,7 @@ def test_probe_is_cached_and_says_which_window():
 @gl_test
 def test_snapshot_has_the_requested_size_and_is_not_blank(tmp_path, sphere):
     path = tmp_path / "sphere.png"
-    image = render.render_frame(path, [render.Layer.from_surface(sphere, color="tan")],
-                                size=(320, 200))
+    image = render.render_frame(path, [render.Layer.from_surface(sphere, color="tan")], size=(320, 200))
     on_disk = read_png(path)
     assert on_disk.shape == (200, 320, 3)
     np.testing.assert_array_equal(on_disk, image)
@@ -88,9 +86,15 @@ def test_object_is_centred_by_the_derived_camera(sphere):
 @gl_test
 def test_scalar_colouring_differs_from_a_plain_render(sphere):
     plain = render.render_frame(None, [render.Layer.from_surface(sphere)], size=(240, 180))
-    coloured = render.render_frame(None, [render.Layer.from_surface(
-        sphere, scalars=sphere.points[2], scalar_name="offset", cmap="coolwarm",
-        show_scalar_bar=False)], size=(240, 180))
+    coloured = render.render_frame(
+        None,
+        [
+            render.Layer.from_surface(
+                sphere, scalars=sphere.points[2], scalar_name="offset", cmap="coolwarm", show_scalar_bar=False
+            )
+        ],
+        size=(240, 180),
+    )
     mask = np.any(plain != BACKGROUND, axis=-1)
     assert np.abs(coloured.astype(int) - plain.astype(int))[mask].mean() > 20
     # a colour map spreads the hues: the plain grey sphere has (nearly) equal channels
@@ -102,12 +106,12 @@ def test_scalar_colouring_differs_from_a_plain_render(sphere):
 def test_clipped_flesh_under_translucent_skin_renders(tmp_path, sphere):
     flesh = box_tets(size=(0.1, 0.1, 0.1), origin=(-0.05, -0.05, -0.05))
     layers = [
-        render.Layer(flesh.p, flesh.t, scalars=flesh.p[0], scalar_name="stretch",
-                     clip=((0.0, 0.0, 0.0), (0.0, -1.0, 0.0))),
+        render.Layer(
+            flesh.p, flesh.t, scalars=flesh.p[0], scalar_name="stretch", clip=((0.0, 0.0, 0.0), (0.0, -1.0, 0.0))
+        ),
         render.Layer.from_surface(sphere, opacity=0.3, color="tan"),
     ]
-    image = render.render_frame(tmp_path / "inside.png", layers, size=(300, 240),
-                                title="flesh inside skin")
+    image = render.render_frame(tmp_path / "inside.png", layers, size=(300, 240), title="flesh inside skin")
     assert image.shape == (240, 300, 3) and image.std() > 10.0
 
 
@@ -127,9 +131,14 @@ def test_turntable_gif_has_the_requested_number_of_frames(tmp_path):
 def test_animation_gif_has_one_frame_per_state(tmp_path, sphere):
     import imageio.v3 as iio
 
-    states = [[render.Layer.from_surface(sphere, points=sphere.points * (1.0 + 0.2 * k),
-                                         scalars=k * sphere.points[0], scalar_name="offset")]
-              for k in range(4)]
+    states = [
+        [
+            render.Layer.from_surface(
+                sphere, points=sphere.points * (1.0 + 0.2 * k), scalars=k * sphere.points[0], scalar_name="offset"
+            )
+        ]
+        for k in range(4)
+    ]
     path = render.animation_gif(tmp_path / "anim.gif", states, fps=8, size=(120, 90))
     frames = iio.imread(path, index=None)
     assert frames.shape[:3] == (4, 90, 120)
