@@ -22,6 +22,7 @@ import html
 import json
 import os
 import re
+import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -509,3 +510,23 @@ _SCRIPT = r"""
   document.body.setAttribute("data-ready", "1");
 })();
 """
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m skinsim.report_page RUN_DIR [RUN_DIR ...]``: (re)make ``report.html`` of finished runs."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m skinsim.report_page", description=main.__doc__)
+    parser.add_argument("run_dir", nargs="+", type=Path)
+    args = parser.parse_args(argv)
+    for run_dir in args.run_dir:
+        try:
+            print(write_report_page(run_dir, progress=lambda line: print(line, file=sys.stderr)))
+        except UsageError as err:
+            print(f"skinsim: {err}", file=sys.stderr)
+            return 2
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -249,6 +249,16 @@ def test_report_page_is_self_contained(page):
     assert text.count('src="data:image/png;base64,') >= 2  # the snapshot and the contact sheet
 
 
+def test_report_page_command_remakes_the_page(page, tmp_path, capsys):
+    from skinsim import report_page
+
+    run, path, _ = page
+    before = path.stat().st_mtime_ns
+    assert report_page.main([str(run)]) == 0
+    assert str(path) in capsys.readouterr().out and path.stat().st_mtime_ns >= before
+    assert report_page.main([str(tmp_path / "nothing")]) == 2  # not a run directory
+
+
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
