@@ -148,9 +148,24 @@ def _cmd_render(args) -> int:
     if not ok:
         _error(message)
         return EXIT_FAILED
-    paths = render_run(args.run_dir, frames=args.frame, gif=args.gif)
+    paths = render_run(
+        args.run_dir,
+        frames=args.frame,
+        gif=args.gif,
+        fields=args.field,
+        flesh=args.flesh,
+        layout=args.layout,
+        progress=lambda line: print(line, file=sys.stderr, flush=True),
+    )
     for path in paths:
         print(path)
+    return EXIT_OK
+
+
+def _cmd_report(args) -> int:
+    from .report_page import write_report_page
+
+    print(write_report_page(args.run_dir, progress=lambda line: print(line, file=sys.stderr, flush=True)))
     return EXIT_OK
 
 
@@ -230,6 +245,8 @@ def _add_out(parser, default_help: str) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .pictures import FIELDS, FLESH_MODES, LAYOUTS  # names only (the renderer loads when it draws)
+
     parser = argparse.ArgumentParser(
         prog="skinsim",
         formatter_class=_Formatter,
@@ -317,8 +334,28 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="frame to draw (repeatable; default: first, middle, last)",
     )
-    p.add_argument("--gif", action="store_true", help="also an animation of every frame")
+    p.add_argument("--gif", action="store_true", help="also the flipbook: GIF (and MP4), contact sheet")
+    p.add_argument(
+        "--field",
+        action="append",
+        choices=sorted(FIELDS),
+        metavar="FIELD",
+        help=f"colour field of a panel (repeatable; one of {', '.join(sorted(FIELDS))}; default: by the run's layers)",
+    )
+    p.add_argument("--flesh", choices=FLESH_MODES, default="hidden", help="the flesh under the skin (default hidden)")
+    p.add_argument(
+        "--layout", choices=LAYOUTS, default="side_by_side", help="the animation beside the simulation, or overlaid"
+    )
     p.set_defaults(func=_cmd_render)
+
+    p = sub.add_parser(
+        "report",
+        help="(re)make report.html of a run",
+        description="Write RUN_DIR/report.html: parameters, checks, plots over frames, the pictures and a 3D view "
+        "of chosen frames, in one self-contained file (a run writes it at its end).",
+    )
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a run directory")
+    p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser(
         "sweep",

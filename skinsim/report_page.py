@@ -51,6 +51,21 @@ _CHARTS: list[tuple[str, str, list[tuple[str, str, str, str | None, float]]]] = 
         [("flesh.substeps", "flesh", "flesh", "substeps", 1.0), ("skin.substeps", "skin", "skin", "substeps", 1.0)],
     ),
     (
+        "what set each substep's size (substeps per frame)",
+        "",
+        [
+            (f"{layer}.limit.{limit}", f"{layer}: {label}", layer, f"step_limits.{limit}", 1.0)
+            for layer in ("flesh", "skin")
+            for limit, label in (
+                ("cfl", "CFL"),
+                ("strain_rate", "strain rate"),
+                ("bending", "bending"),
+                ("dt_max", "step cap"),
+                ("frame_end", "frame end"),
+            )
+        ],
+    ),
+    (
         "substep size",
         "ms",
         [
@@ -124,6 +139,17 @@ def _stiff_shares(shot: Shot, frames: Sequence[int]) -> dict[str, list[float | N
     return out
 
 
+def _entry(stats: dict, entry: str, scale: float) -> float | None:
+    """A frame's value of ``entry`` (``key`` or ``group.key``, a count inside a dict of counts: 0 where
+    the dict lacks it) times ``scale``; None where the frame has no such entry."""
+    group, dot, key = entry.partition(".")
+    if dot:
+        counts = stats.get(group)
+        return None if counts is None else scale * float(counts.get(key, 0))
+    value = stats.get(entry)
+    return None if value is None else scale * float(value)
+
+
 def report_series(report: dict, shot: Shot | None = None) -> dict[str, Any]:
     """The charts' numbers: ``{"frame": [...], "t": [...], "charts": [{title, unit, series:
     [{key, label, values}]}]}``, each value the report's per-frame entry times the chart's scale
@@ -143,10 +169,9 @@ def report_series(report: dict, shot: Shot | None = None) -> dict[str, Any]:
                     continue
                 values = [None if v is None else scale * v for v in shares[layer]]
             else:
-                values = [
-                    None if f.get(layer, {}).get(entry) is None else scale * float(f[layer][entry]) for f in frames
-                ]
-            if any(v is not None for v in values):
+                values = [_entry(f.get(layer, {}), entry, scale) for f in frames]
+            counted = entry is not None and "." in entry  # a count that is zero in every frame says nothing
+            if any(v for v in values) if counted else any(v is not None for v in values):
                 series.append({"key": key, "label": label, "values": values})
         if series:
             charts.append({"title": title, "unit": unit, "series": series})

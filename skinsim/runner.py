@@ -47,6 +47,7 @@ from .params import (
     scene_overrides,
 )
 from .pictures import render_run
+from .report_page import write_report_page
 from .rundir import (
     CHECKPOINT,
     FORMATS,
@@ -152,6 +153,18 @@ def _frame_stats(scene: Scene, frame: Frame, wall: float) -> dict:
     if frame.skin is not None and "skin" in stats:
         stats["skin"].setdefault("active_elements", scene.skin.n_active_elements)
     return stats
+
+
+def _kernels_cached() -> bool:
+    """Whether numba's on-disk cache holds compiled kernels (the first run on a machine compiles them)."""
+    from .assembly import numba_available
+
+    if not numba_available():
+        return True  # nothing to compile: the numpy path
+    from . import _kernels
+
+    cache = Path(os.environ.get("NUMBA_CACHE_DIR") or Path(_kernels.__file__).parent / "__pycache__")
+    return any(cache.rglob("_kernels.*.nbi"))
 
 
 def run_scene(
@@ -293,6 +306,11 @@ def run_scene(
         set_status("interrupted", f"running (or killed) before frame {current} finished", current)
         _write_report(out_dir, report)
         if todo > 0:
+            if progress is not None and not _kernels_cached():
+                _notice(
+                    "compiling the numba kernels for this machine (once, about a minute; cached afterwards "
+                    "beside the package)"
+                )
             bar = _Progress(progress, start_frame, total) if progress is not None else None
             loop = simulate(
                 scene,
@@ -383,6 +401,7 @@ def run_scene(
     set_status(status, message, None)
     _write_report(out_dir, report)
 
+    say = _notice if progress is not None else None  # plain lines while pictures and the page are made
     if render:
         t1 = time.perf_counter()
         from .render import probe_rendering
@@ -391,7 +410,7 @@ def run_scene(
         report["rendering"] = {"ok": ok, "message": why}
         if ok:
             try:
-                pictures = render_run(out_dir, gif=True)
+                pictures = render_run(out_dir, gif=True, progress=say)
             except Exception as err:  # pictures never fail a run
                 report["rendering"] = {"ok": False, "message": f"{type(err).__name__}: {err}"}
                 _notice(f"snapshots failed: {type(err).__name__}: {err}")
@@ -399,6 +418,13 @@ def run_scene(
             _notice(f"no snapshots: {why}")
         report["outputs"]["snapshots"] = [str(p.relative_to(out_dir)) for p in pictures]
         add("render", time.perf_counter() - t1)
+    t1 = time.perf_counter()
+    try:  # the page shows what the run directory holds; it never fails a run
+        page = write_report_page(out_dir, progress=say)
+        report["outputs"]["report_page"] = page.name
+    except Exception as err:
+        _notice(f"report page failed: {type(err).__name__}: {err}")
+    add("report_page", time.perf_counter() - t1)
     add("total", time.perf_counter() - t_start)
     _write_report(out_dir, report)
     return RunResult(out_dir, status, message, report, result_frames, pictures)

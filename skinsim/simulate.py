@@ -119,6 +119,16 @@ class _LayerRun:
         self.current, self.spare = self.spare, self.current
 
 
+def _limit(info: dict, dt_stable: float, dt_max: float, remaining: float) -> str:
+    """What set an adaptive substep's size: ``cfl``, ``strain_rate``, ``bending``, ``dt_max`` or ``frame_end``."""
+    if remaining <= min(dt_stable, dt_max):
+        return "frame_end"
+    if dt_max < dt_stable:
+        return "dt_max"
+    bounds = {name: info.get(f"dt_{name}", math.inf) for name in ("cfl", "strain_rate", "bending")}
+    return min(bounds, key=lambda name: bounds[name])
+
+
 def _substeps(
     integrator: str,
     layer: _LayerRun,
@@ -142,6 +152,7 @@ def _substeps(
     )
     timers["damping"] = timers.get("damping", 0.0) + time.perf_counter() - t0
     infos: list[StepInfo] = []
+    limits: dict[str, int] = {}  # what set each substep's size
     substep = 0
     max_substeps = 200000
     while t_end - layer.current.t > 1e-12 * max(1.0, t_end):
@@ -156,9 +167,12 @@ def _substeps(
             if not dt > 0 or not math.isfinite(dt):
                 raise SimulationError(f"frame {frame}, substep {substep}: no stable step (dt = {dt})")
             extra = {"elastic_force": layer.elastic_force}
+            limit = _limit(step_info, dt_stable, dt_max, remaining)
         else:
             dt = min(dt_max, remaining)
             extra = {"settings": newton}
+            limit = "dt_max" if dt_max < remaining else "frame_end"
+        limits[limit] = limits.get(limit, 0) + 1
         # Split what remains of the frame evenly rather than ending on a sliver.
         n = math.ceil(remaining / dt - 1e-9)
         dt = remaining / n
@@ -181,6 +195,7 @@ def _substeps(
     layer.substeps += substep
     dts = [info.dt for info in infos]
     stats["substeps"] = substep
+    stats["step_limits"] = limits
     stats["dt_min"] = float(min(dts)) if dts else 0.0
     stats["dt_max"] = float(max(dts)) if dts else 0.0
     newton_infos = [info for info in infos if info.newton_iterations is not None]

@@ -287,3 +287,17 @@ def test_demo_runs_the_flagship(tmp_path):
     assert status == 0, stderr
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["case"] == cli.DEMO_CASE and report["status"] == "complete"
+
+
+def test_a_run_writes_report_html_and_the_report_command_remakes_it(cli_run, tmp_path):
+    out = cli_run[0]
+    page = out / "report.html"
+    assert page.is_file() and "report.html" in json.loads((out / "report.json").read_text())["outputs"].values()
+    page.unlink()
+    status, stdout, _ = run_cli("report", out)
+    assert status == 0 and stdout.strip().endswith("report.html")
+    text = page.read_text()
+    assert "<html" in text.lower() and "jiggle_limb" in text
+    assert not re.search(r"""(src|href)\s*=\s*["']?(https?:)?//""", text)  # self-contained: nothing fetched
+    status, _, stderr = run_cli("report", tmp_path / "nothing")
+    assert status == 2 and "not a run directory" in one_line_error(stderr)

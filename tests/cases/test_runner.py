@@ -74,7 +74,13 @@ def temp_files(directory: Path) -> list[str]:
 
 def test_run_directory_holds_frames_report_and_checkpoint(reference):
     names = sorted(p.name for p in reference.iterdir())
-    assert names == ["checkpoint.npz", *[f"flesh.{k:04d}.vtu" for k in range(FRAMES)], "flesh.pvd", "report.json"]
+    assert names == [
+        "checkpoint.npz",
+        *[f"flesh.{k:04d}.vtu" for k in range(FRAMES)],
+        "flesh.pvd",
+        "report.html",
+        "report.json",
+    ]
     series = read_series(reference / "flesh.pvd")
     assert [p.name for _, p in series] == [f"flesh.{k:04d}.vtu" for k in range(FRAMES)]
     fps = FPS
@@ -310,7 +316,7 @@ def test_usd_stage_points_equal_the_vtu_run(reference, tmp_path):
     result = runner.run_case(jiggle_limb, FAST, out, frames=FRAMES, fmt="usd", render=False, progress=None)
     assert result.status == "complete"
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["checkpoint.npz", "frames.usdc", "report.json"]
+    assert names == ["checkpoint.npz", "frames.usdc", "report.html", "report.json"]
     points = read_usd_points(out / "frames.usdc", "/skinsim/flesh")
     primvars = read_usd_primvars(out / "frames.usdc", "/skinsim/flesh")
     assert sorted(points) == [float(k + 1) for k in range(FRAMES)]  # time code = t · fps
@@ -485,3 +491,14 @@ def test_newton_settings_are_set_from_the_command_line_and_recorded(tmp_path, mo
 def test_bad_newton_setting_names_the_key(tmp_path, key, value, message):
     with pytest.raises(runner.UsageError, match=message):
         runner.run_case(jiggle_limb, {**FAST, key: value}, tmp_path / "r", frames=1, render=False, progress=None)
+
+
+def test_a_first_run_says_the_kernels_are_compiling_and_the_pictures_report_progress(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(runner, "_kernels_cached", lambda: False)
+    result = runner.run_case(jiggle_limb, FAST, tmp_path / "r", frames=1, render=False, progress="lines")
+    assert result.status == "complete"
+    err = capsys.readouterr().err
+    assert "compiling the numba kernels" in err and "cached afterwards" in err
+    monkeypatch.setattr(runner, "_kernels_cached", lambda: True)
+    runner.run_case(jiggle_limb, FAST, tmp_path / "s", frames=1, render=False, progress="lines")
+    assert "compiling" not in capsys.readouterr().err

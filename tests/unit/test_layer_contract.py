@@ -310,3 +310,19 @@ def test_cg_amg_and_direct_linear_solvers_give_the_same_result(kind):
     assert motion > 1e-3
     for solver in ("cg", "amg"):
         assert np.abs(results[solver] - results["direct"]).max() < 1e-7 * motion, solver
+
+
+def test_each_frame_counts_what_set_its_substeps():
+    """The frame stats say, per layer, how many substeps each bound set (CFL, strain rate, frame end, ...)."""
+    from skinsim.cases.tutorial import jiggle_limb
+    from skinsim.params import apply_overrides
+    from skinsim.simulate import simulate
+
+    scene = jiggle_limb.build(apply_overrides(jiggle_limb.Params, {"resolution": "coarse"}))
+    for frame in simulate(scene, frames=2):
+        limits = frame.stats["flesh"]["step_limits"]
+        assert sum(limits.values()) == frame.stats["flesh"]["substeps"]
+        assert set(limits) <= {"cfl", "strain_rate", "bending", "dt_max", "frame_end"}
+        assert limits.get("frame_end", 0) <= 1  # only the frame's last piece can be cut by its end
+    for frame in simulate(scene, frames=1, integrator="implicit"):
+        assert frame.stats["flesh"]["step_limits"] == {"frame_end": 1}
