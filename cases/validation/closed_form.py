@@ -75,13 +75,13 @@ def principal_stresses(p: MaterialParams, *sigma):
     ``g' = λ'(J − α) = (λ + μ)(J − 1) − μ``. Stiff phase: ``+ μb sign(σ − 1) h'(|σ − 1| − εc)`` and
     ``+ κb sign(J − 1) h'(|J − 1| − jc)``.
     """
-    sigma = [np.asarray(s, dtype=float) for s in sigma]
-    J = np.prod(np.broadcast_arrays(*sigma), axis=0)
+    stretches = [np.asarray(s, dtype=float) for s in sigma]
+    J = np.prod(np.broadcast_arrays(*stretches), axis=0)
     dg = volume_slope(p, J)
     out = []
-    for i, s in enumerate(sigma):
+    for i, s in enumerate(stretches):
         others = np.ones_like(J)
-        for j, t in enumerate(sigma):
+        for j, t in enumerate(stretches):
             if j != i:
                 others = others * t
         out.append(stretch_slope(p, s) + dg * others)
@@ -154,7 +154,7 @@ def threshold_markers(p: MaterialParams, loads, stretches, J):
         for label, level in (("jc", jc), ("jc + w", jc + w)):
             marks += [(label, x) for x in _crossings(loads, vol, level)]
     # the same crossing found from two equal stretches (σ2 = σ3) once
-    unique = []
+    unique: list[tuple[str, float]] = []
     order = {"εc": 0, "εc + w": 1, "jc": 2, "jc + w": 3}
     for label, x in sorted(marks, key=lambda m: (order[m[0]], m[1])):
         if not any(label == u and abs(x - y) < 1e-9 for u, y in unique):

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -131,7 +131,7 @@ class UsdWriter:
             geom.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
             geom.CreateTetVertexIndicesAttr(Vt.Vec4iArray.FromNumpy(np.ascontiguousarray(conn.T, dtype=np.int32)))
             surface = boundary_surface(_tet_mesh(X, conn))
-            faces = surface.node_map[surface.triangles]
+            faces = cast(np.ndarray, surface.node_map)[surface.triangles]  # a boundary surface maps its nodes
             geom.CreateSurfaceFaceVertexIndicesAttr(
                 Vt.Vec3iArray.FromNumpy(np.ascontiguousarray(faces.T, dtype=np.int32))
             )

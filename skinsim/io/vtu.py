@@ -158,7 +158,7 @@ def read_series(pvd_path: PathLike) -> list[tuple[float, Path]]:
     for item in root.iter("DataSet"):
         if "file" not in item.attrib:
             raise ValueError(f"{pvd_path}: a DataSet has no 'file' attribute")
-        out.append((float(item.get("timestep", "0")), pvd_path.parent / item.get("file")))
+        out.append((float(item.get("timestep", "0")), pvd_path.parent / item.attrib["file"]))
     return out
 
 

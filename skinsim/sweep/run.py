@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from ..atomic import PathLike
 from ..params import UsageError, load_case
@@ -108,7 +108,7 @@ def sweep(
     if len(set(names)) != len(names):
         names = [f"{n}#{i}" if names.count(n) > 1 else n for i, n in enumerate(names)]
         names = [_UNSAFE.sub("_", n) for n in names]
-    meta = {
+    meta: dict[str, Any] = {
         "case": case_name,
         "case_path": case,
         "grid": {k: list(v) for k, v in grid.items()} if grid else None,
@@ -122,7 +122,7 @@ def sweep(
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     rows: list[dict | None] = [None] * len(specs)
-    tasks = []
+    tasks: list[tuple[int, dict[str, Any]]] = []
     for i, ((point, spec), name) in enumerate(zip(specs, names, strict=True)):
         run_dir = out_dir / name
         done = _finished(run_dir, spec, skip_failed)
@@ -170,15 +170,17 @@ def sweep(
             for future in as_completed(futures):
                 i, task = futures[future]
                 try:
-                    rows[i] = future.result()
+                    row = future.result()
                 except Exception as err:  # the task failed after its retries (or its worker died)
-                    rows[i] = summary_row(task["name"], task["point"], None, error=f"{type(err).__name__}: {err}")
+                    row = summary_row(task["name"], task["point"], None, error=f"{type(err).__name__}: {err}")
+                rows[i] = row
                 finished += 1
                 save()
                 if progress:
-                    progress(rows[i], finished, len(rows))
+                    progress(row, finished, len(rows))
     seconds = time.perf_counter() - t0
     meta["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     meta["seconds"] = seconds
-    json_path, csv_path = write_summary(out_dir, rows, meta)
-    return SweepResult(out_dir, list(rows), json_path, csv_path, seconds, meta)
+    complete = cast(list[dict], rows)  # every point has its row now
+    json_path, csv_path = write_summary(out_dir, complete, meta)
+    return SweepResult(out_dir, list(complete), json_path, csv_path, seconds, meta)

@@ -97,7 +97,7 @@ def _limit_threads(threads: int) -> None:
     try:
         import numba
 
-        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))  # type: ignore[attr-defined]
     except Exception:  # numba absent or its threading layer refuses: the default stands
         pass
 
