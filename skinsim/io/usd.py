@@ -1,302 +1,27 @@
-"""Caches on disk: VTU frame series (meshio), USD stages (usd-core), JSON reports; atomic writes.
-
-Everything this module writes goes to a temporary file beside its target, which is then renamed over
-it (``os.replace``), so a reader, a second run of a distributed task or a crash never sees a half
-written file: a failed write leaves the old target as it was and no temporary file behind.
-
-Arrays come in in the library's layout, positions ``(3, N)`` (m), per-point fields ``(N,)`` or
-``(k, N)``, per-cell fields ``(E,)`` or ``(k, E)``, connectivity ``(4, E)`` / ``(3, T)``; they are
-turned into the file formats' ``(N, k)`` layout here, and back on reading. The module knows nothing of
-materials, integrators or time stepping, and touches only the files it is asked to write or read.
+"""USD stages (usd-core): time-sampled skin and flesh meshes with their primvars, saved atomically,
+and read back.
 
 ``usd-core`` is an optional extra (``pip install "skinsim[usd]"``): ``pxr`` is imported only when a
-USD function is called.
+function of this module is called. Touches only the files it is asked to write or read.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import os
-import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
-from .atomic import atomic_open, atomic_write
-from .mesh import boundary_surface
+from ..atomic import PathLike, atomic_write
+from ..mesh import boundary_surface
+from .layout import _check_cells, _check_points, _from_file_layout, _to_file_layout
 
-PathLike = str | os.PathLike
-
-__all__ = [
-    "atomic_write",
-    "atomic_open",
-    "FrameWriter",
-    "read_frame",
-    "read_series",
-    "UsdWriter",
-    "read_usd_points",
-    "read_usd_primvars",
-    "write_json",
-    "USD_INSTALL_HINT",
-]
+__all__ = ["UsdWriter", "read_usd_points", "read_usd_primvars", "USD_INSTALL_HINT"]
 
 #: What to tell a user whose Python has no ``pxr``.
 USD_INSTALL_HINT = 'pip install "skinsim[usd]"  (or: pip install usd-core)'
-
-_CELL_NODES = {"tetra": 4, "triangle": 3}
-
-
-# --------------------------------------------------------------------------------------------
-# JSON
-
-
-def _plain(obj: Any) -> Any:
-    """``obj`` with numpy scalars and arrays, paths, dataclasses and sets turned into plain Python."""
-    if isinstance(obj, Mapping):
-        return {_plain_key(k): _plain(v) for k, v in obj.items()}
-    if isinstance(obj, np.ndarray):
-        return _plain(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return _plain(dataclasses.asdict(obj))
-    if isinstance(obj, (list, tuple)):
-        return [_plain(v) for v in obj]
-    if isinstance(obj, (set, frozenset)):
-        return [_plain(v) for v in sorted(obj, key=repr)]
-    if isinstance(obj, os.PathLike):
-        return os.fspath(obj)
-    return obj
-
-
-def _plain_key(key: Any) -> Any:
-    if isinstance(key, np.generic):
-        key = key.item()
-    if isinstance(key, os.PathLike):
-        key = os.fspath(key)
-    return key
-
-
-def write_json(path: PathLike, obj: Any, indent: int = 2) -> Path:
-    """Write ``obj`` as JSON, atomically (used for ``report.json``).
-
-    Numpy scalars and arrays (also as dict keys), paths, dataclasses and sets become plain Python
-    values. Non-finite floats are written as ``NaN`` / ``Infinity``, as :mod:`json` reads them back.
-    """
-    text = json.dumps(_plain(obj), indent=indent) + "\n"
-    return atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
-
-
-# --------------------------------------------------------------------------------------------
-# VTU series
-
-
-def _check_cells(cells: Mapping[str, np.ndarray], n_points: int, where: str) -> tuple[str, np.ndarray]:
-    if len(cells) != 1:
-        raise ValueError(f"{where}: cells must hold exactly one of {sorted(_CELL_NODES)}, got {sorted(cells)}")
-    ((kind, conn),) = cells.items()
-    if kind not in _CELL_NODES:
-        raise ValueError(f"{where}: cell type {kind!r} is not one of {sorted(_CELL_NODES)}")
-    conn = np.asarray(conn)
-    k = _CELL_NODES[kind]
-    if conn.ndim != 2 or conn.shape[0] != k or not np.issubdtype(conn.dtype, np.integer):
-        raise ValueError(
-            f"{where}: {kind} connectivity must be an integer array ({k}, E), got {conn.dtype} {conn.shape}"
-        )
-    if conn.size and (conn.min() < 0 or conn.max() >= n_points):
-        raise ValueError(f"{where}: {kind} connectivity refers to nodes outside 0..{n_points - 1}")
-    return kind, conn
-
-
-def _check_points(x: np.ndarray, n_points: int | None, where: str) -> np.ndarray:
-    x = np.asarray(x, dtype=np.float64)
-    if x.ndim != 2 or x.shape[0] != 3 or (n_points is not None and x.shape[1] != n_points):
-        want = "(3, N)" if n_points is None else f"(3, {n_points})"
-        raise ValueError(f"{where}: positions must have shape {want}, got {x.shape}")
-    return x
-
-
-def _to_file_layout(values: np.ndarray, n: int, what: str) -> np.ndarray:
-    """``(n,)`` stays; ``(k, n)`` becomes ``(n, k)``."""
-    values = np.asarray(values)
-    if values.ndim == 1 and values.shape[0] == n:
-        return values
-    if values.ndim == 2 and values.shape[1] == n:
-        return np.ascontiguousarray(values.T)
-    raise ValueError(f"{what} must have shape ({n},) or (k, {n}), got {values.shape}")
-
-
-def _from_file_layout(values: np.ndarray) -> np.ndarray:
-    values = np.asarray(values)
-    return values if values.ndim == 1 else np.ascontiguousarray(values.T)
-
-
-class FrameWriter:
-    """A VTU frame series with a ParaView ``.pvd`` index, one per layer (flesh and skin apart).
-
-    ``FrameWriter(out_dir, "skin", surface.points, {"triangle": surface.triangles})`` then
-    ``write(frame, t, x, point_data={"velocity": v}, cell_data={"stretch": s})`` writes
-    ``out_dir/skin.0007.vtu`` (meshio, zlib-compressed binary) and rewrites ``out_dir/skin.pvd``,
-    each atomically, so after every frame the series on disk is complete and readable.
-
-    Parameters
-    ----------
-    out_dir : path
-        Directory of the series (created if missing).
-    name : str
-        File stem: frames are ``name.{frame:04d}.vtu``, the index ``name.pvd``.
-    points_rest : ndarray (3, N), m
-        Rest positions; fix the node count N.
-    cells : {"tetra": (4, E)} or {"triangle": (3, T)}
-        The connectivity, the same for every frame.
-    append : bool
-        Keep the entries of an existing ``name.pvd`` (resuming a run); a frame written again
-        replaces its entry. Otherwise the index starts empty.
-    """
-
-    def __init__(
-        self,
-        out_dir: PathLike,
-        name: str,
-        points_rest: np.ndarray,
-        cells: Mapping[str, np.ndarray],
-        append: bool = False,
-    ):
-        if not name or os.sep in name or (os.altsep and os.altsep in name):
-            raise ValueError(f"FrameWriter: name must be a plain file stem, got {name!r}")
-        self.out_dir = Path(out_dir)
-        self.name = name
-        #: Rest positions (3, N), m.
-        self.points_rest = _check_points(points_rest, None, f"FrameWriter {name!r}")
-        n = self.points_rest.shape[1]
-        self.cell_type, conn = _check_cells(cells, n, f"FrameWriter {name!r}")
-        self._cells_file = [(self.cell_type, np.ascontiguousarray(conn.T, dtype=np.int64))]
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        #: Path of the ``.pvd`` index.
-        self.pvd_path = self.out_dir / f"{name}.pvd"
-        self._entries: dict[int, tuple[float, str]] = {}
-        if append and self.pvd_path.exists():
-            for t, path in read_series(self.pvd_path):
-                frame = _frame_of(path.name, name)
-                if frame is not None:
-                    self._entries[frame] = (t, path.name)
-        self._closed = False
-
-    @property
-    def n_points(self) -> int:
-        return self.points_rest.shape[1]
-
-    def frame_path(self, frame_index: int) -> Path:
-        """``out_dir/name.{frame:04d}.vtu``."""
-        return self.out_dir / f"{self.name}.{int(frame_index):04d}.vtu"
-
-    def write(
-        self,
-        frame_index: int,
-        t: float,
-        x: np.ndarray,
-        point_data: Mapping[str, np.ndarray] | None = None,
-        cell_data: Mapping[str, np.ndarray] | None = None,
-    ) -> Path:
-        """Write frame ``frame_index`` at time ``t`` (s) with positions ``x`` (3, N), m.
-
-        ``point_data`` values are ``(N,)`` or ``(k, N)`` (velocity ``(3, N)`` is stored as an
-        ``(N, 3)`` vector field); ``cell_data`` values ``(E,)`` or ``(k, E)``. Returns the VTU path.
-        """
-        import meshio
-
-        if self._closed:
-            raise ValueError(f"FrameWriter {self.name!r} is closed")
-        where = f"FrameWriter {self.name!r} frame {frame_index}"
-        x = _check_points(x, self.n_points, where)
-        n_cells = self._cells_file[0][1].shape[0]
-        pdata = {
-            key: _to_file_layout(val, self.n_points, f"{where}: point_data[{key!r}]")
-            for key, val in (point_data or {}).items()
-        }
-        cdata = {
-            key: [_to_file_layout(val, n_cells, f"{where}: cell_data[{key!r}]")]
-            for key, val in (cell_data or {}).items()
-        }
-        mesh = meshio.Mesh(np.ascontiguousarray(x.T), self._cells_file, point_data=pdata, cell_data=cdata)
-        path = self.frame_path(frame_index)
-        atomic_write(path, lambda tmp: meshio.write(tmp, mesh, file_format="vtu"))
-        self._entries[int(frame_index)] = (float(t), path.name)
-        self._write_index()
-        return path
-
-    def _write_index(self) -> None:
-        root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
-        collection = ET.SubElement(root, "Collection")
-        for frame in sorted(self._entries):
-            t, file = self._entries[frame]
-            ET.SubElement(collection, "DataSet", timestep=repr(t), group="", part="0", file=file)
-        ET.indent(root)
-        text = '<?xml version="1.0"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
-        atomic_write(self.pvd_path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
-
-    def close(self) -> None:
-        """Finish the series (the index is already current after every frame)."""
-        if not self._closed:
-            self._write_index()
-            self._closed = True
-
-    def __enter__(self) -> FrameWriter:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-def _frame_of(file_name: str, stem: str) -> int | None:
-    prefix, suffix = stem + ".", ".vtu"
-    middle = file_name[len(prefix) : -len(suffix)]
-    if file_name.startswith(prefix) and file_name.endswith(suffix) and middle.isdigit():
-        return int(middle)
-    return None
-
-
-def read_series(pvd_path: PathLike) -> list[tuple[float, Path]]:
-    """The ``(time s, file path)`` entries of a ``.pvd`` index, in file order.
-
-    Paths are resolved against the index's directory.
-    """
-    pvd_path = Path(pvd_path)
-    try:
-        root = ET.parse(pvd_path).getroot()
-    except ET.ParseError as err:
-        raise ValueError(f"{pvd_path}: not a ParaView collection: {err}") from err
-    out = []
-    for item in root.iter("DataSet"):
-        if "file" not in item.attrib:
-            raise ValueError(f"{pvd_path}: a DataSet has no 'file' attribute")
-        out.append((float(item.get("timestep", "0")), pvd_path.parent / item.get("file")))
-    return out
-
-
-def read_frame(path: PathLike) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Read one frame written by :class:`FrameWriter` (or any single-cell-type mesh file).
-
-    Returns ``(x (3, N) m, point_data, cell_data)`` in the library's layout: fields ``(N,)`` /
-    ``(k, N)`` and ``(E,)`` / ``(k, E)`` (cell blocks of one field are concatenated).
-    """
-    import meshio
-
-    mesh = meshio.read(os.fspath(path))
-    x = np.ascontiguousarray(np.asarray(mesh.points, dtype=np.float64).T)
-    point_data = {key: _from_file_layout(val) for key, val in mesh.point_data.items()}
-    cell_data = {
-        key: _from_file_layout(np.concatenate([np.asarray(b) for b in blocks], axis=0))
-        for key, blocks in mesh.cell_data.items()
-    }
-    return x, point_data, cell_data
-
-
-# --------------------------------------------------------------------------------------------
-# USD
 
 
 def _pxr():
@@ -406,7 +131,7 @@ class UsdWriter:
             geom.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
             geom.CreateTetVertexIndicesAttr(Vt.Vec4iArray.FromNumpy(np.ascontiguousarray(conn.T, dtype=np.int32)))
             surface = boundary_surface(_tet_mesh(X, conn))
-            faces = surface.node_map[surface.triangles]
+            faces = cast(np.ndarray, surface.node_map)[surface.triangles]  # a boundary surface maps its nodes
             geom.CreateSurfaceFaceVertexIndicesAttr(
                 Vt.Vec3iArray.FromNumpy(np.ascontiguousarray(faces.T, dtype=np.int32))
             )
