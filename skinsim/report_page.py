@@ -325,8 +325,10 @@ def write_report_page(
     else:
         parts.append("<p>no check ran</p>")
     parts.append(
-        "<h2>Over the frames</h2><p class=note>What limited each substep (CFL, strain rate, frame "
-        "end) is not recorded in report.json; the substep sizes are.</p><div id=charts></div>"
+        "<h2>Over the frames</h2><p class=note>Per frame, from report.json: what set each substep's size "
+        "(the CFL of the current stiffness, the strain-rate cap, the skin's bending, the step cap or the "
+        "frame's end), the sizes, energies, stretch, J, the stiff phase and the skin's tracking.</p>"
+        "<div id=charts></div>"
     )
 
     parts.append("<h2>Pictures</h2>")
