@@ -45,8 +45,8 @@ def read_png(path):
 
 def test_probe_failure_says_what_to_install(monkeypatch):
     # a machine without GL libraries segfaults at the first render: the probe must survive it
-    monkeypatch.setattr(render, "_PROBE", None)
-    monkeypatch.setattr(render, "_PROBE_SCRIPT", "import os, signal; os.kill(os.getpid(), signal.SIGSEGV)")
+    monkeypatch.setattr(render.probe, "_PROBE", None)
+    monkeypatch.setattr(render.probe, "_PROBE_SCRIPT", "import os, signal; os.kill(os.getpid(), signal.SIGSEGV)")
     monkeypatch.setenv("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
     ok, message = render.probe_rendering(timeout=30)
     assert not ok

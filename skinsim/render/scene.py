@@ -1,150 +1,22 @@
-"""Off-screen pictures: PyVista snapshots (PNG), turntables, animations (GIF, MP4), contact sheets.
-
-A picture is a list of :class:`Layer` objects (points, triangles or tets, an optional scalar field
-and a few style settings): the skin coloured by its sliding offset or stretch phase, the flesh
-clipped by a plane to show the inside, a translucent flesh under the skin. Every file is written
-atomically (temporary file beside the target, then rename).
-
-Rendering must never crash a simulation: a machine without GL libraries segfaults at the first
-render instead of raising, so :func:`probe_rendering` tries a tiny render in a subprocess first
-(with VTK's EGL window, ``VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow``, unless that variable is
-set) and caches the answer. Callers check it and carry on without pictures when it fails; the
-render functions check it too and raise :class:`RenderError` instead of segfaulting.
-
-Positions come in the library's layout ``(3, N)`` (m), connectivity ``(3, T)`` / ``(4, E)``; the
-conversion to VTK's ``(N, 3)`` happens here. Nothing here knows about simulation state or time.
-
-Every picture is lit by the same rig of camera lights (a key light above and left of the camera, a
-fill from the right, a dim rim from behind), so the shading does not depend on where the camera is
-and works off-screen. :class:`Renderer` keeps one off-screen window for many pictures of the same
-size (a flipbook); :func:`side_by_side`, :func:`caption` and :func:`contact_sheet` compose finished
-images (numpy ``(H, W, 3)`` uint8) with Pillow.
-"""
+"""Layers, camera and the off-screen plotter: :class:`Layer`, :func:`camera_for`, :class:`Renderer`,
+:func:`render_frame`, :func:`turntable`, :func:`animation_gif`."""
 
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from .io import atomic_write
-from .mesh import Surface
+from ..mesh import Surface
+from .images import write_gif, write_png
+from .probe import _require_rendering
 
 PathLike = str | os.PathLike
 Vector = Sequence[float] | np.ndarray
 Camera = tuple[Vector, Vector, Vector]
-
-__all__ = [
-    "RenderError",
-    "Layer",
-    "Renderer",
-    "probe_rendering",
-    "camera_for",
-    "render_frame",
-    "turntable",
-    "animation_gif",
-    "side_by_side",
-    "caption",
-    "contact_sheet",
-    "write_png",
-    "write_gif",
-    "write_mp4",
-    "can_write_mp4",
-    "INSTALL_HINT",
-]
-
-#: What to install when off-screen rendering does not work.
-INSTALL_HINT = (
-    "install EGL and Mesa's OpenGL drivers (Debian/Ubuntu: "
-    "apt-get install libegl1 libgl1-mesa-dri) and set "
-    "VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow"
-)
-
-_EGL = "vtkEGLRenderWindow"
-_PROBE: tuple[bool, str] | None = None
-_PROBE_ENV: dict[str, str | None] = {}
-
-_PROBE_SCRIPT = r"""
-import numpy as np, pyvista as pv
-pl = pv.Plotter(off_screen=True, window_size=(64, 48))
-pl.add_mesh(pv.Sphere(), color="orange")
-img = pl.screenshot(return_img=True)
-window = pl.ren_win.GetClassName()
-pl.close()
-assert img.shape[:2] == (48, 64), img.shape
-assert float(np.std(img)) > 1.0, "blank image"
-print("OK", window)
-"""
-
-
-class RenderError(RuntimeError):
-    """Off-screen rendering is unavailable here (the message says what to install)."""
-
-
-# --------------------------------------------------------------------------------------------
-# probing
-
-
-def _run_probe(env_value: str | None, timeout: float) -> tuple[bool, str]:
-    env = dict(os.environ)
-    if env_value is None:
-        env.pop("VTK_DEFAULT_OPENGL_WINDOW", None)
-    else:
-        env["VTK_DEFAULT_OPENGL_WINDOW"] = env_value
-    try:
-        done = subprocess.run(
-            [sys.executable, "-c", _PROBE_SCRIPT], env=env, capture_output=True, text=True, timeout=timeout
-        )
-    except subprocess.TimeoutExpired:
-        return False, f"a test render did not finish in {timeout:g} s"
-    if done.returncode == 0 and "OK" in done.stdout:
-        window = done.stdout.split("OK", 1)[1].strip()
-        return True, f"off-screen rendering works ({window})"
-    if done.returncode < 0:
-        reason = f"a test render died of signal {-done.returncode} (no usable OpenGL library?)"
-    else:
-        reason = f"a test render failed (exit {done.returncode})"
-    tail = [line for line in (done.stderr or "").strip().splitlines() if line.strip()][-3:]
-    return False, reason + (": " + " | ".join(tail) if tail else "")
-
-
-def probe_rendering(timeout: float = 60.0) -> tuple[bool, str]:
-    """Can this process render off-screen? ``(ok, message)``, cached per process.
-
-    Runs a tiny PyVista render in a subprocess with ``VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow``
-    (unless the variable is already set; if EGL fails, once more with VTK's own choice). On success
-    this process's environment is set to the window that worked, so later renders use it. On failure
-    the message says why and what to install (Debian: ``libegl1 libgl1-mesa-dri``).
-    """
-    global _PROBE
-    if _PROBE is not None:
-        return _PROBE
-    user_value = os.environ.get("VTK_DEFAULT_OPENGL_WINDOW")
-    attempts = [user_value] if user_value else [_EGL, None]
-    reasons = []
-    for value in attempts:
-        ok, message = _run_probe(value, timeout)
-        if ok:
-            if value is not None:
-                os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = value
-            _PROBE = (True, message)
-            return _PROBE
-        label = f"VTK_DEFAULT_OPENGL_WINDOW={value}" if value else "VTK's default window"
-        reasons.append(f"{label}: {message}")
-    _PROBE = (False, "off-screen rendering is unavailable (" + "; ".join(reasons) + "); " + INSTALL_HINT)
-    return _PROBE
-
-
-def _require_rendering() -> None:
-    ok, message = probe_rendering()
-    if not ok:
-        raise RenderError(message)
-
 
 # --------------------------------------------------------------------------------------------
 # layers
@@ -450,131 +322,6 @@ def _shot(plotter, size: tuple[int, int]) -> np.ndarray:
 
         image = np.asarray(Image.fromarray(image).resize((width, height), Image.Resampling.LANCZOS))
     return np.ascontiguousarray(image, dtype=np.uint8)
-
-
-def write_png(path: PathLike, image: np.ndarray) -> Path:
-    """Write an image (H, W, 3) uint8 to ``path`` (PNG), atomically."""
-    import imageio.v3 as iio
-
-    return atomic_write(path, lambda tmp: iio.imwrite(tmp, image))
-
-
-def write_gif(path: PathLike, images: Sequence[np.ndarray], fps: float) -> Path:
-    """An endless GIF of ``images`` (each (H, W, 3) uint8, one size) at ``fps``, atomically."""
-    import imageio.v3 as iio
-
-    if not fps > 0:
-        raise ValueError(f"fps must be > 0, got {fps}")
-    stack = np.stack(images)
-    return atomic_write(path, lambda tmp: iio.imwrite(tmp, stack, duration=1000.0 / fps, loop=0))
-
-
-def can_write_mp4() -> bool:
-    """True when imageio's ffmpeg writer (the ``imageio-ffmpeg`` package) is installed."""
-    try:
-        import imageio_ffmpeg  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def write_mp4(path: PathLike, images: Sequence[np.ndarray], fps: float) -> Path:
-    """An H.264 MP4 (yuv420p, plays in browsers) of ``images`` at ``fps``, atomically.
-
-    Needs ``imageio-ffmpeg`` (:func:`can_write_mp4`); raises :class:`RenderError` without it. Odd
-    sizes are padded by one white row / column (the codec wants even sizes).
-    """
-    if not fps > 0:
-        raise ValueError(f"fps must be > 0, got {fps}")
-    if not can_write_mp4():
-        raise RenderError("MP4 needs the imageio-ffmpeg package (pip install imageio-ffmpeg)")
-    import imageio.v2 as iio2
-
-    height, width = images[0].shape[:2]
-    pad = ((0, height % 2), (0, width % 2), (0, 0))
-
-    def write(tmp: Path) -> None:
-        with iio2.get_writer(
-            tmp,
-            format="FFMPEG",
-            mode="I",
-            fps=float(fps),
-            codec="libx264",
-            pixelformat="yuv420p",
-            macro_block_size=1,
-            ffmpeg_log_level="error",
-        ) as writer:
-            for image in images:
-                writer.append_data(np.pad(image, pad, constant_values=255))  # type: ignore[attr-defined]
-
-    return atomic_write(path, write)
-
-
-# --------------------------------------------------------------------------------------------
-# composing finished images
-
-
-def _font(size: int):
-    from PIL import ImageFont
-
-    try:
-        return ImageFont.load_default(size=size)
-    except TypeError:  # Pillow < 10.1: one fixed bitmap font
-        return ImageFont.load_default()
-
-
-def caption(image: np.ndarray, text: str, height: int = 28, font_size: int = 16, where: str = "top") -> np.ndarray:
-    """``image`` with a white band of ``height`` pixels above (``where='top'``) or below it holding
-    ``text`` (black, left-aligned)."""
-    from PIL import Image, ImageDraw
-
-    band = Image.new("RGB", (image.shape[1], int(height)), "white")
-    ImageDraw.Draw(band).text((8, (height - font_size) // 2 - 1), text, fill="black", font=_font(font_size))
-    parts = [np.asarray(band), image] if where == "top" else [image, np.asarray(band)]
-    return np.ascontiguousarray(np.concatenate(parts, axis=0), dtype=np.uint8)
-
-
-def side_by_side(images: Sequence[np.ndarray], gap: int = 0) -> np.ndarray:
-    """Images of one height next to each other (white ``gap`` pixels between them)."""
-    images = [np.asarray(im, dtype=np.uint8) for im in images]
-    if not images or len({im.shape[0] for im in images}) != 1:
-        raise ValueError("side_by_side: give one or more images of the same height")
-    parts = []
-    for i, image in enumerate(images):
-        if i and gap:
-            parts.append(np.full((image.shape[0], gap, 3), 255, np.uint8))
-        parts.append(image[..., :3])
-    return np.ascontiguousarray(np.concatenate(parts, axis=1))
-
-
-def contact_sheet(
-    images: Sequence[np.ndarray], columns: int = 4, labels: Sequence[str] | None = None, scale: float = 0.5
-) -> np.ndarray:
-    """One image holding ``images`` (one size) on a grid of ``columns``, each shrunk by ``scale`` and
-    labelled below by ``labels`` (e.g. the frame and time)."""
-    from PIL import Image
-
-    if not images:
-        raise ValueError("contact_sheet: no images")
-    if labels is not None and len(labels) != len(images):
-        raise ValueError(f"contact_sheet: {len(labels)} labels for {len(images)} images")
-    height, width = images[0].shape[:2]
-    size = (max(1, round(width * scale)), max(1, round(height * scale)))
-    tiles = []
-    for i, image in enumerate(images):
-        tile = np.asarray(Image.fromarray(np.asarray(image, np.uint8)).resize(size, Image.Resampling.LANCZOS))
-        tiles.append(caption(tile, labels[i], height=22, font_size=13, where="bottom") if labels is not None else tile)
-    columns = max(1, min(int(columns), len(tiles)))
-    blank = np.full_like(tiles[0], 255)
-    rows = [
-        side_by_side((tiles[r : r + columns] + [blank] * columns)[:columns], gap=4)
-        for r in range(0, len(tiles), columns)
-    ]
-    gap_row = np.full((4, rows[0].shape[1], 3), 255, np.uint8)
-    out = [rows[0]]
-    for row in rows[1:]:
-        out += [gap_row, row]
-    return np.ascontiguousarray(np.concatenate(out, axis=0))
 
 
 # --------------------------------------------------------------------------------------------
