@@ -12,6 +12,7 @@
     skinsim sweep CASE --grid key=v1,v2 ... [--set key=value ...] [--integrator ...] [--frames N]
                   [--scheduler ADDRESS] [--workers N] [--out DIR]   runs of a grid on Dask
     skinsim bench [--quick] [--out DIR] [--only speed|stability]    speed-vs-accuracy, stability
+    skinsim calibrate CASE [--set key=value ...] [--out DIR]        biphasic thresholds from the shot
 
 Exit status: 0 done, 1 a simulation, check or validation failed (or rendering is unavailable),
 2 a usage error (unknown case or parameter, bad value, nothing to resume), 130 interrupted
@@ -185,6 +186,35 @@ def _cmd_sweep(args) -> int:
     if failed:
         _error(f"{len(failed)} of {len(result.rows)} runs did not complete: {', '.join(failed)}")
         return EXIT_FAILED
+    return EXIT_OK
+
+
+def _cmd_calibrate(args) -> int:
+    """Build the case with its thresholds ``auto`` (unless ``--set`` says otherwise) and write the
+    calibration it chose (:func:`skinsim.calibrate.write_calibration`); no simulation."""
+    import dataclasses
+    from pathlib import Path
+
+    from .calibrate import write_calibration
+    from .params import apply_overrides, case_overrides
+
+    case = _case(args.case)
+    overrides = case_overrides(parse_set(args.set))
+    fields = {f.name for f in dataclasses.fields(case.Params)}
+    auto = {key: "auto" for key in ("thresholds", "skin_thresholds") if key in fields and key not in overrides}
+    params = apply_overrides(case.Params, {**auto, **overrides}, args.case)
+    try:
+        scene = case.build(params)
+    except ValueError as err:
+        raise UsageError(f"case {args.case}: {err}") from None
+    calibration = (scene.meta or {}).get("calibration")
+    if calibration is None:
+        raise UsageError(f"case {args.case}: nothing to calibrate (no thresholds='auto' in its Params)")
+    out = Path(args.out) if args.out else Path("runs") / f"{args.case}-calibration"
+    files = write_calibration(calibration, out)
+    for region, values in calibration.summary().items():
+        print(f"{region}: " + ", ".join(f"{k} {v:.4g}" for k, v in values.items()))
+    print(f"{args.case}: calibration {files['json']}, chart {files['chart']}")
     return EXIT_OK
 
 
@@ -400,6 +430,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--docs", metavar="DIR", help="also copy the charts to DIR (e.g. docs/img/bench)")
     p.set_defaults(func=_cmd_bench)
+
+    p = sub.add_parser(
+        "calibrate",
+        help="biphasic thresholds from the shot's own animation (no simulation)",
+        formatter_class=_Formatter,
+        description="Measure the strains the case's animated target imposes on every element over the shot "
+        "and choose the biphasic thresholds, transition width and stiffening from them (the case built with "
+        "thresholds=auto and skin_thresholds=auto unless --set says otherwise); writes calibration.json and "
+        "the strain histograms calibration.png to DIR. docs/art_direction.md §7.",
+        epilog="examples:\n"
+        "  skinsim calibrate flagship --set resolution=coarse\n"
+        "  skinsim calibrate flagship --set calibration_quantile=0.9 --out runs/cal",
+    )
+    p.add_argument("case", metavar="CASE", help="case name (see 'skinsim cases') or an import path")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a field of the case's Params"
+    )
+    _add_out(p, "output directory (default: runs/CASE-calibration)")
+    p.set_defaults(func=_cmd_calibrate)
     return parser
 
 

@@ -105,6 +105,8 @@ def report_schema() -> dict:
         "check": "{passed, values | message} of the case's check, or null",
         "rendering": "{ok, message}: whether snapshots could be drawn",
         "render": "{view, up, zoom, camera}: how snapshots are framed (from scene.meta)",
+        "calibration": "null, or with thresholds=auto: {settings, times, regions: [{layer, region, stretch_threshold, "
+        "volume_threshold, transition_width, stiffening, ..., histograms}], files} (skinsim.calibrate)",
         "versions": "skinsim, numpy, python",
         "command": "the command line",
         "updated": "time of the last write (ISO 8601)",

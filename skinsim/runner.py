@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
+from .calibrate import write_calibration
 from .fields import CELL_FIELDS, layer_fields
 from .io import _plain
 from .params import (
@@ -258,6 +259,14 @@ def run_scene(
     )
     report["command"] = list(command) if command is not None else list(sys.argv)
     report["frames_requested"] = max(total, start_frame)
+    calibration = (scene.meta or {}).get("calibration")
+    report["calibration"] = None
+    if calibration is not None:  # thresholds=auto: the chosen values, the histograms and their chart
+        files = write_calibration(calibration, out_dir)
+        report["calibration"] = {
+            **_plain(calibration.to_dict()),
+            "files": {k: str(v.relative_to(out_dir)) for k, v in files.items()},
+        }
     seconds = report.setdefault("seconds", {})
     stages = seconds.setdefault("simulate_stages", {})
 

@@ -100,6 +100,7 @@ import numpy as np
 
 from skinsim import materials as mat
 from skinsim.animation import Animation, Bone, Rig, smooth_weights_along_axis, time_scaled
+from skinsim.calibrate import Calibration, CalibrationSettings, calibrate_layer, merge, shot_times, target_strains
 from skinsim.mesh import Surface, ball_tets, boundary_surface, capsule_tets, edges
 from skinsim.model import FleshModel, SkinModel
 from skinsim.simulate import Scene
@@ -156,17 +157,19 @@ class Params:
     youngs_modulus: float = 6.0e4
     poisson_ratio: float = 0.4
     density: float = 1000.0
-    stiffening: float = 10.0
-    stretch_threshold: float = mat.STRETCH_THRESHOLD
-    volume_threshold: float = mat.VOLUME_THRESHOLD
-    transition_width: float = 0.05
+    thresholds: Literal["manual", "auto"] = "manual"
+    stiffening: float | Literal["auto"] = 10.0
+    stretch_threshold: float | Literal["auto"] = mat.STRETCH_THRESHOLD
+    volume_threshold: float | Literal["auto"] = mat.VOLUME_THRESHOLD
+    transition_width: float | Literal["auto"] = 0.05
     tau: float = 0.0
     damping: float = 2.0
     skin_youngs_modulus: float = 4.0e4
     skin_poisson_ratio: float = 0.3
     skin_thickness: float = 2.0e-3
-    skin_stiffening: float = 5.0
-    skin_stretch_threshold: float = mat.STRETCH_THRESHOLD
+    skin_thresholds: Literal["manual", "auto"] = "manual"
+    skin_stiffening: float | Literal["auto"] = 5.0
+    skin_stretch_threshold: float | Literal["auto"] = mat.STRETCH_THRESHOLD
     k_n: float = 1.0e7
     k_t: float = 3000.0
     c_n: float = 6.0e3
@@ -174,6 +177,12 @@ class Params:
     skin_tau: float = 0.3
     speed: float = 1.0
     integrator: Literal["hybrid", "implicit", "explicit"] = "hybrid"
+    calibration_quantile: float = 0.5
+    calibration_margin: float = 0.02
+    calibration_step_fraction: float = 0.2
+    skin_calibration_quantile: float = CalibrationSettings.quantile
+    skin_calibration_margin: float = CalibrationSettings.margin
+    skin_calibration_step_fraction: float = CalibrationSettings.step_fraction
 
 
 # --------------------------------------------------------------------------------------------------
@@ -389,31 +398,114 @@ class _Shifted(Animation):
 # the scene
 
 
-def flesh_material(p: Params):
-    if p.material not in MATERIALS:
-        raise ValueError(f"material: expected one of {sorted(MATERIALS)}, got {p.material!r}")
+#: The biphasic values a layer's ``thresholds="auto"`` calibrates: Params field → material keyword.
+FLESH_VALUES = {
+    "stretch_threshold": "stretch_threshold",
+    "volume_threshold": "volume_threshold",
+    "transition_width": "transition_width",
+    "stiffening": "stiffening",
+}
+SKIN_VALUES = {
+    "skin_stretch_threshold": "stretch_threshold",
+    "transition_width": "transition_width",
+    "skin_stiffening": "stiffening",
+}
+
+
+def _auto_values(p: Params, layer_auto: bool, fields: dict) -> set:
+    """The Params fields of ``fields`` to calibrate: every one when the layer's thresholds are
+    ``auto`` (a field then set to a number other than its default is an error: it would be
+    ignored), else those set to ``"auto"`` one by one."""
+    values = {name: getattr(p, name) for name in fields}
+    if not layer_auto:
+        return {name for name, v in values.items() if v == "auto"}
+    defaults = Params()
+    pinned = [n for n, v in values.items() if v != "auto" and v != getattr(defaults, n)]
+    if pinned:
+        raise ValueError(
+            f"thresholds=auto calibrates {', '.join(fields)}, so {', '.join(f'{n}={values[n]}' for n in pinned)} "
+            f"would be ignored: to keep a value, set the others to auto one by one instead "
+            f"(docs/art_direction.md §7)"
+        )
+    return set(fields)
+
+
+def _flesh(p: Params, **values):
     kw = dict(youngs_modulus=p.youngs_modulus, poisson_ratio=p.poisson_ratio, density=p.density)
     if p.material in ("biphasic", "biphasic_snh"):
-        kw.update(
-            stiffening=p.stiffening,
-            stretch_threshold=p.stretch_threshold,
-            volume_threshold=p.volume_threshold,
-            transition_width=p.transition_width,
-        )
+        kw.update(values)
     return MATERIALS[p.material](**kw)
 
 
-def skin_material(p: Params):
+def _skin(p: Params, **values):
     return mat.MembraneBiphasic(
         youngs_modulus=p.skin_youngs_modulus,
         poisson_ratio=p.skin_poisson_ratio,
         thickness=p.skin_thickness,
         density=p.density,
-        stiffening=p.skin_stiffening,
-        stretch_threshold=p.skin_stretch_threshold,
-        volume_threshold=p.skin_stretch_threshold,
-        transition_width=p.transition_width,
+        **values,
     )
+
+
+def flesh_material(p: Params, calibrated: dict | None = None):
+    """The flesh material; ``calibrated``: the values of its region (:mod:`skinsim.calibrate`) for
+    the fields that are ``auto``."""
+    if p.material not in MATERIALS:
+        raise ValueError(f"material: expected one of {sorted(MATERIALS)}, got {p.material!r}")
+    values = {key: getattr(p, name) for name, key in FLESH_VALUES.items()}
+    values.update({key: v for key, v in (calibrated or {}).items() if key in values})
+    return _flesh(p, **values)
+
+
+def skin_material(p: Params, calibrated: dict | None = None):
+    """The skin's membrane; manual: one threshold for the principal and the area strain."""
+    values = {
+        "stiffening": p.skin_stiffening,
+        "stretch_threshold": p.skin_stretch_threshold,
+        "volume_threshold": p.skin_stretch_threshold,
+        "transition_width": p.transition_width,
+    }
+    values.update(calibrated or {})
+    return _skin(p, **values)
+
+
+def _calibrated(region, auto: set, fields: dict) -> dict:
+    """The material keywords of the ``auto`` fields, from a region's calibration."""
+    values = region.values()
+    out = {fields[name]: values[fields[name]] for name in auto}
+    if fields is SKIN_VALUES and "skin_stretch_threshold" in auto:
+        out["volume_threshold"] = values["volume_threshold"]  # the area strain's own threshold
+    return out
+
+
+def calibration(p: Params, X, tets, regions: dict, animation, boundary, pose) -> Calibration:
+    """Calibrate the flesh (per region) and the skin from the shot's own animation: the flesh's
+    animated target against the bind pose ``X``, the skin's target (the flesh surface) against the
+    pose it is bound in. The sample times are the same rig times at every ``speed`` (``samples per
+    frame × speed``), so the rig calibrated on its own motion is the same rig at 0.5×–4×."""
+    settings = CalibrationSettings(
+        quantile=p.calibration_quantile, margin=p.calibration_margin, step_fraction=p.calibration_step_fraction
+    )
+    skin_settings = CalibrationSettings(
+        quantile=p.skin_calibration_quantile,
+        margin=p.skin_calibration_margin,
+        step_fraction=p.skin_calibration_step_fraction,
+    )
+    per_frame = max(1, math.ceil(settings.samples_per_frame * p.speed))
+    times = shot_times(p.frames, p.fps, per_frame)
+    frames = [animation.positions(t) for t in times]
+    flesh_stretch, flesh_volume = target_strains(X, tets, frames)
+
+    def flesh_make(eps, jc, w, s):
+        return _flesh(p, stretch_threshold=eps, volume_threshold=jc, transition_width=w, stiffening=s)
+
+    def skin_make(eps, jc, w, s):
+        return _skin(p, stretch_threshold=eps, volume_threshold=jc, transition_width=w, stiffening=s)
+
+    skin_stretch, skin_volume = target_strains(pose, boundary.triangles, (x[:, boundary.node_map] for x in frames))
+    flesh = calibrate_layer("flesh", flesh_stretch, flesh_volume, flesh_make, regions, settings)
+    skin = calibrate_layer("skin", skin_stretch, skin_volume, skin_make, None, skin_settings)
+    return merge([flesh, skin], times, settings)
 
 
 def build(params: Params = Params()) -> Scene:
@@ -455,10 +547,32 @@ def build(params: Params = Params()) -> Scene:
         animation = _Shifted(animation, p.start_time)
     # Tets wholly inside a bone core only follow it: inactive, they cost nothing (nor limit the step).
     active = ~kinematic[tets].all(axis=0)
+    # The skin is bound (and at rest) in the pose the run starts in, on the flesh's boundary surface.
+    boundary = boundary_surface(mesh)
+    pose = animation.positions(0.0)[:, boundary.node_map]
+
+    flesh_auto = _auto_values(p, p.thresholds == "auto", FLESH_VALUES)
+    skin_auto = _auto_values(p, p.skin_thresholds == "auto", SKIN_VALUES)
+    element_material, calibrated, skin_values = None, None, None
+    if not (flesh_auto or skin_auto):
+        flesh_materials = flesh_material(p)
+    else:
+        if p.material not in ("biphasic", "biphasic_snh"):
+            raise ValueError(f"thresholds=auto: the material must be biphasic or biphasic_snh, got {p.material!r}")
+        in_torso = np.arange(tets.shape[1]) < torso_tets.shape[1]
+        regions = {"torso": active & in_torso, "arm": active & ~in_torso}
+        calibrated = calibration(p, X, tets, regions, animation, boundary, pose)
+        flesh_materials = [
+            flesh_material(p, _calibrated(calibrated.region("flesh", name), flesh_auto, FLESH_VALUES))
+            for name in regions
+        ]
+        element_material = np.where(in_torso, 0, 1)
+        skin_values = _calibrated(calibrated.region("skin"), skin_auto, SKIN_VALUES)
     flesh = FleshModel(
         points=X,
         tets=tets,
-        materials=flesh_material(p),
+        materials=flesh_materials,
+        element_material=element_material,
         animation=animation,
         kinematic=kinematic,
         tau=p.tau,
@@ -466,15 +580,13 @@ def build(params: Params = Params()) -> Scene:
         active=active,
     )
 
-    # Skin: the flesh's boundary surface, subdivided; bound (and at rest) in the pose the run starts in.
-    boundary = boundary_surface(mesh)
-    pose = animation.positions(0.0)[:, boundary.node_map]
+    # Skin: the flesh's boundary surface, subdivided.
     target = Surface(pose, boundary.triangles)
     skin_mesh = subdivide(target, skin_levels)
     skin = SkinModel(
         points=skin_mesh.points,
         triangles=skin_mesh.triangles,
-        materials=skin_material(p),
+        materials=skin_material(p, skin_values),
         target_triangles=boundary.triangles,
         target_rest=pose,
         normal_stiffness=p.k_n,
@@ -496,6 +608,8 @@ def build(params: Params = Params()) -> Scene:
         "landing_time": (LANDING_TIME / p.speed) - p.start_time,
         "stop_time": ((LANDING_TIME + STOP_TIME) / p.speed) - p.start_time,
     }
+    if calibrated is not None:
+        meta["calibration"] = calibrated
     return Scene(
         name="flagship",
         fps=p.fps,
@@ -524,7 +638,6 @@ def check(scene: Scene, frames) -> dict:
     ``frames`` are the run's frames in order (a frame rebuilt without its states is checked on its
     statistics only).
     """
-    p = scene.params
     flesh_stats = [f.stats["flesh"] for f in frames]
     skin_stats = [f.stats["skin"] for f in frames]
     assert not any(s["nan"] for s in flesh_stats), "NaN in the flesh"
@@ -537,7 +650,8 @@ def check(scene: Scene, frames) -> dict:
     stretch_limit = 2.0
     assert stretch < stretch_limit, f"flesh max stretch {stretch:.3f} >= {stretch_limit}"
     skin_stretch = max(s["max_stretch"] for s in skin_stats)
-    skin_limit = 1.0 + p.skin_stretch_threshold + p.transition_width + 0.3
+    skin_material = scene.skin.materials[0]
+    skin_limit = 1.0 + skin_material.stretch_threshold + skin_material.transition_width + 0.3
     assert skin_stretch < skin_limit, f"skin max stretch {skin_stretch:.3f} >= {skin_limit:.3f}"
     edge = scene.meta["skin_edge"]
     offset = max(s["normal_offset_max"] for s in skin_stats)
