@@ -1,4 +1,4 @@
-"""Biphasic thresholds calibrated from the shot's own animation (docs/art_direction.md §7).
+"""Biphasic thresholds calibrated from the shot's own animation (docs/art_direction.md §6).
 
 The talk's biphasic rig has three numbers a character TD tunes by hand per character: the strain
 where the stiff phase starts (``εc`` for the principal stretches, ``jc`` for the volume), its width
@@ -108,7 +108,8 @@ class RegionCalibration:
     Strains are dimensionless. ``stretch_quantile`` / ``volume_quantile``: ``Q_q`` of the peaks;
     ``step_ratio``: the stiff phase's step over the soft one at ``stiffening`` (≥ ``step_fraction``);
     ``stretch_histogram`` / ``volume_histogram``: ``{counts, edges}`` of the peaks; ``peak_stretch``,
-    ``peak_volume``: the largest peaks; ``elements``: how many elements were measured.
+    ``peak_volume``: the largest peaks; ``elements``: how many elements were measured;
+    ``settings``: what chose the values.
     """
 
     layer: str
@@ -125,6 +126,7 @@ class RegionCalibration:
     peak_volume: float
     stretch_histogram: dict = field(repr=False)
     volume_histogram: dict = field(repr=False)
+    settings: CalibrationSettings = CalibrationSettings()
 
     def values(self) -> dict[str, float]:
         """The four material values: ``stretch_threshold``, ``volume_threshold``,
@@ -139,9 +141,8 @@ class RegionCalibration:
 
 @dataclass(frozen=True)
 class Calibration:
-    """A scene's calibration: the settings, the sample times (s) and every layer's regions."""
+    """A scene's calibration: the sample times (s) and every layer's regions (each with its settings)."""
 
-    settings: CalibrationSettings
     times: np.ndarray
     regions: tuple[RegionCalibration, ...]
 
@@ -154,9 +155,8 @@ class Calibration:
         return mine[0]
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data for JSON: settings, sample times (first, last, count) and the regions."""
+        """Plain data for JSON: sample times (first, last, count) and the regions."""
         return {
-            "settings": asdict(self.settings),
             "times": {"first": float(self.times[0]), "last": float(self.times[-1]), "count": int(self.times.size)},
             "regions": [asdict(r) for r in self.regions],
         }
@@ -314,6 +314,7 @@ def calibrate_layer(
                 peak_volume=float(v.max()),
                 stretch_histogram=_histogram(s, settings.bins, eps + width),
                 volume_histogram=_histogram(v, settings.bins, jc + width),
+                settings=settings,
             )
         )
     return tuple(out)
@@ -330,8 +331,8 @@ def _chart(calibration: Calibration, path: Path) -> Path:
     regions = calibration.regions
     fig = Figure(figsize=(10.0, 2.9 * len(regions) + 0.4), dpi=90)
     FigureCanvasAgg(fig)
-    q = calibration.settings.quantile
     for i, r in enumerate(regions):
+        q = r.settings.quantile
         volume_kind = "area strain |J−1|" if r.layer == "skin" else "volume strain |J−1|"
         for j, (kind, hist, quantile, threshold) in enumerate(
             (
@@ -372,8 +373,6 @@ def write_calibration(calibration: Calibration, out_dir: PathLike) -> dict[str, 
     return {"json": json_path, "chart": chart}
 
 
-def merge(
-    parts: Sequence[tuple[RegionCalibration, ...]], times: np.ndarray, settings: CalibrationSettings
-) -> Calibration:
+def merge(parts: Sequence[tuple[RegionCalibration, ...]], times: np.ndarray) -> Calibration:
     """One :class:`Calibration` of several layers' regions (:func:`calibrate_layer` results)."""
-    return Calibration(settings, np.asarray(times, dtype=float), tuple(r for part in parts for r in part))
+    return Calibration(np.asarray(times, dtype=float), tuple(r for part in parts for r in part))

@@ -438,7 +438,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Measure the strains the case's animated target imposes on every element over the shot "
         "and choose the biphasic thresholds, transition width and stiffening from them (the case built with "
         "thresholds=auto and skin_thresholds=auto unless --set says otherwise); writes calibration.json and "
-        "the strain histograms calibration.png to DIR. docs/art_direction.md §7.",
+        "the strain histograms calibration.png to DIR. docs/art_direction.md §6.",
         epilog="examples:\n"
         "  skinsim calibrate flagship --set resolution=coarse\n"
         "  skinsim calibrate flagship --set calibration_quantile=0.9 --out runs/cal",

@@ -71,7 +71,9 @@ Symbols
     ``youngs_modulus``          flesh soft-phase Young's modulus ``E``                            Pa
     ``poisson_ratio``           flesh soft-phase Poisson ratio ``ν``                              1
     ``density``                 flesh (and skin) density ``ρ``                                    kg/m³
-    ``stiffening``              μb / μ and κb / λ of the stiff phase                              1
+    ``thresholds``              manual | auto: the flesh's four biphasic values below calibrated
+                                from the character's own motion, per region (torso, arm)
+    ``stiffening``              μb / μ and κb / λ of the stiff phase (or ``auto``)                1
     ``stretch_threshold``       ``εc``: principal strain where the stiff phase starts             1
     ``volume_threshold``        ``jc``: volume strain where it starts                             1
     ``transition_width``        ``w``: width of the phase transition                              1
@@ -80,14 +82,31 @@ Symbols
     ``skin_youngs_modulus``     skin sheet Young's modulus                                        Pa
     ``skin_poisson_ratio``      skin sheet Poisson ratio                                          1
     ``skin_thickness``          skin sheet thickness                                              m
-    ``skin_stiffening``         skin μb / μ                                                       1
+    ``skin_thresholds``         manual | auto: the skin's threshold(s), width and stiffening
+    ``skin_stiffening``         skin μb / μ (or ``auto``)                                         1
     ``skin_stretch_threshold``  skin εc (and its area-strain threshold)                           1
     ``k_n``, ``k_t``            normal / tangential tracking stiffness per unit mass              1/s²
     ``c_n``, ``c_t``            normal / tangential tracking damping per unit mass                1/s
     ``skin_tau``                skin rest-metric retargeting time constant                        s
     ``speed``                   time scaling of the motion (2 = twice as fast)                    1
     ``integrator``              hybrid | implicit | explicit
+    ``calibration_quantile``    flesh: the quantile of the elements' peak target strain (0.5)     1
+    ``calibration_margin``      flesh: added to it (0.02)                                         1
+    ``calibration_step_fraction`` flesh: stiff-phase explicit step ≥ this × the soft one (0.15)  1
+    ``skin_calibration_*``      the same for the skin (0.95, 0.05, 0.25)                          1
     ==========================  ================================================================  ======
+
+    ``thresholds=auto`` (docs/art_direction.md §6, :mod:`skinsim.calibrate`): each tet's peak
+    principal and volume strain of the animated target against the bind pose over the whole motion
+    (``MOTION_FRAMES`` at ``MOTION_FPS``, at speed 1: the same rig at every ``speed`` and window),
+    ``εc``/``jc`` at the region's quantile plus the margin, ``w = εc/3`` (of the smaller), the
+    stiffening from the step fraction. The flesh's rest follows its animated shape at once (``tau``
+    = 0), so its material never sees the motion's own strain, only the excursion beyond it: its
+    quantile is the median (the excursion allowed before stiffening is a typical element's own
+    deformation). The skin's rest lags the flesh surface (``skin_tau``), so it does see the motion's
+    strain: its threshold sits above nearly all of it (95% + 0.05). A value given as a number with
+    its layer's thresholds ``auto`` is an error (it would be ignored); ``stretch_threshold=auto``
+    (any one value) calibrates that value alone.
 """
 
 from __future__ import annotations
@@ -99,11 +118,31 @@ from typing import Literal
 import numpy as np
 
 from skinsim import materials as mat
-from skinsim.animation import Animation, Bone, Rig, smooth_weights_along_axis, time_scaled
+from skinsim.animation import Animation, time_scaled
 from skinsim.calibrate import Calibration, CalibrationSettings, calibrate_layer, merge, shot_times, target_strains
 from skinsim.mesh import Surface, ball_tets, boundary_surface, capsule_tets, edges
 from skinsim.model import FleshModel, SkinModel
 from skinsim.simulate import Scene
+
+from .flagship_motion import (  # noqa: F401  (re-exported: the motion is part of the case)
+    KEY_RATE,
+    LANDING_TIME,
+    PELVIS_ORIGIN,
+    SHOULDER,
+    SPINE_BLEND,
+    SPINE_JOINTS,
+    SQUASH,
+    STOP_TIME,
+    TAKEOFF_SPEED,
+    TAKEOFF_TIME,
+    TWIST,
+    TWIST_END,
+    TWIST_START,
+    G,
+    _Shifted,
+    motion_curves,
+    rig,
+)
 
 MATERIALS = {
     "biphasic": mat.Biphasic,
@@ -122,29 +161,16 @@ TORSO_RADII = (0.30, 0.27, 0.40)  # semi-axes of the egg before the belly profil
 TORSO_CENTER_Z = 0.40  # the torso stands on z = 0
 BELLY_BULGE = 0.15  # relative widening of the lower belly
 BELLY_FORWARD = 0.04  # forward (−y) push of the lower belly
-SPINE_JOINTS = (0.30, 0.55)  # pelvis|belly and belly|chest joints, z
-SPINE_BLEND = 0.35  # smoothstep width of the LBS blends across each joint
-PELVIS_ORIGIN = (0.0, 0.0, 0.15)
 #: The kinematic body core (spine, pelvis, rib cage and organs), an ellipsoid in the torso's unit-ball
 #: coordinates (centre, semi-axes), set back from the belly: the soft flesh outside it is about 0.18 m
 #: thick at the belly, 0.15 m at the sides, 0.12 m at the back.
 BODY_CORE = ((0.0, 0.1, 0.0), (0.5, 0.45, 0.8))
 ARM_RADIUS = 0.075
 ARM_LENGTH = 0.45  # cylinder part; the arm is ARM_LENGTH + 2 ARM_RADIUS = 0.6 m long
-SHOULDER = (0.25, 0.0, 0.62)  # shoulder pivot; the arm's inner cap is buried in the torso
 ARM_BONE_RADIUS = 0.035
 ARM_BONE_END = ARM_LENGTH / 2 + 0.6 * ARM_RADIUS  # the bone reaches into the hand's cap (from the centre)
 
-# Motion (s, m, rad), before ``speed``.
-G = 9.81
-TAKEOFF_SPEED = 2.2
-TAKEOFF_TIME = 0.75
-FLIGHT_TIME = 2.0 * TAKEOFF_SPEED / G
-LANDING_TIME = TAKEOFF_TIME + FLIGHT_TIME  # 1.20 s
-STOP_TIME = 0.08  # the hard landing: 2.2 m/s → 0 in 80 ms
-SQUASH = 0.12
-TWIST_START, TWIST_END, TWIST = 1.95, 2.25, 0.6
-KEY_RATE = 120.0  # bone keys per second (sampled from the curves)
+MOTION_FRAMES, MOTION_FPS = 66, 24.0  # the whole motion at speed 1: what thresholds=auto calibrates on
 
 
 @dataclass(frozen=True)
@@ -179,7 +205,7 @@ class Params:
     integrator: Literal["hybrid", "implicit", "explicit"] = "hybrid"
     calibration_quantile: float = 0.5
     calibration_margin: float = 0.02
-    calibration_step_fraction: float = 0.2
+    calibration_step_fraction: float = 0.15
     skin_calibration_quantile: float = CalibrationSettings.quantile
     skin_calibration_margin: float = CalibrationSettings.margin
     skin_calibration_step_fraction: float = CalibrationSettings.step_fraction
@@ -240,161 +266,6 @@ def _in_ellipsoid(X, center, radii):
 
 
 # --------------------------------------------------------------------------------------------------
-# motion
-
-
-def _hermite_curve(knots):
-    """A C² piecewise quintic through ``knots`` = [(t, value, slope, curvature), ...] (curvature = the
-    second derivative; 0 if left out), held constant outside. A quintic Hermite piece reproduces any
-    polynomial up to degree 5, so a piece with matching end data is an exact parabola."""
-    knots = [tuple(k) + (0.0,) * (4 - len(k)) for k in knots]
-    T, V, M, A = (np.array([k[i] for k in knots], float) for i in range(4))
-
-    def curve(t):
-        t = np.asarray(t, float)
-        k = np.clip(np.searchsorted(T, t, side="right") - 1, 0, len(T) - 2)
-        h = T[k + 1] - T[k]
-        s = np.clip((t - T[k]) / h, 0.0, 1.0)
-        s3, s4, s5 = s**3, s**4, s**5
-        return (
-            (1 - 10 * s3 + 15 * s4 - 6 * s5) * V[k]
-            + (s - 6 * s3 + 8 * s4 - 3 * s5) * h * M[k]
-            + (0.5 * s * s - 1.5 * s3 + 1.5 * s4 - 0.5 * s5) * h * h * A[k]
-            + (0.5 * s3 - s4 + 0.5 * s5) * h * h * A[k + 1]
-            + (-4 * s3 + 7 * s4 - 3 * s5) * h * M[k + 1]
-            + (10 * s3 - 15 * s4 + 6 * s5) * V[k + 1]
-        )
-
-    return curve
-
-
-def motion_curves(end: float):
-    """The animation's channels as functions of time (s): pelvis height (m), belly lean, arm swing
-    and chest twist (rad). C² quintic pieces: the push-off eases into the flight (its
-    acceleration reaches −g at take-off), the flight is an exact parabola, and the landing stops the
-    fall within ``STOP_TIME``: the one abrupt event, by design."""
-    tl, ts = LANDING_TIME, LANDING_TIME + STOP_TIME
-    v0 = TAKEOFF_SPEED
-    end = max(end, TWIST_END + 0.1)
-    height = _hermite_curve(
-        [
-            (0.0, 0.0),
-            (0.2, 0.0),
-            (0.6, -SQUASH),
-            (TAKEOFF_TIME, 0.0, v0, -G),
-            (tl, 0.0, -v0, -G),
-            (ts, -SQUASH),
-            (tl + 0.55, 0.0),
-            (end, 0.0),
-        ]
-    )
-    lean = _hermite_curve(
-        [
-            (0.0, 0.0),
-            (0.2, 0.0),
-            (0.6, 0.25),
-            (TAKEOFF_TIME + 0.05, -0.1),
-            (1.05, 0.0),
-            (tl, 0.0),
-            (tl + 0.15, 0.2),
-            (tl + 0.6, 0.0),
-            (end, 0.0),
-        ]
-    )
-    swing = _hermite_curve(
-        [
-            (0.0, 0.0),
-            (0.2, 0.0),
-            (0.6, 0.35),
-            (TAKEOFF_TIME + 0.15, -0.35),
-            (1.1, -0.3),
-            (tl + 0.12, 0.35),
-            (tl + 0.6, 0.5),
-            (end, 0.5),
-        ]
-    )
-    twist = _hermite_curve([(0.0, 0.0), (1.75, 0.0), (TWIST_START, -0.15), (TWIST_END, TWIST), (end, TWIST)])
-    return {"height": height, "lean": lean, "swing": swing, "twist": twist}
-
-
-def _rot(axis: int, angles):
-    c, s = np.cos(angles), np.sin(angles)
-    R = np.zeros(np.shape(angles) + (3, 3))
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    R[..., axis, axis] = 1.0
-    R[..., i, i], R[..., i, j], R[..., j, i], R[..., j, j] = c, -s, s, c
-    return R
-
-
-def rig(points: np.ndarray, n_torso: int, duration: float) -> Rig:
-    """Pelvis (root: height) → belly (lean about x) → chest (twist about z) → arm (swing about y).
-
-    Bone keys are the curves of :func:`motion_curves` sampled at ``KEY_RATE``; the rig's C¹
-    Catmull-Rom interpolation of these dense keys follows the curves closely.
-    """
-    curves = motion_curves(duration)
-    end = max(duration, TWIST_END + 0.1)
-    times = np.arange(0.0, end + 0.5 / KEY_RATE, 1.0 / KEY_RATE)
-    n = times.size
-    j1, j2 = SPINE_JOINTS
-    pelvis_origin = np.asarray(PELVIS_ORIGIN)
-    pelvis = Bone(
-        "pelvis",
-        times,
-        translations=pelvis_origin + np.stack([np.zeros(n), np.zeros(n), curves["height"](times)], axis=1),
-    )
-    belly = Bone(
-        "belly",
-        times,
-        rotations=_rot(0, curves["lean"](times)),
-        translations=np.tile([0.0, 0.0, j1 - pelvis_origin[2]], (n, 1)),
-        parent="pelvis",
-    )
-    chest = Bone(
-        "chest",
-        times,
-        rotations=_rot(2, curves["twist"](times)),
-        translations=np.tile([0.0, 0.0, j2 - j1], (n, 1)),
-        parent="belly",
-    )
-    arm = Bone(
-        "arm",
-        times,
-        rotations=_rot(1, curves["swing"](times)),
-        translations=np.tile([SHOULDER[0], SHOULDER[1], SHOULDER[2] - j2], (n, 1)),
-        parent="chest",
-    )
-    N = points.shape[1]
-    weights = np.zeros((4, N))
-    weights[:3, :n_torso] = smooth_weights_along_axis(
-        points[:, :n_torso], list(SPINE_JOINTS), 2, blend_width=SPINE_BLEND
-    )
-    weights[3, n_torso:] = 1.0
-    return Rig([pelvis, belly, chest, arm], weights, points, bind_time=0.0)
-
-
-class _Shifted(Animation):
-    """``animation`` started at ``t0``: ``x(t) = x_a(t0 + t)`` (a window of a longer motion)."""
-
-    def __init__(self, animation: Animation, t0: float):
-        self.animation, self.t0 = animation, float(t0)
-
-    def positions(self, t):
-        return self.animation.positions(self.t0 + t)
-
-    def velocities(self, t):
-        return self.animation.velocities(self.t0 + t)
-
-    @property
-    def rest_positions(self):
-        return self.animation.rest_positions
-
-    @property
-    def duration(self):
-        return max(self.animation.duration - self.t0, 0.0)
-
-
-# --------------------------------------------------------------------------------------------------
 # the scene
 
 
@@ -425,7 +296,7 @@ def _auto_values(p: Params, layer_auto: bool, fields: dict) -> set:
         raise ValueError(
             f"thresholds=auto calibrates {', '.join(fields)}, so {', '.join(f'{n}={values[n]}' for n in pinned)} "
             f"would be ignored: to keep a value, set the others to auto one by one instead "
-            f"(docs/art_direction.md §7)"
+            f"(docs/art_direction.md §6)"
         )
     return set(fields)
 
@@ -478,11 +349,13 @@ def _calibrated(region, auto: set, fields: dict) -> dict:
     return out
 
 
-def calibration(p: Params, X, tets, regions: dict, animation, boundary, pose) -> Calibration:
-    """Calibrate the flesh (per region) and the skin from the shot's own animation: the flesh's
-    animated target against the bind pose ``X``, the skin's target (the flesh surface) against the
-    pose it is bound in. The sample times are the same rig times at every ``speed`` (``samples per
-    frame × speed``), so the rig calibrated on its own motion is the same rig at 0.5×–4×."""
+def calibration(p: Params, X, tets, regions: dict, motion: Animation, boundary) -> Calibration:
+    """Calibrate the flesh (per region) and the skin from the character's own motion: ``motion``,
+    the rig at its own pace (speed 1, from t = 0), sampled over the whole motion (``MOTION_FRAMES``
+    at ``MOTION_FPS``, 2 samples a frame) whatever the shot's ``speed``, ``start_time`` and
+    ``frames``: the rig calibrated once, then run unchanged on every shot. The flesh's animated
+    target is measured against the bind pose ``X``, the skin's (the flesh surface) against the
+    rig's pose at t = 0."""
     settings = CalibrationSettings(
         quantile=p.calibration_quantile, margin=p.calibration_margin, step_fraction=p.calibration_step_fraction
     )
@@ -491,9 +364,8 @@ def calibration(p: Params, X, tets, regions: dict, animation, boundary, pose) ->
         margin=p.skin_calibration_margin,
         step_fraction=p.skin_calibration_step_fraction,
     )
-    per_frame = max(1, math.ceil(settings.samples_per_frame * p.speed))
-    times = shot_times(p.frames, p.fps, per_frame)
-    frames = [animation.positions(t) for t in times]
+    times = shot_times(MOTION_FRAMES, MOTION_FPS, settings.samples_per_frame)
+    frames = [motion.positions(t) for t in times]
     flesh_stretch, flesh_volume = target_strains(X, tets, frames)
 
     def flesh_make(eps, jc, w, s):
@@ -502,10 +374,11 @@ def calibration(p: Params, X, tets, regions: dict, animation, boundary, pose) ->
     def skin_make(eps, jc, w, s):
         return _skin(p, stretch_threshold=eps, volume_threshold=jc, transition_width=w, stiffening=s)
 
+    pose = frames[0][:, boundary.node_map]
     skin_stretch, skin_volume = target_strains(pose, boundary.triangles, (x[:, boundary.node_map] for x in frames))
     flesh = calibrate_layer("flesh", flesh_stretch, flesh_volume, flesh_make, regions, settings)
     skin = calibrate_layer("skin", skin_stretch, skin_volume, skin_make, None, skin_settings)
-    return merge([flesh, skin], times, settings)
+    return merge([flesh, skin], times)
 
 
 def build(params: Params = Params()) -> Scene:
@@ -561,7 +434,7 @@ def build(params: Params = Params()) -> Scene:
             raise ValueError(f"thresholds=auto: the material must be biphasic or biphasic_snh, got {p.material!r}")
         in_torso = np.arange(tets.shape[1]) < torso_tets.shape[1]
         regions = {"torso": active & in_torso, "arm": active & ~in_torso}
-        calibrated = calibration(p, X, tets, regions, animation, boundary, pose)
+        calibrated = calibration(p, X, tets, regions, rig(X, n_torso, MOTION_FRAMES / MOTION_FPS), boundary)
         flesh_materials = [
             flesh_material(p, _calibrated(calibrated.region("flesh", name), flesh_auto, FLESH_VALUES))
             for name in regions

@@ -53,6 +53,7 @@ __all__ = [
     "QUICK",
     "FULL",
     "SKIN_LIMIT",
+    "FLAGSHIP_AUTO",
     "speed_accuracy",
     "stability",
     "run_bench",
@@ -171,6 +172,27 @@ _LIMB_STABILITY = StabilityStudy(
     "stiff phase 50× the soft one",
 )
 
+
+#: The whole flagship motion at each speed-up (the same in every flagship stability study).
+_FLAGSHIP_SPEEDS = ((1.0, 66), (2.0, 33), (4.0, 17))
+
+#: The flagship's "biphasic, auto" row: the hand-tuned biphasic rig's hybrid cells with every
+#: biphasic value (thresholds, width, stiffening; flesh per region and skin) calibrated from the
+#: character's own motion (``thresholds=auto``, docs/art_direction.md §6): one rig at every speed.
+FLAGSHIP_AUTO = StabilityStudy(
+    "flagship_auto",
+    "flagship",
+    "flesh",
+    _FLAGSHIP_SPEEDS,
+    ("biphasic",),
+    (("hybrid", None),),
+    stretch_bound=2.0,
+    skin_stretch_bound=1.5,
+    fixed={"resolution": "coarse", "thresholds": "auto", "skin_thresholds": "auto"},
+    max_substeps=5000,
+    note="biphasic, auto: the flagship rig with thresholds=auto and skin_thresholds=auto (calibrated "
+    "once from its own motion); the same bounds as the flagship study (flesh stretch 2, skin 1.5)",
+)
 
 QUICK = {
     "speed": (
@@ -298,7 +320,7 @@ FULL = {
             "flagship",
             "flagship",
             "flesh",
-            ((1.0, 66), (2.0, 33), (4.0, 17)),
+            _FLAGSHIP_SPEEDS,
             ("corotated", "biphasic", "biphasic_snh"),
             (("hybrid", None), ("explicit", None), ("implicit", FRAME / 4), ("implicit", None)),
             stretch_bound=2.0,
@@ -309,6 +331,7 @@ FULL = {
             "above 1 + εc + w + 0.3 = 1.5 (the case's own check); the whole "
             "motion at each speed",
         ),
+        FLAGSHIP_AUTO,
     ),
 }
 

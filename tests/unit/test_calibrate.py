@@ -180,8 +180,8 @@ def test_stiffening_of_a_membrane_meets_its_fraction():
 
 
 def test_calibration_is_deterministic(bar, tmp_path):
-    first = merge([calibrate_bar(bar)[2]], bar[2], CalibrationSettings())
-    second = merge([calibrate_bar(bar)[2]], bar[2], CalibrationSettings())
+    first = merge([calibrate_bar(bar)[2]], bar[2])
+    second = merge([calibrate_bar(bar)[2]], bar[2])
     assert first.to_dict() == second.to_dict()
     a = json.loads(write_calibration(first, tmp_path / "a")["json"].read_text())
     b = json.loads(write_calibration(second, tmp_path / "b")["json"].read_text())
@@ -189,7 +189,7 @@ def test_calibration_is_deterministic(bar, tmp_path):
 
 
 def test_written_calibration_holds_the_values_and_a_chart(bar, tmp_path):
-    calibration = merge([calibrate_bar(bar)[2]], bar[2], CalibrationSettings())
+    calibration = merge([calibrate_bar(bar)[2]], bar[2])
     files = write_calibration(calibration, tmp_path)
     data = json.loads(files["json"].read_text())
     (region,) = data["regions"]
