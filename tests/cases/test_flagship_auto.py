@@ -107,3 +107,19 @@ def test_auto_rig_passes_the_check_over_the_whole_motion(tmp_path, speed, frames
     assert result.report["check"]["passed"]
     assert result.report["max_stretch"]["flesh"] < 2.0
     assert result.report["min_J"]["flesh"] > 0
+
+
+def test_calibrate_command_writes_the_values_without_a_simulation(tmp_path, capsys):
+    from skinsim.cli import main
+
+    assert main(["calibrate", "flagship", "--set", "resolution=coarse", "--out", str(tmp_path)]) == 0
+    printed = capsys.readouterr().out
+    assert "flesh/torso: stretch_threshold" in printed and "skin/all" in printed
+    data = json.loads((tmp_path / CALIBRATION_JSON).read_text())
+    assert [r["region"] for r in data["regions"]] == ["torso", "arm", "all"]
+    assert (tmp_path / CALIBRATION_CHART).exists()
+    assert not (tmp_path / "report.json").exists()  # nothing was simulated
+    assert main(["calibrate", "flagship", "--set", "resolution=coarse", "--set", "stiffening=20"]) == 2
+    assert "would be ignored" in capsys.readouterr().err
+    assert main(["calibrate", "jiggle_limb", "--set", "resolution=coarse", "--out", str(tmp_path / "j")]) == 2
+    assert "nothing to calibrate" in capsys.readouterr().err
