@@ -3,7 +3,8 @@
 ::
 
     skinsim cases                                   list the cases with one line each
-    skinsim run CASE [--frames N] [--out DIR] [--set key=value ...]
+    skinsim template PATH [--surface FILE]          a commented scene file for your character
+    skinsim run CASE | SCENE.toml | my_case.py [--frames N] [--out DIR] [--set key=value ...]
                      [--integrator hybrid|implicit|explicit] [--format vtu|usd] [--no-render]
                      [--resume] [--checkpoint-every K]
     skinsim demo [--out DIR]                        the flagship scene with its defaults
@@ -75,10 +76,25 @@ def _cmd_validate(args) -> int:
     return int(validate(args.rest))
 
 
+def _is_file_case(name: str) -> bool:
+    """A scene file (``.toml``) or a Python case file (``.py``, optionally ``:attribute``)."""
+    return name.endswith(".toml") or name.partition(":")[0].endswith(".py")
+
+
 def _case(name: str):
-    """The case ``name`` (:func:`skinsim.cases.resolve_case`), an unknown one a usage error."""
+    """The case ``name``: a scene file (:func:`skinsim.scene_file.load_scene`), a Python case file
+    (:func:`skinsim.params.load_case`) or a registered name or import path
+    (:func:`skinsim.cases.resolve_case`); an unknown one is a usage error."""
     from skinsim.cases import CaseError, resolve_case
 
+    if name.endswith(".toml"):
+        from .scene_file import load_scene
+
+        return load_scene(name)
+    if _is_file_case(name):
+        from .params import load_case
+
+        return load_case(name)
     try:
         return resolve_case(name)
     except CaseError as err:
@@ -96,15 +112,23 @@ def _case_path(name: str) -> str:
 
 
 def _run(case: str, args, overrides: dict) -> int:
+    from pathlib import Path
+
     from .runner import run_case
 
+    case_object = _case(case)
+    if case.endswith(".toml"):  # the report and the default run directory: the scene's name
+        case = case_object.__name__
+    elif _is_file_case(case):  # a Python case file: its file name
+        case = Path(case.partition(":")[0]).stem
+    fmt = args.format or getattr(case_object, "format", None) or "vtu"
     result = run_case(
-        _case(case),
+        case_object,
         overrides,
         out_dir=args.out,
         frames=args.frames,
         integrator=args.integrator,
-        fmt=args.format,
+        fmt=fmt,
         render=not args.no_render,
         resume=args.resume,
         checkpoint_every=args.checkpoint_every,
@@ -125,6 +149,14 @@ def _run(case: str, args, overrides: dict) -> int:
 def _cmd_run(args) -> int:
 
     return _run(args.case, args, parse_set(args.set))
+
+
+def _cmd_template(args) -> int:
+    from .scene_file import write_template
+
+    path = write_template(args.target, surface=args.surface, animation=args.animation)
+    print(f"{path}: edit it, then: skinsim run {path}")
+    return EXIT_OK
 
 
 def _cmd_demo(args) -> int:
@@ -302,10 +334,15 @@ def build_parser() -> argparse.ArgumentParser:
         "(written after every frame), checkpoint.npz and snapshots.",
         epilog="examples:\n"
         "  skinsim run jiggle_limb --set resolution=coarse --frames 12\n"
-        "  skinsim run jiggle_limb --out runs/j --resume",
+        "  skinsim run jiggle_limb --out runs/j --resume\n"
+        "  skinsim run my_character/scene.toml --frames 12\n"
+        "  skinsim run path/to/my_case.py --set resolution=coarse",
     )
     p.add_argument(
-        "case", metavar="CASE", help="case name (see 'skinsim cases') or an import path package.module[:name]"
+        "case",
+        metavar="CASE",
+        help="case name (see 'skinsim cases'), an import path package.module[:name], "
+        "a scene file SCENE.toml or a Python case file path/to/my_case.py",
     )
     p.add_argument("--frames", type=_positive_int, metavar="N", help="frames to reach (default: the case's)")
     _add_out(p, "run directory (default: runs/CASE)")
@@ -324,8 +361,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--format",
         choices=("vtu", "usd"),
-        default="vtu",
-        help="frame cache: VTU series per layer (default) or one USD stage",
+        default=None,
+        help="frame cache: VTU series per layer (default) or one USD stage (a scene file's scene.format by default)",
     )
     p.add_argument("--no-render", action="store_true", help="no snapshots")
     p.add_argument(
@@ -335,6 +372,23 @@ def build_parser() -> argparse.ArgumentParser:
         "--checkpoint-every", type=_positive_int, default=1, metavar="K", help="checkpoint every K frames (default 1)"
     )
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser(
+        "template",
+        help="write a commented template scene file next to your files",
+        description="Write a commented scene file (every key at its default, with what it means) for "
+        "'skinsim run SCENE.toml'. Paths in it are relative to it.",
+        epilog="example:\n  skinsim template my_character/ --surface my_character/character.usda",
+        formatter_class=_Formatter,
+    )
+    p.add_argument("target", metavar="PATH", help="the scene file to write (.toml), or a directory (PATH/scene.toml)")
+    p.add_argument("--surface", metavar="FILE", help="your character's surface (OBJ/PLY/STL or USD)")
+    p.add_argument(
+        "--animation",
+        choices=("usdskel", "cache", "static"),
+        help="how it moves (default: usdskel for a USD surface, else static)",
+    )
+    p.set_defaults(func=_cmd_template)
 
     p = sub.add_parser(
         "demo",

@@ -230,13 +230,16 @@ def parse_set(items: Sequence[str]) -> dict[str, str]:
 
 
 def load_case(import_path: str):
-    """The case at ``import_path``: ``package.module`` (a module with ``Params`` and ``build``) or
-    ``package.module:attribute`` (any object with them), imported now.
+    """The case at ``import_path``: ``package.module`` (a module with ``Params`` and ``build``),
+    ``package.module:attribute`` (any object with them), or a Python file outside the package
+    (``path/to/my_case.py``, optionally ``:attribute``), imported now.
 
     What a sweep's workers call with the path the command line gave them
     (``skinsim.cases.case_path``). Raises :class:`UsageError` naming the path and what is wrong.
     """
     module_path, _, attribute = str(import_path).partition(":")
+    if module_path.endswith(".py"):
+        return _case_from_file(module_path, attribute, import_path)
     if "." not in module_path and not attribute:
         raise UsageError(
             f"case {import_path!r}: not an import path (package.module[:attribute]); "
@@ -251,6 +254,42 @@ def load_case(import_path: str):
             obj = getattr(obj, attribute)
         except AttributeError:
             raise UsageError(f"case {import_path!r}: {module_path} has no {attribute!r}") from None
+    if not (hasattr(obj, "Params") and callable(getattr(obj, "build", None))):
+        raise UsageError(f"case {import_path!r}: not a case (needs Params and build(params))")
+    return obj
+
+
+def _case_from_file(file: str, attribute: str, import_path: str):
+    """The case in the Python file ``file`` (outside the package), imported under a name of its own."""
+    import hashlib
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(file).resolve()
+    if not path.is_file():
+        raise UsageError(f"case {import_path!r}: no such file {str(path)!r}")
+    name = f"skinsim_user_case_{path.stem}_{hashlib.sha1(str(path).encode()).hexdigest()[:8]}"
+    module = sys.modules.get(name)
+    if module is None:
+        spec = importlib.util.spec_from_file_location(name, path)
+        if spec is None or spec.loader is None:
+            raise UsageError(f"case {import_path!r}: cannot import {str(path)!r}")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module  # dataclasses and pickling look the module up by name
+        try:
+            spec.loader.exec_module(module)
+        except Exception as err:
+            del sys.modules[name]
+            raise UsageError(
+                f"case {import_path!r}: importing {str(path)!r} failed ({type(err).__name__}: {err})"
+            ) from None
+    obj = module
+    if attribute:
+        try:
+            obj = getattr(module, attribute)
+        except AttributeError:
+            raise UsageError(f"case {import_path!r}: {path.name} has no {attribute!r}") from None
     if not (hasattr(obj, "Params") and callable(getattr(obj, "build", None))):
         raise UsageError(f"case {import_path!r}: not a case (needs Params and build(params))")
     return obj

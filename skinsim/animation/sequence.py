@@ -26,6 +26,24 @@ from .base import (
     _segment,
 )
 
+
+def triangulate_polygons(counts, indices, where: str) -> np.ndarray:
+    """USD polygons (``faceVertexCounts``, ``faceVertexIndices``) as triangles (3, T), fan-triangulated."""
+    counts = np.asarray(counts, dtype=np.int64)
+    indices = np.asarray(indices, dtype=np.int64)
+    if counts.size == 0 or counts.min() < 3 or counts.sum() != indices.size:
+        raise AnimationError(f"{where}: bad faceVertexCounts / faceVertexIndices")
+    if np.all(counts == 3):
+        return indices.reshape(-1, 3).T
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    tris = [
+        (indices[s], indices[s + k], indices[s + k + 1])
+        for s, n in zip(starts, counts, strict=True)
+        for k in range(1, n - 1)
+    ]
+    return np.array(tris, dtype=np.int64).T
+
+
 # --------------------------------------------------------------------------------------------------
 # Cached mesh sequences
 # --------------------------------------------------------------------------------------------------
@@ -264,6 +282,6 @@ class MeshSequence(Animation):
                 cells["tetra"] = ref_topo.reshape(-1, 4).T
             else:
                 counts = geom.GetFaceVertexCountsAttr().Get()
-                if counts is not None and np.all(np.asarray(counts) == 3):
-                    cells["triangle"] = ref_topo.reshape(-1, 3).T
+                if counts is not None:
+                    cells["triangle"] = triangulate_polygons(counts, ref_topo, f"{path!r} {prim_path}")
         return cls(frames, times, rest_positions=rest.T, cells=cells)

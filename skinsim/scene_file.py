@@ -1,0 +1,494 @@
+"""Scene files: a user's character from a TOML file to a case object the runner runs (docs/tutorials/your_character.md).
+
+``skinsim run SCENE.toml`` reads the file with :mod:`tomllib`, checks every key against :data:`SCHEMA`
+(an unknown key or a bad value is one line naming the file and the key, with a did-you-mean) and
+returns a :class:`SceneFile`: an object with ``Params`` (a frozen dataclass whose fields are the
+file's keys, ``section_key``, with the file's values as defaults, so ``--set flesh_tau=0.1`` overrides
+one and the report records them all), ``build(params) -> Scene`` and ``check``. The run layer runs it
+as it runs any case. Paths are relative to the scene file.
+
+What ``build`` does with the files (the front door of docs/design.md §2.4 for a TD's hand-off):
+
+- the input surface (OBJ, PLY, STL through meshio, or a ``UsdGeom.Mesh``) and its motion: a UsdSkel
+  skeleton with weights (:func:`~skinsim.animation.usdskel.read_usdskel`), a surface cache (USD time
+  samples, or a numbered frame sequence) or none;
+- the flesh (``layers = "flesh"`` or ``"both"``): the tet mesh given, or the surface tetrahedralized
+  by fTetWild (:func:`~skinsim.mesh.tetrahedralize.tetrahedralize`, cached beside the scene file in
+  ``.skinsim_cache/``); its motion from the surface by harmonic extension
+  (:mod:`skinsim.animation.harmonic`: LBS with harmonic weights, or the extended cache displacement);
+  kinematic nodes near the bones (``attach = "bones"``) or deeper than ``depth`` (``"depth"``);
+- the skin (``"skin"`` or ``"both"``): the skin mesh (default the input surface) bound to the flesh's
+  simulated surface, or in a skin-only scene to the animated input surface itself.
+
+:func:`template` writes the commented template (``skinsim template``), generated from :data:`SCHEMA`,
+so a key documented there is a key read here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import time
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from .params import UsageError
+
+__all__ = ["SCHEMA", "SceneFile", "SceneFileError", "load_scene", "template", "write_template"]
+
+_USD = (".usd", ".usda", ".usdc", ".usdz")
+
+
+class SceneFileError(UsageError):
+    """A scene file that cannot be used; the message names the file and the key."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Key:
+    """One documented key: its type, default, what it means, and the bound a number must respect."""
+
+    type: Any
+    default: Any
+    doc: str
+    minimum: float | None = None
+    positive: bool = False
+
+
+_F, _P = float, dict(positive=True)
+#: every key a scene file may hold: ``{section: {key: Key}}``; the template is written from this
+SCHEMA: dict[str, dict[str, Key]] = {
+    "scene": {
+        "name": Key(str, "", "run name (default: the scene file's name)"),
+        "layers": Key(Literal["both", "flesh", "skin"], "both", "what to simulate: both | flesh | skin"),
+        "frames": Key(int, 0, "frames to simulate (0: as many as the input has)", minimum=0),
+        "fps": Key(_F, 0.0, "simulation frames per second (0: the input's)", minimum=0),
+        "integrator": Key(Literal["hybrid", "implicit", "explicit"], "hybrid", "hybrid | implicit | explicit"),
+        "format": Key(Literal["usd", "vtu"], "usd", "frame cache: usd (a layer over the input) | vtu"),
+    },
+    "input": {
+        "surface": Key(str, "", "the character's surface: .obj/.ply/.stl (meshio) or a USD file"),
+        "prim": Key(str, "", "USD prim path of the surface ('': the skinned mesh, or the first Mesh)"),
+        "animation": Key(Literal["usdskel", "cache", "static"], "usdskel", "usdskel | cache | static"),
+        "cache": Key(str, "", "surface cache: a USD file with time-sampled points, or frames 'dir/body.*.obj'"),
+        "cache_fps": Key(_F, 24.0, "frames per second of a numbered frame sequence (USD has its own)", **_P),
+    },
+    "flesh": {
+        "tet_mesh": Key(str, "", "a tet mesh file ('': tetrahedralize the surface with fTetWild)"),
+        "edge_length": Key(_F, 0.03, "target tet edge length for fTetWild, m", **_P),
+        "attach": Key(Literal["bones", "depth"], "bones", "kinematic nodes: near the bones | deeper than depth"),
+        "bone_radius": Key(_F, 0.02, "attach=bones: nodes within this distance of a bone follow it, m", **_P),
+        "depth": Key(_F, 0.02, "attach=depth: nodes deeper than this below the surface follow the motion, m", **_P),
+        "youngs_modulus": Key(_F, 3.0e4, "Pa", **_P),
+        "poisson_ratio": Key(_F, 0.4, "1", minimum=0),
+        "density": Key(_F, 1000.0, "kg/m³", **_P),
+        "stiffening": Key(_F, 10.0, "biphasic stiff-phase factor, 1", minimum=1),
+        "stretch_threshold": Key(_F, 0.15, "stretch beyond 1 where the stiff phase starts, 1", minimum=0),
+        "tau": Key(_F, 0.0, "rest-state retargeting time constant, s (0: rest follows the animation)", minimum=0),
+        "damping": Key(_F, 1.0, "damping of the motion relative to the animation, 1/s", minimum=0),
+    },
+    "skin": {
+        "mesh": Key(str, "", "the skin's triangle mesh ('': the input surface)"),
+        "youngs_modulus": Key(_F, 3.0e4, "Pa", **_P),
+        "poisson_ratio": Key(_F, 0.3, "1", minimum=0),
+        "thickness": Key(_F, 1.0e-3, "m", **_P),
+        "density": Key(_F, 1000.0, "kg/m³", **_P),
+        "k_n": Key(_F, 1.0e7, "normal tracking stiffness per unit mass, 1/s²", minimum=0),
+        "k_t": Key(_F, 1000.0, "tangential tracking stiffness per unit mass, 1/s²", minimum=0),
+        "c_n": Key(_F, 6.0e3, "normal tracking damping, 1/s", minimum=0),
+        "c_t": Key(_F, 40.0, "tangential tracking damping, 1/s", minimum=0),
+        "tau": Key(_F, 0.2, "rest-metric retargeting time constant, s", minimum=0),
+    },
+}
+_PATH_KEYS = {("input", "surface"), ("input", "cache"), ("flesh", "tet_mesh"), ("skin", "mesh")}
+
+
+def _field(section: str, key: str) -> str:
+    return f"{section}_{key}"
+
+
+def _kind(tp) -> str:
+    if getattr(tp, "__origin__", None) is Literal:
+        return "one of " + " | ".join(map(str, tp.__args__))
+    return {float: "a number", int: "an integer", str: "a string", bool: "true or false"}[tp]
+
+
+def _value(where: str, key: Key, value):
+    """``value`` checked against ``key``; raises :class:`SceneFileError` naming ``where``."""
+    tp = key.type
+    ok = (
+        value in tp.__args__
+        if getattr(tp, "__origin__", None) is Literal
+        else isinstance(value, (int, float)) and not isinstance(value, bool)
+        if tp is float
+        else isinstance(value, tp) and not (tp is int and isinstance(value, bool))
+    )
+    if not ok:
+        raise SceneFileError(f"{where}: expected {_kind(tp)}, got {value!r}")
+    if tp is float:
+        value = float(value)
+        if not math.isfinite(value):
+            raise SceneFileError(f"{where}: must be finite, got {value!r}")
+    if key.positive and not value > 0:
+        raise SceneFileError(f"{where}: must be > 0, got {value!r}")
+    if key.minimum is not None and value < key.minimum:
+        raise SceneFileError(f"{where}: must be >= {key.minimum:g}, got {value!r}")
+    return value
+
+
+def _unknown(file: str, what: str, name: str, known) -> SceneFileError:
+    close = difflib.get_close_matches(name, list(known), n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    return SceneFileError(f"{file}: unknown {what} {name!r}{hint}; known: {', '.join(known)}")
+
+
+def read_values(path: Path) -> dict[str, Any]:
+    """The file's values as ``{section_key: value}`` (defaults filled in), every key checked."""
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise SceneFileError(f"{path}: no such scene file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise SceneFileError(f"{path}: not valid TOML ({err})") from None
+    values = {_field(s, k): key.default for s, keys in SCHEMA.items() for k, key in keys.items()}
+    for section, table in data.items():
+        if section not in SCHEMA:
+            raise _unknown(str(path), "section", section, SCHEMA)
+        if not isinstance(table, dict):
+            raise SceneFileError(f"{path}: {section} must be a table ([{section}])")
+        for key, value in table.items():
+            if key not in SCHEMA[section]:
+                raise _unknown(str(path), "key", f"{section}.{key}", [f"{section}.{k}" for k in SCHEMA[section]])
+            values[_field(section, key)] = _value(f"{path}: {section}.{key}", SCHEMA[section][key], value)
+    return values
+
+
+class SceneFile:
+    """A scene file as a case: ``Params``, ``build(params) -> Scene``, ``check(scene, frames)``.
+
+    Attributes:
+        path: the scene file (absolute).
+        directory: where its relative paths start.
+        Params: frozen dataclass, one field ``section_key`` per key of :data:`SCHEMA`, defaults from the file.
+        __name__: the run's name (``scene.name``, or the file's stem).
+    """
+
+    def __init__(self, path):
+        self.path = Path(path).resolve()
+        self.directory = self.path.parent
+        values = read_values(self.path)
+        fields = []
+        for section, keys in SCHEMA.items():
+            for key, spec in keys.items():
+                name = _field(section, key)
+                fields.append((name, spec.type, dataclasses.field(default=values[name])))
+        self.Params = dataclasses.make_dataclass("Params", fields, frozen=True)
+        self.__name__ = values["scene_name"] or self.path.stem
+        self.__doc__ = f"Scene file {self.path.name}: {values['input_surface'] or 'no surface'}"
+        self.format = values["scene_format"]
+
+    # ----------------------------------------------------------------------------------------------
+    # inputs
+
+    def _path(self, params, section: str, key: str, required: bool = True) -> Path | None:
+        text = getattr(params, _field(section, key))
+        if not text:
+            if required:
+                raise SceneFileError(f"{self.path}: {section}.{key}: needed here, but empty")
+            return None
+        path = self.directory / text
+        if "*" not in text and not path.is_file():
+            raise SceneFileError(f"{self.path}: {section}.{key}: no file {str(path)!r}")
+        return path
+
+    def _check(self, params) -> None:
+        for section, key in _PATH_KEYS:  # every path is checked before anything is read
+            self._path(params, section, key, required=False)
+        for section, keys in SCHEMA.items():
+            for key, spec in keys.items():
+                _value(f"{self.path}: {section}.{key}", spec, getattr(params, _field(section, key)))
+
+    def _surface_and_motion(self, params):
+        """(points (3, S), triangles (3, T), Animation of the surface or None, SkelCharacter or None, time info)."""
+        from .animation import MeshSequence, Static
+        from .animation.usdskel import read_usdskel
+
+        surface_path = self._path(params, "input", "surface")
+        assert surface_path is not None
+        kind = params.input_animation
+        is_usd = surface_path.suffix.lower() in _USD
+        prim = params.input_prim or None
+        codes_per_second, start_code = 24.0, 0.0
+        character = None
+        if kind == "usdskel":
+            if not is_usd:
+                raise SceneFileError(f"{self.path}: input.animation = 'usdskel' needs a USD input.surface")
+            character = read_usdskel(surface_path, prim)
+            points, triangles = character.points, character.triangles
+            motion = character.rig()
+            prim, codes_per_second = character.mesh_path, character.time_codes_per_second
+            start_code, count = float(character.time_codes[0]), len(character.time_codes)
+        elif kind == "cache":
+            cache = self._path(params, "input", "cache", required=not is_usd) or surface_path
+            if cache.suffix.lower() in _USD:
+                prim = prim or _first_mesh(cache)
+                motion = MeshSequence.from_usd(cache, prim)
+                codes_per_second = _codes_per_second(cache)
+            else:
+                from .cases.tutorial.from_files import frame_paths
+
+                frames = frame_paths(cache.parent, cache.name)
+                motion = MeshSequence.from_files(frames, fps=params.input_cache_fps, cell_types=("triangle",))
+                codes_per_second = params.input_cache_fps
+            if "triangle" not in motion.cells:
+                raise SceneFileError(f"{self.path}: input.cache: the cached surface has no triangles")
+            points, triangles = motion.rest_positions, motion.cells["triangle"]
+            start_code, count = float(motion.times[0] * codes_per_second), len(motion.times)
+        else:
+            points, triangles = _read_surface(surface_path, prim)
+            motion, count = Static(points), 1
+        info = {
+            "prim": prim or "/Body",
+            "input": str(surface_path),
+            "time_codes_per_second": codes_per_second,
+            "start_code": start_code,
+            "input_frames": count,
+        }
+        return points, triangles, motion, character, info
+
+    # ----------------------------------------------------------------------------------------------
+    # the scene
+
+    def build(self, params=None):
+        """The :class:`~skinsim.simulate.Scene` of the file with ``params`` (default the file's values)."""
+        from . import materials as mat
+        from .animation.harmonic import (
+            HarmonicExtension,
+            HarmonicSequence,
+            SurfaceTransfer,
+            depth_below_surface,
+            harmonic_weights,
+        )
+        from .mesh import boundary_surface, edges, load_surface, load_tet_mesh
+        from .mesh.tetrahedralize import tetrahedralize
+        from .model import FleshModel, SkinModel
+        from .simulate import Scene
+
+        p = self.Params() if params is None else params
+        self._check(p)
+        points, triangles, motion, character, info = self._surface_and_motion(p)
+        layers = p.scene_layers
+        fps = p.scene_fps or info["time_codes_per_second"]
+        duration = motion.duration if math.isfinite(motion.duration) else 0.0
+        frames = p.scene_frames or max(1, int(round(duration * fps)))
+        meta: dict[str, Any] = dict(info, up="z", view="front", zoom=0.9, scene_file=str(self.path))
+        flesh = target_nodes = skin_target = None
+        target_points, target_triangles = points, triangles
+        tet_path = self._path(p, "flesh", "tet_mesh", required=False)
+        if layers in ("flesh", "both"):
+            if tet_path is not None:
+                mesh = load_tet_mesh(tet_path)
+                meta["tetrahedralization"] = {"file": str(tet_path), "tets": int(mesh.t.shape[1])}
+            else:
+                mesh, quality = tetrahedralize(
+                    points,
+                    triangles,
+                    p.flesh_edge_length,
+                    cache_dir=self.directory / ".skinsim_cache",
+                    name=f"{self.path}: input.surface",
+                )
+                meta["tetrahedralization"] = quality.as_dict()
+            t0 = time.perf_counter()
+            extension = HarmonicExtension(mesh.p, mesh.t)
+            if character is not None:
+                transfer = SurfaceTransfer(points, triangles, mesh.p[:, extension.boundary_nodes])
+                weights = harmonic_weights(extension, transfer(character.weights))
+                animation = character.rig(mesh.p, weights)
+            elif p.input_animation == "cache":
+                animation = HarmonicSequence(motion, triangles, mesh.p, mesh.t, extension=extension)
+            else:
+                from .animation import Static
+
+                animation = Static(mesh.p)
+            meta["weight_transfer_seconds"] = time.perf_counter() - t0
+            if p.flesh_attach == "bones":
+                if character is None:
+                    raise SceneFileError(f"{self.path}: flesh.attach = 'bones' needs input.animation = 'usdskel'")
+                kinematic = character.bone_distance(mesh.p) <= p.flesh_bone_radius
+                what = f"within flesh.bone_radius = {p.flesh_bone_radius} m of a bone"
+            else:
+                kinematic = depth_below_surface(mesh.p, mesh.t) > p.flesh_depth
+                what = f"deeper than flesh.depth = {p.flesh_depth} m"
+            if not kinematic.any():
+                raise SceneFileError(f"{self.path}: no tet node lies {what}; the flesh needs attachments")
+            material = mat.Biphasic(
+                youngs_modulus=p.flesh_youngs_modulus,
+                poisson_ratio=p.flesh_poisson_ratio,
+                density=p.flesh_density,
+                stiffening=p.flesh_stiffening,
+                stretch_threshold=p.flesh_stretch_threshold,
+            )
+            flesh = FleshModel(
+                points=mesh.p,
+                tets=mesh.t,
+                materials=material,
+                animation=animation,
+                kinematic=kinematic,
+                tau=p.flesh_tau,
+                damping_alpha=p.flesh_damping,
+                active=~kinematic[mesh.t].all(axis=0),
+            )
+            meta["kinematic_nodes"] = int(kinematic.sum())
+            boundary = boundary_surface(mesh)
+            target_points, target_triangles, target_nodes = boundary.points, boundary.triangles, boundary.node_map
+        skin = None
+        skin_path = self._path(p, "skin", "mesh", required=False)
+        if layers in ("skin", "both"):
+            if skin_path is not None:
+                loaded = load_surface(skin_path)
+                skin_points, skin_triangles = loaded.points, loaded.triangles
+            else:
+                skin_points, skin_triangles = points, triangles
+            skin = SkinModel(
+                points=skin_points,
+                triangles=skin_triangles,
+                materials=mat.MembraneBiphasic(
+                    youngs_modulus=p.skin_youngs_modulus,
+                    poisson_ratio=p.skin_poisson_ratio,
+                    thickness=p.skin_thickness,
+                    density=p.skin_density,
+                ),
+                target_triangles=target_triangles,
+                target_rest=target_points,
+                normal_stiffness=p.skin_k_n,
+                tangential_stiffness=p.skin_k_t,
+                normal_damping=p.skin_c_n,
+                tangential_damping=p.skin_c_t,
+                tau=p.skin_tau,
+            )
+            if flesh is None:
+                skin_target = motion
+            edge_list, _ = edges(skin_triangles)
+            lengths = np.linalg.norm(skin_points[:, edge_list[0]] - skin_points[:, edge_list[1]], axis=0)
+            meta["skin_edge"] = float(np.median(lengths))
+        return Scene(
+            name=self.__name__,
+            fps=fps,
+            frames=int(frames),
+            flesh=flesh,
+            skin=skin,
+            skin_target=skin_target,
+            skin_target_nodes=target_nodes if skin is not None else None,
+            integrator=p.scene_integrator,
+            params=p,
+            meta=meta,
+        )
+
+    def check(self, scene, frames) -> dict:
+        """Physical invariants (no NaN, no inverted tet) and the build's numbers (tet quality, timings)."""
+        out: dict[str, Any] = {}
+        for layer in ("flesh", "skin"):
+            stats = [f.stats[layer] for f in frames if layer in f.stats]
+            if stats:
+                assert not any(s["nan"] for s in stats), f"NaN in the {layer}"
+        flesh_stats = [f.stats["flesh"] for f in frames if "flesh" in f.stats]
+        if flesh_stats:
+            out["min_J"] = min(s["min_J"] for s in flesh_stats)
+            assert out["min_J"] > 0, f"a flesh tet inverted (min J = {out['min_J']:.3g})"
+        for key in ("tetrahedralization", "weight_transfer_seconds", "kinematic_nodes"):
+            if key in scene.meta:
+                out[key] = scene.meta[key]
+        return out
+
+
+def _codes_per_second(path: Path) -> float:
+    from pxr import Usd
+
+    return float(Usd.Stage.Open(str(path)).GetTimeCodesPerSecond())
+
+
+def _first_mesh(path: Path) -> str:
+    from pxr import Usd, UsdGeom
+
+    for prim in Usd.Stage.Open(str(path)).Traverse():
+        if prim.IsA(UsdGeom.Mesh):
+            return str(prim.GetPath())
+    raise SceneFileError(f"{path}: no UsdGeom.Mesh prim")
+
+
+def _read_surface(path: Path, prim: str | None):
+    """A static surface: points (3, S), triangles (3, T) from a mesh file or a USD prim."""
+    if path.suffix.lower() in _USD:
+        from .animation import MeshSequence
+
+        sequence = MeshSequence.from_usd(path, prim or _first_mesh(path))
+        return sequence.rest_positions, sequence.cells["triangle"]
+    from .mesh import load_surface
+
+    surface = load_surface(path)
+    return surface.points, surface.triangles
+
+
+def load_scene(path) -> SceneFile:
+    """The scene file at ``path`` as a case object; raises :class:`SceneFileError` naming file and key."""
+    return SceneFile(path)
+
+
+# --------------------------------------------------------------------------------------------------
+# the template
+
+
+def _toml(value) -> str:
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value)
+
+
+def template(surface: str = "character.usda", animation: str = "usdskel") -> str:
+    """The commented template scene (every key of :data:`SCHEMA`, at its default)."""
+    lines = [
+        "# skinsim scene: your character from the files you have (docs/tutorials/your_character.md).",
+        "# Paths are relative to this file. Run it with: skinsim run THIS_FILE.toml",
+        "# Any key may be left out (its default is shown); --set section_key=value overrides one.",
+    ]
+    given = {("input", "surface"): surface, ("input", "animation"): animation}
+    if animation != "usdskel":
+        given[("flesh", "attach")] = "depth"
+    for section, keys in SCHEMA.items():
+        lines += ["", f"[{section}]"]
+        width = max(len(k) + 3 + len(_toml(given.get((section, k), spec.default))) for k, spec in keys.items())
+        for key, spec in keys.items():
+            text = f"{key} = {_toml(given.get((section, key), spec.default))}"
+            lines.append(f"{text:<{width}}  # {spec.doc}")
+    return "\n".join(lines) + "\n"
+
+
+def write_template(target, surface: str | None = None, animation: str | None = None) -> Path:
+    """Write the template to ``target`` (a ``.toml`` file, or a directory: ``scene.toml`` in it).
+
+    ``surface`` is written relative to the template; ``animation`` defaults to ``usdskel`` for a USD
+    surface and ``static`` otherwise. Refuses to overwrite a file (:class:`SceneFileError`).
+    """
+    target = Path(target)
+    if target.suffix != ".toml":
+        target = target / "scene.toml"
+    if target.exists():
+        raise SceneFileError(f"{target}: exists; not overwritten")
+    name = "character.usda"
+    if surface is not None:
+        surface_path = Path(surface).resolve()
+        try:
+            name = str(surface_path.relative_to(target.parent.resolve()))
+        except ValueError:
+            name = str(surface_path)
+    if animation is None:
+        animation = "usdskel" if Path(name).suffix.lower() in _USD else "static"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_text(template(name, animation), encoding="utf-8")
+    return target
