@@ -121,7 +121,8 @@ def _run(case: str, args, overrides: dict) -> int:
         case = case_object.__name__
     elif _is_file_case(case):  # a Python case file: its file name
         case = Path(case.partition(":")[0]).stem
-    fmt = args.format or getattr(case_object, "format", None) or "vtu"
+    wanted = args.format or getattr(case_object, "format", None) or "vtu"  # a scene file: also obj | ply
+    fmt = "usd" if wanted == "usd" else "vtu"
     result = run_case(
         case_object,
         overrides,
@@ -136,6 +137,9 @@ def _run(case: str, args, overrides: dict) -> int:
         name=case,
     )
     report, report_path = result.report, result.out_dir / "report.json"
+    if result.status == "complete" and callable(getattr(case_object, "export", None)):
+        for path in case_object.export(result.out_dir, wanted):  # a scene file's pipeline outputs
+            print(path)
     if result.status == "complete":
         print(
             f"{case}: {report['frames_completed']} frames in {result.out_dir} "

@@ -67,7 +67,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "frames": Key(int, 0, "frames to simulate (0: as many as the input has)", minimum=0),
         "fps": Key(_F, 0.0, "simulation frames per second (0: the input's)", minimum=0),
         "integrator": Key(Literal["hybrid", "implicit", "explicit"], "hybrid", "hybrid | implicit | explicit"),
-        "format": Key(Literal["usd", "vtu"], "usd", "frame cache: usd (a layer over the input) | vtu"),
+        "format": Key(
+            Literal["usd", "vtu", "obj", "ply"],
+            "usd",
+            "output: usd (a layer over the input) | vtu | obj | ply",
+        ),
     },
     "input": {
         "surface": Key(str, "", "the character's surface: .obj/.ply/.stl (meshio) or a USD file"),
@@ -189,7 +193,8 @@ class SceneFile:
         self.Params = dataclasses.make_dataclass("Params", fields, frozen=True)
         self.__name__ = values["scene_name"] or self.path.stem
         self.__doc__ = f"Scene file {self.path.name}: {values['input_surface'] or 'no surface'}"
-        self.format = values["scene_format"]
+        self.format = values["scene_format"]  # usd: the runner writes a stage; otherwise VTU series
+        self.scene = None  # the last scene built (export reads its models and input info)
 
     # ----------------------------------------------------------------------------------------------
     # inputs
@@ -251,6 +256,10 @@ class SceneFile:
         else:
             points, triangles = _read_surface(surface_path, prim)
             motion, count = Static(points), 1
+        if start_code != 0.0 and motion is not None:  # the first input frame plays at the simulation's t = 0
+            from .animation import TimeShifted
+
+            motion = TimeShifted(motion, start_code / codes_per_second)
         info = {
             "prim": prim or "/Body",
             "input": str(surface_path),
@@ -308,6 +317,10 @@ class SceneFile:
                 transfer = SurfaceTransfer(points, triangles, mesh.p[:, extension.boundary_nodes])
                 weights = harmonic_weights(extension, transfer(character.weights))
                 animation = character.rig(mesh.p, weights)
+                if info["start_code"] != 0.0:
+                    from .animation import TimeShifted
+
+                    animation = TimeShifted(animation, info["start_code"] / info["time_codes_per_second"])
             elif p.input_animation == "cache":
                 animation = HarmonicSequence(motion, triangles, mesh.p, mesh.t, extension=extension)
             else:
@@ -375,7 +388,7 @@ class SceneFile:
             edge_list, _ = edges(skin_triangles)
             lengths = np.linalg.norm(skin_points[:, edge_list[0]] - skin_points[:, edge_list[1]], axis=0)
             meta["skin_edge"] = float(np.median(lengths))
-        return Scene(
+        self.scene = Scene(
             name=self.__name__,
             fps=fps,
             frames=int(frames),
@@ -387,6 +400,7 @@ class SceneFile:
             params=p,
             meta=meta,
         )
+        return self.scene
 
     def check(self, scene, frames) -> dict:
         """Physical invariants (no NaN, no inverted tet) and the build's numbers (tet quality, timings)."""
@@ -403,6 +417,74 @@ class SceneFile:
             if key in scene.meta:
                 out[key] = scene.meta[key]
         return out
+
+    # ----------------------------------------------------------------------------------------------
+    # outputs
+
+    def export(self, run_dir, fmt: str | None = None) -> list[Path]:
+        """The pipeline's files from a finished run in ``run_dir``: a USD layer over the input
+        (``fmt = 'usd'``, read from the run's ``frames.usdc``) or an OBJ/PLY sequence (read from its
+        VTU series); ``'vtu'``: nothing more. Returns the paths written.
+
+        Every sample sits at the input's time code: the initial state at the first code, frame ``k``
+        (ending at ``t = (k + 1) / fps``) at ``start + t · timeCodesPerSecond``.
+        """
+        from .io import LayerMesh, read_frame, read_series, read_usd_points, write_mesh_sequence, write_over_layer
+        from .mesh import boundary_surface
+
+        fmt = fmt or self.format
+        if fmt == "vtu":
+            return []
+        scene = self.scene
+        if scene is None:
+            raise SceneFileError(f"{self.path}: export needs the scene built first")
+        run_dir = Path(run_dir)
+        meta = scene.meta
+        start, tcps = meta["start_code"], meta["time_codes_per_second"]
+        layers: dict[str, tuple] = {}  # layer -> (triangles, node map or None, initial positions)
+        if scene.skin is not None:
+            P0 = None
+            if scene.flesh is not None:
+                P0 = scene.flesh.initial_state(0.0).x[:, scene.skin_target_nodes]
+            else:
+                P0 = scene.skin_target.positions(0.0)
+            layers["skin"] = (scene.skin.triangles, None, scene.skin.initial_state(P0, 0.0).x)
+        if scene.flesh is not None:
+            import skfem
+
+            boundary = boundary_surface(skfem.MeshTet(scene.flesh.points, scene.flesh.tets))
+            layers["flesh"] = (boundary.triangles, boundary.node_map, scene.flesh.initial_state(0.0).x)
+        samples: dict[str, dict[float, np.ndarray]] = {}
+        for layer, (_, node_map, x0) in layers.items():
+            if fmt == "usd":
+                by_code = read_usd_points(run_dir / "frames.usdc", f"/skinsim/{layer}")
+                timed = {code / scene.fps: x for code, x in by_code.items()}
+            else:
+                timed = {t: read_frame(p)[0] for t, p in read_series(run_dir / f"{layer}.pvd")}
+            timed[0.0] = x0
+            nodes = slice(None) if node_map is None else node_map
+            samples[layer] = {round(start + t * tcps, 6): x[:, nodes] for t, x in timed.items()}
+        if fmt in ("obj", "ply"):
+            paths = []
+            for layer, (triangles, _, _) in layers.items():
+                paths += write_mesh_sequence(run_dir / "sequence", layer, triangles, samples[layer], fmt)
+            return paths
+        if fmt != "usd":
+            return []
+        prim = meta["prim"]
+        input_usd = Path(meta["input"]) if Path(meta["input"]).suffix.lower() in _USD else None
+        over_skin = input_usd is not None and self._skin_is_input(scene)
+        meshes = []
+        if "skin" in layers:
+            path = prim if over_skin else f"{prim}_skin"
+            meshes.append(LayerMesh(path, layers["skin"][0], samples["skin"], define=not over_skin))
+        if "flesh" in layers:
+            meshes.append(LayerMesh(f"{prim}_flesh", layers["flesh"][0], samples["flesh"], define=True))
+        out = run_dir / f"{self.__name__}_sim.usda"
+        return [write_over_layer(out, input_usd, meshes, time_codes_per_second=tcps)]
+
+    def _skin_is_input(self, scene) -> bool:
+        return not scene.params.skin_mesh
 
 
 def _codes_per_second(path: Path) -> float:

@@ -13,7 +13,7 @@ Sources of motion:
   skinning transform ``(A_b, c_b) = world_b(t) ∘ world_b(bind)⁻¹``.
 - :class:`MeshSequence` interpolates a cache of animated meshes (arrays, meshio files or a USD prim).
 - :class:`Procedural` wraps a Python callable ``x(t)``.
-- :func:`time_scaled` plays any of them faster or slower.
+- :func:`time_scaled` plays any of them faster or slower; :class:`TimeShifted` starts one later.
 
 Interpolation is C¹ everywhere, so ``v_anim`` is continuous and the integrators never see a velocity
 jump at a key. Translations and cached positions use cubic Hermite splines with Catmull-Rom tangents
@@ -32,12 +32,15 @@ parameter at fault.
 
 Modules (each imports only the ones listed before it): :mod:`~skinsim.animation.rotations` (SO(3)
 helpers), :mod:`~skinsim.animation.base` (the protocol, :class:`Static`, :class:`Procedural`,
-:class:`TimeScaled`, the checks and splines they share), :mod:`~skinsim.animation.rig` (:class:`Bone`,
-:class:`Rig`, :func:`smooth_weights_along_axis`), :mod:`~skinsim.animation.sequence`
-(:class:`MeshSequence`).
+:class:`TimeScaled`, :class:`TimeShifted`, the checks and splines they share),
+:mod:`~skinsim.animation.rig` (:class:`Bone`, :class:`Rig`, :func:`smooth_weights_along_axis`),
+:mod:`~skinsim.animation.sequence` (:class:`MeshSequence`), :mod:`~skinsim.animation.harmonic`
+(surface weights and surface motion carried to every tet node; also imports
+:mod:`skinsim.binding` and :mod:`skinsim.mesh`), :mod:`~skinsim.animation.usdskel` (a UsdSkel
+character read with usd-core).
 """
 
-from .base import Animation, AnimationError, Procedural, Static, TimeScaled, time_scaled
+from .base import Animation, AnimationError, Procedural, Static, TimeScaled, TimeShifted, time_scaled
 from .rig import Bone, Rig, smooth_weights_along_axis
 from .sequence import MeshSequence
 
@@ -51,5 +54,6 @@ __all__ = [
     "MeshSequence",
     "Procedural",
     "TimeScaled",
+    "TimeShifted",
     "time_scaled",
 ]

@@ -240,6 +240,36 @@ class TimeScaled(Animation):
         return self.animation.duration / self.speed
 
 
+class TimeShifted(Animation):
+    """``animation`` started ``offset`` s later in its own time: ``x(t) = x_a(t + offset)``.
+
+    A cache whose first frame is at time code 1001 plays from the simulation's ``t = 0`` with
+    ``offset = 1001 / timeCodesPerSecond``.
+    """
+
+    def __init__(self, animation: Animation, offset: float):
+        offset = float(offset)
+        if not math.isfinite(offset):
+            raise AnimationError(f"TimeShifted: offset must be finite (s), got {offset}")
+        if not isinstance(animation, Animation):
+            raise AnimationError(f"TimeShifted: expected an Animation, got {type(animation).__name__}")
+        self.animation, self.offset = animation, offset
+
+    def positions(self, t):
+        return self.animation.positions(_check_time(t) + self.offset)
+
+    def velocities(self, t):
+        return self.animation.velocities(_check_time(t) + self.offset)
+
+    @property
+    def rest_positions(self):
+        return self.animation.rest_positions
+
+    @property
+    def duration(self):
+        return max(self.animation.duration - self.offset, 0.0)
+
+
 def time_scaled(animation: Animation, speed: float) -> TimeScaled:
     """``animation`` played ``speed``× faster (``speed`` > 0); see :class:`TimeScaled`."""
     return TimeScaled(animation, speed)

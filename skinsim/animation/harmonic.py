@@ -17,7 +17,10 @@ inside (rows of ``K`` sum to zero).
 The input surface need not share the tet mesh's vertices (a tet mesh built from the surface by
 fTetWild lies within its envelope, not on its vertices): :class:`SurfaceTransfer` binds each tet
 boundary node to its closest point on the input surface and interpolates per-vertex values there
-(barycentrically, so affine fields pass exactly). :func:`depth_below_surface` gives each node's
+(barycentrically). Where the tet surface lies on the input (a tet mesh made from it, or its own
+boundary) an affine field passes exactly; a node off the input by ``d`` gets the value at its
+closest point, so an affine motion ``A`` is off by at most ``|A − I| d`` there (fTetWild keeps ``d``
+within its envelope, reported as ``surface_distance``). :func:`depth_below_surface` gives each node's
 distance to the tet mesh's own boundary, for the "kinematic deeper than d" attachments of a cache.
 """
 

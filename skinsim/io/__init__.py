@@ -10,7 +10,8 @@ turned into the file formats' ``(N, k)`` layout here, and back on reading. The p
 of materials, integrators or time stepping, and touches only the files it is asked to write or read.
 
 One module per format: :mod:`.vtu` (frame series with a ``.pvd`` index), :mod:`.usd` (stages),
-:mod:`.jsonfile` (reports); :mod:`.layout` holds the array checks and transposes the first two share.
+:mod:`.jsonfile` (reports), :mod:`.pipeline` (a USD layer over a user's input stage, OBJ/PLY
+sequences); :mod:`.layout` holds the array checks and transposes the first two share.
 Every name is importable from ``skinsim.io``.
 
 ``usd-core`` is an optional extra (``pip install "skinsim[usd]"``): ``pxr`` is imported only when a
@@ -20,6 +21,7 @@ USD function is called.
 from ..atomic import atomic_open, atomic_write
 from .jsonfile import _plain as _plain  # the run layer's JSON-ready values (runner, sweep)
 from .jsonfile import write_json
+from .pipeline import LayerMesh, write_mesh_sequence, write_over_layer
 from .usd import USD_INSTALL_HINT, UsdWriter, read_usd_points, read_usd_primvars
 from .usd import _open_stage as _open_stage  # pictures reads a stage's metadata
 from .vtu import FrameWriter, read_frame, read_series
@@ -35,4 +37,7 @@ __all__ = [
     "read_usd_primvars",
     "write_json",
     "USD_INSTALL_HINT",
+    "LayerMesh",
+    "write_over_layer",
+    "write_mesh_sequence",
 ]

@@ -15,6 +15,8 @@ hole's length) rather than filled by the winding number into something the user 
 from __future__ import annotations
 
 import hashlib
+import os
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -30,7 +32,7 @@ __all__ = ["TetQuality", "tetrahedralize", "tet_quality", "MAX_HOLE"]
 
 #: the longest total length of open (boundary) edges a surface may have, as a fraction of its
 #: bounding box's diagonal, and still count as nearly closed
-MAX_HOLE = 0.05
+MAX_HOLE = 0.25
 
 INSTALL_HINT = "tetrahedralizing a surface needs pytetwild: pip install 'skinsim[mesh]' (or pip install pytetwild)"
 
@@ -123,9 +125,22 @@ def _pytetwild(vertices, faces, edge_length, epsilon):
         import pytetwild
     except ImportError as err:
         raise ImportError(INSTALL_HINT) from err
-    return pytetwild.tetrahedralize(
-        vertices, faces.astype(np.int32), edge_length_abs=edge_length, epsilon=epsilon, num_threads=1, quiet=True
-    )
+    # fTetWild writes a scratch file (__tracked_surface.stl) into the working directory: run it in a
+    # temporary one so the user's folder stays clean
+    previous = os.getcwd()
+    with tempfile.TemporaryDirectory(prefix="skinsim_tetwild_") as scratch:
+        os.chdir(scratch)
+        try:
+            return pytetwild.tetrahedralize(
+                np.ascontiguousarray(vertices, dtype=np.float64),
+                np.ascontiguousarray(faces, dtype=np.int32),
+                edge_length_abs=edge_length,
+                epsilon=epsilon,
+                num_threads=1,
+                quiet=True,
+            )
+        finally:
+            os.chdir(previous)
 
 
 def _cache_key(points, triangles, edge_length, epsilon) -> str:
