@@ -247,7 +247,9 @@ class SceneFile:
                 from .cases.tutorial.from_files import frame_paths
 
                 frames = frame_paths(cache.parent, cache.name)
-                motion = MeshSequence.from_files(frames, fps=params.input_cache_fps, cell_types=("triangle",))
+                motion = MeshSequence.from_files(
+                    frames, fps=params.input_cache_fps, rest_mesh=surface_path, cell_types=("triangle",)
+                )
                 codes_per_second = params.input_cache_fps
             if "triangle" not in motion.cells:
                 raise SceneFileError(f"{self.path}: input.cache: the cached surface has no triangles")
@@ -496,7 +498,8 @@ def _codes_per_second(path: Path) -> float:
 def _first_mesh(path: Path) -> str:
     from pxr import Usd, UsdGeom
 
-    for prim in Usd.Stage.Open(str(path)).Traverse():
+    stage = Usd.Stage.Open(str(path))  # held: a prim range outlives no stage
+    for prim in stage.Traverse():
         if prim.IsA(UsdGeom.Mesh):
             return str(prim.GetPath())
     raise SceneFileError(f"{path}: no UsdGeom.Mesh prim")
