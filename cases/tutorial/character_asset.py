@@ -84,8 +84,34 @@ def radius(s):
     return PchipInterpolator(knots, values)(np.clip(s, 0.0, _arclength_total()))
 
 
+def _stitch(a, b):
+    """Triangles between two closed rings ``(ids, angles)`` of any vertex counts (1 = a pole), both
+    starting at angle 0: walk both in angle order, advancing the ring whose next vertex comes first."""
+    (ia, aa), (ib, ab) = a, b
+    na, nb = len(ia), len(ib)
+    if nb == 1:
+        return [(ia[i], ia[(i + 1) % na], ib[0]) for i in range(na)]
+    if na == 1:
+        return [(ia[0], ib[(j + 1) % nb], ib[j]) for j in range(nb)]
+    tris, i, j = [], 0, 0
+    while i < na or j < nb:
+        next_a = aa[i + 1] if i + 1 < na else 2 * math.pi
+        next_b = ab[j + 1] if j + 1 < nb else 2 * math.pi
+        if j == nb or (i < na and next_a <= next_b):
+            tris.append((ia[i % na], ia[(i + 1) % na], ib[j % nb]))
+            i += 1
+        else:
+            tris.append((ia[i % na], ib[(j + 1) % nb], ib[j % nb]))
+            j += 1
+    return tris
+
+
 def body_surface(resolution: str = "default"):
-    """The closed render surface: points (3, N) m, triangles (3, T), arclength of each point (N,) m."""
+    """The closed render surface: points (3, N) m, triangles (3, T), arclength of each point (N,) m.
+
+    Rings of ``n`` vertices along the tube; towards each pole the cap's rings keep their edges near
+    the tube's by having fewer vertices (``n cos β``), so no triangle is much smaller than the rest.
+    """
     if resolution not in RING_VERTICES:
         raise ValueError(f"resolution: expected one of {sorted(RING_VERTICES)}, got {resolution!r}")
     n = RING_VERTICES[resolution]
@@ -94,50 +120,35 @@ def body_surface(resolution: str = "default"):
     while ring_s[-1] < total:
         ring_s.append(ring_s[-1] + 2 * math.pi * float(radius(ring_s[-1])) / n * 0.87)
     ring_s = np.linspace(0.0, total, len(ring_s))
-    theta = 2 * math.pi * np.arange(n) / n
     binormal = np.array([0.0, 1.0, 0.0])
-    rings, ring_arc = [], []
-
-    def ring(center, normal, r, twist=0.0):
-        return center[:, None] + r * (
-            np.cos(theta + twist)[None] * normal[:, None] + np.sin(theta + twist)[None] * binormal[:, None]
-        )
-
     c, tng, nrm = centreline(ring_s)
     r = radius(ring_s)
-    n_cap = max(3, n // 4)
-    caps = {}
-    for end, sign in ((0, -1.0), (-1, 1.0)):
-        beta = np.linspace(0.0, 0.5 * math.pi, n_cap + 1)[1:-1]
-        caps[end] = [(c[:, end] + sign * tng[:, end] * r[end] * math.sin(b), r[end] * math.cos(b)) for b in beta]
-    # bottom cap from the pole up to the torso's first ring
-    for center, rr in reversed(caps[0]):
-        rings.append(ring(center, nrm[:, 0], rr))
-        ring_arc.append(0.0)
+    rings = []  # (points (3, m), arclength)
+
+    def ring(center, normal, rr, count):
+        theta = 2 * math.pi * np.arange(count) / count
+        around = np.cos(theta)[None] * normal[:, None] + np.sin(theta)[None] * binormal[:, None]
+        return center[:, None] + rr * around
+
+    n_cap = max(2, n // 4)
+    beta = (0.5 * math.pi) * np.arange(1, n_cap) / n_cap
+    counts = [max(6, int(round(n * math.cos(b)))) for b in beta]
+    for b, m in reversed(list(zip(beta, counts, strict=True))):  # the bottom cap, from the pole up
+        rings.append((ring(c[:, 0] - tng[:, 0] * r[0] * math.sin(b), nrm[:, 0], r[0] * math.cos(b), m), 0.0))
+    rings.insert(0, ((c[:, 0] - tng[:, 0] * r[0])[:, None], 0.0))
     for k in range(ring_s.size):
-        rings.append(ring(c[:, k], nrm[:, k], r[k]))
-        ring_arc.append(ring_s[k])
-    for center, rr in caps[-1]:
-        rings.append(ring(center, nrm[:, -1], rr))
-        ring_arc.append(total)
-    bottom_pole = c[:, 0] - tng[:, 0] * r[0]
-    top_pole = c[:, -1] + tng[:, -1] * r[-1]
-    points = np.hstack([bottom_pole[:, None]] + rings + [top_pole[:, None]])
-    arc = np.concatenate([[0.0], np.repeat(ring_arc, n), [total]])
-    n_rings = len(rings)
-    triangles = []
-    j = np.arange(n)
-    jn = (j + 1) % n
-    first = 1
-    triangles.append(np.vstack([np.zeros(n, int), first + jn, first + j]))
-    for k in range(n_rings - 1):
-        a, b = first + k * n, first + (k + 1) * n
-        triangles.append(np.vstack([a + j, a + jn, b + jn]))
-        triangles.append(np.vstack([a + j, b + jn, b + j]))
-    last = first + (n_rings - 1) * n
-    pole = points.shape[1] - 1
-    triangles.append(np.vstack([last + j, last + jn, np.full(n, pole)]))
-    tri = np.hstack(triangles)
+        rings.append((ring(c[:, k], nrm[:, k], r[k], n), ring_s[k]))
+    for b, m in zip(beta, counts, strict=True):
+        rings.append((ring(c[:, -1] + tng[:, -1] * r[-1] * math.sin(b), nrm[:, -1], r[-1] * math.cos(b), m), total))
+    rings.append(((c[:, -1] + tng[:, -1] * r[-1])[:, None], total))
+    points = np.hstack([p for p, _ in rings])
+    arc = np.concatenate([np.full(p.shape[1], a) for p, a in rings])
+    starts = np.cumsum([0] + [p.shape[1] for p, _ in rings])
+    indexed = [
+        (np.arange(starts[k], starts[k + 1]), 2 * math.pi * np.arange(p.shape[1]) / p.shape[1])
+        for k, (p, _) in enumerate(rings)
+    ]
+    tri = np.array([t for k in range(len(rings) - 1) for t in _stitch(indexed[k], indexed[k + 1])]).T
     x0, x1, x2 = (points[:, tri[i]] for i in range(3))
     volume = np.einsum("ij,ij->j", x0, np.cross(x1, x2, axis=0)).sum() / 6.0
     if volume < 0:

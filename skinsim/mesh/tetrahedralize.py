@@ -132,8 +132,8 @@ def _pytetwild(vertices, faces, edge_length, epsilon):
         os.chdir(scratch)
         try:
             return pytetwild.tetrahedralize(
-                np.ascontiguousarray(vertices, dtype=np.float64),
-                np.ascontiguousarray(faces, dtype=np.int32),
+                np.array(vertices, dtype=np.float64, order="C"),  # writable copies: the binding refuses
+                np.array(faces, dtype=np.int32, order="C"),  # read-only arrays (a cache's rest pose is one)
                 edge_length_abs=edge_length,
                 epsilon=epsilon,
                 num_threads=1,
