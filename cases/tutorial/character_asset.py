@@ -5,9 +5,10 @@ What it is
     (docs/tutorials/your_character.md) and its tests need nothing from the network:
 
     - ``character.usda``: a ``UsdSkel.Root`` ``/Character`` holding the render surface ``/Character/Body``
-      (a closed triangle ``UsdGeom.Mesh``, ~6k triangles at ``resolution='default'``), its skeleton
-      ``/Character/Skel`` (joints ``root``, ``root/spine``, ``root/spine/shoulder``,
-      ``root/spine/shoulder/elbow``; bind and rest transforms), the skinning weights (``skel:jointIndices``,
+      (a closed triangle ``UsdGeom.Mesh``, ~8k triangles at ``resolution='default'``), its skeleton
+      ``/Character/Skel`` (joints ``root``, ``spine``, ``chest``, ``shoulder``, ``elbow`` and the arm's
+      end joint ``hand``, as paths ``root/spine/...``; bind and rest transforms), the skinning weights
+      (``skel:jointIndices``,
       ``skel:jointWeights``, two influences per point) and a jump-and-land ``UsdSkel.Animation``
       ``/Character/Skel/Anim`` at 24 fps, time codes 0…47;
     - ``character_cache.usda``: the same surface on the same prim path with the skinned points as time
@@ -20,8 +21,10 @@ The shape
     quarter bend of radius ``0.1`` m at the shoulder and a horizontal arm of ``0.38`` m along +x, its
     radius passing smoothly from ``0.13`` m (torso) to ``0.065`` m (shoulder) and ``0.04`` m (hand),
     closed by hemispherical caps. Rings are spaced by their own circumference over the ring's vertex
-    count, so the triangles stay close to equilateral. Weights blend along the centreline's arclength
-    (:func:`~skinsim.animation.smooth_weights_along_axis` over ``s``).
+    count, and the caps' rings have fewer vertices toward the poles, so the triangles stay close to
+    equilateral and of one size (the skin's stable step is set by its smallest triangle). Weights
+    blend along the centreline's arclength (:func:`~skinsim.animation.smooth_weights_along_axis`
+    over ``s``).
 """
 
 from __future__ import annotations
