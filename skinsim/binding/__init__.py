@@ -24,10 +24,13 @@ object: neighbourhoods come in as plain CSR arrays (``skinsim.mesh.k_ring_triang
 
 Modules (each imports only the ones listed before it): :mod:`~skinsim.binding.closest` (exact closest
 points on triangles), :mod:`~skinsim.binding.bind` (:class:`Binding`, :func:`bind_global`,
-:func:`rebind_local`), :mod:`~skinsim.binding.normals` (:func:`vertex_normals`, :func:`phong_normals`).
+:func:`rebind_local`), :mod:`~skinsim.binding.normals` (:func:`vertex_normals`, :func:`phong_normals`),
+:mod:`~skinsim.binding.boundary` (open targets: :func:`boundary_edges`, :func:`on_boundary`,
+:func:`clamp_normals` keep a binding that reaches a boundary edge on it).
 """
 
 from .bind import Binding, BindingError, bind_global, rebind_local
+from .boundary import boundary_edges, clamp_normals, on_boundary
 from .closest import closest_point_on_triangles
 from .normals import phong_normals, vertex_normals
 
@@ -39,4 +42,7 @@ __all__ = [
     "rebind_local",
     "vertex_normals",
     "phong_normals",
+    "boundary_edges",
+    "on_boundary",
+    "clamp_normals",
 ]
