@@ -36,7 +36,10 @@ from typing import Any, Literal
 
 import numpy as np
 
+from .artdirect import flesh_maps
+from .materials import STIFFENING, STRETCH_THRESHOLD
 from .params import UsageError
+from .scene_regions import REGION_TEMPLATE, flesh_stiffness_scale, read_regions, skin_sliding_scale
 
 __all__ = ["SCHEMA", "SceneFile", "SceneFileError", "load_scene", "template", "write_template"]
 
@@ -89,8 +92,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "youngs_modulus": Key(_F, 3.0e4, "Pa", **_P),
         "poisson_ratio": Key(_F, 0.4, "1", minimum=0),
         "density": Key(_F, 1000.0, "kg/m³", **_P),
-        "stiffening": Key(_F, 10.0, "biphasic stiff-phase factor, 1", minimum=1),
-        "stretch_threshold": Key(_F, 0.15, "stretch beyond 1 where the stiff phase starts, 1", minimum=0),
+        "stiffening": Key(_F, STIFFENING, "biphasic stiff-phase factor, 1", minimum=1),
+        "stretch_threshold": Key(_F, STRETCH_THRESHOLD, "stretch beyond 1 where the stiff phase starts, 1", minimum=0),
         "tau": Key(_F, 0.0, "rest-state retargeting time constant, s (0: rest follows the animation)", minimum=0),
         "damping": Key(_F, 1.0, "damping of the motion relative to the animation, 1/s", minimum=0),
     },
@@ -149,19 +152,29 @@ def _unknown(file: str, what: str, name: str, known) -> SceneFileError:
     return SceneFileError(f"{file}: unknown {what} {name!r}{hint}; known: {', '.join(known)}")
 
 
-def read_values(path: Path) -> dict[str, Any]:
-    """The file's values as ``{section_key: value}`` (defaults filled in), every key checked."""
+def _load(path: Path) -> dict[str, Any]:
     try:
         with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+            return tomllib.load(fh)
     except FileNotFoundError:
         raise SceneFileError(f"{path}: no such scene file") from None
+    except IsADirectoryError:
+        raise SceneFileError(f"{path}: a directory, not a scene file") from None
     except tomllib.TOMLDecodeError as err:
         raise SceneFileError(f"{path}: not valid TOML ({err})") from None
+
+
+def read_values(path: Path) -> dict[str, Any]:
+    """The file's values as ``{section_key: value}`` (defaults filled in), every key checked.
+
+    The ``[regions.NAME]`` tables are read by :func:`skinsim.scene_regions.read_regions`."""
+    data = _load(path)
     values = {_field(s, k): key.default for s, keys in SCHEMA.items() for k, key in keys.items()}
     for section, table in data.items():
+        if section == "regions":
+            continue
         if section not in SCHEMA:
-            raise _unknown(str(path), "section", section, SCHEMA)
+            raise _unknown(str(path), "section", section, [*SCHEMA, "regions"])
         if not isinstance(table, dict):
             raise SceneFileError(f"{path}: {section} must be a table ([{section}])")
         for key, value in table.items():
@@ -193,6 +206,7 @@ class SceneFile:
         self.Params = dataclasses.make_dataclass("Params", fields, frozen=True)
         self.__name__ = values["scene_name"] or self.path.stem
         self.__doc__ = f"Scene file {self.path.name}: {values['input_surface'] or 'no surface'}"
+        self.regions = read_regions(self.path, _load(self.path).get("regions"))
         self.format = values["scene_format"]  # usd: the runner writes a stage; otherwise VTU series
         self.scene = None  # the last scene built (export reads its models and input info)
 
@@ -297,6 +311,7 @@ class SceneFile:
         duration = motion.duration if math.isfinite(motion.duration) else 0.0
         frames = p.scene_frames or max(1, int(round(duration * fps)))
         meta: dict[str, Any] = dict(info, up="z", view="front", zoom=0.9, scene_file=str(self.path))
+        meta["regions"] = [region.as_dict() for region in self.regions]
         flesh = target_nodes = skin_target = None
         target_points, target_triangles = points, triangles
         tet_path = self._path(p, "flesh", "tet_mesh", required=False)
@@ -347,10 +362,13 @@ class SceneFile:
                 stiffening=p.flesh_stiffening,
                 stretch_threshold=p.flesh_stretch_threshold,
             )
+            jiggle = flesh_stiffness_scale(self.regions, mesh.p, mesh.t)  # the regions' jiggle dials
+            materials = flesh_maps(mesh.t, material, stiffness=jiggle) if jiggle is not None else {}
             flesh = FleshModel(
                 points=mesh.p,
                 tets=mesh.t,
-                materials=material,
+                materials=materials.get("materials", material),
+                element_material=materials.get("element_material"),
                 animation=animation,
                 kinematic=kinematic,
                 tau=p.flesh_tau,
@@ -368,6 +386,7 @@ class SceneFile:
                 skin_points, skin_triangles = loaded.points, loaded.triangles
             else:
                 skin_points, skin_triangles = points, triangles
+            sliding = skin_sliding_scale(self.regions, skin_points)  # the regions' sliding dials
             skin = SkinModel(
                 points=skin_points,
                 triangles=skin_triangles,
@@ -380,7 +399,7 @@ class SceneFile:
                 target_triangles=target_triangles,
                 target_rest=target_points,
                 normal_stiffness=p.skin_k_n,
-                tangential_stiffness=p.skin_k_t,
+                tangential_stiffness=p.skin_k_t if sliding is None else p.skin_k_t / sliding,
                 normal_damping=p.skin_c_n,
                 tangential_damping=p.skin_c_t,
                 tau=p.skin_tau,
@@ -551,7 +570,7 @@ def template(surface: str = "character.usda", animation: str = "usdskel") -> str
         for key, spec in keys.items():
             text = f"{key} = {_toml(given.get((section, key), spec.default))}"
             lines.append(f"{text:<{width}}  # {spec.doc}")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n" + REGION_TEMPLATE
 
 
 def write_template(target, surface: str | None = None, animation: str | None = None) -> Path:
