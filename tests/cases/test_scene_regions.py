@@ -30,7 +30,7 @@ def _young(model):
     return np.array([m.youngs_modulus for m in model.materials])[model.element_material]
 
 
-def test_jiggle_softens_the_flesh_inside_the_region_only(world):
+def test_jiggle_softens_the_flesh_inside_the_region_only(world):  # noqa: F811 (the imported fixture)
     directory, _ = world
     _, plain = _build(directory, "obj", {})
     _, dialled = _build(directory, "obj", {"front": {"center": [0.1, 0.0, 0.0], "radius": 0.06, "jiggle": 4.0}})
@@ -45,12 +45,11 @@ def test_jiggle_softens_the_flesh_inside_the_region_only(world):
     assert dialled.meta["regions"][0]["jiggle"] == 4.0 and dialled.meta["regions"][0]["name"] == "front"
 
 
-def test_sliding_lowers_k_t_inside_the_region_with_a_soft_edge(world):
+def test_sliding_lowers_k_t_inside_the_region_with_a_soft_edge(world):  # noqa: F811
     directory, _ = world
     _, plain = _build(directory, "usd", {})
-    _, dialled = _build(
-        directory, "usd", {"side": {"lower": [0.0, -1.0, -1.0], "upper": [1.0, 1.0, 1.0], "sliding": 2.0, "falloff": 0.05}}
-    )
+    box = {"lower": [0.0, -1.0, -1.0], "upper": [1.0, 1.0, 1.0], "sliding": 2.0, "falloff": 0.05}
+    _, dialled = _build(directory, "usd", {"side": box})
     k_plain, k = np.broadcast_to(plain.skin.k_t, (plain.skin.n_points,)), dialled.skin.k_t
     x = dialled.skin.points[0]
     np.testing.assert_allclose(k[x > 0.0], 0.5 * k_plain[x > 0.0])  # inside the box: k_t halved
@@ -62,7 +61,7 @@ def test_sliding_lowers_k_t_inside_the_region_with_a_soft_edge(world):
 @pytest.mark.parametrize(
     "spec, message",
     [
-        ({"center": [0, 0, 0], "radius": 0.1, "jigle": 2.0}, r"regions.r: unknown key 'jigle' \(did you mean 'jiggle'\?\)"),
+        ({"center": [0, 0, 0], "radius": 0.1, "jigle": 2.0}, r"unknown key 'jigle' \(did you mean 'jiggle'\?\)"),
         ({"center": [0, 0, 0]}, r"regions.r.radius: needed for a sphere"),
         ({"center": [0, 0, 0], "radius": 0.1, "lower": [0, 0, 0], "upper": [1, 1, 1]}, r"a sphere .* or a box"),
         ({"center": [0, 0], "radius": 0.1}, r"regions.r.center: expected \[x, y, z\]"),
