@@ -26,6 +26,7 @@ from .animation import Animation
 from .integrators import StepInfo, explicit, hybrid, implicit
 from .integrators.implicit import NewtonSettings
 from .model import FleshModel, Layer, SkinModel
+from .settle import SettleSettings, settle
 from .state import Control, State
 
 INTEGRATORS = {"hybrid": hybrid, "implicit": implicit, "explicit": explicit}
@@ -55,6 +56,9 @@ class Scene:
     dt_max : float or None, s — cap on a substep (the implicit step size); default one frame
     newton : NewtonSettings — the implicit integrator's Newton and linear-solver controls
         (``linear_solver`` 'cg', 'amg' or 'direct'); unused by the other integrators
+    gravity : (3,) m/s² — the acceleration of gravity on every layer (its body force ``m g``); zero by
+        default (the tutorials rely on retargeting alone)
+    preroll : bool — settle the flesh under gravity (:meth:`Scene.settle`) before frame 0
     params : the case's Params (for the report)
     meta : dict, anything a case wants to pass to its check() or renderer (camera, fields)
     """
@@ -69,6 +73,8 @@ class Scene:
     integrator: str = "hybrid"
     dt_max: float | None = None
     newton: NewtonSettings = field(default_factory=NewtonSettings)
+    gravity: Any = (0.0, 0.0, 0.0)
+    preroll: bool = False
     params: Any = None
     meta: dict = field(default_factory=dict)
 
@@ -83,6 +89,29 @@ class Scene:
             raise ValueError(f"fps: must be finite and > 0, got {self.fps}")
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"integrator: expected one of {sorted(INTEGRATORS)}, got {self.integrator!r}")
+        gravity = np.asarray(self.gravity, dtype=np.float64)
+        if gravity.shape != (3,) or not np.isfinite(gravity).all():
+            raise ValueError(f"gravity: expected a finite vector of 3 components (m/s²), got {self.gravity!r}")
+        self.gravity = gravity
+
+    @property
+    def body_acceleration(self) -> np.ndarray | None:
+        """``gravity`` (3,) m/s², or None when it is zero (the integrators then add nothing)."""
+        return self.gravity if np.any(self.gravity) else None
+
+    def settle(self, t0: float = 0.0, settings: SettleSettings | None = None) -> State:
+        """The flesh's initial state at ``t0`` settled under ``gravity`` (:func:`skinsim.settle.settle`).
+
+        The rest stays the initial (retargeted) one, the kinematic nodes on the animation and the
+        velocity the animation's: the character at equilibrium before its shot. A skin starts on the
+        settled flesh as on any flesh. Raises ``ValueError`` for a scene without a flesh.
+        """
+        if self.flesh is None:
+            raise ValueError(f"scene {self.name!r}: settle() needs a flesh")
+        state = self.flesh.initial_state(t0)
+        result = settle(self.flesh, state.x, state.rest, self.flesh.control(t0), self.gravity, settings)
+        state.x = result.x
+        return state
 
 
 @dataclass
@@ -129,6 +158,7 @@ def _substeps(
     stats: dict,
     timers: dict,
     newton: NewtonSettings | None = None,
+    gravity: np.ndarray | None = None,
 ) -> None:
     """Advance one layer to ``t_end`` in adaptive substeps; ``stats`` aggregates their :class:`StepInfo`."""
     model = layer.model
@@ -155,10 +185,12 @@ def _substeps(
             dt = min(dt_stable, dt_max, remaining)
             if not dt > 0 or not math.isfinite(dt):
                 raise SimulationError(f"frame {frame}, substep {substep}: no stable step (dt = {dt})")
-            extra = {"elastic_force": layer.elastic_force}
+            extra: dict[str, Any] = {"elastic_force": layer.elastic_force}
         else:
             dt = min(dt_max, remaining)
             extra = {"settings": newton}
+        if gravity is not None:
+            extra["gravity"] = gravity
         # Split what remains of the frame evenly rather than ending on a sliver.
         n = math.ceil(remaining / dt - 1e-9)
         dt = remaining / n
@@ -226,7 +258,7 @@ def simulate(
     flesh_model, skin_model, skin_target = scene.flesh, scene.skin, scene.skin_target
     flesh = skin = None
     if flesh_model is not None:
-        s = start.get("flesh") or flesh_model.initial_state(t0)
+        s = start.get("flesh") or (scene.settle(t0) if scene.preroll else flesh_model.initial_state(t0))
         flesh = _LayerRun(flesh_model, s, s.copy())
 
     def skin_target_at(t, p0=None, p1=None, ta=None, tb=None):
@@ -248,6 +280,7 @@ def simulate(
             s = skin_model.initial_state(P, t0)
         skin = _LayerRun(skin_model, s, s.copy())
 
+    gravity = scene.body_acceleration
     energy_bound = {}
     for k in range(start_frame, start_frame + frames):
         t_end = (k + 1) * frame_dt
@@ -258,7 +291,7 @@ def simulate(
             fstats: dict = {}
             t_a = flesh.current.t
             p_start = flesh.current.x[:, scene.skin_target_nodes].copy() if skin is not None else None
-            _substeps(integrator, flesh, t_end, dt_max, flesh_model.control, k, fstats, timers, scene.newton)
+            _substeps(integrator, flesh, t_end, dt_max, flesh_model.control, k, fstats, timers, scene.newton, gravity)
             flesh_control = flesh_model.control(t_end)
             s = flesh.current
             t1 = time.perf_counter()
@@ -289,7 +322,7 @@ def simulate(
                 return Control(t=float(t), x_anim=P, v_anim=V, target_points=P, target_velocities=V)
 
             t_skin = time.perf_counter()
-            _substeps(integrator, skin, t_end, dt_max, skin_control_at, k, kstats, timers, scene.newton)
+            _substeps(integrator, skin, t_end, dt_max, skin_control_at, k, kstats, timers, scene.newton, gravity)
             skin_control = skin_control_at(t_end)
             kstats.update(skin_model.measures(skin.current, skin_control))
             ke = skin_model.kinetic_energy(skin.current.v)

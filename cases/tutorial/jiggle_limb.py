@@ -71,6 +71,8 @@ class Params:
     motion_time: float = 0.35
     speed: float = 1.0
     integrator: Literal["hybrid", "implicit", "explicit"] = "hybrid"
+    assembler: Literal["fused", "skfem"] = "fused"
+    gravity: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 REFINE = {"coarse": 1, "default": 2, "fine": 3}
@@ -105,7 +107,8 @@ def rig(points: np.ndarray, p: Params) -> Rig:
     return Rig([upper, lower], weights, points)
 
 
-def build(params: Params = Params()) -> Scene:
+def build(params: Params = Params(), material: mat.Material | None = None) -> Scene:
+    """The scene; ``material`` replaces the one ``params.material`` names (a user's model, say)."""
     p = params
     if p.material not in MATERIALS:
         raise ValueError(f"material: expected one of {sorted(MATERIALS)}, got {p.material!r}")
@@ -116,7 +119,8 @@ def build(params: Params = Params()) -> Scene:
     kw = dict(youngs_modulus=p.youngs_modulus, poisson_ratio=p.poisson_ratio, density=p.density)
     if p.material in ("biphasic", "biphasic_snh"):
         kw.update(stiffening=p.stiffening, stretch_threshold=p.stretch_threshold)
-    material = MATERIALS[p.material](**kw)
+    if material is None:
+        material = MATERIALS[p.material](**kw)
     r = np.hypot(X[1], X[2])
     kinematic = (r <= p.bone_radius + 1e-9) & (np.abs(X[0]) <= p.length / 2)
     animation = rig(X, p)
@@ -131,6 +135,7 @@ def build(params: Params = Params()) -> Scene:
         tau=p.tau,
         damping_alpha=p.damping_alpha,
         damping_beta=p.damping_beta,
+        assembly=p.assembler,
     )
     return Scene(
         name="jiggle_limb",
@@ -138,6 +143,7 @@ def build(params: Params = Params()) -> Scene:
         frames=p.frames,
         flesh=flesh,
         integrator=p.integrator,
+        gravity=p.gravity,
         params=p,
         meta={"view": "top", "zoom": 0.65},
     )  # the swing is about z

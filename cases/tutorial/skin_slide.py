@@ -107,6 +107,7 @@ class Params:
     speed: float = 1.0
     bending_stiffness: float = 0.0
     integrator: str = "hybrid"
+    assembler: str = "fused"  # fused | skfem
 
 
 def target_motion(points: np.ndarray, p: Params) -> Procedural:
@@ -175,6 +176,7 @@ def build(params: Params = Params()) -> Scene:
         rings=p.rings,
         rebind_tolerance=p.rebind_tolerance,
         bending_stiffness=p.bending_stiffness,
+        assembly=p.assembler,
     )
     edge = min(2.0 * np.pi * p.radius / around, p.length / along)
     return Scene(

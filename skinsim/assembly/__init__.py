@@ -25,16 +25,38 @@ uses; trailing unused points get empty rows here). Nodal arrays are ``(3, N)``;
 :mod:`skinsim.forms.elasticity`): the force is the elastic force ``f = −∂E/∂x``, the tangent is the
 stiffness ``K = ∂²E/∂x² = −∂f/∂x``.
 
+The scikit-fem path, :class:`SkfemAssembler` (:mod:`.skfem_assembler`), assembles the forms
+themselves with ``skfem.asm`` for any material; a layer picks one with ``assembler = "fused" | "skfem"``
+(:func:`make_assembler`, :mod:`.choice`). The fused assembler lists what it compiles
+(:data:`COMPILED_MATERIALS`) and runs any other material on its numpy backend with a
+:class:`FallbackNotice`.
+
 Modules: :mod:`.fused` (:class:`FusedAssembler`, the material parameter rows of the kernels),
 :mod:`.parallel` (the thread pool, the race-free tangent schedule, the Morton element order).
 This package touches only the basis it is given and the materials; it owns no state of a run.
 """
 
-from .fused import BACKENDS, ElementFields, FusedAssembler, material_parameters, numba_available
+from .choice import ASSEMBLERS, Assembler, make_assembler
+from .fused import (
+    BACKENDS,
+    COMPILED_MATERIALS,
+    ElementFields,
+    FallbackNotice,
+    FusedAssembler,
+    material_parameters,
+    numba_available,
+)
 from .parallel import morton_order, tangent_schedule
+from .skfem_assembler import SkfemAssembler
 
 __all__ = [
     "FusedAssembler",
+    "SkfemAssembler",
+    "Assembler",
+    "ASSEMBLERS",
+    "make_assembler",
+    "COMPILED_MATERIALS",
+    "FallbackNotice",
     "ElementFields",
     "material_parameters",
     "tangent_schedule",

@@ -6,6 +6,7 @@ in :mod:`.parallel`, the numpy backend's vectorized pieces in :mod:`.numpy_backe
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +26,15 @@ try:  # the approved accelerator; everything works without it (backend='numpy')
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     numba = _kernels = None  # type: ignore[assignment]
 
-__all__ = ["FusedAssembler", "ElementFields", "material_parameters", "BACKENDS", "numba_available"]
+__all__ = [
+    "FusedAssembler",
+    "ElementFields",
+    "material_parameters",
+    "BACKENDS",
+    "COMPILED_MATERIALS",
+    "FallbackNotice",
+    "numba_available",
+]
 
 BACKENDS = ("auto", "numba", "numpy")
 
@@ -65,6 +74,14 @@ _KERNEL_FAMILIES: dict[type, float] = {
     _materials.MembraneCorotatedLinear: 0.0,
     _materials.MembraneBiphasic: 0.0,
 }
+
+
+#: The materials the compiled kernels implement (by exact type); any other runs on the numpy backend.
+COMPILED_MATERIALS: tuple[type, ...] = tuple(_KERNEL_FAMILIES)
+
+
+class FallbackNotice(UserWarning):
+    """The fused assembler runs a material the kernels do not compile on its numpy backend (one line)."""
 
 
 def material_parameters(material) -> ndarray:
@@ -373,6 +390,14 @@ class FusedAssembler:
                 + ("" if _kernels is not None else "; numba is not installed")
             )
         self.backend = "numba" if (self._requested_backend != "numpy" and known) else "numpy"
+        if self._requested_backend == "auto" and _kernels is not None and not known:
+            others = sorted({type(m).__name__ for m in materials if type(m) not in _KERNEL_FAMILIES})
+            warnings.warn(
+                f"skinsim: the compiled kernels do not implement {', '.join(others)}; "
+                "the fused assembler runs them on its numpy backend",
+                FallbackNotice,
+                stacklevel=2,
+            )
         self.materials = tuple(materials)
         """The materials, indexed by :attr:`material_index`."""
         self.material_index = index
@@ -582,15 +607,7 @@ class FusedAssembler:
 
             parallel.run_tasks([slab(k) for k in range(T)])
             return out
-        Dmb = np.moveaxis(Dm, -1, 0)
-        F = np.moveaxis(np.moveaxis(Ds, -1, 0) @ np.linalg.inv(Dmb), 0, -1)
-        V0 = np.abs(np.linalg.det(Dmb)) / math.factorial(d)
-        psi = np.empty(m)
-        for k, material in enumerate(self.materials):
-            sel = index == k
-            if sel.any():
-                psi[sel] = material.energy(F[:, :, sel])
-        return V0 * psi
+        return numpy_backend.element_energies(self.materials, index, Ds, Dm)
 
     def tangent(self, x: ndarray, rest: ndarray | None = None, project: bool = True) -> sp.csr_matrix:
         """Stiffness ``K = ∂²E/∂x²`` (3N, 3N) CSR, N/m, about ``rest`` when given (see :meth:`force`).

@@ -8,6 +8,8 @@ used when numba is not installed or for a material the compiled kernels do not k
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from skinsim.diagonalize import svd_invertible
@@ -59,3 +61,18 @@ def wave_moduli(asm, F):
         if idx.size:
             out[idx] = m.wave_modulus(F[..., idx])
     return out
+
+
+def element_energies(materials, index, Ds, Dm):
+    """``V0(Dm) Ψ(Ds Dm⁻¹)`` (m,), J, of elements with edge matrices Ds (3, d, m), rest matrices Dm
+    (d, d, m) and materials ``materials[index]`` (the vectorized materials; shared by both assemblers)."""
+    d = Dm.shape[0]
+    Dmb = np.moveaxis(Dm, -1, 0)
+    F = np.moveaxis(np.moveaxis(Ds, -1, 0) @ np.linalg.inv(Dmb), 0, -1)
+    V0 = np.abs(np.linalg.det(Dmb)) / math.factorial(d)
+    psi = np.empty(Dm.shape[-1])
+    for k, material in enumerate(materials):
+        sel = index == k
+        if sel.any():
+            psi[sel] = material.energy(F[:, :, sel])
+    return V0 * psi

@@ -22,6 +22,7 @@ def step(
     dt: float,
     damping_matrix=None,
     elastic_force: np.ndarray | None = None,
+    gravity: np.ndarray | None = None,
 ) -> StepInfo:
     """Advance ``state_in`` by ``dt`` into ``state_out`` with every force explicit (arguments as hybrid.step)."""
     x, v = state_in.x, state_in.v
@@ -32,6 +33,8 @@ def step(
         asm = model.assembler
         f = f - asm.from_dofs(damping_matrix @ asm.to_dofs(v - v_ref))
     f = f + model.constraint_force(x, v, state_in, control)
+    if gravity is not None:
+        f = f + model.body_force(gravity)
     v_new = v + (dt / model.mass) * f
     finish(model, state_in, state_out, control, dt, x + dt * v_new, v_new)
     return StepInfo(dt=dt)

@@ -29,15 +29,19 @@ def step(
     dt: float,
     damping_matrix=None,
     elastic_force: np.ndarray | None = None,
+    gravity: np.ndarray | None = None,
 ) -> StepInfo:
     """Advance ``state_in`` by ``dt`` into ``state_out``; ``control`` is the animation at ``t + dt``.
 
     ``damping_matrix`` is the β K part of the Rayleigh damping (reused across the substeps of a frame);
     ``None`` when β = 0. ``elastic_force`` is ``model.elastic_force(state_in.x, state_in.rest)`` when
-    the caller has it already (``model.stable_dt`` computes it); computed here otherwise.
+    the caller has it already (``model.stable_dt`` computes it); computed here otherwise. ``gravity``
+    (3,) m/s² adds the body force ``model.body_force(gravity)`` to the explicit force (None: none).
     """
     x, v = state_in.x, state_in.v
     f = model.elastic_force(x, state_in.rest) if elastic_force is None else elastic_force
+    if gravity is not None:
+        f = f + model.body_force(gravity)
     v_star = v + (dt / model.mass) * f
     v_new = model.implicit_damping(
         v_star, model.reference_velocity(state_in, control), dt, D_beta=damping_matrix, warm=v_star

@@ -119,8 +119,12 @@ def step(
     dt: float,
     damping_matrix=None,
     settings: NewtonSettings | None = None,
+    gravity: np.ndarray | None = None,
 ) -> StepInfo:
-    """Advance ``state_in`` by ``dt`` into ``state_out`` by backward Euler; returns the Newton statistics."""
+    """Advance ``state_in`` by ``dt`` into ``state_out`` by backward Euler; returns the Newton statistics.
+
+    ``gravity`` (3,) m/s² adds the potential of the body force, ``−Σ model.body_force(gravity)·y``.
+    """
     settings = settings or SETTINGS
     asm = model.assembler
     x, v, rest = state_in.x, state_in.v, state_in.rest
@@ -135,6 +139,7 @@ def step(
     if fixed.any():
         y[:, fixed] = model.fixed_positions(control)[:, fixed]
     constraint = model.constraint_potential(state_in, control, dt)
+    weight = None if gravity is None else model.body_force(gravity)
     free_dofs = asm.to_dofs(np.broadcast_to(~fixed, x.shape).astype(float)) > 0.5
 
     def nodal_terms(y):
@@ -146,6 +151,9 @@ def step(
         scale = model.mass * (1.0 / dt**2 + alpha / dt)
         blocks = scale[None, None, :] * np.eye(3)[:, :, None]
         c_value, c_grad, c_blocks = constraint(y)
+        if weight is not None:
+            value -= float(np.sum(weight * y))
+            grad = grad - weight
         return value + c_value, grad + c_grad, blocks + c_blocks
 
     def block_matrix(blocks):

@@ -15,7 +15,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import scipy.sparse as sp
 
-from ..assembly import FusedAssembler
+from ..assembly import Assembler
 from ..binding import Binding
 from ..materials import Material
 from ..state import Control, State
@@ -36,7 +36,7 @@ class Layer(Protocol):
     prescribed ones), ``damping_alpha`` 1/s, ``damping_beta`` s, ``points`` (3, N) m.
     """
 
-    assembler: FusedAssembler
+    assembler: Assembler
     mass: np.ndarray
     free: np.ndarray
     damping_alpha: float
@@ -92,6 +92,9 @@ class Layer(Protocol):
 
     def rebind(self, x: np.ndarray, binding: Binding | None, control: Control) -> Binding | None:
         """The binding after a substep (flesh: None, it has none)."""
+
+    def body_force(self, gravity: np.ndarray) -> np.ndarray:
+        """The weight ``m g`` of every node under the acceleration ``gravity`` (3,) m/s², (3, N) N."""
 
 
 def per_item(value, n: int, name: str, positive: bool = False, allow_inf: bool = False) -> np.ndarray:
@@ -149,7 +152,7 @@ class LayerBase:
     damping, CFL and strain-step parameters in their constructor.
     """
 
-    assembler: FusedAssembler
+    assembler: Assembler
     mass: np.ndarray
     free: np.ndarray
     element_density: np.ndarray
@@ -250,6 +253,18 @@ class LayerBase:
         out[:] = 0.0
         out[free] = y
         return v_ref + asm.from_dofs(out)
+
+    def body_force(self, gravity: np.ndarray) -> np.ndarray:
+        """The weight ``m g`` of every node under the acceleration ``gravity`` (3,) m/s², (3, N) N.
+
+        The lumped mass times a uniform acceleration: with per-region densities (one material per
+        region) it is the consistent load ``∫ ρ g φ_a dX`` of P1 elements exactly. Its potential is
+        ``−Σ (m g)·x``.
+        """
+        g = np.asarray(gravity, dtype=np.float64)
+        if g.shape != (3,):
+            raise ModelError(f"gravity: expected a vector of shape (3,), m/s², got shape {g.shape}")
+        return g[:, None] * self.mass[None, :]
 
     def kinetic_energy(self, v: np.ndarray) -> float:
         """½ Σ m |v|², J."""

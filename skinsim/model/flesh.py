@@ -17,7 +17,7 @@ from skfem import MeshTet1
 from .. import retarget as _retarget
 from .. import tracking as _tracking
 from ..animation import Animation
-from ..assembly import FusedAssembler
+from ..assembly import ASSEMBLERS, make_assembler
 from ..binding import Binding
 from ..mapping import rest_matrices_tet, tet_basis
 from ..materials import Material
@@ -56,6 +56,11 @@ class FleshModel(LayerBase):
         Activity mask; inactive tets and their nodes follow the animation at no cost (only active tets
         are assembled). A node an active tet shares with an inactive one is an attachment, so an
         active region is held by the animated region around it.
+    backend : 'auto' | 'numba' | 'numpy'
+        The fused assembler's backend.
+    assembly : 'fused' | 'skfem'
+        The assembler (``skinsim.assembly.make_assembler``): the fused one (compiled kernels), or
+        scikit-fem's assembly of the forms (any material; the same numbers, slower).
     """
 
     points: np.ndarray
@@ -72,6 +77,7 @@ class FleshModel(LayerBase):
     max_strain_step: float = 0.02
     active: np.ndarray | None = None
     backend: str = "auto"
+    assembly: str = "fused"
 
     def __post_init__(self):
         self.points = np.ascontiguousarray(self.points, dtype=np.float64)
@@ -122,16 +128,18 @@ class FleshModel(LayerBase):
         mesh = MeshTet1(
             np.ascontiguousarray(self.points), np.ascontiguousarray(self.tets[:, active]), sort_t=False, validate=False
         )
-        self.assembler = FusedAssembler(
+        if self.assembly not in ASSEMBLERS:
+            raise ModelError(f"assembly: expected one of {ASSEMBLERS}, got {self.assembly!r}")
+        self.assembler = make_assembler(
+            self.assembly,
             tet_basis(mesh, self.rest0[:, :, active], intorder=1),
             self.materials,
             self.element_material[active],
             Dm=self.rest0[:, :, active],
             backend=self.backend,
-            warm_start=False,
         )
-        # warm_start=False: a warm-started SVD carries state outside the State (its last V), which would
-        # make a resumed run differ from an uninterrupted one at round-off; it gained only 3–8%.
+        # warm_start=False (make_assembler): a warm-started SVD carries state outside the State (its last
+        # V), which would make a resumed run differ from an uninterrupted one at round-off; it gained only 3–8%.
         self.element_density = np.array([m.density for m in self.materials])[self.element_material[active]]
         volumes = np.abs(np.linalg.det(np.moveaxis(self.rest0[:, :, active], -1, 0))) / 6.0
         self.mass = np.bincount(

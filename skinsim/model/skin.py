@@ -16,7 +16,7 @@ import scipy.sparse as sp
 
 from .. import retarget as _retarget
 from .. import tracking as _tracking
-from ..assembly import FusedAssembler
+from ..assembly import ASSEMBLERS, make_assembler
 from ..bending import HingeBending
 from ..binding import Binding, BindingError, bind_global, phong_normals, rebind_local, vertex_normals
 from ..mapping import rest_matrices_tri, surface_basis
@@ -81,6 +81,11 @@ class SkinModel(LayerBase):
         :meth:`elastic_force`, :meth:`elastic_energy` and :meth:`tangent` (every integrator sees it
         through them) and ``stable_dt`` adds its explicit bound ``cfl · 2 / sqrt(λ)``
         (``cfl · sqrt(2/27) h² sqrt(ρt / D)`` on an equilateral mesh of height h).
+    backend : 'auto' | 'numba' | 'numpy'
+        The fused assembler's backend.
+    assembly : 'fused' | 'skfem'
+        The assembler (``skinsim.assembly.make_assembler``): fused kernels or scikit-fem's assembly of
+        the forms (any material; the same numbers).
 
     Bad input raises :class:`~skinsim.mesh.MeshError` (skin mesh: zero-area, duplicate or non-manifold
     triangles, unreferenced or coincident vertices, named by id) or :class:`ModelError`.
@@ -107,6 +112,7 @@ class SkinModel(LayerBase):
     active: np.ndarray | None = None
     backend: str = "auto"
     bending_stiffness: float = 0.0
+    assembly: str = "fused"
 
     def __post_init__(self):
         self.points = np.ascontiguousarray(self.points, dtype=np.float64)
@@ -141,13 +147,15 @@ class SkinModel(LayerBase):
             material_active = self.element_material[self.active]
         else:  # the arrays themselves, so that no mask is bit for bit the model it always was
             self._tris_active, self._rest0_active, material_active = self.triangles, self.rest0, self.element_material
-        self.assembler = FusedAssembler(
+        if self.assembly not in ASSEMBLERS:
+            raise ModelError(f"assembly: expected one of {ASSEMBLERS}, got {self.assembly!r}")
+        self.assembler = make_assembler(
+            self.assembly,
             surface_basis(self.points, self._tris_active, self._rest0_active, intorder=1),
             self.materials,
             material_active,
             Dm=self._rest0_active,
             backend=self.backend,
-            warm_start=False,
         )
         areal = np.array([m.areal_density for m in self.materials])[self.element_material]
         self.element_density = areal[self.active] if self._masked else areal
