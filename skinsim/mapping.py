@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy import ndarray
-from skfem import CellBasis, ElementTetP1, ElementTriP1, ElementVector, MeshTet1, MeshTri1
+from skfem import CellBasis, ElementTetP1, ElementTetP2, ElementTriP1, ElementVector, MeshTet1, MeshTri1
 from skfem.mapping import MappingAffine
 
 __all__ = [
@@ -36,6 +36,8 @@ __all__ = [
     "rest_matrices_tri",
     "surface_mesh",
     "tet_basis",
+    "p2_nodes",
+    "p1_submesh",
     "surface_basis",
     "basis_with_rest",
     "to_dofs",
@@ -255,8 +257,8 @@ def surface_mesh(points: ndarray, triangles: ndarray) -> MeshTri1:
     return MeshTri1(np.ascontiguousarray(points), np.ascontiguousarray(triangles), sort_t=False, validate=False)
 
 
-def tet_basis(mesh: MeshTet1, Dm: ndarray | None = None, intorder: int | None = None) -> CellBasis:
-    """Vector P1 basis on a tet mesh with the rest mapping.
+def tet_basis(mesh: MeshTet1, Dm: ndarray | None = None, intorder: int | None = None, order: int = 1) -> CellBasis:
+    """Vector P1 (or, with ``order=2``, P2) basis on a tet mesh with the rest mapping.
 
     Parameters
     ----------
@@ -268,12 +270,35 @@ def tet_basis(mesh: MeshTet1, Dm: ndarray | None = None, intorder: int | None = 
         Quadrature order; default scikit-fem's (2: four points, exact for the consistent mass). A P1
         ``F`` is constant per element, so ``intorder=1`` gives the same force and tangent at a quarter
         of the material work.
+    order
+        1 (``ElementTetP1``) or 2 (``ElementTetP2``: dofs ``3 k + c`` over the vertices, then the edge
+        midpoints in ``mesh.edges`` order; :func:`p2_nodes`). The rest mapping stays affine per tet:
+        ``Dm`` maps the reference tet onto the rest tet of the vertices, and a P2 field's gradient is
+        taken through it (a P2 rest shape with curved edges is not represented).
     """
     if not isinstance(mesh, MeshTet1):
         raise ValueError(f"tet_basis needs a skfem.MeshTet1, got {type(mesh).__name__}")
+    if order not in (1, 2):
+        raise ValueError(f"tet_basis: order must be 1 or 2, got {order!r}")
     if Dm is None:
         Dm = rest_matrices_tet(mesh.p, mesh.t)
-    return CellBasis(mesh, ElementVector(ElementTetP1()), mapping=MappingRest(mesh, Dm), intorder=intorder)
+    element = ElementTetP1() if order == 1 else ElementTetP2()
+    return CellBasis(mesh, ElementVector(element), mapping=MappingRest(mesh, Dm), intorder=intorder)
+
+
+def p2_nodes(mesh: MeshTet1) -> ndarray:
+    """(3, nv + ne), m: the nodes of a P2 field on ``mesh``, the vertices then the edge midpoints (the
+    order of the dofs of :func:`tet_basis` with ``order=2``)."""
+    p = np.asarray(mesh.p, dtype=np.float64)
+    return np.hstack([p, 0.5 * (p[:, mesh.edges[0]] + p[:, mesh.edges[1]])])
+
+
+def p1_submesh(mesh: MeshTet1) -> ndarray:
+    """(4, 8E) tets of the P1 sub-mesh of a P2 field: each tet split in eight on its vertices and edge
+    midpoints, numbered as :func:`p2_nodes`, so a P2 position field (3, nv + ne) is a P1 mesh for VTU/USD
+    output as it stands (scikit-fem's ``refined()``, whose new points are the edge midpoints in
+    ``mesh.edges`` order)."""
+    return np.asarray(mesh.refined().t)
 
 
 def surface_basis(

@@ -22,12 +22,12 @@ import math
 import numpy as np
 import scipy.sparse as sp
 from numpy import ndarray
-from skfem import ElementTetP1, ElementTriP1, ElementVector
+from skfem import ElementTetP1, ElementTetP2, ElementTriP1, ElementVector
 
 from skinsim import materials as _materials
 from skinsim.diagonalize import svd_invertible
 from skinsim.forms import assemble_force, assemble_tangent
-from skinsim.mapping import basis_with_rest, deformation_gradient
+from skinsim.mapping import basis_with_rest
 
 from . import numpy_backend
 from .fused import ElementFields
@@ -36,14 +36,15 @@ __all__ = ["SkfemAssembler"]
 
 
 class SkfemAssembler:
-    """Elastic energy, force and tangent of P1 tets or membranes by scikit-fem's assembly of the forms.
+    """Elastic energy, force and tangent of P1 or P2 tets or P1 membranes by scikit-fem's assembly of the forms.
 
     Parameters
     ----------
     basis
-        A vector P1 basis with the rest mapping (:func:`skinsim.mapping.tet_basis`,
-        :func:`skinsim.mapping.surface_basis`); its quadrature is the one assembled (``intorder=1``
-        is exact for P1 force and tangent).
+        A vector P1 or P2 basis with the rest mapping (:func:`skinsim.mapping.tet_basis` with
+        ``order=1`` or ``2``, :func:`skinsim.mapping.surface_basis`); its quadrature is the one
+        assembled (``intorder=1`` is exact for P1 force and tangent; P2 needs ``intorder >= 2``, its
+        ``F`` varies over the element).
     materials
         One material or a sequence (any :class:`~skinsim.materials.Material` subclass of the basis'
         dimension).
@@ -64,20 +65,24 @@ class SkfemAssembler:
 
     def __init__(self, basis, materials, material_index=None, Dm=None):
         elem = basis.elem
-        if not (isinstance(elem, ElementVector) and isinstance(elem.elem, (ElementTetP1, ElementTriP1))):
+        if not (
+            isinstance(elem, ElementVector) and isinstance(elem.elem, (ElementTetP1, ElementTetP2, ElementTriP1))
+        ) or not hasattr(basis.mapping, "Dm"):
             raise ValueError(
-                "SkfemAssembler needs a vector P1 basis with the rest mapping (skinsim.mapping.tet_basis or "
-                f"surface_basis), got {type(elem).__name__}({type(getattr(elem, 'elem', None)).__name__})"
+                "SkfemAssembler needs a vector P1 or P2 basis with the rest mapping (skinsim.mapping.tet_basis "
+                f"or surface_basis), got {type(elem).__name__}({type(getattr(elem, 'elem', None)).__name__})"
             )
         mesh = basis.mesh
+        self.order = 2 if isinstance(elem.elem, ElementTetP2) else 1
+        """1 (P1) or 2 (P2: nodes are the vertices, then the edge midpoints, :func:`skinsim.mapping.p2_nodes`)."""
         self.dim = int(mesh.t.shape[0] - 1)
         self.t = np.ascontiguousarray(mesh.t, dtype=np.int64)
-        self.nnodes = int(mesh.p.shape[1])
+        self.nnodes = int(mesh.p.shape[1]) if self.order == 1 else basis.N // 3
         self.nelems = int(mesh.t.shape[1])
         self.N = 3 * self.nnodes
+        P1 = ElementTetP1() if self.dim == 3 else ElementTriP1()  # the vertices' gradients set the heights
         self._dphi = np.stack(
-            [elem.elem.lbasis(np.full((self.dim, 1), 1.0 / (self.dim + 1)), a)[1][:, 0] for a in range(self.dim + 1)],
-            axis=1,
+            [P1.lbasis(np.full((self.dim, 1), 1.0 / (self.dim + 1)), a)[1][:, 0] for a in range(self.dim + 1)], axis=1
         )
         self.set_materials(materials, material_index)
         self._basis = basis
@@ -140,8 +145,7 @@ class SkfemAssembler:
         x = np.asarray(x, dtype=np.float64)
         if x.shape != (3, self.nnodes):
             raise ValueError(f"x must be (3, {self.nnodes}) positions, got shape {x.shape}")
-        n = basis.nodal_dofs.shape[1]
-        return deformation_gradient(basis, x[:, :n])
+        return np.asarray(basis.interpolate(self.to_dofs(x)[: basis.N]).grad)
 
     def _per_group(self, F, evaluate, shape):
         """``evaluate(material, F[..., group, :])`` written into an array of ``shape + F.shape[-2:]``."""
@@ -153,14 +157,17 @@ class SkfemAssembler:
 
     # ------------------------------------------------------------------ kinematics
     def deformation_gradient(self, x: ndarray, rest: ndarray | None = None) -> ndarray:
-        """``F`` (3, dim, E) of positions x (3, N) about ``rest`` (constant per P1 element)."""
-        return self._interpolate(self._at_rest(rest), x)[..., 0]
+        """``F`` of positions x (3, N) about ``rest``: (3, dim, E) for P1 (constant per element), (3, dim,
+        E, nqp) at the quadrature points for P2."""
+        F = self._interpolate(self._at_rest(rest), x)
+        return F[..., 0] if self.order == 1 else F
 
     def min_heights(self) -> ndarray:
-        """Smallest rest height of each element (E,), m: ``1 / max_a |∇_X φ_a|`` (for the CFL)."""
+        """Smallest rest height of each element (E,), m: ``1 / max_a |∇_X φ_a|`` of the vertices' P1
+        functions (for the CFL), halved for P2 (its nodes are half as far apart)."""
         inv = np.linalg.inv(np.moveaxis(self._Dm, -1, 0))
         G = np.einsum("eKJ,Ka->Jae", inv, self._dphi)
-        return 1.0 / np.sqrt(np.max(np.sum(G**2, axis=0), axis=0))
+        return 1.0 / np.sqrt(np.max(np.sum(G**2, axis=0), axis=0)) / self.order
 
     # ------------------------------------------------------------------ assembly
     def _energy(self, basis, F) -> float:
@@ -175,7 +182,7 @@ class SkfemAssembler:
         F = self._interpolate(basis, x)
         P = self._per_group(F, lambda m, Fg: m.stress(Fg), (3, self.dim))
         f = -self._dof_vector(assemble_force(basis, P))
-        S = svd_invertible(F[..., 0])[1]
+        S = svd_invertible(F[..., 0])[1]  # P2: at each element's first quadrature point
         moduli = self._wave_moduli(F) if wave_moduli else None
         return f, ElementFields(S, self._energy(basis, F), moduli)
 
@@ -185,7 +192,9 @@ class SkfemAssembler:
         return self._energy(basis, self._interpolate(basis, x))
 
     def element_energies(self, Ds: ndarray, Dm: ndarray, elements: ndarray | None = None) -> ndarray:
-        """Elastic energy ``V0(Dm) Ψ(Ds Dm⁻¹)`` (J) of each listed element (as the fused one's)."""
+        """Elastic energy ``V0(Dm) Ψ(Ds Dm⁻¹)`` (J) of each listed element (as the fused one's; P1)."""
+        if self.order != 1:
+            raise ValueError("element_energies: edge matrices describe P1 elements only")
         Ds, Dm = np.asarray(Ds, dtype=np.float64), np.asarray(Dm, dtype=np.float64)
         index = self.material_index if elements is None else self.material_index[np.asarray(elements)]
         if Dm.shape[:2] != (self.dim, self.dim) or Ds.shape != (3, self.dim, index.size) or Dm.shape[2] != index.size:

@@ -66,11 +66,11 @@ def test_skfem_assembler_equals_fused_element_quantities(case):
     )
 
 
-def test_skfem_assembler_refuses_a_non_p1_basis_and_make_assembler_an_unknown_kind():
+def test_skfem_assembler_refuses_a_basis_without_the_rest_mapping_and_make_assembler_an_unknown_kind():
     from skfem import CellBasis, ElementTetP2, ElementVector, MeshTet
 
     mesh = MeshTet()
-    with pytest.raises(ValueError, match="vector P1 basis"):
+    with pytest.raises(ValueError, match="rest mapping"):
         SkfemAssembler(CellBasis(mesh, ElementVector(ElementTetP2())), mat.CorotatedLinear(1e4, 0.3))
     with pytest.raises(ValueError, match="assembler: expected one of"):
         make_assembler("magic", tet_basis(mesh), mat.CorotatedLinear(1e4, 0.3))
