@@ -7,8 +7,9 @@ and is what the command line calls:
 
 - :func:`run_validation`: run the chosen cases, print the table, write ``validation.json`` and one
   chart per case;
-- :func:`main`: the ``skinsim validate [NAME ...] [--out DIR] [--list]`` entry point (exit 1 on
-  failure). Touches only the output directory it is given.
+- :func:`main`: the ``skinsim validate [NAME ...] [--out DIR] [--list] [--all]`` entry point (exit 1
+  on failure). The convergence studies (``skinsim.cases.validation.STUDIES``, the cantilever) run by
+  name or with ``--all``. Touches only the output directory it is given.
 """
 
 from __future__ import annotations
@@ -20,15 +21,20 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
-from .cases.validation import CASES
+from .cases.validation import CASES, STUDIES
 from .validation import Result, format_table, write_chart, write_report
 
 __all__ = ["run_validation", "main"]
 
 
 def _registry():
-    """The registry to run (a function, so a test can run a registry of its own)."""
+    """The registry to run by default (a function, so a test can run a registry of its own)."""
     return CASES
+
+
+def _studies():
+    """The convergence studies, run by name or with ``--all`` (minutes each)."""
+    return STUDIES
 
 
 def run_validation(names: Sequence[str] | None = None, out=None, echo=print) -> list[Result]:
@@ -49,8 +55,8 @@ def run_validation(names: Sequence[str] | None = None, out=None, echo=print) -> 
     KeyError
         For an unknown name (the message lists the known ones).
     """
-    cases = _registry()
-    names = list(names) if names else list(cases)
+    cases = {**_registry(), **_studies()}
+    names = list(names) if names else list(_registry())
     unknown = [n for n in names if n not in cases]
     if unknown:
         raise KeyError(f"unknown validation case(s) {', '.join(unknown)}; known: {', '.join(cases)}")
@@ -65,7 +71,11 @@ def run_validation(names: Sequence[str] | None = None, out=None, echo=print) -> 
         out = Path(out)
         charts = {}
         for result in results:
-            write_chart(result, cases[result.name].module.exact, out / f"{result.name}.png")
+            module = cases[result.name].module
+            if hasattr(module, "write_chart"):  # a study draws its own chart (accuracy against cost)
+                module.write_chart(result, out / f"{result.name}.png")
+            else:
+                write_chart(result, module.exact, out / f"{result.name}.png")
             charts[result.name] = f"{result.name}.png"
         write_report(results, out / "validation.json", charts)
         if echo is not None:
@@ -75,7 +85,7 @@ def run_validation(names: Sequence[str] | None = None, out=None, echo=print) -> 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``skinsim validate [NAME ...] [--out DIR] [--list]``; 0 if every case passes, else 1."""
-    cases = _registry()
+    cases = {**_registry(), **_studies()}
     parser = argparse.ArgumentParser(
         prog="skinsim validate",
         description="Analytic validation through the real forms and assembly: homogeneous stretch, "
@@ -91,6 +101,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="output directory for validation.json and the charts (default: ./validation)",
     )
     parser.add_argument("--list", action="store_true", help="list the tests and exit")
+    parser.add_argument("--all", action="store_true", help="also run the convergence studies (the cantilever: minutes)")
     args = parser.parse_args(sys.argv[1:] if argv is None else list(argv))
     if args.list:
         width = max(len(n) for n in cases)
@@ -100,7 +111,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     unknown = [n for n in args.names if n not in cases]
     if unknown:
         parser.error(f"unknown test(s) {', '.join(unknown)}; known: {', '.join(cases)}")
-    results = run_validation(args.names or None, out=args.out)
+    names = args.names or (list(cases) if args.all else None)
+    results = run_validation(names, out=args.out)
     return 0 if all(r.passed for r in results) else 1
 
 

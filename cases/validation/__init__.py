@@ -9,6 +9,11 @@ maths and a symbol table, a frozen ``Params`` dataclass, ``build(params)`` (the 
 :data:`CASES` is the registry that ``skinsim validate`` runs: name → :class:`Case`. Every sweep
 crosses the stiff-phase thresholds ``εc``, ``εc + w`` (and ``jc``, ``jc + w`` where ``κb > 0``) in
 stretch and in compression. Importing this package runs nothing.
+
+:data:`STUDIES` are the convergence studies against a converged reference (:mod:`.cantilever`: a
+nonlinear cantilever under its own weight, P1 and P2, Richardson and GCI): minutes, not seconds, so
+``skinsim validate`` runs them by name (``skinsim validate cantilever``) or with ``--all``, and each
+module draws its own chart (``write_chart(result, path)``).
 """
 
 from __future__ import annotations
@@ -16,9 +21,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from types import ModuleType
 
-from . import confined, membrane, shear, stretch
+from . import cantilever, confined, membrane, shear, stretch
 
-__all__ = ["Case", "CASES"]
+__all__ = ["Case", "CASES", "STUDIES"]
 
 
 @dataclass(frozen=True)
@@ -108,5 +113,14 @@ CASES: dict[str, Case] = {
         membrane,
         membrane.Params(loading="equibiaxial", lam=5.0, volume_threshold=0.2),
         "membrane equibiaxial, MembraneBiphasic: σ1 = σ2 = s, J = s²",
+    ),
+}
+
+
+STUDIES: dict[str, Case] = {
+    "cantilever": Case(
+        cantilever,
+        cantilever.Params(),
+        "nonlinear cantilever (SNH, ν = 0.45) under its own weight, P1 and P2: Richardson tip deflection, GCI",
     ),
 }
