@@ -187,7 +187,7 @@ class Params:
     stiffening: float | Literal["auto"] = 10.0
     stretch_threshold: float | Literal["auto"] = mat.STRETCH_THRESHOLD
     volume_threshold: float | Literal["auto"] = mat.VOLUME_THRESHOLD
-    transition_width: float | Literal["auto"] = 0.05
+    transition_width: float | Literal["auto"] = mat.TRANSITION_WIDTH
     tau: float = 0.0
     damping: float = 2.0
     skin_youngs_modulus: float = 4.0e4
@@ -203,6 +203,9 @@ class Params:
     skin_tau: float = 0.3
     speed: float = 1.0
     integrator: Literal["hybrid", "implicit", "explicit"] = "hybrid"
+    assembler: Literal["fused", "skfem"] = "fused"  # skfem: the forms in forms/ assembled by scikit-fem
+    gravity: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s²; the motion is tracked by retargeting
+    preroll: bool = False  # settle the flesh under gravity before frame 0 (Scene.settle)
     calibration_quantile: float = 0.5
     calibration_margin: float = 0.02
     calibration_step_fraction: float = 0.15
@@ -451,6 +454,7 @@ def build(params: Params = Params()) -> Scene:
         tau=p.tau,
         damping_alpha=p.damping,
         active=active,
+        assembly=p.assembler,
     )
 
     # Skin: the flesh's boundary surface, subdivided.
@@ -467,6 +471,7 @@ def build(params: Params = Params()) -> Scene:
         normal_damping=p.c_n,
         tangential_damping=p.c_t,
         tau=p.skin_tau,
+        assembly=p.assembler,
     )
     edge_list, _ = edges(skin_mesh.triangles)
     skin_edge = float(
@@ -491,6 +496,8 @@ def build(params: Params = Params()) -> Scene:
         skin=skin,
         skin_target_nodes=boundary.node_map,
         integrator=p.integrator,
+        gravity=p.gravity,
+        preroll=p.preroll,
         params=p,
         meta=meta,
     )
