@@ -62,3 +62,62 @@ def test_clamp_normals_keep_the_normal_inside_and_take_the_offset_on_an_edge():
     u = clamp_normals(q, b.points(strip.points, strip.triangles), n, flags)
     np.testing.assert_allclose(u[:, 0], [1.0, 0.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(u[:, 1], n[:, 1])
+
+
+def _open_patch_scene(clamped: bool):
+    """A skin on an open square target of its own size that slides under it, back and forth: the lagging
+    skin keeps reaching the target's trailing edge."""
+    import math
+
+    from skinsim.animation import Procedural
+    from skinsim.materials import MembraneBiphasic
+    from skinsim.mesh import triangle_strip
+    from skinsim.model import SkinModel
+    from skinsim.simulate import Scene
+
+    L, n = 0.1, 8
+    patch = triangle_strip(L, L, n, n, origin=(-L / 2, -L / 2, 0.0))
+    model = SkinModel(
+        points=patch.points,
+        triangles=patch.triangles,
+        materials=MembraneBiphasic(youngs_modulus=2.0e4, poisson_ratio=0.3, thickness=1e-3),
+        target_triangles=patch.triangles,
+        target_rest=patch.points,
+        normal_stiffness=1e6,
+        tangential_stiffness=300.0,
+        normal_damping=2e3,
+        tangential_damping=20.0,
+        tau=0.2,
+        max_binding_distance=math.inf,
+    )
+    if not clamped:
+        model._open = False  # the normal pass alone: the behaviour before the clamp
+    P0, slide, omega = patch.points, np.array([[0.03], [0.0], [0.0]]), 2 * math.pi * 2.0
+    motion = Procedural(lambda t: P0 + slide * (1 - math.cos(omega * t)), rest_positions=P0)
+    return Scene(name="open_patch", fps=48.0, frames=12, skin=model, skin_target=motion), L / n
+
+
+def _beyond_the_edge(scene, frame):
+    """How far each skin vertex lies past the target's boundary, in the target's plane (m)."""
+    P = scene.skin_target.positions(frame.t)
+    lo, hi = P[:2].min(axis=1), P[:2].max(axis=1)
+    x = frame.skin.x[:2]
+    return np.maximum(np.maximum(lo[:, None] - x, x - hi[:, None]), 0.0).max(axis=0)
+
+
+def test_the_skin_stays_on_an_open_targets_edge_while_it_slides():
+    """Measured: without the clamp the rim leaves the target by 75% of an edge (9.4 mm) in this motion;
+    with it by 2.2% (0.27 mm: one substep's slide before the rebinding reaches the edge)."""
+    from skinsim.simulate import simulate
+
+    worst, distance, normal = {}, {}, {}
+    for clamped in (True, False):
+        scene, h = _open_patch_scene(clamped)
+        frames = list(simulate(scene))
+        worst[clamped] = max(_beyond_the_edge(scene, f).max() for f in frames)
+        distance[clamped] = max(f.stats["skin"]["target_distance_max"] for f in frames)
+        normal[clamped] = max(f.stats["skin"]["normal_offset_max"] for f in frames)
+    assert worst[True] <= 0.03 * h, worst
+    assert worst[False] >= 10 * worst[True], worst
+    # the report's whole distance to the target sees what the normal offset misses past the edge
+    assert distance[False] >= worst[False] - 1e-12 and distance[False] > 5 * normal[False]
