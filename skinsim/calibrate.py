@@ -54,6 +54,7 @@ __all__ = [
     "stiffening_for_step",
     "calibrate_layer",
     "write_calibration",
+    "calibrate_from_motion",
     "merge",
     "CALIBRATION_JSON",
     "CALIBRATION_CHART",
@@ -376,3 +377,18 @@ def write_calibration(calibration: Calibration, out_dir: PathLike) -> dict[str, 
 def merge(parts: Sequence[tuple[RegionCalibration, ...]], times: np.ndarray) -> Calibration:
     """One :class:`Calibration` of several layers' regions (:func:`calibrate_layer` results)."""
     return Calibration(np.asarray(times, dtype=float), tuple(r for part in parts for r in part))
+
+
+def calibrate_from_motion(
+    layer: str,
+    bind_points: np.ndarray,
+    elements: np.ndarray,
+    positions: Iterable[np.ndarray],
+    make: MaterialFactory,
+    settings: CalibrationSettings = CalibrationSettings(),
+    regions: Mapping[str, np.ndarray] | None = None,
+) -> tuple[RegionCalibration, ...]:
+    """:func:`calibrate_layer` on the peak strains the animated ``positions`` impose on ``elements``
+    against ``bind_points`` (:func:`target_strains`): one layer's calibration from its own motion."""
+    stretch, volume = target_strains(bind_points, elements, positions)
+    return calibrate_layer(layer, stretch, volume, make, regions, settings)

@@ -27,161 +27,21 @@ so a key documented there is a key read here.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
 import time
-import tomllib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
 from .artdirect import flesh_maps
-from .materials import STIFFENING, STRETCH_THRESHOLD
-from .params import UsageError
+from .calibrate import CalibrationSettings, calibrate_from_motion, merge, shot_times
 from .scene_regions import REGION_TEMPLATE, flesh_stiffness_scale, read_regions, skin_sliding_scale
+from .scene_schema import _PATH_KEYS, SCHEMA, SceneFileError, _field, _value, load_toml, read_values
 
 __all__ = ["SCHEMA", "SceneFile", "SceneFileError", "load_scene", "template", "write_template"]
 
 _USD = (".usd", ".usda", ".usdc", ".usdz")
-
-
-class SceneFileError(UsageError):
-    """A scene file that cannot be used; the message names the file and the key."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Key:
-    """One documented key: its type, default, what it means, and the bound a number must respect."""
-
-    type: Any
-    default: Any
-    doc: str
-    minimum: float | None = None
-    positive: bool = False
-
-
-_F, _P = float, dict(positive=True)
-#: every key a scene file may hold: ``{section: {key: Key}}``; the template is written from this
-SCHEMA: dict[str, dict[str, Key]] = {
-    "scene": {
-        "name": Key(str, "", "run name (default: the scene file's name)"),
-        "layers": Key(Literal["both", "flesh", "skin"], "both", "what to simulate: both | flesh | skin"),
-        "frames": Key(int, 0, "frames to simulate (0: as many as the input has)", minimum=0),
-        "fps": Key(_F, 0.0, "simulation frames per second (0: the input's)", minimum=0),
-        "integrator": Key(Literal["hybrid", "implicit", "explicit"], "hybrid", "hybrid | implicit | explicit"),
-        "format": Key(
-            Literal["usd", "vtu", "obj", "ply"],
-            "usd",
-            "output: usd (a layer over the input) | vtu | obj | ply",
-        ),
-    },
-    "input": {
-        "surface": Key(str, "", "the character's surface: .obj/.ply/.stl (meshio) or a USD file"),
-        "prim": Key(str, "", "USD prim path of the surface ('': the skinned mesh, or the first Mesh)"),
-        "animation": Key(Literal["usdskel", "cache", "static"], "usdskel", "usdskel | cache | static"),
-        "cache": Key(str, "", "surface cache: a USD file with time-sampled points, or frames 'dir/body.*.obj'"),
-        "cache_fps": Key(_F, 24.0, "frames per second of a numbered frame sequence (USD has its own)", **_P),
-    },
-    "flesh": {
-        "tet_mesh": Key(str, "", "a tet mesh file ('': tetrahedralize the surface with fTetWild)"),
-        "edge_length": Key(_F, 0.03, "target tet edge length for fTetWild, m", **_P),
-        "attach": Key(Literal["bones", "depth"], "bones", "kinematic nodes: near the bones | deeper than depth"),
-        "bone_radius": Key(_F, 0.02, "attach=bones: nodes within this distance of a bone follow it, m", **_P),
-        "depth": Key(_F, 0.02, "attach=depth: nodes deeper than this below the surface follow the motion, m", **_P),
-        "youngs_modulus": Key(_F, 3.0e4, "Pa", **_P),
-        "poisson_ratio": Key(_F, 0.4, "1", minimum=0),
-        "density": Key(_F, 1000.0, "kg/m³", **_P),
-        "stiffening": Key(_F, STIFFENING, "biphasic stiff-phase factor, 1", minimum=1),
-        "stretch_threshold": Key(_F, STRETCH_THRESHOLD, "stretch beyond 1 where the stiff phase starts, 1", minimum=0),
-        "tau": Key(_F, 0.0, "rest-state retargeting time constant, s (0: rest follows the animation)", minimum=0),
-        "damping": Key(_F, 1.0, "damping of the motion relative to the animation, 1/s", minimum=0),
-    },
-    "skin": {
-        "mesh": Key(str, "", "the skin's triangle mesh ('': the input surface)"),
-        "youngs_modulus": Key(_F, 3.0e4, "Pa", **_P),
-        "poisson_ratio": Key(_F, 0.3, "1", minimum=0),
-        "thickness": Key(_F, 1.0e-3, "m", **_P),
-        "density": Key(_F, 1000.0, "kg/m³", **_P),
-        "k_n": Key(_F, 1.0e7, "normal tracking stiffness per unit mass, 1/s²", minimum=0),
-        "k_t": Key(_F, 1000.0, "tangential tracking stiffness per unit mass, 1/s²", minimum=0),
-        "c_n": Key(_F, 6.0e3, "normal tracking damping, 1/s", minimum=0),
-        "c_t": Key(_F, 40.0, "tangential tracking damping, 1/s", minimum=0),
-        "tau": Key(_F, 0.2, "rest-metric retargeting time constant, s", minimum=0),
-    },
-}
-_PATH_KEYS = {("input", "surface"), ("input", "cache"), ("flesh", "tet_mesh"), ("skin", "mesh")}
-
-
-def _field(section: str, key: str) -> str:
-    return f"{section}_{key}"
-
-
-def _kind(tp) -> str:
-    if getattr(tp, "__origin__", None) is Literal:
-        return "one of " + " | ".join(map(str, tp.__args__))
-    return {float: "a number", int: "an integer", str: "a string", bool: "true or false"}[tp]
-
-
-def _value(where: str, key: Key, value):
-    """``value`` checked against ``key``; raises :class:`SceneFileError` naming ``where``."""
-    tp = key.type
-    ok = (
-        value in tp.__args__
-        if getattr(tp, "__origin__", None) is Literal
-        else isinstance(value, (int, float)) and not isinstance(value, bool)
-        if tp is float
-        else isinstance(value, tp) and not (tp is int and isinstance(value, bool))
-    )
-    if not ok:
-        raise SceneFileError(f"{where}: expected {_kind(tp)}, got {value!r}")
-    if tp is float:
-        value = float(value)
-        if not math.isfinite(value):
-            raise SceneFileError(f"{where}: must be finite, got {value!r}")
-    if key.positive and not value > 0:
-        raise SceneFileError(f"{where}: must be > 0, got {value!r}")
-    if key.minimum is not None and value < key.minimum:
-        raise SceneFileError(f"{where}: must be >= {key.minimum:g}, got {value!r}")
-    return value
-
-
-def _unknown(file: str, what: str, name: str, known) -> SceneFileError:
-    close = difflib.get_close_matches(name, list(known), n=1)
-    hint = f" (did you mean {close[0]!r}?)" if close else ""
-    return SceneFileError(f"{file}: unknown {what} {name!r}{hint}; known: {', '.join(known)}")
-
-
-def _load(path: Path) -> dict[str, Any]:
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise SceneFileError(f"{path}: no such scene file") from None
-    except IsADirectoryError:
-        raise SceneFileError(f"{path}: a directory, not a scene file") from None
-    except tomllib.TOMLDecodeError as err:
-        raise SceneFileError(f"{path}: not valid TOML ({err})") from None
-
-
-def read_values(path: Path) -> dict[str, Any]:
-    """The file's values as ``{section_key: value}`` (defaults filled in), every key checked.
-
-    The ``[regions.NAME]`` tables are read by :func:`skinsim.scene_regions.read_regions`."""
-    data = _load(path)
-    values = {_field(s, k): key.default for s, keys in SCHEMA.items() for k, key in keys.items()}
-    for section, table in data.items():
-        if section == "regions":
-            continue
-        if section not in SCHEMA:
-            raise _unknown(str(path), "section", section, [*SCHEMA, "regions"])
-        if not isinstance(table, dict):
-            raise SceneFileError(f"{path}: {section} must be a table ([{section}])")
-        for key, value in table.items():
-            if key not in SCHEMA[section]:
-                raise _unknown(str(path), "key", f"{section}.{key}", [f"{section}.{k}" for k in SCHEMA[section]])
-            values[_field(section, key)] = _value(f"{path}: {section}.{key}", SCHEMA[section][key], value)
-    return values
 
 
 class SceneFile:
@@ -206,7 +66,7 @@ class SceneFile:
         self.Params = dataclasses.make_dataclass("Params", fields, frozen=True)
         self.__name__ = values["scene_name"] or self.path.stem
         self.__doc__ = f"Scene file {self.path.name}: {values['input_surface'] or 'no surface'}"
-        self.regions = read_regions(self.path, _load(self.path).get("regions"))
+        self.regions = read_regions(self.path, load_toml(self.path).get("regions"))
         self.format = values["scene_format"]  # usd: the runner writes a stage; otherwise VTU series
         self.scene = None  # the last scene built (export reads its models and input info)
 
@@ -312,6 +172,7 @@ class SceneFile:
         frames = p.scene_frames or max(1, int(round(duration * fps)))
         meta: dict[str, Any] = dict(info, up="z", view="front", zoom=0.9, scene_file=str(self.path))
         meta["regions"] = [region.as_dict() for region in self.regions]
+        times, calibrated = shot_times(int(frames), fps), []  # thresholds = "auto" samples the shot
         flesh = target_nodes = skin_target = None
         target_points, target_triangles = points, triangles
         tet_path = self._path(p, "flesh", "tet_mesh", required=False)
@@ -355,13 +216,14 @@ class SceneFile:
                 what = f"deeper than flesh.depth = {p.flesh_depth} m"
             if not kinematic.any():
                 raise SceneFileError(f"{self.path}: no tet node lies {what}; the flesh needs attachments")
-            material = mat.Biphasic(
-                youngs_modulus=p.flesh_youngs_modulus,
-                poisson_ratio=p.flesh_poisson_ratio,
-                density=p.flesh_density,
-                stiffening=p.flesh_stiffening,
-                stretch_threshold=p.flesh_stretch_threshold,
+            soft = dict(
+                youngs_modulus=p.flesh_youngs_modulus, poisson_ratio=p.flesh_poisson_ratio, density=p.flesh_density
             )
+            material = mat.Biphasic(**soft, stiffening=p.flesh_stiffening, stretch_threshold=p.flesh_stretch_threshold)
+            if p.flesh_thresholds == "auto":  # docs/art_direction.md §6: the rig from its own motion
+                positions = (animation.positions(t) for t in times)
+                values = _auto(calibrated, "flesh", mesh.p, mesh.t, positions, mat.Biphasic, soft)
+                material = mat.Biphasic(**soft, **values)
             jiggle = flesh_stiffness_scale(self.regions, mesh.p, mesh.t)  # the regions' jiggle dials
             materials = flesh_maps(mesh.t, material, stiffness=jiggle) if jiggle is not None else {}
             flesh = FleshModel(
@@ -387,15 +249,25 @@ class SceneFile:
             else:
                 skin_points, skin_triangles = points, triangles
             sliding = skin_sliding_scale(self.regions, skin_points)  # the regions' sliding dials
+            membrane = dict(
+                youngs_modulus=p.skin_youngs_modulus,
+                poisson_ratio=p.skin_poisson_ratio,
+                thickness=p.skin_thickness,
+                density=p.skin_density,
+            )
+            values: dict[str, float] = {}
+            if p.skin_thresholds == "auto":  # from the target's motion: the flesh's animated surface, or the input
+                if flesh is None:
+                    positions = (motion.positions(t) for t in times)
+                else:
+                    positions = (flesh.animation.positions(t)[:, target_nodes] for t in times)
+                target_rest = target_points if flesh is None else flesh.points[:, target_nodes]
+                values = _auto(calibrated, "skin", target_rest, target_triangles, positions, mat.MembraneBiphasic,
+                               membrane)  # fmt: skip
             skin = SkinModel(
                 points=skin_points,
                 triangles=skin_triangles,
-                materials=mat.MembraneBiphasic(
-                    youngs_modulus=p.skin_youngs_modulus,
-                    poisson_ratio=p.skin_poisson_ratio,
-                    thickness=p.skin_thickness,
-                    density=p.skin_density,
-                ),
+                materials=mat.MembraneBiphasic(**membrane, **values),
                 target_triangles=target_triangles,
                 target_rest=target_points,
                 normal_stiffness=p.skin_k_n,
@@ -409,6 +281,8 @@ class SceneFile:
             edge_list, _ = edges(skin_triangles)
             lengths = np.linalg.norm(skin_points[:, edge_list[0]] - skin_points[:, edge_list[1]], axis=0)
             meta["skin_edge"] = float(np.median(lengths))
+        if calibrated:
+            meta["calibration"] = merge(calibrated, times)  # the run writes calibration.json and its chart
         self.scene = Scene(
             name=self.__name__,
             fps=fps,
@@ -506,6 +380,20 @@ class SceneFile:
 
     def _skin_is_input(self, scene) -> bool:
         return not scene.params.skin_mesh
+
+
+def _auto(parts: list, layer: str, bind, elements, positions, material, fixed: dict) -> dict[str, float]:
+    """A layer's four biphasic values calibrated from its target's motion (one region; the flagship's
+    settings, docs/art_direction.md §6), the region appended to ``parts``."""
+    settings = CalibrationSettings(quantile=0.5, margin=0.02, step_fraction=0.15) if layer == "flesh" else None
+    keys = ("stretch_threshold", "volume_threshold", "transition_width", "stiffening")
+
+    def make(*values):
+        return material(**fixed, **dict(zip(keys, values, strict=True)))
+
+    region = calibrate_from_motion(layer, bind, elements, positions, make, settings or CalibrationSettings())
+    parts.append(region)
+    return {key: float(getattr(region[0], key)) for key in keys}
 
 
 def _codes_per_second(path: Path) -> float:

@@ -80,3 +80,24 @@ def test_the_template_documents_regions_and_still_loads(tmp_path):
     assert "[regions.belly]" in text and "jiggle" in text and "sliding" in text
     (tmp_path / "scene.toml").write_text(text)
     assert load_scene(tmp_path / "scene.toml").regions == ()
+
+
+def test_thresholds_auto_calibrates_each_layer_from_its_targets_motion(world):  # noqa: F811
+    """The obj scene's cache moves the ball rigidly: the target imposes no strain, so the flesh's
+    threshold is the quantile (0) plus its margin (0.02) exactly, and the run records the calibration."""
+    from skinsim.calibrate import Calibration
+
+    directory, _ = world
+    tables = {s: dict(t) for s, t in BASES["obj"].items()}
+    tables["flesh"]["thresholds"] = "auto"
+    tables["skin"] = {"thresholds": "auto"}
+    (directory / "auto.toml").write_text(_toml(tables))
+    scene = load_scene(directory / "auto.toml").build()
+    (flesh_material,) = scene.flesh.materials
+    assert flesh_material.stretch_threshold == pytest.approx(0.02, abs=1e-9)
+    assert flesh_material.volume_threshold == pytest.approx(0.02, abs=1e-9)
+    calibration = scene.meta["calibration"]
+    assert isinstance(calibration, Calibration) and {r.layer for r in calibration.regions} == {"flesh", "skin"}
+    skin_material = scene.skin.materials[0]
+    skin = next(r for r in calibration.regions if r.layer == "skin")
+    assert skin_material.stretch_threshold == pytest.approx(skin.stretch_threshold)
