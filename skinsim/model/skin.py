@@ -19,7 +19,6 @@ from .. import tracking as _tracking
 from ..assembly import ASSEMBLERS, make_assembler
 from ..bending import HingeBending
 from ..binding import Binding, BindingError, bind_global, phong_normals, rebind_local, vertex_normals
-from ..binding.boundary import boundary_edges, clamp_normals, on_boundary
 from ..mapping import rest_matrices_tri, surface_basis
 from ..materials import Material
 from ..mesh import MeshError, k_ring_triangles, validate_surface
@@ -170,9 +169,6 @@ class SkinModel(LayerBase):
             raise ModelError(f"points: vertices {np.flatnonzero(self.mass <= 0)[:10].tolist()} belong to no triangle")
         self.element_size = self.assembler.min_heights()
         self.neighborhoods = k_ring_triangles(self.target_triangles, int(self.rings), self.target_rest.shape[1])
-        #: (3, M) bool: the target's open edges (an open target: a face, a patch); none on a closed one
-        self.open_edges = boundary_edges(self.target_triangles)
-        self._open = bool(self.open_edges.any())
         a, b, c = (self.target_rest[:, self.target_triangles[i]] for i in range(3))
         #: rest size ``sqrt(2 A)`` of each target triangle (M,), m: the scale of the lazy rebinding test
         self.target_size = np.sqrt(np.linalg.norm(np.cross(b - a, c - a, axis=0), axis=0))
@@ -369,13 +365,6 @@ class SkinModel(LayerBase):
         a, va = np.split(_at_corners(both, self._home_corners, self.home.bary), 2)
         return p, vp, n, a, va
 
-    def _directions(self, x: np.ndarray, p: np.ndarray, n: np.ndarray, binding: Binding) -> np.ndarray:
-        """The normal passes' directions: ``n``, but on an open target's boundary edge the whole offset's
-        (:func:`skinsim.binding.boundary.clamp_normals`), so a vertex that reaches the edge stays on it."""
-        if not self._open:
-            return n
-        return clamp_normals(x, p, n, on_boundary(binding, self.open_edges))
-
     def home_points(self, target_points: np.ndarray) -> np.ndarray:
         """The home point of every vertex on the target at ``target_points`` (3, N), m."""
         return _at_corners(target_points, self._home_corners, self.home.bary)
@@ -389,7 +378,6 @@ class SkinModel(LayerBase):
         if self._masked:
             return self._tracking_passes_free(x, v, binding, control, dt)
         p, vp, n, a, va = self.tracking_targets(binding, control)
-        n = self._directions(x, p, n, binding)
         m = self.mass
         v = _tracking.normal_pass(x, v, m, p, vp, n, self.k_n * m, self.c_n * m, dt)
         v = _tracking.tangential_pass(x, v, m, a, va, n, self.k_t * m, self.c_t * m, dt)
@@ -407,7 +395,6 @@ class SkinModel(LayerBase):
         a, va = np.split(_at_corners(both, self._free_corners, self._free_bary), 2)
         m = self.mass[idx]
         xs, vs = np.take(x, idx, axis=1), np.take(v, idx, axis=1)
-        n = self._directions(xs, p, n, sub)
         vs = _tracking.normal_pass(xs, vs, m, p, vp, n, self.k_n[idx] * m, self.c_n[idx] * m, dt)
         vs = _tracking.tangential_pass(xs, vs, m, a, va, n, self.k_t[idx] * m, self.c_t[idx] * m, dt)
         out = v.copy()
@@ -417,7 +404,6 @@ class SkinModel(LayerBase):
     def tracking_forces(self, x, v, binding: Binding, control: Control) -> np.ndarray:
         """The two tracking forces and their damping at (x, v), (3, N) N (:func:`skinsim.tracking.tracking_forces`)."""
         p, vp, n, a, va = self.tracking_targets(binding, control)
-        n = self._directions(x, p, n, binding)
         m = self.mass
         return _tracking.tracking_forces(x, v, p, vp, a, va, n, self.k_n * m, self.c_n * m, self.k_t * m, self.c_t * m)
 
@@ -448,10 +434,8 @@ class SkinModel(LayerBase):
 
         :func:`skinsim.tracking.tracking_potential` with the targets at the control's time.
         """
-        binding = self._binding(state.binding)
-        p, vp, n, a, va = self.tracking_targets(binding, control)
+        p, vp, n, a, va = self.tracking_targets(self._binding(state.binding), control)
         m, x = self.mass, state.x
-        n = self._directions(x, p, n, binding)
         k_n, c_n, k_t, c_t = self.k_n * m, self.c_n * m, self.k_t * m, self.c_t * m
 
         def potential(y: np.ndarray):
