@@ -5,8 +5,8 @@
     skinsim cases                                   list the cases with one line each
     skinsim run CASE [--frames N] [--out DIR] [--set key=value ...]
                      [--integrator hybrid|implicit|explicit] [--format vtu|usd] [--no-render]
-                     [--resume] [--checkpoint-every K]
-    skinsim demo [--out DIR]                        the flagship scene with its defaults
+                     [--resume | --overwrite] [--checkpoint-every K]
+    skinsim demo [--out DIR] [--overwrite]          the flagship scene with its defaults
     skinsim validate [NAME ...] [--out DIR]         analytic validation; exit 1 on failure
     skinsim render RUN_DIR [--frame N ...] [--gif]  snapshots of a finished (or stopped) run
     skinsim sweep CASE --grid key=v1,v2 ... [--set key=value ...] [--integrator ...] [--frames N]
@@ -109,6 +109,7 @@ def _run(case: str, args, overrides: dict) -> int:
         checkpoint_every=args.checkpoint_every,
         command=["skinsim"] + list(args.argv),
         name=case,
+        overwrite=args.overwrite,
     )
     report, report_path = result.report, result.out_dir / "report.json"
     if result.status == "complete":
@@ -294,12 +295,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--format",
         choices=("vtu", "usd"),
-        default="vtu",
-        help="frame cache: VTU series per layer (default) or one USD stage",
+        default=None,
+        help="frame cache: VTU series per layer (default) or one USD stage (--resume: the run's)",
     )
     p.add_argument("--no-render", action="store_true", help="no snapshots")
     p.add_argument(
         "--resume", action="store_true", help="continue the run in --out from its checkpoint (same parameters)"
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace the run in --out (without it a run's folder is refused)"
     )
     p.add_argument(
         "--checkpoint-every", type=_positive_int, default=1, metavar="K", help="checkpoint every K frames (default 1)"
@@ -312,6 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
         description=f"Run the {DEMO_CASE} scene with its defaults (= skinsim run {DEMO_CASE}); needs no input files.",
     )
     _add_out(p, f"run directory (default: runs/{DEMO_CASE})")
+    p.add_argument("--overwrite", action="store_true", help="replace an earlier demo run in --out")
     p.set_defaults(func=_cmd_demo)
 
     # The validation runner has its own parser (its --help is this command's help).

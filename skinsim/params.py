@@ -127,7 +127,7 @@ def apply_overrides(params, overrides: Mapping[str, Any] | None, case: str = "")
     Values may be strings (from ``--set key=value``: parsed by the field's annotation: int, float,
     bool, str, ``Literal[...]`` choices, ``X | None``, tuples as ``a,b,c``) or values. Raises
     :class:`UsageError` for an unknown key (listing the valid ones) or a bad value (naming the key,
-    the value and the type expected).
+    the value and the type expected; NaN is never a value).
     """
     if isinstance(params, type):
         params = params()
@@ -151,7 +151,15 @@ def apply_overrides(params, overrides: Mapping[str, Any] | None, case: str = "")
             raise UsageError(
                 f"{where}--set {key}={value}: bad value {value!r} for {key!r}: expected {_describe(types[key])}"
             ) from None
+        if _has_nan(changes[key]):  # one rule for every parameter, before any scene is built
+            raise UsageError(f"{where}--set {key}={value}: NaN is not a value for {key!r}: expected a number")
     return dataclasses.replace(params, **changes)
+
+
+def _has_nan(value: Any) -> bool:
+    if isinstance(value, float):
+        return value != value
+    return isinstance(value, tuple) and any(_has_nan(v) for v in value)
 
 
 #: Scene settings a run may override beside the case's parameters, as ``--set GROUP.KEY=VALUE``:

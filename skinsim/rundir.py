@@ -9,7 +9,9 @@ leaves only whole files) holds
   ``/skinsim/skin`` with the same fields as primvars, frame k at time code ``t · fps = k + 1``, so
   the cache lines up with an animation authored in the same time codes); the fields are
   :func:`skinsim.fields.layer_fields`;
-- ``checkpoint.npz``: the states of every layer (``state.save_checkpoint``);
+- ``checkpoint.npz``: the states of every layer (``state.save_checkpoint``), and
+  ``checkpoint.1.npz`` the generation before it (a resume falls back to it);
+- ``.skinsim.lock``: while a run is writing (its pid and command; :mod:`skinsim.runguard`);
 - ``report.json``: what ran, where it stands, and the numbers (see :func:`report_schema`);
 - ``snapshots/``: pictures (:mod:`skinsim.pictures`).
 
@@ -19,6 +21,7 @@ notices).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -29,10 +32,22 @@ from pathlib import Path
 from .fields import CELL_FIELDS, layer_fields
 from .io import FrameWriter, UsdWriter, atomic_write, read_frame, read_series, write_json
 from .params import UsageError
+from .readers import first_line
 from .simulate import Frame, Scene
 from .state import State, load_checkpoint
 
-__all__ = ["report_schema", "read_report", "REPORT", "CHECKPOINT", "USD_FILE", "SNAPSHOTS", "FORMATS", "LAYERS"]
+__all__ = [
+    "report_schema",
+    "read_report",
+    "file_record",
+    "REPORT",
+    "CHECKPOINT",
+    "CHECKPOINT_PREVIOUS",
+    "USD_FILE",
+    "SNAPSHOTS",
+    "FORMATS",
+    "LAYERS",
+]
 
 PathLike = str | os.PathLike
 
@@ -101,7 +116,8 @@ def report_schema() -> dict:
         "skin: normal_offset_max / normal_offset_rms / sliding_max (m)",
         "energies": "per frame: {frame, t, flesh: {kinetic, elastic, ballistic}, skin: {kinetic, elastic}} (J)",
         "active_elements": "{layer: elements simulated}",
-        "frames": "per frame: the frame loop's statistics plus wall_seconds",
+        "frames": "per frame: the frame loop's statistics plus wall_seconds and files ({name: {bytes, "
+        "sha256}} of the VTU files written, what a resume checks)",
         "check": "{passed, values | message} of the case's check, or null",
         "rendering": "{ok, message}: whether snapshots could be drawn",
         "render": "{view, up, zoom, camera}: how snapshots are framed (from scene.meta)",
@@ -193,6 +209,20 @@ def read_report(run_dir: PathLike) -> dict:
 # the run directory
 
 
+#: The previous checkpoint generation (resume falls back to it when checkpoint.npz is damaged).
+CHECKPOINT_PREVIOUS = "checkpoint.1.npz"
+
+
+def _is_run(out_dir: Path) -> dict | None:
+    """The report of the run in ``out_dir`` (None if it holds no readable run report)."""
+    try:
+        with open(out_dir / REPORT, encoding="utf-8") as fh:
+            report = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    return report if isinstance(report, dict) and "case" in report and "schema" in report else None
+
+
 def _remove_temp_files(out_dir: Path) -> list[str]:
     """Delete temporaries a killed process left behind (never a finished file)."""
     removed = []
@@ -206,12 +236,13 @@ def _remove_temp_files(out_dir: Path) -> list[str]:
 
 
 def _clear_outputs(out_dir: Path) -> None:
-    """A fresh run: remove this project's outputs of an earlier run (and nothing else)."""
+    """A fresh run over a run's directory (``--overwrite``, checked by :func:`check_out_dir`):
+    remove that run's outputs (and nothing else: never a file a run does not write)."""
     _remove_temp_files(out_dir)
-    if not out_dir.is_dir():
+    if not out_dir.is_dir() or _is_run(out_dir) is None:
         return
     for path in out_dir.iterdir():
-        if path.is_file() and _OUTPUT.match(path.name):
+        if path.is_file() and (_OUTPUT.match(path.name) or path.name in (CHECKPOINT_PREVIOUS, "report.html")):
             path.unlink()
     snapshots = out_dir / SNAPSHOTS
     if snapshots.is_dir():
@@ -287,18 +318,23 @@ class _Output:
                 cv[layer] = {k: v[code] for k, v in primvars[layer].items() if code in v and k in CELL_FIELDS}
             self.usd.write(int(code), x, pv, cv)
 
-    def write(self, frame: Frame) -> None:
+    def write(self, frame: Frame) -> dict:
+        """Write the frame; returns ``{file name: file_record}`` of the VTU files written (empty
+        for USD, whose stage a resume checks by its time samples)."""
         fields = {layer: layer_fields(self.scene, frame, layer) for layer in self.layers}
         if self.fmt == "vtu":
+            records = {}
             for layer in self.layers:
                 point, cell = fields[layer]
                 state = getattr(frame, layer)
-                self.writers[layer].write(frame.index, frame.t, state.x, point, cell)
-            return
+                path = self.writers[layer].write(frame.index, frame.t, state.x, point, cell)
+                records[path.name] = file_record(path)
+            return records
         x = {layer: getattr(frame, layer).x for layer in self.layers}
         point = {layer: fields[layer][0] for layer in self.layers}
         cell = {layer: fields[layer][1] for layer in self.layers if layer != "flesh" or self._tet_prims}
         self.usd.write(frame.index + 1, x, point, cell)  # time code = t · fps
+        return {}
 
     def save(self) -> None:
         """Put the frames written on disk: the USD stage is saved whole (every frame: a killed run
@@ -387,11 +423,54 @@ def _rebuilt_frames(scene: Scene, out_dir: Path, fmt: str, entries: list[dict]) 
     return frames
 
 
-def _resume_point(scene: Scene, out_dir: Path) -> tuple[int, dict]:
-    path = out_dir / CHECKPOINT
-    if not path.exists():
-        raise UsageError(f"{out_dir}: no {CHECKPOINT} to resume from")
-    states = load_checkpoint(path)
+def file_record(path: Path) -> dict:
+    """``{bytes, sha256}`` of a file just written (what a resume checks before keeping it)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return {"bytes": path.stat().st_size, "sha256": digest.hexdigest()}
+
+
+def _earliest_bad_frame(out_dir: Path, fmt: str, layers: list[str], entries: list[dict], upto: int) -> int | None:
+    """The first frame in ``0 .. upto − 1`` that is not whole on disk as written (a missing or
+    changed file, a hole in the report, a missing time sample of the stage), or None."""
+    by_frame = {int(e["frame"]): e for e in entries}
+    stage_codes: set[float] | None = None
+    if fmt == "usd":
+        from .io import read_usd_points
+
+        try:
+            stage_codes = set.intersection(
+                *(set(read_usd_points(out_dir / USD_FILE, f"{UsdWriter.ROOT}/{layer}")) for layer in layers)
+            )
+        except Exception:  # a damaged stage: nothing of it can be kept
+            return 0
+    for k in range(upto):
+        entry = by_frame.get(k)
+        if entry is None:
+            return k
+        if stage_codes is not None:
+            if float(k + 1) not in stage_codes:
+                return k
+            continue
+        recorded = entry.get("files", {})
+        for layer in layers:
+            path = out_dir / f"{layer}.{k:04d}.vtu"
+            if not path.is_file() or path.stat().st_size == 0:
+                return k
+            if path.name in recorded and file_record(path) != recorded[path.name]:
+                return k
+    return None
+
+
+def _load_generation(scene: Scene, path: Path) -> tuple[int, dict]:
+    """The frame a checkpoint holds and its states; UsageError naming the file when it is damaged
+    or another scene's."""
+    try:
+        states = load_checkpoint(path)
+    except Exception as err:  # a truncated or damaged npz: zipfile, pickle, numpy errors
+        raise UsageError(f"{path}: damaged checkpoint ({type(err).__name__}: {first_line(err)})") from None
     layers = _layers(scene)
     if sorted(states) != sorted(layers):
         raise UsageError(f"{path}: holds layers {sorted(states)}, the scene has {layers}")
@@ -406,3 +485,26 @@ def _resume_point(scene: Scene, out_dir: Path) -> tuple[int, dict]:
     if k < 0 or abs(t - (k + 1) / scene.fps) > 1e-9 * max(1.0, t):
         raise UsageError(f"{path}: time {t} s is not at the end of a frame at {scene.fps} fps")
     return k, states
+
+
+def _resume_point(scene: Scene, out_dir: Path, latest: int | None = None) -> tuple[int, dict] | None:
+    """The newest checkpoint generation holding a frame ``<= latest`` (every frame when None):
+    ``(frame, states)``, or None when no generation does. A damaged newest generation is named in a
+    notice and the one before is used; when every generation present is damaged, UsageError naming
+    the newest."""
+    errors: list[UsageError] = []
+    for name in (CHECKPOINT, CHECKPOINT_PREVIOUS):
+        path = out_dir / name
+        if not path.exists():
+            continue
+        try:
+            k, states = _load_generation(scene, path)
+        except UsageError as err:
+            errors.append(err)
+            _notice(f"{err}; falling back to the generation before")
+            continue
+        if latest is None or k <= latest:
+            return k, states
+    if errors:
+        raise UsageError(f"{errors[0]}; no earlier generation to fall back to: --overwrite starts the run again")
+    return None

@@ -50,12 +50,14 @@ from .pictures import render_run
 from .report_page import write_report_page
 from .rundir import (
     CHECKPOINT,
+    CHECKPOINT_PREVIOUS,
     FORMATS,
     LAYERS,
     REPORT,
     SNAPSHOTS,
     USD_FILE,
     _clear_outputs,
+    _earliest_bad_frame,
     _layers,
     _notice,
     _now,
@@ -70,6 +72,7 @@ from .rundir import (
     read_report,
     report_schema,
 )
+from .runguard import LOCK, _RunLock, _write_failure, _writing, check_out_dir
 from .simulate import INTEGRATORS, Frame, Scene, SimulationError, simulate
 from .state import State, save_checkpoint
 
@@ -84,8 +87,11 @@ __all__ = [
     "layer_fields",
     "read_report",
     "report_schema",
+    "check_out_dir",
     "REPORT",
     "CHECKPOINT",
+    "CHECKPOINT_PREVIOUS",
+    "LOCK",
     "USD_FILE",
     "SNAPSHOTS",
     "FORMATS",
@@ -172,7 +178,7 @@ def run_scene(
     out_dir: PathLike,
     frames: int | None = None,
     integrator: str | None = None,
-    fmt: str = "vtu",
+    fmt: str | None = None,
     render: bool = True,
     resume: bool = False,
     progress="auto",
@@ -183,6 +189,7 @@ def run_scene(
     checkpoint_every: int = 1,
     build_seconds: float = 0.0,
     command: Sequence[str] | None = None,
+    overwrite: bool = False,
 ) -> RunResult:
     """Run ``scene`` into ``out_dir`` (:mod:`skinsim.rundir` says what is written).
 
@@ -192,7 +199,8 @@ def run_scene(
         Frames the run reaches (indices ``0 .. frames − 1``); default ``scene.frames``. With
         ``resume`` the run continues from its checkpoint up to this count.
     integrator : 'hybrid' | 'implicit' | 'explicit' or None (the scene's)
-    fmt : 'vtu' | 'usd'
+    fmt : 'vtu' | 'usd' or None
+        Default: the run's own with ``resume``, else ``'vtu'``.
     render : bool
         Snapshots after the run (when off-screen rendering works).
     progress : 'auto' | 'bar' | 'lines' | None | callable(frame, total, wall_seconds)
@@ -200,17 +208,28 @@ def run_scene(
         The case's invariants; an ``AssertionError`` (or any exception) fails the run.
     checkpoint_every : int
         Checkpoint every k frames and at the last (a resume redoes the frames after it).
+    overwrite : bool
+        Replace the run in ``out_dir`` (without it, and without ``resume``, a run's folder is
+        refused; a folder with other content always is: :func:`skinsim.rundir.check_out_dir`).
+
+    The run holds an exclusive lock on ``out_dir`` for its lifetime (a second run is refused). A
+    resume keeps only the frames whose files are as written (size and hash), from the newest
+    checkpoint generation before the first bad one (or from frame 0 when none is).
 
     Returns a :class:`RunResult`; a ``SimulationError`` or failed check gives status 'failed'.
     ``KeyboardInterrupt`` is recorded as 'interrupted' and re-raised.
     """
-    t_start = time.perf_counter()
+    t_start = time.perf_counter() - build_seconds  # the total counts the build the caller timed
     out_dir = Path(out_dir)
+    if fmt is None:
+        fmt = _recorded(out_dir, "format", "vtu") if resume else "vtu"
     if fmt not in FORMATS:
         raise UsageError(f"format: expected one of {', '.join(FORMATS)}, got {fmt!r}")
     integrator = integrator or scene.integrator
     if integrator not in INTEGRATORS:
         raise UsageError(f"integrator: expected one of {', '.join(INTEGRATORS)}, got {integrator!r}")
+    if resume and overwrite:
+        raise UsageError("--resume and --overwrite: choose one (continue the run, or replace it)")
     if int(checkpoint_every) < 1:
         raise UsageError(f"checkpoint_every: must be >= 1, got {checkpoint_every}")
     total = scene.frames if frames is None else int(frames)
@@ -224,6 +243,31 @@ def run_scene(
 
             raise UsageError(f"--format usd needs usd-core, which is not installed: {USD_INSTALL_HINT}") from None
     case = case or scene.name
+    if check_out_dir(out_dir, resume=resume, overwrite=overwrite) == "new" and resume:
+        _notice(f"{out_dir}: no run report yet (killed before its first write): starting the run at frame 0")
+        resume = False
+    out_dir.mkdir(parents=True, exist_ok=True)
+    lock = _RunLock(out_dir, list(command) if command is not None else None)
+    try:
+        return _run_locked(
+            scene, out_dir, total, integrator, fmt, render, resume, progress, check, case, summary,
+            overrides, checkpoint_every, build_seconds, command, t_start,
+        )  # fmt: skip
+    finally:
+        lock.release()
+
+
+def _recorded(out_dir: Path, key: str, default: Any) -> Any:
+    try:
+        return read_report(out_dir).get(key, default)
+    except UsageError:
+        return default
+
+
+def _run_locked(
+    scene, out_dir, total, integrator, fmt, render, resume, progress, check, case, summary,
+    overrides, checkpoint_every, build_seconds, command, t_start,
+) -> RunResult:  # fmt: skip
     params = _plain(scene.params) if scene.params is not None else {}
     layers = _layers(scene)
 
@@ -238,14 +282,25 @@ def run_scene(
                     f"this run {mine!r}; resume with the same settings"
                 )
         _remove_temp_files(out_dir)
-        if (out_dir / CHECKPOINT).exists():
-            last, start = _resume_point(scene, out_dir)
+        point = _resume_point(scene, out_dir)
+        if point is not None:
+            bad = _earliest_bad_frame(out_dir, fmt, layers, previous.get("frames", []), point[0] + 1)
+            if bad is not None:  # a frame it would keep is missing or changed: redo from before it
+                _notice(f"{out_dir}: frame {bad} is not as written (missing or changed): simulating again from it")
+                point = _resume_point(scene, out_dir, latest=bad - 1)
+        if point is not None:
+            last, start = point
             start_frame = last + 1
-        else:  # killed before its first checkpoint: nothing whole to continue from
+        else:  # killed before its first checkpoint (or every kept frame bad): nothing whole to continue from
             _clear_outputs(out_dir)
+        if total < int(previous.get("frames_requested") or 0):
+            _notice(
+                f"--frames {total}: the run in {out_dir} reaches {previous.get('frames_requested')} frames; "
+                "a resume never removes frames, so it continues to that count"
+            )
+            total = int(previous["frames_requested"])
     else:
         _clear_outputs(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
 
     report = (
         previous
@@ -277,6 +332,13 @@ def run_scene(
     def add(stage: str, value: float) -> None:
         seconds[stage] = seconds.get(stage, 0.0) + value
 
+    total_before = float(seconds.get("total", 0.0))
+
+    def write_report() -> None:
+        # every write counts the wall time so far: a run killed mid-way still adds its share
+        seconds["total"] = total_before + (time.perf_counter() - t_start)
+        _write_report(out_dir, report)
+
     add("build", build_seconds)
     kept = [f for f in report["frames"] if f["frame"] < start_frame]
     report["frames"] = kept
@@ -304,7 +366,7 @@ def run_scene(
         output = _Output(scene, out_dir, fmt, start_frame - 1 if start is not None else None)
         report["outputs"] = output.outputs()
         set_status("interrupted", f"running (or killed) before frame {current} finished", current)
-        _write_report(out_dir, report)
+        write_report()
         if todo > 0:
             if progress is not None and not _kernels_cached():
                 _notice(
@@ -334,10 +396,12 @@ def run_scene(
                 # between any two leaves a checkpoint no later than the report's last frame, so a
                 # resume redoes at most the frames the report has not yet counted.
                 t1 = time.perf_counter()
-                output.write(frame)
-                output.save()
+                files = _writing(out_dir / (USD_FILE if fmt == "usd" else "."), output.write, frame)
+                _writing(out_dir / USD_FILE, output.save)
                 add("write", time.perf_counter() - t1)
                 report["frames"].append(_frame_stats(scene, frame, wall))
+                if files:
+                    report["frames"][-1]["files"] = files
                 _summaries(report)
                 current = frame.index + 1
                 last_frame = frame
@@ -352,11 +416,15 @@ def run_scene(
                     current,
                 )
                 t1 = time.perf_counter()
-                _write_report(out_dir, report)
+                write_report()
                 add("report", time.perf_counter() - t1)
                 if (current - start_frame) % int(checkpoint_every) == 0 or current == total:
                     t1 = time.perf_counter()
-                    save_checkpoint(out_dir / CHECKPOINT, **{layer: getattr(frame, layer) for layer in layers})
+                    save_checkpoint(
+                        out_dir / CHECKPOINT,
+                        previous=out_dir / CHECKPOINT_PREVIOUS,
+                        **{layer: getattr(frame, layer) for layer in layers},
+                    )
                     # the report says so from its next write on
                     report["checkpoint"] = {"file": CHECKPOINT, "frame": frame.index}
                     add("checkpoint", time.perf_counter() - t1)
@@ -369,18 +437,24 @@ def run_scene(
         if bar is not None:
             bar.close()
         set_status("failed", str(err), current)
-        add("total", time.perf_counter() - t_start)
-        _write_report(out_dir, report)
+        write_report()
         return RunResult(out_dir, "failed", str(err), report, result_frames, pictures)
     except BaseException as err:
         if bar is not None:
             bar.close()
         if isinstance(err, KeyboardInterrupt):
             set_status("interrupted", f"interrupted during frame {current}", current)
+        elif isinstance(err, OSError):  # a full disk, a read-only folder: one line, earlier frames whole
+            message = _write_failure(err, out_dir)
+            set_status("failed", message, current)
+            try:
+                write_report()
+            except OSError:
+                pass  # the report of the last whole frame stays
+            return RunResult(out_dir, "failed", message, report, result_frames, pictures)
         else:
             set_status("failed", f"{type(err).__name__}: {err}", current)
-        add("total", time.perf_counter() - t_start)
-        _write_report(out_dir, report)
+        write_report()
         raise
     if bar is not None:
         bar.close()
@@ -399,7 +473,7 @@ def run_scene(
             status, message = "failed", f"check raised {type(err).__name__}: {err}"
         add("check", time.perf_counter() - t1)
     set_status(status, message, None)
-    _write_report(out_dir, report)
+    write_report()
 
     say = _notice if progress is not None else None  # plain lines while pictures and the page are made
     if render:
@@ -425,8 +499,7 @@ def run_scene(
     except Exception as err:
         _notice(f"report page failed: {type(err).__name__}: {err}")
     add("report_page", time.perf_counter() - t1)
-    add("total", time.perf_counter() - t_start)
-    _write_report(out_dir, report)
+    write_report()
     return RunResult(out_dir, status, message, report, result_frames, pictures)
 
 
@@ -436,13 +509,14 @@ def run_case(
     out_dir: PathLike | None = None,
     frames: int | None = None,
     integrator: str | None = None,
-    fmt: str = "vtu",
+    fmt: str | None = None,
     render: bool = True,
     resume: bool = False,
     progress="auto",
     checkpoint_every: int = 1,
     command: Sequence[str] | None = None,
     name: str | None = None,
+    overwrite: bool = False,
 ) -> RunResult:
     """Build ``case`` with ``params_overrides`` and run it (:func:`run_scene`).
 
@@ -450,15 +524,19 @@ def run_case(
     ``check(scene, frames)``): ``skinsim.cases.resolve_case`` gives it for a registered name or an
     import path. ``name`` is what the report calls it (default: the last part of the module's name).
     ``out_dir`` defaults to ``runs/<name>``. With ``resume`` the parameters, integrator and format
-    are those of the run in ``out_dir`` (given ones must agree); ``frames`` may extend it.
-    Raises :class:`UsageError` (unknown parameter or value; nothing to resume).
+    are those of the run in ``out_dir`` (given ones must agree; ``fmt=None`` takes the run's);
+    ``frames`` may extend it. The output folder is checked before the case is built
+    (:func:`skinsim.rundir.check_out_dir`; ``overwrite`` replaces a run there).
+    Raises :class:`UsageError` (unknown parameter or value; a folder it must not write into; nothing
+    to resume).
     """
     if name is None:
         name = str(getattr(case, "__name__", type(case).__name__)).rpartition(".")[2]
     out_dir = Path(out_dir) if out_dir is not None else Path("runs") / name
     base = case.Params()
     overrides = dict(params_overrides or {})
-    if resume:
+    # before any work; "new" on a resume: killed before its first report (run_scene says so)
+    if check_out_dir(out_dir, resume=resume, overwrite=overwrite) == "run" and resume:
         previous = read_report(out_dir)
         if previous.get("case") != name:
             raise UsageError(f"--resume: {out_dir} holds a run of {previous.get('case')!r}, not {name!r}")
@@ -482,6 +560,8 @@ def run_case(
             )
         overrides = previous.get("overrides", {})
         integrator = integrator or previous.get("integrator")
+        if fmt is None:
+            fmt = previous.get("format")
         if fmt != previous.get("format", fmt):
             raise UsageError(f"--resume: the run in {out_dir} is in format {previous.get('format')!r}, not {fmt!r}")
         if frames is None:
@@ -510,4 +590,5 @@ def run_case(
         checkpoint_every=checkpoint_every,
         build_seconds=build_seconds,
         command=command,
+        overwrite=overwrite,
     )

@@ -108,9 +108,16 @@ class Control:
     target_velocities: np.ndarray | None = None
 
 
-def save_checkpoint(path: str | os.PathLike, **states: State) -> None:
-    """Write the named states to an ``.npz`` checkpoint atomically (temp file, then rename)."""
+def save_checkpoint(path: str | os.PathLike, previous: str | os.PathLike | None = None, **states: State) -> None:
+    """Write the named states to an ``.npz`` checkpoint atomically (temp file, then rename).
+
+    With ``previous``, an existing checkpoint at ``path`` is first renamed to ``previous`` (the
+    generation before, to fall back to when the newest is damaged): a kill between the two renames
+    leaves ``previous`` whole and no ``path``.
+    """
     path = os.fspath(path)
+    if previous is not None and os.path.exists(path):
+        os.replace(path, os.fspath(previous))
     arrays = {}
     for name, state in states.items():
         if state is not None:

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..readers import read_with
 from .base import (
     Animation,
     AnimationError,
@@ -138,12 +139,8 @@ class MeshSequence(Animation):
             raise AnimationError("MeshSequence.from_files: no files given")
 
         def read(path, what):
-            if not os.path.isfile(path):
-                raise AnimationError(f"{what}: file {path!r} does not exist")
-            try:
-                mesh = meshio.read(path)
-            except Exception as err:  # meshio raises many types; name the file whatever it is
-                raise AnimationError(f"{what}: cannot read {path!r}: {err}") from err
+            # meshio raises many types, and calls sys.exit on some files: name the file and frame
+            mesh = read_with(meshio.read, path, lambda problem: AnimationError(f"{what}: {path!r}: {problem}"))
             pts = np.asarray(mesh.points, dtype=float)
             if pts.ndim != 2 or pts.shape[1] != 3:
                 raise AnimationError(f"{what}: {path!r} points must be 3-D, got shape {pts.shape}")
@@ -200,12 +197,11 @@ class MeshSequence(Animation):
         except ImportError as err:
             raise ImportError("MeshSequence.from_usd needs usd-core: pip install usd-core") from err
         path = os.fspath(path)
-        if not os.path.isfile(path):
-            raise AnimationError(f"MeshSequence.from_usd: file {path!r} does not exist")
-        try:
-            stage = Usd.Stage.Open(path)
-        except Exception as err:
-            raise AnimationError(f"MeshSequence.from_usd: cannot open {path!r}: {err}") from err
+        stage = read_with(
+            lambda p: Usd.Stage.Open(str(p)),
+            path,
+            lambda problem: AnimationError(f"MeshSequence.from_usd: {path!r}: {problem}"),
+        )
         prim = stage.GetPrimAtPath(prim_path)
         if not prim.IsValid():
             raise AnimationError(f"MeshSequence.from_usd: {path!r} has no prim {prim_path!r}")

@@ -16,6 +16,7 @@ import numpy as np
 
 from ..atomic import PathLike, atomic_write
 from ..mesh import boundary_surface
+from ..readers import read_with
 from .layout import _check_cells, _check_points, _from_file_layout, _to_file_layout
 
 __all__ = ["UsdWriter", "read_usd_points", "read_usd_primvars", "USD_INSTALL_HINT"]
@@ -287,11 +288,13 @@ def _extent(points: np.ndarray):
 def _open_stage(path: PathLike):
     Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
     path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{path}: no such USD file")
-    stage = Usd.Stage.Open(path)
-    stage.GetRootLayer().Reload()  # the layer registry may hold an older version of this file
-    return stage
+
+    def open_(p):
+        stage = Usd.Stage.Open(str(p))
+        stage.GetRootLayer().Reload()  # the layer registry may hold an older version of this file
+        return stage
+
+    return read_with(open_, path, lambda problem: ValueError(f"{path}: {problem} (a USD stage)"))
 
 
 def _prim(stage, path, prim_path: str):

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import PathLike, atomic_write
+from ..readers import read_with
 from .layout import _check_cells, _check_points, _from_file_layout, _to_file_layout
 
 __all__ = ["FrameWriter", "read_frame", "read_series"]
@@ -166,11 +167,12 @@ def read_frame(path: PathLike) -> tuple[np.ndarray, dict[str, np.ndarray], dict[
     """Read one frame written by :class:`FrameWriter` (or any single-cell-type mesh file).
 
     Returns ``(x (3, N) m, point_data, cell_data)`` in the library's layout: fields ``(N,)`` /
-    ``(k, N)`` and ``(E,)`` / ``(k, E)`` (cell blocks of one field are concatenated).
+    ``(k, N)`` and ``(E,)`` / ``(k, E)`` (cell blocks of one field are concatenated). A missing,
+    empty or unreadable file raises ``ValueError`` naming it (never meshio's ``SystemExit``).
     """
     import meshio
 
-    mesh = meshio.read(os.fspath(path))
+    mesh = read_with(meshio.read, path, lambda problem: ValueError(f"{path}: {problem}"))
     x = np.ascontiguousarray(np.asarray(mesh.points, dtype=np.float64).T)
     point_data = {key: _from_file_layout(val) for key, val in mesh.point_data.items()}
     cell_data = {

@@ -13,6 +13,7 @@ import numpy as np
 import skfem
 
 from ..atomic import atomic_write
+from ..readers import read_with
 from .topology import Surface, _compact, weld_vertices
 from .validation import PathLike, _plain_error, validate_tets
 
@@ -29,14 +30,8 @@ _SURFACE_CELL_TYPES = ("triangle", "quad", "polygon")
 def _read(path: PathLike):
     import meshio
 
-    path = Path(path)
-    if not path.is_file():
-        raise _plain_error(path, "cannot read mesh: no such file")
-    try:
-        return meshio.read(path)
-    except (Exception, SystemExit) as error:  # meshio exits instead of raising on some formats
-        detail = f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
-        raise _plain_error(path, f"cannot read mesh ({detail})") from error
+    # meshio exits instead of raising on some formats: read_with names the file whatever it does
+    return read_with(meshio.read, Path(path), lambda problem: _plain_error(path, f"cannot read mesh: {problem}"))
 
 
 def _cell_summary(mesh) -> str:

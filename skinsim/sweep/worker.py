@@ -190,14 +190,14 @@ def run_point(task: Mapping[str, Any]) -> dict:
     )
     try:
         try:
-            result = run_scene(scene, run_dir, resume=resume, **kwargs)
+            result = run_scene(scene, run_dir, resume=resume, overwrite=not resume, **kwargs)
         except UsageError:
             if not resume:
                 raise
             # an unusable checkpoint (e.g. killed while the first frames were written): start over
             budget = _SubstepBudget(scene, spec["max_substeps"], 0) if spec["max_substeps"] else None
             kwargs["progress"] = budget.frame_done if budget else None
-            result = run_scene(scene, run_dir, resume=False, **kwargs)
+            result = run_scene(scene, run_dir, resume=False, overwrite=True, **kwargs)
     except (UsageError, SimulationError, ArithmeticError, ValueError, RuntimeError) as err:
         # the runner has written a 'failed' report; the failure is this point's result
         try:

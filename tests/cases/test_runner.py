@@ -75,6 +75,7 @@ def temp_files(directory: Path) -> list[str]:
 def test_run_directory_holds_frames_report_and_checkpoint(reference):
     names = sorted(p.name for p in reference.iterdir())
     assert names == [
+        "checkpoint.1.npz",  # the generation before, to fall back to
         "checkpoint.npz",
         *[f"flesh.{k:04d}.vtu" for k in range(FRAMES)],
         "flesh.pvd",
@@ -211,7 +212,9 @@ def test_sigkill_leaves_whole_files_and_resume_equals_an_uninterrupted_run(refer
     for path in out.iterdir():
         if TEMP.match(path.name):
             continue
-        assert re.fullmatch(r"flesh\.\d{4}\.vtu|flesh\.pvd|report\.json|checkpoint\.npz", path.name), path.name
+        # (the killed run's lock stays: the kernel freed it, the file says who held it)
+        whole = r"flesh\.\d{4}\.vtu|flesh\.pvd|report\.json|checkpoint(\.1)?\.npz|\.skinsim\.lock"
+        assert re.fullmatch(whole, path.name), path.name
         if path.suffix == ".vtu":
             read_frame(path)
     if (out / "flesh.pvd").exists():  # (the kill may land before the first index is written)
@@ -316,7 +319,7 @@ def test_usd_stage_points_equal_the_vtu_run(reference, tmp_path):
     result = runner.run_case(jiggle_limb, FAST, out, frames=FRAMES, fmt="usd", render=False, progress=None)
     assert result.status == "complete"
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["checkpoint.npz", "frames.usdc", "report.html", "report.json"]
+    assert names == ["checkpoint.1.npz", "checkpoint.npz", "frames.usdc", "report.html", "report.json"]
     points = read_usd_points(out / "frames.usdc", "/skinsim/flesh")
     primvars = read_usd_primvars(out / "frames.usdc", "/skinsim/flesh")
     assert sorted(points) == [float(k + 1) for k in range(FRAMES)]  # time code = t · fps

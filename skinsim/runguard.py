@@ -1,0 +1,188 @@
+"""What keeps a run directory whole: the output folder checked before any work, the run's lock,
+and failed writes named in one line.
+
+- :func:`check_out_dir` refuses, in one line naming the folder, an ``--out`` that is a file, is not
+  writable, holds anything but a run (a run never deletes or replaces a file it did not write), is
+  in use by another run, or is a run's folder without ``--resume`` or ``--overwrite``;
+- :class:`_RunLock` holds an exclusive ``flock`` on ``.skinsim.lock`` for a run's lifetime (the
+  kernel frees it when the process dies, even by ``kill -9``); the file names the holder's pid and
+  command, and a second run is refused naming them;
+- :func:`_writing` and :func:`_write_failure` turn a failed write (a full disk, a read-only folder;
+  pxr's own errors) into one line naming the target file and what to do.
+
+Touches only the run directory it is given.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from .params import UsageError
+from .readers import first_line
+from .rundir import _TEMP, REPORT, PathLike, _is_run
+from .simulate import SimulationError
+
+__all__ = ["check_out_dir", "LOCK"]
+
+#: The run's lock (held for the run's lifetime; it says the holder's pid and command).
+LOCK = ".skinsim.lock"
+
+
+def _writable(path: Path) -> bool:
+    return os.access(path, os.W_OK | os.X_OK)
+
+
+def check_out_dir(out_dir: PathLike, resume: bool = False, overwrite: bool = False) -> str | None:
+    """Refuse an output folder a run must not write into, before any work (one line, naming it):
+
+    - a file, or a folder (or the nearest existing parent of a new one) that is not writable;
+    - a folder with content that is not a run (a run never deletes a file it did not write);
+    - a run in use by another process (its lock: pid and command);
+    - a run's folder, unless ``resume`` (continue it) or ``overwrite`` (replace it).
+
+    Returns ``'new'`` (nothing there yet, or only the lock and temporaries of a run killed before
+    its first report: a resume starts it), or ``'run'``.
+    """
+    out_dir = Path(out_dir)
+    where = f"--out {out_dir}"
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UsageError(f"{where}: is a file, not a folder; choose a folder for the run")
+    if not out_dir.exists():
+        parent = out_dir.parent
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+        if not parent.is_dir() or not _writable(parent):
+            raise UsageError(f"{where}: cannot create it: {parent} is not a writable folder")
+        if resume:
+            raise UsageError(f"--resume: {out_dir} does not exist: nothing to resume")
+        return "new"
+    if not _writable(out_dir):
+        raise UsageError(f"{where}: the folder is not writable (permission denied); choose another --out")
+    names = [p.name for p in out_dir.iterdir()]
+    content = sorted(name for name in names if not _TEMP.match(name) and name != LOCK)
+    traces = len(content) < len(names)  # a killed run's lock or temporaries
+    holder = _lock_holder(out_dir)
+    if holder is not None:
+        raise UsageError(f"{where}: in use by another run ({holder}); wait for it to end or choose another --out")
+    report = _is_run(out_dir)
+    if report is None:
+        # no run's report: whatever is here is not a run's (names like ours included), so a run
+        # neither deletes nor replaces it; a sweep's spec (written just before its run) is ours
+        others = [name for name in content if name != "sweep.json"]
+        if others:
+            listed = ", ".join(others[:3]) + (", ..." if len(others) > 3 else "")
+            raise UsageError(
+                f"{where}: the folder holds files that are not a skinsim run ({listed}); "
+                f"a run writes only into a new or empty folder"
+            )
+        if resume and not traces:  # nothing ever ran here
+            raise UsageError(f"--resume: {out_dir} has no {REPORT}: nothing to resume")
+        return "new"
+    if not resume and not overwrite:
+        raise UsageError(
+            f"{where}: holds a run of {report.get('case')!r} ({report.get('status')}, "
+            f"{report.get('frames_completed', 0)} frames); --resume continues it, --overwrite replaces it"
+        )
+    return "run"
+
+
+def _lock_holder(out_dir: Path) -> str | None:
+    """Who holds the run's lock (``pid N: command``), or None if nobody does."""
+    path = out_dir / LOCK
+    if not path.exists():
+        return None
+    try:
+        lock = _RunLock(out_dir)
+    except UsageError as err:
+        return str(err).rpartition("(")[2].rstrip(")") or "unknown"
+    lock.release(remove=False)  # a killed run's lock: it stays, the trace a resume starts from
+    return None
+
+
+class _RunLock:
+    """An exclusive lock on a run directory for the run's lifetime (``flock`` on :data:`LOCK`, freed
+    by the kernel when the process dies, even by ``kill -9``; the file is removed when the run
+    ends). The file says the holder's pid and command; a second run is refused, naming them."""
+
+    def __init__(self, out_dir: Path, command: list[str] | None = None):
+        import fcntl
+
+        self.path = out_dir / LOCK
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                try:
+                    holder = os.pread(fd, 4096, 0).decode("utf-8", "replace").strip() or "unknown"
+                finally:
+                    os.close(fd)
+                raise UsageError(f"{out_dir}: in use by another run ({holder})") from None
+            try:  # the holder before may have removed the file between our open and our lock
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        self.fd: int | None = fd
+        text = f"pid {os.getpid()}: {' '.join(command if command is not None else sys.argv)}\n"
+        os.ftruncate(self.fd, 0)
+        os.pwrite(self.fd, text.encode("utf-8"), 0)
+
+    def release(self, remove: bool = True) -> None:
+        if self.fd is not None:
+            import fcntl
+
+            if remove:  # while still held: nobody locks a file about to go
+                self.path.unlink(missing_ok=True)
+            fcntl.flock(self.fd, fcntl.LOCK_UN)
+            os.close(self.fd)
+            self.fd = None
+
+
+def _writing(path: Path, write: Callable[..., Any], *args: Any) -> Any:
+    """``write()``, a library's failure to write (pxr raises its own errors, never OSError) turned
+    into an OSError naming ``path``, saying the disk is full when it is."""
+    try:
+        return write(*args)
+    except OSError:
+        raise
+    except (ValueError, TypeError, SimulationError):
+        raise
+    except Exception as err:
+        import errno
+        import shutil
+
+        try:
+            full = shutil.disk_usage(path.parent).free < (16 << 20)
+        except OSError:
+            full = False
+        if full:
+            raise OSError(errno.ENOSPC, "no space left on the device", str(path)) from err
+        raise OSError(None, first_line(err), str(path)) from err
+
+
+def _write_failure(err: BaseException, out_dir: Path) -> str:
+    """One line for a failed write of the run directory: the file, why, what to do."""
+    filename = getattr(err, "filename", None)
+    target = Path(filename).name if filename else None
+    if target and target.startswith(".") and ".tmp" in target:  # our temporary: name its target
+        stem, _, rest = target[1:].partition(".tmp")
+        target = stem + rest[8:]
+    where = out_dir / target if target else out_dir
+    errno = getattr(err, "errno", None)
+    why = getattr(err, "strerror", None) or first_line(err)
+    import errno as codes
+
+    if errno in (codes.ENOSPC, codes.EDQUOT, codes.EFBIG):
+        todo = "free disk space (or raise the quota / file-size limit)"
+    elif errno in (codes.EACCES, codes.EPERM, codes.EROFS):
+        todo = "make the folder writable"
+    else:
+        todo = "check the disk and the folder"
+    return f"cannot write {where}: {why}; {todo}, then continue with --resume (earlier frames are whole)"
