@@ -42,7 +42,7 @@ Dask client) and :mod:`.run` (:func:`sweep` itself); every name is importable fr
 """
 
 from .cluster import DASK_HINT, client_session, start_client
-from .grid import INTEGRATOR_NAMES, SWEEP_KEYS, grid_points, parse_grid, plan, run_name
+from .grid import INTEGRATOR_NAMES, SWEEP_KEYS, check_points, grid_points, parse_grid, plan, run_name
 from .grid import _specs as _specs  # the specification a run is compared by (tests)
 from .run import SweepResult, sweep
 from .summary import SUMMARY_COLUMNS, SUMMARY_CSV, SUMMARY_JSON, format_rows, read_summary, summary_row, write_summary
@@ -56,6 +56,7 @@ __all__ = [
     "grid_points",
     "run_point",
     "plan",
+    "check_points",
     "warm_up",
     "warm_workers",
     "summary_row",

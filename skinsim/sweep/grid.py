@@ -19,12 +19,13 @@ from ..params import (
     SCENE_SETTINGS,
     UsageError,
     apply_overrides,
+    apply_scene_settings,
     case_overrides,
     check_scene_settings,
     load_case,
 )
 
-__all__ = ["parse_grid", "grid_points", "run_name", "plan", "SWEEP_KEYS", "INTEGRATOR_NAMES"]
+__all__ = ["parse_grid", "grid_points", "run_name", "plan", "check_points", "SWEEP_KEYS", "INTEGRATOR_NAMES"]
 
 #: Grid keys the sweep handles itself (not fields of the case's Params), with their types.
 SWEEP_KEYS: dict[str, type] = {"integrator": str, "dt_max": float, "frames": int, "repeat": int}
@@ -164,3 +165,28 @@ def _specs(
         }
         out.append((point, json.loads(json.dumps(spec))))
     return out
+
+
+def check_points(case_name: str, case, specs: Sequence[tuple[Mapping, Mapping]]) -> None:
+    """Build the scene of every distinct parameter set of ``specs`` (``(point, spec)`` pairs of
+    :func:`_specs`), simulating nothing, so a value that fails only when the case builds its scene
+    (a negative modulus, a degenerate shape) or a point with no frames is refused before any
+    worker starts: UsageError naming the grid point and the reason."""
+    built: set[str] = set()
+    for point, spec in specs:
+        where = f"case {case_name}: grid point {run_name(point)}"
+        key = json.dumps([spec["parameters"], spec["overrides"]], sort_keys=True, default=str)
+        if key in built:
+            continue
+        built.add(key)
+        params = apply_overrides(case.Params(), case_overrides(spec["overrides"]), case_name)
+        try:
+            scene = case.build(params)
+            apply_scene_settings(scene, spec["overrides"], case_name)
+        except UsageError as err:
+            raise UsageError(f"{where}: {err}") from None
+        except (ValueError, TypeError, ArithmeticError) as err:
+            raise UsageError(f"{where}: {err}") from None
+        frames = spec["frames"] if spec["frames"] is not None else scene.frames
+        if int(frames) < 1:
+            raise UsageError(f"{where}: frames={frames}: a run needs at least one frame")

@@ -16,7 +16,7 @@ from typing import Any, cast
 from ..atomic import PathLike
 from ..params import UsageError, load_case
 from .cluster import client_session
-from .grid import _UNSAFE, INTEGRATOR_NAMES, _specs, grid_points, run_name
+from .grid import _UNSAFE, INTEGRATOR_NAMES, _specs, check_points, grid_points, run_name
 from .summary import summary_row, write_summary
 from .worker import _finished, run_point, warm_workers
 
@@ -102,7 +102,8 @@ def sweep(
     if integrator is not None and integrator not in INTEGRATOR_NAMES:
         raise UsageError(f"integrator: expected one of {', '.join(INTEGRATOR_NAMES)}")
     case_name = name or case
-    specs = _specs(case_name, case, load_case(case), points, fixed or {}, integrator, frames, max_substeps)
+    loaded = load_case(case)
+    specs = _specs(case_name, case, loaded, points, fixed or {}, integrator, frames, max_substeps)
     out_dir = Path(out) if out is not None else Path("runs") / f"sweep-{case_name.replace(':', '.')}"
     names = [run_name(point) for point, _ in specs]
     if len(set(names)) != len(names):
@@ -120,7 +121,6 @@ def sweep(
         "scheduler": scheduler or "LocalCluster",
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
-    out_dir.mkdir(parents=True, exist_ok=True)
     rows: list[dict | None] = [None] * len(specs)
     tasks: list[tuple[int, dict[str, Any]]] = []
     for i, ((point, spec), name) in enumerate(zip(specs, names, strict=True)):
@@ -144,6 +144,10 @@ def sweep(
             )
         )
 
+    # every point that will run is built now (no simulation): a value that fails only at build
+    # time (a NaN, a negative modulus, no frames) is one line before any worker starts
+    check_points(case_name, loaded, [(task["point"], task["spec"]) for _, task in tasks])
+    out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
 
     def save():

@@ -203,3 +203,21 @@ def test_newton_settings_in_a_grid_are_checked_before_any_run():
         sw.plan(path, [{"newton.linear_solver": "lu"}], name="jiggle_limb")
     with pytest.raises(UsageError, match="unknown setting 'newton.tl'"):
         sw.plan(path, [{}], fixed={"newton.tl": "1e-8"}, name="jiggle_limb")
+
+
+@pytest.mark.parametrize(
+    ("axis", "says"),
+    [
+        ("frames=0,1", "frames=0"),  # a Params field: only the built scene knows it has no frame
+        ("youngs_modulus=-1,3e4", "youngs_modulus"),  # refused by the material the case builds
+        ("youngs_modulus=nan,3e4", "NaN"),
+    ],
+)
+def test_every_grid_point_is_checked_before_the_cluster_starts(tmp_path, monkeypatch, axis, says):
+    started = []
+    monkeypatch.setattr(sw.run, "client_session", lambda *a, **k: started.append(a) or pytest.fail("started"))
+    grid = sw.parse_grid([axis])
+    with pytest.raises(UsageError, match=says) as err:
+        sw.sweep(case_path("jiggle_limb"), grid, fixed={"resolution": "coarse"}, out=tmp_path / "s", name="jiggle_limb")
+    assert "grid point run-" in str(err.value) or "NaN" in str(err.value)
+    assert started == [] and not (tmp_path / "s").exists()
