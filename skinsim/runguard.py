@@ -1,5 +1,5 @@
-"""What keeps a run directory whole: the output folder checked before any work, the run's lock,
-and failed writes named in one line.
+"""What guards a run: the output folder checked before any work, the run's lock, failed writes
+named in one line, and a runaway cost predicted before the first frame.
 
 - :func:`check_out_dir` refuses, in one line naming the folder, an ``--out`` that is a file, is not
   writable, holds anything but a run (a run never deletes or replaces a file it did not write), is
@@ -8,7 +8,10 @@ and failed writes named in one line.
   kernel frees it when the process dies, even by ``kill -9``); the file names the holder's pid and
   command, and a second run is refused naming them;
 - :func:`_writing` and :func:`_write_failure` turn a failed write (a full disk, a read-only folder;
-  pxr's own errors) into one line naming the target file and what to do.
+  pxr's own errors) into one line naming the target file and what to do;
+- :func:`predict_substeps` takes each layer's CFL step at the start state before the first frame:
+  beyond :data:`WARN_SUBSTEPS` substeps a frame it says so in one line, beyond
+  :data:`MAX_SUBSTEPS` (what the frame loop allows) it refuses, naming the parameters behind it.
 
 Touches only the run directory it is given.
 """
@@ -26,7 +29,7 @@ from .readers import first_line
 from .rundir import _TEMP, REPORT, PathLike, _is_run
 from .simulate import SimulationError
 
-__all__ = ["check_out_dir", "LOCK"]
+__all__ = ["check_out_dir", "predict_substeps", "LOCK", "WARN_SUBSTEPS", "MAX_SUBSTEPS"]
 
 #: The run's lock (held for the run's lifetime; it says the holder's pid and command).
 LOCK = ".skinsim.lock"
@@ -186,3 +189,64 @@ def _write_failure(err: BaseException, out_dir: Path) -> str:
     else:
         todo = "check the disk and the folder"
     return f"cannot write {where}: {why}; {todo}, then continue with --resume (earlier frames are whole)"
+
+
+#: Substeps a frame beyond which a run says, before its first frame, that it will be slow.
+WARN_SUBSTEPS = 2_000
+#: Substeps a frame the frame loop allows (``skinsim.simulate``): a run predicted beyond is refused.
+MAX_SUBSTEPS = 200_000
+# Parameters of a case that set the CFL step (the wave speed sqrt(modulus / density) over the
+# element size), named when the prediction is beyond a budget.
+_CFL_PARAMETERS = ("youngs_modulus", "skin_youngs_modulus", "stiffening", "density", "resolution")
+
+
+def predict_substeps(scene, integrator: str, start: dict | None = None) -> dict[str, int]:
+    """``{layer: substeps a frame}`` the adaptive step takes at the start state (the CFL step of the
+    stiffest element, ``model.stable_dt``): a lower bound of a frame's substeps, since motion (the
+    strain-rate limit) and the stiff phase only shorten steps. The implicit integrator takes
+    ``dt_max`` and is not predicted. Raises :class:`UsageError` beyond :data:`MAX_SUBSTEPS`, naming the case's
+    parameters that set the step; beyond :data:`WARN_SUBSTEPS` prints one line."""
+    import math
+
+    if integrator == "implicit":
+        return {}
+    frame_dt = 1.0 / scene.fps
+    dt_max = frame_dt if scene.dt_max is None else min(frame_dt, float(scene.dt_max))
+    start = start or {}
+    t0 = 0.0
+    predicted = {}
+    states = {}
+    if scene.flesh is not None:
+        states["flesh"] = start.get("flesh") or scene.flesh.initial_state(t0)
+    if scene.skin is not None:
+        if "skin" in start:
+            states["skin"] = start["skin"]
+        elif "flesh" in states:
+            states["skin"] = scene.skin.initial_state(states["flesh"].x[:, scene.skin_target_nodes], t0)
+    for layer, state in states.items():
+        dt, _ = getattr(scene, layer).stable_dt(state.x, state.v, state.rest)
+        if math.isfinite(dt) and dt > 0:
+            predicted[layer] = int(math.ceil(frame_dt / min(dt, dt_max)))
+    worst = max(predicted.items(), key=lambda item: item[1], default=None)
+    if worst is None or worst[1] <= WARN_SUBSTEPS:
+        return predicted
+    layer, count = worst
+    params = getattr(scene, "params", None)
+    named = [f"{key}={_value(getattr(params, key))}" for key in _CFL_PARAMETERS if hasattr(params, key)]
+    why = (
+        f"{layer}: the stable step at the start is {frame_dt / count:.3g} s, about {count:,} substeps a frame "
+        f"(the wave speed sqrt(modulus / density) over the smallest element"
+        + (f"; set by {', '.join(named)}" if named else "")
+        + ")"
+    )
+    if count > MAX_SUBSTEPS:
+        raise UsageError(
+            f"{why}: beyond the {MAX_SUBSTEPS:,} a frame allows; lower the modulus, raise the density, "
+            f"coarsen the mesh, or run --integrator implicit"
+        )
+    print(f"skinsim: warning: {why}: this run will be slow", file=sys.stderr, flush=True)
+    return predicted
+
+
+def _value(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)

@@ -72,7 +72,7 @@ from .rundir import (
     read_report,
     report_schema,
 )
-from .runguard import LOCK, _RunLock, _write_failure, _writing, check_out_dir
+from .runguard import LOCK, _RunLock, _write_failure, _writing, check_out_dir, predict_substeps
 from .simulate import INTEGRATORS, Frame, Scene, SimulationError, simulate
 from .state import State, save_checkpoint
 
@@ -190,6 +190,7 @@ def run_scene(
     build_seconds: float = 0.0,
     command: Sequence[str] | None = None,
     overwrite: bool = False,
+    predict: bool = True,
 ) -> RunResult:
     """Run ``scene`` into ``out_dir`` (:mod:`skinsim.rundir` says what is written).
 
@@ -211,6 +212,11 @@ def run_scene(
     overwrite : bool
         Replace the run in ``out_dir`` (without it, and without ``resume``, a run's folder is
         refused; a folder with other content always is: :func:`skinsim.rundir.check_out_dir`).
+
+    predict : bool
+        Predict the substeps a frame from the CFL before the first frame, warn or refuse beyond a
+        budget (:func:`skinsim.runguard.predict_substeps`); a sweep with its own substep budget
+        passes False.
 
     The run holds an exclusive lock on ``out_dir`` for its lifetime (a second run is refused). A
     resume keeps only the frames whose files are as written (size and hash), from the newest
@@ -243,6 +249,10 @@ def run_scene(
 
             raise UsageError(f"--format usd needs usd-core, which is not installed: {USD_INSTALL_HINT}") from None
     case = case or scene.name
+    # a runaway cost is refused before the run directory is touched; a resume's start is checked
+    # by the frame loop itself (its state is the checkpoint's)
+    if predict and not resume:
+        predict_substeps(scene, integrator)
     if check_out_dir(out_dir, resume=resume, overwrite=overwrite) == "new" and resume:
         _notice(f"{out_dir}: no run report yet (killed before its first write): starting the run at frame 0")
         resume = False

@@ -187,6 +187,7 @@ def run_point(task: Mapping[str, Any]) -> dict:
         overrides=spec["overrides"],
         build_seconds=build_seconds,
         command=task.get("command"),
+        predict=not spec["max_substeps"],  # a sweep's own substep budget stops a runaway point
     )
     try:
         try:
