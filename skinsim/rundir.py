@@ -116,6 +116,8 @@ def report_schema() -> dict:
         "skin: normal_offset_max / normal_offset_rms / sliding_max (m)",
         "energies": "per frame: {frame, t, flesh: {kinetic, elastic, ballistic}, skin: {kinetic, elastic}} (J)",
         "active_elements": "{layer: elements simulated}",
+        "mesh_warnings": "what the build changed in its input meshes: [{file, count, ids, message}] "
+        "(inverted tets reoriented; each also one warning line on the console)",
         "frames": "per frame: the frame loop's statistics plus wall_seconds and files ({name: {bytes, "
         "sha256}} of the VTU files written, what a resume checks)",
         "check": "{passed, values | message} of the case's check, or null",

@@ -11,7 +11,9 @@ named in one line, and a runaway cost predicted before the first frame.
   pxr's own errors) into one line naming the target file and what to do;
 - :func:`predict_substeps` takes each layer's CFL step at the start state before the first frame:
   beyond :data:`WARN_SUBSTEPS` substeps a frame it says so in one line, beyond
-  :data:`MAX_SUBSTEPS` (what the frame loop allows) it refuses, naming the parameters behind it.
+  :data:`MAX_SUBSTEPS` (what the frame loop allows) it refuses, naming the parameters behind it;
+- :func:`_build` builds a case's scene, each :class:`~skinsim.mesh.MeshWarning` of the build (a
+  file's inverted tets reoriented) said in one line and kept for the report.
 
 Touches only the run directory it is given.
 """
@@ -250,3 +252,30 @@ def predict_substeps(scene, integrator: str, start: dict | None = None) -> dict[
 
 def _value(value: Any) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def _build(case, params, name: str) -> tuple[Any, list[dict]]:
+    """``case.build(params)`` → ``(scene, mesh_warnings)``: every :class:`~skinsim.mesh.MeshWarning`
+    of the build printed as one ``skinsim: warning:`` line and returned as ``{file, count, ids,
+    message}`` for ``report.json``; other warnings pass on as they were. A ValueError or TypeError
+    of the build is a :class:`UsageError` naming the case."""
+    import warnings
+
+    from .mesh import MeshWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", MeshWarning)
+        try:
+            scene = case.build(params)
+        except (ValueError, TypeError) as err:
+            raise UsageError(f"case {name}: {err}") from None
+    found = []
+    for w in caught:
+        if isinstance(w.message, MeshWarning):
+            print(f"skinsim: warning: {w.message}", file=sys.stderr, flush=True)
+            found.append(
+                {"file": w.message.source, "count": len(w.message.ids), "ids": w.message.ids, "message": str(w.message)}
+            )
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return scene, found

@@ -72,7 +72,7 @@ from .rundir import (
     read_report,
     report_schema,
 )
-from .runguard import LOCK, _RunLock, _write_failure, _writing, check_out_dir, predict_substeps
+from .runguard import LOCK, _build, _RunLock, _write_failure, _writing, check_out_dir, predict_substeps
 from .simulate import INTEGRATORS, Frame, Scene, SimulationError, simulate
 from .state import State, save_checkpoint
 
@@ -191,6 +191,7 @@ def run_scene(
     command: Sequence[str] | None = None,
     overwrite: bool = False,
     predict: bool = True,
+    mesh_warnings: Sequence[dict] = (),
 ) -> RunResult:
     """Run ``scene`` into ``out_dir`` (:mod:`skinsim.rundir` says what is written).
 
@@ -217,6 +218,7 @@ def run_scene(
         Predict the substeps a frame from the CFL before the first frame, warn or refuse beyond a
         budget (:func:`skinsim.runguard.predict_substeps`); a sweep with its own substep budget
         passes False.
+    mesh_warnings : what the build changed in its input meshes (``report.json`` ``mesh_warnings``).
 
     The run holds an exclusive lock on ``out_dir`` for its lifetime (a second run is refused). A
     resume keeps only the frames whose files are as written (size and hash), from the newest
@@ -261,7 +263,7 @@ def run_scene(
     try:
         return _run_locked(
             scene, out_dir, total, integrator, fmt, render, resume, progress, check, case, summary,
-            overrides, checkpoint_every, build_seconds, command, t_start,
+            overrides, checkpoint_every, build_seconds, command, t_start, list(mesh_warnings),
         )  # fmt: skip
     finally:
         lock.release()
@@ -276,7 +278,7 @@ def _recorded(out_dir: Path, key: str, default: Any) -> Any:
 
 def _run_locked(
     scene, out_dir, total, integrator, fmt, render, resume, progress, check, case, summary,
-    overrides, checkpoint_every, build_seconds, command, t_start,
+    overrides, checkpoint_every, build_seconds, command, t_start, mesh_warnings,
 ) -> RunResult:  # fmt: skip
     params = _plain(scene.params) if scene.params is not None else {}
     layers = _layers(scene)
@@ -335,6 +337,8 @@ def _run_locked(
         }
     )
     report["command"] = list(command) if command is not None else list(sys.argv)
+    if not resume or mesh_warnings:
+        report["mesh_warnings"] = mesh_warnings
     report["frames_requested"] = max(total, start_frame)
     seconds = report.setdefault("seconds", {})
     stages = seconds.setdefault("simulate_stages", {})
@@ -578,10 +582,7 @@ def run_case(
             frames = previous.get("frames_requested")
     params = apply_overrides(base, case_overrides(overrides), name)
     t0 = time.perf_counter()
-    try:
-        scene = case.build(params)
-    except (ValueError, TypeError) as err:
-        raise UsageError(f"case {name}: {err}") from None
+    scene, mesh_warnings = _build(case, params, name)
     apply_scene_settings(scene, overrides, name)
     build_seconds = time.perf_counter() - t0
     return run_scene(
@@ -601,4 +602,5 @@ def run_case(
         build_seconds=build_seconds,
         command=command,
         overwrite=overwrite,
+        mesh_warnings=mesh_warnings,
     )

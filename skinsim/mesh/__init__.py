@@ -49,11 +49,21 @@ from .topology import (
     vertex_triangles,
     weld_vertices,
 )
-from .validation import DEGENERATE_RTOL, MeshError, PathLike, orient_tets, tet_volumes, validate_surface, validate_tets
+from .validation import (
+    DEGENERATE_RTOL,
+    MeshError,
+    MeshWarning,
+    PathLike,
+    orient_tets,
+    tet_volumes,
+    validate_surface,
+    validate_tets,
+)
 
 __all__ = [
     "DEGENERATE_RTOL",
     "MeshError",
+    "MeshWarning",
     "PathLike",
     "Surface",
     "ball_tets",

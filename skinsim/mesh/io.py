@@ -7,6 +7,7 @@ saving goes through :func:`skinsim.atomic.atomic_write`, so a failed write leave
 from __future__ import annotations
 
 import logging
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ import skfem
 from ..atomic import atomic_write
 from ..readers import read_with
 from .topology import Surface, _compact, weld_vertices
-from .validation import PathLike, _plain_error, validate_tets
+from .validation import MeshWarning, PathLike, _plain_error, validate_tets
 
 logger = logging.getLogger(__name__)
 
@@ -49,8 +50,9 @@ def load_tet_mesh(path: PathLike, fix_orientation: bool = True) -> skfem.MeshTet
     Takes every ``tetra`` cell block (``tetra10``: its four corner nodes); vertices no tet
     references (other cells' nodes, quadratic mid-edge nodes) are dropped. Named cell sets
     (gmsh physical volumes) become the mesh's subdomains (element ids). Inverted tets are
-    reoriented (logged at INFO with their count) unless ``fix_orientation=False``, when they are
-    an error. Returns a validated :class:`skfem.MeshTet1`, positions in the file's units (m).
+    reoriented (a :class:`MeshWarning` naming the file, the count and the ids, also logged at INFO)
+    unless ``fix_orientation=False``, when they are an error. Returns a validated
+    :class:`skfem.MeshTet1`, positions in the file's units (m).
 
     Raises :class:`MeshError` naming the file: unreadable, no tets (with the cell types found),
     2D points, or any error of :func:`validate_tets`.
@@ -62,8 +64,19 @@ def load_tet_mesh(path: PathLike, fix_orientation: bool = True) -> skfem.MeshTet
     points = np.asarray(mesh.points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise _plain_error(path, f"tet mesh points must be 3D, got shape {points.shape}")
-    tets = np.concatenate([np.asarray(b.data)[:, :4] for _, b in blocks], axis=0).T
-    tets = validate_tets(points.T, tets, source=path, fix_orientation=fix_orientation)
+    read = np.concatenate([np.asarray(b.data)[:, :4] for _, b in blocks], axis=0).T
+    tets = validate_tets(points.T, read, source=path, fix_orientation=fix_orientation)
+    flipped = np.flatnonzero(np.any(tets != read, axis=0))
+    if flipped.size:  # said, not only logged: the user's file is not what runs
+        warnings.warn(
+            MeshWarning(
+                f"{path}: {flipped.size} of {tets.shape[1]} tetrahedra were inverted and are reoriented "
+                f"(ids {', '.join(map(str, flipped[:10]))}{', ...' if flipped.size > 10 else ''})",
+                source=str(path),
+                ids=flipped,
+            ),
+            stacklevel=2,
+        )
 
     subdomains = {}
     offsets = np.cumsum([0] + [len(b.data) for _, b in blocks])

@@ -29,6 +29,16 @@ _MAX_IDS_SHOWN = 10
 # errors
 
 
+class MeshWarning(UserWarning):
+    """A mesh read from a file was changed to be usable (inverted tets reoriented): the message
+    names the file, the count and the ids; ``source`` and ``ids`` hold them (a run records them)."""
+
+    def __init__(self, message: str, source: str | None = None, ids=()):
+        super().__init__(message)
+        self.source = source
+        self.ids = [int(i) for i in ids]
+
+
 class MeshError(ValueError):
     """Invalid mesh input: the message names the file (if any) and the offending ids.
 
