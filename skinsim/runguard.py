@@ -12,6 +12,8 @@ named in one line, and a runaway cost predicted before the first frame.
 - :func:`predict_substeps` takes each layer's CFL step at the start state before the first frame:
   beyond :data:`WARN_SUBSTEPS` substeps a frame it says so in one line, beyond
   :data:`MAX_SUBSTEPS` (what the frame loop allows) it refuses, naming the parameters behind it;
+- :class:`_Heartbeat` says, every :data:`HEARTBEAT_SECONDS` of a slow frame, that the frame is
+  still being computed (a frame between two progress lines can take minutes);
 - :func:`_build` builds a case's scene, each :class:`~skinsim.mesh.MeshWarning` of the build (a
   file's inverted tets reoriented) said in one line and kept for the report.
 
@@ -279,3 +281,45 @@ def _build(case, params, name: str) -> tuple[Any, list[dict]]:
         else:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     return scene, found
+
+
+#: Seconds of one frame after which (and every such interval) a run says it is still computing it.
+HEARTBEAT_SECONDS = 30.0
+
+
+class _Heartbeat:
+    """A daemon thread that prints ``skinsim: frame K: still computing (N s)`` while one frame takes
+    longer than :data:`HEARTBEAT_SECONDS` (and every interval after). ``frame(k)`` marks a frame's
+    start, ``stop()`` ends it."""
+
+    def __init__(self, stream=None):
+        import threading
+        import time
+
+        self.stream = stream or sys.stderr
+        self.every = HEARTBEAT_SECONDS
+        self._clock = time.perf_counter
+        self._index: int | None = None
+        self._started = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="skinsim-heartbeat", daemon=True)
+        self._thread.start()
+
+    def frame(self, index: int) -> None:
+        self._index, self._started = index, self._clock()
+
+    def _run(self) -> None:
+        said: tuple[int | None, int] = (None, 0)
+        while not self._stop.wait(min(self.every, 1.0)):
+            index = self._index
+            if index is None:
+                continue
+            elapsed = self._clock() - self._started
+            beats = int(elapsed // self.every)
+            if beats >= 1 and said != (index, beats):
+                said = (index, beats)
+                print(f"skinsim: frame {index}: still computing ({elapsed:.0f} s)", file=self.stream, flush=True)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)

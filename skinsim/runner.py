@@ -72,7 +72,7 @@ from .rundir import (
     read_report,
     report_schema,
 )
-from .runguard import LOCK, _build, _RunLock, _write_failure, _writing, check_out_dir, predict_substeps
+from .runguard import LOCK, _build, _Heartbeat, _RunLock, _write_failure, _writing, check_out_dir, predict_substeps
 from .simulate import INTEGRATORS, Frame, Scene, SimulationError, simulate
 from .state import State, save_checkpoint
 
@@ -375,7 +375,7 @@ def _run_locked(
     output = None
     todo = total - start_frame
     current = start_frame
-    bar = None
+    bar = beat = None
     try:
         output = _Output(scene, out_dir, fmt, start_frame - 1 if start is not None else None)
         report["outputs"] = output.outputs()
@@ -396,8 +396,12 @@ def _run_locked(
                 start_frame=start_frame,
             )
             last_frame = None
+            if progress is not None and not callable(progress):
+                beat = _Heartbeat()
             while True:
                 t0 = time.perf_counter()
+                if beat is not None:
+                    beat.frame(current)
                 try:
                     frame = next(loop)
                 except StopIteration:
@@ -447,13 +451,19 @@ def _run_locked(
             if last_frame is not None and result_frames:
                 # the last frame keeps its full states (rest included) for the check
                 result_frames[-1] = dataclasses.replace(result_frames[-1], flesh=last_frame.flesh, skin=last_frame.skin)
+        if beat is not None:
+            beat.stop()
     except SimulationError as err:
+        if beat is not None:
+            beat.stop()
         if bar is not None:
             bar.close()
         set_status("failed", str(err), current)
         write_report()
         return RunResult(out_dir, "failed", str(err), report, result_frames, pictures)
     except BaseException as err:
+        if beat is not None:
+            beat.stop()
         if bar is not None:
             bar.close()
         if isinstance(err, KeyboardInterrupt):

@@ -37,3 +37,12 @@ def test_a_slow_run_says_so_in_one_line_and_runs(tmp_path, monkeypatch, capsys):
     assert result.ok
     warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
     assert len(warnings) == 1 and "substeps a frame" in warnings[0] and "youngs_modulus=30000" in warnings[0]
+
+
+def test_a_slow_frame_says_it_is_still_computing(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(runguard, "HEARTBEAT_SECONDS", 0.05)
+    result = runner.run_case(jiggle_limb, FAST, tmp_path / "run", frames=1, render=False, progress="lines")
+    assert result.ok
+    assert "frame 0: still computing" in capsys.readouterr().err
+    result = runner.run_case(jiggle_limb, FAST, tmp_path / "quiet", frames=1, render=False, progress=None)
+    assert "still computing" not in capsys.readouterr().err  # no progress asked, none said
