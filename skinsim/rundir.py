@@ -12,7 +12,9 @@ leaves only whole files) holds
 - ``checkpoint.npz``: the states of every layer (``state.save_checkpoint``), and
   ``checkpoint.1.npz`` the generation before it (a resume falls back to it);
 - ``.skinsim.lock``: while a run is writing (its pid and command; :mod:`skinsim.runguard`);
-- ``report.json``: what ran, where it stands, and the numbers (see :func:`report_schema`);
+- ``report.json``: what ran, where it stands, and the numbers (see :func:`report_schema`), and
+  ``frames.jsonl`` its per-frame records, one JSON line a frame, appended (:func:`read_report`
+  gives both as one report);
 - ``snapshots/``: pictures (:mod:`skinsim.pictures`).
 
 This module reads and writes only the run directory it is given (and stderr for progress and
@@ -39,6 +41,7 @@ from .state import State, load_checkpoint
 __all__ = [
     "report_schema",
     "read_report",
+    "FRAMES_FILE",
     "file_record",
     "REPORT",
     "CHECKPOINT",
@@ -52,6 +55,8 @@ __all__ = [
 PathLike = str | os.PathLike
 
 REPORT = "report.json"
+#: The per-frame records of a run, one JSON line a frame (``report.json`` holds the summary).
+FRAMES_FILE = "frames.jsonl"
 CHECKPOINT = "checkpoint.npz"
 USD_FILE = "frames.usdc"
 SNAPSHOTS = "snapshots"
@@ -63,7 +68,7 @@ LAYERS = ("flesh", "skin")
 _TEMP = re.compile(r"^\..+\.tmp[0-9a-f]{8}(\.[A-Za-z0-9]+)*$|^\.ckpt\..+\.npz$")
 _OUTPUT = re.compile(
     r"^(flesh|skin)\.(\d+\.vtu|pvd)$"
-    r"|^(report\.json|checkpoint\.npz|frames\.usdc)$"
+    r"|^(report\.json|frames\.jsonl|checkpoint\.npz|frames\.usdc)$"
 )
 
 
@@ -118,6 +123,8 @@ def report_schema() -> dict:
         "active_elements": "{layer: elements simulated}",
         "mesh_warnings": "what the build changed in its input meshes: [{file, count, ids, message}] "
         "(inverted tets reoriented; each also one warning line on the console)",
+        "frames_file": "frames.jsonl: the per-frame lists (frames, energies) one JSON line a frame; "
+        "read_report puts them back",
         "frames": "per frame: the frame loop's statistics plus wall_seconds and files ({name: {bytes, "
         "sha256}} of the VTU files written, what a resume checks)",
         "check": "{passed, values | message} of the case's check, or null",
@@ -178,33 +185,75 @@ def _summaries(report: dict) -> None:
         report["tracking_error"][layer] = errors
         if "active_elements" in st[-1]:
             report["active_elements"][layer] = st[-1]["active_elements"]
-    for f in frames:
-        entry = {"frame": f["frame"], "t": f["t"]}
-        for layer in report["layers"]:
-            if layer in f:
-                s = f[layer]
-                entry[layer] = {k: s[k] for k in ("kinetic_energy", "elastic_energy", "ballistic_energy") if k in s}
-                entry[layer] = {k.replace("_energy", ""): v for k, v in entry[layer].items()}
-        report["energies"].append(entry)
+    report["energies"] = _energies(report)
     done = len(frames)
     report["frames_completed"] = done
     report["last_frame"] = frames[-1]["frame"] if frames else None
 
 
+# The per-frame lists, kept in FRAMES_FILE (one JSON line a frame, appended) rather than in
+# report.json, so the report rewritten after every frame stays the same small size all shot long.
+_PER_FRAME = ("frames", "energies")
+
+
+def _energies(report: dict) -> list[dict]:
+    out = []
+    for f in report["frames"]:
+        entry = {"frame": f["frame"], "t": f["t"]}
+        for layer in report["layers"]:
+            if layer in f:
+                s = f[layer]
+                energies = {k: s[k] for k in ("kinetic_energy", "elastic_energy", "ballistic_energy") if k in s}
+                entry[layer] = {k.replace("_energy", ""): v for k, v in energies.items()}
+        out.append(entry)
+    return out
+
+
 def _write_report(out_dir: Path, report: dict) -> None:
     report["updated"] = _now()
-    write_json(out_dir / REPORT, report)
+    summary = {key: value for key, value in report.items() if key not in _PER_FRAME}
+    summary["frames_file"] = FRAMES_FILE
+    write_json(out_dir / REPORT, summary)
+
+
+def _append_frame(out_dir: Path, entry: dict) -> None:
+    """Append a frame's record to FRAMES_FILE (before the report that counts it: a kill mid-line
+    leaves a last line the reader skips, and a line past ``frames_completed`` is not read)."""
+    with open(out_dir / FRAMES_FILE, "a", encoding="utf-8") as fh:
+        fh.write(json.dumps(entry) + "\n")
+
+
+def _rewrite_frames(out_dir: Path, frames: list[dict]) -> None:
+    """FRAMES_FILE holding exactly ``frames`` (a run's start: none, or those a resume keeps)."""
+    text = "".join(json.dumps(entry) + "\n" for entry in frames)
+    atomic_write(out_dir / FRAMES_FILE, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
 
 
 def read_report(run_dir: PathLike) -> dict:
+    """The run report with its per-frame lists (``frames``, ``energies``) read back from
+    FRAMES_FILE (or from ``report.json`` itself, as runs before it and edited runs hold them)."""
     path = Path(run_dir) / REPORT
     try:
         with open(path, encoding="utf-8") as fh:
-            return json.load(fh)
+            report = json.load(fh)
     except FileNotFoundError:
         raise UsageError(f"{run_dir}: no {REPORT} (not a run directory)") from None
     except json.JSONDecodeError as err:
         raise UsageError(f"{path}: not a run report ({err})") from None
+    if isinstance(report, dict) and "frames" not in report and "frames_file" in report:
+        entries: dict[int, dict] = {}
+        lines = Path(run_dir) / report["frames_file"]
+        if lines.exists():
+            for line in lines.read_text(encoding="utf-8").splitlines():
+                try:
+                    entry = json.loads(line)
+                    entries[int(entry["frame"])] = entry  # a frame written again (resume) replaces
+                except (ValueError, KeyError, TypeError):
+                    continue  # the last line of a killed append
+        done = int(report.get("frames_completed") or 0)
+        report["frames"] = [entries[k] for k in sorted(entries) if k < done]
+        report["energies"] = _energies(report)
+    return report
 
 
 # --------------------------------------------------------------------------------------------

@@ -56,6 +56,7 @@ from .rundir import (
     REPORT,
     SNAPSHOTS,
     USD_FILE,
+    _append_frame,
     _clear_outputs,
     _earliest_bad_frame,
     _layers,
@@ -67,6 +68,7 @@ from .rundir import (
     _remove_temp_files,
     _render_info,
     _resume_point,
+    _rewrite_frames,
     _summaries,
     _write_report,
     read_report,
@@ -379,6 +381,7 @@ def _run_locked(
     try:
         output = _Output(scene, out_dir, fmt, start_frame - 1 if start is not None else None)
         report["outputs"] = output.outputs()
+        _rewrite_frames(out_dir, report["frames"])
         set_status("interrupted", f"running (or killed) before frame {current} finished", current)
         write_report()
         if todo > 0:
@@ -420,6 +423,7 @@ def _run_locked(
                 report["frames"].append(_frame_stats(scene, frame, wall))
                 if files:
                     report["frames"][-1]["files"] = files
+                _append_frame(out_dir, report["frames"][-1])
                 _summaries(report)
                 current = frame.index + 1
                 last_frame = frame

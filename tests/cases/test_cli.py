@@ -16,6 +16,7 @@ import pytest
 
 from skinsim import cli, runner
 from skinsim.cases import CASES, CaseError, case_path, get_case, list_cases, resolve_case
+from skinsim.rundir import read_report
 
 FAST = ["--set", "resolution=coarse"]
 
@@ -196,7 +197,7 @@ def test_a_failed_simulation_exits_1_with_one_line(tmp_path, monkeypatch):
     assert status == 1
     line = one_line_error(stderr)
     assert "failed" in line and "frame 0, substep 3" in line
-    report = json.loads((tmp_path / "report.json").read_text())
+    report = read_report(tmp_path)
     assert report["status"] == "failed" and report["stopped_at_frame"] == 0
 
 
@@ -218,7 +219,7 @@ def test_run_writes_a_run_directory_and_progress_lines(cli_run):
         re.fullmatch(r"frame \d+/3  t=\d+\.\d{3} s  substeps=\d+  \d+\.\d s", line) for line in lines
     ), stderr
     assert lines[-1].startswith("frame 3/3")
-    report = json.loads((out / "report.json").read_text())
+    report = read_report(out)
     assert report["status"] == "complete" and report["check"]["passed"]
     assert report["overrides"] == {"resolution": "coarse"}
 
@@ -227,7 +228,7 @@ def test_run_snapshots_when_rendering_works(cli_run):
     from skinsim.render import can_write_mp4, probe_rendering
 
     out = cli_run[0]
-    report = json.loads((out / "report.json").read_text())
+    report = read_report(out)
     ok, message = probe_rendering()
     assert report["rendering"]["ok"] == ok
     if not ok:
@@ -285,14 +286,14 @@ def test_demo_runs_the_flagship(tmp_path):
         pytest.skip("the flagship case is not registered yet")
     status, _, stderr = run_cli("demo", "--out", tmp_path)
     assert status == 0, stderr
-    report = json.loads((tmp_path / "report.json").read_text())
+    report = read_report(tmp_path)
     assert report["case"] == cli.DEMO_CASE and report["status"] == "complete"
 
 
 def test_a_run_writes_report_html_and_the_report_command_remakes_it(cli_run, tmp_path):
     out = cli_run[0]
     page = out / "report.html"
-    assert page.is_file() and "report.html" in json.loads((out / "report.json").read_text())["outputs"].values()
+    assert page.is_file() and "report.html" in read_report(out)["outputs"].values()
     page.unlink()
     status, stdout, _ = run_cli("report", out)
     assert status == 0 and stdout.strip().endswith("report.html")

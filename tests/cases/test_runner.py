@@ -7,7 +7,6 @@ from it at 240 fps (the limb with a skin membrane on its boundary), so the skin 
 """
 
 import dataclasses
-import json
 import re
 import signal
 import subprocess
@@ -23,6 +22,7 @@ from helpers import limb_with_skin
 from skinsim import cli, rundir, runner
 from skinsim.cases.tutorial import jiggle_limb
 from skinsim.io import read_frame, read_series
+from skinsim.rundir import read_report
 from skinsim.state import load_checkpoint
 
 FAST = {"resolution": "coarse"}
@@ -79,6 +79,7 @@ def test_run_directory_holds_frames_report_and_checkpoint(reference):
         "checkpoint.npz",
         *[f"flesh.{k:04d}.vtu" for k in range(FRAMES)],
         "flesh.pvd",
+        "frames.jsonl",  # the per-frame records, one line a frame
         "report.html",
         "report.json",
     ]
@@ -87,7 +88,7 @@ def test_run_directory_holds_frames_report_and_checkpoint(reference):
     fps = FPS
     np.testing.assert_allclose([t for t, _ in series], (np.arange(FRAMES) + 1) / fps, rtol=1e-12)
 
-    report = json.loads((reference / "report.json").read_text())
+    report = read_report(reference)
     assert set(runner.report_schema()) <= set(report)
     assert report["case"] == "jiggle_limb" and report["status"] == "complete"
     assert report["message"] is None and report["stopped_at_frame"] is None
@@ -144,7 +145,7 @@ def test_skin_layer_has_its_own_series_and_fields(two_layer):
     assert point["normal_offset"].shape == point["sliding_distance"].shape == (n,)
     assert cell["principal_stretches"].shape == (2, T)
     assert (point["sliding_distance"] >= 0).all()
-    report = json.loads((two_layer / "report.json").read_text())
+    report = read_report(two_layer)
     assert report["layers"] == ["flesh", "skin"]
     errors = report["tracking_error"]["skin"]
     assert errors["normal_offset_max"] == pytest.approx(max(f["skin"]["normal_offset_max"] for f in report["frames"]))
@@ -201,7 +202,7 @@ def test_sigkill_leaves_whole_files_and_resume_equals_an_uninterrupted_run(refer
     assert proc.returncode == -signal.SIGKILL
 
     # only whole files: everything but a temporary of the write in flight reads back
-    report = json.loads((out / "report.json").read_text())
+    report = read_report(out)
     assert report["status"] == "interrupted"
     # the kill can land before the first frame's report: then it says so, and frame 0 is redone
     last = report["last_frame"]
@@ -213,7 +214,7 @@ def test_sigkill_leaves_whole_files_and_resume_equals_an_uninterrupted_run(refer
         if TEMP.match(path.name):
             continue
         # (the killed run's lock stays: the kernel freed it, the file says who held it)
-        whole = r"flesh\.\d{4}\.vtu|flesh\.pvd|report\.json|checkpoint(\.1)?\.npz|\.skinsim\.lock"
+        whole = r"flesh\.\d{4}\.vtu|flesh\.pvd|report\.json|frames\.jsonl|checkpoint(\.1)?\.npz|\.skinsim\.lock"
         assert re.fullmatch(whole, path.name), path.name
         if path.suffix == ".vtu":
             read_frame(path)
@@ -233,12 +234,12 @@ def test_sigkill_leaves_whole_files_and_resume_equals_an_uninterrupted_run(refer
     assert temp_files(out) == []
     assert_same_frames(reference, out, "flesh", FRAMES)
     assert [p.name for _, p in read_series(out / "flesh.pvd")] == [f"flesh.{k:04d}.vtu" for k in range(FRAMES)]
-    resumed = json.loads((out / "report.json").read_text())
+    resumed = read_report(out)
     assert resumed["status"] == "complete" and resumed["frames_completed"] == FRAMES
     assert [f["frame"] for f in resumed["frames"]] == list(range(FRAMES))
     assert len(resumed["resumed"]) == 1 and resumed["resumed"][0]["from_frame"] == held
     assert resumed["check"]["passed"] is True
-    original = json.loads((reference / "report.json").read_text())
+    original = read_report(reference)
     for a, b in zip(original["frames"], resumed["frames"], strict=True):
         assert a["flesh"]["substeps"] == b["flesh"]["substeps"]
         assert a["flesh"]["ballistic_energy"] == pytest.approx(b["flesh"]["ballistic_energy"], rel=1e-12)
@@ -259,7 +260,7 @@ def test_interrupted_two_layer_run_resumes_to_the_same_frames(two_layer, tmp_pat
     out = tmp_path / "run"
     with pytest.raises(KeyboardInterrupt):
         runner.run_scene(two_layer_scene(), out, render=False, progress=_Stop(0))
-    report = json.loads((out / "report.json").read_text())
+    report = read_report(out)
     assert report["status"] == "interrupted" and report["last_frame"] == 0
     assert report["stopped_at_frame"] == 1 and "interrupted" in report["message"]
     result = runner.run_scene(two_layer_scene(), out, render=False, resume=True, progress=None)
@@ -301,7 +302,7 @@ def test_a_failing_check_fails_the_run(tmp_path):
 
     result = runner.run_scene(scene, tmp_path, frames=2, render=False, progress=None, check=check)
     assert result.status == "failed" and "the limb fell off" in result.message
-    report = json.loads((tmp_path / "report.json").read_text())
+    report = read_report(tmp_path)
     assert report["status"] == "failed"
     assert report["check"]["passed"] is False
     assert report["check"]["message"].startswith("the limb fell off")
@@ -319,7 +320,7 @@ def test_usd_stage_points_equal_the_vtu_run(reference, tmp_path):
     result = runner.run_case(jiggle_limb, FAST, out, frames=FRAMES, fmt="usd", render=False, progress=None)
     assert result.status == "complete"
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["checkpoint.1.npz", "checkpoint.npz", "frames.usdc", "report.html", "report.json"]
+    assert names == ["checkpoint.1.npz", "checkpoint.npz", "frames.jsonl", "frames.usdc", "report.html", "report.json"]
     points = read_usd_points(out / "frames.usdc", "/skinsim/flesh")
     primvars = read_usd_primvars(out / "frames.usdc", "/skinsim/flesh")
     assert sorted(points) == [float(k + 1) for k in range(FRAMES)]  # time code = t · fps
@@ -328,7 +329,7 @@ def test_usd_stage_points_equal_the_vtu_run(reference, tmp_path):
         np.testing.assert_array_equal(points[k + 1.0], x.astype(np.float32))
         np.testing.assert_array_equal(primvars["velocity"][k + 1.0], point["velocity"].astype(np.float32))
         np.testing.assert_array_equal(primvars["stretch_excess"][k + 1.0], cell["stretch_excess"].astype(np.float32))
-    report = json.loads((out / "report.json").read_text())
+    report = read_report(out)
     assert report["format"] == "usd" and report["outputs"]["usd"] == "frames.usdc"
 
 

@@ -2,7 +2,6 @@
 run prints one warning line and records them in report.json (``mesh_warnings``)."""
 
 import dataclasses
-import json
 import warnings
 
 import numpy as np
@@ -11,6 +10,7 @@ import pytest
 from skinsim import runner
 from skinsim.cases.tutorial import jiggle_limb
 from skinsim.mesh import MeshWarning, box_tets, load_tet_mesh, save_tet_mesh, tet_volumes
+from skinsim.rundir import read_report
 
 FLIPPED = [1, 4, 7]
 
@@ -66,5 +66,5 @@ def test_a_run_says_it_reoriented_tets_in_one_line_and_in_its_report(tmp_path, c
     assert result.ok
     lines = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
     assert len(lines) == 1 and "inverted" in lines[0] and str(path) in lines[0]
-    (entry,) = json.loads((out / "report.json").read_text())["mesh_warnings"]
+    (entry,) = read_report(out)["mesh_warnings"]
     assert entry["file"] == str(path) and entry["count"] == len(FLIPPED) and entry["ids"] == FLIPPED

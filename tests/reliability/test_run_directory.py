@@ -58,6 +58,7 @@ KILL_AFTER = """
 import os, signal, sys
 from skinsim import runner
 from skinsim.cases.tutorial import jiggle_limb
+from skinsim.rundir import read_report
 
 def kill(frame, total, wall):
     if frame.index == int(sys.argv[2]):
@@ -101,7 +102,7 @@ def test_a_second_run_on_a_running_folder_is_refused_naming_the_holder(tmp_path)
     assert f"pid {os.getpid()}" in refused[0] and "skinsim run first" in refused[0]
     assert "in use by another run" in refused[0]
     assert not (out / runner.LOCK).exists()  # released (and removed) when the run ends
-    report = json.loads((out / "report.json").read_text())
+    report = runner.read_report(out)
     assert [f["frame"] for f in report["frames"]] == [0, 1]
 
 
@@ -195,7 +196,7 @@ def test_the_resume_hint_of_a_usd_run_resumes_it(tmp_path, capsys):
         run(out, fmt="usd", progress=_Stop(0))
     status = cli.main(["run", "jiggle_limb", "--out", str(out), "--resume", "--no-render"])
     assert status == 0, capsys.readouterr().err
-    report = json.loads((out / "report.json").read_text())
+    report = runner.read_report(out)
     assert report["format"] == "usd" and report["status"] == "complete"
 
 
@@ -286,3 +287,22 @@ def test_a_full_disk_names_the_file_in_one_line_and_keeps_earlier_frames(referen
     monkeypatch.setattr(meshio, "write", original)
     assert run(out, resume=True).ok
     same_frames(reference, out, FRAMES)
+
+
+# --------------------------------------------------------------------------------------------
+# 10: cost flat over a long shot (the report part)
+
+
+def test_the_report_rewritten_every_frame_does_not_grow_with_the_shot(tmp_path):
+    """report.json is the same size after 2 frames and after 6 (the per-frame records are
+    appended to frames.jsonl, one line a frame); read_report gives them back as one report."""
+    short, long = tmp_path / "short", tmp_path / "long"
+    assert run(short, frames=2).ok and run(long, frames=6).ok
+    size_short, size_long = ((d / "report.json").stat().st_size for d in (short, long))
+    assert abs(size_long - size_short) < 0.02 * size_short, (size_short, size_long)
+    lines = (long / "frames.jsonl").read_text().splitlines()
+    assert [json.loads(line)["frame"] for line in lines] == list(range(6))
+    report = runner.read_report(long)
+    assert [f["frame"] for f in report["frames"]] == list(range(6))
+    assert [e["frame"] for e in report["energies"]] == list(range(6))
+    assert report["frames"][5]["flesh"]["substeps"] == json.loads(lines[5])["flesh"]["substeps"]

@@ -28,6 +28,7 @@ from skinsim import render, runner  # noqa: E402
 from skinsim.io import read_frame  # noqa: E402
 from skinsim.pictures import FIELDS, PICTURES_JSON, SNAPSHOTS, Shot, render_run  # noqa: E402
 from skinsim.report_page import report_series, write_report_page  # noqa: E402
+from skinsim.rundir import read_report  # noqa: E402
 
 pytestmark = [pytest.mark.render, pytest.mark.usefixtures("one_numba_thread")]
 
@@ -212,7 +213,7 @@ def _json_block(text: str, element_id: str):
 
 def test_report_page_plots_report_json(page):
     run, path, lines = page
-    report = json.loads((run / "report.json").read_text())
+    report = read_report(run)
     series = _json_block(path.read_text(encoding="utf-8"), "skinsim-series")
     assert series == report_series(report, Shot(run))
     assert series["t"] == [f["t"] for f in report["frames"]]
