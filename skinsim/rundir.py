@@ -9,8 +9,12 @@ leaves only whole files) holds
   ``/skinsim/skin`` with the same fields as primvars, frame k at time code ``t · fps = k + 1``, so
   the cache lines up with an animation authored in the same time codes); the fields are
   :func:`skinsim.fields.layer_fields`;
-- ``checkpoint.npz``: the states of every layer (``state.save_checkpoint``);
-- ``report.json``: what ran, where it stands, and the numbers (see :func:`report_schema`);
+- ``checkpoint.npz``: the states of every layer (``state.save_checkpoint``), and
+  ``checkpoint.1.npz`` the generation before it (a resume falls back to it);
+- ``.skinsim.lock``: while a run is writing (its pid and command; :mod:`skinsim.runguard`);
+- ``report.json``: what ran, where it stands, and the numbers (see :func:`report_schema`), and
+  ``frames.jsonl`` its per-frame records, one JSON line a frame, appended (:func:`read_report`
+  gives both as one report);
 - ``snapshots/``: pictures (:mod:`skinsim.pictures`).
 
 This module reads and writes only the run directory it is given (and stderr for progress and
@@ -19,6 +23,7 @@ notices).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -29,14 +34,29 @@ from pathlib import Path
 from .fields import CELL_FIELDS, layer_fields
 from .io import FrameWriter, UsdWriter, atomic_write, read_frame, read_series, write_json
 from .params import UsageError
+from .readers import first_line
 from .simulate import Frame, Scene
 from .state import State, load_checkpoint
 
-__all__ = ["report_schema", "read_report", "REPORT", "CHECKPOINT", "USD_FILE", "SNAPSHOTS", "FORMATS", "LAYERS"]
+__all__ = [
+    "report_schema",
+    "read_report",
+    "FRAMES_FILE",
+    "file_record",
+    "REPORT",
+    "CHECKPOINT",
+    "CHECKPOINT_PREVIOUS",
+    "USD_FILE",
+    "SNAPSHOTS",
+    "FORMATS",
+    "LAYERS",
+]
 
 PathLike = str | os.PathLike
 
 REPORT = "report.json"
+#: The per-frame records of a run, one JSON line a frame (``report.json`` holds the summary).
+FRAMES_FILE = "frames.jsonl"
 CHECKPOINT = "checkpoint.npz"
 USD_FILE = "frames.usdc"
 SNAPSHOTS = "snapshots"
@@ -48,7 +68,7 @@ LAYERS = ("flesh", "skin")
 _TEMP = re.compile(r"^\..+\.tmp[0-9a-f]{8}(\.[A-Za-z0-9]+)*$|^\.ckpt\..+\.npz$")
 _OUTPUT = re.compile(
     r"^(flesh|skin)\.(\d+\.vtu|pvd)$"
-    r"|^(report\.json|checkpoint\.npz|frames\.usdc)$"
+    r"|^(report\.json|frames\.jsonl|checkpoint\.npz|frames\.usdc)$"
 )
 
 
@@ -101,7 +121,12 @@ def report_schema() -> dict:
         "skin: normal_offset_max / normal_offset_rms / sliding_max (m)",
         "energies": "per frame: {frame, t, flesh: {kinetic, elastic, ballistic}, skin: {kinetic, elastic}} (J)",
         "active_elements": "{layer: elements simulated}",
-        "frames": "per frame: the frame loop's statistics plus wall_seconds",
+        "mesh_warnings": "what the build changed in its input meshes: [{file, count, ids, message}] "
+        "(inverted tets reoriented; each also one warning line on the console)",
+        "frames_file": "frames.jsonl: the per-frame lists (frames, energies) one JSON line a frame; "
+        "read_report puts them back",
+        "frames": "per frame: the frame loop's statistics plus wall_seconds and files ({name: {bytes, "
+        "sha256}} of the VTU files written, what a resume checks)",
         "check": "{passed, values | message} of the case's check, or null",
         "rendering": "{ok, message}: whether snapshots could be drawn",
         "render": "{view, up, zoom, camera}: how snapshots are framed (from scene.meta)",
@@ -162,37 +187,93 @@ def _summaries(report: dict) -> None:
         report["tracking_error"][layer] = errors
         if "active_elements" in st[-1]:
             report["active_elements"][layer] = st[-1]["active_elements"]
-    for f in frames:
-        entry = {"frame": f["frame"], "t": f["t"]}
-        for layer in report["layers"]:
-            if layer in f:
-                s = f[layer]
-                entry[layer] = {k: s[k] for k in ("kinetic_energy", "elastic_energy", "ballistic_energy") if k in s}
-                entry[layer] = {k.replace("_energy", ""): v for k, v in entry[layer].items()}
-        report["energies"].append(entry)
+    report["energies"] = _energies(report)
     done = len(frames)
     report["frames_completed"] = done
     report["last_frame"] = frames[-1]["frame"] if frames else None
 
 
+# The per-frame lists, kept in FRAMES_FILE (one JSON line a frame, appended) rather than in
+# report.json, so the report rewritten after every frame stays the same small size all shot long.
+_PER_FRAME = ("frames", "energies")
+
+
+def _energies(report: dict) -> list[dict]:
+    out = []
+    for f in report["frames"]:
+        entry = {"frame": f["frame"], "t": f["t"]}
+        for layer in report["layers"]:
+            if layer in f:
+                s = f[layer]
+                energies = {k: s[k] for k in ("kinetic_energy", "elastic_energy", "ballistic_energy") if k in s}
+                entry[layer] = {k.replace("_energy", ""): v for k, v in energies.items()}
+        out.append(entry)
+    return out
+
+
 def _write_report(out_dir: Path, report: dict) -> None:
     report["updated"] = _now()
-    write_json(out_dir / REPORT, report)
+    summary = {key: value for key, value in report.items() if key not in _PER_FRAME}
+    summary["frames_file"] = FRAMES_FILE
+    write_json(out_dir / REPORT, summary)
+
+
+def _append_frame(out_dir: Path, entry: dict) -> None:
+    """Append a frame's record to FRAMES_FILE (before the report that counts it: a kill mid-line
+    leaves a last line the reader skips, and a line past ``frames_completed`` is not read)."""
+    with open(out_dir / FRAMES_FILE, "a", encoding="utf-8") as fh:
+        fh.write(json.dumps(entry) + "\n")
+
+
+def _rewrite_frames(out_dir: Path, frames: list[dict]) -> None:
+    """FRAMES_FILE holding exactly ``frames`` (a run's start: none, or those a resume keeps)."""
+    text = "".join(json.dumps(entry) + "\n" for entry in frames)
+    atomic_write(out_dir / FRAMES_FILE, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
 
 
 def read_report(run_dir: PathLike) -> dict:
+    """The run report with its per-frame lists (``frames``, ``energies``) read back from
+    FRAMES_FILE (or from ``report.json`` itself, as runs before it and edited runs hold them)."""
     path = Path(run_dir) / REPORT
     try:
         with open(path, encoding="utf-8") as fh:
-            return json.load(fh)
+            report = json.load(fh)
     except FileNotFoundError:
         raise UsageError(f"{run_dir}: no {REPORT} (not a run directory)") from None
     except json.JSONDecodeError as err:
         raise UsageError(f"{path}: not a run report ({err})") from None
+    if isinstance(report, dict) and "frames" not in report and "frames_file" in report:
+        entries: dict[int, dict] = {}
+        lines = Path(run_dir) / report["frames_file"]
+        if lines.exists():
+            for line in lines.read_text(encoding="utf-8").splitlines():
+                try:
+                    entry = json.loads(line)
+                    entries[int(entry["frame"])] = entry  # a frame written again (resume) replaces
+                except (ValueError, KeyError, TypeError):
+                    continue  # the last line of a killed append
+        done = int(report.get("frames_completed") or 0)
+        report["frames"] = [entries[k] for k in sorted(entries) if k < done]
+        report["energies"] = _energies(report)
+    return report
 
 
 # --------------------------------------------------------------------------------------------
 # the run directory
+
+
+#: The previous checkpoint generation (resume falls back to it when checkpoint.npz is damaged).
+CHECKPOINT_PREVIOUS = "checkpoint.1.npz"
+
+
+def _is_run(out_dir: Path) -> dict | None:
+    """The report of the run in ``out_dir`` (None if it holds no readable run report)."""
+    try:
+        with open(out_dir / REPORT, encoding="utf-8") as fh:
+            report = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    return report if isinstance(report, dict) and "case" in report and "schema" in report else None
 
 
 def _remove_temp_files(out_dir: Path) -> list[str]:
@@ -208,12 +289,13 @@ def _remove_temp_files(out_dir: Path) -> list[str]:
 
 
 def _clear_outputs(out_dir: Path) -> None:
-    """A fresh run: remove this project's outputs of an earlier run (and nothing else)."""
+    """A fresh run over a run's directory (``--overwrite``, checked by :func:`check_out_dir`):
+    remove that run's outputs (and nothing else: never a file a run does not write)."""
     _remove_temp_files(out_dir)
-    if not out_dir.is_dir():
+    if not out_dir.is_dir() or _is_run(out_dir) is None:
         return
     for path in out_dir.iterdir():
-        if path.is_file() and _OUTPUT.match(path.name):
+        if path.is_file() and (_OUTPUT.match(path.name) or path.name in (CHECKPOINT_PREVIOUS, "report.html")):
             path.unlink()
     snapshots = out_dir / SNAPSHOTS
     if snapshots.is_dir():
@@ -289,18 +371,23 @@ class _Output:
                 cv[layer] = {k: v[code] for k, v in primvars[layer].items() if code in v and k in CELL_FIELDS}
             self.usd.write(int(code), x, pv, cv)
 
-    def write(self, frame: Frame) -> None:
+    def write(self, frame: Frame) -> dict:
+        """Write the frame; returns ``{file name: file_record}`` of the VTU files written (empty
+        for USD, whose stage a resume checks by its time samples)."""
         fields = {layer: layer_fields(self.scene, frame, layer) for layer in self.layers}
         if self.fmt == "vtu":
+            records = {}
             for layer in self.layers:
                 point, cell = fields[layer]
                 state = getattr(frame, layer)
-                self.writers[layer].write(frame.index, frame.t, state.x, point, cell)
-            return
+                path = self.writers[layer].write(frame.index, frame.t, state.x, point, cell)
+                records[path.name] = file_record(path)
+            return records
         x = {layer: getattr(frame, layer).x for layer in self.layers}
         point = {layer: fields[layer][0] for layer in self.layers}
         cell = {layer: fields[layer][1] for layer in self.layers if layer != "flesh" or self._tet_prims}
         self.usd.write(frame.index + 1, x, point, cell)  # time code = t · fps
+        return {}
 
     def save(self) -> None:
         """Put the frames written on disk: the USD stage is saved whole (every frame: a killed run
@@ -389,11 +476,54 @@ def _rebuilt_frames(scene: Scene, out_dir: Path, fmt: str, entries: list[dict]) 
     return frames
 
 
-def _resume_point(scene: Scene, out_dir: Path) -> tuple[int, dict]:
-    path = out_dir / CHECKPOINT
-    if not path.exists():
-        raise UsageError(f"{out_dir}: no {CHECKPOINT} to resume from")
-    states = load_checkpoint(path)
+def file_record(path: Path) -> dict:
+    """``{bytes, sha256}`` of a file just written (what a resume checks before keeping it)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return {"bytes": path.stat().st_size, "sha256": digest.hexdigest()}
+
+
+def _earliest_bad_frame(out_dir: Path, fmt: str, layers: list[str], entries: list[dict], upto: int) -> int | None:
+    """The first frame in ``0 .. upto − 1`` that is not whole on disk as written (a missing or
+    changed file, a hole in the report, a missing time sample of the stage), or None."""
+    by_frame = {int(e["frame"]): e for e in entries}
+    stage_codes: set[float] | None = None
+    if fmt == "usd":
+        from .io import read_usd_points
+
+        try:
+            stage_codes = set.intersection(
+                *(set(read_usd_points(out_dir / USD_FILE, f"{UsdWriter.ROOT}/{layer}")) for layer in layers)
+            )
+        except Exception:  # a damaged stage: nothing of it can be kept
+            return 0
+    for k in range(upto):
+        entry = by_frame.get(k)
+        if entry is None:
+            return k
+        if stage_codes is not None:
+            if float(k + 1) not in stage_codes:
+                return k
+            continue
+        recorded = entry.get("files", {})
+        for layer in layers:
+            path = out_dir / f"{layer}.{k:04d}.vtu"
+            if not path.is_file() or path.stat().st_size == 0:
+                return k
+            if path.name in recorded and file_record(path) != recorded[path.name]:
+                return k
+    return None
+
+
+def _load_generation(scene: Scene, path: Path) -> tuple[int, dict]:
+    """The frame a checkpoint holds and its states; UsageError naming the file when it is damaged
+    or another scene's."""
+    try:
+        states = load_checkpoint(path)
+    except Exception as err:  # a truncated or damaged npz: zipfile, pickle, numpy errors
+        raise UsageError(f"{path}: damaged checkpoint ({type(err).__name__}: {first_line(err)})") from None
     layers = _layers(scene)
     if sorted(states) != sorted(layers):
         raise UsageError(f"{path}: holds layers {sorted(states)}, the scene has {layers}")
@@ -408,3 +538,26 @@ def _resume_point(scene: Scene, out_dir: Path) -> tuple[int, dict]:
     if k < 0 or abs(t - (k + 1) / scene.fps) > 1e-9 * max(1.0, t):
         raise UsageError(f"{path}: time {t} s is not at the end of a frame at {scene.fps} fps")
     return k, states
+
+
+def _resume_point(scene: Scene, out_dir: Path, latest: int | None = None) -> tuple[int, dict] | None:
+    """The newest checkpoint generation holding a frame ``<= latest`` (every frame when None):
+    ``(frame, states)``, or None when no generation does. A damaged newest generation is named in a
+    notice and the one before is used; when every generation present is damaged, UsageError naming
+    the newest."""
+    errors: list[UsageError] = []
+    for name in (CHECKPOINT, CHECKPOINT_PREVIOUS):
+        path = out_dir / name
+        if not path.exists():
+            continue
+        try:
+            k, states = _load_generation(scene, path)
+        except UsageError as err:
+            errors.append(err)
+            _notice(f"{err}; falling back to the generation before")
+            continue
+        if latest is None or k <= latest:
+            return k, states
+    if errors:
+        raise UsageError(f"{errors[0]}; no earlier generation to fall back to: --overwrite starts the run again")
+    return None
