@@ -121,8 +121,9 @@ def _run(case: str, args, overrides: dict) -> int:
         case = case_object.__name__
     elif _is_file_case(case):  # a Python case file: its file name
         case = Path(case.partition(":")[0]).stem
-    wanted = args.format or getattr(case_object, "format", None) or "vtu"  # a scene file: also obj | ply
-    fmt = "usd" if wanted == "usd" else "vtu"
+    wanted = args.format or getattr(case_object, "format", None)  # a scene file: also obj | ply
+    # --resume without --format: the run's own format (the runner reads it from the run)
+    fmt = None if (wanted is None and args.resume) else ("usd" if wanted == "usd" else "vtu")
     result = run_case(
         case_object,
         overrides,
