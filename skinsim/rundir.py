@@ -31,8 +31,10 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from .fields import CELL_FIELDS, layer_fields
-from .io import FrameWriter, UsdWriter, atomic_write, read_frame, read_series, write_json
+from .io import FrameWriter, UsdWriter, _plain, atomic_write, read_frame, read_series, write_json
 from .params import UsageError
 from .readers import first_line
 from .simulate import Frame, Scene
@@ -561,3 +563,17 @@ def _resume_point(scene: Scene, out_dir: Path, latest: int | None = None) -> tup
     if errors:
         raise UsageError(f"{errors[0]}; no earlier generation to fall back to: --overwrite starts the run again")
     return None
+
+
+def frame_stats(scene: Scene, frame: Frame, wall: float) -> dict:
+    """A frame's record for the report: its statistics (plain JSON), its wall time, and the attachment
+    error of the flesh's kinematic nodes."""
+    stats = json.loads(json.dumps(_plain(frame.stats)))
+    stats["wall_seconds"] = wall
+    if frame.flesh is not None and "flesh" in stats:
+        nodes = scene.flesh.kinematic_nodes
+        err = np.abs(frame.flesh.x[:, nodes] - frame.flesh_control.x_anim[:, nodes])
+        stats["flesh"]["attachment_error"] = float(err.max(initial=0.0))
+    if frame.skin is not None and "skin" in stats:
+        stats["skin"].setdefault("active_elements", scene.skin.n_active_elements)
+    return stats

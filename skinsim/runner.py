@@ -23,7 +23,6 @@ progress and notices). The run layer's public names stay importable from here.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import sys
 import time
@@ -35,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
+from .assembly.kernel_api import kernels_cached as _kernels_cached
 from .calibrate import write_calibration
 from .fields import CELL_FIELDS, layer_fields
 from .io import _plain
@@ -72,6 +72,7 @@ from .rundir import (
     _rewrite_frames,
     _summaries,
     _write_report,
+    frame_stats,
     read_report,
     report_schema,
 )
@@ -150,30 +151,6 @@ def _light_copy(state: State | None) -> State | None:
 
     binding = None if state.binding is None else Binding(state.binding.triangle.copy(), state.binding.bary.copy())
     return State(t=float(state.t), x=state.x.copy(), v=state.v.copy(), rest=None, binding=binding)
-
-
-def _frame_stats(scene: Scene, frame: Frame, wall: float) -> dict:
-    stats = json.loads(json.dumps(_plain(frame.stats)))
-    stats["wall_seconds"] = wall
-    if frame.flesh is not None and "flesh" in stats:
-        nodes = scene.flesh.kinematic_nodes
-        err = np.abs(frame.flesh.x[:, nodes] - frame.flesh_control.x_anim[:, nodes])
-        stats["flesh"]["attachment_error"] = float(err.max(initial=0.0))
-    if frame.skin is not None and "skin" in stats:
-        stats["skin"].setdefault("active_elements", scene.skin.n_active_elements)
-    return stats
-
-
-def _kernels_cached() -> bool:
-    """Whether numba's on-disk cache holds compiled kernels (the first run on a machine compiles them)."""
-    from .assembly import numba_available
-
-    if not numba_available():
-        return True  # nothing to compile: the numpy path
-    from . import _kernels
-
-    cache = Path(os.environ.get("NUMBA_CACHE_DIR") or Path(_kernels.__file__).parent / "__pycache__")
-    return any(cache.rglob("_kernels.*.nbi"))
 
 
 def run_scene(
@@ -429,7 +406,7 @@ def _run_locked(
                 files = _writing(out_dir / (USD_FILE if fmt == "usd" else "."), output.write, frame)
                 _writing(out_dir / USD_FILE, output.save)
                 add("write", time.perf_counter() - t1)
-                report["frames"].append(_frame_stats(scene, frame, wall))
+                report["frames"].append(frame_stats(scene, frame, wall))
                 if files:
                     report["frames"][-1]["files"] = files
                 _append_frame(out_dir, report["frames"][-1])
