@@ -15,6 +15,7 @@ from numpy import ndarray
 from skinsim import materials as _materials
 
 from . import numpy_backend, parallel
+from .dofs import NodalDofs
 from .kernel_api import (
     _KERNEL_FAMILIES,
     BACKENDS,
@@ -45,7 +46,7 @@ __all__ = [
 ]
 
 
-class FusedAssembler:
+class FusedAssembler(NodalDofs):
     """Elastic energy, force and tangent of P1 tets or 3D membrane triangles, fused per element.
 
     Built once per topology; the rest state (``Dm``) and the materials can be changed cheaply.
@@ -354,21 +355,6 @@ class FusedAssembler:
             raise ValueError(
                 f"singular rest matrices Dm at elements {which[:10].tolist()}{' ...' if which.size > 10 else ''}"
             )
-
-    # ------------------------------------------------------------------ conversions
-    def to_dofs(self, x: ndarray) -> ndarray:
-        """Nodal vectors (3, N) → a dof vector (3N,) (dof ``3 n + c``)."""
-        x = np.asarray(x)
-        if x.shape != (3, self.nnodes):
-            raise ValueError(f"expected nodal vectors of shape {(3, self.nnodes)}, got {x.shape}")
-        return np.ascontiguousarray(x.T).reshape(-1)
-
-    def from_dofs(self, u: ndarray) -> ndarray:
-        """A dof vector (3N,) → nodal vectors (3, N); the inverse of :meth:`to_dofs`."""
-        u = np.asarray(u)
-        if u.shape != (self.N,):
-            raise ValueError(f"expected a dof vector of shape ({self.N},), got {u.shape}")
-        return np.ascontiguousarray(u.reshape(self.nnodes, 3).T)
 
     def _positions(self, x):
         x = np.ascontiguousarray(x, dtype=np.float64)

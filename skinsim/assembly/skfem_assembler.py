@@ -30,12 +30,13 @@ from skinsim.forms import assemble_force, assemble_tangent
 from skinsim.mapping import basis_with_rest
 
 from . import numpy_backend
+from .dofs import NodalDofs
 from .fused import ElementFields
 
 __all__ = ["SkfemAssembler"]
 
 
-class SkfemAssembler:
+class SkfemAssembler(NodalDofs):
     """Elastic energy, force and tangent of P1 or P2 tets or P1 membranes by scikit-fem's assembly of the forms.
 
     Parameters
@@ -118,21 +119,6 @@ class SkfemAssembler:
         if rest is not None:
             self.set_rest(rest)
         return self._basis
-
-    # ------------------------------------------------------------------ conversions
-    def to_dofs(self, x: ndarray) -> ndarray:
-        """Nodal vectors (3, N) → a dof vector (3N,) (dof ``3 n + c``)."""
-        x = np.asarray(x)
-        if x.shape != (3, self.nnodes):
-            raise ValueError(f"expected nodal vectors of shape {(3, self.nnodes)}, got {x.shape}")
-        return np.ascontiguousarray(x.T).reshape(-1)
-
-    def from_dofs(self, u: ndarray) -> ndarray:
-        """A dof vector (3N,) → nodal vectors (3, N); the inverse of :meth:`to_dofs`."""
-        u = np.asarray(u)
-        if u.shape != (self.N,):
-            raise ValueError(f"expected a dof vector of shape ({self.N},), got {u.shape}")
-        return np.ascontiguousarray(u.reshape(self.nnodes, 3).T)
 
     def _dof_vector(self, b: ndarray) -> ndarray:
         """An assembled vector (basis.N,) → nodal vectors (3, N), zero on points without dofs."""
