@@ -55,6 +55,8 @@ __all__ = [
     "calibrate_layer",
     "write_calibration",
     "calibrate_from_motion",
+    "FLESH_SETTINGS",
+    "SKIN_SETTINGS",
     "merge",
     "CALIBRATION_JSON",
     "CALIBRATION_CHART",
@@ -100,6 +102,13 @@ class CalibrationSettings:
         for name, ok, allowed in checks:
             if not ok:
                 raise ValueError(f"CalibrationSettings.{name}: must be {allowed}, got {getattr(self, name)!r}")
+
+
+#: The flesh's settings (docs/art_direction.md §6): its rest follows the animation at once (τ = 0), so
+#: its material sees only the excursion past the animation: the median + 0.02, a 15% step fraction.
+FLESH_SETTINGS = CalibrationSettings(quantile=0.5, margin=0.02, step_fraction=0.15)
+#: The skin's: its rest lags, so it sees the motion's own strain: the class defaults.
+SKIN_SETTINGS = CalibrationSettings()
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from .artdirect import flesh_maps
-from .calibrate import CalibrationSettings, calibrate_from_motion, merge, shot_times
+from .calibrate import FLESH_SETTINGS, SKIN_SETTINGS, calibrate_from_motion, merge, shot_times
 from .scene_regions import REGION_TEMPLATE, flesh_stiffness_scale, read_regions, skin_sliding_scale
 from .scene_schema import _PATH_KEYS, SCHEMA, SceneFileError, _field, _value, load_toml, read_values
 
@@ -385,13 +385,14 @@ class SceneFile:
 def _auto(parts: list, layer: str, bind, elements, positions, material, fixed: dict) -> dict[str, float]:
     """A layer's four biphasic values calibrated from its target's motion (one region; the flagship's
     settings, docs/art_direction.md §6), the region appended to ``parts``."""
-    settings = CalibrationSettings(quantile=0.5, margin=0.02, step_fraction=0.15) if layer == "flesh" else None
     keys = ("stretch_threshold", "volume_threshold", "transition_width", "stiffening")
 
     def make(*values):
         return material(**fixed, **dict(zip(keys, values, strict=True)))
 
-    region = calibrate_from_motion(layer, bind, elements, positions, make, settings or CalibrationSettings())
+    region = calibrate_from_motion(
+        layer, bind, elements, positions, make, FLESH_SETTINGS if layer == "flesh" else SKIN_SETTINGS
+    )
     parts.append(region)
     return {key: float(getattr(region[0], key)) for key in keys}
 

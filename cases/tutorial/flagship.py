@@ -119,7 +119,16 @@ import numpy as np
 
 from skinsim import materials as mat
 from skinsim.animation import Animation, time_scaled
-from skinsim.calibrate import Calibration, CalibrationSettings, calibrate_layer, merge, shot_times, target_strains
+from skinsim.calibrate import (
+    FLESH_SETTINGS,
+    SKIN_SETTINGS,
+    Calibration,
+    CalibrationSettings,
+    calibrate_layer,
+    merge,
+    shot_times,
+    target_strains,
+)
 from skinsim.mesh import Surface, ball_tets, boundary_surface, capsule_tets, edges
 from skinsim.model import FleshModel, SkinModel
 from skinsim.simulate import Scene
@@ -206,12 +215,12 @@ class Params:
     assembler: Literal["fused", "skfem"] = "fused"  # skfem: the forms in forms/ assembled by scikit-fem
     gravity: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s²; the motion is tracked by retargeting
     preroll: bool = False  # settle the flesh under gravity before frame 0 (Scene.settle)
-    calibration_quantile: float = 0.5
-    calibration_margin: float = 0.02
-    calibration_step_fraction: float = 0.15
-    skin_calibration_quantile: float = CalibrationSettings.quantile
-    skin_calibration_margin: float = CalibrationSettings.margin
-    skin_calibration_step_fraction: float = CalibrationSettings.step_fraction
+    calibration_quantile: float = FLESH_SETTINGS.quantile
+    calibration_margin: float = FLESH_SETTINGS.margin
+    calibration_step_fraction: float = FLESH_SETTINGS.step_fraction
+    skin_calibration_quantile: float = SKIN_SETTINGS.quantile
+    skin_calibration_margin: float = SKIN_SETTINGS.margin
+    skin_calibration_step_fraction: float = SKIN_SETTINGS.step_fraction
 
 
 # --------------------------------------------------------------------------------------------------
