@@ -25,12 +25,12 @@ object: neighbourhoods come in as plain CSR arrays (``skinsim.mesh.k_ring_triang
 Modules (each imports only the ones listed before it): :mod:`~skinsim.binding.closest` (exact closest
 points on triangles), :mod:`~skinsim.binding.bind` (:class:`Binding`, :func:`bind_global`,
 :func:`rebind_local`), :mod:`~skinsim.binding.normals` (:func:`vertex_normals`, :func:`phong_normals`),
-:mod:`~skinsim.binding.boundary` (open targets: :func:`boundary_edges`, :func:`on_boundary`,
-:func:`clamp_normals` keep a binding that reaches a boundary edge on it).
+:mod:`~skinsim.binding.boundary` (open targets: :class:`OpenBoundary` keeps a skin vertex that reaches a
+boundary edge from sliding past it; :func:`boundary_edges`, :func:`on_boundary`, :func:`clamp_normals`).
 """
 
 from .bind import Binding, BindingError, bind_global, rebind_local
-from .boundary import boundary_edges, clamp_normals, on_boundary
+from .boundary import OpenBoundary, boundary_edges, clamp_normals, on_boundary
 from .closest import closest_point_on_triangles
 from .normals import phong_normals, vertex_normals
 
@@ -45,4 +45,5 @@ __all__ = [
     "boundary_edges",
     "on_boundary",
     "clamp_normals",
+    "OpenBoundary",
 ]

@@ -1,26 +1,31 @@
-"""Open targets: keep a skin vertex bound to a target's boundary edge on that edge.
+"""Open targets: a skin vertex that reaches a target's boundary edge does not slide past it.
 
-On an open target (a face, a patch, an open cylinder) a skin vertex that slides past the boundary
-is bound to its closest point ``p`` on the boundary edge, and the offset ``x − p`` lies in the span of
-the surface normal ``n`` and the edge's outward in-plane normal: the normal pass, which removes only
+On an open target (a face, a patch, an open cylinder) a skin vertex that slides past the boundary is
+bound to its closest point ``p`` on the boundary edge, and the offset ``x − p`` lies in the span of the
+surface normal ``n`` and the edge's outward in-plane normal ``e``: the normal pass, which removes only
 ``n·(x − p)``, lets the vertex leave the edge in the edge's plane (an open cylinder bending 90° put rim
-vertices 4.6 mm past the edge while the normal offset read 0.014 mm). For such a binding the normal
-pass is given the direction of the whole offset instead, ``u = (x − p) / |x − p|`` (:func:`clamp_normals`):
-it then removes the whole offset, so a binding that reaches a boundary edge stays on it, and inside
-the target nothing changes. :func:`boundary_edges` marks the open edges of each triangle once;
-:func:`on_boundary` finds the bindings on them.
+vertices millimetres past the edge while the normal offset read hundredths of one).
 
-The model's tracking passes use it as ``n = clamp_normals(x, p, phong_normals(...), on_boundary(binding,
-edges))`` (docs/skin.md).
+:class:`OpenBoundary` keeps the **outward part only**: a vertex bound in a triangle with an open edge
+ends each step with ``e·(x − A) ≤ 0`` (``A`` on the edge), by removing the outward part of its step
+(:meth:`OpenBoundary.clamp_velocities`, the hybrid's constraint pass) or by a one-sided penalty
+(:meth:`OpenBoundary.clamp_potential`, the implicit integrator's potential); the slide along the edge
+and inward stays free (removing the whole offset on the edge, :func:`clamp_normals`, also stopped that
+slide and over-stretched the fast-elbow skin). :meth:`OpenBoundary.onto_open_triangles` keeps a binding
+at a boundary vertex in a triangle with an open edge through it (the skin model's ``rebind``).
+:func:`boundary_edges` marks the open edges of each triangle once; :func:`on_boundary` finds the
+bindings on them. On a closed target every method returns its input itself (docs/skin.md).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from .bind import Binding
 
-__all__ = ["boundary_edges", "on_boundary", "clamp_normals"]
+__all__ = ["boundary_edges", "on_boundary", "clamp_normals", "OpenBoundary"]
 
 
 def boundary_edges(triangles) -> np.ndarray:
@@ -53,3 +58,131 @@ def clamp_normals(x, p, n, on_edge) -> np.ndarray:
     use = np.asarray(on_edge, dtype=bool) & (length > 0)
     out[:, use] = offset[:, use] / length[use]
     return out
+
+
+def _outward(P: np.ndarray, tri: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The edge opposite corner ``k`` of triangles ``tri`` (3, n) on points ``P``: a point on it (3, n) and
+    its outward in-plane unit normal (3, n), perpendicular to the edge in the triangle's plane and pointing
+    away from the opposite corner."""
+    A, B, C = (np.take(P, tri[(k + i) % 3], axis=1) for i in (1, 2, 0))
+    d = B - A
+    w = A - C
+    e = w - (np.einsum("in,in->n", w, d) / np.einsum("in,in->n", d, d)) * d
+    return A, e / np.linalg.norm(e, axis=0)
+
+
+@dataclass(frozen=True, eq=False)
+class OpenBoundary:
+    """An open target's boundary, for the skin's tracking: its open edges and, for each boundary vertex,
+    a triangle with an open edge through it.
+
+    The constraint it keeps: a skin vertex bound in a triangle with an open edge has no positive
+    component of its offset from that edge along the edge's outward in-plane direction ``e`` (``e·(x − A)
+    ≤ 0``, ``A`` on the edge; for a binding on the edge ``A`` can be the bound point ``p``, so it is the
+    outward part of ``x − p``). The slide along the edge and inward stays free, and so does the offset
+    along the normal (the normal pass's). Build it with :meth:`of`; on a closed target :attr:`is_open` is
+    False and every method returns its input itself (bit for bit the model without it).
+    """
+
+    #: (3, M) int: the target's triangles
+    triangles: np.ndarray
+    #: (3, M) bool: edge ``k`` of each triangle (opposite corner ``k``) is open (:func:`boundary_edges`)
+    open_edges: np.ndarray
+    #: (P,) int: for a target vertex on the boundary a triangle with an open edge through it, else -1
+    vertex_triangle: np.ndarray
+    #: (P,) int: that vertex's corner in :attr:`vertex_triangle`
+    vertex_corner: np.ndarray
+
+    @classmethod
+    def of(cls, triangles, n_points: int) -> OpenBoundary:
+        """The boundary of the target with ``triangles`` (3, M) over ``n_points`` vertices."""
+        tri = np.ascontiguousarray(triangles, dtype=np.int64)
+        open_edges = boundary_edges(tri)
+        vertex_triangle = np.full(n_points, -1, dtype=np.int64)
+        vertex_corner = np.zeros(n_points, dtype=np.int64)
+        for k in range(3):  # the two ends of each open edge opposite corner k: corners k+1, k+2
+            for c in ((k + 1) % 3, (k + 2) % 3):
+                t = np.flatnonzero(open_edges[k])
+                vertex_triangle[tri[c, t]] = t
+                vertex_corner[tri[c, t]] = c
+        return cls(tri, open_edges, vertex_triangle, vertex_corner)
+
+    @property
+    def is_open(self) -> bool:
+        """The target has an open edge."""
+        return bool(self.vertex_triangle.size) and bool((self.vertex_triangle >= 0).any())
+
+    def onto_open_triangles(self, binding: Binding, tol: float = 1e-9) -> Binding:
+        """``binding`` with every point bound at a boundary vertex of the target expressed in a triangle
+        with an open edge through that vertex (the same point: barycentric 1 at its corner).
+
+        At a boundary vertex the closest point is shared by every triangle around it, and the search may
+        return one whose edges through the vertex are all interior; bound there, the skin vertex would
+        escape the clamp (:meth:`clamp_velocities`). Returns ``binding`` itself when nothing changes.
+        """
+        if not self.is_open:
+            return binding
+        t = np.maximum(binding.triangle, 0)
+        corner = np.argmax(binding.bary, axis=0)
+        vertex = self.triangles[corner, t]
+        at_vertex = (np.take_along_axis(binding.bary, corner[None], axis=0)[0] >= 1.0 - tol) & (binding.triangle >= 0)
+        through = self.open_edges[(corner + 1) % 3, t] | self.open_edges[(corner + 2) % 3, t]
+        move = np.flatnonzero(at_vertex & ~through & (self.vertex_triangle[vertex] >= 0))
+        if not move.size:
+            return binding
+        out = binding.copy()
+        out.triangle[move] = self.vertex_triangle[vertex[move]]
+        out.bary[:, move] = 0.0
+        out.bary[self.vertex_corner[vertex[move]], move] = 1.0
+        return out
+
+    def _constraints(self, binding: Binding, target_points: np.ndarray):
+        """Each (vertex ids, a point on the edge, outward direction) of the open edges of the bound
+        triangles, one triple per corner ``k`` that has any."""
+        binding = self.onto_open_triangles(binding)
+        t = np.maximum(binding.triangle, 0)
+        has = self.open_edges[:, t] & (binding.triangle >= 0)
+        for k in range(3):
+            idx = np.flatnonzero(has[k])
+            if idx.size:
+                A, e = _outward(target_points, self.triangles[:, t[idx]], k)
+                yield idx, A, e
+
+    def clamp_velocities(self, x, v, binding: Binding, target_points, dt: float) -> np.ndarray:
+        """The velocities ``v`` (3, N) with the outward part of the step removed: where a vertex bound in
+        a triangle with an open edge would end past that edge's line (``s = e·(x + dt v − A) > 0``, the
+        edge on ``target_points``, the target at the end of the step), ``v − (s/dt) e``; so ``x + dt v``
+        ends on the line. Returns ``v`` itself on a closed target, a new array otherwise."""
+        if not self.is_open:
+            return v
+        v = np.array(v, dtype=float)
+        for idx, A, e in self._constraints(binding, np.asarray(target_points, dtype=float)):
+            y = np.take(x, idx, axis=1) + dt * np.take(v, idx, axis=1)
+            s = np.einsum("in,in->n", e, y - A)
+            out = s > 0
+            v[:, idx[out]] -= (s[out] / dt) * e[:, out]
+        return v
+
+    def clamp_potential(self, potential, binding: Binding, target_points, stiffness):
+        """``potential`` (``y ↦ (value, gradient (3, N), 3×3 blocks (3, 3, N))``) plus the one-sided
+        penalty ``½ Σ k s₊²``, ``s = e·(y − A)`` past each bound open edge (``stiffness`` k (N,) N/m: the
+        normal tracking's ``k_n m``), for the implicit integrator; its gradient ``k s₊ e`` and Hessian
+        ``k [s > 0] e eᵀ``. Returns ``potential`` itself on a closed target."""
+        if not self.is_open:
+            return potential
+        terms = list(self._constraints(binding, np.asarray(target_points, dtype=float)))
+        k_all = np.broadcast_to(np.asarray(stiffness, dtype=float), binding.triangle.shape)
+
+        def clamped(y: np.ndarray):
+            value, grad, blocks = potential(y)
+            grad = np.array(np.broadcast_to(grad, y.shape), dtype=float)
+            blocks = np.array(np.broadcast_to(blocks, (3, 3, y.shape[1])), dtype=float)
+            for idx, A, e in terms:
+                s = np.maximum(np.einsum("in,in->n", e, np.take(y, idx, axis=1) - A), 0.0)
+                k = k_all[idx]
+                value = value + 0.5 * float(np.sum(k * s * s))
+                grad[:, idx] += k * s * e  # idx: distinct vertices
+                blocks[:, :, idx] += (k * (s > 0))[None, None] * e[:, None] * e[None]
+            return value, grad, blocks
+
+        return clamped

@@ -18,7 +18,7 @@ from .. import retarget as _retarget
 from .. import tracking as _tracking
 from ..assembly import ASSEMBLERS, make_assembler
 from ..bending import HingeBending
-from ..binding import Binding, BindingError, bind_global, phong_normals, rebind_local, vertex_normals
+from ..binding import Binding, BindingError, OpenBoundary, bind_global, phong_normals, rebind_local, vertex_normals
 from ..mapping import rest_matrices_tri, surface_basis
 from ..materials import Material
 from ..mesh import MeshError, k_ring_triangles, validate_surface
@@ -169,6 +169,8 @@ class SkinModel(LayerBase):
             raise ModelError(f"points: vertices {np.flatnonzero(self.mass <= 0)[:10].tolist()} belong to no triangle")
         self.element_size = self.assembler.min_heights()
         self.neighborhoods = k_ring_triangles(self.target_triangles, int(self.rings), self.target_rest.shape[1])
+        #: the target's open edges (:class:`~skinsim.binding.OpenBoundary`): no skin vertex slides past them
+        self.open_boundary = OpenBoundary.of(self.target_triangles, self.target_rest.shape[1])
         a, b, c = (self.target_rest[:, self.target_triangles[i]] for i in range(3))
         #: rest size ``sqrt(2 A)`` of each target triangle (M,), m: the scale of the lazy rebinding test
         self.target_size = np.sqrt(np.linalg.norm(np.cross(b - a, c - a, axis=0), axis=0))
@@ -422,8 +424,11 @@ class SkinModel(LayerBase):
         return self._binding(state.binding).velocities(control.target_velocities, self.target_triangles)
 
     def constraint_pass(self, x: np.ndarray, v: np.ndarray, state: State, control: Control, dt: float) -> np.ndarray:
-        """The hybrid's implicit constraint update: :meth:`tracking_passes` (normal, then tangential)."""
-        return self.tracking_passes(x, v, self._binding(state.binding), control, dt)
+        """The hybrid's implicit constraint update: :meth:`tracking_passes` (normal, then tangential), then
+        on an open target the outward part of the step past a boundary edge removed (:class:`OpenBoundary`)."""
+        binding = self._binding(state.binding)
+        v = self.tracking_passes(x, v, binding, control, dt)
+        return self.open_boundary.clamp_velocities(x, v, binding, control.target_points, dt)
 
     def constraint_force(self, x: np.ndarray, v: np.ndarray, state: State, control: Control) -> np.ndarray:
         """The tracking forces evaluated explicitly: :meth:`tracking_forces`."""
@@ -441,7 +446,8 @@ class SkinModel(LayerBase):
         def potential(y: np.ndarray):
             return _tracking.tracking_potential(y, x, dt, p, vp, a, va, n, k_n, c_n, k_t, c_t)
 
-        return potential
+        # an open target: a one-sided penalty (stiffness k_n m) on the outward offset past a boundary edge
+        return self.open_boundary.clamp_potential(potential, self._binding(state.binding), control.target_points, k_n)
 
     @staticmethod
     def _target(control: Control) -> tuple[np.ndarray, np.ndarray]:
@@ -464,10 +470,11 @@ class SkinModel(LayerBase):
         """
         binding = self._binding(binding)
         keep = self.rebind_tolerance * self.target_size if self.rebind_tolerance > 0 else None
-        if not self._masked:
-            return rebind_local(
+        if not self._masked:  # at a boundary vertex, bound in a triangle with an open edge through it
+            new = rebind_local(
                 x, control.target_points, self.target_triangles, binding, self.neighborhoods, keep_within=keep
             )
+            return self.open_boundary.onto_open_triangles(new)
         # Only the free vertices are searched; the held ones sit on their home points, bound there.
         idx = self.free_vertices
         new = self._hold_binding(binding)
@@ -482,7 +489,7 @@ class SkinModel(LayerBase):
             )
             new.triangle[idx] = sub.triangle
             new.bary[:, idx] = sub.bary
-        return new
+        return self.open_boundary.onto_open_triangles(new)
 
     def retarget(self, rest: np.ndarray, control: Control, dt: float | None, x: np.ndarray | None = None) -> np.ndarray:
         """Blend each triangle's rest metric toward the metric of its vertices' home points on the target.
