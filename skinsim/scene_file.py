@@ -19,6 +19,10 @@ What ``build`` does with the files (the front door of docs/design.md §2.4 for a
   kinematic nodes near the bones (``attach = "bones"``) or deeper than ``depth`` (``"depth"``);
 - the skin (``"skin"`` or ``"both"``): the skin mesh (default the input surface) bound to the flesh's
   simulated surface, or in a skin-only scene to the animated input surface itself.
+- the materials: each layer's from its table's ``model`` and parameters
+  (:func:`~skinsim.scene_schema.layer_material`), and a region's own ``[regions.NAME.<layer>]`` material
+  on the elements whose centroid it holds (:func:`~skinsim.scene_regions.element_materials`), as a list
+  of materials and each element's index; the jiggle dials scale them.
 
 :func:`template` writes the commented template (``skinsim template``), generated from :data:`SCHEMA`,
 so a key documented there is a key read here.
@@ -36,8 +40,19 @@ import numpy as np
 
 from .artdirect import flesh_maps
 from .calibrate import FLESH_SETTINGS, SKIN_SETTINGS, calibrate_from_motion, merge, shot_times
-from .scene_regions import REGION_TEMPLATE, flesh_stiffness_scale, read_regions, skin_sliding_scale
-from .scene_schema import _PATH_KEYS, SCHEMA, SceneFileError, _field, _value, load_toml, read_values
+from .scene_regions import REGION_TEMPLATE, element_materials, flesh_stiffness_scale, read_regions, skin_sliding_scale
+from .scene_schema import (
+    _PATH_KEYS,
+    MATERIAL_KEYS,
+    MATERIAL_MODELS,
+    SCHEMA,
+    SceneFileError,
+    _field,
+    _value,
+    layer_material,
+    load_toml,
+    read_values,
+)
 
 __all__ = ["SCHEMA", "SceneFile", "SceneFileError", "load_scene", "template", "write_template"]
 
@@ -219,13 +234,16 @@ class SceneFile:
             soft = dict(
                 youngs_modulus=p.flesh_youngs_modulus, poisson_ratio=p.flesh_poisson_ratio, density=p.flesh_density
             )
-            material = mat.Biphasic(**soft, stiffening=p.flesh_stiffening, stretch_threshold=p.flesh_stretch_threshold)
+            thresholds: dict[str, float] = {}
             if p.flesh_thresholds == "auto":  # docs/art_direction.md §6: the rig from its own motion
                 positions = (animation.positions(t) for t in times)
-                values = _auto(calibrated, "flesh", mesh.p, mesh.t, positions, mat.Biphasic, soft)
-                material = mat.Biphasic(**soft, **values)
+                model_class = self._biphasic(mat, "flesh", p.flesh_model)
+                thresholds = _auto(calibrated, "flesh", mesh.p, mesh.t, positions, model_class, soft)
+            material, element_material = self._materials(p, "flesh", mesh.p, mesh.t, thresholds)
             jiggle = flesh_stiffness_scale(self.regions, mesh.p, mesh.t)  # the regions' jiggle dials
-            materials = flesh_maps(mesh.t, material, stiffness=jiggle) if jiggle is not None else {}
+            materials = {"materials": material, "element_material": element_material}
+            if jiggle is not None:
+                materials = flesh_maps(mesh.t, material, element_material=element_material, stiffness=jiggle)
             flesh = FleshModel(
                 points=mesh.p,
                 tets=mesh.t,
@@ -262,12 +280,14 @@ class SceneFile:
                 else:
                     positions = (flesh.animation.positions(t)[:, target_nodes] for t in times)
                 target_rest = target_points if flesh is None else flesh.points[:, target_nodes]
-                values = _auto(calibrated, "skin", target_rest, target_triangles, positions, mat.MembraneBiphasic,
-                               membrane)  # fmt: skip
+                values = _auto(calibrated, "skin", target_rest, target_triangles, positions,
+                               self._biphasic(mat, "skin", p.skin_model), membrane)  # fmt: skip
+            skin_materials, skin_element_material = self._materials(p, "skin", skin_points, skin_triangles, values)
             skin = SkinModel(
                 points=skin_points,
                 triangles=skin_triangles,
-                materials=mat.MembraneBiphasic(**membrane, **values),
+                materials=skin_materials,
+                element_material=skin_element_material,
                 target_triangles=target_triangles,
                 target_rest=target_points,
                 normal_stiffness=p.skin_k_n,
@@ -296,6 +316,30 @@ class SceneFile:
             meta=meta,
         )
         return self.scene
+
+    def _biphasic(self, materials, layer: str, model: str):
+        """The class of a biphasic ``model`` (``thresholds = 'auto'`` calibrates its stiff phase)."""
+        name, biphasic = MATERIAL_MODELS[layer][model]
+        if not biphasic:
+            raise SceneFileError(
+                f"{self.path}: {layer}.thresholds = 'auto' needs a biphasic {layer}.model, got {model!r}"
+            )
+        return getattr(materials, name)
+
+    def _materials(self, params, layer: str, points, elements, thresholds: dict[str, float]):
+        """The ``layer``'s material (from its table; ``thresholds`` the calibrated values) and, with regions
+        of their own material, the list of materials and each element's index (E,); else ``None``."""
+        keys = {key: getattr(params, _field(layer, key)) for key in MATERIAL_KEYS[layer]}
+        material = layer_material(layer, keys, thresholds)
+        regional = element_materials(self.regions, layer, points[:, elements].mean(axis=1))
+        if not regional:
+            return material, None
+        materials, index = [material], np.zeros(elements.shape[1], dtype=np.intp)
+        for i, (own, inside) in enumerate(regional, start=1):  # the layer's values for the keys left out
+            calibrated = {k: v for k, v in thresholds.items() if k not in own}
+            materials.append(layer_material(layer, {**keys, **own}, calibrated))
+            index[inside] = i
+        return materials, index
 
     def check(self, scene, frames) -> dict:
         """Physical invariants (no NaN, no inverted tet) and the build's numbers (tet quality, timings)."""

@@ -13,6 +13,15 @@ Each dial is blended from its value inside to 1 outside across ``falloff`` by th
 dials multiply. The maps reach the models through :func:`skinsim.artdirect.flesh_maps` (per-tet
 stiffness, quantized into a few materials) and per-vertex ``k_t``. Regions are read from the file
 (not ``--set``); the run's report records them (``meta['regions']``).
+
+A region may also carry its own material for a layer: a ``[regions.NAME.flesh]`` or
+``[regions.NAME.skin]`` sub-table with the layer's material keys
+(:data:`skinsim.scene_schema.MATERIAL_KEYS`: ``model``, ``youngs_modulus``, ``poisson_ratio``,
+``density``, and the flesh's ``stiffening``, ``stretch_threshold``, the skin's ``thickness``), checked as
+the layer's own are; a key left out takes the layer's value. Every element (tet, skin triangle) whose
+centroid lies inside the region's shape (a hard edge: a material has no blend) gets it; where regions
+overlap the later one in the file wins (:func:`element_materials`). The jiggle dial then scales
+whichever material an element has.
 """
 
 from __future__ import annotations
@@ -27,8 +36,17 @@ import numpy as np
 
 from .artdirect import Box, MapError, Sphere, falloff_map, vertex_to_element
 from .params import UsageError
+from .scene_schema import MATERIAL_KEYS, SCHEMA, SceneFileError, _value
 
-__all__ = ["REGION_KEYS", "Region", "read_regions", "flesh_stiffness_scale", "skin_sliding_scale", "REGION_TEMPLATE"]
+__all__ = [
+    "REGION_KEYS",
+    "Region",
+    "read_regions",
+    "flesh_stiffness_scale",
+    "skin_sliding_scale",
+    "element_materials",
+    "REGION_TEMPLATE",
+]
 
 #: Every key a ``[regions.NAME]`` table may hold, with what it means.
 REGION_KEYS = {
@@ -39,6 +57,8 @@ REGION_KEYS = {
     "falloff": "width of the region's soft edge, m (0: a hard edge; default 0)",
     "jiggle": "the flesh's stiffness is divided by this here (2: twice as soft, more jiggle; default 1)",
     "sliding": "the skin's tangential tracking stiffness k_t is divided by this here (2: slides more; default 1)",
+    "flesh": "a sub-table [regions.NAME.flesh]: the flesh's material here (the [flesh] material keys)",
+    "skin": "a sub-table [regions.NAME.skin]: the skin's material here (the [skin] material keys)",
 }
 
 #: The commented example the template ends with.
@@ -51,7 +71,12 @@ REGION_TEMPLATE = """
 # falloff = 0.05               # {falloff}
 # jiggle = 2.0                 # {jiggle}
 # sliding = 1.5                # {sliding}
-""".format(**REGION_KEYS)
+# [regions.belly.flesh]        # {flesh}: {flesh_keys}
+# model = "neo_hookean"
+# youngs_modulus = 1.5e4
+# [regions.belly.skin]         # {skin}: {skin_keys}
+# thickness = 2.0e-3
+""".format(**REGION_KEYS, **{f"{layer}_keys": ", ".join(keys) for layer, keys in MATERIAL_KEYS.items()})
 
 
 class RegionError(UsageError):
@@ -61,17 +86,19 @@ class RegionError(UsageError):
 @dataclasses.dataclass(frozen=True)
 class Region:
     """One region: its ``shape`` (a :class:`~skinsim.artdirect.Sphere` or :class:`~skinsim.artdirect.Box`),
-    ``falloff`` (m) and the ``jiggle`` and ``sliding`` dials (> 0, 1 = unchanged)."""
+    ``falloff`` (m), the ``jiggle`` and ``sliding`` dials (> 0, 1 = unchanged) and its own material keys
+    per layer (``materials``: ``{"flesh": {key: value}, "skin": {...}}``, only the keys the file gives)."""
 
     name: str
     shape: Sphere | Box
     falloff: float = 0.0
     jiggle: float = 1.0
     sliding: float = 1.0
+    materials: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {"name": self.name, **dataclasses.asdict(self.shape), "falloff": self.falloff,
-                "jiggle": self.jiggle, "sliding": self.sliding}  # fmt: skip
+                "jiggle": self.jiggle, "sliding": self.sliding, "materials": self.materials}  # fmt: skip
 
 
 def _number(where: str, value, positive: bool = False, minimum: float | None = None) -> float:
@@ -130,6 +157,7 @@ def read_regions(path: Path | str, table: Any) -> tuple[Region, ...]:
             raise RegionError(f"{where}: {err}") from None
         out.append(
             Region(
+                materials=_materials(where, spec),
                 name=str(name),
                 shape=shape,
                 falloff=_number(f"{where}.falloff", spec.get("falloff", 0.0), minimum=0.0),
@@ -138,6 +166,43 @@ def read_regions(path: Path | str, table: Any) -> tuple[Region, ...]:
             )
         )
     return tuple(out)
+
+
+def _materials(where: str, spec: dict) -> dict[str, dict[str, Any]]:
+    """A region's ``flesh`` / ``skin`` sub-tables, each key checked as the layer's own (:data:`SCHEMA`)."""
+    out = {}
+    for layer in MATERIAL_KEYS:
+        if layer not in spec:
+            continue
+        table, keys = spec[layer], MATERIAL_KEYS[layer]
+        if not isinstance(table, dict):
+            raise RegionError(f"{where}.{layer}: must be a table ([regions.NAME.{layer}]) of {', '.join(keys)}")
+        checked = {}
+        for key, value in table.items():
+            if key not in keys:
+                close = difflib.get_close_matches(key, list(keys), n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise RegionError(f"{where}.{layer}: unknown key {key!r}{hint}; known: {', '.join(keys)}")
+            try:
+                checked[key] = _value(f"{where}.{layer}.{key}", SCHEMA[layer][key], value)
+            except SceneFileError as err:
+                raise RegionError(str(err)) from None
+        out[layer] = checked
+    return out
+
+
+def element_materials(regions: tuple[Region, ...], layer: str, centroids: np.ndarray) -> list[tuple[dict, np.ndarray]]:
+    """The regions with their own ``layer`` material: ``[(keys, elements inside (E,) bool)]`` in file order,
+    an element taken by a later region removed from the earlier ones (the later wins where they overlap).
+    ``centroids`` (3, E): the elements' centroids."""
+    out: list[tuple[dict, np.ndarray]] = []
+    for region in regions:
+        if layer in region.materials:
+            inside = region.shape.signed_distance(np.asarray(centroids, dtype=np.float64)) <= 0.0
+            for _, earlier in out:
+                earlier &= ~inside
+            out.append((region.materials[layer], inside))
+    return out
 
 
 def _dial(regions: tuple[Region, ...], points: np.ndarray, attribute: str) -> np.ndarray | None:

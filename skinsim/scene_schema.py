@@ -1,7 +1,9 @@
 """The keys of a scene file (:data:`SCHEMA`) and their reading: every key checked against its type and
 bound, one line naming the file and the key (with a did-you-mean) for anything else. The
 ``[regions.NAME]`` tables are read by :mod:`skinsim.scene_regions`; :mod:`skinsim.scene_file` builds the
-scene from the values."""
+scene from the values. A layer's material keys (:data:`MATERIAL_KEYS`: the model and its parameters)
+are the same in the layer's table and in a region's ``[regions.NAME.flesh]`` / ``[regions.NAME.skin]``;
+:func:`layer_material` makes the material from them, for both."""
 
 from __future__ import annotations
 
@@ -15,7 +17,16 @@ from typing import Any, Literal
 from .materials import STIFFENING, STRETCH_THRESHOLD
 from .params import UsageError
 
-__all__ = ["SCHEMA", "Key", "SceneFileError", "read_values", "load_toml"]
+__all__ = [
+    "SCHEMA",
+    "MATERIAL_KEYS",
+    "MATERIAL_MODELS",
+    "Key",
+    "SceneFileError",
+    "read_values",
+    "load_toml",
+    "layer_material",
+]
 
 
 class SceneFileError(UsageError):
@@ -61,6 +72,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "attach": Key(Literal["bones", "depth"], "bones", "kinematic nodes: near the bones | deeper than depth"),
         "bone_radius": Key(_F, 0.02, "attach=bones: nodes within this distance of a bone follow it, m", **_P),
         "depth": Key(_F, 0.02, "attach=depth: nodes deeper than this below the surface follow the motion, m", **_P),
+        "model": Key(
+            Literal["biphasic", "corotated", "neo_hookean", "biphasic_neo_hookean"],
+            "biphasic",
+            "material: biphasic | corotated | neo_hookean | biphasic_neo_hookean",
+        ),
         "youngs_modulus": Key(_F, 3.0e4, "Pa", **_P),
         "poisson_ratio": Key(_F, 0.4, "1", minimum=0),
         "density": Key(_F, 1000.0, "kg/m³", **_P),
@@ -73,6 +89,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "skin": {
         "mesh": Key(str, "", "the skin's triangle mesh ('': the input surface)"),
         "thresholds": Key(Literal["manual", "auto"], "manual", "auto: the biphasic values from the shot's motion"),
+        "model": Key(Literal["biphasic", "corotated"], "biphasic", "membrane material: biphasic | corotated"),
         "youngs_modulus": Key(_F, 3.0e4, "Pa", **_P),
         "poisson_ratio": Key(_F, 0.3, "1", minimum=0),
         "thickness": Key(_F, 1.0e-3, "m", **_P),
@@ -84,7 +101,36 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "tau": Key(_F, 0.2, "rest-metric retargeting time constant, s", minimum=0),
     },
 }
+#: a layer's material keys: in its table, and in a region's ``[regions.NAME.<layer>]`` (the same checks)
+MATERIAL_KEYS: dict[str, tuple[str, ...]] = {
+    "flesh": ("model", "youngs_modulus", "poisson_ratio", "density", "stiffening", "stretch_threshold"),
+    "skin": ("model", "youngs_modulus", "poisson_ratio", "thickness", "density"),
+}
+#: each ``model`` name's material class (in :mod:`skinsim.materials`) and whether it is biphasic
+MATERIAL_MODELS: dict[str, dict[str, tuple[str, bool]]] = {
+    "flesh": {
+        "biphasic": ("Biphasic", True),
+        "corotated": ("CorotatedLinear", False),
+        "neo_hookean": ("StableNeoHookean", False),
+        "biphasic_neo_hookean": ("BiphasicStableNeoHookean", True),
+    },
+    "skin": {"biphasic": ("MembraneBiphasic", True), "corotated": ("MembraneCorotatedLinear", False)},
+}
 _PATH_KEYS = {("input", "surface"), ("input", "cache"), ("flesh", "tet_mesh"), ("skin", "mesh")}
+
+
+def layer_material(layer: str, values: dict[str, Any], thresholds: dict[str, float] | None = None):
+    """The ``layer``'s material from its :data:`MATERIAL_KEYS` ``values`` (``{key: value}``, checked);
+    ``thresholds`` (the calibrated biphasic values) replace a biphasic model's ``stiffening`` and
+    ``stretch_threshold``. A model with no stiff phase ignores the biphasic keys."""
+    from . import materials
+
+    name, biphasic = MATERIAL_MODELS[layer][values["model"]]
+    params = {k: values[k] for k in MATERIAL_KEYS[layer] if k not in ("model", "stiffening", "stretch_threshold")}
+    if biphasic:
+        params.update({k: values[k] for k in ("stiffening", "stretch_threshold") if k in values})
+        params.update(thresholds or {})
+    return getattr(materials, name)(**params)
 
 
 def _field(section: str, key: str) -> str:
