@@ -178,11 +178,14 @@ class OpenBoundary:
             grad = np.array(np.broadcast_to(grad, y.shape), dtype=float)
             blocks = np.array(np.broadcast_to(blocks, (3, 3, y.shape[1])), dtype=float)
             for idx, A, e in terms:
-                s = np.maximum(np.einsum("in,in->n", e, np.take(y, idx, axis=1) - A), 0.0)
-                k = k_all[idx]
+                s = np.einsum("in,in->n", e, np.take(y, idx, axis=1) - A)
+                past = s > 0
+                if not past.any():
+                    continue
+                at, s, k, e_past = idx[past], s[past], k_all[idx[past]], e[:, past]  # at: distinct vertices
                 value = value + 0.5 * float(np.sum(k * s * s))
-                grad[:, idx] += k * s * e  # idx: distinct vertices
-                blocks[:, :, idx] += (k * (s > 0))[None, None] * e[:, None] * e[None]
+                grad[:, at] += k * s * e_past
+                blocks[:, :, at] += k[None, None] * e_past[:, None] * e_past[None]
             return value, grad, blocks
 
         return clamped
