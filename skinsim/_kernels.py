@@ -1395,69 +1395,6 @@ def deformation_gradient_pass(x, t, G, out):
                 out[i, J, e] = acc
 
 
-@njit(**_entry)
-def rest_pass(Dm, perm, dphi, G, V0, hmin):
-    """Element e of G = Dm⁻ᵀ ∇̂φ (d, nn, E), V0 = |det Dm| / d!, hmin = 1 / max_a |G_a| from
-    Dm[:, :, perm[e]]; returns the number of singular Dm."""
-    d = Dm.shape[0]
-    E = Dm.shape[2]
-    nn = dphi.shape[1]
-    bad = 0
-    for e in range(E):
-        o = perm[e]
-        if d == 3:
-            a, b, c = Dm[0, 0, o], Dm[0, 1, o], Dm[0, 2, o]
-            p, q, r = Dm[1, 0, o], Dm[1, 1, o], Dm[1, 2, o]
-            u, v, w = Dm[2, 0, o], Dm[2, 1, o], Dm[2, 2, o]
-            # cofactors: inv(Dm)ᵀ = C / det
-            C00 = q * w - r * v
-            C01 = r * u - p * w
-            C02 = p * v - q * u
-            C10 = c * v - b * w
-            C11 = a * w - c * u
-            C12 = b * u - a * v
-            C20 = b * r - c * q
-            C21 = c * p - a * r
-            C22 = a * q - b * p
-            det = a * C00 + b * C01 + c * C02
-            scale = (
-                math.sqrt(a * a + p * p + u * u) * math.sqrt(b * b + q * q + v * v) * math.sqrt(c * c + r * r + w * w)
-            )
-            if not abs(det) > 1e-14 * scale:
-                bad += 1
-            inv = 1.0 / det
-            V0[e] = abs(det) / 6.0
-            h = 0.0
-            for n in range(nn):
-                g0 = (C00 * dphi[0, n] + C01 * dphi[1, n] + C02 * dphi[2, n]) * inv
-                g1 = (C10 * dphi[0, n] + C11 * dphi[1, n] + C12 * dphi[2, n]) * inv
-                g2 = (C20 * dphi[0, n] + C21 * dphi[1, n] + C22 * dphi[2, n]) * inv
-                G[0, n, e] = g0
-                G[1, n, e] = g1
-                G[2, n, e] = g2
-                h = max(h, g0 * g0 + g1 * g1 + g2 * g2)
-            hmin[e] = 1.0 / math.sqrt(h)
-        else:
-            a, b = Dm[0, 0, o], Dm[0, 1, o]
-            p, q = Dm[1, 0, o], Dm[1, 1, o]
-            det = a * q - b * p
-            scale = math.sqrt(a * a + p * p) * math.sqrt(b * b + q * q)
-            if not abs(det) > 1e-14 * scale:
-                bad += 1
-            inv = 1.0 / det
-            V0[e] = abs(det) / 2.0
-            h = 0.0
-            # inv(Dm)ᵀ = [[q, -p], [-b, a]] / det
-            for n in range(nn):
-                g0 = (q * dphi[0, n] - p * dphi[1, n]) * inv
-                g1 = (-b * dphi[0, n] + a * dphi[1, n]) * inv
-                G[0, n, e] = g0
-                G[1, n, e] = g1
-                h = max(h, g0 * g0 + g1 * g1)
-            hmin[e] = 1.0 / math.sqrt(h)
-    return bad
-
-
 # --------------------------------------------------------------------------------------------
 # element energies from edge matrices (the retarget energy guard)
 # --------------------------------------------------------------------------------------------

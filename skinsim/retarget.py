@@ -29,11 +29,14 @@ triangles (docs/design.md / docs/architecture.md). Everything is vectorized over
 Functions of arrays only: this module touches no model, state, mesh or mapping (the models call it and
 hand the new rest matrices to the rest mapping). The polar stretch is taken from numpy's SVD directly:
 only its positive factor ``V |Sigma| V^T`` is needed, which needs no sign fix.
+
+The time loop's paths are compiled (:mod:`skinsim._retarget_kernels`, split over the assembler's
+threads): :func:`retarget_tets_from_positions` for the flesh, :func:`retarget_metric_from_points` for the
+skin, each one pass per element, equal to the numpy functions to round-off. The animated targets are
+computed every substep (interpolating them over a frame misses the tolerance: docs/design.md 2.4).
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
@@ -45,6 +48,7 @@ __all__ = [
     "target_metric",
     "retarget_metric",
     "dm_from_metric",
+    "retarget_metric_from_points",
 ]
 
 
@@ -323,60 +327,9 @@ def dm_from_metric(G, floor=1e-4):
 # -- compiled path for the time loop -------------------------------------------------------------
 
 try:  # numba is the approved accelerator; without it the numpy path above is used
-    from numba import njit
-
-    from ._kernels import _jacobi3
+    from . import _retarget_kernels
 except ImportError:  # pragma: no cover - exercised only where numba is absent
-    njit = None  # type: ignore[assignment]
-
-
-if njit is not None:
-
-    @njit(cache=True, fastmath=False, nogil=True)
-    def _retarget_kernel(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, target, want_target, lo, hi):
-        """Elements ``lo:hi``; serial and nogil (disjoint ranges may run concurrently)."""
-        floor2 = min_stretch * min_stretch
-        C = np.empty((3, 3))
-        V = np.empty((3, 3))
-        Fa = np.empty((3, 3))
-        s = np.empty(3)
-        for e in range(lo, hi):
-            a = alpha[e] if alpha.shape[0] > 1 else alpha[0]
-            n0 = tets[0, e]
-            for i in range(3):
-                for j in range(3):
-                    acc = 0.0
-                    for k in range(3):
-                        acc += (x[i, tets[k + 1, e]] - x[i, n0]) * Dm0_inv[k, j, e]
-                    Fa[i, j] = acc
-            for i in range(3):
-                for j in range(3):
-                    V[i, j] = 1.0 if i == j else 0.0
-                    acc = 0.0
-                    for k in range(3):
-                        acc += Fa[k, i] * Fa[k, j]
-                    C[i, j] = acc
-            _jacobi3(C, V)
-            for k in range(3):
-                s[k] = math.sqrt(max(C[k, k], floor2))
-            # target rest Dm* = S Dm0 with S = V diag(s) Vᵀ; blend toward it
-            for i in range(3):
-                for j in range(3):
-                    acc = 0.0
-                    for m in range(3):
-                        Sim = 0.0
-                        for k in range(3):
-                            Sim += V[i, k] * s[k] * V[m, k]
-                        acc += Sim * Dm0[m, j, e]
-                    out[i, j, e] = Dm[i, j, e] + a * (acc - Dm[i, j, e])
-                    if want_target:
-                        target[i, j, e] = acc
-            det = (
-                out[0, 0, e] * (out[1, 1, e] * out[2, 2, e] - out[1, 2, e] * out[2, 1, e])
-                - out[0, 1, e] * (out[1, 0, e] * out[2, 2, e] - out[1, 2, e] * out[2, 0, e])
-                + out[0, 2, e] * (out[1, 0, e] * out[2, 1, e] - out[1, 1, e] * out[2, 0, e])
-            )
-            bad[e] = not det > 0.0
+    _retarget_kernels = None  # type: ignore[assignment]
 
 
 def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stretch=1e-3, return_target=False):
@@ -392,7 +345,7 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
     """
     E = Dm.shape[2]
     alpha = np.atleast_1d(_alpha(alpha, E)).astype(float)
-    if njit is None:
+    if _retarget_kernels is None:
         from .mapping import rest_matrices_tet
 
         return retarget_tets(
@@ -406,8 +359,6 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
     out = np.empty_like(Dm)
     bad = np.zeros(E, dtype=np.bool_)
     target = np.empty((3, 3, E if return_target else 0))
-    from .assembly import parallel
-
     args = (
         np.ascontiguousarray(Dm),
         Dm0,
@@ -421,12 +372,7 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
         target,
         bool(return_target),
     )
-    T = max(1, min(parallel.default_threads(), E // parallel.MIN_ELEMENTS_PER_THREAD))  # the assembler's threads
-
-    def slab(k):
-        return lambda: _retarget_kernel(*args, (E * k) // T, (E * (k + 1)) // T)
-
-    parallel.run_tasks([slab(k) for k in range(T)])
+    _run_slabs(_retarget_kernels.retarget_pass, args, E)
     if bad.any():
         from .mapping import rest_matrices_tet
 
@@ -440,3 +386,55 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
             min_stretch,
         )
     return (out, target) if return_target else out
+
+
+def _run_slabs(kernel, args, count):
+    """``kernel(*args, lo, hi)`` over disjoint element ranges on the assembler's threads; the results."""
+    from .assembly import parallel
+
+    T = max(1, min(parallel.default_threads(), count // parallel.MIN_ELEMENTS_PER_THREAD))
+
+    def slab(k):
+        return lambda: kernel(*args, (count * k) // T, (count * (k + 1)) // T)
+
+    return parallel.run_tasks([slab(k) for k in range(T)])
+
+
+def retarget_metric_from_points(Dm, points, triangles, alpha, floor=1e-4):
+    """One skin retarget step from the bound target points, compiled: :func:`dm_from_metric` of
+    :func:`retarget_metric` of ``metric(Dm)`` toward :func:`target_metric` of ``points[:, triangles]``.
+
+    The time loop's path: one pass per triangle (the rest's metric, the target's, the blend, the
+    Cholesky factor) with no temporaries, split over the assembler's threads; without numba the numpy
+    functions above. Equal to them to round-off.
+
+    Parameters
+    ----------
+    Dm : (2, 2, T) float
+        Current rest matrices (m).
+    points : (3, n) float
+        Target points the triangles' corners are bound to (m).
+    triangles : (3, T) int
+        Corner indices into ``points``.
+    alpha : scalar or (T,) float in [0, 1]
+    floor : float
+        As :func:`dm_from_metric`.
+    """
+    Dm = np.ascontiguousarray(Dm, dtype=float)
+    if Dm.ndim != 3 or Dm.shape[:2] != (2, 2) or np.shape(triangles) != (3, Dm.shape[2]):
+        raise ValueError(
+            f"retarget_metric_from_points: Dm must be (2, 2, T) and triangles (3, T), "
+            f"got {Dm.shape} and {np.shape(triangles)}"
+        )
+    T = Dm.shape[2]
+    alpha = np.atleast_1d(_alpha(alpha, T)).astype(float)
+    if _retarget_kernels is None:
+        G_target = target_metric(np.take(points, triangles, axis=1))
+        return dm_from_metric(retarget_metric(metric(Dm), G_target, alpha if alpha.size > 1 else alpha[0]), floor)
+    out = np.empty_like(Dm)
+    args = (Dm, np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(triangles), alpha, float(floor), out)
+    if sum(_run_slabs(_retarget_kernels.metric_retarget_pass, args, T)):
+        G_target = target_metric(np.take(points, triangles, axis=1))
+        dm_from_metric(retarget_metric(metric(Dm), G_target, alpha if alpha.size > 1 else alpha[0]), floor)  # raises
+        raise ValueError("retarget_metric_from_points: a metric is zero or not finite")  # pragma: no cover
+    return out

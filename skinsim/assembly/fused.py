@@ -31,9 +31,9 @@ from .parallel import morton_order, tangent_schedule
 try:  # the approved accelerator; everything works without it (backend='numpy')
     import numba
 
-    from skinsim import _kernels
+    from skinsim import _kernels, _retarget_kernels
 except ImportError:  # pragma: no cover - exercised only where numba is missing
-    numba = _kernels = None  # type: ignore[assignment]
+    numba = _kernels = _retarget_kernels = None  # type: ignore[assignment]
 
 __all__ = [
     "FusedAssembler",
@@ -336,7 +336,13 @@ class FusedAssembler(NodalDofs):
         if Dm.shape != (d, d, self.nelems):
             raise ValueError(f"Dm must have shape {(d, d, self.nelems)}, got {Dm.shape}")
         if self.backend == "numba":
-            bad = _kernels.rest_pass(np.ascontiguousarray(Dm), self._perm, self._dphi, self._G, self._V0, self._hmin)
+            Dm, E, T = np.ascontiguousarray(Dm), self.nelems, self._threads()
+            args = (Dm, self._perm, self._dphi, self._G, self._V0, self._hmin)
+
+            def slab(k):
+                return lambda: _retarget_kernels.rest_pass(*args, (E * k) // T, (E * (k + 1)) // T)
+
+            bad = sum(parallel.run_tasks([slab(k) for k in range(T)]))
         else:
             Dmb = np.moveaxis(Dm[:, :, self._perm], -1, 0)
             det = np.linalg.det(Dmb)

@@ -488,22 +488,19 @@ class SkinModel(LayerBase):
         """Blend each triangle's rest metric toward the metric of its vertices' home points on the target.
 
         The home points (each vertex's correspondence on the target) carry the animated pattern; the
-        rest is rebuilt from the blended metric by Cholesky, rotation-free (docs/design.md 2.5). ``x`` is
+        rest is rebuilt from the blended metric by Cholesky, rotation-free (docs/design.md 2.5), in one
+        compiled pass per triangle (``retarget.retarget_metric_from_points``). ``x`` is
         not used (the contract's signature: the flesh guards its step with it). ``dt=None`` retargets
         at once (as the flesh's initial state does).
         """
         alpha = 1.0 if dt is None else _retarget.alpha_from_tau(dt, self.tau)
         if alpha == 0.0:  # tau = inf: a fixed rest state
             return rest.copy()
-        G = _retarget.metric(rest)
         P = self._target(control)[0]
         if self._masked:
             a = _at_corners(P, self._active_tri_corners, self._active_tri_bary)
-            G_target = _retarget.target_metric(np.take(a, self._tris_active_local, axis=1))
-        else:
-            a = self.home_points(P)
-            G_target = _retarget.target_metric(np.take(a, self.triangles, axis=1))
-        return _retarget.dm_from_metric(_retarget.retarget_metric(G, G_target, alpha))
+            return _retarget.retarget_metric_from_points(rest, a, self._tris_active_local, alpha)
+        return _retarget.retarget_metric_from_points(rest, self.home_points(P), self.triangles, alpha)
 
     def measures(self, state: State, control: Control | None = None) -> dict:
         """Stretch (vs the current rest and vs the bind pose), tracking errors and inversions, for the report.

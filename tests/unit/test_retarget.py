@@ -332,3 +332,105 @@ def test_compiled_retarget_from_positions_equals_the_numpy_retarget():
             parallel.MIN_ELEMENTS_PER_THREAD = minimum
         np.testing.assert_array_equal(threaded, got)
         np.testing.assert_array_equal(threaded_target, target)
+
+
+def _skin_retarget_inputs(seed=5):
+    from skinsim.mesh import sphere_surface
+
+    surface = sphere_surface(radius=0.1, subdivisions=2)
+    rng = np.random.default_rng(seed)
+    tris = np.ascontiguousarray(surface.triangles)
+    P = surface.points
+    # rests: upper-triangular factors of the bind metrics, perturbed; bound points: the surface moved
+    E = np.stack([P[:, tris[1]] - P[:, tris[0]], P[:, tris[2]] - P[:, tris[0]]], axis=1)
+    Dm = dm_from_metric(metric(E)) * (1.0 + 0.05 * rng.standard_normal((2, 2, tris.shape[1])))
+    Dm[1, 0] = 0.0
+    points = P * (1.0 + 0.2 * rng.uniform(-1, 1, P.shape)) + 0.01 * rng.standard_normal(P.shape)
+    return Dm, points, tris, rng
+
+
+def test_compiled_skin_retarget_equals_the_numpy_metric_blend():
+    from skinsim.assembly import parallel
+    from skinsim.retarget import retarget_metric_from_points
+
+    Dm, points, tris, rng = _skin_retarget_inputs()
+    points[:, tris[1, 0]] = points[:, tris[0, 0]]  # a target with a zero edge: the floor clamps its pivot
+    for alpha in (1.0, 0.3, 0.0, rng.uniform(0, 1, tris.shape[1])):
+        expected = dm_from_metric(retarget_metric(metric(Dm), target_metric(points[:, tris]), alpha))
+        got = retarget_metric_from_points(Dm, points, tris, alpha)
+        # round-off of each triangle's own size (the height pivot sqrt(g22 - g12²/g11) cancels)
+        size = np.sqrt(0.5 * np.trace(metric(expected)))
+        assert np.all(np.abs(got - expected) <= 1e-13 * size)
+        assert np.all(got[1, 0] == 0.0) and np.all(np.diagonal(got) > 0.0)
+        minimum = parallel.MIN_ELEMENTS_PER_THREAD
+        parallel.MIN_ELEMENTS_PER_THREAD = 8
+        try:
+            threaded = retarget_metric_from_points(Dm, points, tris, alpha)
+        finally:
+            parallel.MIN_ELEMENTS_PER_THREAD = minimum
+        np.testing.assert_array_equal(threaded, got)
+
+
+def test_compiled_skin_retarget_names_degenerate_metrics():
+    from skinsim.retarget import retarget_metric_from_points
+
+    Dm, points, tris, _ = _skin_retarget_inputs()
+    Dm[:, :, 7] = 0.0
+    points[:, tris[:, 7]] = 0.0  # rest and target both zero: nothing to factor
+    with pytest.raises(ValueError, match=r"triangles \[7\]"):
+        retarget_metric_from_points(Dm, points, tris, 0.5)
+    with pytest.raises(ValueError, match=r"\(2, 2, T\)"):
+        retarget_metric_from_points(Dm[:, :, :-1], points, tris, 0.5)
+
+
+# Once per frame? The animated target rests Dm*(t) depend only on the animation, so they could be
+# computed at a frame's two ends and interpolated linearly inside it. That is allowed only if the rests
+# it gives stay within INTERPOLATION_TOLERANCE of the per-substep ones: an error of the rest is an
+# error of the strain the elastic force measures, and the secondary motion it carries is a few percent
+# of strain. Measured (8 substeps a frame, over the fast parts of each shot): about 1e-2 on the flagship
+# coarse and on the jiggle limb, ten times the tolerance, so retargeting stays per substep.
+INTERPOLATION_TOLERANCE = 1e-3  # largest ‖ΔDm‖_F / ‖Dm0‖_F of an element
+
+
+def _interpolation_error(model, fps, frames, substeps):
+    from skinsim.retarget import retarget_tets_from_positions
+
+    Dm0, Dm0_inv, tets = model._rest0_active, model._rest0_active_inv, model._tets_active
+    tau = np.asarray(model.tau)[model.active]
+
+    def target(t):
+        return retarget_tets_from_positions(Dm0, Dm0, Dm0_inv, model.animation.positions(t), tets, 1.0)
+
+    scale = np.sqrt(np.sum(Dm0**2, axis=(0, 1)))
+    per_substep = interpolated = target(frames[0] / fps)
+    worst = 0.0
+    for frame in frames:
+        t0, t1 = frame / fps, (frame + 1) / fps
+        start, end = target(t0), target(t1)
+        dt = (t1 - t0) / substeps
+        alpha = alpha_from_tau(dt, tau)
+        for k in range(1, substeps + 1):
+            per_substep = retarget_tets_from_positions(
+                per_substep, Dm0, Dm0_inv, model.animation.positions(t0 + k * dt), tets, alpha
+            )
+            s = k / substeps
+            interpolated = interpolated + alpha * ((1.0 - s) * start + s * end - interpolated)
+            worst = max(worst, float(np.max(np.sqrt(np.sum((interpolated - per_substep) ** 2, axis=(0, 1))) / scale)))
+    return worst
+
+
+@pytest.mark.parametrize("shot", ["flagship_coarse", "jiggle_limb"])
+def test_targets_interpolated_over_a_frame_miss_the_tolerance_so_retargeting_stays_per_substep(shot):
+    from skinsim.cases.tutorial import flagship, jiggle_limb
+
+    if shot == "flagship_coarse":
+        p = flagship.Params(resolution="coarse")
+        scene, frames = flagship.build(p), range(10, 20)  # the arm's swing
+    else:
+        p = jiggle_limb.Params()
+        scene, frames = jiggle_limb.build(p), range(4, 12)  # the limb's swing
+    error = _interpolation_error(scene.flesh, p.fps, frames, substeps=8)
+    # If this fails, interpolation now meets the tolerance: make it an option of the frame loop.
+    assert error > INTERPOLATION_TOLERANCE, f"{shot}: interpolated rests within {error:.2e} of the per-substep ones"
+    # and the measurement can tell: one substep a frame lands on the frame's end either way (round-off)
+    assert _interpolation_error(scene.flesh, p.fps, [frames[0]], substeps=1) < 1e-14

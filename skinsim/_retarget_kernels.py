@@ -1,0 +1,222 @@
+"""Compiled per-element kernels of rest-state retargeting and of the rest measures (numba, nopython).
+
+Private to :mod:`skinsim.retarget` (the blend) and :mod:`skinsim.assembly` (``rest_pass``, which
+:meth:`~skinsim.assembly.FusedAssembler.set_rest` runs); importing this module needs numba.
+
+- :func:`retarget_pass`: one pass per tet, every intermediate in registers: the animated edge matrix
+  from the node positions, ``F_a = Ds_anim Dm0⁻¹``, the eigen-decomposition of ``F_aᵀ F_a`` by the
+  element kernels' exact cyclic Jacobi sweeps (``skinsim._kernels._sweep``, iterated to the same
+  round-off test ``JACOBI_TOL``; the iterative array form ``_jacobi3`` takes the rare matrix that
+  ``MAX_SWEEPS`` sweeps leave unconverged), the target stretch ``S* = V diag(max(λ, m²)^½) Vᵀ``, the
+  target rest ``Dm* = S* Dm0`` and the blend ``Dm + α (Dm* − Dm)`` (docs/design.md 2.4).
+- :func:`rest_pass`: from each rest ``Dm`` the assembler's rest gradients ``G = Dm⁻ᵀ ∇̂φ``, volumes
+  and minimum heights (cofactors, no library inverse).
+- :func:`metric_retarget_pass`: the skin's step in one pass per triangle: the target metric of the
+  bound points, the blend of the metric, its closed-form Cholesky factor (docs/design.md 2.5).
+
+Serial and ``nogil``: callers split elements into disjoint ranges and run them on threads
+(:func:`skinsim.assembly.parallel.run_tasks`). fastmath off, numpy's error model, as in
+:mod:`skinsim._kernels`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ._kernels import JACOBI_TOL, MAX_SWEEPS, _jacobi3, _sweep
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
+def retarget_pass(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, target, want_target, lo, hi):
+    """Tets ``lo:hi`` of one retarget step; ``bad[e]`` where the blend's ``det <= 0``.
+
+    ``Dm``, ``Dm0``, ``Dm0_inv`` (3, 3, E), ``x`` (3, N) animated positions, ``tets`` (4, E), ``alpha``
+    (1,) or (E,), ``out`` (3, 3, E) the blended rests, ``target`` (3, 3, E) ``Dm*`` when ``want_target``.
+    """
+    floor2 = min_stretch * min_stretch
+    C = np.empty((3, 3))
+    V = np.empty((3, 3))
+    for e in range(lo, hi):
+        a = alpha[e] if alpha.shape[0] > 1 else alpha[0]
+        n0, n1, n2, n3 = tets[0, e], tets[1, e], tets[2, e], tets[3, e]
+        # animated edges Ds[i, k] = x[i, n_{k+1}] − x[i, n0]
+        d00, d01, d02 = x[0, n1] - x[0, n0], x[0, n2] - x[0, n0], x[0, n3] - x[0, n0]
+        d10, d11, d12 = x[1, n1] - x[1, n0], x[1, n2] - x[1, n0], x[1, n3] - x[1, n0]
+        d20, d21, d22 = x[2, n1] - x[2, n0], x[2, n2] - x[2, n0], x[2, n3] - x[2, n0]
+        i00, i01, i02 = Dm0_inv[0, 0, e], Dm0_inv[0, 1, e], Dm0_inv[0, 2, e]
+        i10, i11, i12 = Dm0_inv[1, 0, e], Dm0_inv[1, 1, e], Dm0_inv[1, 2, e]
+        i20, i21, i22 = Dm0_inv[2, 0, e], Dm0_inv[2, 1, e], Dm0_inv[2, 2, e]
+        f00 = d00 * i00 + d01 * i10 + d02 * i20
+        f01 = d00 * i01 + d01 * i11 + d02 * i21
+        f02 = d00 * i02 + d01 * i12 + d02 * i22
+        f10 = d10 * i00 + d11 * i10 + d12 * i20
+        f11 = d10 * i01 + d11 * i11 + d12 * i21
+        f12 = d10 * i02 + d11 * i12 + d12 * i22
+        f20 = d20 * i00 + d21 * i10 + d22 * i20
+        f21 = d20 * i01 + d21 * i11 + d22 * i21
+        f22 = d20 * i02 + d21 * i12 + d22 * i22
+        s00 = f00 * f00 + f10 * f10 + f20 * f20
+        s11 = f01 * f01 + f11 * f11 + f21 * f21
+        s22 = f02 * f02 + f12 * f12 + f22 * f22
+        s01 = f00 * f01 + f10 * f11 + f20 * f21
+        s02 = f00 * f02 + f10 * f12 + f20 * f22
+        s12 = f01 * f02 + f11 * f12 + f21 * f22
+        v00, v01, v02 = 1.0, 0.0, 0.0
+        v10, v11, v12 = 0.0, 1.0, 0.0
+        v20, v21, v22 = 0.0, 0.0, 1.0
+        converged = False
+        for _ in range(MAX_SWEEPS):
+            if s01 * s01 + s02 * s02 + s12 * s12 <= JACOBI_TOL * (s00 * s00 + s11 * s11 + s22 * s22):
+                converged = True
+                break
+            s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22 = _sweep(
+                s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22
+            )
+        if not converged:  # rare: finish with the iterative form
+            C[0, 0], C[1, 1], C[2, 2] = s00, s11, s22
+            C[0, 1], C[0, 2], C[1, 2] = s01, s02, s12
+            C[1, 0], C[2, 0], C[2, 1] = s01, s02, s12
+            V[0, 0], V[0, 1], V[0, 2] = v00, v01, v02
+            V[1, 0], V[1, 1], V[1, 2] = v10, v11, v12
+            V[2, 0], V[2, 1], V[2, 2] = v20, v21, v22
+            _jacobi3(C, V)
+            s00, s11, s22 = C[0, 0], C[1, 1], C[2, 2]
+            v00, v01, v02 = V[0, 0], V[0, 1], V[0, 2]
+            v10, v11, v12 = V[1, 0], V[1, 1], V[1, 2]
+            v20, v21, v22 = V[2, 0], V[2, 1], V[2, 2]
+        l0 = math.sqrt(max(s00, floor2))
+        l1 = math.sqrt(max(s11, floor2))
+        l2 = math.sqrt(max(s22, floor2))
+        # S* = V diag(l) Vᵀ (symmetric)
+        t00 = v00 * l0 * v00 + v01 * l1 * v01 + v02 * l2 * v02
+        t11 = v10 * l0 * v10 + v11 * l1 * v11 + v12 * l2 * v12
+        t22 = v20 * l0 * v20 + v21 * l1 * v21 + v22 * l2 * v22
+        t01 = v00 * l0 * v10 + v01 * l1 * v11 + v02 * l2 * v12
+        t02 = v00 * l0 * v20 + v01 * l1 * v21 + v02 * l2 * v22
+        t12 = v10 * l0 * v20 + v11 * l1 * v21 + v12 * l2 * v22
+        for j in range(3):
+            m0, m1, m2 = Dm0[0, j, e], Dm0[1, j, e], Dm0[2, j, e]
+            g0 = t00 * m0 + t01 * m1 + t02 * m2
+            g1 = t01 * m0 + t11 * m1 + t12 * m2
+            g2 = t02 * m0 + t12 * m1 + t22 * m2
+            out[0, j, e] = Dm[0, j, e] + a * (g0 - Dm[0, j, e])
+            out[1, j, e] = Dm[1, j, e] + a * (g1 - Dm[1, j, e])
+            out[2, j, e] = Dm[2, j, e] + a * (g2 - Dm[2, j, e])
+            if want_target:
+                target[0, j, e] = g0
+                target[1, j, e] = g1
+                target[2, j, e] = g2
+        det = (
+            out[0, 0, e] * (out[1, 1, e] * out[2, 2, e] - out[1, 2, e] * out[2, 1, e])
+            - out[0, 1, e] * (out[1, 0, e] * out[2, 2, e] - out[1, 2, e] * out[2, 0, e])
+            + out[0, 2, e] * (out[1, 0, e] * out[2, 1, e] - out[1, 1, e] * out[2, 0, e])
+        )
+        bad[e] = not det > 0.0
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
+def rest_pass(Dm, perm, dphi, G, V0, hmin, lo, hi):
+    """Elements ``lo:hi`` of G = Dm⁻ᵀ ∇̂φ (d, nn, E), V0 = |det Dm| / d!, hmin = 1 / max_a |G_a| from
+    Dm[:, :, perm[e]]; returns the number of singular Dm among them."""
+    d = Dm.shape[0]
+    nn = dphi.shape[1]
+    bad = 0
+    for e in range(lo, hi):
+        o = perm[e]
+        if d == 3:
+            a, b, c = Dm[0, 0, o], Dm[0, 1, o], Dm[0, 2, o]
+            p, q, r = Dm[1, 0, o], Dm[1, 1, o], Dm[1, 2, o]
+            u, v, w = Dm[2, 0, o], Dm[2, 1, o], Dm[2, 2, o]
+            # cofactors: inv(Dm)ᵀ = C / det
+            C00 = q * w - r * v
+            C01 = r * u - p * w
+            C02 = p * v - q * u
+            C10 = c * v - b * w
+            C11 = a * w - c * u
+            C12 = b * u - a * v
+            C20 = b * r - c * q
+            C21 = c * p - a * r
+            C22 = a * q - b * p
+            det = a * C00 + b * C01 + c * C02
+            scale = (
+                math.sqrt(a * a + p * p + u * u) * math.sqrt(b * b + q * q + v * v) * math.sqrt(c * c + r * r + w * w)
+            )
+            if not abs(det) > 1e-14 * scale:
+                bad += 1
+            inv = 1.0 / det
+            V0[e] = abs(det) / 6.0
+            h = 0.0
+            for n in range(nn):
+                g0 = (C00 * dphi[0, n] + C01 * dphi[1, n] + C02 * dphi[2, n]) * inv
+                g1 = (C10 * dphi[0, n] + C11 * dphi[1, n] + C12 * dphi[2, n]) * inv
+                g2 = (C20 * dphi[0, n] + C21 * dphi[1, n] + C22 * dphi[2, n]) * inv
+                G[0, n, e] = g0
+                G[1, n, e] = g1
+                G[2, n, e] = g2
+                h = max(h, g0 * g0 + g1 * g1 + g2 * g2)
+            hmin[e] = 1.0 / math.sqrt(h)
+        else:
+            a, b = Dm[0, 0, o], Dm[0, 1, o]
+            p, q = Dm[1, 0, o], Dm[1, 1, o]
+            det = a * q - b * p
+            scale = math.sqrt(a * a + p * p) * math.sqrt(b * b + q * q)
+            if not abs(det) > 1e-14 * scale:
+                bad += 1
+            inv = 1.0 / det
+            V0[e] = abs(det) / 2.0
+            h = 0.0
+            # inv(Dm)ᵀ = [[q, -p], [-b, a]] / det
+            for n in range(nn):
+                g0 = (q * dphi[0, n] - p * dphi[1, n]) * inv
+                g1 = (-b * dphi[0, n] + a * dphi[1, n]) * inv
+                G[0, n, e] = g0
+                G[1, n, e] = g1
+                h = max(h, g0 * g0 + g1 * g1)
+            hmin[e] = 1.0 / math.sqrt(h)
+    return bad
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
+def metric_retarget_pass(Dm, points, triangles, alpha, floor, out, lo, hi):
+    """Triangles ``lo:hi`` of one skin retarget step; returns how many metrics are zero or not finite.
+
+    ``Dm`` (2, 2, T) current rests, ``points`` (3, n) the target points the triangles' corners are
+    bound to, ``triangles`` (3, T) indices into ``points``, ``alpha`` (1,) or (T,) the blend factor, ``floor`` the
+    pivots' floor relative to the rms edge length (:func:`skinsim.retarget.dm_from_metric`), ``out``
+    (2, 2, T) the new upper-triangular rests.
+    """
+    bad = 0
+    for e in range(lo, hi):
+        a = alpha[e] if alpha.shape[0] > 1 else alpha[0]
+        # the rest's metric G = Dmᵀ Dm
+        a00, a01, a10, a11 = Dm[0, 0, e], Dm[0, 1, e], Dm[1, 0, e], Dm[1, 1, e]
+        g11 = a00 * a00 + a10 * a10
+        g12 = a00 * a01 + a10 * a11
+        g22 = a01 * a01 + a11 * a11
+        # the target's metric Eᵀ E, E = [p1 − p0, p2 − p0]
+        i0, i1, i2 = triangles[0, e], triangles[1, e], triangles[2, e]
+        u0, v0 = points[0, i1] - points[0, i0], points[0, i2] - points[0, i0]
+        u1, v1 = points[1, i1] - points[1, i0], points[1, i2] - points[1, i0]
+        u2, v2 = points[2, i1] - points[2, i0], points[2, i2] - points[2, i0]
+        h11 = u0 * u0 + u1 * u1 + u2 * u2
+        h12 = u0 * v0 + u1 * v1 + u2 * v2
+        h22 = v0 * v0 + v1 * v1 + v2 * v2
+        g11 = g11 + a * (h11 - g11)
+        g12 = g12 + a * (h12 - g12)
+        g22 = g22 + a * (h22 - g22)
+        # upper-triangular Cholesky factor, pivots floored
+        scale2 = 0.5 * (g11 + g22)
+        if not (math.isfinite(scale2) and scale2 > 0.0):
+            bad += 1
+        min2 = floor * floor * scale2
+        g11 = max(g11, min2)
+        d11 = math.sqrt(g11)
+        d12 = g12 / d11
+        out[0, 0, e] = d11
+        out[0, 1, e] = d12
+        out[1, 0, e] = 0.0
+        out[1, 1, e] = math.sqrt(max(g22 - d12 * d12, min2))
+    return bad
