@@ -3,12 +3,14 @@
 Private to :mod:`skinsim.retarget` (the blend) and :mod:`skinsim.assembly` (``rest_pass``, which
 :meth:`~skinsim.assembly.FusedAssembler.set_rest` runs); importing this module needs numba.
 
-- :func:`retarget_pass`: one pass per tet, every intermediate in registers: the animated edge matrix
-  from the node positions, ``F_a = Ds_anim Dm0⁻¹``, the eigen-decomposition of ``F_aᵀ F_a`` by the
-  element kernels' exact cyclic Jacobi sweeps (``skinsim._kernels._sweep``, iterated to the same
-  round-off test ``JACOBI_TOL``; the iterative array form ``_jacobi3`` takes the rare matrix that
-  ``MAX_SWEEPS`` sweeps leave unconverged), the target stretch ``S* = V diag(max(λ, m²)^½) Vᵀ``, the
-  target rest ``Dm* = S* Dm0`` and the blend ``Dm + α (Dm* − Dm)`` (docs/design.md 2.4).
+- :func:`retarget_pass`: one pass per tet, in chunks of ``CHUNK`` lanes: the animated edge matrix from
+  the node positions, ``F_a = Ds_anim Dm0⁻¹``, the eigen-decomposition of ``F_aᵀ F_a`` by the element
+  kernels' exact cyclic Jacobi sweeps (``skinsim._kernels._sweep``, inlined in a lane loop that
+  vectorizes, iterated to the same round-off test ``JACOBI_TOL``; the iterative array form
+  ``_jacobi3`` takes the rare matrix that ``MAX_SWEEPS`` sweeps leave unconverged), the target stretch
+  ``S* = V diag(max(λ, m²)^½) Vᵀ``, the target rest ``Dm* = S* Dm0`` and the blend
+  ``Dm + α (Dm* − Dm)`` (docs/design.md 2.4). The Jacobi on 3×3 arrays it replaces cost more than the
+  force pass (issue 15).
 - :func:`rest_pass`: from each rest ``Dm`` the assembler's rest gradients ``G = Dm⁻ᵀ ∇̂φ``, volumes
   and minimum heights (cofactors, no library inverse).
 - :func:`metric_retarget_pass`: the skin's step in one pass per triangle: the target metric of the
@@ -28,6 +30,9 @@ from numba import njit
 
 from ._kernels import JACOBI_TOL, MAX_SWEEPS, _jacobi3, _sweep
 
+#: tets per chunk of the retarget pass's lane loops (a 15 × CHUNK buffer stays in L1)
+CHUNK = 64
+
 
 @njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
 def retarget_pass(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, target, want_target, lo, hi):
@@ -35,86 +40,148 @@ def retarget_pass(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, targe
 
     ``Dm``, ``Dm0``, ``Dm0_inv`` (3, 3, E), ``x`` (3, N) animated positions, ``tets`` (4, E), ``alpha``
     (1,) or (E,), ``out`` (3, 3, E) the blended rests, ``target`` (3, 3, E) ``Dm*`` when ``want_target``.
+    In chunks of ``CHUNK`` tets: their ``F_aᵀ F_a`` and ``V = I`` into a structure-of-arrays buffer, the
+    sweeps over every lane of the chunk until all are at round-off (a lane loop of the inlined, branch-free
+    ``_sweep``: it vectorizes), then each tet's target and blend.
     """
     floor2 = min_stretch * min_stretch
+    W = np.empty((15, CHUNK))
     C = np.empty((3, 3))
     V = np.empty((3, 3))
-    for e in range(lo, hi):
-        a = alpha[e] if alpha.shape[0] > 1 else alpha[0]
-        n0, n1, n2, n3 = tets[0, e], tets[1, e], tets[2, e], tets[3, e]
-        # animated edges Ds[i, k] = x[i, n_{k+1}] − x[i, n0]
-        d00, d01, d02 = x[0, n1] - x[0, n0], x[0, n2] - x[0, n0], x[0, n3] - x[0, n0]
-        d10, d11, d12 = x[1, n1] - x[1, n0], x[1, n2] - x[1, n0], x[1, n3] - x[1, n0]
-        d20, d21, d22 = x[2, n1] - x[2, n0], x[2, n2] - x[2, n0], x[2, n3] - x[2, n0]
-        i00, i01, i02 = Dm0_inv[0, 0, e], Dm0_inv[0, 1, e], Dm0_inv[0, 2, e]
-        i10, i11, i12 = Dm0_inv[1, 0, e], Dm0_inv[1, 1, e], Dm0_inv[1, 2, e]
-        i20, i21, i22 = Dm0_inv[2, 0, e], Dm0_inv[2, 1, e], Dm0_inv[2, 2, e]
-        f00 = d00 * i00 + d01 * i10 + d02 * i20
-        f01 = d00 * i01 + d01 * i11 + d02 * i21
-        f02 = d00 * i02 + d01 * i12 + d02 * i22
-        f10 = d10 * i00 + d11 * i10 + d12 * i20
-        f11 = d10 * i01 + d11 * i11 + d12 * i21
-        f12 = d10 * i02 + d11 * i12 + d12 * i22
-        f20 = d20 * i00 + d21 * i10 + d22 * i20
-        f21 = d20 * i01 + d21 * i11 + d22 * i21
-        f22 = d20 * i02 + d21 * i12 + d22 * i22
-        s00 = f00 * f00 + f10 * f10 + f20 * f20
-        s11 = f01 * f01 + f11 * f11 + f21 * f21
-        s22 = f02 * f02 + f12 * f12 + f22 * f22
-        s01 = f00 * f01 + f10 * f11 + f20 * f21
-        s02 = f00 * f02 + f10 * f12 + f20 * f22
-        s12 = f01 * f02 + f11 * f12 + f21 * f22
-        v00, v01, v02 = 1.0, 0.0, 0.0
-        v10, v11, v12 = 0.0, 1.0, 0.0
-        v20, v21, v22 = 0.0, 0.0, 1.0
-        converged = False
+    for c0 in range(lo, hi, CHUNK):
+        n = min(CHUNK, hi - c0)
+        for l in range(n):
+            e = c0 + l
+            n0, n1, n2, n3 = tets[0, e], tets[1, e], tets[2, e], tets[3, e]
+            d00, d01, d02 = x[0, n1] - x[0, n0], x[0, n2] - x[0, n0], x[0, n3] - x[0, n0]
+            d10, d11, d12 = x[1, n1] - x[1, n0], x[1, n2] - x[1, n0], x[1, n3] - x[1, n0]
+            d20, d21, d22 = x[2, n1] - x[2, n0], x[2, n2] - x[2, n0], x[2, n3] - x[2, n0]
+            i00, i01, i02 = Dm0_inv[0, 0, e], Dm0_inv[0, 1, e], Dm0_inv[0, 2, e]
+            i10, i11, i12 = Dm0_inv[1, 0, e], Dm0_inv[1, 1, e], Dm0_inv[1, 2, e]
+            i20, i21, i22 = Dm0_inv[2, 0, e], Dm0_inv[2, 1, e], Dm0_inv[2, 2, e]
+            f00 = d00 * i00 + d01 * i10 + d02 * i20
+            f01 = d00 * i01 + d01 * i11 + d02 * i21
+            f02 = d00 * i02 + d01 * i12 + d02 * i22
+            f10 = d10 * i00 + d11 * i10 + d12 * i20
+            f11 = d10 * i01 + d11 * i11 + d12 * i21
+            f12 = d10 * i02 + d11 * i12 + d12 * i22
+            f20 = d20 * i00 + d21 * i10 + d22 * i20
+            f21 = d20 * i01 + d21 * i11 + d22 * i21
+            f22 = d20 * i02 + d21 * i12 + d22 * i22
+            W[0, l] = f00 * f00 + f10 * f10 + f20 * f20
+            W[1, l] = f01 * f01 + f11 * f11 + f21 * f21
+            W[2, l] = f02 * f02 + f12 * f12 + f22 * f22
+            W[3, l] = f00 * f01 + f10 * f11 + f20 * f21
+            W[4, l] = f00 * f02 + f10 * f12 + f20 * f22
+            W[5, l] = f01 * f02 + f11 * f12 + f21 * f22
+            W[6, l] = 1.0
+            W[7, l] = 0.0
+            W[8, l] = 0.0
+            W[9, l] = 0.0
+            W[10, l] = 1.0
+            W[11, l] = 0.0
+            W[12, l] = 0.0
+            W[13, l] = 0.0
+            W[14, l] = 1.0
         for _ in range(MAX_SWEEPS):
-            if s01 * s01 + s02 * s02 + s12 * s12 <= JACOBI_TOL * (s00 * s00 + s11 * s11 + s22 * s22):
-                converged = True
+            done = True
+            for l in range(n):
+                if W[3, l] * W[3, l] + W[4, l] * W[4, l] + W[5, l] * W[5, l] > JACOBI_TOL * (
+                    W[0, l] * W[0, l] + W[1, l] * W[1, l] + W[2, l] * W[2, l]
+                ):
+                    done = False
+            if done:
                 break
-            s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22 = _sweep(
-                s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22
+            for l in range(n):
+                (
+                    W[0, l],
+                    W[1, l],
+                    W[2, l],
+                    W[3, l],
+                    W[4, l],
+                    W[5, l],
+                    W[6, l],
+                    W[7, l],
+                    W[8, l],
+                    W[9, l],
+                    W[10, l],
+                    W[11, l],
+                    W[12, l],
+                    W[13, l],
+                    W[14, l],
+                ) = _sweep(
+                    W[0, l],
+                    W[1, l],
+                    W[2, l],
+                    W[3, l],
+                    W[4, l],
+                    W[5, l],
+                    W[6, l],
+                    W[7, l],
+                    W[8, l],
+                    W[9, l],
+                    W[10, l],
+                    W[11, l],
+                    W[12, l],
+                    W[13, l],
+                    W[14, l],
+                )
+        for l in range(n):
+            e = c0 + l
+            a = alpha[e] if alpha.shape[0] > 1 else alpha[0]
+            s00, s11, s22 = W[0, l], W[1, l], W[2, l]
+            v00, v01, v02, v10, v11, v12, v20, v21, v22 = (
+                W[6, l],
+                W[7, l],
+                W[8, l],
+                W[9, l],
+                W[10, l],
+                W[11, l],
+                W[12, l],
+                W[13, l],
+                W[14, l],
             )
-        if not converged:  # rare: finish with the iterative form
-            C[0, 0], C[1, 1], C[2, 2] = s00, s11, s22
-            C[0, 1], C[0, 2], C[1, 2] = s01, s02, s12
-            C[1, 0], C[2, 0], C[2, 1] = s01, s02, s12
-            V[0, 0], V[0, 1], V[0, 2] = v00, v01, v02
-            V[1, 0], V[1, 1], V[1, 2] = v10, v11, v12
-            V[2, 0], V[2, 1], V[2, 2] = v20, v21, v22
-            _jacobi3(C, V)
-            s00, s11, s22 = C[0, 0], C[1, 1], C[2, 2]
-            v00, v01, v02 = V[0, 0], V[0, 1], V[0, 2]
-            v10, v11, v12 = V[1, 0], V[1, 1], V[1, 2]
-            v20, v21, v22 = V[2, 0], V[2, 1], V[2, 2]
-        l0 = math.sqrt(max(s00, floor2))
-        l1 = math.sqrt(max(s11, floor2))
-        l2 = math.sqrt(max(s22, floor2))
-        # S* = V diag(l) Vᵀ (symmetric)
-        t00 = v00 * l0 * v00 + v01 * l1 * v01 + v02 * l2 * v02
-        t11 = v10 * l0 * v10 + v11 * l1 * v11 + v12 * l2 * v12
-        t22 = v20 * l0 * v20 + v21 * l1 * v21 + v22 * l2 * v22
-        t01 = v00 * l0 * v10 + v01 * l1 * v11 + v02 * l2 * v12
-        t02 = v00 * l0 * v20 + v01 * l1 * v21 + v02 * l2 * v22
-        t12 = v10 * l0 * v20 + v11 * l1 * v21 + v12 * l2 * v22
-        for j in range(3):
-            m0, m1, m2 = Dm0[0, j, e], Dm0[1, j, e], Dm0[2, j, e]
-            g0 = t00 * m0 + t01 * m1 + t02 * m2
-            g1 = t01 * m0 + t11 * m1 + t12 * m2
-            g2 = t02 * m0 + t12 * m1 + t22 * m2
-            out[0, j, e] = Dm[0, j, e] + a * (g0 - Dm[0, j, e])
-            out[1, j, e] = Dm[1, j, e] + a * (g1 - Dm[1, j, e])
-            out[2, j, e] = Dm[2, j, e] + a * (g2 - Dm[2, j, e])
-            if want_target:
-                target[0, j, e] = g0
-                target[1, j, e] = g1
-                target[2, j, e] = g2
-        det = (
-            out[0, 0, e] * (out[1, 1, e] * out[2, 2, e] - out[1, 2, e] * out[2, 1, e])
-            - out[0, 1, e] * (out[1, 0, e] * out[2, 2, e] - out[1, 2, e] * out[2, 0, e])
-            + out[0, 2, e] * (out[1, 0, e] * out[2, 1, e] - out[1, 1, e] * out[2, 0, e])
-        )
-        bad[e] = not det > 0.0
+            if W[3, l] * W[3, l] + W[4, l] * W[4, l] + W[5, l] * W[5, l] > JACOBI_TOL * (
+                s00 * s00 + s11 * s11 + s22 * s22
+            ):
+                C[0, 0], C[1, 1], C[2, 2] = s00, s11, s22
+                C[0, 1], C[0, 2], C[1, 2] = W[3, l], W[4, l], W[5, l]
+                C[1, 0], C[2, 0], C[2, 1] = W[3, l], W[4, l], W[5, l]
+                V[0, 0], V[0, 1], V[0, 2] = v00, v01, v02
+                V[1, 0], V[1, 1], V[1, 2] = v10, v11, v12
+                V[2, 0], V[2, 1], V[2, 2] = v20, v21, v22
+                _jacobi3(C, V)
+                s00, s11, s22 = C[0, 0], C[1, 1], C[2, 2]
+                v00, v01, v02 = V[0, 0], V[0, 1], V[0, 2]
+                v10, v11, v12 = V[1, 0], V[1, 1], V[1, 2]
+                v20, v21, v22 = V[2, 0], V[2, 1], V[2, 2]
+            l0 = math.sqrt(max(s00, floor2))
+            l1 = math.sqrt(max(s11, floor2))
+            l2 = math.sqrt(max(s22, floor2))
+            t00 = v00 * l0 * v00 + v01 * l1 * v01 + v02 * l2 * v02
+            t11 = v10 * l0 * v10 + v11 * l1 * v11 + v12 * l2 * v12
+            t22 = v20 * l0 * v20 + v21 * l1 * v21 + v22 * l2 * v22
+            t01 = v00 * l0 * v10 + v01 * l1 * v11 + v02 * l2 * v12
+            t02 = v00 * l0 * v20 + v01 * l1 * v21 + v02 * l2 * v22
+            t12 = v10 * l0 * v20 + v11 * l1 * v21 + v12 * l2 * v22
+            for j in range(3):
+                m0, m1, m2 = Dm0[0, j, e], Dm0[1, j, e], Dm0[2, j, e]
+                g0 = t00 * m0 + t01 * m1 + t02 * m2
+                g1 = t01 * m0 + t11 * m1 + t12 * m2
+                g2 = t02 * m0 + t12 * m1 + t22 * m2
+                out[0, j, e] = Dm[0, j, e] + a * (g0 - Dm[0, j, e])
+                out[1, j, e] = Dm[1, j, e] + a * (g1 - Dm[1, j, e])
+                out[2, j, e] = Dm[2, j, e] + a * (g2 - Dm[2, j, e])
+                if want_target:
+                    target[0, j, e] = g0
+                    target[1, j, e] = g1
+                    target[2, j, e] = g2
+            det = (
+                out[0, 0, e] * (out[1, 1, e] * out[2, 2, e] - out[1, 2, e] * out[2, 1, e])
+                - out[0, 1, e] * (out[1, 0, e] * out[2, 2, e] - out[1, 2, e] * out[2, 0, e])
+                + out[0, 2, e] * (out[1, 0, e] * out[2, 1, e] - out[1, 1, e] * out[2, 0, e])
+            )
+            bad[e] = not det > 0.0
 
 
 @njit(cache=True, fastmath=False, error_model="numpy", nogil=True)

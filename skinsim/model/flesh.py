@@ -117,6 +117,8 @@ class FleshModel(LayerBase):
         self.n_active_elements = int(active.sum())
         tau_active = self.tau[active]
         self._partial_blend = (tau_active > 0) & np.isfinite(tau_active)
+        # retarget's blend factor: one number when every active tet has the same τ (no per-tet pass)
+        self._tau_active = tau_active[0] if np.all(tau_active == tau_active[0]) else tau_active
 
         self.rest0 = rest_matrices_tet(self.points, self.tets)
         self._tets_active = np.ascontiguousarray(self.tets[:, active])
@@ -186,7 +188,7 @@ class FleshModel(LayerBase):
         """
         if dt is not None and self._never_retarget:
             return rest
-        alpha = 1.0 if dt is None else _retarget.alpha_from_tau(dt, np.asarray(self.tau)[self.active])
+        alpha = 1.0 if dt is None else _retarget.alpha_from_tau(dt, self._tau_active)
         guarded = x is not None and dt is not None and bool(self._partial_blend.any())
         # The guard needs the fully retargeted rest Dm* too: the same pass computes it.
         new = _retarget.retarget_tets_from_positions(
