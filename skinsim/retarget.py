@@ -372,7 +372,7 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
         target,
         bool(return_target),
     )
-    _run_slabs(_retarget_kernels.retarget_pass, args, E)
+    _run_slabs(_retarget_kernels.retarget_pass, args, E, align=_retarget_kernels.CHUNK)
     if bad.any():
         from .mapping import rest_matrices_tet
 
@@ -388,14 +388,21 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
     return (out, target) if return_target else out
 
 
-def _run_slabs(kernel, args, count):
-    """``kernel(*args, lo, hi)`` over disjoint element ranges on the assembler's threads; the results."""
+def _run_slabs(kernel, args, count, align=1):
+    """``kernel(*args, lo, hi)`` over disjoint element ranges on the assembler's threads; the results.
+
+    Every range but the last starts and ends at a multiple of ``align`` (the kernel's chunk: an element's
+    chunk, and so its numbers, do not depend on the thread count).
+    """
     from .assembly import parallel
 
     T = max(1, min(parallel.default_threads(), count // parallel.MIN_ELEMENTS_PER_THREAD))
 
+    def bound(k):
+        return count if k == T else (count * k) // T // align * align
+
     def slab(k):
-        return lambda: kernel(*args, (count * k) // T, (count * (k + 1)) // T)
+        return lambda: kernel(*args, bound(k), bound(k + 1))
 
     return parallel.run_tasks([slab(k) for k in range(T)])
 

@@ -434,3 +434,34 @@ def test_targets_interpolated_over_a_frame_miss_the_tolerance_so_retargeting_sta
     assert error > INTERPOLATION_TOLERANCE, f"{shot}: interpolated rests within {error:.2e} of the per-substep ones"
     # and the measurement can tell: one substep a frame lands on the frame's end either way (round-off)
     assert _interpolation_error(scene.flesh, p.fps, [frames[0]], substeps=1) < 1e-14
+
+
+def test_compiled_retarget_numbers_do_not_depend_on_how_the_tets_are_split():
+    """Slabs that start at a multiple of the kernel's chunk give the serial pass's numbers bit for bit."""
+    from skinsim import _retarget_kernels
+    from skinsim.mapping import rest_matrices_tet
+    from skinsim.mesh import box_tets
+
+    mesh = box_tets(size=(1.0, 0.5, 0.5), divisions=(6, 4, 3))  # 432 tets: chunks and a partial one
+    rng = np.random.default_rng(11)
+    X, t = mesh.p, np.ascontiguousarray(mesh.t)
+    Dm0 = rest_matrices_tet(X, t)
+    Dm0_inv = np.ascontiguousarray(np.moveaxis(np.linalg.inv(np.moveaxis(Dm0, -1, 0)), 0, -1))
+    x_anim = np.ascontiguousarray(X + 0.05 * rng.standard_normal(X.shape))
+    Dm = rest_matrices_tet(X + 0.02 * rng.standard_normal(X.shape), t)
+    E, C = t.shape[1], _retarget_kernels.CHUNK
+    assert E % C != 0
+
+    def run(bounds):
+        out, target = np.empty_like(Dm), np.empty_like(Dm)
+        bad = np.zeros(E, np.bool_)
+        args = (Dm, Dm0, Dm0_inv, x_anim, t, np.full(1, 0.4), 1e-3, out, bad, target, True)
+        for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+            _retarget_kernels.retarget_pass(*args, lo, hi)
+        return out, target
+
+    serial = run([0, E])
+    for bounds in ([0, C, E], [0, 2 * C, 5 * C, E]):
+        split = run(bounds)
+        np.testing.assert_array_equal(split[0], serial[0])
+        np.testing.assert_array_equal(split[1], serial[1])
