@@ -1,0 +1,246 @@
+"""Cost of rest retargeting against the force pass, flesh and skin (run on demand; not a test).
+
+    python benchmarks/retarget_bench.py [--out benchmarks/results] [--sizes 10k 50k] [--repeats 9]
+
+Flesh: the limb box of ``benchmarks/flesh_step.py`` (``box_tets``, the ``jiggle_limb`` rig and
+material, mid-swing, the flesh lagging the bones), at the tutorial's and the flagship's default τ = 0
+and, on a second model, at τ = 50 ms (the energy-guarded partial blend). Measured side by side in every
+repeat, in a rotating order (the machine is shared: the per-repeat ratios are what count):
+
+- ``force``: ``FusedAssembler.force(x)`` at the rest already set (the element pass alone);
+- ``set_rest``: ``FusedAssembler.set_rest(rest)`` (``_retarget_kernels.rest_pass``: what a new rest
+  costs the next force call);
+- ``kernel_before``: the retarget pass as it was (its Jacobi on 3×3 arrays, ``_kernels._jacobi3``),
+  kept here to compare with; ``kernel``: ``_retarget_kernels.retarget_pass`` (the sweeps in registers);
+- ``retarget``: ``FleshModel.retarget(rest, control, dt)`` at τ = 0 (the kernel and its Python);
+- ``retarget_guarded``: ``FleshModel.retarget(rest, control, dt, x=x⁺)`` at τ = 50 ms from a rest
+  halfway back to the bind pose (every tet's blend moves, the guard evaluates energies).
+
+Skin: a sphere surface (``sphere_surface``) of ~20k and ~80k triangles, its rest perturbed and its bound
+points moved: ``before`` the numpy chain (``metric``, ``target_metric``, ``retarget_metric``,
+``dm_from_metric``), ``compiled`` ``retarget_metric_from_points``.
+
+Writes ``retarget_bench.json`` (medians, samples, paired ratios, the largest relative difference of the
+before/after results, load average before and after each size, threads, versions) to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import flesh_step  # noqa: E402  (the meshes and states of the flesh benchmark)
+
+DEFAULT_SIZES = ["10k", "50k"]
+SKIN_SUBDIVISIONS = {"20k": 5, "80k": 6}
+TAU_GUARDED = flesh_step.TAU_GUARDED
+
+
+def _load() -> list:
+    return [round(v, 2) for v in os.getloadavg()]
+
+
+def _timed(fn):
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def _before_kernel():
+    """The retarget pass before this change (its Jacobi on arrays), compiled here for the comparison."""
+    from numba import njit
+
+    from skinsim._kernels import _jacobi3
+
+    @njit(cache=False, fastmath=False, nogil=True)
+    def kernel(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, lo, hi):
+        floor2 = min_stretch * min_stretch
+        C = np.empty((3, 3))
+        V = np.empty((3, 3))
+        Fa = np.empty((3, 3))
+        s = np.empty(3)
+        for e in range(lo, hi):
+            a = alpha[e] if alpha.shape[0] > 1 else alpha[0]
+            n0 = tets[0, e]
+            for i in range(3):
+                for j in range(3):
+                    acc = 0.0
+                    for k in range(3):
+                        acc += (x[i, tets[k + 1, e]] - x[i, n0]) * Dm0_inv[k, j, e]
+                    Fa[i, j] = acc
+            for i in range(3):
+                for j in range(3):
+                    V[i, j] = 1.0 if i == j else 0.0
+                    acc = 0.0
+                    for k in range(3):
+                        acc += Fa[k, i] * Fa[k, j]
+                    C[i, j] = acc
+            _jacobi3(C, V)
+            for k in range(3):
+                s[k] = math.sqrt(max(C[k, k], floor2))
+            for i in range(3):
+                for j in range(3):
+                    acc = 0.0
+                    for m in range(3):
+                        Sim = 0.0
+                        for k in range(3):
+                            Sim += V[i, k] * s[k] * V[m, k]
+                        acc += Sim * Dm0[m, j, e]
+                    out[i, j, e] = Dm[i, j, e] + a * (acc - Dm[i, j, e])
+
+    return kernel
+
+
+def _ratios(samples, num, den):
+    return statistics.median(a / b for a, b in zip(samples[num], samples[den], strict=True))
+
+
+def flesh_size(label, repeats, before):
+    from skinsim import _retarget_kernels
+
+    load_before = _load()
+    model, _, _, p = flesh_step.limb_model(flesh_step.SIZES[label])
+    guarded, *_ = flesh_step.limb_model(flesh_step.SIZES[label], tau=TAU_GUARDED)
+    state = flesh_step.lagging_state(model, 0.55 * p.motion_time)
+    asm, E = model.assembler, model.n_active_elements
+    dt = 2e-4
+    control = model.control(state.t + dt)
+    x_next = state.x + dt * state.v
+    half_back = np.ascontiguousarray(0.5 * (state.rest + model._rest0_active))
+    rest = np.ascontiguousarray(state.rest)
+    alpha = np.ones(1)
+    x_anim = np.ascontiguousarray(control.x_anim)
+    args = (rest, model._rest0_active, model._rest0_active_inv, x_anim, model._tets_active, alpha)
+    out_before, out_after = np.empty_like(rest), np.empty_like(rest)
+    bad, target = np.zeros(E, np.bool_), np.empty((3, 3, 0))
+    paths = {
+        "force": lambda: asm.force(state.x),
+        "set_rest": lambda: asm.set_rest(rest),
+        "kernel_before": lambda: before(*args, 1e-3, out_before, 0, E),
+        "kernel": lambda: _retarget_kernels.retarget_pass(*args, 1e-3, out_after, bad, target, False, 0, E),
+        "retarget": lambda: model.retarget(rest, control, dt),
+        "retarget_guarded": lambda: guarded.retarget(half_back, control, dt, x=x_next),
+    }
+    for fn in paths.values():  # compile and warm
+        fn()
+    asm.set_rest(rest)
+    difference = float(np.max(np.abs(out_after - out_before)) / np.max(np.abs(out_before)))
+    samples = {k: [] for k in paths}
+    names = list(paths)
+    for r in range(repeats):
+        order = names[r % len(names) :] + names[: r % len(names)]
+        for k in order:
+            samples[k].append(_timed(paths[k]))
+        asm.set_rest(rest)  # force() measures the element pass at the rest already set
+    med = {k: statistics.median(v) for k, v in samples.items()}
+    result = {
+        "tets": E,
+        "threads": asm.nthreads,
+        "median_ms": {k: 1e3 * v for k, v in med.items()},
+        "samples_ms": {k: [1e3 * s for s in v] for k, v in samples.items()},
+        "paired_ratio_to_force": {k: _ratios(samples, k, "force") for k in names if k != "force"},
+        "paired_speedup_kernel": _ratios(samples, "kernel_before", "kernel"),
+        "kernel_max_relative_difference": difference,
+        "load_before": load_before,
+        "load_after": _load(),
+    }
+    ratio = result["paired_ratio_to_force"]
+    print(
+        f"flesh {label} ({E} tets, {asm.nthreads} thread(s)): force {med['force'] * 1e3:.2f} ms, "
+        f"kernel {med['kernel_before'] * 1e3:.2f} -> {med['kernel'] * 1e3:.2f} ms "
+        f"(×{result['paired_speedup_kernel']:.2f} paired), set_rest {med['set_rest'] * 1e3:.2f} ms; "
+        f"retarget/force {ratio['retarget']:.2f}, (retarget + set_rest)/force "
+        f"{ratio['retarget'] + ratio['set_rest']:.2f}, guarded/force {ratio['retarget_guarded']:.2f}; "
+        f"max rel diff {difference:.1e}; load {load_before} -> {result['load_after']}",
+        flush=True,
+    )
+    return result
+
+
+def skin_size(label, repeats):
+    from skinsim.mesh import sphere_surface
+    from skinsim.retarget import dm_from_metric, metric, retarget_metric, retarget_metric_from_points, target_metric
+
+    load_before = _load()
+    surface = sphere_surface(radius=0.1, subdivisions=SKIN_SUBDIVISIONS[label])
+    tris, P = np.ascontiguousarray(surface.triangles), surface.points
+    rng = np.random.default_rng(0)
+    E = np.stack([P[:, tris[1]] - P[:, tris[0]], P[:, tris[2]] - P[:, tris[0]]], axis=1)
+    Dm = dm_from_metric(metric(E) * (1.0 + 0.02 * rng.uniform(-1, 1, (1, 1, tris.shape[1]))))
+    points = P * (1.0 + 0.05 * rng.uniform(-1, 1, P.shape))
+    alpha = 0.01
+
+    def before():
+        return dm_from_metric(retarget_metric(metric(Dm), target_metric(np.take(points, tris, axis=1)), alpha))
+
+    def compiled():
+        return retarget_metric_from_points(Dm, points, tris, alpha)
+
+    a, b = before(), compiled()
+    difference = float(np.max(np.abs(a - b)) / np.max(np.abs(a)))
+    samples = {"before": [], "compiled": []}
+    for r in range(repeats):
+        for k in ("before", "compiled") if r % 2 == 0 else ("compiled", "before"):
+            samples[k].append(_timed(before if k == "before" else compiled))
+    med = {k: statistics.median(v) for k, v in samples.items()}
+    T = tris.shape[1]
+    result = {
+        "triangles": T,
+        "median_ms": {k: 1e3 * v for k, v in med.items()},
+        "ns_per_triangle": {k: 1e9 * v / T for k, v in med.items()},
+        "samples_ms": {k: [1e3 * s for s in v] for k, v in samples.items()},
+        "paired_speedup": _ratios(samples, "before", "compiled"),
+        "max_relative_difference": difference,
+        "load_before": load_before,
+        "load_after": _load(),
+    }
+    print(
+        f"skin {label} ({T} triangles): {med['before'] * 1e3:.2f} -> {med['compiled'] * 1e3:.2f} ms "
+        f"(×{result['paired_speedup']:.1f} paired, {result['ns_per_triangle']['compiled']:.0f} ns/triangle); "
+        f"max rel diff {difference:.1e}; load {load_before} -> {result['load_after']}",
+        flush=True,
+    )
+    return result
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=HERE / "results")
+    parser.add_argument("--sizes", nargs="+", default=DEFAULT_SIZES, choices=sorted(flesh_step.SIZES))
+    parser.add_argument("--skin-sizes", nargs="+", default=sorted(SKIN_SUBDIVISIONS), choices=sorted(SKIN_SUBDIVISIONS))
+    parser.add_argument("--repeats", type=int, default=9)
+    args = parser.parse_args(argv)
+    import numba
+
+    import skinsim
+
+    before = _before_kernel()
+    report = {
+        "flesh": {label: flesh_size(label, args.repeats, before) for label in args.sizes},
+        "skin": {label: skin_size(label, args.repeats) for label in args.skin_sizes},
+        "repeats": args.repeats,
+        "numba_threads": int(numba.config.NUMBA_NUM_THREADS),
+        "cpu_count": os.cpu_count(),
+        "versions": {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__},
+        "skinsim": skinsim.__version__,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "retarget_bench.json"
+    path.write_text(json.dumps(report, indent=1) + "\n")
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
