@@ -74,10 +74,15 @@ _inline = dict(inline="always", **_opts)
 _F3, _U3, _S3, _V3, _P3, _E3, _WM3, _FLAG3 = 0, 9, 18, 21, 30, 39, 40, 41
 _X3, _G3, _VOL3 = 42, 54, 66
 _C3 = _P3  # Jacobi state of the SVD (6 rows), free until the stress is computed
-_ROWS3 = 67
+_R3 = 67  # the Green-strain-rate norm |sym(Fᵀ Ḟ)| (step bounds only)
+_ROWS3 = 68
 # buffer rows of a membrane chunk (X[a, i] 9 rows, G[J, a] 6 rows)
 _F2, _U2, _S2, _V2, _P2, _E2, _WM2, _X2, _G2, _VOL2 = 0, 6, 15, 17, 21, 27, 28, 29, 38, 44
-_ROWS2 = 45
+_R2 = 45
+_ROWS2 = 46
+# the step bounds of a pass (``bounds`` of element_pass): smallest CFL step, its element (mesh
+# numbering), smallest strain-rate step, largest wave speed
+_B_CFL, _B_ELEM, _B_RATE, _B_SPEED = range(4)
 
 
 # --------------------------------------------------------------------------------------------
@@ -1072,6 +1077,86 @@ def _wave_lanes2(buf, p, n):
         buf[_WM2 * CHUNK + l] = max(m, 0.0)
 
 
+@njit(**_opts)
+def _rate_lanes(buf, v, t, G, elems, lo, n, d):
+    """The Green-strain-rate norm ``|sym(Fᵀ Ḟ)|`` per lane (row _R3 / _R2), ``Ḟ = Σ_a v_a ⊗ G_a``.
+
+    Reads F (rows _F3 / _F2), the rest gradients and the nodal velocities ``v`` (N, 3); runs after
+    F, while the position rows are free. The sums run in the order of
+    :func:`skinsim.assembly.numpy_backend.strain_rate` on :func:`deformation_gradient_pass`'s F and
+    Ḟ (sequential, from zero), so the result is the same to the bit.
+    """
+    nn = t.shape[0]
+    xo = _X3 if d == 3 else _X2
+    go = _G3 if d == 3 else _G2
+    ro = _R3 if d == 3 else _R2
+    Fd = np.empty((3, 3))
+    Ed = np.empty((3, 3))
+    for l in range(n):
+        e = elems[lo + l]
+        for a in range(nn):
+            node = t[a, e]
+            for i in range(3):
+                buf[(xo + 3 * a + i) * CHUNK + l] = v[node, i]
+    for l in range(n):
+        # Ḟ[i, J] = Σ_a v[a, i] G[J, a] and E[I, J] = Σ_k F[k, I] Ḟ[k, J]
+        for i in range(3):
+            for J in range(d):
+                acc = 0.0
+                for a in range(nn):
+                    acc += buf[(xo + 3 * a + i) * CHUNK + l] * buf[(go + nn * J + a) * CHUNK + l]
+                Fd[i, J] = acc
+        for I in range(d):
+            for J in range(d):
+                acc = 0.0
+                for k in range(3):
+                    acc += buf[(k * d + I) * CHUNK + l] * Fd[k, J]
+                Ed[I, J] = acc
+        total = 0.0
+        for I in range(d):
+            for J in range(d):
+                s = 0.5 * (Ed[I, J] + Ed[J, I])
+                total += s * s
+        buf[ro * CHUNK + l] = math.sqrt(total)
+
+
+@njit(**_opts)
+def _bound_lanes(buf, elems, lo, n, d, perm, density, size, cfl, max_strain_step, bounds):
+    """Fold the lanes' CFL and strain-rate steps into ``bounds`` (see element_pass).
+
+    Per element, in the operations of :meth:`skinsim.model.LayerBase.stable_dt`'s formula
+    (:func:`skinsim.assembly.numpy_backend.step_bounds`): ``c = sqrt(max(M, 0) / ρ)``,
+    ``dt_cfl = cfl h / c`` (∞ where c is not > 0), ``dt_rate = ε_max / |ε̇|`` (∞ where the rate
+    is not > 0); ties of the smallest CFL step go to the lowest mesh index (numpy's argmin), a NaN
+    speed makes the largest speed NaN (numpy's max).
+    """
+    wo = _WM3 if d == 3 else _WM2
+    ro = _R3 if d == 3 else _R2
+    best = bounds[_B_CFL]
+    which = bounds[_B_ELEM]
+    best_rate = bounds[_B_RATE]
+    fastest = bounds[_B_SPEED]
+    for l in range(n):
+        me = perm[elems[lo + l]]
+        m = buf[wo * CHUNK + l]
+        speed = math.sqrt((0.0 if m < 0.0 else m) / density[me])
+        if speed > fastest or speed != speed:
+            if fastest == fastest:
+                fastest = speed
+        dt = cfl * size[me] / max(speed, 1e-300) if speed > 0 else np.inf
+        if dt < best or (dt == best and me < which):
+            best = dt
+            which = me
+        rate = buf[ro * CHUNK + l]
+        dr = max_strain_step / max(rate, 1e-300) if rate > 0 else np.inf
+        if dr < best_rate:
+            best_rate = dr
+    bounds[_B_CFL] = best
+    bounds[_B_ELEM] = which
+    bounds[_B_RATE] = best_rate
+    bounds[_B_SPEED] = fastest
+
+
 # --------------------------------------------------------------------------------------------
 # element stiffness (scalar; modes of ∂P/∂F)
 # --------------------------------------------------------------------------------------------
@@ -1272,6 +1357,13 @@ def element_pass(
     block_slot,
     row_stride,
     data,
+    v,
+    perm,
+    density,
+    size,
+    cfl,
+    max_strain_step,
+    bounds,
 ):
     """Everything the assembler computes per element, for the elements ``elems[lo_g:hi_g]``.
 
@@ -1284,7 +1376,14 @@ def element_pass(
     - ``want_wave``: the wave moduli into ``wave_out[e]`` (E,);
     - ``want_tangent``: the element stiffness blocks (projected if ``project``) added into csr
       ``data``; ``block_slot[a, b, e]`` is the data slot of entry (component 0, component 0) of the
-      node block (t[a, e], t[b, e]), entry (c, k) is at ``+ row_stride[t[a, e]] c + k``.
+      node block (t[a, e], t[b, e]), entry (c, k) is at ``+ row_stride[t[a, e]] c + k``;
+    - the step bounds when ``bounds`` has 4 entries (pass ``np.empty(0)`` otherwise): with the
+      nodal velocities ``v`` (N, 3), the mesh index ``perm[e]`` of each element and the mesh-order
+      (E,) ``density`` and CFL length ``size``, the CFL step ``cfl h / c`` (c from the wave
+      modulus) and the strain-rate step ``max_strain_step / |sym(Fᵀ Ḟ)|`` of every element, folded
+      into ``bounds`` = (smallest CFL step, its mesh index, smallest strain-rate step, largest
+      wave speed), which the caller initializes (inf, inf, inf, -inf) and combines over calls.
+      Nothing per element is stored; ``S_out`` may then be empty (no stretches kept).
 
     Serial and nogil: calls over disjoint elements whose writes cannot collide (separate ``f``, or
     groups that share no node) may run concurrently. One flat function on purpose: numba re-runs
@@ -1307,12 +1406,16 @@ def element_pass(
     H = np.empty((3, 3))
     Hp = np.empty((3, 3))
     energy = 0.0
+    want_bounds = bounds.size == 4
+    keep_stretches = S_out.shape[1] > 0
     for lo in range(lo_g, hi_g, CHUNK):
         n = min(CHUNK, hi_g - lo)
         # F and its invertible SVD
         if d == 3:
             _load3(buf, x, t, G, V0, Vw, warm, elems, lo, n)
             _F_lanes3(buf, n)
+            if want_bounds:
+                _rate_lanes(buf, v, t, G, elems, lo, n, 3)
             _jacobi_start3(buf, n, warm)
             for _ in range(MAX_SWEEPS):
                 unconverged = _jacobi_unconverged3(buf, n)
@@ -1329,10 +1432,12 @@ def element_pass(
         else:
             _load2(buf, x, t, G, V0, elems, lo, n)
             _F_lanes2(buf, n)
+            if want_bounds:
+                _rate_lanes(buf, v, t, G, elems, lo, n, 2)
             _svd_lanes2(buf, n)
         # stress and wave moduli, run by run of lanes with one material (its parameters are then
         # loop invariants, and the lane loops vectorize)
-        if want_force or want_wave:
+        if want_force or want_wave or want_bounds:
             l0 = 0
             while l0 < n:
                 m = mat[elems[lo + l0]]
@@ -1343,12 +1448,12 @@ def element_pass(
                 if d == 3:
                     if want_force:
                         _stress_lanes3(buf[l0:], p, l1 - l0)
-                    if want_wave:
+                    if want_wave or want_bounds:
                         _wave_lanes3(buf[l0:], p, l1 - l0)
                 else:
                     if want_force:
                         _stress_lanes2(buf[l0:], p, l1 - l0)
-                    if want_wave:
+                    if want_wave or want_bounds:
                         _wave_lanes2(buf[l0:], p, l1 - l0)
                 l0 = l1
         if want_force:
@@ -1361,11 +1466,14 @@ def element_pass(
             for l in range(n):
                 e = elems[lo + l]
                 energy += V0[e] * buf[eo * CHUNK + l]
-                for a in range(d):
-                    S_out[a, e] = buf[(so + a) * CHUNK + l]
+                if keep_stretches:
+                    for a in range(d):
+                        S_out[a, e] = buf[(so + a) * CHUNK + l]
         if want_wave:
             for l in range(n):
                 wave_out[elems[lo + l]] = buf[wo * CHUNK + l]
+        if want_bounds:
+            _bound_lanes(buf, elems, lo, n, d, perm, density, size, cfl, max_strain_step, bounds)
         if want_tangent:
             for l in range(n):
                 e = elems[lo + l]

@@ -22,6 +22,7 @@ from .kernel_api import (
     COMPILED_MATERIALS,
     ElementFields,
     FallbackNotice,
+    StepBounds,
     _check_reference_element,
     material_parameters,
     numba_available,
@@ -99,7 +100,16 @@ class FusedAssembler(NodalDofs):
         Whether the compiled SVD starts from the previous call's ``V`` (may be changed).
     """
 
-    def __init__(self, basis, materials, material_index=None, Dm=None, backend="auto", nthreads=None, warm_start=True):
+    def __init__(
+        self,
+        basis,
+        materials,
+        material_index=None,
+        Dm=None,
+        backend="auto",
+        nthreads=None,
+        warm_start=True,
+    ):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         elem = _check_reference_element(basis)
@@ -137,6 +147,7 @@ class FusedAssembler(NodalDofs):
         self._Vw = None
         self._no_warm = np.zeros((9, 0))
         self._no_data = np.zeros(0)
+        self._no_nodes = np.zeros((0, 3))
 
         self.set_materials(materials, material_index)
         if Dm is None:
@@ -194,60 +205,12 @@ class FusedAssembler(NodalDofs):
 
     def _build_pattern(self):
         """CSR pattern of the dof matrix and the slot of every element node block, once."""
-        t, N = self._t, self.nnodes
-        nn, E = t.shape
-        rows = np.broadcast_to(t[:, None, :], (nn, nn, E))
-        cols = np.broadcast_to(t[None, :, :], (nn, nn, E))
-        keys = (rows.astype(np.int64) * N + cols).ravel()
-        node_keys, q = np.unique(keys, return_inverse=True)
-        q = q.reshape(nn, nn, E)
-        node_rows = node_keys // N
-        node_cols = node_keys - node_rows * N
-        nptr = np.zeros(N + 1, np.int64)
-        np.cumsum(np.bincount(node_rows, minlength=N), out=nptr[1:])
-        deg = np.diff(nptr)
-        nnz = 9 * int(nptr[-1])
-        index_type = np.int32 if max(nnz, 3 * N) < np.iinfo(np.int32).max else np.int64
-        # dof row 3n + c holds columns 3m + k for the neighbours m of n (sorted), k = 0..2
-        indptr = np.empty(3 * N + 1, np.int64)
-        indptr[:-1] = (9 * nptr[:-1, None] + 3 * deg[:, None] * np.arange(3)[None, :]).ravel()
-        indptr[-1] = nnz
-        local = np.arange(node_keys.size) - nptr[node_rows]
-        start = (
-            (9 * nptr[node_rows])[:, None, None]
-            + 3 * deg[node_rows][:, None, None] * np.arange(3)[None, :, None]
-            + 3 * local[:, None, None]
-            + np.arange(3)[None, None, :]
+        self.indptr, self.indices, self.nnz, self._block_slot, self._row_stride = parallel.csr_pattern(
+            self._t, self.nnodes
         )
-        indices = np.empty(nnz, index_type)
-        indices[start.ravel()] = np.broadcast_to(
-            (3 * node_cols)[:, None, None] + np.arange(3)[None, None, :], start.shape
-        ).ravel()
-        self.indptr = indptr.astype(index_type)
-        """(3N + 1,) CSR row pointers of the fixed pattern (int32 where it fits)."""
-        self.indices = indices
-        """(nnz,) CSR column indices of the fixed pattern, sorted within rows."""
-        self.nnz = nnz
-        """Stored entries of the tangent (9 per pair of nodes sharing an element)."""
-        # slot of (component 0, component 0) of the block (t[a, e], t[b, e]) of internal element e;
-        # entry (c, k) is at + row_stride[t[a, e]] c + k
-        self._block_slot = np.ascontiguousarray((6 * nptr[rows] + 3 * q).astype(index_type))
-        self._row_stride = (3 * deg).astype(index_type)
-
-    def _flat_slots(self):
-        """(E, 3nn·3nn) slot of every element-matrix entry, local order (a, c, b, k)."""
-        if self._emap is None:
-            nn, E = self._t.shape
-            s0 = np.transpose(self._block_slot, (2, 0, 1)).astype(np.int64)  # (E, a, b)
-            rs = self._row_stride[self._t].T.astype(np.int64)  # (E, a)
-            c = np.arange(3)
-            emap = (
-                s0[:, :, None, :, None]
-                + rs[:, :, None, None, None] * c[None, None, :, None, None]
-                + c[None, None, None, None, :]
-            )
-            self._emap = np.ascontiguousarray(emap.reshape(E, -1).astype(self.indices.dtype))
-        return self._emap
+        """The fixed CSR pattern of :meth:`tangent`: (3N + 1,) row pointers, (nnz,) column indices
+        (sorted within rows; int32 where it fits), ``nnz`` stored entries (9 per pair of nodes
+        sharing an element)."""
 
     def _warm_start(self):
         """(Vw, warm): each tet's last SVD V, the start of the next Jacobi iteration."""
@@ -260,6 +223,49 @@ class FusedAssembler(NodalDofs):
 
     def _threads(self):
         return max(1, min(self.nthreads, self.nelems // parallel.MIN_ELEMENTS_PER_THREAD))
+
+    def _element_pass(self, xn, Vw, warm, elems, lo, hi, f, S, wave=None, tangent=None, bounds=None):
+        """The compiled element pass over ``elems[lo:hi]`` (``_kernels.element_pass``); the energy, J.
+
+        Forces into ``f`` (N, 3) / stretches into ``S`` (d, E) / wave moduli into ``wave`` (E,) when
+        not empty; ``tangent = (project, data)``: element blocks into csr ``data``; ``bounds = (v,
+        density, size, cfl, max_strain_step, out)``: the step bounds folded into ``out`` (4,).
+        """
+        wave = self._no_data if wave is None else wave
+        project, data = (False, self._no_data) if tangent is None else tangent
+        v, density, size, cfl, max_strain_step, out = (
+            (self._no_nodes, self._no_data, self._no_data, 0.0, 0.0, self._no_data) if bounds is None else bounds
+        )
+        return _kernels.element_pass(
+            xn,
+            self._t,
+            self._G,
+            self._V0,
+            self._mat,
+            self._params,
+            Vw,
+            warm,
+            elems,
+            lo,
+            hi,
+            f.shape[0] > 0,
+            wave.size > 0,
+            f,
+            S,
+            wave,
+            tangent is not None,
+            bool(project),
+            self._block_slot,
+            self._row_stride,
+            data,
+            v,
+            self._perm,
+            density,
+            size,
+            float(cfl),
+            float(max_strain_step),
+            out,
+        )
 
     def _schedule(self):
         """The race-free parallel schedule of the tangent kernel for the current thread count."""
@@ -417,29 +423,8 @@ class FusedAssembler(NodalDofs):
             Vw, warm = self._warm_start()
 
             def slab(k):
-                return lambda: _kernels.element_pass(
-                    xn,
-                    self._t,
-                    self._G,
-                    self._V0,
-                    self._mat,
-                    self._params,
-                    Vw,
-                    warm,
-                    self._elements,
-                    (E * k) // T,
-                    (E * (k + 1)) // T,
-                    True,
-                    bool(wave_moduli),
-                    acc[k],
-                    S,
-                    wave,
-                    False,
-                    False,
-                    self._block_slot,
-                    self._row_stride,
-                    self._no_data,
-                )
+                lo, hi = (E * k) // T, (E * (k + 1)) // T
+                return lambda: self._element_pass(xn, Vw, warm, self._elements, lo, hi, acc[k], S, wave)
 
             energies = parallel.run_tasks([slab(k) for k in range(T)])
             f = np.ascontiguousarray((acc[0] if T == 1 else acc.sum(axis=0)).T)
@@ -450,6 +435,56 @@ class FusedAssembler(NodalDofs):
         P, S, energy = numpy_backend.force(self, F)
         moduli = self._to_mesh_order(numpy_backend.wave_moduli(self, F)) if wave_moduli else None
         return numpy_backend.scatter_force(self, P), ElementFields(self._to_mesh_order(S), energy, moduli)
+
+    def force_and_step_bounds(
+        self,
+        x: ndarray,
+        v: ndarray,
+        rest: ndarray | None,
+        density: ndarray,
+        size: ndarray,
+        cfl: float,
+        max_strain_step: float,
+    ) -> tuple[ndarray, StepBounds]:
+        """The elastic force (3, N), N, at x and the step bounds at (x, v) (``v`` (3, N) m/s), one pass.
+
+        ``density`` (E,) kg/m³ (kg/m² for membranes), ``size`` (E,) m: CFL lengths (mesh order). The
+        force is :meth:`force`'s and the bounds ``numpy_backend.step_bounds`` of the wave moduli and
+        the strain rate of :meth:`deformation_gradient` of x and v, to the bit (same operations in
+        the same order). ``'numba'``: the kernels keep only the minima, in their own element order
+        (nothing per element returns to Python or is re-ordered); ``'numpy'``: the slow way.
+        """
+        if self.backend != "numba":
+            return numpy_backend.force_and_step_bounds(self, x, v, rest, density, size, cfl, max_strain_step)
+        self._at_rest(rest)
+        x = self._positions(x)
+        vn = np.ascontiguousarray(self._positions(v).T)
+        density = np.ascontiguousarray(density, dtype=np.float64)
+        size = np.ascontiguousarray(size, dtype=np.float64)
+        if density.shape != (self.nelems,) or size.shape != (self.nelems,):
+            raise ValueError(f"density and size must be ({self.nelems},), got {density.shape} and {size.shape}")
+        E, T = self.nelems, self._threads()
+        xn = np.ascontiguousarray(x.T)
+        acc = np.zeros((T, self.nnodes, 3))
+        no_stretches = np.empty((self.dim, 0))
+        out = np.tile(np.array([np.inf, np.inf, np.inf, -np.inf]), (T, 1))
+        Vw, warm = self._warm_start()
+
+        def slab(k):
+            lo, hi = (E * k) // T, (E * (k + 1)) // T
+            bounds = (vn, density, size, cfl, max_strain_step, out[k])
+            return lambda: self._element_pass(xn, Vw, warm, self._elements, lo, hi, acc[k], no_stretches, bounds=bounds)
+
+        parallel.run_tasks([slab(k) for k in range(T)])
+        f = np.ascontiguousarray((acc[0] if T == 1 else acc.sum(axis=0)).T)
+        k = int(np.lexsort((out[:, 1], out[:, 0]))[0])  # the smallest CFL step, the lowest index among ties
+        speed = out[:, 3]
+        return f, StepBounds(
+            float(out[k, 0]),
+            float(out[:, 2].min()),
+            int(out[k, 1]) if math.isfinite(out[k, 1]) else 0,
+            float(speed.max()),
+        )
 
     def energy(self, x: ndarray, rest: ndarray | None = None) -> float:
         """Total elastic energy ``Σ V0 Ψ(F)``, J, about ``rest`` when given (see :meth:`force`)."""
@@ -543,29 +578,8 @@ class FusedAssembler(NodalDofs):
             Vw, warm = self._warm_start()
 
             def group(g):
-                return lambda: _kernels.element_pass(
-                    xn,
-                    self._t,
-                    self._G,
-                    self._V0,
-                    self._mat,
-                    self._params,
-                    Vw,
-                    warm,
-                    order,
-                    group_ptr[g],
-                    group_ptr[g + 1],
-                    bool(want_force),
-                    False,
-                    f,
-                    S,
-                    self._no_data,
-                    True,
-                    bool(project),
-                    self._block_slot,
-                    self._row_stride,
-                    data,
-                )
+                lo, hi = group_ptr[g], group_ptr[g + 1]
+                return lambda: self._element_pass(xn, Vw, warm, order, lo, hi, f, S, tangent=(bool(project), data))
 
             for p in range(phase_ptr.size - 1):
                 parallel.run_tasks([group(g) for g in range(phase_ptr[p], phase_ptr[p + 1])])

@@ -21,6 +21,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
 
 __all__ = [
     "ElementFields",
+    "StepBounds",
     "material_parameters",
     "BACKENDS",
     "COMPILED_MATERIALS",
@@ -66,6 +67,28 @@ class ElementFields:
     stretches: ndarray
     energy: float
     wave_moduli: ndarray | None = None
+
+
+@dataclass(frozen=True)
+class StepBounds:
+    """The element pass's step bounds, reduced over the elements (docs/design.md 2.6).
+
+    Attributes
+    ----------
+    dt_cfl : float
+        Smallest CFL step ``cfl h_e / c_e`` (s); ∞ when no element has a positive wave speed.
+    dt_strain_rate : float
+        Smallest strain-rate step ``ε_max / |ε̇_e|`` (s); ∞ when nothing deforms.
+    limiting_element : int
+        The element (mesh numbering) with the smallest CFL step, the lowest index among ties.
+    max_wave_speed : float
+        Largest ``c_e = sqrt(max(M_e, 0) / ρ_e)``, m/s.
+    """
+
+    dt_cfl: float
+    dt_strain_rate: float
+    limiting_element: int
+    max_wave_speed: float
 
 
 # The models the compiled kernels implement, by exact type (a subclass may change the physics):

@@ -14,6 +14,8 @@ import numpy as np
 
 from skinsim.diagonalize import svd_invertible
 
+from .kernel_api import StepBounds
+
 
 def force(asm, F):
     """(P (3, d, E), stretches (d, E), energy) from the vectorized materials, one SVD."""
@@ -35,11 +37,27 @@ def scatter_force(asm, P):
     return np.stack([np.bincount(t, weights=fe[i].ravel(), minlength=asm.nnodes) for i in range(3)])
 
 
+def flat_slots(asm):
+    """(E, 3nn·3nn) csr slot of every element-matrix entry, local order (a, c, b, k); built once."""
+    if asm._emap is None:
+        nn, E = asm._t.shape
+        s0 = np.transpose(asm._block_slot, (2, 0, 1)).astype(np.int64)  # (E, a, b)
+        rs = asm._row_stride[asm._t].T.astype(np.int64)  # (E, a)
+        c = np.arange(3)
+        emap = (
+            s0[:, :, None, :, None]
+            + rs[:, :, None, None, None] * c[None, None, :, None, None]
+            + c[None, None, None, None, :]
+        )
+        asm._emap = np.ascontiguousarray(emap.reshape(E, -1).astype(asm.indices.dtype))
+    return asm._emap
+
+
 def tangent(asm, F, project, want_force):
     """``(f or None, csr data)``: the element stiffness blocks ``V0 Gᵀ A G`` summed into the CSR slots."""
     P = np.empty_like(F) if want_force else None
     data = np.zeros(asm.nnz)
-    emap = asm._flat_slots()
+    emap = flat_slots(asm)
     for m, idx in zip(asm.materials, asm._groups, strict=True):
         if not idx.size:
             continue
@@ -76,3 +94,41 @@ def element_energies(materials, index, Ds, Dm):
         if sel.any():
             psi[sel] = material.energy(F[:, :, sel])
     return V0 * psi
+
+
+def strain_rate(F, Fdot):
+    """Frobenius norm of the Green-strain rate sym(Fᵀ Ḟ) per element (E,), 1/s: zero for rigid motion.
+
+    ``F``, ``Fdot`` (3, d, E). The compiled :func:`skinsim._kernels.element_pass` computes the same
+    sums in the same order (sequential, from zero), so both give the same bits.
+    """
+    E_dot = np.einsum("kie,kje->ije", F, Fdot)
+    E_dot = 0.5 * (E_dot + E_dot.transpose(1, 0, 2))
+    return np.sqrt(np.einsum("ije,ije->e", E_dot, E_dot))
+
+
+def step_bounds(moduli, rate, density, size, cfl, max_strain_step):
+    """The step bounds of every element, reduced: a :class:`~.kernel_api.StepBounds`.
+
+    ``moduli`` (E,) current P-wave moduli, ``rate`` (E,) Green-strain-rate norms, ``density`` (E,)
+    and ``size`` (E,) the elements' densities and CFL lengths, all in one element order (the index
+    of the limiting element is in that order). ``c = sqrt(max(M, 0) / ρ)``, ``dt_cfl = cfl h / c``
+    (∞ where ``c`` is not > 0), ``dt_rate = ε_max / |ε̇|`` (∞ where the rate is not > 0); docs/design.md 2.6.
+    """
+    speed = np.sqrt(np.maximum(moduli, 0.0) / density)
+    with np.errstate(divide="ignore"):
+        dt_cfl = np.where(speed > 0, cfl * size / np.maximum(speed, 1e-300), np.inf)
+        dt_rate = np.where(rate > 0, max_strain_step / np.maximum(rate, 1e-300), np.inf)
+    i_cfl = int(np.argmin(dt_cfl))
+    return StepBounds(float(dt_cfl[i_cfl]), float(dt_rate.min()), i_cfl, float(speed.max()))
+
+
+def force_and_step_bounds(asm, x, v, rest, density, size, cfl, max_strain_step):
+    """``(f, StepBounds)`` the slow way, for any assembler about ``rest``: its force pass with the wave
+    moduli, then ``F`` and ``Ḟ`` (``deformation_gradient`` of x and of v: F is linear in the nodal
+    values) for the strain rate, in mesh element order (the fused assembler's numpy backend, the
+    scikit-fem assembler)."""
+    f, fields = asm.force(x, rest, wave_moduli=True)
+    assert fields.wave_moduli is not None  # asked for above
+    rate = strain_rate(asm.deformation_gradient(x), asm.deformation_gradient(v))
+    return f, step_bounds(fields.wave_moduli, rate, density, size, cfl, max_strain_step)

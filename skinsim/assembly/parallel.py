@@ -1,5 +1,6 @@
 """The assembler's parallel machinery: a small thread pool, the race-free schedule of element blocks
-for the parallel tangent, and the Morton (Z-order) element ordering.
+for the parallel tangent and the fixed CSR pattern they write into, and the Morton (Z-order) element
+ordering.
 
 Used by :mod:`.fused` and by the compiled retargeting pass (:mod:`skinsim.retarget`); touches no
 mesh or material.
@@ -19,7 +20,7 @@ try:  # the thread count of the compiled kernels; without numba, the cores
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     numba = None  # type: ignore[assignment]
 
-__all__ = ["MIN_ELEMENTS_PER_THREAD", "default_threads", "run_tasks", "tangent_schedule", "morton_order"]
+__all__ = ["MIN_ELEMENTS_PER_THREAD", "default_threads", "run_tasks", "tangent_schedule", "morton_order", "csr_pattern"]
 
 # Below this many elements per thread a pass runs on the calling thread only (a thread handoff
 # costs tens of microseconds).
@@ -131,3 +132,44 @@ def morton_order(points: ndarray, bits: int = 10) -> ndarray:
         for axis in range(points.shape[0]):
             code |= ((cells[axis] >> b) & 1) << (points.shape[0] * b + axis)
     return np.argsort(code, kind="stable")
+
+
+def csr_pattern(t: ndarray, nnodes: int):
+    """The fixed CSR pattern of the dof matrix of elements ``t`` (nn, E) and where each element's node
+    blocks go in it: ``(indptr, indices, nnz, block_slot, row_stride)``.
+
+    Dof row ``3n + c`` holds the columns ``3m + k`` of the neighbours ``m`` of node ``n`` (sorted),
+    ``k = 0..2``; ``block_slot[a, b, e]`` is the data slot of entry (0, 0) of the node block
+    ``(t[a, e], t[b, e])``, entry ``(c, k)`` of it at ``+ row_stride[t[a, e]] c + k`` (what the
+    race-free schedule's groups write through). Index arrays int32 where they fit.
+    """
+    N = nnodes
+    nn, E = t.shape
+    rows = np.broadcast_to(t[:, None, :], (nn, nn, E))
+    cols = np.broadcast_to(t[None, :, :], (nn, nn, E))
+    keys = (rows.astype(np.int64) * N + cols).ravel()
+    node_keys, q = np.unique(keys, return_inverse=True)
+    q = q.reshape(nn, nn, E)
+    node_rows = node_keys // N
+    node_cols = node_keys - node_rows * N
+    nptr = np.zeros(N + 1, np.int64)
+    np.cumsum(np.bincount(node_rows, minlength=N), out=nptr[1:])
+    deg = np.diff(nptr)
+    nnz = 9 * int(nptr[-1])
+    index_type = np.int32 if max(nnz, 3 * N) < np.iinfo(np.int32).max else np.int64
+    indptr = np.empty(3 * N + 1, np.int64)
+    indptr[:-1] = (9 * nptr[:-1, None] + 3 * deg[:, None] * np.arange(3)[None, :]).ravel()
+    indptr[-1] = nnz
+    local = np.arange(node_keys.size) - nptr[node_rows]
+    start = (
+        (9 * nptr[node_rows])[:, None, None]
+        + 3 * deg[node_rows][:, None, None] * np.arange(3)[None, :, None]
+        + 3 * local[:, None, None]
+        + np.arange(3)[None, None, :]
+    )
+    indices = np.empty(nnz, index_type)
+    indices[start.ravel()] = np.broadcast_to(
+        (3 * node_cols)[:, None, None] + np.arange(3)[None, None, :], start.shape
+    ).ravel()
+    block_slot = np.ascontiguousarray((6 * nptr[rows] + 3 * q).astype(index_type))
+    return indptr.astype(index_type), indices, nnz, block_slot, (3 * deg).astype(index_type)

@@ -15,7 +15,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import scipy.sparse as sp
 
-from ..assembly import Assembler
+from ..assembly import Assembler, numpy_backend
 from ..binding import Binding
 from ..materials import Material
 from ..state import Control, State
@@ -138,13 +138,6 @@ def material_index(materials, element_material, n_elements: int, dim: int, name:
     return materials, element_material
 
 
-def _strain_rate(F: np.ndarray, Fdot: np.ndarray) -> np.ndarray:
-    """Frobenius norm of the Green-strain rate sym(Fᵀ Ḟ) per element: zero for rigid motion."""
-    E_dot = np.einsum("kie,kje->ije", F, Fdot)
-    E_dot = 0.5 * (E_dot + E_dot.transpose(1, 0, 2))
-    return np.sqrt(np.einsum("ije,ije->e", E_dot, E_dot))
-
-
 class LayerBase:
     """The shared part of :class:`Layer`: elastic forces, damping and the adaptive step.
 
@@ -193,24 +186,18 @@ class LayerBase:
         the same pass gives the elastic force at x (``info['elastic_force']``, (3, N) N, exactly
         :meth:`elastic_force`), which the frame loop hands to the substep that follows.
         """
-        f, fields = self.assembler.force(x, rest, wave_moduli=True)
-        modulus = fields.wave_moduli
-        assert modulus is not None  # asked for above
-        speed = np.sqrt(np.maximum(modulus, 0.0) / self.element_density)
-        with np.errstate(divide="ignore"):
-            dt_cfl = np.where(speed > 0, self.cfl * self.element_size / np.maximum(speed, 1e-300), np.inf)
-        F = self.assembler.deformation_gradient(x, rest)
-        Fdot = self.assembler.deformation_gradient(v, rest)  # F is linear in the nodal values
-        rate = _strain_rate(F, Fdot)
-        with np.errstate(divide="ignore"):
-            dt_rate = np.where(rate > 0, self.max_strain_step / np.maximum(rate, 1e-300), np.inf)
-        i_cfl = int(np.argmin(dt_cfl))
-        dt = float(min(dt_cfl[i_cfl], dt_rate.min()))
+        args = (self.element_density, self.element_size, self.cfl, self.max_strain_step)
+        one_pass = getattr(self.assembler, "force_and_step_bounds", None)
+        if one_pass is not None:  # the fused assembler: one element pass, the minima only
+            f, bounds = one_pass(x, v, rest, *args)
+        else:  # any other assembler: its force pass, then F and Ḟ
+            f, bounds = numpy_backend.force_and_step_bounds(self.assembler, x, v, rest, *args)
+        dt = float(min(bounds.dt_cfl, bounds.dt_strain_rate))
         info = {
-            "dt_cfl": float(dt_cfl[i_cfl]),
-            "dt_strain_rate": float(dt_rate.min()),
-            "limiting_element": i_cfl,
-            "max_wave_speed": float(speed.max()),
+            "dt_cfl": bounds.dt_cfl,
+            "dt_strain_rate": bounds.dt_strain_rate,
+            "limiting_element": bounds.limiting_element,
+            "max_wave_speed": bounds.max_wave_speed,
             "elastic_force": f,
         }
         return dt, info

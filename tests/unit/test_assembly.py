@@ -19,7 +19,7 @@ import pytest
 from skfem import MeshTet, MeshTri
 
 from skinsim import materials as M
-from skinsim.assembly import FusedAssembler, numba_available, tangent_schedule
+from skinsim.assembly import FusedAssembler, numba_available, numpy_backend, tangent_schedule
 from skinsim.diagonalize import svd_invertible
 from skinsim.forms import assemble_force, assemble_tangent
 from skinsim.mapping import basis_with_rest, deformation_gradient, rest_matrices_tet, surface_basis, tet_basis, to_dofs
@@ -457,3 +457,101 @@ def test_unknown_backend_and_wrong_material_dimension_raise():
         FusedAssembler(basis, MEMBRANE_MATERIALS["membrane_corotated"])
     with pytest.raises(ValueError, match="material_index"):
         FusedAssembler(basis, [TET_MATERIALS["corotated"]], np.ones(basis.nelems, dtype=int))
+
+
+# -- the one element pass of the step size (force, CFL and strain-rate steps) ----------------------
+
+needs_numba = pytest.mark.skipif(not numba_available(), reason="numba is not installed")
+CFL, MAX_STRAIN_STEP = 0.5, 0.01
+
+
+def bounds_inputs(basis, seed):
+    """(v, density, size) of a scene: random velocities, densities and CFL lengths per element."""
+    rng = np.random.default_rng(seed)
+    v = rng.standard_normal((3, basis.mesh.p.shape[1]))
+    density = rng.uniform(500.0, 2000.0, basis.nelems)
+    size = rng.uniform(0.01, 0.1, basis.nelems)
+    return v, density, size
+
+
+def both_ways(asm, x, v, rest, density, size, twin=None):
+    """The one pass of ``asm`` and the slow way on ``twin`` (an assembler in the same state: the SVD's
+    warm start of one call is the previous call's V)."""
+    one = asm.force_and_step_bounds(x, v, rest, density, size, CFL, MAX_STRAIN_STEP)
+    slow = numpy_backend.force_and_step_bounds(twin or asm, x, v, rest, density, size, CFL, MAX_STRAIN_STEP)
+    return one, slow
+
+
+@needs_numba
+@pytest.mark.parametrize("warm_start", [True, False])
+@pytest.mark.parametrize("kind, name, materials", CASES)
+def test_one_pass_gives_the_bits_of_the_force_pass_and_the_strain_rate_einsum(kind, name, materials, warm_start):
+    basis, x = scene(kind)
+    asm, twin = (
+        FusedAssembler(basis, materials, regions(basis, materials), backend="numba", warm_start=warm_start)
+        for _ in range(2)
+    )
+    v, density, size = bounds_inputs(basis, seed=1)
+    for k in range(3):  # the later calls warm-start from the earlier ones
+        (f1, b1), (f2, b2) = both_ways(asm, x + 0.01 * k * v, v, None, density, size, twin)
+        np.testing.assert_array_equal(f1, f2)
+        assert b1 == b2
+    assert np.isfinite(b1.dt_cfl) and np.isfinite(b1.dt_strain_rate)
+
+
+@needs_numba
+@pytest.mark.parametrize("nthreads", [1, 2, 3])
+def test_one_pass_over_threads_gives_the_bits_of_one_thread(nthreads):
+    mesh = MeshTet.init_tensor(*[np.linspace(0.0, 1.0, 12)] * 3)  # 7986 tets: 3 slabs of ≥ 2048
+    rng = np.random.default_rng(3)
+    x = mesh.p + 0.02 * rng.standard_normal(mesh.p.shape)
+    basis = tet_basis(mesh)
+    v, density, size = bounds_inputs(basis, seed=4)
+    mat = M.Biphasic(youngs_modulus=2e4, poisson_ratio=0.35)
+    serial = FusedAssembler(basis, mat, backend="numba", nthreads=1)
+    threaded, twin = (FusedAssembler(basis, mat, backend="numba", nthreads=nthreads) for _ in range(2))
+    assert threaded._threads() == nthreads
+    (f1, b1), (f2, b2) = both_ways(threaded, x, v, None, density, size, twin)
+    np.testing.assert_array_equal(f1, f2)  # the slabs of the force pass, summed alike
+    assert b1 == b2
+    _, b0 = serial.force_and_step_bounds(x, v, None, density, size, CFL, MAX_STRAIN_STEP)
+    assert b0 == b1
+
+
+@needs_numba
+def test_at_rest_the_cfl_step_is_the_closed_form_and_ties_go_to_the_lowest_element():
+    """At the rest shape every element of the same size ties: the limiting element is the lowest index
+    (numpy's argmin), c = sqrt((λ + 2μ) / ρ), and nothing deforms (no strain-rate bound)."""
+    mesh = MeshTet.init_tensor(*[np.linspace(0.0, 1.0, 5)] * 3)
+    basis = tet_basis(mesh)
+    mat = M.CorotatedLinear(youngs_modulus=2e4, poisson_ratio=0.35)
+    asm = FusedAssembler(basis, mat, backend="numba")
+    E = basis.nelems
+    density = np.full(E, 1000.0)
+    size = np.full(E, 0.05)
+    size[[7, 3, 11]] = 0.01  # three tied smallest elements; the lowest is 3
+    (f, b), (_, slow) = both_ways(asm, mesh.p, np.zeros_like(mesh.p), None, density, size)
+    assert b == slow
+    assert b.limiting_element == 3
+    speed = np.sqrt((mat.lam + 2 * mat.mu) / 1000.0)
+    assert b.max_wave_speed == pytest.approx(speed, rel=1e-12)
+    assert b.dt_cfl == pytest.approx(CFL * 0.01 / speed, rel=1e-12)
+    assert b.dt_strain_rate == np.inf
+    assert np.abs(f).max() <= 1e-9 * mat.mu
+
+
+@needs_numba
+def test_the_strain_rate_step_of_an_affine_velocity_is_the_closed_form():
+    """v = L x about the rest shape: Ḟ = L, the Green-strain rate sym(L) in every element; a rotation
+    rate (L skew) gives none."""
+    mesh = MeshTet.init_tensor(*[np.linspace(0.0, 1.0, 4)] * 3)
+    basis = tet_basis(mesh)
+    asm = FusedAssembler(basis, M.Biphasic(youngs_modulus=2e4, poisson_ratio=0.35), backend="numba")
+    ones = np.ones(basis.nelems)
+    L = np.array([[0.3, -1.0, 0.2], [0.4, -0.1, 0.7], [0.0, 0.5, 0.2]])
+    _, b = asm.force_and_step_bounds(mesh.p, L @ mesh.p, None, ones, ones, CFL, MAX_STRAIN_STEP)
+    rate = np.linalg.norm(0.5 * (L + L.T))
+    assert b.dt_strain_rate == pytest.approx(MAX_STRAIN_STEP / rate, rel=1e-12)
+    W = 0.5 * (L - L.T)
+    _, b = asm.force_and_step_bounds(mesh.p, W @ mesh.p, None, ones, ones, CFL, MAX_STRAIN_STEP)
+    assert b.dt_strain_rate >= MAX_STRAIN_STEP / 1e-12
