@@ -57,6 +57,12 @@ _parser.add_argument("--threads", type=int, default=None, help="kernel threads (
 _parser.add_argument(
     "--reference-repeats", type=int, default=None, help="repeats of the scikit-fem timings (default: --repeats)"
 )
+_parser.add_argument(
+    "--element-pass",
+    action="store_true",
+    help="instead: the step size's element pass at 50k tets, before/after and 1 vs 2 threads "
+    "(writes benchmarks/results/element_pass.json)",
+)
 
 
 def _median_time(fn, repeats):
@@ -297,11 +303,101 @@ def chart(result, path):
     plt.close(fig)
 
 
+def element_pass(args):
+    """The step size's element pass on the limb of ``flesh_step.py`` at ~50k tets, paired in one run.
+
+    Per repeat, interleaved (the order rotates): the force pass alone (``FusedAssembler.force``), the
+    whole ``stable_dt`` the slow way (the force pass with the wave moduli, then F and Ḟ re-ordered to
+    mesh order and the strain-rate einsum: ``numpy_backend.force_and_step_bounds``, what ``stable_dt``
+    ran before) and the one pass (``FleshModel.stable_dt`` now), ``hybrid.step`` alone; the hybrid
+    substep is ``stable_dt`` + ``hybrid.step``. Apart, to tell the costs: the force pass with the wave
+    moduli, the one pass about the rest already set, and ``set_rest`` (every ``stable_dt`` sets the
+    rest it is given: the old way did three times, the one pass once). Then the one pass on 1 and on
+    2 threads, paired. Medians and the medians of the per-repeat ratios, with ``os.getloadavg()``
+    before and after.
+    """
+    from flesh_step import SIZES, lagging_state, limb_model
+
+    from skinsim.assembly import numpy_backend
+    from skinsim.integrators import hybrid
+
+    model, _, _, p = limb_model(SIZES["50k"])
+    asm = model.assembler
+    s = lagging_state(model, 0.55 * p.motion_time)
+    spare = s.copy()
+    extra = (model.element_density, model.element_size, model.cfl, model.max_strain_step)
+    slow = lambda: numpy_backend.force_and_step_bounds(asm, s.x, s.v, s.rest, *extra)  # noqa: E731
+    one = lambda: model.stable_dt(s.x, s.v, s.rest)  # noqa: E731
+    dt, info = one()
+    dt_slow = min(slow()[1].dt_cfl, slow()[1].dt_strain_rate)
+    step = lambda: hybrid.step(model, s, spare, model.control(s.t + dt), dt, elastic_force=info["elastic_force"])  # noqa: E731
+    paths = {
+        "force": lambda: asm.force(s.x),
+        "force_and_wave_moduli": lambda: asm.force(s.x, wave_moduli=True),
+        "one_pass_without_set_rest": lambda: asm.force_and_step_bounds(s.x, s.v, None, *extra),
+        "set_rest": lambda: asm.set_rest(s.rest),
+        "stable_dt_before": slow,
+        "stable_dt_after": one,
+        "step": step,
+    }
+    for fn in paths.values():  # compile and warm
+        fn()
+    load_before = os.getloadavg()
+    samples: dict = {k: [] for k in paths}
+    threads: dict = {1: [], 2: []}
+    nthreads = asm.nthreads
+    names = list(paths)
+    for j in range(args.repeats):
+        for k in names[j % len(names) :] + names[: j % len(names)]:
+            t0 = time.perf_counter()
+            paths[k]()
+            samples[k].append(time.perf_counter() - t0)
+        for T in (1, 2) if j % 2 == 0 else (2, 1):
+            asm.nthreads = T
+            t0 = time.perf_counter()
+            one()
+            threads[T].append(time.perf_counter() - t0)
+        asm.nthreads = nthreads
+    med = {k: statistics.median(v) for k, v in samples.items()}
+
+    def ratio(a, b):
+        return statistics.median([x / y for x, y in zip(a, b, strict=True)])
+
+    before = [a + b for a, b in zip(samples["stable_dt_before"], samples["step"], strict=True)]
+    after = [a + b for a, b in zip(samples["stable_dt_after"], samples["step"], strict=True)]
+    return {
+        "tets": model.n_elements,
+        "repeats": args.repeats,
+        "kernel_threads": nthreads,
+        "same_dt": dt == dt_slow,
+        "median_s": med | {"substep_before": statistics.median(before), "substep_after": statistics.median(after)},
+        "stable_dt_speedup": ratio(samples["stable_dt_before"], samples["stable_dt_after"]),
+        "substep_over_force_before": ratio(before, samples["force"]),
+        "substep_over_force_after": ratio(after, samples["force"]),
+        "stable_dt_over_force_after": ratio(samples["stable_dt_after"], samples["force"]),
+        "target_substep_over_force": 1.5,
+        "one_pass_1_thread_s": statistics.median(threads[1]),
+        "one_pass_2_threads_s": statistics.median(threads[2]),
+        "thread_speedup": ratio(threads[1], threads[2]),
+        "load_before": list(load_before),
+        "load_after": list(os.getloadavg()),
+        "cpu_count": os.cpu_count(),
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+    }
+
+
 def main(argv=None):
     args = _parser.parse_args(argv)
     args.load_start = os.getloadavg()
     if args.threads is not None:
         os.environ.setdefault("NUMBA_NUM_THREADS", str(args.threads))
+    if args.element_pass:
+        out = Path(__file__).resolve().parent / "results" / "element_pass.json"
+        result = element_pass(args)
+        out.write_text(json.dumps(result, indent=2) + "\n")
+        print(json.dumps(result, indent=2))
+        return
     result = run(args)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "assembly_bench.json").write_text(json.dumps(result, indent=2) + "\n")

@@ -1098,6 +1098,9 @@ def _rate_lanes(buf, v, t, G, elems, lo, n, d):
             node = t[a, e]
             for i in range(3):
                 buf[(xo + 3 * a + i) * CHUNK + l] = v[node, i]
+    if d == 3:
+        _rate_lanes3(buf, n)
+        return
     for l in range(n):
         # Ḟ[i, J] = Σ_a v[a, i] G[J, a] and E[I, J] = Σ_k F[k, I] Ḟ[k, J]
         for i in range(3):
@@ -1118,6 +1121,76 @@ def _rate_lanes(buf, v, t, G, elems, lo, n, d):
                 s = 0.5 * (Ed[I, J] + Ed[J, I])
                 total += s * s
         buf[ro * CHUNK + l] = math.sqrt(total)
+
+
+@njit(**_opts)
+def _rate_lanes3(buf, n):
+    """The tets' rate lanes of :func:`_rate_lanes` written out (the nodal velocities already in rows
+    _X3), so that the lane loop vectorizes; the same sums in the same order."""
+    for l in range(n):
+        v00 = buf[(_X3 + 0) * CHUNK + l]
+        v01 = buf[(_X3 + 1) * CHUNK + l]
+        v02 = buf[(_X3 + 2) * CHUNK + l]
+        v10 = buf[(_X3 + 3) * CHUNK + l]
+        v11 = buf[(_X3 + 4) * CHUNK + l]
+        v12 = buf[(_X3 + 5) * CHUNK + l]
+        v20 = buf[(_X3 + 6) * CHUNK + l]
+        v21 = buf[(_X3 + 7) * CHUNK + l]
+        v22 = buf[(_X3 + 8) * CHUNK + l]
+        v30 = buf[(_X3 + 9) * CHUNK + l]
+        v31 = buf[(_X3 + 10) * CHUNK + l]
+        v32 = buf[(_X3 + 11) * CHUNK + l]
+        g00 = buf[(_G3 + 0) * CHUNK + l]
+        g01 = buf[(_G3 + 1) * CHUNK + l]
+        g02 = buf[(_G3 + 2) * CHUNK + l]
+        g03 = buf[(_G3 + 3) * CHUNK + l]
+        g10 = buf[(_G3 + 4) * CHUNK + l]
+        g11 = buf[(_G3 + 5) * CHUNK + l]
+        g12 = buf[(_G3 + 6) * CHUNK + l]
+        g13 = buf[(_G3 + 7) * CHUNK + l]
+        g20 = buf[(_G3 + 8) * CHUNK + l]
+        g21 = buf[(_G3 + 9) * CHUNK + l]
+        g22 = buf[(_G3 + 10) * CHUNK + l]
+        g23 = buf[(_G3 + 11) * CHUNK + l]
+        f00 = buf[0 * CHUNK + l]
+        f01 = buf[1 * CHUNK + l]
+        f02 = buf[2 * CHUNK + l]
+        f10 = buf[3 * CHUNK + l]
+        f11 = buf[4 * CHUNK + l]
+        f12 = buf[5 * CHUNK + l]
+        f20 = buf[6 * CHUNK + l]
+        f21 = buf[7 * CHUNK + l]
+        f22 = buf[8 * CHUNK + l]
+        d00 = v00 * g00 + v10 * g01 + v20 * g02 + v30 * g03
+        d01 = v00 * g10 + v10 * g11 + v20 * g12 + v30 * g13
+        d02 = v00 * g20 + v10 * g21 + v20 * g22 + v30 * g23
+        d10 = v01 * g00 + v11 * g01 + v21 * g02 + v31 * g03
+        d11 = v01 * g10 + v11 * g11 + v21 * g12 + v31 * g13
+        d12 = v01 * g20 + v11 * g21 + v21 * g22 + v31 * g23
+        d20 = v02 * g00 + v12 * g01 + v22 * g02 + v32 * g03
+        d21 = v02 * g10 + v12 * g11 + v22 * g12 + v32 * g13
+        d22 = v02 * g20 + v12 * g21 + v22 * g22 + v32 * g23
+        e00 = f00 * d00 + f10 * d10 + f20 * d20
+        e01 = f00 * d01 + f10 * d11 + f20 * d21
+        e02 = f00 * d02 + f10 * d12 + f20 * d22
+        e10 = f01 * d00 + f11 * d10 + f21 * d20
+        e11 = f01 * d01 + f11 * d11 + f21 * d21
+        e12 = f01 * d02 + f11 * d12 + f21 * d22
+        e20 = f02 * d00 + f12 * d10 + f22 * d20
+        e21 = f02 * d01 + f12 * d11 + f22 * d21
+        e22 = f02 * d02 + f12 * d12 + f22 * d22
+        s00 = 0.5 * (e00 + e00)
+        s01 = 0.5 * (e01 + e10)
+        s02 = 0.5 * (e02 + e20)
+        s10 = 0.5 * (e10 + e01)
+        s11 = 0.5 * (e11 + e11)
+        s12 = 0.5 * (e12 + e21)
+        s20 = 0.5 * (e20 + e02)
+        s21 = 0.5 * (e21 + e12)
+        s22 = 0.5 * (e22 + e22)
+        total = s00 * s00 + s01 * s01 + s02 * s02 + s10 * s10 + s11 * s11
+        total = total + s12 * s12 + s20 * s20 + s21 * s21 + s22 * s22  # left to right, as the loop
+        buf[_R3 * CHUNK + l] = math.sqrt(total)
 
 
 @njit(**_opts)
