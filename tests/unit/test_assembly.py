@@ -555,3 +555,19 @@ def test_the_strain_rate_step_of_an_affine_velocity_is_the_closed_form():
     W = 0.5 * (L - L.T)
     _, b = asm.force_and_step_bounds(mesh.p, W @ mesh.p, None, ones, ones, CFL, MAX_STRAIN_STEP)
     assert b.dt_strain_rate >= MAX_STRAIN_STEP / 1e-12
+
+
+@needs_numba
+@pytest.mark.parametrize("kind", ["tet", "membrane"])
+def test_the_numpy_backend_gives_the_step_bounds_of_the_compiled_pass(kind):
+    """The numpy backend runs the slow way (its force pass, then F and Ḟ): the same bounds to round-off."""
+    basis, x = scene(kind)
+    materials = [biphasic(kind)]
+    v, density, size = bounds_inputs(basis, seed=2)
+    fast, slow = (FusedAssembler(basis, materials, backend=b) for b in ("numba", "numpy"))
+    f1, b1 = fast.force_and_step_bounds(x, v, None, density, size, CFL, MAX_STRAIN_STEP)
+    f2, b2 = slow.force_and_step_bounds(x, v, None, density, size, CFL, MAX_STRAIN_STEP)
+    assert relative(f1, f2) <= 1e-12
+    assert b1.limiting_element == b2.limiting_element
+    for name in ("dt_cfl", "dt_strain_rate", "max_wave_speed"):
+        assert getattr(b1, name) == pytest.approx(getattr(b2, name), rel=1e-12)
