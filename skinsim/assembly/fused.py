@@ -100,16 +100,7 @@ class FusedAssembler(NodalDofs):
         Whether the compiled SVD starts from the previous call's ``V`` (may be changed).
     """
 
-    def __init__(
-        self,
-        basis,
-        materials,
-        material_index=None,
-        Dm=None,
-        backend="auto",
-        nthreads=None,
-        warm_start=True,
-    ):
+    def __init__(self, basis, materials, material_index=None, Dm=None, backend="auto", nthreads=None, warm_start=True):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         elem = _check_reference_element(basis)
