@@ -23,13 +23,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from .animation import Animation
-from .integrators import StepInfo, explicit, hybrid, implicit
+from .integrators import StepInfo, explicit, hybrid, implicit, midpoint
 from .integrators.implicit import NewtonSettings
 from .model import FleshModel, Layer, SkinModel
 from .settle import SettleSettings, settle
 from .state import Control, State
 
-INTEGRATORS = {"hybrid": hybrid, "implicit": implicit, "explicit": explicit}
+INTEGRATORS = {"hybrid": hybrid, "implicit": implicit, "explicit": explicit, "midpoint": midpoint}
 
 
 class SimulationError(RuntimeError):
@@ -173,7 +173,7 @@ def _substeps(
     """Advance one layer to ``t_end`` in adaptive substeps; ``stats`` aggregates their :class:`StepInfo`."""
     model = layer.model
     module = INTEGRATORS[integrator]
-    adaptive = integrator != "implicit"  # the implicit integrator takes the largest step allowed
+    adaptive = integrator not in ("implicit", "midpoint")  # the implicit integrators take the largest step allowed
     t0 = time.perf_counter()
     layer.damping_matrix = (
         model.damping_matrix(layer.current.x, layer.current.rest)
