@@ -57,14 +57,20 @@ SPEEDUP_COLUMNS = (
     ("study", "case"),
     ("resolution", "resolution"),
     ("material", "material"),
+    ("peer", "implicit peer"),
+    ("best", "best peer"),
     ("hybrid_error_mm", "hybrid RMS error (mm)"),
     ("hybrid_seconds", "hybrid time (s)"),
-    ("implicit_seconds_at_equal_error", "implicit time at that error (s)"),
+    ("implicit_seconds_at_equal_error", "peer's time at that error (s)"),
     ("bound", ""),
     ("speedup", "speed-up"),
-    ("implicit_finest", "finest implicit"),
+    ("implicit_finest", "peer's finest"),
     ("implicit_finest_error_mm", "its error (mm)"),
 )
+
+
+#: The integrators' names in the chart's legend.
+LABELS = {"implicit": "implicit (backward Euler)", "midpoint": "implicit midpoint"}
 
 
 def speed_chart(rows: Sequence[Mapping], path: Path) -> Path:
@@ -81,11 +87,11 @@ def speed_chart(rows: Sequence[Mapping], path: Path) -> Path:
     nrows = int(math.ceil(n / cols))
     fig = Figure(figsize=(5.2 * cols, 4.2 * nrows), dpi=90)
     FigureCanvasAgg(fig)
-    colors = {"hybrid": "C0", "implicit": "C3", "explicit": "C2"}
-    markers = {"hybrid": "o", "implicit": "s", "explicit": "^"}
+    colors = {"hybrid": "C0", "implicit": "C3", "midpoint": "C1", "explicit": "C2"}
+    markers = {"hybrid": "o", "implicit": "s", "midpoint": "D", "explicit": "^"}
     for i, (key, group) in enumerate(groups.items()):
         ax = fig.add_subplot(nrows, cols, i + 1)
-        for integrator in ("implicit", "explicit", "hybrid"):
+        for integrator in ("implicit", "midpoint", "explicit", "hybrid"):
             pts = sorted(
                 [
                     (r["seconds_median"], r["position_rms_mm"], r)
@@ -107,7 +113,7 @@ def speed_chart(rows: Sequence[Mapping], path: Path) -> Path:
                 color=colors[integrator],
                 lw=1.5,
                 ms=6,
-                label=integrator,
+                label=LABELS.get(integrator, integrator),
             )
             for t, e, r in pts:
                 if r["status"] != "complete":  # every frame, but its case's check failed
@@ -158,7 +164,9 @@ def write_speed(studies: Sequence, rows: Sequence[Mapping], speedups: Sequence[M
     text = [
         "# Speed vs accuracy",
         "",
-        "Equal-error speed-up of the hybrid over the implicit integrator (RMS position error of what the user sees):",
+        "Equal-error speed-up of the hybrid over each implicit peer, backward Euler (`implicit`) and implicit "
+        "midpoint (`midpoint`), RMS position error of what the user sees; `best peer`: the one that reaches the "
+        "hybrid's error soonest (the headline):",
         "",
         markdown(speedups, SPEEDUP_COLUMNS),
         "",

@@ -10,11 +10,12 @@ Speed vs accuracy, per run (:func:`speed_rows`), relative to a known answer:
 - ``ballistic_retained``: flesh: ballistic energy (kinetic energy relative to the animation plus
   elastic energy about the current rest) at the last frame over the reference's;
 
-and per case and variant, :func:`equal_error_speedups`: the hybrid's time against the implicit
-line's at the hybrid's error. Stability, per cell (:func:`outcome`, :func:`stability_rows`):
-diverged / inverted / over-stretched / off target / stable, then per material and method the first
-failing speed-up (:func:`first_failures`) and for skin studies the step caps against the predicted
-explicit limit (:func:`step_limits`, :func:`explicit_tracking_limit`).
+and per case and variant, :func:`equal_error_speedups`: the hybrid's time against each implicit
+peer's line (backward Euler, implicit midpoint) at the hybrid's error. Stability, per cell
+(:func:`outcome`, :func:`stability_rows`): diverged / inverted / over-stretched / off target /
+stable, then per material and method the first failing speed-up (:func:`first_failures`) and for
+skin studies the step caps against the predicted explicit limit (:func:`step_limits`,
+:func:`explicit_tracking_limit`).
 
 Reads run directories (frames, reports); writes nothing.
 """
@@ -48,6 +49,7 @@ __all__ = [
     "run_errors",
     "speed_rows",
     "equal_error_speedups",
+    "IMPLICIT_PEERS",
     "OUTCOMES",
     "outcome",
     "stability_rows",
@@ -261,13 +263,20 @@ def speed_rows(study, result, log) -> list[dict]:
     return out
 
 
-def equal_error_speedups(rows: Sequence[Mapping]) -> list[dict]:
-    """Per study and variant: the hybrid (at its own step) against the implicit line at equal
-    RMS position error: ``T_implicit(E_hybrid) / T_hybrid``, interpolated log–log between the
-    two steps of the implicit ladder whose errors bracket ``E_hybrid`` (going down the ladder
-    from the largest step); ``bound`` '>=' when the hybrid is more accurate than every implicit
-    run (the implicit run would need a smaller step than the finest tried, whose time is used),
-    '<=' when even the largest implicit step is as accurate."""
+#: The implicit integrators the hybrid is measured against at equal error (backward Euler, the
+#: energy-conserving implicit midpoint).
+IMPLICIT_PEERS = ("implicit", "midpoint")
+
+
+def equal_error_speedups(rows: Sequence[Mapping], peers: Sequence[str] = IMPLICIT_PEERS) -> list[dict]:
+    """Per study, variant and implicit peer (``peers``, the integrators with a step-cap ladder): the
+    hybrid (at its own step) against the peer's line at equal RMS position error:
+    ``T_peer(E_hybrid) / T_hybrid``, interpolated log–log between the two steps of the peer's ladder
+    whose errors bracket ``E_hybrid`` (going down the ladder from the largest step); ``bound`` '>='
+    when the hybrid is more accurate than every run of the peer (it would need a smaller step than the
+    finest tried, whose time is used), '<=' when even its largest step is as accurate. The keys
+    ``implicit_*`` are the peer's (named in ``peer``); ``best`` marks, per study and variant, the peer
+    that reaches the hybrid's error soonest (the headline ratio)."""
     groups: dict = {}
     for r in rows:
         key = (r["study"],) + tuple((k, r[k]) for k in ("resolution", "material") if k in r)
@@ -277,50 +286,57 @@ def equal_error_speedups(rows: Sequence[Mapping]) -> list[dict]:
         hybrid = [
             r for r in group if r["integrator"] == "hybrid" and not r["reference"] and r["dt_max"] == FRAME and r["ran"]
         ]
-        implicit = sorted(
-            [
-                r
-                for r in group
-                if r["integrator"] == "implicit" and r["ran"] and r["position_rms_mm"] and r["seconds_median"]
-            ],
-            key=lambda r: -r["dt_max"],
-        )
-        if not hybrid or not implicit or not hybrid[0]["position_rms_mm"]:
+        if not hybrid or not hybrid[0]["position_rms_mm"]:
             continue
-        h = hybrid[0]
-        E, T = h["position_rms_mm"], h["seconds_median"]
-        errors = [r["position_rms_mm"] for r in implicit]  # from the largest step down
-        times = [r["seconds_median"] for r in implicit]
-        finest = implicit[-1]
-        # the first step of the ladder whose error is at or below the hybrid's
-        below = next((i for i, e in enumerate(errors) if e <= E), None)
-        if below is None:
-            # more accurate than every implicit run: it would need a smaller step than the finest
-            t_equal, bound = float(times[-1]), ">="
-        elif below == 0:
-            t_equal, bound = float(times[0]), "<="
-        else:
-            i = below - 1
-            w = (math.log(E) - math.log(errors[i])) / (math.log(errors[i + 1]) - math.log(errors[i]))
-            t_equal = float(math.exp((1 - w) * math.log(times[i]) + w * math.log(times[i + 1])))
-            bound = "="
-        entry = {
-            "study": key[0],
-            **dict(key[1:]),
-            "hybrid_seconds": T,
-            "hybrid_error_mm": E,
-            "implicit_seconds_at_equal_error": t_equal,
-            "speedup": t_equal / T,
-            "bound": bound,
-            "implicit_finest": finest["method"],
-            "implicit_finest_error_mm": float(errors[-1]),
-            "implicit_finest_seconds": float(times[-1]),
-        }
-        ballistic = [r.get("ballistic_retained") for r in (h, finest)]
-        if all(b is not None for b in ballistic):
-            entry["hybrid_ballistic_retained"], entry["implicit_finest_ballistic_retained"] = ballistic
-        out.append(entry)
+        entries = [e for e in (_equal_error(key, hybrid[0], group, peer) for peer in peers) if e is not None]
+        if entries:
+            min(entries, key=lambda e: e["implicit_seconds_at_equal_error"])["best"] = True
+        out += entries
     return out
+
+
+def _equal_error(key: tuple, h: Mapping, group: Sequence[Mapping], peer: str) -> dict | None:
+    """One entry of :func:`equal_error_speedups`: the hybrid run ``h`` against ``peer``'s ladder."""
+    implicit = sorted(
+        [r for r in group if r["integrator"] == peer and r["ran"] and r["position_rms_mm"] and r["seconds_median"]],
+        key=lambda r: -r["dt_max"],
+    )
+    if not implicit:
+        return None
+    E, T = h["position_rms_mm"], h["seconds_median"]
+    errors = [r["position_rms_mm"] for r in implicit]  # from the largest step down
+    times = [r["seconds_median"] for r in implicit]
+    finest = implicit[-1]
+    # the first step of the ladder whose error is at or below the hybrid's
+    below = next((i for i, e in enumerate(errors) if e <= E), None)
+    if below is None:
+        # more accurate than every implicit run: it would need a smaller step than the finest
+        t_equal, bound = float(times[-1]), ">="
+    elif below == 0:
+        t_equal, bound = float(times[0]), "<="
+    else:
+        i = below - 1
+        w = (math.log(E) - math.log(errors[i])) / (math.log(errors[i + 1]) - math.log(errors[i]))
+        t_equal = float(math.exp((1 - w) * math.log(times[i]) + w * math.log(times[i + 1])))
+        bound = "="
+    entry = {
+        "study": key[0],
+        **dict(key[1:]),
+        "peer": peer,
+        "best": False,
+        "hybrid_seconds": T,
+        "hybrid_error_mm": E,
+        "implicit_seconds_at_equal_error": t_equal,
+        "speedup": t_equal / T,
+        "bound": bound,
+        "implicit_finest": finest["method"],
+        "implicit_finest_error_mm": float(errors[-1]),
+        "implicit_finest_seconds": float(times[-1]),
+    }
+    ballistic = [r.get("ballistic_retained") for r in (h, finest)]
+    if all(b is not None for b in ballistic):
+        entry["hybrid_ballistic_retained"], entry["implicit_finest_ballistic_retained"] = ballistic
+    return entry
 
 
 # ============================================================================================

@@ -1,11 +1,12 @@
 """The bench's studies: what is run (:data:`QUICK`, :data:`FULL`), and running them as sweeps.
 
 **Speed vs accuracy** (:class:`SpeedStudy`, :func:`speed_accuracy`). Per case, over integrator
-(hybrid, implicit, explicit), substep cap ``dt_max``, mesh resolution and material: wall time of
-the frame loop against the error of what a user sees, relative to a known answer: the closed form
-of a known-answer case (``skinsim.cases.benchmark``: the plucked limb, the sliding plane), or for
-the tutorial scenes a reference run (the study's ``reference``: the hybrid at a fraction of its own
-stable step; docs/benchmarks.md says why not the finest implicit run, which is kept as a row).
+(hybrid, implicit (backward Euler), midpoint (implicit midpoint), explicit), substep cap ``dt_max``,
+mesh resolution and material: wall time of the frame loop against the error of what a user sees,
+relative to a known answer: the closed form of a known-answer case (``skinsim.cases.benchmark``: the
+plucked limb, the sliding plane), or for the tutorial scenes a reference run (the study's
+``reference``: the hybrid at a fraction of its own stable step; docs/benchmarks.md says why not the
+finest implicit run, which is kept as a row).
 
 **Stability** (:class:`StabilityStudy`, :func:`stability`). Exaggerated motion (the cases'
 ``speed``) × material × integrator × step cap; every cell classified from its run's report
@@ -117,9 +118,10 @@ class StabilityStudy:
     note: str = ""
 
 
-def _ladder(divisions: Sequence[int]) -> tuple:
-    """The implicit step-cap ladder: one frame over each of ``divisions``."""
-    return tuple(("implicit", FRAME / d) for d in divisions)
+def _ladder(divisions: Sequence[int], integrators: Sequence[str] = ("implicit", "midpoint")) -> tuple:
+    """The implicit step-cap ladders (backward Euler, then implicit midpoint): one frame over each of
+    ``divisions``."""
+    return tuple((integrator, FRAME / d) for integrator in integrators for d in divisions)
 
 
 #: The skin stability case: skin_slide with a soft sheet (its own explicit step, ~5 ms, is above
@@ -561,9 +563,9 @@ def summary_lines(result: BenchResult) -> list[str]:
             variant = "/".join(str(e[k]) for k in ("resolution", "material") if k in e)
             lines.append(
                 f"speed: {e['study']} ({variant}): hybrid {e['hybrid_seconds']:.3g} s at "
-                f"{e['hybrid_error_mm']:.3g} mm; implicit at that error "
+                f"{e['hybrid_error_mm']:.3g} mm; {e['peer']} at that error "
                 f"{e['bound']} {e['implicit_seconds_at_equal_error']:.3g} s: speed-up "
-                f"{e['bound']} {e['speedup']:.3g}"
+                f"{e['bound']} {e['speedup']:.3g}" + (" (the best implicit peer)" if e.get("best") else "")
             )
     if result.stability is not None:
         for e in result.stability["first_failures"]:

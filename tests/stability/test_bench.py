@@ -190,6 +190,38 @@ def test_speedup_is_read_along_the_implicit_ladder_at_the_hybrids_error():
     assert beyond["bound"] == ">=" and beyond["speedup"] == pytest.approx(8.0)
 
 
+def test_the_best_implicit_peer_is_the_one_that_reaches_the_hybrids_error_soonest():
+    """One entry per implicit peer; the headline (``best``) is the smaller time at the hybrid's error,
+    whichever peer it is (here the midpoint ladder: second order, so the same error at a larger step)."""
+
+    def r(integrator, dt, error, seconds):
+        return {
+            "study": "s",
+            "integrator": integrator,
+            "dt_max": dt,
+            "reference": False,
+            "ran": True,
+            "status": "complete",
+            "position_rms_mm": error,
+            "seconds_median": seconds,
+            "method": f"{integrator} {dt}",
+        }
+
+    F = metrics.FRAME
+    euler = [r("implicit", F, 1.0, 1.0), r("implicit", F / 4, 0.1, 4.0), r("implicit", F / 16, 0.01, 16.0)]
+    midpoint = [r("midpoint", F, 0.1, 1.5), r("midpoint", F / 4, 0.001, 6.0)]
+    entries = metrics.equal_error_speedups([r("hybrid", F, 0.01, 2.0)] + euler + midpoint)
+    by_peer = {e["peer"]: e for e in entries}
+    assert set(by_peer) == {"implicit", "midpoint"}
+    assert by_peer["implicit"]["implicit_seconds_at_equal_error"] == pytest.approx(16.0)
+    assert by_peer["midpoint"]["implicit_seconds_at_equal_error"] == pytest.approx(3.0)  # log–log halfway
+    assert by_peer["midpoint"]["best"] and not by_peer["implicit"]["best"]
+    # with the ladders' times swapped the headline moves to backward Euler
+    slow = [dict(m, seconds_median=100 * m["seconds_median"]) for m in midpoint]
+    entries = metrics.equal_error_speedups([r("hybrid", F, 0.01, 2.0)] + euler + slow)
+    assert [e["peer"] for e in entries if e["best"]] == ["implicit"]
+
+
 # ------------------------------------------------------------------------------ the quick bench
 
 
@@ -214,12 +246,15 @@ def test_bench_quick_makes_the_charts_and_a_table_with_every_method(quick):
     assert machine["nproc"] >= 1 and machine["cpu_model"] and machine["ram_gib"] > 0
     for study in studies.QUICK["speed"]:
         rows = [r for r in table["rows"] if r["study"] == study.name and not r["reference"]]
-        assert {r["integrator"] for r in rows} == {"hybrid", "implicit", "explicit"}, study.name
+        assert {r["integrator"] for r in rows} == {"hybrid", "implicit", "midpoint", "explicit"}, study.name
         for r in rows:
             assert r["ran"] and r["seconds_median"] > 0 and r["position_rms_mm"] is not None, r
         assert any(s["study"] == study.name for s in table["speedups"]), study.name
+        peers = {s["peer"]: s for s in table["speedups"] if s["study"] == study.name}
+        assert set(peers) == {"implicit", "midpoint"}, study.name
+        assert sum(s["best"] for s in peers.values()) == 1, study.name
     markdown = (quick / "speed" / "speed_accuracy.md").read_text()
-    for method in ("hybrid", "implicit", "explicit"):
+    for method in ("hybrid", "implicit", "midpoint", "explicit"):
         assert f"| {method}, dt ≤" in markdown
 
 
