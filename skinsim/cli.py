@@ -35,6 +35,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from . import __version__
+from .integrators import INTEGRATOR_NAMES
 from .params import UsageError, parse_set
 
 __all__ = ["main", "build_parser"]
@@ -361,7 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--integrator",
-        choices=("hybrid", "implicit", "explicit"),
+        choices=INTEGRATOR_NAMES,
         help="time integrator (default: the case's; hybrid is the method)",
     )
     p.add_argument(
@@ -488,7 +489,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--integrator",
-        choices=("hybrid", "implicit", "explicit"),
+        choices=INTEGRATOR_NAMES,
         help="time integrator of every run (default: the case's)",
     )
     p.add_argument("--frames", type=_positive_int, metavar="N", help="frames of every run")

@@ -28,6 +28,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from .integrators import FIXED_STEP
 from .params import UsageError
 from .readers import first_line
 from .rundir import _TEMP, REPORT, PathLike, _is_run
@@ -212,7 +213,7 @@ def predict_substeps(scene, integrator: str, start: dict | None = None) -> dict[
     parameters that set the step; beyond :data:`WARN_SUBSTEPS` prints one line."""
     import math
 
-    if integrator == "implicit":
+    if integrator in FIXED_STEP:
         return {}
     frame_dt = 1.0 / scene.fps
     dt_max = frame_dt if scene.dt_max is None else min(frame_dt, float(scene.dt_max))

@@ -180,7 +180,7 @@ def run_scene(
     frames : int or None
         Frames the run reaches (indices ``0 .. frames − 1``); default ``scene.frames``. With
         ``resume`` the run continues from its checkpoint up to this count.
-    integrator : 'hybrid' | 'implicit' | 'explicit' or None (the scene's)
+    integrator : 'hybrid' | 'implicit' | 'midpoint' | 'explicit' or None (the scene's)
     fmt : 'vtu' | 'usd' or None
         Default: the run's own with ``resume``, else ``'vtu'``.
     render : bool

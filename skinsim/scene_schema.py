@@ -12,6 +12,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
+from .integrators import IntegratorName
 from .materials import STIFFENING, STRETCH_THRESHOLD
 from .params import UsageError
 
@@ -41,7 +42,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "layers": Key(Literal["both", "flesh", "skin"], "both", "what to simulate: both | flesh | skin"),
         "frames": Key(int, 0, "frames to simulate (0: as many as the input has)", minimum=0),
         "fps": Key(_F, 0.0, "simulation frames per second (0: the input's)", minimum=0),
-        "integrator": Key(Literal["hybrid", "implicit", "explicit"], "hybrid", "hybrid | implicit | explicit"),
+        "integrator": Key(IntegratorName, "hybrid", "hybrid | implicit | midpoint | explicit"),
         "format": Key(
             Literal["usd", "vtu", "obj", "ply"],
             "usd",

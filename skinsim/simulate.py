@@ -23,7 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .animation import Animation
-from .integrators import StepInfo, explicit, hybrid, implicit, midpoint
+from .integrators import FIXED_STEP, StepInfo, explicit, hybrid, implicit, midpoint
 from .integrators.implicit import NewtonSettings
 from .model import FleshModel, Layer, SkinModel
 from .settle import SettleSettings, settle
@@ -52,7 +52,7 @@ class Scene:
         ``skin.target_triangles``). With a flesh, the target is the flesh's simulated boundary surface.
     skin_target_nodes : (M,) int or None
         With a flesh: the flesh node of each target-surface vertex (``boundary_surface(...).node_map``).
-    integrator : 'hybrid' | 'implicit' | 'explicit'
+    integrator : 'hybrid' | 'implicit' | 'midpoint' | 'explicit'
     dt_max : float or None, s — cap on a substep (the implicit step size); default one frame
     newton : NewtonSettings — the implicit integrator's Newton and linear-solver controls
         (``linear_solver`` 'cg', 'amg' or 'direct'); unused by the other integrators
@@ -173,7 +173,7 @@ def _substeps(
     """Advance one layer to ``t_end`` in adaptive substeps; ``stats`` aggregates their :class:`StepInfo`."""
     model = layer.model
     module = INTEGRATORS[integrator]
-    adaptive = integrator not in ("implicit", "midpoint")  # the implicit integrators take the largest step allowed
+    adaptive = integrator not in FIXED_STEP  # the implicit integrators take the largest step allowed
     t0 = time.perf_counter()
     layer.damping_matrix = (
         model.damping_matrix(layer.current.x, layer.current.rest)

@@ -38,6 +38,7 @@ import numpy as np
 
 from skinsim.animation import Static
 from skinsim.cases.tutorial import jiggle_limb
+from skinsim.integrators import IntegratorName
 from skinsim.materials import STRETCH_THRESHOLD
 from skinsim.mesh import capsule_tets
 from skinsim.model import FleshModel
@@ -62,7 +63,7 @@ class Params:
     stretch_threshold: float = STRETCH_THRESHOLD
     amplitude: float = 1.0e-4
     mode: int = 0
-    integrator: Literal["hybrid", "implicit", "explicit"] = "hybrid"
+    integrator: IntegratorName = "hybrid"
 
 
 class PluckedFlesh(FleshModel):

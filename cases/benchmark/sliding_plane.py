@@ -41,6 +41,7 @@ from typing import Literal
 import numpy as np
 
 from skinsim.animation import Procedural
+from skinsim.integrators import IntegratorName
 from skinsim.materials import MembraneBiphasic
 from skinsim.mesh import triangle_strip
 from skinsim.model import SkinModel
@@ -67,7 +68,7 @@ class Params:
     slide: float = 0.02
     lift: float = 0.005
     frequency: float = 1.0
-    integrator: Literal["hybrid", "implicit", "explicit"] = "hybrid"
+    integrator: IntegratorName = "hybrid"
 
 
 #: skin quads per side (the target: a plane three times as wide, 6 quads per side)

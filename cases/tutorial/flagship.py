@@ -129,6 +129,7 @@ from skinsim.calibrate import (
     shot_times,
     target_strains,
 )
+from skinsim.integrators import IntegratorName
 from skinsim.mesh import Surface, ball_tets, boundary_surface, capsule_tets, edges
 from skinsim.model import FleshModel, SkinModel
 from skinsim.simulate import Scene
@@ -211,7 +212,7 @@ class Params:
     c_t: float = 100.0
     skin_tau: float = 0.3
     speed: float = 1.0
-    integrator: Literal["hybrid", "implicit", "explicit"] = "hybrid"
+    integrator: IntegratorName = "hybrid"
     assembler: Literal["fused", "skfem"] = "fused"  # skfem: the forms in forms/ assembled by scikit-fem
     gravity: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s²; the motion is tracked by retargeting
     preroll: bool = False  # settle the flesh under gravity before frame 0 (Scene.settle)

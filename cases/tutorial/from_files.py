@@ -67,6 +67,7 @@ import numpy as np
 
 from skinsim import materials as mat
 from skinsim.animation import AnimationError, MeshSequence
+from skinsim.integrators import IntegratorName
 from skinsim.mesh import boundary_surface, capsule_tets, edges, load_surface, load_tet_mesh, save_surface, save_tet_mesh
 from skinsim.model import FleshModel, SkinModel
 from skinsim.simulate import Scene
@@ -108,7 +109,7 @@ class Params:
     c_n: float = 6.0e3
     c_t: float = 40.0
     skin_tau: float = 0.2
-    integrator: Literal["hybrid", "implicit", "explicit"] = "hybrid"
+    integrator: IntegratorName = "hybrid"
 
 
 # --------------------------------------------------------------------------------------------------

@@ -37,6 +37,7 @@ import numpy as np
 
 from skinsim import materials as mat
 from skinsim.animation import Bone, Rig, smooth_weights_along_axis, time_scaled
+from skinsim.integrators import IntegratorName
 from skinsim.mesh import capsule_tets
 from skinsim.model import FleshModel
 from skinsim.simulate import Scene
@@ -70,7 +71,7 @@ class Params:
     flex: float = 1.2
     motion_time: float = 0.35
     speed: float = 1.0
-    integrator: Literal["hybrid", "implicit", "explicit"] = "hybrid"
+    integrator: IntegratorName = "hybrid"
     assembler: Literal["fused", "skfem"] = "fused"
     gravity: tuple[float, float, float] = (0.0, 0.0, 0.0)
 

@@ -27,6 +27,7 @@ from typing import Literal
 
 import numpy as np
 
+from skinsim.integrators import IntegratorName
 from skinsim.materials import Material, MaterialError
 from skinsim.simulate import Scene
 
@@ -75,7 +76,7 @@ class Params:
     poisson_ratio: float = 0.4
     exponent: float = 5.0
     length: float = 0.5
-    integrator: Literal["hybrid", "implicit", "explicit"] = "hybrid"
+    integrator: IntegratorName = "hybrid"
     assembler: Literal["fused", "skfem"] = "skfem"
 
 

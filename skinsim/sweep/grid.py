@@ -14,6 +14,7 @@ import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from ..integrators import INTEGRATOR_NAMES
 from ..io import _plain
 from ..params import (
     SCENE_SETTINGS,
@@ -29,7 +30,6 @@ __all__ = ["parse_grid", "grid_points", "run_name", "plan", "check_points", "SWE
 
 #: Grid keys the sweep handles itself (not fields of the case's Params), with their types.
 SWEEP_KEYS: dict[str, type] = {"integrator": str, "dt_max": float, "frames": int, "repeat": int}
-INTEGRATOR_NAMES = ("hybrid", "implicit", "explicit")
 
 
 def parse_grid(items: Sequence[str]) -> dict[str, list[str]]:

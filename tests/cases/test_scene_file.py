@@ -191,7 +191,7 @@ def test_tetrahedralization_is_cached_beside_the_scene(world):
         ("[flesh]\nyoungs_modulus = -3.0\n", r"bad\.toml: flesh\.youngs_modulus: must be > 0"),
         (
             "[scene]\nintegrator = 'rk4'\n",
-            r"bad\.toml: scene\.integrator: expected one of hybrid \| implicit \| explicit",
+            r"bad\.toml: scene\.integrator: expected one of hybrid \| implicit \| midpoint \| explicit",
         ),
         ("[scene]\nframes = 2.5\n", r"bad\.toml: scene\.frames: expected an integer"),
         ("[scene\n", r"bad\.toml: not valid TOML"),
