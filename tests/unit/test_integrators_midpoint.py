@@ -223,3 +223,37 @@ def test_every_integrators_rest_is_the_models_retargeting_of_its_own_end_positio
     expected = model.retarget(state.rest, control, dt, x=out.x)
     assert np.array_equal(out.rest, expected)
     assert not np.array_equal(out.rest, state.rest)  # it retargeted something
+
+
+def test_midpoint_step_is_the_midpoint_rule_with_the_goal_springs_at_the_end_point():
+    """The discrete equations the step solves: ``M (v⁺ − v)/dt = f((x + x⁺)/2) − k M (x⁺ − x_anim)``
+    and ``x⁺ = x + dt (v + v⁺)/2`` (elastic force at the midpoint, the constraint at the end point)."""
+    mesh = box_tets((0.2, 0.1, 0.1), (2, 1, 1))
+    X = mesh.p
+    k = 2e3
+    model = FleshModel(
+        points=X,
+        tets=mesh.t,
+        materials=mat.CorotatedLinear(1e4, 0.3),
+        animation=Static(X),
+        tau=np.inf,
+        goal_stiffness=k,
+    )
+    s = model.initial_state(0.0)
+    rng = np.random.default_rng(5)
+    s.x = X * np.array([[1.1], [0.95], [1.0]]) + 0.003 * rng.standard_normal(X.shape)
+    s.v = 0.2 * rng.standard_normal(X.shape)
+    out = s.copy()
+    dt = 0.01
+    control = model.control(dt)
+    midpoint.step(model, s, out, control, dt, settings=DIRECT)
+    m = model.mass
+    np.testing.assert_allclose(out.x, s.x + 0.5 * dt * (s.v + out.v), rtol=0, atol=1e-12)
+    inertia = m * (out.v - s.v) / dt
+    elastic = model.elastic_force(0.5 * (s.x + out.x), s.rest)
+    goal = k * m * (out.x - control.x_anim)
+    scale = np.abs(goal).max() + np.abs(elastic).max()
+    assert np.abs(inertia - elastic + goal).max() < 1e-8 * scale
+    # the same residual with the elastic force at the end point instead is far from zero
+    end = model.elastic_force(out.x, s.rest)
+    assert np.abs(inertia - end + goal).max() > 1e-3 * scale
