@@ -16,6 +16,11 @@ import scipy.sparse as sp
 
 from .. import retarget as _retarget
 from .. import tracking as _tracking
+
+try:  # the compiled tracking pass (numba); the numpy formulas of skinsim.tracking otherwise
+    from .. import _tracking_kernels
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    _tracking_kernels = None  # type: ignore[assignment]
 from ..assembly import ASSEMBLERS, make_assembler
 from ..bending import HingeBending
 from ..binding import Binding, BindingError, bind_global, phong_normals, rebind_local, vertex_normals
@@ -82,7 +87,8 @@ class SkinModel(LayerBase):
         through them) and ``stable_dt`` adds its explicit bound ``cfl · 2 / sqrt(λ)``
         (``cfl · sqrt(2/27) h² sqrt(ρt / D)`` on an equilateral mesh of height h).
     backend : 'auto' | 'numba' | 'numpy'
-        The fused assembler's backend.
+        The fused assembler's backend, and the tracking pass's ('numpy': the formulas of
+        :mod:`skinsim.tracking`; otherwise their compiled copy in :mod:`skinsim._tracking_kernels`).
     assembly : 'fused' | 'skfem'
         The assembler (``skinsim.assembly.make_assembler``): fused kernels or scikit-fem's assembly of
         the forms (any material; the same numbers).
@@ -175,6 +181,10 @@ class SkinModel(LayerBase):
         # The home (corresponding) point of each vertex: its binding in the rest pose, fixed for the run.
         self.home = self._bind(self.target_rest, "on the target's rest surface")
         self._home_corners = np.take(self.target_triangles, self.home.triangle, axis=1)
+        self._home_bary = np.ascontiguousarray(self.home.bary)
+        #: the tracking pass runs compiled (skinsim._tracking_kernels) unless backend = 'numpy'
+        self._compiled_tracking = self.backend != "numpy" and _tracking_kernels is not None
+        self._no_edges = np.zeros(0, dtype=bool)  # no open-edge clamp in the compiled pass
         held = self.held_vertices
         self._held_corners = np.ascontiguousarray(self._home_corners[:, held])
         self._held_bary = np.ascontiguousarray(self.home.bary[:, held])
@@ -373,8 +383,14 @@ class SkinModel(LayerBase):
         """The implicit normal pass, then the implicit tangential pass (docs/design.md 2.5): no linear system.
 
         With an activity mask only the free vertices are passed (the held ones keep ``v``; the substep's
-        end puts them on their home points).
+        end puts them on their home points). With the compiled backend (``backend`` 'auto' or 'numba'
+        where numba is installed) targets, normals and both passes run as one loop
+        (:mod:`skinsim._tracking_kernels`, held equal to the numpy formulas by
+        ``tests/unit/test_tracking_kernels.py``); with 'numpy', :func:`skinsim.tracking.normal_pass` and
+        :func:`skinsim.tracking.tangential_pass`.
         """
+        if self._compiled_tracking:
+            return self._tracking_passes_compiled(x, v, binding, control, dt)
         if self._masked:
             return self._tracking_passes_free(x, v, binding, control, dt)
         p, vp, n, a, va = self.tracking_targets(binding, control)
@@ -382,6 +398,41 @@ class SkinModel(LayerBase):
         v = _tracking.normal_pass(x, v, m, p, vp, n, self.k_n * m, self.c_n * m, dt)
         v = _tracking.tangential_pass(x, v, m, a, va, n, self.k_t * m, self.c_t * m, dt)
         return v
+
+    def _tracking_passes_compiled(self, x, v, binding: Binding, control: Control, dt: float) -> np.ndarray:
+        """:meth:`tracking_passes` by the compiled loop of :mod:`skinsim._tracking_kernels`."""
+        if not (np.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be positive and finite, got {dt}")
+        assert _tracking_kernels is not None  # _compiled_tracking says so
+        P, V, tris = control.target_points, control.target_velocities, self.target_triangles
+        P = np.ascontiguousarray(P, dtype=np.float64)
+        V = np.ascontiguousarray(V, dtype=np.float64)
+        normals = np.empty_like(P)
+        _tracking_kernels.vertex_normals(P, tris, normals)
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        out = np.array(v, dtype=np.float64, order="C")  # the held vertices keep v
+        _tracking_kernels.tracking_passes(
+            x,
+            out,
+            self.mass,
+            P,
+            V,
+            tris,
+            normals,
+            np.ascontiguousarray(binding.triangle, dtype=np.int64),
+            np.ascontiguousarray(binding.bary, dtype=np.float64),
+            self._home_corners,
+            self._home_bary,
+            self._no_edges,
+            self.k_n,
+            self.c_n,
+            self.k_t,
+            self.c_t,
+            float(dt),
+            self.free_vertices,
+            out,
+        )
+        return out
 
     def _tracking_passes_free(self, x, v, binding: Binding, control: Control, dt: float) -> np.ndarray:
         """The two passes on the free vertices only (the same per-vertex arithmetic)."""

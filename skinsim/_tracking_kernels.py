@@ -1,0 +1,155 @@
+"""Compiled tracking pass of the skin (numba, nopython): targets, normals and both implicit passes in one loop.
+
+The hybrid's skin constraint update (docs/design.md 2.5) per substep: the target's area-weighted vertex
+normals (one scatter over the target triangles), then per skin vertex its bound point ``p`` and velocity
+``v_p``, the Phong normal ``n`` there, its home point ``a`` and velocity ``v_a``, the closed-form normal pass
+and the closed-form tangential pass, without one temporary (3, N) array. The formulas are those of
+:mod:`skinsim.tracking` (the passes) and :mod:`skinsim.binding` (bound points, vertex and Phong normals,
+the open-edge direction of :func:`skinsim.binding.clamp_normals`), which stay their one source: this is
+their compiled copy, written in the same order of operations, and ``tests/unit/test_tracking_kernels.py``
+holds it equal to them (to the last bit on the machines we test; the test asks round-off).
+
+Arrays only, no model, state or mesh (layer 0); importing this module needs numba. fastmath is off (no
+contraction into FMA, no reassociation), so the arithmetic is numpy's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["vertex_normals", "tracking_passes"]
+
+# The Phong normal falls back to the face normal below this length (skinsim.binding.phong_normals).
+WEAK_NORMAL = 1e-12
+
+
+@njit(cache=True, nogil=True)
+def vertex_normals(P, tris, out):  # pragma: no cover - compiled
+    """Area-weighted unit vertex normals of the surface (P (3, M), tris (3, T)) into ``out`` (3, M).
+
+    The order of the sums is that of ``skinsim.binding.vertex_normals`` (a bincount over
+    ``tris.ravel()``: every triangle's first corner, then the second, then the third).
+    """
+    T = tris.shape[1]
+    face = np.empty((3, T))
+    for t in range(T):
+        i0, i1, i2 = tris[0, t], tris[1, t], tris[2, t]
+        e0 = P[0, i1] - P[0, i0]
+        e1 = P[1, i1] - P[1, i0]
+        e2 = P[2, i1] - P[2, i0]
+        g0 = P[0, i2] - P[0, i0]
+        g1 = P[1, i2] - P[1, i0]
+        g2 = P[2, i2] - P[2, i0]
+        face[0, t] = e1 * g2 - e2 * g1
+        face[1, t] = e2 * g0 - e0 * g2
+        face[2, t] = e0 * g1 - e1 * g0
+    out[:, :] = 0.0
+    for k in range(3):
+        for t in range(T):
+            j = tris[k, t]
+            out[0, j] += face[0, t]
+            out[1, j] += face[1, t]
+            out[2, j] += face[2, t]
+    for j in range(out.shape[1]):
+        norm = math.sqrt(out[0, j] * out[0, j] + out[1, j] * out[1, j] + out[2, j] * out[2, j])
+        if not norm > 0.0:
+            norm = 1.0
+        out[0, j] /= norm
+        out[1, j] /= norm
+        out[2, j] /= norm
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _rate(m, s, offset, target_rate, k, c, dt):  # pragma: no cover - compiled
+    """``skinsim.tracking._implicit_rate`` for one component (``k = inf``: the projection ``-offset/dt``)."""
+    if math.isinf(k):
+        return -offset / dt
+    return (m * s - dt * k * offset + dt * c * target_rate) / (m + dt * c + dt * dt * k)
+
+
+@njit(cache=True, nogil=True)
+def tracking_passes(
+    x, v, mass, P, V, tris, normals, bind_tri, bind_bary, home_tri, home_bary, on_edge, k_n, c_n, k_t, c_t, dt, idx, out
+):  # pragma: no cover - compiled
+    """The normal pass, then the tangential pass, of the vertices ``idx``, into ``out`` (3, N).
+
+    x, v : (3, N) positions at the substep's start and velocities after the material step; mass (N,)
+    P, V : (3, M) the target's points and velocities at the substep's end; tris (3, T_target)
+    normals : (3, M) the target's unit vertex normals (:func:`vertex_normals`)
+    bind_tri (N,), bind_bary (3, N) : the current binding (its bound point p, the Phong normal there)
+    home_tri (3, N), home_bary (3, N) : the corners and barycentrics of each vertex's home point a
+    on_edge : (N,) bool, or empty: bindings on an open edge take the unit offset ``(x − p)/|x − p|``
+        as their direction (``skinsim.binding.clamp_normals``)
+    k_n, c_n, k_t, c_t : (N,) per unit mass (1/s², 1/s); the forces' coefficients are these times m
+    idx : the vertices passed; ``out`` is written there only (the caller fills the rest)
+    """
+    clamp = on_edge.shape[0] > 0
+    for r in range(idx.shape[0]):
+        i = idx[r]
+        t = bind_tri[i]
+        c0, c1, c2 = tris[0, t], tris[1, t], tris[2, t]
+        b0, b1, b2 = bind_bary[0, i], bind_bary[1, i], bind_bary[2, i]
+        p0 = P[0, c0] * b0 + P[0, c1] * b1 + P[0, c2] * b2
+        p1 = P[1, c0] * b0 + P[1, c1] * b1 + P[1, c2] * b2
+        p2 = P[2, c0] * b0 + P[2, c1] * b1 + P[2, c2] * b2
+        q0 = V[0, c0] * b0 + V[0, c1] * b1 + V[0, c2] * b2
+        q1 = V[1, c0] * b0 + V[1, c1] * b1 + V[1, c2] * b2
+        q2 = V[2, c0] * b0 + V[2, c1] * b1 + V[2, c2] * b2
+        n0 = normals[0, c0] * b0 + normals[0, c1] * b1 + normals[0, c2] * b2
+        n1 = normals[1, c0] * b0 + normals[1, c1] * b1 + normals[1, c2] * b2
+        n2 = normals[2, c0] * b0 + normals[2, c1] * b1 + normals[2, c2] * b2
+        length = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if length <= WEAK_NORMAL:  # the bound triangle's face normal
+            e0 = P[0, c1] - P[0, c0]
+            e1 = P[1, c1] - P[1, c0]
+            e2 = P[2, c1] - P[2, c0]
+            g0 = P[0, c2] - P[0, c0]
+            g1 = P[1, c2] - P[1, c0]
+            g2 = P[2, c2] - P[2, c0]
+            n0 = e1 * g2 - e2 * g1
+            n1 = e2 * g0 - e0 * g2
+            n2 = e0 * g1 - e1 * g0
+            length = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        if not length > 0.0:
+            length = 1.0
+        n0 /= length
+        n1 /= length
+        n2 /= length
+        x0, x1, x2 = x[0, i], x[1, i], x[2, i]
+        if clamp and on_edge[i]:
+            d0, d1, d2 = x0 - p0, x1 - p1, x2 - p2
+            reach = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            if reach > 0.0:
+                n0, n1, n2 = d0 / reach, d1 / reach, d2 / reach
+        h0, h1, h2 = home_tri[0, i], home_tri[1, i], home_tri[2, i]
+        w0, w1, w2 = home_bary[0, i], home_bary[1, i], home_bary[2, i]
+        a0 = P[0, h0] * w0 + P[0, h1] * w1 + P[0, h2] * w2
+        a1 = P[1, h0] * w0 + P[1, h1] * w1 + P[1, h2] * w2
+        a2 = P[2, h0] * w0 + P[2, h1] * w1 + P[2, h2] * w2
+        u0 = V[0, h0] * w0 + V[0, h1] * w1 + V[0, h2] * w2
+        u1 = V[1, h0] * w0 + V[1, h1] * w1 + V[1, h2] * w2
+        u2 = V[2, h0] * w0 + V[2, h1] * w1 + V[2, h2] * w2
+        m = mass[i]
+
+        # normal pass (skinsim.tracking.normal_pass)
+        v0, v1, v2 = v[0, i], v[1, i], v[2, i]
+        s = n0 * v0 + n1 * v1 + n2 * v2
+        offset = n0 * (x0 - p0) + n1 * (x1 - p1) + n2 * (x2 - p2)
+        rate = _rate(m, s, offset, n0 * q0 + n1 * q1 + n2 * q2, k_n[i] * m, c_n[i] * m, dt)
+        v0 = v0 + (rate - s) * n0
+        v1 = v1 + (rate - s) * n1
+        v2 = v2 + (rate - s) * n2
+
+        # tangential pass (skinsim.tracking.tangential_pass)
+        s = n0 * v0 + n1 * v1 + n2 * v2
+        o0, o1, o2 = x0 - a0, x1 - a1, x2 - a2
+        along = n0 * o0 + n1 * o1 + n2 * o2
+        o0, o1, o2 = o0 - along * n0, o1 - along * n1, o2 - along * n2
+        along = n0 * u0 + n1 * u1 + n2 * u2
+        kt, ct = k_t[i] * m, c_t[i] * m
+        out[0, i] = _rate(m, v0 - s * n0, o0, u0 - along * n0, kt, ct, dt) + s * n0
+        out[1, i] = _rate(m, v1 - s * n1, o1, u1 - along * n1, kt, ct, dt) + s * n1
+        out[2, i] = _rate(m, v2 - s * n2, o2, u2 - along * n2, kt, ct, dt) + s * n2

@@ -1,0 +1,195 @@
+"""The compiled tracking pass (skinsim._tracking_kernels) equals the numpy formulas it copies.
+
+skinsim.tracking (the passes) and skinsim.binding (bound points, vertex and Phong normals, the open-edge
+direction) are the one source of the formulas; the kernel is their compiled copy, held equal here to
+round-off on a skin with per-vertex maps, an infinite normal stiffness, an activity mask, a degenerate
+Phong normal and bindings on an open edge."""
+
+import numpy as np
+import pytest
+
+from skinsim import tracking
+from skinsim.binding import Binding, clamp_normals, phong_normals, vertex_normals
+from skinsim.materials import MembraneBiphasic
+from skinsim.mesh import sphere_surface, triangle_strip
+from skinsim.model import SkinModel
+from skinsim.state import Control
+
+_tracking_kernels = pytest.importorskip("skinsim._tracking_kernels")
+
+pytestmark = pytest.mark.usefixtures("one_numba_thread")
+
+R = 0.1
+
+
+def membrane():
+    return MembraneBiphasic(youngs_modulus=2.0e4, poisson_ratio=0.3, thickness=1e-3)
+
+
+def sphere_models(**kw):
+    """The same skin icosphere on a coarser one, with the compiled and with the numpy tracking pass."""
+    skin, target = sphere_surface(R, 2), sphere_surface(R, 1)
+    args = dict(
+        points=skin.points,
+        triangles=skin.triangles,
+        materials=membrane(),
+        target_triangles=target.triangles,
+        target_rest=target.points,
+        **kw,
+    )
+    return SkinModel(**args), SkinModel(**args, backend="numpy"), target
+
+
+def moved(target, seed):
+    rng = np.random.default_rng(seed)
+    c, s = np.cos(0.3), np.sin(0.3)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    P = rot @ target.points + rng.normal(scale=2e-3, size=target.points.shape)
+    V = 0.1 * rng.normal(size=P.shape)
+    return Control(t=0.01, x_anim=P, v_anim=V, target_points=P, target_velocities=V), rot
+
+
+def skin_state(model, rot, seed):
+    rng = np.random.default_rng(seed)
+    x = rot @ model.points + 2e-3 * rng.normal(size=model.points.shape)
+    v = 0.2 * rng.normal(size=x.shape)
+    return x, v
+
+
+def assert_round_off(a, b):
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-14 * max(np.abs(b).max(), 1.0))
+
+
+def test_vertex_normals_kernel_equals_binding_vertex_normals():
+    target = sphere_surface(R, 2)
+    control, _ = moved(target, 0)
+    P = control.target_points
+    out = np.empty_like(P)
+    _tracking_kernels.vertex_normals(P, target.triangles, out)
+    assert_round_off(out, vertex_normals(P, target.triangles))
+    # a vertex with no triangle of nonzero area gets a zero normal, in both
+    tris = np.array([[0, 0], [1, 1], [2, 2]])  # two copies of one triangle, vertex 3 unused
+    P4 = np.array([[0.0, 1.0, 0.0, 5.0], [0.0, 0.0, 1.0, 5.0], [0.0, 0.0, 0.0, 5.0]])
+    out = np.empty_like(P4)
+    _tracking_kernels.vertex_normals(P4, tris, out)
+    np.testing.assert_array_equal(out, vertex_normals(P4, tris))
+    assert np.all(out[:, 3] == 0.0)
+
+
+@pytest.mark.parametrize("masked", [False, True], ids=["all active", "activity mask"])
+def test_compiled_tracking_passes_equal_numpy_passes_with_per_vertex_maps(masked):
+    rng = np.random.default_rng(1)
+    skin = sphere_surface(R, 2)
+    N, T = skin.points.shape[1], skin.triangles.shape[1]
+    k_n = 10 ** rng.uniform(3, 6, N)
+    k_n[::7] = np.inf  # exact projections among finite springs
+    maps = dict(
+        normal_stiffness=k_n,
+        tangential_stiffness=10 ** rng.uniform(0, 3, N),
+        normal_damping=rng.uniform(0, 100, N),
+        tangential_damping=rng.uniform(0, 10, N),
+    )
+    if masked:
+        maps["active"] = rng.uniform(size=T) < 0.7
+    compiled, numpy_model, target = sphere_models(**maps)
+    assert compiled._compiled_tracking and not numpy_model._compiled_tracking
+    control, rot = moved(target, 2)
+    binding = compiled.initial_state(target.points).binding
+    x, v = skin_state(compiled, rot, 3)
+    for dt in (1e-4, 2e-3):
+        fast = compiled.tracking_passes(x, v, binding, control, dt)
+        slow = numpy_model.tracking_passes(x, v, binding, control, dt)
+        assert_round_off(fast, slow)
+        if masked:  # held vertices keep v
+            np.testing.assert_array_equal(fast[:, compiled.held_vertices], v[:, compiled.held_vertices])
+    # the passes do change the velocities (the comparison is not of two copies of v)
+    assert np.abs(fast - v).max() > 1e-2 * np.abs(v).max()
+
+
+def test_compiled_pass_falls_back_to_the_face_normal_where_the_phong_normal_vanishes():
+    # a book closed flat: triangle 1 is triangle 0 folded over their shared edge 0–1, so the vertex
+    # normals of 0 and 1 cancel and a point bound on that edge has no Phong normal
+    P = np.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
+    tris = np.array([[0, 1], [1, 0], [2, 3]])
+    bary = np.array([[0.5, 0.3, 0.2], [0.5, 0.7, 0.3], [0.0, 0.0, 0.5]])
+    binding = Binding(np.zeros(3, dtype=np.int64), bary)
+    nrm = phong_normals(P, tris, binding)
+    np.testing.assert_array_equal(nrm[:, :2], [[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]])  # face 0's normal
+    p = binding.points(P, tris)
+    x = p + np.array([[1e-3], [0.0], [2e-3]])
+    v = np.tile([[0.1], [0.2], [-0.3]], 3)
+    V = np.zeros_like(P)
+    ones = np.ones(3)
+    out = _run_kernel(x, v, ones, P, V, tris, binding, binding, np.zeros(0, bool), 1e4 * ones, ones, 10 * ones, ones)
+    zero = np.zeros_like(p)
+    ref = tracking.normal_pass(x, v, ones, p, zero, nrm, 1e4 * ones, ones, 1e-3)
+    ref = tracking.tangential_pass(x, ref, ones, p, zero, nrm, 10 * ones, ones, 1e-3)
+    assert_round_off(out, ref)
+
+
+def test_compiled_pass_with_open_edges_equals_clamp_normals():
+    rng = np.random.default_rng(4)
+    strip = triangle_strip(length=0.2, width=0.1, nx=4, ny=2)
+    P, tris = strip.points, strip.triangles
+    n_pts = 40
+    tri = rng.integers(0, tris.shape[1], n_pts)
+    bary = rng.dirichlet(np.ones(3), n_pts).T
+    binding = Binding(tri, bary)
+    home = Binding(rng.integers(0, tris.shape[1], n_pts), rng.dirichlet(np.ones(3), n_pts).T)
+    p = binding.points(P, tris)
+    x = p + 1e-3 * rng.normal(size=p.shape)
+    v = 0.1 * rng.normal(size=p.shape)
+    V = 0.05 * rng.normal(size=P.shape)
+    on_edge = rng.uniform(size=n_pts) < 0.5
+    x[:, 3] = p[:, 3]  # a zero offset keeps the Phong normal
+    on_edge[3] = True
+    m = rng.uniform(1e-4, 1e-3, n_pts)
+    k_n, c_n, k_t, c_t = (rng.uniform(lo, hi, n_pts) for lo, hi in ((1e4, 1e5), (10, 50), (10, 100), (1, 5)))
+    dt = 5e-4
+    out = _run_kernel(x, v, m, P, V, tris, binding, home, on_edge, k_n, c_n, k_t, c_t, dt)
+    n = clamp_normals(x, p, phong_normals(P, tris, binding), on_edge)
+    vp, a, va = binding.velocities(V, tris), home.points(P, tris), home.velocities(V, tris)
+    ref = tracking.normal_pass(x, v, m, p, vp, n, k_n * m, c_n * m, dt)
+    ref = tracking.tangential_pass(x, ref, m, a, va, n, k_t * m, c_t * m, dt)
+    assert_round_off(out, ref)
+    # without the clamp the edge bindings move differently: the test sees the clamp
+    plain = _run_kernel(x, v, m, P, V, tris, binding, home, np.zeros(0, bool), k_n, c_n, k_t, c_t, dt)
+    assert np.abs(plain - out)[:, on_edge].max() > 1e-3 * np.abs(out).max()
+
+
+def test_compiled_pass_rejects_a_bad_step():
+    compiled, _, target = sphere_models()
+    control, rot = moved(target, 5)
+    binding = compiled.initial_state(target.points).binding
+    x, v = skin_state(compiled, rot, 6)
+    for dt in (0.0, -1e-3, np.nan, np.inf):
+        with pytest.raises(ValueError, match="dt must be positive"):
+            compiled.tracking_passes(x, v, binding, control, dt)
+
+
+def _run_kernel(x, v, m, P, V, tris, binding, home, on_edge, k_n, c_n, k_t, c_t, dt=1e-3):
+    normals = np.empty_like(P)
+    _tracking_kernels.vertex_normals(P, tris, normals)
+    out = np.zeros_like(v)
+    _tracking_kernels.tracking_passes(
+        np.ascontiguousarray(x),
+        np.ascontiguousarray(v),
+        np.ascontiguousarray(m),
+        P,
+        V,
+        tris,
+        normals,
+        binding.triangle,
+        np.ascontiguousarray(binding.bary),
+        np.ascontiguousarray(np.take(tris, home.triangle, axis=1)),
+        np.ascontiguousarray(home.bary),
+        on_edge,
+        k_n,
+        c_n,
+        k_t,
+        c_t,
+        dt,
+        np.arange(x.shape[1]),
+        out,
+    )
+    return out
