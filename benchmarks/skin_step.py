@@ -19,14 +19,18 @@ stage of a substep is timed on that state, the median of ``--repeats`` runs in o
 - ``substep``: ``stable_dt`` + ``integrators.hybrid.step`` (everything above plus damping and glue).
 
 Writes ``skin_step.json`` and ``skin_step.png`` (a bar chart of the stages, ns per triangle) to
-``--out``. The targets: ≤ 200 ns per triangle per substep at 100k (≤ 20 ms) and rebinding ≤ 30% of the
-substep. ``--fold-figure`` also draws the fold test (local vs global binding across a thin U) for the
-docs.
+``--out``. Paired (interleaved runs, medians): the tracking pass and the whole substep with the numpy
+tracking formulas (before) and the compiled pass (after), and the substep of the semi-implicit membrane
+(``membrane_step = "semi-implicit"``) at its own step, with its cost per explicit CFL step; the load
+average before and after. The targets (issue 15): ≤ 300 ns per triangle per substep at 100k and
+rebinding ≤ 30% of the substep. ``--fold-figure`` also draws the fold test (local vs global binding
+across a thin U) for the docs.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import platform
@@ -70,6 +74,19 @@ def _median_ms(fn, repeats: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return 1e3 * statistics.median(times)
+
+
+def _paired_ms(fns: dict, repeats: int) -> dict:
+    """Median ms of each of ``fns``, timed interleaved (one run of each per round), after a warm run."""
+    for fn in fns.values():
+        fn()
+    times: dict = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    return {name: 1e3 * statistics.median(t) for name, t in times.items()}
 
 
 def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
@@ -142,7 +159,39 @@ def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
         hybrid.step(model, state, spare, c, dt, elastic_force=info["elastic_force"])
 
     out["substep"] = _median_ms(substep, repeats)
+
+    # Before/after, paired (interleaved in one loop, so a change of load hits both): the tracking pass
+    # by the numpy formulas (before) and compiled (after), alone and in the whole substep; and the
+    # semi-implicit membrane's substep at its own, larger step.
+    numpy_tracking = copy.copy(model)
+    numpy_tracking._compiled_tracking = False
+    semi = copy.copy(model)
+    semi.membrane_step = "semi-implicit"
+    dt_semi, _ = semi.stable_dt(state.x, state.v, state.rest)
+    c_semi = control(t_star + dt_semi)
+
+    def substep_of(m, dt_m, c_m):
+        def run():
+            _, info = m.stable_dt(state.x, state.v, state.rest)
+            hybrid.step(m, state, spare, c_m, dt_m, elastic_force=info["elastic_force"])
+
+        return run
+
+    paired = _paired_ms(
+        {
+            "tracking passes (numpy, before)": lambda: numpy_tracking.tracking_passes(
+                state.x, state.v, state.binding, c, dt
+            ),
+            "tracking passes (compiled, after)": lambda: model.tracking_passes(state.x, state.v, state.binding, c, dt),
+            "substep (numpy tracking, before)": substep_of(numpy_tracking, dt, c),
+            "substep (compiled tracking, after)": substep_of(model, dt, c),
+            "substep (semi-implicit membrane)": substep_of(semi, dt_semi, c_semi),
+        },
+        repeats,
+    )
+    out.update(paired)
     T = model.n_elements
+    per_cfl_step = 1e6 * paired["substep (semi-implicit membrane)"] / T / (dt_semi / dt)
     return {
         "skin_triangles": T,
         "skin_vertices": model.n_points,
@@ -151,6 +200,8 @@ def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
         "build_seconds": build_s,
         "median_ms": out,
         "ns_per_triangle": {k: 1e6 * ms / T for k, ms in out.items()},
+        "dt_semi_implicit": dt_semi,
+        "semi_implicit_ns_per_triangle_per_explicit_step": per_cfl_step,
         "rebinding_share_of_substep": out["rebinding"] / out["substep"],
         "vertices_rebound_per_substep": float(np.mean(searched[warmup_substeps // 2 :])),
     }
@@ -181,8 +232,8 @@ def bar_chart(results: list, path: Path) -> None:
             width,
             label=f"{r['skin_triangles']:,} triangles",
         )
-    ax.axhline(200.0, color="k", lw=0.8, ls="--")
-    ax.text(len(names) - 0.5, 203.0, "target: 200 ns per triangle per substep", ha="right", va="bottom", fontsize=8)
+    ax.axhline(300.0, color="k", lw=0.8, ls="--")
+    ax.text(len(names) - 0.5, 303.0, "target: 300 ns per triangle per substep", ha="right", va="bottom", fontsize=8)
     ax.set_xticks(np.arange(len(names)), [n.replace(" (", "\n(") for n in names], fontsize=8)
     ax.set_ylabel("ns per skin triangle")
     ax.set_title("hybrid skin substep, by stage (median)", fontsize=10)
@@ -288,6 +339,7 @@ def main(argv=None) -> int:
         fold_figure(Path(args.fold_figure))
         print(f"wrote {args.fold_figure}")
     results = []
+    load_before = os.getloadavg()
     for size in args.sizes:
         r = bench_size(size, args.repeats)
         results.append(r)
@@ -304,11 +356,12 @@ def main(argv=None) -> int:
         "repeats": args.repeats,
         "numba_threads": numba.get_num_threads(),
         "cpu_count": os.cpu_count(),
+        "load_average_before": load_before,
         "load_average": os.getloadavg(),
         "python": sys.version.split()[0],
         "machine": platform.machine(),
         "results": results,
-        "targets": {"ns_per_triangle_per_substep_at_100k": 200.0, "rebinding_share_max": 0.30},
+        "targets": {"ns_per_triangle_per_substep_at_100k": 300.0, "rebinding_share_max": 0.30},
     }
     with open(out / "skin_step.json", "w") as fh:
         json.dump(report, fh, indent=2)

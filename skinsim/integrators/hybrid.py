@@ -3,7 +3,9 @@
 Per substep:
 
 1. material, semi-implicit: explicit elastic forces, implicit Rayleigh damping of the velocity relative
-   to the animation: ``(M + dt D)(v⁺ − v_ref) = M (v + dt M⁻¹ f_e(x) − v_ref)``;
+   to the animation: ``(M + dt D)(v⁺ − v_ref) = M (v* − v_ref)``, ``v* = model.material_step(...)``
+   = ``v + dt M⁻¹ f_e(x)`` (a skin with ``membrane_step = "semi-implicit"``: the linearized backward
+   Euler of its elastic force, :mod:`skinsim.model.membrane_step`, to step past the membrane's CFL);
 2. constraints, fully implicit per node (``model.constraint_pass``): the flesh's optional goal springs;
    for the skin the normal pass then the tangential pass, each the closed-form backward Euler of its
    force alone;
@@ -42,7 +44,7 @@ def step(
     f = model.elastic_force(x, state_in.rest) if elastic_force is None else elastic_force
     if gravity is not None:
         f = f + model.body_force(gravity)
-    v_star = v + (dt / model.mass) * f
+    v_star = model.material_step(x, v, state_in.rest, f, dt)
     v_new = model.implicit_damping(
         v_star, model.reference_velocity(state_in, control), dt, D_beta=damping_matrix, warm=v_star
     )

@@ -61,6 +61,9 @@ class Layer(Protocol):
     def stable_dt(self, x: np.ndarray, v: np.ndarray, rest: np.ndarray) -> tuple[float, dict]:
         """``(dt, info)``: the largest stable substep; ``info['elastic_force']`` is the force at x."""
 
+    def material_step(self, x: np.ndarray, v: np.ndarray, rest: np.ndarray, f: np.ndarray, dt: float) -> np.ndarray:
+        """The hybrid's elastic velocity update by the force ``f`` at x (explicit: ``v + dt M⁻¹ f``), m/s."""
+
     def damping_matrix(self, x: np.ndarray, rest: np.ndarray) -> sp.csr_matrix | None:
         """β K of the Rayleigh damping (None when β = 0)."""
 
@@ -214,6 +217,10 @@ class LayerBase:
             "elastic_force": f,
         }
         return dt, info
+
+    def material_step(self, x: np.ndarray, v: np.ndarray, rest: np.ndarray, f: np.ndarray, dt: float) -> np.ndarray:
+        """The explicit elastic step ``v + dt M⁻¹ f`` (``f`` the force at x, gravity included), m/s."""
+        return v + (dt / self.mass) * f
 
     def damping_matrix(self, x: np.ndarray, rest: np.ndarray) -> sp.csr_matrix | None:
         """The stiffness-proportional part β K of the Rayleigh damping (None when β = 0).

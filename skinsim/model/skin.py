@@ -28,6 +28,7 @@ from ..mapping import rest_matrices_tri, surface_basis
 from ..materials import Material
 from ..mesh import MeshError, k_ring_triangles, validate_surface
 from ..state import Control, State
+from . import membrane_step as _membrane_step
 from .base import LayerBase, ModelError, Potential, material_index, per_item
 
 
@@ -92,6 +93,11 @@ class SkinModel(LayerBase):
     assembly : 'fused' | 'skfem'
         The assembler (``skinsim.assembly.make_assembler``): fused kernels or scikit-fem's assembly of
         the forms (any material; the same numbers).
+    membrane_step : 'explicit' | 'semi-implicit'
+        The hybrid's elastic step: explicit (``v + dt M⁻¹ f``, bound by the CFL), or the linearized
+        backward Euler of the membrane (and bending) force by ``membrane_cg_iterations`` Jacobi-PCG
+        iterations (:mod:`skinsim.model.membrane_step`) at ``membrane_cfl`` times the CFL step (the
+        strain-rate bound kept); the rest of the substep is the same (docs/design.md 2.6).
 
     Bad input raises :class:`~skinsim.mesh.MeshError` (skin mesh: zero-area, duplicate or non-manifold
     triangles, unreferenced or coincident vertices, named by id) or :class:`ModelError`.
@@ -119,6 +125,9 @@ class SkinModel(LayerBase):
     backend: str = "auto"
     bending_stiffness: float = 0.0
     assembly: str = "fused"
+    membrane_step: str = "explicit"
+    membrane_cfl: float = 4.0
+    membrane_cg_iterations: int = 10
 
     def __post_init__(self):
         self.points = np.ascontiguousarray(self.points, dtype=np.float64)
@@ -188,8 +197,6 @@ class SkinModel(LayerBase):
         held = self.held_vertices
         self._held_corners = np.ascontiguousarray(self._home_corners[:, held])
         self._held_bary = np.ascontiguousarray(self.home.bary[:, held])
-        self._free_corners = np.ascontiguousarray(self._home_corners[:, self.free_vertices])
-        self._free_bary = np.ascontiguousarray(self.home.bary[:, self.free_vertices])
         # retargeting reads the home points of the active triangles' vertices only
         used, local = np.unique(self._tris_active, return_inverse=True)
         self._active_tri_corners = np.ascontiguousarray(self._home_corners[:, used])
@@ -197,6 +204,7 @@ class SkinModel(LayerBase):
         self._tris_active_local = np.ascontiguousarray(local.reshape(self._tris_active.shape))
         if not (np.isfinite(self.bending_stiffness) and self.bending_stiffness >= 0):
             raise ModelError(f"bending_stiffness: must be finite and >= 0 (N·m), got {self.bending_stiffness}")
+        _membrane_step.check_options(self.membrane_step, self.membrane_cfl, self.membrane_cg_iterations)
         #: the hinge bending energy (:class:`~skinsim.bending.HingeBending`), None when bending_stiffness = 0
         self.bending = None
         if self.bending_stiffness > 0:
@@ -227,16 +235,28 @@ class SkinModel(LayerBase):
     def stable_dt(self, x: np.ndarray, v: np.ndarray, rest: np.ndarray) -> tuple[float, dict]:
         """The membrane's step (:meth:`LayerBase.stable_dt`), and with bending its bound ``cfl · 2/sqrt(λ)``.
 
-        ``info['elastic_force']`` includes the bending force (from the same pass over the hinges).
+        ``info['elastic_force']`` includes the bending force (from the same pass over the hinges). With
+        ``membrane_step = "semi-implicit"`` the CFL and bending bounds are ``membrane_cfl`` times theirs
+        (``info['dt_cfl']``, ``info['dt_bending']``; the strain-rate bound is unchanged).
         """
         dt, info = LayerBase.stable_dt(self, x, v, rest)
-        if self.bending is None:
-            return dt, info
-        f_bend, dt_bend = self.bending.force_and_dt(x, self.element_density)
-        info["elastic_force"] = info["elastic_force"] + f_bend
-        dt_bend = self.cfl * dt_bend
-        info["dt_bending"] = float(dt_bend)
-        return float(min(dt, dt_bend)), info
+        if self.bending is not None:
+            f_bend, dt_bend = self.bending.force_and_dt(x, self.element_density)
+            info["elastic_force"] = info["elastic_force"] + f_bend
+            info["dt_bending"] = float(self.cfl * dt_bend)
+            dt = float(min(dt, info["dt_bending"]))
+        if self.membrane_step == "semi-implicit":
+            for name in ("dt_cfl", "dt_bending"):
+                if name in info:
+                    info[name] *= self.membrane_cfl
+            dt = float(min(info["dt_cfl"], info["dt_strain_rate"], info.get("dt_bending", np.inf)))
+        return dt, info
+
+    def material_step(self, x: np.ndarray, v: np.ndarray, rest: np.ndarray, f: np.ndarray, dt: float) -> np.ndarray:
+        """The elastic step: explicit (:meth:`LayerBase.material_step`) or semi-implicit (``membrane_step``)."""
+        if self.membrane_step == "explicit":
+            return LayerBase.material_step(self, x, v, rest, f, dt)
+        return _membrane_step.semi_implicit_velocity(self, x, v, rest, f, dt, int(self.membrane_cg_iterations))
 
     def _set_active(self, N: int, T: int) -> None:
         """Validate the activity mask; the free and the held vertices (see the class docstring)."""
@@ -382,7 +402,7 @@ class SkinModel(LayerBase):
     def tracking_passes(self, x, v, binding: Binding, control: Control, dt: float) -> np.ndarray:
         """The implicit normal pass, then the implicit tangential pass (docs/design.md 2.5): no linear system.
 
-        With an activity mask only the free vertices are passed (the held ones keep ``v``; the substep's
+        Only the free vertices are passed (with an activity mask the held ones keep ``v``; the substep's
         end puts them on their home points). With the compiled backend (``backend`` 'auto' or 'numba'
         where numba is installed) targets, normals and both passes run as one loop
         (:mod:`skinsim._tracking_kernels`, held equal to the numpy formulas by
@@ -391,13 +411,15 @@ class SkinModel(LayerBase):
         """
         if self._compiled_tracking:
             return self._tracking_passes_compiled(x, v, binding, control, dt)
-        if self._masked:
-            return self._tracking_passes_free(x, v, binding, control, dt)
-        p, vp, n, a, va = self.tracking_targets(binding, control)
-        m = self.mass
-        v = _tracking.normal_pass(x, v, m, p, vp, n, self.k_n * m, self.c_n * m, dt)
-        v = _tracking.tangential_pass(x, v, m, a, va, n, self.k_t * m, self.c_t * m, dt)
-        return v
+        idx = self.free_vertices
+        p, vp, n, a, va = (np.take(q, idx, axis=1) for q in self.tracking_targets(binding, control))
+        m = self.mass[idx]
+        xs, vs = np.take(x, idx, axis=1), np.take(v, idx, axis=1)
+        vs = _tracking.normal_pass(xs, vs, m, p, vp, n, self.k_n[idx] * m, self.c_n[idx] * m, dt)
+        vs = _tracking.tangential_pass(xs, vs, m, a, va, n, self.k_t[idx] * m, self.c_t[idx] * m, dt)
+        out = np.array(v, dtype=np.float64)  # the held vertices keep v
+        out[:, idx] = vs
+        return out
 
     def _tracking_passes_compiled(self, x, v, binding: Binding, control: Control, dt: float) -> np.ndarray:
         """:meth:`tracking_passes` by the compiled loop of :mod:`skinsim._tracking_kernels`."""
@@ -432,24 +454,6 @@ class SkinModel(LayerBase):
             self.free_vertices,
             out,
         )
-        return out
-
-    def _tracking_passes_free(self, x, v, binding: Binding, control: Control, dt: float) -> np.ndarray:
-        """The two passes on the free vertices only (the same per-vertex arithmetic)."""
-        idx = self.free_vertices
-        P, V, tris = control.target_points, control.target_velocities, self.target_triangles
-        vn = vertex_normals(P, tris)
-        sub = Binding(np.take(binding.triangle, idx), np.take(binding.bary, idx, axis=1))
-        both = np.concatenate([P, V])
-        p, vp = np.split(_at_corners(both, np.take(tris, sub.triangle, axis=1), sub.bary), 2)
-        n = phong_normals(P, tris, sub, vertex_normals=vn)
-        a, va = np.split(_at_corners(both, self._free_corners, self._free_bary), 2)
-        m = self.mass[idx]
-        xs, vs = np.take(x, idx, axis=1), np.take(v, idx, axis=1)
-        vs = _tracking.normal_pass(xs, vs, m, p, vp, n, self.k_n[idx] * m, self.c_n[idx] * m, dt)
-        vs = _tracking.tangential_pass(xs, vs, m, a, va, n, self.k_t[idx] * m, self.c_t[idx] * m, dt)
-        out = v.copy()
-        out[:, idx] = vs
         return out
 
     def tracking_forces(self, x, v, binding: Binding, control: Control) -> np.ndarray:
