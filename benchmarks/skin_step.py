@@ -21,10 +21,12 @@ stage of a substep is timed on that state, the median of ``--repeats`` runs in o
 Writes ``skin_step.json`` and ``skin_step.png`` (a bar chart of the stages, ns per triangle) to
 ``--out``. Paired (interleaved runs, medians): the tracking pass and the whole substep with the numpy
 tracking formulas (before) and the compiled pass (after), and the substep of the semi-implicit membrane
-(``membrane_step = "semi-implicit"``) at its own step, with its cost per explicit CFL step; the load
-average before and after. The targets (issue 15): ≤ 300 ns per triangle per substep at 100k and
-rebinding ≤ 30% of the substep. ``--fold-figure`` also draws the fold test (local vs global binding
-across a thin U) for the docs.
+(``membrane_step = "semi-implicit"``) at its own step, with its cost per simulated second against the
+explicit substep's; the load average before and after. ``--substep-study FILE`` runs the substep study
+instead (substeps per frame, skin seconds per frame and the skin's position error against the explicit
+hybrid at cfl = 0.05, on skin_slide coarse and default and the flagship at coarse). The targets
+(issue 15): ≤ 300 ns per triangle per substep at 100k and rebinding ≤ 30% of the substep.
+``--fold-figure`` also draws the fold test (local vs global binding across a thin U) for the docs.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ import platform
 import statistics
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -76,17 +79,21 @@ def _median_ms(fn, repeats: int) -> float:
     return 1e3 * statistics.median(times)
 
 
-def _paired_ms(fns: dict, repeats: int) -> dict:
-    """Median ms of each of ``fns``, timed interleaved (one run of each per round), after a warm run."""
+def _paired_ms(fns: dict, repeats: int) -> tuple[dict, dict]:
+    """Median wall and CPU (process) ms of each of ``fns``, timed interleaved (one run of each per
+    round), after a warm run. On a shared machine the CPU time is the steadier of the two."""
     for fn in fns.values():
         fn()
-    times: dict = {name: [] for name in fns}
+    wall: dict = {name: [] for name in fns}
+    cpu: dict = {name: [] for name in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             fn()
-            times[name].append(time.perf_counter() - t0)
-    return {name: 1e3 * statistics.median(t) for name, t in times.items()}
+            wall[name].append(time.perf_counter() - t0)
+            cpu[name].append(time.process_time() - c0)
+    median = statistics.median
+    return {k: 1e3 * median(t) for k, t in wall.items()}, {k: 1e3 * median(t) for k, t in cpu.items()}
 
 
 def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
@@ -177,7 +184,7 @@ def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
 
         return run
 
-    paired = _paired_ms(
+    paired, paired_cpu = _paired_ms(
         {
             "tracking passes (numpy, before)": lambda: numpy_tracking.tracking_passes(
                 state.x, state.v, state.binding, c, dt
@@ -191,7 +198,10 @@ def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
     )
     out.update(paired)
     T = model.n_elements
-    per_cfl_step = 1e6 * paired["substep (semi-implicit membrane)"] / T / (dt_semi / dt)
+    # cost per simulated second of the semi-implicit substep over the explicit one (CPU times)
+    semi_ratio = (paired_cpu["substep (semi-implicit membrane)"] / dt_semi) / (
+        paired_cpu["substep (compiled tracking, after)"] / dt
+    )
     return {
         "skin_triangles": T,
         "skin_vertices": model.n_points,
@@ -200,8 +210,10 @@ def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
         "build_seconds": build_s,
         "median_ms": out,
         "ns_per_triangle": {k: 1e6 * ms / T for k, ms in out.items()},
+        "paired_cpu_ms": paired_cpu,
+        "paired_cpu_ns_per_triangle": {k: 1e6 * ms / T for k, ms in paired_cpu.items()},
         "dt_semi_implicit": dt_semi,
-        "semi_implicit_ns_per_triangle_per_explicit_step": per_cfl_step,
+        "semi_implicit_cost_per_simulated_second_vs_explicit": semi_ratio,
         "rebinding_share_of_substep": out["rebinding"] / out["substep"],
         "vertices_rebound_per_substep": float(np.mean(searched[warmup_substeps // 2 :])),
     }
@@ -316,6 +328,75 @@ def fold_figure(path: Path) -> None:
     plt.close(fig)
 
 
+# ------------------------------------------------------------------------------------- substep study
+
+#: the variants of the study: (label, skin attributes); the reference is the explicit step at cfl = 0.05
+STUDY_VARIANTS = (
+    ("explicit (default, cfl 0.5)", {}),
+    ("semi-implicit x2", {"membrane_step": "semi-implicit", "membrane_cfl": 2.0}),
+    ("semi-implicit x4", {"membrane_step": "semi-implicit", "membrane_cfl": 4.0}),
+    ("semi-implicit x8", {"membrane_step": "semi-implicit", "membrane_cfl": 8.0}),
+    ("semi-implicit x4, 3 CG iterations", {"membrane_step": "semi-implicit", "membrane_cg_iterations": 3}),
+)
+
+
+def _study_run(scene_of, settings: dict):
+    from skinsim.simulate import simulate
+
+    scene = scene_of()
+    for name, value in settings.items():
+        setattr(scene.skin, name, value)
+    t0 = time.process_time()
+    frames = list(simulate(scene))
+    cpu = time.process_time() - t0
+    return scene, frames, cpu
+
+
+def substep_study(cases: list) -> list:
+    """Skin substeps per frame, skin seconds per frame and the skin's position error against the
+    explicit hybrid at a small step (cfl = 0.05), for each variant of :data:`STUDY_VARIANTS`."""
+    from skinsim.cases import resolve_case
+
+    rows = []
+    for name, overrides, scale_name in cases:
+        module = resolve_case(name)
+
+        def scene_of():
+            return module.build(replace(module.Params(), **overrides))
+
+        _, reference, _ = _study_run(scene_of, {"cfl": 0.05})
+        for label, settings in STUDY_VARIANTS:
+            scene, frames, cpu = _study_run(scene_of, settings)
+            error = max(float(np.abs(f.skin.x - r.skin.x).max()) for f, r in zip(frames, reference, strict=True))
+            skin = [f.stats["skin"] for f in frames]
+            rows.append(
+                {
+                    "case": name,
+                    "overrides": overrides,
+                    "variant": label,
+                    "settings": settings,
+                    "frames": len(frames),
+                    "skin_triangles": scene.skin.n_elements,
+                    "substeps_per_frame": sum(s["substeps"] for s in skin) / len(frames),
+                    "skin_seconds_per_frame_median": statistics.median(f.stats["seconds"]["skin"] for f in frames),
+                    "cpu_seconds_per_frame": cpu / len(frames),
+                    "position_error_max_m": error,
+                    "error_scale_m": float(scene.meta.get(scale_name, np.nan)) if scale_name else None,
+                    "max_stretch": max(s["max_stretch"] for s in skin),
+                    "normal_offset_max_m": max(s["normal_offset_max"] for s in skin),
+                    "inverted_elements": max(s["inverted_elements"] for s in skin),
+                    "load_average": os.getloadavg(),
+                }
+            )
+            r = rows[-1]
+            print(
+                f"{name} {overrides}: {label}: {r['substeps_per_frame']:.1f} substeps/frame, skin "
+                f"{r['skin_seconds_per_frame_median']:.3f} s/frame, error {error:.3g} m",
+                flush=True,
+            )
+    return rows
+
+
 # ------------------------------------------------------------------------------------- entry point
 
 
@@ -326,6 +407,10 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--threads", type=int, default=None, help="numba threads (default: numba's)")
     parser.add_argument("--fold-figure", default=None, help="also write the fold-test figure here")
+    parser.add_argument(
+        "--substep-study", default=None, help="write the substep study (skin_slide, flagship coarse) JSON here"
+    )
+    parser.add_argument("--study-frames", type=int, default=24)
     args = parser.parse_args(argv)
     if args.repeats < 5:
         parser.error("--repeats must be at least 5")
@@ -335,6 +420,20 @@ def main(argv=None) -> int:
         numba.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.substep_study:
+        cases = [
+            ("skin_slide", {"resolution": "coarse", "frames": args.study_frames}, "target_edge"),
+            ("skin_slide", {"resolution": "default", "frames": args.study_frames}, "target_edge"),
+            ("flagship", {"resolution": "coarse", "frames": 2 * args.study_frames}, None),
+        ]
+        load_before = os.getloadavg()
+        rows = substep_study(cases)
+        study = {"benchmark": "skin_substeps", "load_average_before": load_before, "rows": rows}
+        Path(args.substep_study).parent.mkdir(parents=True, exist_ok=True)
+        with open(args.substep_study, "w") as fh:
+            json.dump(study, fh, indent=2)
+        print(f"wrote {args.substep_study}")
+        return 0
     if args.fold_figure:
         fold_figure(Path(args.fold_figure))
         print(f"wrote {args.fold_figure}")
