@@ -23,7 +23,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
     _tracking_kernels = None  # type: ignore[assignment]
 from ..assembly import ASSEMBLERS, make_assembler
 from ..bending import HingeBending
-from ..binding import Binding, BindingError, bind_global, clamp_normals, phong_normals, rebind_local, vertex_normals
+from ..binding import Binding, BindingError, bind_global, phong_normals, rebind_local, vertex_normals
 from ..mapping import rest_matrices_tri, surface_basis
 from ..materials import Material
 from ..mesh import MeshError, k_ring_triangles, validate_surface
@@ -246,7 +246,9 @@ class SkinModel(LayerBase):
             info["dt_bending"] = float(self.cfl * dt_bend)
             dt = float(min(dt, info["dt_bending"]))
         if self.membrane_step == "semi-implicit":
-            info.update({k: self.membrane_cfl * info[k] for k in ("dt_cfl", "dt_bending") if k in info})
+            for name in ("dt_cfl", "dt_bending"):
+                if name in info:
+                    info[name] *= self.membrane_cfl
             dt = float(min(info["dt_cfl"], info["dt_strain_rate"], info.get("dt_bending", np.inf)))
         return dt, info
 
@@ -397,7 +399,7 @@ class SkinModel(LayerBase):
         """The home point of every vertex on the target at ``target_points`` (3, N), m."""
         return _at_corners(target_points, self._home_corners, self.home.bary)
 
-    def tracking_passes(self, x, v, binding: Binding, control: Control, dt: float, on_edge=None) -> np.ndarray:
+    def tracking_passes(self, x, v, binding: Binding, control: Control, dt: float) -> np.ndarray:
         """The implicit normal pass, then the implicit tangential pass (docs/design.md 2.5): no linear system.
 
         Only the free vertices are passed (with an activity mask the held ones keep ``v``; the substep's
@@ -405,30 +407,28 @@ class SkinModel(LayerBase):
         where numba is installed) targets, normals and both passes run as one loop
         (:mod:`skinsim._tracking_kernels`, held equal to the numpy formulas by
         ``tests/unit/test_tracking_kernels.py``); with 'numpy', :func:`skinsim.tracking.normal_pass` and
-        :func:`skinsim.tracking.tangential_pass`. ``on_edge`` (N,) bool: bindings on an open target edge,
-        whose direction is :func:`skinsim.binding.clamp_normals`'s (None: none).
+        :func:`skinsim.tracking.tangential_pass`.
         """
         if self._compiled_tracking:
-            return self._tracking_passes_compiled(x, v, binding, control, dt, on_edge)
+            return self._tracking_passes_compiled(x, v, binding, control, dt)
         idx = self.free_vertices
         p, vp, n, a, va = (np.take(q, idx, axis=1) for q in self.tracking_targets(binding, control))
         m = self.mass[idx]
         xs, vs = np.take(x, idx, axis=1), np.take(v, idx, axis=1)
-        if on_edge is not None:
-            n = clamp_normals(xs, p, n, np.take(on_edge, idx))
         vs = _tracking.normal_pass(xs, vs, m, p, vp, n, self.k_n[idx] * m, self.c_n[idx] * m, dt)
         vs = _tracking.tangential_pass(xs, vs, m, a, va, n, self.k_t[idx] * m, self.c_t[idx] * m, dt)
         out = np.array(v, dtype=np.float64)  # the held vertices keep v
         out[:, idx] = vs
         return out
 
-    def _tracking_passes_compiled(self, x, v, binding: Binding, control: Control, dt: float, on_edge) -> np.ndarray:
+    def _tracking_passes_compiled(self, x, v, binding: Binding, control: Control, dt: float) -> np.ndarray:
         """:meth:`tracking_passes` by the compiled loop of :mod:`skinsim._tracking_kernels`."""
         if not (np.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt must be positive and finite, got {dt}")
         assert _tracking_kernels is not None  # _compiled_tracking says so
-        P, V = (np.ascontiguousarray(a, dtype=np.float64) for a in (control.target_points, control.target_velocities))
-        tris = self.target_triangles
+        P, V, tris = control.target_points, control.target_velocities, self.target_triangles
+        P = np.ascontiguousarray(P, dtype=np.float64)
+        V = np.ascontiguousarray(V, dtype=np.float64)
         normals = np.empty_like(P)
         _tracking_kernels.vertex_normals(P, tris, normals)
         x = np.ascontiguousarray(x, dtype=np.float64)
@@ -445,7 +445,7 @@ class SkinModel(LayerBase):
             np.ascontiguousarray(binding.bary, dtype=np.float64),
             self._home_corners,
             self._home_bary,
-            self._no_edges if on_edge is None else np.ascontiguousarray(on_edge, dtype=bool),
+            self._no_edges,
             self.k_n,
             self.c_n,
             self.k_t,

@@ -193,17 +193,3 @@ def _run_kernel(x, v, m, P, V, tris, binding, home, on_edge, k_n, c_n, k_t, c_t,
         out,
     )
     return out
-
-
-def test_model_passes_with_open_edges_equal_in_both_backends_and_see_the_clamp():
-    compiled, numpy_model, target = sphere_models()
-    control, rot = moved(target, 7)
-    binding = compiled.initial_state(target.points).binding
-    x, v = skin_state(compiled, rot, 8)
-    on_edge = np.random.default_rng(9).uniform(size=compiled.n_points) < 0.3
-    fast = compiled.tracking_passes(x, v, binding, control, 1e-3, on_edge=on_edge)
-    slow = numpy_model.tracking_passes(x, v, binding, control, 1e-3, on_edge=on_edge)
-    assert_round_off(fast, slow)
-    plain = compiled.tracking_passes(x, v, binding, control, 1e-3)
-    assert np.abs(plain - fast)[:, on_edge].max() > 1e-3 * np.abs(fast).max()
-    np.testing.assert_array_equal(plain[:, ~on_edge], fast[:, ~on_edge])
