@@ -4,10 +4,10 @@ The hybrid's skin constraint update (docs/design.md 2.5) per substep: the target
 normals (one scatter over the target triangles), then per skin vertex its bound point ``p`` and velocity
 ``v_p``, the Phong normal ``n`` there, its home point ``a`` and velocity ``v_a``, the closed-form normal pass
 and the closed-form tangential pass, without one temporary (3, N) array. The formulas are those of
-:mod:`skinsim.tracking` (the passes) and :mod:`skinsim.binding` (bound points, vertex and Phong normals,
-the open-edge direction of :func:`skinsim.binding.clamp_normals`), which stay their one source: this is
-their compiled copy, written in the same order of operations, and ``tests/unit/test_tracking_kernels.py``
-holds it equal to them (to the last bit on the machines we test; the test asks round-off).
+:mod:`skinsim.tracking` (the passes) and :mod:`skinsim.binding` (bound points, vertex and Phong normals),
+which stay their one source: this is their compiled copy, written in the same order of operations, and
+``tests/unit/test_tracking_kernels.py`` holds it equal to them (to the last bit on the machines we test;
+the test asks round-off).
 
 Arrays only, no model, state or mesh (layer 0); importing this module needs numba. fastmath is off (no
 contraction into FMA, no reassociation), so the arithmetic is numpy's.
@@ -72,7 +72,7 @@ def _rate(m, s, offset, target_rate, k, c, dt):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def tracking_passes(
-    x, v, mass, P, V, tris, normals, bind_tri, bind_bary, home_tri, home_bary, on_edge, k_n, c_n, k_t, c_t, dt, idx, out
+    x, v, mass, P, V, tris, normals, bind_tri, bind_bary, home_tri, home_bary, k_n, c_n, k_t, c_t, dt, idx, out
 ):  # pragma: no cover - compiled
     """The normal pass, then the tangential pass, of the vertices ``idx``, into ``out`` (3, N).
 
@@ -81,12 +81,9 @@ def tracking_passes(
     normals : (3, M) the target's unit vertex normals (:func:`vertex_normals`)
     bind_tri (N,), bind_bary (3, N) : the current binding (its bound point p, the Phong normal there)
     home_tri (3, N), home_bary (3, N) : the corners and barycentrics of each vertex's home point a
-    on_edge : (N,) bool, or empty: bindings on an open edge take the unit offset ``(x − p)/|x − p|``
-        as their direction (``skinsim.binding.clamp_normals``)
     k_n, c_n, k_t, c_t : (N,) per unit mass (1/s², 1/s); the forces' coefficients are these times m
     idx : the vertices passed; ``out`` is written there only (the caller fills the rest)
     """
-    clamp = on_edge.shape[0] > 0
     for r in range(idx.shape[0]):
         i = idx[r]
         t = bind_tri[i]
@@ -119,11 +116,6 @@ def tracking_passes(
         n1 /= length
         n2 /= length
         x0, x1, x2 = x[0, i], x[1, i], x[2, i]
-        if clamp and on_edge[i]:
-            d0, d1, d2 = x0 - p0, x1 - p1, x2 - p2
-            reach = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            if reach > 0.0:
-                n0, n1, n2 = d0 / reach, d1 / reach, d2 / reach
         h0, h1, h2 = home_tri[0, i], home_tri[1, i], home_tri[2, i]
         w0, w1, w2 = home_bary[0, i], home_bary[1, i], home_bary[2, i]
         a0 = P[0, h0] * w0 + P[0, h1] * w1 + P[0, h2] * w2

@@ -193,7 +193,6 @@ class SkinModel(LayerBase):
         self._home_bary = np.ascontiguousarray(self.home.bary)
         #: the tracking pass runs compiled (skinsim._tracking_kernels) unless backend = 'numpy'
         self._compiled_tracking = self.backend != "numpy" and _tracking_kernels is not None
-        self._no_edges = np.zeros(0, dtype=bool)  # no open-edge clamp in the compiled pass
         held = self.held_vertices
         self._held_corners = np.ascontiguousarray(self._home_corners[:, held])
         self._held_bary = np.ascontiguousarray(self.home.bary[:, held])
@@ -445,7 +444,6 @@ class SkinModel(LayerBase):
             np.ascontiguousarray(binding.bary, dtype=np.float64),
             self._home_corners,
             self._home_bary,
-            self._no_edges,
             self.k_n,
             self.c_n,
             self.k_t,

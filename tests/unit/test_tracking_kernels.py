@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from skinsim import tracking
-from skinsim.binding import Binding, clamp_normals, phong_normals, vertex_normals
+from skinsim.binding import Binding, phong_normals, vertex_normals
 from skinsim.materials import MembraneBiphasic
-from skinsim.mesh import sphere_surface, triangle_strip
+from skinsim.mesh import sphere_surface
 from skinsim.model import SkinModel
 from skinsim.state import Control
 
@@ -120,41 +120,11 @@ def test_compiled_pass_falls_back_to_the_face_normal_where_the_phong_normal_vani
     v = np.tile([[0.1], [0.2], [-0.3]], 3)
     V = np.zeros_like(P)
     ones = np.ones(3)
-    out = _run_kernel(x, v, ones, P, V, tris, binding, binding, np.zeros(0, bool), 1e4 * ones, ones, 10 * ones, ones)
+    out = _run_kernel(x, v, ones, P, V, tris, binding, binding, 1e4 * ones, ones, 10 * ones, ones)
     zero = np.zeros_like(p)
     ref = tracking.normal_pass(x, v, ones, p, zero, nrm, 1e4 * ones, ones, 1e-3)
     ref = tracking.tangential_pass(x, ref, ones, p, zero, nrm, 10 * ones, ones, 1e-3)
     assert_round_off(out, ref)
-
-
-def test_compiled_pass_with_open_edges_equals_clamp_normals():
-    rng = np.random.default_rng(4)
-    strip = triangle_strip(length=0.2, width=0.1, nx=4, ny=2)
-    P, tris = strip.points, strip.triangles
-    n_pts = 40
-    tri = rng.integers(0, tris.shape[1], n_pts)
-    bary = rng.dirichlet(np.ones(3), n_pts).T
-    binding = Binding(tri, bary)
-    home = Binding(rng.integers(0, tris.shape[1], n_pts), rng.dirichlet(np.ones(3), n_pts).T)
-    p = binding.points(P, tris)
-    x = p + 1e-3 * rng.normal(size=p.shape)
-    v = 0.1 * rng.normal(size=p.shape)
-    V = 0.05 * rng.normal(size=P.shape)
-    on_edge = rng.uniform(size=n_pts) < 0.5
-    x[:, 3] = p[:, 3]  # a zero offset keeps the Phong normal
-    on_edge[3] = True
-    m = rng.uniform(1e-4, 1e-3, n_pts)
-    k_n, c_n, k_t, c_t = (rng.uniform(lo, hi, n_pts) for lo, hi in ((1e4, 1e5), (10, 50), (10, 100), (1, 5)))
-    dt = 5e-4
-    out = _run_kernel(x, v, m, P, V, tris, binding, home, on_edge, k_n, c_n, k_t, c_t, dt)
-    n = clamp_normals(x, p, phong_normals(P, tris, binding), on_edge)
-    vp, a, va = binding.velocities(V, tris), home.points(P, tris), home.velocities(V, tris)
-    ref = tracking.normal_pass(x, v, m, p, vp, n, k_n * m, c_n * m, dt)
-    ref = tracking.tangential_pass(x, ref, m, a, va, n, k_t * m, c_t * m, dt)
-    assert_round_off(out, ref)
-    # without the clamp the edge bindings move differently: the test sees the clamp
-    plain = _run_kernel(x, v, m, P, V, tris, binding, home, np.zeros(0, bool), k_n, c_n, k_t, c_t, dt)
-    assert np.abs(plain - out)[:, on_edge].max() > 1e-3 * np.abs(out).max()
 
 
 def test_compiled_pass_rejects_a_bad_step():
@@ -167,7 +137,7 @@ def test_compiled_pass_rejects_a_bad_step():
             compiled.tracking_passes(x, v, binding, control, dt)
 
 
-def _run_kernel(x, v, m, P, V, tris, binding, home, on_edge, k_n, c_n, k_t, c_t, dt=1e-3):
+def _run_kernel(x, v, m, P, V, tris, binding, home, k_n, c_n, k_t, c_t, dt=1e-3):
     normals = np.empty_like(P)
     _tracking_kernels.vertex_normals(P, tris, normals)
     out = np.zeros_like(v)
@@ -183,7 +153,6 @@ def _run_kernel(x, v, m, P, V, tris, binding, home, on_edge, k_n, c_n, k_t, c_t,
         np.ascontiguousarray(binding.bary),
         np.ascontiguousarray(np.take(tris, home.triangle, axis=1)),
         np.ascontiguousarray(home.bary),
-        on_edge,
         k_n,
         c_n,
         k_t,
