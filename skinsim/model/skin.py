@@ -427,33 +427,14 @@ class SkinModel(LayerBase):
         if not (np.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt must be positive and finite, got {dt}")
         assert _tracking_kernels is not None  # _compiled_tracking says so
-        P, V, tris = control.target_points, control.target_velocities, self.target_triangles
-        P = np.ascontiguousarray(P, dtype=np.float64)
-        V = np.ascontiguousarray(V, dtype=np.float64)
+        P, V, x = (np.ascontiguousarray(a, dtype=float) for a in (control.target_points, control.target_velocities, x))
+        tris = self.target_triangles
         normals = np.empty_like(P)
         _tracking_kernels.vertex_normals(P, tris, normals)
-        x = np.ascontiguousarray(x, dtype=np.float64)
         out = np.array(v, dtype=np.float64, order="C")  # the held vertices keep v
-        _tracking_kernels.tracking_passes(
-            x,
-            out,
-            self.mass,
-            P,
-            V,
-            tris,
-            normals,
-            np.ascontiguousarray(binding.triangle, dtype=np.int64),
-            np.ascontiguousarray(binding.bary, dtype=np.float64),
-            self._home_corners,
-            self._home_bary,
-            self.k_n,
-            self.c_n,
-            self.k_t,
-            self.c_t,
-            float(dt),
-            self.free_vertices,
-            out,
-        )
+        per_vertex = (self._home_corners, self._home_bary, self.k_n, self.c_n, self.k_t, self.c_t)
+        args = (x, out, self.mass, P, V, tris, normals, binding.triangle, binding.bary, *per_vertex, float(dt))
+        _tracking_kernels.tracking_passes(*args, self.free_vertices, out)
         return out
 
     def tracking_forces(self, x, v, binding: Binding, control: Control) -> np.ndarray:
