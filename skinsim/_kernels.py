@@ -74,10 +74,15 @@ _inline = dict(inline="always", **_opts)
 _F3, _U3, _S3, _V3, _P3, _E3, _WM3, _FLAG3 = 0, 9, 18, 21, 30, 39, 40, 41
 _X3, _G3, _VOL3 = 42, 54, 66
 _C3 = _P3  # Jacobi state of the SVD (6 rows), free until the stress is computed
-_ROWS3 = 67
+_R3 = 67  # the Green-strain-rate norm |sym(Fᵀ Ḟ)| (step bounds only)
+_ROWS3 = 68
 # buffer rows of a membrane chunk (X[a, i] 9 rows, G[J, a] 6 rows)
 _F2, _U2, _S2, _V2, _P2, _E2, _WM2, _X2, _G2, _VOL2 = 0, 6, 15, 17, 21, 27, 28, 29, 38, 44
-_ROWS2 = 45
+_R2 = 45
+_ROWS2 = 46
+# the step bounds of a pass (``bounds`` of element_pass): smallest CFL step, its element (mesh
+# numbering), smallest strain-rate step, largest wave speed
+_B_CFL, _B_ELEM, _B_RATE, _B_SPEED = range(4)
 
 
 # --------------------------------------------------------------------------------------------
@@ -1072,6 +1077,159 @@ def _wave_lanes2(buf, p, n):
         buf[_WM2 * CHUNK + l] = max(m, 0.0)
 
 
+@njit(**_opts)
+def _rate_lanes(buf, v, t, G, elems, lo, n, d):
+    """The Green-strain-rate norm ``|sym(Fᵀ Ḟ)|`` per lane (row _R3 / _R2), ``Ḟ = Σ_a v_a ⊗ G_a``.
+
+    Reads F (rows _F3 / _F2), the rest gradients and the nodal velocities ``v`` (N, 3); runs after
+    F, while the position rows are free. The sums run in the order of
+    :func:`skinsim.assembly.numpy_backend.strain_rate` on :func:`deformation_gradient_pass`'s F and
+    Ḟ (sequential, from zero), so the result is the same to the bit.
+    """
+    nn = t.shape[0]
+    xo = _X3 if d == 3 else _X2
+    go = _G3 if d == 3 else _G2
+    ro = _R3 if d == 3 else _R2
+    Fd = np.empty((3, 3))
+    Ed = np.empty((3, 3))
+    for l in range(n):
+        e = elems[lo + l]
+        for a in range(nn):
+            node = t[a, e]
+            for i in range(3):
+                buf[(xo + 3 * a + i) * CHUNK + l] = v[node, i]
+    if d == 3:
+        _rate_lanes3(buf, n)
+        return
+    for l in range(n):
+        # Ḟ[i, J] = Σ_a v[a, i] G[J, a] and E[I, J] = Σ_k F[k, I] Ḟ[k, J]
+        for i in range(3):
+            for J in range(d):
+                acc = 0.0
+                for a in range(nn):
+                    acc += buf[(xo + 3 * a + i) * CHUNK + l] * buf[(go + nn * J + a) * CHUNK + l]
+                Fd[i, J] = acc
+        for I in range(d):
+            for J in range(d):
+                acc = 0.0
+                for k in range(3):
+                    acc += buf[(k * d + I) * CHUNK + l] * Fd[k, J]
+                Ed[I, J] = acc
+        total = 0.0
+        for I in range(d):
+            for J in range(d):
+                s = 0.5 * (Ed[I, J] + Ed[J, I])
+                total += s * s
+        buf[ro * CHUNK + l] = math.sqrt(total)
+
+
+@njit(**_opts)
+def _rate_lanes3(buf, n):
+    """The tets' rate lanes of :func:`_rate_lanes` written out (the nodal velocities already in rows
+    _X3), so that the lane loop vectorizes; the same sums in the same order."""
+    for l in range(n):
+        v00 = buf[(_X3 + 0) * CHUNK + l]
+        v01 = buf[(_X3 + 1) * CHUNK + l]
+        v02 = buf[(_X3 + 2) * CHUNK + l]
+        v10 = buf[(_X3 + 3) * CHUNK + l]
+        v11 = buf[(_X3 + 4) * CHUNK + l]
+        v12 = buf[(_X3 + 5) * CHUNK + l]
+        v20 = buf[(_X3 + 6) * CHUNK + l]
+        v21 = buf[(_X3 + 7) * CHUNK + l]
+        v22 = buf[(_X3 + 8) * CHUNK + l]
+        v30 = buf[(_X3 + 9) * CHUNK + l]
+        v31 = buf[(_X3 + 10) * CHUNK + l]
+        v32 = buf[(_X3 + 11) * CHUNK + l]
+        g00 = buf[(_G3 + 0) * CHUNK + l]
+        g01 = buf[(_G3 + 1) * CHUNK + l]
+        g02 = buf[(_G3 + 2) * CHUNK + l]
+        g03 = buf[(_G3 + 3) * CHUNK + l]
+        g10 = buf[(_G3 + 4) * CHUNK + l]
+        g11 = buf[(_G3 + 5) * CHUNK + l]
+        g12 = buf[(_G3 + 6) * CHUNK + l]
+        g13 = buf[(_G3 + 7) * CHUNK + l]
+        g20 = buf[(_G3 + 8) * CHUNK + l]
+        g21 = buf[(_G3 + 9) * CHUNK + l]
+        g22 = buf[(_G3 + 10) * CHUNK + l]
+        g23 = buf[(_G3 + 11) * CHUNK + l]
+        f00 = buf[0 * CHUNK + l]
+        f01 = buf[1 * CHUNK + l]
+        f02 = buf[2 * CHUNK + l]
+        f10 = buf[3 * CHUNK + l]
+        f11 = buf[4 * CHUNK + l]
+        f12 = buf[5 * CHUNK + l]
+        f20 = buf[6 * CHUNK + l]
+        f21 = buf[7 * CHUNK + l]
+        f22 = buf[8 * CHUNK + l]
+        d00 = v00 * g00 + v10 * g01 + v20 * g02 + v30 * g03
+        d01 = v00 * g10 + v10 * g11 + v20 * g12 + v30 * g13
+        d02 = v00 * g20 + v10 * g21 + v20 * g22 + v30 * g23
+        d10 = v01 * g00 + v11 * g01 + v21 * g02 + v31 * g03
+        d11 = v01 * g10 + v11 * g11 + v21 * g12 + v31 * g13
+        d12 = v01 * g20 + v11 * g21 + v21 * g22 + v31 * g23
+        d20 = v02 * g00 + v12 * g01 + v22 * g02 + v32 * g03
+        d21 = v02 * g10 + v12 * g11 + v22 * g12 + v32 * g13
+        d22 = v02 * g20 + v12 * g21 + v22 * g22 + v32 * g23
+        e00 = f00 * d00 + f10 * d10 + f20 * d20
+        e01 = f00 * d01 + f10 * d11 + f20 * d21
+        e02 = f00 * d02 + f10 * d12 + f20 * d22
+        e10 = f01 * d00 + f11 * d10 + f21 * d20
+        e11 = f01 * d01 + f11 * d11 + f21 * d21
+        e12 = f01 * d02 + f11 * d12 + f21 * d22
+        e20 = f02 * d00 + f12 * d10 + f22 * d20
+        e21 = f02 * d01 + f12 * d11 + f22 * d21
+        e22 = f02 * d02 + f12 * d12 + f22 * d22
+        s00 = 0.5 * (e00 + e00)
+        s01 = 0.5 * (e01 + e10)
+        s02 = 0.5 * (e02 + e20)
+        s10 = 0.5 * (e10 + e01)
+        s11 = 0.5 * (e11 + e11)
+        s12 = 0.5 * (e12 + e21)
+        s20 = 0.5 * (e20 + e02)
+        s21 = 0.5 * (e21 + e12)
+        s22 = 0.5 * (e22 + e22)
+        total = s00 * s00 + s01 * s01 + s02 * s02 + s10 * s10 + s11 * s11
+        total = total + s12 * s12 + s20 * s20 + s21 * s21 + s22 * s22  # left to right, as the loop
+        buf[_R3 * CHUNK + l] = math.sqrt(total)
+
+
+@njit(**_opts)
+def _bound_lanes(buf, elems, lo, n, d, perm, density, size, cfl, max_strain_step, bounds):
+    """Fold the lanes' CFL and strain-rate steps into ``bounds`` (see element_pass).
+
+    Per element, in the operations of :meth:`skinsim.model.LayerBase.stable_dt`'s formula
+    (:func:`skinsim.assembly.numpy_backend.step_bounds`): ``c = sqrt(max(M, 0) / ρ)``,
+    ``dt_cfl = cfl h / c`` (∞ where c is not > 0), ``dt_rate = ε_max / |ε̇|`` (∞ where the rate
+    is not > 0); ties of the smallest CFL step go to the lowest mesh index (numpy's argmin), a NaN
+    speed makes the largest speed NaN (numpy's max).
+    """
+    wo = _WM3 if d == 3 else _WM2
+    ro = _R3 if d == 3 else _R2
+    best = bounds[_B_CFL]
+    which = bounds[_B_ELEM]
+    best_rate = bounds[_B_RATE]
+    fastest = bounds[_B_SPEED]
+    for l in range(n):
+        me = perm[elems[lo + l]]
+        m = buf[wo * CHUNK + l]
+        speed = math.sqrt((0.0 if m < 0.0 else m) / density[me])
+        if speed > fastest or speed != speed:
+            if fastest == fastest:
+                fastest = speed
+        dt = cfl * size[me] / max(speed, 1e-300) if speed > 0 else np.inf
+        if dt < best or (dt == best and me < which):
+            best = dt
+            which = me
+        rate = buf[ro * CHUNK + l]
+        dr = max_strain_step / max(rate, 1e-300) if rate > 0 else np.inf
+        if dr < best_rate:
+            best_rate = dr
+    bounds[_B_CFL] = best
+    bounds[_B_ELEM] = which
+    bounds[_B_RATE] = best_rate
+    bounds[_B_SPEED] = fastest
+
+
 # --------------------------------------------------------------------------------------------
 # element stiffness (scalar; modes of ∂P/∂F)
 # --------------------------------------------------------------------------------------------
@@ -1272,6 +1430,13 @@ def element_pass(
     block_slot,
     row_stride,
     data,
+    v,
+    perm,
+    density,
+    size,
+    cfl,
+    max_strain_step,
+    bounds,
 ):
     """Everything the assembler computes per element, for the elements ``elems[lo_g:hi_g]``.
 
@@ -1284,7 +1449,14 @@ def element_pass(
     - ``want_wave``: the wave moduli into ``wave_out[e]`` (E,);
     - ``want_tangent``: the element stiffness blocks (projected if ``project``) added into csr
       ``data``; ``block_slot[a, b, e]`` is the data slot of entry (component 0, component 0) of the
-      node block (t[a, e], t[b, e]), entry (c, k) is at ``+ row_stride[t[a, e]] c + k``.
+      node block (t[a, e], t[b, e]), entry (c, k) is at ``+ row_stride[t[a, e]] c + k``;
+    - the step bounds when ``bounds`` has 4 entries (pass ``np.empty(0)`` otherwise): with the
+      nodal velocities ``v`` (N, 3), the mesh index ``perm[e]`` of each element and the mesh-order
+      (E,) ``density`` and CFL length ``size``, the CFL step ``cfl h / c`` (c from the wave
+      modulus) and the strain-rate step ``max_strain_step / |sym(Fᵀ Ḟ)|`` of every element, folded
+      into ``bounds`` = (smallest CFL step, its mesh index, smallest strain-rate step, largest
+      wave speed), which the caller initializes (inf, inf, inf, -inf) and combines over calls.
+      Nothing per element is stored; ``S_out`` may then be empty (no stretches kept).
 
     Serial and nogil: calls over disjoint elements whose writes cannot collide (separate ``f``, or
     groups that share no node) may run concurrently. One flat function on purpose: numba re-runs
@@ -1307,12 +1479,16 @@ def element_pass(
     H = np.empty((3, 3))
     Hp = np.empty((3, 3))
     energy = 0.0
+    want_bounds = bounds.size == 4
+    keep_stretches = S_out.shape[1] > 0
     for lo in range(lo_g, hi_g, CHUNK):
         n = min(CHUNK, hi_g - lo)
         # F and its invertible SVD
         if d == 3:
             _load3(buf, x, t, G, V0, Vw, warm, elems, lo, n)
             _F_lanes3(buf, n)
+            if want_bounds:
+                _rate_lanes(buf, v, t, G, elems, lo, n, 3)
             _jacobi_start3(buf, n, warm)
             for _ in range(MAX_SWEEPS):
                 unconverged = _jacobi_unconverged3(buf, n)
@@ -1329,10 +1505,12 @@ def element_pass(
         else:
             _load2(buf, x, t, G, V0, elems, lo, n)
             _F_lanes2(buf, n)
+            if want_bounds:
+                _rate_lanes(buf, v, t, G, elems, lo, n, 2)
             _svd_lanes2(buf, n)
         # stress and wave moduli, run by run of lanes with one material (its parameters are then
         # loop invariants, and the lane loops vectorize)
-        if want_force or want_wave:
+        if want_force or want_wave or want_bounds:
             l0 = 0
             while l0 < n:
                 m = mat[elems[lo + l0]]
@@ -1343,12 +1521,12 @@ def element_pass(
                 if d == 3:
                     if want_force:
                         _stress_lanes3(buf[l0:], p, l1 - l0)
-                    if want_wave:
+                    if want_wave or want_bounds:
                         _wave_lanes3(buf[l0:], p, l1 - l0)
                 else:
                     if want_force:
                         _stress_lanes2(buf[l0:], p, l1 - l0)
-                    if want_wave:
+                    if want_wave or want_bounds:
                         _wave_lanes2(buf[l0:], p, l1 - l0)
                 l0 = l1
         if want_force:
@@ -1361,11 +1539,14 @@ def element_pass(
             for l in range(n):
                 e = elems[lo + l]
                 energy += V0[e] * buf[eo * CHUNK + l]
-                for a in range(d):
-                    S_out[a, e] = buf[(so + a) * CHUNK + l]
+                if keep_stretches:
+                    for a in range(d):
+                        S_out[a, e] = buf[(so + a) * CHUNK + l]
         if want_wave:
             for l in range(n):
                 wave_out[elems[lo + l]] = buf[wo * CHUNK + l]
+        if want_bounds:
+            _bound_lanes(buf, elems, lo, n, d, perm, density, size, cfl, max_strain_step, bounds)
         if want_tangent:
             for l in range(n):
                 e = elems[lo + l]
@@ -1393,69 +1574,6 @@ def deformation_gradient_pass(x, t, G, out):
                 for a in range(nn):
                     acc += x[i, t[a, e]] * G[J, a, e]
                 out[i, J, e] = acc
-
-
-@njit(**_entry)
-def rest_pass(Dm, perm, dphi, G, V0, hmin):
-    """Element e of G = Dm⁻ᵀ ∇̂φ (d, nn, E), V0 = |det Dm| / d!, hmin = 1 / max_a |G_a| from
-    Dm[:, :, perm[e]]; returns the number of singular Dm."""
-    d = Dm.shape[0]
-    E = Dm.shape[2]
-    nn = dphi.shape[1]
-    bad = 0
-    for e in range(E):
-        o = perm[e]
-        if d == 3:
-            a, b, c = Dm[0, 0, o], Dm[0, 1, o], Dm[0, 2, o]
-            p, q, r = Dm[1, 0, o], Dm[1, 1, o], Dm[1, 2, o]
-            u, v, w = Dm[2, 0, o], Dm[2, 1, o], Dm[2, 2, o]
-            # cofactors: inv(Dm)ᵀ = C / det
-            C00 = q * w - r * v
-            C01 = r * u - p * w
-            C02 = p * v - q * u
-            C10 = c * v - b * w
-            C11 = a * w - c * u
-            C12 = b * u - a * v
-            C20 = b * r - c * q
-            C21 = c * p - a * r
-            C22 = a * q - b * p
-            det = a * C00 + b * C01 + c * C02
-            scale = (
-                math.sqrt(a * a + p * p + u * u) * math.sqrt(b * b + q * q + v * v) * math.sqrt(c * c + r * r + w * w)
-            )
-            if not abs(det) > 1e-14 * scale:
-                bad += 1
-            inv = 1.0 / det
-            V0[e] = abs(det) / 6.0
-            h = 0.0
-            for n in range(nn):
-                g0 = (C00 * dphi[0, n] + C01 * dphi[1, n] + C02 * dphi[2, n]) * inv
-                g1 = (C10 * dphi[0, n] + C11 * dphi[1, n] + C12 * dphi[2, n]) * inv
-                g2 = (C20 * dphi[0, n] + C21 * dphi[1, n] + C22 * dphi[2, n]) * inv
-                G[0, n, e] = g0
-                G[1, n, e] = g1
-                G[2, n, e] = g2
-                h = max(h, g0 * g0 + g1 * g1 + g2 * g2)
-            hmin[e] = 1.0 / math.sqrt(h)
-        else:
-            a, b = Dm[0, 0, o], Dm[0, 1, o]
-            p, q = Dm[1, 0, o], Dm[1, 1, o]
-            det = a * q - b * p
-            scale = math.sqrt(a * a + p * p) * math.sqrt(b * b + q * q)
-            if not abs(det) > 1e-14 * scale:
-                bad += 1
-            inv = 1.0 / det
-            V0[e] = abs(det) / 2.0
-            h = 0.0
-            # inv(Dm)ᵀ = [[q, -p], [-b, a]] / det
-            for n in range(nn):
-                g0 = (q * dphi[0, n] - p * dphi[1, n]) * inv
-                g1 = (-b * dphi[0, n] + a * dphi[1, n]) * inv
-                G[0, n, e] = g0
-                G[1, n, e] = g1
-                h = max(h, g0 * g0 + g1 * g1)
-            hmin[e] = 1.0 / math.sqrt(h)
-    return bad
 
 
 # --------------------------------------------------------------------------------------------
