@@ -10,7 +10,10 @@ state; one that converges lets the next one double). The Newton matrix is the pr
 Hessian plus a Levenberg–Marquardt shift ``ν M`` (falling by 10 after a full step, rising by 10 after
 a cut one), solved directly: the exact Hessian of the co-rotated family has near-zero and negative
 twist moduli near the rest state, and a character can hold a mechanism (the flagship's arm flesh
-spins freely about the line of its kinematic bone nodes) that leaves the projected one singular. A state is settled when
+spins freely about the line of its kinematic bone nodes) that leaves the projected one singular. Such a
+free spin (:func:`spins`: a piece of free nodes whose fixed neighbours are collinear) is turned exactly
+to the angle that minimizes the load's potential before each Newton step (the elastic energy is
+invariant along it, and the projected Hessian overstates its stiffness by orders). A state is settled when
 the gradient on the free dofs is below ``tol`` times the whole weight of the free nodes (at every load
 step: the ones before the last are only a path to it) (or,
 without gravity, below ``tol`` times the larger of the initial elastic force and ``1e-12`` N), or
@@ -34,7 +37,7 @@ import scipy.sparse.linalg as spla
 from .model import Layer
 from .state import Control
 
-__all__ = ["SettleSettings", "SettleResult", "SettleError", "settle"]
+__all__ = ["SettleSettings", "SettleResult", "SettleError", "Spin", "settle", "spins"]
 
 
 class SettleError(RuntimeError):
@@ -72,7 +75,68 @@ class SettleResult:
     tolerance: float
 
 
-def _newton(model: Layer, y, rest, weight, free, tol, step_tol, settings):
+@dataclass(frozen=True)
+class Spin:
+    """A free rigid rotation of the layer: the free ``nodes`` of a connected piece whose fixed
+    neighbours all lie on the line through ``origin`` (3,) along the unit ``axis`` (3,).
+
+    Turning the piece about that line moves every element it touches rigidly (their fixed nodes are on
+    the line), so the elastic energy is invariant: a zero-energy mode only the load's torque holds.
+    """
+
+    nodes: np.ndarray
+    origin: np.ndarray
+    axis: np.ndarray
+
+
+def spins(model: Layer, y: np.ndarray, rest: np.ndarray, line_tol: float = 1e-9) -> list[Spin]:
+    """The layer's free spins (:class:`Spin`) at positions y (3, N): per connected piece of free nodes
+    (connected through the tangent's pattern), when its fixed neighbours are two or more and collinear
+    (their second principal extent below ``line_tol`` times the first)."""
+    from scipy.sparse.csgraph import connected_components
+
+    n = y.shape[1]
+    K = model.tangent(y, rest, project=True).tocoo()
+    graph = sp.coo_matrix((np.ones(K.nnz), (K.row // 3, K.col // 3)), shape=(n, n)).tocsr()
+    fixed = model.fixed
+    inner = graph[~fixed][:, ~fixed]
+    count, label = connected_components(inner, directed=False)
+    free_ids = np.flatnonzero(~fixed)
+    out = []
+    for piece in range(count):
+        nodes = free_ids[label == piece]
+        held = np.unique(graph[nodes].indices)
+        held = held[fixed[held]]
+        if held.size < 2:
+            continue
+        p = y[:, held]
+        origin = p.mean(axis=1)
+        U, sv, _ = np.linalg.svd(p - origin[:, None], full_matrices=False)
+        if sv[0] > 0 and sv[1] <= line_tol * sv[0]:
+            out.append(Spin(nodes, origin, U[:, 0]))
+    return out
+
+
+def _turn(y: np.ndarray, weight: np.ndarray, spin: Spin) -> np.ndarray:
+    """y with the spin's piece turned about its line by the angle that minimizes the load's potential.
+
+    With ``r`` the nodes' offsets from the line, ``Σ w·R(θ) r = c + P cos θ + Q sin θ`` (Rodrigues,
+    ``P = Σ w·r⊥``, ``Q = Σ w·(a × r)``), largest at ``θ = atan2(Q, P)``: the exact minimum along the
+    spin, since the elastic energy does not change along it.
+    """
+    a, nodes = spin.axis, spin.nodes
+    r = y[:, nodes] - spin.origin[:, None]
+    along = a @ r
+    perp = r - np.outer(a, along)
+    cross = np.cross(a, r, axis=0)
+    w = weight[:, nodes]
+    theta = float(np.arctan2(np.sum(w * cross), np.sum(w * perp)))
+    out = y.copy()
+    out[:, nodes] = spin.origin[:, None] + np.outer(a, along) + np.cos(theta) * perp + np.sin(theta) * cross
+    return out
+
+
+def _newton(model: Layer, y, rest, weight, free, tol, step_tol, settings, free_spins=()):
     """Newton with a line search on Π at one load; ``(y, iterations, gradient norm, converged)``."""
     asm = model.assembler
 
@@ -89,6 +153,11 @@ def _newton(model: Layer, y, rest, weight, free, tol, step_tol, settings):
             return y, iteration, gnorm, True
         if iteration == settings.max_iterations:
             break
+        if free_spins:  # the zero-energy turns first, exactly: Newton's projected Hessian overstates them
+            for spin in free_spins:
+                y = _turn(y, weight, spin)
+            value, grad = objective(y)
+            g = asm.to_dofs(grad)[free]
         H = model.tangent(y, rest, project=True).tocsc()[free][:, free]
         scale = float(np.mean(H.diagonal() / mass))
         d = spla.spsolve((H + sp.diags(shift * scale * mass)).tocsc(), -g)
@@ -147,12 +216,13 @@ def settle(
     f0 = float(np.linalg.norm(asm.to_dofs(model.elastic_force(y, rest))[free]))
     tol = settings.tol * (weight_norm if weight_norm > 0 else max(f0, 1e-12))
     step_tol = settings.step_tol * float(np.linalg.norm(np.ptp(model.points, axis=1)))
+    free_spins = spins(model, y, rest) if weight_norm > 0 else []
     load, increment = 0.0, min(1.0, settings.first_increment) if weight_norm > 0 else 1.0
     steps = iterations = 0
     gnorm = f0
     while True:
         trial = min(1.0, load + increment)
-        y_new, its, gnorm, ok = _newton(model, y, rest, trial * weight, free, tol, step_tol, settings)
+        y_new, its, gnorm, ok = _newton(model, y, rest, trial * weight, free, tol, step_tol, settings, free_spins)
         iterations += its
         if ok:
             y, load, steps = y_new, trial, steps + 1
