@@ -82,7 +82,9 @@ def layer_fields(scene: Scene, frame: Frame, layer: str) -> tuple[dict, dict]:
         model, state = scene.flesh, frame.flesh
         E = model.n_elements
         S = np.ones((3, E))
-        S[:, model.active] = _stretches(state.x, model.tets[:, model.active], state.rest)
+        # a P2 flesh writes its P1 sub-mesh: its rest per sub-tet (FleshP2Model.output_rest)
+        rest = model.output_rest(state.rest) if hasattr(model, "output_rest") else state.rest
+        S[:, model.active] = _stretches(state.x, model.tets[:, model.active], rest)
         excess = np.zeros(E)
         excess[model.active] = _excess(model, S[:, model.active], model.active)
         cell = {

@@ -25,6 +25,9 @@ Symbols
     ``flex``              elbow flex amplitude                       rad
     ``motion_time``       duration of the fast move                  s
     ``speed``             time scaling of the whole motion           1
+    ``element``           ``p1`` (linear tets) or ``p2`` (quadratic:   —
+                          ``FleshP2Model``, skfem assembly, output
+                          on the P1 sub-mesh)
     ====================  =========================================  ======
 """
 
@@ -39,6 +42,7 @@ from skinsim import materials as mat
 from skinsim.animation import Bone, Rig, smooth_weights_along_axis, time_scaled
 from skinsim.mesh import capsule_tets
 from skinsim.model import FleshModel
+from skinsim.model.flesh_p2 import FleshP2Model
 from skinsim.simulate import Scene
 
 MATERIALS = {
@@ -73,6 +77,7 @@ class Params:
     integrator: Literal["hybrid", "implicit", "explicit"] = "hybrid"
     assembler: Literal["fused", "skfem"] = "fused"
     gravity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    element: Literal["p1", "p2"] = "p1"
 
 
 REFINE = {"coarse": 1, "default": 2, "fine": 3}
@@ -126,7 +131,9 @@ def build(params: Params = Params(), material: mat.Material | None = None) -> Sc
     animation = rig(X, p)
     if p.speed != 1.0:
         animation = time_scaled(animation, p.speed)
-    flesh = FleshModel(
+    if p.element not in ("p1", "p2"):
+        raise ValueError(f"element: expected 'p1' or 'p2', got {p.element!r}")
+    flesh_kw = dict(
         points=X,
         tets=mesh.t,
         materials=material,
@@ -135,8 +142,9 @@ def build(params: Params = Params(), material: mat.Material | None = None) -> Sc
         tau=p.tau,
         damping_alpha=p.damping_alpha,
         damping_beta=p.damping_beta,
-        assembly=p.assembler,
     )
+    # P2 (kinematic edge nodes: those between two bone vertices) runs on scikit-fem's assembly only
+    flesh = FleshP2Model(**flesh_kw) if p.element == "p2" else FleshModel(**flesh_kw, assembly=p.assembler)
     return Scene(
         name="jiggle_limb",
         fps=p.fps,

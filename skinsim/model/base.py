@@ -139,10 +139,10 @@ def material_index(materials, element_material, n_elements: int, dim: int, name:
 
 
 def _strain_rate(F: np.ndarray, Fdot: np.ndarray) -> np.ndarray:
-    """Frobenius norm of the Green-strain rate sym(Fᵀ Ḟ) per element: zero for rigid motion."""
-    E_dot = np.einsum("kie,kje->ije", F, Fdot)
-    E_dot = 0.5 * (E_dot + E_dot.transpose(1, 0, 2))
-    return np.sqrt(np.einsum("ije,ije->e", E_dot, E_dot))
+    """Frobenius norm of the Green-strain rate sym(Fᵀ Ḟ) per element (per point for P2): zero for rigid motion."""
+    E_dot = np.einsum("ki...,kj...->ij...", F, Fdot)
+    E_dot = 0.5 * (E_dot + np.swapaxes(E_dot, 0, 1))
+    return np.sqrt(np.einsum("ij...,ij...->...", E_dot, E_dot))
 
 
 class LayerBase:
