@@ -112,7 +112,7 @@ def test_a_free_p2_body_conserves_momentum(integrator):
 def test_the_p1_submesh_output_is_at_stretch_one_on_the_rest_and_names_the_parent():
     model = _box()
     state = model.initial_state(0.0)
-    nodes = set()
+
     for s in range(model.tets.shape[1]):  # every sub-tet lies in its parent element
         e = model.parent[s]
         nodes = set(model.p2_tets[:, e]) | {model.vertices.shape[1] + k for k in _edges_of(model, e)}
@@ -124,6 +124,13 @@ def test_the_p1_submesh_output_is_at_stretch_one_on_the_rest_and_names_the_paren
     _, cell = layer_fields(scene, frame, "flesh")
     assert cell["J"].shape == (model.tets.shape[1],)
     np.testing.assert_allclose(cell["principal_stretches"], 1.0, atol=1e-12)
+    # a uniform stretch about the bind rest reads as that stretch on every sub-tet
+    state.x = np.diag([1.1, 1.0, 0.95]) @ state.x
+    state.rest = model.rest0
+    _, cell = layer_fields(scene, Frame(0, 0.0, state, None, model.control(0.0), None, {}), "flesh")
+    expected = np.array([1.1, 1.0, 0.95])[:, None]
+    S = cell["principal_stretches"]
+    np.testing.assert_allclose(S, np.broadcast_to(expected, S.shape), atol=1e-12)
 
 
 def _edges_of(model, e):
