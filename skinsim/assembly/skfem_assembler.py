@@ -187,6 +187,31 @@ class SkfemAssembler(NodalDofs):
             raise ValueError(f"element_energies: Ds (3, d, m), Dm (d, d, m) and {index.size} elements disagree")
         return numpy_backend.element_energies(self.materials, index, Ds, Dm)
 
+    def element_energies_at(self, x: ndarray, Dm: ndarray, elements: ndarray) -> ndarray:
+        """Elastic energy ``Σ_q w_q |det Dm_e| Ψ(F_q)`` (J) of each listed element at positions x (3, N)
+        about the rest matrices ``Dm`` (d, d, m) given for them (P1 or P2: ``F`` at the basis' quadrature
+        points); what a P2 retarget step's energy guard evaluates without rebuilding the basis."""
+        elements = np.asarray(elements, dtype=np.intp)
+        Dm = np.asarray(Dm, dtype=np.float64)
+        if Dm.shape != (self.dim, self.dim, elements.size):
+            raise ValueError(
+                f"element_energies_at: Dm must be ({self.dim}, {self.dim}, {elements.size}), got {Dm.shape}"
+            )
+        points, weights = self._basis.quadrature
+        scalar = self._basis.elem.elem
+        nodes = np.asarray(self._basis.element_dofs)[::3, elements] // 3  # vector dof 3 k + c → node k
+        dphi = np.stack([scalar.lbasis(points, a)[1] for a in range(nodes.shape[0])])  # (n, d, nqp) reference
+        x = np.asarray(x, dtype=np.float64)
+        G = np.einsum("iam,ajq->ijmq", x[:, nodes], dphi)  # grad of x in reference coordinates
+        F = np.einsum("ikmq,kjm->ijmq", G, np.linalg.inv(np.moveaxis(Dm, -1, 0)).transpose(1, 2, 0))
+        psi = np.empty(F.shape[2:])
+        index = self.material_index[elements]
+        for k, material in enumerate(self.materials):
+            mine = index == k
+            if mine.any():
+                psi[mine] = material.energy(F[:, :, mine])
+        return np.abs(np.linalg.det(np.moveaxis(Dm, -1, 0))) * (psi @ weights)
+
     def tangent(self, x: ndarray, rest: ndarray | None = None, project: bool = True) -> sp.csr_matrix:
         """Stiffness ``K = ∂²E/∂x²`` (3N, 3N) CSR, N/m (projected PSD when ``project``)."""
         basis = self._at_rest(rest)

@@ -17,8 +17,7 @@ the vertices, kinematic vertices); the model's nodes are the vertices then the e
   per sub-tet, so the writers, the fields, the pictures and the report read it as a P1 flesh.
 
 The goal springs, attachments, damping and the constraint pieces are :class:`FleshModel`'s. Not
-supported here: activity masks (``active``) and the energy guard of a partial retarget blend
-(0 < τ < ∞ blends without it). Touches only what it is given: no per-run state.
+supported here: activity masks (``active``). Touches only what it is given: no per-run state.
 """
 
 from __future__ import annotations
@@ -152,7 +151,7 @@ class FleshP2Model(FleshModel):
         self.animation = MidpointAnimation(self.animation, self.edges)
         self.element_material = p2_material[self.parent]
         self.active = np.ones(sub.shape[1], bool)
-        self._partial_blend = np.zeros(E, bool)  # the energy guard is P1 only: partial blends run unguarded
+        self._partial_blend = (self.tau > 0) & np.isfinite(self.tau)
 
     # -- the rest state ----------------------------------------------------------------------------
     def initial_state(self, t0: float = 0.0) -> State:
@@ -164,14 +163,34 @@ class FleshP2Model(FleshModel):
         """Blend each element's rest (3, 3, E) toward the rotation-free shape of its animated vertices.
 
         ``Dm ← Dm + α (S_a Dm0 − Dm)`` with ``F_a = Ds(x_anim) Dm0⁻¹ = R_a S_a`` on the element's
-        vertices (docs/design.md 2.4; docs/theory.md, "Quadratic flesh"); ``x`` is not used (no guard).
+        vertices (docs/design.md 2.4; docs/theory.md, "Quadratic flesh"). With ``x`` (the positions the
+        new rest acts on) a partial blend (0 < τ < ∞) is energy-guarded as :class:`FleshModel`'s: an
+        element's energy after the step may not exceed the larger of its energy before and its energy
+        about the full target, scaled back by bisection (``retarget.limit_retarget_energy``), with the
+        element energies summed over the quadrature points (``SkfemAssembler.element_energies_at``).
         """
         if dt is not None and self._never_retarget:
             return rest
         alpha = 1.0 if dt is None else _retarget.alpha_from_tau(dt, self.tau)
-        return _retarget.retarget_tets_from_positions(
-            rest, self.rest0, self._rest0_inv, control.x_anim, self.p2_tets, alpha
+        guarded = x is not None and dt is not None and bool(self._partial_blend.any())
+        new = _retarget.retarget_tets_from_positions(
+            rest, self.rest0, self._rest0_inv, control.x_anim, self.p2_tets, alpha, return_target=guarded
         )
+        if not guarded:
+            return new
+        new, target = new
+        idx = np.flatnonzero(self._partial_blend)
+
+        def energy(Dm, elements):
+            return self.assembler.element_energies_at(x, Dm, idx[elements])
+
+        every = np.arange(idx.size)
+        e_old = energy(rest[:, :, idx], every)
+        slack = 1e-12 * max(float(np.abs(e_old).max()), 1e-300)
+        budget = np.maximum(energy(target[:, :, idx], every) - e_old, 0.0) + slack
+        limited, _ = _retarget.limit_retarget_energy(energy, rest[:, :, idx], new[:, :, idx], budget, energy_old=e_old)
+        new[:, :, idx] = limited
+        return new
 
     def output_rest(self, rest: np.ndarray) -> np.ndarray:
         """The rest matrices (3, 3, 8E) of the P1 sub-mesh's tets under the elements' rest ``rest`` (3, 3, E)."""

@@ -211,3 +211,41 @@ def test_skinsim_run_jiggle_limb_p2_writes_vtu_frames_on_the_p1_submesh(tmp_path
     np.testing.assert_array_equal(tets, flesh.tets.T)
     J = written.cell_data_dict["J"]["tetra"]
     assert J.shape == (tets.shape[0],) and J.min() > 0
+
+
+def test_element_energies_at_sum_to_the_assembled_energy():
+    model = _box()
+    rng = np.random.default_rng(4)
+    x = model.points + 3e-3 * rng.standard_normal(model.points.shape)
+    rest = model.rest0 * (1.0 + 0.05 * rng.standard_normal(model.rest0.shape))
+    every = np.arange(model.n_active_elements)
+    e = model.assembler.element_energies_at(x, rest, every)
+    assert e.sum() == pytest.approx(model.elastic_energy(x, rest), rel=1e-12)
+    some = every[::3]
+    np.testing.assert_allclose(model.assembler.element_energies_at(x, rest[:, :, some], some), e[some], rtol=1e-13)
+
+
+def test_a_partial_p2_retarget_never_adds_energy_beyond_its_budget():
+    """τ > 0: each element's energy after the guarded blend is at most the larger of its energy before
+    and about the full target (plus the 1e-12 slack). The construction of test_flesh.py's
+    ``overshooting_retarget``: the rest a random SPD stretch (0.1–3) of the bind, the animated target
+    random node offsets, the positions at the bind: along such blends the energy is not convex, and the
+    plain (unguarded) blend overshoots on some elements, which the guarded one scales back."""
+    mesh = box_tets((0.1, 0.1, 0.1), (2, 2, 2))
+    rng = np.random.default_rng(7)
+    animated = mesh.p + 0.025 * rng.standard_normal(mesh.p.shape)
+    model = FleshP2Model(points=mesh.p, tets=mesh.t, materials=MATERIAL, animation=Static(animated), tau=0.05)
+    E = model.n_active_elements
+    q, _ = np.linalg.qr(rng.standard_normal((E, 3, 3)))
+    rest = np.einsum("eij,ej,ekj->ike", q, rng.uniform(0.1, 3.0, (E, 3)), q)
+    rest = np.einsum("ije,jke->ike", rest, model.rest0)
+    x, control, dt = model.points.copy(), model.control(0.0), 0.02
+    every = np.arange(E)
+    energy = model.assembler.element_energies_at
+    e_old = energy(x, rest, every)
+    target = model.retarget(rest, control, None)
+    bound = np.maximum(e_old, energy(x, target, every)) + 1e-12 * np.abs(e_old).max()
+    plain = model.retarget(rest, control, dt)  # no x: unguarded
+    assert np.any(energy(x, plain, every) > bound * (1 + 1e-9))  # the construction overshoots
+    guarded = model.retarget(rest, control, dt, x=x)
+    assert np.all(energy(x, guarded, every) <= bound * (1 + 1e-12))
