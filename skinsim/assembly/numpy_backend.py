@@ -99,12 +99,13 @@ def element_energies(materials, index, Ds, Dm):
 def strain_rate(F, Fdot):
     """Frobenius norm of the Green-strain rate sym(Fᵀ Ḟ) per element (E,), 1/s: zero for rigid motion.
 
-    ``F``, ``Fdot`` (3, d, E). The compiled :func:`skinsim._kernels.element_pass` computes the same
-    sums in the same order (sequential, from zero), so both give the same bits.
+    ``F``, ``Fdot`` (3, d, E) — or (3, d, E, q) at the quadrature points of a P2 tet, giving (E, q).
+    The compiled :func:`skinsim._kernels.element_pass` computes the same sums in the same order
+    (sequential, from zero), so both give the same bits.
     """
-    E_dot = np.einsum("kie,kje->ije", F, Fdot)
-    E_dot = 0.5 * (E_dot + E_dot.transpose(1, 0, 2))
-    return np.sqrt(np.einsum("ije,ije->e", E_dot, E_dot))
+    E_dot = np.einsum("ki...,kj...->ij...", F, Fdot)
+    E_dot = 0.5 * (E_dot + np.swapaxes(E_dot, 0, 1))
+    return np.sqrt(np.einsum("ij...,ij...->...", E_dot, E_dot))
 
 
 def step_bounds(moduli, rate, density, size, cfl, max_strain_step):
