@@ -37,7 +37,7 @@ from .fields import CELL_FIELDS, layer_fields
 from .io import FrameWriter, UsdWriter, _plain, atomic_write, read_frame, read_series, write_json
 from .params import UsageError
 from .readers import first_line
-from .simulate import Frame, Scene
+from .simulate import Frame, Scene, phase_seconds
 from .state import State, load_checkpoint
 
 __all__ = [
@@ -566,10 +566,11 @@ def _resume_point(scene: Scene, out_dir: Path, latest: int | None = None) -> tup
 
 
 def frame_stats(scene: Scene, frame: Frame, wall: float) -> dict:
-    """A frame's record for the report: its statistics (plain JSON), its wall time, and the attachment
-    error of the flesh's kinematic nodes."""
+    """A frame's record for the report: its statistics (plain JSON), its wall time, its phases per
+    layer (:func:`skinsim.simulate.phase_seconds`), and the attachment error of the flesh's kinematic nodes."""
     stats = json.loads(json.dumps(_plain(frame.stats)))
     stats["wall_seconds"] = wall
+    stats["phases"] = phase_seconds(stats.get("seconds", {}))
     if frame.flesh is not None and "flesh" in stats:
         nodes = scene.flesh.kinematic_nodes
         err = np.abs(frame.flesh.x[:, nodes] - frame.flesh_control.x_anim[:, nodes])

@@ -148,6 +148,75 @@ class _LayerRun:
         self.current, self.spare = self.spare, self.current
 
 
+#: The phases of a substep timed around the layer contract's calls (:class:`_Timed`), by method.
+_TIMED_CALLS = {
+    "elastic_force": "elastic_force",
+    "implicit_damping": "damping",
+    "constraint_pass": "constraint",
+    "constraint_force": "constraint",
+    "apply_attachments": "attachments",
+    "rebind": "rebind",
+    "retarget": "retarget",
+}
+
+
+class _Timed:
+    """A layer as an integrator sees it, with the contract's calls that make up a substep's phases
+    timed (``perf_counter`` around each call, into ``timers['<layer>_<phase>']``); every other
+    attribute is the model's own. Timing changes no number."""
+
+    def __init__(self, model: Layer, timers: dict, layer: str):
+        self._model, self._timers, self._layer = model, timers, layer
+
+    def __getattr__(self, name: str):
+        attr = getattr(self._model, name)
+        phase = _TIMED_CALLS.get(name)
+        if phase is None:
+            return attr
+        key, timers = f"{self._layer}_{phase}", self._timers
+
+        def timed(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return attr(*args, **kwargs)
+            finally:
+                timers[key] = timers.get(key, 0.0) + time.perf_counter() - t0
+
+        return timed
+
+
+#: A frame's phases (:func:`phase_seconds`): what each is, for the report and the benchmark.
+PHASES = {
+    "force_and_step": "elastic force, wave modulus and strain rate, and the step size: one element pass",
+    "retarget": "rest retargeting",
+    "damping_update": "damping (its β K matrix and the implicit solve), goal springs, the update, attachments",
+    "tracking": "the skin's tracking passes (normal, tangential)",
+    "rebind": "the skin's lazy rebinding",
+    "measure": "the frame's measures (stretch, J, energies) for the report",
+}
+
+
+def phase_seconds(seconds: dict) -> dict:
+    """A frame's timers (``Frame.stats['seconds']``) as its phases per layer, ``{layer: {phase: s}}``
+    (:data:`PHASES`); damping and update is what the integrator's call took beyond the timed calls."""
+    out: dict[str, dict[str, float]] = {}
+    for layer in ("flesh", "skin"):
+        get = {k[len(layer) + 1 :]: v for k, v in seconds.items() if k.startswith(layer + "_")}.get
+        if get("integrate") is None:
+            continue
+        passes = get("constraint", 0.0)  # the skin's tracking passes; the flesh's goal springs (update)
+        inner = sum(get(k, 0.0) for k in ("retarget", "rebind", "elastic_force")) + (passes if layer == "skin" else 0.0)
+        out[layer] = {
+            "force_and_step": get("step_size", 0.0) + get("elastic_force", 0.0),
+            "retarget": get("retarget", 0.0),
+            "damping_update": get("damping", 0.0) + get("integrate", 0.0) - inner,
+            "tracking": passes if layer == "skin" else 0.0,
+            "rebind": get("rebind", 0.0),
+            "measure": get("measure", 0.0),
+        }
+    return out
+
+
 def _limit(info: dict, dt_stable: float, dt_max: float, remaining: float) -> str:
     """What set an adaptive substep's size: ``cfl``, ``strain_rate``, ``bending``, ``dt_max`` or ``frame_end``."""
     if remaining <= min(dt_stable, dt_max):
@@ -169,9 +238,15 @@ def _substeps(
     timers: dict,
     newton: NewtonSettings | None = None,
     gravity: np.ndarray | None = None,
+    name: str = "layer",
 ) -> None:
-    """Advance one layer to ``t_end`` in adaptive substeps; ``stats`` aggregates their :class:`StepInfo`."""
+    """Advance one layer to ``t_end`` in adaptive substeps; ``stats`` aggregates their :class:`StepInfo`.
+
+    ``timers`` gets the layer's phases as ``<name>_<phase>`` besides the totals over both layers
+    (``damping``, ``step_size``, ``integrate``).
+    """
     model = layer.model
+    timed = _Timed(model, timers, name)
     module = INTEGRATORS[integrator]
     adaptive = integrator != "implicit"  # the implicit integrator takes the largest step allowed
     t0 = time.perf_counter()
@@ -180,7 +255,7 @@ def _substeps(
         if integrator != "explicit" or model.damping_beta
         else None
     )
-    timers["damping"] = timers.get("damping", 0.0) + time.perf_counter() - t0
+    _add(timers, "damping", name, time.perf_counter() - t0)
     infos: list[StepInfo] = []
     limits: dict[str, int] = {}  # what set each substep's size
     substep = 0
@@ -192,7 +267,7 @@ def _substeps(
             t1 = time.perf_counter()
             dt_stable, step_info = model.stable_dt(s.x, s.v, s.rest)
             layer.elastic_force = step_info["elastic_force"]
-            timers["step_size"] = timers.get("step_size", 0.0) + time.perf_counter() - t1
+            _add(timers, "step_size", name, time.perf_counter() - t1)
             dt = min(dt_stable, dt_max, remaining)
             if not dt > 0 or not math.isfinite(dt):
                 raise SimulationError(f"frame {frame}, substep {substep}: no stable step (dt = {dt})")
@@ -210,9 +285,9 @@ def _substeps(
         dt = remaining / n
         control = control_at(s.t + dt)
         t1 = time.perf_counter()
-        infos.append(module.step(model, s, layer.spare, control, dt, damping_matrix=layer.damping_matrix, **extra))
+        infos.append(module.step(timed, s, layer.spare, control, dt, damping_matrix=layer.damping_matrix, **extra))
         layer.elastic_force = None  # it was the force at the state just left
-        timers["integrate"] = timers.get("integrate", 0.0) + time.perf_counter() - t1
+        _add(timers, "integrate", name, time.perf_counter() - t1)
         layer.swap()
         substep += 1
         new = layer.current
@@ -236,6 +311,13 @@ def _substeps(
         stats["newton_unconverged"] = int(sum(not info.converged for info in newton_infos))
         stats["newton_line_search_failures"] = int(sum(info.line_search_failed for info in newton_infos))
         stats["newton_linear_failures"] = int(sum(info.linear_failures for info in newton_infos))
+
+
+def _add(timers: dict, phase: str, layer: str, seconds: float) -> None:
+    """``seconds`` into the total over both layers (``phase``) and into the layer's own (``<layer>_<phase>``)."""
+    timers[phase] = timers.get(phase, 0.0) + seconds
+    key = f"{layer}_{phase}"
+    timers[key] = timers.get(key, 0.0) + seconds
 
 
 def _blowup_check(model, state: State, control: Control, frame: int, energy: float, bound: float) -> None:
@@ -306,7 +388,9 @@ def simulate(
             fstats: dict = {}
             t_a = flesh.current.t
             p_start = flesh.current.x[:, scene.skin_target_nodes].copy() if skin is not None else None
-            _substeps(integrator, flesh, t_end, dt_max, flesh_model.control, k, fstats, timers, scene.newton, gravity)
+            _substeps(
+                integrator, flesh, t_end, dt_max, flesh_model.control, k, fstats, timers, scene.newton, gravity, "flesh"
+            )
             flesh_control = flesh_model.control(t_end)
             s = flesh.current
             t1 = time.perf_counter()
@@ -317,7 +401,7 @@ def simulate(
             fstats.update(
                 kinetic_energy=ke, elastic_energy=ee, ballistic_energy=be, active_elements=flesh_model.n_active_elements
             )
-            timers["measure"] = timers.get("measure", 0.0) + time.perf_counter() - t1
+            _add(timers, "measure", "flesh", time.perf_counter() - t1)
             if "flesh" not in energy_bound:
                 energy_bound["flesh"] = 1e6 * max(1.0, ke + ee, flesh_model.kinetic_energy(flesh_control.v_anim))
             _blowup_check(flesh_model, s, flesh_control, k, ke + ee, energy_bound["flesh"])
@@ -337,12 +421,16 @@ def simulate(
                 return Control(t=float(t), x_anim=P, v_anim=V, target_points=P, target_velocities=V)
 
             t_skin = time.perf_counter()
-            _substeps(integrator, skin, t_end, dt_max, skin_control_at, k, kstats, timers, scene.newton, gravity)
+            _substeps(
+                integrator, skin, t_end, dt_max, skin_control_at, k, kstats, timers, scene.newton, gravity, "skin"
+            )
+            t1 = time.perf_counter()
             skin_control = skin_control_at(t_end)
             kstats.update(skin_model.measures(skin.current, skin_control))
             ke = skin_model.kinetic_energy(skin.current.v)
             ee = skin_model.elastic_energy(skin.current.x, skin.current.rest)
             kstats.update(kinetic_energy=ke, elastic_energy=ee, active_elements=skin_model.n_active_elements)
+            timers["skin_measure"] = time.perf_counter() - t1
             timers["skin"] = time.perf_counter() - t_skin
             if "skin" not in energy_bound:
                 energy_bound["skin"] = 1e6 * max(1.0, ke + ee)

@@ -58,13 +58,15 @@ Sizes
     coarse      1056 (993)                 1280 (1→4 of 320)
     default     8064 (6715)                4864 (1→4 of 1216)
     fine        36736 (27526)              44032 (1→16 of 2752)
+    production  64512 (48830)              19456 (1→4 of 4864)
     ==========  =========================  ===========================
 
     Tets wholly inside a bone core are inactive (they follow it at no cost).
 
 Symbols
     ==========================  ================================================================  ======
-    ``resolution``              coarse | default | fine (flesh refinement, skin subdivisions)
+    ``resolution``              coarse | default | fine | production (flesh refinement, skin
+                                subdivisions)
     ``frames``, ``fps``         frames to simulate, frames per second                             1, 1/s
     ``start_time``              time of the (played) motion at the scene's t = 0                  s
     ``material``                biphasic | biphasic_snh | snh | corotated (flesh)
@@ -163,7 +165,9 @@ MATERIALS = {
 #: resolution → (torso ball refinement, arm capsule refinement, skin subdivisions of the flesh surface)
 #: The arm is refined one level less than the torso so that both have about the same edge length
 #: (the CFL step is set by the smallest element of either).
-RESOLUTION = {"coarse": (2, 1, 1), "default": (3, 2, 1), "fine": (4, 2, 2)}
+#: ``production`` refines the arm one level more than ``fine`` (its edges then half the torso's: the arm
+#: sets the CFL step) and splits the skin 1→4: the issue's ≈ 50k flesh tets, ≈ 20k skin triangles.
+RESOLUTION = {"coarse": (2, 1, 1), "default": (3, 2, 1), "fine": (4, 2, 2), "production": (4, 3, 1)}
 
 # Geometry (m). z up, the character faces −y (the front view looks from −y).
 TORSO_RADII = (0.30, 0.27, 0.40)  # semi-axes of the egg before the belly profile
@@ -184,7 +188,7 @@ MOTION_FRAMES, MOTION_FPS = 66, 24.0  # the whole motion at speed 1: what thresh
 
 @dataclass(frozen=True)
 class Params:
-    resolution: Literal["coarse", "default", "fine"] = "default"
+    resolution: Literal["coarse", "default", "fine", "production"] = "default"
     frames: int = 66
     fps: float = 24.0
     start_time: float = 0.0
