@@ -27,6 +27,7 @@ from .integrators import StepInfo, explicit, hybrid, implicit
 from .integrators.implicit import NewtonSettings
 from .model import FleshModel, Layer, SkinModel
 from .settle import SettleSettings, settle
+from .sleep import Sleep, SleepSettings
 from .state import Control, State
 
 INTEGRATORS = {"hybrid": hybrid, "implicit": implicit, "explicit": explicit}
@@ -59,6 +60,9 @@ class Scene:
     gravity : (3,) m/s² — the acceleration of gravity on every layer (its body force ``m g``); zero by
         default (the tutorials rely on retargeting alone)
     preroll : bool — settle the flesh under gravity (:meth:`Scene.settle`) before frame 0
+    sleep : SleepSettings or None — the flesh's regions that hold still relative to the animation
+        sleep (follow it, cost nothing) until it or a neighbour wakes them (:mod:`skinsim.sleep`,
+        decided at frame boundaries); None (default): every active tet simulated every substep
     params : the case's Params (for the report)
     meta : dict, anything a case wants to pass to its check() or renderer (camera, fields)
     """
@@ -75,6 +79,7 @@ class Scene:
     newton: NewtonSettings = field(default_factory=NewtonSettings)
     gravity: Any = (0.0, 0.0, 0.0)
     preroll: bool = False
+    sleep: SleepSettings | None = None
     params: Any = None
     meta: dict = field(default_factory=dict)
 
@@ -378,6 +383,7 @@ def simulate(
         skin = _LayerRun(skin_model, s, s.copy())
 
     gravity = scene.body_acceleration
+    sleep = None if scene.sleep is None or flesh_model is None else Sleep(flesh_model, scene.sleep, frame_dt)
     energy_bound = {}
     for k in range(start_frame, start_frame + frames):
         t_end = (k + 1) * frame_dt
@@ -388,10 +394,19 @@ def simulate(
             fstats: dict = {}
             t_a = flesh.current.t
             p_start = flesh.current.x[:, scene.skin_target_nodes].copy() if skin is not None else None
-            _substeps(
-                integrator, flesh, t_end, dt_max, flesh_model.control, k, fstats, timers, scene.newton, gravity, "flesh"
-            )
+            stepped = flesh_model if sleep is None else sleep.enter(flesh.current, flesh.spare)
+            if stepped is None:  # every region asleep: the flesh follows the animation
+                assert sleep is not None
+                sleep.follow(flesh.current, t_end)
+                fstats.update(substeps=0, step_limits={}, dt_min=0.0, dt_max=0.0)
+            else:
+                flesh.model = stepped
+                at = flesh_model.control
+                _substeps(integrator, flesh, t_end, dt_max, at, k, fstats, timers, scene.newton, gravity, "flesh")
+                flesh.model = flesh_model
             flesh_control = flesh_model.control(t_end)
+            if sleep is not None:
+                fstats["sleep"] = sleep.leave(flesh.current, flesh.spare, flesh_control)
             s = flesh.current
             t1 = time.perf_counter()
             fstats.update(flesh_model.measures(s))

@@ -96,6 +96,8 @@ Symbols
     ``calibration_margin``      flesh: added to it (0.02)                                         1
     ``calibration_step_fraction`` flesh: stiff-phase explicit step ≥ this × the soft one (0.15)  1
     ``skin_calibration_*``      the same for the skin (0.95, 0.05, 0.25)                          1
+    ``sleep``                   off | on: flesh regions that hold still relative to the animation
+                                follow it at no cost until woken (:mod:`skinsim.sleep`)
     ==========================  ================================================================  ======
 
     ``thresholds=auto`` (docs/art_direction.md §6, :mod:`skinsim.calibrate`): each tet's peak
@@ -134,6 +136,7 @@ from skinsim.calibrate import (
 from skinsim.mesh import Surface, ball_tets, boundary_surface, capsule_tets, edges
 from skinsim.model import FleshModel, SkinModel
 from skinsim.simulate import Scene
+from skinsim.sleep import SleepSettings
 
 from .flagship_motion import (  # noqa: F401  (re-exported: the motion is part of the case)
     KEY_RATE,
@@ -225,6 +228,7 @@ class Params:
     skin_calibration_quantile: float = SKIN_SETTINGS.quantile
     skin_calibration_margin: float = SKIN_SETTINGS.margin
     skin_calibration_step_fraction: float = SKIN_SETTINGS.step_fraction
+    sleep: Literal["off", "on"] = "off"  # on: flesh regions still relative to the animation sleep (skinsim.sleep)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -405,6 +409,8 @@ def build(params: Params = Params()) -> Scene:
         raise ValueError(f"speed: must be finite and > 0, got {p.speed}")
     if not (p.start_time >= 0 and math.isfinite(p.start_time)):
         raise ValueError(f"start_time: must be finite and >= 0 (s), got {p.start_time}")
+    if p.sleep not in ("off", "on"):
+        raise ValueError(f"sleep: expected 'off' or 'on', got {p.sleep!r}")
     if int(p.frames) < 1:
         raise ValueError(f"frames: must be >= 1, got {p.frames}")
     torso_refine, arm_refine, skin_levels = RESOLUTION[p.resolution]
@@ -511,6 +517,7 @@ def build(params: Params = Params()) -> Scene:
         integrator=p.integrator,
         gravity=p.gravity,
         preroll=p.preroll,
+        sleep=SleepSettings() if p.sleep == "on" else None,
         params=p,
         meta=meta,
     )

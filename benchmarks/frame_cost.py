@@ -1,0 +1,238 @@
+"""Seconds per frame of the flagship at each resolution, and where they go (run on demand).
+
+    python benchmarks/frame_cost.py [--resolutions coarse default fine production] [--frames 3]
+                                    [--start-time 1.15] [--threads 1] [--repeats 1]
+                                    [--out benchmarks/results] [--figure docs/img/bench/frame_cost.png]
+
+Each resolution runs the flagship (its defaults, the hybrid integrator) through the run layer
+(``skinsim.runner.run_case``, VTU frames, no pictures) into a temporary run directory for
+``--frames`` frames from ``--start-time`` (s of the motion; the default 1.15 s is the landing, the
+window the tests simulate, where the stiff phase and the strain-rate cap shorten the step), after a
+one-frame warm-up at ``coarse`` that compiles (or loads) the kernels. Per frame it reads the frame's
+record (``frames.jsonl``): its wall time, its phases per layer (``skinsim.simulate.phase_seconds``:
+force and step size, which are one element pass; retarget; damping and update; the skin's tracking
+passes; rebinding; the measures), its substeps and what limited them (``step_limits``: ``cfl``,
+``strain_rate``, ``bending``, ``dt_max``, ``frame_end``), and from the report the output (frames
+written, report, checkpoint) per frame. With ``--repeats`` > 1 the resolutions are interleaved
+(a, b, a, b, ...) and the medians taken, each repeat beside the load average (``os.getloadavg``):
+the machine is shared, so compare numbers of one run of this script only.
+
+Writes ``frame_cost.json`` to ``--out`` and a chart (stacked phases per resolution, seconds per
+frame) to ``--figure``. Issue 15's target: ``production`` at ≤ 2 s per frame on 2 cores (goal 0.5 s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+RESOLUTIONS = ("coarse", "default", "fine", "production")
+#: The chart's phases, flesh then skin, and the run layer's output.
+PHASES = (
+    ("flesh", "force_and_step", "flesh: force + step size"),
+    ("flesh", "retarget", "flesh: retarget"),
+    ("flesh", "damping_update", "flesh: damping + update"),
+    ("flesh", "measure", "flesh: measures"),
+    ("skin", "force_and_step", "skin: force + step size"),
+    ("skin", "retarget", "skin: retarget"),
+    ("skin", "damping_update", "skin: damping + update"),
+    ("skin", "tracking", "skin: tracking passes"),
+    ("skin", "rebind", "skin: rebinding"),
+    ("skin", "measure", "skin: measures"),
+    (None, "output", "output (frames, report, checkpoint)"),
+)
+
+
+def run_once(resolution: str, frames: int, start_time: float, overrides: dict | None = None) -> dict:
+    """One run of the flagship at ``resolution``: per frame its wall time, phases, substeps and limits."""
+    from skinsim.cases import resolve_case
+    from skinsim.rundir import read_report
+    from skinsim.runner import run_case
+
+    case = resolve_case("flagship")
+    load_before = os.getloadavg()
+    with tempfile.TemporaryDirectory(prefix="frame_cost_") as tmp:
+        result = run_case(
+            case,
+            {"resolution": resolution, "start_time": start_time, "frames": frames, **(overrides or {})},
+            out_dir=Path(tmp) / "run",
+            render=False,
+            progress=None,
+            name="flagship",
+        )
+        report = read_report(Path(tmp) / "run")
+    if result.status != "complete" and not (result.message or "").startswith("check "):
+        raise SystemExit(f"{resolution}: the run ended {result.status}: {result.message}")
+    seconds = report.get("seconds", {})
+    done = max(1, len(report["frames"]))
+    output = sum(seconds.get(k, 0.0) for k in ("write", "report", "checkpoint")) / done
+    rows = []
+    for f in report["frames"]:
+        phases = f.get("phases", {})
+        row = {
+            "frame": f["frame"],
+            "wall_seconds": f["wall_seconds"],
+            "phases": phases,
+            "output": output,
+        }
+        for layer in ("flesh", "skin"):
+            if layer in f:
+                row[f"{layer}_substeps"] = f[layer].get("substeps", 0)
+                row[f"{layer}_step_limits"] = f[layer].get("step_limits", {})
+        rows.append(row)
+    return {
+        "status": result.status,
+        "frames": rows,
+        "load_before": list(load_before),
+        "load_after": list(os.getloadavg()),
+        "elements": report.get("active_elements", {}),
+    }
+
+
+def _summary(resolution: str, runs: list[dict], sizes: dict) -> dict:
+    """Medians over the frames of every repeat: seconds per frame, phases, substeps, step limits."""
+    frames = [f for r in runs for f in r["frames"]]
+    phase = {}
+    for layer, key, _ in PHASES:
+        values = [f["output"] if layer is None else f["phases"].get(layer, {}).get(key, 0.0) for f in frames]
+        phase[key if layer is None else f"{layer}.{key}"] = statistics.median(values)
+    limits: dict = {}
+    for layer in ("flesh", "skin"):
+        total: dict = {}
+        for f in frames:
+            for k, n in f.get(f"{layer}_step_limits", {}).items():
+                total[k] = total.get(k, 0) + n
+        limits[layer] = total
+    return {
+        "resolution": resolution,
+        **sizes,
+        "seconds_per_frame": statistics.median(f["wall_seconds"] + f["output"] for f in frames),
+        "simulate_seconds_per_frame": statistics.median(f["wall_seconds"] for f in frames),
+        "repeats": [statistics.median(f["wall_seconds"] for f in r["frames"]) for r in runs],
+        "load": [r["load_before"] for r in runs],
+        "phases": phase,
+        "substeps_per_frame": {
+            layer: statistics.median(f.get(f"{layer}_substeps", 0) for f in frames) for layer in ("flesh", "skin")
+        },
+        "step_limits": limits,
+        "frames": len(frames) // max(1, len(runs)),
+    }
+
+
+def sizes_of(resolution: str) -> dict:
+    from skinsim.cases.tutorial import flagship
+
+    scene = flagship.build(flagship.Params(resolution=resolution, frames=1))
+    return {
+        "flesh_tets": int(scene.flesh.tets.shape[1]),
+        "flesh_active": int(scene.flesh.n_active_elements),
+        "skin_triangles": int(scene.skin.triangles.shape[1]),
+    }
+
+
+def write_chart(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    names = [r["resolution"] for r in rows]
+    bottom = [0.0] * len(rows)
+    cmap = plt.get_cmap("tab20")
+    for i, (layer, key, label) in enumerate(PHASES):
+        name = key if layer is None else f"{layer}.{key}"
+        values = [r["phases"].get(name, 0.0) for r in rows]
+        ax.bar(names, values, bottom=bottom, label=label, color=cmap(i))
+        bottom = [b + v for b, v in zip(bottom, values, strict=True)]
+    for i, r in enumerate(rows):
+        ax.text(i, bottom[i], f"{r['seconds_per_frame']:.2f} s", ha="center", va="bottom", fontsize=9)
+    ax.set_ylabel("seconds per frame (median)")
+    ax.set_yscale("log" if max(bottom) > 20 * min(bottom) else "linear")
+    ax.set_title("flagship: seconds per frame and their phases")
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def markdown(rows: list[dict]) -> str:
+    """The table of docs/benchmarks.md."""
+    head = (
+        "| resolution | tets (active) | skin triangles | s/frame | flesh force+step | flesh retarget | "
+        "flesh damping+update | skin force+step | skin tracking | skin rebind | skin retarget | output | "
+        "substeps flesh / skin | flesh limits |\n|" + "---|" * 14
+    )
+    lines = [head]
+    for r in rows:
+        p = r["phases"]
+        lim = r["step_limits"]["flesh"]
+        total = max(1, sum(lim.values()))
+        limits = ", ".join(f"{k} {100 * n / total:.0f}%" for k, n in sorted(lim.items(), key=lambda kv: -kv[1]))
+        lines.append(
+            f"| {r['resolution']} | {r['flesh_tets']:,} ({r['flesh_active']:,}) | {r['skin_triangles']:,} | "
+            f"{r['seconds_per_frame']:.2f} | {p['flesh.force_and_step']:.2f} | {p['flesh.retarget']:.2f} | "
+            f"{p['flesh.damping_update']:.2f} | {p['skin.force_and_step']:.2f} | {p['skin.tracking']:.2f} | "
+            f"{p['skin.rebind']:.2f} | {p['skin.retarget']:.2f} | {p['output']:.2f} | "
+            f"{r['substeps_per_frame']['flesh']:.0f} / {r['substeps_per_frame']['skin']:.0f} | {limits} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--resolutions", nargs="+", default=list(RESOLUTIONS), choices=RESOLUTIONS)
+    parser.add_argument("--frames", type=int, default=3)
+    parser.add_argument("--start-time", type=float, default=1.15)
+    parser.add_argument("--threads", type=int, default=None, help="numba threads (default: numba's)")
+    parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument("--out", default="benchmarks/results")
+    parser.add_argument("--figure", default="docs/img/bench/frame_cost.png")
+    args = parser.parse_args(argv)
+    if args.threads is not None:
+        import numba
+
+        numba.set_num_threads(args.threads)
+    from skinsim.bench.machine import machine
+
+    run_once("coarse", 1, args.start_time)  # warm-up: the kernels compiled or loaded
+    sizes = {r: sizes_of(r) for r in args.resolutions}
+    runs: dict[str, list] = {r: [] for r in args.resolutions}
+    started = machine()
+    for _ in range(args.repeats):  # interleaved: each repeat runs every resolution once
+        for r in args.resolutions:
+            t0 = time.perf_counter()
+            runs[r].append(run_once(r, args.frames, args.start_time))
+            print(f"{r}: {time.perf_counter() - t0:.1f} s for {args.frames} frames", file=sys.stderr)
+    rows = [_summary(r, runs[r], sizes[r]) for r in args.resolutions]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    threads = args.threads
+    if threads is None:
+        import numba
+
+        threads = numba.get_num_threads()
+    data = {
+        "what": "the flagship's seconds per frame and their phases (benchmarks/frame_cost.py)",
+        "frames": args.frames,
+        "start_time": args.start_time,
+        "threads": threads,
+        "machine": {"start": started, "end": machine()},
+        "rows": rows,
+        "runs": runs,
+    }
+    (out / "frame_cost.json").write_text(json.dumps(data, indent=1))
+    write_chart(rows, Path(args.figure))
+    print(markdown(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
