@@ -13,8 +13,10 @@ record (``frames.jsonl``): its wall time, its phases per layer (``skinsim.simula
 force and step size, which are one element pass; retarget; damping and update; the skin's tracking
 passes; rebinding; the measures), its substeps and what limited them (``step_limits``: ``cfl``,
 ``strain_rate``, ``bending``, ``dt_max``, ``frame_end``), and from the report the output (frames
-written, report, checkpoint) per frame. With ``--repeats`` > 1 the resolutions are interleaved
-(a, b, a, b, ...) and the medians taken, each repeat beside the load average (``os.getloadavg``):
+written, report, checkpoint) per frame. The phases are means over the frames (so they add up to the
+mean seconds per frame; ``other`` is what no timer covers); the JSON has the median too. With
+``--repeats`` > 1 the resolutions are interleaved (a, b, a, b, ...), each repeat's median beside
+its load average (``os.getloadavg``):
 the machine is shared, so compare numbers of one run of this script only.
 
 Writes ``frame_cost.json`` to ``--out`` and a chart (stacked phases per resolution, seconds per
@@ -46,6 +48,7 @@ PHASES = (
     ("skin", "rebind", "skin: rebinding"),
     ("skin", "measure", "skin: measures"),
     (None, "output", "output (frames, report, checkpoint)"),
+    (None, "other", "other (the loop, the skin's target, untimed)"),
 )
 
 
@@ -96,12 +99,17 @@ def run_once(resolution: str, frames: int, start_time: float, overrides: dict | 
 
 
 def _summary(resolution: str, runs: list[dict], sizes: dict) -> dict:
-    """Medians over the frames of every repeat: seconds per frame, phases, substeps, step limits."""
+    """Over the frames of every repeat: seconds per frame (mean and median), the phases' means (they
+    add up to the mean; ``other`` is what no timer covers), substeps, step limits."""
     frames = [f for r in runs for f in r["frames"]]
     phase = {}
     for layer, key, _ in PHASES:
+        if key == "other":
+            continue
         values = [f["output"] if layer is None else f["phases"].get(layer, {}).get(key, 0.0) for f in frames]
-        phase[key if layer is None else f"{layer}.{key}"] = statistics.median(values)
+        phase[key if layer is None else f"{layer}.{key}"] = statistics.fmean(values)
+    mean = statistics.fmean(f["wall_seconds"] + f["output"] for f in frames)
+    phase["other"] = max(0.0, mean - sum(phase.values()))
     limits: dict = {}
     for layer in ("flesh", "skin"):
         total: dict = {}
@@ -112,7 +120,8 @@ def _summary(resolution: str, runs: list[dict], sizes: dict) -> dict:
     return {
         "resolution": resolution,
         **sizes,
-        "seconds_per_frame": statistics.median(f["wall_seconds"] + f["output"] for f in frames),
+        "seconds_per_frame": mean,
+        "seconds_per_frame_median": statistics.median(f["wall_seconds"] + f["output"] for f in frames),
         "simulate_seconds_per_frame": statistics.median(f["wall_seconds"] for f in frames),
         "repeats": [statistics.median(f["wall_seconds"] for f in r["frames"]) for r in runs],
         "load": [r["load_before"] for r in runs],
@@ -153,7 +162,7 @@ def write_chart(rows: list[dict], path: Path) -> None:
         bottom = [b + v for b, v in zip(bottom, values, strict=True)]
     for i, r in enumerate(rows):
         ax.text(i, bottom[i], f"{r['seconds_per_frame']:.2f} s", ha="center", va="bottom", fontsize=9)
-    ax.set_ylabel("seconds per frame (median)")
+    ax.set_ylabel("seconds per frame (mean over the frames)")
     ax.set_yscale("log" if max(bottom) > 20 * min(bottom) else "linear")
     ax.set_title("flagship: seconds per frame and their phases")
     ax.legend(fontsize=7, loc="upper left")
@@ -195,7 +204,17 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--out", default="benchmarks/results")
     parser.add_argument("--figure", default="docs/img/bench/frame_cost.png")
+    parser.add_argument("--replot", action="store_true", help="summary, chart and table again from --out's JSON")
     args = parser.parse_args(argv)
+    if args.replot:
+        data = json.loads((Path(args.out) / "frame_cost.json").read_text())
+        keys = ("flesh_tets", "flesh_active", "skin_triangles")
+        sizes = {r["resolution"]: {k: r[k] for k in keys} for r in data["rows"]}
+        data["rows"] = [_summary(r, data["runs"][r], sizes[r]) for r in data["runs"]]
+        (Path(args.out) / "frame_cost.json").write_text(json.dumps(data, indent=1))
+        write_chart(data["rows"], Path(args.figure))
+        print(markdown(data["rows"]))
+        return 0
     if args.threads is not None:
         import numba
 

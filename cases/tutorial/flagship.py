@@ -96,6 +96,8 @@ Symbols
     ``calibration_margin``      flesh: added to it (0.02)                                         1
     ``calibration_step_fraction`` flesh: stiff-phase explicit step ≥ this × the soft one (0.15)  1
     ``skin_calibration_*``      the same for the skin (0.95, 0.05, 0.25)                          1
+    ``cfl``, ``max_strain_step`` the adaptive step of both layers: Courant number and the largest  1
+                                strain increment per substep (benchmarks/substep_study.py)
     ``sleep``                   off | on: flesh regions that hold still relative to the animation
                                 follow it at no cost until woken (:mod:`skinsim.sleep`)
     ==========================  ================================================================  ======
@@ -228,6 +230,8 @@ class Params:
     skin_calibration_quantile: float = SKIN_SETTINGS.quantile
     skin_calibration_margin: float = SKIN_SETTINGS.margin
     skin_calibration_step_fraction: float = SKIN_SETTINGS.step_fraction
+    cfl: float = 0.5  # the adaptive step of both layers: Courant number (FleshModel / SkinModel.cfl)
+    max_strain_step: float = 0.02  # and the largest strain increment per substep
     sleep: Literal["off", "on"] = "off"  # on: flesh regions still relative to the animation sleep (skinsim.sleep)
 
 
@@ -474,6 +478,8 @@ def build(params: Params = Params()) -> Scene:
         damping_alpha=p.damping,
         active=active,
         assembly=p.assembler,
+        cfl=p.cfl,
+        max_strain_step=p.max_strain_step,
     )
 
     # Skin: the flesh's boundary surface, subdivided.
@@ -491,6 +497,8 @@ def build(params: Params = Params()) -> Scene:
         tangential_damping=p.c_t,
         tau=p.skin_tau,
         assembly=p.assembler,
+        cfl=p.cfl,
+        max_strain_step=p.max_strain_step,
     )
     edge_list, _ = edges(skin_mesh.triangles)
     skin_edge = float(
