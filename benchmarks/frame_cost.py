@@ -41,6 +41,7 @@ PHASES = (
     ("flesh", "retarget", "flesh: retarget"),
     ("flesh", "damping_update", "flesh: damping + update"),
     ("flesh", "measure", "flesh: measures"),
+    ("flesh", "sleep", "flesh: sleeping regions"),
     ("skin", "force_and_step", "skin: force + step size"),
     ("skin", "retarget", "skin: retarget"),
     ("skin", "damping_update", "skin: damping + update"),

@@ -198,6 +198,7 @@ PHASES = {
     "tracking": "the skin's tracking passes (normal, tangential)",
     "rebind": "the skin's lazy rebinding",
     "measure": "the frame's measures (stretch, J, energies) for the report",
+    "sleep": "the flesh's sleeping regions: deciding, the models of the awake set, the sleepers' rest",
 }
 
 
@@ -207,7 +208,7 @@ def phase_seconds(seconds: dict) -> dict:
     out: dict[str, dict[str, float]] = {}
     for layer in ("flesh", "skin"):
         get = {k[len(layer) + 1 :]: v for k, v in seconds.items() if k.startswith(layer + "_")}.get
-        if get("integrate") is None:
+        if not any(k.startswith(layer + "_") for k in seconds):
             continue
         passes = get("constraint", 0.0)  # the skin's tracking passes; the flesh's goal springs (update)
         inner = sum(get(k, 0.0) for k in ("retarget", "rebind", "elastic_force")) + (passes if layer == "skin" else 0.0)
@@ -218,6 +219,7 @@ def phase_seconds(seconds: dict) -> dict:
             "tracking": passes if layer == "skin" else 0.0,
             "rebind": get("rebind", 0.0),
             "measure": get("measure", 0.0),
+            "sleep": get("sleep", 0.0),
         }
     return out
 
@@ -394,7 +396,11 @@ def simulate(
             fstats: dict = {}
             t_a = flesh.current.t
             p_start = flesh.current.x[:, scene.skin_target_nodes].copy() if skin is not None else None
-            stepped = flesh_model if sleep is None else sleep.enter(flesh.current, flesh.spare)
+            stepped: FleshModel | None = flesh_model
+            if sleep is not None:
+                t1 = time.perf_counter()
+                stepped = sleep.enter(flesh.current, flesh.spare)
+                timers["flesh_sleep"] = time.perf_counter() - t1
             if stepped is None:  # every region asleep: the flesh follows the animation
                 assert sleep is not None
                 sleep.follow(flesh.current, t_end)
@@ -406,7 +412,9 @@ def simulate(
                 flesh.model = flesh_model
             flesh_control = flesh_model.control(t_end)
             if sleep is not None:
+                t1 = time.perf_counter()
                 fstats["sleep"] = sleep.leave(flesh.current, flesh.spare, flesh_control)
+                timers["flesh_sleep"] += time.perf_counter() - t1
             s = flesh.current
             t1 = time.perf_counter()
             fstats.update(flesh_model.measures(s))

@@ -120,3 +120,19 @@ def test_sleep_settings_reject_bad_values():
         SleepSettings(tolerance=-1.0)
     with pytest.raises(ValueError, match="regions"):
         SleepSettings(regions=0)
+
+
+def test_a_frames_phases_add_up_to_its_layer_timers_and_reach_its_record():
+    from skinsim.rundir import frame_stats
+    from skinsim.simulate import phase_seconds
+
+    flesh = _flesh(Procedural(_jolt))
+    scene = Scene(name="phases", fps=24.0, frames=3, flesh=flesh, sleep=SleepSettings(regions=4, frames=1))
+    for frame in simulate(scene):
+        seconds = frame.stats["seconds"]
+        phases = phase_seconds(seconds)["flesh"]
+        timed = sum(seconds.get(f"flesh_{k}", 0.0) for k in ("damping", "step_size", "integrate", "measure", "sleep"))
+        assert sum(phases.values()) == pytest.approx(timed, rel=1e-12, abs=1e-15)
+        assert min(phases.values()) >= 0.0
+        assert (phases["retarget"] > 0.0) == (frame.stats["flesh"]["substeps"] > 0)  # frame 0 steps, then asleep
+        assert frame_stats(scene, frame, 0.0)["phases"]["flesh"] == pytest.approx(phases)
