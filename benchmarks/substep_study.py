@@ -1,6 +1,6 @@
 """The step study: how large the flagship's Courant number and strain-rate cap may be (run on demand).
 
-    python benchmarks/substep_study.py [--cfl 0.5 0.7 0.9 1.0] [--strain 0.02 0.04 0.08 0.16]
+    python benchmarks/substep_study.py [--cfl 0.5 0.7 1.0] [--strain 0.02 0.05 0.2]
                                        [--speeds 1 2 4] [--resolution coarse] [--workers 2]
                                        [--out benchmarks/results] [--figure docs/img/bench/substep_study.png]
 
@@ -179,42 +179,51 @@ def markdown(rows: list[dict]) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--cfl", nargs="+", type=float, default=[0.5, 0.7, 0.9, 1.0])
-    parser.add_argument("--strain", nargs="+", type=float, default=[0.02, 0.04, 0.08, 0.16])
+    parser.add_argument("--cfl", nargs="+", type=float, default=[0.5, 0.7, 1.0])
+    parser.add_argument("--strain", nargs="+", type=float, default=[0.02, 0.05, 0.2])
     parser.add_argument("--speeds", nargs="+", type=float, default=[1.0, 2.0, 4.0], choices=list(SPEEDS))
     parser.add_argument("--resolution", default="coarse")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="benchmarks/results")
     parser.add_argument("--figure", default="docs/img/bench/substep_study.png")
     args = parser.parse_args(argv)
-    todo = cells(args.cfl, args.strain, args.speeds, args.resolution)
-    rows = []
+    # The fastest motion first: its runs are the shortest, and a study cut short keeps them.
+    todo = cells(args.cfl, args.strain, sorted(args.speeds, reverse=True), args.resolution)
+    rows: list[dict] = []
+    from skinsim.bench.machine import machine
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    started = machine()
+
+    def write() -> dict:  # after every cell: a study cut short keeps what it ran
+        data = {
+            "what": "the flagship's Courant number and strain-rate cap against the bench's stability bounds "
+            "(benchmarks/substep_study.py)",
+            "resolution": args.resolution,
+            "defaults": DEFAULTS,
+            "bounds": _bounds(),
+            "cells_planned": len(todo),
+            "largest_stable": largest_stable(rows, args.speeds),
+            "machine": {"start": started, "end": machine()},
+            "cells": rows,
+        }
+        (out / "substep_study.json").write_text(json.dumps(data, indent=1))
+        return data
+
     with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
         for row in pool.map(run_cell, todo):
             print(
                 f"speed {row['speed']:g} cfl {row['cfl']:g} strain {row['max_strain_step']:g}: {row['outcome']} "
                 f"{row['reason']} ({row['wall_seconds']:.0f} s)",
                 file=sys.stderr,
+                flush=True,
             )
             rows.append(row)
-    from skinsim.bench.machine import machine
-
-    data = {
-        "what": "the flagship's Courant number and strain-rate cap against the bench's stability bounds "
-        "(benchmarks/substep_study.py)",
-        "resolution": args.resolution,
-        "defaults": DEFAULTS,
-        "bounds": _bounds(),
-        "largest_stable": largest_stable(rows, args.speeds),
-        "machine": machine(),
-        "cells": rows,
-    }
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "substep_study.json").write_text(json.dumps(data, indent=1))
+            write()
     write_chart(rows, Path(args.figure))
     print(markdown(rows))
-    print(json.dumps(data["largest_stable"]))
+    print(json.dumps(largest_stable(rows, args.speeds)))
     return 0
 
 

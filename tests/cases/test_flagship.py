@@ -75,6 +75,29 @@ def test_flagship_start_time_shifts_the_animation():
     )
 
 
+def test_flagship_production_has_issue_15s_size():
+    scene = flagship.build(flagship.Params(resolution="production", frames=1))
+    assert 45_000 <= scene.flesh.n_active_elements <= 55_000  # ≈ 50k simulated tets
+    assert 15_000 <= scene.skin.n_elements <= 25_000  # ≈ 20k skin triangles
+    assert scene.skin.n_elements == 4 * scene.skin.target_triangles.shape[1]
+
+
+def test_flagship_sleep_on_sleeps_before_the_crouch_and_stays_near_the_run_without_it():
+    # 0–0.2 s: the rig holds still before the crouch; its regions fall asleep, then wake for it.
+    window = flagship.Params(resolution="coarse", frames=6)
+    off = flagship.build(window)
+    assert off.sleep is None
+    on = flagship.build(flagship.Params(resolution="coarse", frames=6, sleep="on"))
+    awake, slept = list(simulate(off)), list(simulate(on))
+    shares = [f.stats["flesh"]["sleep"]["asleep_share"] for f in slept]
+    assert max(shares) == 1.0 and shares[0] == 0.0, shares
+    flagship.check(on, slept)
+    error = max(np.abs(a.flesh.x - b.flesh.x).max() for a, b in zip(awake, slept, strict=True))
+    assert error < on.sleep.tolerance  # a sleeper is within its tolerance of the animation when it sleeps
+    with pytest.raises(ValueError, match="sleep"):
+        flagship.build(flagship.Params(resolution="coarse", sleep="maybe"))
+
+
 # --------------------------------------------------------------------------------------------------
 # from files
 
