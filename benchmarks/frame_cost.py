@@ -3,6 +3,7 @@
     python benchmarks/frame_cost.py [--resolutions coarse default fine production] [--frames 3]
                                     [--start-time 1.15] [--threads 1] [--repeats 1]
                                     [--out benchmarks/results] [--figure docs/img/bench/frame_cost.png]
+                                    [--replot] [--sleep]
 
 Each resolution runs the flagship (its defaults, the hybrid integrator) through the run layer
 (``skinsim.runner.run_case``, VTU frames, no pictures) into a temporary run directory for
@@ -18,6 +19,10 @@ mean seconds per frame; ``other`` is what no timer covers); the JSON has the med
 ``--repeats`` > 1 the resolutions are interleaved (a, b, a, b, ...), each repeat's median beside
 its load average (``os.getloadavg``):
 the machine is shared, so compare numbers of one run of this script only.
+
+``--sleep`` instead runs each resolution with the flagship's ``sleep`` off and on (interleaved, in
+this process) and writes ``frame_cost_sleep.json``: per frame the share of the active tets asleep,
+the largest node distance between the two runs and the seconds of each.
 
 Writes ``frame_cost.json`` to ``--out`` and a chart (stacked phases per resolution, seconds per
 frame) to ``--figure``. Issue 15's target: ``production`` at ≤ 2 s per frame on 2 cores (goal 0.5 s).
@@ -135,6 +140,48 @@ def _summary(resolution: str, runs: list[dict], sizes: dict) -> dict:
     }
 
 
+def sleep_study(resolution: str, frames: int, start_time: float, repeats: int = 1) -> dict:
+    """The flagship with ``sleep`` off and on (interleaved, ``repeats`` pairs, in this process): per
+    frame the share of the active tets asleep, the largest node distance between the two runs (m),
+    and the seconds of each (medians over the pairs)."""
+    import numpy as np
+
+    from skinsim.cases.tutorial import flagship
+    from skinsim.simulate import simulate
+
+    seconds: dict[str, list] = {"off": [], "on": []}
+    positions: dict[str, list] = {}
+    share: list = []
+    for _ in range(repeats):
+        for sleep in ("off", "on"):
+            scene = flagship.build(
+                flagship.Params(resolution=resolution, start_time=start_time, frames=frames, sleep=sleep)
+            )
+            walls, xs, shares = [], [], []
+            t0 = time.perf_counter()
+            for frame in simulate(scene):
+                walls.append(time.perf_counter() - t0)
+                xs.append(frame.flesh.x.copy())
+                shares.append(frame.stats["flesh"].get("sleep", {}).get("asleep_share", 0.0))
+                t0 = time.perf_counter()
+            seconds[sleep].append(walls)
+            positions[sleep], share = xs, (shares if sleep == "on" else share)
+    distance = [
+        float(np.linalg.norm(a - b, axis=0).max()) for a, b in zip(positions["off"], positions["on"], strict=True)
+    ]
+    per_frame = {k: [statistics.median(r[i] for r in v) for i in range(frames)] for k, v in seconds.items()}
+    return {
+        "resolution": resolution,
+        "start_time": start_time,
+        "frames": frames,
+        "asleep_share": share,
+        "max_node_distance": distance,
+        "seconds_per_frame": per_frame,
+        "seconds": {k: sum(v) for k, v in per_frame.items()},
+        "load": list(os.getloadavg()),
+    }
+
+
 def sizes_of(resolution: str) -> dict:
     from skinsim.cases.tutorial import flagship
 
@@ -206,6 +253,9 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="benchmarks/results")
     parser.add_argument("--figure", default="docs/img/bench/frame_cost.png")
     parser.add_argument("--replot", action="store_true", help="summary, chart and table again from --out's JSON")
+    parser.add_argument(
+        "--sleep", action="store_true", help="instead: sleep off against on per resolution (into frame_cost_sleep.json)"
+    )
     args = parser.parse_args(argv)
     if args.replot:
         data = json.loads((Path(args.out) / "frame_cost.json").read_text())
@@ -220,6 +270,13 @@ def main(argv=None) -> int:
         import numba
 
         numba.set_num_threads(args.threads)
+    if args.sleep:
+        rows = [sleep_study(r, args.frames, args.start_time, args.repeats) for r in args.resolutions]
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        (Path(args.out) / "frame_cost_sleep.json").write_text(json.dumps({"rows": rows}, indent=1))
+        for r in rows:
+            print(json.dumps({k: r[k] for k in ("resolution", "seconds", "load")}))
+        return 0
     from skinsim.bench.machine import machine
 
     run_once("coarse", 1, args.start_time)  # warm-up: the kernels compiled or loaded
