@@ -3,6 +3,7 @@
     python benchmarks/substep_study.py [--cfl 0.5 0.7 1.0] [--strain 0.02 0.05 0.2]
                                        [--speeds 1 2 4] [--resolution coarse] [--workers 2]
                                        [--out benchmarks/results] [--figure docs/img/bench/substep_study.png]
+                                       [--replot]
 
 The adaptive substep of both layers is ``dt = min(cfl · h_e / c_e, ε_max / |ε̇_e|)`` over the
 elements (``skinsim.model.base.LayerBase.stable_dt``; the flagship's ``cfl`` and ``max_strain_step``
@@ -140,15 +141,24 @@ def write_chart(rows: list[dict], path: Path) -> None:
                 (r for r in rows if r["speed"] == speed and r[other] == DEFAULTS[other]), key=lambda r: r[param]
             )
             xs = [r[param] for r in scan]
-            ys = [r["substeps_per_frame"]["flesh"] for r in scan]
+            ys = [r["max_stretch_flesh"] or float("nan") for r in scan]
             ax.plot(xs, ys, "-", color="grey", lw=0.8)
             for r, x, y in zip(scan, xs, ys, strict=True):
                 ax.scatter([x], [y], color=colours.get(r["outcome"], "grey"), zorder=3)
+                ax.annotate(
+                    f"{r['substeps_per_frame']['flesh']:.0f}/fr",
+                    (x, y),
+                    textcoords="offset points",
+                    xytext=(4, -10),
+                    fontsize=7,
+                )
             if xs:
-                ax.annotate(f"{speed:g}×", (xs[-1], ys[-1]), textcoords="offset points", xytext=(4, 0), fontsize=8)
+                ax.annotate(f"{speed:g}×", (xs[-1], ys[-1]), textcoords="offset points", xytext=(4, 4), fontsize=8)
+        ax.axhline(_bounds()["stretch_bound"], color="tab:red", lw=0.8, ls="--")
         ax.set_xlabel(label)
-        ax.set_ylabel("flesh substeps per frame")
-        ax.set_yscale("log")
+        ax.set_ylabel("flesh max stretch (bound dashed)")
+        if param == "max_strain_step":
+            ax.set_xscale("log")
     handles = [plt.Line2D([], [], marker="o", ls="", color=c, label=k) for k, c in colours.items()]
     axes[1].legend(handles=handles, fontsize=8)
     fig.suptitle("flagship (coarse): the step against the stability bounds, at 1×, 2×, 4×")
@@ -186,7 +196,14 @@ def main(argv=None) -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="benchmarks/results")
     parser.add_argument("--figure", default="docs/img/bench/substep_study.png")
+    parser.add_argument("--replot", action="store_true", help="the chart and the table again from --out's JSON")
     args = parser.parse_args(argv)
+    if args.replot:  # also what a study cut short has: its JSON is written after every cell
+        done = json.loads((Path(args.out) / "substep_study.json").read_text())["cells"]
+        write_chart(done, Path(args.figure))
+        print(markdown(done))
+        print(json.dumps(largest_stable(done, sorted({r["speed"] for r in done}))))
+        return 0
     # The fastest motion first: its runs are the shortest, and a study cut short keeps them.
     todo = cells(args.cfl, args.strain, sorted(args.speeds, reverse=True), args.resolution)
     rows: list[dict] = []
