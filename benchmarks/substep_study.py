@@ -124,43 +124,43 @@ def largest_stable(rows: list[dict], speeds) -> dict:
 
 
 def write_chart(rows: list[dict], path: Path) -> None:
+    """Per scan (columns): flesh substeps per frame (top) and flesh max stretch against its bound
+    (bottom), a line per speed, each cell coloured by its outcome."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     colours = {"stable": "tab:green", "over-stretched": "tab:orange", "inverted": "tab:red", "diverged": "black"}
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex="col")
     scans = (
         ("cfl", "max_strain_step", "Courant number (strain cap 0.02)"),
         ("max_strain_step", "cfl", "strain cap (cfl 0.5)"),
     )
-    for ax, (param, other, label) in zip(axes, scans, strict=True):
-        for speed in sorted({r["speed"] for r in rows}):
-            scan = sorted(
-                (r for r in rows if r["speed"] == speed and r[other] == DEFAULTS[other]), key=lambda r: r[param]
-            )
-            xs = [r[param] for r in scan]
-            ys = [r["max_stretch_flesh"] or float("nan") for r in scan]
-            ax.plot(xs, ys, "-", color="grey", lw=0.8)
-            for r, x, y in zip(scan, xs, ys, strict=True):
-                ax.scatter([x], [y], color=colours.get(r["outcome"], "grey"), zorder=3)
-                ax.annotate(
-                    f"{r['substeps_per_frame']['flesh']:.0f}/fr",
-                    (x, y),
-                    textcoords="offset points",
-                    xytext=(4, -10),
-                    fontsize=7,
+    measures = (
+        (lambda r: r["substeps_per_frame"]["flesh"], "flesh substeps per frame"),
+        (lambda r: r["max_stretch_flesh"] or float("nan"), "flesh max stretch (bound dashed)"),
+    )
+    for col, (param, other, label) in enumerate(scans):
+        for row_i, (value, ylabel) in enumerate(measures):
+            ax = axes[row_i, col]
+            for speed in sorted({r["speed"] for r in rows}):
+                scan = sorted(
+                    (r for r in rows if r["speed"] == speed and r[other] == DEFAULTS[other]), key=lambda r: r[param]
                 )
-            if xs:
-                ax.annotate(f"{speed:g}×", (xs[-1], ys[-1]), textcoords="offset points", xytext=(4, 4), fontsize=8)
-        ax.axhline(_bounds()["stretch_bound"], color="tab:red", lw=0.8, ls="--")
-        ax.set_xlabel(label)
-        ax.set_ylabel("flesh max stretch (bound dashed)")
-        if param == "max_strain_step":
-            ax.set_xscale("log")
+                xs, ys = [r[param] for r in scan], [value(r) for r in scan]
+                ax.plot(xs, ys, "-", color="grey", lw=0.8)
+                ax.scatter(xs, ys, c=[colours.get(r["outcome"], "grey") for r in scan], zorder=3)
+                if xs:
+                    ax.annotate(f"{speed:g}×", (xs[-1], ys[-1]), textcoords="offset points", xytext=(4, 2), fontsize=8)
+            ax.set_ylabel(ylabel)
+            if row_i == 0:
+                ax.set_yscale("log")
+            else:
+                ax.axhline(_bounds()["stretch_bound"], color="tab:red", lw=0.8, ls="--")
+                ax.set_xlabel(label)
     handles = [plt.Line2D([], [], marker="o", ls="", color=c, label=k) for k, c in colours.items()]
-    axes[1].legend(handles=handles, fontsize=8)
+    axes[0, 1].legend(handles=handles, fontsize=8)
     fig.suptitle("flagship (coarse): the step against the stability bounds, at 1×, 2×, 4×")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
