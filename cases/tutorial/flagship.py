@@ -65,8 +65,7 @@ Sizes
 
 Symbols
     ==========================  ================================================================  ======
-    ``resolution``              coarse | default | fine | production (flesh refinement, skin
-                                subdivisions)
+    ``resolution``              coarse | default | fine | production (flesh, skin refinement)
     ``frames``, ``fps``         frames to simulate, frames per second                             1, 1/s
     ``start_time``              time of the (played) motion at the scene's t = 0                  s
     ``material``                biphasic | biphasic_snh | snh | corotated (flesh)
@@ -98,8 +97,7 @@ Symbols
     ``skin_calibration_*``      the same for the skin (0.95, 0.05, 0.25)                          1
     ``cfl``, ``max_strain_step`` the adaptive step of both layers: Courant number and the largest  1
                                 strain increment per substep (benchmarks/substep_study.py)
-    ``sleep``                   off | on: flesh regions that hold still relative to the animation
-                                follow it at no cost until woken (:mod:`skinsim.sleep`)
+    ``sleep``                   off | on: flesh regions still relative to the animation sleep
     ==========================  ================================================================  ======
 
     ``thresholds=auto`` (docs/art_direction.md §6, :mod:`skinsim.calibrate`): each tet's peak
@@ -170,8 +168,7 @@ MATERIALS = {
 #: resolution → (torso ball refinement, arm capsule refinement, skin subdivisions of the flesh surface)
 #: The arm is refined one level less than the torso so that both have about the same edge length
 #: (the CFL step is set by the smallest element of either).
-#: ``production`` refines the arm one level more than ``fine`` (its edges then half the torso's: the arm
-#: sets the CFL step) and splits the skin 1→4: the issue's ≈ 50k flesh tets, ≈ 20k skin triangles.
+#: ``production`` (≈ 50k tets, ≈ 20k skin triangles) refines the arm once more than ``fine``: it sets the step.
 RESOLUTION = {"coarse": (2, 1, 1), "default": (3, 2, 1), "fine": (4, 2, 2), "production": (4, 3, 1)}
 
 # Geometry (m). z up, the character faces −y (the front view looks from −y).
