@@ -153,41 +153,77 @@ class _LayerRun:
         self.current, self.spare = self.spare, self.current
 
 
-#: The phases of a substep timed around the layer contract's calls (:class:`_Timed`), by method.
-_TIMED_CALLS = {
-    "elastic_force": "elastic_force",
-    "implicit_damping": "damping",
-    "constraint_pass": "constraint",
-    "constraint_force": "constraint",
-    "apply_attachments": "attachments",
-    "rebind": "rebind",
-    "retarget": "retarget",
-}
-
-
 class _Timed:
-    """A layer as an integrator sees it, with the contract's calls that make up a substep's phases
-    timed (``perf_counter`` around each call, into ``timers['<layer>_<phase>']``); every other
-    attribute is the model's own. Timing changes no number."""
+    """A layer as an integrator sees it (the :class:`~skinsim.model.Layer` contract, member by member,
+    forwarded to the model), with the calls that make up a substep's phases timed: ``perf_counter``
+    around each, into ``timers['<layer>_<phase>']`` (phases ``elastic_force``, ``damping``,
+    ``constraint``, ``attachments``, ``rebind``, ``retarget``). Timing changes no number; the
+    integrators hold it as they hold any layer."""
 
     def __init__(self, model: Layer, timers: dict, layer: str):
         self._model, self._timers, self._layer = model, timers, layer
+        self.assembler, self.mass, self.free = model.assembler, model.mass, model.free
+        self.damping_alpha, self.damping_beta, self.points = model.damping_alpha, model.damping_beta, model.points
 
-    def __getattr__(self, name: str):
-        attr = getattr(self._model, name)
-        phase = _TIMED_CALLS.get(name)
-        if phase is None:
-            return attr
-        key, timers = f"{self._layer}_{phase}", self._timers
+    def _timed(self, phase: str, call, *args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return call(*args, **kwargs)
+        finally:
+            key = f"{self._layer}_{phase}"
+            self._timers[key] = self._timers.get(key, 0.0) + time.perf_counter() - t0
 
-        def timed(*args, **kwargs):
-            t0 = time.perf_counter()
-            try:
-                return attr(*args, **kwargs)
-            finally:
-                timers[key] = timers.get(key, 0.0) + time.perf_counter() - t0
+    @property
+    def fixed(self) -> np.ndarray:
+        return self._model.fixed
 
-        return timed
+    def elastic_force(self, x, rest):
+        return self._timed("elastic_force", self._model.elastic_force, x, rest)
+
+    def elastic_energy(self, x, rest):
+        return self._model.elastic_energy(x, rest)
+
+    def tangent(self, x, rest, project=True):
+        return self._model.tangent(x, rest, project=project)
+
+    def stretches(self, x, rest):
+        return self._model.stretches(x, rest)
+
+    def stable_dt(self, x, v, rest):
+        return self._model.stable_dt(x, v, rest)
+
+    def damping_matrix(self, x, rest):
+        return self._model.damping_matrix(x, rest)
+
+    def implicit_damping(self, v_star, v_ref, dt, D_beta=None, warm=None):
+        return self._timed("damping", self._model.implicit_damping, v_star, v_ref, dt, D_beta=D_beta, warm=warm)
+
+    def reference_velocity(self, state, control):
+        return self._model.reference_velocity(state, control)
+
+    def constraint_pass(self, x, v, state, control, dt):
+        return self._timed("constraint", self._model.constraint_pass, x, v, state, control, dt)
+
+    def constraint_force(self, x, v, state, control):
+        return self._timed("constraint", self._model.constraint_force, x, v, state, control)
+
+    def constraint_potential(self, state, control, dt):
+        return self._model.constraint_potential(state, control, dt)
+
+    def fixed_positions(self, control):
+        return self._model.fixed_positions(control)
+
+    def apply_attachments(self, x, v, control):
+        return self._timed("attachments", self._model.apply_attachments, x, v, control)
+
+    def retarget(self, rest, control, dt, x=None):
+        return self._timed("retarget", self._model.retarget, rest, control, dt, x=x)
+
+    def rebind(self, x, binding, control):
+        return self._timed("rebind", self._model.rebind, x, binding, control)
+
+    def body_force(self, gravity):
+        return self._model.body_force(gravity)
 
 
 #: A frame's phases (:func:`phase_seconds`): what each is, for the report and the benchmark.
