@@ -27,6 +27,7 @@ from .integrators import FIXED_STEP, StepInfo, explicit, hybrid, implicit, midpo
 from .integrators.implicit import NewtonSettings
 from .model import FleshModel, Layer, SkinModel
 from .settle import SettleSettings, settle
+from .sleep import Sleep, SleepSettings
 from .state import Control, State
 
 INTEGRATORS = {"hybrid": hybrid, "implicit": implicit, "explicit": explicit, "midpoint": midpoint}
@@ -59,6 +60,9 @@ class Scene:
     gravity : (3,) m/s² — the acceleration of gravity on every layer (its body force ``m g``); zero by
         default (the tutorials rely on retargeting alone)
     preroll : bool — settle the flesh under gravity (:meth:`Scene.settle`) before frame 0
+    sleep : SleepSettings or None — the flesh's regions that hold still relative to the animation
+        sleep (follow it, cost nothing) until it or a neighbour wakes them (:mod:`skinsim.sleep`,
+        decided at frame boundaries); None (default): every active tet simulated every substep
     params : the case's Params (for the report)
     meta : dict, anything a case wants to pass to its check() or renderer (camera, fields)
     """
@@ -75,6 +79,7 @@ class Scene:
     newton: NewtonSettings = field(default_factory=NewtonSettings)
     gravity: Any = (0.0, 0.0, 0.0)
     preroll: bool = False
+    sleep: SleepSettings | None = None
     params: Any = None
     meta: dict = field(default_factory=dict)
 
@@ -148,6 +153,116 @@ class _LayerRun:
         self.current, self.spare = self.spare, self.current
 
 
+class _Timed:
+    """A layer as an integrator sees it (the :class:`~skinsim.model.Layer` contract, member by member,
+    forwarded to the model), with the calls that make up a substep's phases timed: ``perf_counter``
+    around each, into ``timers['<layer>_<phase>']`` (phases ``elastic_force``, ``damping``,
+    ``constraint``, ``attachments``, ``rebind``, ``retarget``). Timing changes no number; the
+    integrators hold it as they hold any layer."""
+
+    def __init__(self, model: Layer, timers: dict, layer: str):
+        self._model, self._timers, self._layer = model, timers, layer
+        self.assembler, self.mass, self.free = model.assembler, model.mass, model.free
+        self.damping_alpha, self.damping_beta, self.points = model.damping_alpha, model.damping_beta, model.points
+
+    def _timed(self, phase: str, call, *args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return call(*args, **kwargs)
+        finally:
+            key = f"{self._layer}_{phase}"
+            self._timers[key] = self._timers.get(key, 0.0) + time.perf_counter() - t0
+
+    @property
+    def fixed(self) -> np.ndarray:
+        return self._model.fixed
+
+    def elastic_force(self, x, rest):
+        return self._timed("elastic_force", self._model.elastic_force, x, rest)
+
+    def elastic_energy(self, x, rest):
+        return self._model.elastic_energy(x, rest)
+
+    def tangent(self, x, rest, project=True):
+        return self._model.tangent(x, rest, project=project)
+
+    def stretches(self, x, rest):
+        return self._model.stretches(x, rest)
+
+    def stable_dt(self, x, v, rest):
+        return self._model.stable_dt(x, v, rest)
+
+    def material_step(self, x, v, rest, f, dt):
+        return self._timed("elastic_force", self._model.material_step, x, v, rest, f, dt)
+
+    def damping_matrix(self, x, rest):
+        return self._model.damping_matrix(x, rest)
+
+    def implicit_damping(self, v_star, v_ref, dt, D_beta=None, warm=None):
+        return self._timed("damping", self._model.implicit_damping, v_star, v_ref, dt, D_beta=D_beta, warm=warm)
+
+    def reference_velocity(self, state, control):
+        return self._model.reference_velocity(state, control)
+
+    def constraint_pass(self, x, v, state, control, dt):
+        return self._timed("constraint", self._model.constraint_pass, x, v, state, control, dt)
+
+    def constraint_force(self, x, v, state, control):
+        return self._timed("constraint", self._model.constraint_force, x, v, state, control)
+
+    def constraint_potential(self, state, control, dt):
+        return self._model.constraint_potential(state, control, dt)
+
+    def fixed_positions(self, control):
+        return self._model.fixed_positions(control)
+
+    def apply_attachments(self, x, v, control):
+        return self._timed("attachments", self._model.apply_attachments, x, v, control)
+
+    def retarget(self, rest, control, dt, x=None):
+        return self._timed("retarget", self._model.retarget, rest, control, dt, x=x)
+
+    def rebind(self, x, binding, control):
+        return self._timed("rebind", self._model.rebind, x, binding, control)
+
+    def body_force(self, gravity):
+        return self._model.body_force(gravity)
+
+
+#: A frame's phases (:func:`phase_seconds`): what each is, for the report and the benchmark.
+PHASES = {
+    "force_and_step": "elastic force, wave modulus and strain rate, and the step size: one element pass",
+    "retarget": "rest retargeting",
+    "damping_update": "damping (its β K matrix and the implicit solve), goal springs, the update, attachments",
+    "tracking": "the skin's tracking passes (normal, tangential)",
+    "rebind": "the skin's lazy rebinding",
+    "measure": "the frame's measures (stretch, J, energies) for the report",
+    "sleep": "the flesh's sleeping regions: deciding, the models of the awake set, the sleepers' rest",
+}
+
+
+def phase_seconds(seconds: dict) -> dict:
+    """A frame's timers (``Frame.stats['seconds']``) as its phases per layer, ``{layer: {phase: s}}``
+    (:data:`PHASES`); damping and update is what the integrator's call took beyond the timed calls."""
+    out: dict[str, dict[str, float]] = {}
+    for layer in ("flesh", "skin"):
+        get = {k[len(layer) + 1 :]: v for k, v in seconds.items() if k.startswith(layer + "_")}.get
+        if not any(k.startswith(layer + "_") for k in seconds):
+            continue
+        passes = get("constraint", 0.0)  # the skin's tracking passes; the flesh's goal springs (update)
+        inner = sum(get(k, 0.0) for k in ("retarget", "rebind", "elastic_force")) + (passes if layer == "skin" else 0.0)
+        out[layer] = {
+            "force_and_step": get("step_size", 0.0) + get("elastic_force", 0.0),
+            "retarget": get("retarget", 0.0),
+            "damping_update": get("damping", 0.0) + get("integrate", 0.0) - inner,
+            "tracking": passes if layer == "skin" else 0.0,
+            "rebind": get("rebind", 0.0),
+            "measure": get("measure", 0.0),
+            "sleep": get("sleep", 0.0),
+        }
+    return out
+
+
 def _limit(info: dict, dt_stable: float, dt_max: float, remaining: float) -> str:
     """What set an adaptive substep's size: ``cfl``, ``strain_rate``, ``bending``, ``dt_max`` or ``frame_end``."""
     if remaining <= min(dt_stable, dt_max):
@@ -169,9 +284,15 @@ def _substeps(
     timers: dict,
     newton: NewtonSettings | None = None,
     gravity: np.ndarray | None = None,
+    name: str = "layer",
 ) -> None:
-    """Advance one layer to ``t_end`` in adaptive substeps; ``stats`` aggregates their :class:`StepInfo`."""
+    """Advance one layer to ``t_end`` in adaptive substeps; ``stats`` aggregates their :class:`StepInfo`.
+
+    ``timers`` gets the layer's phases as ``<name>_<phase>`` besides the totals over both layers
+    (``damping``, ``step_size``, ``integrate``).
+    """
     model = layer.model
+    timed = _Timed(model, timers, name)
     module = INTEGRATORS[integrator]
     adaptive = integrator not in FIXED_STEP  # the implicit integrators take the largest step allowed
     t0 = time.perf_counter()
@@ -180,7 +301,7 @@ def _substeps(
         if integrator != "explicit" or model.damping_beta
         else None
     )
-    timers["damping"] = timers.get("damping", 0.0) + time.perf_counter() - t0
+    _add(timers, "damping", name, time.perf_counter() - t0)
     infos: list[StepInfo] = []
     limits: dict[str, int] = {}  # what set each substep's size
     substep = 0
@@ -192,7 +313,7 @@ def _substeps(
             t1 = time.perf_counter()
             dt_stable, step_info = model.stable_dt(s.x, s.v, s.rest)
             layer.elastic_force = step_info["elastic_force"]
-            timers["step_size"] = timers.get("step_size", 0.0) + time.perf_counter() - t1
+            _add(timers, "step_size", name, time.perf_counter() - t1)
             dt = min(dt_stable, dt_max, remaining)
             if not dt > 0 or not math.isfinite(dt):
                 raise SimulationError(f"frame {frame}, substep {substep}: no stable step (dt = {dt})")
@@ -210,9 +331,9 @@ def _substeps(
         dt = remaining / n
         control = control_at(s.t + dt)
         t1 = time.perf_counter()
-        infos.append(module.step(model, s, layer.spare, control, dt, damping_matrix=layer.damping_matrix, **extra))
+        infos.append(module.step(timed, s, layer.spare, control, dt, damping_matrix=layer.damping_matrix, **extra))
         layer.elastic_force = None  # it was the force at the state just left
-        timers["integrate"] = timers.get("integrate", 0.0) + time.perf_counter() - t1
+        _add(timers, "integrate", name, time.perf_counter() - t1)
         layer.swap()
         substep += 1
         new = layer.current
@@ -236,6 +357,13 @@ def _substeps(
         stats["newton_unconverged"] = int(sum(not info.converged for info in newton_infos))
         stats["newton_line_search_failures"] = int(sum(info.line_search_failed for info in newton_infos))
         stats["newton_linear_failures"] = int(sum(info.linear_failures for info in newton_infos))
+
+
+def _add(timers: dict, phase: str, layer: str, seconds: float) -> None:
+    """``seconds`` into the total over both layers (``phase``) and into the layer's own (``<layer>_<phase>``)."""
+    timers[phase] = timers.get(phase, 0.0) + seconds
+    key = f"{layer}_{phase}"
+    timers[key] = timers.get(key, 0.0) + seconds
 
 
 def _blowup_check(model, state: State, control: Control, frame: int, energy: float, bound: float) -> None:
@@ -296,6 +424,7 @@ def simulate(
         skin = _LayerRun(skin_model, s, s.copy())
 
     gravity = scene.body_acceleration
+    sleep = None if scene.sleep is None or flesh_model is None else Sleep(flesh_model, scene.sleep, frame_dt)
     energy_bound = {}
     for k in range(start_frame, start_frame + frames):
         t_end = (k + 1) * frame_dt
@@ -306,8 +435,25 @@ def simulate(
             fstats: dict = {}
             t_a = flesh.current.t
             p_start = flesh.current.x[:, scene.skin_target_nodes].copy() if skin is not None else None
-            _substeps(integrator, flesh, t_end, dt_max, flesh_model.control, k, fstats, timers, scene.newton, gravity)
+            stepped: FleshModel | None = flesh_model
+            if sleep is not None:
+                t1 = time.perf_counter()
+                stepped = sleep.enter(flesh.current, flesh.spare)
+                timers["flesh_sleep"] = time.perf_counter() - t1
+            if stepped is None:  # every region asleep: the flesh follows the animation
+                assert sleep is not None
+                sleep.follow(flesh.current, t_end)
+                fstats.update(substeps=0, step_limits={}, dt_min=0.0, dt_max=0.0)
+            else:
+                flesh.model = stepped
+                at = flesh_model.control
+                _substeps(integrator, flesh, t_end, dt_max, at, k, fstats, timers, scene.newton, gravity, "flesh")
+                flesh.model = flesh_model
             flesh_control = flesh_model.control(t_end)
+            if sleep is not None:
+                t1 = time.perf_counter()
+                fstats["sleep"] = sleep.leave(flesh.current, flesh.spare, flesh_control)
+                timers["flesh_sleep"] += time.perf_counter() - t1
             s = flesh.current
             t1 = time.perf_counter()
             fstats.update(flesh_model.measures(s))
@@ -317,7 +463,7 @@ def simulate(
             fstats.update(
                 kinetic_energy=ke, elastic_energy=ee, ballistic_energy=be, active_elements=flesh_model.n_active_elements
             )
-            timers["measure"] = timers.get("measure", 0.0) + time.perf_counter() - t1
+            _add(timers, "measure", "flesh", time.perf_counter() - t1)
             if "flesh" not in energy_bound:
                 energy_bound["flesh"] = 1e6 * max(1.0, ke + ee, flesh_model.kinetic_energy(flesh_control.v_anim))
             _blowup_check(flesh_model, s, flesh_control, k, ke + ee, energy_bound["flesh"])
@@ -337,12 +483,16 @@ def simulate(
                 return Control(t=float(t), x_anim=P, v_anim=V, target_points=P, target_velocities=V)
 
             t_skin = time.perf_counter()
-            _substeps(integrator, skin, t_end, dt_max, skin_control_at, k, kstats, timers, scene.newton, gravity)
+            _substeps(
+                integrator, skin, t_end, dt_max, skin_control_at, k, kstats, timers, scene.newton, gravity, "skin"
+            )
+            t1 = time.perf_counter()
             skin_control = skin_control_at(t_end)
             kstats.update(skin_model.measures(skin.current, skin_control))
             ke = skin_model.kinetic_energy(skin.current.v)
             ee = skin_model.elastic_energy(skin.current.x, skin.current.rest)
             kstats.update(kinetic_energy=ke, elastic_energy=ee, active_elements=skin_model.n_active_elements)
+            timers["skin_measure"] = time.perf_counter() - t1
             timers["skin"] = time.perf_counter() - t_skin
             if "skin" not in energy_bound:
                 energy_bound["skin"] = 1e6 * max(1.0, ke + ee)

@@ -58,13 +58,14 @@ Sizes
     coarse      1056 (993)                 1280 (1→4 of 320)
     default     8064 (6715)                4864 (1→4 of 1216)
     fine        36736 (27526)              44032 (1→16 of 2752)
+    production  64512 (48830)              19456 (1→4 of 4864)
     ==========  =========================  ===========================
 
     Tets wholly inside a bone core are inactive (they follow it at no cost).
 
 Symbols
     ==========================  ================================================================  ======
-    ``resolution``              coarse | default | fine (flesh refinement, skin subdivisions)
+    ``resolution``              coarse | default | fine | production (flesh, skin refinement)
     ``frames``, ``fps``         frames to simulate, frames per second                             1, 1/s
     ``start_time``              time of the (played) motion at the scene's t = 0                  s
     ``material``                biphasic | biphasic_snh | snh | corotated (flesh)
@@ -94,6 +95,9 @@ Symbols
     ``calibration_margin``      flesh: added to it (0.02)                                         1
     ``calibration_step_fraction`` flesh: stiff-phase explicit step ≥ this × the soft one (0.15)  1
     ``skin_calibration_*``      the same for the skin (0.95, 0.05, 0.25)                          1
+    ``cfl``, ``max_strain_step`` the adaptive step of both layers: Courant number and the largest  1
+                                strain increment per substep (benchmarks/substep_study.py)
+    ``sleep``                   off | on: flesh regions still relative to the animation sleep
     ==========================  ================================================================  ======
 
     ``thresholds=auto`` (docs/art_direction.md §6, :mod:`skinsim.calibrate`): each tet's peak
@@ -133,6 +137,7 @@ from skinsim.integrators import IntegratorName
 from skinsim.mesh import Surface, ball_tets, boundary_surface, capsule_tets, edges
 from skinsim.model import FleshModel, SkinModel
 from skinsim.simulate import Scene
+from skinsim.sleep import SleepSettings
 
 from .flagship_motion import (  # noqa: F401  (re-exported: the motion is part of the case)
     KEY_RATE,
@@ -164,7 +169,8 @@ MATERIALS = {
 #: resolution → (torso ball refinement, arm capsule refinement, skin subdivisions of the flesh surface)
 #: The arm is refined one level less than the torso so that both have about the same edge length
 #: (the CFL step is set by the smallest element of either).
-RESOLUTION = {"coarse": (2, 1, 1), "default": (3, 2, 1), "fine": (4, 2, 2)}
+#: ``production`` (≈ 50k tets, ≈ 20k skin triangles) refines the arm once more than ``fine``: it sets the step.
+RESOLUTION = {"coarse": (2, 1, 1), "default": (3, 2, 1), "fine": (4, 2, 2), "production": (4, 3, 1)}
 
 # Geometry (m). z up, the character faces −y (the front view looks from −y).
 TORSO_RADII = (0.30, 0.27, 0.40)  # semi-axes of the egg before the belly profile
@@ -185,7 +191,7 @@ MOTION_FRAMES, MOTION_FPS = 66, 24.0  # the whole motion at speed 1: what thresh
 
 @dataclass(frozen=True)
 class Params:
-    resolution: Literal["coarse", "default", "fine"] = "default"
+    resolution: Literal["coarse", "default", "fine", "production"] = "default"
     frames: int = 66
     fps: float = 24.0
     start_time: float = 0.0
@@ -222,6 +228,9 @@ class Params:
     skin_calibration_quantile: float = SKIN_SETTINGS.quantile
     skin_calibration_margin: float = SKIN_SETTINGS.margin
     skin_calibration_step_fraction: float = SKIN_SETTINGS.step_fraction
+    cfl: float = 0.5  # the adaptive step of both layers: Courant number (FleshModel / SkinModel.cfl)
+    max_strain_step: float = 0.02  # and the largest strain increment per substep
+    sleep: Literal["off", "on"] = "off"  # on: flesh regions still relative to the animation sleep (skinsim.sleep)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -402,6 +411,8 @@ def build(params: Params = Params()) -> Scene:
         raise ValueError(f"speed: must be finite and > 0, got {p.speed}")
     if not (p.start_time >= 0 and math.isfinite(p.start_time)):
         raise ValueError(f"start_time: must be finite and >= 0 (s), got {p.start_time}")
+    if p.sleep not in ("off", "on"):
+        raise ValueError(f"sleep: expected 'off' or 'on', got {p.sleep!r}")
     if int(p.frames) < 1:
         raise ValueError(f"frames: must be >= 1, got {p.frames}")
     torso_refine, arm_refine, skin_levels = RESOLUTION[p.resolution]
@@ -465,6 +476,8 @@ def build(params: Params = Params()) -> Scene:
         damping_alpha=p.damping,
         active=active,
         assembly=p.assembler,
+        cfl=p.cfl,
+        max_strain_step=p.max_strain_step,
     )
 
     # Skin: the flesh's boundary surface, subdivided.
@@ -482,6 +495,8 @@ def build(params: Params = Params()) -> Scene:
         tangential_damping=p.c_t,
         tau=p.skin_tau,
         assembly=p.assembler,
+        cfl=p.cfl,
+        max_strain_step=p.max_strain_step,
     )
     edge_list, _ = edges(skin_mesh.triangles)
     skin_edge = float(
@@ -508,6 +523,7 @@ def build(params: Params = Params()) -> Scene:
         integrator=p.integrator,
         gravity=p.gravity,
         preroll=p.preroll,
+        sleep=SleepSettings() if p.sleep == "on" else None,
         params=p,
         meta=meta,
     )

@@ -326,3 +326,17 @@ def test_each_frame_counts_what_set_its_substeps():
         assert limits.get("frame_end", 0) <= 1  # only the frame's last piece can be cut by its end
     for frame in simulate(scene, frames=1, integrator="implicit"):
         assert frame.stats["flesh"]["step_limits"] == {"frame_end": 1}
+
+
+def test_the_frame_loops_timed_layer_forwards_the_whole_contract():
+    """The frame loop hands the integrators a timing wrapper (``simulate._Timed``): it must forward every
+    member of the contract with the contract's signature, or an integrator using a new member fails."""
+    from skinsim.simulate import _Timed
+
+    methods = [name for name, member in vars(Layer).items() if callable(member) and not name.startswith("_")]
+    for model in (flesh(), skin()[0]):
+        timed = _Timed(model, {}, "flesh")
+        assert isinstance(timed, Layer)
+        for name in methods:
+            contract = list(inspect.signature(getattr(Layer, name)).parameters)
+            assert list(inspect.signature(getattr(_Timed, name)).parameters) == contract, name
