@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import math
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -23,7 +24,7 @@ import numpy as np
 
 from .integrators.implicit import NewtonSettings
 
-__all__ = ["UsageError", "apply_overrides", "parse_set", "load_case", "case_summary"]
+__all__ = ["UsageError", "apply_overrides", "parse_set", "load_case", "case_summary", "check_speed", "PARAMETER_RULES"]
 
 
 class UsageError(ValueError):
@@ -116,6 +117,24 @@ def _coerce(value: Any, tp) -> Any:
     raise TypeError(f"a parameter of type {_describe(tp)} cannot be set from the command line")
 
 
+def check_speed(speed: Any, where: str = "speed") -> float:
+    """The one rule for a motion's time scale ``speed`` (every case that has one): a finite number
+    > 0 (2 plays the motion twice as fast). Returns it as a float; :class:`UsageError` naming
+    ``where`` otherwise."""
+    try:
+        value = float(speed)
+    except (TypeError, ValueError):
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise UsageError(f"{where}: must be a finite number > 0 (the motion's time scale), got {speed!r}")
+    return value
+
+
+#: Rules of parameters several cases share, by name: :func:`apply_overrides` checks an override of
+#: one before any scene is built (and a case's ``build`` calls the same rule for the Python API).
+PARAMETER_RULES = {"speed": check_speed}
+
+
 def _field_types(params_cls) -> dict[str, Any]:
     hints = typing.get_type_hints(params_cls)
     return {f.name: hints.get(f.name, type(f.default)) for f in dataclasses.fields(params_cls)}
@@ -127,7 +146,8 @@ def apply_overrides(params, overrides: Mapping[str, Any] | None, case: str = "")
     Values may be strings (from ``--set key=value``: parsed by the field's annotation: int, float,
     bool, str, ``Literal[...]`` choices, ``X | None``, tuples as ``a,b,c``) or values. Raises
     :class:`UsageError` for an unknown key (listing the valid ones) or a bad value (naming the key,
-    the value and the type expected; NaN is never a value).
+    the value and the type expected; NaN is never a value; a key of :data:`PARAMETER_RULES` by its
+    rule).
     """
     if isinstance(params, type):
         params = params()
@@ -151,6 +171,8 @@ def apply_overrides(params, overrides: Mapping[str, Any] | None, case: str = "")
             raise UsageError(
                 f"{where}--set {key}={value}: bad value {value!r} for {key!r}: expected {_describe(types[key])}"
             ) from None
+        if key in PARAMETER_RULES:
+            PARAMETER_RULES[key](changes[key], f"{where}--set {key}={value}")
         if _has_nan(changes[key]):  # one rule for every parameter, before any scene is built
             raise UsageError(f"{where}--set {key}={value}: NaN is not a value for {key!r}: expected a number")
     return dataclasses.replace(params, **changes)

@@ -131,6 +131,7 @@ from skinsim.calibrate import (
 )
 from skinsim.mesh import Surface, ball_tets, boundary_surface, capsule_tets, edges
 from skinsim.model import FleshModel, SkinModel
+from skinsim.params import check_speed
 from skinsim.simulate import Scene
 
 from .flagship_motion import (  # noqa: F401  (re-exported: the motion is part of the case)
@@ -397,8 +398,7 @@ def build(params: Params = Params()) -> Scene:
     p = params
     if p.resolution not in RESOLUTION:
         raise ValueError(f"resolution: expected one of {sorted(RESOLUTION)}, got {p.resolution!r}")
-    if not (p.speed > 0 and math.isfinite(p.speed)):
-        raise ValueError(f"speed: must be finite and > 0, got {p.speed}")
+    check_speed(p.speed)
     if not (p.start_time >= 0 and math.isfinite(p.start_time)):
         raise ValueError(f"start_time: must be finite and >= 0 (s), got {p.start_time}")
     if int(p.frames) < 1:

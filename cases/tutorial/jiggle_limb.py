@@ -39,6 +39,7 @@ from skinsim import materials as mat
 from skinsim.animation import Bone, Rig, smooth_weights_along_axis, time_scaled
 from skinsim.mesh import capsule_tets
 from skinsim.model import FleshModel
+from skinsim.params import check_speed
 from skinsim.simulate import Scene
 
 MATERIALS = {
@@ -114,6 +115,7 @@ def build(params: Params = Params(), material: mat.Material | None = None) -> Sc
         raise ValueError(f"material: expected one of {sorted(MATERIALS)}, got {p.material!r}")
     if p.resolution not in REFINE:
         raise ValueError(f"resolution: expected one of {sorted(REFINE)}, got {p.resolution!r}")
+    check_speed(p.speed)
     mesh = capsule_tets(radius=p.radius, length=p.length, axis="x", refine=REFINE[p.resolution])
     X = mesh.p
     kw = dict(youngs_modulus=p.youngs_modulus, poisson_ratio=p.poisson_ratio, density=p.density)

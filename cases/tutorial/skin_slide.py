@@ -73,6 +73,7 @@ from skinsim.animation import Procedural
 from skinsim.materials import STRETCH_THRESHOLD, MembraneBiphasic, MembraneCorotatedLinear
 from skinsim.mesh import cylinder_surface
 from skinsim.model import SkinModel
+from skinsim.params import check_speed
 from skinsim.simulate import Scene
 
 #: (target rings around, target segments along); the skin has twice as many of each
@@ -159,6 +160,7 @@ def build(params: Params = Params()) -> Scene:
     p = params
     if p.resolution not in RESOLUTION:
         raise ValueError(f"resolution: expected one of {sorted(RESOLUTION)}, got {p.resolution!r}")
+    check_speed(p.speed)
     around, along = RESOLUTION[p.resolution]
     target = cylinder_surface(p.radius, p.length, n_around=around, n_along=along, axis="x")
     skin = cylinder_surface(p.radius, p.length, n_around=2 * around, n_along=2 * along, axis="x")

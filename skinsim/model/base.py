@@ -98,9 +98,14 @@ class Layer(Protocol):
 
 
 def per_item(value, n: int, name: str, positive: bool = False, allow_inf: bool = False) -> np.ndarray:
-    """A scalar or an (n,) array → an (n,) float array, validated."""
+    """A scalar or an (n,) array → an (n,) float array, validated.
+
+    A bad value is named with the parameter: a scalar by its value, an array by a few of its bad
+    items (ids and values) and their count.
+    """
     arr = np.asarray(value, dtype=np.float64)
-    if arr.ndim == 0:
+    scalar = arr.ndim == 0
+    if scalar:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
         raise ModelError(f"{name}: expected a scalar or an array of shape ({n},), got shape {arr.shape}")
@@ -108,9 +113,16 @@ def per_item(value, n: int, name: str, positive: bool = False, allow_inf: bool =
     if positive:
         bad |= arr == 0
     if bad.any():
-        ids = np.flatnonzero(bad)[:10].tolist()
-        rule = "> 0" if positive else ">= 0"
-        raise ModelError(f"{name}: values must be finite and {rule}; bad at items {ids} ({bad.sum()} in all)")
+        rule = ("finite and " if not allow_inf else "") + ("> 0" if positive else ">= 0")
+        if scalar:
+            raise ModelError(f"{name}: must be {rule}, got {float(arr[0]):g}")
+        ids = np.flatnonzero(bad)
+        values = np.unique(arr[ids])
+        if values.size == 1:  # one bad value (a scalar spread over a region, say)
+            raise ModelError(f"{name}: must be {rule}, got {values[0]:g} at {ids.size} of {n} items")
+        shown = ", ".join(f"[{i}] = {arr[i]:g}" for i in ids[:3])
+        more = ", ..." if ids.size > 3 else ""
+        raise ModelError(f"{name}: must be {rule}; {ids.size} of {n} items are not ({shown}{more})")
     return arr
 
 
