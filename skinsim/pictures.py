@@ -95,7 +95,7 @@ class _RunFrames:
             points = read_usd_points(path, prim.GetPath().pathString)
             primvars = read_usd_primvars(path, prim.GetPath().pathString)
             usd[layer] = (points, primvars)
-            self.series[layer] = {int(c) - 1: (c / fps, None) for c in points}
+            self.series[layer] = {int(c): ((c + 1) / fps, None) for c in points}  # frame k at code k
 
     def time(self, k: int) -> float:
         return self.series[self.layers[0]][k][0]
@@ -106,7 +106,7 @@ class _RunFrames:
         for layer in self.layers:
             if self.usd is not None:
                 points, primvars = self.usd[layer]
-                code = float(k + 1)
+                code = float(k)
                 fields = {name: v[code] for name, v in primvars.items() if code in v}
                 point = {n: v for n, v in fields.items() if n not in CELL_FIELDS}
                 cell = {n: v for n, v in fields.items() if n in CELL_FIELDS}

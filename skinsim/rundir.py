@@ -6,9 +6,10 @@ leaves only whole files) holds
 - the frame: ``flesh.NNNN.vtu`` / ``skin.NNNN.vtu`` with their ``flesh.pvd`` / ``skin.pvd`` index
   (``fmt='vtu'``; only the layers the scene has; ``NNNN`` the frame index k, the state at
   ``t = (k + 1) / fps``), or the stage ``frames.usdc`` (``fmt='usd'``: prims ``/skinsim/flesh``,
-  ``/skinsim/skin`` with the same fields as primvars, frame k at time code ``t · fps = k + 1``, so
-  the cache lines up with an animation authored in the same time codes); the fields are
-  :func:`skinsim.fields.layer_fields`;
+  ``/skinsim/skin`` with the same fields as primvars, frame k at time code k), assembled with value
+  clips from ``frames/chunk.NNNN.usdc`` (``USD_CHUNK_FRAMES`` frames each, so a frame's write does
+  not grow with the shot), ``frames/topology.usdc`` and ``frames/manifest.usda``
+  (:class:`skinsim.io.UsdWriter`); the fields are :func:`skinsim.fields.layer_fields`;
 - ``checkpoint.npz``: the states of every layer (``state.save_checkpoint``), and
   ``checkpoint.1.npz`` the generation before it (a resume falls back to it);
 - ``.skinsim.lock``: while a run is writing (its pid and command; :mod:`skinsim.runguard`);
@@ -33,8 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .fields import CELL_FIELDS, layer_fields
-from .io import FrameWriter, UsdWriter, _plain, atomic_write, read_frame, read_series, write_json
+from .fields import layer_fields
+from .io import FrameWriter, UsdWriter, _chunk_records, _plain, atomic_write, read_frame, read_series, write_json
 from .params import UsageError
 from .readers import first_line
 from .simulate import Frame, Scene
@@ -49,6 +50,8 @@ __all__ = [
     "CHECKPOINT",
     "CHECKPOINT_PREVIOUS",
     "USD_FILE",
+    "USD_DIR",
+    "USD_CHUNK_FRAMES",
     "SNAPSHOTS",
     "FORMATS",
     "LAYERS",
@@ -61,6 +64,10 @@ REPORT = "report.json"
 FRAMES_FILE = "frames.jsonl"
 CHECKPOINT = "checkpoint.npz"
 USD_FILE = "frames.usdc"
+#: The folder of the stage's layers (its chunks, topology and clip manifest).
+USD_DIR = "frames"
+#: Frames per chunk layer of a USD run.
+USD_CHUNK_FRAMES = 50
 SNAPSHOTS = "snapshots"
 FORMATS = ("vtu", "usd")
 LAYERS = ("flesh", "skin")
@@ -72,6 +79,7 @@ _OUTPUT = re.compile(
     r"^(flesh|skin)\.(\d+\.vtu|pvd)$"
     r"|^(report\.json|frames\.jsonl|checkpoint\.npz|frames\.usdc)$"
 )
+_USD_LAYER = re.compile(r"^chunk\.\d+\.usdc$|^topology\.usdc$|^manifest\.usda$")
 
 
 def _layers(scene: Scene) -> list[str]:
@@ -128,7 +136,8 @@ def report_schema() -> dict:
         "frames_file": "frames.jsonl: the per-frame lists (frames, energies) one JSON line a frame; "
         "read_report puts them back",
         "frames": "per frame: the frame loop's statistics plus wall_seconds and files ({name: {bytes, "
-        "sha256}} of the VTU files written, what a resume checks)",
+        "sha256}} of the VTU files written; for USD {frames/chunk.NNNN.usdc: {code, bytes, sha256}} of "
+        "the frame's samples in its chunk: what a resume checks)",
         "check": "{passed, values | message} of the case's check, or null",
         "rendering": "{ok, message}: whether snapshots could be drawn",
         "render": "{view, up, zoom, camera}: how snapshots are framed (from scene.meta)",
@@ -281,7 +290,7 @@ def _is_run(out_dir: Path) -> dict | None:
 def _remove_temp_files(out_dir: Path) -> list[str]:
     """Delete temporaries a killed process left behind (never a finished file)."""
     removed = []
-    for directory in (out_dir, out_dir / SNAPSHOTS):
+    for directory in (out_dir, out_dir / SNAPSHOTS, out_dir / USD_DIR):
         if directory.is_dir():
             for path in directory.iterdir():
                 if path.is_file() and _TEMP.match(path.name):
@@ -304,6 +313,13 @@ def _clear_outputs(out_dir: Path) -> None:
         for path in snapshots.iterdir():
             if path.is_file() and (path.suffix in (".png", ".gif")):
                 path.unlink()
+    layers = out_dir / USD_DIR
+    if layers.is_dir():
+        for path in layers.iterdir():
+            if path.is_file() and _USD_LAYER.match(path.name):
+                path.unlink()
+        if not any(layers.iterdir()):
+            layers.rmdir()
 
 
 def _truncate_series(out_dir: Path, layer: str, last: int) -> None:
@@ -345,37 +361,22 @@ class _Output:
                 )
         else:
             up = str((scene.meta or {}).get("up", "z")).upper()
-            self.usd = UsdWriter(out_dir / USD_FILE, fps=scene.fps, up_axis=up)
+            self.usd = UsdWriter(out_dir / USD_FILE, fps=scene.fps, up_axis=up, chunk_frames=USD_CHUNK_FRAMES)
             from pxr import UsdGeom
 
             self._tet_prims = hasattr(UsdGeom, "TetMesh")
             for layer in self.layers:
                 model = getattr(scene, layer)
                 self.usd.add_mesh(layer, model.points, _cells(scene, layer))
-            if resume_last is not None:
-                self._reload_usd(resume_last)
-
-    def _reload_usd(self, last: int) -> None:
-        """Put the time samples of frames 0..last of the existing stage back (float32 exactly)."""
-        from .io import read_usd_points, read_usd_primvars
-
-        path = self.out_dir / USD_FILE
-        if not path.exists():
-            raise UsageError(f"{path}: missing, cannot resume a USD run without its stage")
-        points = {layer: read_usd_points(path, f"{UsdWriter.ROOT}/{layer}") for layer in self.layers}
-        primvars = {layer: read_usd_primvars(path, f"{UsdWriter.ROOT}/{layer}") for layer in self.layers}
-        codes = sorted({c for layer in self.layers for c in points[layer] if c <= last + 1})
-        for code in codes:
-            x = {layer: points[layer][code] for layer in self.layers}
-            pv, cv = {}, {}
-            for layer in self.layers:
-                pv[layer] = {k: v[code] for k, v in primvars[layer].items() if code in v and k not in CELL_FIELDS}
-                cv[layer] = {k: v[code] for k, v in primvars[layer].items() if code in v and k in CELL_FIELDS}
-            self.usd.write(int(code), x, pv, cv)
+            if resume_last is not None:  # the frames kept are checked (_earliest_bad_frame)
+                try:
+                    self.usd.resume(range(resume_last + 1))
+                except ValueError as err:
+                    raise UsageError(f"{err}") from None
 
     def write(self, frame: Frame) -> dict:
-        """Write the frame; returns ``{file name: file_record}`` of the VTU files written (empty
-        for USD, whose stage a resume checks by its time samples)."""
+        """Write the frame; returns ``{file name: file_record}`` of the VTU files written, for USD
+        ``{chunk file: {code, bytes, sha256}}`` of the frame's samples (what a resume checks)."""
         fields = {layer: layer_fields(self.scene, frame, layer) for layer in self.layers}
         if self.fmt == "vtu":
             records = {}
@@ -388,12 +389,15 @@ class _Output:
         x = {layer: getattr(frame, layer).x for layer in self.layers}
         point = {layer: fields[layer][0] for layer in self.layers}
         cell = {layer: fields[layer][1] for layer in self.layers if layer != "flesh" or self._tet_prims}
-        self.usd.write(frame.index + 1, x, point, cell)  # time code = t · fps
-        return {}
+        usd = self.usd
+        assert usd is not None  # fmt == "usd"
+        usd.write(frame.index, x, point, cell)  # time code = frame index
+        name, record = usd.frame_record(frame.index)
+        return {name: record}
 
     def save(self) -> None:
-        """Put the frames written on disk: the USD stage is saved whole (every frame: a killed run
-        keeps every frame its report counts); VTU frames already are."""
+        """Put the frames written on disk: the USD chunk being written and the small top-level stage
+        (every frame: a killed run keeps every frame its report counts); VTU frames already are."""
         if self.usd is not None:
             self.usd.save()
 
@@ -491,25 +495,22 @@ def _earliest_bad_frame(out_dir: Path, fmt: str, layers: list[str], entries: lis
     """The first frame in ``0 .. upto − 1`` that is not whole on disk as written (a missing or
     changed file, a hole in the report, a missing time sample of the stage), or None."""
     by_frame = {int(e["frame"]): e for e in entries}
-    stage_codes: set[float] | None = None
-    if fmt == "usd":
-        from .io import read_usd_points
-
-        try:
-            stage_codes = set.intersection(
-                *(set(read_usd_points(out_dir / USD_FILE, f"{UsdWriter.ROOT}/{layer}")) for layer in layers)
-            )
-        except Exception:  # a damaged stage: nothing of it can be kept
-            return 0
+    chunks: dict[str, dict[int, dict]] = {}  # a USD run's chunk files as on disk: {code: record}
     for k in range(upto):
         entry = by_frame.get(k)
         if entry is None:
             return k
-        if stage_codes is not None:
-            if float(k + 1) not in stage_codes:
+        recorded = entry.get("files", {})
+        if fmt == "usd":
+            if len(recorded) != 1:  # no record of its chunk (a run before chunked stages)
+                return k
+            ((name, record),) = recorded.items()
+            if name not in chunks:
+                chunks[name] = _chunk_records(out_dir / name)  # {} when missing or damaged
+            on_disk = chunks[name].get(int(record.get("code", -1)))
+            if on_disk is None or on_disk != {"bytes": record.get("bytes"), "sha256": record.get("sha256")}:
                 return k
             continue
-        recorded = entry.get("files", {})
         for layer in layers:
             path = out_dir / f"{layer}.{k:04d}.vtu"
             if not path.is_file() or path.stat().st_size == 0:

@@ -353,7 +353,7 @@ class SceneFile:
         for layer, (_, node_map, x0) in layers.items():
             if fmt == "usd":
                 by_code = read_usd_points(run_dir / "frames.usdc", f"/skinsim/{layer}")
-                timed = {code / scene.fps: x for code, x in by_code.items()}
+                timed = {(code + 1) / scene.fps: x for code, x in by_code.items()}  # frame k at code k
             else:
                 timed = {t: read_frame(p)[0] for t, p in read_series(run_dir / f"{layer}.pvd")}
             timed[0.0] = x0

@@ -23,6 +23,7 @@ from .jsonfile import _plain as _plain  # the run layer's JSON-ready values (run
 from .jsonfile import write_json
 from .pipeline import LayerMesh, write_mesh_sequence, write_over_layer
 from .usd import USD_INSTALL_HINT, UsdWriter, read_usd_points, read_usd_primvars
+from .usd import _chunk_records as _chunk_records  # a resume checks a USD run's chunks
 from .usd import _open_stage as _open_stage  # pictures reads a stage's metadata
 from .vtu import FrameWriter, read_frame, read_series
 

@@ -1,5 +1,5 @@
 """USD stages (usd-core): time-sampled skin and flesh meshes with their primvars, saved atomically,
-and read back.
+and read back; for long shots, one stage assembled from per-chunk layers with USD value clips.
 
 ``usd-core`` is an optional extra (``pip install "skinsim[usd]"``): ``pxr`` is imported only when a
 function of this module is called. Touches only the files it is asked to write or read.
@@ -7,8 +7,9 @@ function of this module is called. Touches only the files it is asked to write o
 
 from __future__ import annotations
 
+import hashlib
 import os
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, cast
 
@@ -73,6 +74,16 @@ class UsdWriter:
     an exception) exports it to a temporary ``.usdc`` beside ``path`` and renames it over ``path``.
     Needs usd-core (``pip install "skinsim[usd]"``).
 
+    With ``chunk_frames = C`` (a long shot) the time samples of codes ``[iC, (i+1)C)`` go to their own
+    layer ``<stem>/chunk.NNNN.usdc`` (NNNN = i) and ``path`` is a small stage that sublayers
+    ``<stem>/topology.usdc`` (the prims, their topology, the rest ``points`` and the primvars'
+    declarations) and assembles the chunks with value clips (``Usd.ClipsAPI`` on ``/skinsim``: asset
+    paths, active clip per chunk, identity clip times, the manifest ``<stem>/manifest.usda``), so a
+    reader (usdview, Houdini, :func:`read_usd_points`) sees one animated stage. Only the chunk being
+    written lives in memory and is saved by :meth:`save`, so the cost of a frame and the memory do
+    not grow with the shot. Frames then come in chunk order (a later chunk never goes back);
+    :meth:`resume` continues a stage on disk.
+
     Parameters
     ----------
     path : path
@@ -81,11 +92,13 @@ class UsdWriter:
         Frames per second of the time codes.
     up_axis : "Y" or "Z"
         The stage's up axis (the library is axis-agnostic; our procedural scenes use z).
+    chunk_frames : int or None
+        Frames per chunk layer (None: one stage holding every sample).
     """
 
     ROOT = "/skinsim"
 
-    def __init__(self, path: PathLike, fps: float = 24.0, up_axis: str = "Z"):
+    def __init__(self, path: PathLike, fps: float = 24.0, up_axis: str = "Z", chunk_frames: int | None = None):
         Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
         self.path = Path(path)
         if self.path.suffix.lower() != ".usdc":
@@ -94,7 +107,12 @@ class UsdWriter:
             raise ValueError(f"UsdWriter: fps must be > 0, got {fps}")
         if up_axis not in ("Y", "Z"):
             raise ValueError(f"UsdWriter: up_axis must be 'Y' or 'Z', got {up_axis!r}")
+        if chunk_frames is not None and int(chunk_frames) < 1:
+            raise ValueError(f"UsdWriter: chunk_frames must be >= 1, got {chunk_frames}")
         self.fps = float(fps)
+        self.up_axis = up_axis
+        self.chunk_frames = None if chunk_frames is None else int(chunk_frames)
+        self.chunk_dir = self.path.with_suffix("")  # frames.usdc -> frames/
         self.stage = Usd.Stage.CreateInMemory()
         self.stage.SetTimeCodesPerSecond(self.fps)
         self.stage.SetFramesPerSecond(self.fps)
@@ -103,8 +121,10 @@ class UsdWriter:
         root = UsdGeom.Xform.Define(self.stage, self.ROOT)
         self.stage.SetDefaultPrim(root.GetPrim())
         self._prims: dict[str, _UsdPrim] = {}
-        self._frames: list[int] = []
+        self._codes: set[int] = set()
         self._closed = False
+        self._chunk: tuple[int, Any] | None = None  # (chunk index, its Sdf layer in memory)
+        self._declared = False  # topology and manifest on disk are those of the prims in memory
 
     # -- topology ------------------------------------------------------------------------------
     def add_mesh(
@@ -117,7 +137,7 @@ class UsdWriter:
         """
         Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
         where = f"UsdWriter.add_mesh {name!r}"
-        if self._frames:
+        if self._codes:
             raise ValueError(f"{where}: add every mesh before the first write()")
         if not Tf.IsValidIdentifier(name):
             raise ValueError(f"{where}: the name must be a valid USD identifier")
@@ -187,22 +207,39 @@ class UsdWriter:
             unknown |= set(group or {}) - set(self._prims)
         if unknown:
             raise ValueError(f"UsdWriter.write: no mesh named {sorted(unknown)}; meshes are {sorted(self._prims)}")
-        code = Usd.TimeCode(int(frame))
+        code = int(frame)
+        if self._chunk is not None and code // cast(int, self.chunk_frames) < self._chunk[0]:
+            raise ValueError(f"UsdWriter.write: frame {frame} belongs to a chunk already written")
         for name, positions in x.items():
             entry = self._prims[name]
             where = f"UsdWriter.write frame {frame} mesh {name!r}"
             points = entry.select(_check_points(positions, entry.n_points, where))
-            entry.geom.GetPointsAttr().Set(_vec3f(points), code)
-            entry.geom.GetExtentAttr().Set(_extent(points), code)
+            self._sample(name, "points", "Point3fArray", _vec3f(points), code)
+            self._sample(name, "extent", "Float3Array", _extent(points), code)
         for group, interpolation in ((primvars, "vertex"), (cell_primvars, "uniform")):
             for name, fields in (group or {}).items():
                 entry = self._prims[name]
                 for key, values in fields.items():
                     self._set_primvar(entry, name, key, values, interpolation, code, frame)
-        if int(frame) not in self._frames:
-            self._frames.append(int(frame))
-        self.stage.SetStartTimeCode(min(self._frames))
-        self.stage.SetEndTimeCode(max(self._frames))
+        self._codes.add(code)
+        self.stage.SetStartTimeCode(min(self._codes))
+        self.stage.SetEndTimeCode(max(self._codes))
+
+    def _sample(self, mesh: str, attr: str, type_name: str, value, code: int) -> None:
+        """One time sample of ``/skinsim/<mesh>.<attr>``: on the stage, or in the chunk's layer."""
+        Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
+        path = Sdf.Path(f"{self.ROOT}/{mesh}.{attr}")
+        if self.chunk_frames is None:
+            self.stage.GetAttributeAtPath(path).Set(value, Usd.TimeCode(code))
+            return
+        index = code // self.chunk_frames
+        if self._chunk is None or self._chunk[0] != index:
+            self._chunk = (index, Sdf.Layer.CreateAnonymous(".usdc"))
+        layer = self._chunk[1]
+        if not layer.GetAttributeAtPath(path):
+            prim = Sdf.CreatePrimInLayer(layer, path.GetPrimPath())
+            Sdf.AttributeSpec(prim, attr, getattr(Sdf.ValueTypeNames, type_name))
+        layer.SetTimeSample(path, float(code), value)
 
     def _set_primvar(self, entry: _UsdPrim, mesh: str, key: str, values, interpolation: str, code, frame: int) -> None:
         Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
@@ -236,21 +273,102 @@ class UsdWriter:
                 key, getattr(Sdf.ValueTypeNames, type_name), getattr(UsdGeom.Tokens, interpolation)
             )
             entry.primvars[key] = (primvar, signature)
+            self._declared = False
         primvar, first = entry.primvars[key]
         if first != signature:
             raise ValueError(f"{where}: was {first}, now {signature}")
-        primvar.Set(array_type.FromNumpy(np.ascontiguousarray(values, dtype=dtype)), code)
+        value = array_type.FromNumpy(np.ascontiguousarray(values, dtype=dtype))
+        self._sample(mesh, primvar.GetAttr().GetName(), type_name, value, code)
 
     # -- output --------------------------------------------------------------------------------
     def save(self) -> Path:
-        """Export the stage as it is now to ``path`` (temporary ``.usdc``, then rename)."""
-        layer = self.stage.GetRootLayer()
+        """Export the stage as it is now to ``path`` (temporary ``.usdc``, then rename); chunked:
+        the chunk being written, the topology and manifest when they changed, then ``path``."""
+        Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
+        if self.chunk_frames is None:
+            return _export(self.stage.GetRootLayer(), self.path)
+        self.chunk_dir.mkdir(exist_ok=True)
+        if not self._declared:
+            _export(self.stage.GetRootLayer(), self.chunk_dir / "topology.usdc")
+        if self._chunk is not None:
+            index, layer = self._chunk
+            _export(layer, self.chunk_path(index))
+            if not self._declared:
+                manifest = Usd.ClipsAPI.GenerateClipManifestFromLayers([layer], Sdf.Path(self.ROOT))
+                _export(manifest, self.chunk_dir / "manifest.usda")
+                self._declared = True
+        return _export(self._clip_stage(), self.path)
 
-        def export(tmp: Path) -> None:
-            if not layer.Export(os.fspath(tmp)):
-                raise OSError(f"UsdWriter: exporting the stage to {tmp} failed")
+    def chunk_path(self, index: int) -> Path:
+        """The layer of chunk ``index`` (time codes ``[index · C, (index + 1) · C)``)."""
+        return self.chunk_dir / f"chunk.{index:04d}.usdc"
 
-        return atomic_write(self.path, export)
+    def _clip_stage(self):
+        """The top-level layer: stage metadata, the topology sublayer, the chunks as value clips."""
+        Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
+        C, folder = cast(int, self.chunk_frames), self.chunk_dir.name
+        layer = Sdf.Layer.CreateAnonymous(".usdc")
+        layer.timeCodesPerSecond = layer.framesPerSecond = self.fps
+        layer.pseudoRoot.SetInfo("metersPerUnit", 1.0)
+        layer.pseudoRoot.SetInfo("upAxis", self.up_axis)
+        layer.defaultPrim = self.ROOT.lstrip("/")
+        layer.subLayerPaths.append(f"./{folder}/topology.usdc")
+        spans: dict[int, list[int]] = {}  # chunk index -> [first, last] code written
+        for code in self._codes:
+            span = spans.setdefault(code // C, [code, code])
+            span[0], span[1] = min(span[0], code), max(span[1], code)
+        chunks = sorted(spans)
+        # identity clip times at each chunk's first and last frame (one entry for a one-frame chunk:
+        # two entries at one stage time would mean a jump, which USD marks with an extra sample)
+        times = [(code, code) for i in chunks for code in sorted(set(spans[i]))]
+        clips = {
+            "assetPaths": Sdf.AssetPathArray([f"./{folder}/{self.chunk_path(i).name}" for i in chunks]),
+            "primPath": self.ROOT,
+            "active": Vt.Vec2dArray([(float(spans[i][0]), float(n)) for n, i in enumerate(chunks)]),
+            "times": Vt.Vec2dArray([(float(a), float(b)) for a, b in times]),
+            "manifestAssetPath": Sdf.AssetPath(f"./{folder}/manifest.usda"),
+        }
+        spec = Sdf.PrimSpec(layer, self.ROOT.lstrip("/"), Sdf.SpecifierOver)
+        spec.SetInfo("clips", {"default": clips})
+        if self._codes:
+            layer.startTimeCode, layer.endTimeCode = float(min(self._codes)), float(max(self._codes))
+        return layer
+
+    def frame_record(self, frame: int) -> tuple[str, dict]:
+        """``(chunk file relative to path's folder, {code, bytes, sha256})`` of a chunked frame's
+        samples as they are in memory (what :func:`_chunk_records` reads back from the file)."""
+        if self._chunk is None or self._chunk[0] != int(frame) // cast(int, self.chunk_frames):
+            raise ValueError(f"UsdWriter.frame_record: frame {frame} is not in the chunk being written")
+        record = _sample_digest(self._chunk[1], int(frame))
+        if record is None:
+            raise ValueError(f"UsdWriter.frame_record: no samples of frame {frame}")
+        index = self._chunk[0]
+        return f"{self.chunk_dir.name}/{self.chunk_path(index).name}", {"code": int(frame), **record}
+
+    def resume(self, codes: Iterable[int]) -> None:
+        """Continue the chunked stage on disk keeping the frames ``codes`` (already checked by the
+        caller): the samples after the last of them are dropped from its chunk, which becomes the
+        chunk being written, and every later chunk file is removed."""
+        Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
+        if self.chunk_frames is None:
+            raise ValueError("UsdWriter.resume: only a chunked stage (chunk_frames) resumes")
+        self._codes = {int(c) for c in codes}
+        last = max(self._codes) if self._codes else None
+        keep = -1 if last is None else last // self.chunk_frames
+        if last is not None:
+            layer = Sdf.Layer.OpenAsAnonymous(os.fspath(self.chunk_path(keep)))
+            if layer is None:
+                raise ValueError(f"{self.chunk_path(keep)}: missing, cannot resume the USD stage")
+            for path in _attribute_paths(layer):
+                for t in layer.ListTimeSamplesForPath(path):
+                    if t > last:
+                        layer.EraseTimeSample(path, t)
+            self._chunk = (keep, layer)
+        if self.chunk_dir.is_dir():
+            for path in self.chunk_dir.glob("chunk.*.usdc"):
+                index = path.name.split(".")[1]
+                if index.isdigit() and int(index) > keep:
+                    path.unlink()
 
     def close(self) -> None:
         """Save the stage and stop accepting frames."""
@@ -266,6 +384,47 @@ class UsdWriter:
             self.close()
         else:
             self._closed = True  # keep the last saved file rather than a partly written frame
+
+
+def _export(layer, path: Path) -> Path:
+    def export(tmp: Path) -> None:
+        if not layer.Export(os.fspath(tmp)):
+            raise OSError(f"UsdWriter: exporting the stage to {tmp} failed")
+
+    return atomic_write(path, export)
+
+
+def _attribute_paths(layer) -> list:
+    paths: list = []
+    layer.Traverse(layer.pseudoRoot.path, lambda p: paths.append(p) if p.IsPropertyPath() else None)
+    return sorted(paths, key=str)
+
+
+def _sample_digest(layer, code: int) -> dict | None:
+    """``{bytes, sha256}`` of every sample a layer holds at ``code`` (attribute paths in order), or None."""
+    digest, size = hashlib.sha256(), 0
+    for path in _attribute_paths(layer):
+        if float(code) not in layer.ListTimeSamplesForPath(path):
+            continue
+        data = np.ascontiguousarray(np.asarray(layer.QueryTimeSample(path, float(code))))
+        digest.update(str(path).encode())
+        digest.update(data.tobytes())
+        size += data.nbytes
+    return {"bytes": size, "sha256": digest.hexdigest()} if size else None
+
+
+def _chunk_records(path: PathLike) -> dict[int, dict]:
+    """``{code: {bytes, sha256}}`` of every frame in a chunk layer on disk ({} if it is missing or
+    unreadable): what a resume compares with the records written with the frames."""
+    Gf, Sdf, Tf, Usd, UsdGeom, Vt = _pxr()
+    try:
+        layer = Sdf.Layer.OpenAsAnonymous(os.fspath(path))
+    except Exception:  # a truncated or damaged crate file
+        return {}
+    if layer is None:
+        return {}
+    codes = {int(t) for p in _attribute_paths(layer) for t in layer.ListTimeSamplesForPath(p)}
+    return {code: record for code in sorted(codes) if (record := _sample_digest(layer, code)) is not None}
 
 
 def _tet_mesh(X: np.ndarray, tets: np.ndarray):
@@ -291,7 +450,14 @@ def _open_stage(path: PathLike):
 
     def open_(p):
         stage = Usd.Stage.Open(str(p))
-        stage.GetRootLayer().Reload()  # the layer registry may hold an older version of this file
+        stage.Reload()  # the layer registry may hold older versions of its files (clips included)
+        for prim in stage.Traverse():
+            if not prim.HasAuthoredMetadata("clips"):
+                continue
+            for asset in Usd.ClipsAPI(prim).ComputeClipAssetPaths():
+                layer = Sdf.Layer.Find(asset.resolvedPath)
+                if layer is not None:
+                    layer.Reload()
         return stage
 
     return read_with(open_, path, lambda problem: ValueError(f"{path}: {problem} (a USD stage)"))

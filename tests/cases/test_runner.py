@@ -320,15 +320,17 @@ def test_usd_stage_points_equal_the_vtu_run(reference, tmp_path):
     result = runner.run_case(jiggle_limb, FAST, out, frames=FRAMES, fmt="usd", render=False, progress=None)
     assert result.status == "complete"
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["checkpoint.1.npz", "checkpoint.npz", "frames.jsonl", "frames.usdc", "report.html", "report.json"]
+    assert names == [
+        "checkpoint.1.npz", "checkpoint.npz", "frames", "frames.jsonl", "frames.usdc", "report.html", "report.json"
+    ]  # fmt: skip
     points = read_usd_points(out / "frames.usdc", "/skinsim/flesh")
     primvars = read_usd_primvars(out / "frames.usdc", "/skinsim/flesh")
-    assert sorted(points) == [float(k + 1) for k in range(FRAMES)]  # time code = t · fps
+    assert sorted(points) == [float(k) for k in range(FRAMES)]  # time code = frame index
     for k in range(FRAMES):
         x, point, cell = read_frame(reference / f"flesh.{k:04d}.vtu")
-        np.testing.assert_array_equal(points[k + 1.0], x.astype(np.float32))
-        np.testing.assert_array_equal(primvars["velocity"][k + 1.0], point["velocity"].astype(np.float32))
-        np.testing.assert_array_equal(primvars["stretch_excess"][k + 1.0], cell["stretch_excess"].astype(np.float32))
+        np.testing.assert_array_equal(points[float(k)], x.astype(np.float32))
+        np.testing.assert_array_equal(primvars["velocity"][float(k)], point["velocity"].astype(np.float32))
+        np.testing.assert_array_equal(primvars["stretch_excess"][float(k)], cell["stretch_excess"].astype(np.float32))
     report = read_report(out)
     assert report["format"] == "usd" and report["outputs"]["usd"] == "frames.usdc"
 
@@ -340,15 +342,15 @@ def test_interrupted_usd_run_resumes_to_the_same_stage(two_layer, tmp_path):
     out = tmp_path / "usd"
     with pytest.raises(KeyboardInterrupt):
         runner.run_scene(two_layer_scene(), out, fmt="usd", render=False, progress=_Stop(1))
-    assert sorted(read_usd_points(out / "frames.usdc", "/skinsim/skin")) == [1.0, 2.0]
+    assert sorted(read_usd_points(out / "frames.usdc", "/skinsim/skin")) == [0.0, 1.0]
     runner.run_scene(two_layer_scene(), out, fmt="usd", render=False, resume=True, progress=None)
     for layer in ("flesh", "skin"):
         points = read_usd_points(out / "frames.usdc", f"/skinsim/{layer}")
-        assert sorted(points) == [1.0, 2.0, 3.0]
+        assert sorted(points) == [0.0, 1.0, 2.0]
         for k in range(3):
             x, _, _ = read_frame(two_layer / f"{layer}.{k:04d}.vtu")
             x32 = x.astype(np.float32)  # a round-off apart may round to a neighbouring float32
-            np.testing.assert_allclose(points[k + 1.0], x32, rtol=0, atol=float(np.spacing(np.abs(x32).max())))
+            np.testing.assert_allclose(points[float(k)], x32, rtol=0, atol=float(np.spacing(np.abs(x32).max())))
 
 
 # --------------------------------------------------------------------------------------------

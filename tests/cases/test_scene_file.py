@@ -313,7 +313,8 @@ def test_usd_layer_over_the_input_has_the_input_time_codes_and_the_simulated_poi
 def _frames(path):
     from skinsim.io import read_usd_points
 
-    return {int(c): x for c, x in read_usd_points(path, "/skinsim/skin").items()}
+    # frame k (at code k) ends at t = (k + 1) / fps: the layer's k + 1-th code after the input's first
+    return {int(c) + 1: x for c, x in read_usd_points(path, "/skinsim/skin").items()}
 
 
 def test_obj_sequence_is_numbered_by_the_input_time_codes(tmp_path):
