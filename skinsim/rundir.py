@@ -1,4 +1,4 @@
-"""The run directory: its files, the run report, temporaries, the frame cache, resume, progress.
+"""The run directory: its files, the run report, temporaries, the frame cache, resume, notices.
 
 A run directory (written by :func:`skinsim.runner.run_scene`, each file atomically, so a killed run
 leaves only whole files) holds
@@ -31,6 +31,7 @@ import re
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -166,42 +167,76 @@ def _render_info(scene: Scene) -> dict:
     }
 
 
-def _summaries(report: dict) -> None:
-    """Fill the run-wide numbers of the report from its per-frame entries."""
-    frames = report["frames"]
-    report["substeps"], report["dt"], report["max_stretch"] = {}, {}, {}
-    report["max_stretch_from_bind"], report["min_J"], report["active_elements"] = {}, {}, {}
-    report["inverted_elements"], report["tracking_error"], report["energies"] = {}, {}, []
-    report["nan"] = False
-    for layer in report["layers"]:
-        st = [f[layer] for f in frames if layer in f]
-        if not st:
-            continue
-        report["substeps"][layer] = int(sum(s.get("substeps", 0) for s in st))
-        dts = [s for s in st if s.get("substeps")]
-        report["dt"][layer] = {
-            "min": min((s["dt_min"] for s in dts), default=None),
-            "max": max((s["dt_max"] for s in dts), default=None),
-        }
-        report["max_stretch"][layer] = max(s["max_stretch"] for s in st)
-        if all("max_stretch_from_bind" in s for s in st):
-            report["max_stretch_from_bind"][layer] = max(s["max_stretch_from_bind"] for s in st)
-        if all("min_J" in s for s in st):
-            report["min_J"][layer] = min(s["min_J"] for s in st)
-        if all("inverted_elements" in s for s in st):
-            report["inverted_elements"][layer] = max(s["inverted_elements"] for s in st)
-        report["nan"] = report["nan"] or any(s.get("nan", False) for s in st)
-        errors = {}
-        for key in ("attachment_error", "normal_offset_max", "normal_offset_rms", "sliding_max"):
-            if all(key in s for s in st):
-                errors["attachment_max" if key == "attachment_error" else key] = max(s[key] for s in st)
-        report["tracking_error"][layer] = errors
-        if "active_elements" in st[-1]:
-            report["active_elements"][layer] = st[-1]["active_elements"]
+class _Summary:
+    """The run-wide numbers of a report, folded in one frame record at a time (so a run keeps no
+    per-frame list in memory and a frame's report costs the same all shot long)."""
+
+    _OPTIONAL = {"max_stretch_from_bind": max, "min_J": min, "inverted_elements": max}
+    _ERRORS = ("attachment_error", "normal_offset_max", "normal_offset_rms", "sliding_max")
+
+    def __init__(self, layers: list[str]):
+        self.layers = list(layers)
+        self.count, self.last, self.nan = 0, None, False
+        self.acc: dict[str, dict] = {}
+
+    def add(self, f: dict) -> None:
+        self.count, self.last = self.count + 1, f["frame"]
+        for layer in self.layers:
+            if layer not in f:
+                continue
+            s = f[layer]
+            a = self.acc.setdefault(layer, {"substeps": 0, "dt_min": None, "dt_max": None, "max_stretch": None})
+            a.setdefault("values", {})
+            a.setdefault("missing", set())
+            a["substeps"] += int(s.get("substeps", 0))
+            if s.get("substeps"):
+                a["dt_min"] = s["dt_min"] if a["dt_min"] is None else min(a["dt_min"], s["dt_min"])
+                a["dt_max"] = s["dt_max"] if a["dt_max"] is None else max(a["dt_max"], s["dt_max"])
+            a["max_stretch"] = s["max_stretch"] if a["max_stretch"] is None else max(a["max_stretch"], s["max_stretch"])
+            for key in (*self._OPTIONAL, *self._ERRORS):  # a key counts only when every frame has it
+                if key not in s:
+                    a["missing"].add(key)
+                elif key not in a["missing"]:
+                    pick = self._OPTIONAL.get(key, max)
+                    a["values"][key] = s[key] if key not in a["values"] else pick(a["values"][key], s[key])
+            a["active"] = s.get("active_elements")
+            self.nan = self.nan or bool(s.get("nan", False))
+
+    def fill(self, report: dict) -> None:
+        """Write the numbers into ``report`` (every key :func:`report_schema` lists for them)."""
+        report["substeps"], report["dt"], report["max_stretch"] = {}, {}, {}
+        report["max_stretch_from_bind"], report["min_J"], report["active_elements"] = {}, {}, {}
+        report["inverted_elements"], report["tracking_error"] = {}, {}
+        report["nan"] = self.nan
+        for layer in report["layers"]:
+            a = self.acc.get(layer)
+            if a is None:
+                continue
+            values = {k: v for k, v in a["values"].items() if k not in a["missing"]}
+            report["substeps"][layer] = a["substeps"]
+            report["dt"][layer] = {"min": a["dt_min"], "max": a["dt_max"]}
+            report["max_stretch"][layer] = a["max_stretch"]
+            for key in self._OPTIONAL:
+                if key in values:
+                    report[key][layer] = values[key]
+            report["tracking_error"][layer] = {
+                "attachment_max" if k == "attachment_error" else k: values[k] for k in self._ERRORS if k in values
+            }
+            if a["active"] is not None:
+                report["active_elements"][layer] = a["active"]
+        report["frames_completed"] = self.count
+        report["last_frame"] = self.last
+
+
+def _summaries(report: dict) -> _Summary:
+    """Fill the run-wide numbers of the report from its per-frame entries; returns the fold, to
+    which a run adds its next frames (:class:`_Summary`)."""
+    summary = _Summary(report["layers"])
+    for f in report["frames"]:
+        summary.add(f)
+    summary.fill(report)
     report["energies"] = _energies(report)
-    done = len(frames)
-    report["frames_completed"] = done
-    report["last_frame"] = frames[-1]["frame"] if frames else None
+    return summary
 
 
 # The per-frame lists, kept in FRAMES_FILE (one JSON line a frame, appended) rather than in
@@ -266,6 +301,33 @@ def read_report(run_dir: PathLike) -> dict:
         done = int(report.get("frames_completed") or 0)
         report["frames"] = [entries[k] for k in sorted(entries) if k < done]
         report["energies"] = _energies(report)
+    return report
+
+
+def _recorded(out_dir: Path, key: str, default: Any) -> Any:
+    try:
+        return read_report(out_dir).get(key, default)
+    except UsageError:
+        return default
+
+
+def _light_copy(state: State | None) -> State | None:
+    if state is None:
+        return None
+    from .binding import Binding
+
+    binding = None if state.binding is None else Binding(state.binding.triangle.copy(), state.binding.bary.copy())
+    return State(t=float(state.t), x=state.x.copy(), v=state.v.copy(), rest=None, binding=binding)
+
+
+def _with_frames(report: dict, out_dir: Path) -> dict:
+    """The report with its per-frame lists as :func:`read_report` gives them (a run keeps them on
+    disk, in FRAMES_FILE, not in memory)."""
+    try:
+        on_disk = read_report(out_dir)
+    except UsageError:
+        return report
+    report["frames"], report["energies"] = on_disk["frames"], on_disk["energies"]
     return report
 
 
@@ -408,43 +470,7 @@ class _Output:
 
 
 # --------------------------------------------------------------------------------------------
-# progress
-
-
-class _Progress:
-    """A tqdm bar on a terminal; plain lines every few frames otherwise."""
-
-    def __init__(self, mode, first: int, total: int, stream=None):
-        self.stream = stream or sys.stderr
-        if mode == "auto":
-            mode = "bar" if getattr(self.stream, "isatty", lambda: False)() else "lines"
-        self.mode, self.first, self.total = mode, first, total
-        self.every = max(1, total // 12)
-        self.bar = None
-        if mode == "bar":
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, initial=first, unit="frame", file=self.stream, dynamic_ncols=True)
-
-    def update(self, frame: Frame, wall: float) -> None:
-        subs = sum(frame.stats.get(layer, {}).get("substeps", 0) for layer in LAYERS)
-        if callable(self.mode):
-            self.mode(frame, self.total, wall)
-        elif self.bar is not None:
-            self.bar.set_postfix_str(f"t={frame.t:.3f} s substeps={subs}", refresh=False)
-            self.bar.update(1)
-        elif self.mode == "lines":
-            done = frame.index + 1
-            if done % self.every == 0 or done == self.total or frame.index == self.first:
-                print(
-                    f"frame {done}/{self.total}  t={frame.t:.3f} s  substeps={subs}  {wall:.1f} s",
-                    file=self.stream,
-                    flush=True,
-                )
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
+# notices
 
 
 def _notice(message: str) -> None:

@@ -13,11 +13,12 @@ named in one line, and a runaway cost predicted before the first frame.
   beyond :data:`WARN_SUBSTEPS` substeps a frame it says so in one line, beyond
   :data:`MAX_SUBSTEPS` (what the frame loop allows) it refuses, naming the parameters behind it;
 - :class:`_Heartbeat` says, every :data:`HEARTBEAT_SECONDS` of a slow frame, that the frame is
-  still being computed (a frame between two progress lines can take minutes);
+  still being computed (a frame between two progress lines can take minutes), and
+  :class:`_Progress` shows the frames done (a tqdm bar on a terminal, plain lines otherwise);
 - :func:`_build` builds a case's scene, each :class:`~skinsim.mesh.MeshWarning` of the build (a
   file's inverted tets reoriented) said in one line and kept for the report.
 
-Touches only the run directory it is given.
+Touches only the run directory it is given (and stderr for progress).
 """
 
 from __future__ import annotations
@@ -30,8 +31,8 @@ from typing import Any
 
 from .params import UsageError
 from .readers import first_line
-from .rundir import _TEMP, REPORT, PathLike, _is_run
-from .simulate import SimulationError
+from .rundir import _TEMP, LAYERS, REPORT, PathLike, _is_run
+from .simulate import Frame, SimulationError
 
 __all__ = ["check_out_dir", "predict_substeps", "LOCK", "WARN_SUBSTEPS", "MAX_SUBSTEPS"]
 
@@ -323,3 +324,39 @@ class _Heartbeat:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5.0)
+
+
+class _Progress:
+    """A tqdm bar on a terminal; plain lines every few frames otherwise."""
+
+    def __init__(self, mode, first: int, total: int, stream=None):
+        self.stream = stream or sys.stderr
+        if mode == "auto":
+            mode = "bar" if getattr(self.stream, "isatty", lambda: False)() else "lines"
+        self.mode, self.first, self.total = mode, first, total
+        self.every = max(1, total // 12)
+        self.bar = None
+        if mode == "bar":
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=first, unit="frame", file=self.stream, dynamic_ncols=True)
+
+    def update(self, frame: Frame, wall: float) -> None:
+        subs = sum(frame.stats.get(layer, {}).get("substeps", 0) for layer in LAYERS)
+        if callable(self.mode):
+            self.mode(frame, self.total, wall)
+        elif self.bar is not None:
+            self.bar.set_postfix_str(f"t={frame.t:.3f} s substeps={subs}", refresh=False)
+            self.bar.update(1)
+        elif self.mode == "lines":
+            done = frame.index + 1
+            if done % self.every == 0 or done == self.total or frame.index == self.first:
+                print(
+                    f"frame {done}/{self.total}  t={frame.t:.3f} s  substeps={subs}  {wall:.1f} s",
+                    file=self.stream,
+                    flush=True,
+                )
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()

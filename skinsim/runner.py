@@ -61,24 +61,36 @@ from .rundir import (
     _clear_outputs,
     _earliest_bad_frame,
     _layers,
+    _light_copy,
     _notice,
     _now,
     _Output,
-    _Progress,
     _rebuilt_frames,
+    _recorded,
     _remove_temp_files,
     _render_info,
     _resume_point,
     _rewrite_frames,
     _summaries,
+    _with_frames,
     _write_report,
     frame_stats,
     read_report,
     report_schema,
 )
-from .runguard import LOCK, _build, _Heartbeat, _RunLock, _write_failure, _writing, check_out_dir, predict_substeps
+from .runguard import (
+    LOCK,
+    _build,
+    _Heartbeat,
+    _Progress,
+    _RunLock,
+    _write_failure,
+    _writing,
+    check_out_dir,
+    predict_substeps,
+)
 from .simulate import INTEGRATORS, Frame, Scene, SimulationError, simulate
-from .state import State, save_checkpoint
+from .state import save_checkpoint
 
 __all__ = [
     "UsageError",
@@ -123,7 +135,7 @@ class RunResult:
         The frames of this invocation, in order (states hold t, x, v and the skin binding; ``rest``
         only on the last frame); after a resume of a case with a check, preceded by the earlier
         frames rebuilt from the run directory (stats from the report; t, x, v from the VTU series,
-        no skin control; from a USD cache stats only).
+        no skin control; from a USD cache stats only). Only the last with ``keep_frames=False``.
     pictures : list of Path
         Snapshot files written.
     """
@@ -142,15 +154,6 @@ class RunResult:
 
 # --------------------------------------------------------------------------------------------
 # running
-
-
-def _light_copy(state: State | None) -> State | None:
-    if state is None:
-        return None
-    from .binding import Binding
-
-    binding = None if state.binding is None else Binding(state.binding.triangle.copy(), state.binding.bary.copy())
-    return State(t=float(state.t), x=state.x.copy(), v=state.v.copy(), rest=None, binding=binding)
 
 
 def run_scene(
@@ -172,6 +175,7 @@ def run_scene(
     overwrite: bool = False,
     predict: bool = True,
     mesh_warnings: Sequence[dict] = (),
+    keep_frames: bool = True,
 ) -> RunResult:
     """Run ``scene`` into ``out_dir`` (:mod:`skinsim.rundir` says what is written).
 
@@ -199,6 +203,9 @@ def run_scene(
         budget (:func:`skinsim.runguard.predict_substeps`); a sweep with its own substep budget
         passes False.
     mesh_warnings : what the build changed in its input meshes (``report.json`` ``mesh_warnings``).
+    keep_frames : bool
+        Keep every frame's states in memory for :attr:`RunResult.frames` (False, without a
+        ``check``: only the last frame, so memory stays flat over a long shot).
 
     The run holds an exclusive lock on ``out_dir`` for its lifetime (a second run is refused). A
     resume keeps only the frames whose files are as written (size and hash), from the newest
@@ -244,21 +251,15 @@ def run_scene(
         return _run_locked(
             scene, out_dir, total, integrator, fmt, render, resume, progress, check, case, summary,
             overrides, checkpoint_every, build_seconds, command, t_start, list(mesh_warnings),
+            keep_frames or check is not None,
         )  # fmt: skip
     finally:
         lock.release()
 
 
-def _recorded(out_dir: Path, key: str, default: Any) -> Any:
-    try:
-        return read_report(out_dir).get(key, default)
-    except UsageError:
-        return default
-
-
 def _run_locked(
     scene, out_dir, total, integrator, fmt, render, resume, progress, check, case, summary,
-    overrides, checkpoint_every, build_seconds, command, t_start, mesh_warnings,
+    overrides, checkpoint_every, build_seconds, command, t_start, mesh_warnings, keep_frames,
 ) -> RunResult:  # fmt: skip
     params = _plain(scene.params) if scene.params is not None else {}
     layers = _layers(scene)
@@ -352,7 +353,7 @@ def _run_locked(
         report["checkpoint"] = {"file": CHECKPOINT, "frame": start_frame - 1}
     else:
         report["checkpoint"] = None
-    _summaries(report)
+    summary = _summaries(report)  # the frames kept; the loop folds in each new one (no list grows)
 
     def set_status(status: str, message: str | None, stopped: int | None) -> None:
         report["status"], report["message"], report["stopped_at_frame"] = status, message, stopped
@@ -406,16 +407,20 @@ def _run_locked(
                 files = _writing(out_dir / (USD_FILE if fmt == "usd" else "."), output.write, frame)
                 _writing(out_dir / USD_FILE, output.save)
                 add("write", time.perf_counter() - t1)
-                report["frames"].append(frame_stats(scene, frame, wall))
+                entry = frame_stats(scene, frame, wall)
                 if files:
-                    report["frames"][-1]["files"] = files
-                _append_frame(out_dir, report["frames"][-1])
-                _summaries(report)
+                    entry["files"] = files
+                _append_frame(out_dir, entry)
+                summary.add(entry)
+                summary.fill(report)
                 current = frame.index + 1
                 last_frame = frame
-                result_frames.append(
-                    dataclasses.replace(frame, flesh=_light_copy(frame.flesh), skin=_light_copy(frame.skin))
-                )
+                if keep_frames or not result_frames:
+                    result_frames.append(
+                        dataclasses.replace(frame, flesh=_light_copy(frame.flesh), skin=_light_copy(frame.skin))
+                    )
+                else:  # a long shot without a check: only the last frame stays in memory
+                    result_frames[-1] = frame
                 set_status(
                     "interrupted",
                     f"running (or killed) after frame {frame.index}: resume with --resume"
@@ -450,7 +455,7 @@ def _run_locked(
             bar.close()
         set_status("failed", str(err), current)
         write_report()
-        return RunResult(out_dir, "failed", str(err), report, result_frames, pictures)
+        return RunResult(out_dir, "failed", str(err), _with_frames(report, out_dir), result_frames, pictures)
     except BaseException as err:
         if beat is not None:
             beat.stop()
@@ -465,7 +470,7 @@ def _run_locked(
                 write_report()
             except OSError:
                 pass  # the report of the last whole frame stays
-            return RunResult(out_dir, "failed", message, report, result_frames, pictures)
+            return RunResult(out_dir, "failed", message, _with_frames(report, out_dir), result_frames, pictures)
         else:
             set_status("failed", f"{type(err).__name__}: {err}", current)
         write_report()
@@ -514,7 +519,7 @@ def _run_locked(
         _notice(f"report page failed: {type(err).__name__}: {err}")
     add("report_page", time.perf_counter() - t1)
     write_report()
-    return RunResult(out_dir, status, message, report, result_frames, pictures)
+    return RunResult(out_dir, status, message, _with_frames(report, out_dir), result_frames, pictures)
 
 
 def run_case(

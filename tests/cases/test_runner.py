@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from helpers import limb_with_skin
 
-from skinsim import cli, rundir, runner
+from skinsim import cli, runguard, runner
 from skinsim.cases.tutorial import jiggle_limb
 from skinsim.io import read_frame, read_series
 from skinsim.rundir import read_report
@@ -422,10 +422,10 @@ def test_progress_is_a_bar_on_a_terminal_and_lines_otherwise():
         def isatty(self):
             return True
 
-    bar = rundir._Progress("auto", 0, 48, stream=Terminal())
+    bar = runguard._Progress("auto", 0, 48, stream=Terminal())
     assert bar.mode == "bar" and bar.bar is not None
     bar.close()
-    lines = rundir._Progress("auto", 0, 48, stream=io.StringIO())
+    lines = runguard._Progress("auto", 0, 48, stream=io.StringIO())
     assert lines.mode == "lines" and lines.every == 4
 
 
