@@ -306,3 +306,24 @@ def test_the_report_rewritten_every_frame_does_not_grow_with_the_shot(tmp_path):
     assert [f["frame"] for f in report["frames"]] == list(range(6))
     assert [e["frame"] for e in report["energies"]] == list(range(6))
     assert report["frames"][5]["flesh"]["substeps"] == json.loads(lines[5])["flesh"]["substeps"]
+
+
+# --------------------------------------------------------------------------------------------
+# 10: the report's numbers folded a frame at a time
+
+
+def test_the_report_folded_frame_by_frame_equals_its_numbers_from_every_frame(tmp_path):
+    import copy
+
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        run(out, frames=FRAMES + 1, progress=_Stop(1))
+    assert run(out, frames=FRAMES + 1, resume=True).ok  # folded: the kept frames, then each new one
+    on_disk = json.loads((out / rundir.REPORT).read_text())
+    recomputed = copy.deepcopy(runner.read_report(out))
+    rundir._summaries(recomputed)  # from every frame at once
+    keys = ["substeps", "dt", "max_stretch", "max_stretch_from_bind", "min_J", "inverted_elements"]
+    keys += ["tracking_error", "active_elements", "nan", "frames_completed", "last_frame"]
+    assert {k: on_disk[k] for k in keys} == {k: recomputed[k] for k in keys}
+    assert on_disk["frames_completed"] == FRAMES + 1 and on_disk["substeps"]["flesh"] > 0
+    assert on_disk["max_stretch"]["flesh"] == max(f["flesh"]["max_stretch"] for f in recomputed["frames"])
