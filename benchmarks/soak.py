@@ -15,8 +15,9 @@ The bounds (checked and printed; exit status 1 when one fails), after a warm-up 
 ``WARMUP`` frames:
 
 - RSS growth (a least-squares slope over the samples) below ``RSS_SLOPE_MAX`` MiB per 1,000 frames;
-- the per-frame overhead flat: its least-squares slope below ``OVERHEAD_SLOPE_MAX`` of its own
-  median per 1,000 frames (a cost growing with the shot shows as a slope of its size).
+- the per-frame overhead flat: the slope of its share of the frame's simulation time (the machine's
+  load, shared with others, scales both; a cost growing with the shot raises the share) below
+  ``OVERHEAD_SLOPE_MAX`` of the median share per 1,000 frames.
 
 Writes ``soak.json`` (per format: samples, slopes, bounds, verdicts; the machine) and
 ``soak.png`` (RSS and overhead against the frame, both formats) to ``--out``.
@@ -72,11 +73,13 @@ class _Recorder:
         self.every = every
         self.last = time.perf_counter()
         self.overheads: list[float] = []
+        self.walls: list[float] = []
         self.samples: list[dict] = []
 
     def __call__(self, frame, total, wall) -> None:
         now = time.perf_counter()
         self.overheads.append(max(0.0, now - self.last - wall))
+        self.walls.append(wall)
         self.last = now
         done = frame.index + 1
         if done % self.every == 0:
@@ -87,6 +90,7 @@ class _Recorder:
                     "rss_mib": rss_mib(),
                     "overhead_s": statistics.median(recent),
                     "overhead_mean_s": float(np.mean(recent)),
+                    "simulate_s": statistics.median(self.walls[-self.every :]),
                 }
             )
 
@@ -119,7 +123,10 @@ def summarise(fmt, frames, samples: list[dict], wall: float, report: dict, direc
     rss_slope = _slope(at, [s["rss_mib"] for s in kept])
     overhead = statistics.median(s["overhead_s"] for s in kept)
     overhead_slope = _slope(at, [s["overhead_s"] for s in kept])
-    relative = overhead_slope / overhead if overhead > 0 else 0.0
+    # the overhead as a share of the frame's simulation time: a shared machine's load scales both,
+    # a cost growing with the shot raises the share
+    share = [s["overhead_s"] / s["simulate_s"] for s in kept]
+    relative = _slope(at, share) / statistics.median(share) if statistics.median(share) > 0 else 0.0
     sizes = {p.name: p.stat().st_size for p in directory.iterdir() if p.is_file()}
     return {
         "format": fmt,
@@ -166,8 +173,9 @@ def line(res: dict) -> str:
     return (
         f"{res['format']}: {res['frames']} frames in {res['wall_seconds']:.0f} s; RSS slope "
         f"{res['rss_slope_mib_per_1000_frames']:+.2f} MiB/1000 frames (bound < {RSS_SLOPE_MAX}); overhead "
-        f"{1e3 * res['overhead_median_s']:.1f} ms a frame, slope {100 * res['overhead_slope_relative']:+.1f}% "
-        f"of it per 1000 frames (bound ±{100 * OVERHEAD_SLOPE_MAX:.0f}%): {verdict}"
+        f"{1e3 * res['overhead_median_s']:.1f} ms a frame, its share of the simulation "
+        f"{100 * res['overhead_slope_relative']:+.1f}% per 1000 frames "
+        f"(bound ±{100 * OVERHEAD_SLOPE_MAX:.0f}%): {verdict}"
     )
 
 
