@@ -139,6 +139,8 @@ class FusedAssembler(NodalDofs):
         self._no_warm = np.zeros((9, 0))
         self._no_data = np.zeros(0)
         self._no_nodes = np.zeros((0, 3))
+        self._rest = None  # a copy of the rest last set (set_rest skips an equal one)
+        self._slot = None
 
         self.set_materials(materials, material_index)
         if Dm is None:
@@ -323,16 +325,36 @@ class FusedAssembler(NodalDofs):
         self._params = params
         self._groups = [np.flatnonzero(self._mat == k) for k in range(len(materials))]
 
-    def set_rest(self, Dm: ndarray):
-        """A new rest state: recompute ``G``, ``V0`` and the minimum heights from ``Dm`` (d, d, E).
+    def rest_layout(self) -> tuple[ndarray, ndarray] | None:
+        """``(slot, dphi)``: each element's slot (E,) in the rest measures and the reference gradients
+        (3, 4), for a retarget pass that measures its rests (``retarget_tets_from_positions``); None
+        where :meth:`set_rest` takes no measures (numpy backend, membranes)."""
+        if self.backend != "numba" or self.dim != 3:
+            return None
+        if self._slot is None:
+            self._slot = np.empty(self.nelems, dtype=np.int64)
+            self._slot[self._perm] = np.arange(self.nelems)
+        return self._slot, self._dphi
 
+    def set_rest(self, Dm: ndarray, measures: tuple | None = None):
+        """A new rest state: ``G``, ``V0`` and the minimum heights from ``Dm`` (d, d, E).
+
+        A ``Dm`` equal, value for value, to the rest last set (kept as a copy) recomputes nothing.
+        ``measures``: ``(G, V0, hmin, singular)`` of this ``Dm`` in the :meth:`rest_layout`, from the
+        caller's pass (the retarget's; bit for bit the rest pass's), taken instead of the rest pass.
         Raises ``ValueError`` naming the elements whose ``Dm`` is singular.
         """
         Dm = np.asarray(Dm, dtype=np.float64)
         d = self.dim
         if Dm.shape != (d, d, self.nelems):
             raise ValueError(f"Dm must have shape {(d, d, self.nelems)}, got {Dm.shape}")
-        if self.backend == "numba":
+        if self._rest is not None and np.array_equal(Dm, self._rest):
+            return
+        self._rest = None  # nothing valid is set until the measures are
+        if measures is not None:
+            G, V0, hmin, bad = measures
+            self._G, self._V0, self._hmin = G, V0, hmin
+        elif self.backend == "numba":
             Dm, E, T = np.ascontiguousarray(Dm), self.nelems, self._threads()
             args = (Dm, self._perm, self._dphi, self._G, self._V0, self._hmin)
 
@@ -341,23 +363,13 @@ class FusedAssembler(NodalDofs):
 
             bad = sum(parallel.run_tasks([slab(k) for k in range(T)]))
         else:
-            Dmb = np.moveaxis(Dm[:, :, self._perm], -1, 0)
-            det = np.linalg.det(Dmb)
-            scale = np.prod(np.linalg.norm(Dmb, axis=1), axis=1)
-            bad = int(np.count_nonzero(~(np.abs(det) > 1e-14 * scale)))
-            if not bad:
-                inv = np.linalg.inv(Dmb)
-                self._G[...] = np.einsum("eKJ,Ka->Jae", inv, self._dphi)
-                self._V0[...] = np.abs(det) / math.factorial(d)
-                self._hmin[...] = 1.0 / np.sqrt(np.max(np.sum(self._G**2, axis=0), axis=0))
+            bad = numpy_backend.rest_measures(self, Dm)
         if bad:
-            Dmb = np.moveaxis(Dm, -1, 0)
-            det = np.linalg.det(Dmb)
-            scale = np.prod(np.linalg.norm(Dmb, axis=1), axis=1)
-            which = np.flatnonzero(~(np.abs(det) > 1e-14 * scale))
+            which = numpy_backend.singular_rests(Dm)
             raise ValueError(
                 f"singular rest matrices Dm at elements {which[:10].tolist()}{' ...' if which.size > 10 else ''}"
             )
+        self._rest = Dm.copy()
 
     def _positions(self, x):
         x = np.ascontiguousarray(x, dtype=np.float64)

@@ -132,3 +132,26 @@ def force_and_step_bounds(asm, x, v, rest, density, size, cfl, max_strain_step):
     assert fields.wave_moduli is not None  # asked for above
     rate = strain_rate(asm.deformation_gradient(x), asm.deformation_gradient(v))
     return f, step_bounds(fields.wave_moduli, rate, density, size, cfl, max_strain_step)
+
+
+def rest_measures(asm, Dm):
+    """``G``, ``V0`` and the minimum heights of rest matrices ``Dm`` (d, d, E) (mesh order) into the
+    assembler (internal order); returns the number of singular ``Dm`` (then nothing is written)."""
+    Dmb = np.moveaxis(Dm[:, :, asm._perm], -1, 0)
+    det = np.linalg.det(Dmb)
+    scale = np.prod(np.linalg.norm(Dmb, axis=1), axis=1)
+    bad = int(np.count_nonzero(~(np.abs(det) > 1e-14 * scale)))
+    if not bad:
+        inv = np.linalg.inv(Dmb)
+        asm._G[...] = np.einsum("eKJ,Ka->Jae", inv, asm._dphi)
+        asm._V0[...] = np.abs(det) / math.factorial(asm.dim)
+        asm._hmin[...] = 1.0 / np.sqrt(np.max(np.sum(asm._G**2, axis=0), axis=0))
+    return bad
+
+
+def singular_rests(Dm):
+    """The elements whose rest ``Dm`` (d, d, E) is singular: ``|det| <= 1e-14`` of its column norms' product."""
+    Dmb = np.moveaxis(Dm, -1, 0)
+    det = np.linalg.det(Dmb)
+    scale = np.prod(np.linalg.norm(Dmb, axis=1), axis=1)
+    return np.flatnonzero(~(np.abs(det) > 1e-14 * scale))

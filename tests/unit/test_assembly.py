@@ -211,6 +211,41 @@ def test_set_rest_matches_a_fresh_assembler(kind, backend):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("kind", ["tet", "membrane"])
+def test_a_rest_changed_in_place_is_never_served_stale_and_an_equal_rest_is_not_measured_again(
+    kind, backend, monkeypatch
+):
+    basis, x = scene(kind)
+    material = biphasic(kind)
+    fused = FusedAssembler(basis, material, backend=backend, warm_start=False)
+    Dm = basis.mapping.Dm.copy()
+    fused.set_rest(Dm)
+    before = fused.force(x)[0]
+    Dm *= 1.1  # the same array, a new rest
+    fused.set_rest(Dm)
+    fresh = FusedAssembler(basis_with_rest(basis, Dm.copy()), material, backend=backend, warm_start=False)
+    np.testing.assert_array_equal(fused.V0, fresh.V0)
+    np.testing.assert_array_equal(fused.G, fresh.G)
+    np.testing.assert_array_equal(fused.force(x)[0], fresh.force(x)[0])
+    assert not np.allclose(fused.force(x)[0], before)
+
+    calls = []
+    from skinsim import _retarget_kernels
+
+    for module, name in ((_retarget_kernels, "rest_pass"), (numpy_backend, "rest_measures")):
+        original = getattr(module, name)
+        monkeypatch.setattr(module, name, lambda *a, _f=original: calls.append(1) or _f(*a))
+    fused.set_rest(Dm.copy())  # another array with the same values: nothing to recompute
+    assert calls == []
+    changed = Dm.copy()
+    changed[0, 0, 3] = np.nextafter(changed[0, 0, 3], np.inf)  # one entry one ulp off is another rest
+    fused.set_rest(changed)
+    assert len(calls) >= 1
+    fresh = FusedAssembler(basis_with_rest(basis, changed), material, backend=backend, warm_start=False)
+    np.testing.assert_array_equal(fused.V0, fresh.V0)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("kind", ["tet", "membrane"])
 def test_total_force_and_torque_vanish(kind, backend):
     basis, x = scene(kind)
     material = biphasic(kind)
