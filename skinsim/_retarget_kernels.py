@@ -35,62 +35,15 @@ CHUNK = 64
 
 
 @njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
-def _tet_measures(a, b, c, p, q, r, u, v, w, dphi, G, V0, hmin, e):
-    """The rest measures of one tet with ``Dm = [[a, b, c], [p, q, r], [u, v, w]]`` into slot ``e``:
-    ``G[:, :, e] = Dm⁻ᵀ ∇̂φ`` by cofactors, ``V0[e] = |det Dm| / 6``, ``hmin[e] = 1 / max_a |G_a|``;
-    returns 1 when ``Dm`` is singular (``|det| <= 1e-14`` of its column norms' product), else 0.
-
-    The one source of these numbers: :func:`rest_pass` and :func:`retarget_pass` both call it.
-    """
-    nn = dphi.shape[1]
-    # cofactors: inv(Dm)ᵀ = C / det
-    C00 = q * w - r * v
-    C01 = r * u - p * w
-    C02 = p * v - q * u
-    C10 = c * v - b * w
-    C11 = a * w - c * u
-    C12 = b * u - a * v
-    C20 = b * r - c * q
-    C21 = c * p - a * r
-    C22 = a * q - b * p
-    det = a * C00 + b * C01 + c * C02
-    scale = math.sqrt(a * a + p * p + u * u) * math.sqrt(b * b + q * q + v * v) * math.sqrt(c * c + r * r + w * w)
-    bad = 0 if abs(det) > 1e-14 * scale else 1
-    inv = 1.0 / det
-    V0[e] = abs(det) / 6.0
-    h = 0.0
-    for m in range(nn):
-        g0 = (C00 * dphi[0, m] + C01 * dphi[1, m] + C02 * dphi[2, m]) * inv
-        g1 = (C10 * dphi[0, m] + C11 * dphi[1, m] + C12 * dphi[2, m]) * inv
-        g2 = (C20 * dphi[0, m] + C21 * dphi[1, m] + C22 * dphi[2, m]) * inv
-        G[0, m, e] = g0
-        G[1, m, e] = g1
-        G[2, m, e] = g2
-        h = max(h, g0 * g0 + g1 * g1 + g2 * g2)
-    hmin[e] = 1.0 / math.sqrt(h)
-    return bad
-
-
-@njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
-def retarget_pass(
-    Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, target, want_target, slot, dphi, G, V0, hmin, lo, hi
-):
-    """Tets ``lo:hi`` of one retarget step; ``bad[e]`` where the blend's ``det <= 0``. Returns how many
-    of the new rests are singular for the rest measures (0 without them).
+def retarget_pass(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, target, want_target, lo, hi):
+    """Tets ``lo:hi`` of one retarget step; ``bad[e]`` where the blend's ``det <= 0``.
 
     ``Dm``, ``Dm0``, ``Dm0_inv`` (3, 3, E), ``x`` (3, N) animated positions, ``tets`` (4, E), ``alpha``
     (1,) or (E,), ``out`` (3, 3, E) the blended rests, ``target`` (3, 3, E) ``Dm*`` when ``want_target``.
     In chunks of ``CHUNK`` tets: their ``F_aᵀ F_a`` and ``V = I`` into a structure-of-arrays buffer, the
     sweeps over every lane of the chunk until all are at round-off (a lane loop of the inlined, branch-free
     ``_sweep``: it vectorizes), then each tet's target and blend.
-
-    Rest measures (``slot`` (E,) non-empty): each new rest's ``G``, ``V0``, ``hmin`` (as :func:`rest_pass`
-    computes them, :func:`_tet_measures`) written at slot ``slot[e]`` of ``G`` (3, 4, E'), ``V0``,
-    ``hmin`` (E',) from the blend still in registers, so the assembler needs no second pass over the
-    rest. ``dphi`` (3, 4) the reference gradients. An empty ``slot`` skips them.
     """
-    want_measures = slot.shape[0] > 0
-    singular = 0
     floor2 = min_stretch * min_stretch
     W = np.empty((15, CHUNK))
     C = np.empty((3, 3))
@@ -229,24 +182,6 @@ def retarget_pass(
                 + out[0, 2, e] * (out[1, 0, e] * out[2, 1, e] - out[1, 1, e] * out[2, 0, e])
             )
             bad[e] = not det > 0.0
-            if want_measures:
-                singular += _tet_measures(
-                    out[0, 0, e],
-                    out[0, 1, e],
-                    out[0, 2, e],
-                    out[1, 0, e],
-                    out[1, 1, e],
-                    out[1, 2, e],
-                    out[2, 0, e],
-                    out[2, 1, e],
-                    out[2, 2, e],
-                    dphi,
-                    G,
-                    V0,
-                    hmin,
-                    slot[e],
-                )
-    return singular
 
 
 @njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
@@ -285,6 +220,7 @@ def rest_pass(Dm, perm, dphi, G, V0, hmin, lo, hi):
 
 @njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
 def _rest_pass3(Dm, perm, dphi, G, V0, hmin, lo, hi):
+    nn = dphi.shape[1]
     B = np.empty((9, CHUNK))
     bad = 0
     for c0 in range(lo, hi, CHUNK):
@@ -295,8 +231,37 @@ def _rest_pass3(Dm, perm, dphi, G, V0, hmin, lo, hi):
                 for j in range(3):
                     B[3 * i + j, l] = Dm[i, j, o]
         for l in range(n):
-            a, b, c, p, q, r, u, v, w = B[0, l], B[1, l], B[2, l], B[3, l], B[4, l], B[5, l], B[6, l], B[7, l], B[8, l]
-            bad += _tet_measures(a, b, c, p, q, r, u, v, w, dphi, G, V0, hmin, c0 + l)
+            e = c0 + l
+            a, b, c = B[0, l], B[1, l], B[2, l]
+            p, q, r = B[3, l], B[4, l], B[5, l]
+            u, v, w = B[6, l], B[7, l], B[8, l]
+            # cofactors: inv(Dm)ᵀ = C / det
+            C00 = q * w - r * v
+            C01 = r * u - p * w
+            C02 = p * v - q * u
+            C10 = c * v - b * w
+            C11 = a * w - c * u
+            C12 = b * u - a * v
+            C20 = b * r - c * q
+            C21 = c * p - a * r
+            C22 = a * q - b * p
+            det = a * C00 + b * C01 + c * C02
+            scale = (
+                math.sqrt(a * a + p * p + u * u) * math.sqrt(b * b + q * q + v * v) * math.sqrt(c * c + r * r + w * w)
+            )
+            bad += 0 if abs(det) > 1e-14 * scale else 1
+            inv = 1.0 / det
+            V0[e] = abs(det) / 6.0
+            h = 0.0
+            for m in range(nn):
+                g0 = (C00 * dphi[0, m] + C01 * dphi[1, m] + C02 * dphi[2, m]) * inv
+                g1 = (C10 * dphi[0, m] + C11 * dphi[1, m] + C12 * dphi[2, m]) * inv
+                g2 = (C20 * dphi[0, m] + C21 * dphi[1, m] + C22 * dphi[2, m]) * inv
+                G[0, m, e] = g0
+                G[1, m, e] = g1
+                G[2, m, e] = g2
+                h = max(h, g0 * g0 + g1 * g1 + g2 * g2)
+            hmin[e] = 1.0 / math.sqrt(h)
     return bad
 
 

@@ -332,9 +332,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
     _retarget_kernels = None  # type: ignore[assignment]
 
 
-def retarget_tets_from_positions(
-    Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stretch=1e-3, return_target=False, rest_measures=None
-):
+def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stretch=1e-3, return_target=False):
     """:func:`retarget_tets` with the animated edge matrices taken from node positions, compiled.
 
     The time loop's path: one fused pass per tet (animated edges, ``F_a``, its positive stretch, the
@@ -344,33 +342,20 @@ def retarget_tets_from_positions(
     invert (a rest not made by this function) fall back to :func:`retarget_tets`. Without numba it is
     :func:`retarget_tets` on the edge matrices of ``x_anim``. ``return_target``: also return the fully
     retargeted rest ``Dm*`` (3, 3, E), from the same pass.
-
-    ``rest_measures``: ``(slot, dphi)`` (the assembler's :meth:`~skinsim.assembly.FusedAssembler.rest_layout`):
-    also return the new rest's measures ``(G, V0, hmin, singular)`` in the assembler's element order
-    (``G[:, :, slot[e]]`` of tet ``e``), from the same pass, bit for bit what its rest pass computes;
-    ``None`` in their place where the pass does not give them (no numba, or a tet fell back to
-    :func:`retarget_tets`). The result is ``new``, ``(new, target)``, ``(new, measures)`` or
-    ``(new, target, measures)``.
     """
     E = Dm.shape[2]
     alpha = np.atleast_1d(_alpha(alpha, E)).astype(float)
-
-    def result(new, target, measures):
-        out = (new,) + ((target,) if return_target else ()) + ((measures,) if rest_measures is not None else ())
-        return out[0] if len(out) == 1 else out
-
     if _retarget_kernels is None:
         from .mapping import rest_matrices_tet
 
-        new = retarget_tets(
-            Dm, Dm0, rest_matrices_tet(x_anim, tets), alpha if alpha.size > 1 else alpha[0], min_stretch, return_target
+        return retarget_tets(
+            Dm,
+            Dm0,
+            rest_matrices_tet(x_anim, tets),
+            alpha if alpha.size > 1 else alpha[0],
+            min_stretch,
+            return_target=return_target,
         )
-        return result(*(new if return_target else (new, None)), None)
-    if rest_measures is not None:
-        slot, dphi = rest_measures
-        G, V0, hmin = np.empty((3, dphi.shape[1], E)), np.empty(E), np.empty(E)
-    else:
-        slot, dphi, G, V0, hmin = np.zeros(0, np.int64), np.zeros((3, 0)), np.zeros((3, 0, 0)), np.zeros(0), np.zeros(0)
     out = np.empty_like(Dm)
     bad = np.zeros(E, dtype=np.bool_)
     target = np.empty((3, 3, E if return_target else 0))
@@ -386,14 +371,8 @@ def retarget_tets_from_positions(
         bad,
         target,
         bool(return_target),
-        slot,
-        dphi,
-        G,
-        V0,
-        hmin,
     )
-    singular = sum(_run_slabs(_retarget_kernels.retarget_pass, args, E, align=_retarget_kernels.CHUNK))
-    measures = (G, V0, hmin, singular) if rest_measures is not None else None
+    _run_slabs(_retarget_kernels.retarget_pass, args, E, align=_retarget_kernels.CHUNK)
     if bad.any():
         from .mapping import rest_matrices_tet
 
@@ -406,8 +385,7 @@ def retarget_tets_from_positions(
             a[0] if a.size == 1 else a,
             min_stretch,
         )
-        measures = None  # the fallen-back tets' measures are not the pass's
-    return result(out, target, measures)
+    return (out, target) if return_target else out
 
 
 def _run_slabs(kernel, args, count, align=1):

@@ -140,7 +140,6 @@ class FusedAssembler(NodalDofs):
         self._no_data = np.zeros(0)
         self._no_nodes = np.zeros((0, 3))
         self._rest = None  # a copy of the rest last set (set_rest skips an equal one)
-        self._slot = None
 
         self.set_materials(materials, material_index)
         if Dm is None:
@@ -325,36 +324,21 @@ class FusedAssembler(NodalDofs):
         self._params = params
         self._groups = [np.flatnonzero(self._mat == k) for k in range(len(materials))]
 
-    def rest_layout(self) -> tuple[ndarray, ndarray] | None:
-        """``(slot, dphi)``: each element's slot (E,) in the rest measures and the reference gradients
-        (3, 4), for a retarget pass that measures its rests (``retarget_tets_from_positions``); None
-        where :meth:`set_rest` takes no measures (numpy backend, membranes)."""
-        if self.backend != "numba" or self.dim != 3:
-            return None
-        if self._slot is None:
-            self._slot = np.empty(self.nelems, dtype=np.int64)
-            self._slot[self._perm] = np.arange(self.nelems)
-        return self._slot, self._dphi
-
-    def set_rest(self, Dm: ndarray, measures: tuple | None = None):
+    def set_rest(self, Dm: ndarray):
         """A new rest state: ``G``, ``V0`` and the minimum heights from ``Dm`` (d, d, E).
 
-        A ``Dm`` equal, value for value, to the rest last set (kept as a copy) recomputes nothing.
-        ``measures``: ``(G, V0, hmin, singular)`` of this ``Dm`` in the :meth:`rest_layout`, from the
-        caller's pass (the retarget's; bit for bit the rest pass's), taken instead of the rest pass.
+        A ``Dm`` equal bit for bit to the rest last set (kept as a copy: a rest changed in place is a
+        new rest) recomputes nothing; the comparison costs ~3% of the rest pass.
         Raises ``ValueError`` naming the elements whose ``Dm`` is singular.
         """
         Dm = np.asarray(Dm, dtype=np.float64)
         d = self.dim
         if Dm.shape != (d, d, self.nelems):
             raise ValueError(f"Dm must have shape {(d, d, self.nelems)}, got {Dm.shape}")
-        if self._rest is not None and np.array_equal(Dm, self._rest):
-            return
+        if self._rest is not None and np.array_equal(Dm.view(np.int64), self._rest.view(np.int64)):
+            return  # bit for bit the rest set (a NaN never is: it raised)
         self._rest = None  # nothing valid is set until the measures are
-        if measures is not None:
-            G, V0, hmin, bad = measures
-            self._G, self._V0, self._hmin = G, V0, hmin
-        elif self.backend == "numba":
+        if self.backend == "numba":
             Dm, E, T = np.ascontiguousarray(Dm), self.nelems, self._threads()
             args = (Dm, self._perm, self._dphi, self._G, self._V0, self._hmin)
 

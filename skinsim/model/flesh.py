@@ -17,7 +17,7 @@ from skfem import MeshTet1
 from .. import retarget as _retarget
 from .. import tracking as _tracking
 from ..animation import Animation
-from ..assembly import ASSEMBLERS, FusedAssembler, make_assembler
+from ..assembly import ASSEMBLERS, make_assembler
 from ..binding import Binding
 from ..mapping import rest_matrices_tet, tet_basis
 from ..materials import Material
@@ -190,17 +190,6 @@ class FleshModel(LayerBase):
             return rest
         alpha = 1.0 if dt is None else _retarget.alpha_from_tau(dt, self._tau_active)
         guarded = x is not None and dt is not None and bool(self._partial_blend.any())
-        if not guarded:
-            # The pass also measures the new rest for the assembler (G, V0, hmin), so the next force
-            # pass about it needs no rest pass: set_rest keeps it, and skips an equal rest.
-            asm = self.assembler
-            args = (rest, self._rest0_active, self._rest0_active_inv, control.x_anim, self._tets_active, alpha)
-            if not isinstance(asm, FusedAssembler) or (layout := asm.rest_layout()) is None:
-                return _retarget.retarget_tets_from_positions(*args)
-            new, measures = _retarget.retarget_tets_from_positions(*args, rest_measures=layout)
-            if measures is not None and not measures[3]:
-                asm.set_rest(new, measures=measures)
-            return new
         # The guard needs the fully retargeted rest Dm* too: the same pass computes it.
         new = _retarget.retarget_tets_from_positions(
             rest,
@@ -209,8 +198,10 @@ class FleshModel(LayerBase):
             control.x_anim,
             self._tets_active,
             alpha,
-            return_target=True,
+            return_target=guarded,
         )
+        if not guarded:
+            return new
         assert x is not None  # guarded needs it
         new, target = new
         idx = np.flatnonzero(self._partial_blend)

@@ -14,7 +14,6 @@ import scipy.sparse.linalg as spla
 
 from skinsim import materials as mat
 from skinsim.animation import Procedural, Static
-from skinsim.assembly import numba_available
 from skinsim.integrators import hybrid, implicit
 from skinsim.mesh import box_tets
 from skinsim.model import FleshModel, ModelError
@@ -630,23 +629,3 @@ def test_guarded_retarget_runs_without_numba_and_equals_the_compiled_one(tmp_pat
     without = np.load(tmp_path / "guarded.npy")
     assert np.any(guarded != model.retarget(rest, control, dt))
     np.testing.assert_allclose(without, guarded, rtol=0, atol=1e-12 * np.abs(guarded).max())
-
-
-@pytest.mark.skipif(not numba_available(), reason="the retarget pass measures its rests when compiled")
-def test_the_retarget_pass_hands_the_assembler_the_rest_pass_measures_bit_for_bit():
-    X, t = bar()
-    rng = np.random.default_rng(5)
-    moved = X + 0.004 * rng.standard_normal(X.shape)
-    model = FleshModel(points=X, tets=t, materials=ALL_MATERIALS["biphasic"], animation=Static(moved), tau=0.0)
-    asm = model.assembler
-    assert asm.rest_layout() is not None
-    control = model.control(0.0)
-    new = model.retarget(model.rest0.copy(), control, 1e-3)  # τ = 0: the pass's blend is the new rest
-    handed = (asm.G, asm.V0, asm.min_heights())
-    asm.set_rest(model.rest0)  # another rest, then this one again by the rest pass
-    asm.set_rest(new.copy())
-    for got, want in zip(handed, (asm.G, asm.V0, asm.min_heights()), strict=True):
-        np.testing.assert_array_equal(got, want)
-    assert not np.array_equal(
-        handed[1], FleshModel(points=X, tets=t, materials=ALL_MATERIALS["biphasic"], animation=Static(X)).assembler.V0
-    )

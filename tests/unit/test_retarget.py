@@ -452,20 +452,16 @@ def test_compiled_retarget_numbers_do_not_depend_on_how_the_tets_are_split():
     E, C = t.shape[1], _retarget_kernels.CHUNK
     assert E % C != 0
 
-    slot = rng.permutation(E).astype(np.int64)  # the rest measures go to any slots asked for
-    dphi = np.array([[-1.0, 1.0, 0.0, 0.0], [-1.0, 0.0, 1.0, 0.0], [-1.0, 0.0, 0.0, 1.0]])
-
     def run(bounds):
         out, target = np.empty_like(Dm), np.empty_like(Dm)
-        G, V0, hmin = np.empty((3, 4, E)), np.empty(E), np.empty(E)
         bad = np.zeros(E, np.bool_)
-        args = (Dm, Dm0, Dm0_inv, x_anim, t, np.full(1, 0.4), 1e-3, out, bad, target, True, slot, dphi, G, V0, hmin)
+        args = (Dm, Dm0, Dm0_inv, x_anim, t, np.full(1, 0.4), 1e-3, out, bad, target, True)
         for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
             _retarget_kernels.retarget_pass(*args, lo, hi)
-        return out, target, G, V0, hmin
+        return out, target
 
     serial = run([0, E])
     for bounds in ([0, C, E], [0, 2 * C, 5 * C, E]):
         split = run(bounds)
-        for a, b in zip(split, serial, strict=True):
-            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(split[0], serial[0])
+        np.testing.assert_array_equal(split[1], serial[1])
