@@ -63,6 +63,12 @@ _parser.add_argument(
     help="instead: the step size's element pass at 50k tets, before/after and 1 vs 2 threads "
     "(writes benchmarks/results/element_pass.json)",
 )
+_parser.add_argument(
+    "--hybrid-substep",
+    action="store_true",
+    help="instead: the whole hybrid flesh substep at 50k tets over the force pass, its phases, with and "
+    "without the rest pass, and 1 vs 2 threads (writes benchmarks/results/hybrid_substep.json)",
+)
 
 
 def _median_time(fn, repeats):
@@ -312,8 +318,9 @@ def element_pass(args):
     ran before) and the one pass (``FleshModel.stable_dt`` now), ``hybrid.step`` alone; the hybrid
     substep is ``stable_dt`` + ``hybrid.step``. Apart, to tell the costs: the force pass with the wave
     moduli, the one pass about the rest already set, and ``set_rest`` (every ``stable_dt`` sets the
-    rest it is given: the old way did three times, the one pass once). Then the one pass on 1 and on
-    2 threads, paired. Medians and the medians of the per-repeat ratios, with ``os.getloadavg()``
+    rest it is given: the old way did three times, the one pass once; these three paths find another
+    rest set, untimed, since ``set_rest`` skips a rest equal to the one it has). Then the one pass on 1
+    and on 2 threads, paired. Medians and the medians of the per-repeat ratios, with ``os.getloadavg()``
     before and after.
     """
     from flesh_step import SIZES, lagging_state, limb_model
@@ -340,6 +347,9 @@ def element_pass(args):
         "stable_dt_after": one,
         "step": step,
     }
+    # set_rest skips a rest equal to the one set: the paths that set s.rest find another rest set (untimed)
+    bind = np.ascontiguousarray(model.rest0[:, :, model.active])
+    fresh_rest = ("set_rest", "stable_dt_before", "stable_dt_after")
     for fn in paths.values():  # compile and warm
         fn()
     load_before = os.getloadavg()
@@ -349,11 +359,13 @@ def element_pass(args):
     names = list(paths)
     for j in range(args.repeats):
         for k in names[j % len(names) :] + names[: j % len(names)]:
+            asm.set_rest(bind if k in fresh_rest else s.rest)
             t0 = time.perf_counter()
             paths[k]()
             samples[k].append(time.perf_counter() - t0)
         for T in (1, 2) if j % 2 == 0 else (2, 1):
             asm.nthreads = T
+            asm.set_rest(bind)
             t0 = time.perf_counter()
             one()
             threads[T].append(time.perf_counter() - t0)
@@ -387,11 +399,143 @@ def element_pass(args):
     }
 
 
+def hybrid_substep(args):
+    """The whole hybrid flesh substep on the limb of ``flesh_step.py`` at ~50k tets, over the force pass.
+
+    The substep as ``simulate._substeps`` takes it (the limb's α = β = 0: no damping matrix; gravity
+    on): ``FleshModel.stable_dt`` (the one element pass, setting the rest it is given), the control at
+    t + dt, ``hybrid.step`` with the pass's force (v*, damping, goal pass, x⁺, attachments, the
+    retarget pass); the state advances substep by substep through the swing. Two models: the
+    tutorial's τ = 0 (the rest changes every substep) and τ = ∞ (a fixed rest: ``set_rest`` finds the
+    rest it has, equal bit for bit, and skips its pass). Per repeat, paired, in rotating order, for
+    each: the substep as it runs now (the assembler holding, untimed, the previous substep's rest, as in
+    a run); the substep with the rest pass (another rest is set first, untimed, so ``stable_dt``
+    measures its rest again: what main did every substep); the force pass
+    alone about the rest set. Apart, for the phase table: the one pass about the rest set, the rest
+    pass, the retarget, the per-node work (``hybrid.step`` without the retarget, at τ = ∞). Then the
+    τ = 0 substep on 1 and on 2 threads (the assembler's and the retarget's), paired. Medians and the
+    medians of the per-repeat ratios, with ``os.getloadavg()`` before and after.
+    """
+    import numba
+    from flesh_step import SIZES, lagging_state, limb_model
+
+    from skinsim.integrators import hybrid
+
+    gravity = np.array([0.0, 0.0, -9.81])
+    runs = {}
+    for name, tau in (("tau_0", None), ("tau_inf", np.inf)):
+        model, _, _, p = limb_model(SIZES["50k"], tau=tau)
+        s = lagging_state(model, 0.55 * p.motion_time)
+        runs[name] = dict(model=model, state=[s, s.copy()], bind=np.ascontiguousarray(model.rest0[:, :, model.active]))
+
+    def substep(run, rest_pass):
+        model, (s, spare) = run["model"], run["state"]
+        # untimed: the assembler holds what a run leaves there, the rest of the substep before (or,
+        # with rest_pass, another one, so stable_dt must measure s.rest again)
+        model.assembler.set_rest(run["bind"] if rest_pass else run.get("previous", s.rest))
+        t0 = time.perf_counter()
+        dt, info = model.stable_dt(s.x, s.v, s.rest)
+        control = model.control(s.t + dt)
+        hybrid.step(model, s, spare, control, dt, elastic_force=info["elastic_force"], gravity=gravity)
+        t1 = time.perf_counter()
+        run["state"], run["previous"] = [spare, s], s.rest
+        run["last"] = (s, spare, control, dt, info)
+        return t1 - t0
+
+    def timed(fn):
+        t0 = time.perf_counter()
+        fn()
+        return time.perf_counter() - t0
+
+    r0, rinf = runs["tau_0"], runs["tau_inf"]
+    m0, asm0 = r0["model"], r0["model"].assembler
+    extra = (m0.element_density, m0.element_size, m0.cfl, m0.max_strain_step)
+
+    def phases():
+        s, nxt, control, dt, info = r0["last"]
+        asm0.set_rest(s.rest)
+        out = {"one_pass_without_set_rest": timed(lambda: asm0.force_and_step_bounds(s.x, s.v, None, *extra))}
+        asm0.set_rest(r0["bind"])
+        out["rest_pass"] = timed(lambda: asm0.set_rest(s.rest))
+        out["retarget"] = timed(lambda: m0.retarget(s.rest, control, dt, x=nxt.x))
+        out["control"] = timed(lambda: m0.control(s.t + dt))
+        si, spare_i, control_i, dt_i, info_i = rinf["last"]
+        f = info_i["elastic_force"]
+        out["per_node_work"] = timed(
+            lambda: hybrid.step(rinf["model"], si, spare_i, control_i, dt_i, elastic_force=f, gravity=gravity)
+        )
+        return out
+
+    for _ in range(2):  # compile and warm
+        for run in runs.values():
+            substep(run, True), substep(run, False)
+        phases()
+    load_before = os.getloadavg()
+    keys = [(n, k) for n in runs for k in ("now", "rest_pass", "force")]
+    samples: dict = {f"{n}_{k}": [] for n, k in keys}
+    threads: dict = {1: [], 2: []}
+    nthreads = asm0.nthreads
+    for j in range(args.repeats):
+        for name, kind in keys[j % len(keys) :] + keys[: j % len(keys)]:
+            run = runs[name]
+            if kind == "force":
+                asm = run["model"].assembler
+                asm.set_rest(run["state"][0].rest)
+                t = timed(lambda asm=asm, run=run: asm.force(run["state"][0].x))
+            else:
+                t = substep(run, kind == "rest_pass")
+            samples[f"{name}_{kind}"].append(t)
+        for k, v in phases().items():
+            samples.setdefault(k, []).append(v)
+        for T in (1, 2) if j % 2 == 0 else (2, 1):
+            asm0.nthreads = numba.config.NUMBA_NUM_THREADS = T
+            threads[T].append(substep(r0, False))
+        asm0.nthreads = numba.config.NUMBA_NUM_THREADS = nthreads
+    med = {k: statistics.median(v) for k, v in samples.items()}
+
+    def ratio(a, b):
+        return statistics.median([x / y for x, y in zip(a, b, strict=True)])
+
+    force = samples["tau_0_force"]
+    return {
+        "tets": m0.n_elements,
+        "repeats": args.repeats,
+        "kernel_threads": nthreads,
+        "median_s": med,
+        "over_force": {
+            k: ratio(samples[k], force)
+            for k in ("one_pass_without_set_rest", "rest_pass", "retarget", "control", "per_node_work")
+        }
+        | {
+            "substep_tau_0": ratio(samples["tau_0_now"], force),
+            "substep_tau_0_with_rest_pass": ratio(samples["tau_0_rest_pass"], force),
+            "substep_tau_inf": ratio(samples["tau_inf_now"], samples["tau_inf_force"]),
+            "substep_tau_inf_with_rest_pass": ratio(samples["tau_inf_rest_pass"], samples["tau_inf_force"]),
+        },
+        "speedup_tau_inf": ratio(samples["tau_inf_rest_pass"], samples["tau_inf_now"]),
+        "target_substep_over_force": 1.5,
+        "substep_1_thread_s": statistics.median(threads[1]),
+        "substep_2_threads_s": statistics.median(threads[2]),
+        "thread_speedup": ratio(threads[1], threads[2]),
+        "load_before": list(load_before),
+        "load_after": list(os.getloadavg()),
+        "cpu_count": os.cpu_count(),
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+    }
+
+
 def main(argv=None):
     args = _parser.parse_args(argv)
     args.load_start = os.getloadavg()
     if args.threads is not None:
         os.environ.setdefault("NUMBA_NUM_THREADS", str(args.threads))
+    if args.hybrid_substep:
+        out = Path(__file__).resolve().parent / "results" / "hybrid_substep.json"
+        result = hybrid_substep(args)
+        out.write_text(json.dumps(result, indent=2) + "\n")
+        print(json.dumps(result, indent=2))
+        return
     if args.element_pass:
         out = Path(__file__).resolve().parent / "results" / "element_pass.json"
         result = element_pass(args)

@@ -211,6 +211,7 @@ class SizeBench:
     def rest_and_retarget(self, j: int):
         s, s_next = self.states[j], self.states[min(j + 1, len(self.states) - 1)]
         control = self.model.control(s.t + self.dts[j])
+        self.asm.set_rest(self.model._rest0_active)  # another rest (set_rest skips the one it has)
         self.samples["set_rest"].append(_timed(self.asm.set_rest, s.rest)[0])
         self.samples["retarget"].append(_timed(self.model.retarget, s.rest, control, self.dts[j], s_next.x)[0])
         # A partial blend (τ = 50 ms) is energy-guarded: the same step on a model with that τ, from a rest

@@ -142,6 +142,8 @@ def flesh_size(label, repeats, before):
     for r in range(repeats):
         order = names[r % len(names) :] + names[: r % len(names)]
         for k in order:
+            if k == "set_rest":  # another rest first, untimed: set_rest skips the one it has
+                asm.set_rest(model._rest0_active)
             samples[k].append(_timed(paths[k]))
         asm.set_rest(rest)  # force() measures the element pass at the rest already set
     med = {k: statistics.median(v) for k, v in samples.items()}
