@@ -139,6 +139,7 @@ class FusedAssembler(NodalDofs):
         self._no_warm = np.zeros((9, 0))
         self._no_data = np.zeros(0)
         self._no_nodes = np.zeros((0, 3))
+        self._rest = None  # a copy of the rest last set (set_rest skips an equal one)
 
         self.set_materials(materials, material_index)
         if Dm is None:
@@ -324,14 +325,19 @@ class FusedAssembler(NodalDofs):
         self._groups = [np.flatnonzero(self._mat == k) for k in range(len(materials))]
 
     def set_rest(self, Dm: ndarray):
-        """A new rest state: recompute ``G``, ``V0`` and the minimum heights from ``Dm`` (d, d, E).
+        """A new rest state: ``G``, ``V0`` and the minimum heights from ``Dm`` (d, d, E).
 
+        A ``Dm`` equal bit for bit to the rest last set (kept as a copy: a rest changed in place is a
+        new rest) recomputes nothing; the comparison costs ~3% of the rest pass.
         Raises ``ValueError`` naming the elements whose ``Dm`` is singular.
         """
         Dm = np.asarray(Dm, dtype=np.float64)
         d = self.dim
         if Dm.shape != (d, d, self.nelems):
             raise ValueError(f"Dm must have shape {(d, d, self.nelems)}, got {Dm.shape}")
+        if self._rest is not None and np.array_equal(Dm.view(np.int64), self._rest.view(np.int64)):
+            return  # bit for bit the rest set (a NaN never is: it raised)
+        self._rest = None  # nothing valid is set until the measures are
         if self.backend == "numba":
             Dm, E, T = np.ascontiguousarray(Dm), self.nelems, self._threads()
             args = (Dm, self._perm, self._dphi, self._G, self._V0, self._hmin)
@@ -341,23 +347,13 @@ class FusedAssembler(NodalDofs):
 
             bad = sum(parallel.run_tasks([slab(k) for k in range(T)]))
         else:
-            Dmb = np.moveaxis(Dm[:, :, self._perm], -1, 0)
-            det = np.linalg.det(Dmb)
-            scale = np.prod(np.linalg.norm(Dmb, axis=1), axis=1)
-            bad = int(np.count_nonzero(~(np.abs(det) > 1e-14 * scale)))
-            if not bad:
-                inv = np.linalg.inv(Dmb)
-                self._G[...] = np.einsum("eKJ,Ka->Jae", inv, self._dphi)
-                self._V0[...] = np.abs(det) / math.factorial(d)
-                self._hmin[...] = 1.0 / np.sqrt(np.max(np.sum(self._G**2, axis=0), axis=0))
+            bad = numpy_backend.rest_measures(self, Dm)
         if bad:
-            Dmb = np.moveaxis(Dm, -1, 0)
-            det = np.linalg.det(Dmb)
-            scale = np.prod(np.linalg.norm(Dmb, axis=1), axis=1)
-            which = np.flatnonzero(~(np.abs(det) > 1e-14 * scale))
+            which = numpy_backend.singular_rests(Dm)
             raise ValueError(
                 f"singular rest matrices Dm at elements {which[:10].tolist()}{' ...' if which.size > 10 else ''}"
             )
+        self._rest = Dm.copy()
 
     def _positions(self, x):
         x = np.ascontiguousarray(x, dtype=np.float64)
