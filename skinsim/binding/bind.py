@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .closest import _closest_core, _corners, _dot, _triangle_frames, closest_point_on_triangles
+from .closest import _DEGENERATE_AREA2, _closest_core, _corners, _dot, _triangle_frames, closest_point_on_triangles
 
 try:  # the approved accelerator (a compiled rebind_local); everything works without it
     from numba import njit
@@ -266,32 +266,15 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods, keep_within=
         return binding.copy()
     surf_points = np.asarray(surf_points, dtype=float)
     triangles = np.asarray(triangles)
-    # the per-triangle part of the test once per triangle, then gathered per pair
-    a0, b0, c0 = (surf_points[:, triangles[0]], surf_points[:, triangles[1]], surf_points[:, triangles[2]])
-    ab, ac, abab, abac, acac, degenerate = _triangle_frames(a0, b0, c0)
-    centroid = (a0 + b0 + c0) / 3.0
-    radius = np.sqrt(
-        np.maximum(
-            np.maximum(_dot(a0 - centroid, a0 - centroid), _dot(b0 - centroid, b0 - centroid)),
-            _dot(c0 - centroid, c0 - centroid),
-        )
-    )
-
     if keep_within is not None:
         keep_within = np.ascontiguousarray(keep_within, dtype=float)
         if keep_within.shape != (triangles.shape[1],):
             raise ValueError(f"rebind_local: keep_within must be ({triangles.shape[1]},), got {keep_within.shape}")
     if _rebind_jit is not None and backend != "numpy":
+        # the per-triangle part of the test once per triangle, packed by one compiled pass (the same
+        # formulas and order of operations as _triangle_frames and the centroid/radius below)
         packed = np.empty((triangles.shape[1], _PACK_WIDTH))
-        packed[:, _PACK_CENTROID : _PACK_CENTROID + 3] = centroid.T
-        packed[:, _PACK_RADIUS] = radius
-        packed[:, _PACK_A : _PACK_A + 3] = a0.T
-        packed[:, _PACK_AB : _PACK_AB + 3] = ab.T
-        packed[:, _PACK_AC : _PACK_AC + 3] = ac.T
-        packed[:, _PACK_GRAM] = abab
-        packed[:, _PACK_GRAM + 1] = abac
-        packed[:, _PACK_GRAM + 2] = acac
-        packed[:, _PACK_DEGENERATE] = degenerate
+        _pack_jit(np.ascontiguousarray(surf_points), np.ascontiguousarray(triangles, dtype=np.int64), packed)
         best_tri = np.empty(n, dtype=np.int64)
         bary = np.empty((3, n))
         _rebind_jit(
@@ -306,6 +289,16 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods, keep_within=
             bary,
         )
         return Binding(best_tri, bary)
+    # the per-triangle part of the test once per triangle, then gathered per pair
+    a0, b0, c0 = (surf_points[:, triangles[0]], surf_points[:, triangles[1]], surf_points[:, triangles[2]])
+    ab, ac, abab, abac, acac, degenerate = _triangle_frames(a0, b0, c0)
+    centroid = (a0 + b0 + c0) / 3.0
+    radius = np.sqrt(
+        np.maximum(
+            np.maximum(_dot(a0 - centroid, a0 - centroid), _dot(b0 - centroid, b0 - centroid)),
+            _dot(c0 - centroid, c0 - centroid),
+        )
+    )
     frames = (a0, ab, ac, abab, abac, acac, degenerate, centroid, radius)
     best_tri = tri.astype(np.int64, copy=True)
     bary = np.array(binding.bary, dtype=float, copy=True)
@@ -407,6 +400,36 @@ if njit is not None:
         t = min(max(t, 0.0), 1.0)
         r0, r1, r2 = q0 - (a0 + t * e0), q1 - (a1 + t * e1), q2 - (a2 + t * e2)
         return t, r0 * r0 + r1 * r1 + r2 * r2
+
+    @_jit
+    def _pack_jit(P, triangles, packed):
+        """The packed per-triangle rows of :func:`_rebind_jit` (centroid, radius, a, ab, ac, Gram entries,
+        degeneracy), by the formulas of :func:`_triangle_frames` and ``rebind_local``'s numpy path in
+        their order of operations (fastmath off: the same bits)."""
+        for s in range(triangles.shape[1]):
+            i, j, k = triangles[0, s], triangles[1, s], triangles[2, s]
+            a0, a1, a2 = P[0, i], P[1, i], P[2, i]
+            b0, b1, b2 = P[0, j], P[1, j], P[2, j]
+            c0, c1, c2 = P[0, k], P[1, k], P[2, k]
+            m0, m1, m2 = (a0 + b0 + c0) / 3.0, (a1 + b1 + c1) / 3.0, (a2 + b2 + c2) / 3.0
+            da = (a0 - m0) * (a0 - m0) + (a1 - m1) * (a1 - m1) + (a2 - m2) * (a2 - m2)
+            db = (b0 - m0) * (b0 - m0) + (b1 - m1) * (b1 - m1) + (b2 - m2) * (b2 - m2)
+            dc = (c0 - m0) * (c0 - m0) + (c1 - m1) * (c1 - m1) + (c2 - m2) * (c2 - m2)
+            e0, e1, e2 = b0 - a0, b1 - a1, b2 - a2
+            g0, g1, g2 = c0 - a0, c1 - a1, c2 - a2
+            abab = e0 * e0 + e1 * e1 + e2 * e2
+            abac = e0 * g0 + e1 * g1 + e2 * g2
+            acac = g0 * g0 + g1 * g1 + g2 * g2
+            bc2 = abab - 2.0 * abac + acac
+            area2 = abab * acac - abac * abac
+            longest2 = max(max(abab, acac), bc2)
+            packed[s, 0], packed[s, 1], packed[s, 2] = m0, m1, m2
+            packed[s, 3] = math.sqrt(max(max(da, db), dc))
+            packed[s, 4], packed[s, 5], packed[s, 6] = a0, a1, a2
+            packed[s, 7], packed[s, 8], packed[s, 9] = e0, e1, e2
+            packed[s, 10], packed[s, 11], packed[s, 12] = g0, g1, g2
+            packed[s, 13], packed[s, 14], packed[s, 15] = abab, abac, acac
+            packed[s, 16] = 0.0 if area2 > _DEGENERATE_AREA2 * longest2 * longest2 else 1.0
 
     @_jit_inline
     def _closest_jit(q0, q1, q2, packed, s):
@@ -515,3 +538,4 @@ if njit is not None:
             out_bary[2, i] = w
 else:  # pragma: no cover
     _rebind_jit = None
+    _pack_jit = None

@@ -20,6 +20,7 @@ bindings on them. On a closed target every method returns its input itself (docs
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -122,28 +123,45 @@ class OpenBoundary:
         """
         if not self.is_open:
             return binding
-        t = np.maximum(binding.triangle, 0)
-        corner = np.argmax(binding.bary, axis=0)
+        # Only a point whose largest barycentric is >= 1 - tol sits at a vertex; the few such points are
+        # found without an argmax over all of them (the same test: max >= 1 - tol iff any is).
+        bary = binding.bary
+        rows = np.flatnonzero(
+            ((bary[0] >= 1.0 - tol) | (bary[1] >= 1.0 - tol) | (bary[2] >= 1.0 - tol)) & (binding.triangle >= 0)
+        )
+        if not rows.size:
+            return binding
+        t = binding.triangle[rows]
+        corner = np.argmax(bary[:, rows], axis=0)
         vertex = self.triangles[corner, t]
-        at_vertex = (np.take_along_axis(binding.bary, corner[None], axis=0)[0] >= 1.0 - tol) & (binding.triangle >= 0)
+        at_vertex = bary[corner, rows] >= 1.0 - tol  # its largest one (not a NaN beside it)
         through = self.open_edges[(corner + 1) % 3, t] | self.open_edges[(corner + 2) % 3, t]
-        move = np.flatnonzero(at_vertex & ~through & (self.vertex_triangle[vertex] >= 0))
+        keep = at_vertex & ~through & (self.vertex_triangle[vertex] >= 0)
+        move, vertex = rows[keep], vertex[keep]
         if not move.size:
             return binding
         out = binding.copy()
-        out.triangle[move] = self.vertex_triangle[vertex[move]]
+        out.triangle[move] = self.vertex_triangle[vertex]
         out.bary[:, move] = 0.0
-        out.bary[self.vertex_corner[vertex[move]], move] = 1.0
+        out.bary[self.vertex_corner[vertex], move] = 1.0
         return out
+
+    @cached_property
+    def _open_code(self) -> np.ndarray:
+        """Per triangle the bits ``1 << k`` of its open edges ``k`` (M,) uint8: one gather finds the
+        bindings in a triangle with an open edge."""
+        return (self.open_edges * np.array([[1], [2], [4]])).sum(axis=0).astype(np.uint8)
 
     def _constraints(self, binding: Binding, target_points: np.ndarray):
         """Each (vertex ids, a point on the edge, outward direction) of the open edges of the bound
         triangles, one triple per corner ``k`` that has any."""
         binding = self.onto_open_triangles(binding)
         t = np.maximum(binding.triangle, 0)
-        has = self.open_edges[:, t] & (binding.triangle >= 0)
+        code = np.take(self._open_code, t)
+        code[binding.triangle < 0] = 0
+        rows = np.flatnonzero(code)  # the few bindings in a triangle with an open edge
         for k in range(3):
-            idx = np.flatnonzero(has[k])
+            idx = rows[(code[rows] & (1 << k)) != 0]
             if idx.size:
                 A, e = _outward(target_points, self.triangles[:, t[idx]], k)
                 yield idx, A, e

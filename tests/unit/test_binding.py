@@ -367,3 +367,48 @@ def test_local_k_ring_helper_matches_mesh_k_ring_triangles():
         theirs = mesh.k_ring_triangles(tris, k, pts.shape[1])
         np.testing.assert_array_equal(mine[0], theirs[0])
         np.testing.assert_array_equal(mine[1], theirs[1])
+
+
+def test_compiled_rebind_frames_are_the_numpy_frames_bit_for_bit():
+    """The per-triangle rows the compiled rebind packs in one pass (centroid, radius, corner, edges, Gram
+    entries, degeneracy) are the numpy formulas' to the last bit, degenerate triangles included."""
+    from skinsim.binding import bind as bind_module
+    from skinsim.binding.closest import _dot, _triangle_frames
+
+    if bind_module._pack_jit is None:
+        pytest.skip("numba is not installed: no compiled rebind")
+    a, b, c = random_triangles(np.random.default_rng(8), 60)
+    pts = np.hstack([a, b, c])
+    tris = np.arange(180).reshape(3, 60)
+    packed = np.empty((60, bind_module._PACK_WIDTH))
+    bind_module._pack_jit(pts, tris, packed)
+    ab, ac, abab, abac, acac, degenerate = _triangle_frames(a, b, c)
+    centroid = (a + b + c) / 3.0
+    da, db, dc = (_dot(p - centroid, p - centroid) for p in (a, b, c))
+    radius = np.sqrt(np.maximum(np.maximum(da, db), dc))
+    expected = np.vstack([centroid, radius, a, ab, ac, abab, abac, acac, degenerate]).T
+    assert degenerate.sum() >= 30  # the needles, slivers, segments and points are tested
+    np.testing.assert_array_equal(packed, expected)
+
+
+@pytest.mark.parametrize("lazy", [False, True])
+def test_compiled_rebind_equals_the_numpy_rebind_bit_for_bit(lazy):
+    """The compiled rebind_local (frames packed in the loop) returns the numpy path's bindings exactly,
+    on a jittered surface with a few degenerate triangles, with and without lazy rebinding."""
+    from skinsim.binding import bind as bind_module
+
+    if bind_module._rebind_jit is None:
+        pytest.skip("numba is not installed: no compiled rebind")
+    rng = np.random.default_rng(9)
+    pts, tris = grid_surface(12, 12, lambda x, y: 0.2 * np.sin(5 * x + y), jitter=0.3)
+    pts[:, 30] = pts[:, 31]  # a zero-length edge: degenerate triangles around it
+    rings = k_ring(tris, 2, pts.shape[1])
+    q = np.vstack([rng.random((2, 400)), 0.05 * rng.normal(size=400)])
+    binding = bind_global(q, pts, tris)
+    q_new = q + 0.03 * rng.normal(size=q.shape)
+    keep = np.full(tris.shape[1], 0.02) if lazy else None
+    compiled = rebind_local(q_new, pts, tris, binding, rings, keep_within=keep)
+    vectorized = rebind_local(q_new, pts, tris, binding, rings, keep_within=keep, backend="numpy")
+    assert np.any(compiled.triangle != binding.triangle)  # the motion moves bindings
+    np.testing.assert_array_equal(compiled.triangle, vectorized.triangle)
+    np.testing.assert_array_equal(compiled.bary, vectorized.bary)

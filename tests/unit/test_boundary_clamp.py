@@ -285,3 +285,69 @@ def test_the_clamp_penalty_gradient_and_hessian_match_finite_differences():
             np.testing.assert_allclose((vp - vm) / (2 * h), grad[i, a], atol=1e-9)
             np.testing.assert_allclose((gp[:, a] - gm[:, a]) / (2 * h), blocks[:, i, a], atol=1e-6)
     assert np.abs(grad[:, 1:]).max() == 0.0  # inside: no force
+
+
+def _onto_open_triangles_by_argmax(boundary, binding, tol=1e-9):
+    """The rule of OpenBoundary.onto_open_triangles over every point at once (the original formula)."""
+    from skinsim.binding import Binding
+
+    t = np.maximum(binding.triangle, 0)
+    corner = np.argmax(binding.bary, axis=0)
+    vertex = boundary.triangles[corner, t]
+    at_vertex = (np.take_along_axis(binding.bary, corner[None], axis=0)[0] >= 1.0 - tol) & (binding.triangle >= 0)
+    through = boundary.open_edges[(corner + 1) % 3, t] | boundary.open_edges[(corner + 2) % 3, t]
+    move = np.flatnonzero(at_vertex & ~through & (boundary.vertex_triangle[vertex] >= 0))
+    tri, bary = binding.triangle.copy(), binding.bary.copy()
+    tri[move] = boundary.vertex_triangle[vertex[move]]
+    bary[:, move] = 0.0
+    bary[boundary.vertex_corner[vertex[move]], move] = 1.0
+    return Binding(tri, bary)
+
+
+def test_onto_open_triangles_and_the_clamp_equal_their_all_points_formulas():
+    """The rim rebinding searched among the points at a vertex only, and the clamp's bound open edges
+    found by one gather, give the all-points formulas' bindings and velocities bit for bit (points at rim
+    vertices, at inner vertices, on rim edges, inside; one unbound)."""
+    from skinsim.binding import Binding
+    from skinsim.mesh import cylinder_surface
+
+    cyl = cylinder_surface(1.0, 1.0, n_around=8, n_along=3)
+    boundary = OpenBoundary.of(cyl.triangles, cyl.n_points)
+    rng = np.random.default_rng(3)
+    n, T = 400, cyl.triangles.shape[1]
+    tri = rng.integers(0, T, n)
+    bary = rng.dirichlet(np.ones(3), n).T
+    kind = np.arange(n) % 4
+    corner = rng.integers(0, 3, n)
+    bary[:, kind == 0] = 0.0
+    bary[corner[kind == 0], np.flatnonzero(kind == 0)] = 1.0  # at a vertex
+    bary[corner[kind == 1], np.flatnonzero(kind == 1)] = 0.0  # on an edge
+    bary[:, kind == 1] /= bary[:, kind == 1].sum(axis=0)
+    tri[5], bary[:, 5] = -1, np.nan  # unbound
+    binding = Binding(tri, bary)
+    expected = _onto_open_triangles_by_argmax(boundary, binding)
+    moved = boundary.onto_open_triangles(binding)
+    assert np.any(moved.triangle != binding.triangle)  # some rim-vertex bindings move
+    np.testing.assert_array_equal(moved.triangle, expected.triangle)
+    np.testing.assert_array_equal(moved.bary, expected.bary)
+
+    # the clamp: per open edge k of the bound triangle, the outward part of the step removed
+    bound = Binding(np.where(tri < 0, 0, tri), np.where(np.isnan(bary), 1.0 / 3.0, bary))
+    x = bound.points(cyl.points, cyl.triangles)
+    v = rng.normal(size=x.shape)
+    dt = 0.1
+    reference = np.array(v)
+    rebound = _onto_open_triangles_by_argmax(boundary, bound)
+    t = rebound.triangle
+    for k in range(3):
+        idx = np.flatnonzero(boundary.open_edges[k, t])
+        A, B, C = (cyl.points[:, cyl.triangles[(k + i) % 3, t[idx]]] for i in (1, 2, 0))
+        d, w = B - A, A - C
+        e = w - (np.einsum("in,in->n", w, d) / np.einsum("in,in->n", d, d)) * d
+        e = e / np.linalg.norm(e, axis=0)
+        s = np.einsum("in,in->n", e, x[:, idx] + dt * reference[:, idx] - A)
+        out = s > 0
+        reference[:, idx[out]] -= (s[out] / dt) * e[:, out]
+    clamped = boundary.clamp_velocities(x, v, bound, cyl.points, dt)
+    assert np.any(clamped != v)
+    np.testing.assert_array_equal(clamped, reference)
