@@ -20,7 +20,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["vertex_normals", "tracking_passes"]
+__all__ = ["vertex_normals", "pack_target", "tracking_passes"]
 
 # The Phong normal falls back to the face normal below this length (skinsim.binding.phong_normals).
 WEAK_NORMAL = 1e-12
@@ -71,14 +71,25 @@ def _rate(m, s, offset, target_rate, k, c, dt):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def pack_target(P, V, normals, out):  # pragma: no cover - compiled
+    """The target's rows for :func:`tracking_passes`: ``out[j] = (P[:, j], V[:, j], normals[:, j])``, (M, 9)."""
+    for j in range(P.shape[1]):
+        for k in range(3):
+            out[j, k] = P[k, j]
+            out[j, 3 + k] = V[k, j]
+            out[j, 6 + k] = normals[k, j]
+
+
+@njit(cache=True, nogil=True)
 def tracking_passes(
-    x, v, mass, P, V, tris, normals, bind_tri, bind_bary, home_tri, home_bary, k_n, c_n, k_t, c_t, dt, idx, out
+    x, v, mass, target, tris, bind_tri, bind_bary, home_tri, home_bary, k_n, c_n, k_t, c_t, dt, idx, out
 ):  # pragma: no cover - compiled
     """The normal pass, then the tangential pass, of the vertices ``idx``, into ``out`` (3, N).
 
     x, v : (3, N) positions at the substep's start and velocities after the material step; mass (N,)
-    P, V : (3, M) the target's points and velocities at the substep's end; tris (3, T_target)
-    normals : (3, M) the target's unit vertex normals (:func:`vertex_normals`)
+    target : (M, 9) per target vertex its point, velocity (at the substep's end) and unit vertex normal
+        (:func:`pack_target`: one row per vertex, so a corner is one or two cache lines, not nine);
+        tris (3, T_target)
     bind_tri (N,), bind_bary (3, N) : the current binding (its bound point p, the Phong normal there)
     home_tri (3, N), home_bary (3, N) : the corners and barycentrics of each vertex's home point a
     k_n, c_n, k_t, c_t : (N,) per unit mass (1/s², 1/s); the forces' coefficients are these times m
@@ -89,23 +100,23 @@ def tracking_passes(
         t = bind_tri[i]
         c0, c1, c2 = tris[0, t], tris[1, t], tris[2, t]
         b0, b1, b2 = bind_bary[0, i], bind_bary[1, i], bind_bary[2, i]
-        p0 = P[0, c0] * b0 + P[0, c1] * b1 + P[0, c2] * b2
-        p1 = P[1, c0] * b0 + P[1, c1] * b1 + P[1, c2] * b2
-        p2 = P[2, c0] * b0 + P[2, c1] * b1 + P[2, c2] * b2
-        q0 = V[0, c0] * b0 + V[0, c1] * b1 + V[0, c2] * b2
-        q1 = V[1, c0] * b0 + V[1, c1] * b1 + V[1, c2] * b2
-        q2 = V[2, c0] * b0 + V[2, c1] * b1 + V[2, c2] * b2
-        n0 = normals[0, c0] * b0 + normals[0, c1] * b1 + normals[0, c2] * b2
-        n1 = normals[1, c0] * b0 + normals[1, c1] * b1 + normals[1, c2] * b2
-        n2 = normals[2, c0] * b0 + normals[2, c1] * b1 + normals[2, c2] * b2
+        p0 = target[c0, 0] * b0 + target[c1, 0] * b1 + target[c2, 0] * b2
+        p1 = target[c0, 1] * b0 + target[c1, 1] * b1 + target[c2, 1] * b2
+        p2 = target[c0, 2] * b0 + target[c1, 2] * b1 + target[c2, 2] * b2
+        q0 = target[c0, 3] * b0 + target[c1, 3] * b1 + target[c2, 3] * b2
+        q1 = target[c0, 4] * b0 + target[c1, 4] * b1 + target[c2, 4] * b2
+        q2 = target[c0, 5] * b0 + target[c1, 5] * b1 + target[c2, 5] * b2
+        n0 = target[c0, 6] * b0 + target[c1, 6] * b1 + target[c2, 6] * b2
+        n1 = target[c0, 7] * b0 + target[c1, 7] * b1 + target[c2, 7] * b2
+        n2 = target[c0, 8] * b0 + target[c1, 8] * b1 + target[c2, 8] * b2
         length = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
         if length <= WEAK_NORMAL:  # the bound triangle's face normal
-            e0 = P[0, c1] - P[0, c0]
-            e1 = P[1, c1] - P[1, c0]
-            e2 = P[2, c1] - P[2, c0]
-            g0 = P[0, c2] - P[0, c0]
-            g1 = P[1, c2] - P[1, c0]
-            g2 = P[2, c2] - P[2, c0]
+            e0 = target[c1, 0] - target[c0, 0]
+            e1 = target[c1, 1] - target[c0, 1]
+            e2 = target[c1, 2] - target[c0, 2]
+            g0 = target[c2, 0] - target[c0, 0]
+            g1 = target[c2, 1] - target[c0, 1]
+            g2 = target[c2, 2] - target[c0, 2]
             n0 = e1 * g2 - e2 * g1
             n1 = e2 * g0 - e0 * g2
             n2 = e0 * g1 - e1 * g0
@@ -118,12 +129,12 @@ def tracking_passes(
         x0, x1, x2 = x[0, i], x[1, i], x[2, i]
         h0, h1, h2 = home_tri[0, i], home_tri[1, i], home_tri[2, i]
         w0, w1, w2 = home_bary[0, i], home_bary[1, i], home_bary[2, i]
-        a0 = P[0, h0] * w0 + P[0, h1] * w1 + P[0, h2] * w2
-        a1 = P[1, h0] * w0 + P[1, h1] * w1 + P[1, h2] * w2
-        a2 = P[2, h0] * w0 + P[2, h1] * w1 + P[2, h2] * w2
-        u0 = V[0, h0] * w0 + V[0, h1] * w1 + V[0, h2] * w2
-        u1 = V[1, h0] * w0 + V[1, h1] * w1 + V[1, h2] * w2
-        u2 = V[2, h0] * w0 + V[2, h1] * w1 + V[2, h2] * w2
+        a0 = target[h0, 0] * w0 + target[h1, 0] * w1 + target[h2, 0] * w2
+        a1 = target[h0, 1] * w0 + target[h1, 1] * w1 + target[h2, 1] * w2
+        a2 = target[h0, 2] * w0 + target[h1, 2] * w1 + target[h2, 2] * w2
+        u0 = target[h0, 3] * w0 + target[h1, 3] * w1 + target[h2, 3] * w2
+        u1 = target[h0, 4] * w0 + target[h1, 4] * w1 + target[h2, 4] * w2
+        u2 = target[h0, 5] * w0 + target[h1, 5] * w1 + target[h2, 5] * w2
         m = mass[i]
 
         # normal pass (skinsim.tracking.normal_pass)

@@ -431,9 +431,11 @@ class SkinModel(LayerBase):
         tris = self.target_triangles
         normals = np.empty_like(P)
         _tracking_kernels.vertex_normals(P, tris, normals)
+        target = np.empty((P.shape[1], 9))  # a row per target vertex: its corner reads stay in cache
+        _tracking_kernels.pack_target(P, V, normals, target)
         out = np.array(v, dtype=np.float64, order="C")  # the held vertices keep v
         per_vertex = (self._home_corners, self._home_bary, self.k_n, self.c_n, self.k_t, self.c_t)
-        args = (x, out, self.mass, P, V, tris, normals, binding.triangle, binding.bary, *per_vertex, float(dt))
+        args = (x, out, self.mass, target, tris, binding.triangle, binding.bary, *per_vertex, float(dt))
         _tracking_kernels.tracking_passes(*args, self.free_vertices, out)
         return out
 

@@ -140,15 +140,16 @@ def test_compiled_pass_rejects_a_bad_step():
 def _run_kernel(x, v, m, P, V, tris, binding, home, k_n, c_n, k_t, c_t, dt=1e-3):
     normals = np.empty_like(P)
     _tracking_kernels.vertex_normals(P, tris, normals)
+    target = np.empty((P.shape[1], 9))
+    _tracking_kernels.pack_target(P, V, normals, target)
+    np.testing.assert_array_equal(target, np.vstack([P, V, normals]).T)  # one row per target vertex
     out = np.zeros_like(v)
     _tracking_kernels.tracking_passes(
         np.ascontiguousarray(x),
         np.ascontiguousarray(v),
         np.ascontiguousarray(m),
-        P,
-        V,
+        target,
         tris,
-        normals,
         binding.triangle,
         np.ascontiguousarray(binding.bary),
         np.ascontiguousarray(np.take(tris, home.triangle, axis=1)),
