@@ -20,7 +20,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["vertex_normals", "pack_target", "tracking_passes"]
+__all__ = ["vertex_normals", "at_corners", "at_binding", "pack_target", "tracking_passes"]
 
 # The Phong normal falls back to the face normal below this length (skinsim.binding.phong_normals).
 WEAK_NORMAL = 1e-12
@@ -68,6 +68,30 @@ def _rate(m, s, offset, target_rate, k, c, dt):  # pragma: no cover - compiled
     if math.isinf(k):
         return -offset / dt
     return (m * s - dt * k * offset + dt * c * target_rate) / (m + dt * c + dt * dt * k)
+
+
+@njit(cache=True, nogil=True)
+def at_corners(values, corners, bary, out):  # pragma: no cover - compiled
+    """Barycentric interpolation of a per-vertex field ``values`` (k, M) at points with corner ids
+    ``corners`` (3, n) and barycentrics ``bary`` (3, n) into ``out`` (k, n); the order of the sums is
+    ``skinsim.model.skin._at_corners``' and ``Binding.points``' (corner 0, then 1, then 2)."""
+    for i in range(corners.shape[1]):
+        c0, c1, c2 = corners[0, i], corners[1, i], corners[2, i]
+        b0, b1, b2 = bary[0, i], bary[1, i], bary[2, i]
+        for k in range(values.shape[0]):
+            out[k, i] = values[k, c0] * b0 + values[k, c1] * b1 + values[k, c2] * b2
+
+
+@njit(cache=True, nogil=True)
+def at_binding(values, tris, triangle, bary, out):  # pragma: no cover - compiled
+    """:func:`at_corners` at bound points given by triangle ids ``triangle`` (n,) of ``tris`` (3, T)
+    (``Binding.points`` / ``Binding.velocities``)."""
+    for i in range(triangle.shape[0]):
+        t = triangle[i]
+        c0, c1, c2 = tris[0, t], tris[1, t], tris[2, t]
+        b0, b1, b2 = bary[0, i], bary[1, i], bary[2, i]
+        for k in range(values.shape[0]):
+            out[k, i] = values[k, c0] * b0 + values[k, c1] * b1 + values[k, c2] * b2
 
 
 @njit(cache=True, nogil=True)

@@ -398,6 +398,12 @@ class SkinModel(LayerBase):
 
     def home_points(self, target_points: np.ndarray) -> np.ndarray:
         """The home point of every vertex on the target at ``target_points`` (3, N), m."""
+        if self._compiled_tracking:  # the same sums, compiled (no temporaries)
+            assert _tracking_kernels is not None
+            out = np.empty((3, self.n_points))
+            values = np.ascontiguousarray(target_points, dtype=np.float64)
+            _tracking_kernels.at_corners(values, self._home_corners, self._home_bary, out)
+            return out
         return _at_corners(target_points, self._home_corners, self.home.bary)
 
     def tracking_passes(self, x, v, binding: Binding, control: Control, dt: float) -> np.ndarray:
@@ -457,7 +463,15 @@ class SkinModel(LayerBase):
 
     def reference_velocity(self, state: State, control: Control) -> np.ndarray:
         """Damping acts on the velocity relative to each vertex's binding point, (3, N) m/s."""
-        return self._binding(state.binding).velocities(control.target_velocities, self.target_triangles)
+        binding = self._binding(state.binding)
+        if self._compiled_tracking:  # Binding.velocities' sums, compiled (no temporaries)
+            assert _tracking_kernels is not None
+            out = np.empty((3, self.n_points))
+            V = np.ascontiguousarray(control.target_velocities, dtype=np.float64)
+            bary = np.ascontiguousarray(binding.bary)
+            _tracking_kernels.at_binding(V, self.target_triangles, binding.triangle, bary, out)
+            return out
+        return binding.velocities(control.target_velocities, self.target_triangles)
 
     def constraint_pass(self, x: np.ndarray, v: np.ndarray, state: State, control: Control, dt: float) -> np.ndarray:
         """The hybrid's implicit constraint update: :meth:`tracking_passes` (normal, then tangential), then

@@ -163,3 +163,25 @@ def _run_kernel(x, v, m, P, V, tris, binding, home, k_n, c_n, k_t, c_t, dt=1e-3)
         out,
     )
     return out
+
+
+def test_compiled_home_points_and_reference_velocity_equal_the_numpy_interpolation_bit_for_bit():
+    """The home points (retargeting's) and the binding points' velocities (damping's reference) by the
+    compiled interpolation are the numpy sums to the last bit (the same order of operations)."""
+    from skinsim.state import State
+
+    compiled, numpy_model, target = sphere_models()
+    control, rot = moved(target, 7)
+    state = compiled.initial_state(target.points)
+    x, v = skin_state(compiled, rot, 8)
+    binding = compiled.rebind(x, state.binding, control)
+    assert np.any(binding.bary != state.binding.bary)  # a binding that is not the rest one
+    moved_state = State(t=0.0, x=x, v=v, rest=state.rest, binding=binding)
+    np.testing.assert_array_equal(
+        compiled.home_points(control.target_points), numpy_model.home_points(control.target_points)
+    )
+    expected = binding.velocities(control.target_velocities, target.triangles)
+    np.testing.assert_array_equal(compiled.reference_velocity(moved_state, control), expected)
+    np.testing.assert_array_equal(
+        compiled.reference_velocity(moved_state, control), numpy_model.reference_velocity(moved_state, control)
+    )
