@@ -20,7 +20,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["vertex_normals", "at_corners", "at_binding", "pack_target", "tracking_passes"]
+__all__ = ["vertex_normals", "at_corners", "at_binding", "pack_target", "tracking_passes", "clamp_outward"]
 
 # The Phong normal falls back to the face normal below this length (skinsim.binding.phong_normals).
 WEAK_NORMAL = 1e-12
@@ -180,3 +180,39 @@ def tracking_passes(
         out[0, i] = _rate(m, v0 - s * n0, o0, u0 - along * n0, kt, ct, dt) + s * n0
         out[1, i] = _rate(m, v1 - s * n1, o1, u1 - along * n1, kt, ct, dt) + s * n1
         out[2, i] = _rate(m, v2 - s * n2, o2, u2 - along * n2, kt, ct, dt) + s * n2
+
+
+@njit(cache=True, nogil=True)
+def clamp_outward(x, P, tris, open_code, bind_tri, dt, out):  # pragma: no cover - compiled
+    """The open-boundary clamp (``skinsim.binding.OpenBoundary.clamp_velocities``) in place on ``out``
+    (3, N), the velocities: for each vertex bound in a triangle with open edges (bit ``1 << k`` of
+    ``open_code`` (T,) for the edge opposite corner ``k``), edge by edge in ``k`` order, the edge's
+    outward in-plane unit normal ``e`` (``boundary._outward``) and ``s = e·(x + dt v − A)``; where
+    ``s > 0``, ``v −= (s/dt) e``. The same operations in the same order as the numpy formulas."""
+    for i in range(bind_tri.shape[0]):
+        t = bind_tri[i]
+        if t < 0:
+            continue
+        code = open_code[t]
+        if code == 0:
+            continue
+        for k in range(3):
+            if (code >> k) & 1 == 0:
+                continue
+            ia, ib, ic = tris[(k + 1) % 3, t], tris[(k + 2) % 3, t], tris[k, t]
+            A0, A1, A2 = P[0, ia], P[1, ia], P[2, ia]
+            d0, d1, d2 = P[0, ib] - A0, P[1, ib] - A1, P[2, ib] - A2
+            w0, w1, w2 = A0 - P[0, ic], A1 - P[1, ic], A2 - P[2, ic]
+            f = (w0 * d0 + w1 * d1 + w2 * d2) / (d0 * d0 + d1 * d1 + d2 * d2)
+            e0, e1, e2 = w0 - f * d0, w1 - f * d1, w2 - f * d2
+            length = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+            e0, e1, e2 = e0 / length, e1 / length, e2 / length
+            y0 = x[0, i] + dt * out[0, i]
+            y1 = x[1, i] + dt * out[1, i]
+            y2 = x[2, i] + dt * out[2, i]
+            s = e0 * (y0 - A0) + e1 * (y1 - A1) + e2 * (y2 - A2)
+            if s > 0:
+                r = s / dt
+                out[0, i] -= r * e0
+                out[1, i] -= r * e1
+                out[2, i] -= r * e2

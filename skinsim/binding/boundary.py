@@ -26,6 +26,11 @@ import numpy as np
 
 from .bind import Binding
 
+try:  # the compiled clamp (numba); the numpy formulas below otherwise
+    from .. import _tracking_kernels
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    _tracking_kernels = None  # type: ignore[assignment]
+
 __all__ = ["boundary_edges", "on_boundary", "clamp_normals", "OpenBoundary"]
 
 
@@ -173,6 +178,16 @@ class OpenBoundary:
         ends on the line. Returns ``v`` itself on a closed target, a new array otherwise."""
         if not self.is_open:
             return v
+        if _tracking_kernels is None:  # pragma: no cover - exercised only where numba is missing
+            return self._clamp_velocities_numpy(x, v, binding, target_points, dt)
+        binding = self.onto_open_triangles(binding)
+        out = np.array(v, dtype=float, order="C")
+        P, x = (np.ascontiguousarray(a, dtype=float) for a in (target_points, x))
+        _tracking_kernels.clamp_outward(x, P, self.triangles, self._open_code, binding.triangle, float(dt), out)
+        return out
+
+    def _clamp_velocities_numpy(self, x, v, binding: Binding, target_points, dt: float) -> np.ndarray:
+        """:meth:`clamp_velocities` by the numpy formulas (the compiled clamp's one source)."""
         v = np.array(v, dtype=float)
         for idx, A, e in self._constraints(binding, np.asarray(target_points, dtype=float)):
             y = np.take(x, idx, axis=1) + dt * np.take(v, idx, axis=1)

@@ -351,3 +351,5 @@ def test_onto_open_triangles_and_the_clamp_equal_their_all_points_formulas():
     clamped = boundary.clamp_velocities(x, v, bound, cyl.points, dt)
     assert np.any(clamped != v)
     np.testing.assert_array_equal(clamped, reference)
+    # the numpy formulas (without numba) and the compiled clamp are the same bits
+    np.testing.assert_array_equal(boundary._clamp_velocities_numpy(x, v, bound, cyl.points, dt), reference)
