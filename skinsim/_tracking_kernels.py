@@ -9,6 +9,11 @@ which stay their one source: this is their compiled copy, written in the same or
 ``tests/unit/test_tracking_kernels.py`` holds it equal to them (to the last bit on the machines we test;
 the test asks round-off).
 
+Beside it, the compiled copies of the barycentric sums the skin runs per substep (its home points, the
+binding points' velocities: :func:`at_corners`, :func:`at_binding`) and of the open-boundary clamp
+(:func:`clamp_outward`, ``skinsim.binding.OpenBoundary.clamp_velocities``), held equal to their numpy
+formulas bit for bit by ``tests/unit/test_tracking_kernels.py`` and ``test_boundary_clamp.py``.
+
 Arrays only, no model, state or mesh (layer 0); importing this module needs numba. fastmath is off (no
 contraction into FMA, no reassociation), so the arithmetic is numpy's.
 """
