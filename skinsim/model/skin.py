@@ -398,6 +398,12 @@ class SkinModel(LayerBase):
 
     def home_points(self, target_points: np.ndarray) -> np.ndarray:
         """The home point of every vertex on the target at ``target_points`` (3, N), m."""
+        if self._compiled_tracking:  # the same sums, compiled (no temporaries)
+            assert _tracking_kernels is not None
+            out = np.empty((3, self.n_points))
+            values = np.ascontiguousarray(target_points, dtype=np.float64)
+            _tracking_kernels.at_corners(values, self._home_corners, self._home_bary, out)
+            return out
         return _at_corners(target_points, self._home_corners, self.home.bary)
 
     def tracking_passes(self, x, v, binding: Binding, control: Control, dt: float) -> np.ndarray:
@@ -431,9 +437,11 @@ class SkinModel(LayerBase):
         tris = self.target_triangles
         normals = np.empty_like(P)
         _tracking_kernels.vertex_normals(P, tris, normals)
+        target = np.empty((P.shape[1], 9))  # a row per target vertex: its corner reads stay in cache
+        _tracking_kernels.pack_target(P, V, normals, target)
         out = np.array(v, dtype=np.float64, order="C")  # the held vertices keep v
         per_vertex = (self._home_corners, self._home_bary, self.k_n, self.c_n, self.k_t, self.c_t)
-        args = (x, out, self.mass, P, V, tris, normals, binding.triangle, binding.bary, *per_vertex, float(dt))
+        args = (x, out, self.mass, target, tris, binding.triangle, binding.bary, *per_vertex, float(dt))
         _tracking_kernels.tracking_passes(*args, self.free_vertices, out)
         return out
 
@@ -455,7 +463,15 @@ class SkinModel(LayerBase):
 
     def reference_velocity(self, state: State, control: Control) -> np.ndarray:
         """Damping acts on the velocity relative to each vertex's binding point, (3, N) m/s."""
-        return self._binding(state.binding).velocities(control.target_velocities, self.target_triangles)
+        binding = self._binding(state.binding)
+        if self._compiled_tracking:  # Binding.velocities' sums, compiled (no temporaries)
+            assert _tracking_kernels is not None
+            out = np.empty((3, self.n_points))
+            V = np.ascontiguousarray(control.target_velocities, dtype=np.float64)
+            bary = np.ascontiguousarray(binding.bary)
+            _tracking_kernels.at_binding(V, self.target_triangles, binding.triangle, bary, out)
+            return out
+        return binding.velocities(control.target_velocities, self.target_triangles)
 
     def constraint_pass(self, x: np.ndarray, v: np.ndarray, state: State, control: Control, dt: float) -> np.ndarray:
         """The hybrid's implicit constraint update: :meth:`tracking_passes` (normal, then tangential), then
