@@ -194,26 +194,36 @@ def sizes_of(resolution: str) -> dict:
 
 
 def write_chart(rows: list[dict], path: Path) -> None:
+    """Two panels: seconds per frame (log scale, one bar per resolution) and where they go (each phase's
+    share of the frame, stacked to 100%: a stacked bar on a log axis would hide the small phases)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig, (ax_total, ax) = plt.subplots(1, 2, figsize=(11, 4.8), gridspec_kw={"width_ratios": [1, 2.2]})
     names = [r["resolution"] for r in rows]
+    totals = [r["seconds_per_frame"] for r in rows]
+    ax_total.bar(names, totals, color="0.45")
+    for i, t in enumerate(totals):
+        ax_total.text(i, t, f"{t:.2f} s", ha="center", va="bottom", fontsize=9)
+    ax_total.axhline(2.0, color="tab:red", lw=1, ls="--")
+    ax_total.text(len(rows) - 0.5, 2.0, "target 2 s", color="tab:red", fontsize=8, ha="right", va="bottom")
+    ax_total.set_yscale("log")
+    ax_total.set_ylabel("seconds per frame (mean over the frames)")
+    ax_total.set_title("seconds per frame")
     bottom = [0.0] * len(rows)
     cmap = plt.get_cmap("tab20")
     for i, (layer, key, label) in enumerate(PHASES):
         name = key if layer is None else f"{layer}.{key}"
-        values = [r["phases"].get(name, 0.0) for r in rows]
+        values = [100.0 * r["phases"].get(name, 0.0) / r["seconds_per_frame"] for r in rows]
         ax.bar(names, values, bottom=bottom, label=label, color=cmap(i))
         bottom = [b + v for b, v in zip(bottom, values, strict=True)]
-    for i, r in enumerate(rows):
-        ax.text(i, bottom[i], f"{r['seconds_per_frame']:.2f} s", ha="center", va="bottom", fontsize=9)
-    ax.set_ylabel("seconds per frame (mean over the frames)")
-    ax.set_yscale("log" if max(bottom) > 20 * min(bottom) else "linear")
-    ax.set_title("flagship: seconds per frame and their phases")
-    ax.legend(fontsize=7, loc="upper left")
+    ax.set_ylim(0, 100)
+    ax.set_ylabel("share of the frame, %")
+    ax.set_title("where a frame goes")
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
+    fig.suptitle("flagship: seconds per frame and their phases")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
