@@ -10,6 +10,7 @@ import os
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from pathlib import Path
+from xml.sax.saxutils import escape
 
 import numpy as np
 
@@ -63,12 +64,15 @@ class FrameWriter:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         #: Path of the ``.pvd`` index.
         self.pvd_path = self.out_dir / f"{name}.pvd"
-        self._entries: dict[int, tuple[float, str]] = {}
+        #: frame → its index line, rendered once (the index is rewritten whole after every frame:
+        #: joining the lines keeps that a copy, not a rebuilt XML tree of every frame so far).
+        self._entries: dict[int, str] = {}
+        self._sorted = True  # frames arrive in order; a resumed or rewritten frame may not
         if append and self.pvd_path.exists():
             for t, path in read_series(self.pvd_path):
                 frame = _frame_of(path.name, name)
                 if frame is not None:
-                    self._entries[frame] = (t, path.name)
+                    self._add_entry(frame, t, path.name)
         self._closed = False
 
     @property
@@ -110,18 +114,20 @@ class FrameWriter:
         mesh = meshio.Mesh(np.ascontiguousarray(x.T), self._cells_file, point_data=pdata, cell_data=cdata)
         path = self.frame_path(frame_index)
         atomic_write(path, lambda tmp: meshio.write(tmp, mesh, file_format="vtu"))
-        self._entries[int(frame_index)] = (float(t), path.name)
+        self._add_entry(int(frame_index), float(t), path.name)
         self._write_index()
         return path
 
+    def _add_entry(self, frame: int, t: float, file: str) -> None:
+        if self._entries and frame <= next(reversed(self._entries)):
+            self._sorted = False
+        self._entries[frame] = _dataset_line(t, file)
+
     def _write_index(self) -> None:
-        root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
-        collection = ET.SubElement(root, "Collection")
-        for frame in sorted(self._entries):
-            t, file = self._entries[frame]
-            ET.SubElement(collection, "DataSet", timestep=repr(t), group="", part="0", file=file)
-        ET.indent(root)
-        text = '<?xml version="1.0"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+        if not self._sorted:
+            self._entries = dict(sorted(self._entries.items()))
+            self._sorted = True
+        text = _PVD_HEAD + "".join(self._entries.values()) + _PVD_TAIL
         atomic_write(self.pvd_path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
 
     def close(self) -> None:
@@ -135,6 +141,20 @@ class FrameWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+_PVD_HEAD = (
+    '<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n  <Collection>\n'
+)
+_PVD_TAIL = "  </Collection>\n</VTKFile>\n"
+#: What ElementTree escapes in an attribute value beyond & < >.
+_ATTRIBUTE_ESCAPES = {'"': "&quot;", "\r": "&#13;", "\n": "&#10;", "\t": "&#09;"}
+
+
+def _dataset_line(t: float, file: str) -> str:
+    """One ``DataSet`` line of the ``.pvd`` index, as ElementTree writes it (indented, attributes escaped)."""
+    file = escape(file, _ATTRIBUTE_ESCAPES)
+    return f'    <DataSet timestep="{float(t)!r}" group="" part="0" file="{file}" />\n'
 
 
 def _frame_of(file_name: str, stem: str) -> int | None:

@@ -106,6 +106,37 @@ def test_appending_to_a_series_keeps_earlier_frames_and_replaces_rewritten_ones(
     assert len(sio.read_series(tmp_path / "skin.pvd")) == 1
 
 
+def _pvd_by_elementtree(entries):
+    """The ``.pvd`` text as ElementTree writes it (the index's reference rendering)."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
+    collection = ET.SubElement(root, "Collection")
+    for t, file in entries:
+        ET.SubElement(collection, "DataSet", timestep=repr(t), group="", part="0", file=file)
+    ET.indent(root)
+    return '<?xml version="1.0"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
+
+
+def test_the_pvd_index_is_elementtrees_text_in_frame_order_after_out_of_order_writes(tmp_path):
+    """The index is rewritten whole after every frame from lines rendered once (not an XML tree of every
+    frame so far, which made the per-frame cost grow with the shot): the text is ElementTree's, in frame
+    order, also after a frame written again and a resumed series; a name needing escapes survives."""
+    skin = sphere_surface(subdivisions=0)
+    writer = sio.FrameWriter(tmp_path, 'a&b"c', skin.points, {"triangle": skin.triangles})
+    for frame, t in [(0, 0.0), (1, 0.1), (3, 0.3), (2, 0.1 + 0.2 - 0.1), (1, 0.15)]:
+        writer.write(frame, t, skin.points)
+    expected = [(0.0, 'a&b"c.0000.vtu'), (0.15, 'a&b"c.0001.vtu'), (0.1 + 0.2 - 0.1, 'a&b"c.0002.vtu')]
+    expected.append((0.3, 'a&b"c.0003.vtu'))
+    text = (tmp_path / 'a&b"c.pvd').read_text(encoding="utf-8")
+    assert text == _pvd_by_elementtree(expected)
+    resumed = sio.FrameWriter(tmp_path, 'a&b"c', skin.points, {"triangle": skin.triangles}, append=True)
+    resumed.write(4, 0.4, skin.points)
+    expected.append((0.4, 'a&b"c.0004.vtu'))
+    assert (tmp_path / 'a&b"c.pvd').read_text(encoding="utf-8") == _pvd_by_elementtree(expected)
+    assert [t for t, _ in sio.read_series(tmp_path / 'a&b"c.pvd')] == [t for t, _ in expected]
+
+
 @pytest.mark.parametrize(
     "bad, named",
     [
