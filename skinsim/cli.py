@@ -5,7 +5,7 @@
     skinsim cases                                   list the cases with one line each
     skinsim template PATH [--surface FILE]          a commented scene file for your character
     skinsim run CASE | SCENE.toml | my_case.py [--frames N] [--out DIR] [--set key=value ...]
-                     [--integrator hybrid|implicit|explicit] [--format vtu|usd] [--no-render]
+                     [--integrator hybrid|implicit|midpoint|explicit] [--format vtu|usd] [--no-render]
                      [--resume | --overwrite] [--checkpoint-every K]
     skinsim demo [--out DIR] [--overwrite]          the flagship scene with its defaults
     skinsim validate [NAME ...] [--out DIR]         analytic validation; exit 1 on failure
