@@ -89,16 +89,7 @@ class FleshModel(LayerBase):
         kin = np.zeros(N, bool) if self.kinematic is None else np.asarray(self.kinematic, bool)
         if kin.shape != (N,):
             raise ModelError(f"kinematic: expected a boolean array of shape ({N},), got {kin.shape}")
-        self.tau = per_item(self.tau, E, "tau", allow_inf=True)
-        self._never_retarget = bool(np.isinf(self.tau).all())
-        self.goal_stiffness = per_item(self.goal_stiffness, N, "goal_stiffness")
-        for name in ("damping_alpha", "damping_beta"):
-            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
-                raise ModelError(f"{name}: must be finite and >= 0, got {getattr(self, name)}")
-        if not 0 < self.cfl <= 1:
-            raise ModelError(f"cfl: must be in (0, 1], got {self.cfl}")
-        if not self.max_strain_step > 0:
-            raise ModelError(f"max_strain_step: must be > 0, got {self.max_strain_step}")
+        self._check_settings(N, E)
 
         active = np.ones(E, bool) if self.active is None else np.asarray(self.active, bool)
         if active.shape != (E,):
@@ -153,6 +144,20 @@ class FleshModel(LayerBase):
         self.element_size = self.assembler.min_heights()
 
     # -- sizes -----------------------------------------------------------------------------------
+    def _check_settings(self, N: int, E: int) -> None:
+        """The per-element τ, per-node goal stiffness, damping and step settings of N nodes and E elements,
+        checked and broadcast (the P2 flesh checks its own nodes and elements the same way)."""
+        self.tau = per_item(self.tau, E, "tau", allow_inf=True)
+        self._never_retarget = bool(np.isinf(self.tau).all())
+        self.goal_stiffness = per_item(self.goal_stiffness, N, "goal_stiffness")
+        for name in ("damping_alpha", "damping_beta"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ModelError(f"{name}: must be finite and >= 0, got {getattr(self, name)}")
+        if not 0 < self.cfl <= 1:
+            raise ModelError(f"cfl: must be in (0, 1], got {self.cfl}")
+        if not self.max_strain_step > 0:
+            raise ModelError(f"max_strain_step: must be > 0, got {self.max_strain_step}")
+
     @property
     def n_points(self) -> int:
         return self.points.shape[1]

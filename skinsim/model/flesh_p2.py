@@ -34,7 +34,7 @@ from ..assembly import SkfemAssembler
 from ..forms import hrz_lumped_mass
 from ..mapping import p1_submesh, p2_nodes, rest_matrices_tet, tet_basis
 from ..state import Control, State
-from .base import ModelError, material_index, per_item
+from .base import ModelError, material_index
 from .flesh import FleshModel
 
 __all__ = ["FleshP2Model", "MidpointAnimation"]
@@ -107,16 +107,7 @@ class FleshP2Model(FleshModel):
             kin = np.concatenate([kin, kin[self.edges[0]] & kin[self.edges[1]]])
         if kin.shape != (N,):
             raise ModelError(f"kinematic: expected a boolean array of shape ({nv},) or ({N},), got {kin.shape}")
-        self.tau = per_item(self.tau, E, "tau", allow_inf=True)
-        self._never_retarget = bool(np.isinf(self.tau).all())
-        self.goal_stiffness = per_item(self.goal_stiffness, N, "goal_stiffness")
-        for name in ("damping_alpha", "damping_beta"):
-            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
-                raise ModelError(f"{name}: must be finite and >= 0, got {getattr(self, name)}")
-        if not 0 < self.cfl <= 1:
-            raise ModelError(f"cfl: must be in (0, 1], got {self.cfl}")
-        if not self.max_strain_step > 0:
-            raise ModelError(f"max_strain_step: must be > 0, got {self.max_strain_step}")
+        self._check_settings(N, E)
         if self.intorder < 2:
             raise ModelError(f"intorder: P2 needs a quadrature of order >= 2, got {self.intorder}")
 
