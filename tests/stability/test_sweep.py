@@ -110,7 +110,11 @@ def _kill_worker_mid_run(client, out: Path, killed: dict) -> None:
                 report = json.loads(report_path.read_text())
             except (OSError, ValueError):
                 continue
-            if report.get("status") == "interrupted" and report.get("frames_completed", 0) >= 1:
+            # the report counts a frame before its checkpoint is written: wait for both, or a kill in
+            # between leaves nothing to resume from (the rerun then starts over, correctly, but this
+            # test is about resuming)
+            checkpointed = (report_path.parent / "checkpoint.npz").exists()
+            if report.get("status") == "interrupted" and report.get("frames_completed", 0) >= 1 and checkpointed:
                 run = report_path.parent.name
                 for address, keys in client.processing().items():
                     if any(f"skinsim-run-{run}-" in str(k) for k in keys):
