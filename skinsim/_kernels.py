@@ -1583,7 +1583,7 @@ def deformation_gradient_pass(x, t, G, out):
 
 @njit(**_opts)
 def _load_energy3(buf, Ds, Dm, lo, n):
-    """Per lane: F = Ds Dm⁻¹ (rows _F3, Dm⁻¹ by cofactors as in rest_pass) and V0 = |det Dm| / 6
+    """Per lane: F = Ds Dm⁻¹ (rows _F3, Dm⁻¹ by cofactors as in _retarget_kernels.rest_pass) and V0 = |det Dm| / 6
     (row _VOL3); the flag row is 1 where F is not finite (the energy is then NaN, as numpy's)."""
     for l in range(n):
         e = lo + l
