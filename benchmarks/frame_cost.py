@@ -39,6 +39,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from skinsim.atomic import atomic_open
+
 RESOLUTIONS = ("coarse", "default", "fine", "production")
 #: The chart's phases, flesh then skin, and the run layer's output.
 PHASES = (
@@ -272,7 +274,8 @@ def main(argv=None) -> int:
         keys = ("flesh_tets", "flesh_active", "skin_triangles")
         sizes = {r["resolution"]: {k: r[k] for k in keys} for r in data["rows"]}
         data["rows"] = [_summary(r, data["runs"][r], sizes[r]) for r in data["runs"]]
-        (Path(args.out) / "frame_cost.json").write_text(json.dumps(data, indent=1))
+        with atomic_open(Path(args.out) / "frame_cost.json") as fh:  # whole or not at all
+            fh.write(json.dumps(data, indent=1))
         write_chart(data["rows"], Path(args.figure))
         print(markdown(data["rows"]))
         return 0
@@ -283,7 +286,8 @@ def main(argv=None) -> int:
     if args.sleep:
         rows = [sleep_study(r, args.frames, args.start_time, args.repeats) for r in args.resolutions]
         Path(args.out).mkdir(parents=True, exist_ok=True)
-        (Path(args.out) / "frame_cost_sleep.json").write_text(json.dumps({"rows": rows}, indent=1))
+        with atomic_open(Path(args.out) / "frame_cost_sleep.json") as fh:  # whole or not at all
+            fh.write(json.dumps({"rows": rows}, indent=1))
         for r in rows:
             print(json.dumps({k: r[k] for k in ("resolution", "seconds", "load")}))
         return 0
@@ -315,7 +319,8 @@ def main(argv=None) -> int:
         "rows": rows,
         "runs": runs,
     }
-    (out / "frame_cost.json").write_text(json.dumps(data, indent=1))
+    with atomic_open(out / "frame_cost.json") as fh:  # whole or not at all
+        fh.write(json.dumps(data, indent=1))
     write_chart(rows, Path(args.figure))
     print(markdown(rows))
     return 0

@@ -38,6 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+from skinsim.atomic import atomic_open
+
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
@@ -240,7 +242,8 @@ def main(argv=None):
     }
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "retarget_bench.json"
-    path.write_text(json.dumps(report, indent=1) + "\n")
+    with atomic_open(path) as fh:  # whole or not at all
+        fh.write(json.dumps(report, indent=1) + "\n")
     print(f"wrote {path}")
 
 

@@ -39,6 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
+from skinsim.atomic import atomic_open
+
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "tests"))
 
@@ -212,7 +214,8 @@ def main(argv=None) -> int:
         },
         "versions": {"skinsim": skinsim.__version__, "numpy": np.__version__},
     }
-    (args.out / "soak.json").write_text(json.dumps(out, indent=1) + "\n", encoding="utf-8")
+    with atomic_open(args.out / "soak.json") as fh:  # whole or not at all
+        fh.write(json.dumps(out, indent=1) + "\n")
     write_chart(results, args.out / "soak.png")
     return 0 if all(all(r["ok"].values()) for r in results) else 1
 

@@ -31,6 +31,8 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from skinsim.atomic import atomic_open
+
 SPEEDS = {1.0: 66, 2.0: 33, 4.0: 17}  # the bench's _FLAGSHIP_SPEEDS: the whole motion at each speed
 DEFAULTS = {"cfl": 0.5, "max_strain_step": 0.02}
 
@@ -225,7 +227,8 @@ def main(argv=None) -> int:
             "machine": {"start": started, "end": machine()},
             "cells": rows,
         }
-        (out / "substep_study.json").write_text(json.dumps(data, indent=1))
+        with atomic_open(out / "substep_study.json") as fh:  # whole or not at all
+            fh.write(json.dumps(data, indent=1))
         return data
 
     with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
