@@ -3,7 +3,8 @@
     python benchmarks/frame_cost_paired.py --before /path/to/old/venv/bin/python
                                            [--after python] [--resolutions coarse default fine]
                                            [--frames 2] [--start-time 1.15] [--repeats 3]
-                                           [--threads 2] [--out benchmarks/results/frame_cost_paired.json]
+                                           [--threads 2] [--before-threads N] [--after-threads N]
+                                           [--out benchmarks/results/frame_cost_paired.json]
 
 Each repeat runs ``skinsim run flagship --set resolution=R --set start_time=T --frames N --no-render``
 with the ``before`` interpreter and then the ``after`` one (the order alternates between repeats), each
@@ -13,7 +14,11 @@ interpreter first loads (or compiles) its numba kernels. The result per resoluti
 seconds per frame of each side, the median of the per-repeat ratios (before / after), and the load
 average (``os.getloadavg``) at each run: the machines are shared, so only numbers of one run of this
 script compare. A resolution one side does not know (e.g. ``production`` before it existed) is left
-out for both.
+out for both. Beside the frame loop, each run's output seconds (``seconds.write``, ``report``,
+``checkpoint``) give the seconds per frame with its output.
+
+The thread speed-up is the same script with one install on both sides:
+``--before python --before-threads 1 --after-threads 2`` (numba's threads; BLAS stays at one).
 """
 
 from __future__ import annotations
@@ -27,9 +32,12 @@ import sys
 import tempfile
 from pathlib import Path
 
+from skinsim.atomic import atomic_open
 
-def run(python: str, resolution: str, frames: int, start_time: float, threads: int) -> float | None:
-    """Seconds per frame of one run (None when that install refuses the resolution)."""
+
+def run(python: str, resolution: str, frames: int, start_time: float, threads: int) -> tuple[float, float] | None:
+    """Seconds per frame of one run, of the frame loop and with the output (None when that install
+    refuses the resolution)."""
     env = {**os.environ, "NUMBA_NUM_THREADS": str(threads), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
@@ -40,8 +48,9 @@ def run(python: str, resolution: str, frames: int, start_time: float, threads: i
             return None
         if done.returncode != 0:
             raise SystemExit(f"{python}: flagship at {resolution} failed:\n{done.stderr[-2000:]}")
-        report = json.loads((out / "report.json").read_text())
-        return float(report["seconds"]["simulate"]) / frames
+        seconds = json.loads((out / "report.json").read_text())["seconds"]
+        output = sum(float(seconds.get(k, 0.0)) for k in ("write", "report", "checkpoint"))
+        return float(seconds["simulate"]) / frames, (float(seconds["simulate"]) + output) / frames
 
 
 def main(argv=None) -> int:
@@ -53,56 +62,71 @@ def main(argv=None) -> int:
     ap.add_argument("--start-time", type=float, default=1.15)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--before-threads", type=int, default=None, help="numba threads of the before side (--threads)")
+    ap.add_argument("--after-threads", type=int, default=None, help="numba threads of the after side (--threads)")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/frame_cost_paired.json"))
     args = ap.parse_args(argv)
     sides = {"before": args.before, "after": args.after}
-    for python in sides.values():  # warm-up: kernels compiled or loaded
-        run(python, "coarse", 1, args.start_time, args.threads)
+    threads = {
+        "before": args.threads if args.before_threads is None else args.before_threads,
+        "after": args.threads if args.after_threads is None else args.after_threads,
+    }
+    for name, python in sides.items():  # warm-up: kernels compiled or loaded
+        run(python, "coarse", 1, args.start_time, threads[name])
     rows = []
     for resolution in args.resolutions:
         times: dict[str, list[float]] = {"before": [], "after": []}
+        with_output: dict[str, list[float]] = {"before": [], "after": []}
         loads = []
         skip = False
         for k in range(args.repeats):
             order = ("before", "after") if k % 2 == 0 else ("after", "before")
             for name in order:
                 loads.append(os.getloadavg()[0])
-                t = run(sides[name], resolution, args.frames, args.start_time, args.threads)
+                t = run(sides[name], resolution, args.frames, args.start_time, threads[name])
                 if t is None:
                     skip = True
                     break
-                times[name].append(t)
+                times[name].append(t[0])
+                with_output[name].append(t[1])
             if skip:
                 break
         if skip:
             print(f"{resolution}: not known to one side, left out")
             continue
         ratios = [b / a for b, a in zip(times["before"], times["after"], strict=True)]
+        ratios_out = [b / a for b, a in zip(with_output["before"], with_output["after"], strict=True)]
         row = {
             "resolution": resolution,
             "before_s_per_frame": statistics.median(times["before"]),
             "after_s_per_frame": statistics.median(times["after"]),
             "speedup_median_of_ratios": statistics.median(ratios),
+            "before_with_output_s_per_frame": statistics.median(with_output["before"]),
+            "after_with_output_s_per_frame": statistics.median(with_output["after"]),
+            "speedup_with_output_median_of_ratios": statistics.median(ratios_out),
             "runs": times,
+            "runs_with_output": with_output,
             "load_average": loads,
         }
         rows.append(row)
         print(
             f"{resolution}: before {row['before_s_per_frame']:.2f} s/frame, after {row['after_s_per_frame']:.2f} "
-            f"s/frame, ×{row['speedup_median_of_ratios']:.2f} (load {min(loads):.1f}–{max(loads):.1f})"
+            f"s/frame, ×{row['speedup_median_of_ratios']:.2f}; "
+            f"with output {row['before_with_output_s_per_frame']:.2f} → "
+            f"{row['after_with_output_s_per_frame']:.2f}, ×{row['speedup_with_output_median_of_ratios']:.2f} "
+            f"(load {min(loads):.1f}–{max(loads):.1f})"
         )
     result = {
         "frames": args.frames,
         "start_time": args.start_time,
         "repeats": args.repeats,
-        "threads": args.threads,
+        "threads": threads,
         "cpus": os.cpu_count(),
         "rows": rows,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(args.out.name + ".tmp")
-    tmp.write_text(json.dumps(result, indent=1) + "\n")
-    os.replace(tmp, args.out)
+    with atomic_open(args.out) as fh:
+        fh.write(json.dumps(result, indent=1) + "\n")
     print(f"wrote {args.out}")
     return 0
 
