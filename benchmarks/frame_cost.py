@@ -45,18 +45,20 @@ RESOLUTIONS = ("coarse", "default", "fine", "production")
 #: The chart's phases, flesh then skin, and the run layer's output.
 PHASES = (
     ("flesh", "force_and_step", "flesh: force + step size"),
+    ("flesh", "control", "flesh: the rig at each substep"),
     ("flesh", "retarget", "flesh: retarget"),
     ("flesh", "damping_update", "flesh: damping + update"),
     ("flesh", "measure", "flesh: measures"),
     ("flesh", "sleep", "flesh: sleeping regions"),
     ("skin", "force_and_step", "skin: force + step size"),
+    ("skin", "control", "skin: its target at each substep"),
     ("skin", "retarget", "skin: retarget"),
     ("skin", "damping_update", "skin: damping + update"),
     ("skin", "tracking", "skin: tracking passes"),
     ("skin", "rebind", "skin: rebinding"),
     ("skin", "measure", "skin: measures"),
     (None, "output", "output (frames, report, checkpoint)"),
-    (None, "other", "other (the loop, the skin's target, untimed)"),
+    (None, "other", "other (the loop, untimed)"),
 )
 
 
@@ -233,25 +235,40 @@ def write_chart(rows: list[dict], path: Path) -> None:
 
 
 def markdown(rows: list[dict]) -> str:
-    """The table of docs/benchmarks.md."""
-    head = (
-        "| resolution | tets (active) | skin triangles | s/frame | flesh force+step | flesh retarget | "
-        "flesh damping+update | skin force+step | skin tracking | skin rebind | skin retarget | output | "
-        "substeps flesh / skin | flesh limits |\n|" + "---|" * 14
-    )
-    lines = [head]
+    """The table of docs/benchmarks.md: seconds per frame and its phases (s/frame), substeps, limits."""
+    cols = [
+        ("flesh force+step", "flesh.force_and_step"),
+        ("flesh rig", "flesh.control"),
+        ("flesh retarget", "flesh.retarget"),
+        ("flesh damping+update", "flesh.damping_update"),
+        ("skin force+step", "skin.force_and_step"),
+        ("skin tracking", "skin.tracking"),
+        ("skin rebind", "skin.rebind"),
+        ("skin retarget", "skin.retarget"),
+        ("skin damping+update", "skin.damping_update"),
+        ("measures", None),
+        ("output", "output"),
+        ("other", "other"),
+    ]
+    names = ["resolution", "tets (active)", "skin triangles", "s/frame", *(c for c, _ in cols)]
+    names += ["substeps flesh / skin", "flesh limits", "skin limits"]
+    lines = ["| " + " | ".join(names) + " |", "|" + "---|" * len(names)]
+
+    def limits(lim: dict) -> str:
+        total = max(1, sum(lim.values()))
+        return ", ".join(f"{k} {100 * n / total:.0f}%" for k, n in sorted(lim.items(), key=lambda kv: -kv[1]))
+
     for r in rows:
         p = r["phases"]
-        lim = r["step_limits"]["flesh"]
-        total = max(1, sum(lim.values()))
-        limits = ", ".join(f"{k} {100 * n / total:.0f}%" for k, n in sorted(lim.items(), key=lambda kv: -kv[1]))
-        lines.append(
-            f"| {r['resolution']} | {r['flesh_tets']:,} ({r['flesh_active']:,}) | {r['skin_triangles']:,} | "
-            f"{r['seconds_per_frame']:.2f} | {p['flesh.force_and_step']:.2f} | {p['flesh.retarget']:.2f} | "
-            f"{p['flesh.damping_update']:.2f} | {p['skin.force_and_step']:.2f} | {p['skin.tracking']:.2f} | "
-            f"{p['skin.rebind']:.2f} | {p['skin.retarget']:.2f} | {p['output']:.2f} | "
-            f"{r['substeps_per_frame']['flesh']:.0f} / {r['substeps_per_frame']['skin']:.0f} | {limits} |"
-        )
+        values = [
+            p.get("flesh.measure", 0.0) + p.get("skin.measure", 0.0) if key is None else p.get(key, 0.0)
+            for _, key in cols
+        ]
+        cells = [r["resolution"], f"{r['flesh_tets']:,} ({r['flesh_active']:,})", f"{r['skin_triangles']:,}"]
+        cells += [f"{r['seconds_per_frame']:.2f}", *(f"{v:.2f}" for v in values)]
+        cells += [f"{r['substeps_per_frame']['flesh']:.0f} / {r['substeps_per_frame']['skin']:.0f}"]
+        cells += [limits(r["step_limits"]["flesh"]), limits(r["step_limits"]["skin"])]
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

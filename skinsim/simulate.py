@@ -232,6 +232,7 @@ class _Timed:
 #: A frame's phases (:func:`phase_seconds`): what each is, for the report and the benchmark.
 PHASES = {
     "force_and_step": "elastic force, wave modulus and strain rate, and the step size: one element pass",
+    "control": "the animation at each substep's time: the rig (flesh), the target surface (skin)",
     "retarget": "rest retargeting",
     "damping_update": "damping (its β K matrix and the implicit solve), goal springs, the update, attachments",
     "tracking": "the skin's tracking passes (normal, tangential)",
@@ -253,6 +254,7 @@ def phase_seconds(seconds: dict) -> dict:
         inner = sum(get(k, 0.0) for k in ("retarget", "rebind", "elastic_force")) + (passes if layer == "skin" else 0.0)
         out[layer] = {
             "force_and_step": get("step_size", 0.0) + get("elastic_force", 0.0),
+            "control": get("control", 0.0),
             "retarget": get("retarget", 0.0),
             "damping_update": get("damping", 0.0) + get("integrate", 0.0) - inner,
             "tracking": passes if layer == "skin" else 0.0,
@@ -329,7 +331,9 @@ def _substeps(
         # Split what remains of the frame evenly rather than ending on a sliver.
         n = math.ceil(remaining / dt - 1e-9)
         dt = remaining / n
+        t1 = time.perf_counter()
         control = control_at(s.t + dt)
+        _add(timers, "control", name, time.perf_counter() - t1)
         t1 = time.perf_counter()
         infos.append(module.step(timed, s, layer.spare, control, dt, damping_matrix=layer.damping_matrix, **extra))
         layer.elastic_force = None  # it was the force at the state just left

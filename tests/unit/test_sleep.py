@@ -131,8 +131,11 @@ def test_a_frames_phases_add_up_to_its_layer_timers_and_reach_its_record():
     for frame in simulate(scene):
         seconds = frame.stats["seconds"]
         phases = phase_seconds(seconds)["flesh"]
-        timed = sum(seconds.get(f"flesh_{k}", 0.0) for k in ("damping", "step_size", "integrate", "measure", "sleep"))
+        timed = sum(
+            seconds.get(f"flesh_{k}", 0.0) for k in ("damping", "step_size", "control", "integrate", "measure", "sleep")
+        )
         assert sum(phases.values()) == pytest.approx(timed, rel=1e-12, abs=1e-15)
         assert min(phases.values()) >= 0.0
         assert (phases["retarget"] > 0.0) == (frame.stats["flesh"]["substeps"] > 0)  # frame 0 steps, then asleep
+        assert (phases["control"] > 0.0) == (frame.stats["flesh"]["substeps"] > 0)  # the rig at each substep
         assert frame_stats(scene, frame, 0.0)["phases"]["flesh"] == pytest.approx(phases)
