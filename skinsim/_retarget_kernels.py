@@ -42,35 +42,12 @@ def retarget_pass(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, targe
     (1,) or (E,), ``out`` (3, 3, E) the blended rests, ``target`` (3, 3, E) ``Dm*`` when ``want_target``.
     In chunks of ``CHUNK`` tets: their ``F_aᵀ F_a`` and ``V = I`` into a structure-of-arrays buffer, the
     sweeps over every lane of the chunk until all are at round-off (a lane loop of the inlined, branch-free
-    ``_sweep``: it vectorizes), then each tet's target and blend (:func:`retarget_rest_pass`'s body
-    without an order or measures).
-    """
-    G = np.empty((3, 4, 0))  # no order, no measures
-    return retarget_rest_pass(
-        Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, target, want_target,
-        np.empty(0, np.int64), G[:, :, 0], G, G[0, 0], G[0, 0], lo, hi,
-    )  # fmt: skip
-
-
-@njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
-def retarget_rest_pass(
-    Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, target, want_target, slot, dphi, G, V0, hmin, lo, hi
-):  # fmt: skip
-    """:func:`retarget_pass` and, with ``G`` not empty, :func:`rest_pass` of its result in one pass: elements
-    ``lo:hi``; returns how many of their new rests are singular (as :func:`rest_pass`; 0 without ``G``).
-
-    The measures of tet ``e`` go to ``slot[e]`` of ``G`` (3, 4, E), ``V0``, ``hmin`` (E,) (the assembler's
-    order), from ``dphi`` (3, 4) and the chunk's new rests in an L1 buffer: no write-then-reread of ``Dm``
-    through the permutation (the loads a rest pass is bound by; the scattered stores cost less), and
-    :func:`rest_pass`'s own lanes (``_rest_lanes``), so the same numbers bit for bit.
+    ``_sweep``: it vectorizes), then each tet's target and blend.
     """
     floor2 = min_stretch * min_stretch
     W = np.empty((15, CHUNK))
     C = np.empty((3, 3))
     V = np.empty((3, 3))
-    measured = G.shape[2] > 0
-    B = np.empty((9, CHUNK))  # the chunk's new rests, row-major, for their measures
-    singular = 0
     for c0 in range(lo, hi, CHUNK):
         n = min(CHUNK, hi - c0)
         for l in range(n):
@@ -205,13 +182,6 @@ def retarget_rest_pass(
                 + out[0, 2, e] * (out[1, 0, e] * out[2, 1, e] - out[1, 1, e] * out[2, 0, e])
             )
             bad[e] = not det > 0.0
-            if measured:
-                for i in range(3):
-                    for j in range(3):
-                        B[3 * i + j, l] = out[i, j, e]
-        if measured:
-            singular += _rest_lanes(B, n, c0, slot, dphi, G, V0, hmin)
-    return singular
 
 
 @njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
@@ -250,6 +220,7 @@ def rest_pass(Dm, perm, dphi, G, V0, hmin, lo, hi):
 
 @njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
 def _rest_pass3(Dm, perm, dphi, G, V0, hmin, lo, hi):
+    nn = dphi.shape[1]
     B = np.empty((9, CHUNK))
     bad = 0
     for c0 in range(lo, hi, CHUNK):
@@ -259,47 +230,38 @@ def _rest_pass3(Dm, perm, dphi, G, V0, hmin, lo, hi):
             for i in range(3):
                 for j in range(3):
                     B[3 * i + j, l] = Dm[i, j, o]
-        bad += _rest_lanes(B, n, c0, perm[:0], dphi, G, V0, hmin)
-    return bad
-
-
-@njit(inline="always", cache=True, fastmath=False, error_model="numpy", nogil=True)
-def _rest_lanes(B, n, c0, slot, dphi, G, V0, hmin):
-    """Elements ``c0:c0 + n`` (or, with ``slot`` not empty, ``slot[c0:c0 + n]``) of ``G``, ``V0``, ``hmin``
-    from their rests in ``B`` (9, CHUNK) (row-major lanes) by cofactors, ``inv(Dm)ᵀ = C / det``; returns
-    how many are singular."""
-    nn = dphi.shape[1]
-    slotted = slot.shape[0] > 0
-    bad = 0
-    for l in range(n):
-        e = slot[c0 + l] if slotted else c0 + l
-        a, b, c = B[0, l], B[1, l], B[2, l]
-        p, q, r = B[3, l], B[4, l], B[5, l]
-        u, v, w = B[6, l], B[7, l], B[8, l]
-        C00 = q * w - r * v
-        C01 = r * u - p * w
-        C02 = p * v - q * u
-        C10 = c * v - b * w
-        C11 = a * w - c * u
-        C12 = b * u - a * v
-        C20 = b * r - c * q
-        C21 = c * p - a * r
-        C22 = a * q - b * p
-        det = a * C00 + b * C01 + c * C02
-        scale = math.sqrt(a * a + p * p + u * u) * math.sqrt(b * b + q * q + v * v) * math.sqrt(c * c + r * r + w * w)
-        bad += 0 if abs(det) > 1e-14 * scale else 1
-        inv = 1.0 / det
-        V0[e] = abs(det) / 6.0
-        h = 0.0
-        for m in range(nn):
-            g0 = (C00 * dphi[0, m] + C01 * dphi[1, m] + C02 * dphi[2, m]) * inv
-            g1 = (C10 * dphi[0, m] + C11 * dphi[1, m] + C12 * dphi[2, m]) * inv
-            g2 = (C20 * dphi[0, m] + C21 * dphi[1, m] + C22 * dphi[2, m]) * inv
-            G[0, m, e] = g0
-            G[1, m, e] = g1
-            G[2, m, e] = g2
-            h = max(h, g0 * g0 + g1 * g1 + g2 * g2)
-        hmin[e] = 1.0 / math.sqrt(h)
+        for l in range(n):
+            e = c0 + l
+            a, b, c = B[0, l], B[1, l], B[2, l]
+            p, q, r = B[3, l], B[4, l], B[5, l]
+            u, v, w = B[6, l], B[7, l], B[8, l]
+            # cofactors: inv(Dm)ᵀ = C / det
+            C00 = q * w - r * v
+            C01 = r * u - p * w
+            C02 = p * v - q * u
+            C10 = c * v - b * w
+            C11 = a * w - c * u
+            C12 = b * u - a * v
+            C20 = b * r - c * q
+            C21 = c * p - a * r
+            C22 = a * q - b * p
+            det = a * C00 + b * C01 + c * C02
+            scale = (
+                math.sqrt(a * a + p * p + u * u) * math.sqrt(b * b + q * q + v * v) * math.sqrt(c * c + r * r + w * w)
+            )
+            bad += 0 if abs(det) > 1e-14 * scale else 1
+            inv = 1.0 / det
+            V0[e] = abs(det) / 6.0
+            h = 0.0
+            for m in range(nn):
+                g0 = (C00 * dphi[0, m] + C01 * dphi[1, m] + C02 * dphi[2, m]) * inv
+                g1 = (C10 * dphi[0, m] + C11 * dphi[1, m] + C12 * dphi[2, m]) * inv
+                g2 = (C20 * dphi[0, m] + C21 * dphi[1, m] + C22 * dphi[2, m]) * inv
+                G[0, m, e] = g0
+                G[1, m, e] = g1
+                G[2, m, e] = g2
+                h = max(h, g0 * g0 + g1 * g1 + g2 * g2)
+            hmin[e] = 1.0 / math.sqrt(h)
     return bad
 
 

@@ -49,7 +49,6 @@ __all__ = [
     "retarget_metric",
     "dm_from_metric",
     "retarget_metric_from_points",
-    "retarget_tets_and_measures",
 ]
 
 
@@ -387,63 +386,6 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
             min_stretch,
         )
     return (out, target) if return_target else out
-
-
-def retarget_tets_and_measures(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, slot, dphi, G, V0, hmin, min_stretch=1e-3):
-    """:func:`retarget_tets_from_positions` and the rest measures of its result in one compiled pass.
-
-    What a rest replaced every substep costs (τ = 0 and no energy guard): the new rests and, for the
-    assembler that takes them, their ``G = Dm⁻ᵀ ∇̂φ``, ``V0 = |det Dm| / 6`` and minimum heights
-    (``skinsim.assembly.FusedAssembler.rest_workspace`` lends the buffers, ``set_rest(Dm, measures=)``
-    takes them), the same numbers bit for bit as the retarget followed by the rest pass.
-
-    ``Dm``, ``Dm0``, ``Dm0_inv`` (3, 3, E), ``x_anim`` (3, N), ``tets`` (4, E), ``alpha`` scalar or (E,)
-    as :func:`retarget_tets_from_positions`; the measures of tet ``e`` go to ``slot[e]`` of ``G`` (3, 4, E),
-    ``V0`` and ``hmin`` (E,) (the assembler's element order), from the reference gradients ``dphi`` (3, 4).
-
-    Returns
-    -------
-    (Dm_new, measured)
-        The new rests (3, 3, E) and whether ``G``, ``V0``, ``hmin`` are theirs: False where a plain blend
-        would invert (a rest not made by retargeting; those tets are redone by :func:`retarget_tets`) or
-        a new rest is singular (``set_rest`` of it raises and names them).
-    """
-    E = Dm.shape[2]
-    alpha = np.atleast_1d(_alpha(alpha, E)).astype(float)
-    out = np.empty_like(Dm)
-    bad = np.zeros(E, dtype=np.bool_)
-    args = (
-        np.ascontiguousarray(Dm),
-        Dm0,
-        Dm0_inv,
-        np.ascontiguousarray(x_anim),
-        tets,
-        alpha,
-        float(min_stretch),
-        out,
-        bad,
-        np.empty((3, 3, 0)),
-        False,
-        slot,
-        dphi,
-        G,
-        V0,
-        hmin,
-    )
-    singular = sum(_run_slabs(_retarget_kernels.retarget_rest_pass, args, E, align=_retarget_kernels.CHUNK))
-    if bad.any():
-        from .mapping import rest_matrices_tet
-
-        idx = np.flatnonzero(bad)
-        a = alpha if alpha.size == 1 else alpha[idx]
-        out[:, :, idx] = retarget_tets(
-            Dm[:, :, idx],
-            Dm0[:, :, idx],
-            rest_matrices_tet(x_anim, tets[:, idx]),
-            a[0] if a.size == 1 else a,
-            min_stretch,
-        )
-    return out, not (singular or bad.any())
 
 
 def _run_slabs(kernel, args, count, align=1):

@@ -14,7 +14,7 @@ from numpy import ndarray
 
 from skinsim import materials as _materials
 
-from . import numpy_backend, parallel, rest_state
+from . import numpy_backend, parallel
 from .dofs import NodalDofs
 from .kernel_api import (
     _KERNEL_FAMILIES,
@@ -32,9 +32,9 @@ from .parallel import morton_order, tangent_schedule
 try:  # the approved accelerator; everything works without it (backend='numpy')
     import numba
 
-    from skinsim import _kernels
+    from skinsim import _kernels, _retarget_kernels
 except ImportError:  # pragma: no cover - exercised only where numba is missing
-    numba = _kernels = None  # type: ignore[assignment]
+    numba = _kernels = _retarget_kernels = None  # type: ignore[assignment]
 
 __all__ = [
     "FusedAssembler",
@@ -140,7 +140,6 @@ class FusedAssembler(NodalDofs):
         self._no_data = np.zeros(0)
         self._no_nodes = np.zeros((0, 3))
         self._rest = None  # a copy of the rest last set (set_rest skips an equal one)
-        self._rest_copy = self._spare_measures = None  # rest_state's reused buffers
 
         self.set_materials(materials, material_index)
         if Dm is None:
@@ -325,18 +324,36 @@ class FusedAssembler(NodalDofs):
         self._params = params
         self._groups = [np.flatnonzero(self._mat == k) for k in range(len(materials))]
 
-    def set_rest(self, Dm: ndarray, measures: tuple | None = None) -> None:
-        """A new rest state: ``G``, ``V0`` and the minimum heights from ``Dm`` (d, d, E)
-        (:func:`.rest_state.set_rest`: a ``Dm`` equal bit for bit to the rest last set recomputes
-        nothing; ``measures``, the :meth:`rest_workspace` buffers filled for this ``Dm``, are taken as
-        they are). Raises ``ValueError`` naming the elements whose ``Dm`` is singular.
-        """
-        rest_state.set_rest(self, Dm, measures)
+    def set_rest(self, Dm: ndarray):
+        """A new rest state: ``G``, ``V0`` and the minimum heights from ``Dm`` (d, d, E).
 
-    def rest_workspace(self) -> tuple | None:
-        """``(order, dphi, G, V0, hmin)`` for computing a rest's measures in the caller's pass, or None
-        (:func:`.rest_state.workspace`)."""
-        return rest_state.workspace(self)
+        A ``Dm`` equal bit for bit to the rest last set (kept as a copy: a rest changed in place is a
+        new rest) recomputes nothing; the comparison costs ~3% of the rest pass.
+        Raises ``ValueError`` naming the elements whose ``Dm`` is singular.
+        """
+        Dm = np.asarray(Dm, dtype=np.float64)
+        d = self.dim
+        if Dm.shape != (d, d, self.nelems):
+            raise ValueError(f"Dm must have shape {(d, d, self.nelems)}, got {Dm.shape}")
+        if self._rest is not None and np.array_equal(Dm.view(np.int64), self._rest.view(np.int64)):
+            return  # bit for bit the rest set (a NaN never is: it raised)
+        self._rest = None  # nothing valid is set until the measures are
+        if self.backend == "numba":
+            Dm, E, T = np.ascontiguousarray(Dm), self.nelems, self._threads()
+            args = (Dm, self._perm, self._dphi, self._G, self._V0, self._hmin)
+
+            def slab(k):
+                return lambda: _retarget_kernels.rest_pass(*args, (E * k) // T, (E * (k + 1)) // T)
+
+            bad = sum(parallel.run_tasks([slab(k) for k in range(T)]))
+        else:
+            bad = numpy_backend.rest_measures(self, Dm)
+        if bad:
+            which = numpy_backend.singular_rests(Dm)
+            raise ValueError(
+                f"singular rest matrices Dm at elements {which[:10].tolist()}{' ...' if which.size > 10 else ''}"
+            )
+        self._rest = Dm.copy()
 
     def _positions(self, x):
         x = np.ascontiguousarray(x, dtype=np.float64)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from skfem import MeshTet1
@@ -132,8 +131,6 @@ class FleshModel(LayerBase):
             Dm=self.rest0[:, :, active],
             backend=self.backend,
         )
-        # an assembler that takes a rest's measures from the retarget pass (the fused one, compiled)
-        self._measured_rest = getattr(self.assembler, "rest_workspace", lambda: None)() is not None
         # warm_start=False (make_assembler): a warm-started SVD carries state outside the State (its last
         # V), which would make a resumed run differ from an uninterrupted one at round-off; it gained only 3–8%.
         self.element_density = np.array([m.density for m in self.materials])[self.element_material[active]]
@@ -198,26 +195,6 @@ class FleshModel(LayerBase):
             return rest
         alpha = 1.0 if dt is None else _retarget.alpha_from_tau(dt, self._tau_active)
         guarded = x is not None and dt is not None and bool(self._partial_blend.any())
-        if not guarded and self._measured_rest:
-            # the rest and its measures in one pass, handed to the assembler that the next substep uses
-            asm: Any = self.assembler  # the fused one (it lends its buffers)
-            slot, dphi, G, V0, hmin = asm.rest_workspace()
-            new, measured = _retarget.retarget_tets_and_measures(
-                rest,
-                self._rest0_active,
-                self._rest0_active_inv,
-                control.x_anim,
-                self._tets_active,
-                alpha,
-                slot,
-                dphi,
-                G,
-                V0,
-                hmin,
-            )
-            if measured:
-                asm.set_rest(new, measures=(G, V0, hmin))
-            return new
         # The guard needs the fully retargeted rest Dm* too: the same pass computes it.
         new = _retarget.retarget_tets_from_positions(
             rest,
