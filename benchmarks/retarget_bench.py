@@ -21,7 +21,9 @@ ratios are what count):
 - ``two_passes``: ``retarget_tets_from_positions`` then ``set_rest`` of its result: what a substep's
   retarget at τ = 0 costs in all (another rest set first, untimed);
 - ``retarget``: ``FleshModel.retarget(rest, control, dt)`` at τ = 0 (the kernel and its Python), and
-  ``compare``: the ``set_rest`` of an equal rest that the next assembler call then makes;
+  ``compare``: the ``set_rest`` of an equal rest (a full comparison, nothing recomputed);
+- ``tell_apart_numpy`` / ``tell_apart``: ``set_rest``'s test of a new rest against the one it holds,
+  ``np.array_equal`` of the bits against ``_retarget_kernels.same_bits`` (stops at the first difference);
 - ``main_two_passes`` (with ``RETARGET_BENCH_BEFORE``, a copy of another tree's
   ``_retarget_kernels.py``, compiled here): that tree's retarget pass, comparison, rest pass and copy,
   the "before" of a change paired in the same process;
@@ -162,10 +164,12 @@ def flesh_paths(model, rest, control, dt, before, main):
         "force": lambda: asm.force(state_x),
         "set_rest": lambda: asm.set_rest(rest),
         "kernel": lambda: _retarget_kernels.retarget_pass(*args, 1e-3, out_after, bad, target, False, 0, E),
-        # this tree, the two passes: the retarget pass, then the rest pass of its result
+        # what a substep's retarget at τ = 0 costs: the retarget pass, then the rest pass of its result
         "two_passes": lambda: asm.set_rest(retarget_tets_from_positions(*args[:5], 1.0)),
-        # this tree, one pass: FleshModel.retarget at τ = 0 (the rest and its measures, handed over)
         "retarget": lambda: model.retarget(rest, control, dt),
+        # set_rest's test of a new rest against the one it holds: numpy's, and the compiled early exit
+        "tell_apart_numpy": lambda: np.array_equal(out_after.view(np.int64), asm._rest.view(np.int64)),
+        "tell_apart": lambda: _retarget_kernels.same_bits(out_after.view(np.int64), asm._rest.view(np.int64)),
     }
     if before is not None:
         paths["kernel_before"] = lambda: before(*args, 1e-3, out_before, 0, E)
@@ -227,11 +231,13 @@ def flesh_size(label, repeats, before, main, model=None, state=None):
         "load_after": _load(),
     }
     if "main_two_passes" in samples:
-        result["paired_speedup_over_main"] = _ratios(samples, "main_two_passes", "retarget")
+        result["paired_speedup_over_main"] = _ratios(samples, "main_two_passes", "two_passes")
     line = (
         f"flesh {label} ({E} tets, {asm.nthreads} thread(s)): force {med['force'] * 1e3:.2f} ms; "
         f"retarget + rest pass: two passes {med['two_passes'] * 1e3:.2f} ms ({ratio['two_passes']:.2f}× force), "
-        f"one pass {med['retarget'] * 1e3:.2f} ms ({ratio['retarget']:.2f}×) + compare {ratio['compare']:.3f}×"
+        f"FleshModel.retarget {med['retarget'] * 1e3:.2f} ms ({ratio['retarget']:.2f}×), set_rest of an equal "
+        f"rest {ratio['compare']:.3f}×, telling a new one apart {ratio['tell_apart_numpy']:.3f}× -> "
+        f"{ratio['tell_apart']:.4f}×"
     )
     if "main_two_passes" in samples:
         line += f"; main {med['main_two_passes'] * 1e3:.2f} ms ({ratio['main_two_passes']:.2f}×), "

@@ -15,6 +15,8 @@ Private to :mod:`skinsim.retarget` (the blend) and :mod:`skinsim.assembly` (``re
   and minimum heights (cofactors, no library inverse).
 - :func:`metric_retarget_pass`: the skin's step in one pass per triangle: the target metric of the
   bound points, the blend of the metric, its closed-form Cholesky factor (docs/design.md 2.5).
+- :func:`same_bits`: whether a rest equals the one the assembler holds, bit for bit, stopping at the
+  first difference (``set_rest``).
 
 Serial and ``nogil``: callers split elements into disjoint ranges and run them on threads
 (:func:`skinsim.assembly.parallel.run_tasks`). fastmath off, numpy's error model, as in
@@ -306,3 +308,19 @@ def metric_retarget_pass(Dm, points, triangles, alpha, floor, out, lo, hi):
         out[1, 0, e] = 0.0
         out[1, 1, e] = math.sqrt(max(g22 - d12 * d12, min2))
     return bad
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
+def same_bits(a, b):
+    """Whether the int64 arrays ``a`` and ``b`` (float64 arrays viewed as their bits, of one shape) are
+    equal element by element; the scan stops at the first difference.
+
+    ``FusedAssembler.set_rest``'s test of a rest against the one it holds: a new rest (every substep at
+    τ = 0) differs in its first entries and costs nothing to tell apart, where ``np.array_equal`` compares
+    every entry first (0.2–0.5 ms at 50k tets).
+    """
+    af, bf = a.ravel(), b.ravel()
+    for i in range(af.size):
+        if af[i] != bf[i]:
+            return False
+    return True

@@ -328,14 +328,16 @@ class FusedAssembler(NodalDofs):
         """A new rest state: ``G``, ``V0`` and the minimum heights from ``Dm`` (d, d, E).
 
         A ``Dm`` equal bit for bit to the rest last set (kept as a copy: a rest changed in place is a
-        new rest) recomputes nothing; the comparison costs ~3% of the rest pass.
+        new rest) recomputes nothing; telling a new rest apart costs nothing (the compiled comparison
+        stops at its first difference), an equal one ~3% of the rest pass.
         Raises ``ValueError`` naming the elements whose ``Dm`` is singular.
         """
         Dm = np.asarray(Dm, dtype=np.float64)
         d = self.dim
         if Dm.shape != (d, d, self.nelems):
             raise ValueError(f"Dm must have shape {(d, d, self.nelems)}, got {Dm.shape}")
-        if self._rest is not None and np.array_equal(Dm.view(np.int64), self._rest.view(np.int64)):
+        same = np.array_equal if _retarget_kernels is None else _retarget_kernels.same_bits  # the latter stops early
+        if self._rest is not None and same(Dm.view(np.int64), self._rest.view(np.int64)):
             return  # bit for bit the rest set (a NaN never is: it raised)
         self._rest = None  # nothing valid is set until the measures are
         if self.backend == "numba":

@@ -465,3 +465,33 @@ def test_compiled_retarget_numbers_do_not_depend_on_how_the_tets_are_split():
         split = run(bounds)
         np.testing.assert_array_equal(split[0], serial[0])
         np.testing.assert_array_equal(split[1], serial[1])
+
+
+def test_same_bits_finds_any_difference_of_bits_and_only_those():
+    """``set_rest``'s comparison of a rest with the one it holds equals ``np.array_equal`` of the bits: a
+    difference in any entry (first, last, one ulp, -0.0 against 0.0, another NaN payload) is found, equal
+    arrays (also non-contiguous views) are equal, and a NaN equals the same NaN bit for bit."""
+    from skinsim import _retarget_kernels
+
+    rng = np.random.default_rng(2)
+    A = rng.standard_normal((3, 3, 257))
+    A[1, 2, 5] = 0.0
+    A[2, 0, 7] = np.nan
+
+    def same(a, b):
+        got = _retarget_kernels.same_bits(a.view(np.int64), b.view(np.int64))
+        assert got == np.array_equal(a.view(np.int64), b.view(np.int64))
+        return got
+
+    assert same(A, A.copy())
+    assert same(A[:, :, ::2], A[:, :, ::2].copy())  # strided
+    assert same(np.asfortranarray(A), A)
+    for index, value in (
+        ((0, 0, 0), np.nextafter(A[0, 0, 0], np.inf)),
+        ((2, 2, 256), np.nextafter(A[2, 2, 256], -np.inf)),
+        ((1, 2, 5), -0.0),
+        ((2, 0, 7), np.float64(np.frombuffer(np.int64(0x7FF8000000000001).tobytes(), np.float64)[0])),
+    ):
+        B = A.copy()
+        B[index] = value
+        assert not same(A, B), index
