@@ -15,7 +15,9 @@ binding points' velocities: :func:`at_corners`, :func:`at_binding`) and of the o
 formulas bit for bit by ``tests/unit/test_tracking_kernels.py`` and ``test_boundary_clamp.py``.
 
 Arrays only, no model, state or mesh (layer 0); importing this module needs numba. fastmath is off (no
-contraction into FMA, no reassociation), so the arithmetic is numpy's.
+contraction into FMA, no reassociation), so the arithmetic is numpy's; ``error_model="numpy"`` drops
+the division-by-zero checks (no divisor is zero on a valid mesh at a positive step), which changes no
+result.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ __all__ = ["vertex_normals", "at_corners", "at_binding", "pack_target", "trackin
 WEAK_NORMAL = 1e-12
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def vertex_normals(P, tris, out):  # pragma: no cover - compiled
     """Area-weighted unit vertex normals of the surface (P (3, M), tris (3, T)) into ``out`` (3, M).
 
@@ -67,7 +69,7 @@ def vertex_normals(P, tris, out):  # pragma: no cover - compiled
         out[2, j] /= norm
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline="always", error_model="numpy")
 def _rate(m, s, offset, target_rate, k, c, dt):  # pragma: no cover - compiled
     """``skinsim.tracking._implicit_rate`` for one component (``k = inf``: the projection ``-offset/dt``)."""
     if math.isinf(k):
@@ -75,7 +77,7 @@ def _rate(m, s, offset, target_rate, k, c, dt):  # pragma: no cover - compiled
     return (m * s - dt * k * offset + dt * c * target_rate) / (m + dt * c + dt * dt * k)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def at_corners(values, corners, bary, out):  # pragma: no cover - compiled
     """Barycentric interpolation of a per-vertex field ``values`` (k, M) at points with corner ids
     ``corners`` (3, n) and barycentrics ``bary`` (3, n) into ``out`` (k, n); the order of the sums is
@@ -87,7 +89,7 @@ def at_corners(values, corners, bary, out):  # pragma: no cover - compiled
             out[k, i] = values[k, c0] * b0 + values[k, c1] * b1 + values[k, c2] * b2
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def at_binding(values, tris, triangle, bary, out):  # pragma: no cover - compiled
     """:func:`at_corners` at bound points given by triangle ids ``triangle`` (n,) of ``tris`` (3, T)
     (``Binding.points`` / ``Binding.velocities``)."""
@@ -99,7 +101,7 @@ def at_binding(values, tris, triangle, bary, out):  # pragma: no cover - compile
             out[k, i] = values[k, c0] * b0 + values[k, c1] * b1 + values[k, c2] * b2
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def pack_target(P, V, normals, out):  # pragma: no cover - compiled
     """The target's rows for :func:`tracking_passes`: ``out[j] = (P[:, j], V[:, j], normals[:, j])``, (M, 9)."""
     for j in range(P.shape[1]):
@@ -109,7 +111,7 @@ def pack_target(P, V, normals, out):  # pragma: no cover - compiled
             out[j, 6 + k] = normals[k, j]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def tracking_passes(
     x, v, mass, target, tris, bind_tri, bind_bary, home_tri, home_bary, k_n, c_n, k_t, c_t, dt, idx, out
 ):  # pragma: no cover - compiled
@@ -187,7 +189,7 @@ def tracking_passes(
         out[2, i] = _rate(m, v2 - s * n2, o2, u2 - along * n2, kt, ct, dt) + s * n2
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def clamp_outward(x, P, tris, open_code, bind_tri, dt, out):  # pragma: no cover - compiled
     """The open-boundary clamp (``skinsim.binding.OpenBoundary.clamp_velocities``) in place on ``out``
     (3, N), the velocities: for each vertex bound in a triangle with open edges (bit ``1 << k`` of

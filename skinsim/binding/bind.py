@@ -202,7 +202,7 @@ def bind_global(q, surf_points, triangles, max_distance=None, candidates=8, on_m
     return binding
 
 
-def rebind_local(q, surf_points, triangles, binding, neighborhoods, keep_within=None, backend="auto"):
+def rebind_local(q, surf_points, triangles, binding, neighborhoods, keep_within=None, backend="auto", on_threads=None):
     """Rebind each point to its closest point among the triangles near its current triangle.
 
     Only the triangles in the precomputed neighbourhood of the currently bound triangle are searched
@@ -239,6 +239,10 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods, keep_within=
         again; ``None`` searches every point.
     backend : {'auto', 'numpy'}
         ``'auto'``: the compiled loop when numba is available.
+    on_threads : callable, optional
+        ``on_threads(pass_over, n)`` runs ``pass_over(lo, hi)`` over disjoint ranges covering the ``n``
+        points (each concurrently, say on the caller's thread pool) and returns their results in a list;
+        the compiled loop then runs on those ranges (the same bindings for any split). ``None``: one range.
 
     Returns
     -------
@@ -252,32 +256,21 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods, keep_within=
     indices = np.asarray(indices)
     q = np.asarray(q, dtype=float)
     tri = binding.triangle
-    if np.any(tri < 0):
-        raise BindingError("rebind_local: the binding has unbound vertices (triangle -1)", np.flatnonzero(tri < 0))
-    start = indptr[tri]
-    sizes = indptr[tri + 1] - start
-    if np.any(sizes <= 0):
-        raise ValueError(
-            "rebind_local: a neighbourhood must contain its own triangle; empty for "
-            f"triangles {np.unique(tri[sizes <= 0])[:20].tolist()}"
-        )
     n = tri.shape[0]
-    if n == 0:
-        return binding.copy()
     surf_points = np.asarray(surf_points, dtype=float)
     triangles = np.asarray(triangles)
     if keep_within is not None:
         keep_within = np.ascontiguousarray(keep_within, dtype=float)
         if keep_within.shape != (triangles.shape[1],):
             raise ValueError(f"rebind_local: keep_within must be ({triangles.shape[1]},), got {keep_within.shape}")
-    if _rebind_jit is not None and backend != "numpy":
+    if _rebind_jit is not None and backend != "numpy" and n > 0:
         # the per-triangle part of the test once per triangle, packed by one compiled pass (the same
         # formulas and order of operations as _triangle_frames and the centroid/radius below)
         packed = np.empty((triangles.shape[1], _PACK_WIDTH))
         _pack_jit(np.ascontiguousarray(surf_points), np.ascontiguousarray(triangles, dtype=np.int64), packed)
         best_tri = np.empty(n, dtype=np.int64)
         bary = np.empty((3, n))
-        _rebind_jit(
+        args = (
             np.ascontiguousarray(q),
             np.ascontiguousarray(tri, dtype=np.int64),
             np.ascontiguousarray(indptr, dtype=np.int64),
@@ -288,7 +281,17 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods, keep_within=
             best_tri,
             bary,
         )
+        if on_threads is None:
+            bad = [_rebind_jit(*args, 0, n)]
+        else:  # each point writes only its own outputs: any split gives the same numbers
+            bad = on_threads(lambda lo, hi: _rebind_jit(*args, lo, hi), n)
+        if any(bad):  # the loop met an unbound point or an empty neighbourhood: name them
+            _check_rebind_input(tri, indptr)
+            raise IndexError(f"rebind_local: triangle ids out of range [0, {indptr.shape[0] - 1})")  # pragma: no cover
         return Binding(best_tri, bary)
+    start, sizes = _check_rebind_input(tri, indptr)
+    if n == 0:
+        return binding.copy()
     # the per-triangle part of the test once per triangle, then gathered per pair
     a0, b0, c0 = (surf_points[:, triangles[0]], surf_points[:, triangles[1]], surf_points[:, triangles[2]])
     ab, ac, abab, abac, acac, degenerate = _triangle_frames(a0, b0, c0)
@@ -324,6 +327,25 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods, keep_within=
         bary[1, rows] = v
         bary[2, rows] = w
     return Binding(best_tri, bary)
+
+
+def _check_rebind_input(tri, indptr):
+    """Each point's ring ``(start, sizes)`` in ``indptr``; raise for an unbound point or an empty ring.
+
+    :class:`BindingError` naming the unbound points (triangle ``-1``), ``ValueError`` naming the
+    triangles with an empty neighbourhood. The compiled loop makes the same tests per point and calls
+    this only when one fails (so the messages are the same on both paths).
+    """
+    if np.any(tri < 0):
+        raise BindingError("rebind_local: the binding has unbound vertices (triangle -1)", np.flatnonzero(tri < 0))
+    start = indptr[tri]
+    sizes = indptr[tri + 1] - start
+    if np.any(sizes <= 0):
+        raise ValueError(
+            "rebind_local: a neighbourhood must contain its own triangle; empty for "
+            f"triangles {np.unique(tri[sizes <= 0])[:20].tolist()}"
+        )
+    return start, sizes
 
 
 def _rebind_block(q, tri, start, sizes, indices, frames):
@@ -486,7 +508,7 @@ if njit is not None:
         return v, w, dist2
 
     @_jit
-    def _rebind_jit(q, tri, indptr, indices, packed, bary, keep, out_tri, out_bary):
+    def _rebind_jit(q, tri, indptr, indices, packed, bary, keep, out_tri, out_bary, lo, hi):
         """The compiled rebind_local: per point the incumbent, then the culled ring, exact tests.
 
         Same region tests and rounding as :func:`_closest_core`, same tie rule as :func:`_rebind_block`
@@ -494,12 +516,18 @@ if njit is not None:
         minimiser wins and the incumbent keeps the binding on a tie). The cull bound is the best exact
         distance so far, so a culled triangle cannot be strictly closer. With a non-empty ``keep``
         (per triangle), a point whose in-plane offset from its bound point is at most ``keep[t]`` keeps
-        its binding unsearched.
+        its binding unsearched. Only the points ``lo:hi`` are passed (their outputs written).
+
+        Returns True, with the outputs incomplete, at the first point that is unbound (triangle < 0)
+        or out of range, or whose triangle's neighbourhood is empty (``rebind_local`` then names them).
         """
         lazy = keep.shape[0] > 0
-        for i in range(q.shape[1]):
+        n_triangles = indptr.shape[0] - 1
+        for i in range(lo, hi):
             q0, q1, q2 = q[0, i], q[1, i], q[2, i]
             t = tri[i]
+            if t < 0 or t >= n_triangles or indptr[t + 1] <= indptr[t]:
+                return True
             if lazy:
                 v0, w0 = bary[1, i], bary[2, i]
                 r0 = q0 - packed[t, 4] - v0 * packed[t, 7] - w0 * packed[t, 10]
@@ -536,6 +564,7 @@ if njit is not None:
             out_bary[0, i] = 1.0 - v - w
             out_bary[1, i] = v
             out_bary[2, i] = w
+        return False
 else:  # pragma: no cover
     _rebind_jit = None
     _pack_jit = None

@@ -22,6 +22,7 @@ try:  # the compiled tracking pass (numba); the numpy formulas of skinsim.tracki
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     _tracking_kernels = None  # type: ignore[assignment]
 from ..assembly import ASSEMBLERS, make_assembler
+from ..assembly import parallel as _parallel
 from ..bending import HingeBending
 from ..binding import Binding, BindingError, OpenBoundary, bind_global, phong_normals, rebind_local, vertex_normals
 from ..mapping import rest_matrices_tri, surface_basis
@@ -30,6 +31,14 @@ from ..mesh import MeshError, k_ring_triangles, validate_surface
 from ..state import Control, State
 from . import membrane_step as _membrane_step
 from .base import LayerBase, ModelError, Potential, material_index, per_item
+
+
+def _on_threads(pass_over, count: int) -> list:
+    """``pass_over(lo, hi)`` over disjoint ranges of ``count`` items on the assembler's threads, their
+    results (one range below ``parallel.MIN_ELEMENTS_PER_THREAD`` items a thread: a handoff costs µs)."""
+    threads = max(1, min(_parallel.default_threads(), count // _parallel.MIN_ELEMENTS_PER_THREAD))
+    bounds = [(count * k) // threads for k in range(threads + 1)]
+    return _parallel.run_tasks([lambda k=k: pass_over(bounds[k], bounds[k + 1]) for k in range(threads)])
 
 
 def _at_corners(values: np.ndarray, corners: np.ndarray, bary: np.ndarray) -> np.ndarray:
@@ -442,7 +451,10 @@ class SkinModel(LayerBase):
         out = np.array(v, dtype=np.float64, order="C")  # the held vertices keep v
         per_vertex = (self._home_corners, self._home_bary, self.k_n, self.c_n, self.k_t, self.c_t)
         args = (x, out, self.mass, target, tris, binding.triangle, binding.bary, *per_vertex, float(dt))
-        _tracking_kernels.tracking_passes(*args, self.free_vertices, out)
+        idx = self.free_vertices
+        # each vertex reads and writes only its own column: slabs of vertices run on the assembler's
+        # threads (the kernel releases the GIL), with the same numbers at any thread count
+        _on_threads(lambda lo, hi: _tracking_kernels.tracking_passes(*args, idx[lo:hi], out), idx.size)
         return out
 
     def tracking_forces(self, x, v, binding: Binding, control: Control) -> np.ndarray:
@@ -520,23 +532,16 @@ class SkinModel(LayerBase):
         """
         binding = self._binding(binding)
         keep = self.rebind_tolerance * self.target_size if self.rebind_tolerance > 0 else None
+        P, tris, search = control.target_points, self.target_triangles, dict(keep_within=keep, on_threads=_on_threads)
         if not self._masked:  # at a boundary vertex, bound in a triangle with an open edge through it
-            new = rebind_local(
-                x, control.target_points, self.target_triangles, binding, self.neighborhoods, keep_within=keep
-            )
+            new = rebind_local(x, P, tris, binding, self.neighborhoods, **search)
             return self.open_boundary.onto_open_triangles(new)
         # Only the free vertices are searched; the held ones sit on their home points, bound there.
         idx = self.free_vertices
         new = self._hold_binding(binding)
         if idx.size:
-            sub = rebind_local(
-                np.take(x, idx, axis=1),
-                control.target_points,
-                self.target_triangles,
-                Binding(np.take(binding.triangle, idx), np.take(binding.bary, idx, axis=1)),
-                self.neighborhoods,
-                keep_within=keep,
-            )
+            bound = Binding(np.take(binding.triangle, idx), np.take(binding.bary, idx, axis=1))
+            sub = rebind_local(np.take(x, idx, axis=1), P, tris, bound, self.neighborhoods, **search)
             new.triangle[idx] = sub.triangle
             new.bary[:, idx] = sub.bary
         return self.open_boundary.onto_open_triangles(new)

@@ -412,3 +412,54 @@ def test_compiled_rebind_equals_the_numpy_rebind_bit_for_bit(lazy):
     assert np.any(compiled.triangle != binding.triangle)  # the motion moves bindings
     np.testing.assert_array_equal(compiled.triangle, vectorized.triangle)
     np.testing.assert_array_equal(compiled.bary, vectorized.bary)
+
+
+@pytest.mark.parametrize("backend", ["auto", "numpy"])
+def test_rebind_names_unbound_points_and_empty_neighbourhoods_on_both_paths(backend):
+    """The compiled loop tests each point and hands a failure to the numpy checks: the same errors,
+    naming the same ids, as the numpy path."""
+    pts, tris = grid_surface(4, 4)
+    rings = k_ring(tris, 1, pts.shape[1])
+    q = np.vstack([np.random.default_rng(3).random((2, 20)), np.zeros(20)])
+    binding = bind_global(q, pts, tris)
+    unbound = binding.copy()
+    unbound.triangle[[5, 17]] = -1
+    with pytest.raises(BindingError, match="unbound vertices") as error:
+        rebind_local(q, pts, tris, unbound, rings, backend=backend)
+    np.testing.assert_array_equal(error.value.vertices, [5, 17])
+    indptr, indices = rings
+    t = int(binding.triangle[11])
+    sizes = np.diff(indptr)
+    sizes[t] = 0  # triangle t's neighbourhood emptied
+    holed = (np.concatenate([[0], np.cumsum(sizes)]), np.delete(indices, np.arange(indptr[t], indptr[t + 1])))
+    with pytest.raises(ValueError, match=rf"empty for triangles \[{t}\]"):
+        rebind_local(q, pts, tris, binding, holed, backend=backend)
+
+
+def test_compiled_rebind_over_ranges_equals_one_range_bit_for_bit():
+    """``on_threads`` splits the points into ranges (here uneven, run one after the other): the same
+    bindings as one range, lazy or not."""
+    from skinsim.binding import bind as bind_module
+
+    if bind_module._rebind_jit is None:
+        pytest.skip("numba is not installed: no compiled rebind")
+    rng = np.random.default_rng(4)
+    pts, tris = grid_surface(10, 10, lambda x, y: 0.1 * np.sin(4 * x + 2 * y), jitter=0.2)
+    rings = k_ring(tris, 2, pts.shape[1])
+    q = np.vstack([rng.random((2, 300)), 0.05 * rng.normal(size=300)])
+    binding = bind_global(q, pts, tris)
+    q_new = q + 0.04 * rng.normal(size=q.shape)
+    ranges = []
+
+    def three_ranges(pass_over, n):
+        bounds = [0, n // 5, n // 2, n]
+        ranges.append(bounds)
+        return [pass_over(lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)]
+
+    for keep in (None, np.full(tris.shape[1], 0.02)):
+        one = rebind_local(q_new, pts, tris, binding, rings, keep_within=keep)
+        split = rebind_local(q_new, pts, tris, binding, rings, keep_within=keep, on_threads=three_ranges)
+        assert np.any(one.triangle != binding.triangle)
+        np.testing.assert_array_equal(split.triangle, one.triangle)
+        np.testing.assert_array_equal(split.bary, one.bary)
+    assert len(ranges) == 2  # the split was used

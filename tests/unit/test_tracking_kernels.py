@@ -185,3 +185,38 @@ def test_compiled_home_points_and_reference_velocity_equal_the_numpy_interpolati
     np.testing.assert_array_equal(
         compiled.reference_velocity(moved_state, control), numpy_model.reference_velocity(moved_state, control)
     )
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_tracking_pass_and_rebinding_on_threads_equal_one_thread_bit_for_bit(masked, monkeypatch):
+    """The skin runs its compiled tracking pass and rebinding loop over slabs of vertices on the
+    assembler's threads; each vertex writes only its own column, so three concurrent slabs give the
+    numbers of one, to the last bit."""
+    from skinsim.model import skin as skin_module
+
+    rng = np.random.default_rng(5)
+    skin = sphere_surface(R, 2)
+    active = rng.uniform(size=skin.triangles.shape[1]) < 0.7 if masked else None
+    compiled, _, target = sphere_models(active=active, rebind_tolerance=0.0)
+    control, rot = moved(target, 9)
+    binding = compiled.initial_state(target.points).binding
+    x, v = skin_state(compiled, rot, 10)
+    dt = 1e-3
+    one_v = compiled.tracking_passes(x, v, binding, control, dt)
+    one_b = compiled.rebind(x, binding, control)
+    slabs = []
+    real = skin_module._parallel.run_tasks
+
+    def counted(tasks):
+        slabs.append(len(tasks))
+        return real(tasks)
+
+    monkeypatch.setattr(skin_module._parallel, "default_threads", lambda: 3)
+    monkeypatch.setattr(skin_module._parallel, "MIN_ELEMENTS_PER_THREAD", 8)
+    monkeypatch.setattr(skin_module._parallel, "run_tasks", counted)
+    np.testing.assert_array_equal(compiled.tracking_passes(x, v, binding, control, dt), one_v)
+    threaded = compiled.rebind(x, binding, control)
+    np.testing.assert_array_equal(threaded.triangle, one_b.triangle)
+    np.testing.assert_array_equal(threaded.bary, one_b.bary)
+    assert len(slabs) == 2 and min(slabs) >= 2  # both ran on several slabs
+    assert np.any(one_b.triangle != binding.triangle)  # the rebinding moved bindings
