@@ -96,7 +96,32 @@ def _paired_ms(fns: dict, repeats: int) -> tuple[dict, dict]:
     return {k: 1e3 * median(t) for k, t in wall.items()}, {k: 1e3 * median(t) for k, t in cpu.items()}
 
 
-def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
+def _tree_skin(tree: str):
+    """``SkinModel`` of another source tree (say main's checkout), beside this one's: that tree's
+    ``model/skin.py``, ``binding/bind.py`` and ``_tracking_kernels.py`` loaded as modules of their own,
+    everything else (element pass, retargeting) shared; so a paired run times exactly those files."""
+    import importlib.util
+
+    import skinsim.binding
+    import skinsim.model  # noqa: F401  (the packages the loaded modules live in)
+
+    def load(name, path):
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+        return module
+
+    root = Path(tree) / "skinsim"
+    bind = load("skinsim.binding._bind_before", root / "binding" / "bind.py")
+    kernels = load("skinsim._tracking_kernels_before", root / "_tracking_kernels.py")
+    skin = load("skinsim.model._skin_before", root / "model" / "skin.py")
+    skin.rebind_local = bind.rebind_local
+    skin._tracking_kernels = kernels
+    return skin.SkinModel
+
+
+def bench_size(size: int, repeats: int, warmup_substeps: int = 40, before: str | None = None) -> dict:
     from skinsim.cases.tutorial.skin_slide import material, target_motion
     from skinsim.integrators import hybrid
     from skinsim.model import SkinModel
@@ -151,8 +176,11 @@ def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
     c = control(t_star + dt)
     x_next = x + dt * v
 
+    _, info = model.stable_dt(state.x, state.v, state.rest)
+    force = info["elastic_force"]
     stages = {
         "step size": lambda: model.stable_dt(state.x, state.v, state.rest),
+        "non-element": lambda: hybrid.step(model, state, spare, c, dt, elastic_force=force),
         "membrane force": lambda: model.elastic_force(state.x, state.rest),
         "tracking passes": lambda: model.tracking_passes(state.x, state.v, state.binding, c, dt),
         "rebinding": lambda: model.rebind(x_next, state.binding, c),
@@ -198,6 +226,38 @@ def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
     )
     out.update(paired)
     T = model.n_elements
+    before_after = None
+    if before is not None:  # the same substep with another tree's skin, interleaved with this one's
+        kwargs = dict(points=skin.points, triangles=skin.triangles, materials=material(p))
+        kwargs.update(target_triangles=target.triangles, target_rest=target.points, rings=p.rings)
+        kwargs.update(normal_stiffness=p.k_n, tangential_stiffness=p.k_t, normal_damping=p.c_n)
+        kwargs.update(tangential_damping=p.c_t, tau=p.tau, rebind_tolerance=p.rebind_tolerance)
+        old = _tree_skin(before)(**kwargs)
+        a, b = state.copy(), state.copy()
+        hybrid.step(old, state, a, c, dt, elastic_force=force)
+        hybrid.step(model, state, b, c, dt, elastic_force=force)
+        same = all(np.array_equal(getattr(a, k), getattr(b, k)) for k in ("x", "v", "rest"))
+        same &= np.array_equal(a.binding.triangle, b.binding.triangle)
+        same &= np.array_equal(a.binding.bary, b.binding.bary)
+        wall, cpu = _paired_ms(
+            {
+                "non-element, before": lambda: hybrid.step(old, state, spare, c, dt, elastic_force=force),
+                "non-element, after": lambda: hybrid.step(model, state, spare, c, dt, elastic_force=force),
+                "substep, before": substep_of(old, dt, c),
+                "substep, after": substep_of(model, dt, c),
+            },
+            repeats,
+        )
+        before_after = {
+            "before_tree": str(before),
+            "bit_equal_after_one_substep": bool(same),
+            "wall_ms": wall,
+            "cpu_ms": cpu,
+            "cpu_ns_per_triangle": {k: 1e6 * ms / T for k, ms in cpu.items()},
+            "non_element_after_over_before_cpu": cpu["non-element, after"] / cpu["non-element, before"],
+            "non_element_after_over_before_wall": wall["non-element, after"] / wall["non-element, before"],
+            "load_average": os.getloadavg(),
+        }
     # cost per simulated second of the semi-implicit substep over the explicit one (CPU times)
     semi_ratio = (paired_cpu["substep (semi-implicit membrane)"] / dt_semi) / (
         paired_cpu["substep (compiled tracking, after)"] / dt
@@ -216,6 +276,7 @@ def bench_size(size: int, repeats: int, warmup_substeps: int = 40) -> dict:
         "semi_implicit_cost_per_simulated_second_vs_explicit": semi_ratio,
         "rebinding_share_of_substep": out["rebinding"] / out["substep"],
         "vertices_rebound_per_substep": float(np.mean(searched[warmup_substeps // 2 :])),
+        "before_after": before_after,
     }
 
 
@@ -229,6 +290,7 @@ def bar_chart(results: list, path: Path) -> None:
         "step size",
         "membrane force",
         "tracking passes",
+        "non-element",
         "rebinding",
         "rebinding (every vertex)",
         "retarget",
@@ -330,25 +392,47 @@ def fold_figure(path: Path) -> None:
 
 # ------------------------------------------------------------------------------------- substep study
 
-#: the variants of the study: (label, skin attributes); the reference is the explicit step at cfl = 0.05
+#: the variants of the study: (label, skin attributes); the reference is the explicit step at cfl = 0.05.
+#: ``theta`` (not a skin attribute) runs the semi-implicit step with the force at x + θ dt v⁺
+#: (``membrane_step.semi_implicit_velocity``'s ``theta``); x1 is the semi-implicit step at the explicit
+#: step's size (its linearization and damping alone), cfl 1.0 the explicit step at twice the default.
 STUDY_VARIANTS = (
     ("explicit (default, cfl 0.5)", {}),
+    ("semi-implicit x1", {"membrane_step": "semi-implicit", "membrane_cfl": 1.0}),
     ("semi-implicit x2", {"membrane_step": "semi-implicit", "membrane_cfl": 2.0}),
+    (
+        "semi-implicit x2, 40 CG iterations",
+        {"membrane_step": "semi-implicit", "membrane_cfl": 2.0, "membrane_cg_iterations": 40},
+    ),
+    ("semi-implicit x2, theta 0.5", {"membrane_step": "semi-implicit", "membrane_cfl": 2.0, "theta": 0.5}),
     ("semi-implicit x4", {"membrane_step": "semi-implicit", "membrane_cfl": 4.0}),
+    ("semi-implicit x4, theta 0.5", {"membrane_step": "semi-implicit", "membrane_cfl": 4.0, "theta": 0.5}),
     ("semi-implicit x8", {"membrane_step": "semi-implicit", "membrane_cfl": 8.0}),
     ("semi-implicit x4, 3 CG iterations", {"membrane_step": "semi-implicit", "membrane_cg_iterations": 3}),
+    ("explicit, cfl 1.0", {"cfl": 1.0}),
 )
 
 
 def _study_run(scene_of, settings: dict):
+    from functools import partial
+
+    from skinsim.model import membrane_step
     from skinsim.simulate import simulate
 
     scene = scene_of()
+    settings = dict(settings)
+    theta = settings.pop("theta", None)
     for name, value in settings.items():
         setattr(scene.skin, name, value)
-    t0 = time.process_time()
-    frames = list(simulate(scene))
-    cpu = time.process_time() - t0
+    step = membrane_step.semi_implicit_velocity
+    if theta is not None:  # the skin calls the module's function: this run's step takes theta
+        membrane_step.semi_implicit_velocity = partial(step, theta=theta)
+    try:
+        t0 = time.process_time()
+        frames = list(simulate(scene))
+        cpu = time.process_time() - t0
+    finally:
+        membrane_step.semi_implicit_velocity = step
     return scene, frames, cpu
 
 
@@ -411,6 +495,9 @@ def main(argv=None) -> int:
         "--substep-study", default=None, help="write the substep study (skin_slide, flagship coarse) JSON here"
     )
     parser.add_argument("--study-frames", type=int, default=24)
+    parser.add_argument(
+        "--before", default=None, help="a source tree (e.g. /work/main): its skin's non-element work timed paired"
+    )
     args = parser.parse_args(argv)
     if args.repeats < 5:
         parser.error("--repeats must be at least 5")
@@ -440,7 +527,7 @@ def main(argv=None) -> int:
     results = []
     load_before = os.getloadavg()
     for size in args.sizes:
-        r = bench_size(size, args.repeats)
+        r = bench_size(size, args.repeats, before=args.before)
         results.append(r)
         ms = r["median_ms"]
         print(
@@ -450,6 +537,16 @@ def main(argv=None) -> int:
             f"{100 * r['vertices_rebound_per_substep']:.1f}% of vertices rebound per substep",
             flush=True,
         )
+        if r["before_after"]:
+            ba = r["before_after"]
+            print(
+                f"  paired vs {ba['before_tree']}: non-element after/before "
+                f"{ba['non_element_after_over_before_cpu']:.3f} "
+                f"(CPU), {ba['non_element_after_over_before_wall']:.3f} (wall); bit-equal "
+                f"{ba['bit_equal_after_one_substep']}; "
+                + ", ".join(f"{k} {v:.0f} ns/tri" for k, v in ba["cpu_ns_per_triangle"].items()),
+                flush=True,
+            )
     report = {
         "benchmark": "skin_step",
         "repeats": args.repeats,

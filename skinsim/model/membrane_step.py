@@ -35,19 +35,28 @@ def check_options(membrane_step: str, membrane_cfl: float, membrane_cg_iteration
 
 
 def semi_implicit_velocity(
-    model: LayerBase, x: np.ndarray, v: np.ndarray, rest: np.ndarray, f: np.ndarray, dt: float, iterations: int
+    model: LayerBase,
+    x: np.ndarray,
+    v: np.ndarray,
+    rest: np.ndarray,
+    f: np.ndarray,
+    dt: float,
+    iterations: int,
+    theta: float = 1.0,
 ) -> np.ndarray:
-    """``v + Δv`` with ``(M + dt² K) Δv = dt (f − dt K v)`` on the free vertices, by preconditioned CG.
+    """``v + Δv`` with ``(M + θ dt² K) Δv = dt (f − θ dt K v)`` on the free vertices, by preconditioned CG.
 
     ``f`` (3, N) N is the explicit force at ``x`` (elastic, and gravity when on); ``model.tangent(x,
     rest)`` gives ``K`` in the assembler's dof order; ``iterations`` bounds the CG iterations (it stops
-    earlier at a relative residual of 1e-8). Returns (3, N) m/s.
+    earlier at a relative residual of 1e-8). ``theta``: the force taken at ``x + θ dt v⁺`` (1, the
+    default: backward Euler; ½ halves its numerical damping of a linear mode, still stable at any step
+    — tried by ``benchmarks/skin_step.py --substep-study``, not a model option). Returns (3, N) m/s.
     """
     asm = model.assembler
     K = model.tangent(x, rest, project=True)
     mass = asm.to_dofs(np.broadcast_to(model.mass, (3, model.mass.size)))
     free = asm.to_dofs(np.broadcast_to(model.free, (3, model.free.size))).astype(float)
-    dt2 = dt * dt
+    dt2 = theta * dt * dt  # θ = 1: exactly dt², the step's numbers as before
 
     def matvec(y):
         return mass * y + dt2 * (free * (K @ (free * y)))

@@ -55,8 +55,9 @@ def test_pcg_solves_a_spd_system_and_stops_at_its_iteration_budget():
     assert y2 @ (A @ y2) < exact @ (A @ exact)
 
 
+@pytest.mark.parametrize("theta", [1.0, 0.5])
 @pytest.mark.parametrize("active", [None, "mask"])
-def test_semi_implicit_velocity_is_the_linearized_backward_euler_step(active):
+def test_semi_implicit_velocity_is_the_linearized_backward_euler_step(active, theta):
     model, _ = sphere(membrane_step="semi-implicit", membrane_cg_iterations=2000)
     if active is not None:
         mask = np.random.default_rng(3).uniform(size=model.n_elements) < 0.8
@@ -65,13 +66,13 @@ def test_semi_implicit_velocity_is_the_linearized_backward_euler_step(active):
     rest = model._rest0_active  # the active triangles' rest (State.rest)
     f = model.elastic_force(x, rest)
     dt = 5e-3
-    out = semi_implicit_velocity(model, x, v, rest, f, dt, model.membrane_cg_iterations)
+    out = semi_implicit_velocity(model, x, v, rest, f, dt, model.membrane_cg_iterations, theta=theta)
     asm = model.assembler
     K = model.tangent(x, rest).toarray()
     free = asm.to_dofs(np.broadcast_to(model.free, (3, model.n_points))).astype(bool)
     m = asm.to_dofs(np.broadcast_to(model.mass, (3, model.n_points)))
-    A = np.diag(m) + dt * dt * K
-    b = dt * asm.to_dofs(f) - dt * dt * K @ asm.to_dofs(v)
+    A = np.diag(m) + theta * dt * dt * K
+    b = dt * asm.to_dofs(f) - theta * dt * dt * K @ asm.to_dofs(v)
     dv = np.zeros_like(b)
     dv[free] = np.linalg.solve(A[np.ix_(free, free)], b[free])
     expected = v + asm.from_dofs(dv)
