@@ -264,6 +264,8 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods, keep_within=
         if keep_within.shape != (triangles.shape[1],):
             raise ValueError(f"rebind_local: keep_within must be ({triangles.shape[1]},), got {keep_within.shape}")
     if _rebind_jit is not None and backend != "numpy" and n > 0:
+        if np.any(indptr[1:] <= indptr[:-1]):  # an empty neighbourhood: an error if a point is bound there
+            _check_rebind_input(tri, indptr)
         # the per-triangle part of the test once per triangle, packed by one compiled pass (the same
         # formulas and order of operations as _triangle_frames and the centroid/radius below)
         packed = np.empty((triangles.shape[1], _PACK_WIDTH))
@@ -519,14 +521,15 @@ if njit is not None:
         its binding unsearched. Only the points ``lo:hi`` are passed (their outputs written).
 
         Returns True, with the outputs incomplete, at the first point that is unbound (triangle < 0)
-        or out of range, or whose triangle's neighbourhood is empty (``rebind_local`` then names them).
+        or out of range (``rebind_local`` then names them; it has checked that no point's triangle has
+        an empty neighbourhood).
         """
         lazy = keep.shape[0] > 0
         n_triangles = indptr.shape[0] - 1
         for i in range(lo, hi):
             q0, q1, q2 = q[0, i], q[1, i], q[2, i]
             t = tri[i]
-            if t < 0 or t >= n_triangles or indptr[t + 1] <= indptr[t]:
+            if t < 0 or t >= n_triangles:
                 return True
             if lazy:
                 v0, w0 = bary[1, i], bary[2, i]
