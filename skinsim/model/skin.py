@@ -34,8 +34,7 @@ from .base import LayerBase, ModelError, Potential, material_index, per_item
 
 
 def _on_threads(pass_over, count: int) -> list:
-    """``pass_over(lo, hi)`` over disjoint ranges of ``count`` items on the assembler's threads, their
-    results (one range below ``parallel.MIN_ELEMENTS_PER_THREAD`` items a thread: a handoff costs µs)."""
+    """``pass_over(lo, hi)`` on the assembler's threads over disjoint ranges of ``count`` items; the results."""
     threads = max(1, min(_parallel.default_threads(), count // _parallel.MIN_ELEMENTS_PER_THREAD))
     bounds = [(count * k) // threads for k in range(threads + 1)]
     return _parallel.run_tasks([lambda k=k: pass_over(bounds[k], bounds[k + 1]) for k in range(threads)])
@@ -452,8 +451,7 @@ class SkinModel(LayerBase):
         per_vertex = (self._home_corners, self._home_bary, self.k_n, self.c_n, self.k_t, self.c_t)
         args = (x, out, self.mass, target, tris, binding.triangle, binding.bary, *per_vertex, float(dt))
         idx = self.free_vertices
-        # each vertex reads and writes only its own column: slabs of vertices run on the assembler's
-        # threads (the kernel releases the GIL), with the same numbers at any thread count
+        # a vertex writes its own column only: slabs of vertices on threads give the same numbers
         _on_threads(lambda lo, hi: _tracking_kernels.tracking_passes(*args, idx[lo:hi], out), idx.size)
         return out
 
