@@ -257,15 +257,20 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods, keep_within=
     q = np.asarray(q, dtype=float)
     tri = binding.triangle
     n = tri.shape[0]
+    compiled = _rebind_jit is not None and backend != "numpy"
+    if not compiled or np.any(tri < 0) or np.any(tri >= indptr.shape[0] - 1) or np.any(indptr[1:] <= indptr[:-1]):
+        # the per-point checks (an unbound point, an empty neighbourhood) where the cheap tests over the
+        # ids and the neighbourhoods say one may fail: a gather per point the compiled path need not pay
+        start, sizes = _check_rebind_input(tri, indptr)
+    if n == 0:
+        return binding.copy()
     surf_points = np.asarray(surf_points, dtype=float)
     triangles = np.asarray(triangles)
     if keep_within is not None:
         keep_within = np.ascontiguousarray(keep_within, dtype=float)
         if keep_within.shape != (triangles.shape[1],):
             raise ValueError(f"rebind_local: keep_within must be ({triangles.shape[1]},), got {keep_within.shape}")
-    if _rebind_jit is not None and backend != "numpy" and n > 0:
-        if np.any(indptr[1:] <= indptr[:-1]):  # an empty neighbourhood: an error if a point is bound there
-            _check_rebind_input(tri, indptr)
+    if compiled:
         # the per-triangle part of the test once per triangle, packed by one compiled pass (the same
         # formulas and order of operations as _triangle_frames and the centroid/radius below)
         packed = np.empty((triangles.shape[1], _PACK_WIDTH))
@@ -284,16 +289,10 @@ def rebind_local(q, surf_points, triangles, binding, neighborhoods, keep_within=
             bary,
         )
         if on_threads is None:
-            bad = [_rebind_jit(*args, 0, n)]
+            _rebind_jit(*args, 0, n)
         else:  # each point writes only its own outputs: any split gives the same numbers
-            bad = on_threads(lambda lo, hi: _rebind_jit(*args, lo, hi), n)
-        if any(bad):  # the loop met an unbound point or an empty neighbourhood: name them
-            _check_rebind_input(tri, indptr)
-            raise IndexError(f"rebind_local: triangle ids out of range [0, {indptr.shape[0] - 1})")  # pragma: no cover
+            on_threads(lambda lo, hi: _rebind_jit(*args, lo, hi), n)
         return Binding(best_tri, bary)
-    start, sizes = _check_rebind_input(tri, indptr)
-    if n == 0:
-        return binding.copy()
     # the per-triangle part of the test once per triangle, then gathered per pair
     a0, b0, c0 = (surf_points[:, triangles[0]], surf_points[:, triangles[1]], surf_points[:, triangles[2]])
     ab, ac, abab, abac, acac, degenerate = _triangle_frames(a0, b0, c0)
@@ -336,7 +335,8 @@ def _check_rebind_input(tri, indptr):
 
     :class:`BindingError` naming the unbound points (triangle ``-1``), ``ValueError`` naming the
     triangles with an empty neighbourhood. The compiled loop makes the same tests per point and calls
-    this only when one fails (so the messages are the same on both paths).
+    The compiled path runs it only when a test over the ids and the neighbourhoods (no gather per
+    point) says one may fail, so both paths raise the same errors.
     """
     if np.any(tri < 0):
         raise BindingError("rebind_local: the binding has unbound vertices (triangle -1)", np.flatnonzero(tri < 0))
@@ -518,19 +518,13 @@ if njit is not None:
         minimiser wins and the incumbent keeps the binding on a tie). The cull bound is the best exact
         distance so far, so a culled triangle cannot be strictly closer. With a non-empty ``keep``
         (per triangle), a point whose in-plane offset from its bound point is at most ``keep[t]`` keeps
-        its binding unsearched. Only the points ``lo:hi`` are passed (their outputs written).
-
-        Returns True, with the outputs incomplete, at the first point that is unbound (triangle < 0)
-        or out of range (``rebind_local`` then names them; it has checked that no point's triangle has
-        an empty neighbourhood).
+        its binding unsearched. Only the points ``lo:hi`` are passed (their outputs written); every
+        ``tri`` is a valid id with a non-empty neighbourhood (``rebind_local`` checks).
         """
         lazy = keep.shape[0] > 0
-        n_triangles = indptr.shape[0] - 1
         for i in range(lo, hi):
             q0, q1, q2 = q[0, i], q[1, i], q[2, i]
             t = tri[i]
-            if t < 0 or t >= n_triangles:
-                return True
             if lazy:
                 v0, w0 = bary[1, i], bary[2, i]
                 r0 = q0 - packed[t, 4] - v0 * packed[t, 7] - w0 * packed[t, 10]
@@ -567,7 +561,6 @@ if njit is not None:
             out_bary[0, i] = 1.0 - v - w
             out_bary[1, i] = v
             out_bary[2, i] = w
-        return False
 else:  # pragma: no cover
     _rebind_jit = None
     _pack_jit = None
