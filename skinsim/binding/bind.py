@@ -334,9 +334,8 @@ def _check_rebind_input(tri, indptr):
     """Each point's ring ``(start, sizes)`` in ``indptr``; raise for an unbound point or an empty ring.
 
     :class:`BindingError` naming the unbound points (triangle ``-1``), ``ValueError`` naming the
-    triangles with an empty neighbourhood. The compiled loop makes the same tests per point and calls
-    The compiled path runs it only when a test over the ids and the neighbourhoods (no gather per
-    point) says one may fail, so both paths raise the same errors.
+    triangles with an empty neighbourhood. The compiled path runs it only when a test over the ids and
+    the neighbourhoods (no gather per point) says one may fail, so both paths raise the same errors.
     """
     if np.any(tri < 0):
         raise BindingError("rebind_local: the binding has unbound vertices (triangle -1)", np.flatnonzero(tri < 0))
