@@ -33,6 +33,7 @@ parameter at fault.
 Modules (each imports only the ones listed before it): :mod:`~skinsim.animation.rotations` (SO(3)
 helpers), :mod:`~skinsim.animation.base` (the protocol, :class:`Static`, :class:`Procedural`,
 :class:`TimeScaled`, :class:`TimeShifted`, the checks and splines they share),
+:mod:`~skinsim.animation._lbs` (the compiled linear blend over sparse weights),
 :mod:`~skinsim.animation.rig` (:class:`Bone`, :class:`Rig`, :func:`smooth_weights_along_axis`),
 :mod:`~skinsim.animation.sequence` (:class:`MeshSequence`), :mod:`~skinsim.animation.harmonic`
 (surface weights and surface motion carried to every tet node; also imports

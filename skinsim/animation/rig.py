@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import _lbs
 from .base import (
     Animation,
     AnimationError,
@@ -25,10 +26,15 @@ from .base import (
     _readonly,
     _segment,
 )
-from .rotations import _exp_so3, _hat, _log_so3, _quat_to_matrix, _right_jacobian, _right_jacobian_inv
+from .rotations import _exp_and_right_jacobian, _hat, _log_so3, _quat_to_matrix, _right_jacobian_inv
 
 _ROTATION_TOL = 1e-6
 _WEIGHT_SUM_TOL = 1e-6
+
+
+def _apply(M, v):
+    """``M_b v_b`` of stacks of matrices (n, 3, 3) and vectors (n, 3)."""
+    return np.einsum("bij,bj->bi", M, v)
 
 
 def _as_rotation_keys(name, rotations, n_keys):
@@ -159,16 +165,29 @@ class Bone:
             k = 0 if t <= times[0] else -1
             return R[k].copy(), P[k].copy(), np.zeros((3, 3)), np.zeros(3)
         k, s, dt = _segment(times, t)
-        (h00, h10, h01, h11), (d00, d10, d01, d11) = _hermite(s)
-        m = self._trans_m
-        p = h00 * P[k] + h10 * dt * m[k] + h01 * P[k + 1] + h11 * dt * m[k + 1]
-        dp = (d00 * P[k] + d10 * dt * m[k] + d01 * P[k + 1] + d11 * dt * m[k + 1]) / dt
-        a, theta, b = self._rot_a[k], self._theta[k], self._rot_b[k]
-        phi = h10 * a + h01 * theta + h11 * b
-        dphi = (d10 * a + d01 * theta + d11 * b) / dt
-        Rt = R[k] @ _exp_so3(phi)
-        dR = Rt @ _hat(_right_jacobian(phi) @ dphi)
-        return Rt, p, dR, dp
+        one = slice(k, k + 1)
+        seg = (R[one], P[one], P[k + 1 : k + 2], self._trans_m[one], self._trans_m[k + 1 : k + 2])
+        out = _segment_transforms(*seg, self._rot_a[one], self._theta[one], self._rot_b[one], s, dt)
+        return tuple(a[0] for a in out)
+
+
+def _segment_transforms(R0, P0, P1, m0, m1, a, theta, b, s, dt):
+    """Local transforms ``(R, p, dR, dp)`` of ``n`` bones inside a key segment, vectorized over them.
+
+    Per bone: the segment's start rotation ``R0`` (n, 3, 3), end-point translations ``P0``, ``P1``
+    and their tangents ``m0``, ``m1`` (n, 3), the rotation vector's end slopes ``a``, ``b`` and its
+    end value ``theta`` (n, 3), the local parameter ``s`` ∈ [0, 1) and the segment's length ``dt``
+    (s), scalars (one for all) or (n, 1). Translation: cubic Hermite; rotation ``R0 exp(φ(s))``, ``Ṙ = R hat(J_r φ̇)``.
+    """
+    (h00, h10, h01, h11), (d00, d10, d01, d11) = _hermite(s)
+    p = h00 * P0 + h10 * dt * m0 + h01 * P1 + h11 * dt * m1
+    dp = (d00 * P0 + d10 * dt * m0 + d01 * P1 + d11 * dt * m1) / dt
+    phi = h10 * a + h01 * theta + h11 * b
+    dphi = (d10 * a + d01 * theta + d11 * b) / dt
+    E, Jr = _exp_and_right_jacobian(phi)
+    Rt = R0 @ E
+    dR = Rt @ _hat((Jr @ dphi[..., None])[..., 0])
+    return Rt, p, dR, dp
 
 
 class Rig(Animation):
@@ -238,6 +257,8 @@ class Rig(Animation):
             )
         self._X = _readonly(X)
         self.weights = _readonly(W)
+        self._sparse = _lbs.sparse_weights(W)
+        self._pack_bones()
 
         self.bind_time = float(min(b.times[0] for b in self.bones) if bind_time is None else bind_time)
         bind_R, bind_p, _, _ = self.world_transforms(self.bind_time)
@@ -246,6 +267,76 @@ class Rig(Animation):
                 bind_R[i], bind_p[i] = bone.bind_rotation, bone.bind_translation
         self.bind_rotations = _readonly(bind_R)
         self.bind_translations = _readonly(bind_p)
+        inverse = np.zeros((len(self.bones), 4, 4))  # world(bind)⁻¹ = [[Rᵀ, −Rᵀ p], [0, 1]]
+        inverse[:, :3, :3] = np.swapaxes(bind_R, -1, -2)
+        inverse[:, :3, 3] = -_apply(inverse[:, :3, :3], bind_p)
+        inverse[:, 3, 3] = 1.0
+        self._bind_inverse = inverse
+
+    def _pack_bones(self):
+        """What :meth:`world_transforms` reads, fixed for the rig: every bone's keys and segments
+        concatenated (one fancy index per array gathers all bones at a time), bones sharing their key
+        times grouped (one segment look-up per group), and the hierarchy by depth (one batched
+        product per level)."""
+        bones = self.bones
+        n_keys = np.array([b.times.size for b in bones])
+        key_start = np.r_[0, np.cumsum(n_keys)[:-1]]
+        seg_start = np.r_[0, np.cumsum(np.maximum(n_keys - 1, 0))[:-1]]
+        keys = ("rotations", "translations", "_trans_m")
+        self._keys = tuple(np.concatenate([getattr(b, a) for b in bones]) for a in keys)
+        segments = ("_rot_a", "_theta", "_rot_b")  # a bone with one key has none; it is always clamped
+        self._segments = tuple(np.concatenate([getattr(b, a).reshape(-1, 3) for b in bones]) for a in segments)
+        groups: list[tuple[np.ndarray, list[int]]] = []
+        for i, b in enumerate(bones):
+            for times, members in groups:
+                if times.size == b.times.size and np.array_equal(times, b.times):
+                    members.append(i)
+                    break
+            else:
+                groups.append((b.times, [i]))
+        self._time_groups = [(times, np.array(m), key_start[m], seg_start[m]) for times, m in groups]
+        depth = [0] * len(bones)
+        for i, p in enumerate(self.parents):
+            depth[i] = 0 if p is None else depth[p] + 1
+        levels = [np.flatnonzero(np.array(depth) == d) for d in range(max(depth) + 1)]
+        self._levels = [(lv, np.array([self.parents[i] for i in lv])) for lv in levels[1:]]
+
+    def _local_transforms(self, t: float):
+        """Every bone's local transform at ``t`` and its time derivative as homogeneous matrices
+        ``T = [[R, p], [0, 1]]``, ``Ṫ = [[Ṙ, ṗ], [0, 0]]`` (n_bones, 4, 4), batched over the bones."""
+        R_keys, P_keys, m_keys = self._keys
+        T, dT = np.zeros((len(self.bones), 4, 4)), np.zeros((len(self.bones), 4, 4))
+        T[:, 3, 3] = 1.0
+        moving, key, seg, s_all, dt_all = [], [], [], [], []
+        for times, members, key_start, seg_start in self._time_groups:
+            if t <= times[0] or t >= times[-1]:  # clamped: held at the end key, at rest
+                k = 0 if t <= times[0] else times.size - 1
+                T[members, :3, :3], T[members, :3, 3] = R_keys[key_start + k], P_keys[key_start + k]
+                continue
+            k, s, dt = _segment(times, t)
+            moving.append(members)
+            key.append(key_start + k)
+            seg.append(seg_start + k)
+            s_all.append(np.full((members.size, 1), s))
+            dt_all.append(np.full((members.size, 1), dt))
+        if len(moving) == 1:  # bones sharing their keys (the common rig): one s and dt for all
+            i, k, g, s, dt = moving[0], key[0], seg[0], s, dt
+        elif moving:
+            i, k, g, s, dt = (np.concatenate(a) for a in (moving, key, seg, s_all, dt_all))
+        if moving:
+            a, theta, b = (x[g] for x in self._segments)
+            ends = (R_keys[k], P_keys[k], P_keys[k + 1], m_keys[k], m_keys[k + 1])
+            R, p, dR, dp = _segment_transforms(*ends, a, theta, b, s, dt)
+            T[i, :3, :3], T[i, :3, 3], dT[i, :3, :3], dT[i, :3, 3] = R, p, dR, dp
+        return T, dT
+
+    def _world(self, t: float):
+        """World transforms ``T`` and ``Ṫ`` (n_bones, 4, 4) at ``t``: ``T = T_parent T_local``."""
+        T, dT = self._local_transforms(_check_time(t))
+        for i, parent in self._levels:  # one batched product per depth, parents before children
+            Tp, dTp, Tl = T[parent], dT[parent], T[i]
+            T[i], dT[i] = Tp @ Tl, dTp @ Tl + Tp @ dT[i]
+        return T, dT
 
     def world_transforms(self, t: float):
         """World transforms of all bones at ``t`` (s) and their time derivatives.
@@ -253,18 +344,18 @@ class Rig(Animation):
         Returns ``(R, p, dR, dp)``: (n_bones, 3, 3), (n_bones, 3) m, (n_bones, 3, 3) 1/s,
         (n_bones, 3) m/s.
         """
-        nb = len(self.bones)
-        R, p = np.empty((nb, 3, 3)), np.empty((nb, 3))
-        dR, dp = np.empty((nb, 3, 3)), np.empty((nb, 3))
-        for i, (bone, parent) in enumerate(zip(self.bones, self.parents, strict=True)):
-            Rl, pl, dRl, dpl = bone.evaluate(t)
-            if parent is None:
-                R[i], p[i], dR[i], dp[i] = Rl, pl, dRl, dpl
-            else:
-                Rp, pp, dRp, dpp = R[parent], p[parent], dR[parent], dp[parent]
-                R[i], p[i] = Rp @ Rl, Rp @ pl + pp
-                dR[i], dp[i] = dRp @ Rl + Rp @ dRl, dRp @ pl + Rp @ dpl + dpp
-        return R, p, dR, dp
+        T, dT = self._world(t)
+        return T[:, :3, :3].copy(), T[:, :3, 3].copy(), dT[:, :3, :3].copy(), dT[:, :3, 3].copy()
+
+    def _skinning(self, t: float):
+        """``(S, Ṡ)`` (n_bones, 4, 4): ``S = T(t) T(bind)⁻¹ = [[A, c], [0, 1]]``, ``Ṡ = [[Ȧ, ċ], [0, 0]]``."""
+        cached = getattr(self, "_skinning_cache", None)
+        if cached is not None and cached[0] == t:  # positions(t) then velocities(t): evaluate the bones once
+            return cached[1]
+        T, dT = self._world(t)
+        S = (T @ self._bind_inverse, dT @ self._bind_inverse)
+        self._skinning_cache = (t, S)
+        return S
 
     def skinning_transforms(self, t: float):
         """Skinning transforms ``world(t) ∘ world(bind)⁻¹`` and their time derivatives.
@@ -272,27 +363,14 @@ class Rig(Animation):
         Returns ``(A, c, dA, dc)``: (n_bones, 3, 3), (n_bones, 3) m, (n_bones, 3, 3) 1/s,
         (n_bones, 3) m/s, with a bound point moving as ``x = A X + c``.
         """
-        cached = getattr(self, "_skinning_cache", None)
-        if cached is not None and cached[0] == t:  # positions(t) then velocities(t): evaluate the bones once
-            return cached[1]
-        R, p, dR, dp = self.world_transforms(t)
-        BT = np.swapaxes(self.bind_rotations, -1, -2)
-        A, dA = R @ BT, dR @ BT
-        c = p - np.einsum("bij,bj->bi", A, self.bind_translations)
-        dc = dp - np.einsum("bij,bj->bi", dA, self.bind_translations)
-        self._skinning_cache = (t, (A, c, dA, dc))
-        return A, c, dA, dc
-
-    def _blend(self, A, c):
-        return np.einsum("bij,jn,bn->in", A, self._X, self.weights, optimize=True) + c.T @ self.weights
+        S, dS = self._skinning(t)
+        return S[:, :3, :3].copy(), S[:, :3, 3].copy(), dS[:, :3, :3].copy(), dS[:, :3, 3].copy()
 
     def positions(self, t):
-        A, c, _, _ = self.skinning_transforms(t)
-        return self._blend(A, c)
+        return _lbs.blend(self._skinning(t)[0], self._X, self._sparse, self.weights)
 
     def velocities(self, t):
-        _, _, dA, dc = self.skinning_transforms(t)
-        return self._blend(dA, dc)
+        return _lbs.blend(self._skinning(t)[1], self._X, self._sparse, self.weights)
 
     @property
     def rest_positions(self):

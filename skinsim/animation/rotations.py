@@ -17,9 +17,11 @@ import numpy as np
 def _hat(v):
     """Skew matrix ``hat(v)`` with ``hat(v) u = v × u``; ``v`` (..., 3) -> (..., 3, 3)."""
     v = np.asarray(v, dtype=float)
-    z = np.zeros(v.shape[:-1])
+    K = np.zeros(v.shape + (3,))
     x, y, w = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2)
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -w, y, -x
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = w, -y, x
+    return K
 
 
 def _angle_coefficients(phi):
@@ -36,16 +38,24 @@ def _angle_coefficients(phi):
 
 def _exp_so3(phi):
     """Rodrigues: rotation matrix ``exp(hat(φ))``; ``φ`` (..., 3) -> (..., 3, 3)."""
-    _, a, b, _ = _angle_coefficients(phi)
-    K = _hat(phi)
-    return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
+    return _exp_and_right_jacobian(phi, jacobian=False)[0]
 
 
 def _right_jacobian(phi):
     """``J_r(φ)`` with ``exp(φ)ᵀ d/dt exp(φ) = hat(J_r(φ) φ̇)``; (..., 3) -> (..., 3, 3)."""
-    _, _, b, c = _angle_coefficients(phi)
+    return _exp_and_right_jacobian(phi)[1]
+
+
+def _exp_and_right_jacobian(phi, jacobian: bool = True):
+    """``(exp(hat(φ)), J_r(φ))`` from one evaluation of the angle's coefficients (``J_r`` ``None``
+    without ``jacobian``): ``exp = I + (sin θ/θ) K + ((1 − cos θ)/θ²) K²``,
+    ``J_r = I − ((1 − cos θ)/θ²) K + ((θ − sin θ)/θ³) K²`` with ``K = hat(φ)``."""
+    _, a, b, c = _angle_coefficients(phi)
     K = _hat(phi)
-    return np.eye(3) - b[..., None, None] * K + c[..., None, None] * (K @ K)
+    K2 = K @ K
+    a, b, c = (np.asarray(x)[..., None, None] for x in (a, b, c))
+    R = np.eye(3) + a * K + b * K2
+    return R, (np.eye(3) - b * K + c * K2) if jacobian else None
 
 
 def _right_jacobian_inv(phi):
