@@ -12,6 +12,8 @@ holds equal to it. Arrays only; touches nothing else.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 try:
@@ -19,7 +21,7 @@ try:
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     njit = None  # type: ignore[assignment]
 
-__all__ = ["sparse_weights", "blend", "blend_dense"]
+__all__ = ["sparse_weights", "blend", "blend_dense", "skinning"]
 
 
 def sparse_weights(W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -61,3 +63,102 @@ def blend(M, X, sparse, W) -> np.ndarray:
     ptr, bone, w = sparse
     out = np.empty((3, X.shape[1]))
     return _blend_compiled(np.ascontiguousarray(M), X, ptr, bone, w, out)
+
+
+# --------------------------------------------------------------------------------------------------
+# The bones' skinning transforms, compiled: the same formulas as rig._segment_transforms (numpy), which
+# the rig runs without numba and tests/unit/test_rig_reference.py holds equal to this.
+# --------------------------------------------------------------------------------------------------
+
+
+def _coefficients(theta2):  # pragma: no cover - compiled
+    """``sin θ/θ``, ``(1 − cos θ)/θ²``, ``(θ − sin θ)/θ³`` with the series of rotations._angle_coefficients."""
+    theta = math.sqrt(theta2)
+    if theta < 1e-2:
+        t4 = theta2 * theta2
+        return (
+            1.0 - theta2 / 6.0 + t4 / 120.0,
+            0.5 - theta2 / 24.0 + t4 / 720.0,
+            1.0 / 6.0 - theta2 / 120.0 + t4 / 5040.0,
+        )
+    s, c = math.sin(theta), math.cos(theta)
+    return s / theta, (1.0 - c) / theta**2, (theta - s) / theta**3
+
+
+def _skinning_kernel(t, times, key_start, n_keys, seg_start, parents, R_keys, P_keys, m_keys, rot_a, theta_s, rot_b,
+                     bind_inverse, T, dT, S, dS):  # fmt: skip  # pragma: no cover - compiled
+    nb = parents.size
+    K, E, J, L, phi, dphi, w = (np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((4, 4)),
+                                np.empty(3), np.empty(3), np.empty(3))  # fmt: skip
+    for i in range(nb):
+        lo, n = key_start[i], n_keys[i]
+        T[i, :, :] = 0.0
+        dT[i, :, :] = 0.0
+        T[i, 3, 3] = 1.0
+        if t <= times[lo] or t >= times[lo + n - 1]:  # clamped: held at the end key, at rest
+            k = lo if t <= times[lo] else lo + n - 1
+            T[i, :3, :3] = R_keys[k]
+            T[i, :3, 3] = P_keys[k]
+        else:
+            j = np.searchsorted(times[lo : lo + n], t, side="right") - 1
+            j = min(max(j, 0), n - 2)
+            k, g = lo + j, seg_start[i] + j
+            dt = times[k + 1] - times[k]
+            s = (t - times[k]) / dt
+            s2, s3 = s * s, s * s * s
+            h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
+            d00, d10, d01, d11 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, -6 * s2 + 6 * s, 3 * s2 - 2 * s
+            for c in range(3):
+                P0, P1, m0, m1 = P_keys[k, c], P_keys[k + 1, c], m_keys[k, c], m_keys[k + 1, c]
+                T[i, c, 3] = h00 * P0 + h10 * dt * m0 + h01 * P1 + h11 * dt * m1
+                dT[i, c, 3] = (d00 * P0 + d10 * dt * m0 + d01 * P1 + d11 * dt * m1) / dt
+                a, th, b = rot_a[g, c], theta_s[g, c], rot_b[g, c]
+                phi[c] = h10 * a + h01 * th + h11 * b
+                dphi[c] = (d10 * a + d01 * th + d11 * b) / dt
+            ca, cb, cc = _coefficients_compiled(phi[0] ** 2 + phi[1] ** 2 + phi[2] ** 2)
+            K[:] = 0.0
+            K[0, 1], K[0, 2], K[1, 2] = -phi[2], phi[1], -phi[0]
+            K[1, 0], K[2, 0], K[2, 1] = phi[2], -phi[1], phi[0]
+            KK = K @ K
+            for r in range(3):
+                for c in range(3):
+                    eye = 1.0 if r == c else 0.0
+                    E[r, c] = eye + ca * K[r, c] + cb * KK[r, c]
+                    J[r, c] = eye - cb * K[r, c] + cc * KK[r, c]
+            Rt = R_keys[k] @ E
+            for r in range(3):
+                w[r] = J[r, 0] * dphi[0] + J[r, 1] * dphi[1] + J[r, 2] * dphi[2]
+            K[:] = 0.0
+            K[0, 1], K[0, 2], K[1, 2] = -w[2], w[1], -w[0]
+            K[1, 0], K[2, 0], K[2, 1] = w[2], -w[1], w[0]
+            T[i, :3, :3] = Rt
+            dT[i, :3, :3] = Rt @ K
+        p = parents[i]
+        if p >= 0:  # parents come first: world = parent_world ∘ local
+            L[:, :] = T[i]
+            T[i] = T[p] @ L
+            dT[i] = dT[p] @ L + T[p] @ dT[i]
+    for i in range(nb):
+        S[i] = T[i] @ bind_inverse[i]
+        dS[i] = dT[i] @ bind_inverse[i]
+
+
+if njit is not None:
+    _coefficients_compiled = njit(cache=True, nogil=True)(_coefficients)
+    _skinning_compiled = njit(cache=True, nogil=True)(_skinning_kernel)
+
+
+def _skinning(t: float, keys: tuple, bind_inverse: np.ndarray):
+    """``(T, Ṫ, S, Ṡ)`` (n_bones, 4, 4) of a rig at ``t``: world transforms (local segment Hermite and
+    ``R_k exp(φ)`` composed down the hierarchy) and skinning transforms ``S = T T(bind)⁻¹``. ``keys``:
+    every bone's key times concatenated, where each bone's keys and segments start, its key count, its
+    parent (−1 a root), then the concatenated key rotations, translations, tangents and segment
+    slopes and values (``Rig._compiled_keys``)."""
+    nb = bind_inverse.shape[0]
+    T, dT, S, dS = (np.empty((nb, 4, 4)) for _ in range(4))
+    _skinning_compiled(float(t), *keys, bind_inverse, T, dT, S, dS)  # type: ignore[call-arg]
+    return T, dT, S, dS
+
+
+#: None without numba (the rig then runs its numpy path).
+skinning = None if njit is None else _skinning

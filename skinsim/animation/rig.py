@@ -261,6 +261,7 @@ class Rig(Animation):
         self._pack_bones()
 
         self.bind_time = float(min(b.times[0] for b in self.bones) if bind_time is None else bind_time)
+        self._bind_inverse = np.broadcast_to(np.eye(4), (nb, 4, 4)).copy()  # until the bind pose is known
         bind_R, bind_p, _, _ = self.world_transforms(self.bind_time)
         for i, bone in enumerate(self.bones):
             if bone.bind_rotation is not None:  # Bone sets both or neither
@@ -272,6 +273,7 @@ class Rig(Animation):
         inverse[:, :3, 3] = -_apply(inverse[:, :3, :3], bind_p)
         inverse[:, 3, 3] = 1.0
         self._bind_inverse = inverse
+        self._transforms_cache: tuple | None = None  # what was cached is about the identity
 
     def _pack_bones(self):
         """What :meth:`world_transforms` reads, fixed for the rig: every bone's keys and segments
@@ -295,6 +297,14 @@ class Rig(Animation):
             else:
                 groups.append((b.times, [i]))
         self._time_groups = [(times, np.array(m), key_start[m], seg_start[m]) for times, m in groups]
+        self._compiled_keys = (  # what the compiled kernel reads (_lbs.skinning): per bone where its keys are
+            np.concatenate([b.times for b in bones]),
+            key_start.astype(np.int64),
+            n_keys.astype(np.int64),
+            seg_start.astype(np.int64),
+            np.array([-1 if p is None else p for p in self.parents], dtype=np.int64),
+            *(np.ascontiguousarray(a) for a in self._keys + self._segments),
+        )
         depth = [0] * len(bones)
         for i, p in enumerate(self.parents):
             depth[i] = 0 if p is None else depth[p] + 1
@@ -332,11 +342,25 @@ class Rig(Animation):
 
     def _world(self, t: float):
         """World transforms ``T`` and ``Ṫ`` (n_bones, 4, 4) at ``t``: ``T = T_parent T_local``."""
-        T, dT = self._local_transforms(_check_time(t))
-        for i, parent in self._levels:  # one batched product per depth, parents before children
-            Tp, dTp, Tl = T[parent], dT[parent], T[i]
-            T[i], dT[i] = Tp @ Tl, dTp @ Tl + Tp @ dT[i]
-        return T, dT
+        return self._transforms(t)[:2]
+
+    def _transforms(self, t: float):
+        """``(T, Ṫ, S, Ṡ)`` at ``t``: world and skinning transforms (``S = T T(bind)⁻¹``), each
+        (n_bones, 4, 4); compiled (``_lbs.skinning``) or, without numba, batched numpy."""
+        t = _check_time(t)
+        cached = getattr(self, "_transforms_cache", None)
+        if cached is not None and cached[0] == t:  # positions(t) then velocities(t): evaluate the bones once
+            return cached[1]
+        if _lbs.skinning is not None:
+            out = _lbs.skinning(t, self._compiled_keys, self._bind_inverse)
+        else:
+            T, dT = self._local_transforms(t)
+            for i, parent in self._levels:  # one batched product per depth, parents before children
+                Tp, dTp, Tl = T[parent], dT[parent], T[i]
+                T[i], dT[i] = Tp @ Tl, dTp @ Tl + Tp @ dT[i]
+            out = (T, dT, T @ self._bind_inverse, dT @ self._bind_inverse)
+        self._transforms_cache = (t, out)
+        return out
 
     def world_transforms(self, t: float):
         """World transforms of all bones at ``t`` (s) and their time derivatives.
@@ -349,13 +373,7 @@ class Rig(Animation):
 
     def _skinning(self, t: float):
         """``(S, Ṡ)`` (n_bones, 4, 4): ``S = T(t) T(bind)⁻¹ = [[A, c], [0, 1]]``, ``Ṡ = [[Ȧ, ċ], [0, 0]]``."""
-        cached = getattr(self, "_skinning_cache", None)
-        if cached is not None and cached[0] == t:  # positions(t) then velocities(t): evaluate the bones once
-            return cached[1]
-        T, dT = self._world(t)
-        S = (T @ self._bind_inverse, dT @ self._bind_inverse)
-        self._skinning_cache = (t, S)
-        return S
+        return self._transforms(t)[2:]
 
     def skinning_transforms(self, t: float):
         """Skinning transforms ``world(t) ∘ world(bind)⁻¹`` and their time derivatives.

@@ -122,3 +122,21 @@ def test_compiled_blend_equals_the_dense_blend():
     sparse = _lbs.sparse_weights(W)
     assert sparse[0][-1] == np.count_nonzero(W)
     np.testing.assert_allclose(_lbs.blend(M, X, sparse, W), _lbs.blend_dense(M, X, W), rtol=0, atol=1e-13)
+
+
+def test_compiled_transforms_equal_the_numpy_path(monkeypatch):
+    """The compiled bone transforms (numba) and the batched numpy ones the rig runs without numba;
+    a bone turning by 1e-4 rad takes the series branch of the angle's coefficients."""
+    tiny = np.array([np.eye(3), _exp_so3(np.array([1e-4, 2e-4, 0.0]))])
+    small = Rig([Bone("b", [0.0, 1.0], tiny, [[0, 0, 0], [0.1, 0, 0]])], np.ones((1, 5)), np.ones((3, 5)))
+    rigs = [mixed_rig(), small]
+    times = np.r_[-0.5, np.linspace(0.0, rigs[0].duration, 61), rigs[0].duration + 0.5]
+    compiled = [[(r.world_transforms(t), r.skinning_transforms(t), r.velocities(t)) for t in times] for r in rigs]
+    assert np.abs(compiled[1][20][2]).max() > 0
+    monkeypatch.setattr(_lbs, "skinning", None)
+    for rig, expected in zip(rigs, compiled, strict=True):
+        rig._transforms_cache = None
+        for t, (world, skinning, v) in zip(times, expected, strict=True):
+            for got, want in zip(rig.world_transforms(t) + rig.skinning_transforms(t), world + skinning, strict=True):
+                np.testing.assert_allclose(got, want, rtol=0, atol=1e-13)
+            np.testing.assert_allclose(rig.velocities(t), v, rtol=0, atol=1e-13)
