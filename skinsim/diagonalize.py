@@ -26,9 +26,18 @@ round-off. Batch entries whose ``F`` is not finite come back as NaN (instead of 
 the whole batch), so a caller's NaN check sees them.
 """
 
+import math
+
 import numpy as np
 
-__all__ = ["svd_invertible", "polar"]
+try:
+    from numba import njit
+
+    from ._kernels import _svd32, svd3
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    njit = None  # type: ignore[assignment]
+
+__all__ = ["svd_invertible", "principal_stretches", "polar"]
 
 
 def _det3(M):
@@ -103,6 +112,74 @@ def svd_invertible(F):
         return np.ascontiguousarray(np.moveaxis(A, 0, -1)).reshape(lead + batch)
 
     return back(U, (d, k)), back(S, (k,)), back(V, (k, k))
+
+
+def principal_stretches(F):
+    """The stretches ``S`` of :func:`svd_invertible` alone (its order and sign rule), compiled.
+
+    Parameters
+    ----------
+    F : array (d, k, ...)
+        Deformation gradients as in :func:`svd_invertible`.
+
+    Returns
+    -------
+    S : array (k, ...)
+        Decreasing in magnitude; square case: the last negative where ``det F < 0``; thin case: ≥ 0.
+        NaN where ``F`` is not finite. Equal to ``svd_invertible(F)[1]`` to round-off
+        (``tests/unit/test_diagonalize.py``).
+
+    The singular values come from the scalar SVD of the compiled element kernels (Jacobi on ``FᵀF``,
+    then the columns of ``F V``: absolute accuracy ``eps σmax``, no square root of an eigenvalue),
+    one element at a time with no per-element arrays, instead of a batched LAPACK SVD whose vectors
+    would be thrown away; without numba it is ``svd_invertible(F)[1]``.
+    """
+    F = _check_shape(F)
+    d, k = F.shape[:2]
+    batch = F.shape[2:]
+    if njit is None:
+        return svd_invertible(F)[1]
+    Fb = F.reshape(d, k, -1)
+    S = np.empty((k, Fb.shape[2]))
+    (_stretches3 if d == k == 3 else _stretches2)(Fb, S)
+    return S.reshape((k,) + batch)
+
+
+def _stretches3_loop(F, S):  # pragma: no cover - compiled
+    Fe, U, V, C, s = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
+    for e in range(F.shape[2]):
+        finite = True
+        for i in range(3):
+            for j in range(3):
+                Fe[i, j] = F[i, j, e]
+                finite = finite and math.isfinite(F[i, j, e])
+        if not finite:
+            S[0, e] = S[1, e] = S[2, e] = np.nan
+            continue
+        svd3(Fe, U, s, V, C)
+        S[0, e], S[1, e], S[2, e] = s[0], s[1], s[2]
+
+
+def _stretches2_loop(F, S):  # pragma: no cover - compiled
+    square = F.shape[0] == 2
+    for e in range(F.shape[2]):
+        f00, f01, f10, f11 = F[0, 0, e], F[0, 1, e], F[1, 0, e], F[1, 1, e]
+        f20 = 0.0 if square else F[2, 0, e]
+        f21 = 0.0 if square else F[2, 1, e]
+        finite = math.isfinite(f00) and math.isfinite(f01) and math.isfinite(f10) and math.isfinite(f11)
+        if not (finite and math.isfinite(f20) and math.isfinite(f21)):
+            S[0, e] = S[1, e] = np.nan
+            continue
+        out = _svd32(f00, f01, f10, f11, f20, f21)
+        s0, s1 = out[9], out[10]
+        if square and f00 * f11 - f01 * f10 < 0.0:  # a 2×2 F keeps its orientation in the last
+            s1 = -s1
+        S[0, e], S[1, e] = s0, s1
+
+
+if njit is not None:
+    _stretches3 = njit(cache=True, nogil=True)(_stretches3_loop)
+    _stretches2 = njit(cache=True, nogil=True)(_stretches2_loop)
 
 
 def polar(F):

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .diagonalize import svd_invertible
+from .diagonalize import principal_stretches
 from .simulate import Frame, Scene
 
 __all__ = ["layer_fields", "point_fields", "CELL_FIELDS"]
@@ -52,7 +52,7 @@ def _stretches(x: np.ndarray, cells: np.ndarray, rest: np.ndarray) -> np.ndarray
     Ds = np.stack([x[:, cells[i]] - x[:, cells[0]] for i in range(1, cells.shape[0])], axis=1)
     Dm_inv = np.linalg.inv(np.moveaxis(rest, -1, 0))  # (E, k, k)
     F = np.einsum("ike,ekj->ije", Ds, Dm_inv)  # (3, k, E)
-    return svd_invertible(F)[1]
+    return principal_stretches(F)
 
 
 def point_fields(scene: Scene, frame: Frame, layer: str) -> dict:

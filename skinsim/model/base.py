@@ -17,6 +17,7 @@ import scipy.sparse as sp
 
 from ..assembly import Assembler, numpy_backend
 from ..binding import Binding
+from ..diagonalize import principal_stretches
 from ..materials import Material
 from ..state import Control, State
 
@@ -278,5 +279,4 @@ class LayerBase:
 
     def stretches(self, x: np.ndarray, rest: np.ndarray) -> np.ndarray:
         """Principal stretches of every active element about ``rest``, (E, dim), sorted descending."""
-        F = self.assembler.deformation_gradient(x, rest)
-        return np.linalg.svd(np.moveaxis(F, -1, 0), compute_uv=False)
+        return np.abs(principal_stretches(self.assembler.deformation_gradient(x, rest))).T

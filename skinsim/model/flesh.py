@@ -19,6 +19,7 @@ from .. import tracking as _tracking
 from ..animation import Animation
 from ..assembly import ASSEMBLERS, make_assembler
 from ..binding import Binding
+from ..diagonalize import principal_stretches
 from ..mapping import rest_matrices_tet, tet_basis
 from ..materials import Material
 from ..state import Control, State
@@ -312,9 +313,8 @@ class FleshModel(LayerBase):
 
     def measures(self, state: State) -> dict:
         """Stretch and inversion measures of a state, for the run report."""
-        F = self.deformation_gradient(state.x, state.rest)
-        S = np.linalg.svd(np.moveaxis(F, -1, 0), compute_uv=False)
-        J = np.linalg.det(np.moveaxis(F, -1, 0))
+        signed = principal_stretches(self.deformation_gradient(state.x, state.rest))  # the last < 0 inverted
+        S, J = np.abs(signed), np.prod(signed, axis=0)
         S0 = self.stretches(state.x, self._rest0_active)
         return {
             "max_stretch": float(S.max()),

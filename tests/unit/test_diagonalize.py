@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from skinsim.diagonalize import polar, svd_invertible
+from skinsim.diagonalize import polar, principal_stretches, svd_invertible
 
 
 def degenerate_gradients(d=3, k=3):
@@ -135,3 +135,25 @@ def test_polar_stretch_is_indefinite_exactly_when_inverted():
     eig = np.linalg.eigvalsh(np.moveaxis(S, -1, 0))
     assert np.all(eig[0] > 0)
     assert eig[1, 0] < 0 and np.all(eig[1, 1:] > 0)
+
+
+@pytest.mark.parametrize("d, k", [(3, 3), (2, 2), (3, 2)])
+def test_principal_stretches_equal_the_invertible_svd_stretches(d, k):
+    """The compiled stretches-only path keeps svd_invertible's order and sign rule, to 1e-12."""
+    rng = np.random.default_rng(11)
+    F = np.concatenate([random_gradients(rng, (2000,), d, k), degenerate_gradients(d, k)], axis=-1)
+    F[:, :, 3] = np.nan  # a non-finite element: NaN for it alone
+    want, got = svd_invertible(F)[1], principal_stretches(F)
+    assert got.shape == want.shape == (k, F.shape[-1])
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    assert np.isnan(got[:, 3]).all() and np.isfinite(np.delete(got, 3, axis=1)).all()
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12, equal_nan=True)
+    if d == k:
+        assert (got[-1] < 0).sum() > 100  # inverted elements are in the batch: the sign is tested
+
+
+def test_principal_stretches_keep_skfem_batch_shape():
+    rng = np.random.default_rng(2)
+    F = random_gradients(rng, (7, 4))
+    np.testing.assert_allclose(principal_stretches(F), svd_invertible(F)[1], rtol=0, atol=1e-12)
+    assert principal_stretches(F).shape == (3, 7, 4)
