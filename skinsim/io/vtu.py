@@ -1,13 +1,23 @@
-"""VTU frame series (meshio) with a ParaView ``.pvd`` index, one series per layer.
+"""VTU frame series with a ParaView ``.pvd`` index, one series per layer.
 
 Every file is written atomically (:func:`skinsim.atomic.atomic_write`), so after every frame the
 series on disk is complete and readable. Touches only the files it is asked to write or read.
+
+The files are the VTU that meshio writes (XML, binary arrays base64-encoded in zlib blocks of
+32 KiB with a UInt32 header, float64 kept), written here by :func:`write_vtu` so that the frame's
+cost is the data's: the connectivity, offsets and cell types, the same in every frame, are encoded
+once per series, and the blocks are compressed at zlib level 1 (level 6 made the compression most
+of a production frame's output for a few per cent of size: float64 positions and fields barely
+compress). Any VTU reader (meshio's :func:`read_frame`, ParaView, PyVista) reads them.
 """
 
 from __future__ import annotations
 
+import base64
 import os
+import sys
 import xml.etree.ElementTree as ET
+import zlib
 from collections.abc import Mapping
 from pathlib import Path
 from xml.sax.saxutils import escape
@@ -61,6 +71,7 @@ class FrameWriter:
         n = self.points_rest.shape[1]
         self.cell_type, conn = _check_cells(cells, n, f"FrameWriter {name!r}")
         self._cells_file = [(self.cell_type, np.ascontiguousarray(conn.T, dtype=np.int64))]
+        self._cells_xml = _cells_xml(self.cell_type, self._cells_file[0][1])  # the same every frame
         self.out_dir.mkdir(parents=True, exist_ok=True)
         #: Path of the ``.pvd`` index.
         self.pvd_path = self.out_dir / f"{name}.pvd"
@@ -96,8 +107,6 @@ class FrameWriter:
         ``point_data`` values are ``(N,)`` or ``(k, N)`` (velocity ``(3, N)`` is stored as an
         ``(N, 3)`` vector field); ``cell_data`` values ``(E,)`` or ``(k, E)``. Returns the VTU path.
         """
-        import meshio
-
         if self._closed:
             raise ValueError(f"FrameWriter {self.name!r} is closed")
         where = f"FrameWriter {self.name!r} frame {frame_index}"
@@ -108,12 +117,10 @@ class FrameWriter:
             for key, val in (point_data or {}).items()
         }
         cdata = {
-            key: [_to_file_layout(val, n_cells, f"{where}: cell_data[{key!r}]")]
-            for key, val in (cell_data or {}).items()
+            key: _to_file_layout(val, n_cells, f"{where}: cell_data[{key!r}]") for key, val in (cell_data or {}).items()
         }
-        mesh = meshio.Mesh(np.ascontiguousarray(x.T), self._cells_file, point_data=pdata, cell_data=cdata)
         path = self.frame_path(frame_index)
-        atomic_write(path, lambda tmp: meshio.write(tmp, mesh, file_format="vtu"))
+        atomic_write(path, lambda tmp: write_vtu(tmp, x.T, self._cells_xml, n_cells, pdata, cdata))
         self._add_entry(int(frame_index), float(t), path.name)
         self._write_index()
         return path
@@ -141,6 +148,74 @@ class FrameWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+#: zlib level of the arrays (1: fastest; level 6, meshio's, compresses float64 a few per cent more).
+ZLIB_LEVEL = 1
+_BLOCK = 32768  # bytes of raw data per compressed block (meshio's, VTK's default)
+_VTK_TYPES = {
+    np.dtype(np.float64): "Float64",
+    np.dtype(np.float32): "Float32",
+    np.dtype(np.int64): "Int64",
+    np.dtype(np.int32): "Int32",
+    np.dtype(np.int16): "Int16",
+    np.dtype(np.int8): "Int8",
+    np.dtype(np.uint64): "UInt64",
+    np.dtype(np.uint32): "UInt32",
+    np.dtype(np.uint16): "UInt16",
+    np.dtype(np.uint8): "UInt8",
+}
+#: VTK cell type ids of the cells a layer has.
+_VTK_CELLS = {"tetra": 10, "triangle": 5}
+
+
+def _data_array(name: str, values: np.ndarray) -> str:
+    """One binary ``DataArray`` element: ``(n,)`` or ``(n, k)`` values, zlib blocks, base64."""
+    values = np.asarray(values)
+    if values.dtype.byteorder not in ("=", "|"):
+        values = values.astype(values.dtype.newbyteorder("="))
+    vtk_type = _VTK_TYPES.get(values.dtype)
+    if vtk_type is None:
+        raise ValueError(f"VTU: array {name!r} has dtype {values.dtype}, which VTU cannot store")
+    data = np.ascontiguousarray(values).tobytes()
+    blocks = [zlib.compress(data[i : i + _BLOCK], ZLIB_LEVEL) for i in range(0, len(data), _BLOCK)]
+    last = len(data) - (len(blocks) - 1) * _BLOCK
+    header = np.array([len(blocks), _BLOCK, last] + [len(b) for b in blocks], dtype=np.uint32)
+    text = base64.b64encode(header.tobytes()).decode() + base64.b64encode(b"".join(blocks)).decode()
+    components = f' NumberOfComponents="{values.shape[1]}"' if values.ndim == 2 else ""
+    name = escape(name, _ATTRIBUTE_ESCAPES)
+    return f'<DataArray type="{vtk_type}" Name="{name}"{components} format="binary">\n{text}\n</DataArray>\n'
+
+
+def _cells_xml(cell_type: str, cells: np.ndarray) -> str:
+    """The ``Cells`` element of ``cells`` (E, nodes per cell) of one type."""
+    n, k = cells.shape
+    offsets = np.arange(k, k * n + 1, k, dtype=cells.dtype)
+    types = np.full(n, _VTK_CELLS[cell_type], dtype=cells.dtype)
+    body = _data_array("connectivity", cells.reshape(-1)) + _data_array("offsets", offsets)
+    return "<Cells>\n" + body + _data_array("types", types) + "</Cells>\n"
+
+
+def write_vtu(
+    path: PathLike, points: np.ndarray, cells_xml: str, n_cells: int, point_data: Mapping, cell_data: Mapping
+) -> None:
+    """Write one VTU file: ``points`` (N, 3) float64, the ``Cells`` element (:func:`_cells_xml`) of
+    ``n_cells`` cells, point and cell data in the file layout (``(N,)``/``(N, k)``, ``(E,)``/``(E, k)``)."""
+    order = "LittleEndian" if sys.byteorder == "little" else "BigEndian"
+    parts = [
+        '<?xml version="1.0"?>\n',
+        f'<VTKFile type="UnstructuredGrid" version="0.1" byte_order="{order}" compressor="vtkZLibDataCompressor">\n',
+        "<UnstructuredGrid>\n",
+        f'<Piece NumberOfPoints="{len(points)}" NumberOfCells="{n_cells}">\n',
+        "<Points>\n" + _data_array("Points", np.asarray(points, dtype=np.float64)) + "</Points>\n",
+        cells_xml,
+    ]
+    for tag, data in (("PointData", point_data), ("CellData", cell_data)):
+        if data:
+            parts += [f"<{tag}>\n", *(_data_array(key, val) for key, val in data.items()), f"</{tag}>\n"]
+    parts += ["</Piece>\n", "</UnstructuredGrid>\n", "</VTKFile>\n"]
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.writelines(parts)
 
 
 _PVD_HEAD = (

@@ -265,26 +265,26 @@ def test_the_checkpoint_has_the_mode_of_every_other_output(tmp_path):
 
 
 def test_a_full_disk_names_the_file_in_one_line_and_keeps_earlier_frames(reference, tmp_path, monkeypatch, capsys):
-    import meshio
+    from skinsim.io import vtu
 
     out = tmp_path / "run"
-    original = meshio.write
+    original = vtu.write_vtu
     calls = []
 
-    def full_disk(path, mesh, *args, **kwargs):
+    def full_disk(path, *args, **kwargs):
         calls.append(path)
         if len(calls) == 2:  # frame 1
             raise OSError(28, "No space left on device", str(path))
-        return original(path, mesh, *args, **kwargs)
+        return original(path, *args, **kwargs)
 
-    monkeypatch.setattr(meshio, "write", full_disk)
+    monkeypatch.setattr(vtu, "write_vtu", full_disk)
     result = run(out)
     assert result.status == "failed"
     assert "flesh.0001.vtu" in result.message and ".tmp" not in result.message
     assert "free disk space" in result.message and "--resume" in result.message
     assert result.report["frames_completed"] == 1
     read_frame(out / "flesh.0000.vtu")
-    monkeypatch.setattr(meshio, "write", original)
+    monkeypatch.setattr(vtu, "write_vtu", original)
     assert run(out, resume=True).ok
     same_frames(reference, out, FRAMES)
 

@@ -211,7 +211,7 @@ def test_atomic_open_commits_only_a_finished_block(tmp_path):
 
 
 def test_failed_vtu_write_keeps_the_previous_frame_file(tmp_path, monkeypatch):
-    import meshio
+    from skinsim.io import vtu
 
     skin = sphere_surface(subdivisions=0)
     writer = sio.FrameWriter(tmp_path, "skin", skin.points, {"triangle": skin.triangles})
@@ -222,7 +222,7 @@ def test_failed_vtu_write_keeps_the_previous_frame_file(tmp_path, monkeypatch):
         Path(path).write_bytes(b"<VTKFile")
         raise OSError("no space left on device")
 
-    monkeypatch.setattr(meshio, "write", broken)
+    monkeypatch.setattr(vtu, "write_vtu", broken)
     with pytest.raises(OSError):
         writer.write(0, 0.0, 2 * skin.points)
     assert (tmp_path / "skin.0000.vtu").read_bytes() == before
@@ -383,3 +383,47 @@ def test_usd_without_pxr_says_what_to_install(monkeypatch, tmp_path):
     with pytest.raises(ImportError) as err:
         sio.UsdWriter(tmp_path / "cache.usdc")
     assert 'pip install "skinsim[usd]"' in str(err.value) and "usd-core" in str(err.value)
+
+
+def test_frame_file_holds_what_meshio_would_write_and_vtk_reads_it(tmp_path, flesh):
+    """The VTU written without meshio has meshio's arrays, names and dtypes, float64 to the bit,
+    more than one zlib block per array (the block header is exercised), and VTK itself reads it."""
+    import meshio
+
+    X, tets = flesh
+    rng = np.random.default_rng(5)
+    X = X + 1e-3 * rng.standard_normal(X.shape)
+    big = rng.standard_normal((3, 5000))  # 120 kB of float64: four zlib blocks
+    points = np.hstack([X, big])
+    n = points.shape[1]
+    point = {"velocity": rng.standard_normal((3, n)), "normal_offset": rng.standard_normal(n)}
+    cell = {"J": rng.standard_normal(tets.shape[1]), "active": np.arange(tets.shape[1], dtype=np.int32) % 2}
+    writer = sio.FrameWriter(tmp_path, "flesh", points, {"tetra": tets})
+    path = writer.write(3, 0.1, points, point, cell)
+    ours = meshio.read(path)
+    theirs_path = tmp_path / "meshio.vtu"
+    meshio.write(
+        theirs_path,
+        meshio.Mesh(
+            points.T,
+            [("tetra", tets.T.astype(np.int64))],
+            point_data={"velocity": point["velocity"].T, "normal_offset": point["normal_offset"]},
+            cell_data={key: [value] for key, value in cell.items()},
+        ),
+    )
+    theirs = meshio.read(theirs_path)
+    np.testing.assert_array_equal(ours.points, theirs.points)
+    np.testing.assert_array_equal(ours.cells[0].data, theirs.cells[0].data)
+    assert ours.cells[0].type == "tetra"
+    for key in point:
+        assert ours.point_data[key].dtype == theirs.point_data[key].dtype
+        np.testing.assert_array_equal(ours.point_data[key], theirs.point_data[key])
+    for key in cell:
+        assert ours.cell_data[key][0].dtype == theirs.cell_data[key][0].dtype
+        np.testing.assert_array_equal(ours.cell_data[key][0], theirs.cell_data[key][0])
+    pyvista = pytest.importorskip("pyvista")
+    grid = pyvista.read(path)
+    assert grid.n_points == n and grid.n_cells == tets.shape[1]
+    np.testing.assert_array_equal(np.asarray(grid.points), points.T)
+    np.testing.assert_array_equal(np.asarray(grid.point_data["velocity"]), point["velocity"].T)
+    np.testing.assert_array_equal(np.asarray(grid.cell_data["J"]), cell["J"])
