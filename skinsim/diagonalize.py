@@ -33,7 +33,7 @@ import numpy as np
 try:
     from numba import njit
 
-    from ._kernels import _svd32, svd3
+    from ._kernels import JACOBI_TOL, MAX_SWEEPS, _gram3, _svd3_finish, _svd32, _sweep, svd3
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     njit = None  # type: ignore[assignment]
 
@@ -129,10 +129,11 @@ def principal_stretches(F):
         NaN where ``F`` is not finite. Equal to ``svd_invertible(F)[1]`` to round-off
         (``tests/unit/test_diagonalize.py``).
 
-    The singular values come from the scalar SVD of the compiled element kernels (Jacobi on ``FᵀF``,
-    then the columns of ``F V``: absolute accuracy ``eps σmax``, no square root of an eigenvalue),
-    one element at a time with no per-element arrays, instead of a batched LAPACK SVD whose vectors
-    would be thrown away; without numba it is ``svd_invertible(F)[1]``.
+    The singular values come from the SVD of the compiled element kernels in scalar form (cyclic
+    Jacobi sweeps on ``FᵀF`` to round-off, then the columns of ``F V``: absolute accuracy
+    ``eps σmax``, no square root of an eigenvalue; an unconverged or rank-deficient element redone by
+    their iterated ``svd3``), one element at a time with no per-element arrays, instead of a batched
+    LAPACK SVD whose vectors would be thrown away; without numba it is ``svd_invertible(F)[1]``.
     """
     F = _check_shape(F)
     d, k = F.shape[:2]
@@ -148,14 +149,37 @@ def principal_stretches(F):
 def _stretches3_loop(F, S):  # pragma: no cover - compiled
     Fe, U, V, C, s = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
     for e in range(F.shape[2]):
-        finite = True
-        for i in range(3):
-            for j in range(3):
-                Fe[i, j] = F[i, j, e]
-                finite = finite and math.isfinite(F[i, j, e])
-        if not finite:
+        f00, f01, f02 = F[0, 0, e], F[0, 1, e], F[0, 2, e]
+        f10, f11, f12 = F[1, 0, e], F[1, 1, e], F[1, 2, e]
+        f20, f21, f22 = F[2, 0, e], F[2, 1, e], F[2, 2, e]
+        finite = math.isfinite(f00) and math.isfinite(f01) and math.isfinite(f02) and math.isfinite(f10)
+        finite = finite and math.isfinite(f11) and math.isfinite(f12) and math.isfinite(f20)
+        if not (finite and math.isfinite(f21) and math.isfinite(f22)):
             S[0, e] = S[1, e] = S[2, e] = np.nan
             continue
+        # the lane code's SVD in scalar form: Jacobi sweeps on FᵀF to round-off, then U and the
+        # signed stretches from the columns of F V
+        s00, s11, s22, s01, s02, s12 = _gram3(f00, f01, f02, f10, f11, f12, f20, f21, f22)
+        v00, v01, v02, v10, v11, v12, v20, v21, v22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+        converged = False
+        for sweep in range(MAX_SWEEPS + 1):
+            if s01 * s01 + s02 * s02 + s12 * s12 <= JACOBI_TOL * (s00 * s00 + s11 * s11 + s22 * s22):
+                converged = True
+                break
+            if sweep < MAX_SWEEPS:
+                (s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22) = _sweep(
+                    s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22
+                )
+        if converged:
+            out = _svd3_finish(
+                f00, f01, f02, f10, f11, f12, f20, f21, f22, s00, s11, s22, v00, v01, v02, v10, v11, v12, v20, v21, v22
+            )
+            if out[21]:
+                S[0, e], S[1, e], S[2, e] = out[9], out[10], out[11]
+                continue
+        # unconverged or rank deficient: the iterated scalar SVD, whose Givens QR completes U
+        Fe[0, 0], Fe[0, 1], Fe[0, 2], Fe[1, 0], Fe[1, 1], Fe[1, 2] = f00, f01, f02, f10, f11, f12
+        Fe[2, 0], Fe[2, 1], Fe[2, 2] = f20, f21, f22
         svd3(Fe, U, s, V, C)
         S[0, e], S[1, e], S[2, e] = s[0], s[1], s[2]
 

@@ -48,7 +48,8 @@ def _excess(model, S: np.ndarray, elements) -> np.ndarray:
 
 
 def _stretches(x: np.ndarray, cells: np.ndarray, rest: np.ndarray) -> np.ndarray:
-    """Principal stretches (k, E) of F = Ds Dm⁻¹ (signed for tets: invertible SVD)."""
+    """Principal stretches (k, E) of F = Ds Dm⁻¹ (signed for tets) of cells the model does not
+    assemble (a P2 flesh's P1 sub-tets)."""
     Ds = np.stack([x[:, cells[i]] - x[:, cells[0]] for i in range(1, cells.shape[0])], axis=1)
     Dm_inv = np.linalg.inv(np.moveaxis(rest, -1, 0))  # (E, k, k)
     F = np.einsum("ike,ekj->ije", Ds, Dm_inv)  # (3, k, E)
@@ -82,9 +83,10 @@ def layer_fields(scene: Scene, frame: Frame, layer: str) -> tuple[dict, dict]:
         model, state = scene.flesh, frame.flesh
         E = model.n_elements
         S = np.ones((3, E))
-        # a P2 flesh writes its P1 sub-mesh: its rest per sub-tet (FleshP2Model.output_rest)
-        rest = model.output_rest(state.rest) if hasattr(model, "output_rest") else state.rest
-        S[:, model.active] = _stretches(state.x, model.tets[:, model.active], rest)
+        if hasattr(model, "output_rest"):  # a P2 flesh writes its P1 sub-mesh: its rest per sub-tet
+            S[:, model.active] = _stretches(state.x, model.tets[:, model.active], model.output_rest(state.rest))
+        else:  # F as the model computes it (its compiled pass), the stretches as the measures do
+            S[:, model.active] = principal_stretches(model.deformation_gradient(state.x, state.rest))
         excess = np.zeros(E)
         excess[model.active] = _excess(model, S[:, model.active], model.active)
         cell = {
@@ -95,12 +97,13 @@ def layer_fields(scene: Scene, frame: Frame, layer: str) -> tuple[dict, dict]:
         }
         return point, cell
     model, state = scene.skin, frame.skin
+    signed = principal_stretches(model.deformation_gradient(state.x, state.rest))  # the active triangles'
     if model.n_active_elements == model.n_elements:
-        S = _stretches(state.x, model.triangles, state.rest)
+        S = signed
         excess = _excess(model, S, slice(None))
     else:  # the rest state holds the active triangles only; inactive ones are on the target
         S = np.ones((2, model.n_elements))
-        S[:, model.active] = _stretches(state.x, model.triangles[:, model.active], state.rest)
+        S[:, model.active] = signed
         excess = np.zeros(model.n_elements)
         excess[model.active] = _excess(model, S[:, model.active], model.active)
     cell = {"principal_stretches": S, "J": np.prod(S, axis=0), "stretch_excess": excess}
