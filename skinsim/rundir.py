@@ -446,7 +446,7 @@ class _Output:
                 point, cell = fields[layer]
                 state = getattr(frame, layer)
                 path = self.writers[layer].write(frame.index, frame.t, state.x, point, cell)
-                records[path.name] = file_record(path)
+                records[path.name] = self.writers[layer].last_record  # of the bytes written
             return records
         x = {layer: getattr(frame, layer).x for layer in self.layers}
         point = {layer: fields[layer][0] for layer in self.layers}

@@ -14,11 +14,13 @@ compress). Any VTU reader (meshio's :func:`read_frame`, ParaView, PyVista) reads
 from __future__ import annotations
 
 import base64
+import hashlib
 import os
 import sys
 import xml.etree.ElementTree as ET
 import zlib
 from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from xml.sax.saxutils import escape
 
@@ -85,6 +87,7 @@ class FrameWriter:
                 if frame is not None:
                     self._add_entry(frame, t, path.name)
         self._closed = False
+        self.last_record: dict | None = None
 
     @property
     def n_points(self) -> int:
@@ -120,7 +123,10 @@ class FrameWriter:
             key: _to_file_layout(val, n_cells, f"{where}: cell_data[{key!r}]") for key, val in (cell_data or {}).items()
         }
         path = self.frame_path(frame_index)
-        atomic_write(path, lambda tmp: write_vtu(tmp, x.T, self._cells_xml, n_cells, pdata, cdata))
+        records = []
+        atomic_write(path, lambda tmp: records.append(write_vtu(tmp, x.T, self._cells_xml, n_cells, pdata, cdata)))
+        #: ``{bytes, sha256}`` of the frame file last written (what a resume checks).
+        self.last_record = records[0]
         self._add_entry(int(frame_index), float(t), path.name)
         self._write_index()
         return path
@@ -169,6 +175,19 @@ _VTK_TYPES = {
 _VTK_CELLS = {"tetra": 10, "triangle": 5}
 
 
+_POOL: list = []
+
+
+def _compressor() -> ThreadPoolExecutor:
+    if not _POOL:
+        _POOL.append(ThreadPoolExecutor(max_workers=2, thread_name_prefix="skinsim-vtu"))
+    return _POOL[0]
+
+
+def _compress(block: bytes) -> bytes:
+    return zlib.compress(block, ZLIB_LEVEL)
+
+
 def _data_array(name: str, values: np.ndarray) -> str:
     """One binary ``DataArray`` element: ``(n,)`` or ``(n, k)`` values, zlib blocks, base64."""
     values = np.asarray(values)
@@ -178,7 +197,9 @@ def _data_array(name: str, values: np.ndarray) -> str:
     if vtk_type is None:
         raise ValueError(f"VTU: array {name!r} has dtype {values.dtype}, which VTU cannot store")
     data = np.ascontiguousarray(values).tobytes()
-    blocks = [zlib.compress(data[i : i + _BLOCK], ZLIB_LEVEL) for i in range(0, len(data), _BLOCK)]
+    raw = [data[i : i + _BLOCK] for i in range(0, len(data), _BLOCK)]
+    # zlib lets go of the GIL: a large array's blocks are compressed on two threads (order kept)
+    blocks = list(_compressor().map(_compress, raw)) if len(raw) > 8 else [_compress(b) for b in raw]
     last = len(data) - (len(blocks) - 1) * _BLOCK
     header = np.array([len(blocks), _BLOCK, last] + [len(b) for b in blocks], dtype=np.uint32)
     text = base64.b64encode(header.tobytes()).decode() + base64.b64encode(b"".join(blocks)).decode()
@@ -198,9 +219,10 @@ def _cells_xml(cell_type: str, cells: np.ndarray) -> str:
 
 def write_vtu(
     path: PathLike, points: np.ndarray, cells_xml: str, n_cells: int, point_data: Mapping, cell_data: Mapping
-) -> None:
+) -> dict:
     """Write one VTU file: ``points`` (N, 3) float64, the ``Cells`` element (:func:`_cells_xml`) of
-    ``n_cells`` cells, point and cell data in the file layout (``(N,)``/``(N, k)``, ``(E,)``/``(E, k)``)."""
+    ``n_cells`` cells, point and cell data in the file layout (``(N,)``/``(N, k)``, ``(E,)``/``(E, k)``).
+    Returns the file's record ``{bytes, sha256}`` (of the bytes written: no second read)."""
     order = "LittleEndian" if sys.byteorder == "little" else "BigEndian"
     parts = [
         '<?xml version="1.0"?>\n',
@@ -214,8 +236,10 @@ def write_vtu(
         if data:
             parts += [f"<{tag}>\n", *(_data_array(key, val) for key, val in data.items()), f"</{tag}>\n"]
     parts += ["</Piece>\n", "</UnstructuredGrid>\n", "</VTKFile>\n"]
-    with open(path, "w", encoding="utf-8") as fh:
-        fh.writelines(parts)
+    encoded = "".join(parts).encode("utf-8")
+    with open(path, "wb") as fh:
+        fh.write(encoded)
+    return {"bytes": len(encoded), "sha256": hashlib.sha256(encoded).hexdigest()}
 
 
 _PVD_HEAD = (

@@ -390,16 +390,19 @@ def test_frame_file_holds_what_meshio_would_write_and_vtk_reads_it(tmp_path, fle
     more than one zlib block per array (the block header is exercised), and VTK itself reads it."""
     import meshio
 
+    from skinsim.rundir import file_record
+
     X, tets = flesh
     rng = np.random.default_rng(5)
     X = X + 1e-3 * rng.standard_normal(X.shape)
-    big = rng.standard_normal((3, 5000))  # 120 kB of float64: four zlib blocks
+    big = rng.standard_normal((3, 15000))  # 360 kB of float64: eleven zlib blocks, on two threads
     points = np.hstack([X, big])
     n = points.shape[1]
     point = {"velocity": rng.standard_normal((3, n)), "normal_offset": rng.standard_normal(n)}
     cell = {"J": rng.standard_normal(tets.shape[1]), "active": np.arange(tets.shape[1], dtype=np.int32) % 2}
     writer = sio.FrameWriter(tmp_path, "flesh", points, {"tetra": tets})
     path = writer.write(3, 0.1, points, point, cell)
+    assert writer.last_record == file_record(path)  # the record of the bytes written is the file's
     ours = meshio.read(path)
     theirs_path = tmp_path / "meshio.vtu"
     meshio.write(
