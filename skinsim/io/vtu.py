@@ -175,13 +175,17 @@ _VTK_TYPES = {
 _VTK_CELLS = {"tetra": 10, "triangle": 5}
 
 
-_POOL: list = []
+_POOL: dict[int, ThreadPoolExecutor] = {}
 
 
 def _compressor() -> ThreadPoolExecutor:
-    if not _POOL:
-        _POOL.append(ThreadPoolExecutor(max_workers=2, thread_name_prefix="skinsim-vtu"))
-    return _POOL[0]
+    """This process's two compressing threads (a forked child, a sweep's worker, makes its own: the
+    parent's threads are not in it)."""
+    pid = os.getpid()
+    if pid not in _POOL:
+        _POOL.clear()
+        _POOL[pid] = ThreadPoolExecutor(max_workers=2, thread_name_prefix="skinsim-vtu")
+    return _POOL[pid]
 
 
 def _compress(block: bytes) -> bytes:
