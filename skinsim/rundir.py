@@ -39,6 +39,7 @@ from .fields import layer_fields
 from .io import FrameWriter, UsdWriter, _chunk_records, _plain, atomic_write, read_frame, read_series, write_json
 from .params import UsageError
 from .readers import first_line
+from .run_summary import Summary
 from .simulate import Frame, Scene, phase_seconds
 from .state import State, load_checkpoint
 
@@ -123,6 +124,8 @@ def report_schema() -> dict:
         "loop's own timers (step_size, integrate, damping, measure, skin)",
         "substeps": "{layer: total substeps}",
         "dt": "{layer: {min, max}} substep sizes, s",
+        "step_limits": "{layer: {limit: substeps}}: what set each substep's size (cfl, strain_rate, bending, "
+        "dt_max, frame_end)",
         "max_stretch": "{layer: largest principal stretch about the current rest}",
         "max_stretch_from_bind": "{layer: largest principal stretch about the bind pose}",
         "min_J": "{layer: smallest volume (area) ratio}",
@@ -167,71 +170,10 @@ def _render_info(scene: Scene) -> dict:
     }
 
 
-class _Summary:
-    """The run-wide numbers of a report, folded in one frame record at a time (so a run keeps no
-    per-frame list in memory and a frame's report costs the same all shot long)."""
-
-    _OPTIONAL = {"max_stretch_from_bind": max, "min_J": min, "inverted_elements": max}
-    _ERRORS = ("attachment_error", "normal_offset_max", "normal_offset_rms", "sliding_max")
-
-    def __init__(self, layers: list[str]):
-        self.layers = list(layers)
-        self.count, self.last, self.nan = 0, None, False
-        self.acc: dict[str, dict] = {}
-
-    def add(self, f: dict) -> None:
-        self.count, self.last = self.count + 1, f["frame"]
-        for layer in self.layers:
-            if layer not in f:
-                continue
-            s = f[layer]
-            a = self.acc.setdefault(layer, {"substeps": 0, "dt_min": None, "dt_max": None, "max_stretch": None})
-            a.setdefault("values", {})
-            a.setdefault("missing", set())
-            a["substeps"] += int(s.get("substeps", 0))
-            if s.get("substeps"):
-                a["dt_min"] = s["dt_min"] if a["dt_min"] is None else min(a["dt_min"], s["dt_min"])
-                a["dt_max"] = s["dt_max"] if a["dt_max"] is None else max(a["dt_max"], s["dt_max"])
-            a["max_stretch"] = s["max_stretch"] if a["max_stretch"] is None else max(a["max_stretch"], s["max_stretch"])
-            for key in (*self._OPTIONAL, *self._ERRORS):  # a key counts only when every frame has it
-                if key not in s:
-                    a["missing"].add(key)
-                elif key not in a["missing"]:
-                    pick = self._OPTIONAL.get(key, max)
-                    a["values"][key] = s[key] if key not in a["values"] else pick(a["values"][key], s[key])
-            a["active"] = s.get("active_elements")
-            self.nan = self.nan or bool(s.get("nan", False))
-
-    def fill(self, report: dict) -> None:
-        """Write the numbers into ``report`` (every key :func:`report_schema` lists for them)."""
-        report["substeps"], report["dt"], report["max_stretch"] = {}, {}, {}
-        report["max_stretch_from_bind"], report["min_J"], report["active_elements"] = {}, {}, {}
-        report["inverted_elements"], report["tracking_error"] = {}, {}
-        report["nan"] = self.nan
-        for layer in report["layers"]:
-            a = self.acc.get(layer)
-            if a is None:
-                continue
-            values = {k: v for k, v in a["values"].items() if k not in a["missing"]}
-            report["substeps"][layer] = a["substeps"]
-            report["dt"][layer] = {"min": a["dt_min"], "max": a["dt_max"]}
-            report["max_stretch"][layer] = a["max_stretch"]
-            for key in self._OPTIONAL:
-                if key in values:
-                    report[key][layer] = values[key]
-            report["tracking_error"][layer] = {
-                "attachment_max" if k == "attachment_error" else k: values[k] for k in self._ERRORS if k in values
-            }
-            if a["active"] is not None:
-                report["active_elements"][layer] = a["active"]
-        report["frames_completed"] = self.count
-        report["last_frame"] = self.last
-
-
-def _summaries(report: dict) -> _Summary:
+def _summaries(report: dict) -> Summary:
     """Fill the run-wide numbers of the report from its per-frame entries; returns the fold, to
-    which a run adds its next frames (:class:`_Summary`)."""
-    summary = _Summary(report["layers"])
+    which a run adds its next frames (:class:`~skinsim.run_summary.Summary`)."""
+    summary = Summary(report["layers"])
     for f in report["frames"]:
         summary.add(f)
     summary.fill(report)

@@ -322,8 +322,12 @@ def test_the_report_folded_frame_by_frame_equals_its_numbers_from_every_frame(tm
     on_disk = json.loads((out / rundir.REPORT).read_text())
     recomputed = copy.deepcopy(runner.read_report(out))
     rundir._summaries(recomputed)  # from every frame at once
-    keys = ["substeps", "dt", "max_stretch", "max_stretch_from_bind", "min_J", "inverted_elements"]
+    keys = ["substeps", "dt", "step_limits", "max_stretch", "max_stretch_from_bind", "min_J", "inverted_elements"]
     keys += ["tracking_error", "active_elements", "nan", "frames_completed", "last_frame"]
     assert {k: on_disk[k] for k in keys} == {k: recomputed[k] for k in keys}
     assert on_disk["frames_completed"] == FRAMES + 1 and on_disk["substeps"]["flesh"] > 0
+    # what set the substeps' sizes: every substep counted once, under a known limit
+    for layer, total in on_disk["substeps"].items():
+        assert sum(on_disk["step_limits"][layer].values()) == total
+        assert set(on_disk["step_limits"][layer]) <= {"cfl", "strain_rate", "bending", "dt_max", "frame_end"}
     assert on_disk["max_stretch"]["flesh"] == max(f["flesh"]["max_stretch"] for f in recomputed["frames"])
