@@ -60,15 +60,19 @@ _parser.add_argument(
 _parser.add_argument(
     "--element-pass",
     action="store_true",
-    help="instead: the step size's element pass at 50k tets, before/after and 1 vs 2 threads "
-    "(writes benchmarks/results/element_pass.json)",
+    help="instead: the flesh element pass at 50k tets, the kernel of --before against this one, paired, "
+    "1 vs 2 threads, and its phase breakdown (writes benchmarks/results/element_pass.json)",
 )
+_parser.add_argument("--before", default="main", help="git ref of the 'before' kernel of --element-pass")
 _parser.add_argument(
     "--hybrid-substep",
     action="store_true",
     help="instead: the whole hybrid flesh substep at 50k tets over the force pass, its phases, with and "
     "without the rest pass, and 1 vs 2 threads (writes benchmarks/results/hybrid_substep.json)",
 )
+
+
+SUBSTEPS = 6  # --element-pass: the inputs, hybrid substeps from the limb's mid-swing state
 
 
 def _median_time(fn, repeats):
@@ -310,88 +314,104 @@ def chart(result, path):
 
 
 def element_pass(args):
-    """The step size's element pass on the limb of ``flesh_step.py`` at ~50k tets, paired in one run.
+    """The flesh element pass at ~50k tets (the limb of ``flesh_step.py``), its kernel before and after.
 
-    Per repeat, interleaved (the order rotates): the force pass alone (``FusedAssembler.force``), the
-    whole ``stable_dt`` the slow way (the force pass with the wave moduli, then F and Ḟ re-ordered to
-    mesh order and the strain-rate einsum: ``numpy_backend.force_and_step_bounds``, what ``stable_dt``
-    ran before) and the one pass (``FleshModel.stable_dt`` now), ``hybrid.step`` alone; the hybrid
-    substep is ``stable_dt`` + ``hybrid.step``. Apart, to tell the costs: the force pass with the wave
-    moduli, the one pass about the rest already set, and ``set_rest`` (every ``stable_dt`` sets the
-    rest it is given: the old way did three times, the one pass once; these three paths find another
-    rest set, untimed, since ``set_rest`` skips a rest equal to the one it has). Then the one pass on 1
-    and on 2 threads, paired. Medians and the medians of the per-repeat ratios, with ``os.getloadavg()``
-    before and after.
+    "Before" is ``skinsim/_kernels.py`` at git ``--before`` (default ``main``), imported apart and
+    swapped into the fused assembler for its calls (``element_kernel.kernels_at``); "after" is the
+    worktree's. Inputs: the limb mid-swing and ``SUBSTEPS`` hybrid substeps from there (x, v and rest
+    of each), the assembler as ``FleshModel`` builds it (no warm start: each SVD from V = I). First
+    both kernels' forces and step bounds are compared at every input (``same_bits``). Then per
+    repeat, in rotating order, each of {before, after} × {1, 2 threads} × {one pass
+    (``force_and_step_bounds``, what ``stable_dt`` runs), force pass alone}: the mean over the inputs
+    of one call (the rest of the input set first, untimed). Medians, speed-ups as the medians of the
+    per-repeat ratios, ``os.getloadavg()`` before and after. Last the after kernel's phase breakdown
+    (``element_kernel.phase_cycles``, one thread, median shares over repeats and inputs, scaled to the
+    one pass's median time) and its whole-chunk Jacobi sweeps per chunk.
     """
+    from element_kernel import PHASES, kernels_at, phase_cycles
     from flesh_step import SIZES, lagging_state, limb_model
 
-    from skinsim.assembly import numpy_backend
+    from skinsim.assembly import fused
     from skinsim.integrators import hybrid
 
+    before, after = kernels_at(args.before), fused._kernels
     model, _, _, p = limb_model(SIZES["50k"])
     asm = model.assembler
     s = lagging_state(model, 0.55 * p.motion_time)
-    spare = s.copy()
+    spare, inputs = s.copy(), []
+    for _ in range(SUBSTEPS):
+        dt, info = model.stable_dt(s.x, s.v, s.rest)
+        inputs.append((s.x.copy(), s.v.copy(), s.rest.copy()))
+        hybrid.step(model, s, spare, model.control(s.t + dt), dt, elastic_force=info["elastic_force"])
+        s, spare = spare, s
     extra = (model.element_density, model.element_size, model.cfl, model.max_strain_step)
-    slow = lambda: numpy_backend.force_and_step_bounds(asm, s.x, s.v, s.rest, *extra)  # noqa: E731
-    one = lambda: model.stable_dt(s.x, s.v, s.rest)  # noqa: E731
-    dt, info = one()
-    dt_slow = min(slow()[1].dt_cfl, slow()[1].dt_strain_rate)
-    step = lambda: hybrid.step(model, s, spare, model.control(s.t + dt), dt, elastic_force=info["elastic_force"])  # noqa: E731
-    paths = {
-        "force": lambda: asm.force(s.x),
-        "force_and_wave_moduli": lambda: asm.force(s.x, wave_moduli=True),
-        "one_pass_without_set_rest": lambda: asm.force_and_step_bounds(s.x, s.v, None, *extra),
-        "set_rest": lambda: asm.set_rest(s.rest),
-        "stable_dt_before": slow,
-        "stable_dt_after": one,
-        "step": step,
-    }
-    # set_rest skips a rest equal to the one set: the paths that set s.rest find another rest set (untimed)
-    bind = np.ascontiguousarray(model.rest0[:, :, model.active])
-    fresh_rest = ("set_rest", "stable_dt_before", "stable_dt_after")
-    for fn in paths.values():  # compile and warm
-        fn()
-    load_before = os.getloadavg()
-    samples: dict = {k: [] for k in paths}
-    threads: dict = {1: [], 2: []}
+    kernels = {"before": before, "after": after}
+
+    def call(kernel, what, x, v, rest):
+        fused._kernels = kernels[kernel]
+        try:
+            return asm.force_and_step_bounds(x, v, rest, *extra) if what == "one_pass" else asm.force(x, rest)[0]
+        finally:
+            fused._kernels = after
+
+    same = True
+    for x, v, rest in inputs:  # also compiles and warms both
+        (f0, b0), (f1, b1) = (call(k, "one_pass", x, v, rest) for k in kernels)
+        same = same and bool(np.array_equal(f0, f1)) and b0 == b1
+        same = same and bool(np.array_equal(call("before", "force", x, v, rest), call("after", "force", x, v, rest)))
+    keys = [(k, T, w) for k in kernels for T in (1, 2) for w in ("one_pass", "force")]
+    samples: dict = {key: [] for key in keys}
     nthreads = asm.nthreads
-    names = list(paths)
+    load_before = os.getloadavg()
     for j in range(args.repeats):
-        for k in names[j % len(names) :] + names[: j % len(names)]:
-            asm.set_rest(bind if k in fresh_rest else s.rest)
-            t0 = time.perf_counter()
-            paths[k]()
-            samples[k].append(time.perf_counter() - t0)
-        for T in (1, 2) if j % 2 == 0 else (2, 1):
-            asm.nthreads = T
-            asm.set_rest(bind)
-            t0 = time.perf_counter()
-            one()
-            threads[T].append(time.perf_counter() - t0)
-        asm.nthreads = nthreads
-    med = {k: statistics.median(v) for k, v in samples.items()}
+        for key in keys[j % len(keys) :] + keys[: j % len(keys)]:
+            kernel, asm.nthreads, what = key
+            total = 0.0
+            for x, v, rest in inputs:
+                asm.set_rest(rest)
+                t0 = time.perf_counter()
+                call(kernel, what, x, v, None)
+                total += time.perf_counter() - t0
+            samples[key].append(total / len(inputs))
+    asm.nthreads = nthreads
+    load_mid = os.getloadavg()
+    shares, sweeps = [], []
+    for _ in range(args.repeats):
+        for x, v, rest in inputs:
+            asm.set_rest(rest)
+            cycles, per_chunk = phase_cycles(asm, x, v, *extra)
+            shares.append(cycles / cycles.sum())
+            sweeps.append(per_chunk)
+    share = np.median(np.array(shares), axis=0)
+    share /= share.sum()
 
     def ratio(a, b):
         return statistics.median([x / y for x, y in zip(a, b, strict=True)])
 
-    before = [a + b for a, b in zip(samples["stable_dt_before"], samples["step"], strict=True)]
-    after = [a + b for a, b in zip(samples["stable_dt_after"], samples["step"], strict=True)]
+    E = model.n_elements
+    one_pass_after = statistics.median(samples[("after", 1, "one_pass")])
+    label = {key: f"{key[0]}_{key[2]}_{key[1]}_thread{'s' if key[1] > 1 else ''}" for key in keys}
     return {
-        "tets": model.n_elements,
+        "tets": E,
+        "inputs": len(inputs),
         "repeats": args.repeats,
-        "kernel_threads": nthreads,
-        "same_dt": dt == dt_slow,
-        "median_s": med | {"substep_before": statistics.median(before), "substep_after": statistics.median(after)},
-        "stable_dt_speedup": ratio(samples["stable_dt_before"], samples["stable_dt_after"]),
-        "substep_over_force_before": ratio(before, samples["force"]),
-        "substep_over_force_after": ratio(after, samples["force"]),
-        "stable_dt_over_force_after": ratio(samples["stable_dt_after"], samples["force"]),
-        "target_substep_over_force": 1.5,
-        "one_pass_1_thread_s": statistics.median(threads[1]),
-        "one_pass_2_threads_s": statistics.median(threads[2]),
-        "thread_speedup": ratio(threads[1], threads[2]),
+        "before": args.before,
+        "same_bits": same,
+        "median_ms": {label[k]: 1e3 * statistics.median(v) for k, v in samples.items()},
+        "ns_per_tet": {label[k]: 1e9 * statistics.median(v) / E for k, v in samples.items()},
+        "speedup": {
+            f"{w}_{T}_thread{'s' if T > 1 else ''}": ratio(samples[("before", T, w)], samples[("after", T, w)])
+            for T in (1, 2)
+            for w in ("one_pass", "force")
+        },
+        "thread_speedup": {k: ratio(samples[(k, 1, "one_pass")], samples[(k, 2, "one_pass")]) for k in kernels},
+        "phases_after_1_thread": {
+            name: {"share": float(sh), "ns_per_tet": float(1e9 * one_pass_after * sh / E)}
+            for name, sh in zip(PHASES, share, strict=True)
+        },
+        "whole_chunk_sweeps_per_chunk": statistics.median(sweeps),
         "load_before": list(load_before),
+        "load_after_timings": list(load_mid),
         "load_after": list(os.getloadavg()),
         "cpu_count": os.cpu_count(),
         "python": sys.version.split()[0],

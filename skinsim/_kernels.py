@@ -13,7 +13,11 @@ How the work is laid out, and why:
 - Invertible 3×3 SVD (Irving, Teran, Fedkiw 2004): exact cyclic Jacobi sweeps on ``(F V₀)ᵀ(F V₀)``
   give ``V`` (a rotation), sweep after sweep until every lane of the chunk is at round-off (three
   or four from ``V₀ = I`` for generic F, two or three from the previous step's ``V`` as warm start
-  since ``FᵀF`` does not see rotations); once only a few lanes are left they are swept alone. The columns
+  since ``FᵀF`` does not see rotations); once only a few lanes are left they are swept alone. A
+  sweep runs rotation by rotation, one lane loop each (a rotation's square roots and divisions are a
+  latency chain the core overlaps across a short loop's iterations, not across a whole sweep's), and
+  a rotation whose pivot is small in every lane of the chunk (the last sweeps) is computed by its
+  series (one division, no square root), which equals the exact rotation to round-off. The columns
   of ``F V``, sorted, orthonormalized (Gram–Schmidt,
   ``u₂ = u₀ × u₁``) give ``U`` (a rotation) and the stretches, the last one ``u₂·(F v₂)`` signed
   like ``det F``; stretches from ``F V`` keep the absolute accuracy ``eps σmax`` (no square root of
@@ -59,6 +63,9 @@ CHUNK = 64
 # Jacobi is converged when the off-diagonal of FᵀF is at round-off: sum of squares ≤ TOL · diagonal.
 JACOBI_TOL = 1e-30
 MAX_SWEEPS = 8
+# A Jacobi rotation whose pivot is this small, (2 S_pq)² ≤ SMALL_ANGLE (S_qq − S_pp)², is computed by
+# its series (_small_rotation), exact to round-off below it.
+SMALL_ANGLE = 9e-4
 # Same constants as skinsim.materials (_DIFFERENCE_TOL, _DENOMINATOR_MIN).
 DIFFERENCE_TOL = 1e-6
 DENOMINATOR_MIN = 1e-8
@@ -75,7 +82,8 @@ _F3, _U3, _S3, _V3, _P3, _E3, _WM3, _FLAG3 = 0, 9, 18, 21, 30, 39, 40, 41
 _X3, _G3, _VOL3 = 42, 54, 66
 _C3 = _P3  # Jacobi state of the SVD (6 rows), free until the stress is computed
 _R3 = 67  # the Green-strain-rate norm |sym(Fᵀ Ḟ)| (step bounds only)
-_ROWS3 = 68
+_VEL3 = 68  # the nodal velocities v[a, i] (12 rows, step bounds only), gathered with the positions
+_ROWS3 = 80
 # buffer rows of a membrane chunk (X[a, i] 9 rows, G[J, a] 6 rows)
 _F2, _U2, _S2, _V2, _P2, _E2, _WM2, _X2, _G2, _VOL2 = 0, 6, 15, 17, 21, 27, 28, 29, 38, 44
 _R2 = 45
@@ -91,25 +99,33 @@ _B_CFL, _B_ELEM, _B_RATE, _B_SPEED = range(4)
 
 
 @njit(**_inline)
-def _sweep(s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22):
-    """One cyclic Jacobi sweep, pairs (0,1), (0,2), (1,2), of the symmetric 3×3 S; V ← V R.
+def _rotation(spp, sqq, spq):
+    """The exact Jacobi rotation (t, c, s) that zeroes S_pq of the symmetric S, branch-free (selects).
 
-    Each rotation is exact and branch-free (selects), zeroing its pivot: with d = S_qq − S_pp,
-    h = 2 S_pq, r = √(d² + h²): t = sign(d) h / (|d| + r) (the tangent of the smaller angle),
-    c = √((|d| + r) / (2r)) (= 1/√(1+t²)), s = t c: two square roots and two divisions, which
-    are what an SVD costs (a sweep is ~1.1 ms per 50k tets on one Zen core, at the throughput of
-    its square-root unit). Written out (no nested helper): numba's inliner is where a kernel's
-    compile time goes.
+    With d = S_qq − S_pp, h = 2 S_pq, r = √(d² + h²): t = sign(d) h / (|d| + r) (the tangent of the
+    smaller angle), c = √((|d| + r) / (2r)) (= 1/√(1+t²)), s = t c: two square roots and two
+    divisions, which are what an SVD costs.
     """
-    # (p, q) = (0, 1)
-    d = s11 - s00
-    h = 2.0 * s01
+    d = sqq - spp
+    h = 2.0 * spq
     r = math.sqrt(d * d + h * h)
     den = abs(d) + r
     nz = r > 0.0
     t = ((h if d >= 0.0 else -h) / den) if nz else 0.0
     c = math.sqrt(den / (2.0 * r)) if nz else 1.0
-    s = t * c
+    return t, c, t * c
+
+
+@njit(**_inline)
+def _sweep(s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22):
+    """One cyclic Jacobi sweep, pairs (0,1), (0,2), (1,2), of the symmetric 3×3 S; V ← V R.
+
+    Each rotation (:func:`_rotation`) is exact, zeroing its pivot (a sweep is ~1.1 ms per 50k tets
+    on one Zen core, at the throughput of its square-root unit). Written out (no loop over the
+    pairs): numba's inliner is where a kernel's compile time goes.
+    """
+    # (p, q) = (0, 1)
+    t, c, s = _rotation(s00, s11, s01)
     ts = t * s01
     s00, s11, s01 = s00 - ts, s11 + ts, 0.0
     s02, s12 = c * s02 - s * s12, s * s02 + c * s12
@@ -117,14 +133,7 @@ def _sweep(s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21,
     v10, v11 = c * v10 - s * v11, s * v10 + c * v11
     v20, v21 = c * v20 - s * v21, s * v20 + c * v21
     # (p, q) = (0, 2)
-    d = s22 - s00
-    h = 2.0 * s02
-    r = math.sqrt(d * d + h * h)
-    den = abs(d) + r
-    nz = r > 0.0
-    t = ((h if d >= 0.0 else -h) / den) if nz else 0.0
-    c = math.sqrt(den / (2.0 * r)) if nz else 1.0
-    s = t * c
+    t, c, s = _rotation(s00, s22, s02)
     ts = t * s02
     s00, s22, s02 = s00 - ts, s22 + ts, 0.0
     s01, s12 = c * s01 - s * s12, s * s01 + c * s12
@@ -132,14 +141,7 @@ def _sweep(s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21,
     v10, v12 = c * v10 - s * v12, s * v10 + c * v12
     v20, v22 = c * v20 - s * v22, s * v20 + c * v22
     # (p, q) = (1, 2)
-    d = s22 - s11
-    h = 2.0 * s12
-    r = math.sqrt(d * d + h * h)
-    den = abs(d) + r
-    nz = r > 0.0
-    t = ((h if d >= 0.0 else -h) / den) if nz else 0.0
-    c = math.sqrt(den / (2.0 * r)) if nz else 1.0
-    s = t * c
+    t, c, s = _rotation(s11, s22, s12)
     ts = t * s12
     s11, s22, s12 = s11 - ts, s22 + ts, 0.0
     s01, s02 = c * s01 - s * s02, s * s01 + c * s02
@@ -470,16 +472,40 @@ def _params(p):
 
 
 @njit(**_opts)
-def _load3(buf, x, t, G, V0, Vw, warm, elems, lo, n):
-    """Per lane: nodal positions (rows _X3), rest gradients (_G3), V0 (_VOL3) and, if warm, the
-    starting V of the SVD (rows _V3). The only indirect loads of the force pass."""
+def _load3(buf, x, v, want_rate, t, G, V0, Vw, warm, elems, lo, n):
+    """Per lane: nodal positions (rows _X3), with ``want_rate`` their velocities (rows _VEL3), rest
+    gradients (_G3), V0 (_VOL3) and, if warm, the starting V of the SVD (rows _V3). The only indirect
+    loads of the force pass: each node's index is read once for x and v. Where the lanes are
+    consecutive elements (the force pass) the per-element rows are vectorizable copies."""
+    contiguous = True
+    for l in range(n):
+        contiguous = contiguous and elems[lo + l] == lo + l
     for l in range(n):
         e = elems[lo + l]
         for a in range(4):
             node = t[a, e]
             for i in range(3):
                 buf[(_X3 + 3 * a + i) * CHUNK + l] = x[node, i]
-            for J in range(3):
+            if want_rate:
+                for i in range(3):
+                    buf[(_VEL3 + 3 * a + i) * CHUNK + l] = v[node, i]
+    if contiguous:
+        for J in range(3):
+            for a in range(4):
+                row = (_G3 + 4 * J + a) * CHUNK
+                for l in range(n):
+                    buf[row + l] = G[J, a, lo + l]
+        for l in range(n):
+            buf[_VOL3 * CHUNK + l] = V0[lo + l]
+        if warm:
+            for k in range(9):
+                for l in range(n):
+                    buf[(_V3 + k) * CHUNK + l] = Vw[k, lo + l]
+        return
+    for l in range(n):
+        e = elems[lo + l]
+        for J in range(3):
+            for a in range(4):
                 buf[(_G3 + 4 * J + a) * CHUNK + l] = G[J, a, e]
         buf[_VOL3 * CHUNK + l] = V0[e]
         if warm:
@@ -695,41 +721,113 @@ def _jacobi_unconverged3(buf, n):
 
 @njit(**_opts)
 def _jacobi_sweep3(buf, n):
-    """One Jacobi sweep on every lane's state (rows _C3, _V3)."""
+    """One Jacobi sweep (:func:`_sweep`) on every lane's state (rows _C3, _V3), rotation by rotation.
+
+    The same operations in the same order per lane as :func:`_sweep`, but one lane loop per pair:
+    a rotation is a chain of two square roots and two divisions (~60 cycles of latency), and a loop
+    body of one rotation is short enough for the core to overlap the chains of several iterations,
+    where the body of a whole sweep (three chains in a row) left it waiting on them (~1.35× faster).
+    """
+    _jacobi_pair01(buf, n)
+    _jacobi_pair02(buf, n)
+    _jacobi_pair12(buf, n)
+
+
+@njit(**_inline)
+def _small_rotation(spp, sqq, spq):
+    """:func:`_rotation` where the pivot is small, ``(2 S_pq)² ≤ SMALL_ANGLE (S_qq − S_pp)²``: one
+    division and no square root. With q = h/d = tan 2θ and u = q², the exact t = q / (1 + √(1+u))
+    and c = 1/√(1+t²) are their series in u to u⁵; the first term left out is below 0.05 u⁶ ≤
+    4e-20 relative (u ≤ 9e-4), so t and c are those of the exact formula to round-off."""
+    d = sqq - spp
+    q = 2.0 * spq / (d if d != 0.0 else 1.0)  # d = 0 only with spq = 0 here: no rotation
+    u = q * q
+    t = 0.5 * q * (1.0 + u * (-0.25 + u * (0.125 + u * (-0.078125 + u * (0.0546875 + u * -0.041015625)))))
+    c = 1.0 + u * (-0.125 + u * (0.0859375 + u * (-0.0673828125 + u * (0.056243896484375 + u * -0.048702239990234375))))
+    return t, c, t * c
+
+
+@njit(**_inline)
+def _apply_rotation(buf, l, pp, qq, pq, pr, qr, p, q, t, c, s):
+    """Lane l of the state (rows _C3, _V3) rotated in the plane (p, q): S_pp, S_qq, S_pq and the two
+    off-diagonals S_pr, S_qr of the third index (rows given), V's columns p and q."""
+    spq = buf[(_C3 + pq) * CHUNK + l]
+    spr = buf[(_C3 + pr) * CHUNK + l]
+    sqr = buf[(_C3 + qr) * CHUNK + l]
+    ts = t * spq
+    buf[(_C3 + pp) * CHUNK + l] = buf[(_C3 + pp) * CHUNK + l] - ts
+    buf[(_C3 + qq) * CHUNK + l] = buf[(_C3 + qq) * CHUNK + l] + ts
+    buf[(_C3 + pq) * CHUNK + l] = 0.0
+    buf[(_C3 + pr) * CHUNK + l] = c * spr - s * sqr
+    buf[(_C3 + qr) * CHUNK + l] = s * spr + c * sqr
+    for i in range(3):
+        vp = buf[(_V3 + 3 * i + p) * CHUNK + l]
+        vq = buf[(_V3 + 3 * i + q) * CHUNK + l]
+        buf[(_V3 + 3 * i + p) * CHUNK + l] = c * vp - s * vq
+        buf[(_V3 + 3 * i + q) * CHUNK + l] = s * vp + c * vq
+
+
+@njit(**_opts)
+def _jacobi_pair01(buf, n):
+    """The (0, 1) rotation of :func:`_sweep` on every lane (rows _C3, _V3); by
+    :func:`_small_rotation` when every lane's pivot is small."""
+    large = 0
     for l in range(n):
-        s00 = buf[(_C3 + 0) * CHUNK + l]
-        s11 = buf[(_C3 + 1) * CHUNK + l]
-        s22 = buf[(_C3 + 2) * CHUNK + l]
-        s01 = buf[(_C3 + 3) * CHUNK + l]
-        s02 = buf[(_C3 + 4) * CHUNK + l]
-        s12 = buf[(_C3 + 5) * CHUNK + l]
-        v00 = buf[(_V3 + 0) * CHUNK + l]
-        v01 = buf[(_V3 + 1) * CHUNK + l]
-        v02 = buf[(_V3 + 2) * CHUNK + l]
-        v10 = buf[(_V3 + 3) * CHUNK + l]
-        v11 = buf[(_V3 + 4) * CHUNK + l]
-        v12 = buf[(_V3 + 5) * CHUNK + l]
-        v20 = buf[(_V3 + 6) * CHUNK + l]
-        v21 = buf[(_V3 + 7) * CHUNK + l]
-        v22 = buf[(_V3 + 8) * CHUNK + l]
-        s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22 = _sweep(
-            s00, s11, s22, s01, s02, s12, v00, v01, v02, v10, v11, v12, v20, v21, v22
-        )
-        buf[(_C3 + 0) * CHUNK + l] = s00
-        buf[(_C3 + 1) * CHUNK + l] = s11
-        buf[(_C3 + 2) * CHUNK + l] = s22
-        buf[(_C3 + 3) * CHUNK + l] = s01
-        buf[(_C3 + 4) * CHUNK + l] = s02
-        buf[(_C3 + 5) * CHUNK + l] = s12
-        buf[(_V3 + 0) * CHUNK + l] = v00
-        buf[(_V3 + 1) * CHUNK + l] = v01
-        buf[(_V3 + 2) * CHUNK + l] = v02
-        buf[(_V3 + 3) * CHUNK + l] = v10
-        buf[(_V3 + 4) * CHUNK + l] = v11
-        buf[(_V3 + 5) * CHUNK + l] = v12
-        buf[(_V3 + 6) * CHUNK + l] = v20
-        buf[(_V3 + 7) * CHUNK + l] = v21
-        buf[(_V3 + 8) * CHUNK + l] = v22
+        d = buf[(_C3 + 1) * CHUNK + l] - buf[(_C3 + 0) * CHUNK + l]
+        h = 2.0 * buf[(_C3 + 3) * CHUNK + l]
+        large += 0 if h * h <= SMALL_ANGLE * (d * d) else 1
+    if large == 0:
+        for l in range(n):
+            t, c, s = _small_rotation(
+                buf[(_C3 + 0) * CHUNK + l], buf[(_C3 + 1) * CHUNK + l], buf[(_C3 + 3) * CHUNK + l]
+            )
+            _apply_rotation(buf, l, 0, 1, 3, 4, 5, 0, 1, t, c, s)
+    else:
+        for l in range(n):
+            t, c, s = _rotation(buf[(_C3 + 0) * CHUNK + l], buf[(_C3 + 1) * CHUNK + l], buf[(_C3 + 3) * CHUNK + l])
+            _apply_rotation(buf, l, 0, 1, 3, 4, 5, 0, 1, t, c, s)
+
+
+@njit(**_opts)
+def _jacobi_pair02(buf, n):
+    """The (0, 2) rotation of :func:`_sweep` on every lane (rows _C3, _V3); by
+    :func:`_small_rotation` when every lane's pivot is small."""
+    large = 0
+    for l in range(n):
+        d = buf[(_C3 + 2) * CHUNK + l] - buf[(_C3 + 0) * CHUNK + l]
+        h = 2.0 * buf[(_C3 + 4) * CHUNK + l]
+        large += 0 if h * h <= SMALL_ANGLE * (d * d) else 1
+    if large == 0:
+        for l in range(n):
+            t, c, s = _small_rotation(
+                buf[(_C3 + 0) * CHUNK + l], buf[(_C3 + 2) * CHUNK + l], buf[(_C3 + 4) * CHUNK + l]
+            )
+            _apply_rotation(buf, l, 0, 2, 4, 3, 5, 0, 2, t, c, s)
+    else:
+        for l in range(n):
+            t, c, s = _rotation(buf[(_C3 + 0) * CHUNK + l], buf[(_C3 + 2) * CHUNK + l], buf[(_C3 + 4) * CHUNK + l])
+            _apply_rotation(buf, l, 0, 2, 4, 3, 5, 0, 2, t, c, s)
+
+
+@njit(**_opts)
+def _jacobi_pair12(buf, n):
+    """The (1, 2) rotation of :func:`_sweep` on every lane (rows _C3, _V3); by
+    :func:`_small_rotation` when every lane's pivot is small."""
+    large = 0
+    for l in range(n):
+        d = buf[(_C3 + 2) * CHUNK + l] - buf[(_C3 + 1) * CHUNK + l]
+        h = 2.0 * buf[(_C3 + 5) * CHUNK + l]
+        large += 0 if h * h <= SMALL_ANGLE * (d * d) else 1
+    if large == 0:
+        for l in range(n):
+            t, c, s = _small_rotation(
+                buf[(_C3 + 1) * CHUNK + l], buf[(_C3 + 2) * CHUNK + l], buf[(_C3 + 5) * CHUNK + l]
+            )
+            _apply_rotation(buf, l, 1, 2, 5, 3, 4, 1, 2, t, c, s)
+    else:
+        for l in range(n):
+            t, c, s = _rotation(buf[(_C3 + 1) * CHUNK + l], buf[(_C3 + 2) * CHUNK + l], buf[(_C3 + 5) * CHUNK + l])
+            _apply_rotation(buf, l, 1, 2, 5, 3, 4, 1, 2, t, c, s)
 
 
 @njit(**_opts)
@@ -831,6 +929,11 @@ def _svd_finish3(buf, n):
 def _svd_fallback3(buf, n):
     """Redo with the iterative svd3 the lanes that _svd_finish3 flagged (rare: near-degenerate
     clusters that need more sweeps, rank-deficient or non-finite F)."""
+    flagged = False
+    for l in range(n):
+        flagged = flagged or buf[_FLAG3 * CHUNK + l] != 0.0
+    if not flagged:  # nearly every chunk: no scratch to allocate
+        return
     F = np.empty((3, 3))
     U = np.empty((3, 3))
     S = np.empty(3)
@@ -848,6 +951,71 @@ def _svd_fallback3(buf, n):
                 buf[(_S3 + k) * CHUNK + l] = S[k]
 
 
+@njit(**_inline)
+def _psi3(s0, s1, s2, fam, mu, mub, epsc, w, lamg, alpha, kappab, jc):
+    """What stress and wave modulus share: the cofactors σjσk, J, and f, f', f'' of each stretch,
+    g, g', g'' of J."""
+    c0 = s1 * s2
+    c1 = s0 * s2
+    c2 = s0 * s1
+    J = s0 * c0
+    fa, fa1, fa2 = _f012(s0, fam, mu, mub, epsc, w)
+    fb, fb1, fb2 = _f012(s1, fam, mu, mub, epsc, w)
+    fc, fc1, fc2 = _f012(s2, fam, mu, mub, epsc, w)
+    g, g1, g2 = _g012(J, lamg, alpha, kappab, jc, w)
+    return c0, c1, c2, fa, fa1, fa2, fb, fb1, fb2, fc, fc1, fc2, g, g1, g2
+
+
+@njit(**_inline)
+def _stress3(buf, l, c0, c1, c2, fa, fa1, fb, fb1, fc, fc1, g, g1):
+    """Lane l: P = U diag(ψ') Vᵀ (rows _P3) and ψ (row _E3), written out (an inner loop would stop
+    the lane loop vectorizing)."""
+    p0 = fa1 + g1 * c0
+    p1 = fb1 + g1 * c1
+    p2 = fc1 + g1 * c2
+    buf[_E3 * CHUNK + l] = fa + fb + fc + g
+    v00 = buf[(_V3 + 0) * CHUNK + l]
+    v01 = buf[(_V3 + 1) * CHUNK + l]
+    v02 = buf[(_V3 + 2) * CHUNK + l]
+    v10 = buf[(_V3 + 3) * CHUNK + l]
+    v11 = buf[(_V3 + 4) * CHUNK + l]
+    v12 = buf[(_V3 + 5) * CHUNK + l]
+    v20 = buf[(_V3 + 6) * CHUNK + l]
+    v21 = buf[(_V3 + 7) * CHUNK + l]
+    v22 = buf[(_V3 + 8) * CHUNK + l]
+    a0 = buf[(_U3 + 0) * CHUNK + l] * p0
+    a1 = buf[(_U3 + 1) * CHUNK + l] * p1
+    a2 = buf[(_U3 + 2) * CHUNK + l] * p2
+    buf[(_P3 + 0) * CHUNK + l] = a0 * v00 + a1 * v01 + a2 * v02
+    buf[(_P3 + 1) * CHUNK + l] = a0 * v10 + a1 * v11 + a2 * v12
+    buf[(_P3 + 2) * CHUNK + l] = a0 * v20 + a1 * v21 + a2 * v22
+    a0 = buf[(_U3 + 3) * CHUNK + l] * p0
+    a1 = buf[(_U3 + 4) * CHUNK + l] * p1
+    a2 = buf[(_U3 + 5) * CHUNK + l] * p2
+    buf[(_P3 + 3) * CHUNK + l] = a0 * v00 + a1 * v01 + a2 * v02
+    buf[(_P3 + 4) * CHUNK + l] = a0 * v10 + a1 * v11 + a2 * v12
+    buf[(_P3 + 5) * CHUNK + l] = a0 * v20 + a1 * v21 + a2 * v22
+    a0 = buf[(_U3 + 6) * CHUNK + l] * p0
+    a1 = buf[(_U3 + 7) * CHUNK + l] * p1
+    a2 = buf[(_U3 + 8) * CHUNK + l] * p2
+    buf[(_P3 + 6) * CHUNK + l] = a0 * v00 + a1 * v01 + a2 * v02
+    buf[(_P3 + 7) * CHUNK + l] = a0 * v10 + a1 * v11 + a2 * v12
+    buf[(_P3 + 8) * CHUNK + l] = a0 * v20 + a1 * v21 + a2 * v22
+
+
+@njit(**_inline)
+def _wave3(s0, s1, s2, c0, c1, c2, fa2, fb2, fc2, g1, g2, fam, mu, mub, epsc, w):
+    """The current P-wave modulus (skinsim.materials.Material.wave_modulus) of one lane."""
+    m = max(g2 * c0 * c0 + fa2, max(g2 * c1 * c1 + fb2, g2 * c2 * c2 + fc2))
+    ps, pr = _pair(s0, s1, s2, fam, mu, mub, epsc, w, g1)
+    m = max(m, 0.5 * (max(ps, 0.0) + max(pr, 0.0)))
+    ps, pr = _pair(s0, s2, s1, fam, mu, mub, epsc, w, g1)
+    m = max(m, 0.5 * (max(ps, 0.0) + max(pr, 0.0)))
+    ps, pr = _pair(s1, s2, s0, fam, mu, mub, epsc, w, g1)
+    m = max(m, 0.5 * (max(ps, 0.0) + max(pr, 0.0)))
+    return max(m, 0.0)
+
+
 @njit(**_opts)
 def _stress_lanes3(buf, p, n):
     """ψ → P (rows _P3) and the energy density (row _E3) of each lane."""
@@ -856,46 +1024,10 @@ def _stress_lanes3(buf, p, n):
         s0 = buf[(_S3 + 0) * CHUNK + l]
         s1 = buf[(_S3 + 1) * CHUNK + l]
         s2 = buf[(_S3 + 2) * CHUNK + l]
-        c0 = s1 * s2
-        c1 = s0 * s2
-        c2 = s0 * s1
-        J = s0 * c0
-        fa, fa1, fa2 = _f012(s0, fam, mu, mub, epsc, w)
-        fb, fb1, fb2 = _f012(s1, fam, mu, mub, epsc, w)
-        fc, fc1, fc2 = _f012(s2, fam, mu, mub, epsc, w)
-        g, g1, g2 = _g012(J, lamg, alpha, kappab, jc, w)
-        p0 = fa1 + g1 * c0
-        p1 = fb1 + g1 * c1
-        p2 = fc1 + g1 * c2
-        buf[_E3 * CHUNK + l] = fa + fb + fc + g
-        # P = U diag(ψ) Vᵀ, written out (an inner loop would stop the lane loop vectorizing)
-        v00 = buf[(_V3 + 0) * CHUNK + l]
-        v01 = buf[(_V3 + 1) * CHUNK + l]
-        v02 = buf[(_V3 + 2) * CHUNK + l]
-        v10 = buf[(_V3 + 3) * CHUNK + l]
-        v11 = buf[(_V3 + 4) * CHUNK + l]
-        v12 = buf[(_V3 + 5) * CHUNK + l]
-        v20 = buf[(_V3 + 6) * CHUNK + l]
-        v21 = buf[(_V3 + 7) * CHUNK + l]
-        v22 = buf[(_V3 + 8) * CHUNK + l]
-        a0 = buf[(_U3 + 0) * CHUNK + l] * p0
-        a1 = buf[(_U3 + 1) * CHUNK + l] * p1
-        a2 = buf[(_U3 + 2) * CHUNK + l] * p2
-        buf[(_P3 + 0) * CHUNK + l] = a0 * v00 + a1 * v01 + a2 * v02
-        buf[(_P3 + 1) * CHUNK + l] = a0 * v10 + a1 * v11 + a2 * v12
-        buf[(_P3 + 2) * CHUNK + l] = a0 * v20 + a1 * v21 + a2 * v22
-        a0 = buf[(_U3 + 3) * CHUNK + l] * p0
-        a1 = buf[(_U3 + 4) * CHUNK + l] * p1
-        a2 = buf[(_U3 + 5) * CHUNK + l] * p2
-        buf[(_P3 + 3) * CHUNK + l] = a0 * v00 + a1 * v01 + a2 * v02
-        buf[(_P3 + 4) * CHUNK + l] = a0 * v10 + a1 * v11 + a2 * v12
-        buf[(_P3 + 5) * CHUNK + l] = a0 * v20 + a1 * v21 + a2 * v22
-        a0 = buf[(_U3 + 6) * CHUNK + l] * p0
-        a1 = buf[(_U3 + 7) * CHUNK + l] * p1
-        a2 = buf[(_U3 + 8) * CHUNK + l] * p2
-        buf[(_P3 + 6) * CHUNK + l] = a0 * v00 + a1 * v01 + a2 * v02
-        buf[(_P3 + 7) * CHUNK + l] = a0 * v10 + a1 * v11 + a2 * v12
-        buf[(_P3 + 8) * CHUNK + l] = a0 * v20 + a1 * v21 + a2 * v22
+        c0, c1, c2, fa, fa1, fa2, fb, fb1, fb2, fc, fc1, fc2, g, g1, g2 = _psi3(
+            s0, s1, s2, fam, mu, mub, epsc, w, lamg, alpha, kappab, jc
+        )
+        _stress3(buf, l, c0, c1, c2, fa, fa1, fb, fb1, fc, fc1, g, g1)
 
 
 @njit(**_opts)
@@ -906,22 +1038,26 @@ def _wave_lanes3(buf, p, n):
         s0 = buf[(_S3 + 0) * CHUNK + l]
         s1 = buf[(_S3 + 1) * CHUNK + l]
         s2 = buf[(_S3 + 2) * CHUNK + l]
-        c0 = s1 * s2
-        c1 = s0 * s2
-        c2 = s0 * s1
-        J = s0 * c0
-        fa, fa1, fa2 = _f012(s0, fam, mu, mub, epsc, w)
-        fb, fb1, fb2 = _f012(s1, fam, mu, mub, epsc, w)
-        fc, fc1, fc2 = _f012(s2, fam, mu, mub, epsc, w)
-        g, g1, g2 = _g012(J, lamg, alpha, kappab, jc, w)
-        m = max(g2 * c0 * c0 + fa2, max(g2 * c1 * c1 + fb2, g2 * c2 * c2 + fc2))
-        ps, pr = _pair(s0, s1, s2, fam, mu, mub, epsc, w, g1)
-        m = max(m, 0.5 * (max(ps, 0.0) + max(pr, 0.0)))
-        ps, pr = _pair(s0, s2, s1, fam, mu, mub, epsc, w, g1)
-        m = max(m, 0.5 * (max(ps, 0.0) + max(pr, 0.0)))
-        ps, pr = _pair(s1, s2, s0, fam, mu, mub, epsc, w, g1)
-        m = max(m, 0.5 * (max(ps, 0.0) + max(pr, 0.0)))
-        buf[_WM3 * CHUNK + l] = max(m, 0.0)
+        c0, c1, c2, fa, fa1, fa2, fb, fb1, fb2, fc, fc1, fc2, g, g1, g2 = _psi3(
+            s0, s1, s2, fam, mu, mub, epsc, w, lamg, alpha, kappab, jc
+        )
+        buf[_WM3 * CHUNK + l] = _wave3(s0, s1, s2, c0, c1, c2, fa2, fb2, fc2, g1, g2, fam, mu, mub, epsc, w)
+
+
+@njit(**_opts)
+def _stress_wave_lanes3(buf, p, n):
+    """:func:`_stress_lanes3` and :func:`_wave_lanes3` in one loop (the one pass wants both): the
+    material's f and g once per lane."""
+    fam, mu, mub, kappab, epsc, jc, w, lamg, alpha = _params(p)
+    for l in range(n):
+        s0 = buf[(_S3 + 0) * CHUNK + l]
+        s1 = buf[(_S3 + 1) * CHUNK + l]
+        s2 = buf[(_S3 + 2) * CHUNK + l]
+        c0, c1, c2, fa, fa1, fa2, fb, fb1, fb2, fc, fc1, fc2, g, g1, g2 = _psi3(
+            s0, s1, s2, fam, mu, mub, epsc, w, lamg, alpha, kappab, jc
+        )
+        _stress3(buf, l, c0, c1, c2, fa, fa1, fb, fb1, fc, fc1, g, g1)
+        buf[_WM3 * CHUNK + l] = _wave3(s0, s1, s2, c0, c1, c2, fa2, fb2, fc2, g1, g2, fam, mu, mub, epsc, w)
 
 
 @njit(**_opts)
@@ -1078,68 +1214,59 @@ def _wave_lanes2(buf, p, n):
 
 
 @njit(**_opts)
-def _rate_lanes(buf, v, t, G, elems, lo, n, d):
-    """The Green-strain-rate norm ``|sym(Fᵀ Ḟ)|`` per lane (row _R3 / _R2), ``Ḟ = Σ_a v_a ⊗ G_a``.
+def _rate_lanes2(buf, v, t, elems, lo, n, Fd, Ed):
+    """The Green-strain-rate norm ``|sym(Fᵀ Ḟ)|`` per membrane lane (row _R2), ``Ḟ = Σ_a v_a ⊗ G_a``.
 
-    Reads F (rows _F3 / _F2), the rest gradients and the nodal velocities ``v`` (N, 3); runs after
-    F, while the position rows are free. The sums run in the order of
+    Reads F (rows _F2), the rest gradients and the nodal velocities ``v`` (N, 3), gathered into the
+    position rows (free after F); ``Fd``, ``Ed`` (3, 3) scratch. The sums run in the order of
     :func:`skinsim.assembly.numpy_backend.strain_rate` on :func:`deformation_gradient_pass`'s F and
-    Ḟ (sequential, from zero), so the result is the same to the bit.
+    Ḟ (sequential, from zero), so the result is the same to the bit (the tets': :func:`_rate_lanes3`).
     """
-    nn = t.shape[0]
-    xo = _X3 if d == 3 else _X2
-    go = _G3 if d == 3 else _G2
-    ro = _R3 if d == 3 else _R2
-    Fd = np.empty((3, 3))
-    Ed = np.empty((3, 3))
     for l in range(n):
         e = elems[lo + l]
-        for a in range(nn):
+        for a in range(3):
             node = t[a, e]
             for i in range(3):
-                buf[(xo + 3 * a + i) * CHUNK + l] = v[node, i]
-    if d == 3:
-        _rate_lanes3(buf, n)
-        return
+                buf[(_X2 + 3 * a + i) * CHUNK + l] = v[node, i]
     for l in range(n):
         # Ḟ[i, J] = Σ_a v[a, i] G[J, a] and E[I, J] = Σ_k F[k, I] Ḟ[k, J]
         for i in range(3):
-            for J in range(d):
+            for J in range(2):
                 acc = 0.0
-                for a in range(nn):
-                    acc += buf[(xo + 3 * a + i) * CHUNK + l] * buf[(go + nn * J + a) * CHUNK + l]
+                for a in range(3):
+                    acc += buf[(_X2 + 3 * a + i) * CHUNK + l] * buf[(_G2 + 3 * J + a) * CHUNK + l]
                 Fd[i, J] = acc
-        for I in range(d):
-            for J in range(d):
+        for I in range(2):
+            for J in range(2):
                 acc = 0.0
                 for k in range(3):
-                    acc += buf[(k * d + I) * CHUNK + l] * Fd[k, J]
+                    acc += buf[(k * 2 + I) * CHUNK + l] * Fd[k, J]
                 Ed[I, J] = acc
         total = 0.0
-        for I in range(d):
-            for J in range(d):
+        for I in range(2):
+            for J in range(2):
                 s = 0.5 * (Ed[I, J] + Ed[J, I])
                 total += s * s
-        buf[ro * CHUNK + l] = math.sqrt(total)
+        buf[_R2 * CHUNK + l] = math.sqrt(total)
 
 
 @njit(**_opts)
 def _rate_lanes3(buf, n):
-    """The tets' rate lanes of :func:`_rate_lanes` written out (the nodal velocities already in rows
-    _X3), so that the lane loop vectorizes; the same sums in the same order."""
+    """The tets' rate lanes of :func:`_rate_lanes2` written out (the nodal velocities in rows _VEL3,
+    gathered by :func:`_load3`), so that the lane loop vectorizes; the same sums in the same order."""
     for l in range(n):
-        v00 = buf[(_X3 + 0) * CHUNK + l]
-        v01 = buf[(_X3 + 1) * CHUNK + l]
-        v02 = buf[(_X3 + 2) * CHUNK + l]
-        v10 = buf[(_X3 + 3) * CHUNK + l]
-        v11 = buf[(_X3 + 4) * CHUNK + l]
-        v12 = buf[(_X3 + 5) * CHUNK + l]
-        v20 = buf[(_X3 + 6) * CHUNK + l]
-        v21 = buf[(_X3 + 7) * CHUNK + l]
-        v22 = buf[(_X3 + 8) * CHUNK + l]
-        v30 = buf[(_X3 + 9) * CHUNK + l]
-        v31 = buf[(_X3 + 10) * CHUNK + l]
-        v32 = buf[(_X3 + 11) * CHUNK + l]
+        v00 = buf[(_VEL3 + 0) * CHUNK + l]
+        v01 = buf[(_VEL3 + 1) * CHUNK + l]
+        v02 = buf[(_VEL3 + 2) * CHUNK + l]
+        v10 = buf[(_VEL3 + 3) * CHUNK + l]
+        v11 = buf[(_VEL3 + 4) * CHUNK + l]
+        v12 = buf[(_VEL3 + 5) * CHUNK + l]
+        v20 = buf[(_VEL3 + 6) * CHUNK + l]
+        v21 = buf[(_VEL3 + 7) * CHUNK + l]
+        v22 = buf[(_VEL3 + 8) * CHUNK + l]
+        v30 = buf[(_VEL3 + 9) * CHUNK + l]
+        v31 = buf[(_VEL3 + 10) * CHUNK + l]
+        v32 = buf[(_VEL3 + 11) * CHUNK + l]
         g00 = buf[(_G3 + 0) * CHUNK + l]
         g01 = buf[(_G3 + 1) * CHUNK + l]
         g02 = buf[(_G3 + 2) * CHUNK + l]
@@ -1201,27 +1328,37 @@ def _bound_lanes(buf, elems, lo, n, d, perm, density, size, cfl, max_strain_step
     (:func:`skinsim.assembly.numpy_backend.step_bounds`): ``c = sqrt(max(M, 0) / ρ)``,
     ``dt_cfl = cfl h / c`` (∞ where c is not > 0), ``dt_rate = ε_max / |ε̇|`` (∞ where the rate
     is not > 0); ties of the smallest CFL step go to the lowest mesh index (numpy's argmin), a NaN
-    speed makes the largest speed NaN (numpy's max).
+    speed makes the largest speed NaN (numpy's max). The square root and the three divisions run in
+    a vectorized lane loop into the position rows (free after the scatter; the tangent reads only
+    U, S, V); the folding, with its ties, in a scalar loop over those rows.
     """
     wo = _WM3 if d == 3 else _WM2
     ro = _R3 if d == 3 else _R2
+    xo = _X3 if d == 3 else _X2  # scratch rows: speed, CFL step, strain-rate step
+    for l in range(n):
+        me = perm[elems[lo + l]]
+        m = buf[wo * CHUNK + l]
+        speed = math.sqrt((0.0 if m < 0.0 else m) / density[me])
+        buf[xo * CHUNK + l] = speed
+        buf[(xo + 1) * CHUNK + l] = cfl * size[me] / max(speed, 1e-300) if speed > 0 else np.inf
+        rate = buf[ro * CHUNK + l]
+        buf[(xo + 2) * CHUNK + l] = max_strain_step / max(rate, 1e-300) if rate > 0 else np.inf
     best = bounds[_B_CFL]
     which = bounds[_B_ELEM]
     best_rate = bounds[_B_RATE]
     fastest = bounds[_B_SPEED]
     for l in range(n):
-        me = perm[elems[lo + l]]
-        m = buf[wo * CHUNK + l]
-        speed = math.sqrt((0.0 if m < 0.0 else m) / density[me])
+        speed = buf[xo * CHUNK + l]
         if speed > fastest or speed != speed:
             if fastest == fastest:
                 fastest = speed
-        dt = cfl * size[me] / max(speed, 1e-300) if speed > 0 else np.inf
-        if dt < best or (dt == best and me < which):
-            best = dt
-            which = me
-        rate = buf[ro * CHUNK + l]
-        dr = max_strain_step / max(rate, 1e-300) if rate > 0 else np.inf
+        dt = buf[(xo + 1) * CHUNK + l]
+        if dt <= best:
+            me = perm[elems[lo + l]]
+            if dt < best or me < which:
+                best = dt
+                which = me
+        dr = buf[(xo + 2) * CHUNK + l]
         if dr < best_rate:
             best_rate = dr
     bounds[_B_CFL] = best
@@ -1466,6 +1603,8 @@ def element_pass(
     d = G.shape[0]
     nd = 3 * nn
     buf = np.empty((_ROWS3 if d == 3 else _ROWS2) * CHUNK)
+    Fd = np.empty((3, 3))  # scratch of the membrane rate lanes
+    Ed = np.empty((3, 3))
     side = np.empty(_ROWS3 * CHUNK if d == 3 else 0)
     idx = np.empty(CHUNK, np.int64)
     eo = _E3 if d == 3 else _E2
@@ -1485,10 +1624,10 @@ def element_pass(
         n = min(CHUNK, hi_g - lo)
         # F and its invertible SVD
         if d == 3:
-            _load3(buf, x, t, G, V0, Vw, warm, elems, lo, n)
+            _load3(buf, x, v, want_bounds, t, G, V0, Vw, warm, elems, lo, n)
             _F_lanes3(buf, n)
             if want_bounds:
-                _rate_lanes(buf, v, t, G, elems, lo, n, 3)
+                _rate_lanes3(buf, n)
             _jacobi_start3(buf, n, warm)
             for _ in range(MAX_SWEEPS):
                 unconverged = _jacobi_unconverged3(buf, n)
@@ -1506,7 +1645,7 @@ def element_pass(
             _load2(buf, x, t, G, V0, elems, lo, n)
             _F_lanes2(buf, n)
             if want_bounds:
-                _rate_lanes(buf, v, t, G, elems, lo, n, 2)
+                _rate_lanes2(buf, v, t, elems, lo, n, Fd, Ed)
             _svd_lanes2(buf, n)
         # stress and wave moduli, run by run of lanes with one material (its parameters are then
         # loop invariants, and the lane loops vectorize)
@@ -1519,9 +1658,11 @@ def element_pass(
                     l1 += 1
                 p = params[m]
                 if d == 3:
-                    if want_force:
+                    if want_force and (want_wave or want_bounds):
+                        _stress_wave_lanes3(buf[l0:], p, l1 - l0)
+                    elif want_force:
                         _stress_lanes3(buf[l0:], p, l1 - l0)
-                    if want_wave or want_bounds:
+                    else:
                         _wave_lanes3(buf[l0:], p, l1 - l0)
                 else:
                     if want_force:
