@@ -4,7 +4,7 @@ as the "before", and the phase breakdown of the 3D lane pipeline by the cycle co
 - :func:`kernels_at`: ``skinsim/_kernels.py`` as it is at a git ref (default ``main``), imported as a
   module of its own (``_kernels_before``) whose ``element_pass`` has the signature of today's: swapped
   into :mod:`skinsim.assembly.fused` for a call, it gives the before of a paired measurement in the
-  same process, on the same inputs.
+  same process, on the same inputs (compiled afresh, ~30 s: numba's disk cache of it is off).
 - :func:`phase_cycles`: the stages of ``_kernels.element_pass`` for tets with the step bounds (what
   ``FleshModel.stable_dt`` runs), chunk by chunk in its order, with the CPU's cycle counter
   (``llvm.readcyclecounter``, a few tens of cycles a read, ~12 reads per 64 tets) read between
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import importlib.util
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -38,8 +39,7 @@ PHASES = (
     "SVD finish (sort, U, S)",
     "SVD fallback (svd3)",
     "warm-start store",
-    "stress",
-    "wave modulus",
+    "stress + wave modulus",
     "element forces + scatter",
     "step bounds",
 )
@@ -49,15 +49,15 @@ def kernels_at(ref: str = "main"):
     """The module ``skinsim/_kernels.py`` of git ``ref``, imported apart (compiled on first use)."""
     src = subprocess.run(
         ["git", "-C", str(ROOT), "show", f"{ref}:skinsim/_kernels.py"], capture_output=True, text=True, check=True
-    ).stdout
+    ).stdout.replace("cache=True", "cache=False")  # compiled afresh: no disk cache of a module outside the package
     folder = Path(tempfile.gettempdir()) / "skinsim_kernels_before"
     folder.mkdir(exist_ok=True)
     path = folder / "_kernels_before.py"
-    if not path.exists() or path.read_text() != src:  # numba's cache stays valid for the same source
-        path.write_text(src)
+    path.write_text(src)
     spec = importlib.util.spec_from_file_location("_kernels_before", path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
     spec.loader.exec_module(module)
     return module
 
@@ -121,19 +121,16 @@ def _phases(x, t, G, V0, mat, params, Vw, warm, elems, lo_g, hi_g, f, v, perm, d
         cyc[7] += c8 - c7
         cyc[8] += c9 - c8
         p = params[mat[elems[lo]]]  # one material per chunk (the benchmark's limb has one)
-        K._stress_lanes3(buf, p, n)
+        K._stress_wave_lanes3(buf, p, n)
         c10 = _cycles()
-        K._wave_lanes3(buf, p, n)
-        c11 = _cycles()
         K._fe_lanes3(buf, n)
         K._scatter3(buf, f, t, elems, lo, n)
-        c12 = _cycles()
+        c11 = _cycles()
         K._bound_lanes(buf, elems, lo, n, 3, perm, density, size, cfl, rate, bounds)
-        c13 = _cycles()
+        c12 = _cycles()
         cyc[9] += c10 - c9
         cyc[10] += c11 - c10
         cyc[11] += c12 - c11
-        cyc[12] += c13 - c12
     return sweeps
 
 

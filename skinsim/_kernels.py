@@ -15,9 +15,7 @@ How the work is laid out, and why:
   or four from ``V₀ = I`` for generic F, two or three from the previous step's ``V`` as warm start
   since ``FᵀF`` does not see rotations); once only a few lanes are left they are swept alone. A
   sweep runs rotation by rotation, one lane loop each (a rotation's square roots and divisions are a
-  latency chain the core overlaps across a short loop's iterations, not across a whole sweep's), and
-  a rotation whose pivot is small in every lane of the chunk (the last sweeps) is computed by its
-  series (one division, no square root), which equals the exact rotation to round-off. The columns
+  latency chain the core overlaps across a short loop's iterations, not across a whole sweep's). The columns
   of ``F V``, sorted, orthonormalized (Gram–Schmidt,
   ``u₂ = u₀ × u₁``) give ``U`` (a rotation) and the stretches, the last one ``u₂·(F v₂)`` signed
   like ``det F``; stretches from ``F V`` keep the absolute accuracy ``eps σmax`` (no square root of
@@ -63,9 +61,6 @@ CHUNK = 64
 # Jacobi is converged when the off-diagonal of FᵀF is at round-off: sum of squares ≤ TOL · diagonal.
 JACOBI_TOL = 1e-30
 MAX_SWEEPS = 8
-# A Jacobi rotation whose pivot is this small, (2 S_pq)² ≤ SMALL_ANGLE (S_qq − S_pp)², is computed by
-# its series (_small_rotation), exact to round-off below it.
-SMALL_ANGLE = 9e-4
 # Same constants as skinsim.materials (_DIFFERENCE_TOL, _DENOMINATOR_MIN).
 DIFFERENCE_TOL = 1e-6
 DENOMINATOR_MIN = 1e-8
@@ -733,101 +728,94 @@ def _jacobi_sweep3(buf, n):
     _jacobi_pair12(buf, n)
 
 
-@njit(**_inline)
-def _small_rotation(spp, sqq, spq):
-    """:func:`_rotation` where the pivot is small, ``(2 S_pq)² ≤ SMALL_ANGLE (S_qq − S_pp)²``: one
-    division and no square root. With q = h/d = tan 2θ and u = q², the exact t = q / (1 + √(1+u))
-    and c = 1/√(1+t²) are their series in u to u⁵; the first term left out is below 0.05 u⁶ ≤
-    4e-20 relative (u ≤ 9e-4), so t and c are those of the exact formula to round-off."""
-    d = sqq - spp
-    q = 2.0 * spq / (d if d != 0.0 else 1.0)  # d = 0 only with spq = 0 here: no rotation
-    u = q * q
-    t = 0.5 * q * (1.0 + u * (-0.25 + u * (0.125 + u * (-0.078125 + u * (0.0546875 + u * -0.041015625)))))
-    c = 1.0 + u * (-0.125 + u * (0.0859375 + u * (-0.0673828125 + u * (0.056243896484375 + u * -0.048702239990234375))))
-    return t, c, t * c
-
-
-@njit(**_inline)
-def _apply_rotation(buf, l, pp, qq, pq, pr, qr, p, q, t, c, s):
-    """Lane l of the state (rows _C3, _V3) rotated in the plane (p, q): S_pp, S_qq, S_pq and the two
-    off-diagonals S_pr, S_qr of the third index (rows given), V's columns p and q."""
-    spq = buf[(_C3 + pq) * CHUNK + l]
-    spr = buf[(_C3 + pr) * CHUNK + l]
-    sqr = buf[(_C3 + qr) * CHUNK + l]
-    ts = t * spq
-    buf[(_C3 + pp) * CHUNK + l] = buf[(_C3 + pp) * CHUNK + l] - ts
-    buf[(_C3 + qq) * CHUNK + l] = buf[(_C3 + qq) * CHUNK + l] + ts
-    buf[(_C3 + pq) * CHUNK + l] = 0.0
-    buf[(_C3 + pr) * CHUNK + l] = c * spr - s * sqr
-    buf[(_C3 + qr) * CHUNK + l] = s * spr + c * sqr
-    for i in range(3):
-        vp = buf[(_V3 + 3 * i + p) * CHUNK + l]
-        vq = buf[(_V3 + 3 * i + q) * CHUNK + l]
-        buf[(_V3 + 3 * i + p) * CHUNK + l] = c * vp - s * vq
-        buf[(_V3 + 3 * i + q) * CHUNK + l] = s * vp + c * vq
-
-
 @njit(**_opts)
 def _jacobi_pair01(buf, n):
-    """The (0, 1) rotation of :func:`_sweep` on every lane (rows _C3, _V3); by
-    :func:`_small_rotation` when every lane's pivot is small."""
-    large = 0
+    """The (0, 1) rotation of :func:`_sweep` on every lane (rows _C3, _V3)."""
     for l in range(n):
-        d = buf[(_C3 + 1) * CHUNK + l] - buf[(_C3 + 0) * CHUNK + l]
-        h = 2.0 * buf[(_C3 + 3) * CHUNK + l]
-        large += 0 if h * h <= SMALL_ANGLE * (d * d) else 1
-    if large == 0:
-        for l in range(n):
-            t, c, s = _small_rotation(
-                buf[(_C3 + 0) * CHUNK + l], buf[(_C3 + 1) * CHUNK + l], buf[(_C3 + 3) * CHUNK + l]
-            )
-            _apply_rotation(buf, l, 0, 1, 3, 4, 5, 0, 1, t, c, s)
-    else:
-        for l in range(n):
-            t, c, s = _rotation(buf[(_C3 + 0) * CHUNK + l], buf[(_C3 + 1) * CHUNK + l], buf[(_C3 + 3) * CHUNK + l])
-            _apply_rotation(buf, l, 0, 1, 3, 4, 5, 0, 1, t, c, s)
+        spp = buf[(_C3 + 0) * CHUNK + l]
+        sqq = buf[(_C3 + 1) * CHUNK + l]
+        spq = buf[(_C3 + 3) * CHUNK + l]
+        spr = buf[(_C3 + 4) * CHUNK + l]
+        sqr = buf[(_C3 + 5) * CHUNK + l]
+        t, c, s = _rotation(spp, sqq, spq)
+        ts = t * spq
+        buf[(_C3 + 0) * CHUNK + l] = spp - ts
+        buf[(_C3 + 1) * CHUNK + l] = sqq + ts
+        buf[(_C3 + 3) * CHUNK + l] = 0.0
+        buf[(_C3 + 4) * CHUNK + l] = c * spr - s * sqr
+        buf[(_C3 + 5) * CHUNK + l] = s * spr + c * sqr
+        vp = buf[(_V3 + 0) * CHUNK + l]
+        vq = buf[(_V3 + 1) * CHUNK + l]
+        buf[(_V3 + 0) * CHUNK + l] = c * vp - s * vq
+        buf[(_V3 + 1) * CHUNK + l] = s * vp + c * vq
+        vp = buf[(_V3 + 3) * CHUNK + l]
+        vq = buf[(_V3 + 4) * CHUNK + l]
+        buf[(_V3 + 3) * CHUNK + l] = c * vp - s * vq
+        buf[(_V3 + 4) * CHUNK + l] = s * vp + c * vq
+        vp = buf[(_V3 + 6) * CHUNK + l]
+        vq = buf[(_V3 + 7) * CHUNK + l]
+        buf[(_V3 + 6) * CHUNK + l] = c * vp - s * vq
+        buf[(_V3 + 7) * CHUNK + l] = s * vp + c * vq
 
 
 @njit(**_opts)
 def _jacobi_pair02(buf, n):
-    """The (0, 2) rotation of :func:`_sweep` on every lane (rows _C3, _V3); by
-    :func:`_small_rotation` when every lane's pivot is small."""
-    large = 0
+    """The (0, 2) rotation of :func:`_sweep` on every lane (rows _C3, _V3)."""
     for l in range(n):
-        d = buf[(_C3 + 2) * CHUNK + l] - buf[(_C3 + 0) * CHUNK + l]
-        h = 2.0 * buf[(_C3 + 4) * CHUNK + l]
-        large += 0 if h * h <= SMALL_ANGLE * (d * d) else 1
-    if large == 0:
-        for l in range(n):
-            t, c, s = _small_rotation(
-                buf[(_C3 + 0) * CHUNK + l], buf[(_C3 + 2) * CHUNK + l], buf[(_C3 + 4) * CHUNK + l]
-            )
-            _apply_rotation(buf, l, 0, 2, 4, 3, 5, 0, 2, t, c, s)
-    else:
-        for l in range(n):
-            t, c, s = _rotation(buf[(_C3 + 0) * CHUNK + l], buf[(_C3 + 2) * CHUNK + l], buf[(_C3 + 4) * CHUNK + l])
-            _apply_rotation(buf, l, 0, 2, 4, 3, 5, 0, 2, t, c, s)
+        spp = buf[(_C3 + 0) * CHUNK + l]
+        sqq = buf[(_C3 + 2) * CHUNK + l]
+        spq = buf[(_C3 + 4) * CHUNK + l]
+        spr = buf[(_C3 + 3) * CHUNK + l]
+        sqr = buf[(_C3 + 5) * CHUNK + l]
+        t, c, s = _rotation(spp, sqq, spq)
+        ts = t * spq
+        buf[(_C3 + 0) * CHUNK + l] = spp - ts
+        buf[(_C3 + 2) * CHUNK + l] = sqq + ts
+        buf[(_C3 + 4) * CHUNK + l] = 0.0
+        buf[(_C3 + 3) * CHUNK + l] = c * spr - s * sqr
+        buf[(_C3 + 5) * CHUNK + l] = s * spr + c * sqr
+        vp = buf[(_V3 + 0) * CHUNK + l]
+        vq = buf[(_V3 + 2) * CHUNK + l]
+        buf[(_V3 + 0) * CHUNK + l] = c * vp - s * vq
+        buf[(_V3 + 2) * CHUNK + l] = s * vp + c * vq
+        vp = buf[(_V3 + 3) * CHUNK + l]
+        vq = buf[(_V3 + 5) * CHUNK + l]
+        buf[(_V3 + 3) * CHUNK + l] = c * vp - s * vq
+        buf[(_V3 + 5) * CHUNK + l] = s * vp + c * vq
+        vp = buf[(_V3 + 6) * CHUNK + l]
+        vq = buf[(_V3 + 8) * CHUNK + l]
+        buf[(_V3 + 6) * CHUNK + l] = c * vp - s * vq
+        buf[(_V3 + 8) * CHUNK + l] = s * vp + c * vq
 
 
 @njit(**_opts)
 def _jacobi_pair12(buf, n):
-    """The (1, 2) rotation of :func:`_sweep` on every lane (rows _C3, _V3); by
-    :func:`_small_rotation` when every lane's pivot is small."""
-    large = 0
+    """The (1, 2) rotation of :func:`_sweep` on every lane (rows _C3, _V3)."""
     for l in range(n):
-        d = buf[(_C3 + 2) * CHUNK + l] - buf[(_C3 + 1) * CHUNK + l]
-        h = 2.0 * buf[(_C3 + 5) * CHUNK + l]
-        large += 0 if h * h <= SMALL_ANGLE * (d * d) else 1
-    if large == 0:
-        for l in range(n):
-            t, c, s = _small_rotation(
-                buf[(_C3 + 1) * CHUNK + l], buf[(_C3 + 2) * CHUNK + l], buf[(_C3 + 5) * CHUNK + l]
-            )
-            _apply_rotation(buf, l, 1, 2, 5, 3, 4, 1, 2, t, c, s)
-    else:
-        for l in range(n):
-            t, c, s = _rotation(buf[(_C3 + 1) * CHUNK + l], buf[(_C3 + 2) * CHUNK + l], buf[(_C3 + 5) * CHUNK + l])
-            _apply_rotation(buf, l, 1, 2, 5, 3, 4, 1, 2, t, c, s)
+        spp = buf[(_C3 + 1) * CHUNK + l]
+        sqq = buf[(_C3 + 2) * CHUNK + l]
+        spq = buf[(_C3 + 5) * CHUNK + l]
+        spr = buf[(_C3 + 3) * CHUNK + l]
+        sqr = buf[(_C3 + 4) * CHUNK + l]
+        t, c, s = _rotation(spp, sqq, spq)
+        ts = t * spq
+        buf[(_C3 + 1) * CHUNK + l] = spp - ts
+        buf[(_C3 + 2) * CHUNK + l] = sqq + ts
+        buf[(_C3 + 5) * CHUNK + l] = 0.0
+        buf[(_C3 + 3) * CHUNK + l] = c * spr - s * sqr
+        buf[(_C3 + 4) * CHUNK + l] = s * spr + c * sqr
+        vp = buf[(_V3 + 1) * CHUNK + l]
+        vq = buf[(_V3 + 2) * CHUNK + l]
+        buf[(_V3 + 1) * CHUNK + l] = c * vp - s * vq
+        buf[(_V3 + 2) * CHUNK + l] = s * vp + c * vq
+        vp = buf[(_V3 + 4) * CHUNK + l]
+        vq = buf[(_V3 + 5) * CHUNK + l]
+        buf[(_V3 + 4) * CHUNK + l] = c * vp - s * vq
+        buf[(_V3 + 5) * CHUNK + l] = s * vp + c * vq
+        vp = buf[(_V3 + 7) * CHUNK + l]
+        vq = buf[(_V3 + 8) * CHUNK + l]
+        buf[(_V3 + 7) * CHUNK + l] = c * vp - s * vq
+        buf[(_V3 + 8) * CHUNK + l] = s * vp + c * vq
 
 
 @njit(**_opts)
@@ -1165,35 +1153,58 @@ def _svd_lanes2(buf, n):
         buf[(_V2 + 3) * CHUNK + l] = v11
 
 
+@njit(**_inline)
+def _psi2(s0, s1, fam, mu, mub, epsc, w, lamg, alpha, kappab, jc):
+    """What a membrane's stress and wave modulus share: J, f, f', f'' of each stretch, g, g', g''."""
+    J = s0 * s1
+    fa, fa1, fa2 = _f012(s0, fam, mu, mub, epsc, w)
+    fb, fb1, fb2 = _f012(s1, fam, mu, mub, epsc, w)
+    g, g1, g2 = _g012(J, lamg, alpha, kappab, jc, w)
+    return fa, fa1, fa2, fb, fb1, fb2, g, g1, g2
+
+
+@njit(**_inline)
+def _stress2(buf, l, s0, s1, fa, fa1, fb, fb1, g, g1):
+    """Lane l: P = U diag(ψ') Vᵀ (rows _P2, 3×2) and ψ (row _E2)."""
+    p0 = fa1 + g1 * s1
+    p1 = fb1 + g1 * s0
+    buf[_E2 * CHUNK + l] = fa + fb + g
+    v00 = buf[(_V2 + 0) * CHUNK + l]
+    v01 = buf[(_V2 + 1) * CHUNK + l]
+    v10 = buf[(_V2 + 2) * CHUNK + l]
+    v11 = buf[(_V2 + 3) * CHUNK + l]
+    a0 = buf[(_U2 + 0) * CHUNK + l] * p0
+    a1 = buf[(_U2 + 1) * CHUNK + l] * p1
+    buf[(_P2 + 0) * CHUNK + l] = a0 * v00 + a1 * v01
+    buf[(_P2 + 1) * CHUNK + l] = a0 * v10 + a1 * v11
+    a0 = buf[(_U2 + 3) * CHUNK + l] * p0
+    a1 = buf[(_U2 + 4) * CHUNK + l] * p1
+    buf[(_P2 + 2) * CHUNK + l] = a0 * v00 + a1 * v01
+    buf[(_P2 + 3) * CHUNK + l] = a0 * v10 + a1 * v11
+    a0 = buf[(_U2 + 6) * CHUNK + l] * p0
+    a1 = buf[(_U2 + 7) * CHUNK + l] * p1
+    buf[(_P2 + 4) * CHUNK + l] = a0 * v00 + a1 * v01
+    buf[(_P2 + 5) * CHUNK + l] = a0 * v10 + a1 * v11
+
+
+@njit(**_inline)
+def _wave2(s0, s1, fa1, fa2, fb1, fb2, g1, g2, fam, mu, mub, epsc, w):
+    """The current P-wave modulus of one membrane lane."""
+    m = max(g2 * s1 * s1 + fa2, g2 * s0 * s0 + fb2)
+    ps, pr = _pair(s0, s1, 1.0, fam, mu, mub, epsc, w, g1)
+    m = max(m, 0.5 * (max(ps, 0.0) + max(pr, 0.0)))
+    m = max(m, max((fa1 + g1 * s1) / _safe(s0), (fb1 + g1 * s0) / _safe(s1)))
+    return max(m, 0.0)
+
+
 @njit(**_opts)
 def _stress_lanes2(buf, p, n):
     fam, mu, mub, kappab, epsc, jc, w, lamg, alpha = _params(p)
     for l in range(n):
         s0 = buf[(_S2 + 0) * CHUNK + l]
         s1 = buf[(_S2 + 1) * CHUNK + l]
-        J = s0 * s1
-        fa, fa1, fa2 = _f012(s0, fam, mu, mub, epsc, w)
-        fb, fb1, fb2 = _f012(s1, fam, mu, mub, epsc, w)
-        g, g1, g2 = _g012(J, lamg, alpha, kappab, jc, w)
-        p0 = fa1 + g1 * s1
-        p1 = fb1 + g1 * s0
-        buf[_E2 * CHUNK + l] = fa + fb + g
-        v00 = buf[(_V2 + 0) * CHUNK + l]
-        v01 = buf[(_V2 + 1) * CHUNK + l]
-        v10 = buf[(_V2 + 2) * CHUNK + l]
-        v11 = buf[(_V2 + 3) * CHUNK + l]
-        a0 = buf[(_U2 + 0) * CHUNK + l] * p0
-        a1 = buf[(_U2 + 1) * CHUNK + l] * p1
-        buf[(_P2 + 0) * CHUNK + l] = a0 * v00 + a1 * v01
-        buf[(_P2 + 1) * CHUNK + l] = a0 * v10 + a1 * v11
-        a0 = buf[(_U2 + 3) * CHUNK + l] * p0
-        a1 = buf[(_U2 + 4) * CHUNK + l] * p1
-        buf[(_P2 + 2) * CHUNK + l] = a0 * v00 + a1 * v01
-        buf[(_P2 + 3) * CHUNK + l] = a0 * v10 + a1 * v11
-        a0 = buf[(_U2 + 6) * CHUNK + l] * p0
-        a1 = buf[(_U2 + 7) * CHUNK + l] * p1
-        buf[(_P2 + 4) * CHUNK + l] = a0 * v00 + a1 * v01
-        buf[(_P2 + 5) * CHUNK + l] = a0 * v10 + a1 * v11
+        fa, fa1, fa2, fb, fb1, fb2, g, g1, g2 = _psi2(s0, s1, fam, mu, mub, epsc, w, lamg, alpha, kappab, jc)
+        _stress2(buf, l, s0, s1, fa, fa1, fb, fb1, g, g1)
 
 
 @njit(**_opts)
@@ -1202,15 +1213,20 @@ def _wave_lanes2(buf, p, n):
     for l in range(n):
         s0 = buf[(_S2 + 0) * CHUNK + l]
         s1 = buf[(_S2 + 1) * CHUNK + l]
-        J = s0 * s1
-        fa, fa1, fa2 = _f012(s0, fam, mu, mub, epsc, w)
-        fb, fb1, fb2 = _f012(s1, fam, mu, mub, epsc, w)
-        g, g1, g2 = _g012(J, lamg, alpha, kappab, jc, w)
-        m = max(g2 * s1 * s1 + fa2, g2 * s0 * s0 + fb2)
-        ps, pr = _pair(s0, s1, 1.0, fam, mu, mub, epsc, w, g1)
-        m = max(m, 0.5 * (max(ps, 0.0) + max(pr, 0.0)))
-        m = max(m, max((fa1 + g1 * s1) / _safe(s0), (fb1 + g1 * s0) / _safe(s1)))
-        buf[_WM2 * CHUNK + l] = max(m, 0.0)
+        fa, fa1, fa2, fb, fb1, fb2, g, g1, g2 = _psi2(s0, s1, fam, mu, mub, epsc, w, lamg, alpha, kappab, jc)
+        buf[_WM2 * CHUNK + l] = _wave2(s0, s1, fa1, fa2, fb1, fb2, g1, g2, fam, mu, mub, epsc, w)
+
+
+@njit(**_opts)
+def _stress_wave_lanes2(buf, p, n):
+    """:func:`_stress_lanes2` and :func:`_wave_lanes2` in one loop: f and g once per lane."""
+    fam, mu, mub, kappab, epsc, jc, w, lamg, alpha = _params(p)
+    for l in range(n):
+        s0 = buf[(_S2 + 0) * CHUNK + l]
+        s1 = buf[(_S2 + 1) * CHUNK + l]
+        fa, fa1, fa2, fb, fb1, fb2, g, g1, g2 = _psi2(s0, s1, fam, mu, mub, epsc, w, lamg, alpha, kappab, jc)
+        _stress2(buf, l, s0, s1, fa, fa1, fb, fb1, g, g1)
+        buf[_WM2 * CHUNK + l] = _wave2(s0, s1, fa1, fa2, fb1, fb2, g1, g2, fam, mu, mub, epsc, w)
 
 
 @njit(**_opts)
@@ -1665,9 +1681,11 @@ def element_pass(
                     else:
                         _wave_lanes3(buf[l0:], p, l1 - l0)
                 else:
-                    if want_force:
+                    if want_force and (want_wave or want_bounds):
+                        _stress_wave_lanes2(buf[l0:], p, l1 - l0)
+                    elif want_force:
                         _stress_lanes2(buf[l0:], p, l1 - l0)
-                    if want_wave or want_bounds:
+                    else:
                         _wave_lanes2(buf[l0:], p, l1 - l0)
                 l0 = l1
         if want_force:

@@ -1,9 +1,8 @@
-"""The compiled element kernels' cheaper paths against their exact ones (skinsim._kernels).
+"""The compiled element kernels' restructured paths against their references (skinsim._kernels).
 
-The Jacobi SVD of the element pass computes a rotation whose pivot is small by a series
-(``_small_rotation``) and sweeps rotation by rotation: the rotation is held to the exact formula to
-round-off, and whole passes, where the small rotations do the last sweeps, to the numpy backend's
-SVD (``numpy.linalg.svd``) to 1e-12.
+The element pass's Jacobi SVD sweeps rotation by rotation (one lane loop each): held equal to the
+bit to the scalar sweep, and whole passes, cold and warm-started, to the numpy backend's SVD
+(``numpy.linalg.svd``) to 1e-12.
 """
 
 import numpy as np
@@ -16,65 +15,60 @@ from skinsim.mapping import tet_basis
 
 pytestmark = pytest.mark.skipif(not numba_available(), reason="numba is not installed")
 
-EPS = np.finfo(float).eps
 
-
-def rotations(kind, spp, sqq, spq):
-    """(t, c, s) of the ``kind`` ('small' or 'exact') rotation for each pivot (arrays)."""
+def test_the_lane_sweep_rotation_by_rotation_is_the_scalar_sweep_to_the_bit():
+    """``_jacobi_sweep3`` (one lane loop per rotation) against ``_sweep`` (the retarget kernel's, the
+    whole sweep per lane): the same operations in the same order, so the same bits, sweep after sweep."""
     from numba import njit
 
-    from skinsim import _kernels
+    from skinsim import _kernels as K
 
     @njit
-    def run(small, a, b, h, out):
-        for i in range(a.size):
-            if small:
-                t, c, s = _kernels._small_rotation(a[i], b[i], h[i])
-            else:
-                t, c, s = _kernels._rotation(a[i], b[i], h[i])
-            out[0, i], out[1, i], out[2, i] = t, c, s
+    def both(n, sweeps, lanes, scalar):
+        for _ in range(sweeps):
+            K._jacobi_sweep3(lanes, n)
+            for l in range(n):
+                s = _sweep_one(scalar, l)
+                for k in range(15):
+                    scalar[k, l] = s[k]
 
-    out = np.empty((3, spp.size))
-    run(kind == "small", spp, sqq, spq, out)
-    return out
+    @njit
+    def _sweep_one(state, l):
+        return K._sweep(
+            state[0, l], state[1, l], state[2, l], state[3, l], state[4, l], state[5, l],
+            state[6, l], state[7, l], state[8, l], state[9, l], state[10, l], state[11, l],
+            state[12, l], state[13, l], state[14, l],
+        )  # fmt: skip
 
-
-def pivots(q_max, n=4000, seed=0):
-    """Pivots (S_pp, S_qq, S_pq) with |2 S_pq / (S_qq − S_pp)| log-spread up to q_max, both signs,
-    at scales 1e-3 … 1e3."""
-    rng = np.random.default_rng(seed)
-    q = rng.choice([-1.0, 1.0], n) * q_max * 10.0 ** rng.uniform(-14.0, 0.0, n)
-    d = rng.choice([-1.0, 1.0], n) * 10.0 ** rng.uniform(-3.0, 3.0, n)
-    spp = rng.uniform(0.5, 2.0, n) * np.abs(d)
-    return spp, spp + d, 0.5 * q * d
-
-
-def test_small_rotation_is_the_exact_rotation_to_round_off():
-    from skinsim._kernels import SMALL_ANGLE
-
-    spp, sqq, spq = pivots(np.sqrt(SMALL_ANGLE))
-    small, exact = rotations("small", spp, sqq, spq), rotations("exact", spp, sqq, spq)
-    assert np.all(np.abs(small[1] - exact[1]) <= 4 * EPS)  # c ≈ 1
-    assert np.all(np.abs(small[0] - exact[0]) <= 4 * EPS * np.abs(exact[0]))
-    assert np.all(np.abs(small[2] - exact[2]) <= 6 * EPS * np.abs(exact[2]))
-    # and the comparison can fail: ten times the pivot bound is outside the series' domain
-    spp, sqq, spq = pivots(10 * np.sqrt(SMALL_ANGLE), seed=1)
-    far = np.abs(rotations("small", spp, sqq, spq)[0] - rotations("exact", spp, sqq, spq)[0])
-    assert far.max() > 1e3 * EPS * np.abs(rotations("exact", spp, sqq, spq)[0]).max()
-
-
-def test_a_zero_pivot_of_equal_diagonals_is_no_rotation():
-    zero = np.zeros(1)
-    t, c, s = rotations("small", np.ones(1), np.ones(1), zero)[:, 0]
-    assert (t, c, s) == (0.0, 1.0, 0.0)
+    rng = np.random.default_rng(0)
+    n = K.CHUNK
+    F = np.eye(3) + 0.3 * rng.standard_normal((n, 3, 3))
+    F[: n // 4] = np.eye(3) + 1e-9 * rng.standard_normal((n // 4, 3, 3))  # near-degenerate clusters
+    C = np.einsum("lki,lkj->lij", F, F)
+    scalar = np.zeros((15, n))
+    for k, (i, j) in enumerate([(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]):
+        scalar[k] = C[:, i, j]
+    scalar[[6, 10, 14]] = 1.0
+    lanes = np.zeros(K._ROWS3 * n)
+    for k in range(15):
+        row = K._C3 + k if k < 6 else K._V3 + k - 6
+        lanes[row * n : (row + 1) * n] = scalar[k]
+    both(n, 5, lanes, scalar)
+    for k in range(15):
+        row = K._C3 + k if k < 6 else K._V3 + k - 6
+        np.testing.assert_array_equal(lanes[row * n : (row + 1) * n], scalar[k])
+    # the state is diagonalized: the check above compares converged sweeps, not a no-op
+    assert np.max(np.abs(scalar[3:6])) <= 1e-14 * np.max(np.abs(scalar[:3]))
+    assert np.max(np.abs(C[:, 0, 1])) > 1e-2
 
 
 @pytest.mark.parametrize("warm_start", [False, True])
 @pytest.mark.parametrize("strain", [1e-2, 1e-5])
-def test_a_pass_whose_last_sweeps_are_small_rotations_equals_the_numpy_svd(strain, warm_start):
-    """Distinct stretches (1 ± 0.2, 1) under random rotations, perturbed by ``strain``: after the
-    first sweeps every lane's pivots are small, so the last sweeps take the series; the forces,
-    stretches and energy equal the numpy backend's (numpy.linalg.svd) to 1e-12."""
+def test_the_pass_equals_the_numpy_svd_cold_and_warm_started(strain, warm_start):
+    """Distinct stretches (1 ± 0.2, 1) under a rotation, perturbed by ``strain`` (1e-5: nearly the
+    same FᵀF in every lane of a chunk; 1e-2: lanes that converge after different sweep counts, so
+    stragglers): the forces, stretches and energy equal the numpy backend's (numpy.linalg.svd) to
+    1e-12."""
     mesh = MeshTet.init_tensor(*[np.linspace(0.0, 1.0, 9)] * 3)  # 3072 tets: 48 chunks
     rng = np.random.default_rng(2)
     axis = rng.standard_normal(3)
