@@ -13,12 +13,67 @@ diverged); writes ``DIR/stability/stability.{json,md,png}`` (the map, the first 
 every method, the step caps against the prediction, every cell's max stretch, min J, NaN, wall
 time). The configuration is ``skinsim.bench.studies.QUICK["stability"]`` /
 ``FULL["stability"]``.
+
+    python benchmarks/stability.py --compare OLD.json NEW.json
+
+prints the cells that changed between two ``stability.json`` (outcome, max stretch or skin stretch
+to 3 decimals, min J to 3 decimals, substeps) as a markdown table, and exits 1 when a cell stable in
+OLD is not in NEW (a cell that turned into a failure).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from pathlib import Path
+
+_KEY = ("study", "material", "speed", "method")
+
+
+def changed_cells(old: dict, new: dict) -> list[dict]:
+    """The cells of two stability.json whose outcome or shown numbers differ (a cell in one only too)."""
+    before = {tuple(c[k] for k in _KEY): c for c in old["cells"]}
+    after = {tuple(c[k] for k in _KEY): c for c in new["cells"]}
+    shown = lambda c: (  # noqa: E731
+        c.get("outcome"),
+        *(None if c.get(k) is None else round(c[k], 3) for k in ("max_stretch", "skin_max_stretch", "min_J")),
+        c.get("substeps"),
+    )
+    out = []
+    for key in sorted(set(before) | set(after), key=str):
+        a, b = before.get(key), after.get(key)
+        if a is None or b is None or shown(a) != shown(b):
+            out.append({"key": key, "old": a, "new": b})
+    return out
+
+
+def compare_markdown(changes: list[dict]) -> str:
+    lines = [
+        "| case | material | speed | method | outcome (main → new) | flesh stretch | skin stretch | min J | substeps |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    fmt = lambda c, k: "–" if c is None or c.get(k) is None else f"{c[k]:.3f}"  # noqa: E731
+    for ch in changes:
+        a, b = ch["old"], ch["new"]
+        study, material, speed, method = ch["key"]
+        lines.append(
+            f"| {study} | {material} | {speed:g}× | {method} | {(a or {}).get('outcome', '–')} → "
+            f"{(b or {}).get('outcome', '–')} | {fmt(a, 'max_stretch')} → {fmt(b, 'max_stretch')} | "
+            f"{fmt(a, 'skin_max_stretch')} → {fmt(b, 'skin_max_stretch')} | {fmt(a, 'min_J')} → {fmt(b, 'min_J')} | "
+            f"{(a or {}).get('substeps', '–')} → {(b or {}).get('substeps', '–')} |"
+        )
+    return "\n".join(lines)
+
+
+def compare(old_path: str, new_path: str) -> int:
+    changes = changed_cells(json.loads(Path(old_path).read_text()), json.loads(Path(new_path).read_text()))
+    print(compare_markdown(changes))
+    outcome = lambda c, side: (c[side] or {}).get("outcome")  # noqa: E731
+    worse = [c for c in changes if outcome(c, "old") == "stable" and outcome(c, "new") != "stable"]
+    for c in worse:
+        print(f"turned into a failure: {c['key']}: {(c['new'] or {}).get('outcome')}", file=sys.stderr)
+    return 1 if worse else 0
 
 
 def main(argv=None) -> int:
@@ -28,7 +83,10 @@ def main(argv=None) -> int:
     parser.add_argument("--scheduler", default=None, help="a running Dask scheduler")
     parser.add_argument("--workers", type=int, default=None, help="LocalCluster workers")
     parser.add_argument("--docs", default=None, help="also copy the chart here")
+    parser.add_argument("--compare", nargs=2, metavar=("OLD", "NEW"), help="the cells changed between two JSONs")
     args = parser.parse_args(argv)
+    if args.compare:
+        return compare(*args.compare)
     from skinsim.bench import run_bench
 
     result = run_bench(

@@ -95,8 +95,9 @@ Symbols
     ``calibration_margin``      flesh: added to it (0.02)                                         1
     ``calibration_step_fraction`` flesh: stiff-phase explicit step ≥ this × the soft one (0.15)  1
     ``skin_calibration_*``      the same for the skin (0.95, 0.05, 0.25)                          1
-    ``cfl``, ``max_strain_step`` the adaptive step of both layers: Courant number and the largest  1
-                                strain increment per substep (benchmarks/substep_study.py)
+    ``cfl``, ``max_strain_step`` the adaptive step of both layers: the flesh's Courant number and  1
+                                the largest strain increment per substep (benchmarks/substep_study.py)
+    ``skin_cfl``                the skin membrane's Courant number (benchmarks/stable_limit.py)   1
     ``sleep``                   off | on: flesh regions still relative to the animation sleep
     ==========================  ================================================================  ======
 
@@ -229,8 +230,9 @@ class Params:
     skin_calibration_quantile: float = SKIN_SETTINGS.quantile
     skin_calibration_margin: float = SKIN_SETTINGS.margin
     skin_calibration_step_fraction: float = SKIN_SETTINGS.step_fraction
-    cfl: float = 0.5  # the adaptive step of both layers: Courant number (FleshModel / SkinModel.cfl)
-    max_strain_step: float = 0.02  # and the largest strain increment per substep
+    cfl: float = 0.5  # the flesh's adaptive step: Courant number (FleshModel.cfl)
+    skin_cfl: float = 0.5  # the skin membrane's Courant number (SkinModel.cfl)
+    max_strain_step: float = 0.02  # both layers: the largest strain increment per substep
     sleep: Literal["off", "on"] = "off"  # on: flesh regions still relative to the animation sleep (skinsim.sleep)
 
 
@@ -495,7 +497,7 @@ def build(params: Params = Params()) -> Scene:
         tangential_damping=p.c_t,
         tau=p.skin_tau,
         assembly=p.assembler,
-        cfl=p.cfl,
+        cfl=p.skin_cfl,
         max_strain_step=p.max_strain_step,
     )
     edge_list, _ = edges(skin_mesh.triangles)

@@ -75,6 +75,20 @@ def test_flagship_start_time_shifts_the_animation():
     )
 
 
+def test_flagship_cfl_sets_the_flesh_step_and_skin_cfl_the_skin_step():
+    """Each layer's CFL bound scales with its own Courant number and not with the other's."""
+    base = flagship.build(flagship.Params(resolution="coarse", cfl=0.5, skin_cfl=0.5))
+    moved = flagship.build(flagship.Params(resolution="coarse", cfl=0.8, skin_cfl=0.9))
+    assert (moved.flesh.cfl, moved.skin.cfl) == (0.8, 0.9)
+    fs = base.flesh.initial_state(0.0)
+    ss = base.skin.initial_state(fs.x[:, base.skin_target_nodes], 0.0)
+    for layer, state, ratio in (("flesh", fs, 0.8 / 0.5), ("skin", ss, 0.9 / 0.5)):
+        v = np.zeros_like(state.x)
+        dt0 = getattr(base, layer).stable_dt(state.x, v, state.rest)[1]["dt_cfl"]
+        dt1 = getattr(moved, layer).stable_dt(state.x, v, state.rest)[1]["dt_cfl"]
+        assert dt1 / dt0 == pytest.approx(ratio, rel=1e-12), layer
+
+
 def test_flagship_production_has_issue_15s_size():
     scene = flagship.build(flagship.Params(resolution="production", frames=1))
     assert 45_000 <= scene.flesh.n_active_elements <= 55_000  # ≈ 50k simulated tets
