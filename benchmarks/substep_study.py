@@ -8,7 +8,8 @@
 
 The adaptive substep of both layers is ``dt = min(cfl · h_e / c_e, ε_max / |ε̇_e|)`` over the
 elements (``skinsim.model.base.LayerBase.stable_dt``; the flagship's ``cfl`` for the flesh,
-``skin_cfl`` for the skin and ``max_strain_step`` for both, defaults 0.5, 0.5 and 0.02). Without
+``skin_cfl`` for the skin and ``max_strain_step`` for both: 0.6, 1.0 and 0.02 since this study chose
+them, 0.5, 0.5 and 0.02 before, which stay the scans' ``--base``; every cell passes all three). Without
 ``--grid``: one scan per parameter and speed-up (1×, 2×, 4×, the whole motion as in the bench's
 flagship stability study: 66, 33 and 17 frames), each parameter's values with the others at
 ``--base``. With ``--grid``: every (cfl, max_strain_step) pair of ``--cfl`` × ``--strain`` at each
@@ -39,7 +40,7 @@ from pathlib import Path
 from skinsim.atomic import atomic_open
 
 SPEEDS = {1.0: 66, 2.0: 33, 4.0: 17}  # the bench's _FLAGSHIP_SPEEDS: the whole motion at each speed
-DEFAULTS = {"cfl": 0.5, "skin_cfl": 0.5, "max_strain_step": 0.02}
+DEFAULTS = {"cfl": 0.5, "skin_cfl": 0.5, "max_strain_step": 0.02}  # the base of the scans: the values before them
 PARAMS = ("cfl", "skin_cfl", "max_strain_step")
 
 
@@ -105,6 +106,44 @@ def run_cell(cell: dict) -> dict:
     }
 
 
+def skin_slide_errors(values, resolution: str = "coarse", frames: int = 12, reference_dt: float = 1.0e-4) -> list:
+    """The skin_slide case (skin only) at each skin Courant number of ``values``: its skin's largest and
+    RMS vertex distance (mm) over ``frames`` frames from its hybrid reference at ``dt_max =
+    reference_dt`` (the speed study's reference), the skin substeps per frame and the largest stretch.
+    The case has no Courant-number parameter of its own: ``SkinModel.cfl`` is set on the built scene."""
+    import numpy as np
+
+    from skinsim.cases.tutorial import skin_slide
+    from skinsim.simulate import simulate
+
+    def run(cfl: float, dt_max: float | None):
+        scene = skin_slide.build(skin_slide.Params(resolution=resolution, frames=frames))
+        scene.skin.cfl = float(cfl)
+        out = list(simulate(scene, dt_max=dt_max))
+        return [f.skin.x.copy() for f in out], out
+
+    ref, _ = run(0.5, reference_dt)
+    rows = []
+    for v in values:
+        xs, out = run(v, None)
+        d = np.array([np.linalg.norm(x - r, axis=0) for x, r in zip(xs, ref, strict=True)])
+        rows.append(
+            {
+                "skin_cfl": float(v),
+                "position_max_mm": 1e3 * float(d.max()),
+                "position_rms_mm": 1e3 * float(np.sqrt(np.mean(d**2))),
+                "substeps_per_frame": float(np.mean([f.stats["skin"]["substeps"] for f in out])),
+                "max_stretch": float(max(f.stats["skin"]["max_stretch"] for f in out)),
+                "frames": frames,
+                "reference_dt_max": reference_dt,
+                "resolution": resolution,
+                "load": list(os.getloadavg()),
+            }
+        )
+        print(f"skin_slide skin_cfl {v:g}: {rows[-1]}", file=sys.stderr, flush=True)
+    return rows
+
+
 def cells(scans: dict, speeds, resolution: str, base: dict, grid: bool = False) -> list[dict]:
     """The cells: per speed, each parameter of ``scans`` over its values with the others at ``base``;
     with ``grid`` every (cfl, max_strain_step) pair instead."""
@@ -151,7 +190,7 @@ def _varied(rows: list[dict]) -> list[str]:
 def write_chart(rows: list[dict], path: Path) -> None:
     """Per varied parameter (columns): the flesh's (or, for ``skin_cfl``, the skin's) max stretch against
     its bound, a line per speed (grid: per speed and cfl) over the cells, coloured by outcome; the last
-    column: the flesh's max stretch frame by frame of every 4× cell."""
+    column: the flesh's (skin scan: the skin's) max stretch frame by frame of every 4× cell."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -183,13 +222,14 @@ def write_chart(rows: list[dict], path: Path) -> None:
         ax.set_xlabel(param)
         ax.set_ylabel(f"{layer} max stretch (bound dashed)")
     ax = axes[0, -1]
+    layer = "skin" if columns == ["skin_cfl"] else "flesh"
     for r in sorted((r for r in rows if r["speed"] == 4.0), key=lambda r: tuple(r[k] for k in PARAMS)):
-        series = [v if v is not None else float("nan") for v in r.get("per_frame", {}).get("max_stretch_flesh", [])]
+        series = [v if v is not None else float("nan") for v in r.get("per_frame", {}).get(f"max_stretch_{layer}", [])]
         label = " ".join(f"{k} {r[k]:g}" for k in (_varied(rows) or ["cfl"]))
         ax.plot(range(len(series)), series, lw=0.9, label=label)
-    ax.axhline(bounds["stretch_bound"], color="tab:red", lw=0.8, ls="--")
+    ax.axhline(bounds[f"{'skin_' if layer == 'skin' else ''}stretch_bound"], color="tab:red", lw=0.8, ls="--")
     ax.set_xlabel("frame (4×)")
-    ax.set_ylabel("flesh max stretch")
+    ax.set_ylabel(f"{layer} max stretch")
     ax.legend(fontsize=6)
     handles = [plt.Line2D([], [], marker="o", ls="", color=c, label=k) for k, c in colours.items()]
     axes[0, 0].legend(handles=handles, fontsize=7)
@@ -247,9 +287,16 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="benchmarks/results")
     parser.add_argument("--figure", default="docs/img/bench/substep_study.png")
     parser.add_argument("--replot", action="store_true", help="the chart and the table again from --out's JSON")
+    parser.add_argument("--skin-slide", action="store_true", help="skin_slide's error at each --skin-cfl instead")
     args = parser.parse_args(argv)
     base = _base(args.base)
     out = Path(args.out)
+    if args.skin_slide:
+        rows_ss = skin_slide_errors(args.skin_cfl or [0.5], args.resolution)
+        out.mkdir(parents=True, exist_ok=True)
+        with atomic_open(out / f"{args.name}.json") as fh:
+            fh.write(json.dumps({"what": skin_slide_errors.__doc__.split("\n")[0], "rows": rows_ss}, indent=1))
+        return 0
     if args.replot:  # also what a study cut short has: its JSON is written after every cell
         data = json.loads((out / f"{args.name}.json").read_text())
         done = data["cells"]
