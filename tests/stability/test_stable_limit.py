@@ -1,7 +1,9 @@
 """The explicit step limit of ``benchmarks/stable_limit.py``: ``2/ω_max`` from ``eigsh`` is the step at
 which the hybrid's linearized material update (symplectic Euler on the free dofs of the coarse
 flagship, flesh and skin) turns unstable: 2% below it a perturbation stays bounded, 2% above it
-grows; and the Courant number it implies with our ``h_e`` and ``c_e`` is above the defaults."""
+grows; and the Courant number it implies with our ``h_e`` and ``c_e`` is above the defaults. And
+``benchmarks/stability.py --compare``, which lists the stability map's changed cells, names a cell
+that turned into a failure."""
 
 import sys
 from pathlib import Path
@@ -61,3 +63,32 @@ def test_default_courant_numbers_are_inside_the_linear_limit(coarse):
         limit = stable_limit.layer_limit(model, state.x, state.rest)
         assert model.cfl < limit["cfl_star"], (layer, limit)
         assert limit["dt_cfl_at_default"] < limit["dt_linear"], (layer, limit)
+
+
+def test_map_comparison_lists_changed_cells_and_fails_on_a_new_failure(tmp_path):
+    import importlib.util
+    import json
+
+    # by path: ``stability`` is also the name of this test directory
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "stability.py"
+    spec = importlib.util.spec_from_file_location("stability_benchmark", path)
+    assert spec is not None and spec.loader is not None
+    stability = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(stability)
+
+    def cell(speed, outcome, stretch):
+        return {"study": "flagship", "material": "biphasic", "speed": speed, "method": "hybrid", "outcome": outcome,
+                "max_stretch": stretch, "skin_max_stretch": 1.2, "min_J": 0.5, "substeps": 100}  # fmt: skip
+
+    old = {"cells": [cell(1.0, "stable", 1.3), cell(4.0, "stable", 1.996)]}
+    same = {"cells": [cell(1.0, "stable", 1.3 + 1e-6), cell(4.0, "stable", 1.996)]}
+    worse = {"cells": [cell(1.0, "stable", 1.3), cell(4.0, "over-stretched", 2.06)]}
+    assert stability.changed_cells(old, same) == []  # below the 3 decimals shown: not a change
+    changes = stability.changed_cells(old, worse)
+    assert [c["key"] for c in changes] == [("flagship", "biphasic", 4.0, "hybrid")]
+    paths = {}
+    for name, data in (("old", old), ("same", same), ("worse", worse)):
+        paths[name] = tmp_path / f"{name}.json"
+        paths[name].write_text(json.dumps(data))
+    assert stability.compare(str(paths["old"]), str(paths["same"])) == 0
+    assert stability.compare(str(paths["old"]), str(paths["worse"])) == 1
