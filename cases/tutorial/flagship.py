@@ -41,7 +41,7 @@ The maths
     hybrid substeps, ``dt ≤ cfl · h / c`` with ``c = sqrt((λ_t + 2μ_t)/ρ)`` of each element's current
     phase (about 11 m/s in the soft phase at the defaults, so ~0.6 ms at rest with the default mesh at
     ``cfl`` 0.6; the stiff phase and the strain-rate limit take it down to ~0.1–0.2 ms after the
-    landing); the skin's membrane at its own ``skin_cfl`` (1.0). Both from the step study
+    landing); the skin's membrane at its own ``skin_cfl`` (0.5). Both from the step study
     (docs/benchmarks.md): the linearized update's own limit is at ``cfl`` ≈ 1.4 for the flesh and
     ≈ 1.07 for the skin with these ``h``, and at 4× the flagship sits at its stretch bound.
 
@@ -99,7 +99,7 @@ Symbols
     ``calibration_step_fraction`` flesh: stiff-phase explicit step ≥ this × the soft one (0.15)  1
     ``skin_calibration_*``      the same for the skin (0.95, 0.05, 0.25)                          1
     ``cfl``                     the flesh's Courant number (0.6; benchmarks/substep_study.py)     1
-    ``skin_cfl``                the skin membrane's Courant number (1.0)                          1
+    ``skin_cfl``                the skin membrane's Courant number (0.5)                          1
     ``max_strain_step``         both layers: the largest strain increment per substep (0.02)      1
     ``sleep``                   off | on: flesh regions still relative to the animation sleep
     ==========================  ================================================================  ======
@@ -234,9 +234,11 @@ class Params:
     skin_calibration_margin: float = SKIN_SETTINGS.margin
     skin_calibration_step_fraction: float = SKIN_SETTINGS.step_fraction
     # the step study (docs/benchmarks.md "The step study"): the largest values tried at which 1×, 2×, 4× stay
-    # inside the bounds with every smaller one; the linear limits are cfl 1.36-1.42 and skin_cfl 1.07-1.08
+    # inside the bounds with every smaller one; the linear limits are cfl 1.36-1.42 and skin_cfl 1.07-1.08.
+    # skin_cfl 1.0 passed the hybrid's cells but flipped a skin triangle in the stability map's explicit
+    # corotated 1× cell (stable at 0.5): backed off to 0.5 (values between were not tried on the map)
     cfl: float = 0.6  # the flesh's adaptive step: Courant number (FleshModel.cfl)
-    skin_cfl: float = 1.0  # the skin membrane's Courant number (SkinModel.cfl)
+    skin_cfl: float = 0.5  # the skin membrane's Courant number (SkinModel.cfl)
     max_strain_step: float = 0.02  # both layers: the largest strain increment per substep
     sleep: Literal["off", "on"] = "off"  # on: flesh regions still relative to the animation sleep (skinsim.sleep)
 
