@@ -234,10 +234,9 @@ class Params:
     skin_calibration_quantile: float = SKIN_SETTINGS.quantile
     skin_calibration_margin: float = SKIN_SETTINGS.margin
     skin_calibration_step_fraction: float = SKIN_SETTINGS.step_fraction
-    # the step study (docs/benchmarks.md "The step study"): the hybrid's cells allow cfl 0.6 and skin_cfl 1.0
-    # (the linear limits are 1.36-1.42 and 1.07-1.08), but on the stability map each turned an explicit
-    # flagship cell stable on main into a failure (skin_cfl 1.0: corotated 1× inverted; cfl 0.6: biphasic
-    # 1× inverted): both backed off to 0.5, today's values (values between were not tried on the map)
+    # the step study (docs/benchmarks.md "The step study", "The defaults"): the hybrid's cells allow cfl 0.6
+    # and skin_cfl 1.0 (the linear limits are 1.36-1.42 and 1.07-1.08); at 4× the margins are thin
+    # (flagship_auto 1.999 against 2 at cfl 0.6), and today's values stay until the full map says otherwise
     cfl: float = 0.5  # the flesh's adaptive step: Courant number (FleshModel.cfl)
     skin_cfl: float = 0.5  # the skin membrane's Courant number (SkinModel.cfl)
     max_strain_step: float = 0.02  # both layers: the largest strain increment per substep
