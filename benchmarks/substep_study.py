@@ -8,8 +8,8 @@
 
 The adaptive substep of both layers is ``dt = min(cfl · h_e / c_e, ε_max / |ε̇_e|)`` over the
 elements (``skinsim.model.base.LayerBase.stable_dt``; the flagship's ``cfl`` for the flesh,
-``skin_cfl`` for the skin and ``max_strain_step`` for both, defaults 0.5, 0.5 and 0.02, the scans'
-``--base``; every cell passes all three: docs/benchmarks.md says why the defaults stayed). Without
+``skin_cfl`` for the skin and ``max_strain_step`` for both: defaults 0.6, 0.5 and 0.02 since this
+study; the scans' ``--base`` is the values before it, 0.5, 0.5 and 0.02; every cell passes all three). Without
 ``--grid``: one scan per parameter and speed-up (1×, 2×, 4×, the whole motion as in the bench's
 flagship stability study: 66, 33 and 17 frames), each parameter's values with the others at
 ``--base``. With ``--grid``: every (cfl, max_strain_step) pair of ``--cfl`` × ``--strain`` at each
@@ -40,7 +40,7 @@ from pathlib import Path
 from skinsim.atomic import atomic_open
 
 SPEEDS = {1.0: 66, 2.0: 33, 4.0: 17}  # the bench's _FLAGSHIP_SPEEDS: the whole motion at each speed
-DEFAULTS = {"cfl": 0.5, "skin_cfl": 0.5, "max_strain_step": 0.02}  # the flagship's; the scans' base
+DEFAULTS = {"cfl": 0.5, "skin_cfl": 0.5, "max_strain_step": 0.02}  # the scans' base: the values before the study
 PARAMS = ("cfl", "skin_cfl", "max_strain_step")
 
 
