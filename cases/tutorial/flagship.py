@@ -39,11 +39,12 @@ The maths
     offsets grew to 30% of an edge at ``k_n`` = 1e6); hence the stiff default ``k_n`` = 1e7 (the
     normal pass is implicit, so it costs nothing) with ``c_n`` near critical. Time (docs/design.md 2.6):
     hybrid substeps, ``dt ≤ cfl · h / c`` with ``c = sqrt((λ_t + 2μ_t)/ρ)`` of each element's current
-    phase (about 11 m/s in the soft phase at the defaults, so ~0.6 ms at rest with the default mesh;
+    phase (about 11 m/s in the soft phase at the defaults, so ~0.5 ms at rest with the default mesh;
     the stiff phase and the strain-rate limit take it down to ~0.1–0.2 ms after the landing); the
     skin's membrane at its own ``skin_cfl``. The step study (docs/benchmarks.md): the linearized
     update's own limit is at ``cfl`` ≈ 1.4 for the flesh and ≈ 1.07 for the skin with these ``h``;
-    at 4× the flagship sits at its stretch bound; ``cfl`` 0.6 is the largest value tried there.
+    at 4× the flagship sits at its stretch bound, and the stability map's explicit cells keep both
+    Courant numbers at 0.5.
 
     Motion (before ``speed``; C² quintic pieces, bone keys sampled at 120 Hz): pelvis height 0 →
     −0.12 m (crouch, 0.2–0.6 s) → 0 at take-off (0.75 s, 2.2 m/s up, the acceleration easing to −g) →
@@ -98,7 +99,7 @@ Symbols
     ``calibration_margin``      flesh: added to it (0.02)                                         1
     ``calibration_step_fraction`` flesh: stiff-phase explicit step ≥ this × the soft one (0.15)  1
     ``skin_calibration_*``      the same for the skin (0.95, 0.05, 0.25)                          1
-    ``cfl``                     the flesh's Courant number (0.6; benchmarks/substep_study.py)     1
+    ``cfl``                     the flesh's Courant number (0.5; benchmarks/substep_study.py)     1
     ``skin_cfl``                the skin membrane's Courant number (0.5)                          1
     ``max_strain_step``         both layers: the largest strain increment per substep (0.02)      1
     ``sleep``                   off | on: flesh regions still relative to the animation sleep
@@ -234,10 +235,10 @@ class Params:
     skin_calibration_quantile: float = SKIN_SETTINGS.quantile
     skin_calibration_margin: float = SKIN_SETTINGS.margin
     skin_calibration_step_fraction: float = SKIN_SETTINGS.step_fraction
-    # the step study (docs/benchmarks.md "The step study", "The defaults"): the largest values tried at which
-    # the hybrid stays inside its bounds at 1×, 2×, 4× with every smaller one, and no stability-map cell turns
-    # into a failure (the linear limits are 1.36-1.42 and 1.07-1.08); skin_cfl 1.0 was not tried on the map
-    cfl: float = 0.6  # the flesh's adaptive step: Courant number (FleshModel.cfl)
+    # the step study (docs/benchmarks.md "The step study", "The defaults"): the map's cells allow cfl 0.6
+    # (the linear limits are 1.36-1.42 and 1.07-1.08), but at 4× it takes the case's own check past its
+    # skin-offset bound (1.90 mm > 1.83) and flagship_auto to 1.999 against 2: 0.5 stays, a rig for every shot
+    cfl: float = 0.5  # the flesh's adaptive step: Courant number (FleshModel.cfl)
     skin_cfl: float = 0.5  # the skin membrane's Courant number (SkinModel.cfl)
     max_strain_step: float = 0.02  # both layers: the largest strain increment per substep
     sleep: Literal["off", "on"] = "off"  # on: flesh regions still relative to the animation sleep (skinsim.sleep)
