@@ -294,9 +294,6 @@ def _substeps(
     (``damping``, ``step_size``, ``integrate``).
     """
     model = layer.model
-    begin = getattr(model, "begin_frame", None)  # LayerBase's; a Layer without it carries nothing
-    if begin is not None:
-        begin()
     timed = _Timed(model, timers, name)
     module = INTEGRATORS[integrator]
     adaptive = integrator not in FIXED_STEP  # the implicit integrators take the largest step allowed

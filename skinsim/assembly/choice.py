@@ -44,12 +44,11 @@ class Assembler(Protocol):
 
 
 def make_assembler(
-    kind: str, basis, materials, material_index=None, Dm=None, backend: str = "auto", warm_start: bool = False
+    kind: str, basis, materials, material_index=None, Dm=None, backend: str = "auto"
 ) -> FusedAssembler | SkfemAssembler:
-    """The assembler ``kind`` (``'fused'`` or ``'skfem'``) on ``basis``; ``backend`` and ``warm_start``
-    (each tet's SVD started from its last V; :meth:`FusedAssembler.restart_warm_start`) are the fused one's."""
+    """The assembler ``kind`` (``'fused'`` or ``'skfem'``) on ``basis``; ``backend`` is the fused one's."""
     if kind == "fused":
-        return FusedAssembler(basis, materials, material_index, Dm=Dm, backend=backend, warm_start=warm_start)
+        return FusedAssembler(basis, materials, material_index, Dm=Dm, backend=backend, warm_start=False)
     if kind == "skfem":
         return SkfemAssembler(basis, materials, material_index, Dm=Dm)
     raise ValueError(f"assembler: expected one of {ASSEMBLERS}, got {kind!r}")

@@ -204,10 +204,6 @@ class FusedAssembler(NodalDofs):
         (sorted within rows; int32 where it fits), ``nnz`` stored entries (9 per pair of nodes
         sharing an element)."""
 
-    def restart_warm_start(self):
-        """Forget each tet's last SVD V: the next pass starts its Jacobi iterations cold (from V = I)."""
-        self._Vw = None
-
     def _warm_start(self):
         """(Vw, warm): each tet's last SVD V, the start of the next Jacobi iteration."""
         if self.dim != 3 or not self.warm_start:

@@ -176,14 +176,6 @@ class LayerBase:
         """(N,) bool: the prescribed nodes (``~free``); the implicit integrator fixes their dofs."""
         return ~self.free
 
-    def begin_frame(self) -> None:
-        """A frame starts (the frame loop says so): what the layer carries from substep to substep
-        outside the State restarts — the element SVD's warm start — so that a run resumed at a frame
-        boundary is bit for bit the run that was not interrupted."""
-        restart = getattr(self.assembler, "restart_warm_start", None)
-        if restart is not None:
-            restart()
-
     # -- elastic part (subclasses add to it: the skin's bending) ------------------------------------
     def elastic_force(self, x: np.ndarray, rest: np.ndarray) -> np.ndarray:
         """Elastic force −∂E/∂x at positions x (3, N) with rest matrices ``rest``: (3, N), N."""

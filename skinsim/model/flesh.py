@@ -131,11 +131,9 @@ class FleshModel(LayerBase):
             self.element_material[active],
             Dm=self.rest0[:, :, active],
             backend=self.backend,
-            warm_start=True,
         )
-        # The warm-started SVD (each tet's Jacobi iteration starts from its V of the substep before: ~1.2x
-        # the element pass) carries state outside the State, so it restarts at every frame
-        # (:meth:`begin_frame`): a run resumed at a frame boundary equals the uninterrupted one bit for bit.
+        # warm_start=False (make_assembler): a warm-started SVD carries state outside the State (its last
+        # V), which would make a resumed run differ from an uninterrupted one at round-off; it gained only 3–8%.
         self.element_density = np.array([m.density for m in self.materials])[self.element_material[active]]
         volumes = np.abs(np.linalg.det(np.moveaxis(self.rest0[:, :, active], -1, 0))) / 6.0
         self.mass = np.bincount(
