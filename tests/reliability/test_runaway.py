@@ -40,7 +40,18 @@ def test_a_slow_run_says_so_in_one_line_and_runs(tmp_path, monkeypatch, capsys):
 
 
 def test_a_slow_frame_says_it_is_still_computing(tmp_path, monkeypatch, capsys):
+    import time
+
+    from skinsim import simulate
+
     monkeypatch.setattr(runguard, "HEARTBEAT_SECONDS", 0.05)
+    substeps = simulate._substeps
+
+    def slow(*args, **kwargs):  # a frame of the coarse limb takes ~10 ms: make it slow, whatever the machine
+        time.sleep(0.3)
+        return substeps(*args, **kwargs)
+
+    monkeypatch.setattr(simulate, "_substeps", slow)
     result = runner.run_case(jiggle_limb, FAST, tmp_path / "run", frames=1, render=False, progress="lines")
     assert result.ok
     assert "frame 0: still computing" in capsys.readouterr().err
