@@ -722,6 +722,9 @@ def _jacobi_sweep3(buf, n):
     a rotation is a chain of two square roots and two divisions (~60 cycles of latency), and a loop
     body of one rotation is short enough for the core to overlap the chains of several iterations,
     where the body of a whole sweep (three chains in a row) left it waiting on them (~1.35× faster).
+    The three pair loops are written out with literal rows on purpose: one loop taking the rows as
+    arguments (the offsets loop-invariant) does not vectorize and made the whole pass 0.55× as fast
+    (``assembly_bench.py --element-pass``, paired, idle).
     """
     _jacobi_pair01(buf, n)
     _jacobi_pair02(buf, n)
