@@ -389,22 +389,11 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
 
 
 def _run_slabs(kernel, args, count, align=1):
-    """``kernel(*args, lo, hi)`` over disjoint element ranges on the assembler's threads; the results.
-
-    Every range but the last starts and ends at a multiple of ``align`` (the kernel's chunk: an element's
-    chunk, and so its numbers, do not depend on the thread count).
-    """
+    """``kernel(*args, lo, hi)`` over disjoint element ranges on the assembler's threads
+    (:func:`skinsim.assembly.parallel.run_slabs`); the results."""
     from .assembly import parallel
 
-    T = max(1, min(parallel.default_threads(), count // parallel.MIN_ELEMENTS_PER_THREAD))
-
-    def bound(k):
-        return count if k == T else (count * k) // T // align * align
-
-    def slab(k):
-        return lambda: kernel(*args, bound(k), bound(k + 1))
-
-    return parallel.run_tasks([slab(k) for k in range(T)])
+    return parallel.run_slabs(lambda lo, hi: kernel(*args, lo, hi), count, align=align)
 
 
 def retarget_metric_from_points(Dm, points, triangles, alpha, floor=1e-4):

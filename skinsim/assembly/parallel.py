@@ -20,7 +20,15 @@ try:  # the thread count of the compiled kernels; without numba, the cores
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     numba = None  # type: ignore[assignment]
 
-__all__ = ["MIN_ELEMENTS_PER_THREAD", "default_threads", "run_tasks", "tangent_schedule", "morton_order", "csr_pattern"]
+__all__ = [
+    "MIN_ELEMENTS_PER_THREAD",
+    "default_threads",
+    "run_tasks",
+    "run_slabs",
+    "tangent_schedule",
+    "morton_order",
+    "csr_pattern",
+]
 
 # Below this many elements per thread a pass runs on the calling thread only (a thread handoff
 # costs tens of microseconds).
@@ -52,6 +60,19 @@ def run_tasks(tasks):
     futures = [pool.submit(task) for task in tasks[1:]]
     first = tasks[0]()
     return [first] + [f.result() for f in futures]
+
+
+def run_slabs(pass_over, count: int, align: int = 1) -> list:
+    """``pass_over(lo, hi)`` over disjoint ranges covering ``count`` items, on this module's threads
+    (as many as the kernels' thread count allows at ``MIN_ELEMENTS_PER_THREAD`` items each); the
+    results, in range order. Every range but the last starts and ends at a multiple of ``align`` (a
+    kernel's chunk: an item's chunk, and so its numbers, do not depend on the thread count)."""
+    T = max(1, min(default_threads(), count // MIN_ELEMENTS_PER_THREAD))
+
+    def bound(k):
+        return count if k == T else (count * k) // T // align * align
+
+    return run_tasks([lambda k=k: pass_over(bound(k), bound(k + 1)) for k in range(T)])
 
 
 def _slab_phases(elems: ndarray, t: ndarray, nnodes: int, T: int):

@@ -33,13 +33,6 @@ from . import membrane_step as _membrane_step
 from .base import LayerBase, ModelError, Potential, material_index, per_item
 
 
-def _on_threads(pass_over, count: int) -> list:
-    """``pass_over(lo, hi)`` on the assembler's threads over disjoint ranges of ``count`` items; the results."""
-    threads = max(1, min(_parallel.default_threads(), count // _parallel.MIN_ELEMENTS_PER_THREAD))
-    bounds = [(count * k) // threads for k in range(threads + 1)]
-    return _parallel.run_tasks([lambda k=k: pass_over(bounds[k], bounds[k + 1]) for k in range(threads)])
-
-
 def _at_corners(values: np.ndarray, corners: np.ndarray, bary: np.ndarray) -> np.ndarray:
     """Barycentric interpolation of a per-vertex field (k, M) at bound points with corner ids (3, n)."""
     out = np.take(values, corners[0], axis=1) * bary[0]
@@ -452,7 +445,7 @@ class SkinModel(LayerBase):
         args = (x, out, self.mass, target, tris, binding.triangle, binding.bary, *per_vertex, float(dt))
         idx = self.free_vertices
         # a vertex writes its own column only: slabs of vertices on threads give the same numbers
-        _on_threads(lambda lo, hi: _tracking_kernels.tracking_passes(*args, idx[lo:hi], out), idx.size)
+        _parallel.run_slabs(lambda lo, hi: _tracking_kernels.tracking_passes(*args, idx[lo:hi], out), idx.size)
         return out
 
     def tracking_forces(self, x, v, binding: Binding, control: Control) -> np.ndarray:
@@ -530,7 +523,8 @@ class SkinModel(LayerBase):
         """
         binding = self._binding(binding)
         keep = self.rebind_tolerance * self.target_size if self.rebind_tolerance > 0 else None
-        P, tris, search = control.target_points, self.target_triangles, dict(keep_within=keep, on_threads=_on_threads)
+        P, tris = control.target_points, self.target_triangles
+        search = dict(keep_within=keep, on_threads=_parallel.run_slabs)
         if not self._masked:  # at a boundary vertex, bound in a triangle with an open edge through it
             new = rebind_local(x, P, tris, binding, self.neighborhoods, **search)
             return self.open_boundary.onto_open_triangles(new)
