@@ -159,11 +159,14 @@ def flesh_paths(model, rest, control, dt, before, main):
     args = (rest, model._rest0_active, model._rest0_active_inv, x_anim, model._tets_active, alpha)
     out_before, out_after = np.empty_like(rest), np.empty_like(rest)
     bad, target = np.zeros(E, np.bool_), np.empty((3, 3, 0))
+    no, yes = np.zeros(1, np.bool_), np.ones(1, np.bool_)
     state_x = control.x_anim
     paths = {
         "force": lambda: asm.force(state_x),
         "set_rest": lambda: asm.set_rest(rest),
-        "kernel": lambda: _retarget_kernels.retarget_pass(*args, 1e-3, out_after, bad, target, False, 0, E),
+        "kernel": lambda: _retarget_kernels.retarget_pass(*args, no, 1e-3, out_after, bad, target, False, 0, E),
+        # the at-once tet's rest as the animated shape itself (``direct``): a gather, no eigen-solve
+        "kernel_direct": lambda: _retarget_kernels.retarget_pass(*args, yes, 1e-3, out_after, bad, target, False, 0, E),
         # what a substep's retarget at τ = 0 costs: the retarget pass, then the rest pass of its result
         "two_passes": lambda: asm.set_rest(retarget_tets_from_positions(*args[:5], 1.0)),
         "retarget": lambda: model.retarget(rest, control, dt),
@@ -179,7 +182,9 @@ def flesh_paths(model, rest, control, dt, before, main):
 
         def main_two_passes():  # main's retarget pass, then main's set_rest (compare, rest pass, copy)
             out = np.empty_like(rest)
-            _slabs(main.retarget_pass, (*args, 1e-3, out, bad, target, False), E, main.CHUNK)
+            since_direct = "direct" in main.retarget_pass.py_func.__code__.co_varnames  # the ref's signature
+            rest_args = (*args, no) if since_direct else args
+            _slabs(main.retarget_pass, (*rest_args, 1e-3, out, bad, target, False), E, main.CHUNK)
             np.array_equal(out.view(np.int64), keep.view(np.int64))
             _slabs(main.rest_pass, (out, asm._perm, asm._dphi, G, V0, hmin), E, 1)
             return out.copy()

@@ -37,7 +37,7 @@ CHUNK = 64
 
 
 @njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
-def retarget_pass(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, target, want_target, lo, hi):
+def retarget_pass(Dm, Dm0, Dm0_inv, x, tets, alpha, direct, min_stretch, out, bad, target, want_target, lo, hi):
     """Tets ``lo:hi`` of one retarget step; ``bad[e]`` where the blend's ``det <= 0``.
 
     ``Dm``, ``Dm0``, ``Dm0_inv`` (3, 3, E), ``x`` (3, N) animated positions, ``tets`` (4, E), ``alpha``
@@ -45,9 +45,17 @@ def retarget_pass(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, targe
     In chunks of ``CHUNK`` tets: their ``F_aᵀ F_a`` and ``V = I`` into a structure-of-arrays buffer, the
     sweeps over every lane of the chunk until all are at round-off (a lane loop of the inlined, branch-free
     ``_sweep``: it vectorizes), then each tet's target and blend.
+
+    ``direct`` (1,) or (E,) bool: tets (with ``alpha = 1``) whose new rest may be the animated edge matrix
+    ``Ds_anim = R_a S_a Dm0`` itself instead of ``S_a Dm0`` (the same rest up to a rotation: equal forces
+    for an isotropic material, :func:`skinsim.retarget.retarget_tets_from_positions`). It is taken
+    where the animated tet is not inverted and no principal stretch can be under ``min_stretch``
+    (``2 det F_a / |F_a|² >= min_stretch``, a lower bound of the smallest one); such a lane skips the
+    eigen-solve. The others are retargeted as above.
     """
     floor2 = min_stretch * min_stretch
     W = np.empty((15, CHUNK))
+    taken = np.zeros(CHUNK, dtype=np.bool_)
     C = np.empty((3, 3))
     V = np.empty((3, 3))
     for c0 in range(lo, hi, CHUNK):
@@ -70,6 +78,25 @@ def retarget_pass(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, targe
             f20 = d20 * i00 + d21 * i10 + d22 * i20
             f21 = d20 * i01 + d21 * i11 + d22 * i21
             f22 = d20 * i02 + d21 * i12 + d22 * i22
+            if direct[e] if direct.shape[0] > 1 else direct[0]:
+                det_f = (
+                    f00 * (f11 * f22 - f12 * f21) - f01 * (f10 * f22 - f12 * f20) + f02 * (f10 * f21 - f11 * f20)
+                )
+                norm2 = f00 * f00 + f01 * f01 + f02 * f02 + f10 * f10 + f11 * f11 + f12 * f12
+                norm2 += f20 * f20 + f21 * f21 + f22 * f22
+                taken[l] = det_f > 0.0 and 2.0 * det_f >= min_stretch * norm2
+            else:
+                taken[l] = False
+            if taken[l]:  # the animated shape is the rest: a converged identity lane, written below
+                out[0, 0, e], out[0, 1, e], out[0, 2, e] = d00, d01, d02
+                out[1, 0, e], out[1, 1, e], out[1, 2, e] = d10, d11, d12
+                out[2, 0, e], out[2, 1, e], out[2, 2, e] = d20, d21, d22
+                if want_target:
+                    target[0, 0, e], target[0, 1, e], target[0, 2, e] = d00, d01, d02
+                    target[1, 0, e], target[1, 1, e], target[1, 2, e] = d10, d11, d12
+                    target[2, 0, e], target[2, 1, e], target[2, 2, e] = d20, d21, d22
+                bad[e] = False
+                f00, f01, f02, f10, f11, f12, f20, f21, f22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
             W[0, l] = f00 * f00 + f10 * f10 + f20 * f20
             W[1, l] = f01 * f01 + f11 * f11 + f21 * f21
             W[2, l] = f02 * f02 + f12 * f12 + f22 * f22
@@ -129,6 +156,8 @@ def retarget_pass(Dm, Dm0, Dm0_inv, x, tets, alpha, min_stretch, out, bad, targe
                     W[14, l],
                 )
         for l in range(n):
+            if taken[l]:
+                continue
             e = c0 + l
             a = alpha[e] if alpha.shape[0] > 1 else alpha[0]
             s00, s11, s22 = W[0, l], W[1, l], W[2, l]

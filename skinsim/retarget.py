@@ -332,7 +332,9 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
     _retarget_kernels = None  # type: ignore[assignment]
 
 
-def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stretch=1e-3, return_target=False):
+def retarget_tets_from_positions(
+    Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stretch=1e-3, return_target=False, direct=False
+):
     """:func:`retarget_tets` with the animated edge matrices taken from node positions, compiled.
 
     The time loop's path: one fused pass per tet (animated edges, ``F_a``, its positive stretch, the
@@ -342,9 +344,26 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
     invert (a rest not made by this function) fall back to :func:`retarget_tets`. Without numba it is
     :func:`retarget_tets` on the edge matrices of ``x_anim``. ``return_target``: also return the fully
     retargeted rest ``Dm*`` (3, 3, E), from the same pass.
+
+    ``direct`` (bool, or (E,) bool; only where ``alpha = 1``, τ = 0): the new rest of those tets is the
+    animated edge matrix ``Ds_anim = R_a S_a Dm0`` itself rather than its rotation-free ``S_a Dm0``. The
+    two differ by the rotation ``R_a`` alone: with ``F = Ds Dm⁻¹``, ``F' = Ds Ds_anim⁻¹ = F R_aᵀ``, and
+    for an isotropic material (every one here) ``ψ(F R_aᵀ) = ψ(F)`` and ``P(F R_aᵀ) = P(F) R_aᵀ``, so
+    the nodal forces ``−V₀ P Dm⁻ᵀ``, the energy, the stretches, the wave moduli, the strain rate and
+    the heights are the same to round-off. No eigen-solve is needed: the retarget of an at-once tet
+    becomes a gather. It is taken only where the animated tet is not inverted and
+    ``2 det F_a / |F_a|²`` (a lower bound of its smallest principal stretch) is at least
+    ``min_stretch``; elsewhere the floor or the mirror image of the design applies as without it.
+    Such a rest is not rotation-free, so it must not be blended partially later (τ > 0 tets are
+    never direct). Without numba ``direct`` is ignored (the rotation-free rest: the same physics).
     """
     E = Dm.shape[2]
     alpha = np.atleast_1d(_alpha(alpha, E)).astype(float)
+    direct = np.atleast_1d(np.asarray(direct, dtype=np.bool_))
+    if direct.shape not in ((1,), (E,)):
+        raise ValueError(f"direct must be a bool or per element ({E},), got shape {direct.shape}")
+    if np.any(direct & (alpha != 1.0)):
+        raise ValueError("direct tets must retarget at once (alpha = 1)")
     if _retarget_kernels is None:
         from .mapping import rest_matrices_tet
 
@@ -366,6 +385,7 @@ def retarget_tets_from_positions(Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stre
         np.ascontiguousarray(x_anim),
         tets,
         alpha,
+        direct,
         float(min_stretch),
         out,
         bad,

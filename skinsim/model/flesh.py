@@ -109,6 +109,9 @@ class FleshModel(LayerBase):
         self.n_active_elements = int(active.sum())
         tau_active = self.tau[active]
         self._partial_blend = (tau_active > 0) & np.isfinite(tau_active)
+        # τ = 0 tets take the animated shape itself as their rest (retarget_tets_from_positions' direct)
+        at_once = tau_active == 0
+        self._direct = bool(at_once[0]) if np.all(at_once == at_once[0]) else at_once
         # retarget's blend factor: one number when every active tet has the same τ (no per-tet pass)
         self._tau_active = tau_active[0] if np.all(tau_active == tau_active[0]) else tau_active
 
@@ -188,7 +191,9 @@ class FleshModel(LayerBase):
         itself asks for). A step that would overshoot both, which happens where the energy is not convex
         along the blend (near inversion, across the stiff-phase knee), is scaled back per tet by
         bisection (``retarget.limit_retarget_energy``), so retargeting never adds energy by itself. τ = 0
-        replaces the rest by ``Dm*`` and needs no guard. The energies are the assembler's compiled
+        replaces the rest by ``Dm*`` and needs no guard; it is taken as the animated shape itself,
+        ``Ds_anim = R_a Dm*``, which gives the same forces for these isotropic materials without the
+        eigen-solve (``retarget.retarget_tets_from_positions``, ``direct``). The energies are the assembler's compiled
         element energies (numpy materials with ``backend='numpy'``); a tet whose blend leaves its rest
         unchanged bit for bit is only evaluated once (for the tolerance's scale): its step adds nothing.
         """
@@ -205,6 +210,7 @@ class FleshModel(LayerBase):
             self._tets_active,
             alpha,
             return_target=guarded,
+            direct=self._direct,
         )
         if not guarded:
             return new

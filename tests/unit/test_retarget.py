@@ -455,7 +455,7 @@ def test_compiled_retarget_numbers_do_not_depend_on_how_the_tets_are_split():
     def run(bounds):
         out, target = np.empty_like(Dm), np.empty_like(Dm)
         bad = np.zeros(E, np.bool_)
-        args = (Dm, Dm0, Dm0_inv, x_anim, t, np.full(1, 0.4), 1e-3, out, bad, target, True)
+        args = (Dm, Dm0, Dm0_inv, x_anim, t, np.full(1, 0.4), np.zeros(1, np.bool_), 1e-3, out, bad, target, True)
         for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
             _retarget_kernels.retarget_pass(*args, lo, hi)
         return out, target
@@ -495,3 +495,122 @@ def test_same_bits_finds_any_difference_of_bits_and_only_those():
         B = A.copy()
         B[index] = value
         assert not same(A, B), index
+
+
+def _direct_inputs(seed=7):
+    """A box whose animation rotates it by a large angle and stretches it (a few tets inverted or
+    collapsed), and simulated positions off the animation: (X, t, Dm0, Dm0_inv, x_anim, x, v)."""
+    from skinsim.mapping import rest_matrices_tet
+    from skinsim.mesh import box_tets
+
+    mesh = box_tets(size=(1.0, 0.5, 0.5), divisions=(6, 3, 3))
+    rng = np.random.default_rng(seed)
+    X, t = mesh.p, np.ascontiguousarray(mesh.t)
+    Dm0 = rest_matrices_tet(X, t)
+    Dm0_inv = np.ascontiguousarray(np.moveaxis(np.linalg.inv(np.moveaxis(Dm0, -1, 0)), 0, -1))
+    R = random_rotations(rng, 1)[0]
+    x_anim = R @ (X * np.array([[1.3], [0.8], [1.1]]) + 0.03 * rng.standard_normal(X.shape))
+    x = x_anim + 0.02 * rng.standard_normal(X.shape)
+    v = rng.standard_normal(X.shape)
+    return X, t, Dm0, Dm0_inv, np.ascontiguousarray(x_anim), x, v
+
+
+def test_direct_retarget_is_the_animated_shape_where_it_may_be_and_the_polar_one_elsewhere():
+    from skinsim.mapping import rest_matrices_tet
+    from skinsim.retarget import retarget_tets_from_positions
+
+    X, t, Dm0, Dm0_inv, x_anim, _, _ = _direct_inputs()
+    x_anim[:, :4] = x_anim[:, [4]]  # tets at that corner collapse (a point)
+    x_anim[2, 10:14] *= -1.0  # and some invert
+    E = t.shape[1]
+    Ds_anim = rest_matrices_tet(x_anim, t)
+    polar_rest = retarget_tets_from_positions(Dm0, Dm0, Dm0_inv, x_anim, t, 1.0)
+    direct = retarget_tets_from_positions(Dm0, Dm0, Dm0_inv, x_anim, t, 1.0, direct=True)
+    F_a = lead(Ds_anim) @ lead(Dm0_inv)
+    sigma_min = np.linalg.svd(F_a, compute_uv=False)[:, -1]
+    healthy = (np.linalg.det(F_a) > 0) & (sigma_min > 0.2)
+    unhealthy = (np.linalg.det(F_a) <= 0) | (sigma_min < 1e-3)
+    assert healthy.sum() > 0.8 * E and unhealthy.any()
+    np.testing.assert_array_equal(direct[:, :, healthy], Ds_anim[:, :, healthy])  # a gather, bit for bit
+    # floor and mirror kept there (to round-off: a chunk sweeps until its slowest lane converges)
+    scale = np.abs(Dm0).max()
+    assert np.allclose(direct[:, :, unhealthy], polar_rest[:, :, unhealthy], rtol=1e-12, atol=1e-14 * scale)
+    # the direct rest is the rotation-free one turned by the animation's rotation: same metric
+    G_direct, G_polar = metric(direct), metric(polar_rest)
+    assert np.allclose(G_direct, G_polar, rtol=1e-12, atol=1e-14 * np.abs(G_polar).max())
+    # per tet, and only where it retargets at once
+    pick = np.zeros(E, bool)
+    pick[::2] = True
+    mixed = retarget_tets_from_positions(Dm0, Dm0, Dm0_inv, x_anim, t, 1.0, direct=pick)
+    np.testing.assert_array_equal(mixed[:, :, pick & healthy], Ds_anim[:, :, pick & healthy])
+    assert np.allclose(mixed[:, :, ~pick], polar_rest[:, :, ~pick], rtol=1e-12, atol=1e-14 * scale)
+    with pytest.raises(ValueError, match="at once"):
+        retarget_tets_from_positions(Dm0, Dm0, Dm0_inv, x_anim, t, 0.5, direct=True)
+
+
+@pytest.mark.parametrize("name", ["biphasic", "corotated", "snh", "biphasic_snh"])
+def test_direct_rest_gives_the_forces_energy_and_step_bounds_of_the_rotation_free_one(name):
+    """For an isotropic material ψ(F Rᵀ) = ψ(F): about Ds_anim = R_a S_a Dm0 the physics is that about
+    S_a Dm0, to round-off (the reason τ = 0 tets may skip the eigen-solve)."""
+    from skfem import MeshTet1
+
+    from skinsim import materials as M
+    from skinsim.assembly import FusedAssembler, numba_available
+    from skinsim.mapping import tet_basis
+    from skinsim.retarget import retarget_tets_from_positions
+
+    if not numba_available():
+        pytest.skip("numba is not installed")
+    stiff = dict(stiffening=5.0, stretch_threshold=0.05, volume_threshold=0.05, transition_width=0.1)
+    material = {
+        "biphasic": M.Biphasic(youngs_modulus=2e4, poisson_ratio=0.4, **stiff),
+        "corotated": M.CorotatedLinear(youngs_modulus=2e4, poisson_ratio=0.4),
+        "snh": M.StableNeoHookean(youngs_modulus=2e4, poisson_ratio=0.45),
+        "biphasic_snh": M.BiphasicStableNeoHookean(youngs_modulus=2e4, poisson_ratio=0.45, **stiff),
+    }[name]
+    X, t, Dm0, Dm0_inv, x_anim, x, v = _direct_inputs()
+    polar_rest = retarget_tets_from_positions(Dm0, Dm0, Dm0_inv, x_anim, t, 1.0)
+    direct = retarget_tets_from_positions(Dm0, Dm0, Dm0_inv, x_anim, t, 1.0, direct=True)
+    assert not np.allclose(direct, polar_rest)  # a large rotation apart
+    basis = tet_basis(MeshTet1(X, t, sort_t=False, validate=False))
+    asm = FusedAssembler(basis, material, backend="numba", warm_start=False)
+    E = t.shape[1]
+    density, size = np.full(E, 1000.0), np.full(E, 0.05)
+
+    def physics(rest):
+        f, bounds = asm.force_and_step_bounds(x, v, rest, density, size, 0.5, 0.02)
+        stretches = asm.force(x, rest)[1].stretches
+        return f, asm.energy(x, rest), bounds, stretches, asm.min_heights(), asm.tangent(x, rest).toarray()
+
+    f1, e1, b1, s1, h1, K1 = physics(polar_rest)
+    f2, e2, b2, s2, h2, K2 = physics(direct)
+    assert abs(f1).max() > 1.0 and e1 > 0  # the positions are off the animation: real forces
+    np.testing.assert_allclose(f2, f1, rtol=0, atol=1e-11 * abs(f1).max())
+    assert e2 == pytest.approx(e1, rel=1e-11)
+    np.testing.assert_allclose(s2, s1, rtol=1e-12)
+    np.testing.assert_allclose(h2, h1, rtol=1e-12)
+    np.testing.assert_allclose(K2, K1, rtol=0, atol=1e-10 * abs(K1).max())
+    assert b2.dt_cfl == pytest.approx(b1.dt_cfl, rel=1e-12)
+    assert b2.dt_strain_rate == pytest.approx(b1.dt_strain_rate, rel=1e-12)
+    assert b2.max_wave_speed == pytest.approx(b1.max_wave_speed, rel=1e-12)
+
+
+def test_flesh_model_takes_the_direct_rest_only_for_tets_that_retarget_at_once():
+    from skinsim.cases.tutorial import jiggle_limb
+    from skinsim.mapping import rest_matrices_tet
+
+    scene = jiggle_limb.build(jiggle_limb.Params())
+    flesh = scene.flesh
+    c = flesh.control(0.3)
+    Ds_anim = rest_matrices_tet(c.x_anim, flesh._tets_active)
+    state = flesh.initial_state(0.3)
+    if np.all(flesh.tau[flesh.active] == 0):
+        np.testing.assert_array_equal(flesh.retarget(state.rest, c, 1e-4), Ds_anim)
+    flesh.tau = np.where(np.arange(flesh.n_elements) % 2 == 0, 0.0, 0.05)
+    flesh.__post_init__()
+    at_once = flesh.tau[flesh.active] == 0
+    new = flesh.retarget(flesh.rest0[:, :, flesh.active], c, 1e-4)
+    np.testing.assert_array_equal(new[:, :, at_once], Ds_anim[:, :, at_once])
+    # the others blend rotation-free: their rest times Dm0⁻¹ stays symmetric
+    S = lead(new[:, :, ~at_once]) @ lead(flesh._rest0_active_inv[:, :, ~at_once])
+    assert np.allclose(S, np.swapaxes(S, 1, 2), atol=1e-12)
