@@ -128,7 +128,7 @@ import numpy as np
 
 from skinsim import materials as mat
 from skinsim.animation import Animation, time_scaled
-from skinsim.assembly import morton_order
+from skinsim.assembly import element_order
 from skinsim.calibrate import (
     FLESH_SETTINGS,
     SKIN_SETTINGS,
@@ -432,16 +432,8 @@ def build(params: Params = Params()) -> Scene:
     arm_points, arm_tets, arm_center = arm_mesh(arm_refine)
     n_torso = torso_points.shape[1]
     X = np.hstack([torso_points, arm_points])
-    # Each body's tets along a Z-order curve of their centroids (the order the fused assembler runs
-    # them in), the torso's then the arm's: the per-tet arrays a substep reads in mesh order (the rest,
-    # its retargeting) then stream instead of jumping (the rest pass 23% faster at production, paired).
-    torso_tets = torso_tets[:, morton_order(torso_points[:, torso_tets].mean(axis=1))]
-    arm_tets = arm_tets[:, morton_order(arm_points[:, arm_tets].mean(axis=1))]
     tets = np.hstack([torso_tets, arm_tets + n_torso])
     in_torso = np.arange(tets.shape[1]) < torso_tets.shape[1]
-    from skfem import MeshTet1
-
-    mesh = MeshTet1(np.ascontiguousarray(X), np.ascontiguousarray(tets), sort_t=False, validate=False)
 
     # Kinematic: the torso's body core and the arm bone.
     torso = np.arange(X.shape[1]) < n_torso
@@ -460,6 +452,15 @@ def build(params: Params = Params()) -> Scene:
         animation = _Shifted(animation, p.start_time)
     # Tets wholly inside a bone core only follow it: inactive, they cost nothing (nor limit the step).
     active = ~kinematic[tets].all(axis=0)
+    # The active tets in the fused assembler's own order (a Z-order curve of their centroids), the
+    # inactive ones after them: the assembler's permutation is then the identity, so the per-tet
+    # arrays a substep hands it (the rest, its retargeting) map in without a gather, and they stream.
+    on = np.flatnonzero(active)
+    order = np.concatenate([on[element_order(X, tets[:, on])], np.flatnonzero(~active)])
+    tets, in_torso, active = tets[:, order], in_torso[order], active[order]
+    from skfem import MeshTet1
+
+    mesh = MeshTet1(np.ascontiguousarray(X), np.ascontiguousarray(tets), sort_t=False, validate=False)
     # The skin is bound (and at rest) in the pose the run starts in, on the flesh's boundary surface.
     boundary = boundary_surface(mesh)
     pose = animation.positions(0.0)[:, boundary.node_map]

@@ -46,7 +46,7 @@ from .fused import (
     material_parameters,
     numba_available,
 )
-from .parallel import morton_order, tangent_schedule
+from .parallel import element_order, morton_order, tangent_schedule
 from .skfem_assembler import SkfemAssembler
 
 __all__ = [
@@ -61,6 +61,7 @@ __all__ = [
     "material_parameters",
     "tangent_schedule",
     "morton_order",
+    "element_order",
     "BACKENDS",
     "numba_available",
 ]

@@ -27,7 +27,7 @@ from .kernel_api import (
     material_parameters,
     numba_available,
 )
-from .parallel import morton_order, tangent_schedule
+from .parallel import element_order, tangent_schedule
 
 try:  # the approved accelerator; everything works without it (backend='numpy')
     import numba
@@ -127,7 +127,8 @@ class FusedAssembler(NodalDofs):
         # arrays and find the nodal data in cache. Per-element inputs and outputs are mapped at the
         # boundary; the slabs of the parallel tangent are cut along the longest axis of the mesh.
         centroids = np.asarray(mesh.p, dtype=np.float64)[:, self.t].mean(axis=1)
-        self._perm = np.ascontiguousarray(morton_order(centroids), dtype=np.int64)
+        self._perm = np.ascontiguousarray(element_order(mesh.p, self.t), dtype=np.int64)
+        self._identity = bool(np.array_equal(self._perm, np.arange(E)))
         self._t = np.ascontiguousarray(self.t[:, self._perm])
         extent = np.ptp(centroids, axis=1) if E else np.zeros(3)
         self._slab_key = centroids[int(np.argmax(extent)), self._perm] if E else np.zeros(0)
@@ -157,6 +158,8 @@ class FusedAssembler(NodalDofs):
     # ------------------------------------------------------------------ element numbering
     def _to_mesh_order(self, a):
         """A per-element array (..., E) in the internal order → mesh order."""
+        if self._identity:  # the mesh is in the internal order already (parallel.element_order)
+            return a.copy()
         out = np.empty_like(a)
         out[..., self._perm] = a
         return out

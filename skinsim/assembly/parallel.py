@@ -27,6 +27,7 @@ __all__ = [
     "run_slabs",
     "tangent_schedule",
     "morton_order",
+    "element_order",
     "csr_pattern",
 ]
 
@@ -153,6 +154,15 @@ def morton_order(points: ndarray, bits: int = 10) -> ndarray:
         for axis in range(points.shape[0]):
             code |= ((cells[axis] >> b) & 1) << (points.shape[0] * b + axis)
     return np.argsort(code, kind="stable")
+
+
+def element_order(points: ndarray, t: ndarray) -> ndarray:
+    """The fused assembler's element numbering of elements ``t`` (nn, E) on ``points`` (d, N): their
+    rest centroids along a Z-order curve (:func:`morton_order`). A mesh whose elements are already in
+    this order (a case may sort them so) runs with the identity permutation: its per-element arrays
+    then map into the kernels without a gather."""
+    centroids = np.asarray(points, dtype=np.float64)[:, t].mean(axis=1)
+    return morton_order(centroids)
 
 
 def csr_pattern(t: ndarray, nnodes: int):

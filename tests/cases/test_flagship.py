@@ -89,6 +89,24 @@ def test_flagship_cfl_sets_the_flesh_step_and_skin_cfl_the_skin_step():
         assert dt1 / dt0 == pytest.approx(ratio, rel=1e-12), layer
 
 
+def test_flagship_tets_are_in_the_assemblers_order_and_the_regions_follow_them():
+    """The active tets come first, in the fused assembler's own order (its permutation is the
+    identity: the per-tet arrays map in without a gather); the torso/arm regions moved with them."""
+    p = flagship.Params(resolution="coarse", thresholds="auto")
+    scene = flagship.build(p)
+    flesh = scene.flesh
+    assert flesh.assembler._identity
+    n_active = flesh.n_active_elements
+    assert flesh.active[:n_active].all() and not flesh.active[n_active:].any()
+    # the arm's tets are those on the arm's nodes (its node ids follow the torso's)
+    arm = flesh.tets.min(axis=0) >= flagship.torso_mesh(flagship.RESOLUTION["coarse"][0])[0].shape[1]
+    assert not np.array_equal(arm, np.arange(arm.size) >= np.count_nonzero(~arm))  # interleaved now
+    materials = flesh.element_material
+    assert arm.any() and (~arm).any()
+    assert np.unique(materials[arm]).size == 1 and np.unique(materials[~arm]).size == 1
+    assert materials[arm][0] != materials[~arm][0]
+
+
 def test_flagship_production_has_issue_15s_size():
     scene = flagship.build(flagship.Params(resolution="production", frames=1))
     assert 45_000 <= scene.flesh.n_active_elements <= 55_000  # ≈ 50k simulated tets

@@ -57,7 +57,10 @@ def test_auto_rig_takes_every_value_from_its_region(auto_scene):
     # the torso deforms: its median peak strain, plus the margin
     torso_cal = calibration.region("flesh", "torso")
     assert 0.05 < torso_cal.stretch_quantile < torso_cal.peak_stretch
-    arm_elements = np.arange(auto_scene.flesh.n_elements) >= np.count_nonzero(auto_scene.flesh.element_material == 0)
+    # the arm's tets: those on its nodes, whose ids follow the torso's (the tets are in the assembler's order)
+    n_torso = flagship.torso_mesh(flagship.RESOLUTION["coarse"][0])[0].shape[1]
+    arm_elements = auto_scene.flesh.tets.min(axis=0) >= n_torso
+    assert arm_elements.any() and not arm_elements.all()
     assert np.array_equal(auto_scene.flesh.element_material == 1, arm_elements)
 
 

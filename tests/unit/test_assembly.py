@@ -606,3 +606,28 @@ def test_the_numpy_backend_gives_the_step_bounds_of_the_compiled_pass(kind):
     assert b1.limiting_element == b2.limiting_element
     for name in ("dt_cfl", "dt_strain_rate", "max_wave_speed"):
         assert getattr(b1, name) == pytest.approx(getattr(b2, name), rel=1e-12)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_mesh_in_the_assemblers_own_order_runs_unpermuted_with_the_same_results(backend):
+    """``parallel.element_order`` is the fused assembler's numbering: a mesh sorted by it gets the
+    identity permutation, and its per-element results are those of the shuffled mesh, per element."""
+    from skinsim.assembly import element_order
+
+    basis, x = tet_scene(0.3, seed=4)
+    mesh = basis.mesh
+    order = element_order(mesh.p, mesh.t)
+    assert not np.array_equal(order, np.arange(mesh.t.shape[1]))  # the tensor mesh is not in it
+    sorted_mesh = MeshTet(mesh.p, mesh.t[:, order], sort_t=False, validate=False)
+    material = biphasic("tet")
+    shuffled = FusedAssembler(basis, material, backend=backend)
+    ordered = FusedAssembler(tet_basis(sorted_mesh), material, backend=backend)
+    assert ordered._identity and not shuffled._identity
+    f1, fields1 = shuffled.force(x)
+    f2, fields2 = ordered.force(x)
+    np.testing.assert_allclose(f2, f1, rtol=0, atol=1e-12 * abs(f1).max())
+    np.testing.assert_array_equal(fields2.stretches, fields1.stretches[:, order])
+    np.testing.assert_array_equal(ordered.min_heights(), shuffled.min_heights()[order])
+    heights = ordered.min_heights()
+    heights[:] = 0.0  # a copy: the assembler's own heights are not the caller's to change
+    assert ordered.min_heights().min() > 0
