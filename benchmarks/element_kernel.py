@@ -59,6 +59,11 @@ def kernels_at(ref: str = "main"):
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
     spec.loader.exec_module(module)
+    today = K.element_pass.py_func.__code__.co_argcount
+    theirs = module.element_pass.py_func.__code__.co_argcount
+    if theirs < today:  # an older pass without today's trailing arguments (the inline rest): drop them
+        older = module.element_pass
+        module.element_pass = lambda *args: older(*args[:theirs])
     return module
 
 
@@ -82,7 +87,7 @@ def _phases(x, t, G, V0, mat, params, Vw, warm, elems, lo_g, hi_g, f, v, perm, d
     for lo in range(lo_g, hi_g, CH):
         n = min(CH, hi_g - lo)
         c0 = _cycles()
-        K._load3(buf, x, v, True, t, G, V0, Vw, warm, elems, lo, n)
+        K._load3(buf, x, v, True, t, G, V0, Vw, warm, elems, lo, n, False)
         c1 = _cycles()
         K._F_lanes3(buf, n)
         c2 = _cycles()

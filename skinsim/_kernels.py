@@ -466,12 +466,68 @@ def _params(p):
 # --------------------------------------------------------------------------------------------
 
 
+@njit(**_inline)
+def _rest_cofactors3(a, b, c, p, q, r, u, v, w):
+    """Cofactors ``C`` of a rest ``Dm = [[a, b, c], [p, q, r], [u, v, w]]`` (``Dm⁻ᵀ = C / det``) and
+    ``det Dm``: the one formula of the rest pass (``_retarget_kernels.rest_pass``) and of the element
+    pass's rest taken inline."""
+    C00 = q * w - r * v
+    C01 = r * u - p * w
+    C02 = p * v - q * u
+    C10 = c * v - b * w
+    C11 = a * w - c * u
+    C12 = b * u - a * v
+    C20 = b * r - c * q
+    C21 = c * p - a * r
+    C22 = a * q - b * p
+    det = a * C00 + b * C01 + c * C02
+    return C00, C01, C02, C10, C11, C12, C20, C21, C22, det
+
+
+@njit(**_inline)
+def _rest_gradient3(C00, C01, C02, C10, C11, C12, C20, C21, C22, inv, dphi, m):
+    """The rest gradient ``G_m = Dm⁻ᵀ ∇̂φ_m`` of node ``m`` from the cofactors, ``inv = 1 / det``."""
+    g0 = (C00 * dphi[0, m] + C01 * dphi[1, m] + C02 * dphi[2, m]) * inv
+    g1 = (C10 * dphi[0, m] + C11 * dphi[1, m] + C12 * dphi[2, m]) * inv
+    g2 = (C20 * dphi[0, m] + C21 * dphi[1, m] + C22 * dphi[2, m]) * inv
+    return g0, g1, g2
+
+
 @njit(**_opts)
-def _load3(buf, x, v, want_rate, t, G, V0, Vw, warm, elems, lo, n):
+def _rest_inline3(buf, rest, dphi, lo, n):
+    """The rest gradients (rows _G3) and V0 (_VOL3) of lanes ``lo:lo + n`` (consecutive elements)
+    from their rest ``Dm``, ``rest`` (3, 3, E) in the internal element order, as the rest pass
+    computes them (the same operations: the same bits); the element pass with ``rest`` given needs
+    no rest pass. A lane loop over contiguous rows: it vectorizes."""
+    for l in range(n):
+        o = lo + l
+        C00, C01, C02, C10, C11, C12, C20, C21, C22, det = _rest_cofactors3(
+            rest[0, 0, o],
+            rest[0, 1, o],
+            rest[0, 2, o],
+            rest[1, 0, o],
+            rest[1, 1, o],
+            rest[1, 2, o],
+            rest[2, 0, o],
+            rest[2, 1, o],
+            rest[2, 2, o],
+        )
+        inv = 1.0 / det
+        buf[_VOL3 * CHUNK + l] = abs(det) / 6.0
+        for m in range(4):
+            g0, g1, g2 = _rest_gradient3(C00, C01, C02, C10, C11, C12, C20, C21, C22, inv, dphi, m)
+            buf[(_G3 + m) * CHUNK + l] = g0
+            buf[(_G3 + 4 + m) * CHUNK + l] = g1
+            buf[(_G3 + 8 + m) * CHUNK + l] = g2
+
+
+@njit(**_opts)
+def _load3(buf, x, v, want_rate, t, G, V0, Vw, warm, elems, lo, n, rest_inline):
     """Per lane: nodal positions (rows _X3), with ``want_rate`` their velocities (rows _VEL3), rest
-    gradients (_G3), V0 (_VOL3) and, if warm, the starting V of the SVD (rows _V3). The only indirect
-    loads of the force pass: each node's index is read once for x and v. Where the lanes are
-    consecutive elements (the force pass) the per-element rows are vectorizable copies."""
+    gradients (_G3), V0 (_VOL3) unless ``rest_inline`` (the caller computes them) and, if warm, the
+    starting V of the SVD (rows _V3). The only indirect loads of the force pass: each node's index is
+    read once for x and v. Where the lanes are consecutive elements (the force pass) the per-element
+    rows are vectorizable copies."""
     contiguous = True
     for l in range(n):
         contiguous = contiguous and elems[lo + l] == lo + l
@@ -485,13 +541,14 @@ def _load3(buf, x, v, want_rate, t, G, V0, Vw, warm, elems, lo, n):
                 for i in range(3):
                     buf[(_VEL3 + 3 * a + i) * CHUNK + l] = v[node, i]
     if contiguous:
-        for J in range(3):
-            for a in range(4):
-                row = (_G3 + 4 * J + a) * CHUNK
-                for l in range(n):
-                    buf[row + l] = G[J, a, lo + l]
-        for l in range(n):
-            buf[_VOL3 * CHUNK + l] = V0[lo + l]
+        if not rest_inline:
+            for J in range(3):
+                for a in range(4):
+                    row = (_G3 + 4 * J + a) * CHUNK
+                    for l in range(n):
+                        buf[row + l] = G[J, a, lo + l]
+            for l in range(n):
+                buf[_VOL3 * CHUNK + l] = V0[lo + l]
         if warm:
             for k in range(9):
                 for l in range(n):
@@ -499,10 +556,11 @@ def _load3(buf, x, v, want_rate, t, G, V0, Vw, warm, elems, lo, n):
         return
     for l in range(n):
         e = elems[lo + l]
-        for J in range(3):
-            for a in range(4):
-                buf[(_G3 + 4 * J + a) * CHUNK + l] = G[J, a, e]
-        buf[_VOL3 * CHUNK + l] = V0[e]
+        if not rest_inline:
+            for J in range(3):
+                for a in range(4):
+                    buf[(_G3 + 4 * J + a) * CHUNK + l] = G[J, a, e]
+            buf[_VOL3 * CHUNK + l] = V0[e]
         if warm:
             for k in range(9):
                 buf[(_V3 + k) * CHUNK + l] = Vw[k, e]
@@ -1593,6 +1651,8 @@ def element_pass(
     cfl,
     max_strain_step,
     bounds,
+    rest,
+    dphi,
 ):
     """Everything the assembler computes per element, for the elements ``elems[lo_g:hi_g]``.
 
@@ -1613,6 +1673,11 @@ def element_pass(
       into ``bounds`` = (smallest CFL step, its mesh index, smallest strain-rate step, largest
       wave speed), which the caller initializes (inf, inf, inf, -inf) and combines over calls.
       Nothing per element is stored; ``S_out`` may then be empty (no stretches kept).
+    - ``rest`` (3, 3, E), tets, consecutive ``elems`` (the force pass), not with ``want_tangent``:
+      the rest ``Dm`` of every element in the internal order, its gradients and volumes computed
+      here from it (``_rest_inline3``, the rest pass's formula) instead of read from ``G`` and
+      ``V0``, which are then not used; pass a (3, 3, 0) array to read them. ``dphi`` (3, 4): the
+      reference gradients.
 
     Serial and nogil: calls over disjoint elements whose writes cannot collide (separate ``f``, or
     groups that share no node) may run concurrently. One flat function on purpose: numba re-runs
@@ -1629,6 +1694,7 @@ def element_pass(
     eo = _E3 if d == 3 else _E2
     so = _S3 if d == 3 else _S2
     wo = _WM3 if d == 3 else _WM2
+    vo = _VOL3 if d == 3 else _VOL2
     K = np.empty((nd, nd))
     W = np.empty((3, nn))
     Dq = np.empty((3, nd))
@@ -1643,7 +1709,9 @@ def element_pass(
         n = min(CHUNK, hi_g - lo)
         # F and its invertible SVD
         if d == 3:
-            _load3(buf, x, v, want_bounds, t, G, V0, Vw, warm, elems, lo, n)
+            _load3(buf, x, v, want_bounds, t, G, V0, Vw, warm, elems, lo, n, rest.shape[2] > 0)
+            if rest.shape[2] > 0:
+                _rest_inline3(buf, rest, dphi, lo, n)
             _F_lanes3(buf, n)
             if want_bounds:
                 _rate_lanes3(buf, n)
@@ -1700,7 +1768,7 @@ def element_pass(
                 _scatter2(buf, f, t, elems, lo, n)
             for l in range(n):
                 e = elems[lo + l]
-                energy += V0[e] * buf[eo * CHUNK + l]
+                energy += buf[vo * CHUNK + l] * buf[eo * CHUNK + l]  # V0[e], loaded or computed
                 if keep_stretches:
                     for a in range(d):
                         S_out[a, e] = buf[(so + a) * CHUNK + l]

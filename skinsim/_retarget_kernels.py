@@ -30,7 +30,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ._kernels import JACOBI_TOL, MAX_SWEEPS, _jacobi3, _sweep
+from ._kernels import JACOBI_TOL, MAX_SWEEPS, _jacobi3, _rest_cofactors3, _rest_gradient3, _sweep
 
 #: tets per chunk of the retarget pass's lane loops (a 15 × CHUNK buffer stays in L1)
 CHUNK = 64
@@ -79,9 +79,7 @@ def retarget_pass(Dm, Dm0, Dm0_inv, x, tets, alpha, direct, min_stretch, out, ba
             f21 = d20 * i01 + d21 * i11 + d22 * i21
             f22 = d20 * i02 + d21 * i12 + d22 * i22
             if direct[e] if direct.shape[0] > 1 else direct[0]:
-                det_f = (
-                    f00 * (f11 * f22 - f12 * f21) - f01 * (f10 * f22 - f12 * f20) + f02 * (f10 * f21 - f11 * f20)
-                )
+                det_f = f00 * (f11 * f22 - f12 * f21) - f01 * (f10 * f22 - f12 * f20) + f02 * (f10 * f21 - f11 * f20)
                 norm2 = f00 * f00 + f01 * f01 + f02 * f02 + f10 * f10 + f11 * f11 + f12 * f12
                 norm2 += f20 * f20 + f21 * f21 + f22 * f22
                 taken[l] = det_f > 0.0 and 2.0 * det_f >= min_stretch * norm2
@@ -266,17 +264,8 @@ def _rest_pass3(Dm, perm, dphi, G, V0, hmin, lo, hi):
             a, b, c = B[0, l], B[1, l], B[2, l]
             p, q, r = B[3, l], B[4, l], B[5, l]
             u, v, w = B[6, l], B[7, l], B[8, l]
-            # cofactors: inv(Dm)ᵀ = C / det
-            C00 = q * w - r * v
-            C01 = r * u - p * w
-            C02 = p * v - q * u
-            C10 = c * v - b * w
-            C11 = a * w - c * u
-            C12 = b * u - a * v
-            C20 = b * r - c * q
-            C21 = c * p - a * r
-            C22 = a * q - b * p
-            det = a * C00 + b * C01 + c * C02
+            # cofactors: inv(Dm)ᵀ = C / det (the formula the element pass's inline rest uses too)
+            C00, C01, C02, C10, C11, C12, C20, C21, C22, det = _rest_cofactors3(a, b, c, p, q, r, u, v, w)
             scale = (
                 math.sqrt(a * a + p * p + u * u) * math.sqrt(b * b + q * q + v * v) * math.sqrt(c * c + r * r + w * w)
             )
@@ -285,9 +274,7 @@ def _rest_pass3(Dm, perm, dphi, G, V0, hmin, lo, hi):
             V0[e] = abs(det) / 6.0
             h = 0.0
             for m in range(nn):
-                g0 = (C00 * dphi[0, m] + C01 * dphi[1, m] + C02 * dphi[2, m]) * inv
-                g1 = (C10 * dphi[0, m] + C11 * dphi[1, m] + C12 * dphi[2, m]) * inv
-                g2 = (C20 * dphi[0, m] + C21 * dphi[1, m] + C22 * dphi[2, m]) * inv
+                g0, g1, g2 = _rest_gradient3(C00, C01, C02, C10, C11, C12, C20, C21, C22, inv, dphi, m)
                 G[0, m, e] = g0
                 G[1, m, e] = g1
                 G[2, m, e] = g2

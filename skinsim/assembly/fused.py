@@ -140,6 +140,8 @@ class FusedAssembler(NodalDofs):
         self._no_warm = np.zeros((9, 0))
         self._no_data = np.zeros(0)
         self._no_nodes = np.zeros((0, 3))
+        self._no_rest = np.zeros((3, 3, 0))
+        self._inline_rest: ndarray | None = None  # the rest the last step-bounds pass took inline
         self._rest = None  # a copy of the rest last set (set_rest skips an equal one)
 
         self.set_materials(materials, material_index)
@@ -219,7 +221,7 @@ class FusedAssembler(NodalDofs):
     def _threads(self):
         return max(1, min(self.nthreads, self.nelems // parallel.MIN_ELEMENTS_PER_THREAD))
 
-    def _element_pass(self, xn, Vw, warm, elems, lo, hi, f, S, wave=None, tangent=None, bounds=None):
+    def _element_pass(self, xn, Vw, warm, elems, lo, hi, f, S, wave=None, tangent=None, bounds=None, rest=None):
         """The compiled element pass over ``elems[lo:hi]`` (``_kernels.element_pass``); the energy, J.
 
         Forces into ``f`` (N, 3) / stretches into ``S`` (d, E) / wave moduli into ``wave`` (E,) when
@@ -260,6 +262,8 @@ class FusedAssembler(NodalDofs):
             float(cfl),
             float(max_strain_step),
             out,
+            self._no_rest if rest is None else rest,
+            self._dphi,
         )
 
     def _schedule(self):
@@ -379,7 +383,12 @@ class FusedAssembler(NodalDofs):
         return np.einsum("iae,Jae->iJe", x[:, self._t], self._G)
 
     def _at_rest(self, rest):
-        """Set the rest state the caller means (``None``: the one last set, e.g. at construction)."""
+        """Set the rest state the caller means (``None``: the one last set, e.g. at construction, or
+        the one the last step-bounds pass took inline)."""
+        if rest is None:
+            rest, self._inline_rest = self._inline_rest, None
+        else:
+            self._inline_rest = None
         if rest is not None:
             self.set_rest(rest)
 
@@ -451,10 +460,26 @@ class FusedAssembler(NodalDofs):
         the strain rate of :meth:`deformation_gradient` of x and v, to the bit (same operations in
         the same order). ``'numba'``: the kernels keep only the minima, in their own element order
         (nothing per element returns to Python or is re-ordered); ``'numpy'``: the slow way.
+
+        A given rest of tets is taken inline (``'numba'``): the element pass computes each tet's
+        gradients and volume from its ``Dm`` by the rest pass's formula (the same bits), so a rest that
+        changes every substep (the retargeting's) costs no rest pass and stores nothing; the
+        assembler's own rest measures are brought up to date only when a later call needs them. Such
+        a rest is not checked for singular matrices here (a singular one gives non-finite forces,
+        which the frame loop reports); :meth:`set_rest` checks.
         """
         if self.backend != "numba":
             return numpy_backend.force_and_step_bounds(self, x, v, rest, density, size, cfl, max_strain_step)
-        self._at_rest(rest)
+        inline = None
+        if rest is not None and self.dim == 3:
+            # the rest taken inline: its gradients and volumes computed in the element pass from Dm
+            # (the rest pass's formula, the same bits) instead of a rest pass storing them
+            given = np.ascontiguousarray(rest, dtype=np.float64)
+            if given.shape != (3, 3, self.nelems):
+                raise ValueError(f"Dm must have shape {(3, 3, self.nelems)}, got {given.shape}")
+            inline = given if self._identity else np.ascontiguousarray(given[:, :, self._perm])
+        else:
+            self._at_rest(rest)
         x = self._positions(x)
         vn = np.ascontiguousarray(self._positions(v).T)
         density = np.ascontiguousarray(density, dtype=np.float64)
@@ -471,9 +496,13 @@ class FusedAssembler(NodalDofs):
         def slab(k):
             lo, hi = (E * k) // T, (E * (k + 1)) // T
             bounds = (vn, density, size, cfl, max_strain_step, out[k])
-            return lambda: self._element_pass(xn, Vw, warm, self._elements, lo, hi, acc[k], no_stretches, bounds=bounds)
+            return lambda: self._element_pass(
+                xn, Vw, warm, self._elements, lo, hi, acc[k], no_stretches, bounds=bounds, rest=inline
+            )
 
         parallel.run_tasks([slab(k) for k in range(T)])
+        if inline is not None:
+            self._inline_rest = given  # what a later call without a rest means
         f = np.ascontiguousarray((acc[0] if T == 1 else acc.sum(axis=0)).T)
         k = int(np.lexsort((out[:, 1], out[:, 0]))[0])  # the smallest CFL step, the lowest index among ties
         speed = out[:, 3]

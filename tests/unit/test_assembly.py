@@ -631,3 +631,30 @@ def test_a_mesh_in_the_assemblers_own_order_runs_unpermuted_with_the_same_result
     heights = ordered.min_heights()
     heights[:] = 0.0  # a copy: the assembler's own heights are not the caller's to change
     assert ordered.min_heights().min() > 0
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba is not installed")
+def test_step_bounds_pass_with_the_rest_inline_equals_the_rest_pass_bit_for_bit():
+    """A rest handed to ``force_and_step_bounds`` is taken inline (no rest pass): the same force and
+    bounds to the bit as after ``set_rest``, and a later call without a rest means that rest."""
+    basis, x = tet_scene(0.3, seed=5)
+    material = biphasic("tet")
+    E = basis.mesh.t.shape[1]
+    rng = np.random.default_rng(2)
+    rest = rest_matrices_tet(basis.mesh.p + 0.02 * rng.standard_normal(basis.mesh.p.shape), basis.mesh.t)
+    v = rng.standard_normal(x.shape)
+    args = (np.full(E, 1000.0), np.full(E, 0.05), 0.5, 0.02)
+    inline = FusedAssembler(basis, material, backend="numba", warm_start=False)
+    f_inline, b_inline = inline.force_and_step_bounds(x, v, rest, *args)
+    assert not np.array_equal(inline.G, FusedAssembler(basis_with_rest(basis, rest), material, backend="numba").G)
+    reference = FusedAssembler(basis, material, backend="numba", warm_start=False)
+    reference.set_rest(rest)
+    f_ref, b_ref = reference.force_and_step_bounds(x, v, None, *args)
+    np.testing.assert_array_equal(f_inline, f_ref)
+    assert b_inline == b_ref
+    # the rest it took is the one a call without a rest means
+    np.testing.assert_array_equal(inline.force(x)[0], reference.force(x)[0])
+    np.testing.assert_array_equal(inline.G, reference.G)
+    # and the next rest given replaces it
+    inline.force_and_step_bounds(x, v, rest * 1.01, *args)
+    np.testing.assert_array_equal(inline.force(x, rest)[0], reference.force(x)[0])
