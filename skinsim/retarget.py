@@ -375,6 +375,18 @@ def retarget_tets_from_positions(
             min_stretch,
             return_target=return_target,
         )
+    if direct.shape == (1,) and direct[0]:  # every tet at once (α = 1 checked above): a gather
+        out, taken = np.empty_like(Dm), np.empty(E, dtype=np.bool_)
+        x_c = np.ascontiguousarray(x_anim)
+        _run_slabs(_retarget_kernels.direct_pass, (x_c, tets, Dm0_inv, float(min_stretch), out, taken), E)
+        if not taken.all():  # inverted or collapsed animated tets: the rotation-free target of the design
+            from .mapping import rest_matrices_tet
+
+            idx = np.flatnonzero(~taken)
+            out[:, :, idx] = retarget_tets(
+                Dm[:, :, idx], Dm0[:, :, idx], rest_matrices_tet(x_c, tets[:, idx]), 1.0, min_stretch
+            )
+        return (out, out.copy()) if return_target else out
     out = np.empty_like(Dm)
     bad = np.zeros(E, dtype=np.bool_)
     target = np.empty((3, 3, E if return_target else 0))
