@@ -1110,17 +1110,47 @@ def _stress_wave_lanes3(buf, p, n):
 
 
 @njit(**_opts)
-def _load2(buf, x, t, G, V0, elems, lo, n):
-    """Per lane: nodal positions (rows _X2), rest gradients (_G2) and V0 (_VOL2)."""
+def _load2(buf, x, t, G, V0, elems, lo, n, rest_inline):
+    """Per lane: nodal positions (rows _X2), rest gradients (_G2) and V0 (_VOL2) unless
+    ``rest_inline`` (the caller computes them, ``_rest_inline2``)."""
     for l in range(n):
         e = elems[lo + l]
         for a in range(3):
             node = t[a, e]
             for i in range(3):
                 buf[(_X2 + 3 * a + i) * CHUNK + l] = x[node, i]
-            for J in range(2):
-                buf[(_G2 + 3 * J + a) * CHUNK + l] = G[J, a, e]
-        buf[_VOL2 * CHUNK + l] = V0[e]
+            if not rest_inline:
+                for J in range(2):
+                    buf[(_G2 + 3 * J + a) * CHUNK + l] = G[J, a, e]
+        if not rest_inline:
+            buf[_VOL2 * CHUNK + l] = V0[e]
+
+
+@njit(**_inline)
+def _rest_gradient2(a, b, p, q, inv, dphi, m):
+    """The rest gradient ``G_m = Dm⁻ᵀ ∇̂φ_m`` of node ``m`` of a triangle, ``Dm = [[a, b], [p, q]]``,
+    ``inv = 1 / det Dm``: ``Dm⁻ᵀ = [[q, -p], [-b, a]] / det`` (the rest pass's and the inline rest's
+    one formula)."""
+    g0 = (q * dphi[0, m] - p * dphi[1, m]) * inv
+    g1 = (-b * dphi[0, m] + a * dphi[1, m]) * inv
+    return g0, g1
+
+
+@njit(**_opts)
+def _rest_inline2(buf, rest, dphi, lo, n):
+    """The membrane's ``_rest_inline3``: rows _G2 and _VOL2 of lanes ``lo:lo + n`` from ``rest``
+    (2, 2, E, internal order), as the rest pass computes them."""
+    for l in range(n):
+        o = lo + l
+        a, b = rest[0, 0, o], rest[0, 1, o]
+        p, q = rest[1, 0, o], rest[1, 1, o]
+        det = a * q - b * p
+        inv = 1.0 / det
+        buf[_VOL2 * CHUNK + l] = abs(det) / 2.0
+        for m in range(3):
+            g0, g1 = _rest_gradient2(a, b, p, q, inv, dphi, m)
+            buf[(_G2 + m) * CHUNK + l] = g0
+            buf[(_G2 + 3 + m) * CHUNK + l] = g1
 
 
 @njit(**_opts)
@@ -1673,11 +1703,11 @@ def element_pass(
       into ``bounds`` = (smallest CFL step, its mesh index, smallest strain-rate step, largest
       wave speed), which the caller initializes (inf, inf, inf, -inf) and combines over calls.
       Nothing per element is stored; ``S_out`` may then be empty (no stretches kept).
-    - ``rest`` (3, 3, E), tets, consecutive ``elems`` (the force pass), not with ``want_tangent``:
-      the rest ``Dm`` of every element in the internal order, its gradients and volumes computed
-      here from it (``_rest_inline3``, the rest pass's formula) instead of read from ``G`` and
-      ``V0``, which are then not used; pass a (3, 3, 0) array to read them. ``dphi`` (3, 4): the
-      reference gradients.
+    - ``rest`` (d, d, E), consecutive ``elems`` (the force pass), not with ``want_tangent``: the
+      rest ``Dm`` of every element in the internal order, its gradients and volumes computed here
+      from it (``_rest_inline3`` / ``_rest_inline2``, the rest pass's formula) instead of read from
+      ``G`` and ``V0``, which are then not used; pass a (d, d, 0) array to read them. ``dphi``
+      (d, nn): the reference gradients.
 
     Serial and nogil: calls over disjoint elements whose writes cannot collide (separate ``f``, or
     groups that share no node) may run concurrently. One flat function on purpose: numba re-runs
@@ -1729,7 +1759,9 @@ def element_pass(
             if warm:
                 _store_V3(buf, Vw, elems, lo, n)
         else:
-            _load2(buf, x, t, G, V0, elems, lo, n)
+            _load2(buf, x, t, G, V0, elems, lo, n, rest.shape[2] > 0)
+            if rest.shape[2] > 0:
+                _rest_inline2(buf, rest, dphi, lo, n)
             _F_lanes2(buf, n)
             if want_bounds:
                 _rate_lanes2(buf, v, t, elems, lo, n, Fd, Ed)

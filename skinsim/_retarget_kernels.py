@@ -30,7 +30,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ._kernels import JACOBI_TOL, MAX_SWEEPS, _jacobi3, _rest_cofactors3, _rest_gradient3, _sweep
+from ._kernels import JACOBI_TOL, MAX_SWEEPS, _jacobi3, _rest_cofactors3, _rest_gradient2, _rest_gradient3, _sweep
 
 #: tets per chunk of the retarget pass's lane loops (a 15 × CHUNK buffer stays in L1)
 CHUNK = 64
@@ -269,10 +269,9 @@ def rest_pass(Dm, perm, dphi, G, V0, hmin, lo, hi):
         inv = 1.0 / det
         V0[e] = abs(det) / 2.0
         h = 0.0
-        # inv(Dm)ᵀ = [[q, -p], [-b, a]] / det
+        # inv(Dm)ᵀ = [[q, -p], [-b, a]] / det (the formula the element pass's inline rest uses too)
         for n in range(nn):
-            g0 = (q * dphi[0, n] - p * dphi[1, n]) * inv
-            g1 = (-b * dphi[0, n] + a * dphi[1, n]) * inv
+            g0, g1 = _rest_gradient2(a, b, p, q, inv, dphi, n)
             G[0, n, e] = g0
             G[1, n, e] = g1
             h = max(h, g0 * g0 + g1 * g1)

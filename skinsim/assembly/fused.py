@@ -461,7 +461,7 @@ class FusedAssembler(NodalDofs):
         the same order). ``'numba'``: the kernels keep only the minima, in their own element order
         (nothing per element returns to Python or is re-ordered); ``'numpy'``: the slow way.
 
-        A given rest of tets is taken inline (``'numba'``): the element pass computes each tet's
+        A given rest is taken inline (``'numba'``): the element pass computes each element's
         gradients and volume from its ``Dm`` by the rest pass's formula (the same bits), so a rest that
         changes every substep (the retargeting's) costs no rest pass and stores nothing; the
         assembler's own rest measures are brought up to date only when a later call needs them. Such
@@ -471,12 +471,12 @@ class FusedAssembler(NodalDofs):
         if self.backend != "numba":
             return numpy_backend.force_and_step_bounds(self, x, v, rest, density, size, cfl, max_strain_step)
         inline = None
-        if rest is not None and self.dim == 3:
+        if rest is not None:
             # the rest taken inline: its gradients and volumes computed in the element pass from Dm
             # (the rest pass's formula, the same bits) instead of a rest pass storing them
-            given = np.ascontiguousarray(rest, dtype=np.float64)
-            if given.shape != (3, 3, self.nelems):
-                raise ValueError(f"Dm must have shape {(3, 3, self.nelems)}, got {given.shape}")
+            given, d = np.ascontiguousarray(rest, dtype=np.float64), self.dim
+            if given.shape != (d, d, self.nelems):
+                raise ValueError(f"Dm must have shape {(d, d, self.nelems)}, got {given.shape}")
             inline = given if self._identity else np.ascontiguousarray(given[:, :, self._perm])
         else:
             self._at_rest(rest)

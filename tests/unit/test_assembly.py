@@ -634,14 +634,21 @@ def test_a_mesh_in_the_assemblers_own_order_runs_unpermuted_with_the_same_result
 
 
 @pytest.mark.skipif(not numba_available(), reason="numba is not installed")
-def test_step_bounds_pass_with_the_rest_inline_equals_the_rest_pass_bit_for_bit():
+@pytest.mark.parametrize("kind", ["tet", "membrane"])
+def test_step_bounds_pass_with_the_rest_inline_equals_the_rest_pass_bit_for_bit(kind):
     """A rest handed to ``force_and_step_bounds`` is taken inline (no rest pass): the same force and
     bounds to the bit as after ``set_rest``, and a later call without a rest means that rest."""
-    basis, x = tet_scene(0.3, seed=5)
-    material = biphasic("tet")
+    from skinsim.mapping import rest_matrices_tri
+
+    basis, x = scene(kind, 0.3, seed=5)
+    material = biphasic(kind)
     E = basis.mesh.t.shape[1]
     rng = np.random.default_rng(2)
-    rest = rest_matrices_tet(basis.mesh.p + 0.02 * rng.standard_normal(basis.mesh.p.shape), basis.mesh.t)
+    if kind == "tet":
+        rest = rest_matrices_tet(basis.mesh.p + 0.02 * rng.standard_normal(basis.mesh.p.shape), basis.mesh.t)
+    else:
+        rest = rest_matrices_tri(x, basis.mesh.t)[0]  # the deformed sheet's shape as the rest
+        rest *= 1.0 + 0.05 * rng.standard_normal(rest.shape)
     v = rng.standard_normal(x.shape)
     args = (np.full(E, 1000.0), np.full(E, 0.05), 0.5, 0.02)
     inline = FusedAssembler(basis, material, backend="numba", warm_start=False)
