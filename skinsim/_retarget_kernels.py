@@ -11,8 +11,13 @@ Private to :mod:`skinsim.retarget` (the blend) and :mod:`skinsim.assembly` (``re
   ``S* = V diag(max(λ, m²)^½) Vᵀ``, the target rest ``Dm* = S* Dm0`` and the blend
   ``Dm + α (Dm* − Dm)`` (docs/design.md 2.4). The Jacobi on 3×3 arrays it replaces cost more than the
   force pass (issue 15).
+- :func:`direct_pass`: the retarget of a flesh whose every tet retargets at once (τ = 0): each rest
+  is the animated edge matrix itself (the same forces as its rotation-free form for an isotropic
+  material, ``retarget.retarget_tets_from_positions``), a gather; it flags the inverted or collapsed
+  animated tets, which keep the eigen-solve.
 - :func:`rest_pass`: from each rest ``Dm`` the assembler's rest gradients ``G = Dm⁻ᵀ ∇̂φ``, volumes
-  and minimum heights (cofactors, no library inverse).
+  and minimum heights (cofactors, no library inverse; the formula is ``_kernels._rest_cofactors3``,
+  which the element pass also uses when it takes a rest inline).
 - :func:`metric_retarget_pass`: the skin's step in one pass per triangle: the target metric of the
   bound points, the blend of the metric, its closed-form Cholesky factor (docs/design.md 2.5).
 - :func:`same_bits`: whether a rest equals the one the assembler holds, bit for bit, stopping at the
