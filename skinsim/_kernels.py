@@ -469,8 +469,8 @@ def _params(p):
 @njit(**_inline)
 def _rest_cofactors3(a, b, c, p, q, r, u, v, w):
     """Cofactors ``C`` of a rest ``Dm = [[a, b, c], [p, q, r], [u, v, w]]`` (``Dm⁻ᵀ = C / det``) and
-    ``det Dm``: the one formula of the rest pass (``_retarget_kernels.rest_pass``) and of the element
-    pass's rest taken inline."""
+    ``det Dm``: the one formula of the rest pass (``_retarget_kernels.rest_pass``), of the element
+    pass's rest taken inline and of the element energies."""
     C00 = q * w - r * v
     C01 = r * u - p * w
     C02 = p * v - q * u
@@ -1853,16 +1853,7 @@ def _load_energy3(buf, Ds, Dm, lo, n):
         p, q, r = Dm[1, 0, e], Dm[1, 1, e], Dm[1, 2, e]
         u, v, w = Dm[2, 0, e], Dm[2, 1, e], Dm[2, 2, e]
         # cofactors: inv(Dm)[k, j] = C[j, k] / det
-        C00 = q * w - r * v
-        C01 = r * u - p * w
-        C02 = p * v - q * u
-        C10 = c * v - b * w
-        C11 = a * w - c * u
-        C12 = b * u - a * v
-        C20 = b * r - c * q
-        C21 = c * p - a * r
-        C22 = a * q - b * p
-        det = a * C00 + b * C01 + c * C02
+        C00, C01, C02, C10, C11, C12, C20, C21, C22, det = _rest_cofactors3(a, b, c, p, q, r, u, v, w)
         inv = 1.0 / det
         total = 0.0
         for i in range(3):

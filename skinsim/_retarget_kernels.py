@@ -41,6 +41,41 @@ from ._kernels import JACOBI_TOL, MAX_SWEEPS, _jacobi3, _rest_cofactors3, _rest_
 CHUNK = 64
 
 
+_inline = dict(cache=True, fastmath=False, error_model="numpy", nogil=True, inline="always", no_cpython_wrapper=True)
+
+
+@njit(**_inline)
+def _animated(x, tets, Dm0_inv, e):
+    """Tet ``e``'s animated edge matrix ``Ds_anim`` (row-major, 9) and ``F_a = Ds_anim Dm0⁻¹`` (9)."""
+    n0, n1, n2, n3 = tets[0, e], tets[1, e], tets[2, e], tets[3, e]
+    d00, d01, d02 = x[0, n1] - x[0, n0], x[0, n2] - x[0, n0], x[0, n3] - x[0, n0]
+    d10, d11, d12 = x[1, n1] - x[1, n0], x[1, n2] - x[1, n0], x[1, n3] - x[1, n0]
+    d20, d21, d22 = x[2, n1] - x[2, n0], x[2, n2] - x[2, n0], x[2, n3] - x[2, n0]
+    i00, i01, i02 = Dm0_inv[0, 0, e], Dm0_inv[0, 1, e], Dm0_inv[0, 2, e]
+    i10, i11, i12 = Dm0_inv[1, 0, e], Dm0_inv[1, 1, e], Dm0_inv[1, 2, e]
+    i20, i21, i22 = Dm0_inv[2, 0, e], Dm0_inv[2, 1, e], Dm0_inv[2, 2, e]
+    f00 = d00 * i00 + d01 * i10 + d02 * i20
+    f01 = d00 * i01 + d01 * i11 + d02 * i21
+    f02 = d00 * i02 + d01 * i12 + d02 * i22
+    f10 = d10 * i00 + d11 * i10 + d12 * i20
+    f11 = d10 * i01 + d11 * i11 + d12 * i21
+    f12 = d10 * i02 + d11 * i12 + d12 * i22
+    f20 = d20 * i00 + d21 * i10 + d22 * i20
+    f21 = d20 * i01 + d21 * i11 + d22 * i21
+    f22 = d20 * i02 + d21 * i12 + d22 * i22
+    return d00, d01, d02, d10, d11, d12, d20, d21, d22, f00, f01, f02, f10, f11, f12, f20, f21, f22
+
+
+@njit(**_inline)
+def _may_be_direct(f00, f01, f02, f10, f11, f12, f20, f21, f22, min_stretch):
+    """Whether the animated edge matrix may be the rest: ``F_a`` not inverted and ``2 det F_a / |F_a|²``
+    (a lower bound of its smallest principal stretch) at least ``min_stretch``."""
+    det_f = f00 * (f11 * f22 - f12 * f21) - f01 * (f10 * f22 - f12 * f20) + f02 * (f10 * f21 - f11 * f20)
+    norm2 = f00 * f00 + f01 * f01 + f02 * f02 + f10 * f10 + f11 * f11 + f12 * f12
+    norm2 += f20 * f20 + f21 * f21 + f22 * f22
+    return det_f > 0.0 and 2.0 * det_f >= min_stretch * norm2
+
+
 @njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
 def retarget_pass(Dm, Dm0, Dm0_inv, x, tets, alpha, direct, min_stretch, out, bad, target, want_target, lo, hi):
     """Tets ``lo:hi`` of one retarget step; ``bad[e]`` where the blend's ``det <= 0``.
@@ -67,27 +102,11 @@ def retarget_pass(Dm, Dm0, Dm0_inv, x, tets, alpha, direct, min_stretch, out, ba
         n = min(CHUNK, hi - c0)
         for l in range(n):
             e = c0 + l
-            n0, n1, n2, n3 = tets[0, e], tets[1, e], tets[2, e], tets[3, e]
-            d00, d01, d02 = x[0, n1] - x[0, n0], x[0, n2] - x[0, n0], x[0, n3] - x[0, n0]
-            d10, d11, d12 = x[1, n1] - x[1, n0], x[1, n2] - x[1, n0], x[1, n3] - x[1, n0]
-            d20, d21, d22 = x[2, n1] - x[2, n0], x[2, n2] - x[2, n0], x[2, n3] - x[2, n0]
-            i00, i01, i02 = Dm0_inv[0, 0, e], Dm0_inv[0, 1, e], Dm0_inv[0, 2, e]
-            i10, i11, i12 = Dm0_inv[1, 0, e], Dm0_inv[1, 1, e], Dm0_inv[1, 2, e]
-            i20, i21, i22 = Dm0_inv[2, 0, e], Dm0_inv[2, 1, e], Dm0_inv[2, 2, e]
-            f00 = d00 * i00 + d01 * i10 + d02 * i20
-            f01 = d00 * i01 + d01 * i11 + d02 * i21
-            f02 = d00 * i02 + d01 * i12 + d02 * i22
-            f10 = d10 * i00 + d11 * i10 + d12 * i20
-            f11 = d10 * i01 + d11 * i11 + d12 * i21
-            f12 = d10 * i02 + d11 * i12 + d12 * i22
-            f20 = d20 * i00 + d21 * i10 + d22 * i20
-            f21 = d20 * i01 + d21 * i11 + d22 * i21
-            f22 = d20 * i02 + d21 * i12 + d22 * i22
+            ds_fa = _animated(x, tets, Dm0_inv, e)
+            d00, d01, d02, d10, d11, d12, d20, d21, d22 = ds_fa[:9]
+            f00, f01, f02, f10, f11, f12, f20, f21, f22 = ds_fa[9:]
             if direct[e] if direct.shape[0] > 1 else direct[0]:
-                det_f = f00 * (f11 * f22 - f12 * f21) - f01 * (f10 * f22 - f12 * f20) + f02 * (f10 * f21 - f11 * f20)
-                norm2 = f00 * f00 + f01 * f01 + f02 * f02 + f10 * f10 + f11 * f11 + f12 * f12
-                norm2 += f20 * f20 + f21 * f21 + f22 * f22
-                taken[l] = det_f > 0.0 and 2.0 * det_f >= min_stretch * norm2
+                taken[l] = _may_be_direct(f00, f01, f02, f10, f11, f12, f20, f21, f22, min_stretch)
             else:
                 taken[l] = False
             if taken[l]:  # the animated shape is the rest: a converged identity lane, written below
@@ -226,26 +245,10 @@ def direct_pass(x, tets, Dm0_inv, min_stretch, out, taken, lo, hi):
     ``2 det F_a / |F_a|² >= min_stretch``); where not, the caller retargets the tet the rotation-free
     way. A gather and a few products per tet: 0.6× the time of ``retarget_pass``'s direct lanes."""
     for e in range(lo, hi):
-        n0, n1, n2, n3 = tets[0, e], tets[1, e], tets[2, e], tets[3, e]
-        d00, d01, d02 = x[0, n1] - x[0, n0], x[0, n2] - x[0, n0], x[0, n3] - x[0, n0]
-        d10, d11, d12 = x[1, n1] - x[1, n0], x[1, n2] - x[1, n0], x[1, n3] - x[1, n0]
-        d20, d21, d22 = x[2, n1] - x[2, n0], x[2, n2] - x[2, n0], x[2, n3] - x[2, n0]
-        i00, i01, i02 = Dm0_inv[0, 0, e], Dm0_inv[0, 1, e], Dm0_inv[0, 2, e]
-        i10, i11, i12 = Dm0_inv[1, 0, e], Dm0_inv[1, 1, e], Dm0_inv[1, 2, e]
-        i20, i21, i22 = Dm0_inv[2, 0, e], Dm0_inv[2, 1, e], Dm0_inv[2, 2, e]
-        f00 = d00 * i00 + d01 * i10 + d02 * i20
-        f01 = d00 * i01 + d01 * i11 + d02 * i21
-        f02 = d00 * i02 + d01 * i12 + d02 * i22
-        f10 = d10 * i00 + d11 * i10 + d12 * i20
-        f11 = d10 * i01 + d11 * i11 + d12 * i21
-        f12 = d10 * i02 + d11 * i12 + d12 * i22
-        f20 = d20 * i00 + d21 * i10 + d22 * i20
-        f21 = d20 * i01 + d21 * i11 + d22 * i21
-        f22 = d20 * i02 + d21 * i12 + d22 * i22
-        det_f = f00 * (f11 * f22 - f12 * f21) - f01 * (f10 * f22 - f12 * f20) + f02 * (f10 * f21 - f11 * f20)
-        norm2 = f00 * f00 + f01 * f01 + f02 * f02 + f10 * f10 + f11 * f11 + f12 * f12
-        norm2 += f20 * f20 + f21 * f21 + f22 * f22
-        taken[e] = det_f > 0.0 and 2.0 * det_f >= min_stretch * norm2
+        ds_fa = _animated(x, tets, Dm0_inv, e)
+        d00, d01, d02, d10, d11, d12, d20, d21, d22 = ds_fa[:9]
+        f00, f01, f02, f10, f11, f12, f20, f21, f22 = ds_fa[9:]
+        taken[e] = _may_be_direct(f00, f01, f02, f10, f11, f12, f20, f21, f22, min_stretch)
         out[0, 0, e], out[0, 1, e], out[0, 2, e] = d00, d01, d02
         out[1, 0, e], out[1, 1, e], out[1, 2, e] = d10, d11, d12
         out[2, 0, e], out[2, 1, e], out[2, 2, e] = d20, d21, d22
