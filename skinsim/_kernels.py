@@ -37,17 +37,11 @@ How the work is laid out, and why:
   inlines: kernels are called from one flat ``element_pass``, and numba-level inlining is kept to
   the SVD helpers that must be inlined for the lane loops to vectorize.
 
-Floating point: IEEE arithmetic with one relaxation, ``fastmath={"contract"}``: a product and the sum
-it feeds may be fused into one FMA instruction (rounded once instead of twice: as exact or more).
-Nothing else of fast-math (no reassociation, no NaN/inf assumptions, IEEE division and square roots).
-The lane loops' multiply-add chains then run as FMA instructions: on the flagship's ``production``
-mesh (48,830 tets) a pass over a strongly deformed state (20–40% random strain, many sweeps) went from
-12.9 to 7.0–7.5 ms on one thread, and in the landing's frames, nearer the rest shape, the flesh's
-passes from 1.22 to 1.12–1.15 s a frame (the frame 1.08× faster, paired). The results equal the
-strict ones to round-off, not to the bit, and which products fuse is the compiler's choice per loop:
-two code paths of the same formula (a lane loop and a scalar one, a kernel and numpy) agree to a few
-ulps. One compiled path gives the same bits every run, for any split over threads. The error model is
-numpy's (no Python zero-division checks, which would stop vectorization).
+fastmath is off and the error model is numpy's (IEEE division, no Python zero-division checks, which
+would stop vectorization). ``fastmath={"contract"}`` (FMA) was measured: 1.08× a production frame, but
+which products fuse is the compiler's choice per compiled loop, so the bits then depended on the
+thread split and differed between processes, and a killed run no longer resumed to the bits of the
+uninterrupted one (``tests/reliability``): not kept.
 """
 
 from __future__ import annotations
@@ -76,7 +70,7 @@ DENOMINATOR_MIN = 1e-8
 
 # Entry points (called from Python) and private kernels (called only from kernels: no CPython
 # wrapper to compile).
-_entry = dict(cache=True, fastmath={"contract"}, error_model="numpy", nogil=True)
+_entry = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 _opts = dict(no_cpython_wrapper=True, **_entry)
 _inline = dict(inline="always", **_opts)
 

@@ -24,9 +24,8 @@ Private to :mod:`skinsim.retarget` (the blend) and :mod:`skinsim.assembly` (``re
   first difference (``set_rest``).
 
 Serial and ``nogil``: callers split elements into disjoint ranges and run them on threads
-(:func:`skinsim.assembly.parallel.run_tasks`). fastmath off (strict IEEE; :mod:`skinsim._kernels`
-lets products and sums fuse into FMA, so the rest pass here and the element pass's inline rest agree
-to round-off), numpy's error model.
+(:func:`skinsim.assembly.parallel.run_tasks`). fastmath off, numpy's error model, as in
+:mod:`skinsim._kernels`.
 """
 
 from __future__ import annotations

@@ -520,9 +520,7 @@ def both_ways(asm, x, v, rest, density, size, twin=None):
 @needs_numba
 @pytest.mark.parametrize("warm_start", [True, False])
 @pytest.mark.parametrize("kind, name, materials", CASES)
-def test_one_pass_gives_the_force_pass_bits_and_the_strain_rate_einsums_bounds(kind, name, materials, warm_start):
-    """The one pass's force is the force pass's to the bit (one compiled path); its bounds are those of
-    numpy's strain-rate formula to round-off (the kernels may fuse multiply-adds, numpy does not)."""
+def test_one_pass_gives_the_bits_of_the_force_pass_and_the_strain_rate_einsum(kind, name, materials, warm_start):
     basis, x = scene(kind)
     asm, twin = (
         FusedAssembler(basis, materials, regions(basis, materials), backend="numba", warm_start=warm_start)
@@ -532,16 +530,8 @@ def test_one_pass_gives_the_force_pass_bits_and_the_strain_rate_einsums_bounds(k
     for k in range(3):  # the later calls warm-start from the earlier ones
         (f1, b1), (f2, b2) = both_ways(asm, x + 0.01 * k * v, v, None, density, size, twin)
         np.testing.assert_array_equal(f1, f2)
-        assert_bounds_close(b1, b2)
+        assert b1 == b2
     assert np.isfinite(b1.dt_cfl) and np.isfinite(b1.dt_strain_rate)
-
-
-def assert_bounds_close(b1, b2, rel=1e-13):
-    """Two StepBounds equal to round-off (a few ulps), the limiting element exactly."""
-    assert b1.limiting_element == b2.limiting_element
-    for name in ("dt_cfl", "dt_strain_rate", "max_wave_speed"):
-        a, b = getattr(b1, name), getattr(b2, name)
-        assert a == pytest.approx(b, rel=rel), name
 
 
 @needs_numba
@@ -645,10 +635,9 @@ def test_a_mesh_in_the_assemblers_own_order_runs_unpermuted_with_the_same_result
 
 @pytest.mark.skipif(not numba_available(), reason="numba is not installed")
 @pytest.mark.parametrize("kind", ["tet", "membrane"])
-def test_step_bounds_pass_with_the_rest_inline_equals_the_rest_pass(kind):
+def test_step_bounds_pass_with_the_rest_inline_equals_the_rest_pass_bit_for_bit(kind):
     """A rest handed to ``force_and_step_bounds`` is taken inline (no rest pass): the same force and
-    bounds as after ``set_rest`` (the same formula; to round-off, as the element pass may fuse
-    multiply-adds the rest pass does not), and a later call without a rest means that rest (to the bit)."""
+    bounds to the bit as after ``set_rest``, and a later call without a rest means that rest."""
     from skinsim.mapping import rest_matrices_tri
 
     basis, x = scene(kind, 0.3, seed=5)
@@ -668,9 +657,9 @@ def test_step_bounds_pass_with_the_rest_inline_equals_the_rest_pass(kind):
     reference = FusedAssembler(basis, material, backend="numba", warm_start=False)
     reference.set_rest(rest)
     f_ref, b_ref = reference.force_and_step_bounds(x, v, None, *args)
-    np.testing.assert_allclose(f_inline, f_ref, rtol=0, atol=1e-13 * abs(f_ref).max())
-    assert_bounds_close(b_inline, b_ref)
-    # the rest it took is the one a call without a rest means (then set by the rest pass: the same bits)
+    np.testing.assert_array_equal(f_inline, f_ref)
+    assert b_inline == b_ref
+    # the rest it took is the one a call without a rest means
     np.testing.assert_array_equal(inline.force(x)[0], reference.force(x)[0])
     np.testing.assert_array_equal(inline.G, reference.G)
     # and the next rest given replaces it

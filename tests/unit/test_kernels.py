@@ -16,10 +16,9 @@ from skinsim.mapping import tet_basis
 pytestmark = pytest.mark.skipif(not numba_available(), reason="numba is not installed")
 
 
-def test_the_lane_sweep_rotation_by_rotation_is_the_scalar_sweep():
+def test_the_lane_sweep_rotation_by_rotation_is_the_scalar_sweep_to_the_bit():
     """``_jacobi_sweep3`` (one lane loop per rotation) against ``_sweep`` (the retarget kernel's, the
-    whole sweep per lane): the same operations in the same order, so the same numbers sweep after sweep,
-    to round-off (the element kernels may fuse multiply-adds, ``_kernels``' docstring: a few ulps)."""
+    whole sweep per lane): the same operations in the same order, so the same bits, sweep after sweep."""
     from numba import njit
 
     from skinsim import _kernels as K
@@ -57,8 +56,7 @@ def test_the_lane_sweep_rotation_by_rotation_is_the_scalar_sweep():
     both(n, 5, lanes, scalar)
     for k in range(15):
         row = K._C3 + k if k < 6 else K._V3 + k - 6
-        scale = 1.0 if k >= 6 else np.abs(scalar[:3]).max()  # V's entries, C's by its diagonal
-        np.testing.assert_allclose(lanes[row * n : (row + 1) * n], scalar[k], rtol=0, atol=1e-14 * scale)
+        np.testing.assert_array_equal(lanes[row * n : (row + 1) * n], scalar[k])
     # the state is diagonalized: the check above compares converged sweeps, not a no-op
     assert np.max(np.abs(scalar[3:6])) <= 1e-14 * np.max(np.abs(scalar[:3]))
     assert np.max(np.abs(C[:, 0, 1])) > 1e-2
