@@ -464,9 +464,10 @@ class FusedAssembler(NodalDofs):
         A given rest is taken inline (``'numba'``): the element pass computes each element's
         gradients and volume from its ``Dm`` by the rest pass's formula (the same bits), so a rest that
         changes every substep (the retargeting's) costs no rest pass and stores nothing; the
-        assembler's own rest measures are brought up to date only when a later call needs them. Such
-        a rest is not checked for singular matrices here (a singular one gives non-finite forces,
-        which the frame loop reports); :meth:`set_rest` checks.
+        assembler's own rest measures are brought up to date only when a later call needs them. A
+        pass that ends with a NaN element checks the rest as :meth:`set_rest` does (a singular ``Dm``
+        raises ``ValueError`` naming its elements); a nearly singular one that still gives finite
+        numbers is checked only by :meth:`set_rest`.
         """
         if self.backend != "numba":
             return numpy_backend.force_and_step_bounds(self, x, v, rest, density, size, cfl, max_strain_step)
@@ -502,6 +503,8 @@ class FusedAssembler(NodalDofs):
 
         parallel.run_tasks([slab(k) for k in range(T)])
         if inline is not None:
+            if np.isnan(out[:, 3]).any():  # a NaN element: if a singular rest is the cause, say which
+                self.set_rest(given)  # raises naming them
             self._inline_rest = given  # what a later call without a rest means
         f = np.ascontiguousarray((acc[0] if T == 1 else acc.sum(axis=0)).T)
         k = int(np.lexsort((out[:, 1], out[:, 0]))[0])  # the smallest CFL step, the lowest index among ties

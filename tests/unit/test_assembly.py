@@ -665,3 +665,21 @@ def test_step_bounds_pass_with_the_rest_inline_equals_the_rest_pass_bit_for_bit(
     # and the next rest given replaces it
     inline.force_and_step_bounds(x, v, rest * 1.01, *args)
     np.testing.assert_array_equal(inline.force(x, rest)[0], reference.force(x)[0])
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba is not installed")
+def test_a_singular_rest_taken_inline_is_named_as_set_rest_names_it():
+    """The inline rest skips the rest pass, not its check: a singular ``Dm`` handed to the step-bounds
+    pass raises the ``ValueError`` of ``set_rest``, naming the elements."""
+    basis, x = tet_scene(0.0)
+    E = basis.mesh.t.shape[1]
+    asm = FusedAssembler(basis, biphasic("tet"), backend="numba")
+    rest = rest_matrices_tet(basis.mesh.p, basis.mesh.t)
+    rest[:, :, 5] = 0.0
+    rest[:, 2, 9] = 0.0
+    args = (np.full(E, 1000.0), np.full(E, 0.05), 0.5, 0.02)
+    with pytest.raises(ValueError, match=r"singular rest matrices Dm at elements \[5, 9\]"):
+        asm.force_and_step_bounds(x, np.zeros_like(x), rest, *args)
+    # a regular rest after it is taken as before
+    f, bounds = asm.force_and_step_bounds(x, np.zeros_like(x), rest_matrices_tet(basis.mesh.p, basis.mesh.t), *args)
+    assert np.isfinite(f).all() and np.isfinite(bounds.max_wave_speed)
