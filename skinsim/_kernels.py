@@ -85,7 +85,8 @@ _ROWS3 = 80
 # buffer rows of a membrane chunk (X[a, i] 9 rows, G[J, a] 6 rows)
 _F2, _U2, _S2, _V2, _P2, _E2, _WM2, _X2, _G2, _VOL2 = 0, 6, 15, 17, 21, 27, 28, 29, 38, 44
 _R2 = 45
-_ROWS2 = 46
+_VEL2 = 46  # the nodal velocities v[a, i] (9 rows, step bounds only), gathered with the positions
+_ROWS2 = 55
 # the step bounds of a pass (``bounds`` of element_pass): smallest CFL step, its element (mesh
 # numbering), smallest strain-rate step, largest wave speed
 _B_CFL, _B_ELEM, _B_RATE, _B_SPEED = range(4)
@@ -497,13 +498,14 @@ def _rest_gradient3(C00, C01, C02, C10, C11, C12, C20, C21, C22, inv, dphi, m):
 
 
 @njit(**_opts)
-def _rest_inline3(buf, rest, dphi, lo, n):
+def _rest_inline3(buf, rest, dphi, lo, n, elems, perm, gather):
     """The rest gradients (rows _G3) and V0 (_VOL3) of lanes ``lo:lo + n`` (consecutive elements)
-    from their rest ``Dm``, ``rest`` (3, 3, E) in the internal element order, as the rest pass
-    computes them (the same operations: the same bits); the element pass with ``rest`` given needs
-    no rest pass. A lane loop over contiguous rows: it vectorizes."""
+    from their rest ``Dm``, as the rest pass computes them (the same operations: the same bits); the
+    element pass with ``rest`` given needs no rest pass. ``rest`` (3, 3, E) is in the internal
+    element order (a lane loop over contiguous rows: it vectorizes), or with ``gather`` in the mesh
+    order, lane ``l`` reading column ``perm[elems[lo + l]]`` (no reordered copy of the rest per call)."""
     for l in range(n):
-        o = lo + l
+        o = perm[elems[lo + l]] if gather else lo + l
         C00, C01, C02, C10, C11, C12, C20, C21, C22, det = _rest_cofactors3(
             rest[0, 0, o],
             rest[0, 1, o],
@@ -1113,15 +1115,19 @@ def _stress_wave_lanes3(buf, p, n):
 
 
 @njit(**_opts)
-def _load2(buf, x, t, G, V0, elems, lo, n, rest_inline):
-    """Per lane: nodal positions (rows _X2), rest gradients (_G2) and V0 (_VOL2) unless
-    ``rest_inline`` (the caller computes them, ``_rest_inline2``)."""
+def _load2(buf, x, v, want_rate, t, G, V0, elems, lo, n, rest_inline):
+    """Per lane: nodal positions (rows _X2), with ``want_rate`` their velocities (rows _VEL2, each
+    node's index read once for both), rest gradients (_G2) and V0 (_VOL2) unless ``rest_inline``
+    (the caller computes them, ``_rest_inline2``)."""
     for l in range(n):
         e = elems[lo + l]
         for a in range(3):
             node = t[a, e]
             for i in range(3):
                 buf[(_X2 + 3 * a + i) * CHUNK + l] = x[node, i]
+            if want_rate:
+                for i in range(3):
+                    buf[(_VEL2 + 3 * a + i) * CHUNK + l] = v[node, i]
             if not rest_inline:
                 for J in range(2):
                     buf[(_G2 + 3 * J + a) * CHUNK + l] = G[J, a, e]
@@ -1140,11 +1146,11 @@ def _rest_gradient2(a, b, p, q, inv, dphi, m):
 
 
 @njit(**_opts)
-def _rest_inline2(buf, rest, dphi, lo, n):
+def _rest_inline2(buf, rest, dphi, lo, n, elems, perm, gather):
     """The membrane's ``_rest_inline3``: rows _G2 and _VOL2 of lanes ``lo:lo + n`` from ``rest``
-    (2, 2, E, internal order), as the rest pass computes them."""
+    (2, 2, E, internal order; with ``gather`` mesh order), as the rest pass computes them."""
     for l in range(n):
-        o = lo + l
+        o = perm[elems[lo + l]] if gather else lo + l
         a, b = rest[0, 0, o], rest[0, 1, o]
         p, q = rest[1, 0, o], rest[1, 1, o]
         det = a * q - b * p
@@ -1324,39 +1330,53 @@ def _stress_wave_lanes2(buf, p, n):
 
 
 @njit(**_opts)
-def _rate_lanes2(buf, v, t, elems, lo, n, Fd, Ed):
+def _rate_lanes2(buf, n):
     """The Green-strain-rate norm ``|sym(Fᵀ Ḟ)|`` per membrane lane (row _R2), ``Ḟ = Σ_a v_a ⊗ G_a``.
 
-    Reads F (rows _F2), the rest gradients and the nodal velocities ``v`` (N, 3), gathered into the
-    position rows (free after F); ``Fd``, ``Ed`` (3, 3) scratch. The sums run in the order of
-    :func:`skinsim.assembly.numpy_backend.strain_rate` on :func:`deformation_gradient_pass`'s F and
-    Ḟ (sequential, from zero), so the result is the same to the bit (the tets': :func:`_rate_lanes3`).
+    Reads F (rows _F2), the rest gradients and the nodal velocities (rows _VEL2, gathered by
+    :func:`_load2`). The sums run in the order of :func:`skinsim.assembly.numpy_backend.strain_rate`
+    on :func:`deformation_gradient_pass`'s F and Ḟ (sequential), written out so that the lane loop
+    vectorizes, so the result is the same to the bit (the tets': :func:`_rate_lanes3`).
     """
     for l in range(n):
-        e = elems[lo + l]
-        for a in range(3):
-            node = t[a, e]
-            for i in range(3):
-                buf[(_X2 + 3 * a + i) * CHUNK + l] = v[node, i]
-    for l in range(n):
-        # Ḟ[i, J] = Σ_a v[a, i] G[J, a] and E[I, J] = Σ_k F[k, I] Ḟ[k, J]
-        for i in range(3):
-            for J in range(2):
-                acc = 0.0
-                for a in range(3):
-                    acc += buf[(_X2 + 3 * a + i) * CHUNK + l] * buf[(_G2 + 3 * J + a) * CHUNK + l]
-                Fd[i, J] = acc
-        for I in range(2):
-            for J in range(2):
-                acc = 0.0
-                for k in range(3):
-                    acc += buf[(k * 2 + I) * CHUNK + l] * Fd[k, J]
-                Ed[I, J] = acc
-        total = 0.0
-        for I in range(2):
-            for J in range(2):
-                s = 0.5 * (Ed[I, J] + Ed[J, I])
-                total += s * s
+        v00 = buf[(_VEL2 + 0) * CHUNK + l]
+        v01 = buf[(_VEL2 + 1) * CHUNK + l]
+        v02 = buf[(_VEL2 + 2) * CHUNK + l]
+        v10 = buf[(_VEL2 + 3) * CHUNK + l]
+        v11 = buf[(_VEL2 + 4) * CHUNK + l]
+        v12 = buf[(_VEL2 + 5) * CHUNK + l]
+        v20 = buf[(_VEL2 + 6) * CHUNK + l]
+        v21 = buf[(_VEL2 + 7) * CHUNK + l]
+        v22 = buf[(_VEL2 + 8) * CHUNK + l]
+        g00 = buf[(_G2 + 0) * CHUNK + l]
+        g01 = buf[(_G2 + 1) * CHUNK + l]
+        g02 = buf[(_G2 + 2) * CHUNK + l]
+        g10 = buf[(_G2 + 3) * CHUNK + l]
+        g11 = buf[(_G2 + 4) * CHUNK + l]
+        g12 = buf[(_G2 + 5) * CHUNK + l]
+        f00 = buf[0 * CHUNK + l]
+        f01 = buf[1 * CHUNK + l]
+        f10 = buf[2 * CHUNK + l]
+        f11 = buf[3 * CHUNK + l]
+        f20 = buf[4 * CHUNK + l]
+        f21 = buf[5 * CHUNK + l]
+        # Ḟ[i, J] = Σ_a v[a, i] G[J, a]
+        d00 = v00 * g00 + v10 * g01 + v20 * g02
+        d01 = v00 * g10 + v10 * g11 + v20 * g12
+        d10 = v01 * g00 + v11 * g01 + v21 * g02
+        d11 = v01 * g10 + v11 * g11 + v21 * g12
+        d20 = v02 * g00 + v12 * g01 + v22 * g02
+        d21 = v02 * g10 + v12 * g11 + v22 * g12
+        # E[I, J] = Σ_k F[k, I] Ḟ[k, J]
+        e00 = f00 * d00 + f10 * d10 + f20 * d20
+        e01 = f00 * d01 + f10 * d11 + f20 * d21
+        e10 = f01 * d00 + f11 * d10 + f21 * d20
+        e11 = f01 * d01 + f11 * d11 + f21 * d21
+        s00 = 0.5 * (e00 + e00)
+        s01 = 0.5 * (e01 + e10)
+        s10 = 0.5 * (e10 + e01)
+        s11 = 0.5 * (e11 + e11)
+        total = s00 * s00 + s01 * s01 + s10 * s10 + s11 * s11  # left to right, as the loop
         buf[_R2 * CHUNK + l] = math.sqrt(total)
 
 
@@ -1686,6 +1706,7 @@ def element_pass(
     bounds,
     rest,
     dphi,
+    rest_gather,
 ):
     """Everything the assembler computes per element, for the elements ``elems[lo_g:hi_g]``.
 
@@ -1710,7 +1731,8 @@ def element_pass(
       rest ``Dm`` of every element in the internal order, its gradients and volumes computed here
       from it (``_rest_inline3`` / ``_rest_inline2``, the rest pass's formula) instead of read from
       ``G`` and ``V0``, which are then not used; pass a (d, d, 0) array to read them. ``dphi``
-      (d, nn): the reference gradients.
+      (d, nn): the reference gradients. ``rest_gather``: ``rest`` is in the mesh order instead, lane
+      ``l`` reading ``rest[:, :, perm[elems[lo + l]]]`` (the caller makes no reordered copy).
 
     Serial and nogil: calls over disjoint elements whose writes cannot collide (separate ``f``, or
     groups that share no node) may run concurrently. One flat function on purpose: numba re-runs
@@ -1720,8 +1742,6 @@ def element_pass(
     d = G.shape[0]
     nd = 3 * nn
     buf = np.empty((_ROWS3 if d == 3 else _ROWS2) * CHUNK)
-    Fd = np.empty((3, 3))  # scratch of the membrane rate lanes
-    Ed = np.empty((3, 3))
     side = np.empty(_ROWS3 * CHUNK if d == 3 else 0)
     idx = np.empty(CHUNK, np.int64)
     eo = _E3 if d == 3 else _E2
@@ -1744,7 +1764,7 @@ def element_pass(
         if d == 3:
             _load3(buf, x, v, want_bounds, t, G, V0, Vw, warm, elems, lo, n, rest.shape[2] > 0)
             if rest.shape[2] > 0:
-                _rest_inline3(buf, rest, dphi, lo, n)
+                _rest_inline3(buf, rest, dphi, lo, n, elems, perm, rest_gather)
             _F_lanes3(buf, n)
             if want_bounds:
                 _rate_lanes3(buf, n)
@@ -1762,12 +1782,12 @@ def element_pass(
             if warm:
                 _store_V3(buf, Vw, elems, lo, n)
         else:
-            _load2(buf, x, t, G, V0, elems, lo, n, rest.shape[2] > 0)
+            _load2(buf, x, v, want_bounds, t, G, V0, elems, lo, n, rest.shape[2] > 0)
             if rest.shape[2] > 0:
-                _rest_inline2(buf, rest, dphi, lo, n)
+                _rest_inline2(buf, rest, dphi, lo, n, elems, perm, rest_gather)
             _F_lanes2(buf, n)
             if want_bounds:
-                _rate_lanes2(buf, v, t, elems, lo, n, Fd, Ed)
+                _rate_lanes2(buf, n)
             _svd_lanes2(buf, n)
         # stress and wave moduli, run by run of lanes with one material (its parameters are then
         # loop invariants, and the lane loops vectorize)

@@ -101,7 +101,8 @@ Symbols
     ``skin_calibration_*``      the same for the skin (0.95, 0.05, 0.25)                          1
     ``cfl``                     the flesh's Courant number (0.5; benchmarks/substep_study.py)     1
     ``skin_cfl``                the skin membrane's Courant number (0.5)                          1
-    ``max_strain_step``         both layers: the largest strain increment per substep (0.02)      1
+    ``max_strain_step``         the flesh: the largest strain increment per substep (0.02)        1
+    ``skin_max_strain_step``    the skin's (0.02)                                                 1
     ``sleep``                   off | on: flesh regions still relative to the animation sleep
     ==========================  ================================================================  ======
 
@@ -240,7 +241,8 @@ class Params:
     # skin-offset bound (1.90 mm > 1.83) and flagship_auto to 1.999 against 2: 0.5 stays, a rig for every shot
     cfl: float = 0.5  # the flesh's adaptive step: Courant number (FleshModel.cfl)
     skin_cfl: float = 0.5  # the skin membrane's Courant number (SkinModel.cfl)
-    max_strain_step: float = 0.02  # both layers: the largest strain increment per substep
+    max_strain_step: float = 0.02  # the flesh: the largest strain increment per substep (FleshModel)
+    skin_max_strain_step: float = 0.02  # the skin's (SkinModel.max_strain_step)
     sleep: Literal["off", "on"] = "off"  # on: flesh regions still relative to the animation sleep (skinsim.sleep)
 
 
@@ -512,7 +514,7 @@ def build(params: Params = Params()) -> Scene:
         tau=p.skin_tau,
         assembly=p.assembler,
         cfl=p.skin_cfl,
-        max_strain_step=p.max_strain_step,
+        max_strain_step=p.skin_max_strain_step,
     )
     edge_list, _ = edges(skin_mesh.triangles)
     skin_edge = float(

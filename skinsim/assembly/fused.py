@@ -264,6 +264,7 @@ class FusedAssembler(NodalDofs):
             out,
             self._no_rest if rest is None else rest,
             self._dphi,
+            rest is not None and not self._identity,  # a given rest is in the mesh order
         )
 
     def _schedule(self):
@@ -478,7 +479,7 @@ class FusedAssembler(NodalDofs):
             given, d = np.ascontiguousarray(rest, dtype=np.float64), self.dim
             if given.shape != (d, d, self.nelems):
                 raise ValueError(f"Dm must have shape {(d, d, self.nelems)}, got {given.shape}")
-            inline = given if self._identity else np.ascontiguousarray(given[:, :, self._perm])
+            inline = given  # mesh order: the kernel reads each element's column (no reordered copy)
         else:
             self._at_rest(rest)
         x = self._positions(x)

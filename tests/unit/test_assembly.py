@@ -652,6 +652,7 @@ def test_step_bounds_pass_with_the_rest_inline_equals_the_rest_pass_bit_for_bit(
     v = rng.standard_normal(x.shape)
     args = (np.full(E, 1000.0), np.full(E, 0.05), 0.5, 0.02)
     inline = FusedAssembler(basis, material, backend="numba", warm_start=False)
+    assert not inline._identity  # the kernel reads the mesh-order rest through the element order
     f_inline, b_inline = inline.force_and_step_bounds(x, v, rest, *args)
     assert not np.array_equal(inline.G, FusedAssembler(basis_with_rest(basis, rest), material, backend="numba").G)
     reference = FusedAssembler(basis, material, backend="numba", warm_start=False)
