@@ -1848,6 +1848,33 @@ def element_pass(
 
 
 @njit(**_entry)
+def node_major(x, v, xn, vn):
+    """``xn = xᵀ`` and ``vn = vᵀ`` ((3, N) → (N, 3), the element pass's node-major layout) in one pass;
+    ``v`` and ``vn`` may be empty ((3, 0), (0, 3))."""
+    N = x.shape[1]
+    with_v = v.shape[1] == N and N > 0
+    for n in range(N):
+        for i in range(3):
+            xn[n, i] = x[i, n]
+        if with_v:
+            for i in range(3):
+                vn[n, i] = v[i, n]
+
+
+@njit(**_entry)
+def summed_forces(acc, f):
+    """``f[i, n] = Σ_k acc[k, n, i]`` ((T, N, 3) per-thread forces → (3, N)), the sum in k order from
+    ``acc[0]``: the bits of numpy's ``acc.sum(axis=0).T``."""
+    T, N = acc.shape[0], acc.shape[1]
+    for n in range(N):
+        for i in range(3):
+            s = acc[0, n, i]
+            for k in range(1, T):
+                s += acc[k, n, i]
+            f[i, n] = s
+
+
+@njit(**_entry)
 def deformation_gradient_pass(x, t, G, out):
     """F (3, d, E) = Σ_a x[:, t[a]] ⊗ G[:, a]."""
     nn, E = t.shape

@@ -140,6 +140,7 @@ class FusedAssembler(NodalDofs):
         self._no_warm = np.zeros((9, 0))
         self._no_data = np.zeros(0)
         self._no_nodes = np.zeros((0, 3))
+        self._no_nodes_t = np.zeros((3, 0))
         self._no_rest = np.zeros((3, 3, 0))
         self._inline_rest: ndarray | None = None  # the rest the last step-bounds pass took inline
         self._rest = None  # a copy of the rest last set (set_rest skips an equal one)
@@ -424,7 +425,8 @@ class FusedAssembler(NodalDofs):
         x = self._positions(x)
         if self.backend == "numba":
             E, T = self.nelems, self._threads()
-            xn = np.ascontiguousarray(x.T)  # node-major for the kernel
+            xn = np.empty((self.nnodes, 3))  # node-major for the kernel
+            _kernels.node_major(x, self._no_nodes_t, xn, self._no_nodes)
             acc = np.zeros((T, self.nnodes, 3))
             S = np.empty((self.dim, E))
             wave = np.empty(E if wave_moduli else 0)
@@ -435,7 +437,8 @@ class FusedAssembler(NodalDofs):
                 return lambda: self._element_pass(xn, Vw, warm, self._elements, lo, hi, acc[k], S, wave)
 
             energies = parallel.run_tasks([slab(k) for k in range(T)])
-            f = np.ascontiguousarray((acc[0] if T == 1 else acc.sum(axis=0)).T)
+            f = np.empty((3, self.nnodes))
+            _kernels.summed_forces(acc, f)
             return f, ElementFields(
                 self._to_mesh_order(S), float(sum(energies)), self._to_mesh_order(wave) if wave_moduli else None
             )
@@ -482,17 +485,18 @@ class FusedAssembler(NodalDofs):
             inline = given  # mesh order: the kernel reads each element's column (no reordered copy)
         else:
             self._at_rest(rest)
-        x = self._positions(x)
-        vn = np.ascontiguousarray(self._positions(v).T)
+        x, v = self._positions(x), self._positions(v)
         density = np.ascontiguousarray(density, dtype=np.float64)
         size = np.ascontiguousarray(size, dtype=np.float64)
         if density.shape != (self.nelems,) or size.shape != (self.nelems,):
             raise ValueError(f"density and size must be ({self.nelems},), got {density.shape} and {size.shape}")
         E, T = self.nelems, self._threads()
-        xn = np.ascontiguousarray(x.T)
+        xn, vn = np.empty((self.nnodes, 3)), np.empty((self.nnodes, 3))
+        _kernels.node_major(x, v, xn, vn)  # both transposes in one compiled pass
         acc = np.zeros((T, self.nnodes, 3))
         no_stretches = np.empty((self.dim, 0))
-        out = np.tile(np.array([np.inf, np.inf, np.inf, -np.inf]), (T, 1))
+        out = np.empty((T, 4))
+        out[:, :3], out[:, 3] = np.inf, -np.inf
         Vw, warm = self._warm_start()
 
         def slab(k):
@@ -504,10 +508,11 @@ class FusedAssembler(NodalDofs):
 
         parallel.run_tasks([slab(k) for k in range(T)])
         if inline is not None:
-            if np.isnan(out[:, 3]).any():  # a NaN element: if a singular rest is the cause, say which
+            if any(math.isnan(s) for s in out[:, 3].tolist()):  # a NaN element: a singular rest? say which
                 self.set_rest(given)  # raises naming them
             self._inline_rest = given  # what a later call without a rest means
-        f = np.ascontiguousarray((acc[0] if T == 1 else acc.sum(axis=0)).T)
+        f = np.empty((3, self.nnodes))
+        _kernels.summed_forces(acc, f)  # the per-thread forces summed in thread order, transposed
         k = int(np.lexsort((out[:, 1], out[:, 0]))[0])  # the smallest CFL step, the lowest index among ties
         speed = out[:, 3]
         return f, StepBounds(
