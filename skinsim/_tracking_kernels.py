@@ -27,7 +27,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["vertex_normals", "at_corners", "at_binding", "pack_target", "tracking_passes", "clamp_outward"]
+__all__ = ["vertex_normals", "at_corners", "at_binding", "pack_target", "tracking_passes", "clamp_outward", "attach"]
 
 # The Phong normal falls back to the face normal below this length (skinsim.binding.phong_normals).
 WEAK_NORMAL = 1e-12
@@ -223,3 +223,14 @@ def clamp_outward(x, P, tris, open_code, bind_tri, dt, out):  # pragma: no cover
                 out[0, i] -= r * e0
                 out[1, i] -= r * e1
                 out[2, i] -= r * e2
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def attach(x, v, nodes, x_all, v_all):  # pragma: no cover - compiled
+    """``x[:, nodes] = x_all[:, nodes]`` and ``v[:, nodes] = v_all[:, nodes]`` in place, without the
+    gathered (3, m) temporaries (``skinsim.tracking.follow``)."""
+    for k in range(nodes.shape[0]):
+        n = nodes[k]
+        for i in range(3):
+            x[i, n] = x_all[i, n]
+            v[i, n] = v_all[i, n]

@@ -42,10 +42,16 @@ from __future__ import annotations
 
 import numpy as np
 
+try:  # the compiled copy of follow (a loop over the nodes: no gathered temporaries)
+    from . import _tracking_kernels
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    _tracking_kernels = None  # type: ignore[assignment]
+
 __all__ = [
     "normal_pass",
     "tangential_pass",
     "apply_attachments",
+    "follow",
     "tracking_energy_normal",
     "tracking_energy_tangential",
     "normal_blocks",
@@ -208,6 +214,18 @@ def apply_attachments(x, v, nodes, x_target, v_target):
         )
     x[:, nodes] = x_target
     v[:, nodes] = v_target
+    return x, v
+
+
+def follow(x, v, nodes, x_all, v_all):
+    """:func:`apply_attachments` from the whole animated arrays: ``x[:, nodes] = x_all[:, nodes]``,
+    ``v[:, nodes] = v_all[:, nodes]`` (in place; ``x_all``, ``v_all`` (3, N) like ``x``). Compiled when
+    numba is there (a copy: the same numbers either way)."""
+    if x_all.shape != x.shape or v_all.shape != v.shape:
+        raise ValueError(f"follow: the animated arrays must be {x.shape}, got {x_all.shape} and {v_all.shape}")
+    if _tracking_kernels is None or not (x.flags.writeable and v.flags.writeable):
+        return apply_attachments(x, v, nodes, x_all[:, nodes], v_all[:, nodes])
+    _tracking_kernels.attach(x, v, np.asarray(nodes, dtype=np.int64), x_all, v_all)
     return x, v
 
 

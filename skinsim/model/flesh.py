@@ -260,8 +260,7 @@ class FleshModel(LayerBase):
 
     def apply_attachments(self, x: np.ndarray, v: np.ndarray, control: Control) -> None:
         """Kinematic nodes take the animated position and velocity exactly (in place)."""
-        nodes = self.kinematic_nodes
-        _tracking.apply_attachments(x, v, nodes, control.x_anim[:, nodes], control.v_anim[:, nodes])
+        _tracking.follow(x, v, self.kinematic_nodes, control.x_anim, control.v_anim)
 
     def fixed_positions(self, control: Control) -> np.ndarray:
         """The kinematic nodes' positions: the animation's, (3, N) m."""

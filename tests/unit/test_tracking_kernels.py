@@ -220,3 +220,23 @@ def test_tracking_pass_and_rebinding_on_threads_equal_one_thread_bit_for_bit(mas
     np.testing.assert_array_equal(threaded.bary, one_b.bary)
     assert len(slabs) == 2 and min(slabs) >= 2  # both ran on several slabs
     assert np.any(one_b.triangle != binding.triangle)  # the rebinding moved bindings
+
+
+def test_follow_copies_the_animated_nodes_as_apply_attachments_does_and_nothing_else():
+    """The compiled attachments (``tracking.follow``) set exactly the kinematic nodes to the animated
+    positions and velocities, the numbers of ``apply_attachments`` on the gathered targets."""
+    rng = np.random.default_rng(7)
+    N = 500
+    x, v, xa, va = (rng.standard_normal((3, N)) for _ in range(4))
+    nodes = np.sort(rng.choice(N, 120, replace=False))
+    x1, v1 = x.copy(), v.copy()
+    tracking.follow(x1, v1, nodes, xa, va)
+    x2, v2 = x.copy(), v.copy()
+    tracking.apply_attachments(x2, v2, nodes, xa[:, nodes], va[:, nodes])
+    np.testing.assert_array_equal(x1, x2)
+    np.testing.assert_array_equal(v1, v2)
+    free = np.setdiff1d(np.arange(N), nodes)
+    np.testing.assert_array_equal(x1[:, free], x[:, free])  # the others untouched
+    np.testing.assert_array_equal(x1[:, nodes], xa[:, nodes])
+    with pytest.raises(ValueError, match="follow"):
+        tracking.follow(x1, v1, nodes, xa[:, :-1], va)
