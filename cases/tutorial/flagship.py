@@ -102,7 +102,7 @@ Symbols
     ``cfl``                     the flesh's Courant number (0.5; benchmarks/substep_study.py)     1
     ``skin_cfl``                the skin membrane's Courant number (0.5)                          1
     ``max_strain_step``         the flesh: the largest strain increment per substep (0.02)        1
-    ``skin_max_strain_step``    the skin's (0.02)                                                 1
+    ``skin_max_strain_step``    the skin's (0.05; docs/benchmarks.md "The skin's own strain cap") 1
     ``sleep``                   off | on: flesh regions still relative to the animation sleep
     ==========================  ================================================================  ======
 
@@ -242,7 +242,9 @@ class Params:
     cfl: float = 0.5  # the flesh's adaptive step: Courant number (FleshModel.cfl)
     skin_cfl: float = 0.5  # the skin membrane's Courant number (SkinModel.cfl)
     max_strain_step: float = 0.02  # the flesh: the largest strain increment per substep (FleshModel)
-    skin_max_strain_step: float = 0.02  # the skin's (SkinModel.max_strain_step)
+    # the skin's (SkinModel.max_strain_step): 0.05, not the flesh's 0.02 — on the map every cell keeps or
+    # improves its outcome, the speed study's skin error is unchanged (+0.1-0.2%), 7-9% fewer skin substeps
+    skin_max_strain_step: float = 0.05
     sleep: Literal["off", "on"] = "off"  # on: flesh regions still relative to the animation sleep (skinsim.sleep)
 
 

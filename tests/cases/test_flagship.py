@@ -89,6 +89,24 @@ def test_flagship_cfl_sets_the_flesh_step_and_skin_cfl_the_skin_step():
         assert dt1 / dt0 == pytest.approx(ratio, rel=1e-12), layer
 
 
+def test_flagship_strain_caps_are_each_layers_own():
+    """``max_strain_step`` caps the flesh's strain-rate step and ``skin_max_strain_step`` the skin's
+    (default 0.05, docs/benchmarks.md "The skin's own strain cap"), each scaling its layer's bound alone."""
+    assert flagship.Params().skin_max_strain_step == 0.05 and flagship.Params().max_strain_step == 0.02
+    base = flagship.build(flagship.Params(resolution="coarse"))
+    moved = flagship.build(flagship.Params(resolution="coarse", max_strain_step=0.03, skin_max_strain_step=0.1))
+    assert (moved.flesh.max_strain_step, moved.skin.max_strain_step) == (0.03, 0.1)
+    assert (base.flesh.max_strain_step, base.skin.max_strain_step) == (0.02, 0.05)
+    fs = base.flesh.initial_state(0.0)
+    ss = base.skin.initial_state(fs.x[:, base.skin_target_nodes], 0.0)
+    rng = np.random.default_rng(3)
+    for layer, state, ratio in (("flesh", fs, 0.03 / 0.02), ("skin", ss, 0.1 / 0.05)):
+        v = 0.1 * rng.standard_normal(state.x.shape)  # a straining velocity field
+        dt0 = getattr(base, layer).stable_dt(state.x, v, state.rest)[1]["dt_strain_rate"]
+        dt1 = getattr(moved, layer).stable_dt(state.x, v, state.rest)[1]["dt_strain_rate"]
+        assert np.isfinite(dt0) and dt1 / dt0 == pytest.approx(ratio, rel=1e-12), layer
+
+
 def test_flagship_tets_are_in_the_assemblers_order_and_the_regions_follow_them():
     """The active tets come first, in the fused assembler's own order (its permutation is the
     identity: the per-tet arrays map in without a gather); the torso/arm regions moved with them."""
