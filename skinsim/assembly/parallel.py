@@ -9,8 +9,8 @@ mesh or material.
 from __future__ import annotations
 
 import os
+import queue
 import threading
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from numpy import ndarray
@@ -35,9 +35,19 @@ __all__ = [
 # costs tens of microseconds).
 MIN_ELEMENTS_PER_THREAD = 2048
 
-_pool_lock = threading.Lock()
-_pool: ThreadPoolExecutor | None = None
-_pool_size = 0
+_lanes_lock = threading.Lock()
+_lanes: list = []  # one input queue per helper thread (daemons, started on first need)
+if hasattr(os, "register_at_fork"):  # a forked child has none of the parent's threads: start its own
+    os.register_at_fork(after_in_child=_lanes.clear)
+
+
+def _lane_loop(inbox: queue.SimpleQueue) -> None:
+    while True:
+        k, task, done = inbox.get()
+        try:
+            done.put((k, True, task()))
+        except BaseException as error:  # handed back to the caller, which raises it
+            done.put((k, False, error))
 
 
 def default_threads() -> int:
@@ -47,20 +57,38 @@ def default_threads() -> int:
 
 
 def run_tasks(tasks):
-    """Run callables concurrently (the kernels release the GIL); the first on this thread."""
-    global _pool, _pool_size
+    """Run callables concurrently (the kernels release the GIL); the first on this thread; their
+    results in order (the first exception raised again, after every task ended).
+
+    The others go to long-lived helper threads through a queue each (a task carries its own reply
+    queue, so concurrent callers do not mix their results): a handoff costs ~20 µs against ~60 µs
+    through a ``ThreadPoolExecutor``'s futures, and a substep runs a few such passes per layer."""
     if len(tasks) == 1:
         return [tasks[0]()]
-    with _pool_lock:
-        if _pool is None or _pool_size < len(tasks) - 1:
-            if _pool is not None:
-                _pool.shutdown(wait=False)
-            _pool_size = len(tasks) - 1
-            _pool = ThreadPoolExecutor(max_workers=_pool_size, thread_name_prefix="skinsim-asm")
-        pool = _pool
-    futures = [pool.submit(task) for task in tasks[1:]]
-    first = tasks[0]()
-    return [first] + [f.result() for f in futures]
+    with _lanes_lock:
+        while len(_lanes) < len(tasks) - 1:
+            inbox: queue.SimpleQueue = queue.SimpleQueue()
+            threading.Thread(target=_lane_loop, args=(inbox,), name=f"skinsim-asm-{len(_lanes)}", daemon=True).start()
+            _lanes.append(inbox)
+        lanes = _lanes[: len(tasks) - 1]
+    done: queue.SimpleQueue = queue.SimpleQueue()
+    for k, (inbox, task) in enumerate(zip(lanes, tasks[1:], strict=True), start=1):
+        inbox.put((k, task, done))
+    results: list = [None] * len(tasks)
+    failure = None
+    try:
+        results[0] = tasks[0]()
+    except BaseException as error:
+        failure = error
+    for _ in range(len(tasks) - 1):
+        k, ok, value = done.get()
+        if ok:
+            results[k] = value
+        elif failure is None:
+            failure = value
+    if failure is not None:
+        raise failure
+    return results
 
 
 def run_slabs(pass_over, count: int, align: int = 1) -> list:

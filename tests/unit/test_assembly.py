@@ -684,3 +684,51 @@ def test_a_singular_rest_taken_inline_is_named_as_set_rest_names_it():
     # a regular rest after it is taken as before
     f, bounds = asm.force_and_step_bounds(x, np.zeros_like(x), rest_matrices_tet(basis.mesh.p, basis.mesh.t), *args)
     assert np.isfinite(f).all() and np.isfinite(bounds.max_wave_speed)
+
+
+def test_run_tasks_returns_results_in_order_raises_a_tasks_error_and_keeps_concurrent_callers_apart():
+    """The helper threads of ``parallel.run_tasks``: results in task order, the first on the caller's
+    thread; an exception in any task is raised after every task ended (and the lanes keep working);
+    two callers running at once each get their own results."""
+    import threading
+
+    from skinsim.assembly import parallel
+
+    ran_on = []
+    assert parallel.run_tasks([lambda: ran_on.append(threading.get_ident()) or "a", lambda: "b", lambda: "c"]) == [
+        "a",
+        "b",
+        "c",
+    ]
+    assert ran_on == [threading.get_ident()]
+    finished = []
+
+    def slow_ok():
+        import time
+
+        time.sleep(0.05)
+        finished.append(True)
+        return 1
+
+    def fails():
+        raise RuntimeError("task failed")
+
+    with pytest.raises(RuntimeError, match="task failed"):
+        parallel.run_tasks([fails, slow_ok])
+    assert finished == [True]  # the other task ran to its end before the error was raised
+    with pytest.raises(RuntimeError, match="task failed"):
+        parallel.run_tasks([lambda: 0, fails])
+    assert parallel.run_tasks([lambda: 1, lambda: 2]) == [1, 2]  # the lanes survive a failed task
+
+    out = {}
+
+    def caller(tag):
+        out[tag] = [parallel.run_tasks([lambda i=i: (tag, i, 0), lambda i=i: (tag, i, 1)]) for i in range(200)]
+
+    threads = [threading.Thread(target=caller, args=(tag,)) for tag in ("x", "y")]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for tag in ("x", "y"):
+        assert out[tag] == [[(tag, i, 0), (tag, i, 1)] for i in range(200)]
