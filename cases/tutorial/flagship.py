@@ -102,7 +102,7 @@ Symbols
     ``cfl``                     the flesh's Courant number (0.5; benchmarks/substep_study.py)     1
     ``skin_cfl``                the skin membrane's Courant number (0.5)                          1
     ``max_strain_step``         the flesh: the largest strain increment per substep (0.02)        1
-    ``skin_max_strain_step``    the skin's (0.05; docs/benchmarks.md "The skin's own strain cap") 1
+    ``skin_max_strain_step``    the skin's (0.05; docs/benchmarks.md "Re-run at stop 21")         1
     ``sleep``                   off | on: flesh regions still relative to the animation sleep
     ==========================  ================================================================  ======
 

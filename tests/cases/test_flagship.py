@@ -91,7 +91,7 @@ def test_flagship_cfl_sets_the_flesh_step_and_skin_cfl_the_skin_step():
 
 def test_flagship_strain_caps_are_each_layers_own():
     """``max_strain_step`` caps the flesh's strain-rate step and ``skin_max_strain_step`` the skin's
-    (default 0.05, docs/benchmarks.md "The skin's own strain cap"), each scaling its layer's bound alone."""
+    (default 0.05, docs/benchmarks.md "Re-run at stop 21"), each scaling its layer's bound alone."""
     assert flagship.Params().skin_max_strain_step == 0.05 and flagship.Params().max_strain_step == 0.02
     base = flagship.build(flagship.Params(resolution="coarse"))
     moved = flagship.build(flagship.Params(resolution="coarse", max_strain_step=0.03, skin_max_strain_step=0.1))
