@@ -332,8 +332,19 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
     _retarget_kernels = None  # type: ignore[assignment]
 
 
+def direct_bounds(Dm0):
+    """Per tet ``(1 / det Dm0, |Dm0⁻¹|₂² (1 + margin))``, (2, E): what the compiled τ = 0 retarget
+    tests first (``_retarget_kernels.direct_pass``), computed once per model from the rest ``Dm0``
+    (3, 3, E) of positively oriented tets."""
+    from ._retarget_kernels import DIRECT_BOUND_MARGIN
+
+    D = np.moveaxis(np.asarray(Dm0, dtype=float), -1, 0)
+    inv_norm2 = 1.0 / np.linalg.svd(D, compute_uv=False)[:, -1] ** 2  # |Dm0⁻¹|₂ = 1 / σ_min(Dm0)
+    return np.ascontiguousarray(np.vstack([1.0 / np.linalg.det(D), inv_norm2 * (1.0 + DIRECT_BOUND_MARGIN)]))
+
+
 def retarget_tets_from_positions(
-    Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stretch=1e-3, return_target=False, direct=False
+    Dm, Dm0, Dm0_inv, x_anim, tets, alpha, min_stretch=1e-3, return_target=False, direct=False, direct_bound=None
 ):
     """:func:`retarget_tets` with the animated edge matrices taken from node positions, compiled.
 
@@ -356,6 +367,8 @@ def retarget_tets_from_positions(
     ``min_stretch``; elsewhere the floor or the mirror image of the design applies as without it.
     Such a rest is not rotation-free, so it must not be blended partially later (τ > 0 tets are
     never direct). Without numba ``direct`` is ignored (the rotation-free rest: the same physics).
+    ``direct_bound``: :func:`direct_bounds` of ``Dm0``, which lets the all-direct pass test most tets
+    from two numbers each instead of ``Dm0⁻¹``'s nine (the same result; ``None``: the nine).
     """
     E = Dm.shape[2]
     alpha = np.atleast_1d(_alpha(alpha, E)).astype(float)
@@ -378,7 +391,11 @@ def retarget_tets_from_positions(
     if direct.shape == (1,) and direct[0]:  # every tet at once (α = 1 checked above): a gather
         out, taken = np.empty_like(Dm), np.empty(E, dtype=np.bool_)
         x_c = np.ascontiguousarray(x_anim)
-        _run_slabs(_retarget_kernels.direct_pass, (x_c, tets, Dm0_inv, float(min_stretch), out, taken), E)
+        bound = np.zeros((2, 0)) if direct_bound is None else np.ascontiguousarray(direct_bound, dtype=float)
+        if bound.shape not in ((2, 0), (2, E)):
+            raise ValueError(f"direct_bound must be (2, {E}) (retarget.direct_bounds), got {bound.shape}")
+        args = (x_c, tets, Dm0_inv, bound, float(min_stretch), out, taken)
+        _run_slabs(_retarget_kernels.direct_pass, args, E)
         if not taken.all():  # inverted or collapsed animated tets: the rotation-free target of the design
             from .mapping import rest_matrices_tet
 

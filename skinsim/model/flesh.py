@@ -121,6 +121,8 @@ class FleshModel(LayerBase):
         self._rest0_active_inv = np.ascontiguousarray(
             np.moveaxis(np.linalg.inv(np.moveaxis(self._rest0_active, -1, 0)), 0, -1)
         )
+        # what the all-direct retarget tests first (two numbers per tet instead of Dm0⁻¹'s nine)
+        self._direct_bound = _retarget.direct_bounds(self._rest0_active) if self._direct is True else None
         # sort_t=False: the rest matrices refer to the given node order of every tet.
         mesh = MeshTet1(
             np.ascontiguousarray(self.points), np.ascontiguousarray(self.tets[:, active]), sort_t=False, validate=False
@@ -211,6 +213,7 @@ class FleshModel(LayerBase):
             alpha,
             return_target=guarded,
             direct=self._direct,
+            direct_bound=self._direct_bound,
         )
         if not guarded:
             return new

@@ -548,6 +548,49 @@ def test_direct_retarget_is_the_animated_shape_where_it_may_be_and_the_polar_one
         retarget_tets_from_positions(Dm0, Dm0, Dm0_inv, x_anim, t, 0.5, direct=True)
 
 
+def test_direct_pass_tested_first_from_two_numbers_a_tet_takes_the_same_rests_and_flags():
+    """The all-direct pass's sufficient test (``direct_bounds``: ``1 / det Dm0`` and ``|Dm0⁻¹|₂²``)
+    decides most tets without ``Dm0⁻¹``; where it cannot, the exact test does: the rests and the
+    may-be-direct flags are those of the exact test alone, bit for bit, for healthy, nearly
+    collapsed, inverted and just-passing tets."""
+    from skinsim import _retarget_kernels as K
+    from skinsim.retarget import direct_bounds, retarget_tets_from_positions
+
+    X, t, Dm0, Dm0_inv, x_anim, _, _ = _direct_inputs()
+    x_anim[:, :4] = x_anim[:, [4]]  # collapsed
+    x_anim[2, 10:14] *= -1.0  # inverted
+    E = t.shape[1]
+    bound = direct_bounds(Dm0)
+    F_a = lead(rest_matrices_tet_of(x_anim, t)) @ lead(Dm0_inv)
+    ratio = 2.0 * np.linalg.det(F_a) / np.einsum("eij,eij->e", F_a, F_a)
+    # a min_stretch between the tets' ratios: some pass the exact test but not the sufficient one
+    for min_stretch in (1e-3, float(np.quantile(ratio[ratio > 0], 0.3)), float(np.quantile(ratio[ratio > 0], 0.9))):
+        out = [np.empty((3, 3, E)) for _ in range(2)]
+        taken = [np.empty(E, np.bool_) for _ in range(2)]
+        K.direct_pass(x_anim, t, Dm0_inv, np.zeros((2, 0)), min_stretch, out[0], taken[0], 0, E)
+        K.direct_pass(x_anim, t, Dm0_inv, bound, min_stretch, out[1], taken[1], 0, E)
+        np.testing.assert_array_equal(out[1], out[0])
+        np.testing.assert_array_equal(taken[1], taken[0])
+        assert taken[0].any() and not taken[0].all()
+    det_d = np.linalg.det(lead(rest_matrices_tet_of(x_anim, t)))
+    norm2_d = np.einsum("ije,ije->e", rest_matrices_tet_of(x_anim, t), rest_matrices_tet_of(x_anim, t))
+    sure = 2.0 * det_d * bound[0] >= min_stretch * norm2_d * bound[1]
+    exact = (ratio >= min_stretch) & (np.linalg.det(F_a) > 0)
+    assert (exact & ~sure).any()  # the exact test decided some tets at the last threshold
+    np.testing.assert_array_equal(
+        retarget_tets_from_positions(Dm0, Dm0, Dm0_inv, x_anim, t, 1.0, direct=True, direct_bound=bound),
+        retarget_tets_from_positions(Dm0, Dm0, Dm0_inv, x_anim, t, 1.0, direct=True),
+    )
+    with pytest.raises(ValueError, match="direct_bound"):
+        retarget_tets_from_positions(Dm0, Dm0, Dm0_inv, x_anim, t, 1.0, direct=True, direct_bound=bound[:, :-1])
+
+
+def rest_matrices_tet_of(x, t):
+    from skinsim.mapping import rest_matrices_tet
+
+    return rest_matrices_tet(x, t)
+
+
 @pytest.mark.parametrize("name", ["biphasic", "corotated", "snh", "biphasic_snh"])
 def test_direct_rest_gives_the_forces_energy_and_step_bounds_of_the_rotation_free_one(name):
     """For an isotropic material ψ(F Rᵀ) = ψ(F): about Ds_anim = R_a S_a Dm0 the physics is that about
