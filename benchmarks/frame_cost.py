@@ -212,8 +212,10 @@ def write_chart(rows: list[dict], path: Path) -> None:
     for i, t in enumerate(totals):
         ax_total.text(i, t, f"{t:.2f} s", ha="center", va="bottom", fontsize=9)
     ax_total.axhline(2.0, color="tab:red", lw=1, ls="--")
-    ax_total.text(len(rows) - 0.5, 2.0, "target 2 s", color="tab:red", fontsize=8, ha="right", va="bottom")
+    # the target's label on the left, clear of the tallest bars' value labels
+    ax_total.text(-0.4, 2.0 * 1.04, "target 2 s", color="tab:red", fontsize=8, ha="left", va="bottom")
     ax_total.set_yscale("log")
+    ax_total.set_ylim(min(totals, default=1.0) / 2.0, max(max(totals, default=2.0), 2.0) * 1.6)
     ax_total.set_ylabel("seconds per frame (mean over the frames)")
     ax_total.set_title("seconds per frame")
     bottom = [0.0] * len(rows)
