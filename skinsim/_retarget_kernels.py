@@ -45,12 +45,19 @@ _inline = dict(cache=True, fastmath=False, error_model="numpy", nogil=True, inli
 
 
 @njit(**_inline)
-def _animated(x, tets, Dm0_inv, e):
-    """Tet ``e``'s animated edge matrix ``Ds_anim`` (row-major, 9) and ``F_a = Ds_anim Dm0⁻¹`` (9)."""
+def _edges(x, tets, e):
+    """Tet ``e``'s animated edge matrix ``Ds_anim`` (row-major, 9) from the positions ``x`` (3, N)."""
     n0, n1, n2, n3 = tets[0, e], tets[1, e], tets[2, e], tets[3, e]
     d00, d01, d02 = x[0, n1] - x[0, n0], x[0, n2] - x[0, n0], x[0, n3] - x[0, n0]
     d10, d11, d12 = x[1, n1] - x[1, n0], x[1, n2] - x[1, n0], x[1, n3] - x[1, n0]
     d20, d21, d22 = x[2, n1] - x[2, n0], x[2, n2] - x[2, n0], x[2, n3] - x[2, n0]
+    return d00, d01, d02, d10, d11, d12, d20, d21, d22
+
+
+@njit(**_inline)
+def _animated(x, tets, Dm0_inv, e):
+    """Tet ``e``'s animated edge matrix ``Ds_anim`` (row-major, 9) and ``F_a = Ds_anim Dm0⁻¹`` (9)."""
+    d00, d01, d02, d10, d11, d12, d20, d21, d22 = _edges(x, tets, e)
     i00, i01, i02 = Dm0_inv[0, 0, e], Dm0_inv[0, 1, e], Dm0_inv[0, 2, e]
     i10, i11, i12 = Dm0_inv[1, 0, e], Dm0_inv[1, 1, e], Dm0_inv[1, 2, e]
     i20, i21, i22 = Dm0_inv[2, 0, e], Dm0_inv[2, 1, e], Dm0_inv[2, 2, e]
@@ -237,11 +244,6 @@ def retarget_pass(Dm, Dm0, Dm0_inv, x, tets, alpha, direct, min_stretch, out, ba
             bad[e] = not det > 0.0
 
 
-#: The relative margin of :func:`direct_pass`'s sufficient test: far above its round-off, so where it
-#: passes the exact test passes too (and where it does not, the exact test decides).
-DIRECT_BOUND_MARGIN = 1e-6
-
-
 @njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
 def direct_pass(x, tets, Dm0_inv, bound, min_stretch, out, taken, lo, hi):
     """Tets ``lo:hi`` of a retarget where every tet retargets at once and may take the animated shape
@@ -250,32 +252,26 @@ def direct_pass(x, tets, Dm0_inv, bound, min_stretch, out, taken, lo, hi):
     ``2 det F_a / |F_a|² >= min_stretch``); where not, the caller retargets the tet the rotation-free
     way. A gather and a few products per tet.
 
-    ``bound`` (2, E), when not empty: ``1 / det Dm0`` and ``|Dm0⁻¹|₂² (1 + DIRECT_BOUND_MARGIN)`` per
-    tet (:func:`skinsim.retarget.direct_bounds`). Since ``det F_a = det Ds / det Dm0`` and ``|F_a|² ≤
-    |Ds|² |Dm0⁻¹|₂²``, ``2 det Ds / det Dm0 ≥ min_stretch |Ds|² |Dm0⁻¹|₂² (1 + margin)`` implies the
-    test, from two numbers per tet instead of the nine of ``Dm0⁻¹`` (the pass is bound by its loads
-    and stores: 0.6× its time); only where it fails is ``F_a`` formed for the exact test, so ``taken``
-    is the same either way (a test holds it)."""
+    ``bound`` (2, E), when not empty: ``1 / det Dm0`` and ``|Dm0⁻¹|₂² (1 + margin)`` per tet
+    (:func:`skinsim.retarget.direct_bounds`, which holds the margin). Since ``det F_a = det Ds / det Dm0``
+    and ``|F_a|² ≤ |Ds|² |Dm0⁻¹|₂²``, ``2 det Ds / det Dm0 ≥ min_stretch |Ds|² |Dm0⁻¹|₂² (1 + margin)``
+    implies the test, from two numbers per tet instead of the nine of ``Dm0⁻¹`` (the pass is bound by
+    its loads and stores: 0.6× its time); only where it fails is ``F_a`` formed for the exact test, so
+    ``taken`` is the same either way (a test holds it)."""
     with_bound = bound.shape[1] > 0
     for e in range(lo, hi):
+        d00, d01, d02, d10, d11, d12, d20, d21, d22 = _edges(x, tets, e)
+        sure = False
         if with_bound:
-            n0, n1, n2, n3 = tets[0, e], tets[1, e], tets[2, e], tets[3, e]
-            d00, d01, d02 = x[0, n1] - x[0, n0], x[0, n2] - x[0, n0], x[0, n3] - x[0, n0]
-            d10, d11, d12 = x[1, n1] - x[1, n0], x[1, n2] - x[1, n0], x[1, n3] - x[1, n0]
-            d20, d21, d22 = x[2, n1] - x[2, n0], x[2, n2] - x[2, n0], x[2, n3] - x[2, n0]
             det_d = d00 * (d11 * d22 - d12 * d21) - d01 * (d10 * d22 - d12 * d20) + d02 * (d10 * d21 - d11 * d20)
             norm2_d = d00 * d00 + d01 * d01 + d02 * d02 + d10 * d10 + d11 * d11 + d12 * d12
             norm2_d += d20 * d20 + d21 * d21 + d22 * d22
             sure = 2.0 * det_d * bound[0, e] >= min_stretch * norm2_d * bound[1, e]
-        else:
-            sure = False
         if sure:
             taken[e] = True
         else:
-            ds_fa = _animated(x, tets, Dm0_inv, e)
-            d00, d01, d02, d10, d11, d12, d20, d21, d22 = ds_fa[:9]
-            f00, f01, f02, f10, f11, f12, f20, f21, f22 = ds_fa[9:]
-            taken[e] = _may_be_direct(f00, f01, f02, f10, f11, f12, f20, f21, f22, min_stretch)
+            f = _animated(x, tets, Dm0_inv, e)[9:]
+            taken[e] = _may_be_direct(f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8], min_stretch)
         out[0, 0, e], out[0, 1, e], out[0, 2, e] = d00, d01, d02
         out[1, 0, e], out[1, 1, e], out[1, 2, e] = d10, d11, d12
         out[2, 0, e], out[2, 1, e], out[2, 2, e] = d20, d21, d22

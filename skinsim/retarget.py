@@ -332,12 +332,15 @@ except ImportError:  # pragma: no cover - exercised only where numba is absent
     _retarget_kernels = None  # type: ignore[assignment]
 
 
-def direct_bounds(Dm0):
-    """Per tet ``(1 / det Dm0, |Dm0⁻¹|₂² (1 + margin))``, (2, E): what the compiled τ = 0 retarget
-    tests first (``_retarget_kernels.direct_pass``), computed once per model from the rest ``Dm0``
-    (3, 3, E) of positively oriented tets."""
-    from ._retarget_kernels import DIRECT_BOUND_MARGIN
+#: The relative margin of the τ = 0 retarget's sufficient test (:func:`direct_bounds`): far above its
+#: round-off, so where it passes the exact test passes too (where it does not, the exact test decides).
+DIRECT_BOUND_MARGIN = 1e-6
 
+
+def direct_bounds(Dm0):
+    """Per tet ``(1 / det Dm0, |Dm0⁻¹|₂² (1 + DIRECT_BOUND_MARGIN))``, (2, E): what the compiled τ = 0
+    retarget tests first (``_retarget_kernels.direct_pass``), computed once per model from the rest
+    ``Dm0`` (3, 3, E)."""
     D = np.moveaxis(np.asarray(Dm0, dtype=float), -1, 0)
     inv_norm2 = 1.0 / np.linalg.svd(D, compute_uv=False)[:, -1] ** 2  # |Dm0⁻¹|₂ = 1 / σ_min(Dm0)
     return np.ascontiguousarray(np.vstack([1.0 / np.linalg.det(D), inv_norm2 * (1.0 + DIRECT_BOUND_MARGIN)]))

@@ -223,7 +223,7 @@ def follow(x, v, nodes, x_all, v_all):
     numba is there (a copy: the same numbers either way)."""
     if x_all.shape != x.shape or v_all.shape != v.shape:
         raise ValueError(f"follow: the animated arrays must be {x.shape}, got {x_all.shape} and {v_all.shape}")
-    if _tracking_kernels is None or not (x.flags.writeable and v.flags.writeable):
+    if _tracking_kernels is None:
         return apply_attachments(x, v, nodes, x_all[:, nodes], v_all[:, nodes])
     _tracking_kernels.attach(x, v, np.asarray(nodes, dtype=np.int64), x_all, v_all)
     return x, v
