@@ -142,7 +142,7 @@ from skinsim.calibrate import (
 )
 from skinsim.integrators import IntegratorName
 from skinsim.mesh import Surface, ball_tets, boundary_surface, capsule_tets, edges
-from skinsim.model import FleshModel, SkinModel
+from skinsim.model import FleshModel, ModelError, SkinModel
 from skinsim.params import check_speed
 from skinsim.simulate import Scene
 from skinsim.sleep import SleepSettings
@@ -418,6 +418,25 @@ def calibration(p: Params, X, tets, regions: dict, motion: Animation, boundary) 
     return merge([flesh, skin], times)
 
 
+def _skin_model(p: Params, skin_mesh: Surface, boundary, pose, skin_values) -> SkinModel:
+    """The skin: the flesh's boundary surface, subdivided, tracking it in the bind pose."""
+    return SkinModel(
+        points=skin_mesh.points,
+        triangles=skin_mesh.triangles,
+        materials=skin_material(p, skin_values),
+        target_triangles=boundary.triangles,
+        target_rest=pose,
+        normal_stiffness=p.k_n,
+        tangential_stiffness=p.k_t,
+        normal_damping=p.c_n,
+        tangential_damping=p.c_t,
+        tau=p.skin_tau,
+        assembly=p.assembler,
+        cfl=p.skin_cfl,
+        max_strain_step=p.skin_max_strain_step,
+    )
+
+
 def build(params: Params = Params()) -> Scene:
     p = params
     if p.resolution not in RESOLUTION:
@@ -503,21 +522,10 @@ def build(params: Params = Params()) -> Scene:
     # Skin: the flesh's boundary surface, subdivided.
     target = Surface(pose, boundary.triangles)
     skin_mesh = subdivide(target, skin_levels)
-    skin = SkinModel(
-        points=skin_mesh.points,
-        triangles=skin_mesh.triangles,
-        materials=skin_material(p, skin_values),
-        target_triangles=boundary.triangles,
-        target_rest=pose,
-        normal_stiffness=p.k_n,
-        tangential_stiffness=p.k_t,
-        normal_damping=p.c_n,
-        tangential_damping=p.c_t,
-        tau=p.skin_tau,
-        assembly=p.assembler,
-        cfl=p.skin_cfl,
-        max_strain_step=p.skin_max_strain_step,
-    )
+    try:
+        skin = _skin_model(p, skin_mesh, boundary, pose, skin_values)
+    except ModelError as err:  # its settings are the case's skin_* parameters: say which layer
+        raise ModelError(f"skin: {err} (the case's skin_* parameter)") from None
     edge_list, _ = edges(skin_mesh.triangles)
     skin_edge = float(
         np.median(np.linalg.norm(skin_mesh.points[:, edge_list[0]] - skin_mesh.points[:, edge_list[1]], axis=0))

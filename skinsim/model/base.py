@@ -171,6 +171,17 @@ class LayerBase:
     cfl: float
     max_strain_step: float
 
+    def _check_step_settings(self) -> None:
+        """The damping, Courant number and strain cap every layer takes, checked (one clear line naming
+        the setting, before the first step instead of a failed one)."""
+        for name in ("damping_alpha", "damping_beta"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ModelError(f"{name}: must be finite and >= 0, got {getattr(self, name)}")
+        if not 0 < self.cfl <= 1:
+            raise ModelError(f"cfl: must be in (0, 1], got {self.cfl}")
+        if not self.max_strain_step > 0:
+            raise ModelError(f"max_strain_step: must be > 0, got {self.max_strain_step}")
+
     @property
     def fixed(self) -> np.ndarray:
         """(N,) bool: the prescribed nodes (``~free``); the implicit integrator fixes their dofs."""

@@ -156,13 +156,7 @@ class FleshModel(LayerBase):
         self.tau = per_item(self.tau, E, "tau", allow_inf=True)
         self._never_retarget = bool(np.isinf(self.tau).all())
         self.goal_stiffness = per_item(self.goal_stiffness, N, "goal_stiffness")
-        for name in ("damping_alpha", "damping_beta"):
-            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
-                raise ModelError(f"{name}: must be finite and >= 0, got {getattr(self, name)}")
-        if not 0 < self.cfl <= 1:
-            raise ModelError(f"cfl: must be in (0, 1], got {self.cfl}")
-        if not self.max_strain_step > 0:
-            raise ModelError(f"max_strain_step: must be > 0, got {self.max_strain_step}")
+        self._check_step_settings()
 
     @property
     def n_points(self) -> int:

@@ -144,6 +144,7 @@ class SkinModel(LayerBase):
         self.c_t = per_item(self.tangential_damping, N, "tangential_damping")
         if not self.tau >= 0:
             raise ModelError(f"tau: must be >= 0 (s), got {self.tau}")
+        self._check_step_settings()
         if int(self.rings) != self.rings or self.rings < 1:
             raise ModelError(f"rings: must be an integer >= 1, got {self.rings}")
         if not (np.isfinite(self.rebind_tolerance) and self.rebind_tolerance >= 0):

@@ -399,3 +399,31 @@ def test_skin_slide_tutorial_runs_and_passes_its_check():
     result = skin_slide.check(scene, list(simulate(scene)))
     assert result["sliding_max"] > 1e-3  # the skin does slide over the twisting target ...
     assert result["normal_offset_relative"] < 0.02  # ... and keeps its profile
+
+
+@pytest.mark.parametrize(
+    "setting, value",
+    [
+        ("cfl", 0.0),
+        ("cfl", 1.5),
+        ("max_strain_step", 0.0),
+        ("max_strain_step", -1.0),
+        ("damping_alpha", -1.0),
+        ("damping_beta", np.nan),
+    ],  # fmt: skip
+)
+def test_skin_rejects_a_bad_step_setting_by_name_as_the_flesh_does(setting, value):
+    """The skin's Courant number, strain cap and damping are checked when it is built (the flesh's
+    rule: one line naming the setting), not found out as a failed first step."""
+    from skinsim.model import ModelError
+
+    with pytest.raises(ModelError, match=rf"^{setting}: must be"):
+        sphere_skin(**{setting: value})
+
+
+def test_the_flagship_names_the_skin_when_a_skin_setting_is_bad():
+    from skinsim.cases.tutorial import flagship
+    from skinsim.model import ModelError
+
+    with pytest.raises(ModelError, match=r"^skin: max_strain_step: must be > 0.*skin_\* parameter"):
+        flagship.build(flagship.Params(resolution="coarse", skin_max_strain_step=-1.0))
