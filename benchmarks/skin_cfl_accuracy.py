@@ -17,16 +17,34 @@ the table.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
 from pathlib import Path
 
 from skinsim.bench.studies import SpeedStudy, speed_accuracy
+from skinsim.io import write_json
 from skinsim.sweep import client_session
 
 REFERENCE_STEP = {"coarse": 1.0e-4, "default": 5.0e-5}  # as the bench's flagship studies
+
+
+SETTINGS = ("skin_cfl", "skin_max_strain_step")
+
+
+def _variant(ap: argparse.ArgumentParser, spec: str) -> dict:
+    """``skin_cfl=0.7,skin_max_strain_step=0.05`` → a dict; a bad one is a usage error naming it."""
+    out = {}
+    for item in spec.split(","):
+        key, sep, value = item.partition("=")
+        try:
+            number = float(value)
+        except ValueError:
+            number = None
+        if not sep or key not in SETTINGS or number is None:
+            ap.error(f"--variant {spec!r}: expected k=v[,k=v] with k one of {', '.join(SETTINGS)} and v a number")
+        out[key] = number
+    return out
 
 
 def main(argv=None) -> int:
@@ -36,10 +54,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/skin_cfl_accuracy.json"))
     args = ap.parse_args(argv)
-    variants = [
-        {k: float(v) for k, v in (kv.split("=") for kv in spec.split(","))}
-        for spec in (args.variant or ["skin_cfl=0.5", "skin_cfl=0.7"])
-    ]
+    variants = [_variant(ap, spec) for spec in (args.variant or ["skin_cfl=0.5", "skin_cfl=0.7"])]
     for v in variants:  # both named in every variant: the flagship's defaults may change
         v.setdefault("skin_cfl", 0.5)
         v.setdefault("skin_max_strain_step", 0.02)
@@ -66,7 +81,7 @@ def main(argv=None) -> int:
         for r in result["rows"]
         if not r["reference"]
     ]
-    args.out.write_text(json.dumps({"rows": table, "load": load}, indent=2, default=str) + "\n")
+    write_json(args.out, {"rows": table, "load": load})  # atomically
     for r in table:
         print(r)
     print(f"wrote {args.out}")
