@@ -554,6 +554,7 @@ def test_direct_pass_tested_first_from_two_numbers_a_tet_takes_the_same_rests_an
     may-be-direct flags are those of the exact test alone, bit for bit, for healthy, nearly
     collapsed, inverted and just-passing tets."""
     from skinsim import _retarget_kernels as K
+    from skinsim.mapping import rest_matrices_tet
     from skinsim.retarget import direct_bounds, retarget_tets_from_positions
 
     X, t, Dm0, Dm0_inv, x_anim, _, _ = _direct_inputs()
@@ -561,7 +562,8 @@ def test_direct_pass_tested_first_from_two_numbers_a_tet_takes_the_same_rests_an
     x_anim[2, 10:14] *= -1.0  # inverted
     E = t.shape[1]
     bound = direct_bounds(Dm0)
-    F_a = lead(rest_matrices_tet_of(x_anim, t)) @ lead(Dm0_inv)
+    Ds = rest_matrices_tet(x_anim, t)
+    F_a = lead(Ds) @ lead(Dm0_inv)
     ratio = 2.0 * np.linalg.det(F_a) / np.einsum("eij,eij->e", F_a, F_a)
     # a min_stretch between the tets' ratios: some pass the exact test but not the sufficient one
     for min_stretch in (1e-3, float(np.quantile(ratio[ratio > 0], 0.3)), float(np.quantile(ratio[ratio > 0], 0.9))):
@@ -572,8 +574,8 @@ def test_direct_pass_tested_first_from_two_numbers_a_tet_takes_the_same_rests_an
         np.testing.assert_array_equal(out[1], out[0])
         np.testing.assert_array_equal(taken[1], taken[0])
         assert taken[0].any() and not taken[0].all()
-    det_d = np.linalg.det(lead(rest_matrices_tet_of(x_anim, t)))
-    norm2_d = np.einsum("ije,ije->e", rest_matrices_tet_of(x_anim, t), rest_matrices_tet_of(x_anim, t))
+    det_d = np.linalg.det(lead(Ds))
+    norm2_d = np.einsum("ije,ije->e", Ds, Ds)
     sure = 2.0 * det_d * bound[0] >= min_stretch * norm2_d * bound[1]
     exact = (ratio >= min_stretch) & (np.linalg.det(F_a) > 0)
     assert (exact & ~sure).any()  # the exact test decided some tets at the last threshold
@@ -583,12 +585,6 @@ def test_direct_pass_tested_first_from_two_numbers_a_tet_takes_the_same_rests_an
     )
     with pytest.raises(ValueError, match="direct_bound"):
         retarget_tets_from_positions(Dm0, Dm0, Dm0_inv, x_anim, t, 1.0, direct=True, direct_bound=bound[:, :-1])
-
-
-def rest_matrices_tet_of(x, t):
-    from skinsim.mapping import rest_matrices_tet
-
-    return rest_matrices_tet(x, t)
 
 
 @pytest.mark.parametrize("name", ["biphasic", "corotated", "snh", "biphasic_snh"])
