@@ -418,25 +418,6 @@ def calibration(p: Params, X, tets, regions: dict, motion: Animation, boundary) 
     return merge([flesh, skin], times)
 
 
-def _skin_model(p: Params, skin_mesh: Surface, boundary, pose, skin_values) -> SkinModel:
-    """The skin: the flesh's boundary surface, subdivided, tracking it in the bind pose."""
-    return SkinModel(
-        points=skin_mesh.points,
-        triangles=skin_mesh.triangles,
-        materials=skin_material(p, skin_values),
-        target_triangles=boundary.triangles,
-        target_rest=pose,
-        normal_stiffness=p.k_n,
-        tangential_stiffness=p.k_t,
-        normal_damping=p.c_n,
-        tangential_damping=p.c_t,
-        tau=p.skin_tau,
-        assembly=p.assembler,
-        cfl=p.skin_cfl,
-        max_strain_step=p.skin_max_strain_step,
-    )
-
-
 def build(params: Params = Params()) -> Scene:
     p = params
     if p.resolution not in RESOLUTION:
@@ -523,7 +504,21 @@ def build(params: Params = Params()) -> Scene:
     target = Surface(pose, boundary.triangles)
     skin_mesh = subdivide(target, skin_levels)
     try:
-        skin = _skin_model(p, skin_mesh, boundary, pose, skin_values)
+        skin = SkinModel(
+            points=skin_mesh.points,
+            triangles=skin_mesh.triangles,
+            materials=skin_material(p, skin_values),
+            target_triangles=boundary.triangles,
+            target_rest=pose,
+            normal_stiffness=p.k_n,
+            tangential_stiffness=p.k_t,
+            normal_damping=p.c_n,
+            tangential_damping=p.c_t,
+            tau=p.skin_tau,
+            assembly=p.assembler,
+            cfl=p.skin_cfl,
+            max_strain_step=p.skin_max_strain_step,
+        )
     except ModelError as err:  # its settings are the case's skin_* parameters: say which layer
         raise ModelError(f"skin: {err} (the case's skin_* parameter)") from None
     edge_list, _ = edges(skin_mesh.triangles)
