@@ -279,7 +279,7 @@ def main(argv=None) -> int:
     parser.add_argument("--resolutions", nargs="+", default=list(RESOLUTIONS), choices=RESOLUTIONS)
     parser.add_argument("--frames", type=int, default=3)
     parser.add_argument("--start-time", type=float, default=1.15)
-    parser.add_argument("--threads", type=int, default=None, help="numba threads (default: numba's)")
+    parser.add_argument("--threads", type=int, default=None, help="threads of the element passes (NUMBA_NUM_THREADS; default: the cores)")
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--out", default="benchmarks/results")
     parser.add_argument("--figure", default="docs/img/bench/frame_cost.png")
@@ -299,9 +299,11 @@ def main(argv=None) -> int:
         print(markdown(data["rows"]))
         return 0
     if args.threads is not None:
-        import numba
-
-        numba.set_num_threads(args.threads)
+        # the assemblers' thread pools size themselves from NUMBA_NUM_THREADS when numba loads
+        # (skinsim.assembly.parallel.default_threads): numba.set_num_threads would not reach them
+        if "numba" in sys.modules:
+            parser.error("--threads: numba is already imported; run this script as a program")
+        os.environ["NUMBA_NUM_THREADS"] = str(args.threads)
     if args.sleep:
         rows = [sleep_study(r, args.frames, args.start_time, args.repeats) for r in args.resolutions]
         Path(args.out).mkdir(parents=True, exist_ok=True)
@@ -324,11 +326,9 @@ def main(argv=None) -> int:
     rows = [_summary(r, runs[r], sizes[r]) for r in args.resolutions]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    threads = args.threads
-    if threads is None:
-        import numba
+    from skinsim.assembly.parallel import default_threads
 
-        threads = numba.get_num_threads()
+    threads = default_threads()  # what the passes ran on
     data = {
         "what": "the flagship's seconds per frame and their phases (benchmarks/frame_cost.py)",
         "frames": args.frames,
