@@ -21,6 +21,11 @@ How the work is laid out, and why:
   like ``det F``; stretches from ``F V`` keep the absolute accuracy ``eps σmax`` (no square root of
   an eigenvalue of ``FᵀF``). Lanes still unconverged, or rank-deficient, are redone by the
   iterative scalar ``svd3`` (Givens QR, which completes ``U``).
+- The soft phase without the SVD (the step pass, tets): a chunk whose elements are all certainly in
+  the soft phase of the fixed co-rotated family (Gershgorin's bounds of the stretch ``RᵀF``, ``R``
+  the polar rotation by Newton's iteration) takes ``P = 2μ (F − R) + g'(J) cof F``; a chunk that may
+  hold the smallest CFL step (its wave moduli bounded from above) takes the SVD path, so that step
+  is the exact one (docs/design.md, "The soft phase without the SVD").
 - 3×2 membranes: one exact Jacobi rotation of the 2×2 ``FᵀF``; stretches are the column norms of
   ``F V``; ``U``'s third column is the deformed unit normal.
 - Parallelism: the kernels are serial and ``nogil``; :mod:`skinsim.assembly` runs them on Python
@@ -1114,6 +1119,165 @@ def _stress_wave_lanes3(buf, p, n):
         buf[_WM3 * CHUNK + l] = _wave3(s0, s1, s2, c0, c1, c2, fa2, fb2, fc2, g1, g2, fam, mu, mub, epsc, w)
 
 
+# --------------------------------------------------------------------------------------------
+# the soft phase of the fixed co-rotated family without the SVD (the force pass with step bounds)
+# --------------------------------------------------------------------------------------------
+#: Newton iterations of the polar factor; from F near a rotation (|σ − 1| ≤ εc ≤ 0.5) the fourth
+#: leaves it at round-off (each squares the error), and the last step's size certifies it.
+POLAR_ITERATIONS = 4
+#: The last Newton step may move X by at most this (max entry): the next would be below round-off.
+POLAR_CONVERGED = 1e-8
+#: Absolute slack on the bounds of the stretches (their exact values differ from the eigenvalues
+#: of the computed XᵀF by the polar factor's round-off, ~1e-14).
+SOFT_SLACK = 1e-10
+
+
+@njit(**_opts)
+def _polar_lanes3(buf, n):
+    """The polar rotation R of F (rows _F3) into rows _U3 by Newton's iteration
+    ``X ← (X + X⁻ᵀ) / 2`` from ``X = F`` (Higham), one lane loop per iteration; the largest entry
+    of the last step into row _E3 (free until the energy is written), which certifies it."""
+    for k in range(9):
+        for l in range(n):
+            buf[(_U3 + k) * CHUNK + l] = buf[k * CHUNK + l]
+    for it in range(POLAR_ITERATIONS):
+        last = it == POLAR_ITERATIONS - 1
+        for l in range(n):
+            a = buf[(_U3 + 0) * CHUNK + l]
+            b = buf[(_U3 + 1) * CHUNK + l]
+            c = buf[(_U3 + 2) * CHUNK + l]
+            p = buf[(_U3 + 3) * CHUNK + l]
+            q = buf[(_U3 + 4) * CHUNK + l]
+            r = buf[(_U3 + 5) * CHUNK + l]
+            u = buf[(_U3 + 6) * CHUNK + l]
+            v = buf[(_U3 + 7) * CHUNK + l]
+            w = buf[(_U3 + 8) * CHUNK + l]
+            C00, C01, C02, C10, C11, C12, C20, C21, C22, det = _rest_cofactors3(a, b, c, p, q, r, u, v, w)
+            h = 0.5 / det
+            n00 = 0.5 * a + h * C00
+            n01 = 0.5 * b + h * C01
+            n02 = 0.5 * c + h * C02
+            n10 = 0.5 * p + h * C10
+            n11 = 0.5 * q + h * C11
+            n12 = 0.5 * r + h * C12
+            n20 = 0.5 * u + h * C20
+            n21 = 0.5 * v + h * C21
+            n22 = 0.5 * w + h * C22
+            if last:
+                step = max(abs(n00 - a), abs(n01 - b), abs(n02 - c), abs(n10 - p), abs(n11 - q))
+                step = max(step, abs(n12 - r), abs(n20 - u), abs(n21 - v), abs(n22 - w))
+                buf[_E3 * CHUNK + l] = step if step == step else np.inf
+            buf[(_U3 + 0) * CHUNK + l] = n00
+            buf[(_U3 + 1) * CHUNK + l] = n01
+            buf[(_U3 + 2) * CHUNK + l] = n02
+            buf[(_U3 + 3) * CHUNK + l] = n10
+            buf[(_U3 + 4) * CHUNK + l] = n11
+            buf[(_U3 + 5) * CHUNK + l] = n12
+            buf[(_U3 + 6) * CHUNK + l] = n20
+            buf[(_U3 + 7) * CHUNK + l] = n21
+            buf[(_U3 + 8) * CHUNK + l] = n22
+
+
+@njit(**_opts)
+def _soft_lanes3(buf, p, n):
+    """The lanes whose element is certainly in the soft phase of the fixed co-rotated family, without
+    their SVD; returns how many lanes are not (the caller then runs the SVD path for the chunk).
+
+    With the polar factor R (rows _U3, :func:`_polar_lanes3`) converged, the eigenvalues of the
+    stretch ``S = RᵀF`` are the principal stretches σ, so Gershgorin's discs of S bound them:
+    ``σ ∈ [σ_lo, σ_up]``. Where ``[σ_lo, σ_up] ⊂ [1 − εc, 1 + εc]`` and ``|J − 1| ≤ jc`` every hinge
+    of the biphasic energy is zero, and the SVD path's ``P = U diag(f'(σ) + g' J/σ) Vᵀ`` is
+    ``P = 2μ (F − R) + g'(J) cof F`` (``U Σ Vᵀ = F``, ``U Vᵀ = R``, ``U diag(J/σ) Vᵀ = cof F``),
+    ``ψ = μ |F − R|² + g(J)``: written to rows _P3 and _E3. Row _WM3 gets an upper bound of the
+    wave modulus (:func:`_wave3`'s terms bounded over the σ interval), which the step bounds use
+    only to prove an element is not the one that sets the CFL step (:func:`_cfl_critical3`).
+    """
+    fam, mu, mub, kappab, epsc, jc, w, lamg, alpha = _params(p)
+    bad = 0
+    for l in range(n):
+        f00 = buf[0 * CHUNK + l]
+        f01 = buf[1 * CHUNK + l]
+        f02 = buf[2 * CHUNK + l]
+        f10 = buf[3 * CHUNK + l]
+        f11 = buf[4 * CHUNK + l]
+        f12 = buf[5 * CHUNK + l]
+        f20 = buf[6 * CHUNK + l]
+        f21 = buf[7 * CHUNK + l]
+        f22 = buf[8 * CHUNK + l]
+        r00 = buf[(_U3 + 0) * CHUNK + l]
+        r01 = buf[(_U3 + 1) * CHUNK + l]
+        r02 = buf[(_U3 + 2) * CHUNK + l]
+        r10 = buf[(_U3 + 3) * CHUNK + l]
+        r11 = buf[(_U3 + 4) * CHUNK + l]
+        r12 = buf[(_U3 + 5) * CHUNK + l]
+        r20 = buf[(_U3 + 6) * CHUNK + l]
+        r21 = buf[(_U3 + 7) * CHUNK + l]
+        r22 = buf[(_U3 + 8) * CHUNK + l]
+        step = buf[_E3 * CHUNK + l]
+        # S = Rᵀ F, symmetrized (its asymmetry is the polar factor's round-off)
+        s00 = r00 * f00 + r10 * f10 + r20 * f20
+        s11 = r01 * f01 + r11 * f11 + r21 * f21
+        s22 = r02 * f02 + r12 * f12 + r22 * f22
+        s01 = 0.5 * ((r00 * f01 + r10 * f11 + r20 * f21) + (r01 * f00 + r11 * f10 + r21 * f20))
+        s02 = 0.5 * ((r00 * f02 + r10 * f12 + r20 * f22) + (r02 * f00 + r12 * f10 + r22 * f20))
+        s12 = 0.5 * ((r01 * f02 + r11 * f12 + r21 * f22) + (r02 * f01 + r12 * f11 + r22 * f21))
+        a01, a02, a12 = abs(s01), abs(s02), abs(s12)
+        lo = min(s00 - a01 - a02, min(s11 - a01 - a12, s22 - a02 - a12)) - SOFT_SLACK
+        hi = max(s00 + a01 + a02, max(s11 + a01 + a12, s22 + a02 + a12)) + SOFT_SLACK
+        C00, C01, C02, C10, C11, C12, C20, C21, C22, J = _rest_cofactors3(
+            f00, f01, f02, f10, f11, f12, f20, f21, f22
+        )
+        ok = fam == 0.0 and step <= POLAR_CONVERGED and lo > 0.0
+        ok = ok and lo >= 1.0 - epsc and hi <= 1.0 + epsc and abs(J - 1.0) <= jc - SOFT_SLACK
+        bad += 0 if ok else 1
+        g = 0.5 * lamg * ((J - alpha) * (J - alpha) - (1.0 - alpha) * (1.0 - alpha))
+        g1 = lamg * (J - alpha)
+        m2 = 2.0 * mu
+        d00 = f00 - r00
+        d01 = f01 - r01
+        d02 = f02 - r02
+        d10 = f10 - r10
+        d11 = f11 - r11
+        d12 = f12 - r12
+        d20 = f20 - r20
+        d21 = f21 - r21
+        d22 = f22 - r22
+        buf[(_P3 + 0) * CHUNK + l] = m2 * d00 + g1 * C00
+        buf[(_P3 + 1) * CHUNK + l] = m2 * d01 + g1 * C01
+        buf[(_P3 + 2) * CHUNK + l] = m2 * d02 + g1 * C02
+        buf[(_P3 + 3) * CHUNK + l] = m2 * d10 + g1 * C10
+        buf[(_P3 + 4) * CHUNK + l] = m2 * d11 + g1 * C11
+        buf[(_P3 + 5) * CHUNK + l] = m2 * d12 + g1 * C12
+        buf[(_P3 + 6) * CHUNK + l] = m2 * d20 + g1 * C20
+        buf[(_P3 + 7) * CHUNK + l] = m2 * d21 + g1 * C21
+        buf[(_P3 + 8) * CHUNK + l] = m2 * d22 + g1 * C22
+        dd = d00 * d00 + d01 * d01 + d02 * d02 + d10 * d10 + d11 * d11 + d12 * d12
+        buf[_E3 * CHUNK + l] = mu * (dd + d20 * d20 + d21 * d21 + d22 * d22) + g
+        # the wave modulus' terms (_wave3, every hinge zero) at their largest over σ ∈ [lo, hi]:
+        # g'' c² + f'' with c = J/σ, and the pairs 2μ − g' σk, 2μ − 4μ/(σi + σj) + g' σk
+        jl, jh = abs(J) / lo, abs(J) / hi
+        first = m2 + max(lamg * jl * jl, lamg * jh * jh)
+        gs = abs(g1) * hi
+        pair = 0.5 * (max(m2 + gs, 0.0) + max(m2 - m2 / hi + gs, 0.0))
+        buf[_WM3 * CHUNK + l] = max(first, pair) * (1.0 + 1e-12)
+    return bad
+
+
+@njit(**_opts)
+def _cfl_critical3(buf, elems, lo, n, perm, density, size, cfl, bounds):
+    """Whether a lane of a soft chunk may set the CFL step: its CFL step at the upper bound of its
+    wave modulus (row _WM3, a lower bound of the step) is not above the smallest exact step so far
+    (``bounds``). Where none may, the chunk's own steps are provably larger and are not needed."""
+    best = bounds[_B_CFL]
+    best2 = best * best
+    critical = False
+    for l in range(n):  # cfl h / sqrt(M / ρ) <= best, squared and without a division
+        me = perm[elems[lo + l]]
+        step = cfl * size[me]
+        critical = critical or step * step * density[me] * (1.0 - 1e-11) <= best2 * buf[_WM3 * CHUNK + l]
+    return critical
+
+
 @njit(**_opts)
 def _load2(buf, x, v, want_rate, t, G, V0, elems, lo, n, rest_inline):
     """Per lane: nodal positions (rows _X2), with ``want_rate`` their velocities (rows _VEL2, each
@@ -1451,8 +1615,10 @@ def _rate_lanes3(buf, n):
 
 
 @njit(**_opts)
-def _bound_lanes(buf, elems, lo, n, d, perm, density, size, cfl, max_strain_step, bounds):
-    """Fold the lanes' CFL and strain-rate steps into ``bounds`` (see element_pass).
+def _bound_lanes(buf, elems, lo, n, d, perm, density, size, cfl, max_strain_step, bounds, with_cfl=True):
+    """Fold the lanes' CFL and strain-rate steps into ``bounds`` (see element_pass); not the CFL
+    step with ``with_cfl`` false (a soft chunk that cannot set it: its wave moduli are upper bounds,
+    so its speeds bound the largest speed from above).
 
     Per element, in the operations of :meth:`skinsim.model.LayerBase.stable_dt`'s formula
     (:func:`skinsim.assembly.numpy_backend.step_bounds`): ``c = sqrt(max(M, 0) / ρ)``,
@@ -1483,7 +1649,7 @@ def _bound_lanes(buf, elems, lo, n, d, perm, density, size, cfl, max_strain_step
             if fastest == fastest:
                 fastest = speed
         dt = buf[(xo + 1) * CHUNK + l]
-        if dt <= best:
+        if with_cfl and dt <= best:
             me = perm[elems[lo + l]]
             if dt < best or me < which:
                 best = dt
@@ -1707,6 +1873,7 @@ def element_pass(
     rest,
     dphi,
     rest_gather,
+    soft,
 ):
     """Everything the assembler computes per element, for the elements ``elems[lo_g:hi_g]``.
 
@@ -1733,6 +1900,11 @@ def element_pass(
       ``G`` and ``V0``, which are then not used; pass a (d, d, 0) array to read them. ``dphi``
       (d, nn): the reference gradients. ``rest_gather``: ``rest`` is in the mesh order instead, lane
       ``l`` reading ``rest[:, :, perm[elems[lo + l]]]`` (the caller makes no reordered copy).
+    - ``soft`` (tets, not ``warm``, no tangent, no stretches kept, no wave moduli out): a chunk whose
+      every element is certainly in the soft phase of the fixed co-rotated family
+      (:func:`_soft_lanes3`) takes its stress from the polar factor, without the SVD, unless one of
+      its elements may set the CFL step (:func:`_cfl_critical3`): then the SVD path runs, so the
+      CFL step and its element are the exact ones; the largest speed is then an upper bound.
 
     Serial and nogil: calls over disjoint elements whose writes cannot collide (separate ``f``, or
     groups that share no node) may run concurrently. One flat function on purpose: numba re-runs
@@ -1758,8 +1930,10 @@ def element_pass(
     energy = 0.0
     want_bounds = bounds.size == 4
     keep_stretches = S_out.shape[1] > 0
+    soft = soft and d == 3 and not warm and not want_tangent and not keep_stretches and not want_wave
     for lo in range(lo_g, hi_g, CHUNK):
         n = min(CHUNK, hi_g - lo)
+        soft_chunk = False
         # F and its invertible SVD
         if d == 3:
             _load3(buf, x, v, want_bounds, t, G, V0, Vw, warm, elems, lo, n, rest.shape[2] > 0)
@@ -1768,19 +1942,34 @@ def element_pass(
             _F_lanes3(buf, n)
             if want_bounds:
                 _rate_lanes3(buf, n)
-            _jacobi_start3(buf, n, warm)
-            for _ in range(MAX_SWEEPS):
-                unconverged = _jacobi_unconverged3(buf, n)
-                if unconverged == 0:
-                    break
-                if 4 * unconverged <= n:
-                    _jacobi_stragglers3(buf, side, idx, n)
-                    break
-                _jacobi_sweep3(buf, n)
-            _svd_finish3(buf, n)
-            _svd_fallback3(buf, n)
-            if warm:
-                _store_V3(buf, Vw, elems, lo, n)
+            if soft:  # the soft phase without the SVD, where it is certain and the CFL step allows
+                _polar_lanes3(buf, n)
+                bad = 0
+                l0 = 0
+                while l0 < n:
+                    m = mat[elems[lo + l0]]
+                    l1 = l0 + 1
+                    while l1 < n and mat[elems[lo + l1]] == m:
+                        l1 += 1
+                    bad += _soft_lanes3(buf[l0:], params[m], l1 - l0)
+                    l0 = l1
+                soft_chunk = bad == 0
+                if soft_chunk and want_bounds:
+                    soft_chunk = not _cfl_critical3(buf, elems, lo, n, perm, density, size, cfl, bounds)
+            if not soft_chunk:
+                _jacobi_start3(buf, n, warm)
+                for _ in range(MAX_SWEEPS):
+                    unconverged = _jacobi_unconverged3(buf, n)
+                    if unconverged == 0:
+                        break
+                    if 4 * unconverged <= n:
+                        _jacobi_stragglers3(buf, side, idx, n)
+                        break
+                    _jacobi_sweep3(buf, n)
+                _svd_finish3(buf, n)
+                _svd_fallback3(buf, n)
+                if warm:
+                    _store_V3(buf, Vw, elems, lo, n)
         else:
             _load2(buf, x, v, want_bounds, t, G, V0, elems, lo, n, rest.shape[2] > 0)
             if rest.shape[2] > 0:
@@ -1791,7 +1980,7 @@ def element_pass(
             _svd_lanes2(buf, n)
         # stress and wave moduli, run by run of lanes with one material (its parameters are then
         # loop invariants, and the lane loops vectorize)
-        if want_force or want_wave or want_bounds:
+        if (want_force or want_wave or want_bounds) and not soft_chunk:
             l0 = 0
             while l0 < n:
                 m = mat[elems[lo + l0]]
@@ -1831,7 +2020,7 @@ def element_pass(
             for l in range(n):
                 wave_out[elems[lo + l]] = buf[wo * CHUNK + l]
         if want_bounds:
-            _bound_lanes(buf, elems, lo, n, d, perm, density, size, cfl, max_strain_step, bounds)
+            _bound_lanes(buf, elems, lo, n, d, perm, density, size, cfl, max_strain_step, bounds, not soft_chunk)
         if want_tangent:
             for l in range(n):
                 e = elems[lo + l]

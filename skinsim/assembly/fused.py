@@ -77,6 +77,12 @@ class FusedAssembler(NodalDofs):
         not see rotations and changes little per step, so Jacobi converges in two or three sweeps
         instead of four. The result is the same SVD to round-off either way. It makes the
         assembler stateful: do not call one instance from two threads at once.
+    soft_path
+        :meth:`force_and_step_bounds` on tets (compiled, cold SVD): a chunk of elements all certainly
+        in the soft phase of the fixed co-rotated family takes its stress from the polar rotation
+        (Newton's iteration) instead of the SVD (``_kernels._soft_lanes3``), the same stress to
+        round-off, unless one of them may set the CFL step; the CFL step stays the exact one, the
+        largest wave speed becomes an upper bound. ``False``: the SVD everywhere.
 
     Attributes
     ----------
@@ -98,9 +104,21 @@ class FusedAssembler(NodalDofs):
         Threads the compiled kernels run on (may be changed between calls).
     warm_start : bool
         Whether the compiled SVD starts from the previous call's ``V`` (may be changed).
+    soft_path : bool
+        Whether the step pass takes certain soft-phase chunks without the SVD (may be changed).
     """
 
-    def __init__(self, basis, materials, material_index=None, Dm=None, backend="auto", nthreads=None, warm_start=True):
+    def __init__(
+        self,
+        basis,
+        materials,
+        material_index=None,
+        Dm=None,
+        backend="auto",
+        nthreads=None,
+        warm_start=True,
+        soft_path=True,
+    ):
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         elem = _check_reference_element(basis)
@@ -114,6 +132,7 @@ class FusedAssembler(NodalDofs):
         self._requested_backend = backend
         self.nthreads = parallel.default_threads() if nthreads is None else max(1, int(nthreads))
         self.warm_start = bool(warm_start)
+        self.soft_path = bool(soft_path)
 
         # reference gradients ∇̂φ_a (d, nn): P1 gradients are constant, evaluate at the centroid
         X = np.full((self.dim, 1), 1.0 / (self.dim + 1))
@@ -222,7 +241,9 @@ class FusedAssembler(NodalDofs):
     def _threads(self):
         return max(1, min(self.nthreads, self.nelems // parallel.MIN_ELEMENTS_PER_THREAD))
 
-    def _element_pass(self, xn, Vw, warm, elems, lo, hi, f, S, wave=None, tangent=None, bounds=None, rest=None):
+    def _element_pass(
+        self, xn, Vw, warm, elems, lo, hi, f, S, wave=None, tangent=None, bounds=None, rest=None, soft=False
+    ):
         """The compiled element pass over ``elems[lo:hi]`` (``_kernels.element_pass``); the energy, J.
 
         Forces into ``f`` (N, 3) / stretches into ``S`` (d, E) / wave moduli into ``wave`` (E,) when
@@ -266,6 +287,7 @@ class FusedAssembler(NodalDofs):
             self._no_rest if rest is None else rest,
             self._dphi,
             rest is not None and not self._identity,  # a given rest is in the mesh order
+            bool(soft),
         )
 
     def _schedule(self):
@@ -462,8 +484,11 @@ class FusedAssembler(NodalDofs):
         ``density`` (E,) kg/m³ (kg/m² for membranes), ``size`` (E,) m: CFL lengths (mesh order). The
         force is :meth:`force`'s and the bounds ``numpy_backend.step_bounds`` of the wave moduli and
         the strain rate of :meth:`deformation_gradient` of x and v, to the bit (same operations in
-        the same order). ``'numba'``: the kernels keep only the minima, in their own element order
-        (nothing per element returns to Python or is re-ordered); ``'numpy'``: the slow way.
+        the same order) where the SVD runs; with :attr:`soft_path`, chunks certainly in the soft
+        phase take the polar rotation instead: their force is the same to round-off, the CFL step and
+        its element still the same bits (a chunk that may set it takes the SVD), the largest wave
+        speed an upper bound. ``'numba'``: the kernels keep only the minima, in their own element
+        order (nothing per element returns to Python or is re-ordered); ``'numpy'``: the slow way.
 
         A given rest is taken inline (``'numba'``): the element pass computes each element's
         gradients and volume from its ``Dm`` by the rest pass's formula (the same bits), so a rest that
@@ -498,12 +523,13 @@ class FusedAssembler(NodalDofs):
         out = np.empty((T, 4))
         out[:, :3], out[:, 3] = np.inf, -np.inf
         Vw, warm = self._warm_start()
+        soft = self.soft_path and self.dim == 3 and not warm
 
         def slab(k):
             lo, hi = (E * k) // T, (E * (k + 1)) // T
             bounds = (vn, density, size, cfl, max_strain_step, out[k])
             return lambda: self._element_pass(
-                xn, Vw, warm, self._elements, lo, hi, acc[k], no_stretches, bounds=bounds, rest=inline
+                xn, Vw, warm, self._elements, lo, hi, acc[k], no_stretches, bounds=bounds, rest=inline, soft=soft
             )
 
         parallel.run_tasks([slab(k) for k in range(T)])

@@ -82,7 +82,9 @@ class StepBounds:
     limiting_element : int
         The element (mesh numbering) with the smallest CFL step, the lowest index among ties.
     max_wave_speed : float
-        Largest ``c_e = sqrt(max(M_e, 0) / ρ_e)``, m/s.
+        Largest ``c_e = sqrt(max(M_e, 0) / ρ_e)``, m/s; an upper bound of it where the fused step pass
+        took chunks by its soft path (``FusedAssembler.soft_path``), which bounds their ``M_e``. A
+        report: no step is chosen by it.
     """
 
     dt_cfl: float

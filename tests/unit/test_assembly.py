@@ -592,6 +592,65 @@ def test_the_strain_rate_step_of_an_affine_velocity_is_the_closed_form():
     assert b.dt_strain_rate >= MAX_STRAIN_STEP / 1e-12
 
 
+# The flagship's biphasic material: soft up to 15% principal and volume strain.
+SOFT_BAND = dict(stretch_threshold=0.15, volume_threshold=0.15, transition_width=0.05)
+
+
+def soft_band_scene(offset, seed=5):
+    """A 7986-tet box (125 chunks) turned by a large rotation, with random nodal offsets of
+    ``offset`` mesh spacings, and CFL lengths that vary tenfold: (basis, x, v, density, size)."""
+    mesh = MeshTet.init_tensor(*[np.linspace(0.0, 1.0, 12)] * 3)
+    rng = np.random.default_rng(seed)
+    axis = np.array([1.0, 2.0, -0.5]) / np.linalg.norm([1.0, 2.0, -0.5])
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    R = np.eye(3) + math.sin(2.0) * K + (1 - math.cos(2.0)) * K @ K
+    x = R @ (mesh.p + offset / 11 * rng.standard_normal(mesh.p.shape))
+    basis = tet_basis(mesh)
+    v, density, size = bounds_inputs(basis, seed=seed)
+    return basis, x, v, density, size
+
+
+@needs_numba
+def test_the_soft_path_gives_the_forces_of_the_forms_and_the_exact_cfl_step():
+    """Chunks wholly in the soft phase take P = 2μ(F − R) + g'(J) cof F from the polar rotation
+    (no SVD): the forces equal the scikit-fem forms' to round-off, the CFL step, its element and the
+    strain-rate step are those of the SVD everywhere, bit for bit (the chunks that may set the CFL step
+    take the SVD), and the largest wave speed becomes an upper bound, which shows the path ran."""
+    basis, x, v, density, size = soft_band_scene(offset=0.01)
+    mat = M.Biphasic(youngs_modulus=2e4, poisson_ratio=0.35, **SOFT_BAND)
+    F = deformation_gradient(basis, x)
+    stretches = svd_invertible(F)[1]
+    assert 0.02 < np.abs(stretches - 1).max() < 0.15  # deformed, and every tet in the soft band
+    soft, svd = (FusedAssembler(basis, mat, backend="numba", soft_path=on, warm_start=False) for on in (True, False))
+    (f1, b1), (f2, b2) = (a.force_and_step_bounds(x, v, None, density, size, CFL, MAX_STRAIN_STEP) for a in (soft, svd))
+    assert relative(f1, f2) <= 1e-12
+    assert relative(soft.to_dofs(f1), -assemble_force(basis, mat.stress(F))) <= 1e-12
+    assert (b1.dt_cfl, b1.limiting_element, b1.dt_strain_rate) == (b2.dt_cfl, b2.limiting_element, b2.dt_strain_rate)
+    assert b2.max_wave_speed < b1.max_wave_speed <= 1.1 * b2.max_wave_speed
+
+
+@needs_numba
+@pytest.mark.parametrize("case", ["stiff", "inverted", "snh"])
+def test_the_soft_path_leaves_chunks_it_cannot_certify_to_the_svd(case):
+    """Past a threshold, an inverted tet in every chunk or a soft phase of another family: every chunk
+    takes the SVD path, so the pass gives the bits of the pass without the soft path."""
+    basis, x, v, density, size = soft_band_scene(offset=0.3 if case == "stiff" else 0.01)
+    mat = (M.BiphasicStableNeoHookean if case == "snh" else M.Biphasic)(
+        youngs_modulus=2e4, poisson_ratio=0.35, **SOFT_BAND
+    )
+    soft, svd = (
+        FusedAssembler(basis, mat, backend="numba", soft_path=on, warm_start=False, nthreads=1) for on in (True, False)
+    )
+    if case == "inverted":  # every 8th tet of the assembler's order (one thread: 64-lane chunks from 0)
+        t = basis.mesh.t
+        for e in soft._elements[::8]:
+            a, b, c, d = t[:, e]
+            x[:, a] = x[:, b] + x[:, c] + x[:, d] - 2.0 * x[:, a]
+    (f1, b1), (f2, b2) = (a.force_and_step_bounds(x, v, None, density, size, CFL, MAX_STRAIN_STEP) for a in (soft, svd))
+    np.testing.assert_array_equal(f1, f2)
+    assert b1 == b2
+
+
 @needs_numba
 @pytest.mark.parametrize("kind", ["tet", "membrane"])
 def test_the_numpy_backend_gives_the_step_bounds_of_the_compiled_pass(kind):
