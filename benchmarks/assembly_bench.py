@@ -375,13 +375,14 @@ def element_pass(args):
             samples[key].append(total / len(inputs))
     asm.nthreads = nthreads
     load_mid = os.getloadavg()
-    shares, sweeps = [], []
+    shares, sweeps, soft = [], [], []
     for _ in range(args.repeats):
         for x, v, rest in inputs:
             asm.set_rest(rest)
-            cycles, per_chunk = phase_cycles(asm, x, v, *extra)
+            cycles, per_chunk, soft_share = phase_cycles(asm, x, v, *extra)
             shares.append(cycles / cycles.sum())
             sweeps.append(per_chunk)
+            soft.append(soft_share)
     share = np.median(np.array(shares), axis=0)
     share /= share.sum()
 
@@ -410,6 +411,7 @@ def element_pass(args):
             for name, sh in zip(PHASES, share, strict=True)
         },
         "whole_chunk_sweeps_per_chunk": statistics.median(sweeps),
+        "soft_chunk_share": statistics.median(soft),
         "load_before": list(load_before),
         "load_after_timings": list(load_mid),
         "load_after": list(os.getloadavg()),

@@ -6,7 +6,7 @@ as the "before", and the phase breakdown of the 3D lane pipeline by the cycle co
   into :mod:`skinsim.assembly.fused` for a call, it gives the before of a paired measurement in the
   same process, on the same inputs (compiled afresh, ~30 s: numba's disk cache of it is off).
 - :func:`phase_cycles`: the stages of ``_kernels.element_pass`` for tets with the step bounds (what
-  ``FleshModel.stable_dt`` runs), chunk by chunk in its order, with the CPU's cycle counter
+  ``FleshModel.stable_dt`` runs, the soft path's too), chunk by chunk in its order, with the CPU's cycle counter
   (``llvm.readcyclecounter``, a few tens of cycles a read, ~12 reads per 64 tets) read between
   stages: the share of each stage in one pass. It mirrors the pass's calls; a change of the pass's
   stages must be made here too (:data:`PHASES` names them).
@@ -42,6 +42,9 @@ PHASES = (
     "stress + wave modulus",
     "element forces + scatter",
     "step bounds",
+    "polar rotation (soft chunks, Newton)",
+    "soft-phase certificate + stress",
+    "CFL-critical test",
 )
 
 
@@ -84,6 +87,7 @@ def _phases(x, t, G, V0, mat, params, Vw, warm, elems, lo_g, hi_g, f, v, perm, d
     side = np.empty(K._ROWS3 * CH)
     idx = np.empty(CH, np.int64)
     sweeps = 0
+    soft_chunks = 0
     for lo in range(lo_g, hi_g, CH):
         n = min(CH, hi_g - lo)
         c0 = _cycles()
@@ -93,11 +97,33 @@ def _phases(x, t, G, V0, mat, params, Vw, warm, elems, lo_g, hi_g, f, v, perm, d
         c2 = _cycles()
         K._rate_lanes3(buf, n)
         c3 = _cycles()
-        K._jacobi_start3(buf, n, warm)
-        c4 = _cycles()
         cyc[0] += c1 - c0
         cyc[1] += c2 - c1
         cyc[2] += c3 - c2
+        p = params[mat[elems[lo]]]  # one material per chunk (the benchmark's limb has one)
+        if not warm:  # the soft phase without the SVD, as element_pass takes it
+            K._polar_lanes3(buf, n)
+            s1 = _cycles()
+            soft = K._soft_lanes3(buf, p, n) == 0
+            s2 = _cycles()
+            soft = soft and not K._cfl_critical3(buf, elems, lo, n, perm, density, size, cfl, bounds)
+            s3 = _cycles()
+            cyc[12] += s1 - c3
+            cyc[13] += s2 - s1
+            cyc[14] += s3 - s2
+            if soft:
+                soft_chunks += 1
+                K._fe_lanes3(buf, n)
+                K._scatter3(buf, f, t, elems, lo, n)
+                s4 = _cycles()
+                K._bound_lanes(buf, elems, lo, n, 3, perm, density, size, cfl, rate, bounds, False)
+                s5 = _cycles()
+                cyc[10] += s4 - s3
+                cyc[11] += s5 - s4
+                continue
+            c3 = _cycles()
+        K._jacobi_start3(buf, n, warm)
+        c4 = _cycles()
         cyc[3] += c4 - c3
         c5 = c4
         for _ in range(K.MAX_SWEEPS):
@@ -125,7 +151,6 @@ def _phases(x, t, G, V0, mat, params, Vw, warm, elems, lo_g, hi_g, f, v, perm, d
         cyc[6] += c7 - c6
         cyc[7] += c8 - c7
         cyc[8] += c9 - c8
-        p = params[mat[elems[lo]]]  # one material per chunk (the benchmark's limb has one)
         K._stress_wave_lanes3(buf, p, n)
         c10 = _cycles()
         K._fe_lanes3(buf, n)
@@ -136,13 +161,14 @@ def _phases(x, t, G, V0, mat, params, Vw, warm, elems, lo_g, hi_g, f, v, perm, d
         cyc[9] += c10 - c9
         cyc[10] += c11 - c10
         cyc[11] += c12 - c11
-    return sweeps
+    return sweeps, soft_chunks
 
 
 def phase_cycles(asm, x, v, density, size, cfl, max_strain_step, Vw=None):
-    """(cycles per phase (len(PHASES),), whole-chunk sweeps): one pass of ``asm`` (a tet
-    FusedAssembler of one material, rest set) at ``x``, ``v`` (3, N), on one thread; ``Vw`` the warm
-    start (copied; ``None``: cold, as a FleshModel runs)."""
+    """(cycles per phase (len(PHASES),), whole-chunk sweeps per SVD chunk, share of the chunks taken
+    by the soft path): one pass of ``asm`` (a tet FusedAssembler of one material, rest set) at
+    ``x``, ``v`` (3, N), on one thread; ``Vw`` the warm start (copied; ``None``: cold, as a
+    FleshModel runs, and then the soft path is tried on every chunk, as ``element_pass`` does)."""
     if len(asm.materials) != 1 or asm.dim != 3:
         raise ValueError("phase_cycles: a tet assembler of one material")
     warm = Vw is not None
@@ -151,7 +177,7 @@ def phase_cycles(asm, x, v, density, size, cfl, max_strain_step, Vw=None):
     f = np.zeros((asm.nnodes, 3))
     bounds = np.array([np.inf, np.inf, np.inf, -np.inf])
     E = asm.nelems
-    sweeps = _phases(
+    sweeps, soft = _phases(
         np.ascontiguousarray(x.T),
         asm._t,
         asm._G,
@@ -173,4 +199,5 @@ def phase_cycles(asm, x, v, density, size, cfl, max_strain_step, Vw=None):
         cyc,
         bounds,
     )
-    return cyc.astype(np.float64), sweeps / max(1, -(-E // K.CHUNK))
+    chunks = -(-E // K.CHUNK)
+    return cyc.astype(np.float64), sweeps / max(1, chunks - soft), soft / max(1, chunks)
