@@ -611,20 +611,31 @@ def soft_band_scene(offset, seed=5):
 
 
 @needs_numba
-def test_the_soft_path_gives_the_forces_of_the_forms_and_the_exact_cfl_step():
+@pytest.mark.parametrize("regions_of", ["one", "two"])
+def test_the_soft_path_gives_the_forces_of_the_forms_and_the_exact_cfl_step(regions_of):
     """Chunks wholly in the soft phase take P = 2μ(F − R) + g'(J) cof F from the polar rotation
     (no SVD): the forces equal the scikit-fem forms' to round-off, the CFL step, its element and the
     strain-rate step are those of the SVD everywhere, bit for bit (the chunks that may set the CFL step
-    take the SVD), and the largest wave speed becomes an upper bound, which shows the path ran."""
+    take the SVD), and the largest wave speed becomes an upper bound, which shows the path ran. With
+    two regions of different moduli and bands, chunks hold runs of both."""
     basis, x, v, density, size = soft_band_scene(offset=0.01)
-    mat = M.Biphasic(youngs_modulus=2e4, poisson_ratio=0.35, **SOFT_BAND)
+    materials = [M.Biphasic(youngs_modulus=2e4, poisson_ratio=0.35, **SOFT_BAND)]
+    if regions_of == "two":
+        band = dict(stretch_threshold=0.1, volume_threshold=0.12, transition_width=0.03)
+        materials.append(M.Biphasic(youngs_modulus=5e4, poisson_ratio=0.45, **band))
+    index = (basis.mesh.t[0] % len(materials)).astype(np.int64)  # alternating within every chunk
     F = deformation_gradient(basis, x)
     stretches = svd_invertible(F)[1]
-    assert 0.02 < np.abs(stretches - 1).max() < 0.15  # deformed, and every tet in the soft band
-    soft, svd = (FusedAssembler(basis, mat, backend="numba", soft_path=on, warm_start=False) for on in (True, False))
+    assert 0.02 < np.abs(stretches - 1).max() < 0.1  # deformed, and every tet in both soft bands
+    soft, svd = (
+        FusedAssembler(basis, materials, index, backend="numba", soft_path=on, warm_start=False) for on in (True, False)
+    )
     (f1, b1), (f2, b2) = (a.force_and_step_bounds(x, v, None, density, size, CFL, MAX_STRAIN_STEP) for a in (soft, svd))
     assert relative(f1, f2) <= 1e-12
-    assert relative(soft.to_dofs(f1), -assemble_force(basis, mat.stress(F))) <= 1e-12
+    P = np.empty_like(F)
+    for k, material in enumerate(materials):
+        P[:, :, index == k] = material.stress(F[:, :, index == k])
+    assert relative(soft.to_dofs(f1), -assemble_force(basis, P)) <= 1e-12
     assert (b1.dt_cfl, b1.limiting_element, b1.dt_strain_rate) == (b2.dt_cfl, b2.limiting_element, b2.dt_strain_rate)
     assert b2.max_wave_speed < b1.max_wave_speed <= 1.1 * b2.max_wave_speed
 
