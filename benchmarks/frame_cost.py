@@ -279,7 +279,9 @@ def main(argv=None) -> int:
     parser.add_argument("--resolutions", nargs="+", default=list(RESOLUTIONS), choices=RESOLUTIONS)
     parser.add_argument("--frames", type=int, default=3)
     parser.add_argument("--start-time", type=float, default=1.15)
-    parser.add_argument("--threads", type=int, default=None, help="threads of the element passes (NUMBA_NUM_THREADS; default: the cores)")
+    parser.add_argument(
+        "--threads", type=int, default=None, help="the element passes' threads (NUMBA_NUM_THREADS; default: the cores)"
+    )
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--out", default="benchmarks/results")
     parser.add_argument("--figure", default="docs/img/bench/frame_cost.png")

@@ -1224,9 +1224,7 @@ def _soft_lanes3(buf, p, n):
         a01, a02, a12 = abs(s01), abs(s02), abs(s12)
         lo = min(s00 - a01 - a02, min(s11 - a01 - a12, s22 - a02 - a12)) - SOFT_SLACK
         hi = max(s00 + a01 + a02, max(s11 + a01 + a12, s22 + a02 + a12)) + SOFT_SLACK
-        C00, C01, C02, C10, C11, C12, C20, C21, C22, J = _rest_cofactors3(
-            f00, f01, f02, f10, f11, f12, f20, f21, f22
-        )
+        C00, C01, C02, C10, C11, C12, C20, C21, C22, J = _rest_cofactors3(f00, f01, f02, f10, f11, f12, f20, f21, f22)
         ok = fam == 0.0 and step <= POLAR_CONVERGED and lo > 0.0
         ok = ok and lo >= 1.0 - epsc and hi <= 1.0 + epsc and abs(J - 1.0) <= jc - SOFT_SLACK
         bad += 0 if ok else 1
