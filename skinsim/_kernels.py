@@ -1133,6 +1133,17 @@ SOFT_SLACK = 1e-10
 
 
 @njit(**_opts)
+def _run_end(mat, elems, lo, l0, n):
+    """The end of the run of lanes from ``l0`` whose elements share lane ``l0``'s material (a stage
+    runs a material's lanes with its parameters loop-invariant, so that the lane loop vectorizes)."""
+    m = mat[elems[lo + l0]]
+    l1 = l0 + 1
+    while l1 < n and mat[elems[lo + l1]] == m:
+        l1 += 1
+    return l1
+
+
+@njit(**_opts)
 def _polar_lanes3(buf, n):
     """The polar rotation R of F (rows _F3) into rows _U3 by Newton's iteration
     ``X ← (X + X⁻ᵀ) / 2`` from ``X = F`` (Higham), one lane loop per iteration; the largest entry
@@ -1945,11 +1956,8 @@ def element_pass(
                 bad = 0
                 l0 = 0
                 while l0 < n:
-                    m = mat[elems[lo + l0]]
-                    l1 = l0 + 1
-                    while l1 < n and mat[elems[lo + l1]] == m:
-                        l1 += 1
-                    bad += _soft_lanes3(buf[l0:], params[m], l1 - l0)
+                    l1 = _run_end(mat, elems, lo, l0, n)
+                    bad += _soft_lanes3(buf[l0:], params[mat[elems[lo + l0]]], l1 - l0)
                     l0 = l1
                 soft_chunk = bad == 0
                 if soft_chunk and want_bounds:
@@ -1981,11 +1989,8 @@ def element_pass(
         if (want_force or want_wave or want_bounds) and not soft_chunk:
             l0 = 0
             while l0 < n:
-                m = mat[elems[lo + l0]]
-                l1 = l0 + 1
-                while l1 < n and mat[elems[lo + l1]] == m:
-                    l1 += 1
-                p = params[m]
+                l1 = _run_end(mat, elems, lo, l0, n)
+                p = params[mat[elems[lo + l0]]]
                 if d == 3:
                     if want_force and (want_wave or want_bounds):
                         _stress_wave_lanes3(buf[l0:], p, l1 - l0)

@@ -523,13 +523,22 @@ class FusedAssembler(NodalDofs):
         out = np.empty((T, 4))
         out[:, :3], out[:, 3] = np.inf, -np.inf
         Vw, warm = self._warm_start()
-        soft = self.soft_path and self.dim == 3 and not warm
 
         def slab(k):
             lo, hi = (E * k) // T, (E * (k + 1)) // T
             bounds = (vn, density, size, cfl, max_strain_step, out[k])
             return lambda: self._element_pass(
-                xn, Vw, warm, self._elements, lo, hi, acc[k], no_stretches, bounds=bounds, rest=inline, soft=soft
+                xn,
+                Vw,
+                warm,
+                self._elements,
+                lo,
+                hi,
+                acc[k],
+                no_stretches,
+                bounds=bounds,
+                rest=inline,
+                soft=self.soft_path,
             )
 
         parallel.run_tasks([slab(k) for k in range(T)])
