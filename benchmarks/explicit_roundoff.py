@@ -17,12 +17,12 @@ import json
 import tempfile
 from pathlib import Path
 
-from skinsim.bench.studies import _FLAGSHIP_SPEEDS
+from skinsim.bench.studies import FLAGSHIP_SPEEDS
 from skinsim.cases.tutorial import flagship
 from skinsim.runner import run_scene
 
 CELLS = ("biphasic:2", "corotated:1")
-FRAMES = dict(_FLAGSHIP_SPEEDS)  # the stability map's whole motion at each speed
+FRAMES = dict(FLAGSHIP_SPEEDS)  # the stability map's whole motion at each speed
 
 
 def cell(text: str) -> tuple[float, int, str]:

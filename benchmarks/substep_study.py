@@ -39,7 +39,8 @@ from pathlib import Path
 
 from skinsim.atomic import atomic_open
 
-SPEEDS = {1.0: 66, 2.0: 33, 4.0: 17}  # the bench's _FLAGSHIP_SPEEDS: the whole motion at each speed
+# the bench's FLAGSHIP_SPEEDS, not imported: skinsim loads in the workers, after NUMBA_NUM_THREADS
+SPEEDS = {1.0: 66, 2.0: 33, 4.0: 17}
 DEFAULTS = {"cfl": 0.5, "skin_cfl": 0.5, "max_strain_step": 0.02}  # the scans' base: the values before the study
 PARAMS = ("cfl", "skin_cfl", "max_strain_step")
 

@@ -55,6 +55,7 @@ __all__ = [
     "FULL",
     "SKIN_LIMIT",
     "FLAGSHIP_AUTO",
+    "FLAGSHIP_SPEEDS",
     "speed_accuracy",
     "stability",
     "run_bench",
@@ -176,7 +177,7 @@ _LIMB_STABILITY = StabilityStudy(
 
 
 #: The whole flagship motion at each speed-up (the same in every flagship stability study).
-_FLAGSHIP_SPEEDS = ((1.0, 66), (2.0, 33), (4.0, 17))
+FLAGSHIP_SPEEDS = ((1.0, 66), (2.0, 33), (4.0, 17))
 
 #: The flagship's "biphasic, auto" row: the hand-tuned biphasic rig's hybrid cells with every
 #: biphasic value (thresholds, width, stiffening; flesh per region and skin) calibrated from the
@@ -185,7 +186,7 @@ FLAGSHIP_AUTO = StabilityStudy(
     "flagship_auto",
     "flagship",
     "flesh",
-    _FLAGSHIP_SPEEDS,
+    FLAGSHIP_SPEEDS,
     ("biphasic",),
     (("hybrid", None),),
     stretch_bound=2.0,
@@ -322,7 +323,7 @@ FULL = {
             "flagship",
             "flagship",
             "flesh",
-            _FLAGSHIP_SPEEDS,
+            FLAGSHIP_SPEEDS,
             ("corotated", "biphasic", "biphasic_snh"),
             (("hybrid", None), ("explicit", None), ("implicit", FRAME / 4), ("implicit", None)),
             stretch_bound=2.0,
