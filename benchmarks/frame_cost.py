@@ -300,6 +300,8 @@ def main(argv=None) -> int:
         write_chart(data["rows"], Path(args.figure))
         print(markdown(data["rows"]))
         return 0
+    if args.threads is not None and args.threads < 1:
+        parser.error(f"--threads: must be >= 1, got {args.threads}")
     if args.threads is not None:
         # the assemblers' thread pools size themselves from NUMBA_NUM_THREADS when numba loads
         # (skinsim.assembly.parallel.default_threads): numba.set_num_threads would not reach them
