@@ -313,6 +313,13 @@ def write_stability(
         },
     )
     notes = [f"- {s.name}: {s.note}" for s in studies if s.note]
+    roundoff = [
+        f"- {s.name}: every cell also run with {s.roundoff_param} ×(1 {', '.join(f'{e:+.0e}' for e in s.roundoff)}); "
+        "stable only if every run is (the numbers shown are the unperturbed run's)"
+        for s in studies
+        if s.roundoff
+    ]
+    decided = sum(1 for c in cells if c.get("outcome_unperturbed", c["outcome"]) != c["outcome"])
     text = [
         "# Stability",
         "",
@@ -320,6 +327,16 @@ def write_stability(
         "",
         *notes,
         "",
+    ]
+    if roundoff:
+        text += [
+            "Round-off (a cell whose outcome a change of 1e-12 in one material constant flips is decided "
+            f"by round-off, not by its method; {decided} such cells):",
+            "",
+            *roundoff,
+            "",
+        ]
+    text += [
         "First failing speed-up per material and method (– : none of the speeds tried):",
         "",
         markdown(failures, FAILURE_COLUMNS),

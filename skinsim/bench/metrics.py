@@ -375,16 +375,37 @@ def outcome(row: Mapping, layer: str, stretch_bound: float, offset_bound: float 
     return "stable", ""
 
 
+def _cell_outcome(study, r: Mapping) -> tuple[str, str]:
+    """A run's outcome in a stability study: its worse layer's."""
+    label, reason = outcome(r, study.layer, study.stretch_bound, study.offset_bound)
+    if study.skin_stretch_bound is not None and study.layer != "skin":
+        skin_label, skin_reason = outcome(r, "skin", study.skin_stretch_bound)
+        if OUTCOMES.index(skin_label) > OUTCOMES.index(label):
+            label, reason = skin_label, "skin: " + skin_reason
+    return label, reason
+
+
 def stability_rows(study, result) -> list[dict]:
     """The cells of one stability study (a :class:`~skinsim.bench.studies.StabilityStudy`) from
-    its sweep's ``result``: each run's outcome (its worse layer's) and the numbers behind it."""
-    out = []
+    its sweep's ``result``: each run's outcome (its worse layer's) and the numbers behind it.
+
+    With ``study.roundoff`` a cell's runs at the perturbed ``roundoff_param`` are folded into it:
+    its numbers stay the unperturbed run's, ``roundoff`` lists every perturbed run (``eps``,
+    outcome, stretches, min J), and its outcome is the worst of them all (``outcome_unperturbed``
+    keeps the unperturbed one; the reason says when round-off decided it)."""
+    param = study.roundoff_param
+    base = study.roundoff_base() if study.roundoff else None
+    key = lambda r: (r["material"], r["speed"], r["integrator"], r["dt_max"])  # noqa: E731
+    perturbed: dict = {}
+    mains = []
     for r in result.rows:
-        label, reason = outcome(r, study.layer, study.stretch_bound, study.offset_bound)
-        if study.skin_stretch_bound is not None and study.layer != "skin":
-            skin_label, skin_reason = outcome(r, "skin", study.skin_stretch_bound)
-            if OUTCOMES.index(skin_label) > OUTCOMES.index(label):
-                label, reason = skin_label, "skin: " + skin_reason
+        if base is not None and r.get(param) is not None:
+            perturbed.setdefault(key(r), []).append(r)
+        else:
+            mains.append(r)
+    out = []
+    for r in mains:
+        label, reason = _cell_outcome(study, r)
         ballistic = last_ballistic(result.out_dir / r["run"]) if study.layer == "flesh" else None
         cell = {
             "study": study.name,
@@ -411,8 +432,42 @@ def stability_rows(study, result) -> list[dict]:
             "frames": r.get("frames"),
             "run": r["run"],
         }
+        if base is not None:
+            _fold_roundoff(study, cell, perturbed.get(key(r), []), base)
         out.append(cell)
     return out
+
+
+def _fold_roundoff(study, cell: dict, runs: Sequence[Mapping], base: float) -> None:
+    """Fold a cell's ``runs`` at perturbed ``roundoff_param`` into ``cell`` (see :func:`stability_rows`)."""
+    cell["outcome_unperturbed"] = cell["outcome"]
+    cell["roundoff"] = []
+    worst = None
+    for r in runs:
+        label, reason = _cell_outcome(study, r)
+        eps = r[study.roundoff_param] / base - 1.0
+        cell["roundoff"].append(
+            {
+                "eps": eps,
+                "outcome": label,
+                "reason": reason,
+                "max_stretch": r.get(f"max_stretch.{study.layer}"),
+                "skin_max_stretch": r.get("max_stretch.skin"),
+                "min_J": r.get(f"min_J.{study.layer}"),
+                "run": r["run"],
+            }
+        )
+        if OUTCOMES.index(label) > OUTCOMES.index(cell["outcome"]) and (
+            worst is None or OUTCOMES.index(label) > OUTCOMES.index(worst[0])
+        ):
+            worst = (label, reason, eps)
+    if worst is not None:
+        label, reason, eps = worst
+        cell["outcome"] = label
+        cell["reason"] = (
+            f"decided by round-off: {cell['outcome_unperturbed']} as given, {label} with "
+            f"{study.roundoff_param} ×(1 {eps:+.0e}): {reason}"
+        )
 
 
 def first_failures(study, cells: Sequence[Mapping]) -> list[dict]:

@@ -25,7 +25,7 @@ import shutil
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -101,7 +101,12 @@ class StabilityStudy:
     worse layer's); ``stretch_bound``: over-stretched above it;
     ``offset_bound`` (m, skin): off target above it; ``max_substeps``: the budget per layer and
     frame (a collapsing step counts as diverged); ``explicit_limit``: the predicted explicit
-    tracking step (s), if the study is about it.
+    tracking step (s), if the study is about it; ``roundoff``: relative changes of the case's
+    ``roundoff_param`` (1e-12: the size of round-off) at which every cell is run again. A cell is
+    stable only when each of its runs is: an outcome that a change of 1e-12 in one material
+    constant flips is decided by round-off, not by the method
+    (:func:`skinsim.bench.metrics.stability_rows` keeps the unperturbed run's numbers and lists
+    the others).
     """
 
     name: str
@@ -116,7 +121,22 @@ class StabilityStudy:
     offset_bound: float | None = None
     max_substeps: int | None = None
     explicit_limit: float | None = None
+    roundoff: tuple = ()
+    roundoff_param: str = "youngs_modulus"
     note: str = ""
+
+    def roundoff_base(self) -> float:
+        """The unperturbed value of ``roundoff_param``: the study's fixed one, else the case's default."""
+        if self.roundoff_param in self.fixed:
+            return float(self.fixed[self.roundoff_param])
+        from skinsim.cases import resolve_case
+
+        return float(getattr(resolve_case(self.case).Params(), self.roundoff_param))
+
+
+#: The full map's round-off runs: every cell again with the material constant changed by ±1e-12
+#: (relative), the size of round-off (docs/benchmarks.md, "Stability": decided by round-off).
+ROUNDOFF = (1.0e-12, -1.0e-12)
 
 
 def _ladder(divisions: Sequence[int], integrators: Sequence[str] = ("implicit", "midpoint")) -> tuple:
@@ -141,7 +161,7 @@ def _limb_frames(speed: float) -> int:
     return int(math.ceil(1.3 * 0.35 / speed * 24.0)) + 2
 
 
-def _skin_stability(speeds: tuple, ratios: Sequence[float]) -> StabilityStudy:
+def _skin_stability(speeds: tuple, ratios: Sequence[float], roundoff: tuple = ()) -> StabilityStudy:
     """The skin study: skin_slide's soft sheet at ``speeds``, step caps at ``ratios`` of the
     explicit tracking limit (and a whole frame), hybrid against explicit tracking."""
     return StabilityStudy(
@@ -155,6 +175,7 @@ def _skin_stability(speeds: tuple, ratios: Sequence[float]) -> StabilityStudy:
         fixed={"resolution": "coarse", **SKIN_STAB},
         max_substeps=1500,
         explicit_limit=SKIN_LIMIT,
+        roundoff=roundoff,
         note="over-stretched: above 1 + εc + w + 0.05 = 1.25; diverged includes "
         "more than 1500 substeps in a frame (the step collapsed)",
     )
@@ -317,8 +338,8 @@ FULL = {
         ),
     ),
     "stability": (
-        _skin_stability(((1.0, 6), (2.0, 6), (4.0, 6)), (0.5, 0.7, 0.9, 1.1, 1.4, 2.2)),
-        _LIMB_STABILITY,
+        _skin_stability(((1.0, 6), (2.0, 6), (4.0, 6)), (0.5, 0.7, 0.9, 1.1, 1.4, 2.2), ROUNDOFF),
+        replace(_LIMB_STABILITY, roundoff=ROUNDOFF),
         StabilityStudy(
             "flagship",
             "flagship",
@@ -330,11 +351,12 @@ FULL = {
             skin_stretch_bound=1.5,
             fixed={"resolution": "coarse"},
             max_substeps=5000,
+            roundoff=ROUNDOFF,
             note="over-stretched: a flesh principal stretch above 2, or a skin one "
             "above 1 + εc + w + 0.3 = 1.5 (the case's own check); the whole "
             "motion at each speed",
         ),
-        FLAGSHIP_AUTO,
+        replace(FLAGSHIP_AUTO, roundoff=ROUNDOFF),
     ),
 }
 
@@ -357,13 +379,18 @@ def speed_points(study: SpeedStudy) -> list[dict]:
 
 
 def stability_points(study: StabilityStudy) -> list[dict]:
-    """The sweep points of a stability study: speed × material × method."""
-    return [
+    """The sweep points of a stability study: speed × material × method, then each of them again
+    at every ``roundoff`` change of ``roundoff_param``."""
+    cells = [
         {"speed": speed, "frames": frames, "material": material, "integrator": integrator, "dt_max": step_cap(dt)}
         for speed, frames in study.speeds
         for material in study.materials
         for integrator, dt in study.methods
     ]
+    if not study.roundoff:
+        return cells
+    base = study.roundoff_base()
+    return cells + [{**c, study.roundoff_param: base * (1.0 + eps)} for eps in study.roundoff for c in cells]
 
 
 def _sweep_all(jobs: Mapping[str, Mapping[str, Any]], client, log) -> dict:

@@ -164,6 +164,35 @@ def test_outcomes_follow_their_definitions():
     assert metrics.outcome(skin, "skin", 1.25, offset_bound=1e-3)[0] == "off target"
 
 
+def test_a_cell_is_stable_only_when_its_round_off_runs_are_too(tmp_path):
+    study = studies.StabilityStudy(
+        "s", "jiggle_limb", "flesh", ((1.0, 3),), ("biphasic",), (("hybrid", None), ("explicit", None)),
+        stretch_bound=2.0, fixed={"youngs_modulus": 1.0e4}, roundoff=(1e-12, -1e-12),
+    )  # fmt: skip
+    points = studies.stability_points(study)
+    moduli = {p.get("youngs_modulus") for p in points}
+    assert len(points) == 6 and moduli == {None, 1.0e4 * (1 + 1e-12), 1.0e4 * (1 - 1e-12)}
+    inverted = {"min_J.flesh": -0.2, "inverted.flesh": 1}
+    rows = []
+    for i, p in enumerate(points):  # the explicit cell inverts only at -1e-12
+        bad = p["integrator"] == "explicit" and p.get("youngs_modulus", 1e4) < 1e4
+        rows.append(row(**p, run=f"r{i}", **(inverted if bad else {})))
+    cells = {c["integrator"]: c for c in metrics.stability_rows(study, SimpleNamespace(rows=rows, out_dir=tmp_path))}
+    assert len(cells) == 2
+    hybrid, explicit = cells["hybrid"], cells["explicit"]
+    assert hybrid["outcome"] == hybrid["outcome_unperturbed"] == "stable" and len(hybrid["roundoff"]) == 2
+    assert explicit["outcome_unperturbed"] == "stable" and explicit["outcome"] == "inverted"
+    assert explicit["reason"].startswith("decided by round-off") and "-1e-12" in explicit["reason"]
+    assert explicit["run"] == "r1" and explicit["min_J"] == 0.8  # the numbers shown are the unperturbed run's
+    assert sorted(r["outcome"] for r in explicit["roundoff"]) == ["inverted", "stable"]
+    failures = metrics.first_failures(study, list(cells.values()))
+    assert [f["first_failing_speed"] for f in failures] == [None, 1.0]
+    from skinsim.bench.charts import write_stability
+
+    text = write_stability([study], list(cells.values()), failures, [], tmp_path)["table"].read_text()
+    assert "1 such cells" in text and "decided by round-off: stable as given, inverted" in text
+
+
 def test_speedup_is_read_along_the_implicit_ladder_at_the_hybrids_error():
     def r(integrator, dt, error, seconds):
         return {
