@@ -64,12 +64,14 @@ PHASES = (
 
 def run_once(resolution: str, frames: int, start_time: float, overrides: dict | None = None) -> dict:
     """One run of the flagship at ``resolution``: per frame its wall time, phases, substeps and limits."""
+    from skinsim.bench.machine import cpu_ticks, steal_share
     from skinsim.cases import resolve_case
     from skinsim.rundir import read_report
     from skinsim.runner import run_case
 
     case = resolve_case("flagship")
     load_before = os.getloadavg()
+    ticks = cpu_ticks()
     with tempfile.TemporaryDirectory(prefix="frame_cost_") as tmp:
         result = run_case(
             case,
@@ -104,6 +106,7 @@ def run_once(resolution: str, frames: int, start_time: float, overrides: dict | 
         "frames": rows,
         "load_before": list(load_before),
         "load_after": list(os.getloadavg()),
+        "steal_share": steal_share(ticks, cpu_ticks()),
         "elements": report.get("active_elements", {}),
     }
 
@@ -135,6 +138,7 @@ def _summary(resolution: str, runs: list[dict], sizes: dict) -> dict:
         "simulate_seconds_per_frame": statistics.median(f["wall_seconds"] for f in frames),
         "repeats": [statistics.median(f["wall_seconds"] for f in r["frames"]) for r in runs],
         "load": [r["load_before"] for r in runs],
+        "steal_share": [r["steal_share"] for r in runs],
         "phases": phase,
         "substeps_per_frame": {
             layer: statistics.median(f.get(f"{layer}_substeps", 0) for f in frames) for layer in ("flesh", "skin")

@@ -12,8 +12,9 @@ in a fresh temporary run directory, and reads the simulation's seconds from the 
 (``seconds.simulate``: the frame loop alone, not start-up, output or pictures). A warm-up run per
 interpreter first loads (or compiles) its numba kernels. The result per resolution: the median
 seconds per frame of each side, the median of the per-repeat ratios (before / after), and the load
-average (``os.getloadavg``) at each run: the machines are shared, so only numbers of one run of this
-script compare. A resolution one side does not know (e.g. ``production`` before it existed) is left
+average (``os.getloadavg``) at each run and the share of CPU time the hypervisor stole during it
+(``/proc/stat``, :func:`skinsim.bench.machine.steal_share`): the machines are shared, so only numbers of
+one run of this script compare. A resolution one side does not know (e.g. ``production`` before it existed) is left
 out for both. Beside the frame loop, each run's output seconds (``seconds.write``, ``report``,
 ``checkpoint``) give the seconds per frame with its output.
 
@@ -33,6 +34,7 @@ import tempfile
 from pathlib import Path
 
 from skinsim.atomic import atomic_open
+from skinsim.bench.machine import cpu_ticks, steal_share
 
 
 def run(python: str, resolution: str, frames: int, start_time: float, threads: int) -> tuple[float, float] | None:
@@ -51,6 +53,12 @@ def run(python: str, resolution: str, frames: int, start_time: float, threads: i
         seconds = json.loads((out / "report.json").read_text())["seconds"]
         output = sum(float(seconds.get(k, 0.0)) for k in ("write", "report", "checkpoint"))
         return float(seconds["simulate"]) / frames, (float(seconds["simulate"]) + output) / frames
+
+
+def _share(values: list) -> str:
+    """The range of stolen CPU shares, in percent ('?' where unknown)."""
+    known = [v for v in values if v is not None]
+    return f"{100 * min(known):.0f}–{100 * max(known):.0f}%" if known else "?"
 
 
 def main(argv=None) -> int:
@@ -77,13 +85,16 @@ def main(argv=None) -> int:
     for resolution in args.resolutions:
         times: dict[str, list[float]] = {"before": [], "after": []}
         with_output: dict[str, list[float]] = {"before": [], "after": []}
-        loads = []
+        loads: list[float] = []
+        steal: list[float | None] = []
         skip = False
         for k in range(args.repeats):
             order = ("before", "after") if k % 2 == 0 else ("after", "before")
             for name in order:
                 loads.append(os.getloadavg()[0])
+                ticks = cpu_ticks()
                 t = run(sides[name], resolution, args.frames, args.start_time, threads[name])
+                steal.append(steal_share(ticks, cpu_ticks()))
                 if t is None:
                     skip = True
                     break
@@ -107,6 +118,7 @@ def main(argv=None) -> int:
             "runs": times,
             "runs_with_output": with_output,
             "load_average": loads,
+            "steal_share": steal,
         }
         rows.append(row)
         print(
@@ -114,7 +126,7 @@ def main(argv=None) -> int:
             f"s/frame, ×{row['speedup_median_of_ratios']:.2f}; "
             f"with output {row['before_with_output_s_per_frame']:.2f} → "
             f"{row['after_with_output_s_per_frame']:.2f}, ×{row['speedup_with_output_median_of_ratios']:.2f} "
-            f"(load {min(loads):.1f}–{max(loads):.1f})"
+            f"(load {min(loads):.1f}–{max(loads):.1f}, stolen {_share(steal)})"
         )
     result = {
         "frames": args.frames,

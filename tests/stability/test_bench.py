@@ -193,6 +193,18 @@ def test_a_cell_is_stable_only_when_its_round_off_runs_are_too(tmp_path):
     assert "1 such cells" in text and "decided by round-off: stable as given, inverted" in text
 
 
+def test_steal_share_is_the_stolen_part_of_the_cpu_time_between_two_readings():
+    from skinsim.bench.machine import cpu_ticks, machine, steal_share
+
+    a = dict.fromkeys(("user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal"), 100)
+    b = {**a, "user": 160, "idle": 130, "steal": 110}  # 100 ticks passed, 10 of them stolen
+    assert steal_share(a, b) == pytest.approx(0.1)
+    assert steal_share(a, a) is None and steal_share(None, b) is None
+    now = cpu_ticks()
+    if now is not None:  # Linux: the machine record carries them, and they only grow
+        assert set(now) >= {"user", "idle", "steal"} and machine()["cpu_ticks"]["user"] >= now["user"]
+
+
 def test_speedup_is_read_along_the_implicit_ladder_at_the_hybrids_error():
     def r(integrator, dt, error, seconds):
         return {
