@@ -18,7 +18,10 @@ time). The configuration is ``skinsim.bench.studies.QUICK["stability"]`` /
 
 prints the cells that changed between two ``stability.json`` (outcome, max stretch or skin stretch
 to 3 decimals, min J to 3 decimals, substeps) as a markdown table, and exits 1 when a cell stable in
-OLD is not in NEW (a cell that turned into a failure).
+OLD is not in NEW: "turned into a failure" when NEW fails in every run of the cell, "now decided by
+round-off" when NEW's round-off runs disagree (a cell that fails in about half of its runs comes out
+stable in all three with a chance of 1/8; ``benchmarks/explicit_roundoff.py`` with more ``--eps``
+gives a cell's failure rate on both trees).
 """
 
 from __future__ import annotations
@@ -72,8 +75,18 @@ def compare(old_path: str, new_path: str) -> int:
     outcome = lambda c, side: (c[side] or {}).get("outcome")  # noqa: E731
     worse = [c for c in changes if outcome(c, "old") == "stable" and outcome(c, "new") != "stable"]
     for c in worse:
-        print(f"turned into a failure: {c['key']}: {(c['new'] or {}).get('outcome')}", file=sys.stderr)
+        print(f"{_turned(c['new'] or {})}: {c['key']}: {(c['new'] or {}).get('outcome')}", file=sys.stderr)
     return 1 if worse else 0
+
+
+def _turned(cell: dict) -> str:
+    """How a cell stable before is not now: failing in every run, or in some of its round-off runs."""
+    from skinsim.bench.metrics import failing_runs
+
+    failing, runs = failing_runs(cell)
+    if 0 < failing < runs:
+        return f"now decided by round-off (fails in {failing} of its {runs} runs)"
+    return "turned into a failure"
 
 
 def main(argv=None) -> int:

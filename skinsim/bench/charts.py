@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from ..io import atomic_write, write_json
-from .metrics import FRAME, OUTCOMES, fmt, method_label, step_cap
+from .metrics import FRAME, OUTCOMES, failing_runs, fmt, method_label, step_cap
 
 __all__ = ["markdown", "speed_chart", "stability_chart", "write_speed", "write_stability", "COLORS"]
 
@@ -264,6 +264,9 @@ def stability_chart(studies: Sequence, cells: Sequence[Mapping], path: Path) -> 
                 text = "NaN" if cell["nan"] else ("" if cell["max_stretch"] is None else f"{cell['max_stretch']:.2f}")
                 if cell["outcome"] == "diverged" and not cell["nan"]:
                     text = "×" + (f" {cell['max_stretch']:.2f}" if cell["max_stretch"] else "")
+                failing, runs = failing_runs(cell)
+                if 0 < failing < runs:  # decided by round-off: how many of its runs fail
+                    text += f"\n{failing}/{runs} runs fail"
                 dark = cell["outcome"] in ("inverted", "diverged")
                 ax.text(
                     j + 0.5, i + 0.5, text, ha="center", va="center", fontsize=7, color="white" if dark else "black"
@@ -281,6 +284,9 @@ def stability_chart(studies: Sequence, cells: Sequence[Mapping], path: Path) -> 
         ax.set_yticks([i + 0.5 for i in range(len(methods))])
         ax.set_yticklabels(labels, fontsize=7)
         title = f"{study.name}: outcome per material × speed-up (cells: max stretch)"
+        if study.roundoff:
+            eps = ", ".join(f"{e:+.0e}" for e in study.roundoff)
+            title += f"; each cell {1 + len(study.roundoff)} runs: {study.roundoff_param} × (1 + ε), ε = 0, {eps}"
         if study.explicit_limit:
             title += f"; dt* = {study.explicit_limit * 1e3:.3g} ms (explicit tracking limit)"
         ax.set_title(title, fontsize=9)
@@ -314,12 +320,13 @@ def write_stability(
     )
     notes = [f"- {s.name}: {s.note}" for s in studies if s.note]
     roundoff = [
-        f"- {s.name}: every cell also run with {s.roundoff_param} ×(1 {', '.join(f'{e:+.0e}' for e in s.roundoff)}); "
-        "stable only if every run is (the numbers shown are the unperturbed run's)"
+        f"- {s.name}: every cell also run with {s.roundoff_param} × (1 + ε), ε = "
+        f"{', '.join(f'{e:+.0e}' for e in s.roundoff)}; stable only if every run is (the numbers shown "
+        "are the unperturbed run's)"
         for s in studies
         if s.roundoff
     ]
-    decided = sum(1 for c in cells if c.get("outcome_unperturbed", c["outcome"]) != c["outcome"])
+    decided = sum(1 for c in cells if 0 < failing_runs(c)[0] < failing_runs(c)[1])
     text = [
         "# Stability",
         "",

@@ -53,6 +53,7 @@ __all__ = [
     "OUTCOMES",
     "outcome",
     "stability_rows",
+    "failing_runs",
     "first_failures",
     "step_limits",
 ]
@@ -436,6 +437,13 @@ def stability_rows(study, result) -> list[dict]:
             _fold_roundoff(study, cell, perturbed.get(key(r), []), base)
         out.append(cell)
     return out
+
+
+def failing_runs(cell: Mapping) -> tuple[int, int]:
+    """``(failing, runs)`` of a stability cell: its unperturbed run and its round-off runs
+    (:func:`stability_rows`); ``0 < failing < runs`` is a cell decided by round-off."""
+    runs = [cell.get("outcome_unperturbed", cell["outcome"])] + [r["outcome"] for r in cell.get("roundoff", [])]
+    return sum(1 for o in runs if o != "stable"), len(runs)
 
 
 def _fold_roundoff(study, cell: dict, runs: Sequence[Mapping], base: float) -> None:

@@ -92,3 +92,11 @@ def test_map_comparison_lists_changed_cells_and_fails_on_a_new_failure(tmp_path)
         paths[name].write_text(json.dumps(data))
     assert stability.compare(str(paths["old"]), str(paths["same"])) == 0
     assert stability.compare(str(paths["old"]), str(paths["worse"])) == 1
+    # a cell stable as given that one of its round-off runs inverts is named as decided by round-off
+    roundoff = [{"eps": 1e-12, "outcome": "stable"}, {"eps": -1e-12, "outcome": "inverted"}]
+    flipped = {**cell(4.0, "inverted", 1.996), "outcome_unperturbed": "stable", "roundoff": roundoff}
+    assert stability._turned(flipped) == "now decided by round-off (fails in 1 of its 3 runs)"
+    assert stability._turned(cell(4.0, "over-stretched", 2.06)) == "turned into a failure"
+    every = [{**r, "outcome": "inverted"} for r in roundoff]
+    always = {**flipped, "outcome_unperturbed": "inverted", "roundoff": every}
+    assert stability._turned(always) == "turned into a failure"
