@@ -418,6 +418,24 @@ def calibration(p: Params, X, tets, regions: dict, motion: Animation, boundary) 
     return merge([flesh, skin], times)
 
 
+def _in_assembler_order(surface: Surface) -> Surface:
+    """The skin with its triangles in the fused assembler's own order (a Z-order curve of their
+    centroids, :func:`skinsim.assembly.element_order`) and its vertices numbered in the order those
+    triangles first use them. The assembler's permutation is then the identity (the per-triangle
+    arrays a substep hands it, the rest and its retargeting, map in without a gather), and a chunk
+    of triangles reads and sums into nearby vertices (its gathers stay in cache). The flesh's tets
+    are ordered so in :func:`build`; its nodes keep the mesh's numbering (renumbered so, the flesh's
+    passes ran no faster: docs/benchmarks.md, "Where production stands (stop 23)")."""
+    triangles = surface.triangles[:, element_order(surface.points, surface.triangles)]
+    uses = triangles.T.ravel()
+    _, first = np.unique(uses, return_index=True)
+    vertices = uses[np.sort(first)]  # new vertex k is old vertex vertices[k]
+    vertices = np.concatenate([vertices, np.setdiff1d(np.arange(surface.n_points), vertices)])
+    new = np.empty_like(vertices)
+    new[vertices] = np.arange(vertices.size)
+    return Surface(surface.points[:, vertices], new[triangles])
+
+
 def build(params: Params = Params()) -> Scene:
     p = params
     if p.resolution not in RESOLUTION:
@@ -502,7 +520,7 @@ def build(params: Params = Params()) -> Scene:
 
     # Skin: the flesh's boundary surface, subdivided.
     target = Surface(pose, boundary.triangles)
-    skin_mesh = subdivide(target, skin_levels)
+    skin_mesh = _in_assembler_order(subdivide(target, skin_levels))
     try:
         skin = SkinModel(
             points=skin_mesh.points,

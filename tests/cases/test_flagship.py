@@ -107,6 +107,40 @@ def test_flagship_strain_caps_are_each_layers_own():
         assert np.isfinite(dt0) and dt1 / dt0 == pytest.approx(ratio, rel=1e-12), layer
 
 
+def test_flagship_skin_is_in_the_assemblers_order_with_its_vertices_numbered_by_first_use():
+    """The skin's triangles in the fused assembler's own order (its permutation is the identity) and
+    its vertices in the order they first appear: the same surface as the subdivided flesh boundary
+    (the same triangles, as vertex positions), only numbered so a chunk of triangles reads nearby
+    vertices."""
+    from skfem import MeshTet1
+
+    from skinsim.mesh import Surface, boundary_surface
+
+    scene = flagship.build(flagship.Params(resolution="coarse"))
+    skin = scene.skin
+    assert skin.assembler._identity
+    tris = skin.triangles
+    first = np.unique(tris.T.ravel(), return_index=True)[1]
+    assert np.array_equal(np.argsort(first), np.arange(skin.points.shape[1]))  # vertex k first used k-th
+    # the same triangles as the unordered subdivision, compared as sets of corner positions
+    pose = scene.flesh.animation.positions(0.0)
+    boundary = boundary_surface(MeshTet1(scene.flesh.points, scene.flesh.tets, sort_t=False, validate=False))
+    levels = flagship.RESOLUTION["coarse"][2]
+    plain = flagship.subdivide(Surface(pose[:, boundary.node_map], boundary.triangles), levels)
+
+    def corners(P, T):  # each triangle as its corners' positions, rotated to start at the least one
+        out = []
+        for tri in P[:, T].transpose(2, 1, 0).round(12).tolist():  # (T, 3 corners, 3)
+            k = min(range(3), key=lambda i: tri[i])
+            out.append(tuple(map(tuple, tri[k:] + tri[:k])))  # the same orientation
+        return sorted(out)
+
+    assert corners(skin.points, tris) == corners(plain.points, plain.triangles)
+    # a 64-triangle chunk spans a small range of vertex ids
+    spans = [np.ptp(tris[:, i : i + 64]) for i in range(0, tris.shape[1], 64)]
+    assert np.median(spans) < 0.3 * skin.points.shape[1]
+
+
 def test_flagship_tets_are_in_the_assemblers_order_and_the_regions_follow_them():
     """The active tets come first, in the fused assembler's own order (its permutation is the
     identity: the per-tet arrays map in without a gather); the torso/arm regions moved with them."""
