@@ -33,8 +33,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-from skinsim.atomic import atomic_open
 from skinsim.bench.machine import cpu_ticks, steal_share
+from skinsim.io import write_json
 
 
 def run(python: str, resolution: str, frames: int, start_time: float, threads: int) -> tuple[float, float] | None:
@@ -137,8 +137,7 @@ def main(argv=None) -> int:
         "rows": rows,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_open(args.out) as fh:
-        fh.write(json.dumps(result, indent=1) + "\n")
+    write_json(args.out, result, indent=1)
     print(f"wrote {args.out}")
     return 0
 

@@ -13,7 +13,6 @@ nothing is stolen is slowed by the memory system the machine shares, not by its 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import statistics
@@ -22,7 +21,7 @@ from pathlib import Path
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
-from skinsim.atomic import atomic_open  # noqa: E402
+from skinsim.io import write_json  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -85,8 +84,7 @@ def main(argv=None) -> int:
     )
     result = {"what": __doc__.splitlines()[0], "load_average": list(os.getloadavg()), "samples": rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_open(args.out) as fh:
-        fh.write(json.dumps(result, indent=1) + "\n")
+    write_json(args.out, result, indent=1)
     print(f"wrote {args.out}")
     return 0
 

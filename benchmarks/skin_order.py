@@ -18,13 +18,12 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import os
 import statistics
 import time
 from pathlib import Path
 
-from skinsim.atomic import atomic_open
+from skinsim.io import write_json
 
 
 def main(argv=None) -> int:
@@ -83,8 +82,7 @@ def main(argv=None) -> int:
         "rows": rows,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_open(args.out) as fh:
-        fh.write(json.dumps(result, indent=1) + "\n")
+    write_json(args.out, result, indent=1)
     print(f"wrote {args.out} (load {min(load):.1f}–{max(load):.1f})")
     return 0
 
