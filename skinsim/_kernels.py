@@ -103,6 +103,23 @@ _B_CFL, _B_ELEM, _B_RATE, _B_SPEED = range(4)
 
 
 @njit(**_inline)
+def _mat3(buf, row, l):
+    """Lane ``l``'s 3×3 matrix in rows ``row`` … ``row + 8`` of a chunk buffer, row-major (the F, V, U
+    rows of the lane kernels): nine loads, inlined."""
+    return (
+        buf[row * CHUNK + l],
+        buf[(row + 1) * CHUNK + l],
+        buf[(row + 2) * CHUNK + l],
+        buf[(row + 3) * CHUNK + l],
+        buf[(row + 4) * CHUNK + l],
+        buf[(row + 5) * CHUNK + l],
+        buf[(row + 6) * CHUNK + l],
+        buf[(row + 7) * CHUNK + l],
+        buf[(row + 8) * CHUNK + l],
+    )
+
+
+@njit(**_inline)
 def _rotation(spp, sqq, spq):
     """The exact Jacobi rotation (t, c, s) that zeroes S_pq of the symmetric S, branch-free (selects).
 
@@ -730,24 +747,8 @@ def _jacobi_start3(buf, n, warm):
             buf[(_V3 + 8) * CHUNK + l] = 1.0
         return
     for l in range(n):
-        f00 = buf[0 * CHUNK + l]
-        f01 = buf[1 * CHUNK + l]
-        f02 = buf[2 * CHUNK + l]
-        f10 = buf[3 * CHUNK + l]
-        f11 = buf[4 * CHUNK + l]
-        f12 = buf[5 * CHUNK + l]
-        f20 = buf[6 * CHUNK + l]
-        f21 = buf[7 * CHUNK + l]
-        f22 = buf[8 * CHUNK + l]
-        v00 = buf[(_V3 + 0) * CHUNK + l]
-        v01 = buf[(_V3 + 1) * CHUNK + l]
-        v02 = buf[(_V3 + 2) * CHUNK + l]
-        v10 = buf[(_V3 + 3) * CHUNK + l]
-        v11 = buf[(_V3 + 4) * CHUNK + l]
-        v12 = buf[(_V3 + 5) * CHUNK + l]
-        v20 = buf[(_V3 + 6) * CHUNK + l]
-        v21 = buf[(_V3 + 7) * CHUNK + l]
-        v22 = buf[(_V3 + 8) * CHUNK + l]
+        f00, f01, f02, f10, f11, f12, f20, f21, f22 = _mat3(buf, 0, l)
+        v00, v01, v02, v10, v11, v12, v20, v21, v22 = _mat3(buf, _V3, l)
         b00 = f00 * v00 + f01 * v10 + f02 * v20
         b01 = f00 * v01 + f01 * v11 + f02 * v21
         b02 = f00 * v02 + f01 * v12 + f02 * v22
@@ -929,30 +930,14 @@ def _svd_finish3(buf, n):
     """Sort and orthonormalize: U, S, V (rows _U3, _S3, _V3); flag the lanes that Jacobi left
     unconverged or whose F is rank deficient, for svd3."""
     for l in range(n):
-        f00 = buf[0 * CHUNK + l]
-        f01 = buf[1 * CHUNK + l]
-        f02 = buf[2 * CHUNK + l]
-        f10 = buf[3 * CHUNK + l]
-        f11 = buf[4 * CHUNK + l]
-        f12 = buf[5 * CHUNK + l]
-        f20 = buf[6 * CHUNK + l]
-        f21 = buf[7 * CHUNK + l]
-        f22 = buf[8 * CHUNK + l]
+        f00, f01, f02, f10, f11, f12, f20, f21, f22 = _mat3(buf, 0, l)
         s00 = buf[(_C3 + 0) * CHUNK + l]
         s11 = buf[(_C3 + 1) * CHUNK + l]
         s22 = buf[(_C3 + 2) * CHUNK + l]
         s01 = buf[(_C3 + 3) * CHUNK + l]
         s02 = buf[(_C3 + 4) * CHUNK + l]
         s12 = buf[(_C3 + 5) * CHUNK + l]
-        v00 = buf[(_V3 + 0) * CHUNK + l]
-        v01 = buf[(_V3 + 1) * CHUNK + l]
-        v02 = buf[(_V3 + 2) * CHUNK + l]
-        v10 = buf[(_V3 + 3) * CHUNK + l]
-        v11 = buf[(_V3 + 4) * CHUNK + l]
-        v12 = buf[(_V3 + 5) * CHUNK + l]
-        v20 = buf[(_V3 + 6) * CHUNK + l]
-        v21 = buf[(_V3 + 7) * CHUNK + l]
-        v22 = buf[(_V3 + 8) * CHUNK + l]
+        v00, v01, v02, v10, v11, v12, v20, v21, v22 = _mat3(buf, _V3, l)
         off = s01 * s01 + s02 * s02 + s12 * s12
         converged = off <= JACOBI_TOL * (s00 * s00 + s11 * s11 + s22 * s22)
         (u00, u01, u02, u10, u11, u12, u20, u21, u22, q0, q1, q2, v00, v01, v02, v10, v11, v12, v20, v21, v22, ok) = (
@@ -1033,15 +1018,7 @@ def _stress3(buf, l, c0, c1, c2, fa, fa1, fb, fb1, fc, fc1, g, g1):
     p1 = fb1 + g1 * c1
     p2 = fc1 + g1 * c2
     buf[_E3 * CHUNK + l] = fa + fb + fc + g
-    v00 = buf[(_V3 + 0) * CHUNK + l]
-    v01 = buf[(_V3 + 1) * CHUNK + l]
-    v02 = buf[(_V3 + 2) * CHUNK + l]
-    v10 = buf[(_V3 + 3) * CHUNK + l]
-    v11 = buf[(_V3 + 4) * CHUNK + l]
-    v12 = buf[(_V3 + 5) * CHUNK + l]
-    v20 = buf[(_V3 + 6) * CHUNK + l]
-    v21 = buf[(_V3 + 7) * CHUNK + l]
-    v22 = buf[(_V3 + 8) * CHUNK + l]
+    v00, v01, v02, v10, v11, v12, v20, v21, v22 = _mat3(buf, _V3, l)
     a0 = buf[(_U3 + 0) * CHUNK + l] * p0
     a1 = buf[(_U3 + 1) * CHUNK + l] * p1
     a2 = buf[(_U3 + 2) * CHUNK + l] * p2
@@ -1206,24 +1183,8 @@ def _soft_lanes3(buf, p, n):
     fam, mu, mub, kappab, epsc, jc, w, lamg, alpha = _params(p)
     bad = 0
     for l in range(n):
-        f00 = buf[0 * CHUNK + l]
-        f01 = buf[1 * CHUNK + l]
-        f02 = buf[2 * CHUNK + l]
-        f10 = buf[3 * CHUNK + l]
-        f11 = buf[4 * CHUNK + l]
-        f12 = buf[5 * CHUNK + l]
-        f20 = buf[6 * CHUNK + l]
-        f21 = buf[7 * CHUNK + l]
-        f22 = buf[8 * CHUNK + l]
-        r00 = buf[(_U3 + 0) * CHUNK + l]
-        r01 = buf[(_U3 + 1) * CHUNK + l]
-        r02 = buf[(_U3 + 2) * CHUNK + l]
-        r10 = buf[(_U3 + 3) * CHUNK + l]
-        r11 = buf[(_U3 + 4) * CHUNK + l]
-        r12 = buf[(_U3 + 5) * CHUNK + l]
-        r20 = buf[(_U3 + 6) * CHUNK + l]
-        r21 = buf[(_U3 + 7) * CHUNK + l]
-        r22 = buf[(_U3 + 8) * CHUNK + l]
+        f00, f01, f02, f10, f11, f12, f20, f21, f22 = _mat3(buf, 0, l)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _mat3(buf, _U3, l)
         step = buf[_E3 * CHUNK + l]
         # S = Rᵀ F, symmetrized (its asymmetry is the polar factor's round-off)
         s00 = r00 * f00 + r10 * f10 + r20 * f20
@@ -1582,15 +1543,7 @@ def _rate_lanes3(buf, n):
         g21 = buf[(_G3 + 9) * CHUNK + l]
         g22 = buf[(_G3 + 10) * CHUNK + l]
         g23 = buf[(_G3 + 11) * CHUNK + l]
-        f00 = buf[0 * CHUNK + l]
-        f01 = buf[1 * CHUNK + l]
-        f02 = buf[2 * CHUNK + l]
-        f10 = buf[3 * CHUNK + l]
-        f11 = buf[4 * CHUNK + l]
-        f12 = buf[5 * CHUNK + l]
-        f20 = buf[6 * CHUNK + l]
-        f21 = buf[7 * CHUNK + l]
-        f22 = buf[8 * CHUNK + l]
+        f00, f01, f02, f10, f11, f12, f20, f21, f22 = _mat3(buf, 0, l)
         d00 = v00 * g00 + v10 * g01 + v20 * g02 + v30 * g03
         d01 = v00 * g10 + v10 * g11 + v20 * g12 + v30 * g13
         d02 = v00 * g20 + v10 * g21 + v20 * g22 + v30 * g23
