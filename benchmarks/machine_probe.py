@@ -29,6 +29,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=40.0)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/machine_probe.json"))
     args = ap.parse_args(argv)
+    if not args.seconds > 0:
+        ap.error(f"--seconds must be > 0, got {args.seconds}")
     from numba import njit
 
     from skinsim.bench.machine import cpu_ticks, steal_share
