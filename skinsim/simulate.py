@@ -14,8 +14,11 @@ per-run state. A NaN, an unbounded energy or a runaway substep count stops the r
 from __future__ import annotations
 
 import math
+import os
+import threading
 import time
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -23,6 +26,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from .animation import Animation
+from .assembly.parallel import MIN_ELEMENTS_PER_THREAD, keep_to_this_thread
+from .assembly.parallel import default_threads as _threads
 from .integrators import FIXED_STEP, StepInfo, explicit, hybrid, implicit, midpoint
 from .integrators.implicit import NewtonSettings
 from .model import FleshModel, Layer, SkinModel
@@ -32,9 +37,17 @@ from .state import Control, State
 
 INTEGRATORS = {"hybrid": hybrid, "implicit": implicit, "explicit": explicit, "midpoint": midpoint}
 
+#: Whether :func:`simulate` may overlap the flesh's next frame with the skin's frame where it pays
+#: (``pipeline=None``); the numbers are the same either way.
+PIPELINE = True
+
 
 class SimulationError(RuntimeError):
     """The simulation blew up or could not proceed; the message names the frame and substep."""
+
+
+class _Stopped(Exception):
+    """A frame abandoned because the frame loop's consumer left (raised on the flesh's thread only)."""
 
 
 @dataclass(eq=False)
@@ -287,11 +300,13 @@ def _substeps(
     newton: NewtonSettings | None = None,
     gravity: np.ndarray | None = None,
     name: str = "layer",
+    stop: threading.Event | None = None,
 ) -> None:
     """Advance one layer to ``t_end`` in adaptive substeps; ``stats`` aggregates their :class:`StepInfo`.
 
     ``timers`` gets the layer's phases as ``<name>_<phase>`` besides the totals over both layers
-    (``damping``, ``step_size``, ``integrate``).
+    (``damping``, ``step_size``, ``integrate``). ``stop``: once set, the next substep raises
+    ``_Stopped`` instead (the frame loop's consumer has left).
     """
     model = layer.model
     timed = _Timed(model, timers, name)
@@ -309,6 +324,8 @@ def _substeps(
     substep = 0
     max_substeps = 200000
     while t_end - layer.current.t > 1e-12 * max(1.0, t_end):
+        if stop is not None and stop.is_set():
+            raise _Stopped(f"frame {frame}")
         s = layer.current
         remaining = t_end - s.t
         if adaptive:
@@ -363,6 +380,25 @@ def _substeps(
         stats["newton_linear_failures"] = int(sum(info.linear_failures for info in newton_infos))
 
 
+def _large(model: FleshModel) -> bool:
+    """Whether a flesh is large enough for the overlapped loop to pay (``pipeline=None``): its element
+    passes run on more than one thread (``MIN_ELEMENTS_PER_THREAD`` tets each), so its time is in the
+    compiled kernels, which release the GIL; a smaller scene's time is mostly Python, which the two
+    threads would only take turns at (the coarse flagship: 0.053 → 0.062 s a frame overlapped)."""
+    return model.n_active_elements >= 2 * MIN_ELEMENTS_PER_THREAD
+
+
+def _background() -> None:
+    """The skin's thread in the overlapped loop: a lower priority (nice +10, where the system lets a
+    thread lower its own) and no helper threads, so that the flesh, the longer layer, keeps both
+    cores when it can use them and the skin takes what it leaves."""
+    keep_to_this_thread()
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
+    except (AttributeError, OSError):  # pragma: no cover - not Linux, or not allowed: the same numbers
+        pass
+
+
 def _add(timers: dict, phase: str, layer: str, seconds: float) -> None:
     """``seconds`` into the total over both layers (``phase``) and into the layer's own (``<layer>_<phase>``)."""
     timers[phase] = timers.get(phase, 0.0) + seconds
@@ -387,10 +423,17 @@ def simulate(
     dt_max: float | None = None,
     start: dict | None = None,
     start_frame: int = 0,
+    pipeline: bool | None = None,
 ) -> Iterator[Frame]:
     """Run ``scene`` frame by frame; yields a :class:`Frame` at the end of every frame.
 
     ``start`` ({'flesh': State, 'skin': State}) and ``start_frame`` resume from a checkpoint.
+    ``pipeline``: with a flesh and a skin, ``True`` runs the flesh's frame k + 1 on a thread of its
+    own while the skin takes frame k (on another, at a lower priority) and the caller uses the frame
+    yielded; ``False`` runs them in turn; ``None`` (default) overlaps them where it pays
+    (:data:`PIPELINE`, more than one thread, a flesh whose passes are split over threads). Every
+    number is the same either way. A consumer that stops early stops the flesh at its next substep
+    (closing the generator waits for that).
     """
     integrator = integrator or scene.integrator
     if integrator not in INTEGRATORS:
@@ -430,86 +473,135 @@ def simulate(
     gravity = scene.body_acceleration
     sleep = None if scene.sleep is None or flesh_model is None else Sleep(flesh_model, scene.sleep, frame_dt)
     energy_bound = {}
-    for k in range(start_frame, start_frame + frames):
+    stop = threading.Event()  # set when the consumer leaves early: the flesh's thread stops at its next substep
+
+    def flesh_frame(k: int) -> dict:
+        """The flesh's frame ``k``: its stats, its timers, its end state (a copy) and control, and the
+        skin's target at the frame's ends."""
+        assert flesh is not None and flesh_model is not None
         t_end = (k + 1) * frame_dt
-        stats: dict = {"frame": k, "t": t_end}
         timers: dict = {}
-        flesh_control = skin_control = None
-        if flesh is not None and flesh_model is not None:
-            fstats: dict = {}
-            t_a = flesh.current.t
-            p_start = flesh.current.x[:, scene.skin_target_nodes].copy() if skin is not None else None
-            stepped: FleshModel | None = flesh_model
-            if sleep is not None:
-                t1 = time.perf_counter()
-                stepped = sleep.enter(flesh.current, flesh.spare)
-                timers["flesh_sleep"] = time.perf_counter() - t1
-            if stepped is None:  # every region asleep: the flesh follows the animation
-                assert sleep is not None
-                sleep.follow(flesh.current, t_end)
-                fstats.update(substeps=0, step_limits={}, dt_min=0.0, dt_max=0.0)
-            else:
-                flesh.model = stepped
-                at = flesh_model.control
-                _substeps(integrator, flesh, t_end, dt_max, at, k, fstats, timers, scene.newton, gravity, "flesh")
-                flesh.model = flesh_model
-            flesh_control = flesh_model.control(t_end)
-            if sleep is not None:
-                t1 = time.perf_counter()
-                fstats["sleep"] = sleep.leave(flesh.current, flesh.spare, flesh_control)
-                timers["flesh_sleep"] += time.perf_counter() - t1
-            s = flesh.current
+        fstats: dict = {}
+        t_a = flesh.current.t
+        p_start = flesh.current.x[:, scene.skin_target_nodes].copy() if skin is not None else None
+        stepped: FleshModel | None = flesh_model
+        if sleep is not None:
             t1 = time.perf_counter()
-            fstats.update(flesh_model.measures(s))
-            ke = flesh_model.kinetic_energy(s.v)
-            ee = flesh_model.elastic_energy(s.x, s.rest)
-            be = flesh_model.kinetic_energy(s.v - flesh_control.v_anim) + ee
-            fstats.update(
-                kinetic_energy=ke, elastic_energy=ee, ballistic_energy=be, active_elements=flesh_model.n_active_elements
-            )
-            _add(timers, "measure", "flesh", time.perf_counter() - t1)
-            if "flesh" not in energy_bound:
-                energy_bound["flesh"] = 1e6 * max(1.0, ke + ee, flesh_model.kinetic_energy(flesh_control.v_anim))
-            _blowup_check(flesh_model, s, flesh_control, k, ke + ee, energy_bound["flesh"])
-            stats["flesh"] = fstats
-        if skin is not None and skin_model is not None:
-            kstats: dict = {}
-            if flesh is not None:
-                p_end = flesh.current.x[:, scene.skin_target_nodes].copy()
-
-                def target(t, p0=p_start, p1=p_end, ta=t_a, tb=t_end):
-                    return skin_target_at(t, p0, p1, ta, tb)
-            else:
-                target = skin_target_at
-
-            def skin_control_at(t, target=target):
-                P, V = target(t)
-                return Control(t=float(t), x_anim=P, v_anim=V, target_points=P, target_velocities=V)
-
-            t_skin = time.perf_counter()
-            _substeps(
-                integrator, skin, t_end, dt_max, skin_control_at, k, kstats, timers, scene.newton, gravity, "skin"
-            )
+            stepped = sleep.enter(flesh.current, flesh.spare)
+            timers["flesh_sleep"] = time.perf_counter() - t1
+        if stepped is None:  # every region asleep: the flesh follows the animation
+            assert sleep is not None
+            sleep.follow(flesh.current, t_end)
+            fstats.update(substeps=0, step_limits={}, dt_min=0.0, dt_max=0.0)
+        else:
+            flesh.model = stepped
+            at = flesh_model.control
+            _substeps(integrator, flesh, t_end, dt_max, at, k, fstats, timers, scene.newton, gravity, "flesh", stop)
+            flesh.model = flesh_model
+        flesh_control = flesh_model.control(t_end)
+        if sleep is not None:
             t1 = time.perf_counter()
-            skin_control = skin_control_at(t_end)
-            kstats.update(skin_model.measures(skin.current, skin_control))
-            ke = skin_model.kinetic_energy(skin.current.v)
-            ee = skin_model.elastic_energy(skin.current.x, skin.current.rest)
-            kstats.update(kinetic_energy=ke, elastic_energy=ee, active_elements=skin_model.n_active_elements)
-            timers["skin_measure"] = time.perf_counter() - t1
-            timers["skin"] = time.perf_counter() - t_skin
-            if "skin" not in energy_bound:
-                energy_bound["skin"] = 1e6 * max(1.0, ke + ee)
-            _blowup_check(skin_model, skin.current, skin_control, k, ke + ee, energy_bound["skin"])
-            stats["skin"] = kstats
-        stats["seconds"] = timers
-        # Copies: the two states of a layer are reused by the next substeps.
-        yield Frame(
-            index=k,
-            t=t_end,
-            flesh=None if flesh is None else flesh.current.copy(),
-            skin=None if skin is None else skin.current.copy(),
-            flesh_control=flesh_control,
-            skin_control=skin_control,
-            stats=stats,
+            fstats["sleep"] = sleep.leave(flesh.current, flesh.spare, flesh_control)
+            timers["flesh_sleep"] += time.perf_counter() - t1
+        s = flesh.current
+        t1 = time.perf_counter()
+        fstats.update(flesh_model.measures(s))
+        ke = flesh_model.kinetic_energy(s.v)
+        ee = flesh_model.elastic_energy(s.x, s.rest)
+        be = flesh_model.kinetic_energy(s.v - flesh_control.v_anim) + ee
+        fstats.update(
+            kinetic_energy=ke, elastic_energy=ee, ballistic_energy=be, active_elements=flesh_model.n_active_elements
         )
+        _add(timers, "measure", "flesh", time.perf_counter() - t1)
+        if "flesh" not in energy_bound:
+            energy_bound["flesh"] = 1e6 * max(1.0, ke + ee, flesh_model.kinetic_energy(flesh_control.v_anim))
+        _blowup_check(flesh_model, s, flesh_control, k, ke + ee, energy_bound["flesh"])
+        p_end = flesh.current.x[:, scene.skin_target_nodes].copy() if skin is not None else None
+        # a copy: the layer's two states are reused by the next substeps (on this thread, while the
+        # skin's frame and the run layer use this one)
+        return dict(stats=fstats, timers=timers, state=s.copy(), control=flesh_control, t_a=t_a, p=(p_start, p_end))
+
+    def skin_frame(k: int, rec: dict | None, timers: dict) -> tuple[dict, Control]:
+        """The skin's frame ``k`` on the flesh's frame ``rec`` (None: the animated target)."""
+        assert skin is not None and skin_model is not None
+        t_end = (k + 1) * frame_dt
+        kstats: dict = {}
+        if rec is not None:
+
+            def target(t, p0=rec["p"][0], p1=rec["p"][1], ta=rec["t_a"], tb=t_end):
+                return skin_target_at(t, p0, p1, ta, tb)
+        else:
+            target = skin_target_at
+
+        def skin_control_at(t, target=target):
+            P, V = target(t)
+            return Control(t=float(t), x_anim=P, v_anim=V, target_points=P, target_velocities=V)
+
+        t_skin = time.perf_counter()
+        _substeps(
+            integrator, skin, t_end, dt_max, skin_control_at, k, kstats, timers, scene.newton, gravity, "skin", stop
+        )
+        t1 = time.perf_counter()
+        skin_control = skin_control_at(t_end)
+        kstats.update(skin_model.measures(skin.current, skin_control))
+        ke = skin_model.kinetic_energy(skin.current.v)
+        ee = skin_model.elastic_energy(skin.current.x, skin.current.rest)
+        kstats.update(kinetic_energy=ke, elastic_energy=ee, active_elements=skin_model.n_active_elements)
+        timers["skin_measure"] = time.perf_counter() - t1
+        timers["skin"] = time.perf_counter() - t_skin
+        if "skin" not in energy_bound:
+            energy_bound["skin"] = 1e6 * max(1.0, ke + ee)
+        _blowup_check(skin_model, skin.current, skin_control, k, ke + ee, energy_bound["skin"])
+        return kstats, skin_control
+
+    # The skin's frame k needs only the flesh's frame k (its surface at the frame's two ends), so the
+    # flesh's frame k + 1 runs on a thread of its own meanwhile (and while the caller writes frame k):
+    # the two layers share the two cores instead of taking turns. Each layer's numbers are those of
+    # the sequential loop, bit for bit (its element passes keep their split; docs/design.md 2.6).
+    overlap = flesh is not None and skin is not None and frames > 1
+    if pipeline is None:
+        overlap = overlap and PIPELINE and _threads() > 1 and flesh_model is not None and _large(flesh_model)
+    else:
+        overlap = overlap and bool(pipeline)
+    flesh_worker = skin_worker = None
+    if overlap:
+        flesh_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="skinsim-flesh")
+        skin_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="skinsim-skin", initializer=_background)
+    pending: Future | None = None
+    last = start_frame + frames - 1
+    try:
+        for k in range(start_frame, start_frame + frames):
+            t_end = (k + 1) * frame_dt
+            stats: dict = {"frame": k, "t": t_end}
+            timers: dict = {}
+            rec = None
+            if flesh is not None:
+                if flesh_worker is not None:
+                    rec = (pending if pending is not None else flesh_worker.submit(flesh_frame, k)).result()
+                    pending = flesh_worker.submit(flesh_frame, k + 1) if k < last else None
+                else:
+                    rec = flesh_frame(k)
+                for key, value in rec["timers"].items():
+                    timers[key] = timers.get(key, 0.0) + value
+                stats["flesh"] = rec["stats"]
+            skin_control = None
+            if skin is not None:
+                if skin_worker is not None:
+                    stats["skin"], skin_control = skin_worker.submit(skin_frame, k, rec, timers).result()
+                else:
+                    stats["skin"], skin_control = skin_frame(k, rec, timers)
+            stats["seconds"] = timers
+            yield Frame(
+                index=k,
+                t=t_end,
+                flesh=None if rec is None else rec["state"],
+                skin=None if skin is None else skin.current.copy(),
+                flesh_control=None if rec is None else rec["control"],
+                skin_control=skin_control,
+                stats=stats,
+            )
+    finally:
+        stop.set()  # a flesh frame still running ends at its next substep (what it computed is dropped)
+        for worker in (flesh_worker, skin_worker):
+            if worker is not None:
+                worker.shutdown(wait=True)

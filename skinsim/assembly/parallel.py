@@ -37,17 +37,28 @@ MIN_ELEMENTS_PER_THREAD = 2048
 
 _lanes_lock = threading.Lock()
 _lanes: list = []  # one input queue per helper thread (daemons, started on first need)
+_here = threading.local()  # ``solo``: this thread runs its passes' tasks itself (keep_to_this_thread)
 if hasattr(os, "register_at_fork"):  # a forked child has none of the parent's threads: start its own
     os.register_at_fork(after_in_child=_lanes.clear)
 
 
 def _lane_loop(inbox: queue.SimpleQueue) -> None:
     while True:
-        k, task, done = inbox.get()
+        k, task, done, claim = inbox.get()
+        if not claim.acquire(blocking=False):
+            continue  # its caller ran it already (it found this lane busy with another caller's task)
         try:
             done.put((k, True, task()))
         except BaseException as error:  # handed back to the caller, which raises it
             done.put((k, False, error))
+
+
+def keep_to_this_thread() -> None:
+    """From now on the calling thread runs every task of its :func:`run_tasks` calls itself, in
+    order, and leaves the helper threads to the others (the frame loop's low-priority skin thread,
+    which must not take the flesh's helper). The results are the same: a task's do not depend on
+    its thread."""
+    _here.solo = True
 
 
 def default_threads() -> int:
@@ -62,9 +73,24 @@ def run_tasks(tasks):
 
     The others go to long-lived helper threads through a queue each (a task carries its own reply
     queue, so concurrent callers do not mix their results): a handoff costs ~20 µs against ~60 µs
-    through a ``ThreadPoolExecutor``'s futures, and a substep runs a few such passes per layer."""
+    through a ``ThreadPoolExecutor``'s futures, and a substep runs a few such passes per layer.
+    Each task runs once, on whichever thread claims it first: after its own, the caller takes back
+    every task no helper has started (a helper busy with another caller's task, as when the frame
+    loop runs the flesh and the skin at once), so no caller waits behind another's work. A task's
+    result does not depend on the thread that runs it."""
     if len(tasks) == 1:
         return [tasks[0]()]
+    if getattr(_here, "solo", False):
+        results, failure = [], None
+        for task in tasks:
+            try:
+                results.append(task())
+            except BaseException as error:
+                results.append(None)
+                failure = failure or error
+        if failure is not None:
+            raise failure
+        return results
     with _lanes_lock:
         while len(_lanes) < len(tasks) - 1:
             inbox: queue.SimpleQueue = queue.SimpleQueue()
@@ -72,15 +98,22 @@ def run_tasks(tasks):
             _lanes.append(inbox)
         lanes = _lanes[: len(tasks) - 1]
     done: queue.SimpleQueue = queue.SimpleQueue()
+    claims = [threading.Lock() for _ in tasks]
     for k, (inbox, task) in enumerate(zip(lanes, tasks[1:], strict=True), start=1):
-        inbox.put((k, task, done))
+        inbox.put((k, task, done, claims[k]))
     results: list = [None] * len(tasks)
     failure = None
-    try:
-        results[0] = tasks[0]()
-    except BaseException as error:
-        failure = error
-    for _ in range(len(tasks) - 1):
+    helped = 0
+    for k, task in enumerate(tasks):
+        if k and not claims[k].acquire(blocking=False):
+            helped += 1  # a helper has it: its result comes through ``done``
+            continue
+        try:
+            results[k] = task()
+        except BaseException as error:
+            if failure is None:
+                failure = error
+    for _ in range(helped):
         k, ok, value = done.get()
         if ok:
             results[k] = value
