@@ -15,7 +15,10 @@ force and step size, which are one element pass; retarget; damping and update; t
 passes; rebinding; the measures), its substeps and what limited them (``step_limits``: ``cfl``,
 ``strain_rate``, ``bending``, ``dt_max``, ``frame_end``), and from the report the output (frames
 written, report, checkpoint) per frame. The phases are means over the frames (so they add up to the
-mean seconds per frame; ``other`` is what no timer covers); the JSON has the median too. With
+mean seconds per frame; ``other`` is what no timer covers) where the layers take turns; where the
+frame loop overlaps them (``skinsim.simulate``'s ``pipeline``: the flesh's next frame beside the
+skin's frame and the output, from ``default`` up) the phases add up to more than the frame, by
+``overlapped`` (the chart then shows each phase's share of their sum); the JSON has the median too. With
 ``--repeats`` > 1 the resolutions are interleaved (a, b, a, b, ...), each repeat's median beside
 its load average (``os.getloadavg``):
 the machine is shared, so compare numbers of one run of this script only.
@@ -122,7 +125,9 @@ def _summary(resolution: str, runs: list[dict], sizes: dict) -> dict:
         values = [f["output"] if layer is None else f["phases"].get(layer, {}).get(key, 0.0) for f in frames]
         phase[key if layer is None else f"{layer}.{key}"] = statistics.fmean(values)
     mean = statistics.fmean(f["wall_seconds"] + f["output"] for f in frames)
-    phase["other"] = max(0.0, mean - sum(phase.values()))
+    timed = sum(phase.values())
+    phase["other"] = max(0.0, mean - timed)
+    overlapped = max(0.0, timed - mean)  # the layers' time at once (the overlapped frame loop)
     limits: dict = {}
     for layer in ("flesh", "skin"):
         total: dict = {}
@@ -140,6 +145,7 @@ def _summary(resolution: str, runs: list[dict], sizes: dict) -> dict:
         "load": [r["load_before"] for r in runs],
         "steal_share": [r["steal_share"] for r in runs],
         "phases": phase,
+        "overlapped": overlapped,
         "substeps_per_frame": {
             layer: statistics.median(f.get(f"{layer}_substeps", 0) for f in frames) for layer in ("flesh", "skin")
         },
@@ -226,12 +232,13 @@ def write_chart(rows: list[dict], path: Path) -> None:
     cmap = plt.get_cmap("tab20")
     for i, (layer, key, label) in enumerate(PHASES):
         name = key if layer is None else f"{layer}.{key}"
-        values = [100.0 * r["phases"].get(name, 0.0) / r["seconds_per_frame"] for r in rows]
+        # shares of the phases' sum: the frame itself where the layers take turns, more where they overlap
+        values = [100.0 * r["phases"].get(name, 0.0) / sum(r["phases"].values()) for r in rows]
         ax.bar(names, values, bottom=bottom, label=label, color=cmap(i))
         bottom = [b + v for b, v in zip(bottom, values, strict=True)]
     ax.set_ylim(0, 100)
-    ax.set_ylabel("share of the frame, %")
-    ax.set_title("where a frame goes")
+    ax.set_ylabel("share of the phases' time, %")
+    ax.set_title("where a frame goes (overlapped layers: of their sum)")
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.0, 0.5))
     fig.suptitle("flagship: seconds per frame and their phases")
     fig.tight_layout()
@@ -255,6 +262,7 @@ def markdown(rows: list[dict]) -> str:
         ("measures", None),
         ("output", "output"),
         ("other", "other"),
+        ("overlapped", "overlapped"),
     ]
     names = ["resolution", "tets (active)", "skin triangles", "s/frame", *(c for c, _ in cols)]
     names += ["substeps flesh / skin", "flesh limits", "skin limits"]
@@ -267,7 +275,11 @@ def markdown(rows: list[dict]) -> str:
     for r in rows:
         p = r["phases"]
         values = [
-            p.get("flesh.measure", 0.0) + p.get("skin.measure", 0.0) if key is None else p.get(key, 0.0)
+            p.get("flesh.measure", 0.0) + p.get("skin.measure", 0.0)
+            if key is None
+            else r.get("overlapped", 0.0)
+            if key == "overlapped"
+            else p.get(key, 0.0)
             for _, key in cols
         ]
         cells = [r["resolution"], f"{r['flesh_tets']:,} ({r['flesh_active']:,})", f"{r['skin_triangles']:,}"]

@@ -13,6 +13,7 @@ per-run state. A NaN, an unbounded energy or a runaway substep count stops the r
 
 from __future__ import annotations
 
+import collections
 import math
 import os
 import threading
@@ -40,6 +41,9 @@ INTEGRATORS = {"hybrid": hybrid, "implicit": implicit, "explicit": explicit, "mi
 #: Whether :func:`simulate` may overlap the flesh's next frame with the skin's frame where it pays
 #: (``pipeline=None``); the numbers are the same either way.
 PIPELINE = True
+#: How many frames the overlapped loop's flesh may run ahead of the skin's (each a copy of its state):
+#: it keeps stepping while the skin and the caller catch up.
+LOOKAHEAD = 2
 
 
 class SimulationError(RuntimeError):
@@ -390,8 +394,9 @@ def _large(model: FleshModel) -> bool:
 
 def _background() -> None:
     """The skin's thread in the overlapped loop: a lower priority (nice +10, where the system lets a
-    thread lower its own) and no helper threads, so that the flesh, the longer layer, keeps both
-    cores when it can use them and the skin takes what it leaves."""
+    thread lower its own) and no helper threads while the flesh steps (``skin_frame``'s ``solo``), so
+    that the flesh, the longer layer, keeps both cores when it can use them and the skin takes what
+    it leaves."""
     keep_to_this_thread()
     try:
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
@@ -521,9 +526,12 @@ def simulate(
         # skin's frame and the run layer use this one)
         return dict(stats=fstats, timers=timers, state=s.copy(), control=flesh_control, t_a=t_a, p=(p_start, p_end))
 
-    def skin_frame(k: int, rec: dict | None, timers: dict) -> tuple[dict, Control]:
-        """The skin's frame ``k`` on the flesh's frame ``rec`` (None: the animated target)."""
+    def skin_frame(k: int, rec: dict | None, timers: dict, solo: bool | None = None) -> tuple[dict, Control]:
+        """The skin's frame ``k`` on the flesh's frame ``rec`` (None: the animated target); ``solo``
+        (its own thread in the overlapped loop): whether it leaves the helper threads to the flesh."""
         assert skin is not None and skin_model is not None
+        if solo is not None:
+            keep_to_this_thread(solo)
         t_end = (k + 1) * frame_dt
         kstats: dict = {}
         if rec is not None:
@@ -567,7 +575,7 @@ def simulate(
     if overlap:
         flesh_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="skinsim-flesh")
         skin_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="skinsim-skin", initializer=_background)
-    pending: Future | None = None
+    ahead: collections.deque[Future] = collections.deque()  # the flesh's frames submitted, in order
     last = start_frame + frames - 1
     try:
         for k in range(start_frame, start_frame + frames):
@@ -577,8 +585,9 @@ def simulate(
             rec = None
             if flesh is not None:
                 if flesh_worker is not None:
-                    rec = (pending if pending is not None else flesh_worker.submit(flesh_frame, k)).result()
-                    pending = flesh_worker.submit(flesh_frame, k + 1) if k < last else None
+                    while len(ahead) <= LOOKAHEAD and k + len(ahead) <= last:
+                        ahead.append(flesh_worker.submit(flesh_frame, k + len(ahead)))
+                    rec = ahead.popleft().result()
                 else:
                     rec = flesh_frame(k)
                 for key, value in rec["timers"].items():
@@ -587,7 +596,9 @@ def simulate(
             skin_control = None
             if skin is not None:
                 if skin_worker is not None:
-                    stats["skin"], skin_control = skin_worker.submit(skin_frame, k, rec, timers).result()
+                    # the flesh still stepping: the skin leaves it the helper threads; done: the skin takes them
+                    job = skin_worker.submit(skin_frame, k, rec, timers, bool(ahead))
+                    stats["skin"], skin_control = job.result()
                 else:
                     stats["skin"], skin_control = skin_frame(k, rec, timers)
             stats["seconds"] = timers
@@ -604,4 +615,4 @@ def simulate(
         stop.set()  # a flesh frame still running ends at its next substep (what it computed is dropped)
         for worker in (flesh_worker, skin_worker):
             if worker is not None:
-                worker.shutdown(wait=True)
+                worker.shutdown(wait=True, cancel_futures=True)

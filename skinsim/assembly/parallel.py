@@ -53,12 +53,12 @@ def _lane_loop(inbox: queue.SimpleQueue) -> None:
             done.put((k, False, error))
 
 
-def keep_to_this_thread() -> None:
+def keep_to_this_thread(solo: bool = True) -> None:
     """From now on the calling thread runs every task of its :func:`run_tasks` calls itself, in
     order, and leaves the helper threads to the others (the frame loop's low-priority skin thread,
-    which must not take the flesh's helper). The results are the same: a task's do not depend on
-    its thread."""
-    _here.solo = True
+    which must not take the flesh's helper while the flesh steps); ``solo=False`` gives it the
+    helpers again. The results are the same: a task's do not depend on its thread."""
+    _here.solo = bool(solo)
 
 
 def default_threads() -> int:

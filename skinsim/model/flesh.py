@@ -195,7 +195,8 @@ class FleshModel(LayerBase):
         """
         if dt is not None and self._never_retarget:
             return rest
-        alpha = 1.0 if dt is None else _retarget.alpha_from_tau(dt, self._tau_active)
+        # every tet at once (τ = 0, the default): α = 1 whatever dt, without an exp per tet
+        alpha = 1.0 if dt is None or self._direct is True else _retarget.alpha_from_tau(dt, self._tau_active)
         guarded = x is not None and dt is not None and bool(self._partial_blend.any())
         # The guard needs the fully retargeted rest Dm* too: the same pass computes it.
         new = _retarget.retarget_tets_from_positions(
