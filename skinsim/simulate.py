@@ -44,6 +44,8 @@ PIPELINE = True
 #: How many frames the overlapped loop's flesh may run ahead of the skin's (each a copy of its state):
 #: it keeps stepping while the skin and the caller catch up.
 LOOKAHEAD = 2
+#: The overlapped skin thread's nice value (a lower priority than the flesh's, where allowed).
+NICE = 10
 
 
 class SimulationError(RuntimeError):
@@ -392,14 +394,15 @@ def _large(model: FleshModel) -> bool:
     return model.n_active_elements >= 2 * MIN_ELEMENTS_PER_THREAD
 
 
-def _background() -> None:
+def _background(flesh_stepping) -> None:
     """The skin's thread in the overlapped loop: a lower priority (nice +10, where the system lets a
-    thread lower its own) and no helper threads while the flesh steps (``skin_frame``'s ``solo``), so
+    thread lower its own), and no helper threads while the flesh steps (``flesh_stepping()``), so
     that the flesh, the longer layer, keeps both cores when it can use them and the skin takes what
-    it leaves."""
-    keep_to_this_thread()
+    it leaves; while the flesh waits for it (its frames ahead done, or the shot's last ones) the skin
+    takes the helpers."""
+    keep_to_this_thread(flesh_stepping)
     try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), NICE)
     except (AttributeError, OSError):  # pragma: no cover - not Linux, or not allowed: the same numbers
         pass
 
@@ -479,10 +482,19 @@ def simulate(
     sleep = None if scene.sleep is None or flesh_model is None else Sleep(flesh_model, scene.sleep, frame_dt)
     energy_bound = {}
     stop = threading.Event()  # set when the consumer leaves early: the flesh's thread stops at its next substep
+    stepping = threading.Event()  # set while the flesh steps a frame (the overlapped skin then keeps to its thread)
 
     def flesh_frame(k: int) -> dict:
         """The flesh's frame ``k``: its stats, its timers, its end state (a copy) and control, and the
         skin's target at the frame's ends."""
+        assert flesh is not None and flesh_model is not None
+        stepping.set()
+        try:
+            return _flesh_frame(k)
+        finally:
+            stepping.clear()
+
+    def _flesh_frame(k: int) -> dict:
         assert flesh is not None and flesh_model is not None
         t_end = (k + 1) * frame_dt
         timers: dict = {}
@@ -526,12 +538,9 @@ def simulate(
         # skin's frame and the run layer use this one)
         return dict(stats=fstats, timers=timers, state=s.copy(), control=flesh_control, t_a=t_a, p=(p_start, p_end))
 
-    def skin_frame(k: int, rec: dict | None, timers: dict, solo: bool | None = None) -> tuple[dict, Control]:
-        """The skin's frame ``k`` on the flesh's frame ``rec`` (None: the animated target); ``solo``
-        (its own thread in the overlapped loop): whether it leaves the helper threads to the flesh."""
+    def skin_frame(k: int, rec: dict | None, timers: dict) -> tuple[dict, Control]:
+        """The skin's frame ``k`` on the flesh's frame ``rec`` (None: the animated target)."""
         assert skin is not None and skin_model is not None
-        if solo is not None:
-            keep_to_this_thread(solo)
         t_end = (k + 1) * frame_dt
         kstats: dict = {}
         if rec is not None:
@@ -574,7 +583,9 @@ def simulate(
     flesh_worker = skin_worker = None
     if overlap:
         flesh_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="skinsim-flesh")
-        skin_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="skinsim-skin", initializer=_background)
+        skin_worker = ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix="skinsim-skin", initializer=_background, initargs=(stepping.is_set,)
+        )
     ahead: collections.deque[Future] = collections.deque()  # the flesh's frames submitted, in order
     last = start_frame + frames - 1
     try:
@@ -596,9 +607,7 @@ def simulate(
             skin_control = None
             if skin is not None:
                 if skin_worker is not None:
-                    # the flesh still stepping: the skin leaves it the helper threads; done: the skin takes them
-                    job = skin_worker.submit(skin_frame, k, rec, timers, bool(ahead))
-                    stats["skin"], skin_control = job.result()
+                    stats["skin"], skin_control = skin_worker.submit(skin_frame, k, rec, timers).result()
                 else:
                     stats["skin"], skin_control = skin_frame(k, rec, timers)
             stats["seconds"] = timers

@@ -37,7 +37,7 @@ MIN_ELEMENTS_PER_THREAD = 2048
 
 _lanes_lock = threading.Lock()
 _lanes: list = []  # one input queue per helper thread (daemons, started on first need)
-_here = threading.local()  # ``solo``: this thread runs its passes' tasks itself (keep_to_this_thread)
+_here = threading.local()  # ``solo``: when this thread runs its passes' tasks itself (keep_to_this_thread)
 if hasattr(os, "register_at_fork"):  # a forked child has none of the parent's threads: start its own
     os.register_at_fork(after_in_child=_lanes.clear)
 
@@ -53,12 +53,13 @@ def _lane_loop(inbox: queue.SimpleQueue) -> None:
             done.put((k, False, error))
 
 
-def keep_to_this_thread(solo: bool = True) -> None:
-    """From now on the calling thread runs every task of its :func:`run_tasks` calls itself, in
-    order, and leaves the helper threads to the others (the frame loop's low-priority skin thread,
-    which must not take the flesh's helper while the flesh steps); ``solo=False`` gives it the
-    helpers again. The results are the same: a task's do not depend on its thread."""
-    _here.solo = bool(solo)
+def keep_to_this_thread(when=True) -> None:
+    """From now on, whenever ``when`` holds (a bool, or a callable asked at every call), the calling
+    thread runs every task of its :func:`run_tasks` calls itself, in order, and leaves the helper
+    threads to the others: the frame loop's low-priority skin thread, which must not take the
+    flesh's helper while the flesh steps but takes it while the flesh waits. ``False``: the helpers
+    again. The results are the same: a task's do not depend on its thread."""
+    _here.solo = when if callable(when) else bool(when)
 
 
 def default_threads() -> int:
@@ -80,7 +81,8 @@ def run_tasks(tasks):
     result does not depend on the thread that runs it."""
     if len(tasks) == 1:
         return [tasks[0]()]
-    if getattr(_here, "solo", False):
+    solo = getattr(_here, "solo", False)
+    if solo() if callable(solo) else solo:
         results, failure = [], None
         for task in tasks:
             try:
