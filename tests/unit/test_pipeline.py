@@ -151,19 +151,40 @@ def test_run_tasks_runs_each_task_once_when_two_callers_share_the_helpers():
     assert set(runs.values()) == {5}  # each of the 3 tasks of each call ran once per call
 
 
-def test_a_thread_kept_to_itself_runs_its_tasks_in_order():
-    seen = []
+def test_a_thread_kept_to_itself_runs_its_tasks_itself_while_its_condition_holds():
+    """The overlapped skin thread: while the flesh steps (its condition true) its passes' tasks all
+    run on it, in order; while the flesh waits (false) the helpers take them again."""
+    flesh_stepping = threading.Event()
+    seen: dict = {}
+
+    def tasks(record):
+        def task(k):
+            def run():
+                time.sleep(0.02)  # long enough that an idle helper claims task 1 first
+                record.append(threading.get_ident())
+                return k
+
+            return run
+
+        return [task(k) for k in range(2)]
 
     def body():
-        parallel.keep_to_this_thread()
+        parallel.keep_to_this_thread(flesh_stepping.is_set)
         me = threading.get_ident()
-        result = parallel.run_tasks([lambda k=k: (seen.append(threading.get_ident() == me), k)[1] for k in range(3)])
-        seen.append(result)
+        for state in ("stepping", "waiting"):
+            if state == "stepping":
+                flesh_stepping.set()
+            else:
+                flesh_stepping.clear()
+            record: list = []
+            seen[state] = (parallel.run_tasks(tasks(record)), [t == me for t in record])
 
     t = threading.Thread(target=body)
     t.start()
     t.join()
-    assert seen == [True, True, True, [0, 1, 2]]
+    assert seen["stepping"] == ([0, 1], [True, True])
+    result, on_me = seen["waiting"]
+    assert result == [0, 1] and sorted(on_me) == [False, True]  # one on the caller, one on a helper
 
 
 def test_an_assembler_takes_one_call_at_a_time():
