@@ -1,6 +1,6 @@
 """The overlapped frame loop against the sequential one, in one process (run on demand).
 
-    python benchmarks/overlap.py [--resolutions default fine production] [--frames 4] [--repeats 3]
+    python benchmarks/overlap.py [--resolutions default fine production] [--frames 8] [--repeats 3]
                                  [--out benchmarks/results/overlap.json]
 
 Runs the flagship through the run layer (VTU frames and report, no pictures) from the landing (1.15
@@ -29,6 +29,7 @@ import numpy as np
 from skinsim.io import write_json
 
 SIDES = ("sequential", "overlapped")
+RESOLUTIONS = ("default", "fine", "production")  # where the loop overlaps the layers (coarse: it does not)
 
 
 def run_once(resolution: str, frames: int, overlapped: bool) -> dict:
@@ -78,8 +79,8 @@ def run_once(resolution: str, frames: int, overlapped: bool) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--resolutions", nargs="+", default=["default", "fine", "production"])
-    ap.add_argument("--frames", type=int, default=4)
+    ap.add_argument("--resolutions", nargs="+", default=["default", "fine", "production"], choices=RESOLUTIONS)
+    ap.add_argument("--frames", type=int, default=8)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/overlap.json"))
     args = ap.parse_args(argv)
