@@ -215,3 +215,27 @@ def test_an_assembler_takes_one_call_at_a_time():
     for t in threads:
         t.join()
     assert not wrong
+
+
+def test_a_run_through_the_run_layer_writes_the_same_bytes_overlapped(tmp_path, monkeypatch):
+    """The run layer computes frame k's fields on the flesh model while the flesh steps ahead: the VTU
+    frames it writes (their sha256 in frames.jsonl) and the checkpoint are those of the loop in turn."""
+    import json
+
+    from skinsim import runner
+
+    params = {"resolution": "coarse", "start_time": 1.15, "frames": 4}
+    records = {}
+    for overlapped in (False, True):
+        monkeypatch.setattr(S, "_large", lambda model, overlapped=overlapped: overlapped)
+        monkeypatch.setattr(S, "_threads", lambda: 2)
+        out = tmp_path / f"run_{overlapped}"
+        result = runner.run_case(flagship, params, out, render=False, progress=None, name="flagship")
+        assert result.status == "complete", result.message
+        lines = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
+        with np.load(out / "checkpoint.npz") as z:
+            checkpoint = {k: z[k].copy() for k in z.files}
+        records[overlapped] = ([line["files"] for line in lines], checkpoint)
+    (files_a, ck_a), (files_b, ck_b) = records[False], records[True]
+    assert len(files_a) == 4 and files_a == files_b
+    assert ck_a.keys() == ck_b.keys() and all(np.array_equal(ck_a[k], ck_b[k]) for k in ck_a)
