@@ -27,7 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .animation import Animation
-from .assembly.parallel import MIN_ELEMENTS_PER_THREAD, keep_to_this_thread
+from .assembly.parallel import MIN_ELEMENTS_PER_THREAD, keep_to_this_thread, start_helpers
 from .assembly.parallel import default_threads as _threads
 from .integrators import FIXED_STEP, StepInfo, explicit, hybrid, implicit, midpoint
 from .integrators.implicit import NewtonSettings
@@ -401,6 +401,7 @@ def _background(flesh_stepping) -> None:
     it leaves; while the flesh waits for it (its frames ahead done, or the shot's last ones) the skin
     takes the helpers."""
     keep_to_this_thread(flesh_stepping)
+    start_helpers(_threads() - 1)  # before the priority drops: a thread starts with its creator's
     try:
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), NICE)
     except (AttributeError, OSError):  # pragma: no cover - not Linux, or not allowed: the same numbers

@@ -62,6 +62,18 @@ def keep_to_this_thread(when=True) -> None:
     _here.solo = when if callable(when) else bool(when)
 
 
+def start_helpers(count: int) -> list:
+    """The first ``count`` helper threads' input queues, starting those not running yet. A thread
+    starts with its creator's priority, so the frame loop's skin thread starts them before it
+    lowers its own (a helper of the flesh's must not inherit the skin's nice value)."""
+    with _lanes_lock:
+        while len(_lanes) < count:
+            inbox: queue.SimpleQueue = queue.SimpleQueue()
+            threading.Thread(target=_lane_loop, args=(inbox,), name=f"skinsim-asm-{len(_lanes)}", daemon=True).start()
+            _lanes.append(inbox)
+        return _lanes[:count]
+
+
 def default_threads() -> int:
     if numba is not None:
         return int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
@@ -93,12 +105,7 @@ def run_tasks(tasks):
         if failure is not None:
             raise failure
         return results
-    with _lanes_lock:
-        while len(_lanes) < len(tasks) - 1:
-            inbox: queue.SimpleQueue = queue.SimpleQueue()
-            threading.Thread(target=_lane_loop, args=(inbox,), name=f"skinsim-asm-{len(_lanes)}", daemon=True).start()
-            _lanes.append(inbox)
-        lanes = _lanes[: len(tasks) - 1]
+    lanes = start_helpers(len(tasks) - 1)
     done: queue.SimpleQueue = queue.SimpleQueue()
     claims = [threading.Lock() for _ in tasks]
     for k, (inbox, task) in enumerate(zip(lanes, tasks[1:], strict=True), start=1):

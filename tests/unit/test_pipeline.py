@@ -239,3 +239,28 @@ def test_a_run_through_the_run_layer_writes_the_same_bytes_overlapped(tmp_path, 
     (files_a, ck_a), (files_b, ck_b) = records[False], records[True]
     assert len(files_a) == 4 and files_a == files_b
     assert ck_a.keys() == ck_b.keys() and all(np.array_equal(ck_a[k], ck_b[k]) for k in ck_a)
+
+
+def test_the_skin_thread_lowers_itself_but_not_the_helpers_it_starts(monkeypatch):
+    """A thread starts with its creator's priority: the overlapped skin thread starts the helper
+    threads it may use before it lowers its own, so a helper the flesh shares stays at its nice."""
+    import os
+
+    monkeypatch.setattr(parallel, "_lanes", [])  # as in a fresh process: no helper yet
+    monkeypatch.setattr(S, "_threads", lambda: 3)
+    seen = {}
+
+    def body():
+        S._background(lambda: True)
+        seen["own"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+    base = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    t = threading.Thread(target=body)
+    t.start()
+    t.join()
+    if seen["own"] == base:
+        pytest.skip("this system does not let a thread lower its own priority")
+    assert seen["own"] == base + S.NICE
+    assert len(parallel._lanes) == 2
+    helpers = [t for t in threading.enumerate() if t.name.startswith("skinsim-asm-")][-2:]
+    assert all(os.getpriority(os.PRIO_PROCESS, h.native_id) == base for h in helpers)
