@@ -88,6 +88,7 @@ def main(argv=None) -> int:
         ap.error("--frames must be >= 2 (the first is left out) and --repeats >= 1")
     from skinsim.bench.machine import machine
 
+    args.out.parent.mkdir(parents=True, exist_ok=True)  # before minutes of runs, not after them
     run_once("coarse", 2, True)  # the kernels compiled or loaded
     rows = []
     for resolution in args.resolutions:

@@ -5,10 +5,12 @@ layer takes as many substeps as its integrator needs: the hybrid and explicit in
 substep from the current stiffness (``model.stable_dt``), the implicit one takes the largest step allowed
 (``dt_max``, a whole frame by default). The flesh advances first; the skin then advances over the same
 frame on the flesh's simulated surface (interpolated linearly in time), or on an animated surface in
-skin-only scenes. The loop holds each model through the layer contract (:class:`skinsim.model.Layer`)
-and keeps what a substep reuses in a per-layer workspace (:class:`_LayerRun`): the model keeps no
-per-run state. A NaN, an unbounded energy or a runaway substep count stops the run with a
-``SimulationError`` that names the frame, substep and worst elements; frames already yielded are whole.
+skin-only scenes; where it pays, the flesh's next frames run on a thread of their own meanwhile (the
+same numbers, ``simulate(pipeline=...)``). The loop holds each model through the layer contract
+(:class:`skinsim.model.Layer`) and keeps what a substep reuses in a per-layer workspace
+(:class:`_LayerRun`): the model keeps no per-run state. A NaN, an unbounded energy or a runaway
+substep count stops the run with a ``SimulationError`` that names the frame, substep and worst
+elements; frames already yielded are whole.
 """
 
 from __future__ import annotations
@@ -437,9 +439,9 @@ def simulate(
     """Run ``scene`` frame by frame; yields a :class:`Frame` at the end of every frame.
 
     ``start`` ({'flesh': State, 'skin': State}) and ``start_frame`` resume from a checkpoint.
-    ``pipeline``: with a flesh and a skin, ``True`` runs the flesh's frame k + 1 on a thread of its
-    own while the skin takes frame k (on another, at a lower priority) and the caller uses the frame
-    yielded; ``False`` runs them in turn; ``None`` (default) overlaps them where it pays
+    ``pipeline``: with a flesh and a skin, ``True`` runs the flesh's frames k + 1 … k + ``LOOKAHEAD``
+    on a thread of their own while the skin takes frame k (on another, at a lower priority) and the
+    caller uses the frame yielded; ``False`` runs them in turn; ``None`` (default) overlaps them where it pays
     (:data:`PIPELINE`, more than one thread, a flesh whose passes are split over threads). Every
     number is the same either way. A consumer that stops early stops the flesh at its next substep
     (closing the generator waits for that).
@@ -573,7 +575,7 @@ def simulate(
         return kstats, skin_control
 
     # The skin's frame k needs only the flesh's frame k (its surface at the frame's two ends), so the
-    # flesh's frame k + 1 runs on a thread of its own meanwhile (and while the caller writes frame k):
+    # flesh's next frames run on a thread of their own meanwhile (and while the caller writes frame k):
     # the two layers share the two cores instead of taking turns. Each layer's numbers are those of
     # the sequential loop, bit for bit (its element passes keep their split; docs/design.md 2.6).
     overlap = flesh is not None and skin is not None and frames > 1
