@@ -25,7 +25,10 @@ How the work is laid out, and why:
   the soft phase of the fixed co-rotated family (Gershgorin's bounds of the stretch ``RᵀF``, ``R``
   the polar rotation by Newton's iteration) takes ``P = 2μ (F − R) + g'(J) cof F``; a chunk that may
   hold the smallest CFL step (its wave moduli bounded from above) takes the SVD path, so that step
-  is the exact one (docs/design.md, "The soft phase without the SVD").
+  is the exact one (docs/design.md, "The soft phase without the SVD"). A chunk with a lane certainly
+  outside the soft phase from F alone (:func:`surely_stiff3`: a diagonal of ``FᵀF`` or ``FFᵀ``, or J,
+  past the band) goes to the SVD without trying the polar rotation: the same results, ~8% of a pass
+  in the landing's stiff frames.
 - 3×2 membranes: one exact Jacobi rotation of the 2×2 ``FᵀF``; stretches are the column norms of
   ``F V``; ``U``'s third column is the deformed unit normal.
 - Parallelism: the kernels are serial and ``nogil``; :mod:`skinsim.assembly` runs them on Python
@@ -1120,6 +1123,39 @@ def _run_end(mat, elems, lo, l0, n):
     return l1
 
 
+@njit(**_entry)
+def surely_stiff3(buf, p, n):
+    """Whether a lane among ``n`` (one material, parameter row ``p``) is certainly not in the soft
+    phase of the fixed co-rotated family, from F alone (rows _F3): then :func:`_soft_lanes3` would
+    fail the chunk, and the polar rotation is not worth computing. Certain because the largest
+    principal stretch is at least, and the smallest at most, the square root of any diagonal entry of
+    ``FᵀF`` and ``FFᵀ`` (Rayleigh quotients of their eigenvalues ``σ²``); ``J`` is the certificate's
+    own (the same formula, the same bits). The chunk's results are the same either way: the SVD path
+    runs in both."""
+    if p[FAMILY] != 0.0:
+        return True
+    epsc, jc = p[EPSC], p[JC]
+    top = (1.0 + epsc) * (1.0 + epsc) * (1.0 + 1e-12)
+    bottom = (1.0 - epsc) * (1.0 - epsc) * (1.0 - 1e-12) if epsc < 1.0 else -1.0
+    surely = 0
+    for l in range(n):
+        f00, f01, f02 = buf[0 * CHUNK + l], buf[1 * CHUNK + l], buf[2 * CHUNK + l]
+        f10, f11, f12 = buf[3 * CHUNK + l], buf[4 * CHUNK + l], buf[5 * CHUNK + l]
+        f20, f21, f22 = buf[6 * CHUNK + l], buf[7 * CHUNK + l], buf[8 * CHUNK + l]
+        c0 = f00 * f00 + f10 * f10 + f20 * f20  # column norms²: diag FᵀF
+        c1 = f01 * f01 + f11 * f11 + f21 * f21
+        c2 = f02 * f02 + f12 * f12 + f22 * f22
+        r0 = f00 * f00 + f01 * f01 + f02 * f02  # row norms²: diag FFᵀ
+        r1 = f10 * f10 + f11 * f11 + f12 * f12
+        r2 = f20 * f20 + f21 * f21 + f22 * f22
+        hi = max(max(max(c0, c1), max(c2, r0)), max(r1, r2))
+        lo = min(min(min(c0, c1), min(c2, r0)), min(r1, r2))
+        J = _rest_cofactors3(f00, f01, f02, f10, f11, f12, f20, f21, f22)[9]
+        out = hi > top or lo < bottom or not abs(J - 1.0) <= jc - SOFT_SLACK
+        surely += 1 if out else 0
+    return surely > 0
+
+
 @njit(**_opts)
 def _polar_lanes3(buf, n):
     """The polar rotation R of F (rows _F3) into rows _U3 by Newton's iteration
@@ -1904,7 +1940,14 @@ def element_pass(
             _F_lanes3(buf, n)
             if want_bounds:
                 _rate_lanes3(buf, n)
-            if soft:  # the soft phase without the SVD, where it is certain and the CFL step allows
+            stiff = False
+            if soft:  # a lane certainly stiff: the chunk takes the SVD, no polar rotation to try
+                l0 = 0
+                while l0 < n and not stiff:
+                    l1 = _run_end(mat, elems, lo, l0, n)
+                    stiff = surely_stiff3(buf[l0:], params[mat[elems[lo + l0]]], l1 - l0)
+                    l0 = l1
+            if soft and not stiff:  # the soft phase without the SVD, where it is certain and the CFL step allows
                 _polar_lanes3(buf, n)
                 bad = 0
                 l0 = 0

@@ -802,3 +802,36 @@ def test_run_tasks_returns_results_in_order_raises_a_tasks_error_and_keeps_concu
         t.join()
     for tag in ("x", "y"):
         assert out[tag] == [[(tag, i, 0), (tag, i, 1)] for i in range(200)]
+
+
+@needs_numba
+def test_a_chunk_whose_lane_is_surely_stiff_skips_the_polar_rotation_only_where_its_certificate_would_fail():
+    """``surely_stiff3`` (F alone: the diagonals of FᵀF and FFᵀ bound σ², J is the certificate's) sends
+    a chunk straight to the SVD. Over random F about the soft band's edges it fires only where the
+    principal stretches or J are outside the band (so the soft certificate would have failed: the same
+    results), and for most of those; never for another family's row it cannot certify."""
+    from skinsim import _kernels as K
+    from skinsim.assembly import material_parameters
+
+    p = material_parameters(M.Biphasic(youngs_modulus=2e4, poisson_ratio=0.35, **SOFT_BAND))
+    rng = np.random.default_rng(11)
+    fired = outside = 0
+    for _ in range(4000):
+        Q = np.linalg.qr(rng.standard_normal((3, 3)))[0]
+        W = np.linalg.qr(rng.standard_normal((3, 3)))[0]
+        sigma = 1.0 + rng.uniform(-0.25, 0.25, 3)
+        F = Q @ np.diag(sigma) @ W.T
+        buf = np.zeros(K._ROWS3 * K.CHUNK)
+        buf[np.arange(9) * K.CHUNK] = F.ravel()
+        surely = K.surely_stiff3(buf, p, 1)
+        J = np.linalg.det(F)
+        out = sigma.max() > 1.15 or sigma.min() < 0.85 or abs(J - 1.0) > 0.15 - K.SOFT_SLACK
+        assert not surely or out, (sigma, J)
+        fired += surely
+        outside += out
+    assert fired > 0.5 * outside  # it catches most of them (the rest the certificate rejects)
+    buf = np.zeros(K._ROWS3 * K.CHUNK)
+    buf[np.arange(9) * K.CHUNK] = np.eye(3).ravel()
+    assert not K.surely_stiff3(buf, p, 1)  # at rest: soft
+    snh = material_parameters(M.BiphasicStableNeoHookean(youngs_modulus=2e4, poisson_ratio=0.35, **SOFT_BAND))
+    assert K.surely_stiff3(buf, snh, 1)  # the soft path is the co-rotated family's only
