@@ -16,8 +16,9 @@ What it shows
     surface): it tracks the flesh's *simulated* surface with a stiff normal binding and slides over it
     with a softer tangential one.
 
-    Everything is built in memory: ``skinsim demo`` runs this case with its defaults. ``start_time``
-    runs a window of the motion (the tests simulate the landing only).
+    Everything is built in memory: ``skinsim demo`` runs this case with its defaults, at the
+    ``production`` resolution (48,830 active tets, 19,456 skin triangles). ``start_time`` runs a window
+    of the motion (the tests simulate the landing only, at ``coarse``).
 
 The maths
     Rig (linear-blend skinning): ``x_anim(t) = Σ_b w_b (A_b(t) X + c_b(t))``, with the torso's weights
@@ -178,6 +179,9 @@ MATERIALS = {
 #: The arm is refined one level less than the torso so that both have about the same edge length
 #: (the CFL step is set by the smallest element of either).
 #: ``production`` (≈ 50k tets, ≈ 20k skin triangles) refines the arm once more than ``fine``: it sets the step.
+#: It is the case's own resolution (``Params.resolution``): the finest, and what a newcomer's first
+#: ``skinsim demo`` affords on 2 cores (the whole shot in about 1.5 min of simulation, issue 15);
+#: ``default`` is the name of the 8k-tet size, which the tests' and studies' cells ask for by name.
 RESOLUTION = {"coarse": (2, 1, 1), "default": (3, 2, 1), "fine": (4, 2, 2), "production": (4, 3, 1)}
 
 # Geometry (m). z up, the character faces −y (the front view looks from −y).
@@ -199,7 +203,7 @@ MOTION_FRAMES, MOTION_FPS = 66, 24.0  # the whole motion at speed 1: what thresh
 
 @dataclass(frozen=True)
 class Params:
-    resolution: Literal["coarse", "default", "fine", "production"] = "default"
+    resolution: Literal["coarse", "default", "fine", "production"] = "production"
     frames: int = 66
     fps: float = 24.0
     start_time: float = 0.0
