@@ -66,7 +66,8 @@ Sizes
     production  64512 (48830)              19456 (1→4 of 4864)
     ==========  =========================  ===========================
 
-    Tets wholly inside a bone core are inactive (they follow it at no cost).
+    Tets wholly inside a bone core are inactive (they follow it at no cost). ``production`` is the
+    default (``Params.resolution``).
 
 Symbols
     ==========================  ================================================================  ======
