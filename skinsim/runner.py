@@ -176,6 +176,7 @@ def run_scene(
     predict: bool = True,
     mesh_warnings: Sequence[dict] = (),
     keep_frames: bool = True,
+    kernels_cached: bool | None = None,
 ) -> RunResult:
     """Run ``scene`` into ``out_dir`` (:mod:`skinsim.rundir` says what is written).
 
@@ -206,6 +207,10 @@ def run_scene(
     keep_frames : bool
         Keep every frame's states in memory for :attr:`RunResult.frames` (False, without a
         ``check``: only the last frame, so memory stays flat over a long shot).
+    kernels_cached : bool or None
+        Whether numba's cache held the compiled kernels before ``scene`` was built (a first run then
+        says it compiles them); None: asked now (:func:`run_case` asks before it builds, since the
+        build compiles some of them).
 
     The run holds an exclusive lock on ``out_dir`` for its lifetime (a second run is refused). A
     resume keeps only the frames whose files are as written (size and hash), from the newest
@@ -251,7 +256,7 @@ def run_scene(
         return _run_locked(
             scene, out_dir, total, integrator, fmt, render, resume, progress, check, case, summary,
             overrides, checkpoint_every, build_seconds, command, t_start, list(mesh_warnings),
-            keep_frames or check is not None,
+            keep_frames or check is not None, kernels_cached,
         )  # fmt: skip
     finally:
         lock.release()
@@ -260,6 +265,7 @@ def run_scene(
 def _run_locked(
     scene, out_dir, total, integrator, fmt, render, resume, progress, check, case, summary,
     overrides, checkpoint_every, build_seconds, command, t_start, mesh_warnings, keep_frames,
+    kernels_cached,
 ) -> RunResult:  # fmt: skip
     params = _plain(scene.params) if scene.params is not None else {}
     layers = _layers(scene)
@@ -372,7 +378,10 @@ def _run_locked(
         set_status("interrupted", f"running (or killed) before frame {current} finished", current)
         write_report()
         if todo > 0:
-            if progress is not None and not _kernels_cached():
+            # whether numba's cache held the kernels before the scene was built (building it compiles
+            # some of them: asked only now, the first run would not say it compiles)
+            cached = _kernels_cached() if kernels_cached is None else kernels_cached
+            if progress is not None and not cached:
                 _notice(
                     "compiling the numba kernels for this machine (once, about a minute; cached afterwards "
                     "beside the package)"
@@ -586,6 +595,7 @@ def run_case(
         if frames is None:
             frames = previous.get("frames_requested")
     params = apply_overrides(base, case_overrides(overrides), name)
+    cached = _kernels_cached()  # before the build, which compiles some of the kernels
     t0 = time.perf_counter()
     scene, mesh_warnings = _build(case, params, name)
     apply_scene_settings(scene, overrides, name)
@@ -608,4 +618,5 @@ def run_case(
         command=command,
         overwrite=overwrite,
         mesh_warnings=mesh_warnings,
+        kernels_cached=cached,
     )

@@ -490,7 +490,6 @@ def simulate(
     def flesh_frame(k: int) -> dict:
         """The flesh's frame ``k``: its stats, its timers, its end state (a copy) and control, and the
         skin's target at the frame's ends."""
-        assert flesh is not None and flesh_model is not None
         stepping.set()
         try:
             return _flesh_frame(k)

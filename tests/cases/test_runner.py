@@ -508,3 +508,20 @@ def test_a_first_run_says_the_kernels_are_compiling_and_the_pictures_report_prog
     monkeypatch.setattr(runner, "_kernels_cached", lambda: True)
     runner.run_case(jiggle_limb, FAST, tmp_path / "s", frames=1, render=False, progress="lines")
     assert "compiling" not in capsys.readouterr().err
+
+
+def test_a_first_run_whose_build_compiles_kernels_still_says_so(tmp_path, monkeypatch, capsys):
+    """Building a scene compiles some kernels (the rest pass, the heights), so the cache is asked
+    before the build: a fresh machine's first ``skinsim demo`` announces the compilation."""
+    built = []
+    build = runner._build
+
+    def building(*args):  # the build fills the cache
+        built.append(True)
+        return build(*args)
+
+    monkeypatch.setattr(runner, "_build", building)
+    monkeypatch.setattr(runner, "_kernels_cached", lambda: bool(built))
+    result = runner.run_case(jiggle_limb, FAST, tmp_path / "r", frames=1, render=False, progress="lines")
+    assert result.status == "complete"
+    assert "compiling the numba kernels" in capsys.readouterr().err
