@@ -193,6 +193,8 @@ def test_a_failed_simulation_exits_1_with_one_line(tmp_path, monkeypatch):
         yield  # a generator, like simulate
 
     monkeypatch.setattr(runner, "simulate", failing)
+    # the kernels already compiled, as on any but a machine's first run (that one first says it compiles)
+    monkeypatch.setattr(runner, "_kernels_cached", lambda: True)
     status, _, stderr = run_cli("run", "jiggle_limb", *FAST, "--frames", 2, "--no-render", "--out", tmp_path)
     assert status == 1
     line = one_line_error(stderr)
